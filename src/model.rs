@@ -1,0 +1,675 @@
+//! The analytical model of the ring-mounted sensor signal (paper eqs 1-5) and the line templates
+//! it predicts for the healthy gear set and for each fault hypothesis.
+//!
+//! The signal is `z(t) = Σᵢ wᵢ(t)·[x′ᵢ(t) + y′ᵢ(t)]`, with the transfer-path window
+//! `wᵢ(t) = w(ωc·t − ψᵢ)` periodic in the carrier angle (method.md's convention). Expanding the
+//! window in its Fourier series `Σₙ cₙ e^{inφ}` and each mesh modulation `(1 + a(θ))·e^{i b(θ)}` in
+//! its own series `Σ_q d_q e^{iqθ}` turns the sum into discrete lines at
+//! `f = (j·Na + n)·fc + q·f_char`, whose complex amplitudes are the phase sums over the actual
+//! planet angles. Nothing here hard-codes the line rules of method.md; tests check them.
+//!
+//! Frequencies are carried in carrier orders (multiples of fc). Every line order is a rational
+//! number with denominator `Ns·Np`, so lines are keyed by the exact integer `order·Ns·Np` and
+//! contributions landing on the same line add up coherently.
+
+use rustfft::num_complex::Complex64;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+
+use crate::error::{Error, Result};
+use crate::geometry::{Fault, Gearbox};
+
+/// Shape of the transfer-path window, a bump centred on the sensor.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "shape")]
+pub enum WindowShape {
+    Hann,
+    /// Flat top with cosine tapers; `taper` is the tapered fraction of the width (0..=1).
+    Tukey { taper: f64 },
+}
+
+/// The transfer-path window `w(φ)` over one carrier revolution.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Window {
+    pub shape: WindowShape,
+    /// Full width of the bump in degrees of carrier angle (at most 360).
+    pub width_deg: f64,
+    /// Share of the planet's vibration that reaches the sensor wherever the planet is
+    /// (0 = fully windowed path, as in the paper).
+    #[serde(default)]
+    pub floor: f64,
+}
+
+impl Default for Window {
+    fn default() -> Self {
+        Window {
+            shape: WindowShape::Hann,
+            width_deg: 90.0,
+            floor: 0.0,
+        }
+    }
+}
+
+impl Window {
+    fn validate(&self) -> Result<()> {
+        if !(self.width_deg > 0.0 && self.width_deg <= 360.0) {
+            return Err(Error::parameter(
+                "window.width_deg",
+                format!("{} is not in (0, 360]", self.width_deg),
+            ));
+        }
+        if !(0.0..1.0).contains(&self.floor) {
+            return Err(Error::parameter(
+                "window.floor",
+                format!("{} is not in [0, 1)", self.floor),
+            ));
+        }
+        if let WindowShape::Tukey { taper } = self.shape {
+            if !(0.0..=1.0).contains(&taper) {
+                return Err(Error::parameter(
+                    "window.taper",
+                    format!("{taper} is not in [0, 1]"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Window value at carrier angle `phi` (radians; periodic), peak 1 at 0.
+    pub fn value(&self, phi: f64) -> f64 {
+        let x = (phi + PI).rem_euclid(2.0 * PI) - PI;
+        let half = self.width_deg.to_radians() / 2.0;
+        let bump = if x.abs() >= half {
+            0.0
+        } else {
+            match self.shape {
+                WindowShape::Hann => 0.5 * (1.0 + (PI * x / half).cos()),
+                WindowShape::Tukey { taper } => {
+                    let flat = half * (1.0 - taper);
+                    if x.abs() <= flat {
+                        1.0
+                    } else {
+                        0.5 * (1.0 + (PI * (x.abs() - flat) / (half - flat)).cos())
+                    }
+                }
+            }
+        };
+        self.floor + (1.0 - self.floor) * bump
+    }
+
+    /// Fourier coefficients `cₙ` for n in `-n_max..=n_max`, index `n + n_max`.
+    pub fn fourier_series(&self, n_max: usize) -> Vec<Complex64> {
+        const M: usize = 4096;
+        let samples: Vec<f64> = (0..M)
+            .map(|m| self.value(2.0 * PI * m as f64 / M as f64))
+            .collect();
+        (-(n_max as i64)..=n_max as i64)
+            .map(|n| {
+                samples
+                    .iter()
+                    .enumerate()
+                    .map(|(m, &w)| {
+                        Complex64::from_polar(w, -(n as f64) * 2.0 * PI * m as f64 / M as f64)
+                    })
+                    .sum::<Complex64>()
+                    / M as f64
+            })
+            .collect()
+    }
+}
+
+/// Parameters of the analytical model. Defaults are documented per field.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ModelConfig {
+    /// Transfer-path window; default a 90° Hann bump.
+    pub window: Window,
+    /// Mesh harmonics j evaluated (eq 2's J); default 1, 2, 3.
+    pub mesh_harmonics: Vec<u32>,
+    /// Fault modulation harmonics L of eq 5; default 6 (a local fault is a short pulse, rich in harmonics).
+    pub fault_harmonics: u32,
+    /// Amplitude modulation depth A_jl of eq 5 used for templates; default 0.5.
+    pub fault_amplitude: f64,
+    /// Phase modulation depth B_jl (radians) of eq 5 used for templates; default 0.
+    pub fault_phase: f64,
+    /// Phase γ between the sun-planet and ring-planet meshes (radians); default 0.
+    pub sun_ring_phase: f64,
+    /// Sun-mesh to ring-mesh amplitude ratio Y_j/X_j; default 1.
+    pub sun_mesh_gain: f64,
+    /// Lines below this fraction of the template's largest line are dropped; default 0.02.
+    pub prune: f64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            window: Window::default(),
+            mesh_harmonics: vec![1, 2, 3],
+            fault_harmonics: 6,
+            fault_amplitude: 0.5,
+            fault_phase: 0.0,
+            sun_ring_phase: 0.0,
+            sun_mesh_gain: 1.0,
+            prune: 0.02,
+        }
+    }
+}
+
+impl ModelConfig {
+    pub fn validate(&self) -> Result<()> {
+        self.window.validate()?;
+        if self.mesh_harmonics.is_empty() || self.mesh_harmonics.contains(&0) {
+            return Err(Error::parameter(
+                "mesh_harmonics",
+                "need at least one harmonic, each ≥ 1",
+            ));
+        }
+        if self.fault_harmonics == 0 || self.fault_harmonics > 64 {
+            return Err(Error::parameter("fault_harmonics", "must be in 1..=64"));
+        }
+        if !(self.prune > 0.0 && self.prune < 1.0) {
+            return Err(Error::parameter("prune", "must be in (0, 1)"));
+        }
+        for (name, v) in [
+            ("fault_amplitude", self.fault_amplitude),
+            ("fault_phase", self.fault_phase),
+            ("sun_ring_phase", self.sun_ring_phase),
+            ("sun_mesh_gain", self.sun_mesh_gain),
+        ] {
+            if !v.is_finite() {
+                return Err(Error::parameter(name, "must be finite"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What the model is asked to predict.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Hypothesis {
+    Healthy,
+    Fault(Fault),
+}
+
+/// The state of one gear set to evaluate: per-planet mesh gains and phases (manufacturing
+/// scatter), and an optional fault with its modulation. `Condition::ideal` is the model's
+/// template; the synthesizer draws scattered ones.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Condition {
+    /// Ring-mesh amplitude X_ij per planet i and harmonic index j (outer: planet).
+    pub ring_gain: Vec<Vec<f64>>,
+    /// Sun-mesh amplitude Y_ij.
+    pub sun_gain: Vec<Vec<f64>>,
+    /// θ_j per harmonic index.
+    pub ring_phase: Vec<f64>,
+    /// δ_j per harmonic index.
+    pub sun_phase: Vec<f64>,
+    /// γ.
+    pub sun_ring_phase: f64,
+    pub fault: Option<FaultModulation>,
+}
+
+/// A local fault's amplitude and phase modulation (eq 5), the same for every mesh harmonic.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FaultModulation {
+    pub fault: Fault,
+    /// A_l for l = 1..=L.
+    pub amplitude: Vec<f64>,
+    /// B_l for l = 1..=L.
+    pub phase: Vec<f64>,
+    /// The faulty planet, for a planet fault (index into the planet angles).
+    pub planet: usize,
+}
+
+impl FaultModulation {
+    pub fn uniform(fault: Fault, harmonics: u32, amplitude: f64, phase: f64) -> Self {
+        FaultModulation {
+            fault,
+            amplitude: vec![amplitude; harmonics as usize],
+            phase: vec![phase; harmonics as usize],
+            planet: 0,
+        }
+    }
+
+    /// `(1 + a(θ))·e^{i b(θ)}` at characteristic angle θ.
+    pub fn value(&self, theta: f64) -> Complex64 {
+        let (mut a, mut b) = (1.0, 0.0);
+        for (l, (&al, &bl)) in self.amplitude.iter().zip(&self.phase).enumerate() {
+            let c = ((l + 1) as f64 * theta).cos();
+            a += al * c;
+            b += bl * c;
+        }
+        Complex64::from_polar(a, b)
+    }
+
+    /// Fourier coefficients d_q for q in `-q_max..=q_max`, index `q + q_max`.
+    fn fourier_series(&self, q_max: usize) -> Vec<Complex64> {
+        const M: usize = 512;
+        let samples: Vec<Complex64> = (0..M)
+            .map(|m| self.value(2.0 * PI * m as f64 / M as f64))
+            .collect();
+        (-(q_max as i64)..=q_max as i64)
+            .map(|q| {
+                samples
+                    .iter()
+                    .enumerate()
+                    .map(|(m, &v)| {
+                        v * Complex64::from_polar(1.0, -(q as f64) * 2.0 * PI * m as f64 / M as f64)
+                    })
+                    .sum::<Complex64>()
+                    / M as f64
+            })
+            .collect()
+    }
+}
+
+impl Condition {
+    /// Equal load sharing, zero phases: the model's template condition.
+    pub fn ideal(gearbox: &Gearbox, config: &ModelConfig, hypothesis: Hypothesis) -> Self {
+        let p = gearbox.planets();
+        let nj = config.mesh_harmonics.len();
+        Condition {
+            ring_gain: vec![vec![1.0; nj]; p],
+            sun_gain: vec![vec![config.sun_mesh_gain; nj]; p],
+            ring_phase: vec![0.0; nj],
+            sun_phase: vec![0.0; nj],
+            sun_ring_phase: config.sun_ring_phase,
+            fault: match hypothesis {
+                Hypothesis::Healthy => None,
+                Hypothesis::Fault(f) => Some(FaultModulation::uniform(
+                    f,
+                    config.fault_harmonics,
+                    config.fault_amplitude,
+                    config.fault_phase,
+                )),
+            },
+        }
+    }
+}
+
+/// One predicted spectral line.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Line {
+    /// Frequency in carrier orders (Hz = order·fc).
+    pub order: f64,
+    /// Exact key `order·denominator`.
+    #[serde(skip)]
+    pub key: i64,
+    /// Predicted complex amplitude of the real sinusoid (|amplitude| is its peak value).
+    #[serde(skip)]
+    pub amplitude: Complex64,
+    /// Mesh harmonic j that produced most of it.
+    pub harmonic: u32,
+}
+
+impl Line {
+    pub fn magnitude(&self) -> f64 {
+        self.amplitude.norm()
+    }
+}
+
+/// The lines of one hypothesis, sorted by order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Template {
+    pub hypothesis: Hypothesis,
+    pub lines: Vec<Line>,
+}
+
+impl Template {
+    pub fn max_magnitude(&self) -> f64 {
+        self.lines.iter().map(Line::magnitude).fold(0.0, f64::max)
+    }
+}
+
+/// Denominator of every line order: orders are integers plus multiples of Na/Ns or Na/Np.
+pub fn order_denominator(gearbox: &Gearbox) -> i64 {
+    gearbox.sun_teeth() as i64 * gearbox.planet_teeth() as i64
+}
+
+/// Evaluates eqs 1-5 for one condition and returns every line above `config.prune` of the
+/// largest one.
+pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) -> Template {
+    let na = gearbox.ring_teeth() as i64;
+    let den = order_denominator(gearbox);
+    let psi = gearbox.planet_angles();
+    // Window terms decay fast; 64 carrier orders either side is far below any pruning level.
+    let n_max = 64usize;
+    let c = config.window.fourier_series(n_max);
+    let c_peak = c.iter().map(|v| v.norm()).fold(0.0, f64::max);
+
+    let (fault, q_max, d, char_key) = match &condition.fault {
+        None => (None, 0usize, vec![Complex64::new(1.0, 0.0)], 0i64),
+        Some(m) => {
+            // Phase modulation spreads beyond L; take generous extra terms.
+            let q_max = m.amplitude.len() * 2 + 4;
+            let char_key = match m.fault {
+                Fault::Ring => den,
+                Fault::Sun => na * den / gearbox.sun_teeth() as i64,
+                Fault::Planet => na * den / gearbox.planet_teeth() as i64,
+            };
+            (Some(m), q_max, m.fourier_series(q_max), char_key)
+        }
+    };
+
+    let mut lines: BTreeMap<i64, (Complex64, u32, f64)> = BTreeMap::new();
+    let mut add = |key: i64, amp: Complex64, j: u32| {
+        let e = lines.entry(key).or_insert((Complex64::new(0.0, 0.0), j, 0.0));
+        e.0 += amp;
+        // Attribute the line to the harmonic that contributes most.
+        if amp.norm() > e.2 {
+            e.1 = j;
+            e.2 = amp.norm();
+        }
+    };
+
+    for (ji, &j) in config.mesh_harmonics.iter().enumerate() {
+        let jf = j as f64;
+        for (i, &psi_i) in psi.iter().enumerate() {
+            // Eq 2: ring-planet mesh, delayed by ψᵢ/ωc → phase −j·Na·ψᵢ + θ_j.
+            let x_phase = -jf * na as f64 * psi_i + condition.ring_phase[ji];
+            let x = Complex64::from_polar(condition.ring_gain[i][ji], x_phase);
+            // Eq 3: sun-planet mesh, advanced by ψᵢ/(ωs−ωc) → phase +j·Ns·ψᵢ + jγ + δ_j.
+            let y_phase = jf * gearbox.sun_teeth() as f64 * psi_i
+                + jf * condition.sun_ring_phase
+                + condition.sun_phase[ji];
+            let y = Complex64::from_polar(condition.sun_gain[i][ji], y_phase);
+
+            // Eq 4: which mesh carries the modulation, and the modulation's angular shift.
+            // Ring: a(t − ψᵢ/ωc) → shift −ψᵢ on x. Sun: a(t + ψᵢ/(ωs−ωc)) → +ψᵢ on y.
+            // Planet: only planet `m.planet`; the damaged tooth meets the sun half a planet
+            // revolution after the ring, so the shift on y is π.
+            let (x_shift, y_shift) = match fault {
+                None => (None, None),
+                Some(m) => match m.fault {
+                    Fault::Ring => (Some(-psi_i), None),
+                    Fault::Sun => (None, Some(psi_i)),
+                    Fault::Planet if i == m.planet => (Some(0.0), Some(PI)),
+                    Fault::Planet => (None, None),
+                },
+            };
+
+            for (mesh_amp, shift) in [(x, x_shift), (y, y_shift)] {
+                let terms: Vec<(i64, Complex64)> = match shift {
+                    None => vec![(0, Complex64::new(1.0, 0.0))],
+                    Some(s) => (-(q_max as i64)..=q_max as i64)
+                        .map(|q| {
+                            let dq = d[(q + q_max as i64) as usize];
+                            (q, dq * Complex64::from_polar(1.0, q as f64 * s))
+                        })
+                        .collect(),
+                };
+                for (q, dq) in terms {
+                    if dq.norm() < 1e-12 {
+                        continue;
+                    }
+                    for (ni, cn) in c.iter().enumerate() {
+                        if cn.norm() < 1e-9 * c_peak {
+                            continue;
+                        }
+                        let n = ni as i64 - n_max as i64;
+                        // Window term cₙ e^{in(ωc t − ψᵢ)}.
+                        let w = cn * Complex64::from_polar(1.0, -(n as f64) * psi_i);
+                        let key = (j as i64 * na + n) * den + q * char_key;
+                        if key <= 0 {
+                            continue;
+                        }
+                        add(key, mesh_amp * dq * w, j);
+                    }
+                }
+            }
+        }
+    }
+
+    let peak = lines.values().map(|v| v.0.norm()).fold(0.0, f64::max);
+    let lines = lines
+        .into_iter()
+        .filter(|(_, (amp, _, _))| amp.norm() > config.prune * peak)
+        .map(|(key, (amplitude, harmonic, _))| Line {
+            order: key as f64 / den as f64,
+            key,
+            amplitude,
+            harmonic,
+        })
+        .collect();
+    let hypothesis = match &condition.fault {
+        None => Hypothesis::Healthy,
+        Some(m) => Hypothesis::Fault(m.fault),
+    };
+    Template { hypothesis, lines }
+}
+
+/// The healthy template, each fault hypothesis's template, and each hypothesis's comb
+/// candidates: the lines where its prediction differs from the healthy one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Templates {
+    pub healthy: Template,
+    /// Indexed by `Fault::index()`.
+    pub faults: [Template; 3],
+    /// Lines of `faults[f]` whose predicted magnitude differs from the healthy prediction by
+    /// more than `prune` of the template's largest line.
+    pub candidates: [Vec<Line>; 3],
+    pub denominator: i64,
+}
+
+impl Templates {
+    pub fn new(gearbox: &Gearbox, config: &ModelConfig) -> Result<Self> {
+        config.validate()?;
+        let healthy = evaluate(
+            gearbox,
+            config,
+            &Condition::ideal(gearbox, config, Hypothesis::Healthy),
+        );
+        let faults = Fault::ALL.map(|f| {
+            evaluate(
+                gearbox,
+                config,
+                &Condition::ideal(gearbox, config, Hypothesis::Fault(f)),
+            )
+        });
+        let healthy_by_key: BTreeMap<i64, Complex64> =
+            healthy.lines.iter().map(|l| (l.key, l.amplitude)).collect();
+        let candidates = std::array::from_fn(|fi| {
+            let t = &faults[fi];
+            let limit = config.prune * t.max_magnitude();
+            t.lines
+                .iter()
+                .filter(|l| {
+                    let h = healthy_by_key.get(&l.key).map_or(0.0, |a| a.norm());
+                    (l.magnitude() - h).abs() > limit
+                })
+                .copied()
+                .collect()
+        });
+        Ok(Templates {
+            healthy,
+            faults,
+            candidates,
+            denominator: order_denominator(gearbox),
+        })
+    }
+
+    pub fn fault(&self, fault: Fault) -> &Template {
+        &self.faults[fault.index()]
+    }
+
+    pub fn candidates(&self, fault: Fault) -> &[Line] {
+        &self.candidates[fault.index()]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::GearboxSpec;
+
+    fn templates(spec: GearboxSpec) -> (Gearbox, Templates) {
+        let g = Gearbox::new(spec).unwrap();
+        let t = Templates::new(&g, &ModelConfig::default()).unwrap();
+        (g, t)
+    }
+
+    fn residue(k: i64, p: i64) -> i64 {
+        k.rem_euclid(p)
+    }
+
+    /// Splits an order into k + l·ρ with ρ = Na/N (the fault's characteristic order), |l| ≤ l_max,
+    /// k integer. Returns every (k, l) that fits.
+    fn decompose(key: i64, den: i64, char_key: i64, l_max: i64) -> Vec<(i64, i64)> {
+        (-l_max..=l_max)
+            .filter_map(|l| {
+                let rest = key - l * char_key;
+                (rest % den == 0).then_some((rest / den, l))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn window_series_reconstructs_the_window() {
+        let w = Window::default();
+        let c = w.fourier_series(64);
+        for phi in [0.0, 0.3, 1.0, 2.5, -1.0] {
+            let v: Complex64 = c
+                .iter()
+                .enumerate()
+                .map(|(i, cn)| cn * Complex64::from_polar(1.0, (i as f64 - 64.0) * phi))
+                .sum();
+            assert!((v.re - w.value(phi)).abs() < 1e-3, "phi {phi}");
+            assert!(v.im.abs() < 1e-9);
+        }
+        // Hann bump of width W has mean W/(2·2π).
+        assert!((c[64].re - 90.0 / 720.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn healthy_lines_sit_on_the_planet_lattice() {
+        let (g, t) = templates(GearboxSpec::paper_simulation());
+        let p = g.planets() as i64;
+        // The window's sidebands at ±P·fc around every mesh harmonic.
+        assert!(t.healthy.lines.len() >= 9, "{}", t.healthy.lines.len());
+        for o in [96.0, 104.0, 196.0, 204.0] {
+            assert!(t.healthy.lines.iter().any(|l| l.order == o), "no healthy line at {o}");
+        }
+        for l in &t.healthy.lines {
+            assert_eq!(l.key % t.denominator, 0, "healthy line off-integer: {}", l.order);
+            let k = l.key / t.denominator;
+            assert_eq!(residue(k, p), 0, "healthy line at k = {k}");
+        }
+        // The strongest lines are the mesh harmonics themselves.
+        let top = t.healthy.max_magnitude();
+        let mesh = t.healthy.lines.iter().find(|l| l.order == 100.0).unwrap();
+        assert!((mesh.magnitude() - top).abs() < 1e-9 * top);
+    }
+
+    #[test]
+    fn ring_fault_lines_stay_on_the_lattice_and_spread() {
+        let (g, t) = templates(GearboxSpec::paper_simulation());
+        let p = g.planets() as i64;
+        let ring = t.fault(Fault::Ring);
+        for l in &ring.lines {
+            assert_eq!(l.key % t.denominator, 0);
+            assert_eq!(residue(l.key / t.denominator, p), 0);
+        }
+        let span = |tpl: &Template| {
+            let near: Vec<f64> = tpl
+                .lines
+                .iter()
+                .filter(|l| l.harmonic == 1)
+                .map(|l| l.order)
+                .collect();
+            near.iter().cloned().fold(f64::MIN, f64::max)
+                - near.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        assert!(span(ring) > span(&t.healthy), "ring fault must spread wider");
+        assert!(!t.candidates(Fault::Ring).is_empty());
+    }
+
+    #[test]
+    fn sun_fault_lines_obey_k_equiv_l_mod_p() {
+        for spec in [
+            GearboxSpec::paper_simulation(),
+            GearboxSpec::new(84, 28, 28, 4),
+            GearboxSpec::new(81, 21, 30, 3),
+        ] {
+            let (g, t) = templates(spec);
+            let p = g.planets() as i64;
+            let char_key = g.ring_teeth() as i64 * t.denominator / g.sun_teeth() as i64;
+            let cands = t.candidates(Fault::Sun);
+            assert!(!cands.is_empty());
+            for l in &t.fault(Fault::Sun).lines {
+                let fits = decompose(l.key, t.denominator, char_key, 20);
+                assert!(
+                    fits.iter().any(|&(k, l)| residue(k - l, p) == 0),
+                    "sun line at order {} breaks k ≡ l (mod P): {fits:?}",
+                    l.order
+                );
+            }
+            // The candidates are the sidebands, not the healthy lattice.
+            assert!(cands
+                .iter()
+                .all(|l| decompose(l.key, t.denominator, char_key, 20)
+                    .iter()
+                    .any(|&(_, l)| l != 0)));
+        }
+    }
+
+    #[test]
+    fn planet_fault_lines_fill_every_carrier_order() {
+        let (g, t) = templates(GearboxSpec::paper_simulation());
+        let p = g.planets() as i64;
+        let char_key = g.ring_teeth() as i64 * t.denominator / g.planet_teeth() as i64;
+        let mut residues = std::collections::BTreeSet::new();
+        for l in t.candidates(Fault::Planet) {
+            let fits = decompose(l.key, t.denominator, char_key, 20);
+            assert!(!fits.is_empty(), "planet line off k + l·fpc: {}", l.order);
+            let (k, _) = fits[0];
+            residues.insert(residue(k, p));
+        }
+        // One planet breaks the cancellation: every residue class of k appears.
+        assert_eq!(residues.len(), p as usize, "{residues:?}");
+    }
+
+    #[test]
+    fn issue_example_sun_and_planet_lines_are_close() {
+        // Sun lines at k·fc + 4.571·fc and planet lines at k·fc + 4.556·fc (0.23 Hz at 913 rpm).
+        let (_, t) = templates(GearboxSpec::paper_simulation());
+        let frac = |o: f64| o - o.floor();
+        let sun = t
+            .candidates(Fault::Sun)
+            .iter()
+            .any(|l| (frac(l.order) - 0.5714).abs() < 1e-3);
+        let planet = t
+            .candidates(Fault::Planet)
+            .iter()
+            .any(|l| (frac(l.order) - 0.5556).abs() < 1e-3);
+        assert!(sun && planet);
+    }
+
+    #[test]
+    fn unequal_spacing_breaks_the_cancellation() {
+        let mut spec = GearboxSpec::new(100, 29, 35, 4);
+        spec.planet_angles_deg = Some(vec![0.0, 88.0, 181.0, 270.0]);
+        let (_, t) = templates(spec);
+        let off_lattice = t
+            .healthy
+            .lines
+            .iter()
+            .filter(|l| (l.key / t.denominator).rem_euclid(4) != 0)
+            .count();
+        assert!(off_lattice > 0);
+    }
+
+    #[test]
+    fn rejects_bad_config() {
+        let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let mut c = ModelConfig::default();
+        c.window.width_deg = 0.0;
+        assert!(Templates::new(&g, &c).is_err());
+        let c = ModelConfig {
+            mesh_harmonics: vec![],
+            ..ModelConfig::default()
+        };
+        assert!(Templates::new(&g, &c).is_err());
+    }
+}
