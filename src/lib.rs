@@ -1,3 +1,5 @@
 pub mod error;
 pub mod geometry;
 pub mod model;
+pub mod spectrum;
+pub mod synth;

@@ -1,0 +1,256 @@
+//! The vibration spectrum V(f) (paper step 1, after preprocessing) and the refinement of the
+//! carrier speed from the record itself.
+//!
+//! Spectra are amplitude-scaled one-sided Hann spectra: a sinusoid of amplitude A that falls on
+//! a bin reads |V| = A there, and the energy of any line summed over its main lobe is
+//! A²·ENBW, whatever its position between bins.
+
+use realfft::{RealFftPlanner, RealToComplex};
+use std::sync::{Arc, Mutex};
+
+/// Equivalent noise bandwidth of the Hann window, in bins.
+pub const HANN_ENBW: f64 = 1.5;
+
+/// An amplitude spectrum, up to the highest bin a plan needs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Spectrum {
+    /// |V| per bin, amplitude-scaled.
+    pub magnitude: Vec<f64>,
+    /// Bin spacing in Hz (sample_rate / n_samples).
+    pub df: f64,
+}
+
+impl Spectrum {
+    /// Linear interpolation of |V| at a fractional bin.
+    pub fn magnitude_at(&self, bin: f64) -> f64 {
+        if bin < 0.0 {
+            return 0.0;
+        }
+        let i = bin.floor() as usize;
+        if i + 1 >= self.magnitude.len() {
+            return 0.0;
+        }
+        let t = bin - i as f64;
+        self.magnitude[i] * (1.0 - t) + self.magnitude[i + 1] * t
+    }
+
+    /// The local maximum within ±`reach` bins of `bin`, interpolated by a parabola through the
+    /// log magnitudes (near-exact for a Hann main lobe). Returns (fractional bin, magnitude).
+    pub fn peak_near(&self, bin: f64, reach: usize) -> Option<(f64, f64)> {
+        let centre = bin.round() as isize;
+        let lo = (centre - reach as isize).max(1) as usize;
+        let hi = ((centre + reach as isize) as usize).min(self.magnitude.len().checked_sub(2)?);
+        if lo > hi {
+            return None;
+        }
+        let k = (lo..=hi).max_by(|&a, &b| self.magnitude[a].total_cmp(&self.magnitude[b]))?;
+        let (a, b, c) = (
+            self.magnitude[k - 1].max(1e-300).ln(),
+            self.magnitude[k].max(1e-300).ln(),
+            self.magnitude[k + 1].max(1e-300).ln(),
+        );
+        let denom = a - 2.0 * b + c;
+        let delta = if denom < 0.0 {
+            (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        Some((k as f64 + delta, self.magnitude[k]))
+    }
+}
+
+/// Computes spectra of one record length. Cheap to share across threads.
+pub struct SpectrumAnalyzer {
+    n: usize,
+    sample_rate_hz: f64,
+    window: Vec<f64>,
+    fft: Arc<dyn RealToComplex<f64>>,
+    scale: f64,
+}
+
+impl SpectrumAnalyzer {
+    pub fn new(n: usize, sample_rate_hz: f64) -> Self {
+        // One planner per process: realfft reuses twiddles for equal lengths.
+        static PLANNER: Mutex<Option<RealFftPlanner<f64>>> = Mutex::new(None);
+        let fft = {
+            let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
+            guard
+                .get_or_insert_with(RealFftPlanner::new)
+                .plan_fft_forward(n)
+        };
+        // Periodic Hann.
+        let window: Vec<f64> = (0..n)
+            .map(|k| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos())
+            .collect();
+        let scale = 2.0 / window.iter().sum::<f64>();
+        SpectrumAnalyzer {
+            n,
+            sample_rate_hz,
+            window,
+            fft,
+            scale,
+        }
+    }
+
+    pub fn n_samples(&self) -> usize {
+        self.n
+    }
+
+    pub fn df(&self) -> f64 {
+        self.sample_rate_hz / self.n as f64
+    }
+
+    /// The amplitude spectrum of `signal` (length n) up to bin `max_bin` (inclusive, clamped
+    /// to Nyquist). The signal's mean is removed first.
+    pub fn analyze(&self, signal: &[f64], max_bin: usize) -> Spectrum {
+        assert_eq!(signal.len(), self.n, "analyzer built for another length");
+        let mean = signal.iter().sum::<f64>() / self.n as f64;
+        let mut input: Vec<f64> = signal
+            .iter()
+            .zip(&self.window)
+            .map(|(x, w)| (x - mean) * w)
+            .collect();
+        let mut output = self.fft.make_output_vec();
+        let mut scratch = self.fft.make_scratch_vec();
+        self.fft
+            .process_with_scratch(&mut input, &mut output, &mut scratch)
+            .expect("buffer sizes come from the plan");
+        let top = max_bin.min(output.len() - 1);
+        Spectrum {
+            magnitude: output[..=top]
+                .iter()
+                .map(|c| c.norm() * self.scale)
+                .collect(),
+            df: self.df(),
+        }
+    }
+}
+
+/// The carrier speed found in a record.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpeedEstimate {
+    pub carrier_hz: f64,
+    /// Reference lines whose peak was found and used.
+    pub lines_used: usize,
+}
+
+/// Refines the carrier speed from the record: first the scale `s` within ±`tolerance` of the
+/// nominal speed that best fits the reference lines (order, weight) to the spectrum, then
+/// the interpolated peaks of those lines. Only peaks above `10·floor` (|V| units) count.
+/// `None` when no line stands out.
+pub fn refine_carrier_hz(
+    spectrum: &Spectrum,
+    reference: &[(f64, f64)],
+    nominal_carrier_hz: f64,
+    tolerance: f64,
+    floor: f64,
+) -> Option<SpeedEstimate> {
+    let df = spectrum.df;
+    let top_order = reference.iter().map(|r| r.0).fold(0.0, f64::max);
+    if top_order <= 0.0 {
+        return None;
+    }
+    let bin_of = |order: f64, s: f64| order * nominal_carrier_hz * s / df;
+    // Steps of half a bin at the highest reference line.
+    let step = 0.5 * df / (top_order * nominal_carrier_hz);
+    let n_steps = (tolerance / step).ceil() as i64;
+    let score = |s: f64| -> f64 {
+        reference
+            .iter()
+            .map(|&(o, w)| w * spectrum.magnitude_at(bin_of(o, s)))
+            .sum()
+    };
+    let best_s = (-n_steps..=n_steps)
+        .map(|i| 1.0 + i as f64 * step)
+        .max_by(|&a, &b| score(a).total_cmp(&score(b)))?;
+
+    let (mut sum_w, mut sum_fc, mut used) = (0.0, 0.0, 0);
+    for &(o, w) in reference {
+        let predicted = bin_of(o, best_s);
+        if let Some((bin, mag)) = spectrum.peak_near(predicted, 2) {
+            // Only lines that stand well out of the noise steer the speed.
+            if mag > 10.0 * floor {
+                let weight = w * mag;
+                sum_w += weight;
+                sum_fc += weight * bin * df / o;
+                used += 1;
+            }
+        }
+    }
+    (used > 0).then(|| SpeedEstimate {
+        carrier_hz: sum_fc / sum_w,
+        lines_used: used,
+    })
+}
+
+/// Median of a slice (NaN-free input).
+pub fn median(values: &[f64]) -> f64 {
+    quantile(values, 0.5)
+}
+
+/// The q-quantile of a slice by selection (NaN-free input); 0 for an empty slice.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mut v = values.to_vec();
+    let k = ((v.len() - 1) as f64 * q).round() as usize;
+    let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    *x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    fn tone(n: usize, fs: f64, hz: f64, amp: f64) -> Vec<f64> {
+        (0..n)
+            .map(|k| amp * (2.0 * PI * hz * k as f64 / fs + 0.3).cos())
+            .collect()
+    }
+
+    #[test]
+    fn amplitude_scaling_and_energy() {
+        let (n, fs) = (4096, 4096.0);
+        let a = SpectrumAnalyzer::new(n, fs);
+        for hz in [200.0, 200.5, 200.25] {
+            let s = a.analyze(&tone(n, fs, hz, 2.0), 1000);
+            let energy: f64 = s.magnitude[190..211].iter().map(|m| m * m).sum();
+            let amp = (energy / HANN_ENBW).sqrt();
+            assert!((amp - 2.0).abs() < 0.01, "hz {hz}: {amp}");
+            let (bin, _) = s.peak_near(hz, 3).unwrap();
+            assert!((bin - hz).abs() < 0.05, "hz {hz}: peak at {bin}");
+        }
+        let s = a.analyze(&tone(n, fs, 200.0, 2.0), 1000);
+        assert!((s.magnitude[200] - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn refines_speed_within_tolerance() {
+        let (n, fs) = (1 << 15, 8192.0);
+        let fc_true = 15.3;
+        let sig: Vec<f64> = tone(n, fs, 100.0 * fc_true, 1.0)
+            .iter()
+            .zip(tone(n, fs, 96.0 * fc_true, 0.5))
+            .map(|(a, b)| a + b)
+            .collect();
+        let a = SpectrumAnalyzer::new(n, fs);
+        let s = a.analyze(&sig, n / 2);
+        let est = refine_carrier_hz(&s, &[(100.0, 1.0), (96.0, 0.5)], 15.3 * 1.012, 0.015, 1e-6)
+            .unwrap();
+        assert!(
+            (est.carrier_hz / fc_true - 1.0).abs() < 1e-5,
+            "{}",
+            est.carrier_hz
+        );
+        assert_eq!(est.lines_used, 2);
+    }
+
+    #[test]
+    fn quantiles() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(quantile(&[], 0.5), 0.0);
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0, 5.0], 0.25), 2.0);
+    }
+}

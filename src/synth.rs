@@ -1,0 +1,422 @@
+//! Record synthesis from the analytical model, evaluated in the time domain (eqs 1-4 sample by
+//! sample, not through the line series of `model`, so each checks the other). It feeds `demo`,
+//! the bundled datasets and the end-to-end tests: labelled fleets with noise, manufacturing
+//! scatter and an imperfectly known speed.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::f64::consts::PI;
+
+use crate::geometry::{Fault, Gearbox, GearboxSpec};
+use crate::model::{Condition, FaultModulation, ModelConfig, Window};
+
+/// What the sensor sees besides the planetary stage.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SensorConfig {
+    pub sample_rate_hz: f64,
+    pub n_samples: usize,
+    /// White noise, signal power over noise power in dB.
+    pub snr_db: f64,
+    /// The transfer-path window of the simulated sensor (it need not match the model's).
+    pub window: Window,
+    /// Mesh harmonics and their amplitudes X_j (Y_j = X_j).
+    pub harmonics: Vec<(u32, f64)>,
+    /// Extra stationary lines (Hz, amplitude), e.g. a fixed-axis stage's mesh.
+    pub interference: Vec<(f64, f64)>,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        SensorConfig {
+            sample_rate_hz: 12_000.0,
+            n_samples: 1 << 15,
+            snr_db: 10.0,
+            window: Window {
+                width_deg: 100.0,
+                ..Window::default()
+            },
+            harmonics: vec![(1, 1.0), (2, 0.7), (3, 0.5)],
+            interference: Vec::new(),
+        }
+    }
+}
+
+/// Eqs 1-4 at carrier angles `phi[k]` (radians, cumulative), without noise.
+pub fn planetary_signal(
+    gearbox: &Gearbox,
+    sensor: &SensorConfig,
+    condition: &Condition,
+    phi: &[f64],
+) -> Vec<f64> {
+    let na = gearbox.ring_teeth() as f64;
+    let ns = gearbox.sun_teeth() as f64;
+    let sun_order = na / ns;
+    let planet_order = na / gearbox.planet_teeth() as f64;
+    let psi = gearbox.planet_angles();
+    let fault = condition.fault.as_ref();
+    phi.iter()
+        .map(|&ph| {
+            let mut z = 0.0;
+            for (i, &psi_i) in psi.iter().enumerate() {
+                let w = sensor.window.value(ph - psi_i);
+                if w == 0.0 {
+                    continue;
+                }
+                let (mx, my) = modulation(fault, i, psi_i, ph, sun_order, planet_order);
+                let mut xy = 0.0;
+                for (ji, &(j, _)) in sensor.harmonics.iter().enumerate() {
+                    let jf = j as f64;
+                    let x_arg = jf * na * (ph - psi_i) + condition.ring_phase[ji];
+                    let y_arg = jf * (na * ph + ns * psi_i + condition.sun_ring_phase)
+                        + condition.sun_phase[ji];
+                    xy += condition.ring_gain[i][ji] * (mx * rustfft::num_complex::Complex64::cis(x_arg)).re;
+                    xy += condition.sun_gain[i][ji] * (my * rustfft::num_complex::Complex64::cis(y_arg)).re;
+                }
+                z += w * xy;
+            }
+            z
+        })
+        .collect()
+}
+
+/// `(1 + a)·e^{ib}` on the ring-planet and sun-planet mesh of planet `i`.
+fn modulation(
+    fault: Option<&FaultModulation>,
+    i: usize,
+    psi_i: f64,
+    phi: f64,
+    sun_order: f64,
+    planet_order: f64,
+) -> (
+    rustfft::num_complex::Complex64,
+    rustfft::num_complex::Complex64,
+) {
+    let one = rustfft::num_complex::Complex64::new(1.0, 0.0);
+    match fault {
+        None => (one, one),
+        Some(m) => match m.fault {
+            Fault::Ring => (m.value(phi - psi_i), one),
+            Fault::Sun => (one, m.value(sun_order * phi + psi_i)),
+            Fault::Planet if i == m.planet => {
+                let theta = planet_order * phi;
+                (m.value(theta), m.value(theta + PI))
+            }
+            Fault::Planet => (one, one),
+        },
+    }
+}
+
+/// Carrier angles at constant speed.
+pub fn constant_speed_angles(carrier_hz: f64, sample_rate_hz: f64, n: usize) -> Vec<f64> {
+    (0..n)
+        .map(|k| 2.0 * PI * carrier_hz * k as f64 / sample_rate_hz)
+        .collect()
+}
+
+/// One record of a fleet: the signal and what is known about it.
+#[derive(Clone, Debug)]
+pub struct SynthRecord {
+    pub id: String,
+    pub label: String,
+    pub fault: Option<Fault>,
+    /// Modulation depth of the fault (0 for healthy).
+    pub depth: f64,
+    pub true_rpm: f64,
+    /// The speed as the user knows it (within `rpm_uncertainty`).
+    pub input_rpm: f64,
+    pub signal: Vec<f64>,
+}
+
+/// A labelled synthetic fleet: one gearbox, a healthy baseline and a set of test records.
+#[derive(Clone, Debug)]
+pub struct FleetConfig {
+    pub gearbox: GearboxSpec,
+    pub sensor: SensorConfig,
+    pub nominal_rpm: f64,
+    /// Record-to-record speed change (relative, uniform ±).
+    pub rpm_spread: f64,
+    /// How well the user knows the speed (relative, uniform ±).
+    pub rpm_uncertainty: f64,
+    /// Manufacturing scatter of per-planet mesh amplitudes (relative σ), fixed per gearbox.
+    pub planet_scatter: f64,
+    /// Record-to-record variation of mesh amplitudes (relative σ), e.g. load.
+    pub record_scatter: f64,
+    /// Fault modulation harmonics in the synthesized fault.
+    pub fault_harmonics: u32,
+    pub baseline_records: usize,
+    pub healthy_records: usize,
+    /// Faults and depths in the test set, `records_per_case` each.
+    pub cases: Vec<(Fault, f64)>,
+    pub records_per_case: usize,
+    pub seed: u64,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        let mut cases = Vec::new();
+        for f in Fault::ALL {
+            for d in [0.05, 0.2, 0.5] {
+                cases.push((f, d));
+            }
+        }
+        FleetConfig {
+            gearbox: GearboxSpec::paper_simulation(),
+            sensor: SensorConfig::default(),
+            nominal_rpm: 913.0,
+            rpm_spread: 0.01,
+            rpm_uncertainty: 0.01,
+            planet_scatter: 0.05,
+            record_scatter: 0.02,
+            fault_harmonics: 8,
+            baseline_records: 6,
+            healthy_records: 4,
+            cases,
+            records_per_case: 1,
+            seed: 7,
+        }
+    }
+}
+
+/// Depth names used in labels: incipient below 0.1, moderate below 0.35, large above.
+pub fn depth_class(depth: f64) -> &'static str {
+    if depth <= 0.0 {
+        "none"
+    } else if depth < 0.1 {
+        "small"
+    } else if depth < 0.35 {
+        "moderate"
+    } else {
+        "large"
+    }
+}
+
+/// A synthesized fleet: baseline and test records of one gearbox.
+pub struct Fleet {
+    pub gearbox: Gearbox,
+    pub baseline: Vec<SynthRecord>,
+    pub test: Vec<SynthRecord>,
+}
+
+impl FleetConfig {
+    pub fn generate(&self) -> crate::error::Result<Fleet> {
+        let gearbox = Gearbox::new(self.gearbox.clone())?;
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        let nj = self.sensor.harmonics.len();
+        let p = gearbox.planets();
+        let normal = Normal::new(0.0, 1.0).expect("unit normal");
+        // The box's own manufacturing scatter, shared by all its records.
+        let box_gain: Vec<Vec<f64>> = (0..p)
+            .map(|_| {
+                (0..nj)
+                    .map(|_| 1.0 + self.planet_scatter * normal.sample(&mut rng))
+                    .collect()
+            })
+            .collect();
+        let ring_phase: Vec<f64> = (0..nj).map(|_| rng.gen_range(0.0..2.0 * PI)).collect();
+        let sun_phase: Vec<f64> = (0..nj).map(|_| rng.gen_range(0.0..2.0 * PI)).collect();
+
+        let mut make = |rng: &mut ChaCha8Rng, idx: usize, fault: Option<(Fault, f64)>| {
+            let gain = |rng: &mut ChaCha8Rng| -> Vec<Vec<f64>> {
+                box_gain
+                    .iter()
+                    .map(|row| {
+                        row.iter()
+                            .zip(&self.sensor.harmonics)
+                            .map(|(g, &(_, amp))| {
+                                amp * g * (1.0 + self.record_scatter * normal.sample(rng))
+                            })
+                            .collect()
+                    })
+                    .collect()
+            };
+            let condition = Condition {
+                ring_gain: gain(rng),
+                sun_gain: gain(rng),
+                ring_phase: ring_phase.clone(),
+                sun_phase: sun_phase.clone(),
+                sun_ring_phase: 0.0,
+                fault: fault.map(|(f, d)| {
+                    let mut m = FaultModulation::uniform(f, self.fault_harmonics, d, 0.2 * d);
+                    m.planet = rng.gen_range(0..p);
+                    m
+                }),
+            };
+            let true_rpm = self.nominal_rpm * (1.0 + rng.gen_range(-1.0..=1.0) * self.rpm_spread);
+            let input_rpm = true_rpm * (1.0 + rng.gen_range(-1.0..=1.0) * self.rpm_uncertainty);
+            let signal = synthesize(&gearbox, &self.sensor, &condition, true_rpm / 60.0, rng);
+            let (label, depth) = match fault {
+                None => ("healthy".to_string(), 0.0),
+                Some((f, d)) => (format!("{}:{}", f, depth_class(d)), d),
+            };
+            SynthRecord {
+                id: format!("rec-{idx:04}"),
+                label,
+                fault: fault.map(|(f, _)| f),
+                depth,
+                true_rpm,
+                input_rpm,
+                signal,
+            }
+        };
+
+        let baseline = (0..self.baseline_records)
+            .map(|i| make(&mut rng, i, None))
+            .collect();
+        let mut test = Vec::new();
+        for i in 0..self.healthy_records {
+            test.push(make(&mut rng, test.len(), None));
+            let _ = i;
+        }
+        for &(f, d) in &self.cases {
+            for _ in 0..self.records_per_case {
+                test.push(make(&mut rng, test.len(), Some((f, d))));
+            }
+        }
+        Ok(Fleet {
+            gearbox,
+            baseline,
+            test,
+        })
+    }
+}
+
+/// One noisy constant-speed record of `condition`.
+pub fn synthesize(
+    gearbox: &Gearbox,
+    sensor: &SensorConfig,
+    condition: &Condition,
+    carrier_hz: f64,
+    rng: &mut impl Rng,
+) -> Vec<f64> {
+    let phi = constant_speed_angles(carrier_hz, sensor.sample_rate_hz, sensor.n_samples);
+    let mut z = planetary_signal(gearbox, sensor, condition, &phi);
+    for &(hz, amp) in &sensor.interference {
+        let phase = rng.gen_range(0.0..2.0 * PI);
+        for (k, v) in z.iter_mut().enumerate() {
+            *v += amp * (2.0 * PI * hz * k as f64 / sensor.sample_rate_hz + phase).cos();
+        }
+    }
+    add_noise(&mut z, sensor.snr_db, rng);
+    z
+}
+
+/// Adds white Gaussian noise at `snr_db` below the signal's power.
+pub fn add_noise(z: &mut [f64], snr_db: f64, rng: &mut impl Rng) {
+    let power = z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64;
+    let sigma = (power / 10f64.powf(snr_db / 10.0)).sqrt();
+    if sigma > 0.0 && sigma.is_finite() {
+        let normal = Normal::new(0.0, sigma).expect("finite sigma");
+        for v in z.iter_mut() {
+            *v += normal.sample(rng);
+        }
+    }
+}
+
+/// The model's ideal condition with the sensor's harmonic amplitudes, for tests that compare
+/// the synthesized spectrum with the template.
+pub fn ideal_condition(
+    gearbox: &Gearbox,
+    sensor: &SensorConfig,
+    fault: Option<FaultModulation>,
+) -> Condition {
+    let config = ModelConfig {
+        mesh_harmonics: sensor.harmonics.iter().map(|h| h.0).collect(),
+        ..ModelConfig::default()
+    };
+    let mut c = Condition::ideal(gearbox, &config, crate::model::Hypothesis::Healthy);
+    for row in c.ring_gain.iter_mut().chain(c.sun_gain.iter_mut()) {
+        for (g, &(_, amp)) in row.iter_mut().zip(&sensor.harmonics) {
+            *g = amp;
+        }
+    }
+    c.fault = fault;
+    c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{evaluate, Hypothesis};
+    use crate::spectrum::SpectrumAnalyzer;
+
+    /// The time-domain synthesis and the line series are two evaluations of eqs 1-5: with the
+    /// lines placed exactly on bins, the spectrum must read the template's magnitudes and
+    /// nothing else.
+    #[test]
+    fn time_domain_synthesis_matches_the_line_series() {
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let (n, fs) = (1 << 17, 16384.0);
+        let df = fs / n as f64;
+        // 252 bins per carrier order puts every order k + l·25/7 and k + l·25/9 on a bin.
+        let fc = 252.0 * df;
+        let sensor = SensorConfig {
+            sample_rate_hz: fs,
+            n_samples: n,
+            window: Window::default(),
+            harmonics: vec![(1, 1.0), (2, 0.6)],
+            ..SensorConfig::default()
+        };
+        let config = ModelConfig {
+            mesh_harmonics: vec![1, 2],
+            prune: 1e-4,
+            ..ModelConfig::default()
+        };
+        for fault in [None, Some(Fault::Ring), Some(Fault::Sun), Some(Fault::Planet)] {
+            let modulation = fault.map(|f| FaultModulation::uniform(f, 3, 0.3, 0.1));
+            let condition = ideal_condition(&gearbox, &sensor, modulation);
+            let phi = constant_speed_angles(fc, fs, n);
+            let z = planetary_signal(&gearbox, &sensor, &condition, &phi);
+            let spectrum = SpectrumAnalyzer::new(n, fs).analyze(&z, n / 2);
+            let template = evaluate(&gearbox, &config, &condition);
+            assert_eq!(
+                template.hypothesis,
+                fault.map_or(Hypothesis::Healthy, Hypothesis::Fault)
+            );
+            let peak = template.max_magnitude();
+            let mut on_line = vec![false; spectrum.magnitude.len()];
+            for line in &template.lines {
+                let bin = (line.order * fc / df).round() as usize;
+                let measured = spectrum.magnitude[bin];
+                assert!(
+                    (measured - line.magnitude()).abs() < 2e-3 * peak,
+                    "{fault:?} order {}: spectrum {measured}, model {}",
+                    line.order,
+                    line.magnitude()
+                );
+                for b in bin - 1..=bin + 1 {
+                    on_line[b] = true;
+                }
+            }
+            let stray = spectrum
+                .magnitude
+                .iter()
+                .zip(&on_line)
+                .filter(|(_, &on)| !on)
+                .map(|(m, _)| *m)
+                .fold(0.0, f64::max);
+            assert!(stray < 2e-3 * peak, "{fault:?}: unexplained line of {stray}");
+        }
+    }
+
+    #[test]
+    fn fleet_is_labelled_and_deterministic() {
+        let cfg = FleetConfig {
+            sensor: SensorConfig {
+                n_samples: 4096,
+                ..SensorConfig::default()
+            },
+            ..FleetConfig::default()
+        };
+        let a = cfg.generate().unwrap();
+        let b = cfg.generate().unwrap();
+        assert_eq!(a.baseline.len(), 6);
+        assert_eq!(a.test.len(), 4 + 9);
+        assert_eq!(a.test[4].label, "ring:small");
+        assert_eq!(a.test[0].signal, b.test[0].signal);
+        for r in a.baseline.iter().chain(&a.test) {
+            assert!((r.input_rpm / r.true_rpm - 1.0).abs() <= 0.0100001);
+            assert!(r.signal.iter().all(|v| v.is_finite()));
+        }
+    }
+}
