@@ -440,6 +440,57 @@ pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) 
     Template { hypothesis, lines }
 }
 
+/// Like [`evaluate`], but with the ring-mesh and sun-mesh paths added in power rather than
+/// in phase. Their relative phase (γ, θ_j, δ_j) is unknown in a real gear set, and a coherent
+/// sum with an arbitrary choice cancels lines by accident (with all phases 0, a planet fault's
+/// odd harmonics vanish). The power sum is the mean over that phase; planet phase sums within
+/// each mesh stay coherent, so the line rules are unchanged.
+pub fn evaluate_incoherent(
+    gearbox: &Gearbox,
+    config: &ModelConfig,
+    condition: &Condition,
+) -> Template {
+    let unpruned = ModelConfig {
+        prune: 1e-12,
+        ..config.clone()
+    };
+    let zero = |gains: &[Vec<f64>]| -> Vec<Vec<f64>> {
+        gains.iter().map(|row| vec![0.0; row.len()]).collect()
+    };
+    let ring_only = Condition {
+        sun_gain: zero(&condition.sun_gain),
+        ..condition.clone()
+    };
+    let sun_only = Condition {
+        ring_gain: zero(&condition.ring_gain),
+        ..condition.clone()
+    };
+    let mut power: BTreeMap<i64, (f64, u32)> = BTreeMap::new();
+    for part in [ring_only, sun_only] {
+        for l in evaluate(gearbox, &unpruned, &part).lines {
+            let e = power.entry(l.key).or_insert((0.0, l.harmonic));
+            e.0 += l.magnitude().powi(2);
+        }
+    }
+    let peak = power.values().map(|v| v.0).fold(0.0, f64::max).sqrt();
+    let den = order_denominator(gearbox);
+    let lines = power
+        .into_iter()
+        .map(|(key, (p, harmonic))| Line {
+            order: key as f64 / den as f64,
+            key,
+            amplitude: Complex64::new(p.sqrt(), 0.0),
+            harmonic,
+        })
+        .filter(|l| l.magnitude() > config.prune * peak)
+        .collect();
+    let hypothesis = match &condition.fault {
+        None => Hypothesis::Healthy,
+        Some(m) => Hypothesis::Fault(m.fault),
+    };
+    Template { hypothesis, lines }
+}
+
 /// The healthy template, each fault hypothesis's template, and each hypothesis's comb
 /// candidates: the lines where its prediction differs from the healthy one.
 #[derive(Clone, Debug, PartialEq)]
@@ -450,42 +501,62 @@ pub struct Templates {
     /// Lines of `faults[f]` whose predicted magnitude differs from the healthy prediction by
     /// more than `prune` of the template's largest line.
     pub candidates: [Vec<Line>; 3],
+    /// Orders where each fault may put energy at all: the lines that differ from healthy in a
+    /// deeper evaluation (twice the fault harmonics, a tenth of the pruning level). Real faults
+    /// are richer than the template, so other hypotheses' combs keep clear of these.
+    pub reach: [Vec<f64>; 3],
     pub denominator: i64,
+}
+
+/// Lines of `template` whose magnitude differs from the healthy one by more than `limit`.
+fn differing(template: &Template, healthy: &BTreeMap<i64, Complex64>, limit: f64) -> Vec<Line> {
+    template
+        .lines
+        .iter()
+        .filter(|l| {
+            let h = healthy.get(&l.key).map_or(0.0, |a| a.norm());
+            (l.magnitude() - h).abs() > limit
+        })
+        .copied()
+        .collect()
 }
 
 impl Templates {
     pub fn new(gearbox: &Gearbox, config: &ModelConfig) -> Result<Self> {
         config.validate()?;
-        let healthy = evaluate(
-            gearbox,
-            config,
-            &Condition::ideal(gearbox, config, Hypothesis::Healthy),
-        );
-        let faults = Fault::ALL.map(|f| {
-            evaluate(
+        let predict = |config: &ModelConfig| {
+            let healthy = evaluate_incoherent(
                 gearbox,
                 config,
-                &Condition::ideal(gearbox, config, Hypothesis::Fault(f)),
-            )
-        });
-        let healthy_by_key: BTreeMap<i64, Complex64> =
-            healthy.lines.iter().map(|l| (l.key, l.amplitude)).collect();
-        let candidates = std::array::from_fn(|fi| {
-            let t = &faults[fi];
-            let limit = config.prune * t.max_magnitude();
-            t.lines
-                .iter()
-                .filter(|l| {
-                    let h = healthy_by_key.get(&l.key).map_or(0.0, |a| a.norm());
-                    (l.magnitude() - h).abs() > limit
-                })
-                .copied()
-                .collect()
-        });
+                &Condition::ideal(gearbox, config, Hypothesis::Healthy),
+            );
+            let faults = Fault::ALL.map(|f| {
+                evaluate_incoherent(
+                    gearbox,
+                    config,
+                    &Condition::ideal(gearbox, config, Hypothesis::Fault(f)),
+                )
+            });
+            let healthy_by_key: BTreeMap<i64, Complex64> =
+                healthy.lines.iter().map(|l| (l.key, l.amplitude)).collect();
+            let differ = faults.each_ref().map(|t| {
+                differing(t, &healthy_by_key, config.prune * t.max_magnitude())
+            });
+            (healthy, faults, differ)
+        };
+        let (healthy, faults, candidates) = predict(config);
+        let deep = ModelConfig {
+            fault_harmonics: (config.fault_harmonics * 2).min(64),
+            prune: config.prune / 10.0,
+            ..config.clone()
+        };
+        let (_, _, deep_differ) = predict(&deep);
+        let reach = deep_differ.map(|lines| lines.iter().map(|l| l.order).collect());
         Ok(Templates {
             healthy,
             faults,
             candidates,
+            reach,
             denominator: order_denominator(gearbox),
         })
     }

@@ -216,7 +216,7 @@ impl FleetConfig {
         let ring_phase: Vec<f64> = (0..nj).map(|_| rng.gen_range(0.0..2.0 * PI)).collect();
         let sun_phase: Vec<f64> = (0..nj).map(|_| rng.gen_range(0.0..2.0 * PI)).collect();
 
-        let mut make = |rng: &mut ChaCha8Rng, idx: usize, fault: Option<(Fault, f64)>| {
+        let make = |rng: &mut ChaCha8Rng, idx: usize, fault: Option<(Fault, f64)>| {
             let gain = |rng: &mut ChaCha8Rng| -> Vec<Vec<f64>> {
                 box_gain
                     .iter()

@@ -1,0 +1,409 @@
+//! The diagnosis pipeline over records and archives: spectrum and speed per record (CPU, in
+//! parallel), then the comb and the ALR on a backend, then location and severity.
+//!
+//! Every per-record failure becomes an [`Error::Record`] in the output stream; the rest of the
+//! batch goes on.
+
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+use crate::archive::{ArchiveReader, Layout};
+use crate::backend::{Backend, RecordBands};
+use crate::comb::{Band, LineMeasure};
+use crate::error::{Error, Result};
+use crate::geometry::{Gearbox, GearboxSpec};
+use crate::indicator::{combine_baseline, locate, Alr, Location, Severity};
+use crate::plan::Plan;
+use crate::spectrum::{quantile, refine_carrier_hz, SpectrumAnalyzer};
+
+/// A record's spectrum and bands, with the speed found in it.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    pub bands: RecordBands,
+    pub carrier_hz: f64,
+}
+
+/// Spectrum, noise floors, refined speed and band limits of one record. The reason on failure.
+pub fn prepare(
+    plan: &Plan,
+    analyzer: &SpectrumAnalyzer,
+    signal: &[f64],
+    input_rpm: f64,
+) -> std::result::Result<Prepared, String> {
+    if !(input_rpm.is_finite() && input_rpm > 0.0) {
+        return Err(format!("input speed {input_rpm} rpm is not a positive number"));
+    }
+    if let Some(k) = signal.iter().position(|v| !v.is_finite()) {
+        return Err(format!("sample {k} is {} (non-finite samples)", signal[k]));
+    }
+    let sample_rate = analyzer.df() * analyzer.n_samples() as f64;
+    let fc_given = input_rpm / 60.0;
+    plan.check_record(signal.len(), sample_rate, fc_given)?;
+    let df = analyzer.df();
+    let tol = plan.config.speed.tolerance;
+    let max_bin = (plan.max_order * fc_given * (1.0 + tol) / df).ceil() as usize + 2;
+    let spectrum = analyzer.analyze(signal, max_bin);
+    if spectrum.magnitude.iter().all(|&m| m == 0.0) {
+        return Err("the record is constant (no vibration)".into());
+    }
+
+    // Noise floor per harmonic region, from the regions placed at the given speed.
+    let comb_cfg = &plan.config.comb;
+    let floors: Vec<f64> = plan
+        .regions
+        .iter()
+        .map(|r| {
+            let lo = ((r.lo_order * fc_given / df) as usize).min(spectrum.magnitude.len() - 1);
+            let hi = ((r.hi_order * fc_given / df).ceil() as usize).min(spectrum.magnitude.len());
+            let power: Vec<f64> = spectrum.magnitude[lo..hi].iter().map(|m| m * m).collect();
+            comb_cfg.floor_power_from_quantile(quantile(&power, comb_cfg.floor_quantile))
+        })
+        .collect();
+    let floor_amplitude = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+
+    let speed = refine_carrier_hz(
+        &spectrum,
+        &plan.reference_lines,
+        fc_given,
+        tol,
+        floor_amplitude,
+    )
+    .ok_or_else(|| {
+        format!(
+            "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
+            tol * 100.0
+        )
+    })?;
+    let fc = speed.carrier_hz;
+
+    let hmin = comb_cfg.min_half_width_bins as usize;
+    let last = spectrum.magnitude.len() - 1;
+    let bands = plan
+        .lines()
+        .map(|l| {
+            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
+            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
+            Band {
+                centre,
+                min_half_width: hmin,
+                max_half_width,
+                floor_power: floors[l.region],
+            }
+        })
+        .collect();
+    Ok(Prepared {
+        bands: RecordBands {
+            magnitude: spectrum.magnitude,
+            bands,
+        },
+        carrier_hz: fc,
+    })
+}
+
+/// The healthy reference: combined line magnitudes of a set of healthy records.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Baseline {
+    /// One measure per plan line (flat order).
+    pub lines: Vec<LineMeasure>,
+    pub records: usize,
+    pub gearbox: GearboxSpec,
+    pub source: PathBuf,
+}
+
+/// The diagnosis of one record.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Diagnosis {
+    pub carrier_hz: f64,
+    pub refined_rpm: f64,
+    /// Ring, sun, planet.
+    pub alr: [Alr; 3],
+    pub location: Location,
+    pub severity: Severity,
+}
+
+/// One row of output: a record and what became of it.
+#[derive(Debug)]
+pub struct RecordOutcome {
+    pub file: PathBuf,
+    pub record: usize,
+    pub id: Option<String>,
+    pub label: Option<String>,
+    pub input_rpm: Option<f64>,
+    pub result: std::result::Result<Diagnosis, Error>,
+}
+
+/// How to read an archive, and what the user supplies or overrides.
+#[derive(Clone, Debug, Default)]
+pub struct SourceOptions {
+    pub layout: Layout,
+    pub sample_rate_hz: Option<f64>,
+    pub input_rpm: Option<f64>,
+    pub gearbox: Option<GearboxSpec>,
+    /// Records read at a time.
+    pub chunk_records: usize,
+}
+
+/// An opened archive with its gearbox, sample rate and per-record speeds resolved.
+pub struct Source {
+    pub reader: ArchiveReader,
+    pub gearbox: GearboxSpec,
+    pub sample_rate_hz: f64,
+    pub input_rpm: Vec<f64>,
+    chunk_records: usize,
+}
+
+impl Source {
+    pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
+        let reader = ArchiveReader::open(path, &options.layout)?;
+        let gearbox = match (&options.gearbox, reader.gearbox()?) {
+            (Some(g), _) => g.clone(),
+            (None, Some(g)) => g,
+            (None, None) => {
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "no gearbox: `{}` is missing and no --ring/--sun/--planet/--planets or \
+                         --gearbox was given",
+                        options.layout.gearbox
+                    ),
+                ))
+            }
+        };
+        let sample_rate_hz = match (options.sample_rate_hz, reader.sample_rate_hz()?) {
+            (Some(f), _) | (None, Some(f)) => f,
+            (None, None) => {
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "no sample rate: attribute `sample_rate_hz` of `{}` is missing and no \
+                         --sample-rate was given",
+                        options.layout.signal
+                    ),
+                ))
+            }
+        };
+        if !(sample_rate_hz.is_finite() && sample_rate_hz > 0.0) {
+            return Err(Error::archive(
+                path,
+                format!("sample rate {sample_rate_hz} Hz is not positive"),
+            ));
+        }
+        let n = reader.n_records();
+        let input_rpm = match (options.input_rpm, reader.input_rpm()) {
+            (Some(r), _) => vec![r; n],
+            (None, Some(r)) => r.to_vec(),
+            (None, None) => {
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "no speed: `{}` is missing and no --input-rpm was given",
+                        options.layout.input_rpm
+                    ),
+                ))
+            }
+        };
+        Ok(Source {
+            reader,
+            gearbox,
+            sample_rate_hz,
+            input_rpm,
+            chunk_records: options.chunk_records.max(1),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        self.reader.path()
+    }
+
+    /// Bin spacing of this archive's records.
+    pub fn resolution_hz(&self) -> f64 {
+        self.sample_rate_hz / self.reader.n_samples() as f64
+    }
+
+    /// Runs `f` over chunks of prepared records, in record order. Records that fail to read
+    /// or prepare come back as errors.
+    fn for_each_prepared_chunk(
+        &self,
+        plan: &Plan,
+        mut f: impl FnMut(Vec<(usize, std::result::Result<Prepared, Error>)>) -> Result<()>,
+    ) -> Result<()> {
+        let analyzer = SpectrumAnalyzer::new(self.reader.n_samples(), self.sample_rate_hz);
+        let n = self.reader.n_records();
+        let mut start = 0;
+        while start < n {
+            let count = self.chunk_records.min(n - start);
+            let prepared: Vec<(usize, std::result::Result<Prepared, Error>)> =
+                match self.reader.read_records(start, count) {
+                    Ok(signals) => signals
+                        .par_iter()
+                        .enumerate()
+                        .map(|(i, s)| {
+                            let record = start + i;
+                            let r = prepare(plan, &analyzer, s, self.input_rpm[record])
+                                .map_err(|reason| Error::record(self.path(), record, reason));
+                            (record, r)
+                        })
+                        .collect(),
+                    Err(e) => (start..start + count)
+                        .map(|record| {
+                            let reason = format!("cannot read: {e}");
+                            (record, Err(Error::record(self.path(), record, reason)))
+                        })
+                        .collect(),
+                };
+            f(prepared)?;
+            start += count;
+        }
+        Ok(())
+    }
+}
+
+/// Checks that a baseline belongs to the gearbox under test.
+pub fn check_same_gearbox(baseline: &GearboxSpec, test: &GearboxSpec, file: &Path) -> Result<()> {
+    let same = baseline.ring_teeth == test.ring_teeth
+        && baseline.sun_teeth == test.sun_teeth
+        && baseline.planet_teeth == test.planet_teeth
+        && baseline.planets == test.planets;
+    if !same {
+        return Err(Error::Baseline {
+            file: file.to_path_buf(),
+            reason: format!(
+                "baseline gearbox Na={} Ns={} Np={} P={} differs from the records' Na={} Ns={} \
+                 Np={} P={}",
+                baseline.ring_teeth,
+                baseline.sun_teeth,
+                baseline.planet_teeth,
+                baseline.planets,
+                test.ring_teeth,
+                test.sun_teeth,
+                test.planet_teeth,
+                test.planets
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Measures every healthy record of `source` and combines them. Records that fail are
+/// returned beside the baseline; a baseline with no usable record is an error.
+pub fn build_baseline(
+    plan: &Plan,
+    backend: &dyn Backend,
+    source: &Source,
+) -> Result<(Baseline, Vec<Error>)> {
+    let mut measures: Vec<Vec<LineMeasure>> = Vec::new();
+    let mut failures = Vec::new();
+    source.for_each_prepared_chunk(plan, |chunk| {
+        let mut ok = Vec::new();
+        for (_, r) in chunk {
+            match r {
+                Ok(p) => ok.push(p.bands),
+                Err(e) => failures.push(e),
+            }
+        }
+        measures.extend(backend.measure(&plan.config.comb, &ok)?);
+        Ok(())
+    })?;
+    if measures.is_empty() {
+        return Err(Error::Baseline {
+            file: source.path().to_path_buf(),
+            reason: match failures.first() {
+                Some(e) => format!("no usable healthy record (first failure: {e})"),
+                None => "holds no records".into(),
+            },
+        });
+    }
+    let refs: Vec<&[LineMeasure]> = measures.iter().map(|m| m.as_slice()).collect();
+    Ok((
+        Baseline {
+            lines: combine_baseline(&refs),
+            records: measures.len(),
+            gearbox: source.gearbox.clone(),
+            source: source.path().to_path_buf(),
+        },
+        failures,
+    ))
+}
+
+/// Diagnoses every record of `source` against `baseline`, calling `emit` once per record in
+/// record order.
+pub fn diagnose_source(
+    plan: &Plan,
+    backend: &dyn Backend,
+    baseline: &Baseline,
+    source: &Source,
+    mut emit: impl FnMut(RecordOutcome),
+) -> Result<()> {
+    check_same_gearbox(&baseline.gearbox, &source.gearbox, &baseline.source)?;
+    let thresholds = plan.config.thresholds;
+    source.for_each_prepared_chunk(plan, |chunk| {
+        let mut batch = Vec::new();
+        let mut carriers = Vec::new();
+        let mut slots = Vec::with_capacity(chunk.len());
+        for (record, r) in chunk {
+            slots.push((record, r.map(|p| {
+                carriers.push(p.carrier_hz);
+                batch.push(p.bands);
+                batch.len() - 1
+            })));
+        }
+        let measures = backend.measure(&plan.config.comb, &batch)?;
+        drop(batch);
+        let alrs = backend.alr(plan, &measures, &baseline.lines)?;
+        for (record, r) in slots {
+            let meta = source.reader.meta(record);
+            let result = r.map(|i| {
+                let alr = alrs[i];
+                let (location, severity) = locate(&alr, &thresholds);
+                Diagnosis {
+                    carrier_hz: carriers[i],
+                    refined_rpm: carriers[i] * 60.0,
+                    alr,
+                    location,
+                    severity,
+                }
+            });
+            emit(RecordOutcome {
+                file: source.path().to_path_buf(),
+                record,
+                id: meta.id,
+                label: meta.label,
+                input_rpm: source.input_rpm.get(record).copied(),
+                result,
+            });
+        }
+        Ok(())
+    })
+}
+
+/// Builds the plan for a baseline and the archives to diagnose: the gearbox from the
+/// baseline, the nominal speed its median, and the combs designed for the coarsest
+/// resolution among the archives that can be served at all.
+pub fn plan_for(
+    config: crate::plan::DiagnosisConfig,
+    baseline: &Source,
+    tests: &[&Source],
+) -> Result<Plan> {
+    let gearbox = Gearbox::new(baseline.gearbox.clone())?;
+    let mut rpm = baseline.input_rpm.clone();
+    rpm.retain(|r| r.is_finite() && *r > 0.0);
+    if rpm.is_empty() {
+        return Err(Error::Baseline {
+            file: baseline.path().to_path_buf(),
+            reason: "no record has a positive input speed".into(),
+        });
+    }
+    let nominal_rpm = crate::spectrum::median(&rpm);
+    let fc = nominal_rpm / 60.0;
+    let limit = fc / config.speed.min_bins_per_order;
+    let resolution = tests
+        .iter()
+        .map(|s| s.resolution_hz())
+        .filter(|&r| r <= limit)
+        .fold(baseline.resolution_hz(), f64::max);
+    Plan::new(gearbox, config, nominal_rpm, resolution).map_err(|e| Error::Baseline {
+        file: baseline.path().to_path_buf(),
+        reason: e.to_string(),
+    })
+}
