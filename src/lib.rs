@@ -9,3 +9,5 @@ pub mod indicator;
 pub mod plan;
 pub mod archive;
 pub mod pipeline;
+pub mod report;
+pub mod config;

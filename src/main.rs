@@ -1,1 +1,18 @@
-fn main(){}
+//! The `epicycle` command: parses arguments, builds library configuration, and reports.
+
+mod cli;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    match cli::run(args) {
+        Ok(cli::Outcome::Clean) => ExitCode::SUCCESS,
+        Ok(cli::Outcome::SomeFailed) => ExitCode::from(2),
+        Err(e) => {
+            eprintln!("epicycle: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

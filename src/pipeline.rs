@@ -126,7 +126,8 @@ pub struct Diagnosis {
 #[derive(Debug)]
 pub struct RecordOutcome {
     pub file: PathBuf,
-    pub record: usize,
+    /// None when the whole file failed.
+    pub record: Option<usize>,
     pub id: Option<String>,
     pub label: Option<String>,
     pub input_rpm: Option<f64>,
@@ -366,7 +367,7 @@ pub fn diagnose_source(
             });
             emit(RecordOutcome {
                 file: source.path().to_path_buf(),
-                record,
+                record: Some(record),
                 id: meta.id,
                 label: meta.label,
                 input_rpm: source.input_rpm.get(record).copied(),
@@ -405,5 +406,87 @@ pub fn plan_for(
     Plan::new(gearbox, config, nominal_rpm, resolution).map_err(|e| Error::Baseline {
         file: baseline.path().to_path_buf(),
         reason: e.to_string(),
+    })
+}
+
+/// A whole `diagnose` run: one baseline archive, any number of archives to diagnose.
+pub struct Job<'a> {
+    pub baseline: &'a Path,
+    pub inputs: &'a [PathBuf],
+    pub options: SourceOptions,
+    pub config: crate::plan::DiagnosisConfig,
+}
+
+/// What a run did besides the per-record rows.
+pub struct JobSummary {
+    pub plan: Plan,
+    pub baseline: Baseline,
+    /// Baseline records that could not be used.
+    pub baseline_failures: Vec<Error>,
+    pub records_ok: usize,
+    pub records_failed: usize,
+    pub files_failed: usize,
+}
+
+impl JobSummary {
+    pub fn any_failed(&self) -> bool {
+        self.records_failed > 0 || self.files_failed > 0 || !self.baseline_failures.is_empty()
+    }
+}
+
+/// Runs a job: opens every archive, builds the plan and the baseline, and diagnoses every
+/// record, emitting one outcome per record (and one per archive that cannot be read at all).
+/// Only a baseline that cannot be used stops the run.
+pub fn run_job(
+    job: &Job,
+    backend: &dyn Backend,
+    mut emit: impl FnMut(RecordOutcome),
+) -> Result<JobSummary> {
+    let baseline_source = Source::open(job.baseline, &job.options).map_err(|e| Error::Baseline {
+        file: job.baseline.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    let mut sources = Vec::new();
+    let mut files_failed = 0;
+    for path in job.inputs {
+        match Source::open(path, &job.options).and_then(|s| {
+            check_same_gearbox(&baseline_source.gearbox, &s.gearbox, job.baseline)?;
+            Ok(s)
+        }) {
+            Ok(s) => sources.push(s),
+            Err(e) => {
+                files_failed += 1;
+                emit(RecordOutcome {
+                    file: path.clone(),
+                    record: None,
+                    id: None,
+                    label: None,
+                    input_rpm: None,
+                    result: Err(e),
+                });
+            }
+        }
+    }
+    let refs: Vec<&Source> = sources.iter().collect();
+    let plan = plan_for(job.config.clone(), &baseline_source, &refs)?;
+    let (baseline, baseline_failures) = build_baseline(&plan, backend, &baseline_source)?;
+    let (mut records_ok, mut records_failed) = (0, 0);
+    for source in &sources {
+        diagnose_source(&plan, backend, &baseline, source, |o| {
+            if o.result.is_ok() {
+                records_ok += 1;
+            } else {
+                records_failed += 1;
+            }
+            emit(o)
+        })?;
+    }
+    Ok(JobSummary {
+        plan,
+        baseline,
+        baseline_failures,
+        records_ok,
+        records_failed,
+        files_failed,
     })
 }

@@ -420,3 +420,40 @@ mod tests {
         }
     }
 }
+
+/// Writes records as an archive in the default layout, with ids, labels, and the generator's
+/// parameters (true speeds and fault depths included) as root attributes.
+pub fn write_records(
+    path: &std::path::Path,
+    config: &FleetConfig,
+    records: &[SynthRecord],
+) -> crate::error::Result<()> {
+    use crate::archive::{write_archive, ArchiveContents, AttrValue};
+    let signals: Vec<Vec<f64>> = records.iter().map(|r| r.signal.clone()).collect();
+    let rpm: Vec<f64> = records.iter().map(|r| r.input_rpm).collect();
+    let ids: Vec<String> = records.iter().map(|r| r.id.clone()).collect();
+    let labels: Vec<String> = records.iter().map(|r| r.label.clone()).collect();
+    let attributes = vec![
+        ("generator".to_string(), AttrValue::Str(format!("epicycle {} synth (analytical model, eqs 1-5)", env!("CARGO_PKG_VERSION")))),
+        ("snr_db".to_string(), AttrValue::F64(config.sensor.snr_db)),
+        ("nominal_rpm".to_string(), AttrValue::F64(config.nominal_rpm)),
+        ("rpm_uncertainty".to_string(), AttrValue::F64(config.rpm_uncertainty)),
+        ("window_width_deg".to_string(), AttrValue::F64(config.sensor.window.width_deg)),
+        ("planet_scatter".to_string(), AttrValue::F64(config.planet_scatter)),
+        ("seed".to_string(), AttrValue::I64(config.seed as i64)),
+        ("true_rpm".to_string(), AttrValue::F64s(records.iter().map(|r| r.true_rpm).collect())),
+        ("depth".to_string(), AttrValue::F64s(records.iter().map(|r| r.depth).collect())),
+    ];
+    write_archive(
+        path,
+        &ArchiveContents {
+            gearbox: &config.gearbox,
+            sample_rate_hz: config.sensor.sample_rate_hz,
+            signals: &signals,
+            input_rpm: &rpm,
+            ids: Some(&ids),
+            labels: Some(&labels),
+            attributes: &attributes,
+        },
+    )
+}

@@ -1,0 +1,184 @@
+//! `epicycle diagnose`: archives in, one diagnosis per record out.
+
+use anyhow::{bail, Result};
+use clap::Args;
+use std::io::Write;
+use std::path::PathBuf;
+
+use super::{GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
+use epicycle::archive::{AttrValue, Layout};
+use epicycle::backend::{cpu::CpuBackend, Backend};
+use epicycle::pipeline::{run_job, Job, JobSummary, RecordOutcome, SourceOptions};
+use epicycle::report::{self, Format};
+
+#[derive(Args, Debug)]
+pub struct DiagnoseArgs {
+    /// HDF5 archives to diagnose (layout: see datasets/README.md).
+    #[arg(required = true, value_name = "INPUT.h5")]
+    pub inputs: Vec<PathBuf>,
+    /// Archive of healthy records of the same gearbox; their line magnitudes are combined
+    /// (median) into the "before" of the ALR.
+    #[arg(long, value_name = "BASELINE.h5")]
+    pub baseline: PathBuf,
+    /// What to print on standard output.
+    #[arg(long, value_enum, default_value = "table")]
+    pub format: OutputFormat,
+    /// Write the report to a file instead, by extension: .json (JSON lines), .csv or .h5.
+    #[arg(long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
+    #[command(flatten)]
+    pub gearbox: GearboxArgs,
+    #[command(flatten)]
+    pub thresholds: ThresholdArgs,
+    #[command(flatten)]
+    pub source: SourceArgs,
+}
+
+/// Where the archive keeps things, and values that override it.
+#[derive(Args, Debug, Clone)]
+pub struct SourceArgs {
+    /// Dataset holding the records, shape [n_records, n_samples].
+    #[arg(long, default_value = "/records/signal", value_name = "PATH")]
+    pub signal_dataset: String,
+    /// Dataset of approximate input speeds in rpm, one per record.
+    #[arg(long, default_value = "/records/input_rpm", value_name = "PATH")]
+    pub rpm_dataset: String,
+    /// Sample rate in Hz, overriding the signal's `sample_rate_hz` attribute.
+    #[arg(long, value_name = "HZ")]
+    pub sample_rate: Option<f64>,
+    /// Approximate input (carrier) speed in rpm for every record, overriding the archive's.
+    /// Known to about ±1 % is enough: the speed is refined from each record.
+    #[arg(long, value_name = "RPM")]
+    pub input_rpm: Option<f64>,
+    /// Records read and processed at a time (bounds memory).
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    pub chunk_records: usize,
+}
+
+impl SourceArgs {
+    pub fn options(&self, gearbox: Option<epicycle::geometry::GearboxSpec>) -> SourceOptions {
+        SourceOptions {
+            layout: Layout {
+                signal: self.signal_dataset.clone(),
+                input_rpm: self.rpm_dataset.clone(),
+                ..Layout::default()
+            },
+            sample_rate_hz: self.sample_rate,
+            input_rpm: self.input_rpm,
+            gearbox,
+            chunk_records: self.chunk_records,
+        }
+    }
+}
+
+pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
+    let (gearbox, mut config) = args.gearbox.resolve()?;
+    args.thresholds.apply(&mut config);
+    let out_format = match &args.output {
+        None => None,
+        Some(p) => match Format::from_path(p) {
+            Some(f) => Some(f),
+            None => bail!(
+                "cannot tell the report format of {}: use .json, .csv or .h5",
+                p.display()
+            ),
+        },
+    };
+    let backend = CpuBackend;
+    let job = Job {
+        baseline: &args.baseline,
+        inputs: &args.inputs,
+        options: args.source.options(gearbox),
+        config,
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let streaming = args.output.is_none();
+    if streaming && args.format == OutputFormat::Table {
+        writeln!(out, "{}", report::table_header())?;
+    }
+    if streaming && args.format == OutputFormat::Csv {
+        writeln!(out, "{}", report::CSV_HEADER)?;
+    }
+    let mut rows: Vec<RecordOutcome> = Vec::new();
+    let summary = run_job(&job, &backend, |o| {
+        if let Err(e) = &o.result {
+            eprintln!("epicycle: error: {e}");
+        }
+        if streaming {
+            let line = match args.format {
+                OutputFormat::Json => report::json_row(&o).to_string(),
+                OutputFormat::Csv => report::csv_row(&o),
+                OutputFormat::Table => report::table_row(&o),
+            };
+            let _ = writeln!(out, "{line}");
+        } else {
+            rows.push(o);
+        }
+    })?;
+    for e in &summary.baseline_failures {
+        eprintln!("epicycle: warning: baseline record skipped: {e}");
+    }
+    if let (Some(path), Some(format)) = (&args.output, out_format) {
+        report::write_report(path, format, &rows, &parameters(&summary, &backend, &args))?;
+        eprintln!(
+            "epicycle: wrote {} rows to {}",
+            rows.len(),
+            path.display()
+        );
+    }
+    eprintln!(
+        "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline of {} records; backend {}",
+        summary.records_ok,
+        summary.records_failed,
+        summary.files_failed,
+        summary.baseline.records,
+        backend.name()
+    );
+    Ok(if summary.any_failed() {
+        Outcome::SomeFailed
+    } else {
+        Outcome::Clean
+    })
+}
+
+/// The parameters a report carries, so that it can be reproduced.
+fn parameters(s: &JobSummary, backend: &dyn Backend, args: &DiagnoseArgs) -> Vec<(String, AttrValue)> {
+    let p = &s.plan;
+    let g = p.gearbox.spec();
+    let t = &p.config.thresholds;
+    let m = &p.config.model;
+    let mut v = vec![
+        ("epicycle_version".into(), AttrValue::Str(env!("CARGO_PKG_VERSION").into())),
+        ("backend".into(), AttrValue::Str(backend.name())),
+        ("baseline_file".into(), AttrValue::Str(args.baseline.display().to_string())),
+        ("baseline_records".into(), AttrValue::I64(s.baseline.records as i64)),
+        ("ring_teeth".into(), AttrValue::I64(g.ring_teeth as i64)),
+        ("sun_teeth".into(), AttrValue::I64(g.sun_teeth as i64)),
+        ("planet_teeth".into(), AttrValue::I64(g.planet_teeth as i64)),
+        ("planets".into(), AttrValue::I64(g.planets as i64)),
+        (
+            "planet_angles_deg".into(),
+            AttrValue::F64s(p.gearbox.planet_angles().iter().map(|a| a.to_degrees()).collect()),
+        ),
+        ("nominal_rpm".into(), AttrValue::F64(p.nominal.carrier_hz * 60.0)),
+        ("resolution_hz".into(), AttrValue::F64(p.resolution_hz)),
+        ("threshold_alarm".into(), AttrValue::F64(t.alarm)),
+        ("threshold_moderate".into(), AttrValue::F64(t.moderate)),
+        ("threshold_severe".into(), AttrValue::F64(t.severe)),
+        (
+            "mesh_harmonics".into(),
+            AttrValue::F64s(m.mesh_harmonics.iter().map(|&h| h as f64).collect()),
+        ),
+        ("fault_harmonics".into(), AttrValue::I64(m.fault_harmonics as i64)),
+        ("window_width_deg".into(), AttrValue::F64(m.window.width_deg)),
+        ("prune".into(), AttrValue::F64(m.prune)),
+        ("floor_gate".into(), AttrValue::F64(p.config.comb.floor_gate)),
+        ("resolution_bins".into(), AttrValue::F64(p.config.comb.resolution_bins)),
+        ("speed_tolerance".into(), AttrValue::F64(p.config.speed.tolerance)),
+    ];
+    for c in &p.combs {
+        v.push((format!("comb_lines_{}", c.fault), AttrValue::I64(c.lines.len() as i64)));
+    }
+    v
+}

@@ -1,0 +1,139 @@
+//! Argument definitions and dispatch.
+
+mod bench;
+mod demo;
+mod diagnose;
+mod model;
+mod synth;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+use epicycle::config::ConfigFile;
+use epicycle::geometry::GearboxSpec;
+use epicycle::plan::DiagnosisConfig;
+
+/// Finds and names damaged gear teeth in planetary gearboxes from one ring-mounted
+/// accelerometer (Hong, Qu, Dhupia et al., "Vibration based diagnosis for planetary
+/// gearboxes using an analytical model").
+///
+/// The analytical model (eqs 1-5) predicts the sidebands of a ring, sun and planet fault from
+/// the tooth counts; a comb filter on those lines, with kurtosis-chosen bandwidths, extracts
+/// their magnitudes; the ALR (eq 6) against a healthy baseline locates the fault (largest
+/// ALR) and grades it (0.34 / 1.09 by default).
+#[derive(Parser, Debug)]
+#[command(name = "epicycle", version, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Print the kinematics and the predicted line templates of a gear set.
+    Model(model::ModelArgs),
+    /// Diagnose every record of HDF5 archives against a healthy baseline archive.
+    Diagnose(diagnose::DiagnoseArgs),
+    /// Generate a labelled synthetic fleet, diagnose it, and print truth against diagnosis.
+    Demo(demo::DemoArgs),
+    /// Write synthetic archives from the analytical model (the bundled datasets come from here).
+    Synth(synth::SynthArgs),
+    /// Measure records/s and the time of each stage on synthetic records.
+    Bench(bench::BenchArgs),
+}
+
+pub enum Outcome {
+    Clean,
+    SomeFailed,
+}
+
+pub fn run(cli: Cli) -> Result<Outcome> {
+    match cli.command {
+        Command::Model(a) => model::run(a),
+        Command::Diagnose(a) => diagnose::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Bench(a) => bench::run(a),
+    }
+}
+
+/// Gear set given on the command line, or by a TOML file.
+#[derive(Args, Debug, Clone, Default)]
+pub struct GearboxArgs {
+    /// Ring (annulus) teeth Na.
+    #[arg(long, requires_all = ["sun", "planet", "planets"])]
+    pub ring: Option<u32>,
+    /// Sun teeth Ns.
+    #[arg(long, requires_all = ["ring", "planet", "planets"])]
+    pub sun: Option<u32>,
+    /// Planet teeth Np.
+    #[arg(long, requires_all = ["ring", "sun", "planets"])]
+    pub planet: Option<u32>,
+    /// Number of planets P.
+    #[arg(long, requires_all = ["ring", "sun", "planet"])]
+    pub planets: Option<u32>,
+    /// Planet angles in degrees, comma-separated (default: equally spaced).
+    #[arg(long, value_delimiter = ',', requires = "ring")]
+    pub planet_angles: Option<Vec<f64>>,
+    /// TOML file with a [gearbox] section and optional [thresholds], [model], [comb], [speed].
+    #[arg(long, value_name = "FILE.toml")]
+    pub gearbox: Option<PathBuf>,
+}
+
+impl GearboxArgs {
+    /// The gear set from the flags (which win) or the file, and the file's configuration.
+    pub fn resolve(&self) -> Result<(Option<GearboxSpec>, DiagnosisConfig)> {
+        let file = match &self.gearbox {
+            Some(p) => ConfigFile::load(p).with_context(|| format!("reading {}", p.display()))?,
+            None => ConfigFile::default(),
+        };
+        let from_flags = match (self.ring, self.sun, self.planet, self.planets) {
+            (Some(r), Some(s), Some(p), Some(n)) => Some(GearboxSpec {
+                ring_teeth: r,
+                sun_teeth: s,
+                planet_teeth: p,
+                planets: n,
+                planet_angles_deg: self.planet_angles.clone(),
+            }),
+            _ => None,
+        };
+        Ok((from_flags.or(file.gearbox), file.diagnosis))
+    }
+}
+
+/// Severity thresholds and alarm level; override the defaults or the TOML file.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ThresholdArgs {
+    /// Largest ALR below which a record is healthy [default: 0.2].
+    #[arg(long)]
+    pub alarm: Option<f64>,
+    /// ALR above which a fault is moderate rather than incipient [default: 0.34, the paper's].
+    #[arg(long)]
+    pub moderate: Option<f64>,
+    /// ALR from which a fault is severe [default: 1.09, the paper's].
+    #[arg(long)]
+    pub severe: Option<f64>,
+}
+
+impl ThresholdArgs {
+    pub fn apply(&self, config: &mut DiagnosisConfig) {
+        let t = &mut config.thresholds;
+        if let Some(v) = self.alarm {
+            t.alarm = v;
+        }
+        if let Some(v) = self.moderate {
+            t.moderate = v;
+        }
+        if let Some(v) = self.severe {
+            t.severe = v;
+        }
+    }
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputFormat {
+    Table,
+    Json,
+    Csv,
+}

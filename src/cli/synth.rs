@@ -1,0 +1,101 @@
+//! `epicycle synth`: labelled synthetic archives from the analytical model.
+
+use anyhow::{anyhow, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+
+use super::{GearboxArgs, Outcome};
+use epicycle::geometry::{Fault, GearboxSpec};
+use epicycle::synth::{write_records, FleetConfig, SensorConfig};
+
+/// Fleet generation parameters shared by `synth` and `demo`.
+#[derive(Args, Debug, Clone)]
+pub struct FleetArgs {
+    #[command(flatten)]
+    pub gearbox: GearboxArgs,
+    /// Input (carrier) speed in rpm.
+    #[arg(long, default_value_t = 913.0)]
+    pub rpm: f64,
+    /// Samples per record.
+    #[arg(long, default_value_t = 1 << 17)]
+    pub samples: usize,
+    /// Sample rate in Hz.
+    #[arg(long, default_value_t = 12_000.0)]
+    pub sample_rate: f64,
+    /// Signal-to-noise ratio in dB (white noise).
+    #[arg(long, default_value_t = 10.0)]
+    pub snr_db: f64,
+    /// Healthy records in the baseline archive.
+    #[arg(long, default_value_t = 6)]
+    pub baseline_records: usize,
+    /// Healthy records among the test records.
+    #[arg(long, default_value_t = 4)]
+    pub healthy_records: usize,
+    /// Fault modulation depths to generate, comma-separated (each for ring, sun and planet).
+    #[arg(long, value_delimiter = ',', default_value = "0.05,0.2,0.5")]
+    pub depths: Vec<f64>,
+    /// Records per fault and depth.
+    #[arg(long, default_value_t = 1)]
+    pub records_per_case: usize,
+    /// Random seed.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+impl FleetArgs {
+    pub fn config(&self) -> Result<FleetConfig> {
+        let (spec, _) = self.gearbox.resolve()?;
+        let gearbox = spec.unwrap_or_else(GearboxSpec::paper_simulation);
+        let cases = Fault::ALL
+            .iter()
+            .flat_map(|&f| self.depths.iter().map(move |&d| (f, d)))
+            .collect();
+        Ok(FleetConfig {
+            gearbox,
+            sensor: SensorConfig {
+                sample_rate_hz: self.sample_rate,
+                n_samples: self.samples,
+                snr_db: self.snr_db,
+                ..SensorConfig::default()
+            },
+            nominal_rpm: self.rpm,
+            baseline_records: self.baseline_records,
+            healthy_records: self.healthy_records,
+            cases,
+            records_per_case: self.records_per_case,
+            seed: self.seed,
+            ..FleetConfig::default()
+        })
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    #[command(flatten)]
+    pub fleet: FleetArgs,
+    /// Directory that receives baseline.h5 (healthy) and fleet.h5 (labelled test records).
+    #[arg(long, value_name = "DIR")]
+    pub output_dir: PathBuf,
+}
+
+pub fn run(args: SynthArgs) -> Result<Outcome> {
+    let config = args.fleet.config()?;
+    let fleet = config.generate()?;
+    std::fs::create_dir_all(&args.output_dir)
+        .with_context(|| format!("creating {}", args.output_dir.display()))?;
+    let base = args.output_dir.join("baseline.h5");
+    let test = args.output_dir.join("fleet.h5");
+    write_records(&base, &config, &fleet.baseline)?;
+    write_records(&test, &config, &fleet.test)?;
+    let size = |p: &PathBuf| std::fs::metadata(p).map(|m| m.len()).map_err(|e| anyhow!(e));
+    println!(
+        "wrote {} ({} records, {} bytes) and {} ({} records, {} bytes)",
+        base.display(),
+        fleet.baseline.len(),
+        size(&base)?,
+        test.display(),
+        fleet.test.len(),
+        size(&test)?
+    );
+    Ok(Outcome::Clean)
+}

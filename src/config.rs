@@ -1,0 +1,72 @@
+//! The TOML file that describes a user's gearbox and, optionally, tunes the diagnosis:
+//!
+//! ```toml
+//! [gearbox]
+//! ring_teeth = 100
+//! sun_teeth = 28
+//! planet_teeth = 36
+//! planets = 4
+//! # planet_angles_deg = [0, 90, 180, 270]
+//!
+//! [thresholds]          # optional; written by calibration
+//! alarm = 0.2
+//! moderate = 0.34
+//! severe = 1.09
+//! ```
+//!
+//! Sections `[model]`, `[comb]` and `[speed]` take the fields of `ModelConfig`, `CombConfig`
+//! and `SpeedConfig`.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::geometry::GearboxSpec;
+use crate::plan::DiagnosisConfig;
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ConfigFile {
+    pub gearbox: Option<GearboxSpec>,
+    #[serde(flatten)]
+    pub diagnosis: DiagnosisConfig,
+}
+
+impl ConfigFile {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|reason| Error::archive(path, reason))
+    }
+
+    pub fn parse(text: &str) -> std::result::Result<Self, String> {
+        let file: ConfigFile = toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
+        file.diagnosis.validate().map_err(|e| e.to_string())?;
+        Ok(file)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_gearbox_and_thresholds() {
+        let f = ConfigFile::parse(
+            "[gearbox]\nring_teeth = 84\nsun_teeth = 28\nplanet_teeth = 28\nplanets = 4\n\
+             [thresholds]\nalarm = 0.1\nmoderate = 0.3\nsevere = 1.0\n",
+        )
+        .unwrap();
+        assert_eq!(f.gearbox.unwrap(), GearboxSpec::new(84, 28, 28, 4));
+        assert_eq!(f.diagnosis.thresholds.severe, 1.0);
+        assert_eq!(f.diagnosis.model.mesh_harmonics, vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn rejects_bad_values() {
+        assert!(ConfigFile::parse("[gearbox]\nring_teeth = -1\n").is_err());
+        assert!(ConfigFile::parse("[thresholds]\nmoderate = 2.0\nsevere = 1.0\n").is_err());
+        assert!(ConfigFile::parse("not toml [").is_err());
+    }
+}

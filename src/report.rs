@@ -1,0 +1,280 @@
+//! Diagnosis reports: one row per record as JSON lines, CSV, an aligned table, or HDF5
+//! columns. The field names here are the stable output format.
+
+use serde_json::{json, Map, Value};
+use std::fmt::Write as _;
+use std::io::Write;
+use std::path::Path;
+
+use crate::archive::{write_table, AttrValue, Column};
+use crate::error::{Error, Result};
+use crate::geometry::Fault;
+use crate::pipeline::{Diagnosis, RecordOutcome};
+
+/// Output formats.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Table,
+    Json,
+    Csv,
+    Hdf5,
+}
+
+impl Format {
+    /// The format a path's extension asks for.
+    pub fn from_path(path: &Path) -> Option<Format> {
+        match path.extension()?.to_str()?.to_ascii_lowercase().as_str() {
+            "json" | "jsonl" | "ndjson" => Some(Format::Json),
+            "csv" => Some(Format::Csv),
+            "h5" | "hdf5" => Some(Format::Hdf5),
+            "txt" => Some(Format::Table),
+            _ => None,
+        }
+    }
+}
+
+fn per_fault<T: Into<Value> + Copy>(values: [T; 3]) -> Value {
+    let mut m = Map::new();
+    for f in Fault::ALL {
+        m.insert(f.name().into(), values[f.index()].into());
+    }
+    Value::Object(m)
+}
+
+/// The JSON object of one record.
+pub fn json_row(o: &RecordOutcome) -> Value {
+    let mut v = json!({
+        "file": o.file.display().to_string(),
+        "record": o.record,
+        "id": o.id,
+        "label": o.label,
+        "input_rpm": o.input_rpm,
+    });
+    let m = v.as_object_mut().expect("object");
+    match &o.result {
+        Ok(d) => {
+            m.insert("refined_rpm".into(), round(d.refined_rpm, 4).into());
+            m.insert(
+                "alr".into(),
+                per_fault(d.alr.map(|a| round(a.value, 6))),
+            );
+            m.insert("location".into(), d.location.name().into());
+            m.insert("severity".into(), d.severity.name().into());
+            m.insert("lines".into(), per_fault(d.alr.map(|a| a.lines as u64)));
+        }
+        Err(e) => {
+            m.insert("error".into(), e.to_string().into());
+        }
+    }
+    v
+}
+
+fn round(x: f64, digits: i32) -> f64 {
+    let s = 10f64.powi(digits);
+    (x * s).round() / s
+}
+
+pub const CSV_HEADER: &str = "file,record,id,label,input_rpm,refined_rpm,alr_ring,alr_sun,\
+alr_planet,lines_ring,lines_sun,lines_planet,location,severity,error";
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn opt_num(x: Option<f64>) -> String {
+    x.map(|v| format!("{v}")).unwrap_or_default()
+}
+
+/// One CSV line (no newline).
+pub fn csv_row(o: &RecordOutcome) -> String {
+    let mut cells = vec![
+        csv_field(&o.file.display().to_string()),
+        o.record.map_or(String::new(), |r| r.to_string()),
+        csv_field(o.id.as_deref().unwrap_or("")),
+        csv_field(o.label.as_deref().unwrap_or("")),
+        opt_num(o.input_rpm),
+    ];
+    match &o.result {
+        Ok(d) => {
+            cells.push(format!("{:.4}", d.refined_rpm));
+            cells.extend(d.alr.iter().map(|a| format!("{:.6}", a.value)));
+            cells.extend(d.alr.iter().map(|a| a.lines.to_string()));
+            cells.push(d.location.name().into());
+            cells.push(d.severity.name().into());
+            cells.push(String::new());
+        }
+        Err(e) => {
+            cells.extend(std::iter::repeat_n(String::new(), 9));
+            cells.push(csv_field(&e.to_string()));
+        }
+    }
+    cells.join(",")
+}
+
+/// The aligned table's header line.
+pub fn table_header() -> String {
+    format!(
+        "{:>6}  {:<12} {:<16} {:>9} {:>9}  {:>7} {:>7} {:>7}  {:<8} {:<9}",
+        "record", "id", "label", "rpm in", "rpm fit", "ring", "sun", "planet", "location", "severity"
+    )
+}
+
+/// One aligned table line.
+pub fn table_row(o: &RecordOutcome) -> String {
+    let mut s = format!(
+        "{:>6}  {:<12} {:<16} {:>9}",
+        o.record.map_or("-".into(), |r| r.to_string()),
+        o.id.as_deref().unwrap_or("-"),
+        o.label.as_deref().unwrap_or("-"),
+        o.input_rpm.map_or("-".into(), |r| format!("{r:.2}")),
+    );
+    match &o.result {
+        Ok(d) => {
+            let _ = write!(
+                s,
+                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9}",
+                d.refined_rpm,
+                d.alr[0].value,
+                d.alr[1].value,
+                d.alr[2].value,
+                d.location.name(),
+                d.severity.name()
+            );
+        }
+        Err(e) => {
+            let _ = write!(s, "  error: {e}");
+        }
+    }
+    s
+}
+
+/// Writes a whole report to `path` atomically (temporary file, then rename).
+pub fn write_report(
+    path: &Path,
+    format: Format,
+    rows: &[RecordOutcome],
+    parameters: &[(String, AttrValue)],
+) -> Result<()> {
+    if format == Format::Hdf5 {
+        return write_table(path, "/report", &columns(rows), parameters);
+    }
+    let mut text = String::new();
+    match format {
+        Format::Json => {
+            for r in rows {
+                text.push_str(&json_row(r).to_string());
+                text.push('\n');
+            }
+        }
+        Format::Csv => {
+            text.push_str(CSV_HEADER);
+            text.push('\n');
+            for r in rows {
+                text.push_str(&csv_row(r));
+                text.push('\n');
+            }
+        }
+        Format::Table | Format::Hdf5 => {
+            text.push_str(&table_header());
+            text.push('\n');
+            for r in rows {
+                text.push_str(&table_row(r));
+                text.push('\n');
+            }
+        }
+    }
+    write_atomically(path, text.as_bytes())
+}
+
+/// Writes bytes to a temporary file beside `path`, syncs it, and renames it over `path`.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::archive(path, "output path has no file name"))?;
+    let tmp = dir.join(format!(
+        ".{}.{}.tmp",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+fn ok(r: &RecordOutcome) -> Option<&Diagnosis> {
+    r.result.as_ref().ok()
+}
+
+/// The report as HDF5 columns.
+pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
+    let f64s = |f: &dyn Fn(&RecordOutcome) -> f64| Column::F64(rows.iter().map(f).collect());
+    let strs = |f: &dyn Fn(&RecordOutcome) -> String| Column::Str(rows.iter().map(f).collect());
+    let mut cols = vec![
+        ("file".to_string(), strs(&|r| r.file.display().to_string())),
+        (
+            "record".to_string(),
+            Column::I64(rows.iter().map(|r| r.record.map_or(-1, |r| r as i64)).collect()),
+        ),
+        ("id".to_string(), strs(&|r| r.id.clone().unwrap_or_default())),
+        (
+            "label".to_string(),
+            strs(&|r| r.label.clone().unwrap_or_default()),
+        ),
+        (
+            "input_rpm".to_string(),
+            f64s(&|r| r.input_rpm.unwrap_or(f64::NAN)),
+        ),
+        (
+            "refined_rpm".to_string(),
+            f64s(&|r| ok(r).map_or(f64::NAN, |d| d.refined_rpm)),
+        ),
+    ];
+    for f in Fault::ALL {
+        cols.push((
+            format!("alr_{f}"),
+            f64s(&|r| ok(r).map_or(f64::NAN, |d| d.alr[f.index()].value)),
+        ));
+    }
+    for f in Fault::ALL {
+        cols.push((
+            format!("lines_{f}"),
+            Column::I64(
+                rows.iter()
+                    .map(|r| ok(r).map_or(-1, |d| d.alr[f.index()].lines as i64))
+                    .collect(),
+            ),
+        ));
+    }
+    cols.push((
+        "location".into(),
+        strs(&|r| ok(r).map_or(String::new(), |d| d.location.name().into())),
+    ));
+    cols.push((
+        "severity".into(),
+        strs(&|r| ok(r).map_or(String::new(), |d| d.severity.name().into())),
+    ));
+    cols.push((
+        "error".into(),
+        strs(&|r| r.result.as_ref().err().map_or(String::new(), |e| e.to_string())),
+    ));
+    cols
+}
