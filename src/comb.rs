@@ -320,7 +320,11 @@ mod tests {
                 hz.iter()
                     .map(|&(f, a, ph)| a * (2.0 * std::f64::consts::PI * f * t + ph).sin())
                     .sum::<f64>()
-                    + if sigma > 0.0 { noise.sample(&mut rng) } else { 0.0 }
+                    + if sigma > 0.0 {
+                        noise.sample(&mut rng)
+                    } else {
+                        0.0
+                    }
             })
             .collect();
         SpectrumAnalyzer::new(n, fs).analyze(&z, n / 2).magnitude
@@ -378,7 +382,14 @@ mod tests {
         assert!(m.half_width >= 10, "{m:?}");
         assert!((m.magnitude - 1.0).abs() < 0.1, "{m:?}");
         // The same line held to the minimum band loses most of its energy.
-        let narrow = measure_line(&mag, Band { max_half_width: 2, ..band }, &CombConfig::default());
+        let narrow = measure_line(
+            &mag,
+            Band {
+                max_half_width: 2,
+                ..band
+            },
+            &CombConfig::default(),
+        );
         assert!(narrow.magnitude < 0.8, "{narrow:?}");
     }
 

@@ -127,7 +127,9 @@ impl Gearbox {
                 if let Some(bad) = deg.iter().find(|a| !a.is_finite()) {
                     return Err(Error::geometry(format!("planet angle {bad} is not finite")));
                 }
-                deg.iter().map(|d| d.to_radians().rem_euclid(2.0 * PI)).collect()
+                deg.iter()
+                    .map(|d| d.to_radians().rem_euclid(2.0 * PI))
+                    .collect()
             }
         };
         check_planets_fit(ns, np, &planet_angles)?;
@@ -210,7 +212,9 @@ fn check_planets_fit(ns: u32, np: u32, angles: &[f64]) -> Result<()> {
     let min_gap = sorted
         .windows(2)
         .map(|w| w[1] - w[0])
-        .chain(std::iter::once(2.0 * PI - sorted[sorted.len() - 1] + sorted[0]))
+        .chain(std::iter::once(
+            2.0 * PI - sorted[sorted.len() - 1] + sorted[0],
+        ))
         .fold(f64::INFINITY, f64::min);
     let carrier_radius = (ns + np) as f64 / 2.0;
     let chord = 2.0 * carrier_radius * (min_gap / 2.0).sin();
@@ -306,7 +310,10 @@ mod tests {
     #[test]
     fn equal_spacing_needs_integer_assembly_ratio() {
         let err = Gearbox::new(GearboxSpec::new(100, 29, 35, 4)).unwrap_err();
-        assert!(err.to_string().contains("cannot be equally spaced"), "{err}");
+        assert!(
+            err.to_string().contains("cannot be equally spaced"),
+            "{err}"
+        );
         let mut spec = GearboxSpec::new(100, 29, 35, 4);
         spec.planet_angles_deg = Some(vec![0.0, 91.0, 180.0, 271.0]);
         let g = Gearbox::new(spec).unwrap();

@@ -242,10 +242,7 @@ mod tests {
             Severity::Incipient,
             "0.34 itself is incipient"
         );
-        let bad = Thresholds {
-            moderate: 2.0,
-            ..t
-        };
+        let bad = Thresholds { moderate: 2.0, ..t };
         assert!(bad.validate().is_err());
     }
 

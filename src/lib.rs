@@ -1,13 +1,23 @@
-pub mod error;
-pub mod geometry;
-pub mod model;
-pub mod spectrum;
-pub mod synth;
+//! epicycle: the diagnostic scheme of Hong, Qu, Dhupia et al., "Vibration based diagnosis for
+//! planetary gearboxes using an analytical model", as a library. One module per step:
+//! [`geometry`] (kinematics), [`model`] (eqs 1-5 and templates), [`spectrum`], [`comb`] (the
+//! comb filter), [`indicator`] (ALR, location, severity), [`plan`] (all of it prepared once per
+//! gearbox), [`backend`] (CPU, and the seam for others), [`pipeline`] (records and archives),
+//! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model).
+
+// Parameter checks are written `!(x > 0.0)` on purpose: they reject NaN as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod archive;
 pub mod backend;
 pub mod comb;
-pub mod indicator;
-pub mod plan;
-pub mod archive;
-pub mod pipeline;
-pub mod report;
 pub mod config;
+pub mod error;
+pub mod geometry;
+pub mod indicator;
+pub mod model;
+pub mod pipeline;
+pub mod plan;
+pub mod report;
+pub mod spectrum;
+pub mod synth;

@@ -26,7 +26,9 @@ use crate::geometry::{Fault, Gearbox};
 pub enum WindowShape {
     Hann,
     /// Flat top with cosine tapers; `taper` is the tapered fraction of the width (0..=1).
-    Tukey { taper: f64 },
+    Tukey {
+        taper: f64,
+    },
 }
 
 /// The transfer-path window `w(φ)` over one carrier revolution.
@@ -355,7 +357,9 @@ pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) 
 
     let mut lines: BTreeMap<i64, (Complex64, u32, f64)> = BTreeMap::new();
     let mut add = |key: i64, amp: Complex64, j: u32| {
-        let e = lines.entry(key).or_insert((Complex64::new(0.0, 0.0), j, 0.0));
+        let e = lines
+            .entry(key)
+            .or_insert((Complex64::new(0.0, 0.0), j, 0.0));
         e.0 += amp;
         // Attribute the line to the harmonic that contributes most.
         if amp.norm() > e.2 {
@@ -539,9 +543,9 @@ impl Templates {
             });
             let healthy_by_key: BTreeMap<i64, Complex64> =
                 healthy.lines.iter().map(|l| (l.key, l.amplitude)).collect();
-            let differ = faults.each_ref().map(|t| {
-                differing(t, &healthy_by_key, config.prune * t.max_magnitude())
-            });
+            let differ = faults
+                .each_ref()
+                .map(|t| differing(t, &healthy_by_key, config.prune * t.max_magnitude()));
             (healthy, faults, differ)
         };
         let (healthy, faults, candidates) = predict(config);
@@ -620,10 +624,18 @@ mod tests {
         // The window's sidebands at ±P·fc around every mesh harmonic.
         assert!(t.healthy.lines.len() >= 9, "{}", t.healthy.lines.len());
         for o in [96.0, 104.0, 196.0, 204.0] {
-            assert!(t.healthy.lines.iter().any(|l| l.order == o), "no healthy line at {o}");
+            assert!(
+                t.healthy.lines.iter().any(|l| l.order == o),
+                "no healthy line at {o}"
+            );
         }
         for l in &t.healthy.lines {
-            assert_eq!(l.key % t.denominator, 0, "healthy line off-integer: {}", l.order);
+            assert_eq!(
+                l.key % t.denominator,
+                0,
+                "healthy line off-integer: {}",
+                l.order
+            );
             let k = l.key / t.denominator;
             assert_eq!(residue(k, p), 0, "healthy line at k = {k}");
         }
@@ -652,7 +664,10 @@ mod tests {
             near.iter().cloned().fold(f64::MIN, f64::max)
                 - near.iter().cloned().fold(f64::MAX, f64::min)
         };
-        assert!(span(ring) > span(&t.healthy), "ring fault must spread wider");
+        assert!(
+            span(ring) > span(&t.healthy),
+            "ring fault must spread wider"
+        );
         assert!(!t.candidates(Fault::Ring).is_empty());
     }
 

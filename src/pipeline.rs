@@ -32,10 +32,16 @@ pub fn prepare(
     input_rpm: f64,
 ) -> std::result::Result<Prepared, String> {
     if !(input_rpm.is_finite() && input_rpm > 0.0) {
-        return Err(format!("input speed {input_rpm} rpm is not a positive number"));
+        return Err(format!(
+            "input speed {input_rpm} rpm is not a positive number"
+        ));
     }
-    if let Some(k) = signal.iter().position(|v| !v.is_finite()) {
-        return Err(format!("sample {k} is {} (non-finite samples)", signal[k]));
+    // One pass tells whether any sample is NaN or infinite; only then find which.
+    if !signal.iter().sum::<f64>().is_finite() {
+        if let Some(k) = signal.iter().position(|v| !v.is_finite()) {
+            return Err(format!("sample {k} is {} (non-finite samples)", signal[k]));
+        }
+        return Err("the samples' sum overflows (values near f64::MAX)".into());
     }
     let sample_rate = analyzer.df() * analyzer.n_samples() as f64;
     let fc_given = input_rpm / 60.0;
@@ -56,7 +62,13 @@ pub fn prepare(
         .map(|r| {
             let lo = ((r.lo_order * fc_given / df) as usize).min(spectrum.magnitude.len() - 1);
             let hi = ((r.hi_order * fc_given / df).ceil() as usize).min(spectrum.magnitude.len());
-            let power: Vec<f64> = spectrum.magnitude[lo..hi].iter().map(|m| m * m).collect();
+            // A quantile needs no more than ~16k bins; long records are subsampled.
+            let stride = ((hi - lo) / 16_384).max(1);
+            let power: Vec<f64> = spectrum.magnitude[lo..hi]
+                .iter()
+                .step_by(stride)
+                .map(|m| m * m)
+                .collect();
             comb_cfg.floor_power_from_quantile(quantile(&power, comb_cfg.floor_quantile))
         })
         .collect();
@@ -343,11 +355,14 @@ pub fn diagnose_source(
         let mut carriers = Vec::new();
         let mut slots = Vec::with_capacity(chunk.len());
         for (record, r) in chunk {
-            slots.push((record, r.map(|p| {
-                carriers.push(p.carrier_hz);
-                batch.push(p.bands);
-                batch.len() - 1
-            })));
+            slots.push((
+                record,
+                r.map(|p| {
+                    carriers.push(p.carrier_hz);
+                    batch.push(p.bands);
+                    batch.len() - 1
+                }),
+            ));
         }
         let measures = backend.measure(&plan.config.comb, &batch)?;
         drop(batch);
@@ -442,10 +457,11 @@ pub fn run_job(
     backend: &dyn Backend,
     mut emit: impl FnMut(RecordOutcome),
 ) -> Result<JobSummary> {
-    let baseline_source = Source::open(job.baseline, &job.options).map_err(|e| Error::Baseline {
-        file: job.baseline.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    let baseline_source =
+        Source::open(job.baseline, &job.options).map_err(|e| Error::Baseline {
+            file: job.baseline.to_path_buf(),
+            reason: e.to_string(),
+        })?;
     let mut sources = Vec::new();
     let mut files_failed = 0;
     for path in job.inputs {

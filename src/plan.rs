@@ -119,9 +119,8 @@ impl Plan {
                     .flat_map(|t| t.lines.iter())
                     .filter(|l| l.harmonic == j)
                     .map(|l| l.order);
-                let (lo, hi) = orders.fold((f64::MAX, f64::MIN), |(lo, hi), o| {
-                    (lo.min(o), hi.max(o))
-                });
+                let (lo, hi) =
+                    orders.fold((f64::MAX, f64::MIN), |(lo, hi), o| (lo.min(o), hi.max(o)));
                 let margin = 2.0 + tol * hi.max(1.0);
                 Region {
                     harmonic: j,
@@ -165,6 +164,26 @@ impl Plan {
             combs,
             max_order,
         })
+    }
+
+    /// What the user should know about this plan: hypotheses whose comb is empty, because
+    /// every line they predict is shared with another hypothesis at this resolution.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w: Vec<String> = self.gearbox.warnings().to_vec();
+        for c in &self.combs {
+            if c.lines.is_empty() {
+                w.push(format!(
+                    "the {} comb is empty: all {} of its candidate lines lie on or within \
+                     {:.3} Hz of another hypothesis's lines, so a {} fault cannot be told \
+                     apart by exclusive lines and its ALR stays 0",
+                    c.fault,
+                    c.dropped,
+                    self.config.comb.resolution_bins * self.resolution_hz,
+                    c.fault
+                ));
+            }
+        }
+        w
     }
 
     pub fn comb(&self, fault: Fault) -> &Comb {
@@ -213,7 +232,14 @@ impl Plan {
         }
         let top_hz = self.max_order * carrier_hz * (1.0 + self.config.speed.tolerance);
         if top_hz >= sample_rate_hz / 2.0 {
-            let j = self.config.model.mesh_harmonics.iter().max().copied().unwrap_or(1);
+            let j = self
+                .config
+                .model
+                .mesh_harmonics
+                .iter()
+                .max()
+                .copied()
+                .unwrap_or(1);
             return Err(format!(
                 "sample rate {sample_rate_hz} Hz too low for mesh harmonic {j}: its sidebands \
                  reach {top_hz:.1} Hz, above the Nyquist frequency {:.1} Hz",
@@ -245,7 +271,10 @@ mod tests {
             assert_eq!(ranges[f.index()].len(), plan.comb(f).lines.len());
         }
         // The mesh fundamental steers the speed.
-        assert!(plan.reference_lines.iter().any(|&(o, w)| o == 100.0 && w == 1.0));
+        assert!(plan
+            .reference_lines
+            .iter()
+            .any(|&(o, w)| o == 100.0 && w == 1.0));
         for l in plan.lines() {
             let r = &plan.regions[l.region];
             assert!(l.order >= r.lo_order && l.order <= r.hi_order);
@@ -253,6 +282,17 @@ mod tests {
         // Building twice gives the same plan.
         let again = paper_plan(0.1).unwrap();
         assert_eq!(again.combs, plan.combs);
+    }
+
+    #[test]
+    fn warns_when_a_geometry_shares_every_line() {
+        assert!(paper_plan(0.05).unwrap().warnings().is_empty());
+        // Na/Ns = Na/Np = 3: sun lines fall on the ring lattice, planet lines on every order.
+        let rig = Gearbox::new(GearboxSpec::new(84, 28, 28, 4)).unwrap();
+        let plan = Plan::new(rig, DiagnosisConfig::default(), 350.0, 0.05).unwrap();
+        let w = plan.warnings();
+        assert!(w.iter().any(|m| m.contains("ring comb is empty")), "{w:?}");
+        assert!(w.iter().any(|m| m.contains("sun comb is empty")), "{w:?}");
     }
 
     #[test]

@@ -54,10 +54,7 @@ pub fn json_row(o: &RecordOutcome) -> Value {
     match &o.result {
         Ok(d) => {
             m.insert("refined_rpm".into(), round(d.refined_rpm, 4).into());
-            m.insert(
-                "alr".into(),
-                per_fault(d.alr.map(|a| round(a.value, 6))),
-            );
+            m.insert("alr".into(), per_fault(d.alr.map(|a| round(a.value, 6))));
             m.insert("location".into(), d.location.name().into());
             m.insert("severity".into(), d.severity.name().into());
             m.insert("lines".into(), per_fault(d.alr.map(|a| a.lines as u64)));
@@ -119,7 +116,16 @@ pub fn csv_row(o: &RecordOutcome) -> String {
 pub fn table_header() -> String {
     format!(
         "{:>6}  {:<12} {:<16} {:>9} {:>9}  {:>7} {:>7} {:>7}  {:<8} {:<9}",
-        "record", "id", "label", "rpm in", "rpm fit", "ring", "sun", "planet", "location", "severity"
+        "record",
+        "id",
+        "label",
+        "rpm in",
+        "rpm fit",
+        "ring",
+        "sun",
+        "planet",
+        "location",
+        "severity"
     )
 }
 
@@ -232,9 +238,16 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
         ("file".to_string(), strs(&|r| r.file.display().to_string())),
         (
             "record".to_string(),
-            Column::I64(rows.iter().map(|r| r.record.map_or(-1, |r| r as i64)).collect()),
+            Column::I64(
+                rows.iter()
+                    .map(|r| r.record.map_or(-1, |r| r as i64))
+                    .collect(),
+            ),
         ),
-        ("id".to_string(), strs(&|r| r.id.clone().unwrap_or_default())),
+        (
+            "id".to_string(),
+            strs(&|r| r.id.clone().unwrap_or_default()),
+        ),
         (
             "label".to_string(),
             strs(&|r| r.label.clone().unwrap_or_default()),
@@ -274,7 +287,12 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
     ));
     cols.push((
         "error".into(),
-        strs(&|r| r.result.as_ref().err().map_or(String::new(), |e| e.to_string())),
+        strs(&|r| {
+            r.result
+                .as_ref()
+                .err()
+                .map_or(String::new(), |e| e.to_string())
+        }),
     ));
     cols
 }

@@ -6,6 +6,8 @@
 //! A²·ENBW, whatever its position between bins.
 
 use realfft::{RealFftPlanner, RealToComplex};
+use rustfft::num_complex::Complex64;
+use std::cell::RefCell;
 use std::sync::{Arc, Mutex};
 
 /// Equivalent noise bandwidth of the Hann window, in bins.
@@ -100,27 +102,42 @@ impl SpectrumAnalyzer {
         self.sample_rate_hz / self.n as f64
     }
 
+    /// Runs `f` on the windowed, unscaled FFT of `signal` (length n, mean removed). The
+    /// buffers are the calling thread's own and are reused from record to record.
+    pub fn with_transform<R>(&self, signal: &[f64], f: impl FnOnce(&[Complex64]) -> R) -> R {
+        assert_eq!(signal.len(), self.n, "analyzer built for another length");
+        thread_local! {
+            static BUFFERS: RefCell<(Vec<f64>, Vec<Complex64>, Vec<Complex64>)> =
+                const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
+        }
+        BUFFERS.with(|b| {
+            let (input, output, scratch) = &mut *b.borrow_mut();
+            let mean = signal.iter().sum::<f64>() / self.n as f64;
+            input.clear();
+            input.extend(signal.iter().zip(&self.window).map(|(x, w)| (x - mean) * w));
+            output.resize(self.n / 2 + 1, Complex64::new(0.0, 0.0));
+            scratch.resize(self.fft.get_scratch_len(), Complex64::new(0.0, 0.0));
+            self.fft
+                .process_with_scratch(input, output, scratch)
+                .expect("buffer sizes come from the plan");
+            f(output)
+        })
+    }
+
     /// The amplitude spectrum of `signal` (length n) up to bin `max_bin` (inclusive, clamped
     /// to Nyquist). The signal's mean is removed first.
     pub fn analyze(&self, signal: &[f64], max_bin: usize) -> Spectrum {
-        assert_eq!(signal.len(), self.n, "analyzer built for another length");
-        let mean = signal.iter().sum::<f64>() / self.n as f64;
-        let mut input: Vec<f64> = signal
-            .iter()
-            .zip(&self.window)
-            .map(|(x, w)| (x - mean) * w)
-            .collect();
-        let mut output = self.fft.make_output_vec();
-        let mut scratch = self.fft.make_scratch_vec();
-        self.fft
-            .process_with_scratch(&mut input, &mut output, &mut scratch)
-            .expect("buffer sizes come from the plan");
-        let top = max_bin.min(output.len() - 1);
-        Spectrum {
-            magnitude: output[..=top]
+        let scale = self.scale;
+        let magnitude = self.with_transform(signal, |output| {
+            let top = max_bin.min(output.len() - 1);
+            output[..=top]
                 .iter()
-                .map(|c| c.norm() * self.scale)
-                .collect(),
+                // Not `norm()`: its overflow-safe hypot costs more than the FFT's butterflies.
+                .map(|c| (c.re * c.re + c.im * c.im).sqrt() * scale)
+                .collect()
+        });
+        Spectrum {
+            magnitude,
             df: self.df(),
         }
     }
@@ -154,15 +171,22 @@ pub fn refine_carrier_hz(
     // Steps of half a bin at the highest reference line.
     let step = 0.5 * df / (top_order * nominal_carrier_hz);
     let n_steps = (tolerance / step).ceil() as i64;
+    // The coarse search scores the three strongest lines; all lines refine the result.
+    let mut strongest = reference.to_vec();
+    strongest.sort_by(|a, b| b.1.total_cmp(&a.1));
+    strongest.truncate(3);
     let score = |s: f64| -> f64 {
-        reference
+        strongest
             .iter()
             .map(|&(o, w)| w * spectrum.magnitude_at(bin_of(o, s)))
             .sum()
     };
-    let best_s = (-n_steps..=n_steps)
-        .map(|i| 1.0 + i as f64 * step)
-        .max_by(|&a, &b| score(a).total_cmp(&score(b)))?;
+    let (best_s, _) = (-n_steps..=n_steps)
+        .map(|i| {
+            let s = 1.0 + i as f64 * step;
+            (s, score(s))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
 
     let (mut sum_w, mut sum_fc, mut used) = (0.0, 0.0, 0);
     for &(o, w) in reference {
@@ -237,8 +261,8 @@ mod tests {
             .collect();
         let a = SpectrumAnalyzer::new(n, fs);
         let s = a.analyze(&sig, n / 2);
-        let est = refine_carrier_hz(&s, &[(100.0, 1.0), (96.0, 0.5)], 15.3 * 1.012, 0.015, 1e-6)
-            .unwrap();
+        let est =
+            refine_carrier_hz(&s, &[(100.0, 1.0), (96.0, 0.5)], 15.3 * 1.012, 0.015, 1e-6).unwrap();
         assert!(
             (est.carrier_hz / fc_true - 1.0).abs() < 1e-5,
             "{}",

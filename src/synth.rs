@@ -70,8 +70,10 @@ pub fn planetary_signal(
                     let x_arg = jf * na * (ph - psi_i) + condition.ring_phase[ji];
                     let y_arg = jf * (na * ph + ns * psi_i + condition.sun_ring_phase)
                         + condition.sun_phase[ji];
-                    xy += condition.ring_gain[i][ji] * (mx * rustfft::num_complex::Complex64::cis(x_arg)).re;
-                    xy += condition.sun_gain[i][ji] * (my * rustfft::num_complex::Complex64::cis(y_arg)).re;
+                    xy += condition.ring_gain[i][ji]
+                        * (mx * rustfft::num_complex::Complex64::cis(x_arg)).re;
+                    xy += condition.sun_gain[i][ji]
+                        * (my * rustfft::num_complex::Complex64::cis(y_arg)).re;
                 }
                 z += w * xy;
             }
@@ -334,6 +336,67 @@ pub fn ideal_condition(
     c
 }
 
+/// Writes records as an archive in the default layout, with ids, labels, and the generator's
+/// parameters (true speeds and fault depths included) as root attributes.
+pub fn write_records(
+    path: &std::path::Path,
+    config: &FleetConfig,
+    records: &[SynthRecord],
+) -> crate::error::Result<()> {
+    use crate::archive::{write_archive, ArchiveContents, AttrValue};
+    let signals: Vec<Vec<f64>> = records.iter().map(|r| r.signal.clone()).collect();
+    let rpm: Vec<f64> = records.iter().map(|r| r.input_rpm).collect();
+    let ids: Vec<String> = records.iter().map(|r| r.id.clone()).collect();
+    let labels: Vec<String> = records.iter().map(|r| r.label.clone()).collect();
+    let attributes = vec![
+        (
+            "generator".to_string(),
+            AttrValue::Str(format!(
+                "epicycle {} synth (analytical model, eqs 1-5)",
+                env!("CARGO_PKG_VERSION")
+            )),
+        ),
+        ("snr_db".to_string(), AttrValue::F64(config.sensor.snr_db)),
+        (
+            "nominal_rpm".to_string(),
+            AttrValue::F64(config.nominal_rpm),
+        ),
+        (
+            "rpm_uncertainty".to_string(),
+            AttrValue::F64(config.rpm_uncertainty),
+        ),
+        (
+            "window_width_deg".to_string(),
+            AttrValue::F64(config.sensor.window.width_deg),
+        ),
+        (
+            "planet_scatter".to_string(),
+            AttrValue::F64(config.planet_scatter),
+        ),
+        ("seed".to_string(), AttrValue::I64(config.seed as i64)),
+        (
+            "true_rpm".to_string(),
+            AttrValue::F64s(records.iter().map(|r| r.true_rpm).collect()),
+        ),
+        (
+            "depth".to_string(),
+            AttrValue::F64s(records.iter().map(|r| r.depth).collect()),
+        ),
+    ];
+    write_archive(
+        path,
+        &ArchiveContents {
+            gearbox: &config.gearbox,
+            sample_rate_hz: config.sensor.sample_rate_hz,
+            signals: &signals,
+            input_rpm: &rpm,
+            ids: Some(&ids),
+            labels: Some(&labels),
+            attributes: &attributes,
+        },
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -362,7 +425,12 @@ mod tests {
             prune: 1e-4,
             ..ModelConfig::default()
         };
-        for fault in [None, Some(Fault::Ring), Some(Fault::Sun), Some(Fault::Planet)] {
+        for fault in [
+            None,
+            Some(Fault::Ring),
+            Some(Fault::Sun),
+            Some(Fault::Planet),
+        ] {
             let modulation = fault.map(|f| FaultModulation::uniform(f, 3, 0.3, 0.1));
             let condition = ideal_condition(&gearbox, &sensor, modulation);
             let phi = constant_speed_angles(fc, fs, n);
@@ -384,9 +452,7 @@ mod tests {
                     line.order,
                     line.magnitude()
                 );
-                for b in bin - 1..=bin + 1 {
-                    on_line[b] = true;
-                }
+                on_line[bin - 1..=bin + 1].fill(true);
             }
             let stray = spectrum
                 .magnitude
@@ -395,7 +461,10 @@ mod tests {
                 .filter(|(_, &on)| !on)
                 .map(|(m, _)| *m)
                 .fold(0.0, f64::max);
-            assert!(stray < 2e-3 * peak, "{fault:?}: unexplained line of {stray}");
+            assert!(
+                stray < 2e-3 * peak,
+                "{fault:?}: unexplained line of {stray}"
+            );
         }
     }
 
@@ -419,41 +488,4 @@ mod tests {
             assert!(r.signal.iter().all(|v| v.is_finite()));
         }
     }
-}
-
-/// Writes records as an archive in the default layout, with ids, labels, and the generator's
-/// parameters (true speeds and fault depths included) as root attributes.
-pub fn write_records(
-    path: &std::path::Path,
-    config: &FleetConfig,
-    records: &[SynthRecord],
-) -> crate::error::Result<()> {
-    use crate::archive::{write_archive, ArchiveContents, AttrValue};
-    let signals: Vec<Vec<f64>> = records.iter().map(|r| r.signal.clone()).collect();
-    let rpm: Vec<f64> = records.iter().map(|r| r.input_rpm).collect();
-    let ids: Vec<String> = records.iter().map(|r| r.id.clone()).collect();
-    let labels: Vec<String> = records.iter().map(|r| r.label.clone()).collect();
-    let attributes = vec![
-        ("generator".to_string(), AttrValue::Str(format!("epicycle {} synth (analytical model, eqs 1-5)", env!("CARGO_PKG_VERSION")))),
-        ("snr_db".to_string(), AttrValue::F64(config.sensor.snr_db)),
-        ("nominal_rpm".to_string(), AttrValue::F64(config.nominal_rpm)),
-        ("rpm_uncertainty".to_string(), AttrValue::F64(config.rpm_uncertainty)),
-        ("window_width_deg".to_string(), AttrValue::F64(config.sensor.window.width_deg)),
-        ("planet_scatter".to_string(), AttrValue::F64(config.planet_scatter)),
-        ("seed".to_string(), AttrValue::I64(config.seed as i64)),
-        ("true_rpm".to_string(), AttrValue::F64s(records.iter().map(|r| r.true_rpm).collect())),
-        ("depth".to_string(), AttrValue::F64s(records.iter().map(|r| r.depth).collect())),
-    ];
-    write_archive(
-        path,
-        &ArchiveContents {
-            gearbox: &config.gearbox,
-            sample_rate_hz: config.sensor.sample_rate_hz,
-            signals: &signals,
-            input_rpm: &rpm,
-            ids: Some(&ids),
-            labels: Some(&labels),
-            attributes: &attributes,
-        },
-    )
 }

@@ -47,10 +47,20 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     };
     // Two clean signals (healthy, sun fault), then fresh noise per record.
     let phi = constant_speed_angles(rpm / 60.0, args.sample_rate, args.samples);
-    let clean: Vec<Vec<f64>> = [None, Some(FaultModulation::uniform(Fault::Sun, 8, 0.3, 0.05))]
-        .into_iter()
-        .map(|m| planetary_signal(&gearbox, &sensor, &ideal_condition(&gearbox, &sensor, m), &phi))
-        .collect();
+    let clean: Vec<Vec<f64>> = [
+        None,
+        Some(FaultModulation::uniform(Fault::Sun, 8, 0.3, 0.05)),
+    ]
+    .into_iter()
+    .map(|m| {
+        planetary_signal(
+            &gearbox,
+            &sensor,
+            &ideal_condition(&gearbox, &sensor, m),
+            &phi,
+        )
+    })
+    .collect();
     let records: Vec<SynthRecord> = (0..args.records)
         .into_par_iter()
         .map(|i| {
@@ -94,30 +104,35 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     let analyzer = SpectrumAnalyzer::new(args.samples, args.sample_rate);
     let rpms = vec![rpm * 1.004; signals.len()];
 
-    // FFT only: the same window and real FFT over the whole spectrum.
-    let t = Instant::now();
-    let total: f64 = signals
-        .par_iter()
-        .map(|s| analyzer.analyze(s, args.samples / 2).magnitude[1])
-        .sum();
-    let t_fft = t.elapsed().as_secs_f64();
-    std::hint::black_box(total);
+    // Each compute stage runs twice; the faster run counts (the first warms caches and pages).
+    // FFT only: the same mean removal, window and real FFT, nothing else.
+    let t_fft = best_of_two(|| {
+        let total: f64 = signals
+            .par_iter()
+            .map(|s| analyzer.with_transform(s, |out| out[1].re))
+            .sum();
+        std::hint::black_box(total);
+    });
 
     // Spectrum, floors, speed refinement and band limits.
-    let t = Instant::now();
-    let prepared: Vec<_> = signals
-        .par_iter()
-        .zip(&rpms)
-        .map(|(s, &r)| prepare(&plan, &analyzer, s, r))
-        .collect::<std::result::Result<_, _>>()
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let t_prepare = t.elapsed().as_secs_f64();
-    let batch: Vec<_> = prepared.into_iter().map(|p| p.bands).collect();
+    let run_prepare = || -> Result<Vec<_>> {
+        signals
+            .par_iter()
+            .zip(&rpms)
+            .map(|(s, &r)| prepare(&plan, &analyzer, s, r).map(|p| p.bands))
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|e| anyhow::anyhow!(e))
+    };
+    let t_prepare = best_of_two(|| {
+        std::hint::black_box(run_prepare().ok());
+    });
+    let batch = run_prepare()?;
 
     let backend = CpuBackend;
-    let t = Instant::now();
+    let t_band = best_of_two(|| {
+        std::hint::black_box(backend.measure(&plan.config.comb, &batch).ok());
+    });
     let measures = backend.measure(&plan.config.comb, &batch)?;
-    let t_band = t.elapsed().as_secs_f64();
     let refs: Vec<&[_]> = measures.iter().step_by(2).map(|m| m.as_slice()).collect();
     let baseline = combine_baseline(&refs);
     let t = Instant::now();
@@ -165,4 +180,14 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         );
     }
     Ok(Outcome::Clean)
+}
+
+fn best_of_two(mut f: impl FnMut()) -> f64 {
+    (0..2)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
 }

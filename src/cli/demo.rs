@@ -55,6 +55,9 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     let summary = run_job(&job, &backend, |o| rows.push(o))?;
     let t_diag = t1.elapsed();
 
+    for w in summary.plan.warnings() {
+        eprintln!("epicycle: warning: {w}");
+    }
     let g = &config.gearbox;
     println!(
         "epicycle demo: gear set Na={} Ns={} Np={} P={} at {} rpm, {} records of {} samples at {} Hz, {} dB SNR",
@@ -70,8 +73,8 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     );
     println!();
     println!(
-        "{:<10} {:<9} {:>7} {:>7} {:>7}  {:<8} {:<9} {}",
-        "truth", "depth", "ring", "sun", "planet", "found", "severity", "verdict"
+        "{:<10} {:<9} {:>7} {:>7} {:>7}  {:<8} {:<9} verdict",
+        "truth", "depth", "ring", "sun", "planet", "found", "severity"
     );
     let (mut right, mut graded, mut false_alarms, mut healthy) = (0, 0, 0, 0);
     for (o, truth) in rows.iter().zip(&fleet.test) {
@@ -122,9 +125,11 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     if let Some(d) = &args.keep {
         println!("archives kept in {}", d.display());
     }
-    Ok(if right == graded && false_alarms == 0 && !summary.any_failed() {
-        Outcome::Clean
-    } else {
-        Outcome::SomeFailed
-    })
+    Ok(
+        if right == graded && false_alarms == 0 && !summary.any_failed() {
+            Outcome::Clean
+        } else {
+            Outcome::SomeFailed
+        },
+    )
 }

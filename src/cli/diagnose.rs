@@ -116,16 +116,15 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             rows.push(o);
         }
     })?;
+    for w in summary.plan.warnings() {
+        eprintln!("epicycle: warning: {w}");
+    }
     for e in &summary.baseline_failures {
         eprintln!("epicycle: warning: baseline record skipped: {e}");
     }
     if let (Some(path), Some(format)) = (&args.output, out_format) {
         report::write_report(path, format, &rows, &parameters(&summary, &backend, &args))?;
-        eprintln!(
-            "epicycle: wrote {} rows to {}",
-            rows.len(),
-            path.display()
-        );
+        eprintln!("epicycle: wrote {} rows to {}", rows.len(), path.display());
     }
     eprintln!(
         "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline of {} records; backend {}",
@@ -143,25 +142,47 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
 }
 
 /// The parameters a report carries, so that it can be reproduced.
-fn parameters(s: &JobSummary, backend: &dyn Backend, args: &DiagnoseArgs) -> Vec<(String, AttrValue)> {
+fn parameters(
+    s: &JobSummary,
+    backend: &dyn Backend,
+    args: &DiagnoseArgs,
+) -> Vec<(String, AttrValue)> {
     let p = &s.plan;
     let g = p.gearbox.spec();
     let t = &p.config.thresholds;
     let m = &p.config.model;
     let mut v = vec![
-        ("epicycle_version".into(), AttrValue::Str(env!("CARGO_PKG_VERSION").into())),
+        (
+            "epicycle_version".into(),
+            AttrValue::Str(env!("CARGO_PKG_VERSION").into()),
+        ),
         ("backend".into(), AttrValue::Str(backend.name())),
-        ("baseline_file".into(), AttrValue::Str(args.baseline.display().to_string())),
-        ("baseline_records".into(), AttrValue::I64(s.baseline.records as i64)),
+        (
+            "baseline_file".into(),
+            AttrValue::Str(args.baseline.display().to_string()),
+        ),
+        (
+            "baseline_records".into(),
+            AttrValue::I64(s.baseline.records as i64),
+        ),
         ("ring_teeth".into(), AttrValue::I64(g.ring_teeth as i64)),
         ("sun_teeth".into(), AttrValue::I64(g.sun_teeth as i64)),
         ("planet_teeth".into(), AttrValue::I64(g.planet_teeth as i64)),
         ("planets".into(), AttrValue::I64(g.planets as i64)),
         (
             "planet_angles_deg".into(),
-            AttrValue::F64s(p.gearbox.planet_angles().iter().map(|a| a.to_degrees()).collect()),
+            AttrValue::F64s(
+                p.gearbox
+                    .planet_angles()
+                    .iter()
+                    .map(|a| a.to_degrees())
+                    .collect(),
+            ),
         ),
-        ("nominal_rpm".into(), AttrValue::F64(p.nominal.carrier_hz * 60.0)),
+        (
+            "nominal_rpm".into(),
+            AttrValue::F64(p.nominal.carrier_hz * 60.0),
+        ),
         ("resolution_hz".into(), AttrValue::F64(p.resolution_hz)),
         ("threshold_alarm".into(), AttrValue::F64(t.alarm)),
         ("threshold_moderate".into(), AttrValue::F64(t.moderate)),
@@ -170,15 +191,33 @@ fn parameters(s: &JobSummary, backend: &dyn Backend, args: &DiagnoseArgs) -> Vec
             "mesh_harmonics".into(),
             AttrValue::F64s(m.mesh_harmonics.iter().map(|&h| h as f64).collect()),
         ),
-        ("fault_harmonics".into(), AttrValue::I64(m.fault_harmonics as i64)),
-        ("window_width_deg".into(), AttrValue::F64(m.window.width_deg)),
+        (
+            "fault_harmonics".into(),
+            AttrValue::I64(m.fault_harmonics as i64),
+        ),
+        (
+            "window_width_deg".into(),
+            AttrValue::F64(m.window.width_deg),
+        ),
         ("prune".into(), AttrValue::F64(m.prune)),
-        ("floor_gate".into(), AttrValue::F64(p.config.comb.floor_gate)),
-        ("resolution_bins".into(), AttrValue::F64(p.config.comb.resolution_bins)),
-        ("speed_tolerance".into(), AttrValue::F64(p.config.speed.tolerance)),
+        (
+            "floor_gate".into(),
+            AttrValue::F64(p.config.comb.floor_gate),
+        ),
+        (
+            "resolution_bins".into(),
+            AttrValue::F64(p.config.comb.resolution_bins),
+        ),
+        (
+            "speed_tolerance".into(),
+            AttrValue::F64(p.config.speed.tolerance),
+        ),
     ];
     for c in &p.combs {
-        v.push((format!("comb_lines_{}", c.fault), AttrValue::I64(c.lines.len() as i64)));
+        v.push((
+            format!("comb_lines_{}", c.fault),
+            AttrValue::I64(c.lines.len() as i64),
+        ));
     }
     v
 }

@@ -37,8 +37,13 @@ pub fn run(args: ModelArgs) -> Result<Outcome> {
     let k = gearbox.kinematics(args.input_rpm)?;
     let templates = Templates::new(&gearbox, &config.model)?;
     match args.format {
-        OutputFormat::Json => println!("{}", serde_json::to_string_pretty(&to_json(&k, &templates))?),
-        OutputFormat::Table | OutputFormat::Csv => print_table(&gearbox, &k, &templates, args.format),
+        OutputFormat::Json => println!(
+            "{}",
+            serde_json::to_string_pretty(&to_json(&k, &templates))?
+        ),
+        OutputFormat::Table | OutputFormat::Csv => {
+            print_table(&gearbox, &k, &templates, args.format)
+        }
     }
     Ok(Outcome::Clean)
 }
@@ -118,13 +123,26 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
         s.sun_teeth,
         s.planet_teeth,
         s.planets,
-        if g.equally_spaced() { "equally spaced" } else { "planet angles given" }
+        if g.equally_spaced() {
+            "equally spaced"
+        } else {
+            "planet angles given"
+        }
     );
     println!("carrier fc            {:>10.4} Hz", k.carrier_hz);
     println!("mesh fm = Na·fc       {:>10.4} Hz", k.mesh_hz);
-    println!("sun fs (absolute)     {:>10.4} Hz   ratio fs/fc = {:.4}", k.sun_hz, k.ratio);
-    println!("sun rel. carrier fsc  {:>10.4} Hz   (sun fault)", k.sun_rel_hz);
-    println!("planet rel. fpc       {:>10.4} Hz   (planet fault)", k.planet_rel_hz);
+    println!(
+        "sun fs (absolute)     {:>10.4} Hz   ratio fs/fc = {:.4}",
+        k.sun_hz, k.ratio
+    );
+    println!(
+        "sun rel. carrier fsc  {:>10.4} Hz   (sun fault)",
+        k.sun_rel_hz
+    );
+    println!(
+        "planet rel. fpc       {:>10.4} Hz   (planet fault)",
+        k.planet_rel_hz
+    );
     println!("planet fp (absolute)  {:>10.4} Hz", k.planet_hz);
     println!();
     println!(
@@ -132,9 +150,17 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
     );
     let show = |name: &str, tpl: &Template, comb: &[epicycle::model::Line]| {
         let peak = tpl.max_magnitude();
-        println!("  {name} ({} lines, {} in comb)", tpl.lines.len(), comb.len());
+        println!(
+            "  {name} ({} lines, {} in comb)",
+            tpl.lines.len(),
+            comb.len()
+        );
         for l in tpl.lines.iter().filter(|l| l.harmonic == 1) {
-            let mark = if comb.iter().any(|c| c.key == l.key) { "*" } else { " " };
+            let mark = if comb.iter().any(|c| c.key == l.key) {
+                "*"
+            } else {
+                " "
+            };
             println!(
                 "    {mark} {:>10.3} Hz  order {:>9.4}  weight {:.3}",
                 l.order * k.carrier_hz,

@@ -87,7 +87,11 @@ pub fn run(args: SynthArgs) -> Result<Outcome> {
     let test = args.output_dir.join("fleet.h5");
     write_records(&base, &config, &fleet.baseline)?;
     write_records(&test, &config, &fleet.test)?;
-    let size = |p: &PathBuf| std::fs::metadata(p).map(|m| m.len()).map_err(|e| anyhow!(e));
+    let size = |p: &PathBuf| {
+        std::fs::metadata(p)
+            .map(|m| m.len())
+            .map_err(|e| anyhow!(e))
+    };
     println!(
         "wrote {} ({} records, {} bytes) and {} ({} records, {} bytes)",
         base.display(),

@@ -1,0 +1,93 @@
+//! Fixtures shared by the integration tests: small synthetic archives and the real binary.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use epicycle::archive::{write_archive, ArchiveContents};
+use epicycle::geometry::{Fault, GearboxSpec};
+use epicycle::synth::{write_records, FleetConfig, SensorConfig};
+
+pub fn epicycle(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(args)
+        .output()
+        .expect("run epicycle")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A small labelled fleet of the paper's gear set: 2^16 samples at 12 kHz (5.5 s), 10 dB SNR,
+/// speed known to ±1 %.
+pub fn fleet_config(depths: &[f64], per_case: usize, seed: u64) -> FleetConfig {
+    FleetConfig {
+        sensor: SensorConfig {
+            n_samples: 1 << 16,
+            ..SensorConfig::default()
+        },
+        baseline_records: 4,
+        healthy_records: 4,
+        cases: Fault::ALL
+            .iter()
+            .flat_map(|&f| depths.iter().map(move |&d| (f, d)))
+            .collect(),
+        records_per_case: per_case,
+        seed,
+        ..FleetConfig::default()
+    }
+}
+
+/// Writes `baseline.h5` and `fleet.h5` in `dir`; returns their paths and the truth.
+pub fn write_fleet(
+    dir: &Path,
+    config: &FleetConfig,
+) -> (PathBuf, PathBuf, Vec<epicycle::synth::SynthRecord>) {
+    let fleet = config.generate().expect("fleet");
+    let base = dir.join("baseline.h5");
+    let test = dir.join("fleet.h5");
+    write_records(&base, config, &fleet.baseline).expect("write baseline");
+    write_records(&test, config, &fleet.test).expect("write fleet");
+    (base, test, fleet.test)
+}
+
+/// Writes an archive from raw signals (all the same length) with the paper's gearbox.
+pub fn write_signals(path: &Path, gearbox: &GearboxSpec, fs: f64, signals: &[Vec<f64>], rpm: f64) {
+    let rpms = vec![rpm; signals.len()];
+    write_archive(
+        path,
+        &ArchiveContents {
+            gearbox,
+            sample_rate_hz: fs,
+            signals,
+            input_rpm: &rpms,
+            ids: None,
+            labels: None,
+            attributes: &[],
+        },
+    )
+    .expect("write archive");
+}
+
+/// Debian's h5py, when installed (the pyenv python3 on PATH may lack it).
+pub fn h5py() -> Option<&'static str> {
+    let py = "/usr/bin/python3";
+    let ok = Command::new(py)
+        .args(["-c", "import h5py"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    ok.then_some(py)
+}
+
+pub fn json_lines(text: &str) -> Vec<serde_json::Value> {
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad JSON line {l:?}: {e}")))
+        .collect()
+}

@@ -1,0 +1,350 @@
+//! `epicycle diagnose` end to end, through the real binary, on synthetic archives with known
+//! faults.
+
+mod common;
+
+use common::*;
+use epicycle::geometry::GearboxSpec;
+
+#[test]
+fn locates_moderate_and_large_faults_and_leaves_healthy_records_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.2, 0.5], 2, 11);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    let out = epicycle(&[
+        "diagnose",
+        test.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), truth.len());
+    for (row, t) in rows.iter().zip(&truth) {
+        let want = t.fault.map_or("healthy", |f| f.name());
+        assert_eq!(row["label"], t.label.as_str());
+        assert_eq!(row["location"], want, "record {}: {row}", t.id);
+        let alr = &row["alr"];
+        // The wrong hypotheses stay near 0, as in the paper.
+        for h in ["ring", "sun", "planet"] {
+            if h != want {
+                assert!(alr[h].as_f64().unwrap() < 0.2, "record {} {h}: {row}", t.id);
+            }
+        }
+        if t.fault.is_some() {
+            assert_ne!(row["severity"], "none");
+        } else {
+            assert_eq!(row["severity"], "none");
+        }
+        // The speed is refined from the record, not taken from the ±1 % guess.
+        let refined = row["refined_rpm"].as_f64().unwrap();
+        assert!(
+            (refined / t.true_rpm - 1.0).abs() < 1e-4,
+            "{refined} vs {}",
+            t.true_rpm
+        );
+    }
+}
+
+#[test]
+fn larger_faults_give_larger_alr() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.2, 0.5], 1, 5);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    let out = epicycle(&[
+        "diagnose",
+        test.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    let rows = json_lines(&stdout(&out));
+    for f in ["ring", "sun", "planet"] {
+        let alr_at = |d: f64| {
+            rows.iter()
+                .zip(&truth)
+                .find(|(_, t)| t.fault.map(|x| x.name()) == Some(f) && t.depth == d)
+                .map(|(r, _)| r["alr"][f].as_f64().unwrap())
+                .unwrap()
+        };
+        assert!(alr_at(0.5) > alr_at(0.2), "{f}");
+    }
+}
+
+#[test]
+fn writes_json_csv_and_hdf5_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 3);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    for ext in ["json", "csv", "h5"] {
+        let report = dir.path().join(format!("report.{ext}"));
+        let out = epicycle(&[
+            "diagnose",
+            test.to_str().unwrap(),
+            "--baseline",
+            base.to_str().unwrap(),
+            "--output",
+            report.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{ext}: {}", stderr(&out));
+        assert!(report.exists());
+        let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+            .collect();
+        assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+    }
+    let json = std::fs::read_to_string(dir.path().join("report.json")).unwrap();
+    assert_eq!(json_lines(&json).len(), truth.len());
+    let csv = std::fs::read_to_string(dir.path().join("report.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert!(lines.next().unwrap().starts_with("file,record,id,label"));
+    assert_eq!(lines.count(), truth.len());
+
+    let Some(py) = h5py() else {
+        eprintln!("skipped: h5py check of the .h5 report (no /usr/bin/python3 with h5py)");
+        return;
+    };
+    let script = format!(
+        "import h5py\nf = h5py.File('{}', 'r')\ng = f['report']\n\
+         print(len(g['record']), g.attrs['ring_teeth'], g.attrs['threshold_severe'], \
+         g['location'].asstr()[-1], sorted(g.keys())[0])",
+        dir.path().join("report.h5").display()
+    );
+    let o = std::process::Command::new(py)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        text.split_whitespace().collect::<Vec<_>>(),
+        [
+            &truth.len().to_string(),
+            "100",
+            "1.09",
+            "planet",
+            "alr_planet"
+        ]
+    );
+}
+
+fn diagnose_paths(
+    test: &std::path::Path,
+    base: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    let mut args = vec![
+        "diagnose",
+        test.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--format",
+        "json",
+    ];
+    args.extend_from_slice(extra);
+    epicycle(&args)
+}
+
+#[test]
+fn bad_records_are_reported_and_the_rest_is_diagnosed() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 9);
+    let fleet = config.generate().unwrap();
+    let base = dir.path().join("baseline.h5");
+    epicycle::synth::write_records(&base, &config, &fleet.baseline).unwrap();
+    let mut records = fleet.test.clone();
+    records[1].signal[100] = f64::NAN;
+    records[2].signal[7] = f64::INFINITY;
+    records[3].input_rpm = -5.0;
+    let test = dir.path().join("bad.h5");
+    epicycle::synth::write_records(&test, &config, &records).unwrap();
+    let out = diagnose_paths(&test, &base, &[]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), records.len(), "every record gets a row");
+    let err = stderr(&out);
+    assert!(err.contains("record 1: sample 100 is NaN"), "{err}");
+    assert!(err.contains("record 2: sample 7 is inf"), "{err}");
+    assert!(err.contains("record 3: input speed -5"), "{err}");
+    assert!(rows[1]["error"].as_str().unwrap().contains("non-finite"));
+    assert_eq!(rows[0]["location"], "healthy");
+    assert_eq!(rows.last().unwrap()["location"], "planet");
+}
+
+#[test]
+fn short_records_and_slow_sampling_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[], 1, 2);
+    let (base, _, _) = write_fleet(dir.path(), &config);
+    let g = GearboxSpec::paper_simulation();
+    // 0.34 s at 12 kHz: 2.9 Hz resolution, far coarser than fc = 15.2 Hz allows.
+    let short = dir.path().join("short.h5");
+    write_signals(
+        &short,
+        &g,
+        12_000.0,
+        &[vec![0.1; 4096], vec![0.2; 4096]],
+        913.0,
+    );
+    let out = diagnose_paths(&short, &base, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(
+        err.contains("record 0: record too short to resolve the carrier sidebands"),
+        "{err}"
+    );
+    assert!(err.contains("record 1:"), "{err}");
+
+    // 6 kHz cannot hold the third mesh harmonic (4.6 kHz) and its sidebands.
+    let slow = dir.path().join("slow.h5");
+    let signal: Vec<f64> = (0..1 << 16).map(|k| (k as f64 * 0.37).sin()).collect();
+    write_signals(&slow, &g, 6_000.0, &[signal], 913.0);
+    let out = diagnose_paths(&slow, &base, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("too low for mesh harmonic 3"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn missing_datasets_wrong_rank_and_other_gearbox_are_file_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 4);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+
+    // A baseline of another gear set.
+    let other_cfg = epicycle::synth::FleetConfig {
+        gearbox: GearboxSpec::new(84, 28, 28, 4),
+        nominal_rpm: 350.0,
+        ..config.clone()
+    };
+    let other_dir = dir.path().join("other");
+    std::fs::create_dir(&other_dir).unwrap();
+    let (other_base, _, _) = write_fleet(&other_dir, &other_cfg);
+    let out = diagnose_paths(&test, &other_base, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("differs from the records' Na=100"),
+        "{}",
+        stderr(&out)
+    );
+
+    // A missing signal dataset is named.
+    let out = diagnose_paths(&test, &base, &["--signal-dataset", "/records/nothing"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("/records/nothing"),
+        "{}",
+        stderr(&out)
+    );
+
+    let not_h5 = dir.path().join("not.h5");
+    std::fs::write(&not_h5, b"this is not hdf5").unwrap();
+    let out = epicycle(&[
+        "diagnose",
+        not_h5.to_str().unwrap(),
+        test.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), 1 + truth.len());
+    assert!(rows[0]["record"].is_null());
+    assert!(rows[0]["error"].as_str().unwrap().contains("not.h5"));
+    assert_eq!(rows.last().unwrap()["location"], "planet");
+
+    // Wrong rank: a 1-D signal.
+    let Some(py) = h5py() else {
+        eprintln!("skipped: wrong-rank fixture needs h5py");
+        return;
+    };
+    let rank1 = dir.path().join("rank1.h5");
+    let script = format!(
+        "import h5py, numpy as np\nf = h5py.File('{}', 'w')\ng = f.create_group('gearbox')\n\
+         g.attrs['ring_teeth'] = 100; g.attrs['sun_teeth'] = 28; g.attrs['planet_teeth'] = 36; \
+         g.attrs['planets'] = 4\nd = f.create_dataset('records/signal', data=np.zeros(65536))\n\
+         d.attrs['sample_rate_hz'] = 12000.0\nf['records/input_rpm'] = np.array([913.0])\n",
+        rank1.display()
+    );
+    let o = std::process::Command::new(py)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = diagnose_paths(&rank1, &base, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("rank 1"), "{}", stderr(&out));
+}
+
+#[test]
+fn geometry_that_cannot_be_equally_spaced_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[], 1, 2);
+    let (base, test, _) = write_fleet(dir.path(), &config);
+    let out = diagnose_paths(
+        &test,
+        &base,
+        &[
+            "--ring",
+            "100",
+            "--sun",
+            "29",
+            "--planet",
+            "35",
+            "--planets",
+            "4",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("cannot be equally spaced"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn reads_an_archive_written_by_h5py() {
+    let Some(py) = h5py() else {
+        eprintln!("skipped: h5py not available");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 8);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    // Rewrite the fleet the way a user's h5py script would: float64, int8 tooth counts,
+    // vlen strings, no rpm dataset (given on the command line instead).
+    let copy = dir.path().join("from_h5py.h5");
+    let script = format!(
+        "import h5py, numpy as np\nsrc = h5py.File('{src}', 'r')\nf = h5py.File('{dst}', 'w')\n\
+         g = f.create_group('gearbox')\nfor k in ['ring_teeth','sun_teeth','planet_teeth','planets']:\n\
+         \x20   g.attrs[k] = np.int8(src['gearbox'].attrs[k])\n\
+         d = f.create_dataset('records/signal', data=src['records/signal'][...].astype('f8'))\n\
+         d.attrs['sample_rate_hz'] = 12000\n\
+         f.create_dataset('records/id', data=[s for s in src['records/id'].asstr()], dtype=h5py.string_dtype())\n",
+        src = test.display(),
+        dst = copy.display()
+    );
+    let o = std::process::Command::new(py)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = diagnose_paths(&copy, &base, &["--input-rpm", "913"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), truth.len());
+    assert_eq!(rows[0]["id"], "rec-0000");
+    assert!(rows[0]["label"].is_null());
+    assert_eq!(rows.last().unwrap()["location"], "planet");
+}

@@ -1,0 +1,121 @@
+//! Outputs that must stay stable, compared with golden files in tests/golden/ (numbers within
+//! a tolerance, everything else exactly). `UPDATE_GOLDEN=1 cargo test --test golden` rewrites
+//! them after an intended change.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Structural equality with numbers compared to `tol` (relative, with an absolute floor).
+fn assert_close(got: &Value, want: &Value, tol: f64, path: &str) {
+    match (got, want) {
+        (Value::Number(a), Value::Number(b)) => {
+            let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+            assert!(
+                (a - b).abs() <= tol * b.abs().max(1.0),
+                "{path}: {a} differs from golden {b}"
+            );
+        }
+        (Value::Array(a), Value::Array(b)) => {
+            assert_eq!(a.len(), b.len(), "{path}: length");
+            for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                assert_close(x, y, tol, &format!("{path}[{i}]"));
+            }
+        }
+        (Value::Object(a), Value::Object(b)) => {
+            let ka: Vec<_> = a.keys().collect();
+            let kb: Vec<_> = b.keys().collect();
+            assert_eq!(ka, kb, "{path}: keys");
+            for (k, v) in a {
+                assert_close(v, &b[k], tol, &format!("{path}.{k}"));
+            }
+        }
+        _ => assert_eq!(got, want, "{path}"),
+    }
+}
+
+fn check_golden(name: &str, got: &[Value], tol: f64) {
+    let file = root().join("tests/golden").join(name);
+    if std::env::var_os("UPDATE_GOLDEN").is_some() {
+        let text: String = got.iter().map(|v| format!("{v}\n")).collect();
+        std::fs::write(&file, text).unwrap();
+        eprintln!("rewrote {}", file.display());
+        return;
+    }
+    let text = std::fs::read_to_string(&file)
+        .unwrap_or_else(|e| panic!("{}: {e} (UPDATE_GOLDEN=1 creates it)", file.display()));
+    let want = json_lines(&text);
+    assert_eq!(got.len(), want.len(), "{name}: rows");
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_close(g, w, tol, &format!("{name}:{}", i + 1));
+    }
+}
+
+#[test]
+fn model_json_of_the_paper_box() {
+    let out = epicycle(&[
+        "model",
+        "--ring",
+        "100",
+        "--sun",
+        "28",
+        "--planet",
+        "36",
+        "--planets",
+        "4",
+        "--input-rpm",
+        "913",
+        "--format",
+        "json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    // The paper's kinematics, independently of the golden file.
+    let k = &v["kinematics"];
+    assert!((k["mesh_hz"].as_f64().unwrap() - 1521.67).abs() < 0.01);
+    assert!((k["ratio"].as_f64().unwrap() - 4.571).abs() < 1e-3);
+    assert!((k["sun_rel_hz"].as_f64().unwrap() - 54.35).abs() < 0.01);
+    assert!((k["planet_rel_hz"].as_f64().unwrap() - 42.27).abs() < 0.01);
+    for h in ["healthy", "ring", "sun", "planet"] {
+        let lines = v["templates"][h].as_array().unwrap();
+        assert!(!lines.is_empty(), "{h}");
+        assert!(lines
+            .iter()
+            .all(|l| l["hz"].as_f64().is_some() && l["weight"].as_f64().is_some()));
+    }
+    check_golden("model_paper_913.json", &[v], 1e-9);
+}
+
+#[test]
+fn diagnosis_of_the_bundled_paper_box_dataset() {
+    let data = root().join("datasets/paper-box");
+    let out = epicycle(&[
+        "diagnose",
+        data.join("fleet.h5").to_str().unwrap(),
+        "--baseline",
+        data.join("baseline.h5").to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let mut rows = json_lines(&stdout(&out));
+    for r in &mut rows {
+        // The path depends on the checkout.
+        r["file"] = Value::String("datasets/paper-box/fleet.h5".into());
+    }
+    // Moderate and large faults are located; small ones may be missed; no false alarm.
+    for r in &rows {
+        let label = r["label"].as_str().unwrap();
+        let (truth, depth) = label.split_once(':').unwrap_or((label, "none"));
+        if depth != "small" {
+            assert_eq!(r["location"], truth, "{r}");
+        }
+    }
+    check_golden("paper_box.jsonl", &rows, 1e-4);
+}
