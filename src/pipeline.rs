@@ -364,9 +364,8 @@ pub fn diagnose_source(
                 }),
             ));
         }
-        let measures = backend.measure(&plan.config.comb, &batch)?;
+        let alrs = backend.measure_and_alr(plan, &batch, &baseline.lines)?;
         drop(batch);
-        let alrs = backend.alr(plan, &measures, &baseline.lines)?;
         for (record, r) in slots {
             let meta = source.reader.meta(record);
             let result = r.map(|i| {

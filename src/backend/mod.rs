@@ -1,11 +1,14 @@
 //! The backend seam: what runs the comb filter and the ALR over a batch of spectra. The CPU
-//! backend is the oracle; other backends must give the same numbers within their stated
-//! tolerance.
+//! backend is the oracle; the GPU backend gives the same numbers within its stated tolerance.
 
 pub mod cpu;
+pub mod gpu;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use crate::comb::{Band, CombConfig, LineMeasure};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::indicator::Alr;
 use crate::plan::Plan;
 
@@ -31,4 +34,134 @@ pub trait Backend: Send + Sync {
         measures: &[Vec<LineMeasure>],
         baseline: &[LineMeasure],
     ) -> Result<Vec<[Alr; 3]>>;
+
+    /// Both steps; a device backend keeps the measures on the device in between.
+    fn measure_and_alr(
+        &self,
+        plan: &Plan,
+        batch: &[RecordBands],
+        baseline: &[LineMeasure],
+    ) -> Result<Vec<[Alr; 3]>> {
+        let m = self.measure(&plan.config.comb, batch)?;
+        self.alr(plan, &m, baseline)
+    }
+}
+
+/// What `--backend` asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// A hardware GPU if there is one, else the CPU.
+    Auto,
+    Cpu,
+    /// Any GPU adapter, a CPU adapter such as lavapipe included; an error if there is none.
+    Gpu,
+}
+
+/// Reports a warning (the CLI prints it; tests collect it).
+pub type Warn = Arc<dyn Fn(&str) + Send + Sync>;
+
+/// Picks the backend. A GPU backend is wrapped so that a failure mid-run finishes the run on
+/// the CPU with a warning.
+pub fn select(choice: BackendChoice, warn: Warn) -> Result<Box<dyn Backend>> {
+    let cpu = || -> Box<dyn Backend> { Box::new(cpu::CpuBackend) };
+    let adapters = match choice {
+        BackendChoice::Cpu => return Ok(cpu()),
+        BackendChoice::Auto => gpu::AdapterChoice::Hardware,
+        BackendChoice::Gpu => gpu::AdapterChoice::Any,
+    };
+    let opened = gpu::GpuContext::new(adapters).and_then(|ctx| match ctx {
+        Some(ctx) => gpu::GpuBackend::new(ctx).map(Some),
+        None => Ok(None),
+    });
+    match (choice, opened) {
+        (_, Ok(Some(g))) => Ok(Box::new(WithCpuFallback::new(g, warn))),
+        (BackendChoice::Auto, Ok(None)) => Ok(cpu()),
+        (BackendChoice::Auto, Err(e)) => {
+            warn(&format!("GPU unavailable, using the CPU: {e}"));
+            Ok(cpu())
+        }
+        (_, Ok(None)) => Err(Error::Backend {
+            backend: "gpu".into(),
+            reason: "no GPU adapter found (wgpu found no Vulkan, Metal, DX12 or GL device; \
+                     install a GPU driver, or Mesa's lavapipe from mesa-vulkan-drivers for a \
+                     CPU adapter, or use --backend cpu)"
+                .into(),
+        }),
+        (_, Err(e)) => Err(e),
+    }
+}
+
+/// Runs `primary`; once it fails, warns and runs everything from then on on the CPU, the
+/// failed batch included, so no record is lost.
+pub struct WithCpuFallback<B: Backend> {
+    primary: B,
+    failed: AtomicBool,
+    warn: Warn,
+}
+
+impl<B: Backend> WithCpuFallback<B> {
+    pub fn new(primary: B, warn: Warn) -> Self {
+        WithCpuFallback {
+            primary,
+            failed: AtomicBool::new(false),
+            warn,
+        }
+    }
+
+    fn run<T>(
+        &self,
+        on_primary: impl FnOnce(&B) -> Result<T>,
+        on_cpu: impl FnOnce(&cpu::CpuBackend) -> Result<T>,
+    ) -> Result<T> {
+        if !self.failed.load(Ordering::SeqCst) {
+            match on_primary(&self.primary) {
+                Ok(v) => return Ok(v),
+                Err(e) => {
+                    self.failed.store(true, Ordering::SeqCst);
+                    (self.warn)(&format!(
+                        "{e}; finishing the batch and the run on the CPU backend"
+                    ));
+                }
+            }
+        }
+        on_cpu(&cpu::CpuBackend)
+    }
+}
+
+impl<B: Backend> Backend for WithCpuFallback<B> {
+    fn name(&self) -> String {
+        if self.failed.load(Ordering::SeqCst) {
+            format!("{} (failed; cpu fallback)", self.primary.name())
+        } else {
+            self.primary.name()
+        }
+    }
+
+    fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>> {
+        self.run(|p| p.measure(config, batch), |c| c.measure(config, batch))
+    }
+
+    fn alr(
+        &self,
+        plan: &Plan,
+        measures: &[Vec<LineMeasure>],
+        baseline: &[LineMeasure],
+    ) -> Result<Vec<[Alr; 3]>> {
+        self.run(
+            |p| p.alr(plan, measures, baseline),
+            |c| c.alr(plan, measures, baseline),
+        )
+    }
+
+    fn measure_and_alr(
+        &self,
+        plan: &Plan,
+        batch: &[RecordBands],
+        baseline: &[LineMeasure],
+    ) -> Result<Vec<[Alr; 3]>> {
+        self.run(
+            |p| p.measure_and_alr(plan, batch, baseline),
+            |c| c.measure_and_alr(plan, batch, baseline),
+        )
+    }
 }

@@ -6,8 +6,9 @@ use rand::SeedableRng;
 use rayon::prelude::*;
 use std::time::Instant;
 
-use super::Outcome;
+use super::{BackendKind, Outcome};
 use epicycle::archive::{ArchiveReader, Layout};
+use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};
 use epicycle::backend::{cpu::CpuBackend, Backend};
 use epicycle::geometry::{Fault, Gearbox, GearboxSpec};
 use epicycle::indicator::combine_baseline;
@@ -34,6 +35,10 @@ pub struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// `cpu` (rayon), `gpu` (any adapter, lavapipe included), or `auto` (a hardware GPU if
+    /// there is one).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: BackendKind,
 }
 
 pub fn run(args: BenchArgs) -> Result<Outcome> {
@@ -128,29 +133,67 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     });
     let batch = run_prepare()?;
 
-    let backend = CpuBackend;
-    let t_band = best_of_two(|| {
-        std::hint::black_box(backend.measure(&plan.config.comb, &batch).ok());
-    });
-    let measures = backend.measure(&plan.config.comb, &batch)?;
-    let refs: Vec<&[_]> = measures.iter().step_by(2).map(|m| m.as_slice()).collect();
-    let baseline = combine_baseline(&refs);
-    let t = Instant::now();
-    let alrs = backend.alr(&plan, &measures, &baseline)?;
-    let t_alr = t.elapsed().as_secs_f64();
-    std::hint::black_box(alrs);
+    let cpu = CpuBackend;
+    let refs_of = |m: &[Vec<_>]| -> Vec<_> {
+        let r: Vec<&[_]> = m.iter().step_by(2).map(|m: &Vec<_>| m.as_slice()).collect();
+        combine_baseline(&r)
+    };
+    let gpu = match args.backend {
+        BackendKind::Cpu => None,
+        BackendKind::Gpu | BackendKind::Auto => {
+            let choice = if args.backend == BackendKind::Gpu {
+                AdapterChoice::Any
+            } else {
+                AdapterChoice::Hardware
+            };
+            match GpuContext::new(choice)? {
+                Some(ctx) => Some(GpuBackend::new(ctx)?),
+                None if args.backend == BackendKind::Gpu => {
+                    anyhow::bail!("no GPU adapter found (use --backend cpu)")
+                }
+                None => None,
+            }
+        }
+    };
+    let (name, t_band, t_alr, t_transfer, bytes_up) = match &gpu {
+        None => {
+            let t_band = best_of_two(|| {
+                std::hint::black_box(cpu.measure(&plan.config.comb, &batch).ok());
+            });
+            let measures = cpu.measure(&plan.config.comb, &batch)?;
+            let baseline = refs_of(&measures);
+            let t = Instant::now();
+            std::hint::black_box(cpu.alr(&plan, &measures, &baseline)?);
+            (cpu.name(), t_band, t.elapsed().as_secs_f64(), 0.0, 0u64)
+        }
+        Some(g) => {
+            let measures = g.measure(&plan.config.comb, &batch)?;
+            let baseline = refs_of(&measures);
+            // Warm-up, then the timed fused run (band search and ALR on the device).
+            g.run_timed(&plan.config.comb, &batch, Some((&plan, &baseline)), false)?;
+            let (_, t) = g.run_timed(&plan.config.comb, &batch, Some((&plan, &baseline)), false)?;
+            let transfer = (t.pack + t.upload + t.readback).as_secs_f64();
+            (
+                g.name(),
+                t.band_search.as_secs_f64(),
+                t.alr.as_secs_f64(),
+                transfer,
+                t.bytes_up,
+            )
+        }
+    };
 
     let n = args.records as f64;
-    let pipeline = t_prepare + t_band + t_alr;
+    let pipeline = t_prepare + t_band + t_alr + t_transfer;
     let threads = rayon::current_num_threads();
     if args.json {
         println!(
             "{}",
             serde_json::json!({
-                "backend": backend.name(), "threads": threads, "records": args.records,
+                "backend": name, "threads": threads, "bytes_to_device": bytes_up, "records": args.records,
                 "samples": args.samples, "lines": plan.n_lines(),
                 "read_s": t_read, "fft_only_s": t_fft, "spectrum_speed_s": t_prepare,
-                "band_search_s": t_band, "alr_s": t_alr, "transfer_s": 0.0,
+                "band_search_s": t_band, "alr_s": t_alr, "transfer_s": t_transfer,
                 "pipeline_records_per_s": n / pipeline, "fft_only_records_per_s": n / t_fft,
                 "pipeline_over_fft": pipeline / t_fft,
             })
@@ -161,7 +204,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
             args.records,
             args.samples,
             plan.n_lines(),
-            backend.name()
+            name
         );
         let row = |name: &str, s: f64| {
             println!("  {name:<34} {:>9.3} s  {:>9.2} ms/record", s, s * 1e3 / n)
@@ -171,7 +214,10 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         row("spectrum + floors + speed + bands", t_prepare);
         row("band search (kurtosis, gate)", t_band);
         row("ALR", t_alr);
-        row("transfers", 0.0);
+        row("transfers (pack, upload, readback)", t_transfer);
+        if bytes_up > 0 {
+            println!("  {:.1} MB to the device", bytes_up as f64 / 1e6);
+        }
         println!(
             "  pipeline {:.1} records/s, FFT only {:.1} records/s: pipeline / FFT = {:.2}",
             n / pipeline,

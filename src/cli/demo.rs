@@ -7,8 +7,7 @@ use clap::Args;
 use std::time::Instant;
 
 use super::synth::FleetArgs;
-use super::Outcome;
-use epicycle::backend::{cpu::CpuBackend, Backend};
+use super::{BackendArgs, Outcome};
 use epicycle::indicator::Location;
 use epicycle::pipeline::{run_job, Job, SourceOptions};
 use epicycle::synth::{depth_class, write_records};
@@ -20,6 +19,8 @@ pub struct DemoArgs {
     /// Keep the generated archives in this directory (default: a temporary one).
     #[arg(long, value_name = "DIR")]
     pub keep: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 pub fn run(args: DemoArgs) -> Result<Outcome> {
@@ -39,7 +40,8 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     write_records(&base, &config, &fleet.baseline)?;
     write_records(&test, &config, &fleet.test)?;
 
-    let backend = CpuBackend;
+    let backend = args.backend.open()?;
+    let backend = backend.as_ref();
     let inputs = [test.clone()];
     let job = Job {
         baseline: &base,
@@ -52,7 +54,7 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     };
     let t1 = Instant::now();
     let mut rows = Vec::new();
-    let summary = run_job(&job, &backend, |o| rows.push(o))?;
+    let summary = run_job(&job, backend, |o| rows.push(o))?;
     let t_diag = t1.elapsed();
 
     for w in summary.plan.warnings() {

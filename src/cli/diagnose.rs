@@ -5,9 +5,9 @@ use clap::Args;
 use std::io::Write;
 use std::path::PathBuf;
 
-use super::{GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
+use super::{BackendArgs, GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
 use epicycle::archive::{AttrValue, Layout};
-use epicycle::backend::{cpu::CpuBackend, Backend};
+use epicycle::backend::Backend;
 use epicycle::pipeline::{run_job, Job, JobSummary, RecordOutcome, SourceOptions};
 use epicycle::report::{self, Format};
 
@@ -32,6 +32,8 @@ pub struct DiagnoseArgs {
     pub thresholds: ThresholdArgs,
     #[command(flatten)]
     pub source: SourceArgs,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 /// Where the archive keeps things, and values that override it.
@@ -84,7 +86,8 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             ),
         },
     };
-    let backend = CpuBackend;
+    let backend = args.backend.open()?;
+    let backend = backend.as_ref();
     let job = Job {
         baseline: &args.baseline,
         inputs: &args.inputs,
@@ -101,7 +104,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         writeln!(out, "{}", report::CSV_HEADER)?;
     }
     let mut rows: Vec<RecordOutcome> = Vec::new();
-    let summary = run_job(&job, &backend, |o| {
+    let summary = run_job(&job, backend, |o| {
         if let Err(e) = &o.result {
             eprintln!("epicycle: error: {e}");
         }
@@ -123,7 +126,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         eprintln!("epicycle: warning: baseline record skipped: {e}");
     }
     if let (Some(path), Some(format)) = (&args.output, out_format) {
-        report::write_report(path, format, &rows, &parameters(&summary, &backend, &args))?;
+        report::write_report(path, format, &rows, &parameters(&summary, backend, &args))?;
         eprintln!("epicycle: wrote {} rows to {}", rows.len(), path.display());
     }
     eprintln!(

@@ -131,6 +131,39 @@ impl ThresholdArgs {
     }
 }
 
+/// Where the comb band search and the ALR run.
+#[derive(Args, Debug, Clone)]
+pub struct BackendArgs {
+    /// `auto`: a hardware GPU if there is one, else the CPU (rayon); `gpu`: any GPU adapter,
+    /// a CPU one such as Mesa's lavapipe included, and an error if there is none; `cpu`: rayon.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: BackendKind,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendKind {
+    Auto,
+    Cpu,
+    Gpu,
+}
+
+impl BackendArgs {
+    /// Opens the backend and says which one runs, on stderr.
+    pub fn open(&self) -> Result<Box<dyn epicycle::backend::Backend>> {
+        use epicycle::backend::{select, BackendChoice};
+        let choice = match self.backend {
+            BackendKind::Auto => BackendChoice::Auto,
+            BackendKind::Cpu => BackendChoice::Cpu,
+            BackendKind::Gpu => BackendChoice::Gpu,
+        };
+        let warn: epicycle::backend::Warn =
+            std::sync::Arc::new(|m: &str| eprintln!("epicycle: warning: {m}"));
+        let backend = select(choice, warn)?;
+        eprintln!("epicycle: backend: {}", backend.name());
+        Ok(backend)
+    }
+}
+
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum OutputFormat {
     Table,

@@ -1,0 +1,720 @@
+//! The wgpu backend: WGSL compute shaders run the comb band search and the ALR over batches
+//! of spectra. The CPU backend is the oracle; this one agrees with it to f32 accuracy (see
+//! [`ALR_TOLERANCE`]), except where a band's kurtosis or power sits within f32 rounding of a
+//! decision threshold (a documented tie: the two may then pick neighbouring half-widths).
+//!
+//! Only the bins the bands need travel to the GPU when that is less than the spectrum, and
+//! batches are split to fit the adapter's buffer limits.
+
+use bytemuck::{Pod, Zeroable};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use wgpu::util::DeviceExt;
+
+use super::{Backend, RecordBands};
+use crate::comb::{CombConfig, LineMeasure};
+use crate::error::{Error, Result};
+use crate::indicator::Alr;
+use crate::plan::Plan;
+use crate::spectrum::HANN_ENBW;
+
+/// Relative agreement of GPU and CPU ALR values when no band decision is tied.
+pub const ALR_TOLERANCE: f64 = 1e-4;
+
+const WORKGROUP: u32 = 64;
+
+/// Uniforms of `shaders/comb_search.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct CombParams {
+    pub n_items: u32,
+    pub row_stride: u32,
+    pub floor_gate: f32,
+    pub kurtosis_rise: f32,
+    pub enbw: f32,
+    pub _pad: [u32; 3],
+}
+
+/// One band of one record, as the shader reads it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct BandGpu {
+    pub centre: u32,
+    pub min_half_width: u32,
+    pub max_half_width: u32,
+    pub floor_power: f32,
+}
+
+/// One band's result, as the shader writes it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct MeasureGpu {
+    pub magnitude: f32,
+    pub limit: f32,
+    pub half_width: u32,
+    pub _pad: u32,
+}
+
+/// Uniforms of `shaders/alr.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct AlrParams {
+    pub n_records: u32,
+    pub n_lines: u32,
+    pub row_stride: u32,
+    pub _pad: u32,
+    pub starts: [u32; 4],
+    pub ends: [u32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct AlrGpu {
+    pub value: f32,
+    pub lines: u32,
+}
+
+/// Which adapters are acceptable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdapterChoice {
+    /// A real GPU only (integrated, discrete or virtual), never a CPU rasteriser.
+    Hardware,
+    /// Any adapter, CPU ones such as Mesa's lavapipe included (hardware preferred).
+    Any,
+}
+
+/// The device, requested in one place and shared by everything that runs on it.
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    lost: Arc<AtomicBool>,
+}
+
+impl GpuContext {
+    /// The best acceptable adapter and a device on it with the adapter's own limits.
+    /// `Ok(None)` when no adapter is acceptable.
+    pub fn new(choice: AdapterChoice) -> Result<Option<Arc<GpuContext>>> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+        // Vulkan, Metal or DX12 (WGPU_BACKEND overrides); GL's compute is rarely worth it and
+        // its probing is noisy on headless machines.
+        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
+            wgpu::DeviceType::DiscreteGpu => 0,
+            wgpu::DeviceType::IntegratedGpu => 1,
+            wgpu::DeviceType::VirtualGpu => 2,
+            wgpu::DeviceType::Other => 3,
+            wgpu::DeviceType::Cpu => 4,
+        };
+        let adapter = adapters
+            .into_iter()
+            .filter(|a| {
+                choice == AdapterChoice::Any || a.get_info().device_type != wgpu::DeviceType::Cpu
+            })
+            .filter(|a| {
+                a.get_downlevel_capabilities()
+                    .flags
+                    .contains(wgpu::DownlevelFlags::COMPUTE_SHADERS)
+            })
+            .min_by_key(rank);
+        let Some(adapter) = adapter else {
+            return Ok(None);
+        };
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("epicycle"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| backend_error(&info, format!("cannot open the device: {e}")))?;
+        let lost = Arc::new(AtomicBool::new(false));
+        let flag = lost.clone();
+        device.set_device_lost_callback(move |_, _| flag.store(true, Ordering::SeqCst));
+        Ok(Some(Arc::new(GpuContext {
+            device,
+            queue,
+            info,
+            limits,
+            lost,
+        })))
+    }
+
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({:?}, {:?}, driver {})",
+            self.info.name, self.info.device_type, self.info.backend, self.info.driver
+        )
+    }
+
+    pub fn is_cpu_adapter(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    /// Largest storage buffer one binding may hold, in bytes.
+    fn max_binding(&self) -> u64 {
+        self.limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size)
+    }
+}
+
+fn backend_error(info: &wgpu::AdapterInfo, reason: String) -> Error {
+    Error::Backend {
+        backend: format!("gpu ({})", info.name),
+        reason,
+    }
+}
+
+/// Time spent per stage by one GPU batch.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GpuTimings {
+    /// Gathering and converting the bins the bands need (CPU).
+    pub pack: Duration,
+    /// Buffer creation and upload.
+    pub upload: Duration,
+    /// Band search dispatch, to completion.
+    pub band_search: Duration,
+    /// ALR dispatch, to completion.
+    pub alr: Duration,
+    /// Copy back and map.
+    pub readback: Duration,
+    /// Bytes sent to the device.
+    pub bytes_up: u64,
+}
+
+impl GpuTimings {
+    fn add(&mut self, o: &GpuTimings) {
+        self.pack += o.pack;
+        self.upload += o.upload;
+        self.band_search += o.band_search;
+        self.alr += o.alr;
+        self.readback += o.readback;
+        self.bytes_up += o.bytes_up;
+    }
+}
+
+/// The comb and ALR kernels on one device.
+pub struct GpuBackend {
+    ctx: Arc<GpuContext>,
+    comb: wgpu::ComputePipeline,
+    alr: wgpu::ComputePipeline,
+}
+
+pub const COMB_SEARCH_WGSL: &str = include_str!("../../shaders/comb_search.wgsl");
+pub const ALR_WGSL: &str = include_str!("../../shaders/alr.wgsl");
+
+/// What a device run brings back: per-record line measures (when asked for) and ALRs.
+type RunOutput = (Vec<Vec<LineMeasure>>, Vec<[Alr; 3]>);
+
+/// A batch packed for the device: the bins, the bands, and where each record's lines start.
+struct Packed {
+    values: Vec<f32>,
+    bands: Vec<BandGpu>,
+}
+
+/// Packs records: per record, either the spectrum up to its last needed bin or only the
+/// windows around its bands, whichever is smaller.
+fn pack(batch: &[RecordBands]) -> Packed {
+    let mut values = Vec::new();
+    let mut bands = Vec::new();
+    for r in batch {
+        let len = r.magnitude.len();
+        let clamp = |b: &crate::comb::Band| {
+            let hmax = b.max_half_width.min(b.centre).min(len - 1 - b.centre);
+            (hmax, b.min_half_width.min(hmax))
+        };
+        let windows: usize = r.bands.iter().map(|b| 2 * clamp(b).0 + 1).sum();
+        let top = r
+            .bands
+            .iter()
+            .map(|b| b.centre + clamp(b).0)
+            .max()
+            .unwrap_or(0);
+        let base = values.len();
+        if windows < top + 1 {
+            for b in &r.bands {
+                let (hmax, hmin) = clamp(b);
+                let start = values.len();
+                values.extend(
+                    r.magnitude[b.centre - hmax..=b.centre + hmax]
+                        .iter()
+                        .map(|&v| v as f32),
+                );
+                bands.push(BandGpu {
+                    centre: (start + hmax) as u32,
+                    min_half_width: hmin as u32,
+                    max_half_width: hmax as u32,
+                    floor_power: b.floor_power as f32,
+                });
+            }
+        } else {
+            values.extend(r.magnitude[..=top].iter().map(|&v| v as f32));
+            for b in &r.bands {
+                let (hmax, hmin) = clamp(b);
+                bands.push(BandGpu {
+                    centre: (base + b.centre) as u32,
+                    min_half_width: hmin as u32,
+                    max_half_width: hmax as u32,
+                    floor_power: b.floor_power as f32,
+                });
+            }
+        }
+    }
+    Packed { values, bands }
+}
+
+/// Workgroup grid for `n` items: x capped at the dispatch limit, y for the rest.
+fn grid(n: u32, max_per_dim: u32) -> (u32, u32, u32) {
+    let groups = n.div_ceil(WORKGROUP).max(1);
+    let x = groups.min(max_per_dim);
+    let y = groups.div_ceil(x);
+    (x, y, x * WORKGROUP)
+}
+
+impl GpuBackend {
+    pub fn new(ctx: Arc<GpuContext>) -> Result<Self> {
+        let device = &ctx.device;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = |label: &str, source: &str| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(label),
+                layout: None,
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let comb = pipeline("comb_search", COMB_SEARCH_WGSL);
+        let alr = pipeline("alr", ALR_WGSL);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(backend_error(&ctx.info, format!("shader rejected: {e}")));
+        }
+        Ok(GpuBackend { ctx, comb, alr })
+    }
+
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    fn fail(&self, reason: impl Into<String>) -> Error {
+        backend_error(&self.ctx.info, reason.into())
+    }
+
+    /// Records per chunk so that every buffer of the chunk fits one binding.
+    fn chunks(&self, batch: &[RecordBands]) -> Vec<std::ops::Range<usize>> {
+        let limit = self.ctx.max_binding() as usize;
+        let mut out = Vec::new();
+        let (mut start, mut values, mut items) = (0, 0usize, 0usize);
+        for (i, r) in batch.iter().enumerate() {
+            let v = r.magnitude.len() * 4;
+            let b = r.bands.len() * std::mem::size_of::<BandGpu>();
+            if i > start && (values + v > limit || items + b > limit) {
+                out.push(start..i);
+                (start, values, items) = (i, 0, 0);
+            }
+            values += v;
+            items += b;
+        }
+        if start < batch.len() {
+            out.push(start..batch.len());
+        }
+        out
+    }
+
+    fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        self.ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                // Storage bindings cannot be empty.
+                contents: if bytes.is_empty() { &[0; 16] } else { bytes },
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            })
+    }
+
+    fn output(&self, label: &str, size: u64) -> wgpu::Buffer {
+        self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: size.max(16),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        })
+    }
+
+    fn bind(&self, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        self.ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: None,
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            })
+    }
+
+    /// Submits one pass of `pipeline` over `n` items and waits for it.
+    fn dispatch(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        group: &wgpu::BindGroup,
+        n: u32,
+    ) -> Result<()> {
+        let (x, y, _) = grid(n, self.ctx.limits.max_compute_workgroups_per_dimension);
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, group, &[]);
+            pass.dispatch_workgroups(x, y, 1);
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        self.wait()
+    }
+
+    fn wait(&self) -> Result<()> {
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| self.fail(format!("waiting for the device: {e}")))?;
+        if self.ctx.lost.load(Ordering::SeqCst) {
+            return Err(self.fail("device lost"));
+        }
+        Ok(())
+    }
+
+    /// Copies `buffer` back to the host as `T`s.
+    fn read<T: Pod>(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
+        let size = (count * std::mem::size_of::<T>()) as u64;
+        if count == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.ctx.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        rx.recv()
+            .map_err(|_| self.fail("mapping was never answered"))?
+            .map_err(|e| self.fail(format!("cannot map the results: {e}")))?;
+        let view = staging
+            .get_mapped_range(..)
+            .map_err(|e| self.fail(format!("cannot read the results: {e}")))?;
+        let out = bytemuck::cast_slice(&view).to_vec();
+        drop(view);
+        staging.unmap();
+        Ok(out)
+    }
+
+    /// Runs one chunk: band search, then (with a baseline) the ALR, all on the device; reads
+    /// back the measures and/or the ALRs.
+    fn run_chunk(
+        &self,
+        config: &CombConfig,
+        chunk: &[RecordBands],
+        alr: Option<(&Plan, &[LineMeasure])>,
+        want_measures: bool,
+        t: &mut GpuTimings,
+    ) -> Result<RunOutput> {
+        let device = &self.ctx.device;
+        let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let result = self.run_chunk_inner(config, chunk, alr, want_measures, t);
+        let v = pollster::block_on(validation.pop());
+        let o = pollster::block_on(oom.pop());
+        if let Some(e) = v.or(o) {
+            return Err(self.fail(format!("dispatch failed: {e}")));
+        }
+        result
+    }
+
+    fn run_chunk_inner(
+        &self,
+        config: &CombConfig,
+        chunk: &[RecordBands],
+        alr: Option<(&Plan, &[LineMeasure])>,
+        want_measures: bool,
+        t: &mut GpuTimings,
+    ) -> Result<RunOutput> {
+        let lines = chunk.first().map_or(0, |r| r.bands.len());
+        if chunk.iter().any(|r| r.bands.len() != lines) {
+            return Err(self.fail("records of one batch must share the plan's lines"));
+        }
+        let n_items = chunk.len() * lines;
+        if n_items > u32::MAX as usize / 2 {
+            return Err(self.fail("batch too large"));
+        }
+
+        let device = &self.ctx.device;
+        let t0 = Instant::now();
+        let packed = pack(chunk);
+        t.pack += t0.elapsed();
+
+        let t0 = Instant::now();
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let params = CombParams {
+            n_items: n_items as u32,
+            row_stride: grid(n_items as u32, max_dim).2,
+            floor_gate: config.floor_gate as f32,
+            kurtosis_rise: config.kurtosis_rise as f32,
+            enbw: HANN_ENBW as f32,
+            _pad: [0; 3],
+        };
+        let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("comb params"),
+            contents: bytemuck::bytes_of(&params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let values = self.storage("values", bytemuck::cast_slice(&packed.values));
+        let bands = self.storage("bands", bytemuck::cast_slice(&packed.bands));
+        let measures = self.output(
+            "measures",
+            (n_items * std::mem::size_of::<MeasureGpu>()) as u64,
+        );
+        t.bytes_up += (packed.values.len() * 4 + packed.bands.len() * 16) as u64;
+        self.wait()?;
+        t.upload += t0.elapsed();
+
+        let t0 = Instant::now();
+        let group = self.bind(&self.comb, &[&uniform, &values, &bands, &measures]);
+        self.dispatch(&self.comb, &group, n_items as u32)?;
+        t.band_search += t0.elapsed();
+        drop((values, bands));
+
+        let mut alrs = Vec::new();
+        if let Some((plan, baseline)) = alr {
+            let t0 = Instant::now();
+            let ranges = plan.fault_ranges();
+            let n = (chunk.len() * 3) as u32;
+            let params = AlrParams {
+                n_records: chunk.len() as u32,
+                n_lines: lines as u32,
+                row_stride: grid(n, max_dim).2,
+                _pad: 0,
+                starts: [
+                    ranges[0].start as u32,
+                    ranges[1].start as u32,
+                    ranges[2].start as u32,
+                    0,
+                ],
+                ends: [
+                    ranges[0].end as u32,
+                    ranges[1].end as u32,
+                    ranges[2].end as u32,
+                    0,
+                ],
+            };
+            let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("alr params"),
+                contents: bytemuck::bytes_of(&params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+            let base: Vec<MeasureGpu> = baseline.iter().map(to_gpu).collect();
+            let base = self.storage("baseline", bytemuck::cast_slice(&base));
+            let out = self.output("alrs", (n as usize * std::mem::size_of::<AlrGpu>()) as u64);
+            let group = self.bind(&self.alr, &[&uniform, &measures, &base, &out]);
+            self.dispatch(&self.alr, &group, n)?;
+            t.alr += t0.elapsed();
+            let t0 = Instant::now();
+            let raw: Vec<AlrGpu> = self.read(&out, n as usize)?;
+            alrs = raw
+                .chunks_exact(3)
+                .map(|c| {
+                    std::array::from_fn(|i| Alr {
+                        value: c[i].value as f64,
+                        lines: c[i].lines as usize,
+                    })
+                })
+                .collect();
+            t.readback += t0.elapsed();
+        }
+
+        let mut measured = Vec::new();
+        if want_measures {
+            let t0 = Instant::now();
+            let raw: Vec<MeasureGpu> = self.read(&measures, n_items)?;
+            measured = raw
+                .chunks(lines.max(1))
+                .take(chunk.len())
+                .map(|r| r.iter().map(from_gpu).collect())
+                .collect();
+            if lines == 0 {
+                measured = vec![Vec::new(); chunk.len()];
+            }
+            t.readback += t0.elapsed();
+        }
+        Ok((measured, alrs))
+    }
+
+    /// Band search (and the ALR, with a baseline) over a batch, with stage timings.
+    pub fn run_timed(
+        &self,
+        config: &CombConfig,
+        batch: &[RecordBands],
+        alr: Option<(&Plan, &[LineMeasure])>,
+        want_measures: bool,
+    ) -> Result<(RunOutput, GpuTimings)> {
+        let mut timings = GpuTimings::default();
+        let (mut measures, mut alrs) = (Vec::new(), Vec::new());
+        for range in self.chunks(batch) {
+            let mut t = GpuTimings::default();
+            let (m, a) = self.run_chunk(config, &batch[range], alr, want_measures, &mut t)?;
+            measures.extend(m);
+            alrs.extend(a);
+            timings.add(&t);
+        }
+        Ok(((measures, alrs), timings))
+    }
+}
+
+fn to_gpu(m: &LineMeasure) -> MeasureGpu {
+    MeasureGpu {
+        magnitude: m.magnitude as f32,
+        limit: m.limit as f32,
+        half_width: m.half_width,
+        _pad: 0,
+    }
+}
+
+fn from_gpu(m: &MeasureGpu) -> LineMeasure {
+    LineMeasure {
+        magnitude: m.magnitude as f64,
+        limit: m.limit as f64,
+        half_width: m.half_width,
+    }
+}
+
+impl Backend for GpuBackend {
+    fn name(&self) -> String {
+        format!("gpu: {}", self.ctx.describe())
+    }
+
+    fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>> {
+        Ok(self.run_timed(config, batch, None, true)?.0 .0)
+    }
+
+    fn alr(
+        &self,
+        plan: &Plan,
+        measures: &[Vec<LineMeasure>],
+        baseline: &[LineMeasure],
+    ) -> Result<Vec<[Alr; 3]>> {
+        // Measures already on the host: the ALR is a few flops per line, not worth a trip.
+        super::cpu::CpuBackend.alr(plan, measures, baseline)
+    }
+
+    fn measure_and_alr(
+        &self,
+        plan: &Plan,
+        batch: &[RecordBands],
+        baseline: &[LineMeasure],
+    ) -> Result<Vec<[Alr; 3]>> {
+        let ((_, alrs), _) =
+            self.run_timed(&plan.config.comb, batch, Some((plan, baseline)), false)?;
+        Ok(alrs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uniform_and_storage_structs_have_pinned_sizes() {
+        assert_eq!(std::mem::size_of::<CombParams>(), 32);
+        assert_eq!(std::mem::size_of::<BandGpu>(), 16);
+        assert_eq!(std::mem::size_of::<MeasureGpu>(), 16);
+        assert_eq!(std::mem::size_of::<AlrParams>(), 48);
+        assert_eq!(std::mem::size_of::<AlrGpu>(), 8);
+    }
+
+    #[test]
+    fn every_shader_validates_with_naga() {
+        for (name, src) in [("comb_search", COMB_SEARCH_WGSL), ("alr", ALR_WGSL)] {
+            let module = naga::front::wgsl::parse_str(src)
+                .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+            naga::valid::Validator::new(
+                naga::valid::ValidationFlags::all(),
+                naga::valid::Capabilities::empty(),
+            )
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+        }
+    }
+
+    #[test]
+    fn grid_covers_every_item() {
+        for n in [1u32, 63, 64, 65, 1 << 20, 5_000_000] {
+            let (x, y, stride) = grid(n, 65_535);
+            assert!(x <= 65_535);
+            assert!(x as u64 * y as u64 * WORKGROUP as u64 >= n as u64);
+            assert_eq!(stride, x * WORKGROUP);
+        }
+    }
+
+    #[test]
+    fn packing_keeps_the_band_neighbourhoods() {
+        use crate::comb::Band;
+        let magnitude: Vec<f64> = (0..10_000).map(|i| i as f64).collect();
+        let band = |centre| Band {
+            centre,
+            min_half_width: 2,
+            max_half_width: 5,
+            floor_power: 1.0,
+        };
+        // Two narrow bands in a long spectrum: windows only.
+        let r = RecordBands {
+            magnitude: magnitude.clone(),
+            bands: vec![band(100), band(9_000)],
+        };
+        let p = pack(&[r.clone(), r]);
+        assert_eq!(p.values.len(), 2 * 2 * 11);
+        for b in &p.bands {
+            let c = b.centre as usize;
+            assert_eq!(p.values[c + 1] - p.values[c], 1.0);
+        }
+        assert_eq!(p.values[p.bands[1].centre as usize], 9_000.0);
+        assert_eq!(p.values[p.bands[3].centre as usize], 9_000.0);
+        // A band at the edge is clamped to the data.
+        let r = RecordBands {
+            magnitude: magnitude[..50].to_vec(),
+            bands: vec![band(1), band(48)],
+        };
+        let p = pack(&[r]);
+        assert_eq!(p.bands[0].max_half_width, 1);
+        assert_eq!(p.bands[1].max_half_width, 1);
+    }
+}

@@ -1,0 +1,301 @@
+//! The GPU backend against the CPU oracle, on random spectra and on synthetic records. These
+//! run wherever wgpu finds an adapter (in CI: Mesa's lavapipe); elsewhere they say they
+//! skipped.
+
+mod common;
+
+use common::*;
+use rand::{Rng, SeedableRng};
+use std::sync::{Arc, Mutex};
+
+use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, ALR_TOLERANCE};
+use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands, WithCpuFallback};
+use epicycle::comb::{Band, LineMeasure};
+use epicycle::error::{Error, Result};
+use epicycle::geometry::{Gearbox, GearboxSpec};
+use epicycle::indicator::{combine_baseline, locate, Alr};
+use epicycle::plan::{DiagnosisConfig, Plan};
+
+fn gpu() -> Option<GpuBackend> {
+    match GpuContext::new(AdapterChoice::Any) {
+        Ok(Some(ctx)) => {
+            eprintln!("GPU adapter: {}", ctx.describe());
+            Some(GpuBackend::new(ctx).expect("shaders compile"))
+        }
+        Ok(None) => {
+            eprintln!("skipped: no GPU adapter (install mesa-vulkan-drivers for lavapipe)");
+            None
+        }
+        Err(e) => {
+            eprintln!("skipped: GPU adapter unusable: {e}");
+            None
+        }
+    }
+}
+
+fn paper_plan(df: f64) -> Plan {
+    let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+    Plan::new(g, DiagnosisConfig::default(), 913.0, df).unwrap()
+}
+
+/// Rayleigh noise with peaks at random band centres, bands laid out as `prepare` would.
+fn random_batch(plan: &Plan, records: usize, seed: u64) -> Vec<RecordBands> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let df = plan.resolution_hz;
+    (0..records)
+        .map(|_| {
+            let fc = plan.nominal.carrier_hz * (1.0 + rng.gen_range(-0.01..0.01));
+            let len = (plan.max_order * fc * 1.02 / df) as usize + 8;
+            let sigma: f64 = rng.gen_range(1e-3..1e-2);
+            let mut magnitude: Vec<f64> = (0..len)
+                .map(|_| {
+                    let (a, b): (f64, f64) = (rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0));
+                    sigma * (a * a + b * b).sqrt()
+                })
+                .collect();
+            let bands: Vec<Band> = plan
+                .lines()
+                .map(|l| {
+                    let centre = ((l.order * fc / df).round() as usize).clamp(2, len - 3);
+                    if rng.gen_bool(0.4) {
+                        // A Hann main lobe, possibly smeared over a few bins.
+                        let amp = rng.gen_range(0.5..50.0) * sigma;
+                        let spread = rng.gen_range(1..4usize);
+                        let lo = centre.saturating_sub(2 * spread);
+                        let hi = (centre + 2 * spread).min(len);
+                        for (k, m) in magnitude.iter_mut().enumerate().take(hi).skip(lo) {
+                            let x = (k as f64 - centre as f64) / spread as f64;
+                            *m += amp * (-x * x).exp();
+                        }
+                    }
+                    Band {
+                        centre,
+                        min_half_width: 2,
+                        max_half_width: ((l.max_half_width_orders * fc / df) as usize).max(2),
+                        floor_power: sigma * sigma * 1.3,
+                    }
+                })
+                .collect();
+            RecordBands { magnitude, bands }
+        })
+        .collect()
+}
+
+/// Bands where the two backends took different decisions (half-width or floor gate).
+fn decision_mismatches(cpu: &[LineMeasure], gpu: &[LineMeasure]) -> usize {
+    cpu.iter()
+        .zip(gpu)
+        .filter(|(c, g)| c.half_width != g.half_width || c.present() != g.present())
+        .count()
+}
+
+fn assert_close(what: &str, a: f64, b: f64, tol: f64) {
+    assert!(
+        (a - b).abs() <= tol * a.abs().max(1e-3),
+        "{what}: cpu {a} gpu {b}"
+    );
+}
+
+#[test]
+fn band_search_matches_the_cpu_on_random_spectra() {
+    let Some(gpu) = gpu() else { return };
+    let plan = paper_plan(12_000.0 / 65_536.0);
+    let batch = random_batch(&plan, 96, 1);
+    let config = &plan.config.comb;
+    let cpu = CpuBackend.measure(config, &batch).unwrap();
+    let dev = gpu.measure(config, &batch).unwrap();
+    assert_eq!(cpu.len(), dev.len());
+    let (mut bands, mut mismatched) = (0, 0);
+    for (c, g) in cpu.iter().zip(&dev) {
+        bands += c.len();
+        mismatched += decision_mismatches(c, g);
+        for (lc, lg) in c.iter().zip(g) {
+            if lc.half_width == lg.half_width && lc.present() == lg.present() {
+                assert_close("magnitude", lc.magnitude, lg.magnitude, 1e-4);
+                assert_close("limit", lc.limit, lg.limit, 1e-4);
+            }
+        }
+    }
+    eprintln!("{mismatched} of {bands} bands decided differently (ties at f32 precision)");
+    assert!(bands > 10_000);
+    assert!(
+        mismatched * 1000 <= bands,
+        "{mismatched} of {bands} bands differ"
+    );
+}
+
+#[test]
+fn alr_matches_the_cpu_and_gives_the_same_diagnosis() {
+    let Some(gpu) = gpu() else { return };
+    let plan = paper_plan(12_000.0 / 65_536.0);
+    let config = &plan.config.comb;
+    let base_batch = random_batch(&plan, 8, 2);
+    let base_measures = CpuBackend.measure(config, &base_batch).unwrap();
+    let refs: Vec<&[LineMeasure]> = base_measures.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    let batch = random_batch(&plan, 200, 3);
+    let cpu_measures = CpuBackend.measure(config, &batch).unwrap();
+    let cpu = CpuBackend.alr(&plan, &cpu_measures, &baseline).unwrap();
+    let dev = gpu.measure_and_alr(&plan, &batch, &baseline).unwrap();
+    let dev_measures = gpu.measure(config, &batch).unwrap();
+    let mut tied = 0;
+    for (i, (c, g)) in cpu.iter().zip(&dev).enumerate() {
+        if decision_mismatches(&cpu_measures[i], &dev_measures[i]) > 0 {
+            tied += 1;
+            continue;
+        }
+        for h in 0..3 {
+            assert_eq!(c[h].lines, g[h].lines, "record {i} hypothesis {h}");
+            assert_close("ALR", c[h].value, g[h].value, ALR_TOLERANCE);
+        }
+        let t = &plan.config.thresholds;
+        assert_eq!(locate(c, t), locate(g, t), "record {i}");
+    }
+    eprintln!("{tied} of {} records had a tied band decision", cpu.len());
+    assert!(tied * 50 <= cpu.len(), "{tied} records tied");
+}
+
+#[test]
+fn large_batches_are_split_and_nothing_is_lost() {
+    let Some(gpu) = gpu() else { return };
+    // 2^20-sample resolution: long spectra, many records, several chunks on small adapters.
+    let plan = paper_plan(20_000.0 / (1u64 << 20) as f64);
+    let batch = random_batch(&plan, 24, 4);
+    let cpu = CpuBackend.measure(&plan.config.comb, &batch).unwrap();
+    let dev = gpu.measure(&plan.config.comb, &batch).unwrap();
+    assert_eq!(dev.len(), 24);
+    let total: usize = cpu.iter().map(|m| m.len()).sum();
+    let diff: usize = cpu
+        .iter()
+        .zip(&dev)
+        .map(|(c, g)| decision_mismatches(c, g))
+        .sum();
+    assert!(diff * 1000 <= total, "{diff} of {total}");
+}
+
+/// A backend whose device is lost on the first batch.
+struct LostDevice;
+
+impl Backend for LostDevice {
+    fn name(&self) -> String {
+        "lost".into()
+    }
+    fn measure(
+        &self,
+        _: &epicycle::comb::CombConfig,
+        _: &[RecordBands],
+    ) -> Result<Vec<Vec<LineMeasure>>> {
+        Err(Error::Backend {
+            backend: "lost".into(),
+            reason: "device lost".into(),
+        })
+    }
+    fn alr(&self, _: &Plan, _: &[Vec<LineMeasure>], _: &[LineMeasure]) -> Result<Vec<[Alr; 3]>> {
+        unreachable!("measure fails first")
+    }
+}
+
+#[test]
+fn a_failing_device_finishes_the_batch_on_the_cpu_with_a_warning() {
+    let plan = paper_plan(12_000.0 / 65_536.0);
+    let batch = random_batch(&plan, 10, 5);
+    let warnings = Arc::new(Mutex::new(Vec::<String>::new()));
+    let sink = warnings.clone();
+    let backend = WithCpuFallback::new(
+        LostDevice,
+        Arc::new(move |m: &str| sink.lock().unwrap().push(m.to_string())),
+    );
+    let base = CpuBackend.measure(&plan.config.comb, &batch[..3]).unwrap();
+    let refs: Vec<&[LineMeasure]> = base.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    let got = backend.measure_and_alr(&plan, &batch, &baseline).unwrap();
+    let want = CpuBackend
+        .measure_and_alr(&plan, &batch, &baseline)
+        .unwrap();
+    assert_eq!(got, want, "every record is still diagnosed, by the CPU");
+    let w = warnings.lock().unwrap();
+    assert_eq!(w.len(), 1);
+    assert!(
+        w[0].contains("device lost") && w[0].contains("CPU"),
+        "{w:?}"
+    );
+    assert!(backend.name().contains("cpu fallback"));
+}
+
+#[test]
+fn diagnose_gives_the_same_diagnosis_on_both_backends() {
+    if gpu().is_none() {
+        return;
+    }
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
+    let run = |backend: &str| {
+        let out = epicycle(&[
+            "diagnose",
+            data.join("fleet.h5").to_str().unwrap(),
+            "--baseline",
+            data.join("baseline.h5").to_str().unwrap(),
+            "--format",
+            "json",
+            "--backend",
+            backend,
+        ]);
+        assert!(out.status.success(), "{backend}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains(&format!("backend: {backend}")),
+            "{}",
+            stderr(&out)
+        );
+        json_lines(&stdout(&out))
+    };
+    let (cpu, dev) = (run("cpu"), run("gpu"));
+    assert_eq!(cpu.len(), dev.len());
+    for (c, g) in cpu.iter().zip(&dev) {
+        assert_eq!(c["location"], g["location"]);
+        assert_eq!(c["severity"], g["severity"]);
+        for h in ["ring", "sun", "planet"] {
+            let (a, b) = (c["alr"][h].as_f64().unwrap(), g["alr"][h].as_f64().unwrap());
+            assert_close(h, a, b, 1e-3);
+        }
+    }
+}
+
+#[test]
+fn auto_uses_the_cpu_without_a_hardware_gpu_and_gpu_fails_clearly_without_any() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
+    let hardware = matches!(GpuContext::new(AdapterChoice::Hardware), Ok(Some(_)));
+    let out = epicycle(&[
+        "diagnose",
+        data.join("fleet.h5").to_str().unwrap(),
+        "--baseline",
+        data.join("baseline.h5").to_str().unwrap(),
+        "--backend",
+        "auto",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    if hardware {
+        assert!(err.contains("backend: gpu"), "{err}");
+    } else {
+        assert!(err.contains("backend: cpu"), "{err}");
+        assert!(!err.contains("warning"), "auto must not complain: {err}");
+    }
+    // With no adapter at all (none of wgpu's backends enabled), --backend gpu is an error.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args([
+            "diagnose",
+            data.join("fleet.h5").to_str().unwrap(),
+            "--baseline",
+            data.join("baseline.h5").to_str().unwrap(),
+            "--backend",
+            "gpu",
+        ])
+        .env("WGPU_BACKEND", "nonexistent-backend")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("no GPU adapter found"),
+        "{}",
+        stderr(&out)
+    );
+}
