@@ -1,4 +1,5 @@
-//! `epicycle bench`: records/s and time per stage, on synthetic records.
+//! `epicycle bench`: records/s and time per stage, on synthetic records processed in chunks
+//! (so that 10k records of 2^20 samples fit in memory).
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -9,7 +10,8 @@ use std::time::Instant;
 use super::{BackendKind, Outcome};
 use epicycle::archive::{ArchiveReader, Layout};
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};
-use epicycle::backend::{cpu::CpuBackend, Backend};
+use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands};
+use epicycle::comb::LineMeasure;
 use epicycle::geometry::{Fault, Gearbox, GearboxSpec};
 use epicycle::indicator::combine_baseline;
 use epicycle::model::FaultModulation;
@@ -32,6 +34,9 @@ pub struct BenchArgs {
     /// Sample rate in Hz.
     #[arg(long, default_value_t = 20_000.0)]
     pub sample_rate: f64,
+    /// Records generated and processed at a time.
+    #[arg(long, default_value_t = 256)]
+    pub chunk: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -39,6 +44,18 @@ pub struct BenchArgs {
     /// there is one).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: BackendKind,
+}
+
+#[derive(Default)]
+struct Stages {
+    read: f64,
+    read_records: usize,
+    fft: f64,
+    prepare: f64,
+    band: f64,
+    alr: f64,
+    transfer: f64,
+    bytes_up: u64,
 }
 
 pub fn run(args: BenchArgs) -> Result<Outcome> {
@@ -50,190 +67,218 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         n_samples: args.samples,
         ..SensorConfig::default()
     };
-    // Two clean signals (healthy, sun fault), then fresh noise per record.
+    // Two clean signals (healthy, sun fault); each record adds its own noise.
     let phi = constant_speed_angles(rpm / 60.0, args.sample_rate, args.samples);
     let clean: Vec<Vec<f64>> = [
         None,
         Some(FaultModulation::uniform(Fault::Sun, 8, 0.3, 0.05)),
     ]
-    .into_iter()
+    .into_par_iter()
     .map(|m| {
-        planetary_signal(
-            &gearbox,
-            &sensor,
-            &ideal_condition(&gearbox, &sensor, m),
-            &phi,
-        )
+        let condition = ideal_condition(&gearbox, &sensor, m);
+        planetary_signal(&gearbox, &sensor, &condition, &phi)
     })
     .collect();
-    let records: Vec<SynthRecord> = (0..args.records)
-        .into_par_iter()
-        .map(|i| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
-            let mut signal = clean[i % 2].clone();
-            add_noise(&mut signal, 10.0, &mut rng);
-            SynthRecord {
+    let make = |range: std::ops::Range<usize>| -> Vec<Vec<f64>> {
+        range
+            .into_par_iter()
+            .map(|i| {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
+                let mut signal = clean[i % 2].clone();
+                add_noise(&mut signal, 10.0, &mut rng);
+                signal
+            })
+            .collect()
+    };
+
+    let df = args.sample_rate / args.samples as f64;
+    let plan = Plan::new(gearbox, DiagnosisConfig::default(), rpm, df)?;
+    let analyzer = SpectrumAnalyzer::new(args.samples, args.sample_rate);
+    let input_rpm = rpm * 1.004;
+    let gpu = open_gpu(args.backend)?;
+    let cpu = CpuBackend;
+    let name = gpu.as_ref().map_or(cpu.name(), |g| g.name());
+    let chunk = args.chunk.max(2);
+    let mut st = Stages::default();
+
+    // Reading: one chunk written to HDF5 and read back as `diagnose` reads it.
+    {
+        let n = chunk.min(args.records).max(1);
+        let signals = make(0..n);
+        let dir = tempfile::tempdir().context("temporary directory")?;
+        let path = dir.path().join("bench.h5");
+        let records: Vec<SynthRecord> = signals
+            .into_iter()
+            .enumerate()
+            .map(|(i, signal)| SynthRecord {
                 id: format!("bench-{i}"),
                 label: String::new(),
                 fault: None,
                 depth: 0.0,
                 true_rpm: rpm,
-                input_rpm: rpm * 1.004,
+                input_rpm,
                 signal,
-            }
-        })
-        .collect();
-    let dir = tempfile::tempdir().context("temporary directory")?;
-    let path = dir.path().join("bench.h5");
-    let fleet_cfg = FleetConfig {
-        gearbox: spec,
-        sensor: sensor.clone(),
-        ..FleetConfig::default()
-    };
-    write_records(&path, &fleet_cfg, &records)?;
-    drop(records);
-
-    // Read: the archive in chunks of 16 records, as diagnose does.
-    let t = Instant::now();
-    let reader = ArchiveReader::open(&path, &Layout::default())?;
-    let mut signals = Vec::with_capacity(args.records);
-    let mut start = 0;
-    while start < args.records {
-        signals.extend(reader.read_records(start, 16)?);
-        start += 16;
+            })
+            .collect();
+        let fleet_cfg = FleetConfig {
+            gearbox: spec,
+            sensor: sensor.clone(),
+            ..FleetConfig::default()
+        };
+        write_records(&path, &fleet_cfg, &records)?;
+        drop(records);
+        let t = Instant::now();
+        let reader = ArchiveReader::open(&path, &Layout::default())?;
+        let mut start = 0;
+        while start < n {
+            std::hint::black_box(reader.read_records(start, 16)?);
+            start += 16;
+        }
+        st.read = t.elapsed().as_secs_f64();
+        st.read_records = n;
     }
-    let t_read = t.elapsed().as_secs_f64();
 
-    let df = args.sample_rate / args.samples as f64;
-    let plan = Plan::new(gearbox, DiagnosisConfig::default(), rpm, df)?;
-    let analyzer = SpectrumAnalyzer::new(args.samples, args.sample_rate);
-    let rpms = vec![rpm * 1.004; signals.len()];
+    // A baseline from the first records, then every chunk through every stage. The first
+    // chunk runs once untimed to warm caches, pages and (on a GPU) pipelines.
+    let first = run_prepare(&plan, &analyzer, &make(0..chunk.min(8)), input_rpm)?;
+    let base_measures = cpu.measure(&plan.config.comb, &first)?;
+    let refs: Vec<&[LineMeasure]> = base_measures.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
 
-    // Each compute stage runs twice; the faster run counts (the first warms caches and pages).
-    // FFT only: the same mean removal, window and real FFT, nothing else.
-    let t_fft = best_of_two(|| {
+    let mut done = 0;
+    let mut warm = false;
+    while done < args.records {
+        let n = chunk.min(args.records - done);
+        let signals = make(done..done + n);
+        let timed = warm;
+        let t = Instant::now();
         let total: f64 = signals
             .par_iter()
             .map(|s| analyzer.with_transform(s, |out| out[1].re))
             .sum();
         std::hint::black_box(total);
-    });
-
-    // Spectrum, floors, speed refinement and band limits.
-    let run_prepare = || -> Result<Vec<_>> {
-        signals
-            .par_iter()
-            .zip(&rpms)
-            .map(|(s, &r)| prepare(&plan, &analyzer, s, r).map(|p| p.bands))
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|e| anyhow::anyhow!(e))
-    };
-    let t_prepare = best_of_two(|| {
-        std::hint::black_box(run_prepare().ok());
-    });
-    let batch = run_prepare()?;
-
-    let cpu = CpuBackend;
-    let refs_of = |m: &[Vec<_>]| -> Vec<_> {
-        let r: Vec<&[_]> = m.iter().step_by(2).map(|m: &Vec<_>| m.as_slice()).collect();
-        combine_baseline(&r)
-    };
-    let gpu = match args.backend {
-        BackendKind::Cpu => None,
-        BackendKind::Gpu | BackendKind::Auto => {
-            let choice = if args.backend == BackendKind::Gpu {
-                AdapterChoice::Any
-            } else {
-                AdapterChoice::Hardware
-            };
-            match GpuContext::new(choice)? {
-                Some(ctx) => Some(GpuBackend::new(ctx)?),
-                None if args.backend == BackendKind::Gpu => {
-                    anyhow::bail!("no GPU adapter found (use --backend cpu)")
-                }
-                None => None,
+        let t_fft = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let batch = run_prepare(&plan, &analyzer, &signals, input_rpm)?;
+        let t_prepare = t.elapsed().as_secs_f64();
+        drop(signals);
+        let (band, alr, transfer, bytes) = match &gpu {
+            None => {
+                let t = Instant::now();
+                let m = cpu.measure(&plan.config.comb, &batch)?;
+                let band = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                std::hint::black_box(cpu.alr(&plan, &m, &baseline)?);
+                (band, t.elapsed().as_secs_f64(), 0.0, 0)
             }
+            Some(g) => {
+                let (_, t) =
+                    g.run_timed(&plan.config.comb, &batch, Some((&plan, &baseline)), false)?;
+                (
+                    t.band_search.as_secs_f64(),
+                    t.alr.as_secs_f64(),
+                    (t.pack + t.upload + t.readback).as_secs_f64(),
+                    t.bytes_up,
+                )
+            }
+        };
+        if !timed {
+            warm = true;
+            continue;
         }
-    };
-    let (name, t_band, t_alr, t_transfer, bytes_up) = match &gpu {
-        None => {
-            let t_band = best_of_two(|| {
-                std::hint::black_box(cpu.measure(&plan.config.comb, &batch).ok());
-            });
-            let measures = cpu.measure(&plan.config.comb, &batch)?;
-            let baseline = refs_of(&measures);
-            let t = Instant::now();
-            std::hint::black_box(cpu.alr(&plan, &measures, &baseline)?);
-            (cpu.name(), t_band, t.elapsed().as_secs_f64(), 0.0, 0u64)
-        }
-        Some(g) => {
-            let measures = g.measure(&plan.config.comb, &batch)?;
-            let baseline = refs_of(&measures);
-            // Warm-up, then the timed fused run (band search and ALR on the device).
-            g.run_timed(&plan.config.comb, &batch, Some((&plan, &baseline)), false)?;
-            let (_, t) = g.run_timed(&plan.config.comb, &batch, Some((&plan, &baseline)), false)?;
-            let transfer = (t.pack + t.upload + t.readback).as_secs_f64();
-            (
-                g.name(),
-                t.band_search.as_secs_f64(),
-                t.alr.as_secs_f64(),
-                transfer,
-                t.bytes_up,
-            )
-        }
-    };
+        st.fft += t_fft;
+        st.prepare += t_prepare;
+        st.band += band;
+        st.alr += alr;
+        st.transfer += transfer;
+        st.bytes_up += bytes;
+        done += n;
+    }
 
+    report(&args, &plan, &name, &st);
+    Ok(Outcome::Clean)
+}
+
+fn open_gpu(kind: BackendKind) -> Result<Option<GpuBackend>> {
+    let choice = match kind {
+        BackendKind::Cpu => return Ok(None),
+        BackendKind::Gpu => AdapterChoice::Any,
+        BackendKind::Auto => AdapterChoice::Hardware,
+    };
+    match GpuContext::new(choice)? {
+        Some(ctx) => Ok(Some(GpuBackend::new(ctx)?)),
+        None if kind == BackendKind::Gpu => {
+            anyhow::bail!("no GPU adapter found (use --backend cpu)")
+        }
+        None => Ok(None),
+    }
+}
+
+fn run_prepare(
+    plan: &Plan,
+    analyzer: &SpectrumAnalyzer,
+    signals: &[Vec<f64>],
+    input_rpm: f64,
+) -> Result<Vec<RecordBands>> {
+    signals
+        .par_iter()
+        .map(|s| prepare(plan, analyzer, s, input_rpm).map(|p| p.bands))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!(e))
+}
+
+fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
     let n = args.records as f64;
-    let pipeline = t_prepare + t_band + t_alr + t_transfer;
+    let read_per_record = st.read / st.read_records as f64;
+    let pipeline = st.prepare + st.band + st.alr + st.transfer;
     let threads = rayon::current_num_threads();
     if args.json {
         println!(
             "{}",
             serde_json::json!({
-                "backend": name, "threads": threads, "bytes_to_device": bytes_up, "records": args.records,
-                "samples": args.samples, "lines": plan.n_lines(),
-                "read_s": t_read, "fft_only_s": t_fft, "spectrum_speed_s": t_prepare,
-                "band_search_s": t_band, "alr_s": t_alr, "transfer_s": t_transfer,
-                "pipeline_records_per_s": n / pipeline, "fft_only_records_per_s": n / t_fft,
-                "pipeline_over_fft": pipeline / t_fft,
+                "backend": name, "threads": threads, "records": args.records,
+                "samples": args.samples, "lines": plan.n_lines(), "bytes_to_device": st.bytes_up,
+                "read_s_per_record": read_per_record, "fft_only_s": st.fft,
+                "spectrum_speed_s": st.prepare, "band_search_s": st.band, "alr_s": st.alr,
+                "transfer_s": st.transfer, "pipeline_records_per_s": n / pipeline,
+                "fft_only_records_per_s": n / st.fft, "pipeline_over_fft": pipeline / st.fft,
             })
         );
-    } else {
+        return;
+    }
+    println!(
+        "epicycle bench: {} records × {} samples, {} comb lines, {} threads, backend {}",
+        args.records,
+        args.samples,
+        plan.n_lines(),
+        threads,
+        name
+    );
+    let row =
+        |what: &str, s: f64| println!("  {what:<38} {:>9.3} s  {:>9.3} ms/record", s, s * 1e3 / n);
+    println!(
+        "  {:<38} {:>11}  {:>9.3} ms/record ({} records)",
+        "read (HDF5, chunks of 16)",
+        "",
+        read_per_record * 1e3,
+        st.read_records
+    );
+    row("FFT only (window + real FFT)", st.fft);
+    row("spectrum + floors + speed + bands", st.prepare);
+    row("band search (kurtosis, gate)", st.band);
+    row("ALR", st.alr);
+    row("transfers (pack, upload, readback)", st.transfer);
+    if st.bytes_up > 0 {
         println!(
-            "epicycle bench: {} records × {} samples, {} comb lines, backend {}",
-            args.records,
-            args.samples,
-            plan.n_lines(),
-            name
-        );
-        let row = |name: &str, s: f64| {
-            println!("  {name:<34} {:>9.3} s  {:>9.2} ms/record", s, s * 1e3 / n)
-        };
-        row("read (HDF5, chunks of 16)", t_read);
-        row("FFT only (window + real FFT)", t_fft);
-        row("spectrum + floors + speed + bands", t_prepare);
-        row("band search (kurtosis, gate)", t_band);
-        row("ALR", t_alr);
-        row("transfers (pack, upload, readback)", t_transfer);
-        if bytes_up > 0 {
-            println!("  {:.1} MB to the device", bytes_up as f64 / 1e6);
-        }
-        println!(
-            "  pipeline {:.1} records/s, FFT only {:.1} records/s: pipeline / FFT = {:.2}",
-            n / pipeline,
-            n / t_fft,
-            pipeline / t_fft
+            "  {:.1} MB to the device ({:.0} KB/record)",
+            st.bytes_up as f64 / 1e6,
+            st.bytes_up as f64 / 1e3 / n
         );
     }
-    Ok(Outcome::Clean)
-}
-
-fn best_of_two(mut f: impl FnMut()) -> f64 {
-    (0..2)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min)
+    println!(
+        "  pipeline {:.1} records/s, FFT only {:.1} records/s: pipeline / FFT = {:.2}",
+        n / pipeline,
+        n / st.fft,
+        pipeline / st.fft
+    );
 }
