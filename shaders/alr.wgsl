@@ -1,7 +1,7 @@
 // ALR (paper eq 6), one invocation per (record, hypothesis): the mean absolute log ratio of
 // the record's comb line magnitudes to the baseline's. Mirrors `indicator::alr` on the CPU:
 // a line at the floor in both is left out; at the floor in one, it contributes the smallest
-// change consistent with that spectrum's detection limit.
+// change consistent with the higher of the two detection limits.
 
 struct Params {
     n_records: u32,
@@ -52,9 +52,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (a_on && b_on) {
             term = abs(log(a.magnitude / b.magnitude));
         } else if (a_on) {
-            term = max(log(a.magnitude / b.limit), 0.0);
+            term = max(log(a.magnitude / max(a.limit, b.limit)), 0.0);
         } else {
-            term = max(log(b.magnitude / a.limit), 0.0);
+            term = max(log(b.magnitude / max(b.limit, a.limit)), 0.0);
         }
         sum = sum + term;
         n = n + 1u;

@@ -5,8 +5,10 @@
 //! Lines at the noise floor: a line at the floor in both the record and the baseline carries no
 //! information and is left out of N. A line at the floor in only one of them is known only to be
 //! below that spectrum's detection limit; it contributes the smallest change consistent with
-//! that, `max(0, ln(present/limit))`, so a line that merely sinks under the floor does not fake
-//! a change, and `ln 0` never occurs.
+//! that, measured from the higher of the two spectra's detection limits:
+//! `max(0, ln(present / max(limit_record, limit_baseline)))`. So a line that merely sinks under
+//! the floor, or barely clears a floor higher than the baseline's, does not fake a change, and
+//! `ln 0` never occurs.
 
 use serde::{Deserialize, Serialize};
 
@@ -30,8 +32,8 @@ pub fn alr(record: &[LineMeasure], baseline: &[LineMeasure]) -> Alr {
         let term = match (a.present(), b.present()) {
             (false, false) => continue,
             (true, true) => (a.magnitude / b.magnitude).ln().abs(),
-            (true, false) => (a.magnitude / b.limit).ln().max(0.0),
-            (false, true) => (b.magnitude / a.limit).ln().max(0.0),
+            (true, false) => (a.magnitude / a.limit.max(b.limit)).ln().max(0.0),
+            (false, true) => (b.magnitude / b.limit.max(a.limit)).ln().max(0.0),
         };
         sum += term;
         n += 1;
@@ -205,6 +207,9 @@ mod tests {
         // New line in the record, baseline at the floor with limit 0.1.
         let r = alr(&[m(1.0, 0.1)], &[m(0.0, 0.1)]);
         assert!((r.value - 10f64.ln()).abs() < 1e-12);
+        // Against the higher of the two limits: a line barely over a noisier record's floor.
+        let r = alr(&[m(0.5, 0.4)], &[m(0.0, 0.1)]);
+        assert!((r.value - 1.25f64.ln()).abs() < 1e-12);
         // A line that sinks under a floor above it is consistent with no change.
         let r = alr(&[m(0.0, 0.5)], &[m(0.3, 0.1)]);
         assert_eq!(r.value, 0.0);

@@ -3,7 +3,8 @@
 //! [`geometry`] (kinematics), [`model`] (eqs 1-5 and templates), [`spectrum`], [`comb`] (the
 //! comb filter), [`indicator`] (ALR, location, severity), [`plan`] (all of it prepared once per
 //! gearbox), [`backend`] (CPU, and the seam for others), [`pipeline`] (records and archives),
-//! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model).
+//! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model), [`track`]
+//! (tachless order tracking).
 
 // Parameter checks are written `!(x > 0.0)` on purpose: they reject NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -21,3 +22,4 @@ pub mod plan;
 pub mod report;
 pub mod spectrum;
 pub mod synth;
+pub mod track;

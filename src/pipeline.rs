@@ -16,12 +16,14 @@ use crate::geometry::{Gearbox, GearboxSpec};
 use crate::indicator::{combine_baseline, locate, Alr, Location, Severity};
 use crate::plan::Plan;
 use crate::spectrum::{quantile, refine_carrier_hz, SpectrumAnalyzer};
+use crate::track::{track, TrackInfo, TrackingMode};
 
 /// A record's spectrum and bands, with the speed found in it.
 #[derive(Clone, Debug)]
 pub struct Prepared {
     pub bands: RecordBands,
     pub carrier_hz: f64,
+    pub tracking: TrackInfo,
 }
 
 /// Spectrum, noise floors, refined speed and band limits of one record. The reason on failure.
@@ -44,9 +46,30 @@ pub fn prepare(
         return Err("the samples' sum overflows (values near f64::MAX)".into());
     }
     let sample_rate = analyzer.df() * analyzer.n_samples() as f64;
-    let fc_given = input_rpm / 60.0;
-    plan.check_record(signal.len(), sample_rate, fc_given)?;
+    plan.check_record(signal.len(), sample_rate, input_rpm / 60.0)?;
     let df = analyzer.df();
+    // Step 1: order tracking, when the speed moves within the record.
+    let (tracked, _, tracking) = track(
+        signal,
+        sample_rate,
+        input_rpm / 60.0,
+        &plan.track_target,
+        plan.config.tracking.mode,
+        plan.max_order / df,
+    );
+    if plan.config.tracking.mode == TrackingMode::On && !tracking.applied {
+        return Err(tracking
+            .note
+            .clone()
+            .unwrap_or_else(|| "order tracking failed".into()));
+    }
+    let signal = tracked.as_deref().unwrap_or(signal);
+    // A resampled record reads as if at the tracked mean speed.
+    let fc_given = if tracking.applied {
+        tracking.rpm_mean / 60.0
+    } else {
+        input_rpm / 60.0
+    };
     let tol = plan.config.speed.tolerance;
     let max_bin = (plan.max_order * fc_given * (1.0 + tol) / df).ceil() as usize + 2;
     let spectrum = analyzer.analyze(signal, max_bin);
@@ -110,6 +133,7 @@ pub fn prepare(
             bands,
         },
         carrier_hz: fc,
+        tracking,
     })
 }
 
@@ -132,6 +156,8 @@ pub struct Diagnosis {
     pub alr: [Alr; 3],
     pub location: Location,
     pub severity: Severity,
+    /// What order tracking did.
+    pub tracking: TrackInfo,
 }
 
 /// One row of output: a record and what became of it.
@@ -352,13 +378,13 @@ pub fn diagnose_source(
     let thresholds = plan.config.thresholds;
     source.for_each_prepared_chunk(plan, |chunk| {
         let mut batch = Vec::new();
-        let mut carriers = Vec::new();
+        let mut found = Vec::new();
         let mut slots = Vec::with_capacity(chunk.len());
         for (record, r) in chunk {
             slots.push((
                 record,
                 r.map(|p| {
-                    carriers.push(p.carrier_hz);
+                    found.push((p.carrier_hz, p.tracking));
                     batch.push(p.bands);
                     batch.len() - 1
                 }),
@@ -371,12 +397,14 @@ pub fn diagnose_source(
             let result = r.map(|i| {
                 let alr = alrs[i];
                 let (location, severity) = locate(&alr, &thresholds);
+                let (carrier_hz, tracking) = found[i].clone();
                 Diagnosis {
-                    carrier_hz: carriers[i],
-                    refined_rpm: carriers[i] * 60.0,
+                    carrier_hz,
+                    refined_rpm: carrier_hz * 60.0,
                     alr,
                     location,
                     severity,
+                    tracking,
                 }
             });
             emit(RecordOutcome {

@@ -11,6 +11,7 @@ use crate::error::{Error, Result};
 use crate::geometry::{Fault, Gearbox, Kinematics};
 use crate::indicator::Thresholds;
 use crate::model::{ModelConfig, Templates};
+use crate::track::{TrackTarget, TrackingMode};
 
 /// Everything a user can tune, with the documented defaults of each part.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -20,6 +21,26 @@ pub struct DiagnosisConfig {
     pub comb: CombConfig,
     pub thresholds: Thresholds,
     pub speed: SpeedConfig,
+    pub tracking: TrackingConfig,
+}
+
+/// Tachless order tracking (see `track`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrackingConfig {
+    /// auto (default): track when the speed varies measurably within a record.
+    pub mode: TrackingMode,
+    /// Largest speed change within a record to look for (relative); default 0.08.
+    pub max_variation: f64,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        TrackingConfig {
+            mode: TrackingMode::Auto,
+            max_variation: 0.08,
+        }
+    }
 }
 
 /// How far the given speed may be off, and how fine the records must resolve the carrier.
@@ -50,6 +71,12 @@ impl DiagnosisConfig {
         if !(self.speed.tolerance > 0.0 && self.speed.tolerance < 0.2) {
             return Err(Error::parameter("speed.tolerance", "must be in (0, 0.2)"));
         }
+        if !(self.tracking.max_variation > 0.0 && self.tracking.max_variation < 0.5) {
+            return Err(Error::parameter(
+                "tracking.max_variation",
+                "must be in (0, 0.5)",
+            ));
+        }
         if !(self.speed.min_bins_per_order >= 2.0) {
             return Err(Error::parameter("speed.min_bins_per_order", "must be ≥ 2"));
         }
@@ -73,6 +100,8 @@ pub struct Plan {
     pub combs: [Comb; 3],
     /// Highest order any band or search may touch.
     pub max_order: f64,
+    /// The line order tracking follows, and its neighbours' spacing.
+    pub track_target: TrackTarget,
 }
 
 impl Plan {
@@ -153,7 +182,41 @@ impl Plan {
             )
             .fold(0.0, f64::max);
 
+        // Track the strongest healthy line of the lowest harmonic; its neighbours in the healthy
+        // template (±P orders for equal spacing) bound the tracking filters.
+        let lowest = templates
+            .healthy
+            .lines
+            .iter()
+            .map(|l| l.harmonic)
+            .min()
+            .unwrap_or(1);
+        let first: Vec<&crate::model::Line> = templates
+            .healthy
+            .lines
+            .iter()
+            .filter(|l| l.harmonic == lowest)
+            .collect();
+        let tracked = first
+            .iter()
+            .max_by(|a, b| a.magnitude().total_cmp(&b.magnitude()))
+            .map_or(gearbox.ring_teeth() as f64, |l| l.order);
+        let spacing = first
+            .iter()
+            .map(|l| (l.order - tracked).abs())
+            .filter(|&d| d > 1e-9)
+            .fold(f64::INFINITY, f64::min);
+        let track_target = TrackTarget {
+            order: tracked,
+            neighbour_spacing: if spacing.is_finite() {
+                spacing
+            } else {
+                gearbox.planets() as f64
+            },
+            search: tol + config.tracking.max_variation,
+        };
         Ok(Plan {
+            track_target,
             gearbox,
             config,
             templates,

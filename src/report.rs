@@ -58,6 +58,17 @@ pub fn json_row(o: &RecordOutcome) -> Value {
             m.insert("location".into(), d.location.name().into());
             m.insert("severity".into(), d.severity.name().into());
             m.insert("lines".into(), per_fault(d.alr.map(|a| a.lines as u64)));
+            let t = &d.tracking;
+            let mut tr = json!({
+                "applied": t.applied,
+                "rpm_min": round(t.rpm_min, 3),
+                "rpm_max": round(t.rpm_max, 3),
+                "confidence": round(t.confidence, 3),
+            });
+            if let Some(note) = &t.note {
+                tr["note"] = note.as_str().into();
+            }
+            m.insert("tracking".into(), tr);
         }
         Err(e) => {
             m.insert("error".into(), e.to_string().into());
@@ -72,7 +83,8 @@ fn round(x: f64, digits: i32) -> f64 {
 }
 
 pub const CSV_HEADER: &str = "file,record,id,label,input_rpm,refined_rpm,alr_ring,alr_sun,\
-alr_planet,lines_ring,lines_sun,lines_planet,location,severity,error";
+alr_planet,lines_ring,lines_sun,lines_planet,location,severity,tracked,rpm_min,rpm_max,\
+tracking_confidence,error";
 
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
@@ -102,10 +114,14 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.extend(d.alr.iter().map(|a| a.lines.to_string()));
             cells.push(d.location.name().into());
             cells.push(d.severity.name().into());
+            cells.push(d.tracking.applied.to_string());
+            cells.push(format!("{:.3}", d.tracking.rpm_min));
+            cells.push(format!("{:.3}", d.tracking.rpm_max));
+            cells.push(format!("{:.3}", d.tracking.confidence));
             cells.push(String::new());
         }
         Err(e) => {
-            cells.extend(std::iter::repeat_n(String::new(), 9));
+            cells.extend(std::iter::repeat_n(String::new(), 13));
             cells.push(csv_field(&e.to_string()));
         }
     }
@@ -142,13 +158,16 @@ pub fn table_row(o: &RecordOutcome) -> String {
         Ok(d) => {
             let _ = write!(
                 s,
-                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9}",
+                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:.1}-{:.1} rpm{}",
                 d.refined_rpm,
                 d.alr[0].value,
                 d.alr[1].value,
                 d.alr[2].value,
                 d.location.name(),
-                d.severity.name()
+                d.severity.name(),
+                d.tracking.rpm_min,
+                d.tracking.rpm_max,
+                if d.tracking.applied { ", tracked" } else { "" }
             );
         }
         Err(e) => {
@@ -284,6 +303,22 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
     cols.push((
         "severity".into(),
         strs(&|r| ok(r).map_or(String::new(), |d| d.severity.name().into())),
+    ));
+    cols.push((
+        "tracked".into(),
+        Column::I64(
+            rows.iter()
+                .map(|r| ok(r).map_or(-1, |d| d.tracking.applied as i64))
+                .collect(),
+        ),
+    ));
+    cols.push((
+        "rpm_min".into(),
+        f64s(&|r| ok(r).map_or(f64::NAN, |d| d.tracking.rpm_min)),
+    ));
+    cols.push((
+        "rpm_max".into(),
+        f64s(&|r| ok(r).map_or(f64::NAN, |d| d.tracking.rpm_max)),
     ));
     cols.push((
         "error".into(),

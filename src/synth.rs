@@ -22,8 +22,11 @@ pub struct SensorConfig {
     pub window: Window,
     /// Mesh harmonics and their amplitudes X_j (Y_j = X_j).
     pub harmonics: Vec<(u32, f64)>,
-    /// Extra stationary lines (Hz, amplitude), e.g. a fixed-axis stage's mesh.
+    /// Extra stationary lines (Hz, amplitude).
     pub interference: Vec<(f64, f64)>,
+    /// Extra lines locked to the shaft speed (carrier order, amplitude), e.g. the fixed-axis
+    /// stage's mesh on the sun shaft at 48·(1 + Na/Ns) orders.
+    pub interference_orders: Vec<(f64, f64)>,
 }
 
 impl Default for SensorConfig {
@@ -38,6 +41,7 @@ impl Default for SensorConfig {
             },
             harmonics: vec![(1, 1.0), (2, 0.7), (3, 0.5)],
             interference: Vec::new(),
+            interference_orders: Vec::new(),
         }
     }
 }
@@ -109,6 +113,77 @@ fn modulation(
     }
 }
 
+/// How the carrier speed moves within a record, relative to its mean.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SpeedProfile {
+    Constant,
+    /// `1 + depth·sin(2π·cycles·t/T + phase)`.
+    Sine {
+        depth: f64,
+        cycles: f64,
+        phase: f64,
+    },
+    /// A linear ramp through the mean: `1 + fraction·(t/T − ½)`.
+    RunUp {
+        fraction: f64,
+    },
+    /// A slow wander of about ±depth: two incommensurate slow sines.
+    Drift {
+        depth: f64,
+        phase: f64,
+    },
+}
+
+impl SpeedProfile {
+    /// Relative speed at time `t` of a record of duration `duration`.
+    pub fn factor(&self, t: f64, duration: f64) -> f64 {
+        let x = t / duration;
+        match *self {
+            SpeedProfile::Constant => 1.0,
+            SpeedProfile::Sine {
+                depth,
+                cycles,
+                phase,
+            } => 1.0 + depth * (2.0 * PI * cycles * x + phase).sin(),
+            SpeedProfile::RunUp { fraction } => 1.0 + fraction * (x - 0.5),
+            SpeedProfile::Drift { depth, phase } => {
+                1.0 + depth
+                    * (0.6 * (2.0 * PI * 0.45 * x + phase).sin()
+                        + 0.4 * (2.0 * PI * 1.15 * x + 2.0 * phase).sin())
+            }
+        }
+    }
+
+    /// ∫₀ᵗ factor dt, in closed form.
+    fn integral(&self, t: f64, duration: f64) -> f64 {
+        let x = t / duration;
+        let osc = |depth: f64, cycles: f64, phase: f64| {
+            let w = 2.0 * PI * cycles / duration;
+            depth * ((phase).cos() - (w * t + phase).cos()) / w
+        };
+        match *self {
+            SpeedProfile::Constant => t,
+            SpeedProfile::Sine {
+                depth,
+                cycles,
+                phase,
+            } => t + osc(depth, cycles, phase),
+            SpeedProfile::RunUp { fraction } => t + fraction * duration * (x * x / 2.0 - x / 2.0),
+            SpeedProfile::Drift { depth, phase } => {
+                t + osc(0.6 * depth, 0.45, phase) + osc(0.4 * depth, 1.15, 2.0 * phase)
+            }
+        }
+    }
+
+    /// Carrier angles (radians) of `n` samples at `sample_rate_hz`, mean speed `carrier_hz`.
+    pub fn angles(&self, carrier_hz: f64, sample_rate_hz: f64, n: usize) -> Vec<f64> {
+        let duration = n as f64 / sample_rate_hz;
+        (0..n)
+            .map(|k| 2.0 * PI * carrier_hz * self.integral(k as f64 / sample_rate_hz, duration))
+            .collect()
+    }
+}
+
 /// Carrier angles at constant speed.
 pub fn constant_speed_angles(carrier_hz: f64, sample_rate_hz: f64, n: usize) -> Vec<f64> {
     (0..n)
@@ -124,7 +199,10 @@ pub struct SynthRecord {
     pub fault: Option<Fault>,
     /// Modulation depth of the fault (0 for healthy).
     pub depth: f64,
+    /// Mean speed over the record.
     pub true_rpm: f64,
+    /// How the speed moved within the record.
+    pub speed: SpeedProfile,
     /// The speed as the user knows it (within `rpm_uncertainty`).
     pub input_rpm: f64,
     pub signal: Vec<f64>,
@@ -140,6 +218,8 @@ pub struct FleetConfig {
     pub rpm_spread: f64,
     /// How well the user knows the speed (relative, uniform ±).
     pub rpm_uncertainty: f64,
+    /// Speed variation within each record (its phase is drawn per record).
+    pub speed: SpeedProfile,
     /// Manufacturing scatter of per-planet mesh amplitudes (relative σ), fixed per gearbox.
     pub planet_scatter: f64,
     /// Record-to-record variation of mesh amplitudes (relative σ), e.g. load.
@@ -168,6 +248,7 @@ impl Default for FleetConfig {
             nominal_rpm: 913.0,
             rpm_spread: 0.01,
             rpm_uncertainty: 0.01,
+            speed: SpeedProfile::Constant,
             planet_scatter: 0.05,
             record_scatter: 0.02,
             fault_harmonics: 8,
@@ -246,7 +327,26 @@ impl FleetConfig {
             };
             let true_rpm = self.nominal_rpm * (1.0 + rng.gen_range(-1.0..=1.0) * self.rpm_spread);
             let input_rpm = true_rpm * (1.0 + rng.gen_range(-1.0..=1.0) * self.rpm_uncertainty);
-            let signal = synthesize(&gearbox, &self.sensor, &condition, true_rpm / 60.0, rng);
+            let speed = match self.speed {
+                SpeedProfile::Sine { depth, cycles, .. } => SpeedProfile::Sine {
+                    depth,
+                    cycles,
+                    phase: rng.gen_range(0.0..2.0 * PI),
+                },
+                SpeedProfile::Drift { depth, .. } => SpeedProfile::Drift {
+                    depth,
+                    phase: rng.gen_range(0.0..2.0 * PI),
+                },
+                other => other,
+            };
+            let signal = synthesize(
+                &gearbox,
+                &self.sensor,
+                &condition,
+                true_rpm / 60.0,
+                speed,
+                rng,
+            );
             let (label, depth) = match fault {
                 None => ("healthy".to_string(), 0.0),
                 Some((f, d)) => (format!("{}:{}", f, depth_class(d)), d),
@@ -257,6 +357,7 @@ impl FleetConfig {
                 fault: fault.map(|(f, _)| f),
                 depth,
                 true_rpm,
+                speed,
                 input_rpm,
                 signal,
             }
@@ -283,16 +384,24 @@ impl FleetConfig {
     }
 }
 
-/// One noisy constant-speed record of `condition`.
+/// One noisy record of `condition` at mean carrier speed `carrier_hz`, its speed following
+/// `profile`.
 pub fn synthesize(
     gearbox: &Gearbox,
     sensor: &SensorConfig,
     condition: &Condition,
     carrier_hz: f64,
+    profile: SpeedProfile,
     rng: &mut impl Rng,
 ) -> Vec<f64> {
-    let phi = constant_speed_angles(carrier_hz, sensor.sample_rate_hz, sensor.n_samples);
+    let phi = profile.angles(carrier_hz, sensor.sample_rate_hz, sensor.n_samples);
     let mut z = planetary_signal(gearbox, sensor, condition, &phi);
+    for &(order, amp) in &sensor.interference_orders {
+        let phase = rng.gen_range(0.0..2.0 * PI);
+        for (v, &ph) in z.iter_mut().zip(&phi) {
+            *v += amp * (order * ph + phase).cos();
+        }
+    }
     for &(hz, amp) in &sensor.interference {
         let phase = rng.gen_range(0.0..2.0 * PI);
         for (k, v) in z.iter_mut().enumerate() {

@@ -116,6 +116,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
                 fault: None,
                 depth: 0.0,
                 true_rpm: rpm,
+                speed: epicycle::synth::SpeedProfile::Constant,
                 input_rpm,
                 signal,
             })

@@ -34,6 +34,29 @@ pub struct DiagnoseArgs {
     pub source: SourceArgs,
     #[command(flatten)]
     pub backend: BackendArgs,
+    /// Tachless order tracking: `auto` tracks a record whose speed varies measurably (its
+    /// lines would smear over more than a bin), `on` always (a record where the mesh line
+    /// cannot be followed is then an error), `off` never.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub order_tracking: TrackingArg,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrackingArg {
+    Auto,
+    On,
+    Off,
+}
+
+impl TrackingArg {
+    pub fn mode(self) -> epicycle::track::TrackingMode {
+        use epicycle::track::TrackingMode;
+        match self {
+            TrackingArg::Auto => TrackingMode::Auto,
+            TrackingArg::On => TrackingMode::On,
+            TrackingArg::Off => TrackingMode::Off,
+        }
+    }
 }
 
 /// Where the archive keeps things, and values that override it.
@@ -76,6 +99,7 @@ impl SourceArgs {
 pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let (gearbox, mut config) = args.gearbox.resolve()?;
     args.thresholds.apply(&mut config);
+    config.tracking.mode = args.order_tracking.mode();
     let out_format = match &args.output {
         None => None,
         Some(p) => match Format::from_path(p) {

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use super::{GearboxArgs, Outcome};
 use epicycle::geometry::{Fault, GearboxSpec};
-use epicycle::synth::{write_records, FleetConfig, SensorConfig};
+use epicycle::synth::{write_records, FleetConfig, SensorConfig, SpeedProfile};
 
 /// Fleet generation parameters shared by `synth` and `demo`.
 #[derive(Args, Debug, Clone)]
@@ -40,6 +40,21 @@ pub struct FleetArgs {
     /// Random seed.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Speed variation within each record: `constant`, `drift` (slow wander of ±depth),
+    /// `sine` (±depth, 2 cycles per record) or `runup` (a ramp of depth through the mean).
+    #[arg(long, value_enum, default_value = "constant")]
+    pub speed: SpeedArg,
+    /// Relative size of that variation.
+    #[arg(long, default_value_t = 0.03)]
+    pub speed_depth: f64,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SpeedArg {
+    Constant,
+    Drift,
+    Sine,
+    Runup,
 }
 
 impl FleetArgs {
@@ -64,6 +79,21 @@ impl FleetArgs {
             cases,
             records_per_case: self.records_per_case,
             seed: self.seed,
+            speed: match self.speed {
+                SpeedArg::Constant => SpeedProfile::Constant,
+                SpeedArg::Drift => SpeedProfile::Drift {
+                    depth: self.speed_depth,
+                    phase: 0.0,
+                },
+                SpeedArg::Sine => SpeedProfile::Sine {
+                    depth: self.speed_depth,
+                    cycles: 2.0,
+                    phase: 0.0,
+                },
+                SpeedArg::Runup => SpeedProfile::RunUp {
+                    fraction: self.speed_depth,
+                },
+            },
             ..FleetConfig::default()
         })
     }
