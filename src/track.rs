@@ -191,23 +191,29 @@ fn phase_from_track(times: &[f64], freqs: &[f64], n: usize, sample_rate_hz: f64)
     phase
 }
 
-/// Moving average of length `len` (complex), same length, centred.
+/// Moving average of length `len` (complex), centred, by a running sum. The first and last
+/// `len` samples see a zero-padded window; callers discard them.
 fn moving_average(x: &[Complex64], len: usize) -> Vec<Complex64> {
     let n = x.len();
     let half = len / 2;
-    let mut prefix = Vec::with_capacity(n + 1);
-    prefix.push(Complex64::new(0.0, 0.0));
-    for v in x {
-        let last = *prefix.last().expect("non-empty");
-        prefix.push(last + v);
+    let scale = 1.0 / len as f64;
+    let mut out = vec![Complex64::new(0.0, 0.0); n];
+    let mut acc = Complex64::new(0.0, 0.0);
+    // acc holds x[k - half ..= k - half + len - 1] when writing out[k].
+    for v in x.iter().take((len - half).min(n)) {
+        acc += v;
     }
-    (0..n)
-        .map(|k| {
-            let lo = k.saturating_sub(half);
-            let hi = (k + len - half).min(n);
-            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
-        })
-        .collect()
+    for k in 0..n {
+        out[k] = acc * scale;
+        let enter = k + len - half;
+        if enter < n {
+            acc += x[enter];
+        }
+        if k >= half {
+            acc -= x[k - half];
+        }
+    }
+    out
 }
 
 /// Passes 2 and 3: demodulates the tracked line around the ridge's phase and resamples the
@@ -227,11 +233,21 @@ pub fn resample(
     let spacing_hz = target.neighbour_spacing * carrier_hz;
     let len = ((sample_rate_hz / spacing_hz).round() as usize).max(3);
     let mean = signal.iter().sum::<f64>() / n as f64;
-    let mut z: Vec<Complex64> = signal
-        .iter()
-        .zip(&coarse)
-        .map(|(&x, &p)| (x - mean) * Complex64::from_polar(1.0, -p))
-        .collect();
+    // e^{-ip} by rotation from sample to sample, re-anchored exactly every 64 samples: the
+    // frequency barely moves in between, and a sincos per sample would cost more than the FFT.
+    let mut z: Vec<Complex64> = Vec::with_capacity(n);
+    for (block_x, block_p) in signal.chunks(64).zip(coarse.chunks(64)) {
+        let mut rot = Complex64::from_polar(1.0, -block_p[0]);
+        let step = if block_p.len() > 1 {
+            Complex64::from_polar(1.0, -(block_p[1] - block_p[0]))
+        } else {
+            Complex64::new(1.0, 0.0)
+        };
+        for &x in block_x {
+            z.push((x - mean) * rot);
+            rot *= step;
+        }
+    }
     for _ in 0..3 {
         z = moving_average(&z, len);
     }
@@ -289,7 +305,8 @@ pub fn resample(
     // Uniform angle grid with n samples over the record's angle span.
     let span = phase[n - 1] - phase[0];
     let step_phase = span / (n - 1) as f64;
-    let sinc = SincTable::new();
+    static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
+    let sinc = SINC.get_or_init(SincTable::new);
     let mut out = Vec::with_capacity(n);
     let mut j = 0usize;
     for k in 0..n {
@@ -377,8 +394,17 @@ impl SincTable {
         let w = &self.weights[(u * PHASES as f64).round() as usize];
         let first = j as isize - (TAPS as isize / 2 - 1);
         if first >= 0 && (first as usize + TAPS) <= x.len() {
-            let s = &x[first as usize..first as usize + TAPS];
-            s.iter().zip(w).map(|(a, b)| a * b).sum()
+            let s: &[f64; TAPS] = x[first as usize..first as usize + TAPS]
+                .try_into()
+                .expect("TAPS samples");
+            // Four accumulators let the compiler use vector lanes.
+            let mut acc = [0.0; 4];
+            for (a, b) in s.chunks_exact(4).zip(w.chunks_exact(4)) {
+                for l in 0..4 {
+                    acc[l] += a[l] * b[l];
+                }
+            }
+            (acc[0] + acc[1]) + (acc[2] + acc[3])
         } else {
             let last = x.len() as isize - 1;
             (0..TAPS)

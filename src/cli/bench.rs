@@ -20,8 +20,9 @@ use epicycle::plan::{DiagnosisConfig, Plan};
 use epicycle::spectrum::SpectrumAnalyzer;
 use epicycle::synth::{
     add_noise, constant_speed_angles, ideal_condition, planetary_signal, write_records,
-    FleetConfig, SensorConfig, SynthRecord,
+    FleetConfig, SensorConfig, SpeedProfile, SynthRecord,
 };
+use epicycle::track::{ridge, track, TrackingMode};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -48,6 +49,12 @@ pub struct BenchArgs {
 
 #[derive(Default)]
 struct Stages {
+    /// Order tracking per record: the ridge alone (what `auto` costs on a steady record),
+    /// and ridge + demodulation + resampling (a record that is tracked).
+    track_ridge: f64,
+    track_full: f64,
+    /// One FFT on one thread, for comparison with the tracking times.
+    track_fft: f64,
     read: f64,
     read_records: usize,
     fft: f64,
@@ -137,6 +144,58 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         }
         st.read = t.elapsed().as_secs_f64();
         st.read_records = n;
+    }
+
+    // Order tracking on a few records whose speed drifts by ±3 %.
+    {
+        let n = chunk.min(args.records).clamp(1, 16);
+        let profile = SpeedProfile::Drift {
+            depth: 0.03,
+            phase: 0.4,
+        };
+        let phi = profile.angles(rpm / 60.0, args.sample_rate, args.samples);
+        let gearbox = &plan.gearbox;
+        let clean = planetary_signal(
+            gearbox,
+            &sensor,
+            &ideal_condition(gearbox, &sensor, None),
+            &phi,
+        );
+        let drifting: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                let mut s = clean.clone();
+                add_noise(
+                    &mut s,
+                    10.0,
+                    &mut rand_chacha::ChaCha8Rng::seed_from_u64(i as u64),
+                );
+                s
+            })
+            .collect();
+        let fc = input_rpm / 60.0;
+        let t = Instant::now();
+        for s in &drifting {
+            std::hint::black_box(ridge(s, args.sample_rate, fc, &plan.track_target).ok());
+        }
+        st.track_ridge = t.elapsed().as_secs_f64() / n as f64;
+        let t = Instant::now();
+        for s in &drifting {
+            let r = track(
+                s,
+                args.sample_rate,
+                fc,
+                &plan.track_target,
+                TrackingMode::On,
+                1.0,
+            );
+            std::hint::black_box(r);
+        }
+        st.track_full = t.elapsed().as_secs_f64() / n as f64;
+        let t = Instant::now();
+        for s in &drifting {
+            std::hint::black_box(analyzer.with_transform(s, |out| out[1].re));
+        }
+        st.track_fft = t.elapsed().as_secs_f64() / n as f64;
     }
 
     // A baseline from the first records, then every chunk through every stage. The first
@@ -242,6 +301,8 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
                 "read_s_per_record": read_per_record, "fft_only_s": st.fft,
                 "spectrum_speed_s": st.prepare, "band_search_s": st.band, "alr_s": st.alr,
                 "transfer_s": st.transfer, "pipeline_records_per_s": n / pipeline,
+                "track_ridge_s_per_record": st.track_ridge, "track_full_s_per_record": st.track_full,
+                "fft_one_thread_s_per_record": st.track_fft,
                 "fft_only_records_per_s": n / st.fft, "pipeline_over_fft": pipeline / st.fft,
             })
         );
@@ -276,6 +337,15 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
             st.bytes_up as f64 / 1e3 / n
         );
     }
+    println!(
+        "  order tracking, one thread, ±3 % drift: ridge {:.2} ms, full {:.2} ms per record \
+         (one FFT: {:.2} ms; {:.2}× and {:.2}× of it)",
+        st.track_ridge * 1e3,
+        st.track_full * 1e3,
+        st.track_fft * 1e3,
+        st.track_ridge / st.track_fft,
+        st.track_full / st.track_fft
+    );
     println!(
         "  pipeline {:.1} records/s, FFT only {:.1} records/s: pipeline / FFT = {:.2}",
         n / pipeline,
