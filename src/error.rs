@@ -36,6 +36,10 @@ pub enum Error {
     #[error("backend {backend}: {reason}")]
     Backend { backend: String, reason: String },
 
+    /// A dynamic simulation that cannot run or did not converge.
+    #[error("simulation: {reason}")]
+    Simulation { reason: String },
+
     #[error("{}: {source}", path.display())]
     Io {
         path: PathBuf,

@@ -3,7 +3,8 @@
 //! [`geometry`] (kinematics), [`model`] (eqs 1-5 and templates), [`spectrum`], [`comb`] (the
 //! comb filter), [`indicator`] (ALR, location, severity), [`plan`] (all of it prepared once per
 //! gearbox), [`backend`] (CPU, and the seam for others), [`pipeline`] (records and archives),
-//! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model).
+//! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model), [`simulate`]
+//! (records from the lumped-parameter dynamic model of section 4.1), [`figures`].
 
 // Parameter checks are written `!(x > 0.0)` on purpose: they reject NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -13,11 +14,13 @@ pub mod backend;
 pub mod comb;
 pub mod config;
 pub mod error;
+pub mod figures;
 pub mod geometry;
 pub mod indicator;
 pub mod model;
 pub mod pipeline;
 pub mod plan;
 pub mod report;
+pub mod simulate;
 pub mod spectrum;
 pub mod synth;

@@ -1,0 +1,1 @@
+//! The paper's simulation study (section 4) and threshold calibration.
