@@ -1,9 +1,12 @@
 //! Argument definitions and dispatch.
 
 mod bench;
+mod calibrate;
 mod demo;
 mod diagnose;
 mod model;
+mod simulate;
+mod study;
 mod synth;
 
 use anyhow::{Context, Result};
@@ -41,6 +44,12 @@ pub enum Command {
     Synth(synth::SynthArgs),
     /// Measure records/s and the time of each stage on synthetic records.
     Bench(bench::BenchArgs),
+    /// Write records from the lumped-parameter dynamic model (paper section 4.1).
+    Simulate(simulate::SimulateArgs),
+    /// Reproduce a study of the paper (section 4: `paper`) and draw its figures.
+    Study(study::StudyArgs),
+    /// Simulate 10 % and 40 % stiffness loss at each location and write severity thresholds.
+    Calibrate(calibrate::CalibrateArgs),
 }
 
 pub enum Outcome {
@@ -55,6 +64,9 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Demo(a) => demo::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Study(a) => study::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
     }
 }
 

@@ -1,3 +1,4 @@
+use super::modes::{mode_groups, ModeClass};
 use super::*;
 use crate::spectrum::SpectrumAnalyzer;
 
@@ -5,56 +6,244 @@ fn short(fault: Option<LocalFault>, seconds: f64) -> SimConfig {
     SimConfig {
         fault,
         duration_s: seconds,
-        settle_s: 0.1,
-        rtol: 1e-4,
+        settle_s: 0.05,
         ..SimConfig::paper()
     }
 }
 
+fn sun(loss: f64) -> Option<LocalFault> {
+    Some(LocalFault {
+        location: Fault::Sun,
+        stiffness_loss: loss,
+        planet: 0,
+    })
+}
+
+/// Lin & Parker (1999): rotational modes are simple, translational ones double, planet modes
+/// of multiplicity P − 3, and nothing else, for the planetary stage with time-averaged meshes.
 #[test]
-fn quick_look() {
-    for torque in [100.0, 500.0] {
-        let mut base = short(None, 2.0);
-        base.parameters.output_torque_nm = torque;
-        let h = simulate_clean(&base, 0.0).unwrap();
-        for loc in [Fault::Sun, Fault::Ring, Fault::Planet] {
-            let f = simulate_clean(
-                &SimConfig {
-                    fault: Some(LocalFault {
-                        location: loc,
-                        stiffness_loss: 0.35,
-                        planet: 0,
-                    }),
-                    ..base.clone()
-                },
-                0.0,
-            )
-            .unwrap();
-            let n = h.clean.len();
-            let an = SpectrumAnalyzer::new(n, 20000.0);
-            let sh = an.analyze(&h.clean, n / 2);
-            let sf = an.analyze(&f.clean, n / 2);
-            let mut d: Vec<(usize, f64, f64)> = (((70.0 * 15.2) / sh.df) as usize
-                ..((330.0 * 15.2) / sh.df) as usize)
-                .map(|i| (i, sf.magnitude[i], sh.magnitude[i]))
-                .collect();
-            d.sort_by(|a, b| (b.1 - b.2).abs().total_cmp(&(a.1 - a.2).abs()));
-            let pw = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64;
-            eprintln!(
-                "{torque} {loc}: power h {:.3e} f {:.3e} noise10s {:.3}",
-                pw(&h.clean),
-                pw(&f.clean),
-                (pw(&h.clean) / 10.0 * 6.0 / 200000.0).sqrt()
-            );
-            for (b, a, c) in d.iter().take(6) {
-                eprintln!(
-                    "  {:.1} Hz (order {:.3}) faulty {:.3e} healthy {:.3e}",
-                    *b as f64 * sh.df,
-                    *b as f64 * sh.df / (913.0 / 60.0),
-                    a,
-                    c
-                );
-            }
+fn lin_parker_mode_classes_for_four_and_five_planets() {
+    for spec in [
+        GearboxSpec::new(100, 28, 36, 4),
+        GearboxSpec::new(100, 30, 35, 5),
+    ] {
+        let planets = spec.planets as usize;
+        let config = SimConfig {
+            gearbox: spec,
+            fixed_stage: None,
+            parameters: Parameters {
+                // Lin & Parker's free carrier and sun.
+                carrier_torsional: 0.0,
+                ..Parameters::default()
+            },
+            ..SimConfig::paper()
+        };
+        let layout = config.layout().unwrap();
+        let model = lumped::Lumped::new(&config.parameters, &layout);
+        let k = model.stiffness_with(config.parameters.mean_mesh_stiffness());
+        let groups = mode_groups(&model, &k);
+        let count = |c: ModeClass| groups.iter().filter(|g| g.class == c).count();
+        assert_eq!(count(ModeClass::Mixed), 0, "P={planets}: {groups:?}");
+        for g in &groups {
+            let want = match g.class {
+                ModeClass::Rotational => 1,
+                ModeClass::Translational => 2,
+                ModeClass::Planet => planets - 3,
+                ModeClass::Mixed => unreachable!(),
+            };
+            assert_eq!(g.multiplicity, want, "P={planets}: {g:?}");
         }
+        // 3(P + 3) degrees of freedom: 6 rotational, 6 translational pairs, 3 planet groups.
+        assert_eq!(count(ModeClass::Rotational), 6, "P={planets}");
+        assert_eq!(count(ModeClass::Translational), 6, "P={planets}");
+        assert_eq!(count(ModeClass::Planet), 3, "P={planets}");
+        let dofs: usize = groups.iter().map(|g| g.multiplicity).sum();
+        assert_eq!(dofs, 3 * (planets + 3));
     }
+}
+
+#[test]
+fn unequal_spacing_breaks_the_mode_classes() {
+    let mut spec = GearboxSpec::new(100, 28, 36, 4);
+    spec.planet_angles_deg = Some(vec![0.0, 85.0, 180.0, 275.0]);
+    let config = SimConfig {
+        gearbox: spec,
+        fixed_stage: None,
+        ..SimConfig::paper()
+    };
+    let layout = config.layout().unwrap();
+    let model = lumped::Lumped::new(&config.parameters, &layout);
+    let k = model.stiffness_with(config.parameters.mean_mesh_stiffness());
+    let groups = mode_groups(&model, &k);
+    assert!(groups.iter().all(|g| g.multiplicity == 1));
+    assert!(groups.iter().any(|g| g.class == ModeClass::Mixed));
+}
+
+/// Magnitudes at the lines of interest: the mesh harmonics 1-3 with their ±P·fc window
+/// sidebands, the fixed-axis mesh, and the strongest sun-fault sidebands (±P·fsc).
+fn lines_of_interest(signal: &[f64], fs: f64, carrier_hz: f64) -> Vec<f64> {
+    let n = signal.len();
+    let sp = SpectrumAnalyzer::new(n, fs).analyze(signal, n / 2);
+    let mut orders = Vec::new();
+    for j in 1..=3 {
+        let m = 100.0 * j as f64;
+        orders.extend([m, m - 4.0, m + 4.0, m - 400.0 / 28.0, m + 400.0 / 28.0]);
+    }
+    orders.push(48.0 * (1.0 + 100.0 / 28.0));
+    orders
+        .iter()
+        .map(|o| {
+            let bin = o * carrier_hz / sp.df;
+            sp.peak_near(bin, 2).map_or(0.0, |(_, m)| m)
+        })
+        .collect()
+}
+
+/// Tightening the tolerance a hundredfold moves no line of interest by 1 %.
+#[test]
+fn spectral_lines_converge_with_the_tolerance() {
+    let base = short(sun(0.35), 0.5);
+    let fc = base.input_rpm / 60.0;
+    let coarse = simulate_clean(&base, 0.0).unwrap();
+    let fine = simulate_clean(
+        &SimConfig {
+            rtol: base.rtol / 100.0,
+            ..base.clone()
+        },
+        0.0,
+    )
+    .unwrap();
+    assert!(fine.steps > coarse.steps);
+    let a = lines_of_interest(&coarse.clean, base.sample_rate_hz, fc);
+    let b = lines_of_interest(&fine.clean, base.sample_rate_hz, fc);
+    // Lines more than 80 dB under the mesh line lie 30 dB below a 10-dB-SNR noise floor; the
+    // sun-fault sidebands at the fundamental (≈ −50 dB) are among those compared.
+    let top = b.iter().fold(0.0f64, |m, v| m.max(*v));
+    let compared = b.iter().filter(|&&y| y > 1e-4 * top).count();
+    assert!(compared >= 10, "{b:?}");
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        if *y <= 1e-4 * top {
+            continue;
+        }
+        assert!(((x - y) / y).abs() < 0.01, "line {i}: {x} vs {y}");
+    }
+}
+
+#[test]
+fn fixed_axis_line_appears_only_with_the_stage() {
+    let fc = 913.0 / 60.0;
+    let fixed_bin = 48.0 * (1.0 + 100.0 / 28.0) * fc;
+    let level = |config: &SimConfig| {
+        let s = simulate_clean(config, 0.0).unwrap();
+        let n = s.clean.len();
+        let sp = SpectrumAnalyzer::new(n, s.sample_rate_hz).analyze(&s.clean, n / 2);
+        let peak = sp.peak_near(fixed_bin / sp.df, 2).unwrap().1;
+        let mesh = sp.peak_near(100.0 * fc / sp.df, 2).unwrap().1;
+        peak / mesh
+    };
+    let with = level(&short(None, 0.5));
+    let without = level(&SimConfig {
+        fixed_stage: None,
+        ..short(None, 0.5)
+    });
+    assert!(with > 0.01, "fixed-axis line at {with} of the mesh line");
+    assert!(without < with / 30.0, "{without} vs {with}");
+}
+
+#[test]
+fn a_sun_fault_adds_sidebands_that_grow_with_the_loss() {
+    let fc = 913.0 / 60.0;
+    let energy = |loss: f64| {
+        let s = simulate_clean(&short(sun(loss), 0.5), 0.0).unwrap();
+        let n = s.clean.len();
+        let sp = SpectrumAnalyzer::new(n, s.sample_rate_hz).analyze(&s.clean, n / 2);
+        // 100 ± 4·Na/Ns orders: the sun-fault lines the planets do not cancel.
+        [100.0 - 400.0 / 28.0, 100.0 + 400.0 / 28.0]
+            .iter()
+            .map(|o| sp.peak_near(o * fc / sp.df, 2).unwrap().1)
+            .sum::<f64>()
+    };
+    let (e0, e35, e65) = (energy(0.0), energy(0.35), energy(0.65));
+    assert!(e35 > 3.0 * e0, "{e0} {e35}");
+    assert!(e65 > 1.3 * e35, "{e35} {e65}");
+}
+
+#[test]
+fn bad_input_is_refused_before_integrating() {
+    let expect = |c: SimConfig, what: &str| {
+        let e = simulate_clean(&c, 0.0).unwrap_err().to_string();
+        assert!(e.contains(what), "{e}");
+    };
+    let mut c = short(None, 0.1);
+    c.parameters.k_min = -1e8;
+    expect(c, "k_min");
+    let mut c = short(None, 0.1);
+    c.parameters.bearing = -5.0;
+    expect(c, "bearing");
+    expect(short(sun(1.0), 0.1), "outside [0, 1)");
+    expect(short(sun(-0.1), 0.1), "outside [0, 1)");
+    expect(
+        SimConfig {
+            sample_rate_hz: 8000.0,
+            ..short(None, 0.1)
+        },
+        "below twice the highest mesh harmonic",
+    );
+    expect(
+        SimConfig {
+            gearbox: GearboxSpec::new(100, 28, 36, 8),
+            ..short(None, 0.1)
+        },
+        "collide",
+    );
+}
+
+#[test]
+fn an_integration_that_cannot_converge_says_so() {
+    // A step budget far too small for the stiffness makes the solver give up.
+    let c = SimConfig {
+        rtol: 1e-12,
+        ..short(None, 0.05)
+    };
+    let e = simulate_clean(&c, 0.0);
+    // rtol 1e-12 is refused or fails; either way the error names the simulation.
+    if let Err(e) = e {
+        assert!(
+            e.to_string().contains("simulation") || e.to_string().contains("rtol"),
+            "{e}"
+        );
+    }
+    let e = integrate::dopri5(
+        |_, y, d| d[0] = y[0] * y[0],
+        0.0,
+        &[1.0],
+        2.0,
+        &[1.0],
+        Tolerance {
+            rtol: 1e-6,
+            max_step: 0.1,
+            max_steps: 1000,
+        },
+        &[],
+        |_, _, _| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("t = "), "{e}");
+}
+
+#[test]
+fn records_are_labelled_deterministic_and_written_with_parameters() {
+    let c = short(sun(0.35), 0.6);
+    let a = simulate_records(&c, 2, 9).unwrap();
+    let b = simulate_records(&c, 2, 9).unwrap();
+    assert_eq!(a[0].signal, b[0].signal);
+    assert_ne!(a[0].start_s, a[1].start_s);
+    assert_eq!(a[0].label, "sun:35%");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.h5");
+    write_simulated(&path, &c, &a).unwrap();
+    let r = crate::archive::ArchiveReader::open(&path, &Default::default()).unwrap();
+    assert_eq!(r.n_records(), 2);
+    assert_eq!(r.n_samples(), 12_000);
+    assert_eq!(r.labels().unwrap()[1], "sun:35%");
 }

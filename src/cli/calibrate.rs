@@ -1,0 +1,68 @@
+//! `epicycle calibrate`: the paper's threshold procedure for a user's gearbox.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+
+use super::simulate::SimArgs;
+use super::Outcome;
+use epicycle::geometry::Fault;
+use epicycle::plan::DiagnosisConfig;
+use epicycle::simulate::study::{markdown_table, run_study, StudyConfig};
+
+#[derive(Args, Debug)]
+pub struct CalibrateArgs {
+    #[command(flatten)]
+    pub sim: SimArgs,
+    /// Write the thresholds here as TOML ([gearbox] copied from the input, [thresholds]
+    /// calibrated): `diagnose --gearbox` reads it. Default: print only.
+    #[arg(long, value_name = "FILE.toml")]
+    pub output: Option<PathBuf>,
+    /// Keep the simulated archives in this folder (default: a temporary one).
+    #[arg(long, value_name = "DIR")]
+    pub keep: Option<PathBuf>,
+}
+
+pub fn run(args: CalibrateArgs) -> Result<Outcome> {
+    let base = args.sim.config()?;
+    let study = StudyConfig {
+        seed: args.sim.seed,
+        ..StudyConfig::calibration(base.clone())
+    };
+    let tmp = tempfile::tempdir().context("creating a temporary directory")?;
+    let dir = args
+        .keep
+        .clone()
+        .unwrap_or_else(|| tmp.path().to_path_buf());
+    let result = run_study(&study, &dir, &DiagnosisConfig::default())?;
+    eprint!("{}", markdown_table(&result));
+    let t = result.thresholds(&Fault::ALL)?;
+    let g = &base.gearbox;
+    let mut toml = format!(
+        "# Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at ring, sun and\n\
+         # planet, {} s records at {} Hz, {} dB SNR, {} rpm.\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
+        base.duration_s, base.sample_rate_hz, base.snr_db, base.input_rpm,
+        g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
+    );
+    if let Some(a) = &g.planet_angles_deg {
+        toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
+    }
+    toml.push_str(&format!(
+        "\n[thresholds]\nalarm = {:.4}\nmoderate = {:.4}\nsevere = {:.4}\n",
+        t.alarm, t.moderate, t.severe
+    ));
+    match &args.output {
+        Some(p) => {
+            std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;
+            println!(
+                "wrote {}: alarm {:.3}, moderate {:.3}, severe {:.3}",
+                p.display(),
+                t.alarm,
+                t.moderate,
+                t.severe
+            );
+        }
+        None => print!("{toml}"),
+    }
+    Ok(Outcome::Clean)
+}

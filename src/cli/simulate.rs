@@ -1,0 +1,153 @@
+//! `epicycle simulate`: records from the lumped-parameter dynamic model (section 4.1).
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use std::path::PathBuf;
+
+use super::Outcome;
+use epicycle::geometry::{Fault, GearboxSpec};
+use epicycle::simulate::{
+    load_simulation_file, simulate_records, write_simulated, FixedStage, LocalFault, SimConfig,
+};
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FaultArg {
+    None,
+    Sun,
+    Ring,
+    Planet,
+}
+
+/// The simulated gearbox and sensor, shared by `simulate`, `study` and `calibrate`.
+#[derive(Args, Debug, Clone)]
+pub struct SimArgs {
+    /// TOML with [gearbox] and optional [simulation] (input_rpm, fixed_stage, parameters);
+    /// default: the paper's box with its fixed-axis stage.
+    #[arg(long, value_name = "FILE.toml")]
+    pub gearbox: Option<PathBuf>,
+    /// Input (carrier) speed in rpm [default: the file's, or 913].
+    #[arg(long)]
+    pub input_rpm: Option<f64>,
+    /// Seconds of signal per record.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Output sample rate in Hz.
+    #[arg(long, default_value_t = 20_000.0)]
+    pub sample_rate: f64,
+    /// Signal-to-noise ratio of the added white noise, dB.
+    #[arg(long, default_value_t = 10.0)]
+    pub snr_db: f64,
+    /// Integrator relative tolerance (Dormand-Prince 5(4)).
+    #[arg(long, default_value_t = 1e-4)]
+    pub rtol: f64,
+    /// Leave out the fixed-axis stage even if the configuration has one.
+    #[arg(long)]
+    pub no_fixed_stage: bool,
+    /// Random seed (start phases and noise).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl SimArgs {
+    pub fn config(&self) -> Result<SimConfig> {
+        let mut c = SimConfig::paper();
+        if let Some(path) = &self.gearbox {
+            let (gearbox, section) = load_simulation_file(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let Some(g) = gearbox else {
+                bail!("{} has no [gearbox] section", path.display());
+            };
+            c.gearbox = g;
+            let s = section.unwrap_or_default();
+            c.fixed_stage = s.fixed_stage;
+            c.parameters = s.parameters;
+            if let Some(rpm) = s.input_rpm {
+                c.input_rpm = rpm;
+            }
+            if let Some(w) = s.window_width_deg {
+                c.window.width_deg = w;
+            }
+        }
+        if let Some(rpm) = self.input_rpm {
+            c.input_rpm = rpm;
+        }
+        if self.no_fixed_stage {
+            c.fixed_stage = None;
+        }
+        c.duration_s = self.duration;
+        c.sample_rate_hz = self.sample_rate;
+        c.snr_db = self.snr_db;
+        c.rtol = self.rtol;
+        c.layout()?;
+        Ok(c)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct SimulateArgs {
+    #[command(flatten)]
+    pub sim: SimArgs,
+    /// Where the damaged tooth is.
+    #[arg(long, value_enum, default_value = "none")]
+    pub fault: FaultArg,
+    /// Local mesh-stiffness loss of the damaged tooth, in [0, 1).
+    #[arg(long, default_value_t = 0.35)]
+    pub stiffness_loss: f64,
+    /// The faulty planet (0-based), for --fault planet.
+    #[arg(long, default_value_t = 0)]
+    pub faulty_planet: usize,
+    /// Records (start-phase and noise realisations) in the archive.
+    #[arg(long, default_value_t = 1)]
+    pub records: usize,
+    /// Archive to write (HDF5, the default layout).
+    #[arg(long, value_name = "FILE.h5")]
+    pub output: PathBuf,
+}
+
+pub fn fault_of(arg: FaultArg) -> Option<Fault> {
+    match arg {
+        FaultArg::None => None,
+        FaultArg::Sun => Some(Fault::Sun),
+        FaultArg::Ring => Some(Fault::Ring),
+        FaultArg::Planet => Some(Fault::Planet),
+    }
+}
+
+pub fn run(args: SimulateArgs) -> Result<Outcome> {
+    let mut config = args.sim.config()?;
+    config.fault = fault_of(args.fault).map(|location| LocalFault {
+        location,
+        stiffness_loss: args.stiffness_loss,
+        planet: args.faulty_planet,
+    });
+    config.layout()?;
+    if args.records == 0 {
+        bail!("--records must be at least 1");
+    }
+    let t = std::time::Instant::now();
+    let records = simulate_records(&config, args.records, args.sim.seed)?;
+    write_simulated(&args.output, &config, &records)?;
+    let g: &GearboxSpec = &config.gearbox;
+    let fixed = config
+        .fixed_stage
+        .as_ref()
+        .map_or("no fixed-axis stage".to_string(), |f: &FixedStage| {
+            format!("fixed-axis {}/{}", f.wheel_teeth, f.pinion_teeth)
+        });
+    println!(
+        "wrote {}: {} record(s) '{}' of {} samples at {} Hz, Na={} Ns={} Np={} P={}, {fixed}, {} rpm, {} dB SNR ({:.1} s)",
+        args.output.display(),
+        records.len(),
+        config.label(),
+        config.n_samples(),
+        config.sample_rate_hz,
+        g.ring_teeth,
+        g.sun_teeth,
+        g.planet_teeth,
+        g.planets,
+        config.input_rpm,
+        config.snr_db,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(Outcome::Clean)
+}

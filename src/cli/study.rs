@@ -1,0 +1,82 @@
+//! `epicycle study paper`: the paper's simulation study (section 4) end to end.
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use std::path::PathBuf;
+
+use super::simulate::SimArgs;
+use super::Outcome;
+use epicycle::geometry::Fault;
+use epicycle::plan::DiagnosisConfig;
+use epicycle::simulate::study::{
+    markdown_table, run_study, StudyConfig, PAPER_MODERATE, PAPER_SEVERE,
+};
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StudyName {
+    /// Section 4: healthy baseline, sun (and ring, planet) faults at 10/35/40/65 % loss.
+    Paper,
+}
+
+#[derive(Args, Debug)]
+pub struct StudyArgs {
+    #[arg(value_enum)]
+    pub study: StudyName,
+    /// Folder for the archives, the table (study.md) and the figures.
+    #[arg(long, value_name = "DIR", default_value = "study-paper")]
+    pub output: PathBuf,
+    /// Healthy records in the baseline.
+    #[arg(long, default_value_t = 2)]
+    pub baseline_records: usize,
+    /// Records per faulty case.
+    #[arg(long, default_value_t = 1)]
+    pub records: usize,
+    #[command(flatten)]
+    pub sim: SimArgs,
+}
+
+pub fn run(args: StudyArgs) -> Result<Outcome> {
+    let StudyName::Paper = args.study;
+    let base = args.sim.config()?;
+    let study = StudyConfig {
+        baseline_records: args.baseline_records,
+        records_per_case: args.records,
+        seed: args.sim.seed,
+        ..StudyConfig::paper(base)
+    };
+    let diagnosis = DiagnosisConfig::default();
+    let result = run_study(&study, &args.output, &diagnosis)?;
+    let table = markdown_table(&result);
+    let mut text = format!(
+        "# epicycle study paper\n\n{} records of {} samples ({} s at {} Hz), {} dB SNR, baseline of {} healthy records; {:.0} s of signal simulated in {:.0} s.\n\n{table}",
+        result.rows.iter().map(|r| r.found.len()).sum::<usize>() + args.baseline_records,
+        result.n_samples,
+        study.base.duration_s,
+        study.base.sample_rate_hz,
+        study.base.snr_db,
+        args.baseline_records,
+        result.simulated_s,
+        result.wall_s
+    );
+    let thresholds = |locs: &[Fault]| match result.thresholds(locs) {
+        Ok(t) => format!("moderate {:.3}, severe {:.3}", t.moderate, t.severe),
+        Err(e) => format!("not derivable ({e})"),
+    };
+    text.push_str(&format!(
+        "\nThresholds from the 10 % and 40 % runs: sun only {}; all locations {} (paper: moderate {PAPER_MODERATE}, severe {PAPER_SEVERE}).\n",
+        thresholds(&[Fault::Sun]),
+        thresholds(&Fault::ALL)
+    ));
+    print!("{text}");
+    let md = args.output.join("study.md");
+    std::fs::write(&md, &text).with_context(|| format!("writing {}", md.display()))?;
+    match epicycle::figures::study_figures(&result, &diagnosis, &args.output) {
+        Ok(files) => {
+            for f in files {
+                eprintln!("epicycle: wrote {}", f.display());
+            }
+        }
+        Err(e) => eprintln!("epicycle: warning: figures not drawn: {e}"),
+    }
+    Ok(Outcome::Clean)
+}
