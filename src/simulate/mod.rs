@@ -168,7 +168,7 @@ impl Parameters {
             ("carrier", self.carrier),
             ("planet", self.planet),
         ] {
-            if !(b.mass > 0.0 && b.inertia_over_r2 > 0.0) || !(b.mass.is_finite()) {
+            if !(b.mass > 0.0 && b.inertia_over_r2 > 0.0 && b.mass.is_finite()) {
                 return Err(Error::parameter(
                     "simulation mass",
                     format!("{name}: mass and I/r² must be positive and finite"),
