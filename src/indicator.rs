@@ -56,6 +56,10 @@ pub struct Thresholds {
     pub moderate: f64,
     /// ALR at or above this is severe (paper: 1.09, from 40 % stiffness loss).
     pub severe: f64,
+    /// A hypothesis is located only when its ALR rests on at least this many lines; default 3.
+    /// One or two lines barely clearing the floor are a noisy measurement, not a fault
+    /// signature (a real fault moves dozens).
+    pub min_lines: usize,
 }
 
 impl Default for Thresholds {
@@ -64,6 +68,7 @@ impl Default for Thresholds {
             alarm: 0.2,
             moderate: 0.34,
             severe: 1.09,
+            min_lines: 3,
         }
     }
 }
@@ -133,15 +138,18 @@ impl Severity {
     }
 }
 
-/// The hypothesis with the largest ALR, or healthy below the alarm level; graded by the
-/// thresholds (`0 < ALR ≤ moderate` incipient, `< severe` moderate, else severe).
+/// The hypothesis with the largest ALR among those resting on at least `min_lines` lines, or
+/// healthy below the alarm level; graded by the thresholds (`0 < ALR ≤ moderate` incipient, `< severe` moderate, else severe).
 pub fn locate(alr: &[Alr; 3], thresholds: &Thresholds) -> (Location, Severity) {
-    let (fi, best) = alr
+    let Some((fi, best)) = alr
         .iter()
         .enumerate()
+        .filter(|(_, a)| a.lines >= thresholds.min_lines.max(1))
         .max_by(|a, b| a.1.value.total_cmp(&b.1.value))
-        .expect("three hypotheses");
-    if !(best.value >= thresholds.alarm) || best.lines == 0 {
+    else {
+        return (Location::Healthy, Severity::None);
+    };
+    if !(best.value >= thresholds.alarm) {
         return (Location::Healthy, Severity::None);
     }
     let severity = if best.value <= thresholds.moderate {

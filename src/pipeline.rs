@@ -48,34 +48,56 @@ pub fn prepare(
     let sample_rate = analyzer.df() * analyzer.n_samples() as f64;
     plan.check_record(signal.len(), sample_rate, input_rpm / 60.0)?;
     let df = analyzer.df();
-    // Step 1: order tracking, when the speed moves within the record.
-    let (tracked, _, tracking) = track(
-        signal,
-        sample_rate,
-        input_rpm / 60.0,
-        &plan.track_target,
-        plan.config.tracking.mode,
-        plan.max_order / df,
-    );
-    if plan.config.tracking.mode == TrackingMode::On && !tracking.applied {
-        return Err(tracking
-            .note
-            .clone()
-            .unwrap_or_else(|| "order tracking failed".into()));
-    }
-    let signal = tracked.as_deref().unwrap_or(signal);
-    // A resampled record reads as if at the tracked mean speed.
-    let fc_given = if tracking.applied {
-        tracking.rpm_mean / 60.0
-    } else {
-        input_rpm / 60.0
-    };
+    // Step 1: order tracking, when the speed moves within the record. The record's own
+    // spectrum tells first: a steady record costs nothing more.
+    let mode = plan.config.tracking.mode;
     let tol = plan.config.speed.tolerance;
-    let max_bin = (plan.max_order * fc_given * (1.0 + tol) / df).ceil() as usize + 2;
-    let spectrum = analyzer.analyze(signal, max_bin);
-    if spectrum.magnitude.iter().all(|&m| m == 0.0) {
+    let fc_in = input_rpm / 60.0;
+    let max_bin_at =
+        |fc: f64, margin: f64| (plan.max_order * fc * (1.0 + margin) / df).ceil() as usize + 2;
+    let first = analyzer.analyze(
+        signal,
+        max_bin_at(fc_in, tol + plan.config.tracking.max_variation),
+    );
+    if first.magnitude.iter().all(|&m| m == 0.0) {
         return Err("the record is constant (no vibration)".into());
     }
+    let wanted = match mode {
+        TrackingMode::Off => false,
+        TrackingMode::On => true,
+        TrackingMode::Auto => line_is_smeared(plan, &first, fc_in),
+    };
+    let (spectrum, fc_given, mut tracking) = if wanted {
+        let (tracked, _, info) = track(
+            signal,
+            sample_rate,
+            fc_in,
+            &plan.track_target,
+            TrackingMode::On,
+            plan.max_order / df,
+        );
+        match tracked {
+            // A resampled record reads as if at the tracked mean speed.
+            Some(resampled) => {
+                let fc = info.rpm_mean / 60.0;
+                (analyzer.analyze(&resampled, max_bin_at(fc, tol)), fc, info)
+            }
+            None if mode == TrackingMode::On => {
+                return Err(info.note.unwrap_or_else(|| "order tracking failed".into()))
+            }
+            None => (first, fc_in, info),
+        }
+    } else {
+        let info = TrackInfo {
+            applied: false,
+            rpm_min: input_rpm,
+            rpm_max: input_rpm,
+            rpm_mean: input_rpm,
+            confidence: 0.0,
+            note: None,
+        };
+        (first, fc_in, info)
+    };
 
     // Noise floor per harmonic region, from the regions placed at the given speed.
     let comb_cfg = &plan.config.comb;
@@ -111,6 +133,12 @@ pub fn prepare(
         )
     })?;
     let fc = speed.carrier_hz;
+    if !tracking.applied {
+        // Steady (or untracked) record: its range is the speed found in it.
+        tracking.rpm_min = fc * 60.0;
+        tracking.rpm_max = fc * 60.0;
+        tracking.rpm_mean = fc * 60.0;
+    }
 
     let hmin = comb_cfg.min_half_width_bins as usize;
     let last = spectrum.magnitude.len() - 1;
@@ -135,6 +163,34 @@ pub fn prepare(
         carrier_hz: fc,
         tracking,
     })
+}
+
+/// Whether the record's lines are smeared by a speed change: over the plan's reference lines
+/// (the strongest healthy lines), the Hann main lobes (±2 bins around each peak) hold under
+/// 70 % of the energy within ±8 bins. A steady line keeps nearly all of it in its lobe;
+/// weighting by energy lets the strong lines decide.
+fn line_is_smeared(plan: &Plan, spectrum: &crate::spectrum::Spectrum, fc: f64) -> bool {
+    let df = spectrum.df;
+    let m = &spectrum.magnitude;
+    let at = |k: isize| -> f64 {
+        if k >= 0 && (k as usize) < m.len() {
+            m[k as usize] * m[k as usize]
+        } else {
+            0.0
+        }
+    };
+    let (mut lobes, mut windows) = (0.0, 0.0);
+    for &(order, _) in &plan.reference_lines {
+        let centre = (order * fc / df).round() as isize;
+        let reach = (plan.config.speed.tolerance * order * fc / df).ceil() as isize + 2;
+        let Some(k) = (centre - reach..=centre + reach).max_by(|&a, &b| at(a).total_cmp(&at(b)))
+        else {
+            continue;
+        };
+        lobes += (k - 2..=k + 2).map(at).sum::<f64>();
+        windows += (k - 8..=k + 8).map(at).sum::<f64>();
+    }
+    windows > 0.0 && lobes < 0.7 * windows
 }
 
 /// The healthy reference: combined line magnitudes of a set of healthy records.

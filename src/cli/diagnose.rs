@@ -215,6 +215,10 @@ fn parameters(
         ("threshold_moderate".into(), AttrValue::F64(t.moderate)),
         ("threshold_severe".into(), AttrValue::F64(t.severe)),
         (
+            "threshold_min_lines".into(),
+            AttrValue::I64(t.min_lines as i64),
+        ),
+        (
             "mesh_harmonics".into(),
             AttrValue::F64s(m.mesh_harmonics.iter().map(|&h| h as f64).collect()),
         ),

@@ -131,6 +131,7 @@ impl StudyResult {
             alarm,
             moderate,
             severe,
+            ..Thresholds::default()
         };
         t.validate()?;
         Ok(t)
