@@ -251,6 +251,20 @@ pub struct Source {
 impl Source {
     pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
         let reader = ArchiveReader::open(path, &options.layout)?;
+        // A record is held in memory whole (as f64, with its spectrum): refuse sizes that
+        // cannot be real rather than abort on allocation.
+        const MAX_SAMPLES: usize = 1 << 27;
+        if reader.n_samples() > MAX_SAMPLES {
+            return Err(Error::archive(
+                path,
+                format!(
+                    "`{}` claims {} samples per record, more than the {MAX_SAMPLES} one record \
+                     may hold",
+                    options.layout.signal,
+                    reader.n_samples()
+                ),
+            ));
+        }
         let gearbox = match (&options.gearbox, reader.gearbox()?) {
             (Some(g), _) => g.clone(),
             (None, Some(g)) => g,

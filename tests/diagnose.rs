@@ -348,3 +348,36 @@ fn reads_an_archive_written_by_h5py() {
     assert!(rows[0]["label"].is_null());
     assert_eq!(rows.last().unwrap()["location"], "planet");
 }
+
+#[test]
+fn absurd_dimensions_are_refused_before_reading() {
+    let Some(py) = h5py() else {
+        eprintln!("skipped: absurd-dimension fixture needs h5py");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[], 1, 2);
+    let (base, _, _) = write_fleet(dir.path(), &config);
+    // A chunked dataset claiming 10^12 samples per record, never written (no disk used).
+    let huge = dir.path().join("huge.h5");
+    let script = format!(
+        "import h5py, numpy as np\nf = h5py.File('{}', 'w')\ng = f.create_group('gearbox')\n\
+         g.attrs['ring_teeth'] = 100; g.attrs['sun_teeth'] = 28; g.attrs['planet_teeth'] = 36; \
+         g.attrs['planets'] = 4\nd = f.create_dataset('records/signal', shape=(2, 10**12), \
+         dtype='f4', chunks=(1, 1 << 20))\nd.attrs['sample_rate_hz'] = 12000.0\n\
+         f['records/input_rpm'] = np.array([913.0, 913.0])\n",
+        huge.display()
+    );
+    let o = std::process::Command::new(py)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = diagnose_paths(&huge, &base, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("claims 1000000000000 samples"),
+        "{}",
+        stderr(&out)
+    );
+}
