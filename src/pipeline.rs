@@ -603,3 +603,98 @@ pub fn run_job(
         files_failed,
     })
 }
+
+/// Expands `diagnose`'s inputs: files as given, directories recursively (files ending in
+/// `.h5`, `.hdf5`, `.he5` or `.mat`), and glob patterns. Sorted within each argument and
+/// without duplicates, so runs are reproducible. An argument that matches nothing is an error
+/// for that argument only.
+pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
+    fn is_archive(p: &Path) -> bool {
+        matches!(
+            p.extension()
+                .and_then(|e| e.to_str())
+                .map(|e| e.to_ascii_lowercase())
+                .as_deref(),
+            Some("h5" | "hdf5" | "he5" | "mat")
+        )
+    }
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                walk(&p, out)?;
+            } else if is_archive(&p) {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut files = Vec::new();
+    let mut errors = Vec::new();
+    for arg in args {
+        let text = arg.to_string_lossy();
+        if arg.is_dir() {
+            let before = files.len();
+            if let Err(source) = walk(arg, &mut files) {
+                errors.push(Error::Io {
+                    path: arg.clone(),
+                    source,
+                });
+            } else if files.len() == before {
+                errors.push(Error::archive(
+                    arg,
+                    "directory holds no .h5/.hdf5/.mat file",
+                ));
+            }
+        } else if !arg.exists() && text.contains(['*', '?', '[']) {
+            match glob::glob(&text) {
+                Ok(paths) => {
+                    let mut found: Vec<PathBuf> = paths.filter_map(|p| p.ok()).collect();
+                    found.sort();
+                    if found.is_empty() {
+                        errors.push(Error::archive(arg, "pattern matches no file"));
+                    }
+                    files.extend(found);
+                }
+                Err(e) => errors.push(Error::archive(arg, format!("bad pattern: {e}"))),
+            }
+        } else {
+            files.push(arg.clone());
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    files.retain(|p| seen.insert(p.clone()));
+    (files, errors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inputs_expand_from_directories_and_globs() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("turbine-7");
+        std::fs::create_dir(&sub).unwrap();
+        for p in ["a.h5", "b.txt", "turbine-7/c.hdf5", "turbine-7/d.mat"] {
+            std::fs::write(dir.path().join(p), b"x").unwrap();
+        }
+        let (files, errors) = expand_inputs(&[dir.path().to_path_buf()]);
+        assert!(errors.is_empty());
+        let names: Vec<String> = files
+            .iter()
+            .map(|p| p.strip_prefix(dir.path()).unwrap().display().to_string())
+            .collect();
+        assert_eq!(names, ["a.h5", "turbine-7/c.hdf5", "turbine-7/d.mat"]);
+        let pattern = dir.path().join("turbine-*/*.hdf5");
+        let (files, errors) =
+            expand_inputs(&[pattern, dir.path().join("a.h5"), dir.path().join("a.h5")]);
+        assert!(errors.is_empty());
+        assert_eq!(files.len(), 2, "{files:?}");
+        let (_, errors) = expand_inputs(&[dir.path().join("none-*.h5")]);
+        assert_eq!(errors.len(), 1);
+    }
+}

@@ -381,3 +381,41 @@ fn absurd_dimensions_are_refused_before_reading() {
         stderr(&out)
     );
 }
+
+#[test]
+fn diagnoses_every_archive_of_a_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 6);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    let fleet_dir = dir.path().join("fleet");
+    std::fs::create_dir_all(fleet_dir.join("turbine-2")).unwrap();
+    std::fs::copy(&test, fleet_dir.join("turbine-1.h5")).unwrap();
+    std::fs::copy(&test, fleet_dir.join("turbine-2/2026-12.h5")).unwrap();
+    std::fs::write(fleet_dir.join("notes.txt"), b"not an archive").unwrap();
+    let out = diagnose_paths(&fleet_dir, &base, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), 2 * truth.len());
+    assert!(rows[0]["file"].as_str().unwrap().ends_with("turbine-1.h5"));
+    assert!(rows.last().unwrap()["file"]
+        .as_str()
+        .unwrap()
+        .ends_with("2026-12.h5"));
+    // A glob that matches nothing is an error; the rest still runs.
+    let out = epicycle(&[
+        "diagnose",
+        fleet_dir.join("nothing-*.h5").to_str().unwrap(),
+        test.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("pattern matches no file"),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(json_lines(&stdout(&out)).len(), truth.len());
+}

@@ -13,7 +13,8 @@ use epicycle::report::{self, Format};
 
 #[derive(Args, Debug)]
 pub struct DiagnoseArgs {
-    /// HDF5 archives to diagnose (layout: see datasets/README.md).
+    /// HDF5 archives to diagnose (layout: see datasets/README.md): files, directories
+    /// (searched recursively for .h5, .hdf5, .mat) or glob patterns such as 'fleet/*/2026-*.h5'.
     #[arg(required = true, value_name = "INPUT.h5")]
     pub inputs: Vec<PathBuf>,
     /// Archive of healthy records of the same gearbox; their line magnitudes are combined
@@ -112,9 +113,13 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     };
     let backend = args.backend.open()?;
     let backend = backend.as_ref();
+    let (inputs, unmatched) = epicycle::pipeline::expand_inputs(&args.inputs);
+    for e in &unmatched {
+        eprintln!("epicycle: error: {e}");
+    }
     let job = Job {
         baseline: &args.baseline,
-        inputs: &args.inputs,
+        inputs: &inputs,
         options: args.source.options(gearbox),
         config,
     };
@@ -161,7 +166,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         summary.baseline.records,
         backend.name()
     );
-    Ok(if summary.any_failed() {
+    Ok(if summary.any_failed() || !unmatched.is_empty() {
         Outcome::SomeFailed
     } else {
         Outcome::Clean
