@@ -102,23 +102,26 @@ impl Window {
 
     /// Fourier coefficients `cₙ` for n in `-n_max..=n_max`, index `n + n_max`.
     pub fn fourier_series(&self, n_max: usize) -> Vec<Complex64> {
-        const M: usize = 4096;
-        let samples: Vec<f64> = (0..M)
-            .map(|m| self.value(2.0 * PI * m as f64 / M as f64))
-            .collect();
-        (-(n_max as i64)..=n_max as i64)
-            .map(|n| {
-                samples
-                    .iter()
-                    .enumerate()
-                    .map(|(m, &w)| {
-                        Complex64::from_polar(w, -(n as f64) * 2.0 * PI * m as f64 / M as f64)
-                    })
-                    .sum::<Complex64>()
-                    / M as f64
-            })
-            .collect()
+        fourier_coefficients(4096, n_max, |phi| self.value(phi).into())
     }
+}
+
+/// Fourier coefficients `c_k = (1/M)·Σ f(2πm/M)·e^{-ik·2πm/M}` of a 2π-periodic function, for k
+/// in `-k_max..=k_max` (index `k + k_max`), from `m` samples.
+fn fourier_coefficients(m: usize, k_max: usize, f: impl Fn(f64) -> Complex64) -> Vec<Complex64> {
+    let samples: Vec<Complex64> = (0..m).map(|i| f(2.0 * PI * i as f64 / m as f64)).collect();
+    (-(k_max as i64)..=k_max as i64)
+        .map(|k| {
+            samples
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| {
+                    v * Complex64::from_polar(1.0, -(k as f64) * 2.0 * PI * i as f64 / m as f64)
+                })
+                .sum::<Complex64>()
+                / m as f64
+        })
+        .collect()
 }
 
 /// Parameters of the analytical model. Defaults are documented per field.
@@ -248,22 +251,7 @@ impl FaultModulation {
 
     /// Fourier coefficients d_q for q in `-q_max..=q_max`, index `q + q_max`.
     fn fourier_series(&self, q_max: usize) -> Vec<Complex64> {
-        const M: usize = 512;
-        let samples: Vec<Complex64> = (0..M)
-            .map(|m| self.value(2.0 * PI * m as f64 / M as f64))
-            .collect();
-        (-(q_max as i64)..=q_max as i64)
-            .map(|q| {
-                samples
-                    .iter()
-                    .enumerate()
-                    .map(|(m, &v)| {
-                        v * Complex64::from_polar(1.0, -(q as f64) * 2.0 * PI * m as f64 / M as f64)
-                    })
-                    .sum::<Complex64>()
-                    / M as f64
-            })
-            .collect()
+        fourier_coefficients(512, q_max, |theta| self.value(theta))
     }
 }
 
