@@ -355,6 +355,69 @@ fn is_integer(desc: &TypeDescriptor) -> bool {
     )
 }
 
+/// One object of an HDF5 file, for `epicycle inspect`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    pub path: String,
+    /// "group", or the dataset's element type in plain words.
+    pub kind: String,
+    /// Dataset shape (empty for groups and scalars).
+    pub shape: Vec<usize>,
+    /// Attribute names.
+    pub attributes: Vec<String>,
+}
+
+/// Every group and dataset of the file, depth first in name order (at most `limit`).
+pub fn contents(path: &Path, limit: usize) -> Result<Vec<Entry>> {
+    let file = unlocked().open(path).map_err(|e| {
+        Error::archive(
+            path,
+            format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"),
+        )
+    })?;
+    let mut out = Vec::new();
+    fn walk(group: &Group, prefix: &str, out: &mut Vec<Entry>, limit: usize) {
+        let mut names = group.member_names().unwrap_or_default();
+        names.sort();
+        for name in names {
+            if out.len() >= limit {
+                return;
+            }
+            let full = format!("{prefix}/{name}");
+            if let Ok(g) = group.group(&name) {
+                out.push(Entry {
+                    path: full.clone(),
+                    kind: "group".into(),
+                    shape: Vec::new(),
+                    attributes: g.attr_names().unwrap_or_default(),
+                });
+                walk(&g, &full, out, limit);
+            } else if let Ok(d) = group.dataset(&name) {
+                let kind = d
+                    .dtype()
+                    .and_then(|t| t.to_descriptor())
+                    .map(|t| describe(&t).to_string())
+                    .unwrap_or_else(|_| "unknown type".into());
+                out.push(Entry {
+                    path: full,
+                    kind,
+                    shape: d.shape(),
+                    attributes: d.attr_names().unwrap_or_default(),
+                });
+            }
+        }
+    }
+    let root: &Group = &file;
+    out.push(Entry {
+        path: "/".into(),
+        kind: "group".into(),
+        shape: Vec::new(),
+        attributes: root.attr_names().unwrap_or_default(),
+    });
+    walk(root, "", &mut out, limit);
+    Ok(out)
+}
+
 /// Plain words for an element type, for error messages.
 fn describe(desc: &TypeDescriptor) -> &'static str {
     use TypeDescriptor as T;

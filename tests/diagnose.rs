@@ -419,3 +419,38 @@ fn diagnoses_every_archive_of_a_directory() {
     );
     assert_eq!(json_lines(&stdout(&out)).len(), truth.len());
 }
+
+#[test]
+fn inspect_shows_the_layout_and_what_diagnose_would_read() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box/fleet.h5");
+    let out = epicycle(&["inspect", data.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    for want in [
+        "/records/signal",
+        "floats [11 × 65536]",
+        "sample_rate_hz",
+        "11 records × 65536 samples at 12000 Hz",
+        "gear set Na=100 Ns=28 Np=36 P=4",
+        "records can be diagnosed",
+    ] {
+        assert!(text.contains(want), "missing {want:?} in:\n{text}");
+    }
+    // Too short a record for the carrier sidebands is said plainly.
+    let dir = tempfile::tempdir().unwrap();
+    let short = dir.path().join("short.h5");
+    write_signals(
+        &short,
+        &GearboxSpec::paper_simulation(),
+        12_000.0,
+        &[vec![0.0; 4096]],
+        913.0,
+    );
+    let out = epicycle(&["inspect", short.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stdout(&out).contains("cannot be diagnosed"),
+        "{}",
+        stdout(&out)
+    );
+}

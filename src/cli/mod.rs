@@ -4,6 +4,7 @@ mod bench;
 mod calibrate;
 mod demo;
 mod diagnose;
+mod inspect;
 mod model;
 mod simulate;
 mod study;
@@ -42,6 +43,8 @@ pub enum Command {
     Demo(demo::DemoArgs),
     /// Write synthetic archives from the analytical model (the bundled datasets come from here).
     Synth(synth::SynthArgs),
+    /// Show what an archive holds and what `diagnose` would read from it.
+    Inspect(inspect::InspectArgs),
     /// Measure records/s and the time of each stage on synthetic records.
     Bench(bench::BenchArgs),
     /// Write records from the lumped-parameter dynamic model (paper section 4.1).
@@ -64,6 +67,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Demo(a) => demo::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Inspect(a) => inspect::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Study(a) => study::run(a),
         Command::Calibrate(a) => calibrate::run(a),

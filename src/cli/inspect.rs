@@ -1,0 +1,140 @@
+//! `epicycle inspect`: what an archive holds, and what `diagnose` would read from it.
+
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+use super::diagnose::SourceArgs;
+use super::{GearboxArgs, Outcome};
+use epicycle::archive::contents;
+use epicycle::geometry::Gearbox;
+use epicycle::pipeline::Source;
+use epicycle::plan::Plan;
+
+#[derive(Args, Debug)]
+pub struct InspectArgs {
+    /// The archive to look into.
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub gearbox: GearboxArgs,
+    #[command(flatten)]
+    pub source: SourceArgs,
+}
+
+pub fn run(args: InspectArgs) -> Result<Outcome> {
+    println!("{}", args.file.display());
+    let entries = match contents(&args.file, 200) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("epicycle: error: {e}");
+            return Ok(Outcome::SomeFailed);
+        }
+    };
+    for e in &entries {
+        let shape = if e.shape.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " [{}]",
+                e.shape
+                    .iter()
+                    .map(|d| d.to_string())
+                    .collect::<Vec<_>>()
+                    .join(" × ")
+            )
+        };
+        let attrs = if e.attributes.is_empty() {
+            String::new()
+        } else {
+            format!("  attributes: {}", e.attributes.join(", "))
+        };
+        println!("  {:<28} {}{}{}", e.path, e.kind, shape, attrs);
+    }
+    if entries.len() == 200 {
+        println!("  (first 200 objects)");
+    }
+    println!();
+    let (gearbox, config) = args.gearbox.resolve()?;
+    let source = match Source::open(&args.file, &args.source.options(gearbox)) {
+        Ok(s) => s,
+        Err(e) => {
+            println!("diagnose would refuse it: {e}");
+            return Ok(Outcome::SomeFailed);
+        }
+    };
+    let n = source.reader.n_records();
+    let m = source.reader.n_samples();
+    let g = &source.gearbox;
+    println!("diagnose would read:");
+    println!(
+        "  {n} records × {m} samples at {} Hz ({:.2} s, {:.4} Hz resolution)",
+        source.sample_rate_hz,
+        m as f64 / source.sample_rate_hz,
+        source.resolution_hz()
+    );
+    println!(
+        "  gear set Na={} Ns={} Np={} P={}{}",
+        g.ring_teeth,
+        g.sun_teeth,
+        g.planet_teeth,
+        g.planets,
+        g.planet_angles_deg
+            .as_ref()
+            .map_or(String::new(), |a| format!(", planet angles {a:?}°"))
+    );
+    let rpm = &source.input_rpm;
+    let (lo, hi) = rpm
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
+            (a.min(r), b.max(r))
+        });
+    if n > 0 {
+        println!("  input speed {lo:.2} to {hi:.2} rpm");
+    }
+    println!(
+        "  ids: {}, labels: {}",
+        if source.reader.ids().is_some() {
+            "yes"
+        } else {
+            "no"
+        },
+        if source.reader.labels().is_some() {
+            "yes"
+        } else {
+            "no"
+        }
+    );
+    // Would a plan at these settings accept the records?
+    let verdict = Gearbox::new(g.clone())
+        .map_err(|e| e.to_string())
+        .and_then(|gb| {
+            let rpm = if n > 0 {
+                epicycle::spectrum::median(rpm)
+            } else {
+                0.0
+            };
+            Plan::new(gb, config, rpm, source.resolution_hz()).map_err(|e| e.to_string())
+        })
+        .and_then(|plan| {
+            plan.check_record(m, source.sample_rate_hz, plan.nominal.carrier_hz)
+                .map(|_| plan)
+        });
+    match verdict {
+        Ok(plan) => {
+            println!(
+                "  records can be diagnosed: comb lines ring {} / sun {} / planet {}",
+                plan.combs[0].lines.len(),
+                plan.combs[1].lines.len(),
+                plan.combs[2].lines.len()
+            );
+            for w in plan.warnings() {
+                println!("  warning: {w}");
+            }
+            Ok(Outcome::Clean)
+        }
+        Err(why) => {
+            println!("  records cannot be diagnosed: {why}");
+            Ok(Outcome::SomeFailed)
+        }
+    }
+}
