@@ -9,7 +9,7 @@
 //!    moving averages whose nulls fall on the line's ±P·fc sidebands; the residual phase
 //!    corrects the ridge, so the tracked line's phase, and from it the carrier angle, is known
 //!    sample by sample;
-//! 3. resampling: the record is interpolated (cubic) at uniform carrier angle, with as many
+//! 3. resampling: the record is interpolated (windowed sinc) at uniform carrier angle, with as many
 //!    samples as it had, so that it reads as a record at the mean speed.
 //!
 //! The confidence is the share of the record over which the demodulated line stays strong
@@ -191,31 +191,6 @@ fn phase_from_track(times: &[f64], freqs: &[f64], n: usize, sample_rate_hz: f64)
     phase
 }
 
-/// Moving average of length `len` (complex), centred, by a running sum. The first and last
-/// `len` samples see a zero-padded window; callers discard them.
-fn moving_average(x: &[Complex64], len: usize) -> Vec<Complex64> {
-    let n = x.len();
-    let half = len / 2;
-    let scale = 1.0 / len as f64;
-    let mut out = vec![Complex64::new(0.0, 0.0); n];
-    let mut acc = Complex64::new(0.0, 0.0);
-    // acc holds x[k - half ..= k - half + len - 1] when writing out[k].
-    for v in x.iter().take((len - half).min(n)) {
-        acc += v;
-    }
-    for k in 0..n {
-        out[k] = acc * scale;
-        let enter = k + len - half;
-        if enter < n {
-            acc += x[enter];
-        }
-        if k >= half {
-            acc -= x[k - half];
-        }
-    }
-    out
-}
-
 /// Passes 2 and 3: demodulates the tracked line around the ridge's phase and resamples the
 /// record to uniform carrier angle.
 pub fn resample(
@@ -228,43 +203,60 @@ pub fn resample(
 ) -> Result<Tracked, String> {
     let n = signal.len();
     let coarse = phase_from_track(times, freqs, n, sample_rate_hz);
-    // Heterodyne the tracked line to 0 Hz; moving averages with nulls at multiples of the
-    // neighbour spacing remove the strong sidebands.
+    // Heterodyne the tracked line to 0 Hz; three cascaded moving averages with nulls at
+    // multiples of the neighbour spacing remove the strong sidebands. One streaming pass:
+    // running sums in ring buffers, kept only at the decimated grid.
     let spacing_hz = target.neighbour_spacing * carrier_hz;
-    let len = ((sample_rate_hz / spacing_hz).round() as usize).max(3);
-    let mean = signal.iter().sum::<f64>() / n as f64;
-    // e^{-ip} by rotation from sample to sample, re-anchored exactly every 64 samples: the
-    // frequency barely moves in between, and a sincos per sample would cost more than the FFT.
-    let mut z: Vec<Complex64> = Vec::with_capacity(n);
-    for (block_x, block_p) in signal.chunks(64).zip(coarse.chunks(64)) {
-        let mut rot = Complex64::from_polar(1.0, -block_p[0]);
-        let step = if block_p.len() > 1 {
-            Complex64::from_polar(1.0, -(block_p[1] - block_p[0]))
-        } else {
-            Complex64::new(1.0, 0.0)
-        };
-        for &x in block_x {
-            z.push((x - mean) * rot);
-            rot *= step;
-        }
-    }
-    for _ in 0..3 {
-        z = moving_average(&z, len);
-    }
-    // Residual phase, unwrapped, at a decimated grid; amplitude for the confidence.
+    // Odd, so that the cascade's delay is a whole number of samples.
+    let len = ((sample_rate_hz / spacing_hz).round() as usize).max(3) | 1;
     let step = (len / 2).max(1);
     let edge = 2 * len;
     if n <= 2 * edge + 4 * step {
         return Err("record too short to demodulate the tracked line".into());
     }
     let grid: Vec<usize> = (edge..n - edge).step_by(step).collect();
-    let amps: Vec<f64> = grid.iter().map(|&k| z[k].norm()).collect();
+    let delay = 3 * (len - 1) / 2;
+    let mean = signal.iter().sum::<f64>() / n as f64;
+    let zero = Complex64::new(0.0, 0.0);
+    let mut rings = [vec![zero; len], vec![zero; len], vec![zero; len]];
+    let mut sums = [zero; 3];
+    let scale = 1.0 / len as f64;
+    let mut at_grid = Vec::with_capacity(grid.len());
+    let (mut pos, mut next) = (0usize, 0usize);
+    // e^{-ip} by rotation from sample to sample, re-anchored exactly every 64 samples: the
+    // frequency barely moves in between, and a sincos per sample would cost more than the FFT.
+    for (b, (block_x, block_p)) in signal.chunks(64).zip(coarse.chunks(64)).enumerate() {
+        let mut rot = Complex64::from_polar(1.0, -block_p[0]);
+        let turn = if block_p.len() > 1 {
+            Complex64::from_polar(1.0, -(block_p[1] - block_p[0]))
+        } else {
+            Complex64::new(1.0, 0.0)
+        };
+        for (i, &x) in block_x.iter().enumerate() {
+            let mut v = (x - mean) * rot;
+            rot *= turn;
+            for (sum, ring) in sums.iter_mut().zip(rings.iter_mut()) {
+                *sum += v - ring[pos];
+                ring[pos] = v;
+                v = *sum * scale;
+            }
+            pos = if pos + 1 == len { 0 } else { pos + 1 };
+            // `v` is the cascade's output for the sample `delay` earlier.
+            let k = b * 64 + i;
+            if next < grid.len() && k >= delay && k - delay == grid[next] {
+                at_grid.push(v);
+                next += 1;
+            }
+        }
+    }
+    // Residual phase, unwrapped, at the decimated grid; amplitude for the confidence.
+    let amps: Vec<f64> = at_grid.iter().map(|z| z.norm()).collect();
     let typical = crate::spectrum::median(&amps);
     let mut residual = Vec::with_capacity(grid.len());
     let mut last = 0.0;
     let mut steady = 0usize;
-    for (i, &k) in grid.iter().enumerate() {
-        let mut p = z[k].arg();
+    for (i, z) in at_grid.iter().enumerate() {
+        let mut p = z.arg();
         if i > 0 {
             while p - last > PI {
                 p -= 2.0 * PI;
@@ -337,14 +329,14 @@ pub fn resample(
     })
 }
 
-/// Band-limited interpolation: a Kaiser-windowed sinc of 24 taps, tabulated at 4096
-/// fractional positions. Flat to well under 0.1 dB up to 0.4 of the sample rate, where a
-/// cubic would already lose decibels on the third mesh harmonic.
+/// Band-limited interpolation: a Kaiser-windowed sinc of 16 taps, tabulated at 4096
+/// fractional positions. It keeps lines up to 0.4 of the sample rate (the third mesh harmonic
+/// at 12 kHz) within a few tenths of a dB, where a cubic loses 2.5 dB.
 struct SincTable {
     weights: Vec<[f64; TAPS]>,
 }
 
-const TAPS: usize = 24;
+const TAPS: usize = 16;
 const PHASES: usize = 4096;
 
 impl SincTable {
