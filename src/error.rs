@@ -36,6 +36,10 @@ pub enum Error {
     #[error("backend {backend}: {reason}")]
     Backend { backend: String, reason: String },
 
+    /// A figure that could not be drawn (no font, an unwritable file, a record too short).
+    #[error("figure {}: {reason}", path.display())]
+    Figure { path: PathBuf, reason: String },
+
     /// A dynamic simulation that cannot run or did not converge.
     #[error("simulation: {reason}")]
     Simulation { reason: String },

@@ -15,10 +15,12 @@
 //!   `edge_fraction` of a mesh cycle (default 0.1, our choice). A tooth pair engages over a
 //!   finite roll angle, and an instantaneous step would put energy at every harmonic, which
 //!   no sample rate keeps from aliasing.
-//! - Local tooth fault: while the damaged tooth is in mesh (one mesh cycle per revolution of
-//!   the faulty gear relative to the carrier, and for a planet once at the ring and half a
-//!   planet revolution later at the sun), that mesh's stiffness is multiplied by
-//!   `1 − stiffness_loss` (the paper's "local drop", Fig 8b).
+//! - Local tooth fault: while the damaged tooth is in contact (`contact_ratio` mesh cycles
+//!   once per revolution of the faulty gear relative to the carrier: it enters in double
+//!   contact, carries the load alone, and leaves in double contact; for a planet once at the
+//!   ring and half a planet revolution later at the sun), that mesh's stiffness is multiplied
+//!   by `1 − stiffness_loss` (the paper's "local drop", Fig 8b, over the tooth's contact as in
+//!   Chaari et al. 2008, the paper's ref 20).
 //! - Damping: viscous, 2ζ√(k·m_eq) on every mesh (at mean stiffness) and every bearing, with
 //!   ζ = `damping_ratio` (default 0.05, our choice; the paper gives none).
 //!
@@ -38,7 +40,9 @@
 //! 3338 Hz for the paper's box at 913 rpm) and the run-out sidebands are in the spectrum, as in
 //! the paper's Fig 9. The sensor is sampled at `oversample`× the output rate and decimated
 //! through a windowed-sinc anti-alias filter, as a data-acquisition front end would. White
-//! noise at the given SNR is added last ([`crate::synth::add_noise`]).
+//! noise is added last, at the given SNR measured against the clean signal's power in the
+//! diagnostic band ([`SimConfig::snr_band_hz`]; the paper does not say which power its 10 dB
+//! refers to).
 //!
 //! # Parameters the paper does not give
 //! Lin & Parker's planetary set (J. Lin and R. G. Parker, "Analytical characterization of the
@@ -522,6 +526,23 @@ impl SimConfig {
         })
     }
 
+    /// Top of the band the SNR is measured in: half a mesh order above the highest mesh
+    /// harmonic the diagnosis uses, or above the fixed-axis mesh if that is higher. It holds
+    /// every line the combs look at (their sidebands reach a few tens of carrier orders, well
+    /// under half a mesh order); what lies above (mesh harmonics 4+, the stiffness edges'
+    /// resonances: about a third of the sensor's power for the paper's box) is no part of the
+    /// diagnosis, and counting it would make "10 dB" noisier in the band that matters by an
+    /// amount that depends on the model's high-frequency content, not on the fault.
+    pub fn snr_band_hz(&self, layout: &StageLayout) -> f64 {
+        let h = self.max_mesh_harmonic.max(1) as f64;
+        let top = (h + 0.5) * layout.mesh_hz;
+        let fixed = layout
+            .fixed
+            .as_ref()
+            .map_or(0.0, |f| f.mesh_hz + 0.5 * layout.mesh_hz);
+        top.max(fixed).min(self.sample_rate_hz / 2.0)
+    }
+
     /// Samples per record.
     pub fn n_samples(&self) -> usize {
         (self.duration_s * self.sample_rate_hz).round() as usize
@@ -558,14 +579,27 @@ fn mesh_shape(s: f64, double: f64, r: f64) -> (f64, f64) {
     (square, saw)
 }
 
-/// The stiffness factor of a damaged tooth: `1 − loss` while cycle index ≡ tooth (mod teeth).
-fn fault_factor(s: f64, teeth: u32, tooth: u32, offset: f64, loss: f64, r: f64) -> f64 {
+/// The stiffness factor of a damaged tooth: `1 − loss` for as long as the tooth is in contact.
+/// It engages at the start of mesh cycle `tooth` (mod `teeth`) and leaves `contact` cycles
+/// later (the contact ratio: it shares the load in the double-contact spans either side), as
+/// Chaari et al. (2008, the paper's ref 20) model a spall or breakage. A span of exactly one
+/// cycle would be an artefact: its spectrum has nulls at every mesh harmonic, where the
+/// diagnosis looks.
+fn fault_factor(
+    s: f64,
+    teeth: u32,
+    tooth: u32,
+    offset: f64,
+    loss: f64,
+    contact: f64,
+    r: f64,
+) -> f64 {
     let nt = teeth as f64;
     let y = (s - offset).rem_euclid(nt);
     let a = tooth as f64;
-    let w = smooth_box(y, a, a + 1.0, r)
-        + smooth_box(y, a + nt, a + nt + 1.0, r)
-        + smooth_box(y, a - nt, a - nt + 1.0, r);
+    let w = smooth_box(y, a, a + contact, r)
+        + smooth_box(y, a + nt, a + nt + contact, r)
+        + smooth_box(y, a - nt, a - nt + contact, r);
     1.0 - loss * w
 }
 
@@ -622,7 +656,7 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
         let (sq, saw) = mesh_shape(s, double, r);
         let mut k = p.k_min + dk * sq;
         if let Some((teeth, tooth, off)) = m.fault {
-            k *= fault_factor(s, teeth, tooth, off, loss, r);
+            k *= fault_factor(s, teeth, tooth, off, loss, p.contact_ratio, r);
         }
         let mut e = te * saw;
         if m.kind == MeshKind::FixedAxis {
@@ -782,6 +816,42 @@ fn decimation_filter(os: usize) -> Vec<f64> {
     h
 }
 
+/// Mean-square power of `signal` in the band [0, `top_hz`], from its spectrum (Parseval).
+pub fn band_power(signal: &[f64], fs: f64, top_hz: f64) -> f64 {
+    let n = signal.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let mut planner = realfft::RealFftPlanner::<f64>::new();
+    let fft = planner.plan_fft_forward(n);
+    let mut input = signal.to_vec();
+    let mut spectrum = fft.make_output_vec();
+    if fft.process(&mut input, &mut spectrum).is_err() {
+        return signal.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    }
+    let top = ((top_hz / fs * n as f64).floor() as usize).min(spectrum.len() - 1);
+    let sum: f64 = spectrum[..=top]
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            // One-sided: every bin but DC and Nyquist stands for two.
+            let w = if k == 0 || 2 * k == n { 1.0 } else { 2.0 };
+            w * c.norm_sqr()
+        })
+        .sum();
+    sum / (n as f64 * n as f64)
+}
+
+/// Adds white Gaussian noise of the given variance.
+fn add_white_noise(z: &mut [f64], variance: f64, rng: &mut impl Rng) {
+    use rand_distr::{Distribution, Normal};
+    if let Ok(normal) = Normal::new(0.0, variance.sqrt()) {
+        if variance > 0.0 {
+            z.iter_mut().for_each(|v| *v += normal.sample(rng));
+        }
+    }
+}
+
 /// A simulated record with noise, and its truth.
 #[derive(Clone, Debug)]
 pub struct SimRecord {
@@ -797,7 +867,7 @@ pub struct SimRecord {
 /// noise. Deterministic in `seed`. Runs in parallel.
 pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<Vec<SimRecord>> {
     use rayon::prelude::*;
-    config.layout()?;
+    let band_hz = config.snr_band_hz(&config.layout()?);
     let fc = config.input_rpm / 60.0;
     (0..count)
         .into_par_iter()
@@ -807,7 +877,12 @@ pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<V
             let t0 = rng.gen_range(0.0..1.0 / fc);
             let sim = simulate_clean(config, t0)?;
             let mut signal = sim.clean;
-            crate::synth::add_noise(&mut signal, config.snr_db, &mut rng);
+            let power = band_power(&signal, config.sample_rate_hz, band_hz);
+            add_white_noise(
+                &mut signal,
+                power / 10f64.powf(config.snr_db / 10.0),
+                &mut rng,
+            );
             Ok(SimRecord {
                 id: format!("sim-{i:04}"),
                 label: config.label(),

@@ -110,22 +110,23 @@ impl StudyResult {
             moderate = moderate.max(own(f, 0.10)?);
             severe = severe.min(own(f, 0.40)?);
         }
-        if !(moderate < severe) {
-            return Err(Error::parameter(
-                "calibration",
-                format!(
-                    "the 10 % runs reach ALR {moderate:.3} but a 40 % run only {severe:.3}: \
-                     this gearbox's ALR does not separate the severities at these settings \
-                     (try longer records or a higher SNR)"
-                ),
-            ));
-        }
         let healthy = self
             .rows
             .iter()
             .filter(|r| r.fault.is_none())
             .flat_map(|r| r.alr)
             .fold(0.0f64, f64::max);
+        // A 40 % fault that reads no higher than a healthy record gives no threshold at all.
+        if !(moderate < severe) || severe <= healthy {
+            return Err(Error::parameter(
+                "calibration",
+                format!(
+                    "the 10 % runs reach ALR {moderate:.3}, a 40 % run only {severe:.3} and a \
+                     healthy record {healthy:.3}: this gearbox's ALR does not separate the \
+                     severities at these settings (try longer records or a higher SNR)"
+                ),
+            ));
+        }
         let alarm = (1.5 * healthy).min(moderate);
         let t = Thresholds {
             alarm,

@@ -247,3 +247,36 @@ fn records_are_labelled_deterministic_and_written_with_parameters() {
     assert_eq!(r.n_samples(), 12_000);
     assert_eq!(r.labels().unwrap()[1], "sun:35%");
 }
+
+/// The SNR's reference power counts only the diagnostic band: a tone above it adds nothing.
+#[test]
+fn band_power_counts_only_the_band() {
+    let fs = 20_000.0;
+    let n = 20_000;
+    let tone = |f: f64, a: f64, k: usize| a * (2.0 * PI * f * k as f64 / fs).sin();
+    let x: Vec<f64> = (0..n)
+        .map(|k| tone(1500.0, 2.0, k) + tone(8000.0, 3.0, k))
+        .collect();
+    let inside = band_power(&x, fs, 5000.0);
+    let all = band_power(&x, fs, fs / 2.0);
+    assert!((inside - 2.0).abs() < 1e-6, "{inside}");
+    assert!((all - 6.5).abs() < 1e-6, "{all}");
+    let c = short(None, 0.1);
+    let band = c.snr_band_hz(&c.layout().unwrap());
+    // 3.5 mesh orders of 1521.7 Hz: the fixed-axis mesh (3338 Hz) and every comb lie inside.
+    assert!((band - 3.5 * 1521.7).abs() < 1.0, "{band}");
+}
+
+/// A damaged tooth is soft for its whole contact (contact_ratio cycles), once per
+/// revolution of its gear, and stiff otherwise.
+#[test]
+fn the_fault_spans_the_damaged_tooths_contact() {
+    let (loss, contact, r) = (0.4, 1.6, 0.05);
+    let f = |s: f64| fault_factor(s, 28, 0, 0.0, loss, contact, r);
+    assert!((f(0.5) - 0.6).abs() < 1e-12);
+    assert!((f(1.4) - 0.6).abs() < 1e-12);
+    assert!((f(28.0 + 1.5) - 0.6).abs() < 1e-12);
+    assert_eq!(f(1.8), 1.0);
+    assert_eq!(f(14.0), 1.0);
+    assert_eq!(f(27.9), 1.0);
+}
