@@ -435,3 +435,28 @@ pub fn study_figures(
     }
     Ok(files)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Gearbox, GearboxSpec};
+    use crate::model::ModelConfig;
+
+    /// Fig 2 is written as SVG and PNG with its labels, or refused for want of a font.
+    #[test]
+    fn predicted_spectra_are_drawn_as_svg_and_png() {
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let templates = Templates::new(&gearbox, &ModelConfig::default()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        match predicted_spectra(&templates, 100, 913.0 / 60.0, 1, 30.0, dir.path()) {
+            Ok(files) => {
+                assert_eq!(files.len(), 2);
+                let svg = std::fs::read_to_string(&files[0]).unwrap();
+                assert!(svg.contains("predicted spectrum, sun"), "no title");
+                let png = std::fs::read(&files[1]).unwrap();
+                assert_eq!(&png[1..4], b"PNG");
+            }
+            Err(e) => assert!(e.to_string().contains("font"), "{e}"),
+        }
+    }
+}

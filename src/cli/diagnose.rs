@@ -39,6 +39,10 @@ pub struct DiagnoseArgs {
     /// cannot be followed is then an error), `off` never.
     #[arg(long, value_enum, default_value = "auto")]
     pub order_tracking: TrackingArg,
+    /// Draw the paper's figures (predicted spectra; raw and comb-filtered spectra of each
+    /// input's first record against the baseline's first) as SVG and PNG into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -115,7 +119,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let job = Job {
         baseline: &args.baseline,
         inputs: &args.inputs,
-        options: args.source.options(gearbox),
+        options: args.source.options(gearbox.clone()),
         config,
     };
     let stdout = std::io::stdout();
@@ -149,6 +153,16 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     for e in &summary.baseline_failures {
         eprintln!("epicycle: warning: baseline record skipped: {e}");
     }
+    if let Some(dir) = &args.plot {
+        match plot(&summary.plan, &args, gearbox, dir) {
+            Ok(files) => eprintln!(
+                "epicycle: wrote {} figure files to {}",
+                files.len(),
+                dir.display()
+            ),
+            Err(e) => eprintln!("epicycle: warning: figures not drawn: {e:#}"),
+        }
+    }
     if let (Some(path), Some(format)) = (&args.output, out_format) {
         report::write_report(path, format, &rows, &parameters(&summary, backend, &args))?;
         eprintln!("epicycle: wrote {} rows to {}", rows.len(), path.display());
@@ -166,6 +180,65 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     } else {
         Outcome::Clean
     })
+}
+
+/// `--plot`: Fig 2 for the plan, Figs 9 and 10 for each input's first record.
+fn plot(
+    plan: &epicycle::plan::Plan,
+    args: &DiagnoseArgs,
+    gearbox: Option<epicycle::geometry::GearboxSpec>,
+    dir: &std::path::Path,
+) -> Result<Vec<PathBuf>> {
+    use epicycle::figures::{predicted_spectra, record_figures, Trace};
+    use epicycle::geometry::Fault;
+    use epicycle::pipeline::Source;
+    let options = args.source.options(gearbox);
+    let mut files = predicted_spectra(
+        &plan.templates,
+        plan.gearbox.ring_teeth(),
+        plan.nominal.carrier_hz,
+        1,
+        30.0,
+        dir,
+    )?;
+    let base = Source::open(&args.baseline, &options)?;
+    let nominal = plan.nominal.carrier_hz * 60.0;
+    let first = |s: &Source| -> Result<(Vec<f64>, f64)> {
+        let mut r = s.reader.read_records(0, 1)?;
+        anyhow::ensure!(!r.is_empty(), "{} holds no record", s.path().display());
+        Ok((
+            r.swap_remove(0),
+            s.input_rpm.first().copied().unwrap_or(nominal),
+        ))
+    };
+    let (b, b_rpm) = first(&base)?;
+    for input in &args.inputs {
+        let src = Source::open(input, &options)?;
+        let (r, r_rpm) = first(&src)?;
+        let stem = input
+            .file_stem()
+            .map_or("input".into(), |s| s.to_string_lossy().into_owned());
+        files.extend(record_figures(
+            plan,
+            &Trace {
+                name: "baseline".into(),
+                signal: &b,
+                input_rpm: b_rpm,
+                sample_rate_hz: base.sample_rate_hz,
+            },
+            &Trace {
+                name: stem.clone(),
+                signal: &r,
+                input_rpm: r_rpm,
+                sample_rate_hz: src.sample_rate_hz,
+            },
+            &Fault::ALL,
+            2,
+            dir,
+            &format!("{stem}-"),
+        )?);
+    }
+    Ok(files)
 }
 
 /// The parameters a report carries, so that it can be reproduced.
