@@ -5,7 +5,7 @@ use clap::Args;
 use std::path::PathBuf;
 
 use super::simulate::SimArgs;
-use super::Outcome;
+use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
 use epicycle::plan::DiagnosisConfig;
 use epicycle::simulate::study::{markdown_table, run_study, StudyConfig};
@@ -21,6 +21,8 @@ pub struct CalibrateArgs {
     /// Keep the simulated archives in this folder (default: a temporary one).
     #[arg(long, value_name = "DIR")]
     pub keep: Option<PathBuf>,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 pub fn run(args: CalibrateArgs) -> Result<Outcome> {
@@ -34,7 +36,8 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         .keep
         .clone()
         .unwrap_or_else(|| tmp.path().to_path_buf());
-    let result = run_study(&study, &dir, &DiagnosisConfig::default())?;
+    let backend = args.backend.open()?;
+    let result = run_study(&study, &dir, &DiagnosisConfig::default(), backend.as_ref())?;
     eprint!("{}", markdown_table(&result));
     let t = result.thresholds(&Fault::ALL)?;
     let g = &base.gearbox;

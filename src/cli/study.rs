@@ -5,7 +5,7 @@ use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 
 use super::simulate::SimArgs;
-use super::Outcome;
+use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
 use epicycle::plan::DiagnosisConfig;
 use epicycle::simulate::study::{
@@ -33,6 +33,8 @@ pub struct StudyArgs {
     pub records: usize,
     #[command(flatten)]
     pub sim: SimArgs,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 pub fn run(args: StudyArgs) -> Result<Outcome> {
@@ -45,7 +47,8 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
         ..StudyConfig::paper(base)
     };
     let diagnosis = DiagnosisConfig::default();
-    let result = run_study(&study, &args.output, &diagnosis)?;
+    let backend = args.backend.open()?;
+    let result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;
     let table = markdown_table(&result);
     let mut text = format!(
         "# epicycle study paper\n\n{} records of {} samples ({} s at {} Hz), {} dB SNR, baseline of {} healthy records; {:.0} s of signal simulated in {:.0} s.\n\n{table}",

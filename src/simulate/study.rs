@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 use super::{simulate_records, write_simulated, LocalFault, SimConfig};
-use crate::backend::cpu::CpuBackend;
+use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
 use crate::indicator::{Location, Severity, Thresholds};
@@ -145,12 +145,13 @@ fn case_name(fault: Option<Fault>, loss: f64) -> String {
     }
 }
 
-/// Simulates every case into `dir`, diagnoses them against the simulated baseline with the
-/// CPU backend, and returns one row per case.
+/// Simulates every case into `dir`, diagnoses them against the simulated baseline on
+/// `backend`, and returns one row per case.
 pub fn run_study(
     study: &StudyConfig,
     dir: &Path,
     diagnosis: &DiagnosisConfig,
+    backend: &dyn Backend,
 ) -> Result<StudyResult> {
     let t0 = std::time::Instant::now();
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
@@ -223,7 +224,7 @@ pub fn run_study(
         config: diagnosis.clone(),
     };
     let mut outcomes = Vec::new();
-    run_job(&job, &CpuBackend, |o| outcomes.push(o))?;
+    run_job(&job, backend, |o| outcomes.push(o))?;
     let mut rows = Vec::new();
     for (fault, loss, path) in inputs {
         let mut sum = [0.0; 3];
