@@ -45,3 +45,66 @@ fn calibrate_runs_on_a_user_gearbox_and_writes_or_refuses_thresholds() {
         assert!(!out.exists());
     }
 }
+
+/// As a new user would: `simulate` a healthy baseline and sun faults at 35 % and 65 %, then
+/// `diagnose` names both `sun`, the worse one with the larger ALR. At 40 dB SNR: with 4 s
+/// records (kept short for the test) the 35 % fault's lines are under the noise floor at
+/// 10 dB (see docs/study-paper.md), and this test is about the chain, not the noise.
+#[test]
+fn simulated_sun_faults_are_named_sun_against_a_simulated_baseline() {
+    let dir = tempfile::tempdir().unwrap();
+    let toml = dir.path().join("box.toml");
+    std::fs::write(
+        &toml,
+        "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
+         [simulation]\ninput_rpm = 913\n",
+    )
+    .unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let sim = |extra: &[&str], out: &str| {
+        let mut args = vec![
+            "simulate",
+            "--gearbox",
+            toml.to_str().unwrap(),
+            "--duration",
+            "4",
+            "--sample-rate",
+            "12000",
+            "--snr-db",
+            "40",
+        ];
+        args.extend_from_slice(extra);
+        let out = path(out);
+        args.extend(["--output", out.as_str()]);
+        let o = epicycle(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    sim(&["--fault", "none", "--records", "2"], "base.h5");
+    sim(
+        &["--fault", "sun", "--stiffness-loss", "0.35", "--seed", "7"],
+        "sun35.h5",
+    );
+    sim(
+        &["--fault", "sun", "--stiffness-loss", "0.65", "--seed", "7"],
+        "sun65.h5",
+    );
+    let o = epicycle(&[
+        "diagnose",
+        "--baseline",
+        &path("base.h5"),
+        &path("sun35.h5"),
+        &path("sun65.h5"),
+        "--format",
+        "json",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows = common::json_lines(&common::stdout(&o));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        assert_eq!(r["location"], "sun", "{r}");
+    }
+    let sun = |r: &serde_json::Value| r["alr"]["sun"].as_f64().unwrap();
+    assert!(sun(&rows[1]) > sun(&rows[0]), "{rows:?}");
+}
