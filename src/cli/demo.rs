@@ -1,6 +1,7 @@
-//! `epicycle demo`: the main job with no input. A labelled synthetic fleet is generated from
-//! the analytical model (noise, manufacturing scatter, speed known to ±1 %), written as HDF5,
-//! diagnosed, and compared with the truth.
+//! `epicycle demo`: the main job with no input. Labelled records are simulated with the
+//! lumped-parameter model (or, with `--analytical`, a synthetic fleet from the analytical model
+//! with noise, manufacturing scatter and speed known to ±1 %), written as HDF5, diagnosed, and
+//! compared with the truth.
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -21,9 +22,138 @@ pub struct DemoArgs {
     pub keep: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub backend: BackendArgs,
+    /// Use the analytical model's synthetic fleet (the fleet options above apply only then)
+    /// instead of the dynamic simulation.
+    #[arg(long)]
+    pub analytical: bool,
+}
+
+/// The simulated demo: the paper's box, 4 s records at 12 kHz and 40 dB SNR (short, so it
+/// runs in seconds; at 10 dB the 35 % sun fault sits under the noise floor, see
+/// docs/study-paper.md), a healthy record and a 65 % stiffness loss (the paper's severe case)
+/// at the sun, the ring and one planet.
+fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
+    use epicycle::geometry::Fault;
+    use epicycle::simulate::{simulate_records, write_simulated, LocalFault, SimConfig};
+    let base = SimConfig {
+        duration_s: 4.0,
+        sample_rate_hz: 12_000.0,
+        snr_db: 40.0,
+        ..SimConfig::paper()
+    };
+    let cases: Vec<Option<(Fault, f64)>> = vec![
+        None,
+        Some((Fault::Sun, 0.65)),
+        Some((Fault::Ring, 0.65)),
+        Some((Fault::Planet, 0.65)),
+    ];
+    let tmp = tempfile::tempdir().context("creating a temporary directory")?;
+    let dir = match &args.keep {
+        Some(d) => {
+            std::fs::create_dir_all(d)?;
+            d.clone()
+        }
+        None => tmp.path().to_path_buf(),
+    };
+    let t0 = Instant::now();
+    let baseline = dir.join("baseline.h5");
+    write_simulated(&baseline, &base, &simulate_records(&base, 2, 1)?)?;
+    // One record per case; the cases are simulated in parallel, written one at a time.
+    use rayon::prelude::*;
+    let configs: Vec<SimConfig> = cases
+        .iter()
+        .map(|case| SimConfig {
+            fault: case.map(|(f, l)| LocalFault {
+                location: f,
+                stiffness_loss: l,
+                planet: 0,
+            }),
+            ..base.clone()
+        })
+        .collect();
+    let records = configs
+        .par_iter()
+        .enumerate()
+        .map(|(k, c)| simulate_records(c, 1, 100 + k as u64))
+        .collect::<epicycle::error::Result<Vec<_>>>()?;
+    let mut inputs = Vec::new();
+    for (k, (config, recs)) in configs.iter().zip(&records).enumerate() {
+        let path = dir.join(format!("case-{k}.h5"));
+        write_simulated(&path, config, recs)?;
+        inputs.push(path);
+    }
+    let t_sim = t0.elapsed();
+    let backend = args.backend.open()?;
+    let backend = backend.as_ref();
+    let job = Job {
+        baseline: &baseline,
+        inputs: &inputs,
+        options: SourceOptions::default(),
+        config: Default::default(),
+    };
+    let t1 = Instant::now();
+    let mut rows = Vec::new();
+    let summary = run_job(&job, backend, |o| rows.push(o))?;
+    let t_diag = t1.elapsed();
+    println!(
+        "epicycle demo (simulated): the paper's box at 913 rpm, {} records of {} s at {} Hz, {} dB SNR, baseline of 2 healthy records",
+        inputs.len(), base.duration_s, base.sample_rate_hz, base.snr_db
+    );
+    println!();
+    println!(
+        "{:<10} {:<6} {:>7} {:>7} {:>7}  {:<8} {:<9} verdict",
+        "truth", "loss", "ring", "sun", "planet", "found", "severity"
+    );
+    let mut wrong = 0;
+    for (o, case) in rows.iter().zip(&cases) {
+        let want = case.map_or(Location::Healthy, |(f, _)| Location::from(f));
+        let loss = case.map_or(0.0, |c| c.1 * 100.0);
+        match &o.result {
+            Ok(d) => {
+                wrong += (d.location != want) as usize;
+                println!(
+                    "{:<10} {:<6} {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {}",
+                    want.name(),
+                    format!("{loss:.0} %"),
+                    d.alr[0].value,
+                    d.alr[1].value,
+                    d.alr[2].value,
+                    d.location.name(),
+                    d.severity.name(),
+                    if d.location == want { "ok" } else { "WRONG" }
+                );
+            }
+            Err(e) => {
+                wrong += 1;
+                println!(
+                    "{:<10} {:<6} error: {e}",
+                    want.name(),
+                    format!("{loss:.0} %")
+                );
+            }
+        }
+    }
+    println!();
+    println!(
+        "time: simulation {:.1} s, diagnosis {:.2} s on {}",
+        t_sim.as_secs_f64(),
+        t_diag.as_secs_f64(),
+        backend.name()
+    );
+    if let Some(d) = &args.keep {
+        println!("archives kept in {}", d.display());
+    }
+    Ok(if wrong == 0 && !summary.any_failed() {
+        Outcome::Clean
+    } else {
+        Outcome::SomeFailed
+    })
 }
 
 pub fn run(args: DemoArgs) -> Result<Outcome> {
+    if !args.analytical {
+        return run_simulated(&args);
+    }
     let config = args.fleet.config()?;
     let t0 = Instant::now();
     let fleet = config.generate()?;
