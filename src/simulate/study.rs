@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 use super::{simulate_records, write_simulated, LocalFault, SimConfig};
-use crate::backend::cpu::CpuBackend;
+use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
 use crate::indicator::{Location, Severity, Thresholds};
@@ -110,22 +110,23 @@ impl StudyResult {
             moderate = moderate.max(own(f, 0.10)?);
             severe = severe.min(own(f, 0.40)?);
         }
-        if !(moderate < severe) {
-            return Err(Error::parameter(
-                "calibration",
-                format!(
-                    "the 10 % runs reach ALR {moderate:.3} but a 40 % run only {severe:.3}: \
-                     this gearbox's ALR does not separate the severities at these settings \
-                     (try longer records or a higher SNR)"
-                ),
-            ));
-        }
         let healthy = self
             .rows
             .iter()
             .filter(|r| r.fault.is_none())
             .flat_map(|r| r.alr)
             .fold(0.0f64, f64::max);
+        // A 40 % fault that reads no higher than a healthy record gives no threshold at all.
+        if !(moderate < severe) || severe <= healthy {
+            return Err(Error::parameter(
+                "calibration",
+                format!(
+                    "the 10 % runs reach ALR {moderate:.3}, a 40 % run only {severe:.3} and a \
+                     healthy record {healthy:.3}: this gearbox's ALR does not separate the \
+                     severities at these settings (try longer records or a higher SNR)"
+                ),
+            ));
+        }
         let alarm = (1.5 * healthy).min(moderate);
         let t = Thresholds {
             alarm,
@@ -145,12 +146,13 @@ fn case_name(fault: Option<Fault>, loss: f64) -> String {
     }
 }
 
-/// Simulates every case into `dir`, diagnoses them against the simulated baseline with the
-/// CPU backend, and returns one row per case.
+/// Simulates every case into `dir`, diagnoses them against the simulated baseline on
+/// `backend`, and returns one row per case.
 pub fn run_study(
     study: &StudyConfig,
     dir: &Path,
     diagnosis: &DiagnosisConfig,
+    backend: &dyn Backend,
 ) -> Result<StudyResult> {
     let t0 = std::time::Instant::now();
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
@@ -223,7 +225,7 @@ pub fn run_study(
         config: diagnosis.clone(),
     };
     let mut outcomes = Vec::new();
-    run_job(&job, &CpuBackend, |o| outcomes.push(o))?;
+    run_job(&job, backend, |o| outcomes.push(o))?;
     let mut rows = Vec::new();
     for (fault, loss, path) in inputs {
         let mut sum = [0.0; 3];
