@@ -115,12 +115,7 @@ fn writes_json_csv_and_hdf5_reports() {
          g['location'].asstr()[-1], sorted(g.keys())[0])",
         dir.path().join("report.h5").display()
     );
-    let o = std::process::Command::new(py)
-        .args(["-c", &script])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let text = String::from_utf8_lossy(&o.stdout);
+    let text = run_python(py, &script);
     assert_eq!(
         text.split_whitespace().collect::<Vec<_>>(),
         [
@@ -131,23 +126,6 @@ fn writes_json_csv_and_hdf5_reports() {
             "alr_planet"
         ]
     );
-}
-
-fn diagnose_paths(
-    test: &std::path::Path,
-    base: &std::path::Path,
-    extra: &[&str],
-) -> std::process::Output {
-    let mut args = vec![
-        "diagnose",
-        test.to_str().unwrap(),
-        "--baseline",
-        base.to_str().unwrap(),
-        "--format",
-        "json",
-    ];
-    args.extend_from_slice(extra);
-    epicycle(&args)
 }
 
 #[test]
@@ -276,11 +254,7 @@ fn missing_datasets_wrong_rank_and_other_gearbox_are_file_errors() {
          d.attrs['sample_rate_hz'] = 12000.0\nf['records/input_rpm'] = np.array([913.0])\n",
         rank1.display()
     );
-    let o = std::process::Command::new(py)
-        .args(["-c", &script])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_python(py, &script);
     let out = diagnose_paths(&rank1, &base, &[]);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("rank 1"), "{}", stderr(&out));
@@ -335,11 +309,7 @@ fn reads_an_archive_written_by_h5py() {
         src = test.display(),
         dst = copy.display()
     );
-    let o = std::process::Command::new(py)
-        .args(["-c", &script])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_python(py, &script);
     let out = diagnose_paths(&copy, &base, &["--input-rpm", "913"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let rows = json_lines(&stdout(&out));
@@ -368,11 +338,7 @@ fn absurd_dimensions_are_refused_before_reading() {
          f['records/input_rpm'] = np.array([913.0, 913.0])\n",
         huge.display()
     );
-    let o = std::process::Command::new(py)
-        .args(["-c", &script])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_python(py, &script);
     let out = diagnose_paths(&huge, &base, &[]);
     assert_eq!(out.status.code(), Some(2));
     assert!(

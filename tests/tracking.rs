@@ -18,16 +18,7 @@ fn diagnose(
     extra: &[&str],
 ) -> (Vec<serde_json::Value>, Vec<epicycle::synth::SynthRecord>) {
     let (base, test, truth) = write_fleet(dir, config);
-    let mut args = vec![
-        "diagnose",
-        test.to_str().unwrap(),
-        "--baseline",
-        base.to_str().unwrap(),
-        "--format",
-        "json",
-    ];
-    args.extend_from_slice(extra);
-    let out = epicycle(&args);
+    let out = diagnose_paths(&test, &base, extra);
     assert!(out.status.success(), "{}", stderr(&out));
     (json_lines(&stdout(&out)), truth)
 }

@@ -91,3 +91,28 @@ pub fn json_lines(text: &str) -> Vec<serde_json::Value> {
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad JSON line {l:?}: {e}")))
         .collect()
 }
+
+/// `epicycle diagnose TEST --baseline BASE --format json [extra...]`.
+pub fn diagnose_paths(test: &Path, base: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "diagnose",
+        test.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--format",
+        "json",
+    ];
+    args.extend_from_slice(extra);
+    epicycle(&args)
+}
+
+/// Runs a Python script with the interpreter `h5py()` found and returns its stdout; panics
+/// with its stderr on failure.
+pub fn run_python(py: &str, script: &str) -> String {
+    let o = Command::new(py)
+        .args(["-c", script])
+        .output()
+        .expect("run python");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
