@@ -11,14 +11,7 @@ fn locates_moderate_and_large_faults_and_leaves_healthy_records_alone() {
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[0.2, 0.5], 2, 11);
     let (base, test, truth) = write_fleet(dir.path(), &config);
-    let out = epicycle(&[
-        "diagnose",
-        test.to_str().unwrap(),
-        "--baseline",
-        base.to_str().unwrap(),
-        "--format",
-        "json",
-    ]);
+    let out = diagnose_paths(&test, &base, &[]);
     assert!(out.status.success(), "{}", stderr(&out));
     let rows = json_lines(&stdout(&out));
     assert_eq!(rows.len(), truth.len());
@@ -53,14 +46,7 @@ fn larger_faults_give_larger_alr() {
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[0.2, 0.5], 1, 5);
     let (base, test, truth) = write_fleet(dir.path(), &config);
-    let out = epicycle(&[
-        "diagnose",
-        test.to_str().unwrap(),
-        "--baseline",
-        base.to_str().unwrap(),
-        "--format",
-        "json",
-    ]);
+    let out = diagnose_paths(&test, &base, &[]);
     let rows = json_lines(&stdout(&out));
     for f in ["ring", "sun", "planet"] {
         let alr_at = |d: f64| {

@@ -94,15 +94,8 @@ fn model_json_of_the_paper_box() {
 
 #[test]
 fn diagnosis_of_the_bundled_paper_box_dataset() {
-    let data = root().join("datasets/paper-box");
-    let out = epicycle(&[
-        "diagnose",
-        data.join("fleet.h5").to_str().unwrap(),
-        "--baseline",
-        data.join("baseline.h5").to_str().unwrap(),
-        "--format",
-        "json",
-    ]);
+    let (fleet, baseline) = paper_box();
+    let out = diagnose_paths(&fleet, &baseline, &[]);
     assert!(out.status.success(), "{}", stderr(&out));
     let mut rows = json_lines(&stdout(&out));
     for r in &mut rows {

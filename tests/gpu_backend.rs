@@ -227,18 +227,9 @@ fn diagnose_gives_the_same_diagnosis_on_both_backends() {
     if gpu().is_none() {
         return;
     }
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
+    let (fleet, baseline) = paper_box();
     let run = |backend: &str| {
-        let out = epicycle(&[
-            "diagnose",
-            data.join("fleet.h5").to_str().unwrap(),
-            "--baseline",
-            data.join("baseline.h5").to_str().unwrap(),
-            "--format",
-            "json",
-            "--backend",
-            backend,
-        ]);
+        let out = diagnose_paths(&fleet, &baseline, &["--backend", backend]);
         assert!(out.status.success(), "{backend}: {}", stderr(&out));
         assert!(
             stderr(&out).contains(&format!("backend: {backend}")),
@@ -261,13 +252,13 @@ fn diagnose_gives_the_same_diagnosis_on_both_backends() {
 
 #[test]
 fn auto_uses_the_cpu_without_a_hardware_gpu_and_gpu_fails_clearly_without_any() {
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
+    let (fleet, baseline) = paper_box();
     let hardware = matches!(GpuContext::new(AdapterChoice::Hardware), Ok(Some(_)));
     let out = epicycle(&[
         "diagnose",
-        data.join("fleet.h5").to_str().unwrap(),
+        fleet.to_str().unwrap(),
         "--baseline",
-        data.join("baseline.h5").to_str().unwrap(),
+        baseline.to_str().unwrap(),
         "--backend",
         "auto",
     ]);
@@ -283,9 +274,9 @@ fn auto_uses_the_cpu_without_a_hardware_gpu_and_gpu_fails_clearly_without_any() 
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
         .args([
             "diagnose",
-            data.join("fleet.h5").to_str().unwrap(),
+            fleet.to_str().unwrap(),
             "--baseline",
-            data.join("baseline.h5").to_str().unwrap(),
+            baseline.to_str().unwrap(),
             "--backend",
             "gpu",
         ])

@@ -116,3 +116,9 @@ pub fn run_python(py: &str, script: &str) -> String {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
+
+/// The bundled dataset `datasets/paper-box`: (fleet.h5, baseline.h5).
+pub fn paper_box() -> (PathBuf, PathBuf) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
+    (dir.join("fleet.h5"), dir.join("baseline.h5"))
+}
