@@ -2,7 +2,7 @@
 //! planetary gearboxes using an analytical model", as a library. One module per step:
 //! [`geometry`] (kinematics), [`model`] (eqs 1-5 and templates), [`spectrum`], [`comb`] (the
 //! comb filter), [`indicator`] (ALR, location, severity), [`plan`] (all of it prepared once per
-//! gearbox), [`backend`] (CPU, and the seam for others), [`pipeline`] (records and archives),
+//! gearbox), [`backend`] (CPU, and the seam for others), [`baseline`] (saved baselines, per-file baselines), [`pipeline`] (records and archives),
 //! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model), [`track`]
 //! (tachless order tracking), [`simulate`] (records from the lumped-parameter dynamic model of
 //! section 4.1), [`figures`].
@@ -12,6 +12,7 @@
 
 pub mod archive;
 pub mod backend;
+pub mod baseline;
 pub mod comb;
 pub mod config;
 pub mod error;

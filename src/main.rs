@@ -12,6 +12,12 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // Probing for GPU adapters loads Vulkan drivers whose window-system code prints "error:
+    // XDG_RUNTIME_DIR is invalid" when it is unset (cron, CI, containers); give it a harmless one.
+    #[cfg(unix)]
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    }
     let args = cli::Cli::parse();
     match cli::run(args) {
         Ok(cli::Outcome::Clean) => ExitCode::SUCCESS,

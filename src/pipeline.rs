@@ -7,6 +7,9 @@
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::baseline::{Reference, References};
 
 use crate::archive::{ArchiveReader, Layout};
 use crate::backend::{Backend, RecordBands};
@@ -521,9 +524,12 @@ pub fn plan_for(
     })
 }
 
-/// A whole `diagnose` run: one baseline archive, any number of archives to diagnose.
+/// A whole `diagnose` run: a baseline (or a map from input files to baselines), any number of
+/// archives to diagnose.
 pub struct Job<'a> {
-    pub baseline: &'a Path,
+    /// The baseline for files the map does not name: a healthy archive or a saved baseline.
+    pub baseline: Option<&'a Path>,
+    pub baseline_map: Option<crate::baseline::BaselineMap>,
     pub inputs: &'a [PathBuf],
     pub options: SourceOptions,
     pub config: crate::plan::DiagnosisConfig,
@@ -531,10 +537,12 @@ pub struct Job<'a> {
 
 /// What a run did besides the per-record rows.
 pub struct JobSummary {
-    pub plan: Plan,
-    pub baseline: Baseline,
+    /// The plans and baselines used, in the order first used.
+    pub references: Vec<Arc<Reference>>,
     /// Baseline records that could not be used.
     pub baseline_failures: Vec<Error>,
+    /// What the user should know about how files and baselines were paired.
+    pub notes: Vec<String>,
     pub records_ok: usize,
     pub records_failed: usize,
     pub files_failed: usize,
@@ -544,29 +552,51 @@ impl JobSummary {
     pub fn any_failed(&self) -> bool {
         self.records_failed > 0 || self.files_failed > 0 || !self.baseline_failures.is_empty()
     }
+
+    /// The first plan and baseline used (the only one when a single baseline served the run).
+    pub fn primary(&self) -> Option<&Reference> {
+        self.references.first().map(|r| r.as_ref())
+    }
+
+    /// Warnings of every plan used, each once.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut all: Vec<String> = Vec::new();
+        for r in &self.references {
+            for w in r.plan.warnings() {
+                if !all.contains(&w) {
+                    all.push(w);
+                }
+            }
+        }
+        all
+    }
 }
 
-/// Runs a job: opens every archive, builds the plan and the baseline, and diagnoses every
-/// record, emitting one outcome per record (and one per archive that cannot be read at all).
-/// Only a baseline that cannot be used stops the run.
+/// Runs a job: opens each archive in turn, finds its plan and baseline, and diagnoses every
+/// record, emitting one outcome per record (and one per archive that cannot be served at all).
+/// Only a default baseline that cannot be used stops the run; a mapped one fails its files.
 pub fn run_job(
     job: &Job,
     backend: &dyn Backend,
     mut emit: impl FnMut(RecordOutcome),
 ) -> Result<JobSummary> {
-    let baseline_source =
-        Source::open(job.baseline, &job.options).map_err(|e| Error::Baseline {
-            file: job.baseline.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    let mut sources = Vec::new();
-    let mut files_failed = 0;
+    let mut references = References::new(
+        job.options.clone(),
+        job.config.clone(),
+        backend,
+        job.baseline_map.clone(),
+        job.baseline.map(Path::to_path_buf),
+    );
+    if job.baseline_map.is_none() {
+        references.check_default()?;
+    }
+    let mut used: Vec<Arc<Reference>> = Vec::new();
+    let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
     for path in job.inputs {
-        match Source::open(path, &job.options).and_then(|s| {
-            check_same_gearbox(&baseline_source.gearbox, &s.gearbox, job.baseline)?;
-            Ok(s)
-        }) {
-            Ok(s) => sources.push(s),
+        let served = Source::open(path, &job.options)
+            .and_then(|s| references.for_source(&s).map(|r| (s, r)));
+        let (source, reference) = match served {
+            Ok(x) => x,
             Err(e) => {
                 files_failed += 1;
                 emit(RecordOutcome {
@@ -577,27 +607,31 @@ pub fn run_job(
                     input_rpm: None,
                     result: Err(e),
                 });
+                continue;
             }
+        };
+        if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
+            used.push(reference.clone());
         }
-    }
-    let refs: Vec<&Source> = sources.iter().collect();
-    let plan = plan_for(job.config.clone(), &baseline_source, &refs)?;
-    let (baseline, baseline_failures) = build_baseline(&plan, backend, &baseline_source)?;
-    let (mut records_ok, mut records_failed) = (0, 0);
-    for source in &sources {
-        diagnose_source(&plan, backend, &baseline, source, |o| {
-            if o.result.is_ok() {
-                records_ok += 1;
-            } else {
-                records_failed += 1;
-            }
-            emit(o)
-        })?;
+        diagnose_source(
+            &reference.plan,
+            backend,
+            &reference.baseline,
+            &source,
+            |o| {
+                if o.result.is_ok() {
+                    records_ok += 1;
+                } else {
+                    records_failed += 1;
+                }
+                emit(o)
+            },
+        )?;
     }
     Ok(JobSummary {
-        plan,
-        baseline,
-        baseline_failures,
+        references: used,
+        notes: std::mem::take(&mut references.notes),
+        baseline_failures: std::mem::take(&mut references.skipped),
         records_ok,
         records_failed,
         files_failed,

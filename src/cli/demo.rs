@@ -86,7 +86,8 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
     let backend = args.backend.open()?;
     let backend = backend.as_ref();
     let job = Job {
-        baseline: &baseline,
+        baseline: Some(&baseline),
+        baseline_map: None,
         inputs: &inputs,
         options: SourceOptions::default(),
         config: Default::default(),
@@ -174,7 +175,8 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     let backend = backend.as_ref();
     let inputs = [test.clone()];
     let job = Job {
-        baseline: &base,
+        baseline: Some(&base),
+        baseline_map: None,
         inputs: &inputs,
         options: SourceOptions {
             chunk_records: 16,
@@ -187,7 +189,7 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     let summary = run_job(&job, backend, |o| rows.push(o))?;
     let t_diag = t1.elapsed();
 
-    for w in summary.plan.warnings() {
+    for w in summary.warnings() {
         eprintln!("epicycle: warning: {w}");
     }
     let g = &config.gearbox;
@@ -196,13 +198,15 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
         g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets, config.nominal_rpm,
         fleet.test.len(), config.sensor.n_samples, config.sensor.sample_rate_hz, config.sensor.snr_db
     );
-    println!(
-        "baseline: {} healthy records; comb lines ring {} / sun {} / planet {}",
-        summary.baseline.records,
-        summary.plan.combs[0].lines.len(),
-        summary.plan.combs[1].lines.len(),
-        summary.plan.combs[2].lines.len()
-    );
+    if let Some(r) = summary.primary() {
+        println!(
+            "baseline: {} healthy records; comb lines ring {} / sun {} / planet {}",
+            r.baseline.records,
+            r.plan.combs[0].lines.len(),
+            r.plan.combs[1].lines.len(),
+            r.plan.combs[2].lines.len()
+        );
+    }
     println!();
     println!(
         "{:<10} {:<9} {:>7} {:>7} {:>7}  {:<8} {:<9} verdict",

@@ -17,10 +17,20 @@ pub struct DiagnoseArgs {
     /// (searched recursively for .h5, .hdf5, .mat) or glob patterns such as 'fleet/*/2026-*.h5'.
     #[arg(required = true, value_name = "INPUT.h5")]
     pub inputs: Vec<PathBuf>,
-    /// Archive of healthy records of the same gearbox; their line magnitudes are combined
-    /// (median) into the "before" of the ALR.
-    #[arg(long, value_name = "BASELINE.h5")]
-    pub baseline: PathBuf,
+    /// Archive of healthy records of the same gearbox, whose line magnitudes are combined
+    /// (median) into the "before" of the ALR, or a saved baseline (`.json`, written by
+    /// `epicycle baseline build`). With --baseline-map, the baseline of files the map misses.
+    #[arg(
+        long,
+        value_name = "BASELINE.h5|.json",
+        required_unless_present = "baseline_map"
+    )]
+    pub baseline: Option<PathBuf>,
+    /// Per-file baselines: a TOML file of `[[baseline]]` entries (`inputs = "GLOB"`,
+    /// `baseline = "PATH"`) or a CSV of `pattern,baseline` rows; the first pattern matching an
+    /// input's path names its baseline (relative paths are relative to the map).
+    #[arg(long, value_name = "MAP.toml|.csv")]
+    pub baseline_map: Option<PathBuf>,
     /// What to print on standard output.
     #[arg(long, value_enum, default_value = "table")]
     pub format: OutputFormat,
@@ -121,8 +131,13 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     for e in &unmatched {
         eprintln!("epicycle: error: {e}");
     }
+    let baseline_map = match &args.baseline_map {
+        Some(p) => Some(epicycle::baseline::BaselineMap::load(p)?),
+        None => None,
+    };
     let job = Job {
-        baseline: &args.baseline,
+        baseline: args.baseline.as_deref(),
+        baseline_map,
         inputs: &inputs,
         options: args.source.options(gearbox.clone()),
         config,
@@ -152,14 +167,18 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             rows.push(o);
         }
     })?;
-    for w in summary.plan.warnings() {
+    for w in summary.warnings().iter().chain(&summary.notes) {
         eprintln!("epicycle: warning: {w}");
     }
     for e in &summary.baseline_failures {
         eprintln!("epicycle: warning: baseline record skipped: {e}");
     }
     if let Some(dir) = &args.plot {
-        match plot(&summary.plan, &args, &inputs, gearbox, dir) {
+        let drawn = match summary.primary() {
+            Some(r) => plot(r, &args, &inputs, gearbox, dir),
+            None => Err(anyhow::anyhow!("no file was diagnosed")),
+        };
+        match drawn {
             Ok(files) => eprintln!(
                 "epicycle: wrote {} figure files to {}",
                 files.len(),
@@ -169,15 +188,30 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         }
     }
     if let (Some(path), Some(format)) = (&args.output, out_format) {
-        report::write_report(path, format, &rows, &parameters(&summary, backend, &args))?;
+        report::write_report(path, format, &rows, &parameters(&summary, backend))?;
         eprintln!("epicycle: wrote {} rows to {}", rows.len(), path.display());
     }
+    let baselines: Vec<String> = summary
+        .references
+        .iter()
+        .map(|r| {
+            format!(
+                "{} ({} records)",
+                r.baseline.source.display(),
+                r.baseline.records
+            )
+        })
+        .collect();
     eprintln!(
-        "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline of {} records; backend {}",
+        "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline {}; backend {}",
         summary.records_ok,
         summary.records_failed,
         summary.files_failed,
-        summary.baseline.records,
+        if baselines.is_empty() {
+            "none used".to_string()
+        } else {
+            baselines.join(", ")
+        },
         backend.name()
     );
     Ok(if summary.any_failed() || !unmatched.is_empty() {
@@ -189,7 +223,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
 
 /// `--plot`: Fig 2 for the plan, Figs 9 and 10 for each input's first record.
 fn plot(
-    plan: &epicycle::plan::Plan,
+    reference: &epicycle::baseline::Reference,
     args: &DiagnoseArgs,
     inputs: &[PathBuf],
     gearbox: Option<epicycle::geometry::GearboxSpec>,
@@ -198,6 +232,14 @@ fn plot(
     use epicycle::figures::{predicted_spectra, record_figures, Trace};
     use epicycle::geometry::Fault;
     use epicycle::pipeline::Source;
+    let plan = &reference.plan;
+    let baseline_path = &reference.baseline.source;
+    anyhow::ensure!(
+        !epicycle::baseline::is_saved(baseline_path),
+        "Figs 9 and 10 need the baseline's records, and {} is a saved baseline: pass the \
+         healthy archive as --baseline to draw them",
+        baseline_path.display()
+    );
     let options = args.source.options(gearbox);
     let mut files = predicted_spectra(
         &plan.templates,
@@ -207,7 +249,7 @@ fn plot(
         30.0,
         dir,
     )?;
-    let base = Source::open(&args.baseline, &options)?;
+    let base = Source::open(baseline_path, &options)?;
     let nominal = plan.nominal.carrier_hz * 60.0;
     let first = |s: &Source| -> Result<(Vec<f64>, f64)> {
         let mut r = s.reader.read_records(0, 1)?;
@@ -253,12 +295,14 @@ fn plot(
 }
 
 /// The parameters a report carries, so that it can be reproduced.
-fn parameters(
-    s: &JobSummary,
-    backend: &dyn Backend,
-    args: &DiagnoseArgs,
-) -> Vec<(String, AttrValue)> {
-    let p = &s.plan;
+fn parameters(s: &JobSummary, backend: &dyn Backend) -> Vec<(String, AttrValue)> {
+    let Some(primary) = s.primary() else {
+        return vec![(
+            "epicycle_version".into(),
+            AttrValue::Str(env!("CARGO_PKG_VERSION").into()),
+        )];
+    };
+    let p = &primary.plan;
     let g = p.gearbox.spec();
     let t = &p.config.thresholds;
     let m = &p.config.model;
@@ -270,11 +314,17 @@ fn parameters(
         ("backend".into(), AttrValue::Str(backend.name())),
         (
             "baseline_file".into(),
-            AttrValue::Str(args.baseline.display().to_string()),
+            AttrValue::Str(
+                s.references
+                    .iter()
+                    .map(|r| r.baseline.source.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(";"),
+            ),
         ),
         (
             "baseline_records".into(),
-            AttrValue::I64(s.baseline.records as i64),
+            AttrValue::I64(primary.baseline.records as i64),
         ),
         ("ring_teeth".into(), AttrValue::I64(g.ring_teeth as i64)),
         ("sun_teeth".into(), AttrValue::I64(g.sun_teeth as i64)),

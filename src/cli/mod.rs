@@ -1,5 +1,6 @@
 //! Argument definitions and dispatch.
 
+mod baseline;
 mod bench;
 mod calibrate;
 mod demo;
@@ -39,6 +40,8 @@ pub enum Command {
     Model(model::ModelArgs),
     /// Diagnose every record of HDF5 archives against a healthy baseline archive.
     Diagnose(diagnose::DiagnoseArgs),
+    /// Save a healthy archive's line magnitudes as a baseline (`baseline build`).
+    Baseline(baseline::BaselineArgs),
     /// Generate a labelled synthetic fleet, diagnose it, and print truth against diagnosis.
     Demo(demo::DemoArgs),
     /// Write synthetic archives from the analytical model (the bundled datasets come from here).
@@ -64,6 +67,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
     match cli.command {
         Command::Model(a) => model::run(a),
         Command::Diagnose(a) => diagnose::run(a),
+        Command::Baseline(a) => baseline::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),

@@ -216,7 +216,8 @@ pub fn run_study(
     }
     let paths: Vec<PathBuf> = inputs.iter().map(|i| i.2.clone()).collect();
     let job = Job {
-        baseline: &baseline,
+        baseline: Some(&baseline),
+        baseline_map: None,
         inputs: &paths,
         options: SourceOptions {
             chunk_records: 8,

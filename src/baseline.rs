@@ -1,0 +1,656 @@
+//! Baselines: the healthy "before" of the ALR, per gearbox.
+//!
+//! A baseline is either an archive of healthy records, measured when the run starts, or a
+//! saved baseline (`epicycle baseline build`): the combined line magnitudes with the plan they
+//! were measured under, as JSON, so the raw records are not needed again. A fleet run maps each
+//! input file to its own baseline with a [`BaselineMap`]; [`References`] builds or loads each
+//! baseline once and serves the plan and baseline for every file.
+//!
+//! The plan used for a file depends only on its baseline and the file's own bin spacing, never
+//! on which other files are in the run, so a shard of a fleet diagnoses a file exactly as the
+//! whole run does.
+
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::backend::Backend;
+use crate::comb::LineMeasure;
+use crate::error::{Error, Result};
+use crate::geometry::{Fault, Gearbox, GearboxSpec};
+use crate::pipeline::{
+    build_baseline, check_same_gearbox, plan_for, Baseline, Source, SourceOptions,
+};
+use crate::plan::{DiagnosisConfig, Plan};
+
+/// What `format` says in every saved baseline.
+pub const SAVED_FORMAT: &str = "epicycle-baseline";
+/// Bumped whenever the saved layout or the meaning of its lines changes.
+pub const SAVED_VERSION: u32 = 1;
+
+/// The plan and the baseline that one input file is diagnosed against.
+#[derive(Clone, Debug)]
+pub struct Reference {
+    pub plan: Plan,
+    pub baseline: Baseline,
+}
+
+/// One comb line of a saved baseline: where it is, and what the baseline measured there.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SavedLine {
+    pub hypothesis: Fault,
+    pub order: f64,
+    #[serde(flatten)]
+    pub measure: LineMeasure,
+}
+
+/// A baseline as written by `epicycle baseline build`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SavedBaseline {
+    pub format: String,
+    pub version: u32,
+    /// The epicycle version that wrote it.
+    pub written_by: String,
+    /// The healthy archive it was measured from.
+    pub source: PathBuf,
+    /// Healthy records combined (median per line).
+    pub records: usize,
+    pub gearbox: GearboxSpec,
+    /// Typical input speed of the baseline records (rpm): the plan's nominal speed.
+    pub nominal_rpm: f64,
+    /// The coarsest bin spacing (Hz) the plan serves; records must resolve at least this.
+    pub resolution_hz: f64,
+    /// Sample rate and length of the baseline records (for the user; not checked).
+    pub sample_rate_hz: f64,
+    pub n_samples: usize,
+    /// Model, comb, speed and tracking settings the lines were measured with.
+    pub config: DiagnosisConfig,
+    pub lines: Vec<SavedLine>,
+}
+
+impl SavedBaseline {
+    /// Captures a measured baseline with its plan.
+    pub fn new(reference: &Reference, sample_rate_hz: f64, n_samples: usize) -> Self {
+        let plan = &reference.plan;
+        let mut lines = Vec::with_capacity(plan.n_lines());
+        let mut measures = reference.baseline.lines.iter();
+        for comb in &plan.combs {
+            for line in &comb.lines {
+                if let Some(m) = measures.next() {
+                    lines.push(SavedLine {
+                        hypothesis: comb.fault,
+                        order: line.order,
+                        measure: *m,
+                    });
+                }
+            }
+        }
+        SavedBaseline {
+            format: SAVED_FORMAT.into(),
+            version: SAVED_VERSION,
+            written_by: format!("epicycle {}", env!("CARGO_PKG_VERSION")),
+            source: reference.baseline.source.clone(),
+            records: reference.baseline.records,
+            gearbox: reference.baseline.gearbox.clone(),
+            nominal_rpm: plan.nominal.carrier_hz * 60.0,
+            resolution_hz: plan.resolution_hz,
+            sample_rate_hz,
+            n_samples,
+            config: plan.config.clone(),
+            lines,
+        }
+    }
+
+    pub fn to_json(&self) -> String {
+        let mut text = serde_json::to_string_pretty(self).unwrap_or_default();
+        text.push('\n');
+        text
+    }
+
+    /// Writes the baseline atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::report::write_atomically(path, self.to_json().as_bytes())
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let bad = |reason: String| Error::Baseline {
+            file: path.to_path_buf(),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| bad(format!("not a saved baseline (invalid JSON: {e})")))?;
+        if value.get("format").and_then(|f| f.as_str()) != Some(SAVED_FORMAT) {
+            return Err(bad(format!(
+                "not a saved baseline: no \"format\": \"{SAVED_FORMAT}\""
+            )));
+        }
+        let version = value.get("version").and_then(|v| v.as_u64());
+        if version != Some(SAVED_VERSION as u64) {
+            return Err(bad(format!(
+                "saved baseline version {} is not the version {SAVED_VERSION} this epicycle \
+                 reads; rebuild it with `epicycle baseline build`",
+                version.map_or("(none)".to_string(), |v| v.to_string())
+            )));
+        }
+        serde_json::from_value(value).map_err(|e| bad(format!("malformed saved baseline: {e}")))
+    }
+
+    /// Rebuilds the plan the lines were measured under and checks that it predicts the same
+    /// lines. `thresholds` (which do not move lines) may differ from the saved ones.
+    pub fn reference(&self, path: &Path, config: &DiagnosisConfig) -> Result<Reference> {
+        let bad = |reason: String| Error::Baseline {
+            file: path.to_path_buf(),
+            reason,
+        };
+        let mut saved_config = self.config.clone();
+        saved_config.thresholds = config.thresholds;
+        saved_config.tracking.mode = config.tracking.mode;
+        let gearbox = Gearbox::new(self.gearbox.clone()).map_err(|e| bad(e.to_string()))?;
+        let plan = Plan::new(gearbox, saved_config, self.nominal_rpm, self.resolution_hz)
+            .map_err(|e| bad(e.to_string()))?;
+        let predicted: Vec<(Fault, f64)> = plan
+            .combs
+            .iter()
+            .flat_map(|c| c.lines.iter().map(move |l| (c.fault, l.order)))
+            .collect();
+        let same = predicted.len() == self.lines.len()
+            && predicted
+                .iter()
+                .zip(&self.lines)
+                .all(|(&(f, o), s)| f == s.hypothesis && (o - s.order).abs() <= 1e-9 * o.max(1.0));
+        if !same {
+            return Err(bad(format!(
+                "its {} lines do not match the {} lines this epicycle plans for the same \
+                 settings (written by {}); rebuild it with `epicycle baseline build`",
+                self.lines.len(),
+                predicted.len(),
+                self.written_by
+            )));
+        }
+        for (i, s) in self.lines.iter().enumerate() {
+            let m = s.measure;
+            if !(m.magnitude.is_finite()
+                && m.magnitude >= 0.0
+                && m.limit.is_finite()
+                && m.limit >= 0.0)
+            {
+                return Err(bad(format!(
+                    "line {i} has a non-finite or negative magnitude"
+                )));
+            }
+        }
+        if self.records == 0 {
+            return Err(bad("combines no records".into()));
+        }
+        Ok(Reference {
+            plan,
+            baseline: Baseline {
+                lines: self.lines.iter().map(|s| s.measure).collect(),
+                records: self.records,
+                gearbox: self.gearbox.clone(),
+                source: path.to_path_buf(),
+            },
+        })
+    }
+}
+
+/// The reason of a baseline error without the "baseline FILE:" prefix its display adds.
+fn reason_of(e: Error) -> String {
+    match e {
+        Error::Baseline { reason, .. } => reason,
+        other => other.to_string(),
+    }
+}
+
+/// Whether a baseline path names a saved baseline (JSON) rather than an archive.
+pub fn is_saved(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+}
+
+/// Measures a healthy archive into a baseline whose plan serves records resolving
+/// `resolution_hz` or finer (the archive's own resolution when `None`).
+pub fn measure(
+    path: &Path,
+    options: &SourceOptions,
+    config: &DiagnosisConfig,
+    backend: &dyn Backend,
+    resolution_hz: Option<f64>,
+) -> Result<(Reference, Source, Vec<Error>)> {
+    let source = Source::open(path, options).map_err(|e| Error::Baseline {
+        file: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    let mut plan = plan_for(config.clone(), &source, &[])?;
+    if let Some(r) = resolution_hz {
+        if r < plan.resolution_hz {
+            return Err(Error::Baseline {
+                file: path.to_path_buf(),
+                reason: format!(
+                    "--resolution {r} Hz is finer than its records resolve ({:.5} Hz)",
+                    plan.resolution_hz
+                ),
+            });
+        }
+        plan = Plan::new(
+            plan.gearbox.clone(),
+            plan.config.clone(),
+            plan.nominal.carrier_hz * 60.0,
+            r,
+        )
+        .map_err(|e| Error::Baseline {
+            file: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    }
+    let (baseline, failures) = build_baseline(&plan, backend, &source)?;
+    Ok((Reference { plan, baseline }, source, failures))
+}
+
+/// Which baseline each input file is diagnosed against: `[[baseline]]` entries of a TOML file,
+/// or `pattern,baseline` rows of a CSV file, tried in order; the first whose glob pattern
+/// matches the input's path wins. Relative baseline paths are relative to the map file.
+#[derive(Clone, Debug, Default)]
+pub struct BaselineMap {
+    pub entries: Vec<MapEntry>,
+}
+
+#[derive(Clone, Debug)]
+pub struct MapEntry {
+    pub pattern: glob::Pattern,
+    pub baseline: PathBuf,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MapFile {
+    baseline: Vec<MapFileEntry>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MapFileEntry {
+    /// Glob pattern on the input path, e.g. "fleet/turbine-07/**".
+    inputs: String,
+    baseline: PathBuf,
+}
+
+impl BaselineMap {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let is_csv = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+        let dir = path.parent().unwrap_or(Path::new(""));
+        Self::parse(&text, is_csv, dir).map_err(|reason| Error::archive(path, reason))
+    }
+
+    /// Parses a map; `dir` anchors relative baseline paths.
+    pub fn parse(text: &str, csv: bool, dir: &Path) -> std::result::Result<Self, String> {
+        let rows: Vec<(String, PathBuf)> = if csv {
+            let mut rows = Vec::new();
+            for (i, line) in text.lines().enumerate() {
+                let line = line.trim();
+                if line.is_empty() || line.starts_with('#') {
+                    continue;
+                }
+                let Some((pattern, baseline)) = line.split_once(',') else {
+                    return Err(format!("line {}: expected `pattern,baseline`", i + 1));
+                };
+                let (pattern, baseline) = (pattern.trim(), baseline.trim());
+                if i == 0 && pattern == "inputs" && baseline == "baseline" {
+                    continue; // header
+                }
+                rows.push((pattern.to_string(), PathBuf::from(baseline)));
+            }
+            rows
+        } else {
+            let file: MapFile = toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
+            file.baseline
+                .into_iter()
+                .map(|e| (e.inputs, e.baseline))
+                .collect()
+        };
+        if rows.is_empty() {
+            return Err("the baseline map has no entry".into());
+        }
+        let entries = rows
+            .into_iter()
+            .map(|(pattern, baseline)| {
+                let pattern = glob::Pattern::new(&pattern)
+                    .map_err(|e| format!("bad pattern `{pattern}`: {e}"))?;
+                let baseline = if baseline.is_relative() {
+                    dir.join(baseline)
+                } else {
+                    baseline
+                };
+                Ok(MapEntry { pattern, baseline })
+            })
+            .collect::<std::result::Result<_, String>>()?;
+        Ok(BaselineMap { entries })
+    }
+
+    /// The baseline for `input`, if an entry matches its path.
+    pub fn lookup(&self, input: &Path) -> Option<&Path> {
+        self.entries
+            .iter()
+            .find(|e| e.pattern.matches_path(input))
+            .map(|e| e.baseline.as_path())
+    }
+}
+
+/// Builds, loads and caches the references of a run: one per baseline and bin spacing.
+pub struct References<'a> {
+    options: SourceOptions,
+    config: DiagnosisConfig,
+    backend: &'a dyn Backend,
+    map: Option<BaselineMap>,
+    default: Option<PathBuf>,
+    archives: HashMap<PathBuf, Arc<std::result::Result<Source, String>>>,
+    saved: HashMap<PathBuf, std::result::Result<Arc<Reference>, String>>,
+    measured: HashMap<(PathBuf, u64), std::result::Result<Arc<Reference>, String>>,
+    /// Baseline records that could not be used, reported once per baseline.
+    pub skipped: Vec<Error>,
+    /// What the user should know about the pairing of files and baselines, each once.
+    pub notes: Vec<String>,
+    /// Bin spacing of each baseline's own records.
+    baseline_resolution: HashMap<PathBuf, f64>,
+}
+
+impl<'a> References<'a> {
+    pub fn new(
+        options: SourceOptions,
+        config: DiagnosisConfig,
+        backend: &'a dyn Backend,
+        map: Option<BaselineMap>,
+        default: Option<PathBuf>,
+    ) -> Self {
+        References {
+            options,
+            config,
+            backend,
+            map,
+            default,
+            archives: HashMap::new(),
+            saved: HashMap::new(),
+            measured: HashMap::new(),
+            skipped: Vec::new(),
+            notes: Vec::new(),
+            baseline_resolution: HashMap::new(),
+        }
+    }
+
+    /// The baseline path a file maps to.
+    pub fn baseline_path(&self, input: &Path) -> Result<PathBuf> {
+        self.map
+            .as_ref()
+            .and_then(|m| m.lookup(input))
+            .or(self.default.as_deref())
+            .map(Path::to_path_buf)
+            .ok_or_else(|| {
+                Error::archive(
+                    input,
+                    "no baseline: no entry of the baseline map matches this file and no \
+                     --baseline was given",
+                )
+            })
+    }
+
+    /// Loads or measures the default baseline now, so that a baseline nothing can be
+    /// diagnosed against stops the run before any file is read.
+    pub fn check_default(&mut self) -> Result<()> {
+        let Some(path) = self.default.clone() else {
+            return Err(Error::parameter(
+                "baseline",
+                "no baseline given: pass --baseline or --baseline-map",
+            ));
+        };
+        let reason = if is_saved(&path) {
+            self.saved_reference(&path).err()
+        } else {
+            self.measured_for(&path, 0.0).err()
+        };
+        match reason {
+            Some(reason) => Err(Error::Baseline { file: path, reason }),
+            None => Ok(()),
+        }
+    }
+
+    /// The plan and baseline to diagnose `source` with. A baseline that cannot be used fails
+    /// every file that maps to it, with the same reason, and is tried only once.
+    pub fn for_source(&mut self, source: &Source) -> Result<Arc<Reference>> {
+        let path = self.baseline_path(source.path())?;
+        let reference = if is_saved(&path) {
+            self.saved_reference(&path)
+        } else {
+            self.measured_for(&path, source.resolution_hz())
+        };
+        let reference = reference.map_err(|reason| Error::Baseline {
+            file: path.clone(),
+            reason,
+        })?;
+        check_same_gearbox(&reference.baseline.gearbox, &source.gearbox, &path)?;
+        let plan = &reference.plan;
+        let df = source.resolution_hz();
+        let usable = plan.nominal.carrier_hz / plan.config.speed.min_bins_per_order;
+        if df > plan.resolution_hz * (1.0 + 1e-9) && df <= usable {
+            return Err(Error::Baseline {
+                file: path.clone(),
+                reason: format!(
+                    "built for records resolving {:.5} Hz or finer; {} resolves {df:.5} Hz. \
+                     Rebuild it with `epicycle baseline build --resolution {df:.5}`",
+                    plan.resolution_hz,
+                    source.path().display()
+                ),
+            });
+        }
+        if let Some(&own) = self.baseline_resolution.get(&path) {
+            if (df - own).abs() > 0.01 * own {
+                let note = format!(
+                    "{} resolves {df:.5} Hz and its baseline {} was measured on records \
+                     resolving {own:.5} Hz: lines near the noise floor compare less well across \
+                     resolutions, and healthy records may read higher ALRs; a baseline of \
+                     records of the same length is better",
+                    source.path().display(),
+                    path.display()
+                );
+                if !self.notes.contains(&note) {
+                    self.notes.push(note);
+                }
+            }
+        }
+        Ok(reference)
+    }
+
+    fn saved_reference(&mut self, path: &Path) -> std::result::Result<Arc<Reference>, String> {
+        if let Some(r) = self.saved.get(path) {
+            return r.clone();
+        }
+        let result = SavedBaseline::load(path).and_then(|s| {
+            self.baseline_resolution.insert(
+                path.to_path_buf(),
+                s.sample_rate_hz / s.n_samples.max(1) as f64,
+            );
+            s.reference(path, &self.config)
+        });
+        let result = result.map(Arc::new).map_err(reason_of);
+        self.saved.insert(path.to_path_buf(), result.clone());
+        result
+    }
+
+    fn measured_for(
+        &mut self,
+        path: &Path,
+        test_resolution_hz: f64,
+    ) -> std::result::Result<Arc<Reference>, String> {
+        let options = &self.options;
+        let archive = self
+            .archives
+            .entry(path.to_path_buf())
+            .or_insert_with(|| Arc::new(Source::open(path, options).map_err(|e| e.to_string())))
+            .clone();
+        let archive = archive.as_ref().as_ref().map_err(Clone::clone)?;
+        self.baseline_resolution
+            .insert(path.to_path_buf(), archive.resolution_hz());
+        // The plan depends on the baseline and this file's bin spacing alone; files too coarse
+        // for the carrier sidebands get the baseline's plan and fail record by record.
+        let key_plan = plan_for(self.config.clone(), archive, &[]).map_err(reason_of)?;
+        let usable = key_plan.nominal.carrier_hz / key_plan.config.speed.min_bins_per_order;
+        let resolution = if test_resolution_hz <= usable {
+            test_resolution_hz.max(key_plan.resolution_hz)
+        } else {
+            key_plan.resolution_hz
+        };
+        let key = (path.to_path_buf(), resolution.to_bits());
+        if let Some(r) = self.measured.get(&key) {
+            return r.clone();
+        }
+        let result = (|| {
+            let plan = Plan::new(
+                key_plan.gearbox.clone(),
+                key_plan.config.clone(),
+                key_plan.nominal.carrier_hz * 60.0,
+                resolution,
+            )
+            .map_err(|e| Error::Baseline {
+                file: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+            let (baseline, failures) = build_baseline(&plan, self.backend, archive)?;
+            Ok::<_, Error>((Reference { plan, baseline }, failures))
+        })();
+        let result = match result {
+            Ok((reference, failures)) => {
+                // Skipped records are the same under every plan: report them once.
+                if !self.measured.keys().any(|(p, _)| p == path) {
+                    self.skipped.extend(failures);
+                }
+                Ok(Arc::new(reference))
+            }
+            Err(e) => Err(reason_of(e)),
+        };
+        self.measured.insert(key, result.clone());
+        result
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_parses_toml_and_csv_and_matches_in_order() {
+        let dir = Path::new("/maps");
+        let toml = r#"
+            [[baseline]]
+            inputs = "fleet/turbine-07/**"
+            baseline = "t07.json"
+            [[baseline]]
+            inputs = "*"
+            baseline = "/abs/any.h5"
+        "#;
+        let map = BaselineMap::parse(toml, false, dir).unwrap();
+        assert_eq!(
+            map.lookup(Path::new("fleet/turbine-07/2026/a.h5")),
+            Some(Path::new("/maps/t07.json"))
+        );
+        assert_eq!(
+            map.lookup(Path::new("fleet/turbine-08/a.h5")),
+            Some(Path::new("/abs/any.h5"))
+        );
+        let csv = "inputs,baseline\n# comment\nsite-a/*.h5, a.h5\n";
+        let map = BaselineMap::parse(csv, true, dir).unwrap();
+        assert_eq!(
+            map.lookup(Path::new("site-a/x.h5")),
+            Some(Path::new("/maps/a.h5"))
+        );
+        assert_eq!(map.lookup(Path::new("site-b/x.h5")), None);
+    }
+
+    #[test]
+    fn map_rejects_bad_files() {
+        let dir = Path::new("");
+        assert!(BaselineMap::parse("", false, dir).is_err());
+        assert!(BaselineMap::parse("[[baseline]]\ninputs = \"a\"\n", false, dir).is_err());
+        assert!(BaselineMap::parse("no comma here\n", true, dir).is_err());
+        let err = BaselineMap::parse("[*,x.h5\n", true, dir).unwrap_err();
+        assert!(err.contains("bad pattern"), "{err}");
+    }
+
+    #[test]
+    fn saved_baseline_round_trips_and_rebuilds_its_plan() {
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let plan = Plan::new(gearbox, DiagnosisConfig::default(), 913.0, 0.2).unwrap();
+        let lines: Vec<LineMeasure> = (0..plan.n_lines())
+            .map(|i| LineMeasure {
+                magnitude: if i % 3 == 0 {
+                    0.0
+                } else {
+                    0.1 + i as f64 / 7.0
+                },
+                limit: 0.05 + i as f64 / 1000.0,
+                half_width: 2 + (i % 5) as u32,
+            })
+            .collect();
+        let reference = Reference {
+            baseline: Baseline {
+                lines: lines.clone(),
+                records: 4,
+                gearbox: GearboxSpec::paper_simulation(),
+                source: "baseline.h5".into(),
+            },
+            plan,
+        };
+        let saved = SavedBaseline::new(&reference, 12_000.0, 1 << 16);
+        let path = Path::new("saved.json");
+        let back: SavedBaseline = serde_json::from_str(&saved.to_json()).unwrap();
+        assert_eq!(back, saved);
+        let mut config = DiagnosisConfig::default();
+        config.thresholds.severe = 2.0;
+        let rebuilt = back.reference(path, &config).unwrap();
+        assert_eq!(rebuilt.baseline.lines, lines);
+        assert_eq!(rebuilt.plan.combs, reference.plan.combs);
+        assert_eq!(rebuilt.plan.config.thresholds.severe, 2.0);
+
+        // Lines that no longer match the plan are refused, not silently misaligned.
+        let mut shifted = saved.clone();
+        shifted.lines[0].order += 0.5;
+        let err = shifted.reference(path, &config).unwrap_err().to_string();
+        assert!(err.contains("do not match"), "{err}");
+        let mut fewer = saved.clone();
+        fewer.lines.pop();
+        assert!(fewer.reference(path, &config).is_err());
+    }
+
+    #[test]
+    fn load_names_what_is_wrong() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("b.json");
+        for (text, expect) in [
+            ("{", "invalid JSON"),
+            ("{\"a\": 1}", "not a saved baseline"),
+            (
+                "{\"format\": \"epicycle-baseline\", \"version\": 99}",
+                "version 99",
+            ),
+            (
+                "{\"format\": \"epicycle-baseline\", \"version\": 1}",
+                "malformed",
+            ),
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let err = SavedBaseline::load(&p).unwrap_err().to_string();
+            assert!(err.contains(expect), "{text}: {err}");
+        }
+    }
+}
