@@ -44,6 +44,10 @@ pub enum Error {
     #[error("simulation: {reason}")]
     Simulation { reason: String },
 
+    /// A failure recorded earlier (read back from a run's journal), as it was reported.
+    #[error("{message}")]
+    Journaled { message: String },
+
     #[error("{}: {source}", path.display())]
     Io {
         path: PathBuf,

@@ -3,7 +3,7 @@
 //! [`geometry`] (kinematics), [`model`] (eqs 1-5 and templates), [`spectrum`], [`comb`] (the
 //! comb filter), [`indicator`] (ALR, location, severity), [`plan`] (all of it prepared once per
 //! gearbox), [`backend`] (CPU, and the seam for others), [`pipeline`] (records and archives),
-//! [`archive`] (HDF5), [`report`], [`synth`] (records from the analytical model), [`track`]
+//! [`archive`] (HDF5), [`report`], [`journal`] (resumable runs), [`summary`], [`merge`] (shards), [`synth`] (records from the analytical model), [`track`]
 //! (tachless order tracking), [`simulate`] (records from the lumped-parameter dynamic model of
 //! section 4.1), [`figures`].
 
@@ -18,11 +18,14 @@ pub mod error;
 pub mod figures;
 pub mod geometry;
 pub mod indicator;
+pub mod journal;
+pub mod merge;
 pub mod model;
 pub mod pipeline;
 pub mod plan;
 pub mod report;
 pub mod simulate;
 pub mod spectrum;
+pub mod summary;
 pub mod synth;
 pub mod track;

@@ -204,7 +204,7 @@ pub struct Baseline {
 }
 
 /// The diagnosis of one record.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Diagnosis {
     pub carrier_hz: f64,
     pub refined_rpm: f64,
@@ -330,6 +330,39 @@ impl Source {
         self.sample_rate_hz / self.reader.n_samples() as f64
     }
 
+    /// Prepares the records `todo` of a chunk read from `start` (or failed to read).
+    fn prepare_chunk(
+        &self,
+        plan: &Plan,
+        analyzer: &SpectrumAnalyzer,
+        start: usize,
+        signals: Result<Vec<Vec<f64>>>,
+        todo: &[usize],
+    ) -> Vec<(usize, std::result::Result<Prepared, Error>)> {
+        match signals {
+            Ok(signals) => todo
+                .par_iter()
+                .map(|&record| {
+                    let r = match signals.get(record - start) {
+                        Some(s) => prepare(plan, analyzer, s, self.input_rpm[record]),
+                        None => Err("the archive returned fewer records than asked".into()),
+                    };
+                    (
+                        record,
+                        r.map_err(|reason| Error::record(self.path(), record, reason)),
+                    )
+                })
+                .collect(),
+            Err(e) => todo
+                .iter()
+                .map(|&record| {
+                    let reason = format!("cannot read: {e}");
+                    (record, Err(Error::record(self.path(), record, reason)))
+                })
+                .collect(),
+        }
+    }
+
     /// Runs `f` over chunks of prepared records, in record order. Records that fail to read
     /// or prepare come back as errors.
     fn for_each_prepared_chunk(
@@ -342,26 +375,9 @@ impl Source {
         let mut start = 0;
         while start < n {
             let count = self.chunk_records.min(n - start);
-            let prepared: Vec<(usize, std::result::Result<Prepared, Error>)> =
-                match self.reader.read_records(start, count) {
-                    Ok(signals) => signals
-                        .par_iter()
-                        .enumerate()
-                        .map(|(i, s)| {
-                            let record = start + i;
-                            let r = prepare(plan, &analyzer, s, self.input_rpm[record])
-                                .map_err(|reason| Error::record(self.path(), record, reason));
-                            (record, r)
-                        })
-                        .collect(),
-                    Err(e) => (start..start + count)
-                        .map(|record| {
-                            let reason = format!("cannot read: {e}");
-                            (record, Err(Error::record(self.path(), record, reason)))
-                        })
-                        .collect(),
-                };
-            f(prepared)?;
+            let todo: Vec<usize> = (start..start + count).collect();
+            let signals = self.reader.read_records(start, count);
+            f(self.prepare_chunk(plan, &analyzer, start, signals, &todo))?;
             start += count;
         }
         Ok(())
@@ -445,24 +461,41 @@ pub fn diagnose_source(
     mut emit: impl FnMut(RecordOutcome),
 ) -> Result<()> {
     check_same_gearbox(&baseline.gearbox, &source.gearbox, &baseline.source)?;
-    let thresholds = plan.config.thresholds;
     source.for_each_prepared_chunk(plan, |chunk| {
-        let mut batch = Vec::new();
-        let mut found = Vec::new();
-        let mut slots = Vec::with_capacity(chunk.len());
-        for (record, r) in chunk {
-            slots.push((
-                record,
-                r.map(|p| {
-                    found.push((p.carrier_hz, p.tracking));
-                    batch.push(p.bands);
-                    batch.len() - 1
-                }),
-            ));
-        }
-        let alrs = backend.measure_and_alr(plan, &batch, &baseline.lines)?;
-        drop(batch);
-        for (record, r) in slots {
+        diagnose_prepared(plan, backend, baseline, source, chunk)?
+            .into_iter()
+            .for_each(&mut emit);
+        Ok(())
+    })
+}
+
+/// The comb, ALR, location and severity of a chunk of prepared records: one outcome each.
+fn diagnose_prepared(
+    plan: &Plan,
+    backend: &dyn Backend,
+    baseline: &Baseline,
+    source: &Source,
+    chunk: Vec<(usize, std::result::Result<Prepared, Error>)>,
+) -> Result<Vec<RecordOutcome>> {
+    let thresholds = plan.config.thresholds;
+    let mut batch = Vec::new();
+    let mut found = Vec::new();
+    let mut slots = Vec::with_capacity(chunk.len());
+    for (record, r) in chunk {
+        slots.push((
+            record,
+            r.map(|p| {
+                found.push((p.carrier_hz, p.tracking));
+                batch.push(p.bands);
+                batch.len() - 1
+            }),
+        ));
+    }
+    let alrs = backend.measure_and_alr(plan, &batch, &baseline.lines)?;
+    drop(batch);
+    Ok(slots
+        .into_iter()
+        .map(|(record, r)| {
             let meta = source.reader.meta(record);
             let result = r.map(|i| {
                 let alr = alrs[i];
@@ -477,48 +510,136 @@ pub fn diagnose_source(
                     tracking,
                 }
             });
-            emit(RecordOutcome {
+            RecordOutcome {
                 file: source.path().to_path_buf(),
                 record: Some(record),
                 id: meta.id,
                 label: meta.label,
                 input_rpm: source.input_rpm.get(record).copied(),
                 result,
-            });
-        }
-        Ok(())
-    })
+            }
+        })
+        .collect())
 }
 
-/// Builds the plan for a baseline and the archives to diagnose: the gearbox from the
-/// baseline, the nominal speed its median, and the combs designed for the coarsest
-/// resolution among the archives that can be served at all.
-pub fn plan_for(
+/// The plans of a run and the baseline measured with each: one per record resolution met, so
+/// that a file's diagnosis depends on that file alone, never on which other files are in the
+/// run (a shard of a run diagnoses each file as the whole run does). The gearbox comes from the
+/// baseline, the nominal speed is its median, and the combs are designed for the coarser of the
+/// baseline's and the file's resolution (the baseline's when the file's cannot be served).
+pub struct Plans<'a> {
     config: crate::plan::DiagnosisConfig,
-    baseline: &Source,
-    tests: &[&Source],
-) -> Result<Plan> {
-    let gearbox = Gearbox::new(baseline.gearbox.clone())?;
-    let mut rpm = baseline.input_rpm.clone();
-    rpm.retain(|r| r.is_finite() && *r > 0.0);
-    if rpm.is_empty() {
-        return Err(Error::Baseline {
-            file: baseline.path().to_path_buf(),
-            reason: "no record has a positive input speed".into(),
-        });
+    backend: &'a dyn Backend,
+    source: Source,
+    nominal_rpm: f64,
+    built: Vec<(u64, std::result::Result<PlanBaseline, String>)>,
+    /// Warnings of every plan built, each once.
+    pub warnings: Vec<String>,
+}
+
+/// A plan and the baseline measured with it.
+pub struct PlanBaseline {
+    pub plan: Plan,
+    pub baseline: Baseline,
+    /// Baseline records that could not be used.
+    pub failures: Vec<Error>,
+}
+
+impl<'a> Plans<'a> {
+    /// Opens the baseline archive and builds the reference plan, at the baseline's own
+    /// resolution (its parameters go into the report). A baseline that cannot be used is an
+    /// error.
+    pub fn new(
+        config: crate::plan::DiagnosisConfig,
+        baseline: &Path,
+        options: &SourceOptions,
+        backend: &'a dyn Backend,
+    ) -> Result<Self> {
+        let as_baseline = |e: Error| Error::Baseline {
+            file: baseline.to_path_buf(),
+            reason: e.to_string(),
+        };
+        let source = Source::open(baseline, options).map_err(as_baseline)?;
+        Gearbox::new(source.gearbox.clone())?;
+        let mut rpm = source.input_rpm.clone();
+        rpm.retain(|r| r.is_finite() && *r > 0.0);
+        if rpm.is_empty() {
+            return Err(Error::Baseline {
+                file: baseline.to_path_buf(),
+                reason: "no record has a positive input speed".into(),
+            });
+        }
+        let nominal_rpm = crate::spectrum::median(&rpm);
+        let mut plans = Plans {
+            config,
+            backend,
+            source,
+            nominal_rpm,
+            built: Vec::new(),
+            warnings: Vec::new(),
+        };
+        let res = plans.source.resolution_hz();
+        let i = plans.build(res);
+        if let Err(reason) = &plans.built[i].1 {
+            return Err(Error::Baseline {
+                file: baseline.to_path_buf(),
+                reason: reason.clone(),
+            });
+        }
+        Ok(plans)
     }
-    let nominal_rpm = crate::spectrum::median(&rpm);
-    let fc = nominal_rpm / 60.0;
-    let limit = fc / config.speed.min_bins_per_order;
-    let resolution = tests
-        .iter()
-        .map(|s| s.resolution_hz())
-        .filter(|&r| r <= limit)
-        .fold(baseline.resolution_hz(), f64::max);
-    Plan::new(gearbox, config, nominal_rpm, resolution).map_err(|e| Error::Baseline {
-        file: baseline.path().to_path_buf(),
-        reason: e.to_string(),
-    })
+
+    /// The baseline archive.
+    pub fn source(&self) -> &Source {
+        &self.source
+    }
+
+    /// The plan at the baseline's own resolution.
+    pub fn reference(&self) -> &PlanBaseline {
+        self.built[0].1.as_ref().expect("checked in Plans::new")
+    }
+
+    /// The plan and baseline to diagnose `source` with. Built on first use of its resolution,
+    /// then cached; a failure is the file's error.
+    pub fn for_source(&mut self, source: &Source) -> Result<&PlanBaseline> {
+        check_same_gearbox(&self.source.gearbox, &source.gearbox, self.source.path())?;
+        let base = self.source.resolution_hz();
+        let limit = self.nominal_rpm / 60.0 / self.config.speed.min_bins_per_order;
+        let r = source.resolution_hz();
+        let res = if r <= limit { r.max(base) } else { base };
+        let i = self.build(res);
+        self.built[i].1.as_ref().map_err(|reason| Error::Baseline {
+            file: self.source.path().to_path_buf(),
+            reason: reason.clone(),
+        })
+    }
+
+    fn build(&mut self, resolution: f64) -> usize {
+        let key = resolution.to_bits();
+        if let Some(i) = self.built.iter().position(|(k, _)| *k == key) {
+            return i;
+        }
+        let built = (|| {
+            let gearbox = Gearbox::new(self.source.gearbox.clone())?;
+            let plan = Plan::new(gearbox, self.config.clone(), self.nominal_rpm, resolution)?;
+            let (baseline, failures) = build_baseline(&plan, self.backend, &self.source)?;
+            Ok::<_, Error>(PlanBaseline {
+                plan,
+                baseline,
+                failures,
+            })
+        })()
+        .map_err(|e| e.to_string());
+        if let Ok(pb) = &built {
+            for w in pb.plan.warnings() {
+                if !self.warnings.contains(&w) {
+                    self.warnings.push(w);
+                }
+            }
+        }
+        self.built.push((key, built));
+        self.built.len() - 1
+    }
 }
 
 /// A whole `diagnose` run: one baseline archive, any number of archives to diagnose.
@@ -527,14 +648,20 @@ pub struct Job<'a> {
     pub inputs: &'a [PathBuf],
     pub options: SourceOptions,
     pub config: crate::plan::DiagnosisConfig,
+    /// Rows already done (a resumed run): `(file, None)` for a whole file, `(file, Some(r))`
+    /// for a record. Those are neither read nor emitted.
+    pub skip: Option<&'a (dyn Fn(&Path, Option<usize>) -> bool + Sync)>,
 }
 
 /// What a run did besides the per-record rows.
 pub struct JobSummary {
+    /// The reference plan (at the baseline's resolution) and its baseline.
     pub plan: Plan,
     pub baseline: Baseline,
     /// Baseline records that could not be used.
     pub baseline_failures: Vec<Error>,
+    /// Warnings of every plan the run used.
+    pub warnings: Vec<String>,
     pub records_ok: usize,
     pub records_failed: usize,
     pub files_failed: usize,
@@ -546,62 +673,197 @@ impl JobSummary {
     }
 }
 
-/// Runs a job: opens every archive, builds the plan and the baseline, and diagnoses every
-/// record, emitting one outcome per record (and one per archive that cannot be read at all).
-/// Only a baseline that cannot be used stops the run.
-pub fn run_job(
-    job: &Job,
-    backend: &dyn Backend,
-    mut emit: impl FnMut(RecordOutcome),
-) -> Result<JobSummary> {
-    let baseline_source =
-        Source::open(job.baseline, &job.options).map_err(|e| Error::Baseline {
-            file: job.baseline.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    let mut sources = Vec::new();
-    let mut files_failed = 0;
+/// Where `run_job` sends its rows, in input order then record order. `chunk_done` follows the
+/// rows of each chunk: a point to flush at.
+pub trait Sink: Send {
+    fn row(&mut self, outcome: RecordOutcome) -> Result<()>;
+    fn chunk_done(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl<F: FnMut(RecordOutcome) + Send> Sink for F {
+    fn row(&mut self, outcome: RecordOutcome) -> Result<()> {
+        self(outcome);
+        Ok(())
+    }
+}
+
+/// What the reader thread hands the compute stage.
+enum Read {
+    Failed(PathBuf, Error),
+    Opened(std::sync::Arc<Source>),
+    Chunk {
+        source: std::sync::Arc<Source>,
+        start: usize,
+        todo: Vec<usize>,
+        signals: Result<Vec<Vec<f64>>>,
+    },
+}
+
+fn file_failed(file: PathBuf, e: Error) -> RecordOutcome {
+    RecordOutcome {
+        file,
+        record: None,
+        id: None,
+        label: None,
+        input_rpm: None,
+        result: Err(e),
+    }
+}
+
+/// Opens the inputs one at a time and reads their chunks (the records not skipped), so at
+/// most a few archives are open at once and memory is bounded by the chunk size.
+fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
+    let skip = |p: &Path, r: Option<usize>| job.skip.is_some_and(|f| f(p, r));
     for path in job.inputs {
-        match Source::open(path, &job.options).and_then(|s| {
-            check_same_gearbox(&baseline_source.gearbox, &s.gearbox, job.baseline)?;
-            Ok(s)
-        }) {
-            Ok(s) => sources.push(s),
+        if skip(path, None) {
+            continue;
+        }
+        let source = match Source::open(path, &job.options) {
+            Ok(s) => std::sync::Arc::new(s),
             Err(e) => {
-                files_failed += 1;
-                emit(RecordOutcome {
-                    file: path.clone(),
-                    record: None,
-                    id: None,
-                    label: None,
-                    input_rpm: None,
-                    result: Err(e),
-                });
+                if tx.send(Read::Failed(path.clone(), e)).is_err() {
+                    return;
+                }
+                continue;
             }
+        };
+        if tx.send(Read::Opened(source.clone())).is_err() {
+            return;
+        }
+        let n = source.reader.n_records();
+        let mut start = 0;
+        while start < n {
+            let count = source.chunk_records.min(n - start);
+            let todo: Vec<usize> = (start..start + count)
+                .filter(|&r| !skip(path, Some(r)))
+                .collect();
+            if !todo.is_empty() {
+                let signals = source.reader.read_records(start, count);
+                let chunk = Read::Chunk {
+                    source: source.clone(),
+                    start,
+                    todo,
+                    signals,
+                };
+                if tx.send(chunk).is_err() {
+                    return;
+                }
+            }
+            start += count;
         }
     }
-    let refs: Vec<&Source> = sources.iter().collect();
-    let plan = plan_for(job.config.clone(), &baseline_source, &refs)?;
-    let (baseline, baseline_failures) = build_baseline(&plan, backend, &baseline_source)?;
-    let (mut records_ok, mut records_failed) = (0, 0);
-    for source in &sources {
-        diagnose_source(&plan, backend, &baseline, source, |o| {
-            if o.result.is_ok() {
-                records_ok += 1;
-            } else {
-                records_failed += 1;
+}
+
+/// Runs a job as a pipeline: a reader thread opens the archives one at a time and reads
+/// chunks of records, the calling thread computes each chunk (spectra on rayon, comb and ALR
+/// on the backend), and a writer thread hands the rows to `sink`, so reading, computing and
+/// writing overlap and memory is bounded by a few chunks. One outcome per record, and one per
+/// archive that cannot be read at all. Only a baseline that cannot be used, or a sink that
+/// fails, stops the run.
+pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<JobSummary> {
+    use std::sync::mpsc::sync_channel;
+    let mut plans = Plans::new(job.config.clone(), job.baseline, &job.options, backend)?;
+    let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
+    std::thread::scope(|scope| -> Result<()> {
+        let (read_tx, read_rx) = sync_channel::<Read>(1);
+        let (row_tx, row_rx) = sync_channel::<Vec<RecordOutcome>>(4);
+        scope.spawn(move || read_inputs(job, read_tx));
+        let writer = scope.spawn(move || -> Result<()> {
+            for rows in row_rx {
+                for o in rows {
+                    sink.row(o)?;
+                }
+                sink.chunk_done()?;
             }
-            emit(o)
-        })?;
-    }
+            Ok(())
+        });
+        // The archive being diagnosed: its analyzer, or None when its plan failed.
+        let mut current: Option<SpectrumAnalyzer> = None;
+        let mut compute = || -> Result<()> {
+            for msg in read_rx.iter() {
+                let rows = match msg {
+                    Read::Failed(path, e) => vec![file_failed(path, e)],
+                    Read::Opened(source) => match plans.for_source(&source) {
+                        Ok(_) => {
+                            current = Some(SpectrumAnalyzer::new(
+                                source.reader.n_samples(),
+                                source.sample_rate_hz,
+                            ));
+                            continue;
+                        }
+                        Err(e) => {
+                            current = None;
+                            vec![file_failed(source.path().to_path_buf(), e)]
+                        }
+                    },
+                    Read::Chunk {
+                        source,
+                        start,
+                        todo,
+                        signals,
+                    } => {
+                        let Some(analyzer) = &current else { continue };
+                        let pb = plans.for_source(&source)?;
+                        let prepared =
+                            source.prepare_chunk(&pb.plan, analyzer, start, signals, &todo);
+                        diagnose_prepared(&pb.plan, backend, &pb.baseline, &source, prepared)?
+                    }
+                };
+                for o in &rows {
+                    match (&o.result, o.record) {
+                        (Ok(_), _) => records_ok += 1,
+                        (Err(_), Some(_)) => records_failed += 1,
+                        (Err(_), None) => files_failed += 1,
+                    }
+                }
+                if row_tx.send(rows).is_err() {
+                    break; // the writer failed; its error is returned below
+                }
+            }
+            Ok(())
+        };
+        let computed = compute();
+        drop(row_tx);
+        // Unblock the reader if compute stopped early.
+        drop(read_rx);
+        let written = writer.join().expect("writer thread panicked");
+        computed.and(written)
+    })?;
+    let reference = plans.reference();
     Ok(JobSummary {
-        plan,
-        baseline,
-        baseline_failures,
+        plan: reference.plan.clone(),
+        baseline: reference.baseline.clone(),
+        baseline_failures: reference
+            .failures
+            .iter()
+            .map(|e| Error::Journaled {
+                message: e.to_string(),
+            })
+            .collect(),
+        warnings: plans.warnings.clone(),
         records_ok,
         records_failed,
         files_failed,
     })
+}
+
+/// Sorts inputs into the canonical order of reports: by path, as text (byte order). Shards
+/// and merges rely on it.
+pub fn canonical_order(inputs: &mut [PathBuf]) {
+    inputs.sort_by(|a, b| a.to_string_lossy().cmp(&b.to_string_lossy()));
+}
+
+/// The inputs of shard `k` of `n` (1-based): those whose index in the canonical order is
+/// `k - 1` modulo `n`. Every shard of a run must be given the same inputs.
+pub fn shard(inputs: &[PathBuf], k: usize, n: usize) -> Vec<PathBuf> {
+    inputs
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| n > 0 && i % n == k.wrapping_sub(1))
+        .map(|(_, p)| p.clone())
+        .collect()
 }
 
 /// Expands `diagnose`'s inputs: files as given, directories recursively (files ending in

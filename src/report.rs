@@ -187,36 +187,105 @@ pub fn write_report(
     if format == Format::Hdf5 {
         return write_table(path, "/report", &columns(rows), parameters);
     }
-    let mut text = String::new();
+    write_atomically_with(path, |w| {
+        write_header(w, format)?;
+        for r in rows {
+            write_row(w, format, r)?;
+        }
+        Ok(())
+    })
+}
+
+/// The header line of a text report, if the format has one.
+pub fn write_header(w: &mut dyn Write, format: Format) -> std::io::Result<()> {
     match format {
-        Format::Json => {
-            for r in rows {
-                text.push_str(&json_row(r).to_string());
-                text.push('\n');
-            }
-        }
-        Format::Csv => {
-            text.push_str(CSV_HEADER);
-            text.push('\n');
-            for r in rows {
-                text.push_str(&csv_row(r));
-                text.push('\n');
-            }
-        }
-        Format::Table | Format::Hdf5 => {
-            text.push_str(&table_header());
-            text.push('\n');
-            for r in rows {
-                text.push_str(&table_row(r));
-                text.push('\n');
-            }
-        }
+        Format::Csv => writeln!(w, "{CSV_HEADER}"),
+        Format::Table => writeln!(w, "{}", table_header()),
+        Format::Json | Format::Hdf5 => Ok(()),
     }
-    write_atomically(path, text.as_bytes())
+}
+
+/// One row of a text report, with its newline.
+pub fn write_row(w: &mut dyn Write, format: Format, r: &RecordOutcome) -> std::io::Result<()> {
+    match format {
+        Format::Json => writeln!(w, "{}", json_row(r)),
+        Format::Csv => writeln!(w, "{}", csv_row(r)),
+        Format::Table | Format::Hdf5 => writeln!(w, "{}", table_row(r)),
+    }
+}
+
+/// The canonical order of report rows: by file (as text), then record, a whole-file row
+/// first.
+pub fn row_key(r: &RecordOutcome) -> (String, Option<usize>) {
+    (r.file.display().to_string(), r.record)
+}
+
+/// Writes a report from rows that come in canonical order (a run's journal), streaming for
+/// the text formats (the HDF5 columns are gathered in memory). `each` sees every row. Rows
+/// out of order are sorted, and a row repeated is kept once, so the report is canonical
+/// whatever the journal holds. Returns the row count.
+pub fn write_report_streaming<I>(
+    path: &Path,
+    format: Format,
+    rows: impl Fn() -> Result<I>,
+    parameters: &[(String, AttrValue)],
+    mut each: impl FnMut(&RecordOutcome),
+) -> Result<usize>
+where
+    I: Iterator<Item = Result<RecordOutcome>>,
+{
+    let mut ordered = true;
+    let mut prev: Option<(String, Option<usize>)> = None;
+    for r in rows()? {
+        let k = row_key(&r?);
+        if prev.as_ref().is_some_and(|p| *p >= k) {
+            ordered = false;
+            break;
+        }
+        prev = Some(k);
+    }
+    if !ordered || format == Format::Hdf5 {
+        let mut all = rows()?.collect::<Result<Vec<_>>>()?;
+        all.sort_by_key(row_key);
+        all.dedup_by(|a, b| row_key(a) == row_key(b));
+        all.iter().for_each(&mut each);
+        write_report(path, format, &all, parameters)?;
+        return Ok(all.len());
+    }
+    let mut n = 0;
+    let mut failed = None;
+    write_atomically_with(path, |w| {
+        write_header(w, format)?;
+        for r in rows().map_err(std::io::Error::other)? {
+            match r {
+                Ok(r) => {
+                    each(&r);
+                    write_row(w, format, &r)?;
+                    n += 1;
+                }
+                Err(e) => {
+                    failed = Some(e);
+                    return Err(std::io::Error::other("journal unreadable"));
+                }
+            }
+        }
+        Ok(())
+    })
+    .map_err(|e| failed.take().unwrap_or(e))?;
+    Ok(n)
 }
 
 /// Writes bytes to a temporary file beside `path`, syncs it, and renames it over `path`.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomically_with(path, |w| w.write_all(bytes))
+}
+
+/// Writes through `fill` to a temporary file beside `path`, syncs it, and renames it over
+/// `path`: a reader sees the old file or the whole new one, never a part.
+pub fn write_atomically_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<()> {
     let io = |source| Error::Io {
         path: path.to_path_buf(),
         source,
@@ -234,8 +303,9 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
         std::process::id()
     ));
     let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        fill(&mut f)?;
+        let f = f.into_inner().map_err(|e| e.into_error())?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();

@@ -31,7 +31,7 @@ pub enum TrackingMode {
 }
 
 /// What tracking found in one record.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrackInfo {
     /// Whether the record was resampled to uniform angle.
     pub applied: bool,

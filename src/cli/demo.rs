@@ -90,6 +90,7 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
         inputs: &inputs,
         options: SourceOptions::default(),
         config: Default::default(),
+        skip: None,
     };
     let t1 = Instant::now();
     let mut rows = Vec::new();
@@ -181,13 +182,14 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
             ..SourceOptions::default()
         },
         config: Default::default(),
+        skip: None,
     };
     let t1 = Instant::now();
     let mut rows = Vec::new();
     let summary = run_job(&job, backend, |o| rows.push(o))?;
     let t_diag = t1.elapsed();
 
-    for w in summary.plan.warnings() {
+    for w in &summary.warnings {
         eprintln!("epicycle: warning: {w}");
     }
     let g = &config.gearbox;

@@ -1,15 +1,18 @@
 //! `epicycle diagnose`: archives in, one diagnosis per record out.
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
+use super::progress::Progress;
 use super::{BackendArgs, GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
 use epicycle::archive::{AttrValue, Layout};
 use epicycle::backend::Backend;
-use epicycle::pipeline::{run_job, Job, JobSummary, RecordOutcome, SourceOptions};
+use epicycle::journal::{journal_path, Done, Journal};
+use epicycle::pipeline::{run_job, Job, JobSummary, RecordOutcome, Sink, SourceOptions};
 use epicycle::report::{self, Format};
+use epicycle::summary::{summary_path, SummaryBuilder};
 
 #[derive(Args, Debug)]
 pub struct DiagnoseArgs {
@@ -44,6 +47,46 @@ pub struct DiagnoseArgs {
     /// input's first record against the baseline's first) as SVG and PNG into this folder.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    /// Continue an interrupted run of the same job from the journal beside --output
+    /// (`.NAME.journal`); records already done are neither read nor repeated.
+    #[arg(long, requires = "output")]
+    pub resume: bool,
+    /// Process shard K of N (1-based, 1 <= K <= N): the inputs whose index in the sorted input
+    /// list is K-1 modulo N. Every shard must be given the same inputs; `epicycle merge`
+    /// combines the shard reports.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Where to write the per-file summary (JSON) [default with --output: REPORT.summary.json
+    /// beside the report].
+    #[arg(long, value_name = "PATH")]
+    pub summary: Option<PathBuf>,
+    /// No progress and no per-record error lines on stderr (errors stay in the report, and
+    /// the exit code is still 2).
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// Seconds between progress lines when stderr is not a terminal.
+    #[arg(long, default_value_t = 10.0, hide = true)]
+    pub progress_interval: f64,
+}
+
+fn parse_shard(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (k, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("`{s}` is not K/N (e.g. 2/8)"))?;
+    let k: usize = k
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{k}` is not a shard number"))?;
+    let n: usize = n
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{n}` is not a shard count"))?;
+    if n == 0 || k == 0 || k > n {
+        return Err(format!(
+            "shard {k}/{n}: K counts from 1 and must be at most N (N >= 1)"
+        ));
+    }
+    Ok((k, n))
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,49 +160,107 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     };
     let backend = args.backend.open()?;
     let backend = backend.as_ref();
-    let (inputs, unmatched) = epicycle::pipeline::expand_inputs(&args.inputs);
+    let (mut inputs, unmatched) = epicycle::pipeline::expand_inputs(&args.inputs);
     for e in &unmatched {
         eprintln!("epicycle: error: {e}");
     }
+    epicycle::pipeline::canonical_order(&mut inputs);
+    if let Some((k, n)) = args.shard {
+        let all = inputs.len();
+        inputs = epicycle::pipeline::shard(&inputs, k, n);
+        eprintln!("epicycle: shard {k}/{n}: {} of {all} inputs", inputs.len());
+    }
+    let options = args.source.options(gearbox.clone());
+
+    // With --output, rows go to a journal first; the report is made from it at the end.
+    let journal_file = args.output.as_deref().map(journal_path);
+    let mut journal = None;
+    let mut done = Done::default();
+    let mut fresh = false;
+    if let Some(jp) = &journal_file {
+        let desc = job_description(&args, &inputs, &config);
+        if jp.exists() {
+            if !args.resume {
+                bail!(
+                    "{} holds the journal of an interrupted run of this report: pass --resume \
+                     to continue it, or delete it to start over",
+                    jp.display()
+                );
+            }
+            let (j, d) = Journal::resume(jp, &desc)?;
+            eprintln!("epicycle: resuming: {} rows already done", d.len());
+            journal = Some(j);
+            done = d;
+        } else {
+            if args.resume {
+                eprintln!(
+                    "epicycle: no journal at {}: starting from the beginning",
+                    jp.display()
+                );
+            }
+            journal = Some(Journal::create(jp, &desc)?);
+            fresh = true;
+        }
+    }
+    let skip = |p: &Path, r: Option<usize>| done.contains(p, r);
     let job = Job {
         baseline: &args.baseline,
         inputs: &inputs,
-        options: args.source.options(gearbox.clone()),
+        options: options.clone(),
         config,
+        skip: (!done.is_empty()).then_some(&skip as _),
     };
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    let streaming = args.output.is_none();
-    if streaming && args.format == OutputFormat::Table {
-        writeln!(out, "{}", report::table_header())?;
+    let mut progress = if args.quiet {
+        Progress::off()
+    } else {
+        let (total, already) = count_records(&inputs, &options, &done);
+        Progress::new(
+            total,
+            already,
+            std::time::Duration::from_secs_f64(args.progress_interval.max(0.0)),
+        )
+    };
+    let streaming = args.output.is_none().then_some(args.format);
+    match streaming {
+        Some(OutputFormat::Table) => println!("{}", report::table_header()),
+        Some(OutputFormat::Csv) => println!("{}", report::CSV_HEADER),
+        _ => {}
     }
-    if streaming && args.format == OutputFormat::Csv {
-        writeln!(out, "{}", report::CSV_HEADER)?;
-    }
-    let mut rows: Vec<RecordOutcome> = Vec::new();
-    let summary = run_job(&job, backend, |o| {
-        if let Err(e) = &o.result {
-            eprintln!("epicycle: error: {e}");
+    let mut summary = SummaryBuilder::default();
+    let mut rows_written = 0usize;
+    let result = run_job(
+        &job,
+        backend,
+        DiagnoseSink {
+            journal: journal.as_mut(),
+            streaming,
+            summary: &mut summary,
+            progress: &mut progress,
+            quiet: args.quiet,
+            rows: &mut rows_written,
+        },
+    );
+    progress.finish();
+    let run = match result {
+        Ok(run) => run,
+        Err(e) => {
+            // A run that failed before its first row leaves nothing to resume.
+            if let (true, 0, Some(jp)) = (fresh, rows_written, &journal_file) {
+                drop(journal);
+                let _ = std::fs::remove_file(jp);
+            }
+            return Err(e.into());
         }
-        if streaming {
-            let line = match args.format {
-                OutputFormat::Json => report::json_row(&o).to_string(),
-                OutputFormat::Csv => report::csv_row(&o),
-                OutputFormat::Table => report::table_row(&o),
-            };
-            let _ = writeln!(out, "{line}");
-        } else {
-            rows.push(o);
-        }
-    })?;
-    for w in summary.plan.warnings() {
+    };
+    drop(journal);
+    for w in &run.warnings {
         eprintln!("epicycle: warning: {w}");
     }
-    for e in &summary.baseline_failures {
+    for e in &run.baseline_failures {
         eprintln!("epicycle: warning: baseline record skipped: {e}");
     }
     if let Some(dir) = &args.plot {
-        match plot(&summary.plan, &args, &inputs, gearbox, dir) {
+        match plot(&run.plan, &args, &inputs, gearbox, dir) {
             Ok(files) => eprintln!(
                 "epicycle: wrote {} figure files to {}",
                 files.len(),
@@ -168,22 +269,146 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             Err(e) => eprintln!("epicycle: warning: figures not drawn: {e:#}"),
         }
     }
-    if let (Some(path), Some(format)) = (&args.output, out_format) {
-        report::write_report(path, format, &rows, &parameters(&summary, backend, &args))?;
-        eprintln!("epicycle: wrote {} rows to {}", rows.len(), path.display());
+    if let (Some(path), Some(format), Some(jp)) = (&args.output, out_format, &journal_file) {
+        let n = report::write_report_streaming(
+            path,
+            format,
+            || epicycle::journal::read_rows(jp),
+            &parameters(&run, backend, &args),
+            |o| summary.add(o),
+        )?;
+        std::fs::remove_file(jp).with_context(|| format!("removing {}", jp.display()))?;
+        eprintln!("epicycle: wrote {n} rows to {}", path.display());
     }
+    let summary = summary.finish();
+    let summary_file = args
+        .summary
+        .clone()
+        .or_else(|| args.output.as_deref().map(summary_path));
+    if !args.quiet {
+        for line in summary.lines() {
+            eprintln!("epicycle: {line}");
+        }
+    }
+    if let Some(p) = &summary_file {
+        summary.write(p)?;
+    }
+    let t = &summary.totals;
     eprintln!(
         "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline of {} records; backend {}",
-        summary.records_ok,
-        summary.records_failed,
-        summary.files_failed,
-        summary.baseline.records,
+        t.records_ok,
+        t.records_failed,
+        t.files_failed,
+        run.baseline.records,
         backend.name()
     );
-    Ok(if summary.any_failed() || !unmatched.is_empty() {
-        Outcome::SomeFailed
-    } else {
-        Outcome::Clean
+    Ok(
+        if summary.any_failed() || !run.baseline_failures.is_empty() || !unmatched.is_empty() {
+            Outcome::SomeFailed
+        } else {
+            Outcome::Clean
+        },
+    )
+}
+
+/// Where `diagnose`'s rows go: the journal (with --output) or stdout, and the summary and
+/// progress on the way.
+struct DiagnoseSink<'a> {
+    journal: Option<&'a mut Journal>,
+    streaming: Option<OutputFormat>,
+    summary: &'a mut SummaryBuilder,
+    progress: &'a mut Progress,
+    quiet: bool,
+    rows: &'a mut usize,
+}
+
+impl Sink for DiagnoseSink<'_> {
+    fn row(&mut self, o: RecordOutcome) -> epicycle::error::Result<()> {
+        if let (Err(e), false) = (&o.result, self.quiet) {
+            self.progress.println(&format!("epicycle: error: {e}"));
+        }
+        if let Some(j) = self.journal.as_mut() {
+            j.append(&o)?;
+        } else {
+            self.summary.add(&o);
+            let line = match self.streaming {
+                Some(OutputFormat::Json) => report::json_row(&o).to_string(),
+                Some(OutputFormat::Csv) => report::csv_row(&o),
+                _ => report::table_row(&o),
+            };
+            let mut out = std::io::stdout().lock();
+            writeln!(out, "{line}").map_err(|source| epicycle::error::Error::Io {
+                path: "<stdout>".into(),
+                source,
+            })?;
+        }
+        *self.rows += 1;
+        if o.record.is_some() {
+            self.progress.inc();
+        }
+        Ok(())
+    }
+
+    fn chunk_done(&mut self) -> epicycle::error::Result<()> {
+        match self.journal.as_mut() {
+            Some(j) => j.sync(),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Records to do and already done, for the progress: each input is opened once (and closed).
+fn count_records(inputs: &[PathBuf], options: &SourceOptions, done: &Done) -> (u64, u64) {
+    let (mut total, mut already) = (0u64, 0u64);
+    for p in inputs {
+        if done.contains(p, None) {
+            continue;
+        }
+        if let Ok(s) = epicycle::pipeline::Source::open(p, options) {
+            let n = s.reader.n_records();
+            total += n as u64;
+            already += (0..n).filter(|&r| done.contains(p, Some(r))).count() as u64;
+        }
+    }
+    (total, already)
+}
+
+/// What identifies a job for `--resume`: inputs (with sizes and times), baseline, settings,
+/// backend and shard. Options that do not change a row (chunk size, output format) are left
+/// out.
+fn job_description(
+    args: &DiagnoseArgs,
+    inputs: &[PathBuf],
+    config: &epicycle::plan::DiagnosisConfig,
+) -> serde_json::Value {
+    fn stamp(p: &Path) -> serde_json::Value {
+        let m = std::fs::metadata(p).ok();
+        let secs = m
+            .as_ref()
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_secs());
+        serde_json::json!({"path": p.display().to_string(), "bytes": m.map(|m| m.len()), "mtime": secs})
+    }
+    // FNV-1a over every input's path, size and time: the list can be long.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for p in inputs {
+        for b in stamp(p).to_string().bytes() {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    let s = &args.source;
+    serde_json::json!({
+        "epicycle": env!("CARGO_PKG_VERSION"),
+        "baseline": stamp(&args.baseline),
+        "inputs": {"count": inputs.len(), "fnv1a": format!("{h:016x}")},
+        "config": serde_json::to_value(config).unwrap_or_default(),
+        "gearbox": format!("{:?}", args.gearbox),
+        "layout": [&s.signal_dataset, &s.rpm_dataset],
+        "sample_rate": s.sample_rate,
+        "input_rpm": s.input_rpm,
+        "backend": format!("{:?}", args.backend.backend),
+        "shard": args.shard.map(|(k, n)| format!("{k}/{n}")),
     })
 }
 

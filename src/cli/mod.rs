@@ -5,7 +5,9 @@ mod calibrate;
 mod demo;
 mod diagnose;
 mod inspect;
+mod merge;
 mod model;
+mod progress;
 mod simulate;
 mod study;
 mod synth;
@@ -39,6 +41,8 @@ pub enum Command {
     Model(model::ModelArgs),
     /// Diagnose every record of HDF5 archives against a healthy baseline archive.
     Diagnose(diagnose::DiagnoseArgs),
+    /// Merge shard reports (`diagnose --shard K/N`) into the report of a single run.
+    Merge(merge::MergeArgs),
     /// Generate a labelled synthetic fleet, diagnose it, and print truth against diagnosis.
     Demo(demo::DemoArgs),
     /// Write synthetic archives from the analytical model (the bundled datasets come from here).
@@ -65,6 +69,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Model(a) => model::run(a),
         Command::Diagnose(a) => diagnose::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Merge(a) => merge::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Inspect(a) => inspect::run(a),

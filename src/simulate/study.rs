@@ -223,6 +223,7 @@ pub fn run_study(
             ..SourceOptions::default()
         },
         config: diagnosis.clone(),
+        skip: None,
     };
     let mut outcomes = Vec::new();
     run_job(&job, backend, |o| outcomes.push(o))?;

@@ -1,0 +1,63 @@
+//! `epicycle merge`: shard reports into one, as a single run over all the inputs makes it.
+
+use anyhow::{bail, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+use super::Outcome;
+use epicycle::report::Format;
+use epicycle::summary::{summary_path, Summary};
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Shard reports (`diagnose --shard K/N --output ...`), all .json, all .csv or all .h5.
+    #[arg(required = true, value_name = "SHARD")]
+    pub shards: Vec<PathBuf>,
+    /// The merged report, of the shards' format. When every shard has its summary beside it
+    /// (SHARD.summary.json), the summaries are merged beside this one too.
+    #[arg(long, value_name = "PATH")]
+    pub output: PathBuf,
+}
+
+pub fn run(args: MergeArgs) -> Result<Outcome> {
+    let Some(format) = Format::from_path(&args.output).filter(|f| *f != Format::Table) else {
+        bail!(
+            "cannot tell the report format of {}: use .json, .csv or .h5",
+            args.output.display()
+        );
+    };
+    for s in &args.shards {
+        if Format::from_path(s) != Some(format) {
+            bail!(
+                "{} is not a {format:?} report like {}: shards and output share one format",
+                s.display(),
+                args.output.display()
+            );
+        }
+    }
+    let shards: Vec<&Path> = args.shards.iter().map(|p| p.as_path()).collect();
+    let n = epicycle::merge::merge_reports(&shards, &args.output, format)?;
+    eprintln!(
+        "epicycle: merged {n} rows from {} shards into {}",
+        shards.len(),
+        args.output.display()
+    );
+    let summaries: Vec<PathBuf> = shards.iter().map(|s| summary_path(s)).collect();
+    let mut failed = false;
+    if summaries.iter().all(|p| p.exists()) {
+        let mut files = Vec::new();
+        for p in &summaries {
+            files.extend(Summary::read(p)?.files);
+        }
+        let merged = Summary::of(files);
+        failed = merged.any_failed();
+        let path = summary_path(&args.output);
+        merged.write(&path)?;
+        eprintln!("epicycle: wrote {}", path.display());
+    }
+    Ok(if failed {
+        Outcome::SomeFailed
+    } else {
+        Outcome::Clean
+    })
+}

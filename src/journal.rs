@@ -1,0 +1,310 @@
+//! The journal of a run that writes a report: every finished row, appended as a JSON line
+//! beside the report and synced to disk after each chunk, so that a run killed at any point
+//! (kill -9 included) can be resumed without losing or repeating a record.
+//!
+//! The first line is a header holding the job's description (inputs, baseline, settings,
+//! shard); `--resume` refuses a journal of another job. A torn last line (the process died
+//! mid-write) is dropped and cut off before appending.
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::collections::HashSet;
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+use crate::pipeline::{Diagnosis, RecordOutcome};
+
+const MAGIC: &str = "epicycle_journal";
+
+/// `DIR/.NAME.journal` for the report `DIR/NAME`.
+pub fn journal_path(output: &Path) -> PathBuf {
+    let name = output
+        .file_name()
+        .map_or("report".into(), |n| n.to_string_lossy().into_owned());
+    output.with_file_name(format!(".{name}.journal"))
+}
+
+/// One row as journaled: everything the report formats need, at full precision.
+#[derive(Serialize, Deserialize)]
+struct Row {
+    file: String,
+    record: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    id: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    label: Option<String>,
+    input_rpm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    diagnosis: Option<Diagnosis>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    error: Option<String>,
+}
+
+impl Row {
+    fn of(o: &RecordOutcome) -> Row {
+        Row {
+            file: o.file.display().to_string(),
+            record: o.record,
+            id: o.id.clone(),
+            label: o.label.clone(),
+            input_rpm: o.input_rpm,
+            diagnosis: o.result.as_ref().ok().cloned(),
+            error: o.result.as_ref().err().map(|e| e.to_string()),
+        }
+    }
+
+    fn into_outcome(self) -> std::result::Result<RecordOutcome, String> {
+        let result = match (self.diagnosis, self.error) {
+            (Some(d), None) => Ok(d),
+            (None, Some(message)) => Err(Error::Journaled { message }),
+            _ => return Err("a row needs exactly one of `diagnosis` and `error`".into()),
+        };
+        Ok(RecordOutcome {
+            file: PathBuf::from(self.file),
+            record: self.record,
+            id: self.id,
+            label: self.label,
+            input_rpm: self.input_rpm,
+            result,
+        })
+    }
+}
+
+/// The (file, record) pairs a journal already holds; `None` stands for a whole file.
+#[derive(Default, Debug)]
+pub struct Done(HashSet<(String, Option<usize>)>);
+
+impl Done {
+    pub fn contains(&self, file: &Path, record: Option<usize>) -> bool {
+        self.0.contains(&(file.display().to_string(), record))
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+/// An open journal, appending.
+pub struct Journal {
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl Journal {
+    /// Starts a journal for `job`; an existing one is an error (resume it or delete it).
+    pub fn create(path: &Path, job: &Value) -> Result<Journal> {
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(io(path))?;
+        let mut j = Journal {
+            path: path.to_path_buf(),
+            out: BufWriter::new(file),
+        };
+        let header = serde_json::json!({ MAGIC: 1, "job": job });
+        writeln!(j.out, "{header}").map_err(io(path))?;
+        j.sync()?;
+        Ok(j)
+    }
+
+    /// Reopens the journal of an interrupted run of `job`: checks that it is the same job,
+    /// drops a torn last line, and returns what is done.
+    pub fn resume(path: &Path, job: &Value) -> Result<(Journal, Done)> {
+        let bad = |reason: String| Error::Archive {
+            file: path.to_path_buf(),
+            reason,
+        };
+        let mut done = Done::default();
+        let mut good_len = 0u64;
+        let mut reader = BufReader::new(File::open(path).map_err(io(path))?);
+        let mut line = String::new();
+        let mut n = 0usize;
+        loop {
+            line.clear();
+            let got = reader.read_line(&mut line).map_err(io(path))?;
+            if got == 0 || !line.ends_with('\n') {
+                break; // the end, or a torn last line
+            }
+            n += 1;
+            let value: Value = match serde_json::from_str(&line) {
+                Ok(v) => v,
+                Err(e) => {
+                    // Only the last line can be torn; look ahead.
+                    let mut rest = String::new();
+                    reader.read_line(&mut rest).map_err(io(path))?;
+                    if rest.is_empty() {
+                        break;
+                    }
+                    return Err(bad(format!("journal line {n} is not JSON: {e}")));
+                }
+            };
+            if n == 1 {
+                check_header(&value, job).map_err(bad)?;
+            } else {
+                let row: Row = serde_json::from_value(value)
+                    .map_err(|e| bad(format!("journal line {n} is not a row: {e}")))?;
+                done.0.insert((row.file, row.record));
+            }
+            good_len += got as u64;
+        }
+        if n == 0 {
+            return Err(bad("the journal has no header line".into()));
+        }
+        let mut file = OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(io(path))?;
+        file.set_len(good_len).map_err(io(path))?;
+        file.seek(std::io::SeekFrom::End(0)).map_err(io(path))?;
+        Ok((
+            Journal {
+                path: path.to_path_buf(),
+                out: BufWriter::new(file),
+            },
+            done,
+        ))
+    }
+
+    pub fn append(&mut self, o: &RecordOutcome) -> Result<()> {
+        let line = serde_json::to_string(&Row::of(o)).expect("a row serializes");
+        writeln!(self.out, "{line}").map_err(io(&self.path))
+    }
+
+    /// Flushes and syncs: the rows so far survive a kill or a power cut.
+    pub fn sync(&mut self) -> Result<()> {
+        self.out.flush().map_err(io(&self.path))?;
+        self.out.get_ref().sync_data().map_err(io(&self.path))
+    }
+}
+
+fn check_header(value: &Value, job: &Value) -> std::result::Result<(), String> {
+    if value.get(MAGIC).and_then(Value::as_u64) != Some(1) {
+        return Err("not an epicycle journal (bad header line)".into());
+    }
+    let Some(old) = value.get("job") else {
+        return Err("the journal header has no job".into());
+    };
+    if old == job {
+        return Ok(());
+    }
+    let keys = |v: &Value| -> Vec<String> {
+        v.as_object()
+            .map(|m| m.keys().cloned().collect())
+            .unwrap_or_default()
+    };
+    let mut differ: Vec<String> = keys(old)
+        .into_iter()
+        .chain(keys(job))
+        .filter(|k| old.get(k) != job.get(k))
+        .collect();
+    differ.dedup();
+    Err(format!(
+        "the journal belongs to another job (differs in: {}); rerun with the same inputs and \
+         options, or delete the journal to start over",
+        differ.join(", ")
+    ))
+}
+
+/// The rows of a journal in the order written (a torn last line is dropped).
+pub fn read_rows(path: &Path) -> Result<impl Iterator<Item = Result<RecordOutcome>>> {
+    let reader = BufReader::new(File::open(path).map_err(io(path))?);
+    let path = path.to_path_buf();
+    let mut lines = reader.split(b'\n').enumerate().skip(1).peekable();
+    Ok(std::iter::from_fn(move || loop {
+        let (n, line) = lines.next()?;
+        let last = lines.peek().is_none();
+        let line = match line {
+            Ok(l) => l,
+            Err(source) => {
+                return Some(Err(Error::Io {
+                    path: path.clone(),
+                    source,
+                }))
+            }
+        };
+        let parsed = serde_json::from_slice::<Row>(&line)
+            .map_err(|e| e.to_string())
+            .and_then(Row::into_outcome);
+        match parsed {
+            Ok(o) => return Some(Ok(o)),
+            // The last piece has no newline when torn, or is empty.
+            Err(_) if last => return None,
+            Err(reason) => {
+                return Some(Err(Error::Archive {
+                    file: path.clone(),
+                    reason: format!("journal line {}: {reason}", n + 1),
+                }))
+            }
+        }
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn outcome(file: &str, record: usize) -> RecordOutcome {
+        RecordOutcome {
+            file: file.into(),
+            record: Some(record),
+            id: Some(format!("r{record}")),
+            label: None,
+            input_rpm: Some(913.0 + record as f64 / 3.0),
+            result: Err(Error::record(file, record, "bad")),
+        }
+    }
+
+    #[test]
+    fn resume_drops_a_torn_line_and_checks_the_job() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(".r.json.journal");
+        let job = serde_json::json!({"inputs": ["a.h5"], "shard": null});
+        let mut j = Journal::create(&path, &job).unwrap();
+        assert!(
+            Journal::create(&path, &job).is_err(),
+            "an existing journal is kept"
+        );
+        j.append(&outcome("a.h5", 0)).unwrap();
+        j.append(&outcome("a.h5", 1)).unwrap();
+        j.sync().unwrap();
+        drop(j);
+        // A torn third row.
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"file\":\"a.h5\",\"rec").unwrap();
+        drop(f);
+        let other = serde_json::json!({"inputs": ["b.h5"], "shard": null});
+        let e = Journal::resume(&path, &other).err().unwrap().to_string();
+        assert!(e.contains("inputs") && !e.contains("shard"), "{e}");
+        let (mut j, done) = Journal::resume(&path, &job).unwrap();
+        assert_eq!(done.len(), 2);
+        assert!(done.contains(Path::new("a.h5"), Some(1)));
+        assert!(!done.contains(Path::new("a.h5"), Some(2)));
+        j.append(&outcome("a.h5", 2)).unwrap();
+        j.sync().unwrap();
+        let rows: Vec<RecordOutcome> = read_rows(&path).unwrap().map(|r| r.unwrap()).collect();
+        assert_eq!(
+            rows.iter().map(|r| r.record.unwrap()).collect::<Vec<_>>(),
+            [0, 1, 2]
+        );
+        let first = outcome("a.h5", 1);
+        assert_eq!(rows[1].input_rpm, first.input_rpm, "full precision");
+        assert_eq!(
+            rows[1].result.as_ref().unwrap_err().to_string(),
+            first.result.unwrap_err().to_string()
+        );
+    }
+}

@@ -1,0 +1,183 @@
+//! The summary of a run per input file: records diagnosed and failed, counts per location and
+//! severity, and the worst record. Built row by row (memory grows with the files, not the
+//! records); shard summaries combine by concatenation.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::pipeline::RecordOutcome;
+
+/// The worst record of a file: the highest severity, then the largest ALR.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Worst {
+    pub record: usize,
+    pub id: Option<String>,
+    pub location: String,
+    pub severity: String,
+    /// The largest ALR of the record, over the hypotheses.
+    pub alr: f64,
+    #[serde(skip)]
+    rank: (u8, f64),
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FileSummary {
+    pub file: String,
+    pub records_ok: usize,
+    pub records_failed: usize,
+    /// Why the whole file could not be read, when it could not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Diagnosed records per location (`healthy`, `ring`, `sun`, `planet`).
+    pub locations: BTreeMap<String, usize>,
+    /// Diagnosed records per severity.
+    pub severities: BTreeMap<String, usize>,
+    pub worst: Option<Worst>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Totals {
+    pub files: usize,
+    pub files_failed: usize,
+    pub records_ok: usize,
+    pub records_failed: usize,
+    pub locations: BTreeMap<String, usize>,
+    pub severities: BTreeMap<String, usize>,
+}
+
+/// The whole summary, as written to `REPORT.summary.json`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub files: Vec<FileSummary>,
+    pub totals: Totals,
+}
+
+/// Accumulates rows into per-file summaries.
+#[derive(Default)]
+pub struct SummaryBuilder {
+    files: BTreeMap<String, FileSummary>,
+}
+
+impl SummaryBuilder {
+    pub fn add(&mut self, o: &RecordOutcome) {
+        let name = o.file.display().to_string();
+        let f = self
+            .files
+            .entry(name.clone())
+            .or_insert_with(|| FileSummary {
+                file: name,
+                ..FileSummary::default()
+            });
+        match (&o.result, o.record) {
+            (Err(e), None) => f.error = Some(e.to_string()),
+            (Err(_), Some(_)) => f.records_failed += 1,
+            (Ok(d), record) => {
+                f.records_ok += 1;
+                *f.locations.entry(d.location.name().into()).or_default() += 1;
+                *f.severities.entry(d.severity.name().into()).or_default() += 1;
+                let alr = d.alr.iter().map(|a| a.value).fold(0.0, f64::max);
+                let rank = (d.severity as u8, alr);
+                if f.worst.as_ref().is_none_or(|w| rank > w.rank) {
+                    f.worst = Some(Worst {
+                        record: record.unwrap_or(0),
+                        id: o.id.clone(),
+                        location: d.location.name().into(),
+                        severity: d.severity.name().into(),
+                        alr,
+                        rank,
+                    });
+                }
+            }
+        }
+    }
+
+    pub fn finish(self) -> Summary {
+        Summary::of(self.files.into_values().collect())
+    }
+}
+
+impl Summary {
+    /// A summary of these files (sorted by name), with totals.
+    pub fn of(mut files: Vec<FileSummary>) -> Summary {
+        files.sort_by(|a, b| a.file.cmp(&b.file));
+        let mut t = Totals {
+            files: files.len(),
+            ..Totals::default()
+        };
+        for f in &files {
+            t.files_failed += f.error.is_some() as usize;
+            t.records_ok += f.records_ok;
+            t.records_failed += f.records_failed;
+            for (k, v) in &f.locations {
+                *t.locations.entry(k.clone()).or_default() += v;
+            }
+            for (k, v) in &f.severities {
+                *t.severities.entry(k.clone()).or_default() += v;
+            }
+        }
+        Summary { files, totals: t }
+    }
+
+    pub fn any_failed(&self) -> bool {
+        self.totals.files_failed > 0 || self.totals.records_failed > 0
+    }
+
+    /// One line per file, for stderr.
+    pub fn lines(&self) -> Vec<String> {
+        self.files
+            .iter()
+            .map(|f| {
+                if let Some(e) = &f.error {
+                    return format!("{}: unreadable: {e}", f.file);
+                }
+                let mut s = format!(
+                    "{}: {} ok, {} failed",
+                    f.file, f.records_ok, f.records_failed
+                );
+                let counts: Vec<String> = f
+                    .locations
+                    .iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect();
+                if !counts.is_empty() {
+                    s += &format!("; {}", counts.join(", "));
+                }
+                if let Some(w) = &f.worst {
+                    s += &format!(
+                        "; worst record {}{} {} {} (ALR {:.3})",
+                        w.record,
+                        w.id.as_ref().map_or(String::new(), |id| format!(" ({id})")),
+                        w.location,
+                        w.severity,
+                        w.alr
+                    );
+                }
+                s
+            })
+            .collect()
+    }
+
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let mut text = serde_json::to_string_pretty(self).expect("a summary serializes");
+        text.push('\n');
+        crate::report::write_atomically(path, text.as_bytes())
+    }
+
+    pub fn read(path: &Path) -> Result<Summary> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        serde_json::from_str(&text).map_err(|e| Error::archive(path, format!("not a summary: {e}")))
+    }
+}
+
+/// `DIR/STEM.summary.json` beside the report `DIR/STEM.EXT`.
+pub fn summary_path(report: &Path) -> std::path::PathBuf {
+    let stem = report
+        .file_stem()
+        .map_or("report".into(), |s| s.to_string_lossy().into_owned());
+    report.with_file_name(format!("{stem}.summary.json"))
+}
