@@ -767,7 +767,9 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
     let mut plans = Plans::new(job.config.clone(), job.baseline, &job.options, backend)?;
     let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
     std::thread::scope(|scope| -> Result<()> {
-        let (read_tx, read_rx) = sync_channel::<Read>(1);
+        // A rendezvous: the reader reads the next chunk while this one computes, no more, so
+        // two chunks are in memory at most.
+        let (read_tx, read_rx) = sync_channel::<Read>(0);
         let (row_tx, row_rx) = sync_channel::<Vec<RecordOutcome>>(4);
         scope.spawn(move || read_inputs(job, read_tx));
         let writer = scope.spawn(move || -> Result<()> {

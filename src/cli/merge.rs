@@ -43,21 +43,16 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
         args.output.display()
     );
     let summaries: Vec<PathBuf> = shards.iter().map(|s| summary_path(s)).collect();
-    let mut failed = false;
     if summaries.iter().all(|p| p.exists()) {
         let mut files = Vec::new();
         for p in &summaries {
             files.extend(Summary::read(p)?.files);
         }
         let merged = Summary::of(files);
-        failed = merged.any_failed();
         let path = summary_path(&args.output);
         merged.write(&path)?;
         eprintln!("epicycle: wrote {}", path.display());
     }
-    Ok(if failed {
-        Outcome::SomeFailed
-    } else {
-        Outcome::Clean
-    })
+    // The merge itself succeeded; failed records are in the report.
+    Ok(Outcome::Clean)
 }

@@ -1,0 +1,286 @@
+//! Fleet-scale runs through the real binary: kill -9 and --resume, shards and merge, the
+//! per-file summary, progress and --quiet.
+
+mod common;
+
+use common::{epicycle, stderr};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Four small archives (different seeds) and a file that is not HDF5; the baseline of the
+/// first. Returns (inputs dir, baseline).
+fn fleet(dir: &Path, records_per_case: &str) -> (PathBuf, PathBuf) {
+    let inputs = dir.join("in");
+    for seed in 1..=4 {
+        let d = dir.join(format!("s{seed}"));
+        let seed = seed.to_string();
+        let o = epicycle(&[
+            "synth",
+            "--output-dir",
+            d.to_str().unwrap(),
+            "--samples",
+            "16384",
+            "--seed",
+            &seed,
+            "--records-per-case",
+            records_per_case,
+            "--baseline-records",
+            "3",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let t = inputs.join(format!("turbine-{seed}"));
+        std::fs::create_dir_all(&t).unwrap();
+        std::fs::rename(d.join("fleet.h5"), t.join("fleet.h5")).unwrap();
+    }
+    std::fs::write(inputs.join("junk.h5"), b"not an HDF5 file at all").unwrap();
+    (inputs, dir.join("s1/baseline.h5"))
+}
+
+fn diagnose_cmd(inputs: &Path, base: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+    c.args([
+        "diagnose",
+        inputs.to_str().unwrap(),
+        "--baseline",
+        base.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--output",
+        out.to_str().unwrap(),
+    ])
+    .args(extra);
+    c
+}
+
+fn run(mut c: Command) -> std::process::Output {
+    c.output().expect("run epicycle")
+}
+
+fn journal_of(out: &Path) -> PathBuf {
+    out.with_file_name(format!(
+        ".{}.journal",
+        out.file_name().unwrap().to_string_lossy()
+    ))
+}
+
+fn rows_in(journal: &Path) -> usize {
+    std::fs::read_to_string(journal)
+        .map(|t| t.matches('\n').count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+#[test]
+fn kill_and_resume_loses_and_repeats_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base) = fleet(dir.path(), "3");
+    let whole = dir.path().join("whole.json");
+    let o = run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
+    assert_eq!(o.status.code(), Some(2), "junk.h5 fails: {}", stderr(&o));
+    let expected = std::fs::read_to_string(&whole).unwrap();
+    let total = expected.lines().count();
+    assert_eq!(
+        total,
+        4 * 31 + 1,
+        "4 archives of 31 records and one unreadable file"
+    );
+    assert!(
+        !journal_of(&whole).exists(),
+        "the journal is removed at the end"
+    );
+
+    let mut killed_mid_run = 0;
+    for (i, kill_at) in [1, total / 3, 2 * total / 3, total - 2]
+        .into_iter()
+        .enumerate()
+    {
+        let out = dir.path().join(format!("r{i}.json"));
+        let journal = journal_of(&out);
+        let mut child = diagnose_cmd(&inputs, &base, &out, &["--quiet", "--chunk-records", "1"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while rows_in(&journal) < kill_at
+            && child.try_wait().unwrap().is_none()
+            && t0.elapsed() < Duration::from_secs(60)
+        {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // SIGKILL: no chance to clean up.
+        child.kill().unwrap();
+        child.wait().unwrap();
+        let have = rows_in(&journal);
+        if journal.exists() && have < total {
+            killed_mid_run += 1;
+            assert!(!out.exists(), "no report before the run ends");
+        }
+        // Without --resume the journal is refused.
+        if journal.exists() {
+            let o = run(diagnose_cmd(&inputs, &base, &out, &["--quiet"]));
+            assert_eq!(o.status.code(), Some(2));
+            assert!(stderr(&o).contains("--resume"), "{}", stderr(&o));
+            // Another job's journal is refused too.
+            let o = run(diagnose_cmd(
+                &inputs,
+                &base,
+                &out,
+                &["--quiet", "--resume", "--alarm", "0.3"],
+            ));
+            assert_eq!(o.status.code(), Some(2));
+            assert!(stderr(&o).contains("config"), "{}", stderr(&o));
+        }
+        let o = run(diagnose_cmd(&inputs, &base, &out, &["--quiet", "--resume"]));
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        let got = std::fs::read_to_string(&out).unwrap();
+        assert_eq!(
+            got, expected,
+            "kill after {have} rows: resumed report differs"
+        );
+        assert!(!journal.exists());
+    }
+    assert!(
+        killed_mid_run >= 2,
+        "only {killed_mid_run} kills landed mid-run"
+    );
+}
+
+#[test]
+fn shards_merge_into_the_single_run_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base) = fleet(dir.path(), "1");
+    for ext in ["json", "csv"] {
+        let whole = dir.path().join(format!("whole.{ext}"));
+        run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
+        let mut shards = Vec::new();
+        for k in 1..=3 {
+            let out = dir.path().join(format!("shard-{k}.{ext}"));
+            let shard = format!("{k}/3");
+            let o = run(diagnose_cmd(&inputs, &base, &out, &["--shard", &shard]));
+            assert!(
+                stderr(&o).contains(&format!("shard {k}/3: ")),
+                "{}",
+                stderr(&o)
+            );
+            shards.push(out);
+        }
+        // Each shard holds a part: neither empty nor everything (5 inputs over 3 shards).
+        let whole_text = std::fs::read_to_string(&whole).unwrap();
+        for s in &shards {
+            let t = std::fs::read_to_string(s).unwrap();
+            assert!(
+                t.lines().count() > 1 && t.len() < whole_text.len(),
+                "{}",
+                s.display()
+            );
+        }
+        let merged = dir.path().join(format!("merged.{ext}"));
+        let mut args = vec!["merge".to_string()];
+        // Out of order on purpose: merge sorts.
+        for s in shards.iter().rev() {
+            args.push(s.display().to_string());
+        }
+        args.extend(["--output".into(), merged.display().to_string()]);
+        let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        let o = epicycle(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(
+            std::fs::read_to_string(&merged).unwrap(),
+            whole_text,
+            "{ext}"
+        );
+        // The summaries merge into the single run's.
+        let read = |p: PathBuf| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        assert_eq!(
+            read(dir.path().join("merged.summary.json")),
+            read(dir.path().join("whole.summary.json"))
+        );
+        // A shard given twice overlaps.
+        let o = epicycle(&[
+            "merge",
+            shards[0].to_str().unwrap(),
+            shards[0].to_str().unwrap(),
+            "--output",
+            merged.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(stderr(&o).contains("overlap"), "{}", stderr(&o));
+    }
+    for bad in ["0/3", "4/3", "1/0", "x"] {
+        let o = run(diagnose_cmd(
+            &inputs,
+            &base,
+            &dir.path().join("x.json"),
+            &["--shard", bad],
+        ));
+        assert_eq!(o.status.code(), Some(2), "clap rejects --shard {bad}");
+        assert!(stderr(&o).contains("shard"), "{}", stderr(&o));
+    }
+}
+
+#[test]
+fn summary_counts_each_file_and_quiet_is_quiet() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base) = fleet(dir.path(), "1");
+    let out = dir.path().join("r.csv");
+    let o = run(diagnose_cmd(
+        &inputs,
+        &base,
+        &out,
+        &["--progress-interval", "0", "--chunk-records", "2"],
+    ));
+    assert_eq!(o.status.code(), Some(2));
+    let err = stderr(&o);
+    assert!(err.contains("epicycle: progress: "), "{err}");
+    assert!(err.contains("junk.h5"), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.summary.json")).unwrap())
+            .unwrap();
+    let files = summary["files"].as_array().unwrap();
+    assert_eq!(files.len(), 5);
+    let report = std::fs::read_to_string(&out).unwrap();
+    for f in files {
+        let name = f["file"].as_str().unwrap();
+        let rows = report.lines().filter(|l| l.starts_with(name)).count();
+        if name.ends_with("junk.h5") {
+            assert!(f["error"].is_string(), "{f}");
+            assert_eq!(rows, 1);
+            continue;
+        }
+        let ok = f["records_ok"].as_u64().unwrap() as usize;
+        assert_eq!(ok + f["records_failed"].as_u64().unwrap() as usize, rows);
+        let per_location: u64 = f["locations"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|v| v.as_u64().unwrap())
+            .sum();
+        assert_eq!(per_location as usize, ok);
+        // The worst record is the one with the largest ALR among the most severe.
+        let worst = &f["worst"];
+        let line = report
+            .lines()
+            .find(|l| l.starts_with(&format!("{name},{},", worst["record"])))
+            .unwrap();
+        assert!(line.contains(worst["severity"].as_str().unwrap()), "{line}");
+    }
+    assert_eq!(summary["totals"]["files_failed"], 1);
+
+    let o = run(diagnose_cmd(
+        &inputs,
+        &base,
+        &dir.path().join("q.json"),
+        &["--quiet", "--progress-interval", "0"],
+    ));
+    assert_eq!(o.status.code(), Some(2), "failures still give exit code 2");
+    let err = stderr(&o);
+    assert!(!err.contains("progress") && !err.contains("error"), "{err}");
+    let q = std::fs::read_to_string(dir.path().join("q.json")).unwrap();
+    assert!(
+        q.contains("junk.h5") && q.contains("\"error\""),
+        "errors stay in the report"
+    );
+}
