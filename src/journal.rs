@@ -224,7 +224,7 @@ pub fn read_rows(path: &Path) -> Result<impl Iterator<Item = Result<RecordOutcom
     let reader = BufReader::new(File::open(path).map_err(io(path))?);
     let path = path.to_path_buf();
     let mut lines = reader.split(b'\n').enumerate().skip(1).peekable();
-    Ok(std::iter::from_fn(move || loop {
+    Ok(std::iter::from_fn(move || {
         let (n, line) = lines.next()?;
         let last = lines.peek().is_none();
         let line = match line {
@@ -240,15 +240,13 @@ pub fn read_rows(path: &Path) -> Result<impl Iterator<Item = Result<RecordOutcom
             .map_err(|e| e.to_string())
             .and_then(Row::into_outcome);
         match parsed {
-            Ok(o) => return Some(Ok(o)),
+            Ok(o) => Some(Ok(o)),
             // The last piece has no newline when torn, or is empty.
-            Err(_) if last => return None,
-            Err(reason) => {
-                return Some(Err(Error::Archive {
-                    file: path.clone(),
-                    reason: format!("journal line {}: {reason}", n + 1),
-                }))
-            }
+            Err(_) if last => None,
+            Err(reason) => Some(Err(Error::Archive {
+                file: path.clone(),
+                reason: format!("journal line {}: {reason}", n + 1),
+            })),
         }
     }))
 }

@@ -642,6 +642,9 @@ impl<'a> Plans<'a> {
     }
 }
 
+/// Whether a (file, record) row is already done; `None` stands for the whole file.
+pub type Skip<'a> = &'a (dyn Fn(&Path, Option<usize>) -> bool + Sync);
+
 /// A whole `diagnose` run: one baseline archive, any number of archives to diagnose.
 pub struct Job<'a> {
     pub baseline: &'a Path,
@@ -650,7 +653,7 @@ pub struct Job<'a> {
     pub config: crate::plan::DiagnosisConfig,
     /// Rows already done (a resumed run): `(file, None)` for a whole file, `(file, Some(r))`
     /// for a record. Those are neither read nor emitted.
-    pub skip: Option<&'a (dyn Fn(&Path, Option<usize>) -> bool + Sync)>,
+    pub skip: Option<Skip<'a>>,
 }
 
 /// What a run did besides the per-record rows.

@@ -209,6 +209,46 @@ fn shards_merge_into_the_single_run_report() {
         assert_eq!(o.status.code(), Some(2));
         assert!(stderr(&o).contains("overlap"), "{}", stderr(&o));
     }
+    // HDF5 shards merge too (compared with h5py, where installed).
+    let whole = dir.path().join("whole.h5");
+    run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
+    let mut args = vec!["merge".to_string()];
+    for k in [2, 3, 1] {
+        let out = dir.path().join(format!("shard-{k}.h5"));
+        let shard = format!("{k}/3");
+        run(diagnose_cmd(
+            &inputs,
+            &base,
+            &out,
+            &["--quiet", "--shard", &shard],
+        ));
+        args.push(out.display().to_string());
+    }
+    let merged = dir.path().join("merged.h5");
+    args.extend(["--output".into(), merged.display().to_string()]);
+    let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    let o = epicycle(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    if let Some(py) = common::h5py() {
+        let script = format!(
+            r#"
+import h5py, numpy as np
+a = h5py.File({a:?})["/report"]; b = h5py.File({b:?})["/report"]
+assert sorted(a.keys()) == sorted(b.keys())
+for k in a:
+    x, y = a[k][()], b[k][()]
+    assert len(x) == len(y) > 5, k
+    assert np.array_equal(x, y, equal_nan=True) if x.dtype.kind == "f" else (x == y).all(), k
+assert sorted(a.attrs) == sorted(b.attrs)
+for k in a.attrs:
+    assert np.all(a.attrs[k] == b.attrs[k]), k
+print("equal")
+"#,
+            a = whole.display().to_string(),
+            b = merged.display().to_string()
+        );
+        assert_eq!(common::run_python(py, &script).trim(), "equal");
+    }
     for bad in ["0/3", "4/3", "1/0", "x"] {
         let o = run(diagnose_cmd(
             &inputs,
