@@ -223,9 +223,11 @@ fn missing_datasets_wrong_rank_and_other_gearbox_are_file_errors() {
     assert_eq!(out.status.code(), Some(2));
     let rows = json_lines(&stdout(&out));
     assert_eq!(rows.len(), 1 + truth.len());
-    assert!(rows[0]["record"].is_null());
-    assert!(rows[0]["error"].as_str().unwrap().contains("not.h5"));
-    assert_eq!(rows.last().unwrap()["location"], "planet");
+    // Rows come in canonical order (path as text): fleet.h5's records, then not.h5's row.
+    let bad = rows.last().unwrap();
+    assert!(bad["record"].is_null());
+    assert!(bad["error"].as_str().unwrap().contains("not.h5"));
+    assert_eq!(rows[rows.len() - 2]["location"], "planet");
 
     // Wrong rank: a 1-D signal.
     let Some(py) = h5py() else {
