@@ -324,3 +324,36 @@ fn summary_counts_each_file_and_quiet_is_quiet() {
         "errors stay in the report"
     );
 }
+
+#[test]
+fn a_files_rows_do_not_depend_on_the_other_inputs() {
+    // A coarser archive (8192 samples) beside one at the baseline's resolution: each file's
+    // rows are the same alone as together (plans are made per resolution).
+    let dir = tempfile::tempdir().unwrap();
+    for (name, samples) in [("fine", "16384"), ("coarse", "8192")] {
+        let o = epicycle(&[
+            "synth",
+            "--output-dir",
+            dir.path().join(name).to_str().unwrap(),
+            "--samples",
+            samples,
+            "--baseline-records",
+            "3",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let base = dir.path().join("fine/baseline.h5");
+    let fine = dir.path().join("fine/fleet.h5");
+    let coarse = dir.path().join("coarse/fleet.h5");
+    let rows = |inputs: &[&Path]| -> Vec<serde_json::Value> {
+        let mut args = vec!["diagnose"];
+        args.extend(inputs.iter().map(|p| p.to_str().unwrap()));
+        args.extend(["--baseline", base.to_str().unwrap(), "--format", "json"]);
+        args.extend(["--backend", "cpu", "--quiet"]);
+        common::json_lines(&common::stdout(&epicycle(&args)))
+    };
+    let both = rows(&[&fine, &coarse]);
+    let alone: Vec<serde_json::Value> = [rows(&[&coarse]), rows(&[&fine])].concat();
+    assert!(both.len() > 20 && both.iter().all(|r| r["error"].is_null()));
+    assert_eq!(both, alone);
+}
