@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 pub struct Progress {
     bar: Option<ProgressBar>,
     log: Option<Log>,
+    started: bool,
 }
 
 struct Log {
@@ -25,6 +26,7 @@ impl Progress {
         Progress {
             bar: None,
             log: None,
+            started: false,
         }
     }
 
@@ -44,6 +46,7 @@ impl Progress {
             return Progress {
                 bar: Some(bar),
                 log: None,
+                started: false,
             };
         }
         let now = Instant::now();
@@ -57,14 +60,23 @@ impl Progress {
                 done: 0,
                 total,
             }),
+            started: false,
         }
     }
 
     pub fn inc(&mut self) {
         if let Some(b) = &self.bar {
+            // The rate counts from the first row, not from the baseline's measurement.
+            if !self.started {
+                self.started = true;
+                b.reset_eta();
+            }
             b.inc(1);
         }
         if let Some(l) = &mut self.log {
+            if l.done == 0 {
+                l.start = Instant::now();
+            }
             l.done += 1;
             if l.last.elapsed() >= l.every {
                 l.last = Instant::now();
