@@ -407,23 +407,21 @@ impl<'a> References<'a> {
     }
 
     /// Loads or measures the default baseline now, so that a baseline nothing can be
-    /// diagnosed against stops the run before any file is read.
-    pub fn check_default(&mut self) -> Result<()> {
+    /// diagnosed against stops the run before any file is read. Returns its reference at its
+    /// own resolution: the same whichever files are in the run.
+    pub fn check_default(&mut self) -> Result<Arc<Reference>> {
         let Some(path) = self.default.clone() else {
             return Err(Error::parameter(
                 "baseline",
                 "no baseline given: pass --baseline or --baseline-map",
             ));
         };
-        let reason = if is_saved(&path) {
-            self.saved_reference(&path).err()
+        let reference = if is_saved(&path) {
+            self.saved_reference(&path)
         } else {
-            self.measured_for(&path, 0.0).err()
+            self.measured_for(&path, 0.0)
         };
-        match reason {
-            Some(reason) => Err(Error::Baseline { file: path, reason }),
-            None => Ok(()),
-        }
+        reference.map_err(|reason| Error::Baseline { file: path, reason })
     }
 
     /// The plan and baseline to diagnose `source` with. A baseline that cannot be used fails

@@ -91,6 +91,7 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
         inputs: &inputs,
         options: SourceOptions::default(),
         config: Default::default(),
+        skip: None,
     };
     let t1 = Instant::now();
     let mut rows = Vec::new();
@@ -183,6 +184,7 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
             ..SourceOptions::default()
         },
         config: Default::default(),
+        skip: None,
     };
     let t1 = Instant::now();
     let mut rows = Vec::new();
