@@ -293,6 +293,17 @@ impl Plan {
                  (fc = {carrier_hz:.3} Hz), i.e. at least {needed_n} samples"
             ));
         }
+        self.check_sample_rate(sample_rate_hz, carrier_hz)
+    }
+
+    /// The sample-rate rule, shared with `simulate` so that it writes no record that
+    /// `diagnose` would refuse: every line of every mesh harmonic the plan reads, with its
+    /// band and the speed tolerance, must lie below the Nyquist frequency.
+    pub fn check_sample_rate(
+        &self,
+        sample_rate_hz: f64,
+        carrier_hz: f64,
+    ) -> std::result::Result<(), String> {
         let top_hz = self.max_order * carrier_hz * (1.0 + self.config.speed.tolerance);
         if top_hz >= sample_rate_hz / 2.0 {
             let j = self
@@ -305,8 +316,10 @@ impl Plan {
                 .unwrap_or(1);
             return Err(format!(
                 "sample rate {sample_rate_hz} Hz too low for mesh harmonic {j}: its sidebands \
-                 reach {top_hz:.1} Hz, above the Nyquist frequency {:.1} Hz",
-                sample_rate_hz / 2.0
+                 reach {top_hz:.1} Hz, above the Nyquist frequency {:.1} Hz (use at least \
+                 {:.0} Hz)",
+                sample_rate_hz / 2.0,
+                (2.0 * top_hz).floor() + 1.0
             ));
         }
         Ok(())

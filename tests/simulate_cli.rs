@@ -108,3 +108,32 @@ fn simulated_sun_faults_are_named_sun_against_a_simulated_baseline() {
     let sun = |r: &serde_json::Value| r["alr"]["sun"].as_f64().unwrap();
     assert!(sun(&rows[1]) > sun(&rows[0]), "{rows:?}");
 }
+
+/// `diagnose --plot` draws Figs 9 and 10 for every record of every input, named by file
+/// stem and record index, and `--plot-records` caps the records drawn per file.
+#[test]
+fn plot_draws_every_record_up_to_the_cap() {
+    let (fleet, base) = common::paper_box();
+    let dir = tempfile::tempdir().unwrap();
+    let figs = dir.path().join("figs");
+    let o = common::diagnose_paths(
+        &fleet,
+        &base,
+        &["--plot", figs.to_str().unwrap(), "--plot-records", "3"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let names: Vec<String> = std::fs::read_dir(&figs)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for i in 0..3 {
+        for fig in ["fig9-raw-spectrum.png", "fig10-comb-sun.svg"] {
+            let want = format!("fleet-r{i}-{fig}");
+            assert!(names.contains(&want), "{want} not in {names:?}");
+        }
+    }
+    assert!(
+        !names.iter().any(|n| n.starts_with("fleet-r3-")),
+        "{names:?}"
+    );
+}

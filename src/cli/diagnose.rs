@@ -40,10 +40,15 @@ pub struct DiagnoseArgs {
     /// cannot be followed is then an error), `off` never.
     #[arg(long, value_enum, default_value = "auto")]
     pub order_tracking: TrackingArg,
-    /// Draw the paper's figures (predicted spectra; raw and comb-filtered spectra of each
-    /// input's first record against the baseline's first) as SVG and PNG into this folder.
+    /// Draw the paper's figures (predicted spectra; raw and comb-filtered spectra of every
+    /// input record against the baseline's first) as SVG and PNG into this folder, named
+    /// `STEM-rINDEX-…` by input file stem and record index.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    /// With --plot: draw at most this many records of each input file (the first ones); 0
+    /// for all. Each record costs a few figure files and ~0.3 s.
+    #[arg(long, value_name = "N", default_value_t = 16)]
+    pub plot_records: usize,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -187,7 +192,8 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     })
 }
 
-/// `--plot`: Fig 2 for the plan, Figs 9 and 10 for each input's first record.
+/// `--plot`: Fig 2 for the plan, Figs 9 and 10 for every input record (up to
+/// `--plot-records` per file) against the baseline's first.
 fn plot(
     plan: &epicycle::plan::Plan,
     args: &DiagnoseArgs,
@@ -209,45 +215,57 @@ fn plot(
     )?;
     let base = Source::open(&args.baseline, &options)?;
     let nominal = plan.nominal.carrier_hz * 60.0;
-    let first = |s: &Source| -> Result<(Vec<f64>, f64)> {
-        let mut r = s.reader.read_records(0, 1)?;
-        anyhow::ensure!(!r.is_empty(), "{} holds no record", s.path().display());
-        Ok((
-            r.swap_remove(0),
-            s.input_rpm.first().copied().unwrap_or(nominal),
-        ))
+    let rpm = |s: &Source, i: usize| s.input_rpm.get(i).copied().unwrap_or(nominal);
+    let b = base.reader.read_records(0, 1)?;
+    let Some(b) = b.first() else {
+        anyhow::bail!("{} holds no record", base.path().display());
     };
-    let (b, b_rpm) = first(&base)?;
+    let baseline = Trace {
+        name: "baseline".into(),
+        signal: b,
+        input_rpm: rpm(&base, 0),
+        sample_rate_hz: base.sample_rate_hz,
+    };
     for input in inputs {
-        // Files that failed are already reported; they get no figure.
+        // Files and records that failed are already reported; they get no figure.
         let Ok(src) = Source::open(input, &options) else {
-            continue;
-        };
-        let Ok((r, r_rpm)) = first(&src) else {
             continue;
         };
         let stem = input
             .file_stem()
             .map_or("input".into(), |s| s.to_string_lossy().into_owned());
-        files.extend(record_figures(
-            plan,
-            &Trace {
-                name: "baseline".into(),
-                signal: &b,
-                input_rpm: b_rpm,
-                sample_rate_hz: base.sample_rate_hz,
-            },
-            &Trace {
-                name: stem.clone(),
-                signal: &r,
-                input_rpm: r_rpm,
-                sample_rate_hz: src.sample_rate_hz,
-            },
-            &Fault::ALL,
-            2,
-            dir,
-            &format!("{stem}-"),
-        )?);
+        let n = src.reader.n_records();
+        let n = if args.plot_records == 0 {
+            n
+        } else {
+            n.min(args.plot_records)
+        };
+        // One record in memory at a time: the archive may be large.
+        for i in 0..n {
+            let Ok(mut r) = src.reader.read_records(i, 1) else {
+                continue;
+            };
+            let Some(signal) = r.pop() else { continue };
+            let name = format!("{stem}-r{i}");
+            let drawn = record_figures(
+                plan,
+                &baseline,
+                &Trace {
+                    name: name.clone(),
+                    signal: &signal,
+                    input_rpm: rpm(&src, i),
+                    sample_rate_hz: src.sample_rate_hz,
+                },
+                &Fault::ALL,
+                2,
+                dir,
+                &format!("{name}-"),
+            );
+            match drawn {
+                Ok(f) => files.extend(f),
+                Err(e) => eprintln!("epicycle: warning: no figure for {name}: {e:#}"),
+            }
+        }
     }
     Ok(files)
 }

@@ -127,6 +127,7 @@ pub fn run(args: SimulateArgs) -> Result<Outcome> {
     let t = std::time::Instant::now();
     let records = simulate_records(&config, args.records, args.sim.seed)?;
     write_simulated(&args.output, &config, &records)?;
+    warn_contact(&records);
     let g: &GearboxSpec = &config.gearbox;
     let fixed = config
         .fixed_stage
@@ -150,4 +151,20 @@ pub fn run(args: SimulateArgs) -> Result<Outcome> {
         t.elapsed().as_secs_f64()
     );
     Ok(Outcome::Clean)
+}
+
+/// Warns when a mesh force changed sign: real teeth would have separated, which the linear
+/// model does not show, so the records misrepresent that gearbox at that load.
+pub fn warn_contact(records: &[epicycle::simulate::SimRecord]) {
+    let worst = records
+        .iter()
+        .map(|r| r.contact_margin)
+        .fold(f64::INFINITY, f64::min);
+    if worst < 0.0 {
+        eprintln!(
+            "warning: a mesh force fell to {worst:.2}× its static value: the teeth would \
+             separate, which this linear model does not represent; raise output_torque_nm \
+             or lower te_amplitude in [simulation.parameters]"
+        );
+    }
 }

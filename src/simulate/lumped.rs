@@ -64,6 +64,10 @@ pub struct Lumped {
     pub meshes: Vec<Mesh>,
     /// External generalised forces F (eq 11): the output torque.
     pub force: Vec<f64>,
+    /// The output member's torsional support (coordinate, stiffness): the load's shaft. The
+    /// static torque must flow through the gear train to the input, not into this spring
+    /// (see [`Lumped::preload`]).
+    pub output_ground: Option<(usize, f64)>,
     pub layout: StageLayout,
 }
 
@@ -178,8 +182,14 @@ impl Lumped {
             });
         }
         let mut force = vec![0.0; n];
+        let mut output_ground = None;
         match &layout.fixed {
-            None => force[su] = -p.output_torque_nm / layout.sun_base_radius,
+            None => {
+                force[su] = -p.output_torque_nm / layout.sun_base_radius;
+                if p.sun_torsional > 0.0 {
+                    output_ground = Some((su, p.sun_torsional));
+                }
+            }
             Some(f) => {
                 let w = 3 + planets;
                 let pg = w + 1;
@@ -229,6 +239,7 @@ impl Lumped {
                     kind: MeshKind::FixedAxis,
                 });
                 force[pu] = -p.output_torque_nm * f.ratio / f.pinion_base_radius;
+                output_ground = Some((pu, f.load_torsional));
             }
         }
         let mut k_const = DMatrix::zeros(n, n);
@@ -248,6 +259,7 @@ impl Lumped {
             c_const,
             meshes,
             force,
+            output_ground,
             layout: layout.clone(),
         }
     }
@@ -282,10 +294,25 @@ impl Lumped {
         (freqs, shapes)
     }
 
-    /// Static deflection under the output torque at mean mesh stiffness.
-    pub fn static_solution(&self, k_mesh: f64) -> Option<Vec<f64>> {
-        let k = self.stiffness_with(k_mesh);
+    /// Static deflection under the output torque at mean mesh stiffness, with the torque
+    /// carried by the gear train to the input (carrier) and the ring, and the generalised force
+    /// that holds it there in the full model.
+    ///
+    /// The output's torsional support stands for the load's shaft: a brake or generator acts
+    /// at its far end, so in the static state that spring carries the whole output torque
+    /// rather than shunting it to ground beside the applied torque. Solving with the support
+    /// removed and then taking `F = K·q0` (the spring's pre-twist added to the torque) gives
+    /// that state. Applying the torque and the grounded spring at the same coordinate instead
+    /// let the spring take ~95 % of it: the meshes carried 33 N at a 100 N·m load, not 646 N.
+    pub fn preload(&self, k_mesh: f64) -> Option<(Vec<f64>, Vec<f64>)> {
+        let full = self.stiffness_with(k_mesh);
+        let mut k = full.clone();
+        if let Some((d, kg)) = self.output_ground {
+            k[(d, d)] -= kg;
+        }
         let f = DVector::from_vec(self.force.clone());
-        k.lu().solve(&f).map(|q| q.iter().copied().collect())
+        let q0 = k.lu().solve(&f)?;
+        let held = &full * &q0;
+        Some((q0.iter().copied().collect(), held.iter().copied().collect()))
     }
 }

@@ -114,7 +114,14 @@ pub struct Parameters {
     pub module_mm: f64,
     /// Viscous damping ratio of every mesh and bearing.
     pub damping_ratio: f64,
-    /// Torque on the output (sun, or pinion when the fixed-axis stage is on), N·m.
+    /// Torque carried by the sun shaft, N·m (with the fixed-axis stage on, the pinion's load
+    /// is this over the wheel/pinion ratio). Default 1000 N·m, our choice: the paper gives no
+    /// load, and this model is linear, so it is valid only while every mesh stays in contact.
+    /// With the 5 µm error the dynamic mesh force swings by ≈ 0.9 of the static one; below
+    /// ≈ 770 N·m the paper box's ring meshes would pull (at the former 100 N·m every mesh did,
+    /// by up to 3.5× its load). 1000 N·m is 6.4 kN per mesh, 320 N/mm on the ≈ 20 mm face
+    /// that 4e8 N/m implies at ISO 6336's mesh stiffness of ≈ 20 N/(mm·µm): a moderate
+    /// industrial tooth load. [`Simulated::contact_margin`] reports the margin for any box.
     pub output_torque_nm: f64,
     /// Phase γ between a planet's sun and ring meshes, in mesh cycles.
     pub sun_ring_phase_cycles: f64,
@@ -153,7 +160,9 @@ impl Default for Parameters {
             // Lin & Parker's sun base diameter over 28 teeth at 24.6°.
             module_mm: 77.4 / (28.0 * 24.6f64.to_radians().cos()),
             damping_ratio: 0.05,
-            output_torque_nm: 100.0,
+            // The smallest round load at which no mesh of the paper's box loses contact under
+            // the 5 µm error (see the field's docs).
+            output_torque_nm: 1000.0,
             sun_ring_phase_cycles: 0.0,
         }
     }
@@ -543,6 +552,20 @@ impl SimConfig {
         top.max(fixed).min(self.sample_rate_hz / 2.0)
     }
 
+    /// Refuses a sample rate that `diagnose` (with `diagnosis`) would refuse for these
+    /// records: the same rule, [`crate::plan::Plan::check_sample_rate`].
+    pub fn check_diagnosable(&self, diagnosis: &crate::plan::DiagnosisConfig) -> Result<()> {
+        let gearbox = Gearbox::new(self.gearbox.clone())?;
+        let fc = gearbox.kinematics(self.input_rpm)?.carrier_hz;
+        // The finest of the record's resolution and what the plan needs: record length is
+        // not this check's business (short records are for tests and figures).
+        let resolution = (self.sample_rate_hz / self.n_samples().max(1) as f64)
+            .min(fc / diagnosis.speed.min_bins_per_order);
+        let plan = crate::plan::Plan::new(gearbox, diagnosis.clone(), self.input_rpm, resolution)?;
+        plan.check_sample_rate(self.sample_rate_hz, fc)
+            .map_err(|reason| Error::parameter("sample_rate", reason))
+    }
+
     /// Samples per record.
     pub fn n_samples(&self) -> usize {
         (self.duration_s * self.sample_rate_hz).round() as usize
@@ -614,6 +637,10 @@ pub struct Simulated {
     /// Natural frequencies of the time-averaged system, Hz.
     pub lowest_mode_hz: f64,
     pub highest_mode_hz: f64,
+    /// Smallest planetary mesh force over its static value during the record. Below 0 a
+    /// mesh pulled: real teeth would have separated, which this linear model cannot show
+    /// (raise the load, or lower the transmission error).
+    pub contact_margin: f64,
 }
 
 /// Integrates the model and samples the sensor. `t0` shifts the start (the record's phase).
@@ -625,13 +652,11 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
     let k_mean = p.mean_mesh_stiffness();
     let kbar = model.stiffness_with(k_mean);
     let (freqs, _) = model.modes(&kbar);
-    let q0 = model
-        .static_solution(k_mean)
-        .ok_or_else(|| Error::Simulation {
-            reason: "the time-averaged stiffness matrix is singular: some body is not held \
+    let (q0, load) = model.preload(k_mean).ok_or_else(|| Error::Simulation {
+        reason: "the time-averaged stiffness matrix is singular: some body is not held \
                      (give the carrier or the sun a torsional support)"
-                .into(),
-        })?;
+            .into(),
+    })?;
     // Mean mesh forces, removed before the window (their windowed DC is no vibration).
     let static_force: Vec<f64> = model
         .meshes
@@ -668,21 +693,28 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
     let inv_mass: Vec<f64> = model.mass.iter().map(|m| 1.0 / m).collect();
     let kc: Vec<f64> = (0..n * n).map(|i| model.k_const[(i / n, i % n)]).collect();
     let cc: Vec<f64> = (0..n * n).map(|i| model.c_const[(i / n, i % n)]).collect();
+    // The state is the deviation x = q − q0 from the static deflection, so the tolerance
+    // applies to the vibration itself, not to a static offset several times larger (at a
+    // realistic load the static deflection is ~3× the transmission error).
+    let static_rest: Vec<f64> = (0..n)
+        .map(|i| load[i] - (0..n).map(|j| kc[i * n + j] * q0[j]).sum::<f64>())
+        .collect();
+    let mesh_static: Vec<f64> = model.meshes.iter().map(|m| m.row.dot(&q0)).collect();
     let rhs = |t: f64, y: &[f64], dy: &mut [f64]| {
-        let (q, v) = y.split_at(n);
+        let (x, v) = y.split_at(n);
         let (dq, dv) = dy.split_at_mut(n);
         dq.copy_from_slice(v);
         for i in 0..n {
             let (kr, cr) = (&kc[i * n..(i + 1) * n], &cc[i * n..(i + 1) * n]);
-            let mut f = model.force[i];
+            let mut f = static_rest[i];
             for j in 0..n {
-                f -= kr[j] * q[j] + cr[j] * v[j];
+                f -= kr[j] * x[j] + cr[j] * v[j];
             }
             dv[i] = f;
         }
-        for m in &model.meshes {
+        for (mi, m) in model.meshes.iter().enumerate() {
             let (k, e) = mesh_state(m, t);
-            let force = k * (m.row.dot(q) + e) + m.damping * m.row.dot(v);
+            let force = k * (mesh_static[mi] + m.row.dot(x) + e) + m.damping * m.row.dot(v);
             for &(i, g) in &m.row.0 {
                 dv[i] -= g * force;
             }
@@ -707,12 +739,16 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
     let t_first = t0.min(times[0]);
     let t_end = *times.last().expect("at least one sample");
 
-    let disp_scale = q0.iter().fold(p.te_amplitude, |a, v| a.max(v.abs()));
+    // The vibration's size: the transmission error (or the static deflection without one).
+    let disp_scale = if p.te_amplitude > 0.0 {
+        p.te_amplitude
+    } else {
+        q0.iter().fold(1e-9f64, |a, v| a.max(v.abs()))
+    };
     let vel_scale = disp_scale * 2.0 * PI * layout.mesh_hz;
     let mut scale = vec![disp_scale; n];
     scale.extend(std::iter::repeat_n(vel_scale, n));
-    let mut y0 = q0.clone();
-    y0.extend(std::iter::repeat_n(0.0, n));
+    let y0 = vec![0.0; 2 * n];
 
     let m_ring = p.ring.mass;
     let planets = layout.planet_angles.len();
@@ -730,24 +766,31 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
         )
     });
     let window = config.window;
-    let sensor = |t: f64, y: &[f64]| -> f64 {
-        let (q, v) = y.split_at(n);
+    let sensor = |t: f64, y: &[f64]| -> (f64, f64) {
+        let (x, v) = y.split_at(n);
         let phi = 2.0 * PI * layout.carrier_hz * t;
         let mut z = 0.0;
+        let mut margin = f64::INFINITY;
         for (mi, m) in model.meshes.iter().enumerate() {
             let planet = match m.kind {
                 MeshKind::Sun(i) | MeshKind::Ring(i) => i,
                 MeshKind::FixedAxis => continue,
             };
             let (k, e) = mesh_state(m, t);
-            let force = k * (m.row.dot(q) + e) + m.damping * m.row.dot(v) - static_force[mi];
+            let force = k * (mesh_static[mi] + m.row.dot(x) + e) + m.damping * m.row.dot(v)
+                - static_force[mi];
             z += window.value(phi - layout.planet_angles[planet]) * force;
+            // Contact margin: the mesh force over its static value (< 0: the teeth pull).
+            let sf = static_force[mi];
+            if sf != 0.0 {
+                margin = margin.min((force + sf) / sf);
+            }
         }
         if let Some((yw, yp, kb, cw, cp)) = bearing_y {
-            let fb = -(kb * (q[yw] + q[yp]) + cw * v[yw] + cp * v[yp]);
+            let fb = -(kb * (q0[yw] + x[yw] + q0[yp] + x[yp]) + cw * v[yw] + cp * v[yp]);
             z += config.housing_path * fb;
         }
-        z / m_ring
+        (z / m_ring, margin)
     };
 
     let max_step = 0.25
@@ -759,8 +802,13 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
         max_step,
         max_steps: ((t_end - t_first) * 2e6) as usize + 100_000,
     };
+    let mut contact_margin = f64::INFINITY;
     let (_, stats) = dopri5(rhs, t_first, &y0, t_end, &scale, tol, &times, |i, t, y| {
-        raw[i] = sensor(t, y)
+        let (z, m) = sensor(t, y);
+        raw[i] = z;
+        if t >= t_start {
+            contact_margin = contact_margin.min(m);
+        }
     })
     .map_err(|f| Error::Simulation {
         reason: format!("the integration did not converge: {f}; nothing was written"),
@@ -786,6 +834,7 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
         rejected: stats.rejected,
         lowest_mode_hz: freqs.first().copied().unwrap_or(0.0),
         highest_mode_hz: freqs.last().copied().unwrap_or(0.0),
+        contact_margin,
     })
 }
 
@@ -861,13 +910,17 @@ pub struct SimRecord {
     pub start_s: f64,
     pub signal: Vec<f64>,
     pub steps: usize,
+    /// [`Simulated::contact_margin`] of this record.
+    pub contact_margin: f64,
 }
 
 /// `count` realisations of `config`: each starts at a random carrier angle and gets its own
-/// noise. Deterministic in `seed`. Runs in parallel.
+/// noise. Deterministic in `seed`. Runs in parallel. Refuses a sample rate that `diagnose`
+/// with the default configuration would refuse.
 pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<Vec<SimRecord>> {
     use rayon::prelude::*;
     let band_hz = config.snr_band_hz(&config.layout()?);
+    config.check_diagnosable(&crate::plan::DiagnosisConfig::default())?;
     let fc = config.input_rpm / 60.0;
     (0..count)
         .into_par_iter()
@@ -890,6 +943,7 @@ pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<V
                 start_s: t0,
                 signal,
                 steps: sim.steps,
+                contact_margin: sim.contact_margin,
             })
         })
         .collect()
@@ -955,6 +1009,10 @@ pub fn write_simulated(path: &Path, config: &SimConfig, records: &[SimRecord]) -
         (
             "start_s".into(),
             AttrValue::F64s(records.iter().map(|r| r.start_s).collect()),
+        ),
+        (
+            "contact_margin".into(),
+            AttrValue::F64s(records.iter().map(|r| r.contact_margin).collect()),
         ),
     ];
     match &config.fixed_stage {

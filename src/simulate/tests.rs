@@ -280,3 +280,92 @@ fn the_fault_spans_the_damaged_tooths_contact() {
     assert_eq!(f(14.0), 1.0);
     assert_eq!(f(27.9), 1.0);
 }
+
+/// The output torque flows through the meshes: each planet's sun and ring mesh carries
+/// T/(P·r_s) statically, with and without the fixed-axis stage (whose load shaft is grounded
+/// at the pinion) and with a grounded sun shaft.
+#[test]
+fn the_output_torque_reaches_every_planetary_mesh() {
+    for (fixed_stage, sun_torsional) in
+        [(Some(FixedStage::default()), 0.0), (None, 0.0), (None, 1e8)]
+    {
+        let config = SimConfig {
+            fixed_stage,
+            parameters: Parameters {
+                sun_torsional,
+                ..Parameters::default()
+            },
+            ..SimConfig::paper()
+        };
+        let p = &config.parameters;
+        let layout = config.layout().unwrap();
+        let model = lumped::Lumped::new(p, &layout);
+        let k = p.mean_mesh_stiffness();
+        let (q0, load) = model.preload(k).unwrap();
+        let want = p.output_torque_nm / (4.0 * layout.sun_base_radius);
+        for m in model
+            .meshes
+            .iter()
+            .filter(|m| m.kind != MeshKind::FixedAxis)
+        {
+            let f = (k * m.row.dot(&q0)).abs();
+            assert!(
+                (f - want).abs() < 0.01 * want,
+                "{:?}: {f} N, want {want}",
+                m.kind
+            );
+        }
+        // The force that holds q0 is the applied torque plus the load shaft's pre-twist.
+        let extra: f64 = load
+            .iter()
+            .zip(&model.force)
+            .map(|(a, b)| (a - b).abs())
+            .sum();
+        let applied: f64 = model.force.iter().map(|f| f.abs()).sum();
+        assert_eq!(
+            extra > 1e-6 * applied,
+            model.output_ground.is_some(),
+            "{extra}"
+        );
+    }
+}
+
+/// At the default load the teeth stay in contact through the 5 µm transmission error; at a
+/// tenth of it the linear model's mesh forces change sign (the teeth would separate).
+#[test]
+fn teeth_stay_in_contact_at_the_default_load() {
+    let loaded = simulate_clean(&short(None, 0.2), 0.0).unwrap();
+    assert!(loaded.contact_margin > 0.05, "{}", loaded.contact_margin);
+    let mut light = short(None, 0.2);
+    light.parameters.output_torque_nm /= 10.0;
+    let light = simulate_clean(&light, 0.0).unwrap();
+    assert!(light.contact_margin < 0.0, "{}", light.contact_margin);
+}
+
+/// `simulate` and `diagnose` apply one sample-rate rule: a rate the simulator accepts is one
+/// the diagnosis plan accepts for those records, and the other way round.
+#[test]
+fn simulate_and_diagnose_agree_on_the_sample_rate() {
+    use crate::plan::{DiagnosisConfig, Plan};
+    let mut refused = 0;
+    for fs in (9_500..=12_500).step_by(1000) {
+        let config = SimConfig {
+            sample_rate_hz: fs as f64,
+            fixed_stage: None,
+            ..short(None, 10.0)
+        };
+        let sim = config.check_diagnosable(&DiagnosisConfig::default());
+        let g = Gearbox::new(config.gearbox.clone()).unwrap();
+        let fc = config.input_rpm / 60.0;
+        let df = config.sample_rate_hz / config.n_samples() as f64;
+        let plan = Plan::new(g, DiagnosisConfig::default(), config.input_rpm, df).unwrap();
+        let diag = plan.check_record(config.n_samples(), config.sample_rate_hz, fc);
+        assert_eq!(sim.is_ok(), diag.is_ok(), "{fs} Hz: {sim:?} vs {diag:?}");
+        if let Err(e) = sim {
+            assert!(e.to_string().contains("Nyquist"), "{e}");
+            refused += 1;
+        }
+    }
+    // The range straddles the limit.
+    assert!(refused > 0 && refused < 4, "{refused}");
+}
