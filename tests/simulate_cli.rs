@@ -1,14 +1,19 @@
-//! `calibrate` through the binary on a small gearbox file: 1 s records, the CPU backend.
+//! `simulate`, `calibrate` and `diagnose --plot` through the binary, as a user would.
 
 mod common;
 
 use common::{epicycle, stderr};
 
+/// `calibrate` derives thresholds through the binary for a user's gearbox file (the paper's
+/// planetary stage alone), and `diagnose --gearbox` grades with them: the 40 % run, which
+/// sets the severe threshold, reads severe and the 10 % run, which sets the moderate one,
+/// reads incipient. Sun only, 6 s records (the sun comb needs > 5 s for this box), 30 dB: at
+/// 10 dB the 10 % run is under the noise gate (docs/study-paper.md) and `calibrate` refuses,
+/// which `study::tests` covers.
 #[test]
-fn calibrate_runs_on_a_user_gearbox_and_writes_or_refuses_thresholds() {
+fn calibrate_derives_thresholds_that_diagnose_reads() {
     let dir = tempfile::tempdir().unwrap();
     let toml = dir.path().join("box.toml");
-    // The paper's planetary stage alone (no [simulation.fixed_stage]), at its speed.
     std::fs::write(
         &toml,
         "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
@@ -16,62 +21,86 @@ fn calibrate_runs_on_a_user_gearbox_and_writes_or_refuses_thresholds() {
     )
     .unwrap();
     let out = dir.path().join("thresholds.toml");
+    let keep = dir.path().join("runs");
     let o = epicycle(&[
         "calibrate",
         "--gearbox",
         toml.to_str().unwrap(),
+        "--locations",
+        "sun",
         "--duration",
-        "1.0",
+        "6",
         "--sample-rate",
         "12000",
+        "--snr-db",
+        "30",
         "--backend",
         "cpu",
+        "--keep",
+        keep.to_str().unwrap(),
         "--output",
         out.to_str().unwrap(),
     ]);
     let err = stderr(&o);
-    assert!(!err.contains("panicked"), "{err}");
-    // The table of the 10 % and 40 % runs is always shown.
+    assert!(o.status.success(), "{err}");
     assert!(err.contains("| sun | 40 % |"), "{err}");
-    if o.status.success() {
-        let text = std::fs::read_to_string(&out).unwrap();
-        assert!(
-            text.contains("[thresholds]") && text.contains("ring_teeth = 100"),
-            "{text}"
-        );
-    } else {
-        // At 1 s and 10 dB the ALR may not separate the severities: said so, nothing written.
-        assert!(err.contains("does not separate the severities"), "{err}");
-        assert!(!out.exists());
-    }
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        text.contains("[thresholds]") && text.contains("ring_teeth = 100"),
+        "{text}"
+    );
+    let value = |key: &str| -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{key} = ")))
+            .unwrap_or_else(|| panic!("no {key} in {text}"))
+            .parse()
+            .unwrap()
+    };
+    let (moderate, severe) = (value("moderate"), value("severe"));
+    assert!(0.0 < moderate && moderate < severe, "{text}");
+    let runs = |name: &str| keep.join(name).to_str().unwrap().to_string();
+    let o = epicycle(&[
+        "diagnose",
+        "--gearbox",
+        out.to_str().unwrap(),
+        "--baseline",
+        &runs("baseline.h5"),
+        &runs("sun-10.h5"),
+        &runs("sun-40.h5"),
+        "--format",
+        "json",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows = common::json_lines(&common::stdout(&o));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    let sun = |r: &serde_json::Value| r["alr"]["sun"].as_f64().unwrap();
+    // The report rounds to 6 decimals.
+    assert!((sun(&rows[1]) - severe).abs() < 1e-5, "{}", rows[1]);
+    assert_eq!(rows[1]["severity"], "severe", "{}", rows[1]);
+    assert_eq!(rows[0]["severity"], "incipient", "{}", rows[0]);
 }
 
-/// As a new user would: `simulate` a healthy baseline and sun faults at 35 % and 65 %, then
-/// `diagnose` names both `sun`, the worse one with the larger ALR. At 40 dB SNR: with 4 s
-/// records (kept short for the test) the 35 % fault's lines are under the noise floor at
-/// 10 dB (see docs/study-paper.md), and this test is about the chain, not the noise.
+/// As a new user would, at the issue's settings (the paper's two-stage box, 10 s records at
+/// 20 kHz, 10 dB SNR): `simulate` a healthy baseline and sun faults at 35 % and 65 %, then
+/// `diagnose`. The 65 % fault is named `sun`. At 35 % only one sun-comb line clears the noise
+/// gate at 10 dB (docs/study-paper.md), fewer than the 3 lines location asks for, so the row
+/// reads healthy; its sun ALR is still far above the ring's and the planet's and above the
+/// alarm level, which is what this test holds it to.
 #[test]
-fn simulated_sun_faults_are_named_sun_against_a_simulated_baseline() {
+fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
     let dir = tempfile::tempdir().unwrap();
-    let toml = dir.path().join("box.toml");
-    std::fs::write(
-        &toml,
-        "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
-         [simulation]\ninput_rpm = 913\n",
-    )
-    .unwrap();
     let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
     let sim = |extra: &[&str], out: &str| {
         let mut args = vec![
             "simulate",
-            "--gearbox",
-            toml.to_str().unwrap(),
             "--duration",
-            "4",
+            "10",
             "--sample-rate",
-            "12000",
+            "20000",
             "--snr-db",
-            "40",
+            "10",
         ];
         args.extend_from_slice(extra);
         let out = path(out);
@@ -102,11 +131,15 @@ fn simulated_sun_faults_are_named_sun_against_a_simulated_baseline() {
     assert!(o.status.success(), "{}", stderr(&o));
     let rows = common::json_lines(&common::stdout(&o));
     assert_eq!(rows.len(), 2, "{rows:?}");
+    let alr = |r: &serde_json::Value, h: &str| r["alr"][h].as_f64().unwrap();
     for r in &rows {
-        assert_eq!(r["location"], "sun", "{r}");
+        let sun = alr(r, "sun");
+        assert!(sun > 0.2, "{r}");
+        assert!(sun > 4.0 * alr(r, "ring").max(alr(r, "planet")), "{r}");
     }
-    let sun = |r: &serde_json::Value| r["alr"]["sun"].as_f64().unwrap();
-    assert!(sun(&rows[1]) > sun(&rows[0]), "{rows:?}");
+    assert_eq!(rows[1]["location"], "sun", "{}", rows[1]);
+    assert_ne!(rows[1]["severity"], "none", "{}", rows[1]);
+    assert!(alr(&rows[1], "sun") > alr(&rows[0], "sun"), "{rows:?}");
 }
 
 /// `diagnose --plot` draws Figs 9 and 10 for every record of every input, named by file

@@ -21,16 +21,36 @@ pub struct CalibrateArgs {
     /// Keep the simulated archives in this folder (default: a temporary one).
     #[arg(long, value_name = "DIR")]
     pub keep: Option<PathBuf>,
+    /// Fault locations to simulate and take the thresholds over (comma-separated). A location
+    /// whose 10 % and 40 % runs the simulation does not separate at these settings makes the
+    /// whole calibration refuse, so leave it out to calibrate the others.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "ring,sun,planet"
+    )]
+    pub locations: Vec<super::simulate::FaultArg>,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
 
 pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     let base = args.sim.config()?;
-    let study = StudyConfig {
+    let locations: Vec<Fault> = args
+        .locations
+        .iter()
+        .filter_map(|&l| super::simulate::fault_of(l))
+        .collect();
+    anyhow::ensure!(
+        !locations.is_empty(),
+        "--locations needs ring, sun or planet"
+    );
+    let mut study = StudyConfig {
         seed: args.sim.seed,
         ..StudyConfig::calibration(base.clone())
     };
+    study.cases.retain(|(f, _)| locations.contains(f));
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = args
         .keep
@@ -39,11 +59,12 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     let backend = args.backend.open()?;
     let result = run_study(&study, &dir, &DiagnosisConfig::default(), backend.as_ref())?;
     eprint!("{}", markdown_table(&result));
-    let t = result.thresholds(&Fault::ALL)?;
+    let t = result.thresholds(&locations)?;
     let g = &base.gearbox;
     let mut toml = format!(
-        "# Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at ring, sun and\n\
-         # planet, {} s records at {} Hz, {} dB SNR, {} rpm.\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
+        "# Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, \
+         {} s records at {} Hz, {} dB SNR, {} rpm.\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
+        locations.iter().map(|f| f.to_string()).collect::<Vec<_>>().join(", "),
         base.duration_s, base.sample_rate_hz, base.snr_db, base.input_rpm,
         g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
     );
@@ -51,7 +72,8 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
     }
     toml.push_str(&format!(
-        "\n[thresholds]\nalarm = {:.4}\nmoderate = {:.4}\nsevere = {:.4}\n",
+        // Full precision: the 40 % run sits exactly on the severe threshold.
+        "\n[thresholds]\nalarm = {:?}\nmoderate = {:?}\nsevere = {:?}\n",
         t.alarm, t.moderate, t.severe
     ));
     match &args.output {

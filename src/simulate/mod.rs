@@ -35,6 +35,12 @@
 //! z(t) = Σᵢ w(φ(t) − ψᵢ)·[F_rpᵢ(t) + F_spᵢ(t) − F̄ᵢ]/m_r  +  h·F_bearing,y(t)/m_r
 //! ```
 //!
+//! The static load flows from the output through the train to the carrier's input shaft and
+//! the ring ([`lumped::Lumped::preload`]); the integrator works on the deviation from that
+//! static state. Every record reports its contact margin ([`Simulated::contact_margin`]):
+//! the model is linear, so a mesh force that changes sign (teeth that would separate) is
+//! flagged, not represented.
+//!
 //! The last term is the fixed-axis stage's bearing force, which reaches the sensor through the
 //! housing on a fixed path of gain h = `housing_path` (default 1): its mesh line (48·fs,
 //! 3338 Hz for the paper's box at 913 rpm) and the run-out sidebands are in the spectrum, as in
@@ -53,8 +59,10 @@
 //! match a 3.04 mm module on the paper's 28/100/36 teeth within 1.5 %, so the radii here come
 //! from the tooth counts with that module (`module_mm`). Our own choices, not from either
 //! paper: the carrier's torsional support by the input shaft (1e8 N/m), contact ratio 1.6,
-//! ζ = 0.05, the edge ramps, an output torque of 100 N·m, and the fixed-axis pair's masses,
-//! bearings (1e8 N/m), 20° pressure angle, shaft and load stiffness (1e8 N/m) and 1 µm run-out.
+//! ζ = 0.05, the edge ramps, an output torque of 1000 N·m (the smallest round load that keeps
+//! every mesh in contact: see [`Parameters::output_torque_nm`]), and the fixed-axis pair's
+//! masses, bearings (1e8 N/m), 20° pressure angle, shaft and load stiffness (1e8 N/m) and 1 µm
+//! run-out.
 
 pub mod integrate;
 pub mod lumped;

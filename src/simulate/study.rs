@@ -116,8 +116,10 @@ impl StudyResult {
             .filter(|r| r.fault.is_none())
             .flat_map(|r| r.alr)
             .fold(0.0f64, f64::max);
-        // A 40 % fault that reads no higher than a healthy record gives no threshold at all.
-        if !(moderate < severe) || severe <= healthy {
+        // A 40 % fault that reads no higher than a healthy record gives no threshold at all,
+        // and a 10 % one that reads no higher gives an alarm level (≤ moderate) that a healthy
+        // record would trip.
+        if !(moderate < severe) || severe <= healthy || moderate <= healthy {
             return Err(Error::parameter(
                 "calibration",
                 format!(
@@ -292,4 +294,50 @@ pub fn markdown_table(result: &StudyResult) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(sun10: f64, sun40: f64, healthy: f64) -> StudyResult {
+        let row = |fault, loss, alr| StudyRow {
+            fault,
+            loss,
+            alr,
+            found: Vec::new(),
+            file: PathBuf::new(),
+        };
+        StudyResult {
+            rows: vec![
+                row(None, 0.0, [healthy, 0.0, 0.0]),
+                row(Some(Fault::Sun), 0.10, [0.0, sun10, 0.0]),
+                row(Some(Fault::Sun), 0.40, [0.0, sun40, 0.0]),
+            ],
+            baseline: PathBuf::new(),
+            n_samples: 0,
+            simulated_s: 0.0,
+            wall_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn thresholds_come_from_the_10_and_40_percent_runs() {
+        let t = result(0.3, 1.1, 0.05).thresholds(&[Fault::Sun]).unwrap();
+        assert_eq!((t.moderate, t.severe), (0.3, 1.1));
+        assert!((t.alarm - 0.075).abs() < 1e-12, "{t:?}");
+        // A location without runs is an error, not a default.
+        assert!(result(0.3, 1.1, 0.05).thresholds(&[Fault::Ring]).is_err());
+    }
+
+    #[test]
+    fn thresholds_a_healthy_record_would_trip_are_refused() {
+        // The 10 % run under the healthy level: the alarm (≤ moderate) would fire on health.
+        let e = result(0.0, 1.1, 0.06)
+            .thresholds(&[Fault::Sun])
+            .unwrap_err();
+        assert!(e.to_string().contains("does not separate"), "{e}");
+        // The 40 % run no higher than health.
+        assert!(result(0.01, 0.05, 0.06).thresholds(&[Fault::Sun]).is_err());
+    }
 }
