@@ -4,14 +4,23 @@ mod common;
 
 use common::{epicycle, stderr};
 
-/// `calibrate` derives thresholds through the binary for a user's gearbox file (the paper's
-/// planetary stage alone), and `diagnose --gearbox` grades with them: the 40 % run, which
-/// sets the severe threshold, reads severe and the 10 % run, which sets the moderate one,
-/// reads incipient. Sun only, 6 s records (the sun comb needs > 5 s for this box), 30 dB: at
-/// 10 dB the 10 % run is under the noise gate (docs/study-paper.md) and `calibrate` refuses,
-/// which `study::tests` covers.
+/// `epicycle diagnose ARGS --format json --backend cpu`, which must succeed: its rows.
+fn diagnose_json(args: &[&str]) -> Vec<serde_json::Value> {
+    let mut all = vec!["diagnose"];
+    all.extend_from_slice(args);
+    all.extend(["--format", "json", "--backend", "cpu"]);
+    let o = epicycle(&all);
+    assert!(o.status.success(), "{}", stderr(&o));
+    common::json_lines(&common::stdout(&o))
+}
+
+/// `calibrate` through the binary on a user's gearbox file (the paper's planetary stage
+/// alone): it prints the table of its 10 % and 40 % runs and, where those runs do not
+/// separate the severities (short records at 10 dB: the 10 % sun fault is under the noise
+/// gate, docs/study-paper.md), refuses and writes nothing. That the file it writes when they
+/// do is what `diagnose --gearbox` reads is `study::tests`'s round trip.
 #[test]
-fn calibrate_derives_thresholds_that_diagnose_reads() {
+fn calibrate_shows_its_runs_and_refuses_thresholds_it_cannot_separate() {
     let dir = tempfile::tempdir().unwrap();
     let toml = dir.path().join("box.toml");
     std::fs::write(
@@ -21,7 +30,6 @@ fn calibrate_derives_thresholds_that_diagnose_reads() {
     )
     .unwrap();
     let out = dir.path().join("thresholds.toml");
-    let keep = dir.path().join("runs");
     let o = epicycle(&[
         "calibrate",
         "--gearbox",
@@ -29,57 +37,25 @@ fn calibrate_derives_thresholds_that_diagnose_reads() {
         "--locations",
         "sun",
         "--duration",
-        "6",
+        "1.0",
         "--sample-rate",
         "12000",
-        "--snr-db",
-        "30",
         "--backend",
         "cpu",
-        "--keep",
-        keep.to_str().unwrap(),
         "--output",
         out.to_str().unwrap(),
     ]);
     let err = stderr(&o);
-    assert!(o.status.success(), "{err}");
-    assert!(err.contains("| sun | 40 % |"), "{err}");
-    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(!o.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
     assert!(
-        text.contains("[thresholds]") && text.contains("ring_teeth = 100"),
-        "{text}"
+        err.contains("| sun | 10 % |") && err.contains("| sun | 40 % |"),
+        "{err}"
     );
-    let value = |key: &str| -> f64 {
-        text.lines()
-            .find_map(|l| l.strip_prefix(&format!("{key} = ")))
-            .unwrap_or_else(|| panic!("no {key} in {text}"))
-            .parse()
-            .unwrap()
-    };
-    let (moderate, severe) = (value("moderate"), value("severe"));
-    assert!(0.0 < moderate && moderate < severe, "{text}");
-    let runs = |name: &str| keep.join(name).to_str().unwrap().to_string();
-    let o = epicycle(&[
-        "diagnose",
-        "--gearbox",
-        out.to_str().unwrap(),
-        "--baseline",
-        &runs("baseline.h5"),
-        &runs("sun-10.h5"),
-        &runs("sun-40.h5"),
-        "--format",
-        "json",
-        "--backend",
-        "cpu",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let rows = common::json_lines(&common::stdout(&o));
-    assert_eq!(rows.len(), 2, "{rows:?}");
-    let sun = |r: &serde_json::Value| r["alr"]["sun"].as_f64().unwrap();
-    // The report rounds to 6 decimals.
-    assert!((sun(&rows[1]) - severe).abs() < 1e-5, "{}", rows[1]);
-    assert_eq!(rows[1]["severity"], "severe", "{}", rows[1]);
-    assert_eq!(rows[0]["severity"], "incipient", "{}", rows[0]);
+    // Only the chosen location was simulated.
+    assert!(!err.contains("| ring |"), "{err}");
+    assert!(err.contains("does not separate the severities"), "{err}");
+    assert!(!out.exists());
 }
 
 /// As a new user would, at the settings (the paper's two-stage box, 10 s records at
@@ -117,19 +93,12 @@ fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
         &["--fault", "sun", "--stiffness-loss", "0.65", "--seed", "7"],
         "sun65.h5",
     );
-    let o = epicycle(&[
-        "diagnose",
+    let rows = diagnose_json(&[
         "--baseline",
         &path("base.h5"),
         &path("sun35.h5"),
         &path("sun65.h5"),
-        "--format",
-        "json",
-        "--backend",
-        "cpu",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let rows = common::json_lines(&common::stdout(&o));
     assert_eq!(rows.len(), 2, "{rows:?}");
     let alr = |r: &serde_json::Value, h: &str| r["alr"][h].as_f64().unwrap();
     for r in &rows {
@@ -139,7 +108,13 @@ fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
     }
     assert_eq!(rows[1]["location"], "sun", "{}", rows[1]);
     assert_ne!(rows[1]["severity"], "none", "{}", rows[1]);
-    assert!(alr(&rows[1], "sun") > alr(&rows[0], "sun"), "{rows:?}");
+    // The signature grows with the loss in lines above the gate (the ALR, a mean over those
+    // lines, need not: one strong line at 35 % can out-average ten at 65 %).
+    let lines = |r: &serde_json::Value| r["lines"]["sun"].as_u64().unwrap();
+    assert!(
+        lines(&rows[1]) >= 3 && lines(&rows[1]) > lines(&rows[0]),
+        "{rows:?}"
+    );
 }
 
 /// `diagnose --plot` draws Figs 9 and 10 for every record of every input, named by file

@@ -8,7 +8,7 @@ use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
 use epicycle::plan::DiagnosisConfig;
-use epicycle::simulate::study::{markdown_table, run_study, StudyConfig};
+use epicycle::simulate::study::{markdown_table, run_study, thresholds_toml, StudyConfig};
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
@@ -60,22 +60,20 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     let result = run_study(&study, &dir, &DiagnosisConfig::default(), backend.as_ref())?;
     eprint!("{}", markdown_table(&result));
     let t = result.thresholds(&locations)?;
-    let g = &base.gearbox;
-    let mut toml = format!(
-        "# Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, \
-         {} s records at {} Hz, {} dB SNR, {} rpm.\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
-        locations.iter().map(|f| f.to_string()).collect::<Vec<_>>().join(", "),
-        base.duration_s, base.sample_rate_hz, base.snr_db, base.input_rpm,
-        g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
+    let header = format!(
+        "Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, {} s records \
+         at {} Hz, {} dB SNR, {} rpm.",
+        locations
+            .iter()
+            .map(|f| f.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        base.duration_s,
+        base.sample_rate_hz,
+        base.snr_db,
+        base.input_rpm
     );
-    if let Some(a) = &g.planet_angles_deg {
-        toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
-    }
-    toml.push_str(&format!(
-        // Full precision: the 40 % run sits exactly on the severe threshold.
-        "\n[thresholds]\nalarm = {:?}\nmoderate = {:?}\nsevere = {:?}\n",
-        t.alarm, t.moderate, t.severe
-    ));
+    let toml = thresholds_toml(&header, &base.gearbox, &t);
     match &args.output {
         Some(p) => {
             std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;

@@ -296,9 +296,45 @@ pub fn markdown_table(result: &StudyResult) -> String {
     s
 }
 
+/// The file `calibrate` writes: `[gearbox]` and the calibrated `[thresholds]`, which
+/// `diagnose --gearbox` reads ([`crate::config::ConfigFile`]). Full precision: the 40 % run
+/// sits exactly on the severe threshold and must read severe.
+pub fn thresholds_toml(header: &str, g: &crate::geometry::GearboxSpec, t: &Thresholds) -> String {
+    let mut toml = format!(
+        "# {header}\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
+        g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
+    );
+    if let Some(a) = &g.planet_angles_deg {
+        toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
+    }
+    toml.push_str(&format!(
+        "\n[thresholds]\nalarm = {:?}\nmoderate = {:?}\nsevere = {:?}\n",
+        t.alarm, t.moderate, t.severe
+    ));
+    toml
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What `calibrate` writes, `diagnose --gearbox` reads back unchanged.
+    #[test]
+    fn calibrated_thresholds_round_trip_through_the_gearbox_file() {
+        let t = result(0.3141592653589793, 1.0918, 0.05)
+            .thresholds(&[Fault::Sun])
+            .unwrap();
+        let mut g = crate::geometry::GearboxSpec::paper_simulation();
+        g.planet_angles_deg = Some(vec![0.0, 91.5, 180.0, 271.5]);
+        let text = thresholds_toml("calibrated", &g, &t);
+        let file = crate::config::ConfigFile::parse(&text).unwrap();
+        assert_eq!(file.gearbox.as_ref(), Some(&g), "{text}");
+        let read = &file.diagnosis.thresholds;
+        assert_eq!(
+            (read.alarm, read.moderate, read.severe),
+            (t.alarm, t.moderate, t.severe)
+        );
+    }
 
     fn result(sun10: f64, sun40: f64, healthy: f64) -> StudyResult {
         let row = |fault, loss, alr| StudyRow {
