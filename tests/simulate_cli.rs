@@ -1,14 +1,28 @@
-//! `calibrate` through the binary on a small gearbox file: 1 s records, the CPU backend.
+//! `simulate`, `calibrate` and `diagnose --plot` through the binary, as a user would.
 
 mod common;
 
 use common::{epicycle, stderr};
 
+/// `epicycle diagnose ARGS --format json --backend cpu`, which must succeed: its rows.
+fn diagnose_json(args: &[&str]) -> Vec<serde_json::Value> {
+    let mut all = vec!["diagnose"];
+    all.extend_from_slice(args);
+    all.extend(["--format", "json", "--backend", "cpu"]);
+    let o = epicycle(&all);
+    assert!(o.status.success(), "{}", stderr(&o));
+    common::json_lines(&common::stdout(&o))
+}
+
+/// `calibrate` through the binary on a user's gearbox file (the paper's planetary stage
+/// alone): it prints the table of its 10 % and 40 % runs and, where those runs do not
+/// separate the severities (short records at 10 dB: the 10 % sun fault is under the noise
+/// gate, docs/study-paper.md), refuses and writes nothing. That the file it writes when they
+/// do is what `diagnose --gearbox` reads is `study::tests`'s round trip.
 #[test]
-fn calibrate_runs_on_a_user_gearbox_and_writes_or_refuses_thresholds() {
+fn calibrate_shows_its_runs_and_refuses_thresholds_it_cannot_separate() {
     let dir = tempfile::tempdir().unwrap();
     let toml = dir.path().join("box.toml");
-    // The paper's planetary stage alone (no [simulation.fixed_stage]), at its speed.
     std::fs::write(
         &toml,
         "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
@@ -20,6 +34,8 @@ fn calibrate_runs_on_a_user_gearbox_and_writes_or_refuses_thresholds() {
         "calibrate",
         "--gearbox",
         toml.to_str().unwrap(),
+        "--locations",
+        "sun",
         "--duration",
         "1.0",
         "--sample-rate",
@@ -30,48 +46,37 @@ fn calibrate_runs_on_a_user_gearbox_and_writes_or_refuses_thresholds() {
         out.to_str().unwrap(),
     ]);
     let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
     assert!(!err.contains("panicked"), "{err}");
-    // The table of the 10 % and 40 % runs is always shown.
-    assert!(err.contains("| sun | 40 % |"), "{err}");
-    if o.status.success() {
-        let text = std::fs::read_to_string(&out).unwrap();
-        assert!(
-            text.contains("[thresholds]") && text.contains("ring_teeth = 100"),
-            "{text}"
-        );
-    } else {
-        // At 1 s and 10 dB the ALR may not separate the severities: said so, nothing written.
-        assert!(err.contains("does not separate the severities"), "{err}");
-        assert!(!out.exists());
-    }
+    assert!(
+        err.contains("| sun | 10 % |") && err.contains("| sun | 40 % |"),
+        "{err}"
+    );
+    // Only the chosen location was simulated.
+    assert!(!err.contains("| ring |"), "{err}");
+    assert!(err.contains("does not separate the severities"), "{err}");
+    assert!(!out.exists());
 }
 
-/// As a new user would: `simulate` a healthy baseline and sun faults at 35 % and 65 %, then
-/// `diagnose` names both `sun`, the worse one with the larger ALR. At 40 dB SNR: with 4 s
-/// records (kept short for the test) the 35 % fault's lines are under the noise floor at
-/// 10 dB (see docs/study-paper.md), and this test is about the chain, not the noise.
+/// As a new user would, at the issue's settings (the paper's two-stage box, 10 s records at
+/// 20 kHz, 10 dB SNR): `simulate` a healthy baseline and sun faults at 35 % and 65 %, then
+/// `diagnose`. The 65 % fault is named `sun`. At 35 % only one sun-comb line clears the noise
+/// gate at 10 dB (docs/study-paper.md), fewer than the 3 lines location asks for, so the row
+/// reads healthy; its sun ALR is still far above the ring's and the planet's and above the
+/// alarm level, which is what this test holds it to.
 #[test]
-fn simulated_sun_faults_are_named_sun_against_a_simulated_baseline() {
+fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
     let dir = tempfile::tempdir().unwrap();
-    let toml = dir.path().join("box.toml");
-    std::fs::write(
-        &toml,
-        "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
-         [simulation]\ninput_rpm = 913\n",
-    )
-    .unwrap();
     let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
     let sim = |extra: &[&str], out: &str| {
         let mut args = vec![
             "simulate",
-            "--gearbox",
-            toml.to_str().unwrap(),
             "--duration",
-            "4",
+            "10",
             "--sample-rate",
-            "12000",
+            "20000",
             "--snr-db",
-            "40",
+            "10",
         ];
         args.extend_from_slice(extra);
         let out = path(out);
@@ -88,23 +93,55 @@ fn simulated_sun_faults_are_named_sun_against_a_simulated_baseline() {
         &["--fault", "sun", "--stiffness-loss", "0.65", "--seed", "7"],
         "sun65.h5",
     );
-    let o = epicycle(&[
-        "diagnose",
+    let rows = diagnose_json(&[
         "--baseline",
         &path("base.h5"),
         &path("sun35.h5"),
         &path("sun65.h5"),
-        "--format",
-        "json",
-        "--backend",
-        "cpu",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let rows = common::json_lines(&common::stdout(&o));
     assert_eq!(rows.len(), 2, "{rows:?}");
+    let alr = |r: &serde_json::Value, h: &str| r["alr"][h].as_f64().unwrap();
     for r in &rows {
-        assert_eq!(r["location"], "sun", "{r}");
+        let sun = alr(r, "sun");
+        assert!(sun > 0.2, "{r}");
+        assert!(sun > 4.0 * alr(r, "ring").max(alr(r, "planet")), "{r}");
     }
-    let sun = |r: &serde_json::Value| r["alr"]["sun"].as_f64().unwrap();
-    assert!(sun(&rows[1]) > sun(&rows[0]), "{rows:?}");
+    assert_eq!(rows[1]["location"], "sun", "{}", rows[1]);
+    assert_ne!(rows[1]["severity"], "none", "{}", rows[1]);
+    // The signature grows with the loss in lines above the gate (the ALR, a mean over those
+    // lines, need not: one strong line at 35 % can out-average ten at 65 %).
+    let lines = |r: &serde_json::Value| r["lines"]["sun"].as_u64().unwrap();
+    assert!(
+        lines(&rows[1]) >= 3 && lines(&rows[1]) > lines(&rows[0]),
+        "{rows:?}"
+    );
+}
+
+/// `diagnose --plot` draws Figs 9 and 10 for every record of every input, named by file
+/// stem and record index, and `--plot-records` caps the records drawn per file.
+#[test]
+fn plot_draws_every_record_up_to_the_cap() {
+    let (fleet, base) = common::paper_box();
+    let dir = tempfile::tempdir().unwrap();
+    let figs = dir.path().join("figs");
+    let o = common::diagnose_paths(
+        &fleet,
+        &base,
+        &["--plot", figs.to_str().unwrap(), "--plot-records", "3"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let names: Vec<String> = std::fs::read_dir(&figs)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for i in 0..3 {
+        for fig in ["fig9-raw-spectrum.png", "fig10-comb-sun.svg"] {
+            let want = format!("fleet-r{i}-{fig}");
+            assert!(names.contains(&want), "{want} not in {names:?}");
+        }
+    }
+    assert!(
+        !names.iter().any(|n| n.starts_with("fleet-r3-")),
+        "{names:?}"
+    );
 }

@@ -8,7 +8,7 @@ use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
 use epicycle::plan::DiagnosisConfig;
-use epicycle::simulate::study::{markdown_table, run_study, StudyConfig};
+use epicycle::simulate::study::{markdown_table, run_study, thresholds_toml, StudyConfig};
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
@@ -21,16 +21,36 @@ pub struct CalibrateArgs {
     /// Keep the simulated archives in this folder (default: a temporary one).
     #[arg(long, value_name = "DIR")]
     pub keep: Option<PathBuf>,
+    /// Fault locations to simulate and take the thresholds over (comma-separated). A location
+    /// whose 10 % and 40 % runs the simulation does not separate at these settings makes the
+    /// whole calibration refuse, so leave it out to calibrate the others.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "ring,sun,planet"
+    )]
+    pub locations: Vec<super::simulate::FaultArg>,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
 
 pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     let base = args.sim.config()?;
-    let study = StudyConfig {
+    let locations: Vec<Fault> = args
+        .locations
+        .iter()
+        .filter_map(|&l| super::simulate::fault_of(l))
+        .collect();
+    anyhow::ensure!(
+        !locations.is_empty(),
+        "--locations needs ring, sun or planet"
+    );
+    let mut study = StudyConfig {
         seed: args.sim.seed,
         ..StudyConfig::calibration(base.clone())
     };
+    study.cases.retain(|(f, _)| locations.contains(f));
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = args
         .keep
@@ -39,21 +59,21 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     let backend = args.backend.open()?;
     let result = run_study(&study, &dir, &DiagnosisConfig::default(), backend.as_ref())?;
     eprint!("{}", markdown_table(&result));
-    let t = result.thresholds(&Fault::ALL)?;
-    let g = &base.gearbox;
-    let mut toml = format!(
-        "# Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at ring, sun and\n\
-         # planet, {} s records at {} Hz, {} dB SNR, {} rpm.\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
-        base.duration_s, base.sample_rate_hz, base.snr_db, base.input_rpm,
-        g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
+    let t = result.thresholds(&locations)?;
+    let header = format!(
+        "Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, {} s records \
+         at {} Hz, {} dB SNR, {} rpm.",
+        locations
+            .iter()
+            .map(|f| f.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        base.duration_s,
+        base.sample_rate_hz,
+        base.snr_db,
+        base.input_rpm
     );
-    if let Some(a) = &g.planet_angles_deg {
-        toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
-    }
-    toml.push_str(&format!(
-        "\n[thresholds]\nalarm = {:.4}\nmoderate = {:.4}\nsevere = {:.4}\n",
-        t.alarm, t.moderate, t.severe
-    ));
+    let toml = thresholds_toml(&header, &base.gearbox, &t);
     match &args.output {
         Some(p) => {
             std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;

@@ -116,8 +116,10 @@ impl StudyResult {
             .filter(|r| r.fault.is_none())
             .flat_map(|r| r.alr)
             .fold(0.0f64, f64::max);
-        // A 40 % fault that reads no higher than a healthy record gives no threshold at all.
-        if !(moderate < severe) || severe <= healthy {
+        // A 40 % fault that reads no higher than a healthy record gives no threshold at all,
+        // and a 10 % one that reads no higher gives an alarm level (≤ moderate) that a healthy
+        // record would trip.
+        if !(moderate < severe) || severe <= healthy || moderate <= healthy {
             return Err(Error::parameter(
                 "calibration",
                 format!(
@@ -294,4 +296,86 @@ pub fn markdown_table(result: &StudyResult) -> String {
         ));
     }
     s
+}
+
+/// The file `calibrate` writes: `[gearbox]` and the calibrated `[thresholds]`, which
+/// `diagnose --gearbox` reads ([`crate::config::ConfigFile`]). Full precision: the 40 % run
+/// sits exactly on the severe threshold and must read severe.
+pub fn thresholds_toml(header: &str, g: &crate::geometry::GearboxSpec, t: &Thresholds) -> String {
+    let mut toml = format!(
+        "# {header}\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
+        g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
+    );
+    if let Some(a) = &g.planet_angles_deg {
+        toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
+    }
+    toml.push_str(&format!(
+        "\n[thresholds]\nalarm = {:?}\nmoderate = {:?}\nsevere = {:?}\n",
+        t.alarm, t.moderate, t.severe
+    ));
+    toml
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What `calibrate` writes, `diagnose --gearbox` reads back unchanged.
+    #[test]
+    fn calibrated_thresholds_round_trip_through_the_gearbox_file() {
+        let t = result(0.3141592653589793, 1.0918, 0.05)
+            .thresholds(&[Fault::Sun])
+            .unwrap();
+        let mut g = crate::geometry::GearboxSpec::paper_simulation();
+        g.planet_angles_deg = Some(vec![0.0, 91.5, 180.0, 271.5]);
+        let text = thresholds_toml("calibrated", &g, &t);
+        let file = crate::config::ConfigFile::parse(&text).unwrap();
+        assert_eq!(file.gearbox.as_ref(), Some(&g), "{text}");
+        let read = &file.diagnosis.thresholds;
+        assert_eq!(
+            (read.alarm, read.moderate, read.severe),
+            (t.alarm, t.moderate, t.severe)
+        );
+    }
+
+    fn result(sun10: f64, sun40: f64, healthy: f64) -> StudyResult {
+        let row = |fault, loss, alr| StudyRow {
+            fault,
+            loss,
+            alr,
+            found: Vec::new(),
+            file: PathBuf::new(),
+        };
+        StudyResult {
+            rows: vec![
+                row(None, 0.0, [healthy, 0.0, 0.0]),
+                row(Some(Fault::Sun), 0.10, [0.0, sun10, 0.0]),
+                row(Some(Fault::Sun), 0.40, [0.0, sun40, 0.0]),
+            ],
+            baseline: PathBuf::new(),
+            n_samples: 0,
+            simulated_s: 0.0,
+            wall_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn thresholds_come_from_the_10_and_40_percent_runs() {
+        let t = result(0.3, 1.1, 0.05).thresholds(&[Fault::Sun]).unwrap();
+        assert_eq!((t.moderate, t.severe), (0.3, 1.1));
+        assert!((t.alarm - 0.075).abs() < 1e-12, "{t:?}");
+        // A location without runs is an error, not a default.
+        assert!(result(0.3, 1.1, 0.05).thresholds(&[Fault::Ring]).is_err());
+    }
+
+    #[test]
+    fn thresholds_a_healthy_record_would_trip_are_refused() {
+        // The 10 % run under the healthy level: the alarm (≤ moderate) would fire on health.
+        let e = result(0.0, 1.1, 0.06)
+            .thresholds(&[Fault::Sun])
+            .unwrap_err();
+        assert!(e.to_string().contains("does not separate"), "{e}");
+        // The 40 % run no higher than health.
+        assert!(result(0.01, 0.05, 0.06).thresholds(&[Fault::Sun]).is_err());
+    }
 }
