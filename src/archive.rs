@@ -30,6 +30,29 @@ pub struct Layout {
     pub label: String,
     /// Optional group whose attributes hold the tooth counts.
     pub gearbox: String,
+    /// The signal is stored `[n_samples, n_records]`, as MATLAB v7.3 stores an
+    /// n_records × n_samples matrix; 1-D datasets may then be `[n, 1]` or `[1, n]`.
+    pub transposed: bool,
+    /// Optional scalar dataset holding the sample rate in Hz (a MATLAB variable such as `fs`),
+    /// read when the signal has no `sample_rate_hz` attribute. Empty: none.
+    pub sample_rate: String,
+}
+
+impl Layout {
+    /// The layout of a MATLAB v7.3 `.mat` file: the records are variable `signal` (an
+    /// n_records × n_samples matrix), the speeds and the sample rate optional variables.
+    pub fn mat(signal: &str, input_rpm: Option<&str>, sample_rate: Option<&str>) -> Self {
+        let var = |v: &str| format!("/{}", v.trim_start_matches('/'));
+        Layout {
+            signal: var(signal),
+            input_rpm: input_rpm.map(var).unwrap_or_default(),
+            id: String::new(),
+            label: String::new(),
+            gearbox: "/gearbox".into(),
+            transposed: true,
+            sample_rate: sample_rate.map(var).unwrap_or_default(),
+        }
+    }
 }
 
 impl Default for Layout {
@@ -40,6 +63,8 @@ impl Default for Layout {
             id: "/records/id".into(),
             label: "/records/label".into(),
             gearbox: "/gearbox".into(),
+            transposed: false,
+            sample_rate: String::new(),
         }
     }
 }
@@ -82,20 +107,33 @@ impl ArchiveReader {
                 })
             }
         }
-        let file = unlocked().open(path).map_err(|e| {
-            err(format!(
-                "cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"
-            ))
-        })?;
+        let file = open_unlocked(path)?;
 
         let sig_path = layout.signal.as_str();
-        let signal = open_dataset(&file, sig_path)
-            .map_err(err)?
-            .ok_or_else(|| err(format!("`{sig_path}` is missing")))?;
+        let signal = match open_dataset(&file, sig_path).map_err(err)? {
+            Some(d) => d,
+            None => {
+                let hint = mat_hint(path, &file);
+                return Err(err(format!("`{sig_path}` is missing{hint}")));
+            }
+        };
+        if let Some(class) = matlab_class(&signal) {
+            if !MATLAB_NUMERIC.contains(&class.as_str()) {
+                return Err(err(format!(
+                    "MATLAB variable `{}` is of class {class}, expected a numeric matrix",
+                    sig_path.trim_start_matches('/')
+                )));
+            }
+        }
         let shape = signal.shape();
+        let (rows, cols) = if layout.transposed {
+            ("n_samples", "n_records")
+        } else {
+            ("n_records", "n_samples")
+        };
         if shape.len() != 2 {
             return Err(err(format!(
-                "`{sig_path}` has rank {}, expected 2 ([n_records, n_samples])",
+                "`{sig_path}` has rank {}, expected 2 ([{rows}, {cols}])",
                 shape.len()
             )));
         }
@@ -106,9 +144,19 @@ impl ArchiveReader {
                 describe(&desc)
             )));
         }
-        let (n_records, n_samples) = (shape[0], shape[1]);
+        let (n_records, n_samples) = if layout.transposed {
+            (shape[1], shape[0])
+        } else {
+            (shape[0], shape[1])
+        };
         if n_samples == 0 && n_records > 0 {
             return Err(err(format!("`{sig_path}` has no samples per record")));
+        }
+        // Metadata is read whole: refuse counts no archive can have before allocating.
+        if n_records > MAX_RECORDS {
+            return Err(err(format!(
+                "`{sig_path}` claims {n_records} records, more than the {MAX_RECORDS} supported"
+            )));
         }
 
         let check_len = |name: &str, len: usize| -> Result<()> {
@@ -119,7 +167,14 @@ impl ArchiveReader {
             }
             Ok(())
         };
-        let input_rpm = match open_1d(&file, &layout.input_rpm).map_err(err)? {
+        let open_meta = |name: &str| -> Result<Option<Dataset>> {
+            let ds = open_1d(&file, name, layout.transposed).map_err(err)?;
+            if let Some(ds) = &ds {
+                check_len(name, ds.size())?;
+            }
+            Ok(ds)
+        };
+        let input_rpm = match open_meta(&layout.input_rpm)? {
             None => None,
             Some(ds) => {
                 let name = layout.input_rpm.as_str();
@@ -138,7 +193,7 @@ impl ArchiveReader {
             }
         };
         let strings = |name: &str| -> Result<Option<Vec<String>>> {
-            match open_1d(&file, name).map_err(err)? {
+            match open_meta(name)? {
                 None => Ok(None),
                 Some(ds) => {
                     let v = read_strings(&ds, name).map_err(err)?;
@@ -188,18 +243,37 @@ impl ArchiveReader {
     pub fn sample_rate_hz(&self) -> Result<Option<f64>> {
         let err = |reason: String| Error::archive(&self.path, reason);
         let what = format!("attribute `sample_rate_hz` of `{}`", self.layout.signal);
-        let Some(attr) = open_attr(&self.signal, "sample_rate_hz").map_err(err)? else {
-            return Ok(None);
+        let v = match open_attr(&self.signal, "sample_rate_hz").map_err(err)? {
+            Some(attr) => read_numeric_attr(&attr, &what).map_err(err)?,
+            None => {
+                let name = self.layout.sample_rate.as_str();
+                let Some(ds) = open_dataset(&self.file, name).map_err(err)? else {
+                    return Ok(None);
+                };
+                let what = format!("`{name}`");
+                let desc = descriptor(ds.dtype(), name).map_err(err)?;
+                if !is_numeric(&desc) {
+                    return Err(err(format!(
+                        "{what} holds {}, expected a number",
+                        describe(&desc)
+                    )));
+                }
+                if ds.size() != 1 {
+                    return Err(err(format!(
+                        "{what} has {} values, expected one",
+                        ds.size()
+                    )));
+                }
+                let v: Vec<f64> = ds
+                    .read_raw()
+                    .map_err(|e| err(format!("cannot read {what}: {e}")))?;
+                return check_rate(v[0], &what).map(Some).map_err(err);
+            }
         };
-        let v = read_numeric_attr(&attr, &what).map_err(err)?;
         if v.len() != 1 {
             return Err(err(format!("{what} has {} values, expected one", v.len())));
         }
-        let rate = v[0];
-        if !(rate.is_finite() && rate > 0.0) {
-            return Err(err(format!("{what} is {rate}, expected a positive number")));
-        }
-        Ok(Some(rate))
+        check_rate(v[0], &what).map(Some).map_err(err)
     }
 
     /// The gearbox group's attributes; `Ok(None)` if the group is absent; [`Error::Archive`] naming
@@ -268,7 +342,14 @@ impl ArchiveReader {
         if start >= end {
             return Ok(Vec::new());
         }
-        let arr: Array2<f64> = self.signal.read_slice_2d(s![start..end, ..]).map_err(|e| {
+        let read = if self.layout.transposed {
+            self.signal
+                .read_slice_2d(s![.., start..end])
+                .map(|a: Array2<f64>| a.reversed_axes())
+        } else {
+            self.signal.read_slice_2d(s![start..end, ..])
+        };
+        let arr = read.map_err(|e| {
             Error::archive(
                 &self.path,
                 format!(
@@ -281,11 +362,115 @@ impl ArchiveReader {
     }
 }
 
-/// True if every component of the absolute or relative `path` exists.
+/// Records per archive beyond which the metadata (speeds, ids) could not be held.
+const MAX_RECORDS: usize = 1 << 28;
+
+fn check_rate(rate: f64, what: &str) -> std::result::Result<f64, String> {
+    if !(rate.is_finite() && rate > 0.0) {
+        return Err(format!("{what} is {rate}, expected a positive number"));
+    }
+    Ok(rate)
+}
+
+/// MATLAB classes a signal may have.
+const MATLAB_NUMERIC: [&str; 10] = [
+    "double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
+];
+
+/// The `MATLAB_class` attribute of a MATLAB v7.3 variable, if any.
+fn matlab_class(ds: &Dataset) -> Option<String> {
+    let attr = open_attr(ds, "MATLAB_class").ok()??;
+    read_string_attr(&attr)
+}
+
+/// A scalar string attribute of any HDF5 string type (None for other types).
+fn read_string_attr(attr: &Attribute) -> Option<String> {
+    match attr.dtype().ok()?.to_descriptor().ok()? {
+        TypeDescriptor::VarLenUnicode => attr
+            .read_scalar::<VarLenUnicode>()
+            .ok()
+            .map(|s| s.to_string()),
+        TypeDescriptor::VarLenAscii => attr.read_scalar::<VarLenAscii>().ok().map(|s| s.to_string()),
+        TypeDescriptor::FixedAscii(n) if n <= 64 => attr
+            .read_scalar::<FixedAscii<64>>()
+            .ok()
+            .map(|s| s.as_str().to_owned()),
+        _ => None,
+    }
+}
+
+/// True if the file starts with MATLAB's v7.3 text header (in HDF5's user block).
+pub fn is_mat_file(path: &Path) -> bool {
+    let mut head = [0u8; 19];
+    std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
+        .is_ok()
+        && &head == b"MATLAB 7.3 MAT-file"
+}
+
+/// A MATLAB variable at the root of a v7.3 file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MatVariable {
+    pub name: String,
+    /// `MATLAB_class` (double, single, char, cell, ...), or "" without one.
+    pub class: String,
+    /// As MATLAB shows it (rows × columns): HDF5's shape reversed.
+    pub matlab_shape: Vec<usize>,
+}
+
+/// The root datasets of a MATLAB v7.3 file (at most 200).
+pub fn mat_variables(path: &Path) -> Result<Vec<MatVariable>> {
+    let file = open_unlocked(path)?;
+    Ok(mat_variables_of(&file))
+}
+
+fn mat_variables_of(file: &File) -> Vec<MatVariable> {
+    let mut names = file.member_names().unwrap_or_default();
+    names.sort();
+    names
+        .into_iter()
+        .filter(|n| !n.starts_with('#'))
+        .take(200)
+        .filter_map(|name| {
+            let ds = file.dataset(&name).ok()?;
+            let mut matlab_shape = ds.shape();
+            matlab_shape.reverse();
+            Some(MatVariable {
+                class: matlab_class(&ds).unwrap_or_default(),
+                name,
+                matlab_shape,
+            })
+        })
+        .collect()
+}
+
+/// For a missing signal in a `.mat` file: which variables could be named instead.
+fn mat_hint(path: &Path, file: &File) -> String {
+    if !is_mat_file(path) {
+        return String::new();
+    }
+    let vars: Vec<String> = mat_variables_of(file)
+        .iter()
+        .filter(|v| MATLAB_NUMERIC.contains(&v.class.as_str()) && v.matlab_shape.len() == 2)
+        .map(|v| format!("{} ({}×{})", v.name, v.matlab_shape[0], v.matlab_shape[1]))
+        .collect();
+    format!(
+        " (a MATLAB v7.3 file: name the records' variable with --mat-variable; numeric \
+         matrices: {})",
+        if vars.is_empty() {
+            "none".to_string()
+        } else {
+            vars.join(", ")
+        }
+    )
+}
+
+/// True if every component of the absolute or relative `path` exists; an empty path is
+/// absent (the layout's way of saying "none").
 fn exists(file: &File, path: &str) -> bool {
     let trimmed = path.trim_matches('/');
     if trimmed.is_empty() {
-        return true;
+        return path == "/";
     }
     let mut prefix = String::new();
     for part in trimmed.split('/').filter(|p| !p.is_empty()) {
@@ -307,12 +492,20 @@ fn open_dataset(file: &File, path: &str) -> std::result::Result<Option<Dataset>,
         .map_err(|_| format!("`{path}` is not a dataset"))
 }
 
-fn open_1d(file: &File, path: &str) -> std::result::Result<Option<Dataset>, String> {
+/// A 1-D dataset; with `vector_ok`, also a 2-D one with a single row or column (a MATLAB
+/// vector).
+fn open_1d(
+    file: &File,
+    path: &str,
+    vector_ok: bool,
+) -> std::result::Result<Option<Dataset>, String> {
     let Some(ds) = open_dataset(file, path)? else {
         return Ok(None);
     };
     let ndim = ds.ndim();
-    if ndim != 1 {
+    let shape = ds.shape();
+    let vector = ndim == 2 && shape.contains(&1);
+    if ndim != 1 && !(vector_ok && vector) {
         return Err(format!(
             "`{path}` has rank {ndim}, expected 1 ([n_records])"
         ));
@@ -369,12 +562,7 @@ pub struct Entry {
 
 /// Every group and dataset of the file, depth first in name order (at most `limit`).
 pub fn contents(path: &Path, limit: usize) -> Result<Vec<Entry>> {
-    let file = unlocked().open(path).map_err(|e| {
-        Error::archive(
-            path,
-            format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"),
-        )
-    })?;
+    let file = open_unlocked(path)?;
     let mut out = Vec::new();
     fn walk(group: &Group, prefix: &str, out: &mut Vec<Entry>, limit: usize) {
         let mut names = group.member_names().unwrap_or_default();
@@ -761,6 +949,15 @@ fn unlocked() -> hdf5::file::FileBuilder {
     let mut b = File::with_options();
     b.with_fapl(|p| p.file_locking(false));
     b
+}
+
+fn open_unlocked(path: &Path) -> Result<File> {
+    unlocked().open(path).map_err(|e| {
+        Error::archive(
+            path,
+            format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"),
+        )
+    })
 }
 
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);

@@ -18,6 +18,7 @@ pub mod error;
 pub mod figures;
 pub mod geometry;
 pub mod indicator;
+pub mod ingest;
 pub mod model;
 pub mod pipeline;
 pub mod plan;

@@ -8,12 +8,13 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
-use crate::archive::{ArchiveReader, Layout};
+use crate::archive::Layout;
 use crate::backend::{Backend, RecordBands};
 use crate::comb::{Band, LineMeasure};
 use crate::error::{Error, Result};
 use crate::geometry::{Gearbox, GearboxSpec};
 use crate::indicator::{combine_baseline, locate, Alr, Location, Severity};
+use crate::ingest::Reader;
 use crate::plan::Plan;
 use crate::spectrum::{quantile, refine_carrier_hz, SpectrumAnalyzer};
 use crate::track::{track, TrackInfo, TrackingMode};
@@ -237,11 +238,15 @@ pub struct SourceOptions {
     pub gearbox: Option<GearboxSpec>,
     /// Records read at a time.
     pub chunk_records: usize,
+    /// Read archives in a worker process run from this executable (the `epicycle` binary,
+    /// which answers [`crate::ingest::WORKER_SUBCOMMAND`]), so that a crash of the HDF5
+    /// library costs one file, not the run. None: read in this process.
+    pub isolation: Option<PathBuf>,
 }
 
 /// An opened archive with its gearbox, sample rate and per-record speeds resolved.
 pub struct Source {
-    pub reader: ArchiveReader,
+    pub reader: Reader,
     pub gearbox: GearboxSpec,
     pub sample_rate_hz: f64,
     pub input_rpm: Vec<f64>,
@@ -250,7 +255,13 @@ pub struct Source {
 
 impl Source {
     pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
-        let reader = ArchiveReader::open(path, &options.layout)?;
+        let reader = Reader::open(path, &options.layout, options.isolation.as_deref())?;
+        if reader.n_records() == 0 {
+            return Err(Error::archive(
+                path,
+                format!("`{}` holds no records", options.layout.signal),
+            ));
+        }
         // A record is held in memory whole (as f64, with its spectrum): refuse sizes that
         // cannot be real rather than abort on allocation.
         const MAX_SAMPLES: usize = 1 << 27;

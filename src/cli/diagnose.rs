@@ -83,20 +83,49 @@ pub struct SourceArgs {
     /// Records read and processed at a time (bounds memory).
     #[arg(long, default_value_t = 64, value_name = "N")]
     pub chunk_records: usize,
+    /// MATLAB v7.3 .mat input: the variable holding the records, an n_records × n_samples
+    /// matrix (replaces --signal-dataset).
+    #[arg(long, value_name = "NAME")]
+    pub mat_variable: Option<String>,
+    /// MATLAB variable with one input speed (rpm) per record.
+    #[arg(long, value_name = "NAME", requires = "mat_variable")]
+    pub mat_rpm_variable: Option<String>,
+    /// MATLAB scalar variable holding the sample rate in Hz (such as `fs`).
+    #[arg(long, value_name = "NAME", requires = "mat_variable")]
+    pub mat_fs_variable: Option<String>,
+    /// Read archives in this process instead of a worker process per file (faster to start,
+    /// but a crash of the HDF5 library on a malformed file then ends the whole run).
+    #[arg(long)]
+    pub in_process: bool,
 }
 
 impl SourceArgs {
     pub fn options(&self, gearbox: Option<epicycle::geometry::GearboxSpec>) -> SourceOptions {
-        SourceOptions {
-            layout: Layout {
+        let layout = match &self.mat_variable {
+            Some(var) => Layout::mat(
+                var,
+                self.mat_rpm_variable.as_deref(),
+                self.mat_fs_variable.as_deref(),
+            ),
+            None => Layout {
                 signal: self.signal_dataset.clone(),
                 input_rpm: self.rpm_dataset.clone(),
                 ..Layout::default()
             },
+        };
+        // Without a path to ourselves there is no worker to run: read in-process.
+        let isolation = if self.in_process {
+            None
+        } else {
+            std::env::current_exe().ok()
+        };
+        SourceOptions {
+            layout,
             sample_rate_hz: self.sample_rate,
             input_rpm: self.input_rpm,
             gearbox,
             chunk_records: self.chunk_records,
+            isolation,
         }
     }
 }

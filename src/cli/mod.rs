@@ -53,6 +53,15 @@ pub enum Command {
     Study(study::StudyArgs),
     /// Simulate 10 % and 40 % stiffness loss at each location and write severity thresholds.
     Calibrate(calibrate::CalibrateArgs),
+    /// Internal: read one archive for a parent `diagnose` (see `epicycle::ingest`).
+    #[command(name = "__read-worker", hide = true)]
+    ReadWorker(ReadWorkerArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ReadWorkerArgs {
+    pub file: PathBuf,
+    pub layout_json: String,
 }
 
 pub enum Outcome {
@@ -71,6 +80,17 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Simulate(a) => simulate::run(a),
         Command::Study(a) => study::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::ReadWorker(a) => {
+            let (stdin, stdout) = (std::io::stdin(), std::io::stdout());
+            // A parent that went away is no failure of ours.
+            let _ = epicycle::ingest::serve(
+                &a.file,
+                &a.layout_json,
+                &mut stdin.lock(),
+                &mut std::io::BufWriter::with_capacity(1 << 20, stdout.lock()),
+            );
+            Ok(Outcome::Clean)
+        }
     }
 }
 

@@ -1,0 +1,549 @@
+//! Reading archives in a worker process, so that a crash of the HDF5 C library on a malformed
+//! file costs that file (or its records not yet read), not the run.
+//!
+//! The binary re-executes itself as `epicycle __read-worker FILE LAYOUT_JSON`; the worker opens
+//! the file with [`ArchiveReader`] and answers over its stdout in frames: one tag byte, a u64
+//! little-endian payload length, then the payload. It sends the per-record speeds (`P`, f64
+//! LE), then the metadata (`M`, JSON) or an error (`E`, UTF-8); then, for every request read
+//! from its stdin (u64 LE start, u64 LE count), the rows (`D`: u64 start, u64 count, then
+//! count × n_samples f64 LE) or an error (`E`). The parent reads with [`Reader::Worker`]; a
+//! worker that dies (signal, non-zero exit) or sends a torn frame becomes an [`Error::Archive`]
+//! that says so, for the open or for the records not yet received.
+//!
+//! [`Reader`] is what [`crate::pipeline::Source`] reads from: in-process ([`Reader::Local`],
+//! for library users and tests) or in a worker ([`Reader::Worker`], what `diagnose` uses).
+
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, ChildStdout, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+
+use serde::{Deserialize, Serialize};
+
+use crate::archive::{ArchiveReader, Layout, RecordMeta};
+use crate::error::{Error, Result};
+use crate::geometry::GearboxSpec;
+
+/// The hidden subcommand the binary answers as a worker.
+pub const WORKER_SUBCOMMAND: &str = "__read-worker";
+
+/// Test hook: `EPICYCLE_TEST_WORKER_CRASH=NAME` makes the worker crash (SIGSEGV) when opening a
+/// file whose name is NAME; `NAME@K` when asked for a chunk that holds record K.
+pub const CRASH_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_CRASH";
+
+/// The largest frame the parent accepts beyond what it asked for (metadata: ids, labels).
+const MAX_META_BYTES: u64 = 1 << 30;
+
+/// An archive being read, in this process or in a worker.
+#[derive(Debug)]
+pub enum Reader {
+    Local(ArchiveReader),
+    Worker(WorkerReader),
+}
+
+impl Reader {
+    /// Opens `path` in-process, or in a worker run from `worker_exe`.
+    pub fn open(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Result<Self> {
+        match worker_exe {
+            None => ArchiveReader::open(path, layout).map(Reader::Local),
+            Some(exe) => WorkerReader::spawn(exe, path, layout).map(Reader::Worker),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        match self {
+            Reader::Local(r) => r.path(),
+            Reader::Worker(w) => &w.path,
+        }
+    }
+
+    pub fn n_records(&self) -> usize {
+        match self {
+            Reader::Local(r) => r.n_records(),
+            Reader::Worker(w) => w.meta.n_records,
+        }
+    }
+
+    pub fn n_samples(&self) -> usize {
+        match self {
+            Reader::Local(r) => r.n_samples(),
+            Reader::Worker(w) => w.meta.n_samples,
+        }
+    }
+
+    /// See [`ArchiveReader::sample_rate_hz`].
+    pub fn sample_rate_hz(&self) -> Result<Option<f64>> {
+        match self {
+            Reader::Local(r) => r.sample_rate_hz(),
+            Reader::Worker(w) => w.meta.sample_rate_hz.clone().map_err(|e| w.err(e)),
+        }
+    }
+
+    /// See [`ArchiveReader::gearbox`].
+    pub fn gearbox(&self) -> Result<Option<GearboxSpec>> {
+        match self {
+            Reader::Local(r) => r.gearbox(),
+            Reader::Worker(w) => w.meta.gearbox.clone().map_err(|e| w.err(e)),
+        }
+    }
+
+    pub fn meta(&self, record: usize) -> RecordMeta {
+        match self {
+            Reader::Local(r) => r.meta(record),
+            Reader::Worker(w) => RecordMeta {
+                id: w.meta.ids.as_ref().and_then(|v| v.get(record).cloned()),
+                label: w.meta.labels.as_ref().and_then(|v| v.get(record).cloned()),
+                input_rpm: w.input_rpm.as_ref().and_then(|v| v.get(record).copied()),
+            },
+        }
+    }
+
+    pub fn ids(&self) -> Option<&[String]> {
+        match self {
+            Reader::Local(r) => r.ids(),
+            Reader::Worker(w) => w.meta.ids.as_deref(),
+        }
+    }
+
+    pub fn labels(&self) -> Option<&[String]> {
+        match self {
+            Reader::Local(r) => r.labels(),
+            Reader::Worker(w) => w.meta.labels.as_deref(),
+        }
+    }
+
+    pub fn input_rpm(&self) -> Option<&[f64]> {
+        match self {
+            Reader::Local(r) => r.input_rpm(),
+            Reader::Worker(w) => w.input_rpm.as_deref(),
+        }
+    }
+
+    /// See [`ArchiveReader::read_records`].
+    pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
+        match self {
+            Reader::Local(r) => r.read_records(start, count),
+            Reader::Worker(w) => w.read_records(start, count),
+        }
+    }
+}
+
+/// What the worker sends after opening (the speeds travel separately: JSON has no NaN).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct WorkerMeta {
+    n_records: usize,
+    n_samples: usize,
+    sample_rate_hz: std::result::Result<Option<f64>, String>,
+    gearbox: std::result::Result<Option<GearboxSpec>, String>,
+    has_rpm: bool,
+    ids: Option<Vec<String>>,
+    labels: Option<Vec<String>>,
+}
+
+/// An archive read by a worker process.
+#[derive(Debug)]
+pub struct WorkerReader {
+    path: PathBuf,
+    meta: WorkerMeta,
+    input_rpm: Option<Vec<f64>>,
+    proc: Mutex<WorkerProc>,
+}
+
+#[derive(Debug)]
+struct WorkerProc {
+    child: Child,
+    stdin: Option<BufWriter<ChildStdin>>,
+    stdout: BufReader<ChildStdout>,
+    stderr_tail: Arc<Mutex<Vec<u8>>>,
+    /// Set once the worker is gone; every later read gets this reason.
+    dead: Option<String>,
+}
+
+/// The reason of an error, without the file name the parent puts back in front.
+fn reason_of(e: &Error) -> String {
+    match e {
+        Error::Archive { reason, .. } | Error::Record { reason, .. } => reason.clone(),
+        other => other.to_string(),
+    }
+}
+
+impl WorkerReader {
+    fn err(&self, reason: String) -> Error {
+        Error::archive(&self.path, reason)
+    }
+
+    /// Starts `exe __read-worker path layout` and reads what it says about the file.
+    pub fn spawn(exe: &Path, path: &Path, layout: &Layout) -> Result<Self> {
+        let err = |reason: String| Error::archive(path, reason);
+        let layout_json = serde_json::to_string(layout).expect("a layout serializes");
+        let mut child = Command::new(exe)
+            .arg(WORKER_SUBCOMMAND)
+            .arg(path)
+            .arg(layout_json)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| err(format!("cannot start the reader process {}: {e}", exe.display())))?;
+        let stdin = child.stdin.take().map(BufWriter::new);
+        let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+        let stderr = child.stderr.take().expect("piped stderr");
+        let stderr_tail = Arc::new(Mutex::new(Vec::new()));
+        let tail = stderr_tail.clone();
+        // Drained on a thread so a chatty worker never blocks on a full pipe.
+        std::thread::spawn(move || {
+            let mut stderr = stderr;
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = stderr.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                let mut t = tail.lock().unwrap_or_else(|p| p.into_inner());
+                t.extend_from_slice(&buf[..n]);
+                let excess = t.len().saturating_sub(2048);
+                t.drain(..excess);
+            }
+        });
+        let mut proc = WorkerProc {
+            child,
+            stdin,
+            stdout,
+            stderr_tail,
+            dead: None,
+        };
+        let rpm = match proc.expect_frame(b'P', MAX_META_BYTES) {
+            Ok(bytes) => f64s(&bytes),
+            Err(reason) => return Err(err(reason)),
+        };
+        let meta: WorkerMeta = match proc.expect_frame(b'M', MAX_META_BYTES) {
+            Ok(bytes) => serde_json::from_slice(&bytes)
+                .map_err(|e| err(format!("the reader process sent bad metadata: {e}")))?,
+            Err(reason) => return Err(err(reason)),
+        };
+        if meta.has_rpm && rpm.len() != meta.n_records {
+            return Err(err(format!(
+                "the reader process sent {} speeds for {} records",
+                rpm.len(),
+                meta.n_records
+            )));
+        }
+        Ok(WorkerReader {
+            path: path.to_path_buf(),
+            input_rpm: meta.has_rpm.then_some(rpm),
+            meta,
+            proc: Mutex::new(proc),
+        })
+    }
+
+    fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
+        let n = self.meta.n_records;
+        let end = start.saturating_add(count).min(n);
+        if start >= end {
+            return Ok(Vec::new());
+        }
+        let m = self.meta.n_samples;
+        let mut proc = self.proc.lock().unwrap_or_else(|p| p.into_inner());
+        let want = ((end - start) as u64)
+            .saturating_mul(m as u64)
+            .saturating_mul(8)
+            .saturating_add(16);
+        let bytes = proc
+            .request(start as u64, (end - start) as u64, want)
+            .map_err(|reason| self.err(reason))?;
+        let header = |k: usize| u64::from_le_bytes(bytes[8 * k..8 * k + 8].try_into().unwrap());
+        if bytes.len() as u64 != want || header(0) != start as u64 || header(1) != (end - start) as u64
+        {
+            return Err(self.err(format!(
+                "the reader process answered records {start}..{end} with a frame that does not \
+                 match ({} bytes)",
+                bytes.len()
+            )));
+        }
+        Ok(bytes[16..]
+            .chunks_exact(8 * m.max(1))
+            .map(f64s)
+            .collect())
+    }
+}
+
+impl WorkerProc {
+    /// Sends a request and reads the `D` frame that answers it.
+    fn request(&mut self, start: u64, count: u64, limit: u64) -> std::result::Result<Vec<u8>, String> {
+        if let Some(why) = &self.dead {
+            return Err(why.clone());
+        }
+        let sent = match self.stdin.as_mut() {
+            Some(w) => w
+                .write_all(&start.to_le_bytes())
+                .and_then(|_| w.write_all(&count.to_le_bytes()))
+                .and_then(|_| w.flush()),
+            None => Err(std::io::ErrorKind::BrokenPipe.into()),
+        };
+        if sent.is_err() {
+            return Err(self.died(None));
+        }
+        self.expect_frame(b'D', limit)
+    }
+
+    /// Reads one frame of kind `tag`; an `E` frame's text, or why the worker is gone, as Err.
+    fn expect_frame(&mut self, tag: u8, limit: u64) -> std::result::Result<Vec<u8>, String> {
+        if let Some(why) = &self.dead {
+            return Err(why.clone());
+        }
+        let mut head = [0u8; 9];
+        if let Err(e) = self.stdout.read_exact(&mut head) {
+            return Err(self.died(Some(e)));
+        }
+        let len = u64::from_le_bytes(head[1..].try_into().unwrap());
+        let limit = if head[0] == b'E' { 1 << 20 } else { limit };
+        if (head[0] != tag && head[0] != b'E') || len > limit {
+            let why = format!(
+                "the reader process sent a malformed frame (tag {:#04x}, {len} bytes)",
+                head[0]
+            );
+            return Err(self.kill(why));
+        }
+        let mut payload = vec![0u8; len as usize];
+        if let Err(e) = self.stdout.read_exact(&mut payload) {
+            return Err(self.died(Some(e)));
+        }
+        if head[0] == b'E' {
+            return Err(String::from_utf8_lossy(&payload).into_owned());
+        }
+        Ok(payload)
+    }
+
+    /// The worker stopped talking: wait for it and say how it ended.
+    fn died(&mut self, io: Option<std::io::Error>) -> String {
+        self.stdin = None;
+        let status = self.child.wait();
+        // Let the stderr thread catch the last words.
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let tail = {
+            let t = self.stderr_tail.lock().unwrap_or_else(|p| p.into_inner());
+            String::from_utf8_lossy(&t).trim().to_string()
+        };
+        let mut why = match status {
+            Ok(s) => describe_exit(s),
+            Err(e) => format!("the reader process was lost ({e})"),
+        };
+        if let Some(e) = io.filter(|e| e.kind() != std::io::ErrorKind::UnexpectedEof) {
+            why.push_str(&format!(" ({e})"));
+        }
+        if let Some(last) = tail.lines().last().filter(|l| !l.is_empty()) {
+            why.push_str(&format!("; its last message: {last}"));
+        }
+        self.dead = Some(why.clone());
+        why
+    }
+
+    fn kill(&mut self, why: String) -> String {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        self.stdin = None;
+        self.dead = Some(why.clone());
+        why
+    }
+}
+
+impl Drop for WorkerProc {
+    fn drop(&mut self) {
+        // Closing stdin ends a healthy worker; one that is stuck is killed.
+        self.stdin = None;
+        if self.dead.is_none() {
+            match self.child.try_wait() {
+                Ok(Some(_)) => {}
+                _ => {
+                    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+                    while std::time::Instant::now() < deadline {
+                        if let Ok(Some(_)) = self.child.try_wait() {
+                            return;
+                        }
+                        std::thread::sleep(std::time::Duration::from_millis(5));
+                    }
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                }
+            }
+        }
+    }
+}
+
+/// How a worker ended, in words.
+fn describe_exit(status: ExitStatus) -> String {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::ExitStatusExt;
+        if let Some(sig) = status.signal() {
+            let name = match sig {
+                libc::SIGSEGV => " SIGSEGV",
+                libc::SIGABRT => " SIGABRT",
+                libc::SIGBUS => " SIGBUS",
+                libc::SIGFPE => " SIGFPE",
+                libc::SIGILL => " SIGILL",
+                libc::SIGKILL => " SIGKILL",
+                _ => "",
+            };
+            return format!("the HDF5 library crashed reading this file (signal {sig}{name})");
+        }
+    }
+    match status.code() {
+        Some(0) => "the reader process ended before answering".into(),
+        Some(c) => format!("the reader process failed reading this file (exit status {c})"),
+        None => format!("the reader process ended abnormally ({status})"),
+    }
+}
+
+fn f64s(bytes: &[u8]) -> Vec<f64> {
+    bytes
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect()
+}
+
+fn write_frame(out: &mut impl Write, tag: u8, parts: &[&[u8]]) -> std::io::Result<()> {
+    let len: usize = parts.iter().map(|p| p.len()).sum();
+    out.write_all(&[tag])?;
+    out.write_all(&(len as u64).to_le_bytes())?;
+    for p in parts {
+        out.write_all(p)?;
+    }
+    out.flush()
+}
+
+fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
+    v.into_iter().flat_map(f64::to_le_bytes).collect()
+}
+
+/// Which crash the test hook asks for: on open, or at a record.
+fn crash_hook(path: &Path) -> Option<Option<u64>> {
+    let spec = std::env::var(CRASH_HOOK_ENV).ok()?;
+    let (name, at) = match spec.split_once('@') {
+        Some((n, k)) => (n.to_string(), Some(k.parse().ok()?)),
+        None => (spec, None),
+    };
+    (path.file_name()?.to_str()? == name).then_some(at)
+}
+
+fn crash() -> ! {
+    #[cfg(unix)]
+    // SAFETY: restoring the default action and raising the signal ends this process, as a
+    // segfault in the C library would.
+    unsafe {
+        libc::signal(libc::SIGSEGV, libc::SIG_DFL);
+        libc::raise(libc::SIGSEGV);
+    }
+    std::process::abort()
+}
+
+/// The worker's side: opens `path`, sends the metadata, then answers requests from `input`
+/// until it closes. Returns Err only when the parent went away.
+pub fn serve(
+    path: &Path,
+    layout_json: &str,
+    input: &mut impl Read,
+    output: &mut impl Write,
+) -> std::io::Result<()> {
+    let hook = crash_hook(path);
+    if hook == Some(None) {
+        crash();
+    }
+    let opened = serde_json::from_str::<Layout>(layout_json)
+        .map_err(|e| Error::archive(path, format!("bad layout given to the reader process: {e}")))
+        .and_then(|layout| ArchiveReader::open(path, &layout));
+    let reader = match opened {
+        Ok(r) => r,
+        Err(e) => {
+            write_frame(output, b'P', &[])?;
+            return write_frame(output, b'E', &[reason_of(&e).as_bytes()]);
+        }
+    };
+    let rpm = reader.input_rpm();
+    write_frame(output, b'P', &[&f64_bytes(rpm.unwrap_or(&[]).iter().copied())])?;
+    let meta = WorkerMeta {
+        n_records: reader.n_records(),
+        n_samples: reader.n_samples(),
+        sample_rate_hz: reader.sample_rate_hz().map_err(|e| reason_of(&e)),
+        gearbox: reader.gearbox().map_err(|e| reason_of(&e)),
+        has_rpm: rpm.is_some(),
+        ids: reader.ids().map(<[String]>::to_vec),
+        labels: reader.labels().map(<[String]>::to_vec),
+    };
+    let json = serde_json::to_vec(&meta).expect("metadata serializes");
+    write_frame(output, b'M', &[&json])?;
+    let mut req = [0u8; 16];
+    loop {
+        match input.read_exact(&mut req) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
+            Err(e) => return Err(e),
+        }
+        let start = u64::from_le_bytes(req[..8].try_into().unwrap());
+        let count = u64::from_le_bytes(req[8..].try_into().unwrap());
+        if let Some(Some(k)) = hook {
+            if (start..start.saturating_add(count)).contains(&k) {
+                crash();
+            }
+        }
+        match reader.read_records(start as usize, count as usize) {
+            Ok(rows) => {
+                let data = f64_bytes(rows.iter().flatten().copied());
+                let head = chunk_header(start, rows.len() as u64);
+                write_frame(output, b'D', &[&head, &data])?;
+            }
+            Err(e) => write_frame(output, b'E', &[reason_of(&e).as_bytes()])?,
+        }
+    }
+}
+
+fn chunk_header(start: u64, count: u64) -> [u8; 16] {
+    let mut h = [0u8; 16];
+    h[..8].copy_from_slice(&start.to_le_bytes());
+    h[8..].copy_from_slice(&count.to_le_bytes());
+    h
+}
+
+/// Opens an archive file as `diagnose` does (in-process) and touches everything it would read:
+/// metadata, attributes, and every record in chunks. The fuzz target and its stable fallback
+/// test call this on mutated files; it must return, never panic. Ok holds the records read.
+#[doc(hidden)]
+pub fn exercise(path: &Path, layout: &Layout) -> Result<usize> {
+    let reader = ArchiveReader::open(path, layout)?;
+    let _ = reader.sample_rate_hz();
+    let _ = reader.gearbox();
+    let _ = reader.meta(0);
+    // A mutated header can claim any size; read only what a real run would allow.
+    if reader.n_samples() > 1 << 20 {
+        return Ok(0);
+    }
+    let mut read = 0;
+    let mut start = 0;
+    while start < reader.n_records().min(1 << 12) {
+        read += reader.read_records(start, 8)?.len();
+        start += 8;
+    }
+    Ok(read)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_round_trip() {
+        let mut buf = Vec::new();
+        write_frame(&mut buf, b'D', &[&chunk_header(3, 1), &f64_bytes([1.5, -2.0])]).unwrap();
+        assert_eq!(buf[0], b'D');
+        assert_eq!(u64::from_le_bytes(buf[1..9].try_into().unwrap()), 32);
+        assert_eq!(f64s(&buf[25..]), [1.5, -2.0]);
+    }
+
+    #[test]
+    fn exit_statuses_are_described() {
+        use std::os::unix::process::ExitStatusExt;
+        let s = describe_exit(ExitStatus::from_raw(libc::SIGSEGV));
+        assert_eq!(s, "the HDF5 library crashed reading this file (signal 11 SIGSEGV)");
+        let s = describe_exit(ExitStatus::from_raw(3 << 8));
+        assert!(s.contains("exit status 3"), "{s}");
+    }
+}
