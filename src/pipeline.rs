@@ -574,7 +574,9 @@ pub fn run_job(
     let mut files_failed = 0;
     for path in job.inputs {
         match Source::open(path, &job.options).and_then(|s| {
-            check_same_gearbox(&baseline_source.gearbox, &s.gearbox, job.baseline)?;
+            // Named by the input, which is what is wrong for this run.
+            check_same_gearbox(&baseline_source.gearbox, &s.gearbox, job.baseline)
+                .map_err(|e| Error::archive(path, e.to_string()))?;
             Ok(s)
         }) {
             Ok(s) => sources.push(s),
