@@ -28,7 +28,8 @@ use crate::geometry::GearboxSpec;
 pub const WORKER_SUBCOMMAND: &str = "__read-worker";
 
 /// Test hook: `EPICYCLE_TEST_WORKER_CRASH=NAME` makes the worker crash (SIGSEGV) when opening a
-/// file whose name is NAME; `NAME@K` when asked for a chunk that holds record K.
+/// file whose name is NAME; `NAME@K` when asked for a chunk that holds record K; several
+/// separated by commas.
 pub const CRASH_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_CRASH";
 
 /// The largest frame the parent accepts beyond what it asked for (metadata: ids, labels).
@@ -415,14 +416,15 @@ fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
     v.into_iter().flat_map(f64::to_le_bytes).collect()
 }
 
-/// Which crash the test hook asks for: on open, or at a record.
+/// Which crash the test hook asks for this file: on open (`Some(None)`), or at a record.
 fn crash_hook(path: &Path) -> Option<Option<u64>> {
     let spec = std::env::var(CRASH_HOOK_ENV).ok()?;
-    let (name, at) = match spec.split_once('@') {
-        Some((n, k)) => (n.to_string(), Some(k.parse().ok()?)),
-        None => (spec, None),
-    };
-    (path.file_name()?.to_str()? == name).then_some(at)
+    let file = path.file_name()?.to_str()?;
+    spec.split(',').find_map(|one| match one.split_once('@') {
+        Some((n, k)) if n == file => Some(Some(k.parse().ok()?)),
+        None if one == file => Some(None),
+        _ => None,
+    })
 }
 
 fn crash() -> ! {

@@ -1,0 +1,75 @@
+//! Crash isolation: the HDF5 library crashing inside a worker costs that file (or its records
+//! not yet read), never the run. The crash is provoked by the worker's test hook.
+
+mod common;
+
+use common::*;
+use std::process::Command;
+
+#[test]
+fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let inputs = dir.path().join("inputs");
+    std::fs::create_dir(&inputs).unwrap();
+    let config = fleet_config(&[0.6], 1, 5);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    let n = truth.len();
+    for name in ["a_good.h5", "crash_open.h5", "crash_mid.h5"] {
+        std::fs::copy(&test, inputs.join(name)).unwrap();
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
+        .arg(&base)
+        .args(["--format", "json", "--chunk-records", "2"])
+        .env(
+            epicycle::ingest::CRASH_HOOK_ENV,
+            "crash_open.h5,crash_mid.h5@3",
+        )
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let rows = json_lines(&stdout(&out));
+    let of = |name: &str| -> Vec<&serde_json::Value> {
+        rows.iter()
+            .filter(|r| r["file"].as_str().unwrap().ends_with(name))
+            .collect()
+    };
+    let good = of("a_good.h5");
+    assert_eq!(good.len(), n);
+    assert!(good.iter().all(|r| r["error"].is_null()));
+
+    let crashed = "the HDF5 library crashed reading this file (signal 11 SIGSEGV)";
+    let open = of("crash_open.h5");
+    assert_eq!(open.len(), 1, "{open:?}");
+    assert!(open[0]["record"].is_null());
+    assert!(open[0]["error"].as_str().unwrap().contains(crashed), "{}", open[0]);
+
+    // Chunks of 2: records 0 and 1 arrived before the crash in the chunk holding record 3.
+    let mid = of("crash_mid.h5");
+    assert_eq!(mid.len(), n);
+    for (k, r) in mid.iter().enumerate() {
+        assert_eq!(r["record"], k);
+        if k < 2 {
+            assert_eq!(r["alr"], good[k]["alr"], "record {k}");
+        } else {
+            let e = r["error"].as_str().unwrap();
+            assert!(e.contains(&format!("record {k}")) && e.contains(crashed), "{e}");
+        }
+    }
+    assert!(err.contains("crash_open.h5: the HDF5 library crashed"), "{err}");
+    assert_eq!(rows.len(), 2 * n + 1);
+}
+
+#[test]
+fn in_process_reading_gives_the_same_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.6], 1, 6);
+    let (base, test, _) = write_fleet(dir.path(), &config);
+    let worker = diagnose_paths(&test, &base, &["--chunk-records", "3"]);
+    let local = diagnose_paths(&test, &base, &["--chunk-records", "3", "--in-process"]);
+    assert!(worker.status.success() && local.status.success());
+    let rows = json_lines(&stdout(&worker));
+    assert!(!rows.is_empty());
+    assert_eq!(rows, json_lines(&stdout(&local)));
+}
