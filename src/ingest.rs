@@ -390,6 +390,8 @@ fn describe_exit(status: ExitStatus) -> String {
     }
     match status.code() {
         Some(0) => "the reader process ended before answering".into(),
+        // Rust's exit status after a panic: our bug, not the file's.
+        Some(101) => "the reader process panicked reading this file (exit status 101)".into(),
         Some(c) => format!("the reader process failed reading this file (exit status {c})"),
         None => format!("the reader process ended abnormally ({status})"),
     }
@@ -505,12 +507,13 @@ fn chunk_header(start: u64, count: u64) -> [u8; 16] {
     h
 }
 
-/// Opens an archive file as `diagnose` does (in-process) and touches everything it would read:
-/// metadata, attributes, and every record in chunks. The fuzz target and its stable fallback
-/// test call this on mutated files; it must return, never panic. Ok holds the records read.
+/// Opens an archive as `diagnose` does and touches everything it would read: metadata,
+/// attributes, and every record in chunks; in this process (`worker_exe` None: what the fuzz
+/// target drives) or in a worker (what the stable fallback test drives, since the HDF5 library
+/// itself can crash on such files). It must return, never panic. Ok holds the records read.
 #[doc(hidden)]
-pub fn exercise(path: &Path, layout: &Layout) -> Result<usize> {
-    let reader = ArchiveReader::open(path, layout)?;
+pub fn exercise(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Result<usize> {
+    let reader = Reader::open(path, layout, worker_exe)?;
     let _ = reader.sample_rate_hz();
     let _ = reader.gearbox();
     let _ = reader.meta(0);
