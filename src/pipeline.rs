@@ -238,6 +238,9 @@ pub struct SourceOptions {
     pub gearbox: Option<GearboxSpec>,
     /// Records read at a time.
     pub chunk_records: usize,
+    /// The layout of MATLAB v7.3 files (told apart by their header), e.g. from
+    /// [`Layout::mat`]; other files keep `layout`. None: every file uses `layout`.
+    pub mat_layout: Option<Layout>,
     /// Read archives in a worker process run from this executable (the `epicycle` binary,
     /// which answers [`crate::ingest::WORKER_SUBCOMMAND`]), so that a crash of the HDF5
     /// library costs one file, not the run. None: read in this process.
@@ -255,11 +258,15 @@ pub struct Source {
 
 impl Source {
     pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
-        let reader = Reader::open(path, &options.layout, options.isolation.as_deref())?;
+        let layout = match &options.mat_layout {
+            Some(mat) if crate::archive::is_mat_file(path) => mat,
+            _ => &options.layout,
+        };
+        let reader = Reader::open(path, layout, options.isolation.as_deref())?;
         if reader.n_records() == 0 {
             return Err(Error::archive(
                 path,
-                format!("`{}` holds no records", options.layout.signal),
+                format!("`{}` holds no records", layout.signal),
             ));
         }
         // A record is held in memory whole (as f64, with its spectrum): refuse sizes that
@@ -271,7 +278,7 @@ impl Source {
                 format!(
                     "`{}` claims {} samples per record, more than the {MAX_SAMPLES} one record \
                      may hold",
-                    options.layout.signal,
+                    layout.signal,
                     reader.n_samples()
                 ),
             ));
@@ -285,7 +292,7 @@ impl Source {
                     format!(
                         "no gearbox: `{}` is missing and no --ring/--sun/--planet/--planets or \
                          --gearbox was given",
-                        options.layout.gearbox
+                        layout.gearbox
                     ),
                 ))
             }
@@ -298,7 +305,7 @@ impl Source {
                     format!(
                         "no sample rate: attribute `sample_rate_hz` of `{}` is missing and no \
                          --sample-rate was given",
-                        options.layout.signal
+                        layout.signal
                     ),
                 ))
             }
@@ -318,7 +325,7 @@ impl Source {
                     path,
                     format!(
                         "no speed: `{}` is missing and no --input-rpm was given",
-                        options.layout.input_rpm
+                        layout.input_rpm
                     ),
                 ))
             }

@@ -83,8 +83,8 @@ pub struct SourceArgs {
     /// Records read and processed at a time (bounds memory).
     #[arg(long, default_value_t = 64, value_name = "N")]
     pub chunk_records: usize,
-    /// MATLAB v7.3 .mat input: the variable holding the records, an n_records × n_samples
-    /// matrix (replaces --signal-dataset).
+    /// MATLAB v7.3 .mat inputs (and baseline): the variable holding the records, an
+    /// n_records × n_samples matrix. Other HDF5 files keep the --signal-dataset layout.
     #[arg(long, value_name = "NAME")]
     pub mat_variable: Option<String>,
     /// MATLAB variable with one input speed (rpm) per record.
@@ -101,18 +101,18 @@ pub struct SourceArgs {
 
 impl SourceArgs {
     pub fn options(&self, gearbox: Option<epicycle::geometry::GearboxSpec>) -> SourceOptions {
-        let layout = match &self.mat_variable {
-            Some(var) => Layout::mat(
+        let layout = Layout {
+            signal: self.signal_dataset.clone(),
+            input_rpm: self.rpm_dataset.clone(),
+            ..Layout::default()
+        };
+        let mat_layout = self.mat_variable.as_deref().map(|var| {
+            Layout::mat(
                 var,
                 self.mat_rpm_variable.as_deref(),
                 self.mat_fs_variable.as_deref(),
-            ),
-            None => Layout {
-                signal: self.signal_dataset.clone(),
-                input_rpm: self.rpm_dataset.clone(),
-                ..Layout::default()
-            },
-        };
+            )
+        });
         // Without a path to ourselves there is no worker to run: read in-process.
         let isolation = if self.in_process {
             None
@@ -125,6 +125,7 @@ impl SourceArgs {
             input_rpm: self.input_rpm,
             gearbox,
             chunk_records: self.chunk_records,
+            mat_layout,
             isolation,
         }
     }

@@ -54,6 +54,9 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
         println!("  (first 200 objects)");
     }
     println!();
+    if epicycle::archive::is_mat_file(&args.file) {
+        print_mat_variables(&args);
+    }
     let (gearbox, config) = args.gearbox.resolve()?;
     let source = match Source::open(&args.file, &args.source.options(gearbox)) {
         Ok(s) => s,
@@ -137,4 +140,31 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
             Ok(Outcome::SomeFailed)
         }
     }
+}
+
+/// What a MATLAB v7.3 file holds, in MATLAB's terms, and the flags that read it.
+fn print_mat_variables(args: &InspectArgs) {
+    println!("a MATLAB v7.3 file; its variables (as MATLAB shows them):");
+    for v in epicycle::archive::mat_variables(&args.file).unwrap_or_default() {
+        let shape: Vec<String> = v.matlab_shape.iter().map(|d| d.to_string()).collect();
+        println!("  {:<28} {} {}", v.name, v.class, shape.join("×"));
+    }
+    match &args.source.mat_variable {
+        Some(var) => println!(
+            "records read from variable `{var}` (one row per record){}{}",
+            args.source
+                .mat_rpm_variable
+                .as_ref()
+                .map_or(String::new(), |r| format!(", speeds from `{r}`")),
+            args.source
+                .mat_fs_variable
+                .as_ref()
+                .map_or(String::new(), |f| format!(", sample rate from `{f}`"))
+        ),
+        None => println!(
+            "name the records' variable with --mat-variable (and --mat-rpm-variable, \
+             --mat-fs-variable or --input-rpm, --sample-rate)"
+        ),
+    }
+    println!();
 }
