@@ -390,7 +390,10 @@ fn read_string_attr(attr: &Attribute) -> Option<String> {
             .read_scalar::<VarLenUnicode>()
             .ok()
             .map(|s| s.to_string()),
-        TypeDescriptor::VarLenAscii => attr.read_scalar::<VarLenAscii>().ok().map(|s| s.to_string()),
+        TypeDescriptor::VarLenAscii => attr
+            .read_scalar::<VarLenAscii>()
+            .ok()
+            .map(|s| s.to_string()),
         TypeDescriptor::FixedAscii(n) if n <= 64 => attr
             .read_scalar::<FixedAscii<64>>()
             .ok()

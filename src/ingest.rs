@@ -185,7 +185,12 @@ impl WorkerReader {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .map_err(|e| err(format!("cannot start the reader process {}: {e}", exe.display())))?;
+            .map_err(|e| {
+                err(format!(
+                    "cannot start the reader process {}: {e}",
+                    exe.display()
+                ))
+            })?;
         let stdin = child.stdin.take().map(BufWriter::new);
         let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
         let stderr = child.stderr.take().expect("piped stderr");
@@ -248,28 +253,39 @@ impl WorkerReader {
             .saturating_mul(m as u64)
             .saturating_mul(8)
             .saturating_add(16);
-        let bytes = proc
-            .request(start as u64, (end - start) as u64, want)
-            .map_err(|reason| self.err(reason))?;
-        let header = |k: usize| u64::from_le_bytes(bytes[8 * k..8 * k + 8].try_into().unwrap());
-        if bytes.len() as u64 != want || header(0) != start as u64 || header(1) != (end - start) as u64
-        {
-            return Err(self.err(format!(
-                "the reader process answered records {start}..{end} with a frame that does not \
-                 match ({} bytes)",
-                bytes.len()
-            )));
-        }
-        Ok(bytes[16..]
-            .chunks_exact(8 * m.max(1))
-            .map(f64s)
-            .collect())
+        proc.request(start as u64, (end - start) as u64)
+            .and_then(|len| {
+                if len != want {
+                    return Err(proc.kill(format!(
+                        "the reader process answered records {start}..{end} with {len} bytes, \
+                         not {want}"
+                    )));
+                }
+                let mut head = [0u8; 16];
+                proc.payload(&mut head)?;
+                if head != chunk_header(start as u64, (end - start) as u64) {
+                    return Err(proc.kill("the reader process sent the wrong records".into()));
+                }
+                // Straight into the records' buffers: no copy of the bulk data.
+                (start..end)
+                    .map(|_| {
+                        let mut row = vec![0.0f64; m];
+                        proc.payload(bytemuck::cast_slice_mut(&mut row))?;
+                        if cfg!(target_endian = "big") {
+                            row.iter_mut()
+                                .for_each(|v| *v = f64::from_bits(u64::from_le(v.to_bits())));
+                        }
+                        Ok(row)
+                    })
+                    .collect()
+            })
+            .map_err(|reason| self.err(reason))
     }
 }
 
 impl WorkerProc {
-    /// Sends a request and reads the `D` frame that answers it.
-    fn request(&mut self, start: u64, count: u64, limit: u64) -> std::result::Result<Vec<u8>, String> {
+    /// Sends a request and reads the head of the `D` frame that answers it: its length.
+    fn request(&mut self, start: u64, count: u64) -> std::result::Result<u64, String> {
         if let Some(why) = &self.dead {
             return Err(why.clone());
         }
@@ -283,11 +299,12 @@ impl WorkerProc {
         if sent.is_err() {
             return Err(self.died(None));
         }
-        self.expect_frame(b'D', limit)
+        self.frame_head(b'D', u64::MAX)
     }
 
-    /// Reads one frame of kind `tag`; an `E` frame's text, or why the worker is gone, as Err.
-    fn expect_frame(&mut self, tag: u8, limit: u64) -> std::result::Result<Vec<u8>, String> {
+    /// Reads a frame's head; its length if it is of kind `tag`, the text of an `E` frame or
+    /// why the worker is gone as Err.
+    fn frame_head(&mut self, tag: u8, limit: u64) -> std::result::Result<u64, String> {
         if let Some(why) = &self.dead {
             return Err(why.clone());
         }
@@ -304,13 +321,24 @@ impl WorkerProc {
             );
             return Err(self.kill(why));
         }
-        let mut payload = vec![0u8; len as usize];
-        if let Err(e) = self.stdout.read_exact(&mut payload) {
-            return Err(self.died(Some(e)));
-        }
         if head[0] == b'E' {
-            return Err(String::from_utf8_lossy(&payload).into_owned());
+            let mut text = vec![0u8; len as usize];
+            self.payload(&mut text)?;
+            return Err(String::from_utf8_lossy(&text).into_owned());
         }
+        Ok(len)
+    }
+
+    /// Fills `buf` from the current frame's payload.
+    fn payload(&mut self, buf: &mut [u8]) -> std::result::Result<(), String> {
+        self.stdout.read_exact(buf).map_err(|e| self.died(Some(e)))
+    }
+
+    /// Reads a whole frame of kind `tag` of at most `limit` bytes.
+    fn expect_frame(&mut self, tag: u8, limit: u64) -> std::result::Result<Vec<u8>, String> {
+        let len = self.frame_head(tag, limit)?;
+        let mut payload = vec![0u8; len as usize];
+        self.payload(&mut payload)?;
         Ok(payload)
     }
 
@@ -463,7 +491,11 @@ pub fn serve(
         }
     };
     let rpm = reader.input_rpm();
-    write_frame(output, b'P', &[&f64_bytes(rpm.unwrap_or(&[]).iter().copied())])?;
+    write_frame(
+        output,
+        b'P',
+        &[&f64_bytes(rpm.unwrap_or(&[]).iter().copied())],
+    )?;
     let meta = WorkerMeta {
         n_records: reader.n_records(),
         n_samples: reader.n_samples(),
@@ -491,9 +523,17 @@ pub fn serve(
         }
         match reader.read_records(start as usize, count as usize) {
             Ok(rows) => {
-                let data = f64_bytes(rows.iter().flatten().copied());
                 let head = chunk_header(start, rows.len() as u64);
-                write_frame(output, b'D', &[&head, &data])?;
+                let mut parts: Vec<std::borrow::Cow<[u8]>> = vec![head[..].into()];
+                for row in &rows {
+                    parts.push(if cfg!(target_endian = "little") {
+                        bytemuck::cast_slice(row).into()
+                    } else {
+                        f64_bytes(row.iter().copied()).into()
+                    });
+                }
+                let parts: Vec<&[u8]> = parts.iter().map(|p| p.as_ref()).collect();
+                write_frame(output, b'D', &parts)?;
             }
             Err(e) => write_frame(output, b'E', &[reason_of(&e).as_bytes()])?,
         }
@@ -537,7 +577,12 @@ mod tests {
     #[test]
     fn frames_round_trip() {
         let mut buf = Vec::new();
-        write_frame(&mut buf, b'D', &[&chunk_header(3, 1), &f64_bytes([1.5, -2.0])]).unwrap();
+        write_frame(
+            &mut buf,
+            b'D',
+            &[&chunk_header(3, 1), &f64_bytes([1.5, -2.0])],
+        )
+        .unwrap();
         assert_eq!(buf[0], b'D');
         assert_eq!(u64::from_le_bytes(buf[1..9].try_into().unwrap()), 32);
         assert_eq!(f64s(&buf[25..]), [1.5, -2.0]);
@@ -547,7 +592,10 @@ mod tests {
     fn exit_statuses_are_described() {
         use std::os::unix::process::ExitStatusExt;
         let s = describe_exit(ExitStatus::from_raw(libc::SIGSEGV));
-        assert_eq!(s, "the HDF5 library crashed reading this file (signal 11 SIGSEGV)");
+        assert_eq!(
+            s,
+            "the HDF5 library crashed reading this file (signal 11 SIGSEGV)"
+        );
         let s = describe_exit(ExitStatus::from_raw(3 << 8));
         assert!(s.contains("exit status 3"), "{s}");
     }

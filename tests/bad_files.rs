@@ -13,22 +13,37 @@ const BAD: &[(&str, &str)] = &[
     ("truncated.h5", "truncated"),
     ("zero_header.h5", "cannot be opened as HDF5"),
     ("not_hdf5.h5", "cannot be opened as HDF5"),
-    ("strings.h5", "`/records/signal` holds strings, expected floats"),
+    (
+        "strings.h5",
+        "`/records/signal` holds strings, expected floats",
+    ),
     ("rank3.h5", "`/records/signal` has rank 3, expected 2"),
     ("rank1.h5", "`/records/signal` has rank 1, expected 2"),
     ("zero_records.h5", "`/records/signal` holds no records"),
-    ("zero_samples.h5", "`/records/signal` has no samples per record"),
+    (
+        "zero_samples.h5",
+        "`/records/signal` has no samples per record",
+    ),
     ("huge_samples.h5", "claims 1000000000000 samples"),
     ("huge_records.h5", "claims 1000000000000 records"),
-    ("no_rate.h5", "attribute `sample_rate_hz` of `/records/signal` is missing"),
+    (
+        "no_rate.h5",
+        "attribute `sample_rate_hz` of `/records/signal` is missing",
+    ),
     ("no_speed.h5", "no speed: `/records/input_rpm` is missing"),
-    ("no_sun.h5", "attribute `sun_teeth` of `/gearbox` is missing"),
+    (
+        "no_sun.h5",
+        "attribute `sun_teeth` of `/gearbox` is missing",
+    ),
     (
         "counts.h5",
         "`/records/input_rpm` has 7 entries but `/records/signal` has 8 records",
     ),
     ("other_gearbox.h5", "baseline gearbox Na=100"),
-    ("rpm_strings.h5", "`/records/input_rpm` holds strings, expected floats"),
+    (
+        "rpm_strings.h5",
+        "`/records/input_rpm` holds strings, expected floats",
+    ),
 ];
 
 /// Writes the bad files (and the good variants) from `good.h5` in `dir`.
@@ -146,30 +161,44 @@ fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_f
             assert_eq!(r["record"], k);
             match k {
                 2 => assert!(
-                    r["error"].as_str().unwrap().contains("record 2: sample 100 is NaN"),
+                    r["error"]
+                        .as_str()
+                        .unwrap()
+                        .contains("record 2: sample 100 is NaN"),
                     "{r}"
                 ),
                 4 => assert!(
-                    r["error"].as_str().unwrap().contains("record 4: sample 5000 is inf"),
+                    r["error"]
+                        .as_str()
+                        .unwrap()
+                        .contains("record 4: sample 5000 is inf"),
                     "{r}"
                 ),
                 _ => assert_eq!(r["alr"], g["alr"], "record {k}"),
             }
         }
-        assert!(err.contains("nan_inside.h5: record 2: sample 100 is NaN"), "{err}");
+        assert!(
+            err.contains("nan_inside.h5: record 2: sample 100 is NaN"),
+            "{err}"
+        );
 
         // Bad files: exactly one error row each, naming the file and the reason, also on stderr.
         for (name, want) in BAD {
             let bad = rows_of(&rows, name);
             assert_eq!(bad.len(), 1, "{name}: {bad:?}");
-            let e = bad[0]["error"].as_str().unwrap_or_else(|| panic!("{name}: {}", bad[0]));
+            let e = bad[0]["error"]
+                .as_str()
+                .unwrap_or_else(|| panic!("{name}: {}", bad[0]));
             assert!(e.contains(name) && e.contains(want), "{name}: {e}");
             assert!(bad[0]["record"].is_null(), "{name}");
             let line = err
                 .lines()
                 .find(|l| l.contains(&format!("/{name}")))
                 .unwrap_or_else(|| panic!("{name} not on stderr:\n{err}"));
-            assert!(line.starts_with("epicycle: error:") && line.contains(want), "{line}");
+            assert!(
+                line.starts_with("epicycle: error:") && line.contains(want),
+                "{line}"
+            );
         }
         assert_eq!(rows.len(), 3 * n + BAD.len(), "no other rows");
         // No HDF5 error stacks on stderr: one line per failure, plus the summary.

@@ -43,7 +43,11 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
     let open = of("crash_open.h5");
     assert_eq!(open.len(), 1, "{open:?}");
     assert!(open[0]["record"].is_null());
-    assert!(open[0]["error"].as_str().unwrap().contains(crashed), "{}", open[0]);
+    assert!(
+        open[0]["error"].as_str().unwrap().contains(crashed),
+        "{}",
+        open[0]
+    );
 
     // Chunks of 2: records 0 and 1 arrived before the crash in the chunk holding record 3.
     let mid = of("crash_mid.h5");
@@ -54,10 +58,16 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
             assert_eq!(r["alr"], good[k]["alr"], "record {k}");
         } else {
             let e = r["error"].as_str().unwrap();
-            assert!(e.contains(&format!("record {k}")) && e.contains(crashed), "{e}");
+            assert!(
+                e.contains(&format!("record {k}")) && e.contains(crashed),
+                "{e}"
+            );
         }
     }
-    assert!(err.contains("crash_open.h5: the HDF5 library crashed"), "{err}");
+    assert!(
+        err.contains("crash_open.h5: the HDF5 library crashed"),
+        "{err}"
+    );
     assert_eq!(rows.len(), 2 * n + 1);
 }
 

@@ -43,7 +43,16 @@ fn mat_files_are_read_by_variable_name() {
     let (base, test, truth) = write_fleet(dir.path(), &config);
     let mat = dir.path().join("fleet.mat");
     write_mat(py, &test, &mat);
-    let gear = ["--ring", "100", "--sun", "28", "--planet", "36", "--planets", "4"];
+    let gear = [
+        "--ring",
+        "100",
+        "--sun",
+        "28",
+        "--planet",
+        "36",
+        "--planets",
+        "4",
+    ];
 
     let h5_rows = json_lines(&stdout(&diagnose_paths(&test, &base, &[])));
     assert_eq!(h5_rows.len(), truth.len());
@@ -67,7 +76,10 @@ fn mat_files_are_read_by_variable_name() {
     assert!(out.status.success(), "{}", stderr(&out));
     let rows = json_lines(&stdout(&out));
     assert_eq!(rows.len(), truth.len());
-    assert_eq!(rows.last().unwrap()["location"], h5_rows.last().unwrap()["location"]);
+    assert_eq!(
+        rows.last().unwrap()["location"],
+        h5_rows.last().unwrap()["location"]
+    );
 
     // A char variable, and no variable named at all.
     let mut extra = vec!["--mat-variable", "name", "--input-rpm", "913"];
@@ -75,7 +87,10 @@ fn mat_files_are_read_by_variable_name() {
     let out = diagnose_paths(&mat, &base, &extra);
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
-    assert!(err.contains("MATLAB variable `name` is of class char"), "{err}");
+    assert!(
+        err.contains("MATLAB variable `name` is of class char"),
+        "{err}"
+    );
     let out = diagnose_paths(&mat, &base, &gear);
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
@@ -102,9 +117,22 @@ fn inspect_shows_what_it_would_read_from_a_mat_file() {
     let out = epicycle(&["inspect", m]);
     let text = stdout(&out);
     assert!(text.contains("a MATLAB v7.3 file"), "{text}");
-    assert!(text.contains(&format!("vib                          double {n}×65536")), "{text}");
-    assert!(text.contains("name the records' variable with --mat-variable"), "{text}");
-    let mut args = vec!["inspect", m, "--mat-variable", "vib", "--mat-fs-variable", "fs"];
+    assert!(
+        text.contains(&format!("vib                          double {n}×65536")),
+        "{text}"
+    );
+    assert!(
+        text.contains("name the records' variable with --mat-variable"),
+        "{text}"
+    );
+    let mut args = vec![
+        "inspect",
+        m,
+        "--mat-variable",
+        "vib",
+        "--mat-fs-variable",
+        "fs",
+    ];
     args.extend(["--mat-rpm-variable", "rpm", "--ring", "100", "--sun", "28"]);
     args.extend(["--planet", "36", "--planets", "4"]);
     let out = epicycle(&args);

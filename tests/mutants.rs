@@ -110,7 +110,10 @@ fn diagnose_survives_mutated_archives() {
         "{count} mutants: {whole} read whole, {file_errors} refused, {record_errors} record \
          errors, {crashes} worker crashes"
     );
-    assert_eq!(rows.len(), rows.iter().filter(|r| r["file"].is_string()).count());
+    assert_eq!(
+        rows.len(),
+        rows.iter().filter(|r| r["file"].is_string()).count()
+    );
     assert!(file_errors > count / 4, "truncations must be refused");
 }
 

@@ -14,6 +14,7 @@ use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands};
 use epicycle::comb::LineMeasure;
 use epicycle::geometry::{Fault, Gearbox, GearboxSpec};
 use epicycle::indicator::combine_baseline;
+use epicycle::ingest::Reader;
 use epicycle::model::FaultModulation;
 use epicycle::pipeline::prepare;
 use epicycle::plan::{DiagnosisConfig, Plan};
@@ -57,6 +58,8 @@ struct Stages {
     track_fft: f64,
     read: f64,
     read_records: usize,
+    /// The same read through a worker process (start, frames, exit).
+    read_worker: Option<f64>,
     fft: f64,
     prepare: f64,
     band: f64,
@@ -144,6 +147,19 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         }
         st.read = t.elapsed().as_secs_f64();
         st.read_records = n;
+        drop(reader);
+        // The same through a worker process, as `diagnose` reads by default.
+        if let Ok(exe) = std::env::current_exe() {
+            let t = Instant::now();
+            let reader = Reader::open(&path, &Layout::default(), Some(&exe))?;
+            let mut start = 0;
+            while start < n {
+                std::hint::black_box(reader.read_records(start, 16)?);
+                start += 16;
+            }
+            drop(reader);
+            st.read_worker = Some(t.elapsed().as_secs_f64());
+        }
     }
 
     // Order tracking on a few records whose speed drifts by ±3 %.
@@ -299,6 +315,7 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
                 "backend": name, "threads": threads, "records": args.records,
                 "samples": args.samples, "lines": plan.n_lines(), "bytes_to_device": st.bytes_up,
                 "read_s_per_record": read_per_record, "fft_only_s": st.fft,
+                "read_worker_s_per_record": st.read_worker.map(|w| w / st.read_records as f64),
                 "spectrum_speed_s": st.prepare, "band_search_s": st.band, "alr_s": st.alr,
                 "transfer_s": st.transfer, "pipeline_records_per_s": n / pipeline,
                 "track_ridge_s_per_record": st.track_ridge, "track_full_s_per_record": st.track_full,
@@ -325,6 +342,16 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
         read_per_record * 1e3,
         st.read_records
     );
+    if let Some(w) = st.read_worker {
+        println!(
+            "  {:<38} {:>11}  {:>9.3} ms/record ({:.0} records/s, in-process {:.0})",
+            "read (worker process, chunks of 16)",
+            "",
+            w * 1e3 / st.read_records as f64,
+            st.read_records as f64 / w,
+            st.read_records as f64 / st.read
+        );
+    }
     row("FFT only (window + real FFT)", st.fft);
     row("spectrum + floors + speed + bands", st.prepare);
     row("band search (kurtosis, gate)", st.band);
