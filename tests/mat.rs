@@ -43,16 +43,7 @@ fn mat_files_are_read_by_variable_name() {
     let (base, test, truth) = write_fleet(dir.path(), &config);
     let mat = dir.path().join("fleet.mat");
     write_mat(py, &test, &mat);
-    let gear = [
-        "--ring",
-        "100",
-        "--sun",
-        "28",
-        "--planet",
-        "36",
-        "--planets",
-        "4",
-    ];
+    let gear = PAPER_GEAR;
 
     let h5_rows = json_lines(&stdout(&diagnose_paths(&test, &base, &[])));
     assert_eq!(h5_rows.len(), truth.len());

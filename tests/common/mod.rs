@@ -8,6 +8,18 @@ use epicycle::archive::{write_archive, ArchiveContents};
 use epicycle::geometry::{Fault, GearboxSpec};
 use epicycle::synth::{write_records, FleetConfig, SensorConfig};
 
+/// The paper's gear set as command-line flags.
+pub const PAPER_GEAR: [&str; 8] = [
+    "--ring",
+    "100",
+    "--sun",
+    "28",
+    "--planet",
+    "36",
+    "--planets",
+    "4",
+];
+
 pub fn epicycle(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_epicycle"))
         .args(args)
