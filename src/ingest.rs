@@ -141,13 +141,24 @@ struct WorkerMeta {
     labels: Option<Vec<String>>,
 }
 
-/// An archive read by a worker process.
+/// An archive read by a worker process. A worker runs only while records are being read: the
+/// one that read the metadata ends at once, a new one starts at the first chunk and ends after
+/// the last, so a run over thousands of files holds a few processes, not one per file.
 #[derive(Debug)]
 pub struct WorkerReader {
     path: PathBuf,
+    exe: PathBuf,
+    layout_json: String,
     meta: WorkerMeta,
     input_rpm: Option<Vec<f64>>,
-    proc: Mutex<WorkerProc>,
+    live: Mutex<Live>,
+}
+
+#[derive(Debug, Default)]
+struct Live {
+    proc: Option<WorkerProc>,
+    /// Why the worker died; every later read gets this reason.
+    dead: Option<String>,
 }
 
 #[derive(Debug)]
@@ -173,71 +184,19 @@ impl WorkerReader {
         Error::archive(&self.path, reason)
     }
 
-    /// Starts `exe __read-worker path layout` and reads what it says about the file.
+    /// Starts `exe __read-worker path layout`, reads what it says about the file, and lets that
+    /// worker go.
     pub fn spawn(exe: &Path, path: &Path, layout: &Layout) -> Result<Self> {
-        let err = |reason: String| Error::archive(path, reason);
         let layout_json = serde_json::to_string(layout).expect("a layout serializes");
-        let mut child = Command::new(exe)
-            .arg(WORKER_SUBCOMMAND)
-            .arg(path)
-            .arg(layout_json)
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| {
-                err(format!(
-                    "cannot start the reader process {}: {e}",
-                    exe.display()
-                ))
-            })?;
-        let stdin = child.stdin.take().map(BufWriter::new);
-        let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
-        let stderr = child.stderr.take().expect("piped stderr");
-        let stderr_tail = Arc::new(Mutex::new(Vec::new()));
-        let tail = stderr_tail.clone();
-        // Drained on a thread so a chatty worker never blocks on a full pipe.
-        std::thread::spawn(move || {
-            let mut stderr = stderr;
-            let mut buf = [0u8; 4096];
-            while let Ok(n) = stderr.read(&mut buf) {
-                if n == 0 {
-                    break;
-                }
-                let mut t = tail.lock().unwrap_or_else(|p| p.into_inner());
-                t.extend_from_slice(&buf[..n]);
-                let excess = t.len().saturating_sub(2048);
-                t.drain(..excess);
-            }
-        });
-        let mut proc = WorkerProc {
-            child,
-            stdin,
-            stdout,
-            stderr_tail,
-            dead: None,
-        };
-        let rpm = match proc.expect_frame(b'P', MAX_META_BYTES) {
-            Ok(bytes) => f64s(&bytes),
-            Err(reason) => return Err(err(reason)),
-        };
-        let meta: WorkerMeta = match proc.expect_frame(b'M', MAX_META_BYTES) {
-            Ok(bytes) => serde_json::from_slice(&bytes)
-                .map_err(|e| err(format!("the reader process sent bad metadata: {e}")))?,
-            Err(reason) => return Err(err(reason)),
-        };
-        if meta.has_rpm && rpm.len() != meta.n_records {
-            return Err(err(format!(
-                "the reader process sent {} speeds for {} records",
-                rpm.len(),
-                meta.n_records
-            )));
-        }
+        let (_, meta, rpm) =
+            start_worker(exe, path, &layout_json).map_err(|e| Error::archive(path, e))?;
         Ok(WorkerReader {
             path: path.to_path_buf(),
+            exe: exe.to_path_buf(),
+            layout_json,
             input_rpm: meta.has_rpm.then_some(rpm),
             meta,
-            proc: Mutex::new(proc),
+            live: Mutex::default(),
         })
     }
 
@@ -248,12 +207,31 @@ impl WorkerReader {
             return Ok(Vec::new());
         }
         let m = self.meta.n_samples;
-        let mut proc = self.proc.lock().unwrap_or_else(|p| p.into_inner());
+        let mut live = self.live.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(why) = &live.dead {
+            return Err(self.err(why.clone()));
+        }
+        if live.proc.is_none() {
+            match start_worker(&self.exe, &self.path, &self.layout_json) {
+                Ok((_, meta, _)) if (meta.n_records, meta.n_samples) != (n, m) => {
+                    let why = "the file changed while it was being read".to_string();
+                    live.dead = Some(why.clone());
+                    return Err(self.err(why));
+                }
+                Ok((proc, ..)) => live.proc = Some(proc),
+                Err(why) => {
+                    live.dead = Some(why.clone());
+                    return Err(self.err(why));
+                }
+            }
+        }
+        let proc = live.proc.as_mut().expect("started above");
         let want = ((end - start) as u64)
             .saturating_mul(m as u64)
             .saturating_mul(8)
             .saturating_add(16);
-        proc.request(start as u64, (end - start) as u64)
+        let rows = proc
+            .request(start as u64, (end - start) as u64)
             .and_then(|len| {
                 if len != want {
                     return Err(proc.kill(format!(
@@ -278,9 +256,70 @@ impl WorkerReader {
                         Ok(row)
                     })
                     .collect()
-            })
-            .map_err(|reason| self.err(reason))
+            });
+        if let Some(why) = &proc.dead {
+            live.dead = Some(why.clone());
+            live.proc = None;
+        } else if end == n {
+            // The last chunk: let the worker go.
+            live.proc = None;
+        }
+        rows.map_err(|reason| self.err(reason))
     }
+}
+
+/// Starts a worker on `path` and reads its speeds and metadata.
+fn start_worker(
+    exe: &Path,
+    path: &Path,
+    layout_json: &str,
+) -> std::result::Result<(WorkerProc, WorkerMeta, Vec<f64>), String> {
+    let mut child = Command::new(exe)
+        .arg(WORKER_SUBCOMMAND)
+        .arg(path)
+        .arg(layout_json)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start the reader process {}: {e}", exe.display()))?;
+    let stdin = child.stdin.take().map(BufWriter::new);
+    let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+    let stderr = child.stderr.take().expect("piped stderr");
+    let stderr_tail = Arc::new(Mutex::new(Vec::new()));
+    let tail = stderr_tail.clone();
+    // Drained on a thread so a chatty worker never blocks on a full pipe.
+    std::thread::spawn(move || {
+        let mut stderr = stderr;
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = stderr.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            let mut t = tail.lock().unwrap_or_else(|p| p.into_inner());
+            t.extend_from_slice(&buf[..n]);
+            let excess = t.len().saturating_sub(2048);
+            t.drain(..excess);
+        }
+    });
+    let mut proc = WorkerProc {
+        child,
+        stdin,
+        stdout,
+        stderr_tail,
+        dead: None,
+    };
+    let rpm = f64s(&proc.expect_frame(b'P', MAX_META_BYTES)?);
+    let meta: WorkerMeta = serde_json::from_slice(&proc.expect_frame(b'M', MAX_META_BYTES)?)
+        .map_err(|e| format!("the reader process sent bad metadata: {e}"))?;
+    if meta.has_rpm && rpm.len() != meta.n_records {
+        return Err(format!(
+            "the reader process sent {} speeds for {} records",
+            rpm.len(),
+            meta.n_records
+        ));
+    }
+    Ok((proc, meta, rpm))
 }
 
 impl WorkerProc {

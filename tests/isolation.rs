@@ -83,3 +83,54 @@ fn in_process_reading_gives_the_same_rows() {
     assert!(!rows.is_empty());
     assert_eq!(rows, json_lines(&stdout(&local)));
 }
+
+/// Live child processes of this test process whose command line mentions `file`.
+fn children(file: &std::path::Path) -> usize {
+    let me = std::process::id().to_string();
+    let file = file.to_str().unwrap();
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| {
+            let dir = e.ok()?.path();
+            let stat = std::fs::read_to_string(dir.join("stat")).ok()?;
+            let cmdline = std::fs::read(dir.join("cmdline")).ok()?;
+            Some((stat, String::from_utf8_lossy(&cmdline).into_owned()))
+        })
+        .filter(|(stat, cmdline)| {
+            // pid (comm) state ppid ...: comm may hold spaces, so split after the last ')'.
+            let rest = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
+            rest.split_whitespace().nth(1) == Some(me.as_str()) && cmdline.contains(file)
+        })
+        .count()
+}
+
+#[test]
+fn workers_run_only_while_records_are_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("small.h5");
+    let signals: Vec<Vec<f64>> = (0..5).map(|r| vec![r as f64; 32]).collect();
+    write_signals(
+        &path,
+        &epicycle::geometry::GearboxSpec::paper_simulation(),
+        1000.0,
+        &signals,
+        900.0,
+    );
+    let options = epicycle::pipeline::SourceOptions {
+        isolation: Some(env!("CARGO_BIN_EXE_epicycle").into()),
+        chunk_records: 2,
+        ..Default::default()
+    };
+    let sources: Vec<_> = (0..20)
+        .map(|_| epicycle::pipeline::Source::open(&path, &options).unwrap())
+        .collect();
+    assert_eq!(children(&path), 0, "no worker stays up after the metadata");
+    let s = &sources[0];
+    assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
+    assert_eq!(children(&path), 1, "one worker while records are read");
+    assert_eq!(s.reader.read_records(2, 3).unwrap(), signals[2..]);
+    assert_eq!(children(&path), 0, "the worker ends after the last record");
+    // A later read (out of order) starts a fresh one.
+    assert_eq!(s.reader.read_records(1, 1).unwrap(), signals[1..2]);
+    assert_eq!(s.reader.meta(3).input_rpm, Some(900.0));
+}
