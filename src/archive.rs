@@ -1368,6 +1368,50 @@ with h5py.File({path:?}, "w") as f:
         assert!(e.contains("`/records` is not a dataset"), "{e}");
     }
 
+    /// A MATLAB-style transposed layout, written with the hdf5 crate (no h5py needed).
+    #[test]
+    fn transposed_layout_reads_columns_as_records() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.h5");
+        {
+            let f = File::create(&path).unwrap();
+            // 3 records of 4 samples, stored [n_samples, n_records]: value = 10 * record + k.
+            let sig = Array2::from_shape_fn((4, 3), |(k, r)| (10 * r + k) as f64);
+            f.new_dataset_builder()
+                .with_data(&sig)
+                .create("vib")
+                .unwrap();
+            f.new_dataset_builder()
+                .with_data(&Array2::from_shape_vec((3, 1), vec![900.0, 910.0, 920.0]).unwrap())
+                .create("rpm")
+                .unwrap();
+            f.new_dataset_builder()
+                .with_data(&Array2::from_elem((1, 1), 2560.0))
+                .create("fs")
+                .unwrap();
+        }
+        let r = ArchiveReader::open(&path, &Layout::mat("vib", Some("rpm"), Some("fs"))).unwrap();
+        assert_eq!((r.n_records(), r.n_samples()), (3, 4));
+        assert_eq!(
+            r.read_records(1, 5).unwrap(),
+            [[10.0, 11.0, 12.0, 13.0], [20.0, 21.0, 22.0, 23.0]]
+        );
+        assert_eq!(r.input_rpm().unwrap(), [900.0, 910.0, 920.0]);
+        assert_eq!(r.sample_rate_hz().unwrap(), Some(2560.0));
+        assert!(r.ids().is_none() && r.gearbox().unwrap().is_none());
+        // The same file without the transposed layout: the vector is not 1-D.
+        let e = open_err_with(&path, &Layout::mat("vib", Some("rpm"), None), false);
+        assert!(e.contains("`/rpm` has rank 2, expected 1"), "{e}");
+    }
+
+    fn open_err_with(path: &Path, layout: &Layout, transposed: bool) -> String {
+        let layout = Layout {
+            transposed,
+            ..layout.clone()
+        };
+        ArchiveReader::open(path, &layout).unwrap_err().to_string()
+    }
+
     /// Errors on files written with the hdf5 crate directly, so they run without h5py.
     #[test]
     fn layout_errors_without_python() {
