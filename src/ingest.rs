@@ -496,6 +496,28 @@ fn crash_hook(path: &Path) -> Option<Option<u64>> {
     })
 }
 
+/// Caps the worker's address space (default 4 GiB, `EPICYCLE_WORKER_MEMORY_MB` overrides): a
+/// malformed file can make the HDF5 library allocate without bound (the fuzz target found one
+/// that took 23 GB); with the cap the allocation fails in the worker, not the machine.
+fn limit_memory() {
+    let mb: u64 = std::env::var("EPICYCLE_WORKER_MEMORY_MB")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(4 << 10);
+    #[cfg(unix)]
+    {
+        let bytes = (mb << 20) as libc::rlim_t;
+        let lim = libc::rlimit {
+            rlim_cur: bytes,
+            rlim_max: bytes,
+        };
+        // SAFETY: setrlimit reads the struct we pass; failure leaves the limit as it was.
+        unsafe {
+            libc::setrlimit(libc::RLIMIT_AS, &lim);
+        }
+    }
+}
+
 fn crash() -> ! {
     #[cfg(unix)]
     // SAFETY: restoring the default action and raising the signal ends this process, as a
@@ -515,6 +537,7 @@ pub fn serve(
     input: &mut impl Read,
     output: &mut impl Write,
 ) -> std::io::Result<()> {
+    limit_memory();
     let hook = crash_hook(path);
     if hook == Some(None) {
         crash();
