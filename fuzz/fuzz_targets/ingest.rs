@@ -1,7 +1,7 @@
 //! Archive ingest on arbitrary bytes: written to a temporary file, opened as `diagnose` opens
 //! it (in this process), every attribute and record read. Must never panic. The HDF5 C library
-//! itself crashes on some inputs; `diagnose` contains those in a worker process, and
-//! `scripts/fuzz` runs libFuzzer with `-fork`/`-ignore_crashes` so that they do not end the run.
+//! itself crashes on some inputs (and allocates without bound on others); `diagnose` contains
+//! those in a worker process, and `FUZZ_FORK=1 scripts/fuzz` goes on past them.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
