@@ -437,7 +437,9 @@ impl<'a> References<'a> {
             file: path.clone(),
             reason,
         })?;
-        check_same_gearbox(&reference.baseline.gearbox, &source.gearbox, &path)?;
+        // Named by the input, which is what is wrong for this run.
+        check_same_gearbox(&reference.baseline.gearbox, &source.gearbox, &path)
+            .map_err(|e| Error::archive(source.path(), e.to_string()))?;
         let plan = &reference.plan;
         let df = source.resolution_hz();
         let usable = plan.nominal.carrier_hz / plan.config.speed.min_bins_per_order;

@@ -20,6 +20,7 @@ pub mod error;
 pub mod figures;
 pub mod geometry;
 pub mod indicator;
+pub mod ingest;
 pub mod journal;
 pub mod merge;
 pub mod model;

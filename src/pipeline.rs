@@ -11,12 +11,13 @@ use std::sync::Arc;
 
 use crate::baseline::{Reference, References};
 
-use crate::archive::{ArchiveReader, Layout};
+use crate::archive::Layout;
 use crate::backend::{Backend, RecordBands};
 use crate::comb::{Band, LineMeasure};
 use crate::error::{Error, Result};
 use crate::geometry::{Gearbox, GearboxSpec};
 use crate::indicator::{combine_baseline, locate, Alr, Location, Severity};
+use crate::ingest::Reader;
 use crate::plan::Plan;
 use crate::spectrum::{quantile, refine_carrier_hz, SpectrumAnalyzer};
 use crate::track::{track, TrackInfo, TrackingMode};
@@ -240,11 +241,18 @@ pub struct SourceOptions {
     pub gearbox: Option<GearboxSpec>,
     /// Records read at a time.
     pub chunk_records: usize,
+    /// The layout of MATLAB v7.3 files (told apart by their header), e.g. from
+    /// [`Layout::mat`]; other files keep `layout`. None: every file uses `layout`.
+    pub mat_layout: Option<Layout>,
+    /// Read archives in a worker process run from this executable (the `epicycle` binary,
+    /// which answers [`crate::ingest::WORKER_SUBCOMMAND`]), so that a crash of the HDF5
+    /// library costs one file, not the run. None: read in this process.
+    pub isolation: Option<PathBuf>,
 }
 
 /// An opened archive with its gearbox, sample rate and per-record speeds resolved.
 pub struct Source {
-    pub reader: ArchiveReader,
+    pub reader: Reader,
     pub gearbox: GearboxSpec,
     pub sample_rate_hz: f64,
     pub input_rpm: Vec<f64>,
@@ -253,7 +261,17 @@ pub struct Source {
 
 impl Source {
     pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
-        let reader = ArchiveReader::open(path, &options.layout)?;
+        let layout = match &options.mat_layout {
+            Some(mat) if crate::archive::is_mat_file(path) => mat,
+            _ => &options.layout,
+        };
+        let reader = Reader::open(path, layout, options.isolation.as_deref())?;
+        if reader.n_records() == 0 {
+            return Err(Error::archive(
+                path,
+                format!("`{}` holds no records", layout.signal),
+            ));
+        }
         // A record is held in memory whole (as f64, with its spectrum): refuse sizes that
         // cannot be real rather than abort on allocation.
         const MAX_SAMPLES: usize = 1 << 27;
@@ -263,7 +281,7 @@ impl Source {
                 format!(
                     "`{}` claims {} samples per record, more than the {MAX_SAMPLES} one record \
                      may hold",
-                    options.layout.signal,
+                    layout.signal,
                     reader.n_samples()
                 ),
             ));
@@ -277,7 +295,7 @@ impl Source {
                     format!(
                         "no gearbox: `{}` is missing and no --ring/--sun/--planet/--planets or \
                          --gearbox was given",
-                        options.layout.gearbox
+                        layout.gearbox
                     ),
                 ))
             }
@@ -290,7 +308,7 @@ impl Source {
                     format!(
                         "no sample rate: attribute `sample_rate_hz` of `{}` is missing and no \
                          --sample-rate was given",
-                        options.layout.signal
+                        layout.signal
                     ),
                 ))
             }
@@ -310,7 +328,7 @@ impl Source {
                     path,
                     format!(
                         "no speed: `{}` is missing and no --input-rpm was given",
-                        options.layout.input_rpm
+                        layout.input_rpm
                     ),
                 ))
             }
