@@ -89,6 +89,9 @@ pub struct CombLine {
     pub max_half_width_orders: f64,
     /// Index of the harmonic region whose noise floor gates this band.
     pub region: usize,
+    /// The other hypotheses that predict a line within the resolution (bit `Fault::index()`);
+    /// 0 for an exclusive line.
+    pub shared_with: u8,
     #[serde(skip)]
     pub key: i64,
 }
@@ -97,8 +100,12 @@ pub struct CombLine {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Comb {
     pub fault: Fault,
+    /// Exclusive lines: no other hypothesis predicts a line within the resolution.
     pub lines: Vec<CombLine>,
-    /// Candidate lines dropped because another hypothesis predicts a line within the resolution.
+    /// Shared lines: candidates that another hypothesis also predicts (see `shared_with`).
+    /// They do not enter this hypothesis's ALR; `indicator::evidence` weighs them.
+    pub shared: Vec<CombLine>,
+    /// Candidate lines left out of the exclusive comb (`shared.len()`).
     pub dropped: usize,
 }
 
@@ -130,37 +137,38 @@ pub fn design(
 
     Fault::ALL.map(|fault| {
         let own = templates.candidates(fault);
-        let others: Vec<f64> = Fault::ALL
-            .iter()
-            .filter(|&&f| f != fault)
-            .flat_map(|&f| templates.reach[f.index()].iter().copied())
-            .collect();
         let peak = templates.fault(fault).max_magnitude();
-        let mut dropped = 0;
-        let lines = own
-            .iter()
-            .filter(|l| {
-                let clash = others
-                    .iter()
-                    .any(|o| (o - l.order).abs() <= resolution_orders);
-                dropped += clash as usize;
-                !clash
-            })
-            .map(|l| {
-                let nearest = nearest_other(&all_orders, l.order);
-                CombLine {
-                    order: l.order,
-                    weight: l.magnitude() / peak,
-                    max_half_width_orders: (nearest / 2.0).min(config.max_half_width_orders),
-                    region: region_of(regions, l.order),
-                    key: l.key,
-                }
-            })
-            .collect();
+        let (mut lines, mut shared) = (Vec::new(), Vec::new());
+        for l in own {
+            let shared_with = Fault::ALL
+                .iter()
+                .filter(|&&f| f != fault)
+                .filter(|&&f| {
+                    templates.reach[f.index()]
+                        .iter()
+                        .any(|o| (o - l.order).abs() <= resolution_orders)
+                })
+                .fold(0u8, |m, f| m | (1 << f.index()));
+            let nearest = nearest_other(&all_orders, l.order);
+            let line = CombLine {
+                order: l.order,
+                weight: l.magnitude() / peak,
+                max_half_width_orders: (nearest / 2.0).min(config.max_half_width_orders),
+                region: region_of(regions, l.order),
+                shared_with,
+                key: l.key,
+            };
+            if shared_with == 0 {
+                lines.push(line);
+            } else {
+                shared.push(line);
+            }
+        }
         Comb {
             fault,
             lines,
-            dropped,
+            dropped: shared.len(),
+            shared,
         }
     })
 }
@@ -411,6 +419,16 @@ mod tests {
         assert!(has(&fine[1], sun) && has(&fine[2], planet));
         assert!(!has(&coarse[1], sun) && !has(&coarse[2], planet));
         assert!(coarse[1].dropped > 0);
+        // What is dropped from the exclusive comb is kept as shared, naming its sharers.
+        let shared_sun = coarse[1]
+            .shared
+            .iter()
+            .find(|l| (l.order - sun).abs() < 1e-3);
+        assert_eq!(
+            shared_sun.map(|l| l.shared_with),
+            Some(1 << Fault::Planet.index())
+        );
+        assert!(fine[1].lines.iter().all(|l| l.shared_with == 0));
         for comb in &fine {
             assert!(comb.lines.iter().all(|l| l.max_half_width_orders > 0.0));
         }

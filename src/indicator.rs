@@ -24,23 +24,175 @@ pub struct Alr {
     pub lines: usize,
 }
 
-/// Eq 6 over paired line measures (record, baseline).
-pub fn alr(record: &[LineMeasure], baseline: &[LineMeasure]) -> Alr {
-    debug_assert_eq!(record.len(), baseline.len());
+/// One line's term of eq 6; `None` for a line at the floor in both spectra.
+pub fn alr_term(a: &LineMeasure, b: &LineMeasure) -> Option<f64> {
+    Some(match (a.present(), b.present()) {
+        (false, false) => return None,
+        (true, true) => (a.magnitude / b.magnitude).ln().abs(),
+        (true, false) => (a.magnitude / a.limit.max(b.limit)).ln().max(0.0),
+        (false, true) => (b.magnitude / b.limit.max(a.limit)).ln().max(0.0),
+    })
+}
+
+fn mean_of(terms: impl Iterator<Item = f64>) -> Alr {
     let (mut sum, mut n) = (0.0, 0usize);
-    for (a, b) in record.iter().zip(baseline) {
-        let term = match (a.present(), b.present()) {
-            (false, false) => continue,
-            (true, true) => (a.magnitude / b.magnitude).ln().abs(),
-            (true, false) => (a.magnitude / a.limit.max(b.limit)).ln().max(0.0),
-            (false, true) => (b.magnitude / b.limit.max(a.limit)).ln().max(0.0),
-        };
-        sum += term;
+    for t in terms {
+        sum += t;
         n += 1;
     }
     Alr {
         value: if n == 0 { 0.0 } else { sum / n as f64 },
         lines: n,
+    }
+}
+
+/// Eq 6 over paired line measures (record, baseline).
+pub fn alr(record: &[LineMeasure], baseline: &[LineMeasure]) -> Alr {
+    debug_assert_eq!(record.len(), baseline.len());
+    mean_of(
+        record
+            .iter()
+            .zip(baseline)
+            .filter_map(|(a, b)| alr_term(a, b)),
+    )
+}
+
+/// What decided a hypothesis's score.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Basis {
+    /// Its exclusive lines.
+    Exclusive,
+    /// Shared lines attributed to it (see [`evidence`]).
+    Shared,
+    /// Not assessable: fewer than `min_lines` exclusive lines and attributable shared lines.
+    None,
+}
+
+/// The evidence for one hypothesis.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Evidence {
+    /// Eq 6 over its exclusive lines.
+    pub exclusive: Alr,
+    /// Eq 6 over all its shared lines (reported whether attributed or not).
+    pub shared: Alr,
+    /// Eq 6 over the shared lines attributed to it.
+    pub attributed: Alr,
+    /// The hypothesis's score, `None` when not assessable.
+    pub score: Option<f64>,
+    pub basis: Basis,
+    /// Exclusive lines in its comb (present or not).
+    pub comb_lines: usize,
+}
+
+/// Scores each hypothesis from its exclusive lines and its shared lines.
+///
+/// `shared[h]` holds, for each shared line of hypothesis h, its eq 6 term (`None` at the floor
+/// in both spectra) and the other hypotheses that predict it (bit `Fault::index()`);
+/// `comb_lines[h]` is the number of exclusive lines in h's comb (reported). A hypothesis G is
+/// *cleared* when its exclusive ALR rests on at least `min_lines` lines above the floor and
+/// stays under the alarm level: its own lines were seen and did not change. A shared line is
+/// attributed to h only when every other hypothesis predicting it is cleared and h itself is
+/// not (a cleared h is no more the fault than its rivals), since then only h explains a change
+/// there. The score is the larger of the exclusive ALR and the ALR over the attributed shared
+/// lines, each counted only when it rests on at least `min_lines` lines; a hypothesis with
+/// neither is not assessable (no score), which is not a zero.
+pub fn evidence(
+    exclusive: &[Alr; 3],
+    comb_lines: &[usize; 3],
+    shared: &[Vec<(Option<f64>, u8)>; 3],
+    thresholds: &Thresholds,
+) -> [Evidence; 3] {
+    let min = thresholds.min_lines.max(1);
+    let cleared: [bool; 3] =
+        std::array::from_fn(|g| exclusive[g].lines >= min && exclusive[g].value < thresholds.alarm);
+    let cleared_mask = (0..3)
+        .filter(|&g| cleared[g])
+        .fold(0u8, |m, g| m | (1 << g));
+    std::array::from_fn(|h| {
+        let all = mean_of(shared[h].iter().filter_map(|t| t.0));
+        let attributed = mean_of(
+            shared[h]
+                .iter()
+                .filter(|t| !cleared[h] && t.1 & !cleared_mask == 0)
+                .filter_map(|t| t.0),
+        );
+        let excl = (exclusive[h].lines >= min).then_some(exclusive[h].value);
+        let attr = (attributed.lines >= min).then_some(attributed.value);
+        let (score, basis) = match (excl, attr) {
+            (Some(e), Some(a)) if a > e => (Some(a), Basis::Shared),
+            (Some(e), _) => (Some(e), Basis::Exclusive),
+            (None, Some(a)) => (Some(a), Basis::Shared),
+            (None, None) => (None, Basis::None),
+        };
+        Evidence {
+            exclusive: exclusive[h],
+            shared: all,
+            attributed,
+            score,
+            basis,
+            comb_lines: comb_lines[h],
+        }
+    })
+}
+
+/// Location, severity and confidence from the evidence: the assessable hypothesis with the
+/// largest score, healthy when that is under the alarm level. Confidence in [0, 1]: for a
+/// fault, `1 − runner-up/score` (the runner-up among the other assessable hypotheses), times,
+/// when shared lines decided, how clearly the hypotheses sharing them stayed unchanged
+/// (`1 − ALR/alarm`, the least clear of them); for healthy, `1 − largest/alarm` over the
+/// scores and the exclusive ALRs of hypotheses with at least `min_lines` comb lines (lines at
+/// the floor in both spectra speak for health too), and 0 when there is no such evidence.
+pub fn decide(
+    ev: &[Evidence; 3],
+    shared_with: &[u8; 3],
+    thresholds: &Thresholds,
+) -> (Location, Severity, f64) {
+    let scored = || {
+        ev.iter()
+            .enumerate()
+            .filter_map(|(i, e)| e.score.map(|s| (i, s)))
+    };
+    let best = scored().max_by(|a, b| a.1.total_cmp(&b.1));
+    let Some((fi, best)) = best.filter(|b| b.1 >= thresholds.alarm) else {
+        let min = thresholds.min_lines.max(1);
+        let evidence = ev
+            .iter()
+            .filter(|e| e.score.is_some() || e.comb_lines >= min)
+            .map(|e| e.score.unwrap_or(e.exclusive.value))
+            .reduce(f64::max);
+        let c = match evidence {
+            Some(b) if thresholds.alarm > 0.0 => 1.0 - b / thresholds.alarm,
+            _ => 0.0,
+        };
+        return (Location::Healthy, Severity::None, c.clamp(0.0, 1.0));
+    };
+    let runner = scored()
+        .filter(|&(i, _)| i != fi)
+        .map(|(_, s)| s)
+        .fold(0.0, f64::max);
+    let mut c = 1.0 - runner / best;
+    if ev[fi].basis == Basis::Shared && thresholds.alarm > 0.0 {
+        let clear = (0..3)
+            .filter(|g| shared_with[fi] & (1 << g) != 0)
+            .map(|g| 1.0 - ev[g].exclusive.value / thresholds.alarm)
+            .fold(1.0, f64::min);
+        c *= clear;
+    }
+    (
+        Fault::ALL[fi].into(),
+        grade(best, thresholds),
+        c.clamp(0.0, 1.0),
+    )
+}
+
+fn grade(value: f64, thresholds: &Thresholds) -> Severity {
+    if value <= thresholds.moderate {
+        Severity::Incipient
+    } else if value < thresholds.severe {
+        Severity::Moderate
+    } else {
+        Severity::Severe
     }
 }
 
@@ -108,6 +260,16 @@ impl From<Fault> for Location {
 }
 
 impl Location {
+    /// The fault hypothesis, `None` for healthy.
+    pub fn fault(self) -> Option<Fault> {
+        match self {
+            Location::Healthy => None,
+            Location::Ring => Some(Fault::Ring),
+            Location::Sun => Some(Fault::Sun),
+            Location::Planet => Some(Fault::Planet),
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Location::Healthy => "healthy",
@@ -152,14 +314,7 @@ pub fn locate(alr: &[Alr; 3], thresholds: &Thresholds) -> (Location, Severity) {
     if !(best.value >= thresholds.alarm) {
         return (Location::Healthy, Severity::None);
     }
-    let severity = if best.value <= thresholds.moderate {
-        Severity::Incipient
-    } else if best.value < thresholds.severe {
-        Severity::Moderate
-    } else {
-        Severity::Severe
-    };
-    (Fault::ALL[fi].into(), severity)
+    (Fault::ALL[fi].into(), grade(best.value, thresholds))
 }
 
 /// Combines the line measures of several baseline records line by line: the median
@@ -257,6 +412,87 @@ mod tests {
         );
         let bad = Thresholds { moderate: 2.0, ..t };
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn shared_lines_go_to_the_hypothesis_whose_rivals_did_not_change() {
+        let t = Thresholds::default();
+        let ring = 1u8 << Fault::Ring.index();
+        let big = |n: usize, mask: u8| vec![(Some(0.8), mask); n];
+        // Sun fault on the 84/21/31/3 pattern: no sun exclusive line, its shared lines (shared
+        // with ring) changed, the ring's exclusive lines did not.
+        let excl = [
+            Alr {
+                value: 0.05,
+                lines: 10,
+            },
+            Alr {
+                value: 0.0,
+                lines: 0,
+            },
+            Alr {
+                value: 0.04,
+                lines: 20,
+            },
+        ];
+        let shared = [big(6, 1 << Fault::Sun.index()), big(12, ring), vec![]];
+        let ev = evidence(&excl, &[10, 0, 20], &shared, &t);
+        assert_eq!(ev[1].basis, Basis::Shared);
+        assert!((ev[1].score.unwrap() - 0.8).abs() < 1e-12);
+        // The ring's shared lines are shared with the sun, which is not cleared.
+        assert_eq!(ev[0].basis, Basis::Exclusive);
+        let (loc, sev, conf) = decide(&ev, &[2, ring, 0], &t);
+        assert_eq!((loc, sev), (Location::Sun, Severity::Moderate));
+        assert!(conf > 0.5 && conf <= 1.0, "{conf}");
+        // Ring fault: the ring's exclusive lines changed, so the shared change is not the
+        // sun's, and the sun is not assessable (no score, not zero).
+        let excl = [
+            Alr {
+                value: 0.7,
+                lines: 10,
+            },
+            Alr {
+                value: 0.0,
+                lines: 0,
+            },
+            Alr {
+                value: 0.04,
+                lines: 20,
+            },
+        ];
+        let ev = evidence(&excl, &[10, 0, 20], &shared, &t);
+        assert_eq!(ev[1].score, None);
+        assert_eq!(ev[1].basis, Basis::None);
+        assert_eq!(decide(&ev, &[2, ring, 0], &t).0, Location::Ring);
+        // Both rivals seen unchanged (the paper box's sun and planet at a small depth): the
+        // shared change is attributed to neither.
+        let excl = [
+            Alr {
+                value: 0.05,
+                lines: 10,
+            },
+            Alr {
+                value: 0.02,
+                lines: 5,
+            },
+            Alr {
+                value: 0.03,
+                lines: 5,
+            },
+        ];
+        let sun_planet = [vec![], big(6, 1 << Fault::Planet.index()), big(6, 2)];
+        let ev = evidence(&excl, &[10, 5, 5], &sun_planet, &t);
+        assert!(ev
+            .iter()
+            .all(|e| e.attributed.lines == 0 && e.basis == Basis::Exclusive));
+        assert_eq!(decide(&ev, &[0, 4, 2], &t).0, Location::Healthy);
+        // Nothing assessable at all: healthy with no confidence, never a default hypothesis.
+        let none = [Alr::default(); 3];
+        let ev = evidence(&none, &[0; 3], &[vec![], vec![], vec![]], &t);
+        assert_eq!(
+            decide(&ev, &[0; 3], &t),
+            (Location::Healthy, Severity::None, 0.0)
+        );
     }
 
     #[test]

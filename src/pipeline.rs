@@ -13,7 +13,7 @@ use crate::backend::{Backend, RecordBands};
 use crate::comb::{Band, LineMeasure};
 use crate::error::{Error, Result};
 use crate::geometry::{Gearbox, GearboxSpec};
-use crate::indicator::{combine_baseline, locate, Alr, Location, Severity};
+use crate::indicator::{combine_baseline, decide, evidence, Alr, Evidence, Location, Severity};
 use crate::plan::Plan;
 use crate::spectrum::{quantile, refine_carrier_hz, SpectrumAnalyzer};
 use crate::track::{track, TrackInfo, TrackingMode};
@@ -214,6 +214,12 @@ pub struct Diagnosis {
     pub severity: Severity,
     /// What order tracking did.
     pub tracking: TrackInfo,
+    /// Ring, sun, planet: exclusive and shared evidence, score (see `indicator::evidence`).
+    pub evidence: [Evidence; 3],
+    /// How clearly the evidence decided, 0..1 (`indicator::decide`).
+    pub confidence: f64,
+    /// Mesh harmonics the combs were built on.
+    pub harmonics: Vec<u32>,
 }
 
 /// One row of output: a record and what became of it.
@@ -460,13 +466,31 @@ pub fn diagnose_source(
                 }),
             ));
         }
-        let alrs = backend.measure_and_alr(plan, &batch, &baseline.lines)?;
+        // The measures come back to the CPU: the shared-line evidence is computed here.
+        let measures = backend.measure(&plan.config.comb, &batch)?;
         drop(batch);
+        let alrs = backend.alr(plan, &measures, &baseline.lines)?;
+        let shared_ranges = plan.shared_ranges();
+        let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
+        let shared_with = plan
+            .combs
+            .each_ref()
+            .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
         for (record, r) in slots {
             let meta = source.reader.meta(record);
             let result = r.map(|i| {
                 let alr = alrs[i];
-                let (location, severity) = locate(&alr, &thresholds);
+                let shared = std::array::from_fn(|h| {
+                    let r = shared_ranges[h].clone();
+                    plan.combs[h]
+                        .shared
+                        .iter()
+                        .zip(measures[i][r.clone()].iter().zip(&baseline.lines[r]))
+                        .map(|(l, (a, b))| (crate::indicator::alr_term(a, b), l.shared_with))
+                        .collect()
+                });
+                let evidence = evidence(&alr, &comb_lines, &shared, &thresholds);
+                let (location, severity, confidence) = decide(&evidence, &shared_with, &thresholds);
                 let (carrier_hz, tracking) = found[i].clone();
                 Diagnosis {
                     carrier_hz,
@@ -475,6 +499,9 @@ pub fn diagnose_source(
                     location,
                     severity,
                     tracking,
+                    evidence,
+                    confidence,
+                    harmonics: plan.harmonics().to_vec(),
                 }
             });
             emit(RecordOutcome {
@@ -515,10 +542,50 @@ pub fn plan_for(
         .map(|s| s.resolution_hz())
         .filter(|&r| r <= limit)
         .fold(baseline.resolution_hz(), f64::max);
-    Plan::new(gearbox, config, nominal_rpm, resolution).map_err(|e| Error::Baseline {
+    let as_baseline_error = |e: Error| Error::Baseline {
         file: baseline.path().to_path_buf(),
         reason: e.to_string(),
-    })
+    };
+    let mut config = config;
+    let choice = match config.harmonics.choose {
+        crate::plan::HarmonicsMode::Fixed => None,
+        crate::plan::HarmonicsMode::Auto => {
+            let spectra = baseline_spectra(baseline, config.harmonics.records)?;
+            let c = crate::plan::choose_harmonics(
+                &gearbox,
+                &config,
+                &spectra,
+                fc,
+                baseline.sample_rate_hz,
+            )
+            .map_err(as_baseline_error)?;
+            config.model.mesh_harmonics = c.harmonics.clone();
+            if let Some(f) = c.window_floor {
+                config.model.window.floor = f;
+            }
+            Some(c)
+        }
+    };
+    let mut plan =
+        Plan::new(gearbox, config, nominal_rpm, resolution).map_err(as_baseline_error)?;
+    if let Some(c) = choice {
+        plan.set_harmonic_choice(c);
+    }
+    Ok(plan)
+}
+
+/// Full spectra of the first `count` baseline records with finite samples, for the harmonic
+/// choice.
+fn baseline_spectra(source: &Source, count: usize) -> Result<Vec<crate::spectrum::Spectrum>> {
+    let n = source.reader.n_samples();
+    let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
+    let take = count.max(1).min(source.reader.n_records());
+    let signals = source.reader.read_records(0, take)?;
+    Ok(signals
+        .iter()
+        .filter(|s| s.iter().sum::<f64>().is_finite())
+        .map(|s| analyzer.analyze(s, n / 2))
+        .collect())
 }
 
 /// A whole `diagnose` run: one baseline archive, any number of archives to diagnose.

@@ -22,6 +22,257 @@ pub struct DiagnosisConfig {
     pub thresholds: Thresholds,
     pub speed: SpeedConfig,
     pub tracking: TrackingConfig,
+    pub harmonics: HarmonicsConfig,
+}
+
+/// How the mesh harmonics of the plan are chosen (`[harmonics]` in the TOML file,
+/// `--harmonics` on `diagnose`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct HarmonicsConfig {
+    /// `auto` (default): from the baseline's spectra ([`choose_harmonics`]); `fixed`: the
+    /// `[model] mesh_harmonics` list.
+    pub choose: HarmonicsMode,
+    /// A harmonic is used when its mesh line stands at least this far above its region's
+    /// noise floor in the baseline (median over the records looked at); default 20 dB.
+    pub min_prominence_db: f64,
+    /// At most this many harmonics, the most prominent; default 3.
+    pub max_count: usize,
+    /// Highest harmonic looked at (the Nyquist limit may stop earlier); default 40.
+    pub max_harmonic: u32,
+    /// Baseline records whose spectra are looked at; default 4.
+    pub records: usize,
+    /// With `auto`, also estimate the transfer-path window's floor (the share of each
+    /// planet's vibration that reaches the sensor wherever the planet is) from the baseline's
+    /// ±P·fc healthy sidebands ([`estimate_window_floor`]); default true.
+    pub window_floor: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HarmonicsMode {
+    Auto,
+    Fixed,
+}
+
+impl Default for HarmonicsConfig {
+    fn default() -> Self {
+        HarmonicsConfig {
+            choose: HarmonicsMode::Auto,
+            min_prominence_db: 20.0,
+            max_count: 3,
+            max_harmonic: 40,
+            records: 4,
+            window_floor: true,
+        }
+    }
+}
+
+/// What [`choose_harmonics`] saw: every harmonic below the Nyquist limit, and the choice.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HarmonicChoice {
+    /// Chosen harmonics, ascending.
+    pub harmonics: Vec<u32>,
+    /// (harmonic, mesh line amplitude, prominence over the regional floor in dB) for every
+    /// harmonic looked at, medians over the records.
+    pub seen: Vec<(u32, f64, f64)>,
+    /// The window floor found in the baseline and used by the model, when one was.
+    pub window_floor: Option<f64>,
+}
+
+impl HarmonicChoice {
+    /// Amplitude of harmonic `j`'s mesh line relative to the strongest chosen one.
+    pub fn relative_gain(&self, j: u32) -> Option<f64> {
+        let top = self
+            .seen
+            .iter()
+            .filter(|s| self.harmonics.contains(&s.0))
+            .map(|s| s.1)
+            .fold(0.0, f64::max);
+        let a = self.seen.iter().find(|s| s.0 == j)?.1;
+        (top > 0.0).then(|| a / top)
+    }
+}
+
+/// Chooses the mesh harmonics from healthy spectra (amplitude spectra as `spectrum` makes
+/// them, carrier near `carrier_hz`, sampled at `sample_rate_hz`): each harmonic j whose
+/// every predicted sideband (the template's span around j·Na, plus the region margin and
+/// the speed tolerance) lies below fs/2 is looked at; its mesh line is the largest peak within
+/// the speed tolerance of j·Na·fc, its floor the region's noise floor (`comb.floor_quantile`
+/// of |V|² over the region, as the comb gates bands). The `max_count` most prominent
+/// harmonics at least `min_prominence_db` above the floor are chosen. An error when none is.
+pub fn choose_harmonics(
+    gearbox: &Gearbox,
+    config: &DiagnosisConfig,
+    spectra: &[crate::spectrum::Spectrum],
+    carrier_hz: f64,
+    sample_rate_hz: f64,
+) -> Result<HarmonicChoice> {
+    let hc = &config.harmonics;
+    let na = gearbox.ring_teeth() as f64;
+    let tol = config.speed.tolerance;
+    // Span of the lines around one harmonic, from the template of the fundamental.
+    let one = ModelConfig {
+        mesh_harmonics: vec![1],
+        ..config.model.clone()
+    };
+    let t = Templates::new(gearbox, &one)?;
+    let span = t
+        .faults
+        .iter()
+        .chain(std::iter::once(&t.healthy))
+        .flat_map(|t| t.lines.iter())
+        .map(|l| (l.order - na).abs())
+        .fold(0.0, f64::max);
+    let nyquist = sample_rate_hz / 2.0;
+    let mut seen = Vec::new();
+    for j in 1..=hc.max_harmonic {
+        let centre = j as f64 * na;
+        let hi = centre + span + 2.0 + tol * (centre + span);
+        if hi * carrier_hz * (1.0 + tol) >= nyquist {
+            break;
+        }
+        let lo = (centre - span - 2.0 - tol * centre).max(0.5);
+        let (mut amps, mut proms) = (Vec::new(), Vec::new());
+        for s in spectra {
+            let bin = |o: f64| ((o * carrier_hz / s.df) as usize).min(s.magnitude.len() - 1);
+            let (b0, b1) = (bin(lo), bin(hi) + 1);
+            if b1 <= b0 + 4 {
+                continue;
+            }
+            let power: Vec<f64> = s.magnitude[b0..b1].iter().map(|m| m * m).collect();
+            let floor = config
+                .comb
+                .floor_power_from_quantile(crate::spectrum::quantile(
+                    &power,
+                    config.comb.floor_quantile,
+                ))
+                .sqrt();
+            let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
+            let Some((_, peak)) = s.peak_near(centre * carrier_hz / s.df, reach) else {
+                continue;
+            };
+            amps.push(peak);
+            proms.push(20.0 * (peak / floor.max(1e-300)).log10());
+        }
+        if !amps.is_empty() {
+            let m = crate::spectrum::median;
+            seen.push((j, m(&amps), m(&proms)));
+        }
+    }
+    let mut ranked: Vec<&(u32, f64, f64)> = seen
+        .iter()
+        .filter(|s| s.2 >= hc.min_prominence_db)
+        .collect();
+    ranked.sort_by(|a, b| b.2.total_cmp(&a.2));
+    let mut harmonics: Vec<u32> = ranked
+        .iter()
+        .take(hc.max_count.max(1))
+        .map(|s| s.0)
+        .collect();
+    harmonics.sort_unstable();
+    if harmonics.is_empty() {
+        let best = seen.iter().max_by(|a, b| a.2.total_cmp(&b.2)).map_or(
+            "no harmonic fits below the Nyquist frequency".to_string(),
+            |s| {
+                format!(
+                    "the most prominent, harmonic {}, stands {:.1} dB above its floor",
+                    s.0, s.2
+                )
+            },
+        );
+        return Err(Error::parameter(
+            "harmonics",
+            format!(
+                "no mesh harmonic stands {} dB above the noise floor in the baseline ({best}); \
+                 give them with --harmonics 1,2,3",
+                hc.min_prominence_db
+            ),
+        ));
+    }
+    let window_floor = if hc.window_floor {
+        estimate_window_floor(gearbox, config, spectra, carrier_hz, &harmonics)
+    } else {
+        None
+    };
+    Ok(HarmonicChoice {
+        harmonics,
+        seen,
+        window_floor,
+    })
+}
+
+/// Estimates the window floor from healthy spectra: the healthy ±P·fc sidebands of a mesh
+/// line, relative to the line, are `|c_P|/|c_0|` of the window, and for the model's window
+/// shape with floor f, `c_P = (1−f)·b_P`, `c_0 = f + (1−f)·b_0` (b: the bump's
+/// coefficients). Solving for f from the median ratio over `harmonics` and records; a
+/// sideband at the noise floor counts at the floor (an upper bound). Estimates under 0.2
+/// are taken as the model's own window (a width or shape mismatch alone gives a few
+/// hundredths); the result is capped at 0.95. Equally spaced planets only.
+pub fn estimate_window_floor(
+    gearbox: &Gearbox,
+    config: &DiagnosisConfig,
+    spectra: &[crate::spectrum::Spectrum],
+    carrier_hz: f64,
+    harmonics: &[u32],
+) -> Option<f64> {
+    if gearbox.spec().planet_angles_deg.is_some() {
+        return None;
+    }
+    let p = gearbox.planets();
+    let na = gearbox.ring_teeth() as f64;
+    let tol = config.speed.tolerance;
+    let mut ratios = Vec::new();
+    for s in spectra {
+        for &j in harmonics {
+            let centre = j as f64 * na;
+            let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
+            let Some((bin, mesh)) = s.peak_near(centre * carrier_hz / s.df, reach) else {
+                continue;
+            };
+            let fc = bin * s.df / centre;
+            let to_bin = |o: f64| ((o * fc / s.df) as usize).min(s.magnitude.len() - 1);
+            let (b0, b1) = (
+                to_bin(centre - 2.0 * p as f64),
+                to_bin(centre + 2.0 * p as f64),
+            );
+            let power: Vec<f64> = s.magnitude[b0..b1.max(b0 + 1)]
+                .iter()
+                .map(|m| m * m)
+                .collect();
+            let floor = config
+                .comb
+                .floor_power_from_quantile(crate::spectrum::quantile(
+                    &power,
+                    config.comb.floor_quantile,
+                ))
+                .sqrt();
+            let side: f64 = [-1.0, 1.0]
+                .iter()
+                .map(|sign| {
+                    let o = centre + sign * p as f64;
+                    s.peak_near(o * fc / s.df, 2)
+                        .map_or(floor, |(_, m)| m.max(floor))
+                })
+                .sum::<f64>()
+                / 2.0;
+            if mesh > 0.0 {
+                ratios.push(side / mesh);
+            }
+        }
+    }
+    if ratios.is_empty() {
+        return None;
+    }
+    let r = crate::spectrum::median(&ratios);
+    let bump = crate::model::Window {
+        floor: 0.0,
+        ..config.model.window
+    }
+    .fourier_series(p);
+    let (b0, bp) = (bump[p].norm(), bump[2 * p].norm());
+    let f = (bp - r * b0) / (r * (1.0 - b0) + bp);
+    (f.is_finite() && f >= 0.2).then(|| f.min(0.95))
 }
 
 /// Tachless order tracking (see `track`).
@@ -77,6 +328,12 @@ impl DiagnosisConfig {
                 "must be in (0, 0.5)",
             ));
         }
+        if !(self.harmonics.min_prominence_db.is_finite() && self.harmonics.max_count >= 1) {
+            return Err(Error::parameter(
+                "harmonics",
+                "min_prominence_db must be finite and max_count ≥ 1",
+            ));
+        }
         if !(self.speed.min_bins_per_order >= 2.0) {
             return Err(Error::parameter("speed.min_bins_per_order", "must be ≥ 2"));
         }
@@ -102,6 +359,8 @@ pub struct Plan {
     pub max_order: f64,
     /// The line order tracking follows, and its neighbours' spacing.
     pub track_target: TrackTarget,
+    /// How the harmonics were chosen from the baseline, when they were.
+    pub harmonic_choice: Option<HarmonicChoice>,
 }
 
 impl Plan {
@@ -226,7 +485,38 @@ impl Plan {
             reference_lines,
             combs,
             max_order,
+            harmonic_choice: None,
         })
+    }
+
+    /// Records the harmonic choice and weights the speed's reference lines by the measured
+    /// strength of their harmonic, so the strongest harmonic steers the refinement (its lines
+    /// give the finest speed and the best SNR).
+    pub fn set_harmonic_choice(&mut self, choice: HarmonicChoice) {
+        let harmonic_of = |order: f64| {
+            self.templates
+                .healthy
+                .lines
+                .iter()
+                .find(|l| l.order == order)
+                .map_or(1, |l| l.harmonic)
+        };
+        let mut weighted: Vec<(f64, f64)> = self
+            .reference_lines
+            .iter()
+            .map(|&(o, w)| (o, w * choice.relative_gain(harmonic_of(o)).unwrap_or(1.0)))
+            .collect();
+        let top = weighted.iter().map(|r| r.1).fold(0.0, f64::max);
+        if top > 0.0 {
+            weighted.retain(|r| r.1 >= 0.1 * top);
+            self.reference_lines = weighted;
+        }
+        self.harmonic_choice = Some(choice);
+    }
+
+    /// The mesh harmonics the combs are built on.
+    pub fn harmonics(&self) -> &[u32] {
+        &self.config.model.mesh_harmonics
     }
 
     /// What the user should know about this plan: hypotheses whose comb is empty, because
@@ -236,9 +526,9 @@ impl Plan {
         for c in &self.combs {
             if c.lines.is_empty() {
                 w.push(format!(
-                    "the {} comb is empty: all {} of its candidate lines lie on or within \
-                     {:.3} Hz of another hypothesis's lines, so a {} fault cannot be told \
-                     apart by exclusive lines and its ALR stays 0",
+                    "the {} comb has no exclusive line: all {} of its candidate lines lie on \
+                     or within {:.3} Hz of another hypothesis's lines, so a {} fault is told \
+                     apart only by shared lines (see `lines` and `confidence` in the report)",
                     c.fault,
                     c.dropped,
                     self.config.comb.resolution_bins * self.resolution_hz,
@@ -253,13 +543,30 @@ impl Plan {
         &self.combs[fault.index()]
     }
 
-    /// All comb lines, ring then sun then planet: the layout of every flat line array.
+    /// All comb lines, the layout of every flat line array: the exclusive lines of ring, sun
+    /// and planet (`fault_ranges`), then their shared lines (`shared_ranges`).
     pub fn lines(&self) -> impl Iterator<Item = &CombLine> {
-        self.combs.iter().flat_map(|c| c.lines.iter())
+        self.combs
+            .iter()
+            .flat_map(|c| c.lines.iter())
+            .chain(self.combs.iter().flat_map(|c| c.shared.iter()))
     }
 
     pub fn n_lines(&self) -> usize {
-        self.combs.iter().map(|c| c.lines.len()).sum()
+        self.combs
+            .iter()
+            .map(|c| c.lines.len() + c.shared.len())
+            .sum()
+    }
+
+    /// Where each hypothesis's shared lines sit in a flat line array.
+    pub fn shared_ranges(&self) -> [Range<usize>; 3] {
+        let mut start = self.fault_ranges()[2].end;
+        self.combs.each_ref().map(|c| {
+            let r = start..start + c.shared.len();
+            start = r.end;
+            r
+        })
     }
 
     /// Where each hypothesis's lines sit in a flat line array.
@@ -328,7 +635,10 @@ mod tests {
         let plan = paper_plan(0.1).unwrap();
         assert_eq!(plan.regions.len(), 3);
         let ranges = plan.fault_ranges();
-        assert_eq!(ranges[2].end, plan.n_lines());
+        let shared = plan.shared_ranges();
+        assert_eq!(shared[0].start, ranges[2].end);
+        assert_eq!(shared[2].end, plan.n_lines());
+        assert_eq!(plan.lines().count(), plan.n_lines());
         for f in Fault::ALL {
             assert!(!plan.comb(f).lines.is_empty(), "{f} comb empty");
             assert_eq!(ranges[f.index()].len(), plan.comb(f).lines.len());
@@ -354,8 +664,16 @@ mod tests {
         let rig = Gearbox::new(GearboxSpec::new(84, 28, 28, 4)).unwrap();
         let plan = Plan::new(rig, DiagnosisConfig::default(), 350.0, 0.05).unwrap();
         let w = plan.warnings();
-        assert!(w.iter().any(|m| m.contains("ring comb is empty")), "{w:?}");
-        assert!(w.iter().any(|m| m.contains("sun comb is empty")), "{w:?}");
+        assert!(
+            w.iter()
+                .any(|m| m.contains("ring comb has no exclusive line")),
+            "{w:?}"
+        );
+        assert!(
+            w.iter()
+                .any(|m| m.contains("sun comb has no exclusive line")),
+            "{w:?}"
+        );
     }
 
     #[test]

@@ -9,7 +9,24 @@ use std::path::Path;
 use crate::archive::{write_table, AttrValue, Column};
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
+use crate::indicator::Basis;
 use crate::pipeline::{Diagnosis, RecordOutcome};
+
+fn basis_name(b: Basis) -> &'static str {
+    match b {
+        Basis::Exclusive => "exclusive",
+        Basis::Shared => "shared",
+        Basis::None => "none",
+    }
+}
+
+fn per_fault_value(values: [Value; 3]) -> Value {
+    let mut m = Map::new();
+    for (f, v) in Fault::ALL.iter().zip(values) {
+        m.insert(f.name().into(), v);
+    }
+    Value::Object(m)
+}
 
 /// Output formats.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,7 +74,36 @@ pub fn json_row(o: &RecordOutcome) -> Value {
             m.insert("alr".into(), per_fault(d.alr.map(|a| round(a.value, 6))));
             m.insert("location".into(), d.location.name().into());
             m.insert("severity".into(), d.severity.name().into());
-            m.insert("lines".into(), per_fault(d.alr.map(|a| a.lines as u64)));
+            m.insert(
+                "alr_shared".into(),
+                per_fault_value(d.evidence.map(|e| {
+                    if e.shared.lines == 0 {
+                        Value::Null
+                    } else {
+                        round(e.shared.value, 6).into()
+                    }
+                })),
+            );
+            m.insert(
+                "score".into(),
+                per_fault_value(d.evidence.map(|e| e.score.map(|s| round(s, 6)).into())),
+            );
+            m.insert(
+                "decided_by".into(),
+                per_fault_value(d.evidence.map(|e| basis_name(e.basis).into())),
+            );
+            m.insert("confidence".into(), round(d.confidence, 3).into());
+            m.insert("harmonics".into(), d.harmonics.clone().into());
+            m.insert(
+                "lines".into(),
+                per_fault_value(d.evidence.map(|e| {
+                    json!({
+                        "exclusive": e.exclusive.lines,
+                        "shared": e.shared.lines,
+                        "attributed": e.attributed.lines,
+                    })
+                })),
+            );
             let t = &d.tracking;
             let mut tr = json!({
                 "applied": t.applied,
@@ -84,7 +130,20 @@ fn round(x: f64, digits: i32) -> f64 {
 
 pub const CSV_HEADER: &str = "file,record,id,label,input_rpm,refined_rpm,alr_ring,alr_sun,\
 alr_planet,lines_ring,lines_sun,lines_planet,location,severity,tracked,rpm_min,rpm_max,\
-tracking_confidence,error";
+tracking_confidence,error,harmonics,confidence,lines_shared_ring,lines_shared_sun,\
+lines_shared_planet,alr_shared_ring,alr_shared_sun,alr_shared_planet,score_ring,score_sun,\
+score_planet,decided_by_ring,decided_by_sun,decided_by_planet";
+
+/// Columns appended after `error` (CSV and .h5), in order.
+const EXTRA_COLUMNS: usize = 14;
+
+fn harmonics_text(d: &Diagnosis) -> String {
+    d.harmonics
+        .iter()
+        .map(|h| h.to_string())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
 
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
@@ -119,10 +178,27 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.push(format!("{:.3}", d.tracking.rpm_max));
             cells.push(format!("{:.3}", d.tracking.confidence));
             cells.push(String::new());
+            cells.push(harmonics_text(d));
+            cells.push(format!("{:.3}", d.confidence));
+            cells.extend(d.evidence.iter().map(|e| e.shared.lines.to_string()));
+            cells.extend(d.evidence.iter().map(|e| {
+                if e.shared.lines == 0 {
+                    String::new()
+                } else {
+                    format!("{:.6}", e.shared.value)
+                }
+            }));
+            cells.extend(
+                d.evidence
+                    .iter()
+                    .map(|e| e.score.map_or(String::new(), |s| format!("{s:.6}"))),
+            );
+            cells.extend(d.evidence.iter().map(|e| basis_name(e.basis).to_string()));
         }
         Err(e) => {
             cells.extend(std::iter::repeat_n(String::new(), 13));
             cells.push(csv_field(&e.to_string()));
+            cells.extend(std::iter::repeat_n(String::new(), EXTRA_COLUMNS));
         }
     }
     cells.join(",")
@@ -158,7 +234,8 @@ pub fn table_row(o: &RecordOutcome) -> String {
         Ok(d) => {
             let _ = write!(
                 s,
-                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:.1}-{:.1} rpm{}",
+                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:.1}-{:.1} rpm{}, confidence \
+                 {:.2}, harmonics {}{}",
                 d.refined_rpm,
                 d.alr[0].value,
                 d.alr[1].value,
@@ -167,7 +244,15 @@ pub fn table_row(o: &RecordOutcome) -> String {
                 d.severity.name(),
                 d.tracking.rpm_min,
                 d.tracking.rpm_max,
-                if d.tracking.applied { ", tracked" } else { "" }
+                if d.tracking.applied { ", tracked" } else { "" },
+                d.confidence,
+                harmonics_text(d).replace(' ', ","),
+                match d.location.fault() {
+                    Some(f) if d.evidence[f.index()].basis == Basis::Shared => {
+                        format!(", {f} from shared lines")
+                    }
+                    _ => String::new(),
+                }
             );
         }
         Err(e) => {
@@ -329,5 +414,54 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
                 .map_or(String::new(), |e| e.to_string())
         }),
     ));
+    cols.push((
+        "harmonics".into(),
+        strs(&|r| ok(r).map_or(String::new(), harmonics_text)),
+    ));
+    cols.push((
+        "confidence".into(),
+        f64s(&|r| ok(r).map_or(f64::NAN, |d| d.confidence)),
+    ));
+    for f in Fault::ALL {
+        cols.push((
+            format!("lines_shared_{f}"),
+            Column::I64(
+                rows.iter()
+                    .map(|r| ok(r).map_or(-1, |d| d.evidence[f.index()].shared.lines as i64))
+                    .collect(),
+            ),
+        ));
+    }
+    for f in Fault::ALL {
+        cols.push((
+            format!("alr_shared_{f}"),
+            f64s(&|r| {
+                ok(r)
+                    .map(|d| d.evidence[f.index()].shared)
+                    .filter(|a| a.lines > 0)
+                    .map_or(f64::NAN, |a| a.value)
+            }),
+        ));
+    }
+    for f in Fault::ALL {
+        cols.push((
+            format!("score_{f}"),
+            f64s(&|r| {
+                ok(r)
+                    .and_then(|d| d.evidence[f.index()].score)
+                    .unwrap_or(f64::NAN)
+            }),
+        ));
+    }
+    for f in Fault::ALL {
+        cols.push((
+            format!("decided_by_{f}"),
+            strs(&|r| {
+                ok(r).map_or(String::new(), |d| {
+                    basis_name(d.evidence[f.index()].basis).into()
+                })
+            }),
+        ));
+    }
     cols
 }

@@ -479,6 +479,18 @@ pub fn write_records(
             AttrValue::F64(config.sensor.window.width_deg),
         ),
         (
+            "window_floor".to_string(),
+            AttrValue::F64(config.sensor.window.floor),
+        ),
+        (
+            "harmonics".to_string(),
+            AttrValue::F64s(config.sensor.harmonics.iter().map(|h| h.0 as f64).collect()),
+        ),
+        (
+            "harmonic_gains".to_string(),
+            AttrValue::F64s(config.sensor.harmonics.iter().map(|h| h.1).collect()),
+        ),
+        (
             "planet_scatter".to_string(),
             AttrValue::F64(config.planet_scatter),
         ),

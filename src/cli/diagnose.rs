@@ -40,10 +40,53 @@ pub struct DiagnoseArgs {
     /// cannot be followed is then an error), `off` never.
     #[arg(long, value_enum, default_value = "auto")]
     pub order_tracking: TrackingArg,
+    /// Mesh harmonics the combs are built on: `auto` chooses, from the baseline's spectra,
+    /// up to 3 harmonics whose mesh lines stand at least 20 dB above their regional floor
+    /// and whose sidebands fit below fs/2; or a list such as `1,2,3` [default: auto, or the
+    /// gearbox file's `[harmonics]`].
+    #[arg(long, value_name = "auto|J,J,..", value_parser = parse_harmonics)]
+    pub harmonics: Option<HarmonicsArg>,
     /// Draw the paper's figures (predicted spectra; raw and comb-filtered spectra of each
     /// input's first record against the baseline's first) as SVG and PNG into this folder.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum HarmonicsArg {
+    Auto,
+    Fixed(Vec<u32>),
+}
+
+fn parse_harmonics(s: &str) -> std::result::Result<HarmonicsArg, String> {
+    if s.trim().eq_ignore_ascii_case("auto") {
+        return Ok(HarmonicsArg::Auto);
+    }
+    let list: std::result::Result<Vec<u32>, _> =
+        s.split(',').map(|j| j.trim().parse::<u32>()).collect();
+    match list {
+        Ok(mut l) if !l.is_empty() && !l.contains(&0) => {
+            l.sort_unstable();
+            l.dedup();
+            Ok(HarmonicsArg::Fixed(l))
+        }
+        _ => Err(format!(
+            "`{s}` is neither `auto` nor a list of harmonics ≥ 1 such as `1,2,3`"
+        )),
+    }
+}
+
+impl HarmonicsArg {
+    pub fn apply(&self, config: &mut epicycle::plan::DiagnosisConfig) {
+        use epicycle::plan::HarmonicsMode;
+        match self {
+            HarmonicsArg::Auto => config.harmonics.choose = HarmonicsMode::Auto,
+            HarmonicsArg::Fixed(list) => {
+                config.harmonics.choose = HarmonicsMode::Fixed;
+                config.model.mesh_harmonics = list.clone();
+            }
+        }
+    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -105,6 +148,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let (gearbox, mut config) = args.gearbox.resolve()?;
     args.thresholds.apply(&mut config);
     config.tracking.mode = args.order_tracking.mode();
+    if let Some(h) = &args.harmonics {
+        h.apply(&mut config);
+    }
     let out_format = match &args.output {
         None => None,
         Some(p) => match Format::from_path(p) {
@@ -305,6 +351,25 @@ fn parameters(
         (
             "mesh_harmonics".into(),
             AttrValue::F64s(m.mesh_harmonics.iter().map(|&h| h as f64).collect()),
+        ),
+        (
+            "harmonics_choice".into(),
+            AttrValue::Str(
+                match p.harmonic_choice {
+                    Some(_) => "auto",
+                    None => "fixed",
+                }
+                .into(),
+            ),
+        ),
+        (
+            "harmonic_prominence_db".into(),
+            AttrValue::F64s(p.harmonic_choice.as_ref().map_or(Vec::new(), |c| {
+                c.harmonics
+                    .iter()
+                    .map(|j| c.seen.iter().find(|s| s.0 == *j).map_or(f64::NAN, |s| s.2))
+                    .collect()
+            })),
         ),
         (
             "fault_harmonics".into(),

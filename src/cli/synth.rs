@@ -47,6 +47,29 @@ pub struct FleetArgs {
     /// Relative size of that variation.
     #[arg(long, default_value_t = 0.03)]
     pub speed_depth: f64,
+    /// Share of each planet's vibration that reaches the sensor wherever the planet is
+    /// (0 = fully windowed path, as in the paper; 0.8 leaves a window weight of 0.2).
+    #[arg(long, default_value_t = 0.0)]
+    pub window_floor: f64,
+    /// Mesh harmonics and their amplitudes, `j:gain,...` (e.g. a structural resonance:
+    /// `1:0.05,5:1,6:0.7,7:0.5`) [default: 1:1,2:0.7,3:0.5].
+    #[arg(long, value_delimiter = ',', value_parser = parse_harmonic_gain)]
+    pub harmonic_gains: Vec<(u32, f64)>,
+}
+
+fn parse_harmonic_gain(s: &str) -> std::result::Result<(u32, f64), String> {
+    let (j, g) = s
+        .split_once(':')
+        .ok_or_else(|| format!("`{s}` is not HARMONIC:GAIN"))?;
+    let j: u32 = j
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad harmonic in `{s}`"))?;
+    let g: f64 = g.trim().parse().map_err(|_| format!("bad gain in `{s}`"))?;
+    if j == 0 || !(g.is_finite() && g >= 0.0) {
+        return Err(format!("`{s}`: need a harmonic ≥ 1 and a finite gain ≥ 0"));
+    }
+    Ok((j, g))
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -65,14 +88,25 @@ impl FleetArgs {
             .iter()
             .flat_map(|&f| self.depths.iter().map(move |&d| (f, d)))
             .collect();
+        let mut sensor = SensorConfig {
+            sample_rate_hz: self.sample_rate,
+            n_samples: self.samples,
+            snr_db: self.snr_db,
+            ..SensorConfig::default()
+        };
+        if !(0.0..1.0).contains(&self.window_floor) {
+            return Err(anyhow!(
+                "--window-floor {} is not in [0, 1)",
+                self.window_floor
+            ));
+        }
+        sensor.window.floor = self.window_floor;
+        if !self.harmonic_gains.is_empty() {
+            sensor.harmonics = self.harmonic_gains.clone();
+        }
         Ok(FleetConfig {
             gearbox,
-            sensor: SensorConfig {
-                sample_rate_hz: self.sample_rate,
-                n_samples: self.samples,
-                snr_db: self.snr_db,
-                ..SensorConfig::default()
-            },
+            sensor,
             nominal_rpm: self.rpm,
             baseline_records: self.baseline_records,
             healthy_records: self.healthy_records,
