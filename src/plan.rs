@@ -657,6 +657,109 @@ mod tests {
         assert_eq!(again.combs, plan.combs);
     }
 
+    /// Spectra of healthy records from the time-domain synthesizer.
+    fn healthy_spectra(
+        spec: GearboxSpec,
+        floor: f64,
+        harmonics: Vec<(u32, f64)>,
+        fs: f64,
+    ) -> Vec<crate::spectrum::Spectrum> {
+        use crate::synth::{FleetConfig, SensorConfig};
+        let n = 1 << 16;
+        let mut sensor = SensorConfig {
+            sample_rate_hz: fs,
+            n_samples: n,
+            snr_db: 10.0,
+            harmonics,
+            ..SensorConfig::default()
+        };
+        sensor.window.floor = floor;
+        let fleet = FleetConfig {
+            gearbox: spec,
+            sensor,
+            nominal_rpm: 900.0,
+            baseline_records: 2,
+            healthy_records: 0,
+            cases: vec![],
+            ..FleetConfig::default()
+        }
+        .generate()
+        .unwrap();
+        let a = crate::spectrum::SpectrumAnalyzer::new(n, fs);
+        fleet
+            .baseline
+            .iter()
+            .map(|r| a.analyze(&r.signal, n / 2))
+            .collect()
+    }
+
+    #[test]
+    fn harmonics_and_window_floor_come_from_the_spectra() {
+        let spec = GearboxSpec::new(84, 21, 31, 3);
+        let g = Gearbox::new(spec.clone()).unwrap();
+        let gains = vec![(1, 0.05), (4, 0.6), (5, 1.0), (6, 0.5)];
+        let spectra = healthy_spectra(spec.clone(), 0.8, gains.clone(), 20_000.0);
+        let config = DiagnosisConfig::default();
+        let c = choose_harmonics(&g, &config, &spectra, 15.0, 20_000.0).unwrap();
+        // The three most prominent: the resonance, not the weak fundamental.
+        assert_eq!(c.harmonics, vec![4, 5, 6], "{:?}", c.seen);
+        let prominence = |j: u32| c.seen.iter().find(|s| s.0 == j).unwrap().2;
+        assert!(prominence(5) > prominence(1) + 20.0, "{:?}", c.seen);
+        assert!(prominence(2) < 20.0, "no line at 2: {:?}", c.seen);
+        assert!((c.relative_gain(4).unwrap() - 0.6).abs() < 0.1);
+        let floor = c.window_floor.expect("a partly windowed path");
+        assert!((floor - 0.8).abs() < 0.08, "{floor}");
+        // Every harmonic looked at fits below fs/2 with its sidebands.
+        let top = c.seen.iter().map(|s| s.0).max().unwrap();
+        assert!(((top as f64 + 1.0) * 84.0 + 20.0) * 15.0 > 10_000.0 * 0.9);
+        assert!((top as f64 * 84.0) * 15.0 < 10_000.0);
+        // Nothing prominent enough: an error naming the best harmonic.
+        let strict = DiagnosisConfig {
+            harmonics: HarmonicsConfig {
+                min_prominence_db: 200.0,
+                ..HarmonicsConfig::default()
+            },
+            ..DiagnosisConfig::default()
+        };
+        let err = choose_harmonics(&g, &strict, &spectra, 15.0, 20_000.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("harmonic 5"), "{err}");
+        // A fully windowed path keeps the model's window.
+        let full = healthy_spectra(spec, 0.0, gains, 20_000.0);
+        let c = choose_harmonics(&g, &config, &full, 15.0, 20_000.0).unwrap();
+        assert_eq!(c.window_floor, None);
+    }
+
+    #[test]
+    fn choice_weights_the_speed_towards_the_strongest_harmonic() {
+        let mut plan = Plan::new(
+            Gearbox::new(GearboxSpec::new(84, 21, 31, 3)).unwrap(),
+            DiagnosisConfig {
+                model: ModelConfig {
+                    mesh_harmonics: vec![1, 5],
+                    ..ModelConfig::default()
+                },
+                ..DiagnosisConfig::default()
+            },
+            900.0,
+            0.3,
+        )
+        .unwrap();
+        let choice = HarmonicChoice {
+            harmonics: vec![1, 5],
+            seen: vec![(1, 0.05, 25.0), (5, 1.0, 50.0)],
+            window_floor: None,
+        };
+        plan.set_harmonic_choice(choice);
+        // The fundamental's lines weigh a twentieth and drop out of the reference set.
+        assert!(plan.reference_lines.iter().all(|&(o, _)| o > 84.0 * 4.0));
+        assert!(plan
+            .reference_lines
+            .iter()
+            .any(|&(o, w)| o == 420.0 && w == 1.0));
+    }
+
     #[test]
     fn warns_when_a_geometry_shares_every_line() {
         assert!(paper_plan(0.05).unwrap().warnings().is_empty());

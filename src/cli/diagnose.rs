@@ -198,6 +198,23 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             rows.push(o);
         }
     })?;
+    if let Some(c) = &summary.plan.harmonic_choice {
+        let list: Vec<String> = c
+            .harmonics
+            .iter()
+            .map(|j| {
+                let db = c.seen.iter().find(|s| s.0 == *j).map_or(f64::NAN, |s| s.2);
+                format!("{j} ({db:.0} dB)")
+            })
+            .collect();
+        eprintln!(
+            "epicycle: mesh harmonics chosen from the baseline: {}{}",
+            list.join(", "),
+            c.window_floor.map_or(String::new(), |f| format!(
+                "; transfer path windowed only in part (window floor {f:.2})"
+            ))
+        );
+    }
     for w in summary.plan.warnings() {
         eprintln!("epicycle: warning: {w}");
     }
@@ -308,7 +325,7 @@ fn parameters(
     let g = p.gearbox.spec();
     let t = &p.config.thresholds;
     let m = &p.config.model;
-    let mut v = vec![
+    let mut v: Vec<(String, AttrValue)> = vec![
         (
             "epicycle_version".into(),
             AttrValue::Str(env!("CARGO_PKG_VERSION").into()),
@@ -362,15 +379,7 @@ fn parameters(
                 .into(),
             ),
         ),
-        (
-            "harmonic_prominence_db".into(),
-            AttrValue::F64s(p.harmonic_choice.as_ref().map_or(Vec::new(), |c| {
-                c.harmonics
-                    .iter()
-                    .map(|j| c.seen.iter().find(|s| s.0 == *j).map_or(f64::NAN, |s| s.2))
-                    .collect()
-            })),
-        ),
+        ("window_floor".into(), AttrValue::F64(m.window.floor)),
         (
             "fault_harmonics".into(),
             AttrValue::I64(m.fault_harmonics as i64),
@@ -398,6 +407,18 @@ fn parameters(
             format!("comb_lines_{}", c.fault),
             AttrValue::I64(c.lines.len() as i64),
         ));
+        v.push((
+            format!("comb_shared_lines_{}", c.fault),
+            AttrValue::I64(c.shared.len() as i64),
+        ));
+    }
+    if let Some(c) = &p.harmonic_choice {
+        let prominence = c
+            .harmonics
+            .iter()
+            .map(|j| c.seen.iter().find(|s| s.0 == *j).map_or(f64::NAN, |s| s.2))
+            .collect();
+        v.push(("harmonic_prominence_db".into(), AttrValue::F64s(prominence)));
     }
     v
 }
