@@ -14,8 +14,9 @@
 //! severe = 1.09
 //! ```
 //!
-//! Sections `[model]`, `[comb]` and `[speed]` take the fields of `ModelConfig`, `CombConfig`
-//! and `SpeedConfig`.
+//! Sections `[model]`, `[comb]`, `[speed]` and `[harmonics]` take the fields of `ModelConfig`,
+//! `CombConfig`, `SpeedConfig` and `HarmonicsConfig`. `[harmonics] choose = "fixed"` makes the
+//! combs use `[model] mesh_harmonics` instead of the harmonics chosen from the baseline.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -61,6 +62,21 @@ mod tests {
         assert_eq!(f.gearbox.unwrap(), GearboxSpec::new(84, 28, 28, 4));
         assert_eq!(f.diagnosis.thresholds.severe, 1.0);
         assert_eq!(f.diagnosis.model.mesh_harmonics, vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn harmonics_default_to_auto_and_can_be_fixed() {
+        use crate::plan::HarmonicsMode;
+        let f = ConfigFile::parse("").unwrap();
+        assert_eq!(f.diagnosis.harmonics.choose, HarmonicsMode::Auto);
+        assert_eq!(f.diagnosis.harmonics.min_prominence_db, 20.0);
+        let f = ConfigFile::parse(
+            "[harmonics]\nchoose = \"fixed\"\n[model]\nmesh_harmonics = [5, 7]\n",
+        )
+        .unwrap();
+        assert_eq!(f.diagnosis.harmonics.choose, HarmonicsMode::Fixed);
+        assert_eq!(f.diagnosis.model.mesh_harmonics, vec![5, 7]);
+        assert!(ConfigFile::parse("[harmonics]\nchoose = \"sometimes\"\n").is_err());
     }
 
     #[test]
