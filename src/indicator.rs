@@ -139,7 +139,8 @@ pub fn evidence(
 /// Location, severity and confidence from the evidence: the assessable hypothesis with the
 /// largest score, healthy when that is under the alarm level. Confidence in [0, 1]: for a
 /// fault, `1 − runner-up/score` (the runner-up among the other assessable hypotheses), times,
-/// when shared lines decided, how clearly the hypotheses sharing them stayed unchanged
+/// when shared lines decided and the exclusive lines alone would not have raised the alarm,
+/// how clearly the hypotheses sharing them stayed unchanged
 /// (`1 − ALR/alarm`, the least clear of them); for healthy, `1 − largest/alarm` over the
 /// scores and the exclusive ALRs of hypotheses with at least `min_lines` comb lines (lines at
 /// the floor in both spectra speak for health too), and 0 when there is no such evidence.
@@ -172,7 +173,10 @@ pub fn decide(
         .map(|(_, s)| s)
         .fold(0.0, f64::max);
     let mut c = 1.0 - runner / best;
-    if ev[fi].basis == Basis::Shared && thresholds.alarm > 0.0 {
+    let min = thresholds.min_lines.max(1);
+    let exclusive_alone =
+        ev[fi].exclusive.lines >= min && ev[fi].exclusive.value >= thresholds.alarm;
+    if ev[fi].basis == Basis::Shared && !exclusive_alone && thresholds.alarm > 0.0 {
         let clear = (0..3)
             .filter(|g| shared_with[fi] & (1 << g) != 0)
             .map(|g| 1.0 - ev[g].exclusive.value / thresholds.alarm)

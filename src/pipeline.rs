@@ -551,6 +551,14 @@ pub fn plan_for(
         crate::plan::HarmonicsMode::Fixed => None,
         crate::plan::HarmonicsMode::Auto => {
             let spectra = baseline_spectra(baseline, config.harmonics.records)?;
+            if spectra.is_empty() {
+                return Err(Error::Baseline {
+                    file: baseline.path().to_path_buf(),
+                    reason: "no record with finite samples to choose the mesh harmonics from \
+                             (or give them with --harmonics 1,2,3)"
+                        .into(),
+                });
+            }
             let c = crate::plan::choose_harmonics(
                 &gearbox,
                 &config,
