@@ -91,7 +91,7 @@ pub struct Evidence {
 /// in both spectra) and the other hypotheses that predict it (bit `Fault::index()`);
 /// `comb_lines[h]` is the number of exclusive lines in h's comb (reported). A hypothesis G is
 /// *cleared* when its exclusive ALR rests on at least `min_lines` lines above the floor and
-/// stays under the alarm level: its own lines were seen and did not change. A shared line is
+/// stays under `clear_fraction` of the alarm level: its own lines were seen and did not change. A shared line is
 /// attributed to h only when every other hypothesis predicting it is cleared and h itself is
 /// not (a cleared h is no more the fault than its rivals), since then only h explains a change
 /// there. The score is the larger of the exclusive ALR and the ALR over the attributed shared
@@ -104,8 +104,9 @@ pub fn evidence(
     thresholds: &Thresholds,
 ) -> [Evidence; 3] {
     let min = thresholds.min_lines.max(1);
+    let clear = thresholds.clear_fraction * thresholds.alarm;
     let cleared: [bool; 3] =
-        std::array::from_fn(|g| exclusive[g].lines >= min && exclusive[g].value < thresholds.alarm);
+        std::array::from_fn(|g| exclusive[g].lines >= min && exclusive[g].value < clear);
     let cleared_mask = (0..3)
         .filter(|&g| cleared[g])
         .fold(0u8, |m, g| m | (1 << g));
@@ -141,7 +142,7 @@ pub fn evidence(
 /// fault, `1 − runner-up/score` (the runner-up among the other assessable hypotheses), times,
 /// when shared lines decided and the exclusive lines alone would not have raised the alarm,
 /// how clearly the hypotheses sharing them stayed unchanged
-/// (`1 − ALR/alarm`, the least clear of them); for healthy, `1 − largest/alarm` over the
+/// (`1 − ALR/(clear_fraction·alarm)`, the least clear of them); for healthy, `1 − largest/alarm` over the
 /// scores and the exclusive ALRs of hypotheses with at least `min_lines` comb lines (lines at
 /// the floor in both spectra speak for health too), and 0 when there is no such evidence.
 pub fn decide(
@@ -179,7 +180,7 @@ pub fn decide(
     if ev[fi].basis == Basis::Shared && !exclusive_alone && thresholds.alarm > 0.0 {
         let clear = (0..3)
             .filter(|g| shared_with[fi] & (1 << g) != 0)
-            .map(|g| 1.0 - ev[g].exclusive.value / thresholds.alarm)
+            .map(|g| 1.0 - ev[g].exclusive.value / (thresholds.clear_fraction * thresholds.alarm))
             .fold(1.0, f64::min);
         c *= clear;
     }
@@ -212,6 +213,10 @@ pub struct Thresholds {
     pub moderate: f64,
     /// ALR at or above this is severe (paper: 1.09, from 40 % stiffness loss).
     pub severe: f64,
+    /// A hypothesis's own lines count as unchanged (it is *cleared*, see [`evidence`]) when
+    /// their ALR stays under this fraction of the alarm level; default 0.5, so a hypothesis
+    /// that moved but not yet to the alarm cannot hand its shared lines to another.
+    pub clear_fraction: f64,
     /// A hypothesis is located only when its ALR rests on at least this many lines; default 3.
     /// One or two lines barely clearing the floor are a noisy measurement, not a fault
     /// signature (a real fault moves dozens).
@@ -224,6 +229,7 @@ impl Default for Thresholds {
             alarm: 0.2,
             moderate: 0.34,
             severe: 1.09,
+            clear_fraction: 0.5,
             min_lines: 3,
         }
     }
@@ -231,6 +237,12 @@ impl Default for Thresholds {
 
 impl Thresholds {
     pub fn validate(&self) -> Result<()> {
+        if !(self.clear_fraction > 0.0 && self.clear_fraction <= 1.0) {
+            return Err(Error::parameter(
+                "thresholds.clear_fraction",
+                format!("{} is not in (0, 1]", self.clear_fraction),
+            ));
+        }
         if !(self.alarm >= 0.0 && self.alarm <= self.moderate && self.moderate < self.severe) {
             return Err(Error::parameter(
                 "thresholds",
