@@ -459,7 +459,9 @@ mod tests {
         assert_eq!(ev[0].basis, Basis::Exclusive);
         let (loc, sev, conf) = decide(&ev, &[2, ring, 0], &t);
         assert_eq!((loc, sev), (Location::Sun, Severity::Moderate));
-        assert!(conf > 0.5 && conf <= 1.0, "{conf}");
+        // 1 − runner-up/score, times how clearly the ring stayed under clear_fraction·alarm.
+        let want = (1.0 - 0.05 / 0.8) * (1.0 - 0.05 / (0.5 * 0.2));
+        assert!((conf - want).abs() < 1e-9, "{conf}");
         // Ring fault: the ring's exclusive lines changed, so the shared change is not the
         // sun's, and the sun is not assessable (no score, not zero).
         let excl = [
