@@ -64,8 +64,13 @@ pub struct SavedBaseline {
     /// Sample rate and length of the baseline records (for the user; not checked).
     pub sample_rate_hz: f64,
     pub n_samples: usize,
-    /// Model, comb, speed and tracking settings the lines were measured with.
+    /// Model, comb, speed and tracking settings the lines were measured with (the mesh
+    /// harmonics and window floor as chosen from the baseline, when they were).
     pub config: DiagnosisConfig,
+    /// What the harmonic choice saw, when the harmonics were chosen from the baseline.
+    #[serde(default)]
+    pub harmonic_choice: Option<crate::plan::HarmonicChoice>,
+    /// Every comb line, exclusive lines then shared ones, in the plan's flat order.
     pub lines: Vec<SavedLine>,
 }
 
@@ -73,19 +78,14 @@ impl SavedBaseline {
     /// Captures a measured baseline with its plan.
     pub fn new(reference: &Reference, sample_rate_hz: f64, n_samples: usize) -> Self {
         let plan = &reference.plan;
-        let mut lines = Vec::with_capacity(plan.n_lines());
-        let mut measures = reference.baseline.lines.iter();
-        for comb in &plan.combs {
-            for line in &comb.lines {
-                if let Some(m) = measures.next() {
-                    lines.push(SavedLine {
-                        hypothesis: comb.fault,
-                        order: line.order,
-                        measure: *m,
-                    });
-                }
-            }
-        }
+        let lines = plan_lines(plan)
+            .zip(&reference.baseline.lines)
+            .map(|((hypothesis, order), m)| SavedLine {
+                hypothesis,
+                order,
+                measure: *m,
+            })
+            .collect();
         SavedBaseline {
             format: SAVED_FORMAT.into(),
             version: SAVED_VERSION,
@@ -98,6 +98,7 @@ impl SavedBaseline {
             sample_rate_hz,
             n_samples,
             config: plan.config.clone(),
+            harmonic_choice: plan.harmonic_choice.clone(),
             lines,
         }
     }
@@ -151,13 +152,12 @@ impl SavedBaseline {
         saved_config.thresholds = config.thresholds;
         saved_config.tracking.mode = config.tracking.mode;
         let gearbox = Gearbox::new(self.gearbox.clone()).map_err(|e| bad(e.to_string()))?;
-        let plan = Plan::new(gearbox, saved_config, self.nominal_rpm, self.resolution_hz)
+        let mut plan = Plan::new(gearbox, saved_config, self.nominal_rpm, self.resolution_hz)
             .map_err(|e| bad(e.to_string()))?;
-        let predicted: Vec<(Fault, f64)> = plan
-            .combs
-            .iter()
-            .flat_map(|c| c.lines.iter().map(move |l| (c.fault, l.order)))
-            .collect();
+        if let Some(c) = &self.harmonic_choice {
+            plan.set_harmonic_choice(c.clone());
+        }
+        let predicted: Vec<(Fault, f64)> = plan_lines(&plan).collect();
         let same = predicted.len() == self.lines.len()
             && predicted
                 .iter()
@@ -199,6 +199,34 @@ impl SavedBaseline {
     }
 }
 
+/// Every comb line of a plan as (hypothesis, order), in the flat order of line arrays:
+/// exclusive lines ring, sun, planet, then shared lines ring, sun, planet.
+fn plan_lines(plan: &Plan) -> impl Iterator<Item = (Fault, f64)> + '_ {
+    let exclusive = plan
+        .combs
+        .iter()
+        .flat_map(|c| c.lines.iter().map(move |l| (c.fault, l.order)));
+    let shared = plan
+        .combs
+        .iter()
+        .flat_map(|c| c.shared.iter().map(move |l| (c.fault, l.order)));
+    exclusive.chain(shared)
+}
+
+/// The same plan for another bin spacing, with the harmonics as chosen for `plan`.
+fn replan(plan: &Plan, resolution_hz: f64) -> Result<Plan> {
+    let mut again = Plan::new(
+        plan.gearbox.clone(),
+        plan.config.clone(),
+        plan.nominal.carrier_hz * 60.0,
+        resolution_hz,
+    )?;
+    if let Some(c) = &plan.harmonic_choice {
+        again.set_harmonic_choice(c.clone());
+    }
+    Ok(again)
+}
+
 /// The reason of a baseline error without the "baseline FILE:" prefix its display adds.
 fn reason_of(e: Error) -> String {
     match e {
@@ -238,13 +266,7 @@ pub fn measure(
                 ),
             });
         }
-        plan = Plan::new(
-            plan.gearbox.clone(),
-            plan.config.clone(),
-            plan.nominal.carrier_hz * 60.0,
-            r,
-        )
-        .map_err(|e| Error::Baseline {
+        plan = replan(&plan, r).map_err(|e| Error::Baseline {
             file: path.to_path_buf(),
             reason: e.to_string(),
         })?;
@@ -359,6 +381,7 @@ pub struct References<'a> {
     archives: HashMap<PathBuf, Arc<std::result::Result<Source, String>>>,
     saved: HashMap<PathBuf, std::result::Result<Arc<Reference>, String>>,
     measured: HashMap<(PathBuf, u64), std::result::Result<Arc<Reference>, String>>,
+    own_plans: HashMap<PathBuf, std::result::Result<Plan, String>>,
     /// Baseline records that could not be used, reported once per baseline.
     pub skipped: Vec<Error>,
     /// What the user should know about the pairing of files and baselines, each once.
@@ -384,6 +407,7 @@ impl<'a> References<'a> {
             archives: HashMap::new(),
             saved: HashMap::new(),
             measured: HashMap::new(),
+            own_plans: HashMap::new(),
             skipped: Vec::new(),
             notes: Vec::new(),
             baseline_resolution: HashMap::new(),
@@ -504,7 +528,15 @@ impl<'a> References<'a> {
             .insert(path.to_path_buf(), archive.resolution_hz());
         // The plan depends on the baseline and this file's bin spacing alone; files too coarse
         // for the carrier sidebands get the baseline's plan and fail record by record.
-        let key_plan = plan_for(self.config.clone(), archive, &[]).map_err(reason_of)?;
+        // The plan at the baseline's own resolution (its harmonics chosen once), then others.
+        let key_plan = match self.own_plans.get(path) {
+            Some(p) => p.clone(),
+            None => {
+                let p = plan_for(self.config.clone(), archive, &[]).map_err(reason_of);
+                self.own_plans.insert(path.to_path_buf(), p.clone());
+                p
+            }
+        }?;
         let usable = key_plan.nominal.carrier_hz / key_plan.config.speed.min_bins_per_order;
         let resolution = if test_resolution_hz <= usable {
             test_resolution_hz.max(key_plan.resolution_hz)
@@ -516,13 +548,7 @@ impl<'a> References<'a> {
             return r.clone();
         }
         let result = (|| {
-            let plan = Plan::new(
-                key_plan.gearbox.clone(),
-                key_plan.config.clone(),
-                key_plan.nominal.carrier_hz * 60.0,
-                resolution,
-            )
-            .map_err(|e| Error::Baseline {
+            let plan = replan(&key_plan, resolution).map_err(|e| Error::Baseline {
                 file: path.to_path_buf(),
                 reason: e.to_string(),
             })?;

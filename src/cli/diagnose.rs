@@ -53,6 +53,12 @@ pub struct DiagnoseArgs {
     /// cannot be followed is then an error), `off` never.
     #[arg(long, value_enum, default_value = "auto")]
     pub order_tracking: TrackingArg,
+    /// Mesh harmonics the combs are built on: `auto` chooses, from the baseline's spectra,
+    /// up to 3 harmonics whose mesh lines stand at least 20 dB above their regional floor
+    /// and whose sidebands fit below fs/2; or a list such as `1,2,3` [default: auto, or the
+    /// gearbox file's `[harmonics]`].
+    #[arg(long, value_name = "auto|J,J,..", value_parser = parse_harmonics)]
+    pub harmonics: Option<HarmonicsArg>,
     /// Draw the paper's figures (predicted spectra; raw and comb-filtered spectra of every
     /// input record against the baseline's first) as SVG and PNG into this folder, named
     /// `STEM-rINDEX-…` by input file stem and record index.
@@ -102,6 +108,43 @@ fn parse_shard(s: &str) -> std::result::Result<(usize, usize), String> {
         ));
     }
     Ok((k, n))
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum HarmonicsArg {
+    Auto,
+    Fixed(Vec<u32>),
+}
+
+fn parse_harmonics(s: &str) -> std::result::Result<HarmonicsArg, String> {
+    if s.trim().eq_ignore_ascii_case("auto") {
+        return Ok(HarmonicsArg::Auto);
+    }
+    let list: std::result::Result<Vec<u32>, _> =
+        s.split(',').map(|j| j.trim().parse::<u32>()).collect();
+    match list {
+        Ok(mut l) if !l.is_empty() && !l.contains(&0) => {
+            l.sort_unstable();
+            l.dedup();
+            Ok(HarmonicsArg::Fixed(l))
+        }
+        _ => Err(format!(
+            "`{s}` is neither `auto` nor a list of harmonics ≥ 1 such as `1,2,3`"
+        )),
+    }
+}
+
+impl HarmonicsArg {
+    pub fn apply(&self, config: &mut epicycle::plan::DiagnosisConfig) {
+        use epicycle::plan::HarmonicsMode;
+        match self {
+            HarmonicsArg::Auto => config.harmonics.choose = HarmonicsMode::Auto,
+            HarmonicsArg::Fixed(list) => {
+                config.harmonics.choose = HarmonicsMode::Fixed;
+                config.model.mesh_harmonics = list.clone();
+            }
+        }
+    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -193,6 +236,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let (gearbox, mut config) = args.gearbox.resolve()?;
     args.thresholds.apply(&mut config);
     config.tracking.mode = args.order_tracking.mode();
+    if let Some(h) = &args.harmonics {
+        h.apply(&mut config);
+    }
     let out_format = match &args.output {
         None => None,
         Some(p) => match Format::from_path(p) {
@@ -303,6 +349,32 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         }
     };
     drop(journal);
+    // Harmonics chosen from each baseline used (one line per distinct choice).
+    let mut said: Vec<String> = Vec::new();
+    for r in run.reference.iter().chain(&run.references) {
+        if let Some(c) = &r.plan.harmonic_choice {
+            let list: Vec<String> = c
+                .harmonics
+                .iter()
+                .map(|j| {
+                    let db = c.seen.iter().find(|s| s.0 == *j).map_or(f64::NAN, |s| s.2);
+                    format!("{j} ({db:.0} dB)")
+                })
+                .collect();
+            let line = format!(
+                "epicycle: mesh harmonics chosen from the baseline {}: {}{}",
+                r.baseline.source.display(),
+                list.join(", "),
+                c.window_floor.map_or(String::new(), |f| format!(
+                    "; transfer path windowed only in part (window floor {f:.2})"
+                ))
+            );
+            if !said.contains(&line) {
+                eprintln!("{line}");
+                said.push(line);
+            }
+        }
+    }
     for w in run.warnings().iter().chain(&run.notes) {
         eprintln!("epicycle: warning: {w}");
     }
@@ -636,6 +708,17 @@ fn parameters(
             AttrValue::F64s(m.mesh_harmonics.iter().map(|&h| h as f64).collect()),
         ),
         (
+            "harmonics_choice".into(),
+            AttrValue::Str(
+                match p.harmonic_choice {
+                    Some(_) => "auto",
+                    None => "fixed",
+                }
+                .into(),
+            ),
+        ),
+        ("window_floor".into(), AttrValue::F64(m.window.floor)),
+        (
             "fault_harmonics".into(),
             AttrValue::I64(m.fault_harmonics as i64),
         ),
@@ -662,6 +745,18 @@ fn parameters(
             format!("comb_lines_{}", c.fault),
             AttrValue::I64(c.lines.len() as i64),
         ));
+        v.push((
+            format!("comb_shared_lines_{}", c.fault),
+            AttrValue::I64(c.shared.len() as i64),
+        ));
+    }
+    if let Some(c) = &p.harmonic_choice {
+        let prominence = c
+            .harmonics
+            .iter()
+            .map(|j| c.seen.iter().find(|s| s.0 == *j).map_or(f64::NAN, |s| s.2))
+            .collect();
+        v.push(("harmonic_prominence_db".into(), AttrValue::F64s(prominence)));
     }
     v
 }
