@@ -13,6 +13,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::comb::LineMeasure;
+use crate::envelope::EnvelopeThresholds;
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
 use crate::spectrum::median;
@@ -108,6 +109,16 @@ impl From<Fault> for Location {
 }
 
 impl Location {
+    /// The hypothesis named, None for healthy.
+    pub fn fault(self) -> Option<Fault> {
+        match self {
+            Location::Healthy => None,
+            Location::Ring => Some(Fault::Ring),
+            Location::Sun => Some(Fault::Sun),
+            Location::Planet => Some(Fault::Planet),
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Location::Healthy => "healthy",
@@ -160,6 +171,113 @@ pub fn locate(alr: &[Alr; 3], thresholds: &Thresholds) -> (Location, Severity) {
         Severity::Severe
     };
     (Fault::ALL[fi].into(), severity)
+}
+
+/// Which witness decided a record's location.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Evidence {
+    /// Neither witness raised an alarm.
+    None,
+    Alr,
+    Envelope,
+    /// Both name the same hypothesis.
+    Both,
+}
+
+impl Evidence {
+    pub fn name(self) -> &'static str {
+        match self {
+            Evidence::None => "none",
+            Evidence::Alr => "alr",
+            Evidence::Envelope => "envelope",
+            Evidence::Both => "both",
+        }
+    }
+}
+
+/// The combined verdict of the ALR and the envelope witness.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Decision {
+    pub location: Location,
+    pub severity: Severity,
+    pub evidence: Evidence,
+    /// False when a witness that could speak on the other's verdict contradicts it.
+    pub agree: bool,
+}
+
+/// Combines the two witnesses (issue #7). Each names a hypothesis on its own: the ALR by
+/// [`locate`], the envelope as the largest score among hypotheses resting on at least
+/// `envelope.min_lines` lines, if it reaches `envelope.alarm`. Then:
+///
+/// - neither alarms: healthy (evidence `none`);
+/// - both name the same hypothesis: that one, graded by the ALR (evidence `both`);
+/// - only one alarms: its hypothesis (evidence `alr` or `envelope`); they disagree when the
+///   silent witness could assess that hypothesis (the ALR on at least `min_lines` lines, the
+///   envelope on at least `envelope.min_lines`) and found it below its alarm. An empty comb
+///   (the sun of Na=84/Ns=21/P=3) leaves the envelope to decide alone, without disagreement;
+/// - they name different hypotheses: the stronger relative to its own alarm level decides,
+///   and they disagree.
+///
+/// Severity is the ALR's (the paper's thresholds) whenever the ALR's hypothesis is the one
+/// named; an envelope-only verdict is graded by the envelope's own levels. With no envelope
+/// lines (witness off, or nothing above its floor) this is exactly [`locate`].
+pub fn decide(
+    alr: &[Alr; 3],
+    envelope: &[Alr; 3],
+    thresholds: &Thresholds,
+    envelope_levels: &EnvelopeThresholds,
+) -> Decision {
+    let (alr_location, alr_severity) = locate(alr, thresholds);
+    let alr_strength =
+        alr_location.fault().map_or(0.0, |f| alr[f.index()].value) / thresholds.alarm.max(1e-12);
+    let env_min = envelope_levels.min_lines.max(1);
+    let env_best = envelope
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| a.lines >= env_min)
+        .max_by(|a, b| a.1.value.total_cmp(&b.1.value));
+    let (env_location, env_value) = match env_best {
+        Some((i, a)) if a.value >= envelope_levels.alarm => {
+            (Location::from(Fault::ALL[i]), a.value)
+        }
+        _ => (Location::Healthy, 0.0),
+    };
+    let env_strength = env_value / envelope_levels.alarm;
+    let by_alr = |agree| Decision {
+        location: alr_location,
+        severity: alr_severity,
+        evidence: Evidence::Alr,
+        agree,
+    };
+    let by_envelope = |agree| Decision {
+        location: env_location,
+        severity: envelope_levels.severity(env_value),
+        evidence: Evidence::Envelope,
+        agree,
+    };
+    match (alr_location, env_location) {
+        (Location::Healthy, Location::Healthy) => Decision {
+            location: Location::Healthy,
+            severity: Severity::None,
+            evidence: Evidence::None,
+            agree: true,
+        },
+        (a, e) if a == e => Decision {
+            evidence: Evidence::Both,
+            ..by_alr(true)
+        },
+        (a, Location::Healthy) => by_alr(
+            a.fault()
+                .is_none_or(|f| envelope[f.index()].lines < env_min),
+        ),
+        (Location::Healthy, e) => by_envelope(
+            e.fault()
+                .is_none_or(|f| alr[f.index()].lines < thresholds.min_lines.max(1)),
+        ),
+        _ if alr_strength >= env_strength => by_alr(false),
+        _ => by_envelope(false),
+    }
 }
 
 /// Combines the line measures of several baseline records line by line: the median
@@ -257,6 +375,81 @@ mod tests {
         );
         let bad = Thresholds { moderate: 2.0, ..t };
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn the_two_witnesses_combine() {
+        let t = Thresholds::default();
+        let e = EnvelopeThresholds::default();
+        let w = |v: [f64; 3], lines: usize| v.map(|value| Alr { value, lines });
+        let none = w([0.0; 3], 0);
+        // No envelope evidence: exactly `locate`.
+        for a in [[0.05, 0.1, 0.02], [0.05, 0.6, 0.02], [1.5, 0.3, 0.0]] {
+            let d = decide(&w(a, 5), &none, &t, &e);
+            assert_eq!((d.location, d.severity), locate(&w(a, 5), &t));
+            assert!(d.agree);
+        }
+        assert_eq!(
+            decide(&w([0.05; 3], 5), &none, &t, &e).evidence,
+            Evidence::None
+        );
+        assert_eq!(
+            decide(&w([0.5, 0.0, 0.0], 5), &none, &t, &e).evidence,
+            Evidence::Alr
+        );
+        // Both name the sun: the ALR grades it.
+        let d = decide(&w([0.0, 0.6, 0.0], 5), &w([0.1, 2.5, 0.1], 4), &t, &e);
+        assert_eq!(
+            (d.location, d.severity, d.evidence, d.agree),
+            (Location::Sun, Severity::Moderate, Evidence::Both, true)
+        );
+        // Empty sun comb (0 lines): the envelope decides alone, with its own grade.
+        let alr = [
+            Alr {
+                value: 0.05,
+                lines: 8,
+            },
+            Alr::default(),
+            Alr {
+                value: 0.02,
+                lines: 9,
+            },
+        ];
+        let d = decide(&alr, &w([0.1, 1.5, 0.1], 4), &t, &e);
+        assert_eq!(
+            (d.location, d.severity, d.evidence, d.agree),
+            (Location::Sun, Severity::Moderate, Evidence::Envelope, true)
+        );
+        // The ALR could see the sun and did not: envelope decides, but they disagree.
+        let d = decide(&w([0.05, 0.05, 0.02], 8), &w([0.1, 0.8, 0.1], 4), &t, &e);
+        assert_eq!(
+            (d.location, d.evidence, d.agree),
+            (Location::Sun, Evidence::Envelope, false)
+        );
+        assert_eq!(d.severity, Severity::Incipient);
+        // The envelope could see the ring and did not.
+        let d = decide(&w([0.5, 0.05, 0.02], 8), &w([0.1, 0.1, 0.1], 4), &t, &e);
+        assert_eq!(
+            (d.location, d.evidence, d.agree),
+            (Location::Ring, Evidence::Alr, false)
+        );
+        // One or two envelope lines are not evidence.
+        let d = decide(&w([0.05; 3], 8), &w([0.0, 0.0, 3.0], 1), &t, &e);
+        assert_eq!(
+            (d.location, d.evidence),
+            (Location::Healthy, Evidence::None)
+        );
+        // They name different hypotheses: the stronger relative to its alarm decides.
+        let d = decide(&w([0.3, 0.0, 0.0], 8), &w([0.0, 0.0, 2.0], 4), &t, &e);
+        assert_eq!(
+            (d.location, d.evidence, d.agree),
+            (Location::Planet, Evidence::Envelope, false)
+        );
+        let d = decide(&w([1.2, 0.0, 0.0], 8), &w([0.0, 0.0, 0.6], 4), &t, &e);
+        assert_eq!(
+            (d.location, d.severity, d.evidence, d.agree),
+            (Location::Ring, Severity::Severe, Evidence::Alr, false)
+        );
     }
 
     #[test]

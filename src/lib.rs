@@ -14,6 +14,7 @@ pub mod archive;
 pub mod backend;
 pub mod comb;
 pub mod config;
+pub mod envelope;
 pub mod error;
 pub mod figures;
 pub mod geometry;

@@ -13,7 +13,7 @@ use crate::backend::{Backend, RecordBands};
 use crate::comb::{Band, LineMeasure};
 use crate::error::{Error, Result};
 use crate::geometry::{Gearbox, GearboxSpec};
-use crate::indicator::{combine_baseline, locate, Alr, Location, Severity};
+use crate::indicator::{combine_baseline, decide, Alr, Evidence, Location, Severity};
 use crate::plan::Plan;
 use crate::spectrum::{quantile, refine_carrier_hz, SpectrumAnalyzer};
 use crate::track::{track, TrackInfo, TrackingMode};
@@ -24,6 +24,8 @@ pub struct Prepared {
     pub bands: RecordBands,
     pub carrier_hz: f64,
     pub tracking: TrackInfo,
+    /// Envelope order lines, in the plan's `bands × orders` layout.
+    pub envelope: Vec<LineMeasure>,
 }
 
 /// Spectrum, noise floors, refined speed and band limits of one record. The reason on failure.
@@ -67,7 +69,7 @@ pub fn prepare(
         TrackingMode::On => true,
         TrackingMode::Auto => line_is_smeared(plan, &first, fc_in),
     };
-    let (spectrum, fc_given, mut tracking) = if wanted {
+    let (spectrum, fc_given, mut tracking, resampled) = if wanted {
         let (tracked, _, info) = track(
             signal,
             sample_rate,
@@ -80,12 +82,13 @@ pub fn prepare(
             // A resampled record reads as if at the tracked mean speed.
             Some(resampled) => {
                 let fc = info.rpm_mean / 60.0;
-                (analyzer.analyze(&resampled, max_bin_at(fc, tol)), fc, info)
+                let spectrum = analyzer.analyze(&resampled, max_bin_at(fc, tol));
+                (spectrum, fc, info, Some(resampled))
             }
             None if mode == TrackingMode::On => {
                 return Err(info.note.unwrap_or_else(|| "order tracking failed".into()))
             }
-            None => (first, fc_in, info),
+            None => (first, fc_in, info, None),
         }
     } else {
         let info = TrackInfo {
@@ -96,7 +99,7 @@ pub fn prepare(
             confidence: 0.0,
             note: None,
         };
-        (first, fc_in, info)
+        (first, fc_in, info, None)
     };
 
     // Noise floor per harmonic region, from the regions placed at the given speed.
@@ -155,6 +158,13 @@ pub fn prepare(
             }
         })
         .collect();
+    // The envelope is demodulated from the record the spectrum came from.
+    let envelope = plan.envelope.measure(
+        analyzer,
+        resampled.as_deref().unwrap_or(signal),
+        fc,
+        comb_cfg,
+    );
     Ok(Prepared {
         bands: RecordBands {
             magnitude: spectrum.magnitude,
@@ -162,6 +172,7 @@ pub fn prepare(
         },
         carrier_hz: fc,
         tracking,
+        envelope,
     })
 }
 
@@ -198,6 +209,8 @@ fn line_is_smeared(plan: &Plan, spectrum: &crate::spectrum::Spectrum, fc: f64) -
 pub struct Baseline {
     /// One measure per plan line (flat order).
     pub lines: Vec<LineMeasure>,
+    /// Median envelope order lines (plan's `bands × orders` layout).
+    pub envelope: Vec<LineMeasure>,
     pub records: usize,
     pub gearbox: GearboxSpec,
     pub source: PathBuf,
@@ -210,8 +223,13 @@ pub struct Diagnosis {
     pub refined_rpm: f64,
     /// Ring, sun, planet.
     pub alr: [Alr; 3],
+    /// The envelope-order witness of each hypothesis (ring, sun, planet), in eq 6's units.
+    pub envelope: [Alr; 3],
     pub location: Location,
     pub severity: Severity,
+    /// Which witness decided the location, and whether the two agree (`indicator::decide`).
+    pub evidence: Evidence,
+    pub agree: bool,
     /// What order tracking did.
     pub tracking: TrackInfo,
 }
@@ -402,12 +420,16 @@ pub fn build_baseline(
     source: &Source,
 ) -> Result<(Baseline, Vec<Error>)> {
     let mut measures: Vec<Vec<LineMeasure>> = Vec::new();
+    let mut envelopes: Vec<Vec<LineMeasure>> = Vec::new();
     let mut failures = Vec::new();
     source.for_each_prepared_chunk(plan, |chunk| {
         let mut ok = Vec::new();
         for (_, r) in chunk {
             match r {
-                Ok(p) => ok.push(p.bands),
+                Ok(p) => {
+                    ok.push(p.bands);
+                    envelopes.push(p.envelope);
+                }
                 Err(e) => failures.push(e),
             }
         }
@@ -424,9 +446,11 @@ pub fn build_baseline(
         });
     }
     let refs: Vec<&[LineMeasure]> = measures.iter().map(|m| m.as_slice()).collect();
+    let envelope_refs: Vec<&[LineMeasure]> = envelopes.iter().map(|m| m.as_slice()).collect();
     Ok((
         Baseline {
             lines: combine_baseline(&refs),
+            envelope: combine_baseline(&envelope_refs),
             records: measures.len(),
             gearbox: source.gearbox.clone(),
             source: source.path().to_path_buf(),
@@ -454,7 +478,7 @@ pub fn diagnose_source(
             slots.push((
                 record,
                 r.map(|p| {
-                    found.push((p.carrier_hz, p.tracking));
+                    found.push((p.carrier_hz, p.tracking, p.envelope));
                     batch.push(p.bands);
                     batch.len() - 1
                 }),
@@ -466,14 +490,23 @@ pub fn diagnose_source(
             let meta = source.reader.meta(record);
             let result = r.map(|i| {
                 let alr = alrs[i];
-                let (location, severity) = locate(&alr, &thresholds);
-                let (carrier_hz, tracking) = found[i].clone();
+                let (carrier_hz, tracking, lines) = found[i].clone();
+                let envelope = plan.envelope.witness(&lines, &baseline.envelope);
+                let d = decide(
+                    &alr,
+                    &envelope,
+                    &thresholds,
+                    &plan.config.envelope.thresholds,
+                );
                 Diagnosis {
                     carrier_hz,
                     refined_rpm: carrier_hz * 60.0,
                     alr,
-                    location,
-                    severity,
+                    envelope,
+                    location: d.location,
+                    severity: d.severity,
+                    evidence: d.evidence,
+                    agree: d.agree,
                     tracking,
                 }
             });

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 use crate::comb::{self, Comb, CombConfig, CombLine, Region};
+use crate::envelope::{EnvelopeConfig, EnvelopePlan};
 use crate::error::{Error, Result};
 use crate::geometry::{Fault, Gearbox, Kinematics};
 use crate::indicator::Thresholds;
@@ -22,6 +23,7 @@ pub struct DiagnosisConfig {
     pub thresholds: Thresholds,
     pub speed: SpeedConfig,
     pub tracking: TrackingConfig,
+    pub envelope: EnvelopeConfig,
 }
 
 /// Tachless order tracking (see `track`).
@@ -68,6 +70,7 @@ impl DiagnosisConfig {
         self.model.validate()?;
         self.comb.validate()?;
         self.thresholds.validate()?;
+        self.envelope.validate()?;
         if !(self.speed.tolerance > 0.0 && self.speed.tolerance < 0.2) {
             return Err(Error::parameter("speed.tolerance", "must be in (0, 0.2)"));
         }
@@ -102,6 +105,8 @@ pub struct Plan {
     pub max_order: f64,
     /// The line order tracking follows, and its neighbours' spacing.
     pub track_target: TrackTarget,
+    /// Envelope bands and modulation orders (see `envelope`).
+    pub envelope: EnvelopePlan,
 }
 
 impl Plan {
@@ -161,6 +166,7 @@ impl Plan {
 
         let resolution_orders = config.comb.resolution_bins * resolution_hz / fc;
         let combs = comb::design(&templates, &config.comb, resolution_orders, &regions);
+        let envelope = EnvelopePlan::new(&gearbox, &regions, &config.envelope, resolution_orders);
 
         let peak = templates.healthy.max_magnitude();
         let reference_lines: Vec<(f64, f64)> = templates
@@ -226,6 +232,7 @@ impl Plan {
             reference_lines,
             combs,
             max_order,
+            envelope,
         })
     }
 
@@ -243,6 +250,27 @@ impl Plan {
                     c.dropped,
                     self.config.comb.resolution_bins * self.resolution_hz,
                     c.fault
+                ));
+            }
+        }
+        for f in Fault::ALL {
+            let shared = self.envelope.shared_orders(f);
+            let all = self.envelope.orders.iter().filter(|o| o.fault == f).count();
+            if !shared.is_empty() && shared.len() == all {
+                let partners = shared.iter().fold(0u8, |m, s| m | s.1);
+                let names: Vec<&str> = Fault::ALL
+                    .iter()
+                    .filter(|g| partners & (1 << g.index()) != 0)
+                    .map(|g| g.name())
+                    .collect();
+                let orders: Vec<String> = shared.iter().map(|s| format!("{:.2}", s.0)).collect();
+                w.push(format!(
+                    "every {f} envelope order ({}) is also a {} order: the {f} envelope \
+                     score is the change on these orders less the change on the {} orders \
+                     of its own",
+                    orders.join(", "),
+                    names.join("/"),
+                    names.join("/")
                 ));
             }
         }

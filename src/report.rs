@@ -58,6 +58,16 @@ pub fn json_row(o: &RecordOutcome) -> Value {
             m.insert("location".into(), d.location.name().into());
             m.insert("severity".into(), d.severity.name().into());
             m.insert("lines".into(), per_fault(d.alr.map(|a| a.lines as u64)));
+            m.insert(
+                "envelope".into(),
+                per_fault(d.envelope.map(|a| round(a.value, 6))),
+            );
+            m.insert(
+                "envelope_lines".into(),
+                per_fault(d.envelope.map(|a| a.lines as u64)),
+            );
+            m.insert("evidence".into(), d.evidence.name().into());
+            m.insert("agree".into(), d.agree.into());
             let t = &d.tracking;
             let mut tr = json!({
                 "applied": t.applied,
@@ -84,7 +94,8 @@ fn round(x: f64, digits: i32) -> f64 {
 
 pub const CSV_HEADER: &str = "file,record,id,label,input_rpm,refined_rpm,alr_ring,alr_sun,\
 alr_planet,lines_ring,lines_sun,lines_planet,location,severity,tracked,rpm_min,rpm_max,\
-tracking_confidence,error";
+tracking_confidence,envelope_ring,envelope_sun,envelope_planet,envelope_lines_ring,\
+envelope_lines_sun,envelope_lines_planet,evidence,agree,error";
 
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
@@ -118,10 +129,14 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.push(format!("{:.3}", d.tracking.rpm_min));
             cells.push(format!("{:.3}", d.tracking.rpm_max));
             cells.push(format!("{:.3}", d.tracking.confidence));
+            cells.extend(d.envelope.iter().map(|a| format!("{:.6}", a.value)));
+            cells.extend(d.envelope.iter().map(|a| a.lines.to_string()));
+            cells.push(d.evidence.name().into());
+            cells.push(d.agree.to_string());
             cells.push(String::new());
         }
         Err(e) => {
-            cells.extend(std::iter::repeat_n(String::new(), 13));
+            cells.extend(std::iter::repeat_n(String::new(), 21));
             cells.push(csv_field(&e.to_string()));
         }
     }
@@ -131,7 +146,7 @@ pub fn csv_row(o: &RecordOutcome) -> String {
 /// The aligned table's header line.
 pub fn table_header() -> String {
     format!(
-        "{:>6}  {:<12} {:<16} {:>9} {:>9}  {:>7} {:>7} {:>7}  {:<8} {:<9}",
+        "{:>6}  {:<12} {:<16} {:>9} {:>9}  {:>7} {:>7} {:>7}  {:<8} {:<9} {:<8}",
         "record",
         "id",
         "label",
@@ -141,7 +156,8 @@ pub fn table_header() -> String {
         "sun",
         "planet",
         "location",
-        "severity"
+        "severity",
+        "evidence"
     )
 }
 
@@ -158,13 +174,19 @@ pub fn table_row(o: &RecordOutcome) -> String {
         Ok(d) => {
             let _ = write!(
                 s,
-                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:.1}-{:.1} rpm{}",
+                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:<8} env {:.2}/{:.2}/{:.2}{} \
+                 {:.1}-{:.1} rpm{}",
                 d.refined_rpm,
                 d.alr[0].value,
                 d.alr[1].value,
                 d.alr[2].value,
                 d.location.name(),
                 d.severity.name(),
+                d.evidence.name(),
+                d.envelope[0].value,
+                d.envelope[1].value,
+                d.envelope[2].value,
+                if d.agree { "" } else { " (disagree)" },
                 d.tracking.rpm_min,
                 d.tracking.rpm_max,
                 if d.tracking.applied { ", tracked" } else { "" }
@@ -296,6 +318,34 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
             ),
         ));
     }
+    for f in Fault::ALL {
+        cols.push((
+            format!("envelope_{f}"),
+            f64s(&|r| ok(r).map_or(f64::NAN, |d| d.envelope[f.index()].value)),
+        ));
+    }
+    for f in Fault::ALL {
+        cols.push((
+            format!("envelope_lines_{f}"),
+            Column::I64(
+                rows.iter()
+                    .map(|r| ok(r).map_or(-1, |d| d.envelope[f.index()].lines as i64))
+                    .collect(),
+            ),
+        ));
+    }
+    cols.push((
+        "evidence".into(),
+        strs(&|r| ok(r).map_or(String::new(), |d| d.evidence.name().into())),
+    ));
+    cols.push((
+        "agree".into(),
+        Column::I64(
+            rows.iter()
+                .map(|r| ok(r).map_or(-1, |d| d.agree as i64))
+                .collect(),
+        ),
+    ));
     cols.push((
         "location".into(),
         strs(&|r| ok(r).map_or(String::new(), |d| d.location.name().into())),

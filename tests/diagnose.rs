@@ -98,19 +98,13 @@ fn writes_json_csv_and_hdf5_reports() {
     let script = format!(
         "import h5py\nf = h5py.File('{}', 'r')\ng = f['report']\n\
          print(len(g['record']), g.attrs['ring_teeth'], g.attrs['threshold_severe'], \
-         g['location'].asstr()[-1], sorted(g.keys())[0])",
+         g['location'].asstr()[-1], 'alr_planet' in g and 'envelope_sun' in g)",
         dir.path().join("report.h5").display()
     );
     let text = run_python(py, &script);
     assert_eq!(
         text.split_whitespace().collect::<Vec<_>>(),
-        [
-            &truth.len().to_string(),
-            "100",
-            "1.09",
-            "planet",
-            "alr_planet"
-        ]
+        [&truth.len().to_string(), "100", "1.09", "planet", "True"]
     );
 }
 

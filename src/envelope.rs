@@ -1,0 +1,417 @@
+//! The envelope-order witness (issue #7, item 3): a second, independent witness of where the
+//! fault is, for spectra where the comb's exclusive lines are few, weak or absent.
+//!
+//! A local fault modulates the mesh vibration at its characteristic order; the Hilbert envelope
+//! of a band around a mesh harmonic demodulates it, whatever the transfer path does to the
+//! sidebands' relative weights. Per record and per selected mesh harmonic:
+//!
+//! 1. **Band.** The band is taken from the template, not searched by spectral kurtosis: it is
+//!    the plan's region of harmonic j (every line any hypothesis predicts there, plus the speed
+//!    margin), cut at half a mesh order on either side so neighbouring harmonics never leak in.
+//!    The log ratio compares a record with the baseline, so every record must be demodulated in
+//!    the same band; a per-record kurtogram would move the band with the noise, and the
+//!    analytical faults modulate smoothly (not impulsively), which is where kurtosis helps least.
+//! 2. **Envelope.** Frequency-domain band-pass of the record's Hann-windowed FFT, negative
+//!    frequencies zeroed (only the band's positive bins are kept), inverse FFT at a decimated
+//!    length (the band shifted to baseband; |·| is unchanged by the shift) → the analytic signal
+//!    `w(t)·a(t)` → its magnitude `w(t)·|a(t)|`. The mean is removed in the window's weighting,
+//!    `w·(|a| − M)` with `M = Σ w|a| / Σ w`, so the envelope's spectrum is a Hann spectrum of the
+//!    mean-free envelope. Dividing by `M` gives modulation depth per order, which does not move
+//!    with the mesh amplitude (load) from record to record.
+//! 3. **Lines.** The envelope spectrum is read at each hypothesis's modulation orders with ±1
+//!    carrier-order sidebands — ring `P·k`, sun `P·(Na/Ns)·k`, planet `(Na/Np)·k` and
+//!    `2·(Na/Np)·k`, `k = 1..=max_k` — each as the energy within ±1 bin of the order's bin
+//!    (order → bin from the record's refined carrier frequency and length), gated against the
+//!    envelope spectrum's noise floor as the comb gates its bands ([`crate::comb::measure_line`]
+//!    with a fixed half-width of one bin). Orders beyond what the band's half-width can carry
+//!    are not measured.
+//! 4. **Score.** Per hypothesis, eq 6 (the mean absolute log ratio, [`crate::indicator::alr`],
+//!    with its rule for lines at the floor) over its *exclusive* orders against the baseline's
+//!    median envelope lines. An order another hypothesis also predicts (within the comb's
+//!    resolution) is *shared*. A hypothesis with no exclusive order left (the sun of
+//!    Na=84/Ns=21/P=3, whose `12·k` all sit on the ring's `3·k`) is scored on its shared orders
+//!    less the largest score among the exclusive orders of the hypotheses it shares with: the
+//!    shared orders changed while the other hypothesis's own orders did not.
+//!
+//! It runs on the CPU for every backend (it is a few small FFTs per record).
+
+use rustfft::num_complex::Complex64;
+use rustfft::FftPlanner;
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::sync::Mutex;
+
+use crate::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
+use crate::error::{Error, Result};
+use crate::geometry::{Fault, Gearbox};
+use crate::indicator::{alr, Alr, Severity};
+use crate::spectrum::{quantile, SpectrumAnalyzer};
+
+/// Envelope witness parameters. Defaults are documented per field.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnvelopeConfig {
+    /// Compute the witness at all; default true. Off, every score is 0 on 0 lines and the
+    /// location is the ALR's alone.
+    pub enabled: bool,
+    /// Multiples k of each hypothesis's modulation order; default 6 (further limited by the
+    /// band's half-width).
+    pub max_k: u32,
+    /// Alarm and severity levels of the envelope score.
+    pub thresholds: EnvelopeThresholds,
+}
+
+impl Default for EnvelopeConfig {
+    fn default() -> Self {
+        EnvelopeConfig {
+            enabled: true,
+            max_k: 6,
+            thresholds: EnvelopeThresholds::default(),
+        }
+    }
+}
+
+/// Levels of the envelope score (eq 6 over envelope lines, so the same units as the ALR).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnvelopeThresholds {
+    /// Below this the envelope names no fault; default 0.5. Healthy synthetic records at
+    /// 10 dB SNR against a six-record baseline stay under 0.25 (see the tests).
+    pub alarm: f64,
+    /// Above this an envelope-only decision is graded moderate; default 1.0.
+    pub moderate: f64,
+    /// At or above this, severe; default 2.0. Neither level is calibrated against stiffness
+    /// loss as the paper's ALR thresholds are: they grade modulation depth on synthetic
+    /// records (depth 0.2 moderate, 0.5 large), nothing more.
+    pub severe: f64,
+    /// A hypothesis's score counts only when it rests on at least this many lines; default 2.
+    pub min_lines: usize,
+}
+
+impl Default for EnvelopeThresholds {
+    fn default() -> Self {
+        EnvelopeThresholds {
+            alarm: 0.5,
+            moderate: 1.0,
+            severe: 2.0,
+            min_lines: 2,
+        }
+    }
+}
+
+impl EnvelopeConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.max_k == 0 {
+            return Err(Error::parameter("envelope.max_k", "must be ≥ 1"));
+        }
+        let t = &self.thresholds;
+        if !(t.alarm > 0.0 && t.alarm <= t.moderate && t.moderate < t.severe) {
+            return Err(Error::parameter(
+                "envelope.thresholds",
+                format!(
+                    "need 0 < alarm ≤ moderate < severe, got {} / {} / {}",
+                    t.alarm, t.moderate, t.severe
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl EnvelopeThresholds {
+    /// Grade of an envelope score at or above the alarm level.
+    pub fn severity(&self, score: f64) -> Severity {
+        if score <= self.moderate {
+            Severity::Incipient
+        } else if score < self.severe {
+            Severity::Moderate
+        } else {
+            Severity::Severe
+        }
+    }
+}
+
+/// One demodulation band, around one mesh harmonic.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EnvelopeBand {
+    pub harmonic: u32,
+    pub lo_order: f64,
+    pub hi_order: f64,
+    /// Highest envelope order the band can carry: its smaller half-width about the harmonic.
+    pub reach: f64,
+}
+
+/// One modulation order of one hypothesis.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EnvelopeOrder {
+    pub order: f64,
+    pub fault: Fault,
+    /// Other hypotheses predicting an order within the resolution, as `Fault::index()` bits.
+    pub shared_with: u8,
+}
+
+impl EnvelopeOrder {
+    pub fn is_shared(&self) -> bool {
+        self.shared_with != 0
+    }
+}
+
+/// The envelope part of a plan: bands and orders as plain data. A record's envelope lines are
+/// the flat array `bands × orders` (band-major).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EnvelopePlan {
+    pub enabled: bool,
+    pub bands: Vec<EnvelopeBand>,
+    /// Ring orders, then sun, then planet, each ascending.
+    pub orders: Vec<EnvelopeOrder>,
+    /// Lowest order the noise floor is taken from.
+    pub floor_from_order: f64,
+}
+
+impl EnvelopePlan {
+    /// Bands from the plan's harmonic regions; orders from the gearbox; two orders closer than
+    /// `resolution_orders` (the comb's resolution in carrier orders) are shared.
+    pub fn new(
+        gearbox: &Gearbox,
+        regions: &[Region],
+        config: &EnvelopeConfig,
+        resolution_orders: f64,
+    ) -> Self {
+        let na = gearbox.ring_teeth() as f64;
+        let p = gearbox.planets() as f64;
+        let bands: Vec<EnvelopeBand> = regions
+            .iter()
+            .map(|r| {
+                let centre = r.harmonic as f64 * na;
+                let lo = r.lo_order.max(centre - na / 2.0);
+                let hi = r.hi_order.min(centre + na / 2.0);
+                EnvelopeBand {
+                    harmonic: r.harmonic,
+                    lo_order: lo,
+                    hi_order: hi,
+                    reach: (centre - lo).min(hi - centre).max(0.0),
+                }
+            })
+            .collect();
+        let reach = bands.iter().map(|b| b.reach).fold(0.0, f64::max);
+        let base = |f: Fault| -> Vec<f64> {
+            match f {
+                Fault::Ring => vec![p],
+                Fault::Sun => vec![p * na / gearbox.sun_teeth() as f64],
+                Fault::Planet => {
+                    let o = na / gearbox.planet_teeth() as f64;
+                    vec![o, 2.0 * o]
+                }
+            }
+        };
+        let tol = resolution_orders.max(1e-6);
+        // Orders with k ≤ `max_k` are measured; sharing is judged against every k the bands
+        // can carry, since a real fault modulates at all of them (the ring's 3·k reaches the
+        // sun's 24 on Na=84/Ns=21/P=3 even when k stops at 6).
+        let series = |f: Fault, max_k: u32| -> Vec<f64> {
+            let mut v: Vec<f64> = base(f)
+                .into_iter()
+                .flat_map(|o| (1..=max_k).map(move |k| o * k as f64))
+                .flat_map(|o| [o - 1.0, o, o + 1.0])
+                .filter(|&o| o >= 1.0 && o <= reach)
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v.dedup_by(|a, b| (*a - *b).abs() < tol);
+            v
+        };
+        let k_all = (reach + 2.0).max(1.0) as u32;
+        let lattice = Fault::ALL.map(|f| series(f, k_all));
+        let measured = Fault::ALL.map(|f| {
+            if config.enabled {
+                series(f, config.max_k)
+            } else {
+                Vec::new()
+            }
+        });
+        let mut orders = Vec::new();
+        for f in Fault::ALL {
+            for &o in &measured[f.index()] {
+                let mut shared_with = 0u8;
+                for g in Fault::ALL {
+                    if g != f && lattice[g.index()].iter().any(|&q| (q - o).abs() < tol) {
+                        shared_with |= 1 << g.index();
+                    }
+                }
+                orders.push(EnvelopeOrder {
+                    order: o,
+                    fault: f,
+                    shared_with,
+                });
+            }
+        }
+        EnvelopePlan {
+            enabled: config.enabled,
+            bands,
+            orders,
+            floor_from_order: 0.5,
+        }
+    }
+
+    pub fn n_lines(&self) -> usize {
+        self.bands.len() * self.orders.len()
+    }
+
+    /// Orders of `fault` shared with another hypothesis, for the plan's warnings.
+    pub fn shared_orders(&self, fault: Fault) -> Vec<(f64, u8)> {
+        self.orders
+            .iter()
+            .filter(|o| o.fault == fault && o.is_shared())
+            .map(|o| (o.order, o.shared_with))
+            .collect()
+    }
+
+    /// A record's envelope lines: `bands × orders`, each a [`LineMeasure`] of modulation depth
+    /// (relative to the envelope's mean). `signal` is the record the spectrum was taken from
+    /// (resampled when tracked), `carrier_hz` its refined carrier frequency.
+    pub fn measure(
+        &self,
+        analyzer: &SpectrumAnalyzer,
+        signal: &[f64],
+        carrier_hz: f64,
+        comb: &CombConfig,
+    ) -> Vec<LineMeasure> {
+        let absent = LineMeasure {
+            magnitude: 0.0,
+            limit: 0.0,
+            half_width: 0,
+        };
+        if self.orders.is_empty() {
+            return vec![absent; self.n_lines()];
+        }
+        let df = analyzer.df();
+        let bin_of = |order: f64| order * carrier_hz / df;
+        analyzer.with_transform(signal, |x| {
+            let mut out = Vec::with_capacity(self.n_lines());
+            for band in &self.bands {
+                let lo = (bin_of(band.lo_order).ceil() as usize).max(1);
+                let hi = (bin_of(band.hi_order).floor() as usize).min(x.len() - 1);
+                let spectrum = (hi > lo + 8)
+                    .then(|| envelope_spectrum(&x[lo..=hi]))
+                    .flatten();
+                let Some(spectrum) = spectrum else {
+                    out.extend(std::iter::repeat_n(absent, self.orders.len()));
+                    continue;
+                };
+                // The floor over the orders the band can carry.
+                let top = (bin_of(band.reach).floor() as usize).min(spectrum.len() - 2);
+                let from = (bin_of(self.floor_from_order).ceil() as usize).max(1);
+                let power: Vec<f64> = spectrum
+                    .get(from..top.max(from))
+                    .unwrap_or(&[])
+                    .iter()
+                    .map(|m| m * m)
+                    .collect();
+                let floor_power =
+                    comb.floor_power_from_quantile(quantile(&power, comb.floor_quantile));
+                for o in &self.orders {
+                    let centre = bin_of(o.order).round() as usize;
+                    if o.order > band.reach || centre < 1 || centre + 1 > top || power.is_empty() {
+                        out.push(absent);
+                        continue;
+                    }
+                    out.push(measure_line(
+                        &spectrum,
+                        Band {
+                            centre,
+                            min_half_width: 1,
+                            max_half_width: 1,
+                            floor_power,
+                        },
+                        comb,
+                    ));
+                }
+            }
+            out
+        })
+    }
+
+    /// The witness: one score per hypothesis (ring, sun, planet), see the module's step 4.
+    pub fn witness(&self, record: &[LineMeasure], baseline: &[LineMeasure]) -> [Alr; 3] {
+        let n = self.orders.len();
+        if n == 0 || record.len() != self.n_lines() || baseline.len() != record.len() {
+            return [Alr::default(); 3];
+        }
+        let score = |pick: &dyn Fn(&EnvelopeOrder) -> bool| -> Alr {
+            let (mut r, mut b) = (Vec::new(), Vec::new());
+            for band in 0..self.bands.len() {
+                for (i, o) in self.orders.iter().enumerate() {
+                    if pick(o) {
+                        r.push(record[band * n + i]);
+                        b.push(baseline[band * n + i]);
+                    }
+                }
+            }
+            alr(&r, &b)
+        };
+        let exclusive = Fault::ALL.map(|f| score(&|o| o.fault == f && !o.is_shared()));
+        Fault::ALL.map(|f| {
+            let own = exclusive[f.index()];
+            if own.lines > 0 {
+                return own;
+            }
+            let shared = score(&|o| o.fault == f && o.is_shared());
+            // The partners' own orders must not have moved as much as the shared ones.
+            let partners = self
+                .orders
+                .iter()
+                .filter(|o| o.fault == f)
+                .fold(0u8, |m, o| m | o.shared_with);
+            let against = Fault::ALL
+                .iter()
+                .filter(|g| partners & (1 << g.index()) != 0)
+                .map(|g| exclusive[g.index()].value)
+                .fold(0.0, f64::max);
+            Alr {
+                value: (shared.value - against).max(0.0),
+                lines: shared.lines,
+            }
+        })
+    }
+}
+
+/// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
+/// bins of a Hann-windowed FFT), relative to the envelope's mean; bin k is k·df as in the
+/// record's own spectrum. None when the band holds no energy.
+fn envelope_spectrum(x: &[Complex64]) -> Option<Vec<f64>> {
+    static PLANNER: Mutex<Option<FftPlanner<f64>>> = Mutex::new(None);
+    thread_local! {
+        static BUFFER: RefCell<Vec<Complex64>> = const { RefCell::new(Vec::new()) };
+    }
+    // |a| spreads to about twice the band's width; twice that again keeps aliasing out of the
+    // orders read (at most half the width).
+    let m = (2 * x.len()).next_power_of_two().max(64);
+    let (inverse, forward) = {
+        let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
+        let planner = guard.get_or_insert_with(FftPlanner::new);
+        (planner.plan_fft_inverse(m), planner.plan_fft_forward(m))
+    };
+    BUFFER.with(|b| {
+        let buf = &mut *b.borrow_mut();
+        buf.clear();
+        buf.extend_from_slice(x);
+        buf.resize(m, Complex64::new(0.0, 0.0));
+        inverse.process(buf);
+        // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.
+        let hann = |i: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / m as f64).cos();
+        let sum: f64 = buf.iter().map(|c| c.norm()).sum();
+        let mean = sum / (m as f64 / 2.0);
+        if !(mean > 0.0 && mean.is_finite()) {
+            return None;
+        }
+        for (i, c) in buf.iter_mut().enumerate() {
+            *c = Complex64::new(c.norm() - mean * hann(i), 0.0);
+        }
+        forward.process(buf);
+        // Hann amplitude scaling 2/Σw, relative to the mean.
+        let scale = 2.0 / (m as f64 / 2.0) / mean;
+        Some(buf[..m / 2].iter().map(|c| c.norm() * scale).collect())
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,233 @@
+use super::*;
+use crate::geometry::GearboxSpec;
+use crate::indicator::combine_baseline;
+use crate::model::Window;
+use crate::pipeline::prepare;
+use crate::plan::{DiagnosisConfig, Plan};
+use crate::synth::{FleetConfig, SensorConfig};
+
+/// Envelope scores (ring, sun, planet) and the ALRs of every test record of a fleet, with the
+/// record's fault and depth.
+fn scores(cfg: &FleetConfig, config: DiagnosisConfig) -> Vec<(Option<Fault>, f64, [Alr; 3])> {
+    let fleet = cfg.generate().unwrap();
+    let n = cfg.sensor.n_samples;
+    let fs = cfg.sensor.sample_rate_hz;
+    let plan = Plan::new(
+        fleet.gearbox.clone(),
+        config,
+        cfg.nominal_rpm,
+        fs / n as f64,
+    )
+    .unwrap();
+    let analyzer = SpectrumAnalyzer::new(n, fs);
+    let lines = |r: &crate::synth::SynthRecord| {
+        prepare(&plan, &analyzer, &r.signal, r.input_rpm)
+            .unwrap()
+            .envelope
+    };
+    let base: Vec<Vec<LineMeasure>> = fleet.baseline.iter().map(lines).collect();
+    let refs: Vec<&[LineMeasure]> = base.iter().map(|b| b.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    fleet
+        .test
+        .iter()
+        .map(|r| {
+            (
+                r.fault,
+                r.depth,
+                plan.envelope.witness(&lines(r), &baseline),
+            )
+        })
+        .collect()
+}
+
+/// The hard case: Na=84/Ns=21/Np=31/P=3 (the exclusive sun comb is empty), a partly
+/// windowed path and resonance-shaped harmonic gains with the strongest at 5.
+fn hard_fleet() -> (FleetConfig, DiagnosisConfig) {
+    let mut cases = Vec::new();
+    for f in Fault::ALL {
+        for d in [0.2, 0.5] {
+            cases.push((f, d));
+        }
+    }
+    let cfg = FleetConfig {
+        gearbox: GearboxSpec::new(84, 21, 31, 3),
+        sensor: SensorConfig {
+            window: Window {
+                width_deg: 100.0,
+                floor: 0.8,
+                ..Window::default()
+            },
+            harmonics: vec![
+                (1, 0.1),
+                (2, 0.15),
+                (3, 0.2),
+                (4, 0.4),
+                (5, 1.0),
+                (6, 0.6),
+                (7, 0.3),
+            ],
+            ..SensorConfig::default()
+        },
+        nominal_rpm: 480.0,
+        cases,
+        ..FleetConfig::default()
+    };
+    let mut config = DiagnosisConfig::default();
+    config.model.mesh_harmonics = vec![4, 5, 6];
+    (cfg, config)
+}
+
+fn paper_fleet() -> (FleetConfig, DiagnosisConfig) {
+    let mut cases = Vec::new();
+    for f in Fault::ALL {
+        for d in [0.2, 0.5] {
+            cases.push((f, d));
+        }
+    }
+    let cfg = FleetConfig {
+        cases,
+        ..FleetConfig::default()
+    };
+    (cfg, DiagnosisConfig::default())
+}
+
+/// Asserts that the envelope names each record's true fault: healthy records stay under the
+/// alarm on every hypothesis that rests on enough lines; a faulty record's own score clears
+/// the alarm and beats every other hypothesis's by `margin`.
+fn assert_witness_locates(name: &str, cfg: &FleetConfig, config: DiagnosisConfig, margin: f64) {
+    let levels = config.envelope.thresholds;
+    let results = scores(cfg, config);
+    assert!(results.iter().any(|r| r.0.is_none()) && results.iter().any(|r| r.0.is_some()));
+    for (fault, depth, s) in results {
+        let counted = |a: &Alr| {
+            if a.lines >= levels.min_lines {
+                a.value
+            } else {
+                0.0
+            }
+        };
+        let text = format!("{name} {fault:?} {depth}: {s:?}");
+        match fault {
+            None => assert!(s.iter().all(|a| counted(a) < levels.alarm), "{text}"),
+            Some(f) => {
+                let own = counted(&s[f.index()]);
+                assert!(own >= levels.alarm, "{text}");
+                for g in Fault::ALL.into_iter().filter(|&g| g != f) {
+                    assert!(own > margin * counted(&s[g.index()]), "{text}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn witness_locates_faults_on_a_partly_windowed_path_with_resonant_harmonics() {
+    let (cfg, config) = hard_fleet();
+    assert_witness_locates("84/21/31/3", &cfg, config, 2.0);
+}
+
+#[test]
+fn witness_locates_faults_on_the_paper_box() {
+    let (cfg, config) = paper_fleet();
+    // Sun modulation leaks into the planet's dense orders: 2.78·k ± 1 passes within a bin of
+    // the sun's window cross-terms l·3.57 + m (4.556 against 4.571, 0.6 bins in 2.7 s), so
+    // the planet score of a sun fault runs close behind the sun's (1.9 against 2.15 at depth
+    // 0.5). The ALR separates these two on this box; the envelope only has to rank them.
+    assert_witness_locates("paper", &cfg, config, 1.05);
+}
+
+#[test]
+fn sun_orders_of_the_hard_geometry_are_shared_with_the_ring() {
+    let (cfg, config) = hard_fleet();
+    let g = Gearbox::new(cfg.gearbox.clone()).unwrap();
+    let plan = Plan::new(g, config, cfg.nominal_rpm, 12_000.0 / 32_768.0).unwrap();
+    let e = &plan.envelope;
+    let sun: Vec<&EnvelopeOrder> = e.orders.iter().filter(|o| o.fault == Fault::Sun).collect();
+    assert!(!sun.is_empty());
+    // 12·k ± 1 all fall on the ring's 3·k ± 1 within the reach of the bands (11 also near
+    // the planet's 4·84/31 = 10.84).
+    for o in &sun {
+        assert!(o.shared_with & (1 << Fault::Ring.index()) != 0, "{o:?}");
+    }
+    // The planet's orders (84/31 = 2.71·k ± 1) are mostly its own.
+    let planet = e.orders.iter().filter(|o| o.fault == Fault::Planet);
+    assert!(planet.clone().filter(|o| !o.is_shared()).count() > planet.count() / 2);
+    let w = plan.warnings();
+    assert!(
+        w.iter().any(|m| m.contains("every sun envelope order")),
+        "{w:?}"
+    );
+    // Each band stays within half a mesh order of its harmonic.
+    for b in &e.bands {
+        let c = b.harmonic as f64 * 84.0;
+        assert!(
+            b.lo_order >= c - 42.0 && b.hi_order <= c + 42.0 && b.reach > 3.0,
+            "{b:?}"
+        );
+    }
+}
+
+#[test]
+fn paper_box_orders_follow_the_kinematics() {
+    let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+    let plan = Plan::new(g.clone(), DiagnosisConfig::default(), 913.0, 0.1).unwrap();
+    let e = &plan.envelope;
+    let has = |f: Fault, order: f64| {
+        e.orders
+            .iter()
+            .any(|o| o.fault == f && (o.order - order).abs() < 1e-9)
+    };
+    assert!(has(Fault::Ring, 4.0) && has(Fault::Ring, 3.0) && has(Fault::Ring, 8.0));
+    let s = 4.0 * 100.0 / 28.0;
+    assert!(has(Fault::Sun, s) && has(Fault::Sun, s - 1.0) && has(Fault::Sun, s + 1.0));
+    let p = 100.0 / 36.0;
+    assert!(has(Fault::Planet, p) && has(Fault::Planet, 2.0 * p + 1.0));
+    // 9·(100/36) = 25 lies on the ring's 6·4 + 1: shared; nearly all the rest is exclusive.
+    let ring_25 = e
+        .orders
+        .iter()
+        .find(|o| o.fault == Fault::Ring && o.order == 25.0);
+    assert_eq!(ring_25.unwrap().shared_with, 1 << Fault::Planet.index());
+    let shared = e.orders.iter().filter(|o| o.is_shared()).count();
+    assert!(shared * 10 < e.orders.len(), "{:?}", e.orders);
+    assert!(e.orders.iter().all(|o| o.order >= 1.0));
+    assert_eq!(e.n_lines(), 3 * e.orders.len());
+    // Switched off, no order is measured and every score is empty.
+    let mut config = DiagnosisConfig::default();
+    config.envelope.enabled = false;
+    let off = Plan::new(g, config, 913.0, 0.1).unwrap();
+    assert!(off.envelope.orders.is_empty());
+    assert_eq!(off.envelope.witness(&[], &[]), [Alr::default(); 3]);
+}
+
+/// An amplitude-modulated tone: the envelope spectrum reads the modulation index at the
+/// modulation frequency, and nothing at a frequency it does not hold.
+#[test]
+fn envelope_spectrum_reads_modulation_depth() {
+    let (n, fs) = (1 << 14, 8192.0);
+    let analyzer = SpectrumAnalyzer::new(n, fs);
+    let (carrier, fmod, depth) = (1000.0, 37.0, 0.3);
+    let signal: Vec<f64> = (0..n)
+        .map(|k| {
+            let t = k as f64 / fs;
+            let tau = 2.0 * std::f64::consts::PI;
+            2.0 * (1.0 + depth * (tau * fmod * t).cos()) * (tau * carrier * t + 0.4).cos()
+        })
+        .collect();
+    let df = analyzer.df();
+    let spectrum = analyzer.with_transform(&signal, |x| {
+        let (lo, hi) = ((800.0 / df) as usize, (1200.0 / df) as usize);
+        envelope_spectrum(&x[lo..=hi]).unwrap()
+    });
+    let at = |hz: f64| spectrum[(hz / df).round() as usize];
+    assert!((at(fmod) - depth).abs() < 0.01 * depth, "{}", at(fmod));
+    assert!(
+        at(2.0 * fmod) < 1e-3 && at(53.0) < 1e-3,
+        "{} {}",
+        at(2.0 * fmod),
+        at(53.0)
+    );
+    // No energy in the band: no spectrum rather than a division by zero.
+    assert!(envelope_spectrum(&vec![Complex64::new(0.0, 0.0); 64]).is_none());
+}
