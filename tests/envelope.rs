@@ -1,0 +1,91 @@
+//! The envelope witness end to end (issue #7): archives of the hard geometry diagnosed through
+//! `run_job`, as `diagnose` does.
+
+mod common;
+
+use epicycle::backend::cpu::CpuBackend;
+use epicycle::geometry::{Fault, GearboxSpec};
+use epicycle::indicator::{Evidence, Location};
+use epicycle::model::Window;
+use epicycle::pipeline::{run_job, Job, SourceOptions};
+use epicycle::plan::DiagnosisConfig;
+use epicycle::synth::{FleetConfig, SensorConfig};
+
+/// Na=84/Ns=21/Np=31/P=3 (the exclusive sun comb is empty), a window weight of 0.2 and the
+/// strongest mesh harmonic at 5.
+fn hard_fleet(seed: u64) -> FleetConfig {
+    FleetConfig {
+        gearbox: GearboxSpec::new(84, 21, 31, 3),
+        sensor: SensorConfig {
+            window: Window {
+                width_deg: 100.0,
+                floor: 0.8,
+                ..Window::default()
+            },
+            harmonics: vec![
+                (1, 0.1),
+                (2, 0.15),
+                (3, 0.2),
+                (4, 0.4),
+                (5, 1.0),
+                (6, 0.6),
+                (7, 0.3),
+            ],
+            ..SensorConfig::default()
+        },
+        nominal_rpm: 480.0,
+        cases: Fault::ALL
+            .iter()
+            .flat_map(|&f| [0.2, 0.5].map(move |d| (f, d)))
+            .collect(),
+        records_per_case: 2,
+        healthy_records: 4,
+        seed,
+        ..FleetConfig::default()
+    }
+}
+
+#[test]
+fn hard_geometry_faults_are_located_with_the_envelope() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = hard_fleet(11);
+    let (base, test, truth) = common::write_fleet(dir.path(), &cfg);
+    let mut config = DiagnosisConfig::default();
+    // The harmonics part A would choose from the data.
+    config.model.mesh_harmonics = vec![4, 5, 6];
+    let job = Job {
+        baseline: &base,
+        inputs: &[test],
+        options: SourceOptions {
+            chunk_records: 8,
+            ..SourceOptions::default()
+        },
+        config,
+    };
+    let mut rows = Vec::new();
+    run_job(&job, &CpuBackend, |o| rows.push(o)).unwrap();
+    assert_eq!(rows.len(), truth.len());
+    for (row, t) in rows.iter().zip(&truth) {
+        let d = row.result.as_ref().unwrap();
+        eprintln!(
+            "{}: {:?} {:?} by {:?} agree {} alr {:?} env {:?}",
+            t.label,
+            d.location,
+            d.severity,
+            d.evidence,
+            d.agree,
+            d.alr.map(|a| (a.value, a.lines)),
+            d.envelope.map(|a| (a.value, a.lines))
+        );
+        let want = t.fault.map_or(Location::Healthy, Location::from);
+        assert_eq!(d.location, want, "{}", t.label);
+        if t.fault.is_some() {
+            assert!(
+                matches!(d.evidence, Evidence::Envelope | Evidence::Both),
+                "{}: {:?}",
+                t.label,
+                d.evidence
+            );
+        }
+    }
+}
