@@ -14,8 +14,8 @@
 //! severe = 1.09
 //! ```
 //!
-//! Sections `[model]`, `[comb]` and `[speed]` take the fields of `ModelConfig`, `CombConfig`
-//! and `SpeedConfig`.
+//! Sections `[model]`, `[comb]`, `[speed]` and `[envelope]` take the fields of `ModelConfig`,
+//! `CombConfig`, `SpeedConfig` and `EnvelopeConfig`.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;

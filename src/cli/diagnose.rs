@@ -334,5 +334,34 @@ fn parameters(
             AttrValue::I64(c.lines.len() as i64),
         ));
     }
+    let e = &p.config.envelope;
+    v.push(("envelope_enabled".into(), AttrValue::I64(e.enabled as i64)));
+    v.push(("envelope_max_k".into(), AttrValue::I64(e.max_k as i64)));
+    v.push(("envelope_alarm".into(), AttrValue::F64(e.thresholds.alarm)));
+    v.push((
+        "envelope_moderate".into(),
+        AttrValue::F64(e.thresholds.moderate),
+    ));
+    v.push((
+        "envelope_severe".into(),
+        AttrValue::F64(e.thresholds.severe),
+    ));
+    for f in epicycle::geometry::Fault::ALL {
+        let orders: Vec<f64> = p
+            .envelope
+            .orders
+            .iter()
+            .filter(|o| o.fault == f)
+            .map(|o| o.order)
+            .collect();
+        let shared = p.envelope.shared_orders(f).len();
+        if !orders.is_empty() {
+            v.push((format!("envelope_orders_{f}"), AttrValue::F64s(orders)));
+        }
+        v.push((
+            format!("envelope_shared_orders_{f}"),
+            AttrValue::I64(shared as i64),
+        ));
+    }
     v
 }
