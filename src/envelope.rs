@@ -31,7 +31,9 @@
 //!    resolution) is *shared*. A hypothesis with no exclusive order left (the sun of
 //!    Na=84/Ns=21/P=3, whose `12·k` all sit on the ring's `3·k`) is scored on its shared orders
 //!    less the largest score among the exclusive orders of the hypotheses it shares with: the
-//!    shared orders changed while the other hypothesis's own orders did not.
+//!    shared orders changed while the other hypothesis's own orders did not. Sharing is judged
+//!    against every k the bands carry (not only `max_k`), and the planet's dense orders also
+//!    count as shared with the sun near the sun fault's window cross-terms `l·(1 + Na/Ns) + P·j`.
 //!
 //! It runs on the CPU for every backend (it is a few small FFTs per record).
 
@@ -221,6 +223,24 @@ impl EnvelopePlan {
         };
         let k_all = (reach + 2.0).max(1.0) as u32;
         let lattice = Fault::ALL.map(|f| series(f, k_all));
+        // The planet's orders are dense (every carrier order about l·Na/Np), so they also catch
+        // a sun fault's window cross-terms, at l·(1 + Na/Ns) + P·j (the absolute sun order's
+        // harmonics, P-fold through the planets): 2·25/9 = 4.556 against 4.571 on the paper's
+        // box. Planet orders near them count as shared with the sun. Ring and sun orders are
+        // P-fold sparse and are compared with each other's series only.
+        let sun_cross: Vec<f64> = {
+            let fs = 1.0 + na / gearbox.sun_teeth() as f64;
+            let mut v: Vec<f64> = (1..=config.max_k)
+                .flat_map(|l| {
+                    let first = (l as f64 * fs).rem_euclid(p);
+                    (0..)
+                        .map(move |j| first + p * j as f64)
+                        .take_while(move |&o| o <= reach + 1.0)
+                })
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v
+        };
         let measured = Fault::ALL.map(|f| {
             if config.enabled {
                 series(f, config.max_k)
@@ -236,6 +256,9 @@ impl EnvelopePlan {
                     if g != f && lattice[g.index()].iter().any(|&q| (q - o).abs() < tol) {
                         shared_with |= 1 << g.index();
                     }
+                }
+                if f == Fault::Planet && sun_cross.iter().any(|&q| (q - o).abs() < tol) {
+                    shared_with |= 1 << Fault::Sun.index();
                 }
                 orders.push(EnvelopeOrder {
                     order: o,

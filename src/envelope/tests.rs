@@ -130,11 +130,9 @@ fn witness_locates_faults_on_a_partly_windowed_path_with_resonant_harmonics() {
 #[test]
 fn witness_locates_faults_on_the_paper_box() {
     let (cfg, config) = paper_fleet();
-    // Sun modulation leaks into the planet's dense orders: 2.78·k ± 1 passes within a bin of
-    // the sun's window cross-terms l·3.57 + m (4.556 against 4.571, 0.6 bins in 2.7 s), so
-    // the planet score of a sun fault runs close behind the sun's (1.9 against 2.15 at depth
-    // 0.5). The ALR separates these two on this box; the envelope only has to rank them.
-    assert_witness_locates("paper", &cfg, config, 1.05);
+    // Without the sun's cross-terms counted as shared on the planet's dense orders (see
+    // `EnvelopePlan::new`), a sun fault's planet score ran close behind its sun score.
+    assert_witness_locates("paper", &cfg, config, 2.0);
 }
 
 #[test]
