@@ -9,6 +9,7 @@ use std::path::Path;
 use crate::archive::{write_table, AttrValue, Column};
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
+use crate::indicator::Alr;
 use crate::pipeline::{Diagnosis, RecordOutcome};
 
 /// Output formats.
@@ -302,37 +303,29 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
             f64s(&|r| ok(r).map_or(f64::NAN, |d| d.refined_rpm)),
         ),
     ];
-    for f in Fault::ALL {
-        cols.push((
-            format!("alr_{f}"),
-            f64s(&|r| ok(r).map_or(f64::NAN, |d| d.alr[f.index()].value)),
-        ));
-    }
-    for f in Fault::ALL {
-        cols.push((
-            format!("lines_{f}"),
-            Column::I64(
-                rows.iter()
-                    .map(|r| ok(r).map_or(-1, |d| d.alr[f.index()].lines as i64))
-                    .collect(),
-            ),
-        ));
-    }
-    for f in Fault::ALL {
-        cols.push((
-            format!("envelope_{f}"),
-            f64s(&|r| ok(r).map_or(f64::NAN, |d| d.envelope[f.index()].value)),
-        ));
-    }
-    for f in Fault::ALL {
-        cols.push((
-            format!("envelope_lines_{f}"),
-            Column::I64(
-                rows.iter()
-                    .map(|r| ok(r).map_or(-1, |d| d.envelope[f.index()].lines as i64))
-                    .collect(),
-            ),
-        ));
+    // Per hypothesis: value and line count of the ALR, then of the envelope witness.
+    type Witness = fn(&Diagnosis) -> &[Alr; 3];
+    let witnesses: [(&str, &str, Witness); 2] = [
+        ("alr", "lines", |d| &d.alr),
+        ("envelope", "envelope_lines", |d| &d.envelope),
+    ];
+    for (value_name, lines_name, of) in witnesses {
+        for f in Fault::ALL {
+            cols.push((
+                format!("{value_name}_{f}"),
+                f64s(&|r| ok(r).map_or(f64::NAN, |d| of(d)[f.index()].value)),
+            ));
+        }
+        for f in Fault::ALL {
+            cols.push((
+                format!("{lines_name}_{f}"),
+                Column::I64(
+                    rows.iter()
+                        .map(|r| ok(r).map_or(-1, |d| of(d)[f.index()].lines as i64))
+                        .collect(),
+                ),
+            ));
+        }
     }
     cols.push((
         "evidence".into(),

@@ -46,6 +46,32 @@ impl Default for SensorConfig {
     }
 }
 
+impl SensorConfig {
+    /// The measured-signal case of issue #7: a partly windowed path (a window weight of 0.2:
+    /// 80 % of each planet's vibration reaches the sensor wherever the planet is) and
+    /// resonance-shaped harmonic gains, mesh harmonics 1-7 with the strongest at 5. Choose a
+    /// speed that keeps 7·Na·fc under Nyquist (480 rpm for Na=84 at 12 kHz).
+    pub fn partly_windowed_resonant() -> Self {
+        SensorConfig {
+            window: Window {
+                width_deg: 100.0,
+                floor: 0.8,
+                ..Window::default()
+            },
+            harmonics: vec![
+                (1, 0.1),
+                (2, 0.15),
+                (3, 0.2),
+                (4, 0.4),
+                (5, 1.0),
+                (6, 0.6),
+                (7, 0.3),
+            ],
+            ..SensorConfig::default()
+        }
+    }
+}
+
 /// Eqs 1-4 at carrier angles `phi[k]` (radians, cumulative), without noise.
 pub fn planetary_signal(
     gearbox: &Gearbox,

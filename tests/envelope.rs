@@ -6,7 +6,6 @@ mod common;
 use epicycle::backend::cpu::CpuBackend;
 use epicycle::geometry::{Fault, GearboxSpec};
 use epicycle::indicator::{Evidence, Location};
-use epicycle::model::Window;
 use epicycle::pipeline::{run_job, Job, SourceOptions};
 use epicycle::plan::DiagnosisConfig;
 use epicycle::synth::{FleetConfig, SensorConfig};
@@ -16,23 +15,7 @@ use epicycle::synth::{FleetConfig, SensorConfig};
 fn hard_fleet(seed: u64) -> FleetConfig {
     FleetConfig {
         gearbox: GearboxSpec::new(84, 21, 31, 3),
-        sensor: SensorConfig {
-            window: Window {
-                width_deg: 100.0,
-                floor: 0.8,
-                ..Window::default()
-            },
-            harmonics: vec![
-                (1, 0.1),
-                (2, 0.15),
-                (3, 0.2),
-                (4, 0.4),
-                (5, 1.0),
-                (6, 0.6),
-                (7, 0.3),
-            ],
-            ..SensorConfig::default()
-        },
+        sensor: SensorConfig::partly_windowed_resonant(),
         nominal_rpm: 480.0,
         cases: Fault::ALL
             .iter()

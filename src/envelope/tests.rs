@@ -1,7 +1,6 @@
 use super::*;
 use crate::geometry::GearboxSpec;
 use crate::indicator::combine_baseline;
-use crate::model::Window;
 use crate::pipeline::prepare;
 use crate::plan::{DiagnosisConfig, Plan};
 use crate::synth::{FleetConfig, SensorConfig};
@@ -41,36 +40,21 @@ fn scores(cfg: &FleetConfig, config: DiagnosisConfig) -> Vec<(Option<Fault>, f64
         .collect()
 }
 
+fn cases(depths: &[f64]) -> Vec<(Fault, f64)> {
+    Fault::ALL
+        .iter()
+        .flat_map(|&f| depths.iter().map(move |&d| (f, d)))
+        .collect()
+}
+
 /// The hard case: Na=84/Ns=21/Np=31/P=3 (the exclusive sun comb is empty), a partly
 /// windowed path and resonance-shaped harmonic gains with the strongest at 5.
 fn hard_fleet() -> (FleetConfig, DiagnosisConfig) {
-    let mut cases = Vec::new();
-    for f in Fault::ALL {
-        for d in [0.2, 0.5] {
-            cases.push((f, d));
-        }
-    }
     let cfg = FleetConfig {
         gearbox: GearboxSpec::new(84, 21, 31, 3),
-        sensor: SensorConfig {
-            window: Window {
-                width_deg: 100.0,
-                floor: 0.8,
-                ..Window::default()
-            },
-            harmonics: vec![
-                (1, 0.1),
-                (2, 0.15),
-                (3, 0.2),
-                (4, 0.4),
-                (5, 1.0),
-                (6, 0.6),
-                (7, 0.3),
-            ],
-            ..SensorConfig::default()
-        },
+        sensor: SensorConfig::partly_windowed_resonant(),
         nominal_rpm: 480.0,
-        cases,
+        cases: cases(&[0.2, 0.5]),
         ..FleetConfig::default()
     };
     let mut config = DiagnosisConfig::default();
@@ -79,14 +63,8 @@ fn hard_fleet() -> (FleetConfig, DiagnosisConfig) {
 }
 
 fn paper_fleet() -> (FleetConfig, DiagnosisConfig) {
-    let mut cases = Vec::new();
-    for f in Fault::ALL {
-        for d in [0.2, 0.5] {
-            cases.push((f, d));
-        }
-    }
     let cfg = FleetConfig {
-        cases,
+        cases: cases(&[0.2, 0.5]),
         ..FleetConfig::default()
     };
     (cfg, DiagnosisConfig::default())
