@@ -87,7 +87,7 @@ fn assert_witness_locates(name: &str, cfg: &FleetConfig, config: DiagnosisConfig
         };
         let text = format!("{name} {fault:?} {depth}: {s:?}");
         match fault {
-            None => assert!(s.iter().all(|a| counted(a) < levels.alarm), "{text}"),
+            None => assert!(s.iter().all(|a| counted(a) < 0.5 * levels.alarm), "{text}"),
             Some(f) => {
                 let own = counted(&s[f.index()]);
                 assert!(own >= levels.alarm, "{text}");
