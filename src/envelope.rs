@@ -405,9 +405,9 @@ fn envelope_spectrum(x: &[Complex64]) -> Option<Vec<f64>> {
     thread_local! {
         static BUFFER: RefCell<Vec<Complex64>> = const { RefCell::new(Vec::new()) };
     }
-    // |a| spreads to about twice the band's width; twice that again keeps aliasing out of the
-    // orders read (at most half the width).
-    let m = (2 * x.len()).next_power_of_two().max(64);
+    // |a| reaches about the band's width W; the orders read stop at W/2, so m ≥ 1.5·W keeps
+    // whatever folds back about m/2 above them.
+    let m = (x.len() + x.len() / 2 + 16).next_power_of_two().max(64);
     let (inverse, forward) = {
         let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
         let planner = guard.get_or_insert_with(FftPlanner::new);
