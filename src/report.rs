@@ -374,3 +374,69 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
     ));
     cols
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::indicator::{Evidence, Location, Severity};
+    use crate::track::TrackInfo;
+
+    fn outcome(result: std::result::Result<Diagnosis, Error>) -> RecordOutcome {
+        RecordOutcome {
+            file: "a.h5".into(),
+            record: Some(3),
+            id: None,
+            label: None,
+            input_rpm: Some(900.0),
+            result,
+        }
+    }
+
+    #[test]
+    fn rows_carry_both_witnesses_and_keep_the_csv_rectangular() {
+        let w = |v: [f64; 3]| v.map(|value| Alr { value, lines: 4 });
+        let d = Diagnosis {
+            carrier_hz: 15.0,
+            refined_rpm: 900.0,
+            alr: w([0.0, 0.05, 0.0]),
+            envelope: w([0.1, 1.5, 0.0]),
+            location: Location::Sun,
+            severity: Severity::Moderate,
+            evidence: Evidence::Envelope,
+            agree: false,
+            tracking: TrackInfo {
+                applied: false,
+                rpm_min: 900.0,
+                rpm_max: 900.0,
+                rpm_mean: 900.0,
+                confidence: 0.0,
+                note: None,
+            },
+        };
+        let ok = outcome(Ok(d));
+        let j = json_row(&ok);
+        assert_eq!(j["envelope"]["sun"], 1.5);
+        assert_eq!(j["envelope_lines"]["ring"], 4);
+        assert_eq!(j["evidence"], "envelope");
+        assert_eq!(j["agree"], false);
+        let header: Vec<&str> = CSV_HEADER.split(',').collect();
+        let row = csv_row(&ok);
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells.len(), header.len(), "{row}");
+        let at = |name: &str| cells[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(at("envelope_sun"), "1.500000");
+        assert_eq!(at("evidence"), "envelope");
+        assert_eq!(at("agree"), "false");
+        let failed = csv_row(&outcome(Err(Error::record("a.h5", 3, "bad"))));
+        assert_eq!(failed.split(',').count(), header.len(), "{failed}");
+        let names: Vec<String> = columns(&[ok]).into_iter().map(|c| c.0).collect();
+        for n in [
+            "envelope_ring",
+            "envelope_lines_planet",
+            "evidence",
+            "agree",
+        ] {
+            assert!(names.iter().any(|c| c == n), "{names:?}");
+        }
+    }
+}
