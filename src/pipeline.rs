@@ -7,6 +7,9 @@
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::baseline::{Reference, References};
 
 use crate::archive::{ArchiveReader, Layout};
 use crate::backend::{Backend, RecordBands};
@@ -217,7 +220,7 @@ pub struct Baseline {
 }
 
 /// The diagnosis of one record.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Diagnosis {
     pub carrier_hz: f64,
     pub refined_rpm: f64,
@@ -348,6 +351,39 @@ impl Source {
         self.sample_rate_hz / self.reader.n_samples() as f64
     }
 
+    /// Prepares the records `todo` of a chunk read from `start` (or failed to read).
+    fn prepare_chunk(
+        &self,
+        plan: &Plan,
+        analyzer: &SpectrumAnalyzer,
+        start: usize,
+        signals: Result<Vec<Vec<f64>>>,
+        todo: &[usize],
+    ) -> Vec<(usize, std::result::Result<Prepared, Error>)> {
+        match signals {
+            Ok(signals) => todo
+                .par_iter()
+                .map(|&record| {
+                    let r = match signals.get(record - start) {
+                        Some(s) => prepare(plan, analyzer, s, self.input_rpm[record]),
+                        None => Err("the archive returned fewer records than asked".into()),
+                    };
+                    (
+                        record,
+                        r.map_err(|reason| Error::record(self.path(), record, reason)),
+                    )
+                })
+                .collect(),
+            Err(e) => todo
+                .iter()
+                .map(|&record| {
+                    let reason = format!("cannot read: {e}");
+                    (record, Err(Error::record(self.path(), record, reason)))
+                })
+                .collect(),
+        }
+    }
+
     /// Runs `f` over chunks of prepared records, in record order. Records that fail to read
     /// or prepare come back as errors.
     fn for_each_prepared_chunk(
@@ -360,26 +396,9 @@ impl Source {
         let mut start = 0;
         while start < n {
             let count = self.chunk_records.min(n - start);
-            let prepared: Vec<(usize, std::result::Result<Prepared, Error>)> =
-                match self.reader.read_records(start, count) {
-                    Ok(signals) => signals
-                        .par_iter()
-                        .enumerate()
-                        .map(|(i, s)| {
-                            let record = start + i;
-                            let r = prepare(plan, &analyzer, s, self.input_rpm[record])
-                                .map_err(|reason| Error::record(self.path(), record, reason));
-                            (record, r)
-                        })
-                        .collect(),
-                    Err(e) => (start..start + count)
-                        .map(|record| {
-                            let reason = format!("cannot read: {e}");
-                            (record, Err(Error::record(self.path(), record, reason)))
-                        })
-                        .collect(),
-                };
-            f(prepared)?;
+            let todo: Vec<usize> = (start..start + count).collect();
+            let signals = self.reader.read_records(start, count);
+            f(self.prepare_chunk(plan, &analyzer, start, signals, &todo))?;
             start += count;
         }
         Ok(())
@@ -469,24 +488,41 @@ pub fn diagnose_source(
     mut emit: impl FnMut(RecordOutcome),
 ) -> Result<()> {
     check_same_gearbox(&baseline.gearbox, &source.gearbox, &baseline.source)?;
-    let thresholds = plan.config.thresholds;
     source.for_each_prepared_chunk(plan, |chunk| {
-        let mut batch = Vec::new();
-        let mut found = Vec::new();
-        let mut slots = Vec::with_capacity(chunk.len());
-        for (record, r) in chunk {
-            slots.push((
-                record,
-                r.map(|p| {
-                    found.push((p.carrier_hz, p.tracking, p.envelope));
-                    batch.push(p.bands);
-                    batch.len() - 1
-                }),
-            ));
-        }
-        let alrs = backend.measure_and_alr(plan, &batch, &baseline.lines)?;
-        drop(batch);
-        for (record, r) in slots {
+        diagnose_prepared(plan, backend, baseline, source, chunk)?
+            .into_iter()
+            .for_each(&mut emit);
+        Ok(())
+    })
+}
+
+/// The comb, ALR, location and severity of a chunk of prepared records: one outcome each.
+fn diagnose_prepared(
+    plan: &Plan,
+    backend: &dyn Backend,
+    baseline: &Baseline,
+    source: &Source,
+    chunk: Vec<(usize, std::result::Result<Prepared, Error>)>,
+) -> Result<Vec<RecordOutcome>> {
+    let thresholds = plan.config.thresholds;
+    let mut batch = Vec::new();
+    let mut found = Vec::new();
+    let mut slots = Vec::with_capacity(chunk.len());
+    for (record, r) in chunk {
+        slots.push((
+            record,
+            r.map(|p| {
+                found.push((p.carrier_hz, p.tracking, p.envelope));
+                batch.push(p.bands);
+                batch.len() - 1
+            }),
+        ));
+    }
+    let alrs = backend.measure_and_alr(plan, &batch, &baseline.lines)?;
+    drop(batch);
+    Ok(slots
+        .into_iter()
+        .map(|(record, r)| {
             let meta = source.reader.meta(record);
             let result = r.map(|i| {
                 let alr = alrs[i];
@@ -510,17 +546,16 @@ pub fn diagnose_source(
                     tracking,
                 }
             });
-            emit(RecordOutcome {
+            RecordOutcome {
                 file: source.path().to_path_buf(),
                 record: Some(record),
                 id: meta.id,
                 label: meta.label,
                 input_rpm: source.input_rpm.get(record).copied(),
                 result,
-            });
-        }
-        Ok(())
-    })
+            }
+        })
+        .collect())
 }
 
 /// Builds the plan for a baseline and the archives to diagnose: the gearbox from the
@@ -554,20 +589,34 @@ pub fn plan_for(
     })
 }
 
-/// A whole `diagnose` run: one baseline archive, any number of archives to diagnose.
+/// Whether a (file, record) row is already done; `None` stands for the whole file.
+pub type Skip<'a> = &'a (dyn Fn(&Path, Option<usize>) -> bool + Sync);
+
+/// A whole `diagnose` run: a baseline (or a map from input files to baselines), any number of
+/// archives to diagnose.
 pub struct Job<'a> {
-    pub baseline: &'a Path,
+    /// The baseline for files the map does not name: a healthy archive or a saved baseline.
+    pub baseline: Option<&'a Path>,
+    pub baseline_map: Option<crate::baseline::BaselineMap>,
     pub inputs: &'a [PathBuf],
     pub options: SourceOptions,
     pub config: crate::plan::DiagnosisConfig,
+    /// Rows already done (a resumed run): `(file, None)` for a whole file, `(file, Some(r))`
+    /// for a record. Those are neither read nor emitted.
+    pub skip: Option<Skip<'a>>,
 }
 
 /// What a run did besides the per-record rows.
 pub struct JobSummary {
-    pub plan: Plan,
-    pub baseline: Baseline,
+    /// The default baseline's plan at its own resolution, when there is a default baseline:
+    /// the same in every shard of a run, so its parameters go into reports.
+    pub reference: Option<Arc<Reference>>,
+    /// The plans and baselines used, in the order first used.
+    pub references: Vec<Arc<Reference>>,
     /// Baseline records that could not be used.
     pub baseline_failures: Vec<Error>,
+    /// What the user should know about how files and baselines were paired.
+    pub notes: Vec<String>,
     pub records_ok: usize,
     pub records_failed: usize,
     pub files_failed: usize,
@@ -577,64 +626,230 @@ impl JobSummary {
     pub fn any_failed(&self) -> bool {
         self.records_failed > 0 || self.files_failed > 0 || !self.baseline_failures.is_empty()
     }
-}
 
-/// Runs a job: opens every archive, builds the plan and the baseline, and diagnoses every
-/// record, emitting one outcome per record (and one per archive that cannot be read at all).
-/// Only a baseline that cannot be used stops the run.
-pub fn run_job(
-    job: &Job,
-    backend: &dyn Backend,
-    mut emit: impl FnMut(RecordOutcome),
-) -> Result<JobSummary> {
-    let baseline_source =
-        Source::open(job.baseline, &job.options).map_err(|e| Error::Baseline {
-            file: job.baseline.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    let mut sources = Vec::new();
-    let mut files_failed = 0;
-    for path in job.inputs {
-        match Source::open(path, &job.options).and_then(|s| {
-            check_same_gearbox(&baseline_source.gearbox, &s.gearbox, job.baseline)?;
-            Ok(s)
-        }) {
-            Ok(s) => sources.push(s),
-            Err(e) => {
-                files_failed += 1;
-                emit(RecordOutcome {
-                    file: path.clone(),
-                    record: None,
-                    id: None,
-                    label: None,
-                    input_rpm: None,
-                    result: Err(e),
-                });
+    /// The default baseline's reference, or else the first used.
+    pub fn primary(&self) -> Option<&Reference> {
+        self.reference
+            .as_deref()
+            .or_else(|| self.references.first().map(|r| r.as_ref()))
+    }
+
+    /// Warnings of every plan used (and of the default's), each once.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut all: Vec<String> = Vec::new();
+        for r in self.reference.iter().chain(&self.references) {
+            for w in r.plan.warnings() {
+                if !all.contains(&w) {
+                    all.push(w);
+                }
             }
         }
+        all
     }
-    let refs: Vec<&Source> = sources.iter().collect();
-    let plan = plan_for(job.config.clone(), &baseline_source, &refs)?;
-    let (baseline, baseline_failures) = build_baseline(&plan, backend, &baseline_source)?;
-    let (mut records_ok, mut records_failed) = (0, 0);
-    for source in &sources {
-        diagnose_source(&plan, backend, &baseline, source, |o| {
-            if o.result.is_ok() {
-                records_ok += 1;
-            } else {
-                records_failed += 1;
+}
+
+/// Where `run_job` sends its rows, in input order then record order. `chunk_done` follows the
+/// rows of each chunk: a point to flush at.
+pub trait Sink: Send {
+    fn row(&mut self, outcome: RecordOutcome) -> Result<()>;
+    fn chunk_done(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl<F: FnMut(RecordOutcome) + Send> Sink for F {
+    fn row(&mut self, outcome: RecordOutcome) -> Result<()> {
+        self(outcome);
+        Ok(())
+    }
+}
+
+/// What the reader thread hands the compute stage.
+enum Read {
+    Failed(PathBuf, Error),
+    Opened(std::sync::Arc<Source>),
+    Chunk {
+        source: std::sync::Arc<Source>,
+        start: usize,
+        todo: Vec<usize>,
+        signals: Result<Vec<Vec<f64>>>,
+    },
+}
+
+fn file_failed(file: PathBuf, e: Error) -> RecordOutcome {
+    RecordOutcome {
+        file,
+        record: None,
+        id: None,
+        label: None,
+        input_rpm: None,
+        result: Err(e),
+    }
+}
+
+/// Opens the inputs one at a time and reads their chunks (the records not skipped), so at
+/// most a few archives are open at once and memory is bounded by the chunk size.
+fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
+    let skip = |p: &Path, r: Option<usize>| job.skip.is_some_and(|f| f(p, r));
+    for path in job.inputs {
+        if skip(path, None) {
+            continue;
+        }
+        let source = match Source::open(path, &job.options) {
+            Ok(s) => std::sync::Arc::new(s),
+            Err(e) => {
+                if tx.send(Read::Failed(path.clone(), e)).is_err() {
+                    return;
+                }
+                continue;
             }
-            emit(o)
-        })?;
+        };
+        if tx.send(Read::Opened(source.clone())).is_err() {
+            return;
+        }
+        let n = source.reader.n_records();
+        let mut start = 0;
+        while start < n {
+            let count = source.chunk_records.min(n - start);
+            let todo: Vec<usize> = (start..start + count)
+                .filter(|&r| !skip(path, Some(r)))
+                .collect();
+            if !todo.is_empty() {
+                let signals = source.reader.read_records(start, count);
+                let chunk = Read::Chunk {
+                    source: source.clone(),
+                    start,
+                    todo,
+                    signals,
+                };
+                if tx.send(chunk).is_err() {
+                    return;
+                }
+            }
+            start += count;
+        }
     }
+}
+
+/// Runs a job as a pipeline: a reader thread opens the archives one at a time and reads
+/// chunks of records, the calling thread computes each chunk (spectra on rayon, comb and ALR
+/// on the backend), and a writer thread hands the rows to `sink`, so reading, computing and
+/// writing overlap and memory is bounded by a few chunks. One outcome per record, and one per
+/// archive that cannot be read at all. Only a baseline that cannot be used, or a sink that
+/// fails, stops the run.
+pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<JobSummary> {
+    use std::sync::mpsc::sync_channel;
+    let mut references = References::new(
+        job.options.clone(),
+        job.config.clone(),
+        backend,
+        job.baseline_map.clone(),
+        job.baseline.map(Path::to_path_buf),
+    );
+    let default_reference = match job.baseline {
+        Some(_) => Some(references.check_default()?),
+        None => None,
+    };
+    let mut used: Vec<Arc<Reference>> = Vec::new();
+    let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
+    std::thread::scope(|scope| -> Result<()> {
+        // A rendezvous: the reader reads the next chunk while this one computes, no more, so
+        // two chunks are in memory at most.
+        let (read_tx, read_rx) = sync_channel::<Read>(0);
+        let (row_tx, row_rx) = sync_channel::<Vec<RecordOutcome>>(4);
+        scope.spawn(move || read_inputs(job, read_tx));
+        let writer = scope.spawn(move || -> Result<()> {
+            for rows in row_rx {
+                for o in rows {
+                    sink.row(o)?;
+                }
+                sink.chunk_done()?;
+            }
+            Ok(())
+        });
+        // The archive being diagnosed: its analyzer and reference, or None when it has none.
+        let mut current: Option<(SpectrumAnalyzer, Arc<Reference>)> = None;
+        let mut compute = || -> Result<()> {
+            for msg in read_rx.iter() {
+                let rows = match msg {
+                    Read::Failed(path, e) => vec![file_failed(path, e)],
+                    Read::Opened(source) => match references.for_source(&source) {
+                        Ok(reference) => {
+                            if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
+                                used.push(reference.clone());
+                            }
+                            let analyzer = SpectrumAnalyzer::new(
+                                source.reader.n_samples(),
+                                source.sample_rate_hz,
+                            );
+                            current = Some((analyzer, reference));
+                            continue;
+                        }
+                        Err(e) => {
+                            current = None;
+                            vec![file_failed(source.path().to_path_buf(), e)]
+                        }
+                    },
+                    Read::Chunk {
+                        source,
+                        start,
+                        todo,
+                        signals,
+                    } => {
+                        let Some((analyzer, pb)) = &current else {
+                            continue;
+                        };
+                        let prepared =
+                            source.prepare_chunk(&pb.plan, analyzer, start, signals, &todo);
+                        diagnose_prepared(&pb.plan, backend, &pb.baseline, &source, prepared)?
+                    }
+                };
+                for o in &rows {
+                    match (&o.result, o.record) {
+                        (Ok(_), _) => records_ok += 1,
+                        (Err(_), Some(_)) => records_failed += 1,
+                        (Err(_), None) => files_failed += 1,
+                    }
+                }
+                if row_tx.send(rows).is_err() {
+                    break; // the writer failed; its error is returned below
+                }
+            }
+            Ok(())
+        };
+        let computed = compute();
+        drop(row_tx);
+        // Unblock the reader if compute stopped early.
+        drop(read_rx);
+        let written = writer.join().expect("writer thread panicked");
+        computed.and(written)
+    })?;
     Ok(JobSummary {
-        plan,
-        baseline,
-        baseline_failures,
+        reference: default_reference,
+        references: used,
+        baseline_failures: std::mem::take(&mut references.skipped),
+        notes: std::mem::take(&mut references.notes),
         records_ok,
         records_failed,
         files_failed,
     })
+}
+
+/// Sorts inputs into the canonical order of reports: by path, as text (byte order). Shards
+/// and merges rely on it.
+pub fn canonical_order(inputs: &mut [PathBuf]) {
+    inputs.sort_by(|a, b| a.to_string_lossy().cmp(&b.to_string_lossy()));
+}
+
+/// The inputs of shard `k` of `n` (1-based): those whose index in the canonical order is
+/// `k - 1` modulo `n`. Every shard of a run must be given the same inputs.
+pub fn shard(inputs: &[PathBuf], k: usize, n: usize) -> Vec<PathBuf> {
+    inputs
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| n > 0 && i % n == k.wrapping_sub(1))
+        .map(|(_, p)| p.clone())
+        .collect()
 }
 
 /// Expands `diagnose`'s inputs: files as given, directories recursively (files ending in

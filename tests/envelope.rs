@@ -37,13 +37,15 @@ fn hard_geometry_faults_are_located_with_the_envelope() {
     // The harmonics part A would choose from the data.
     config.model.mesh_harmonics = vec![4, 5, 6];
     let job = Job {
-        baseline: &base,
+        baseline: Some(&base),
+        baseline_map: None,
         inputs: &[test],
         options: SourceOptions {
             chunk_records: 8,
             ..SourceOptions::default()
         },
         config,
+        skip: None,
     };
     let mut rows = Vec::new();
     run_job(&job, &CpuBackend, |o| rows.push(o)).unwrap();

@@ -1,11 +1,14 @@
 //! Argument definitions and dispatch.
 
+mod baseline;
 mod bench;
 mod calibrate;
 mod demo;
 mod diagnose;
 mod inspect;
+mod merge;
 mod model;
+mod progress;
 mod simulate;
 mod study;
 mod synth;
@@ -39,6 +42,10 @@ pub enum Command {
     Model(model::ModelArgs),
     /// Diagnose every record of HDF5 archives against a healthy baseline archive.
     Diagnose(diagnose::DiagnoseArgs),
+    /// Save a healthy archive's line magnitudes as a baseline (`baseline build`).
+    Baseline(baseline::BaselineArgs),
+    /// Merge shard reports (`diagnose --shard K/N`) into the report of a single run.
+    Merge(merge::MergeArgs),
     /// Generate a labelled synthetic fleet, diagnose it, and print truth against diagnosis.
     Demo(demo::DemoArgs),
     /// Write synthetic archives from the analytical model (the bundled datasets come from here).
@@ -64,7 +71,9 @@ pub fn run(cli: Cli) -> Result<Outcome> {
     match cli.command {
         Command::Model(a) => model::run(a),
         Command::Diagnose(a) => diagnose::run(a),
+        Command::Baseline(a) => baseline::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Merge(a) => merge::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Inspect(a) => inspect::run(a),
