@@ -72,6 +72,10 @@ pub struct SavedBaseline {
     pub harmonic_choice: Option<crate::plan::HarmonicChoice>,
     /// Every comb line, exclusive lines then shared ones, in the plan's flat order.
     pub lines: Vec<SavedLine>,
+    /// Median envelope order lines in the plan's `bands × orders` layout; absent in files
+    /// written before the envelope witness, which then diagnose on the ALR alone.
+    #[serde(default)]
+    pub envelope: Vec<LineMeasure>,
 }
 
 impl SavedBaseline {
@@ -100,6 +104,7 @@ impl SavedBaseline {
             config: plan.config.clone(),
             harmonic_choice: plan.harmonic_choice.clone(),
             lines,
+            envelope: reference.baseline.envelope.clone(),
         }
     }
 
@@ -187,10 +192,17 @@ impl SavedBaseline {
         if self.records == 0 {
             return Err(bad("combines no records".into()));
         }
+        // A layout the plan does not rebuild is dropped: the witness then stays silent.
+        let envelope = if self.envelope.len() == plan.envelope.n_lines() {
+            self.envelope.clone()
+        } else {
+            Vec::new()
+        };
         Ok(Reference {
             plan,
             baseline: Baseline {
                 lines: self.lines.iter().map(|s| s.measure).collect(),
+                envelope,
                 records: self.records,
                 gearbox: self.gearbox.clone(),
                 source: path.to_path_buf(),
@@ -631,6 +643,7 @@ mod tests {
         let reference = Reference {
             baseline: Baseline {
                 lines: lines.clone(),
+                envelope: Vec::new(),
                 records: 4,
                 gearbox: GearboxSpec::paper_simulation(),
                 source: "baseline.h5".into(),

@@ -14,9 +14,10 @@
 //! severe = 1.09
 //! ```
 //!
-//! Sections `[model]`, `[comb]`, `[speed]` and `[harmonics]` take the fields of `ModelConfig`,
-//! `CombConfig`, `SpeedConfig` and `HarmonicsConfig`. `[harmonics] choose = "fixed"` makes the
-//! combs use `[model] mesh_harmonics` instead of the harmonics chosen from the baseline.
+//! Sections `[model]`, `[comb]`, `[speed]`, `[harmonics]` and `[envelope]` take the fields of
+//! `ModelConfig`, `CombConfig`, `SpeedConfig`, `HarmonicsConfig` and `EnvelopeConfig`.
+//! `[harmonics] choose = "fixed"` makes the combs use `[model] mesh_harmonics` instead of the
+//! harmonics chosen from the baseline.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -16,6 +16,7 @@ pub mod backend;
 pub mod baseline;
 pub mod comb;
 pub mod config;
+pub mod envelope;
 pub mod error;
 pub mod figures;
 pub mod geometry;

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 use crate::comb::{self, Comb, CombConfig, CombLine, Region};
+use crate::envelope::{EnvelopeConfig, EnvelopePlan};
 use crate::error::{Error, Result};
 use crate::geometry::{Fault, Gearbox, Kinematics};
 use crate::indicator::Thresholds;
@@ -23,6 +24,7 @@ pub struct DiagnosisConfig {
     pub speed: SpeedConfig,
     pub tracking: TrackingConfig,
     pub harmonics: HarmonicsConfig,
+    pub envelope: EnvelopeConfig,
 }
 
 /// How the mesh harmonics of the plan are chosen (`[harmonics]` in the TOML file,
@@ -319,6 +321,7 @@ impl DiagnosisConfig {
         self.model.validate()?;
         self.comb.validate()?;
         self.thresholds.validate()?;
+        self.envelope.validate()?;
         if !(self.speed.tolerance > 0.0 && self.speed.tolerance < 0.2) {
             return Err(Error::parameter("speed.tolerance", "must be in (0, 0.2)"));
         }
@@ -361,6 +364,8 @@ pub struct Plan {
     pub track_target: TrackTarget,
     /// How the harmonics were chosen from the baseline, when they were.
     pub harmonic_choice: Option<HarmonicChoice>,
+    /// Envelope bands and modulation orders (see `envelope`).
+    pub envelope: EnvelopePlan,
 }
 
 impl Plan {
@@ -420,6 +425,7 @@ impl Plan {
 
         let resolution_orders = config.comb.resolution_bins * resolution_hz / fc;
         let combs = comb::design(&templates, &config.comb, resolution_orders, &regions);
+        let envelope = EnvelopePlan::new(&gearbox, &regions, &config.envelope, resolution_orders);
 
         let peak = templates.healthy.max_magnitude();
         let reference_lines: Vec<(f64, f64)> = templates
@@ -486,6 +492,7 @@ impl Plan {
             combs,
             max_order,
             harmonic_choice: None,
+            envelope,
         })
     }
 
@@ -533,6 +540,27 @@ impl Plan {
                     c.dropped,
                     self.config.comb.resolution_bins * self.resolution_hz,
                     c.fault
+                ));
+            }
+        }
+        for f in Fault::ALL {
+            let shared = self.envelope.shared_orders(f);
+            let all = self.envelope.orders.iter().filter(|o| o.fault == f).count();
+            if !shared.is_empty() && shared.len() == all {
+                let partners = shared.iter().fold(0u8, |m, s| m | s.1);
+                let names: Vec<&str> = Fault::ALL
+                    .iter()
+                    .filter(|g| partners & (1 << g.index()) != 0)
+                    .map(|g| g.name())
+                    .collect();
+                let orders: Vec<String> = shared.iter().map(|s| format!("{:.2}", s.0)).collect();
+                w.push(format!(
+                    "every {f} envelope order ({}) is also a {} order: the {f} envelope \
+                     score is the change on these orders less the change on the {} orders \
+                     of its own",
+                    orders.join(", "),
+                    names.join("/"),
+                    names.join("/")
                 ));
             }
         }

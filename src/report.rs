@@ -9,7 +9,7 @@ use std::path::Path;
 use crate::archive::{write_table, AttrValue, Column};
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
-use crate::indicator::Basis;
+use crate::indicator::{Alr, Basis};
 use crate::pipeline::{Diagnosis, RecordOutcome};
 
 fn basis_name(b: Basis) -> &'static str {
@@ -104,6 +104,16 @@ pub fn json_row(o: &RecordOutcome) -> Value {
                     })
                 })),
             );
+            m.insert(
+                "envelope".into(),
+                per_fault(d.envelope.map(|a| round(a.value, 6))),
+            );
+            m.insert(
+                "envelope_lines".into(),
+                per_fault(d.envelope.map(|a| a.lines as u64)),
+            );
+            m.insert("evidence".into(), d.witness.name().into());
+            m.insert("agree".into(), d.agree.into());
             let t = &d.tracking;
             let mut tr = json!({
                 "applied": t.applied,
@@ -132,10 +142,11 @@ pub const CSV_HEADER: &str = "file,record,id,label,input_rpm,refined_rpm,alr_rin
 alr_planet,lines_ring,lines_sun,lines_planet,location,severity,tracked,rpm_min,rpm_max,\
 tracking_confidence,error,harmonics,confidence,lines_shared_ring,lines_shared_sun,\
 lines_shared_planet,alr_shared_ring,alr_shared_sun,alr_shared_planet,score_ring,score_sun,\
-score_planet,decided_by_ring,decided_by_sun,decided_by_planet";
+score_planet,decided_by_ring,decided_by_sun,decided_by_planet,envelope_ring,envelope_sun,\
+envelope_planet,envelope_lines_ring,envelope_lines_sun,envelope_lines_planet,evidence,agree";
 
 /// Columns appended after `error` (CSV and .h5), in order.
-const EXTRA_COLUMNS: usize = 14;
+const EXTRA_COLUMNS: usize = 22;
 
 fn harmonics_text(d: &Diagnosis) -> String {
     d.harmonics
@@ -194,6 +205,10 @@ pub fn csv_row(o: &RecordOutcome) -> String {
                     .map(|e| e.score.map_or(String::new(), |s| format!("{s:.6}"))),
             );
             cells.extend(d.evidence.iter().map(|e| basis_name(e.basis).to_string()));
+            cells.extend(d.envelope.iter().map(|a| format!("{:.6}", a.value)));
+            cells.extend(d.envelope.iter().map(|a| a.lines.to_string()));
+            cells.push(d.witness.name().into());
+            cells.push(d.agree.to_string());
         }
         Err(e) => {
             cells.extend(std::iter::repeat_n(String::new(), 13));
@@ -207,7 +222,7 @@ pub fn csv_row(o: &RecordOutcome) -> String {
 /// The aligned table's header line.
 pub fn table_header() -> String {
     format!(
-        "{:>6}  {:<12} {:<16} {:>9} {:>9}  {:>7} {:>7} {:>7}  {:<8} {:<9}",
+        "{:>6}  {:<12} {:<16} {:>9} {:>9}  {:>7} {:>7} {:>7}  {:<8} {:<9} {:<8}",
         "record",
         "id",
         "label",
@@ -217,7 +232,8 @@ pub fn table_header() -> String {
         "sun",
         "planet",
         "location",
-        "severity"
+        "severity",
+        "evidence"
     )
 }
 
@@ -234,14 +250,19 @@ pub fn table_row(o: &RecordOutcome) -> String {
         Ok(d) => {
             let _ = write!(
                 s,
-                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:.1}-{:.1} rpm{}, confidence \
-                 {:.2}, harmonics {}{}",
+                " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:<8} env {:.2}/{:.2}/{:.2}{} \
+                 {:.1}-{:.1} rpm{}, confidence {:.2}, harmonics {}{}",
                 d.refined_rpm,
                 d.alr[0].value,
                 d.alr[1].value,
                 d.alr[2].value,
                 d.location.name(),
                 d.severity.name(),
+                d.witness.name(),
+                d.envelope[0].value,
+                d.envelope[1].value,
+                d.envelope[2].value,
+                if d.agree { "" } else { " (disagree)" },
                 d.tracking.rpm_min,
                 d.tracking.rpm_max,
                 if d.tracking.applied { ", tracked" } else { "" },
@@ -435,22 +456,42 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
             f64s(&|r| ok(r).map_or(f64::NAN, |d| d.refined_rpm)),
         ),
     ];
-    for f in Fault::ALL {
-        cols.push((
-            format!("alr_{f}"),
-            f64s(&|r| ok(r).map_or(f64::NAN, |d| d.alr[f.index()].value)),
-        ));
+    // Per hypothesis: value and line count of the ALR, then of the envelope witness.
+    type Witness = fn(&Diagnosis) -> &[Alr; 3];
+    let witnesses: [(&str, &str, Witness); 2] = [
+        ("alr", "lines", |d| &d.alr),
+        ("envelope", "envelope_lines", |d| &d.envelope),
+    ];
+    for (value_name, lines_name, of) in witnesses {
+        for f in Fault::ALL {
+            cols.push((
+                format!("{value_name}_{f}"),
+                f64s(&|r| ok(r).map_or(f64::NAN, |d| of(d)[f.index()].value)),
+            ));
+        }
+        for f in Fault::ALL {
+            cols.push((
+                format!("{lines_name}_{f}"),
+                Column::I64(
+                    rows.iter()
+                        .map(|r| ok(r).map_or(-1, |d| of(d)[f.index()].lines as i64))
+                        .collect(),
+                ),
+            ));
+        }
     }
-    for f in Fault::ALL {
-        cols.push((
-            format!("lines_{f}"),
-            Column::I64(
-                rows.iter()
-                    .map(|r| ok(r).map_or(-1, |d| d.alr[f.index()].lines as i64))
-                    .collect(),
-            ),
-        ));
-    }
+    cols.push((
+        "evidence".into(),
+        strs(&|r| ok(r).map_or(String::new(), |d| d.witness.name().into())),
+    ));
+    cols.push((
+        "agree".into(),
+        Column::I64(
+            rows.iter()
+                .map(|r| ok(r).map_or(-1, |d| d.agree as i64))
+                .collect(),
+        ),
+    ));
     cols.push((
         "location".into(),
         strs(&|r| ok(r).map_or(String::new(), |d| d.location.name().into())),
@@ -534,4 +575,78 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
         ));
     }
     cols
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::indicator::{Location, Severity, Witness};
+    use crate::track::TrackInfo;
+
+    fn outcome(result: std::result::Result<Diagnosis, Error>) -> RecordOutcome {
+        RecordOutcome {
+            file: "a.h5".into(),
+            record: Some(3),
+            id: None,
+            label: None,
+            input_rpm: Some(900.0),
+            result,
+        }
+    }
+
+    #[test]
+    fn rows_carry_both_witnesses_and_keep_the_csv_rectangular() {
+        let w = |v: [f64; 3]| v.map(|value| Alr { value, lines: 4 });
+        let d = Diagnosis {
+            carrier_hz: 15.0,
+            refined_rpm: 900.0,
+            alr: w([0.0, 0.05, 0.0]),
+            envelope: w([0.1, 1.5, 0.0]),
+            location: Location::Sun,
+            severity: Severity::Moderate,
+            witness: Witness::Envelope,
+            agree: false,
+            tracking: TrackInfo {
+                applied: false,
+                rpm_min: 900.0,
+                rpm_max: 900.0,
+                rpm_mean: 900.0,
+                confidence: 0.0,
+                note: None,
+            },
+            evidence: crate::indicator::evidence(
+                &w([0.0, 0.05, 0.0]),
+                &[4, 0, 4],
+                &[vec![], vec![], vec![]],
+                &Default::default(),
+            ),
+            confidence: 0.5,
+            harmonics: vec![4, 5, 6],
+        };
+        let ok = outcome(Ok(d));
+        let j = json_row(&ok);
+        assert_eq!(j["envelope"]["sun"], 1.5);
+        assert_eq!(j["envelope_lines"]["ring"], 4);
+        assert_eq!(j["evidence"], "envelope");
+        assert_eq!(j["agree"], false);
+        let header: Vec<&str> = CSV_HEADER.split(',').collect();
+        let row = csv_row(&ok);
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells.len(), header.len(), "{row}");
+        let at = |name: &str| cells[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(at("envelope_sun"), "1.500000");
+        assert_eq!(at("evidence"), "envelope");
+        assert_eq!(at("agree"), "false");
+        let failed = csv_row(&outcome(Err(Error::record("a.h5", 3, "bad"))));
+        assert_eq!(failed.split(',').count(), header.len(), "{failed}");
+        let names: Vec<String> = columns(&[ok]).into_iter().map(|c| c.0).collect();
+        for n in [
+            "envelope_ring",
+            "envelope_lines_planet",
+            "evidence",
+            "agree",
+        ] {
+            assert!(names.iter().any(|c| c == n), "{names:?}");
+        }
+    }
 }

@@ -92,9 +92,10 @@ fn a_saved_baseline_diagnoses_exactly_as_its_archive() {
         &saved,
         &["--alarm", "100", "--moderate", "101", "--severe", "102"],
     );
+    // (--alarm is the ALR's; the envelope witness keeps its own level and may still decide.)
     assert!(json_lines(&stdout(&strict))
         .iter()
-        .all(|r| r["location"] == "healthy"));
+        .all(|r| r["location"] == "healthy" || r["evidence"] == "envelope"));
 }
 
 #[test]
