@@ -23,7 +23,10 @@ pub struct CombConfig {
     /// power over the same bins; default 4 (6 dB).
     pub floor_gate: f64,
     /// Lines of different hypotheses closer than this many bins cannot be told apart and are
-    /// dropped from both combs; default 2 (a Hann main lobe's half-width).
+    /// dropped from both combs; default 4. At 2 (a Hann main lobe's half-width) a strong line
+    /// leaks into a neighbour's ±2-bin band: the paper box's sun and planet lines 1/63 order
+    /// apart (2.4 bins at 10 s) then put a sun fault's energy into the planet comb
+    /// (docs/study-paper.md, fourth pass).
     pub resolution_bins: f64,
     /// Quantile of |V|² in a harmonic's region taken as the noise floor; default 0.25, robust
     /// to regions crowded with lines.

@@ -61,9 +61,10 @@ fn calibrate_shows_its_runs_and_refuses_thresholds_it_cannot_separate() {
 /// As a new user would, at the issue's settings (the paper's two-stage box, 10 s records at
 /// 20 kHz, 10 dB SNR): `simulate` a healthy baseline and sun faults at 35 % and 65 %, then
 /// `diagnose`. The 65 % fault is named `sun`. At 35 % only one sun-comb line clears the noise
-/// gate at 10 dB (docs/study-paper.md), fewer than the 3 lines location asks for, so the row
-/// reads healthy; its sun ALR is still far above the ring's and the planet's and above the
-/// alarm level, which is what this test holds it to.
+/// gate at 10 dB with the default comb, fewer than the 3 lines location asks for: the other
+/// strong ones (harmonic 3, 1/63 order from planet lines) are dropped as shared at
+/// `resolution_bins` = 4 (docs/study-paper.md, fourth pass). With `[comb] resolution_bins = 2`
+/// they are kept and the 35 % fault is named `sun` too.
 #[test]
 fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
     let dir = tempfile::tempdir().unwrap();
@@ -106,14 +107,33 @@ fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
         assert!(sun > 0.2, "{r}");
         assert!(sun > 4.0 * alr(r, "ring").max(alr(r, "planet")), "{r}");
     }
+    let lines = |r: &serde_json::Value| r["lines"]["sun"].as_u64().unwrap();
     assert_eq!(rows[1]["location"], "sun", "{}", rows[1]);
     assert_ne!(rows[1]["severity"], "none", "{}", rows[1]);
+    assert!(lines(&rows[1]) >= 3, "{}", rows[1]);
     // The signature grows with the loss in lines above the gate (the ALR, a mean over those
     // lines, need not: one strong line at 35 % can out-average ten at 65 %).
-    let lines = |r: &serde_json::Value| r["lines"]["sun"].as_u64().unwrap();
+    assert!(lines(&rows[1]) > lines(&rows[0]), "{rows:?}");
+    // The finer comb keeps the 35 % fault's harmonic-3 lines: located at the sun.
+    let toml = path("fine.toml");
+    std::fs::write(
+        &toml,
+        "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
+         [comb]\nresolution_bins = 2\n",
+    )
+    .unwrap();
+    let fine = diagnose_json(&[
+        "--gearbox",
+        &toml,
+        "--baseline",
+        &path("base.h5"),
+        &path("sun35.h5"),
+    ]);
+    assert_eq!(fine[0]["location"], "sun", "{}", fine[0]);
     assert!(
-        lines(&rows[1]) >= 3 && lines(&rows[1]) > lines(&rows[0]),
-        "{rows:?}"
+        lines(&fine[0]) >= 3 && lines(&fine[0]) > lines(&rows[0]),
+        "{}",
+        fine[0]
     );
 }
 
