@@ -77,6 +77,13 @@ impl CombConfig {
     pub fn floor_power_from_quantile(&self, quantile_power: f64) -> f64 {
         quantile_power / -(1.0 - self.floor_quantile).ln()
     }
+
+    /// Noise amplitude per bin of a span of amplitude bins, as the comb gates bands.
+    pub fn floor_amplitude(&self, magnitude: &[f64]) -> f64 {
+        let power: Vec<f64> = magnitude.iter().map(|m| m * m).collect();
+        self.floor_power_from_quantile(crate::spectrum::quantile(&power, self.floor_quantile))
+            .sqrt()
+    }
 }
 
 /// One band of a comb.

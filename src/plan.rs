@@ -142,14 +142,7 @@ pub fn choose_harmonics(
             if b1 <= b0 + 4 {
                 continue;
             }
-            let power: Vec<f64> = s.magnitude[b0..b1].iter().map(|m| m * m).collect();
-            let floor = config
-                .comb
-                .floor_power_from_quantile(crate::spectrum::quantile(
-                    &power,
-                    config.comb.floor_quantile,
-                ))
-                .sqrt();
+            let floor = config.comb.floor_amplitude(&s.magnitude[b0..b1]);
             let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
             let Some((_, peak)) = s.peak_near(centre * carrier_hz / s.df, reach) else {
                 continue;
@@ -238,17 +231,9 @@ pub fn estimate_window_floor(
                 to_bin(centre - 2.0 * p as f64),
                 to_bin(centre + 2.0 * p as f64),
             );
-            let power: Vec<f64> = s.magnitude[b0..b1.max(b0 + 1)]
-                .iter()
-                .map(|m| m * m)
-                .collect();
             let floor = config
                 .comb
-                .floor_power_from_quantile(crate::spectrum::quantile(
-                    &power,
-                    config.comb.floor_quantile,
-                ))
-                .sqrt();
+                .floor_amplitude(&s.magnitude[b0..b1.max(b0 + 1)]);
             let side: f64 = [-1.0, 1.0]
                 .iter()
                 .map(|sign| {
