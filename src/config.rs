@@ -12,6 +12,10 @@
 //! alarm = 0.2
 //! moderate = 0.34
 //! severe = 1.09
+//!
+//! [thresholds.sun]      # optional per-location grades (calibrate writes one per location)
+//! moderate = 0.30
+//! severe = 0.62
 //! ```
 //!
 //! Sections `[model]`, `[comb]`, `[speed]`, `[harmonics]` and `[envelope]` take the fields of
@@ -63,6 +67,24 @@ mod tests {
         assert_eq!(f.gearbox.unwrap(), GearboxSpec::new(84, 28, 28, 4));
         assert_eq!(f.diagnosis.thresholds.severe, 1.0);
         assert_eq!(f.diagnosis.model.mesh_harmonics, vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn parses_per_location_grades() {
+        use crate::geometry::Fault;
+        let f = ConfigFile::parse(
+            "[thresholds]\nalarm = 0.1\n[thresholds.planet]\nmoderate = 0.12\nsevere = 0.2\n",
+        )
+        .unwrap();
+        let t = &f.diagnosis.thresholds;
+        assert_eq!(t.grades(Fault::Planet).severe, 0.2);
+        assert_eq!(t.grades(Fault::Sun).severe, 1.09);
+        // Grades under the alarm, or a misspelt field, are refused.
+        assert!(ConfigFile::parse(
+            "[thresholds]\nalarm = 0.3\n[thresholds.ring]\nmoderate = 0.1\nsevere = 0.5\n"
+        )
+        .is_err());
+        assert!(ConfigFile::parse("[thresholds.sun]\nmoderate = 0.4\nsevre = 1.0\n").is_err());
     }
 
     #[test]

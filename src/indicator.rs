@@ -187,15 +187,15 @@ pub fn decide(
     }
     (
         Fault::ALL[fi].into(),
-        grade(best, thresholds),
+        grade(best, thresholds.grades(Fault::ALL[fi])),
         c.clamp(0.0, 1.0),
     )
 }
 
-fn grade(value: f64, thresholds: &Thresholds) -> Severity {
-    if value <= thresholds.moderate {
+fn grade(value: f64, grades: Grades) -> Severity {
+    if value <= grades.moderate {
         Severity::Incipient
-    } else if value < thresholds.severe {
+    } else if value < grades.severe {
         Severity::Moderate
     } else {
         Severity::Severe
@@ -222,6 +222,25 @@ pub struct Thresholds {
     /// One or two lines barely clearing the floor are a noisy measurement, not a fault
     /// signature (a real fault moves dozens).
     pub min_lines: usize,
+    /// Severity grades of a fault located at the ring, sun or planet, when that location has
+    /// its own (`[thresholds.sun]` in TOML, written by `calibrate`); `moderate`/`severe` above
+    /// otherwise. Each hypothesis's ALR is a mean over its own lines, so the same stiffness loss
+    /// reads differently at each location (docs/study-paper.md): one pair of grades cannot
+    /// serve all three.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ring: Option<Grades>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sun: Option<Grades>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub planet: Option<Grades>,
+}
+
+/// The severity grades of one location: ALR above `moderate` is moderate, from `severe` severe.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Grades {
+    pub moderate: f64,
+    pub severe: f64,
 }
 
 impl Default for Thresholds {
@@ -232,6 +251,9 @@ impl Default for Thresholds {
             severe: 1.09,
             clear_fraction: 0.5,
             min_lines: 3,
+            ring: None,
+            sun: None,
+            planet: None,
         }
     }
 }
@@ -244,16 +266,63 @@ impl Thresholds {
                 format!("{} is not in (0, 1]", self.clear_fraction),
             ));
         }
-        if !(self.alarm >= 0.0 && self.alarm <= self.moderate && self.moderate < self.severe) {
-            return Err(Error::parameter(
-                "thresholds",
-                format!(
-                    "need 0 ≤ alarm ≤ moderate < severe, got {} / {} / {}",
-                    self.alarm, self.moderate, self.severe
-                ),
-            ));
+        let check = |name: &'static str, g: Grades| {
+            if self.alarm >= 0.0 && self.alarm <= g.moderate && g.moderate < g.severe {
+                Ok(())
+            } else {
+                Err(Error::parameter(
+                    name,
+                    format!(
+                        "need 0 ≤ alarm ≤ moderate < severe, got {} / {} / {}",
+                        self.alarm, g.moderate, g.severe
+                    ),
+                ))
+            }
+        };
+        check(
+            "thresholds",
+            Grades {
+                moderate: self.moderate,
+                severe: self.severe,
+            },
+        )?;
+        for f in Fault::ALL {
+            let name = match f {
+                Fault::Ring => "thresholds.ring",
+                Fault::Sun => "thresholds.sun",
+                Fault::Planet => "thresholds.planet",
+            };
+            if let Some(g) = self.own_grades(f) {
+                check(name, g)?;
+            }
         }
         Ok(())
+    }
+
+    /// The grades of a fault located at `f`: its own when it has them, else the common ones.
+    pub fn grades(&self, f: Fault) -> Grades {
+        self.own_grades(f).unwrap_or(Grades {
+            moderate: self.moderate,
+            severe: self.severe,
+        })
+    }
+
+    /// `f`'s own grades, if it has them.
+    pub fn own_grades(&self, f: Fault) -> Option<Grades> {
+        match f {
+            Fault::Ring => self.ring,
+            Fault::Sun => self.sun,
+            Fault::Planet => self.planet,
+        }
+    }
+
+    /// Sets `f`'s own grades.
+    pub fn set_grades(&mut self, f: Fault, g: Option<Grades>) {
+        match f {
+            Fault::Ring => self.ring = g,
+            Fault::Sun => self.sun = g,
+            Fault::Planet => self.planet = g,
+        }
     }
 }
 
@@ -331,7 +400,10 @@ pub fn locate(alr: &[Alr; 3], thresholds: &Thresholds) -> (Location, Severity) {
     if !(best.value >= thresholds.alarm) {
         return (Location::Healthy, Severity::None);
     }
-    (Fault::ALL[fi].into(), grade(best.value, thresholds))
+    (
+        Fault::ALL[fi].into(),
+        grade(best.value, thresholds.grades(Fault::ALL[fi])),
+    )
 }
 
 /// Which witness decided a record's location.
@@ -541,6 +613,45 @@ mod tests {
         );
         let bad = Thresholds { moderate: 2.0, ..t };
         assert!(bad.validate().is_err());
+    }
+
+    /// A location with its own grades is graded by them, the others by the common ones; the
+    /// location itself (largest ALR over the alarm) does not depend on the grades.
+    #[test]
+    fn a_location_with_its_own_grades_is_graded_by_them() {
+        let t = Thresholds {
+            planet: Some(Grades {
+                moderate: 0.25,
+                severe: 0.5,
+            }),
+            ..Thresholds::default()
+        };
+        let a = |v: [f64; 3]| v.map(|value| Alr { value, lines: 5 });
+        assert_eq!(
+            locate(&a([0.0, 0.0, 0.6]), &t),
+            (Location::Planet, Severity::Severe)
+        );
+        assert_eq!(
+            locate(&a([0.0, 0.0, 0.3]), &t),
+            (Location::Planet, Severity::Moderate)
+        );
+        assert_eq!(
+            locate(&a([0.0, 0.6, 0.0]), &t),
+            (Location::Sun, Severity::Moderate),
+            "the sun keeps the common grades"
+        );
+        assert_eq!(t.grades(Fault::Ring).severe, 1.09);
+        t.validate().unwrap();
+        let mut bad = t;
+        bad.set_grades(
+            Fault::Sun,
+            Some(Grades {
+                moderate: 0.1,
+                severe: 0.5,
+            }),
+        );
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("thresholds.sun"), "{e}");
     }
 
     #[test]

@@ -15,47 +15,128 @@ fn diagnose_json(args: &[&str]) -> Vec<serde_json::Value> {
 }
 
 /// `calibrate` through the binary on a user's gearbox file (the paper's planetary stage
-/// alone): it prints the table of its 10 % and 40 % runs and, where those runs do not
-/// separate the severities (short records at 10 dB: the 10 % sun fault is under the noise
-/// gate, docs/study-paper.md), refuses and writes nothing. That the file it writes when they
-/// do is what `diagnose --gearbox` reads is `study::tests`'s round trip.
+/// alone), then `diagnose --gearbox` with the file it wrote, as a user would. At 3 s records
+/// the ring's 10 % and 40 % runs separate and the sun's do not (its 40 % run stays under the
+/// alarm, docs/study-paper.md): the ring gets its own grades, the sun is reported as not
+/// calibrated (exit 2), and the file is still written. Diagnosing the kept archives with that
+/// file grades the ring's 40 % run severe, which the paper's default thresholds call moderate.
 #[test]
-fn calibrate_shows_its_runs_and_refuses_thresholds_it_cannot_separate() {
+fn calibrate_writes_per_location_thresholds_that_diagnose_uses() {
     let dir = tempfile::tempdir().unwrap();
-    let toml = dir.path().join("box.toml");
+    let file = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
     std::fs::write(
-        &toml,
+        file("box.toml"),
         "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
          [simulation]\ninput_rpm = 913\n",
     )
     .unwrap();
-    let out = dir.path().join("thresholds.toml");
-    let o = epicycle(&[
-        "calibrate",
-        "--gearbox",
-        toml.to_str().unwrap(),
-        "--locations",
-        "sun",
-        "--duration",
-        "1.0",
-        "--sample-rate",
-        "12000",
-        "--backend",
-        "cpu",
-        "--output",
-        out.to_str().unwrap(),
-    ]);
+    let calibrate = |extra: &[&str], out: &str| {
+        let mut args = vec!["calibrate", "--backend", "cpu", "--gearbox"];
+        let gearbox = file("box.toml");
+        let out = file(out);
+        args.extend([gearbox.as_str(), "--output", out.as_str()]);
+        args.extend_from_slice(extra);
+        epicycle(&args)
+    };
+    let o = calibrate(
+        &[
+            "--locations",
+            "ring,sun",
+            "--duration",
+            "3",
+            "--keep",
+            &file("runs"),
+        ],
+        "thresholds.toml",
+    );
     let err = stderr(&o);
-    assert!(!o.status.success(), "{err}");
+    assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+    // The table of the runs, diagnosed with the default and with the calibrated thresholds.
     assert!(
-        err.contains("| sun | 10 % |") && err.contains("| sun | 40 % |"),
+        err.contains("| ring | 40 % |") && err.contains("| sun | 10 % |"),
         "{err}"
     );
-    // Only the chosen location was simulated.
-    assert!(!err.contains("| ring |"), "{err}");
-    assert!(err.contains("does not separate the severities"), "{err}");
-    assert!(!out.exists());
+    assert!(
+        !err.contains("| planet |"),
+        "only the chosen locations run: {err}"
+    );
+    assert!(err.contains("found, calibrated thresholds"), "{err}");
+    assert!(err.contains("error: sun not calibrated"), "{err}");
+
+    let text = std::fs::read_to_string(file("thresholds.toml")).unwrap();
+    let table: toml::Table = text.parse().unwrap();
+    let t = &table["thresholds"];
+    let ring = &t["ring"];
+    assert!(t.get("sun").is_none(), "{text}");
+    assert!(text.contains("# sun: not calibrated"), "{text}");
+    let (alarm, moderate, severe) = (
+        t["alarm"].as_float().unwrap(),
+        ring["moderate"].as_float().unwrap(),
+        ring["severe"].as_float().unwrap(),
+    );
+    assert!(
+        0.0 < alarm && alarm < moderate && moderate < severe,
+        "{text}"
+    );
+
+    let runs = |name: &str| format!("{}/{name}.h5", file("runs"));
+    let inputs = [runs("healthy"), runs("ring-10"), runs("ring-40")];
+    let mut args = vec!["--baseline".to_string(), runs("baseline")];
+    args.extend(inputs.iter().cloned());
+    let with = |extra: &[&str]| {
+        let mut all: Vec<&str> = extra.to_vec();
+        all.extend(args.iter().map(String::as_str));
+        diagnose_json(&all)
+    };
+    let calibrated = with(&["--gearbox", &file("thresholds.toml")]);
+    let by_file = |rows: &[serde_json::Value], name: &str| {
+        rows.iter()
+            .find(|r| {
+                r["file"]
+                    .as_str()
+                    .unwrap()
+                    .ends_with(&format!("/{name}.h5"))
+            })
+            .unwrap_or_else(|| panic!("no {name} row in {rows:?}"))
+            .clone()
+    };
+    let grade = |rows: &[serde_json::Value], name: &str| {
+        let r = by_file(rows, name);
+        (
+            r["location"].as_str().unwrap().to_string(),
+            r["severity"].as_str().unwrap().to_string(),
+        )
+    };
+    let pair = |l: &str, s: &str| (l.to_string(), s.to_string());
+    assert_eq!(grade(&calibrated, "healthy"), pair("healthy", "none"));
+    assert_eq!(grade(&calibrated, "ring-10"), pair("ring", "incipient"));
+    assert_eq!(grade(&calibrated, "ring-40"), pair("ring", "severe"));
+    // The grades are the runs' own ALRs (reported to 6 decimals).
+    let ring_alr = |name: &str| by_file(&calibrated, name)["alr"]["ring"].as_f64().unwrap();
+    assert!((ring_alr("ring-10") - moderate).abs() < 1e-6, "{text}");
+    assert!((ring_alr("ring-40") - severe).abs() < 1e-6, "{text}");
+    // The same archives under the paper's thresholds: the 40 % run is only moderate.
+    let default = with(&[]);
+    assert_eq!(grade(&default, "ring-40"), pair("ring", "moderate"));
+
+    // Nothing calibrated at all (1 s records, too short for either location): refused, and
+    // no file is written.
+    let o = calibrate(
+        &[
+            "--locations",
+            "sun,planet",
+            "--duration",
+            "1.0",
+            "--sample-rate",
+            "12000",
+        ],
+        "none.toml",
+    );
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("no location could be calibrated"), "{err}");
+    assert!(!dir.path().join("none.toml").exists());
 }
 
 /// As a new user would, at the issue's settings (the paper's two-stage box, 10 s records at

@@ -8,7 +8,9 @@ use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
 use epicycle::plan::DiagnosisConfig;
-use epicycle::simulate::study::{markdown_table, run_study, thresholds_toml, StudyConfig};
+use epicycle::simulate::study::{
+    calibration_lines, markdown_table, run_study, thresholds_toml, StudyConfig,
+};
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
@@ -21,9 +23,9 @@ pub struct CalibrateArgs {
     /// Keep the simulated archives in this folder (default: a temporary one).
     #[arg(long, value_name = "DIR")]
     pub keep: Option<PathBuf>,
-    /// Fault locations to simulate and take the thresholds over (comma-separated). A location
-    /// whose 10 % and 40 % runs the simulation does not separate at these settings makes the
-    /// whole calibration refuse, so leave it out to calibrate the others.
+    /// Fault locations to simulate and calibrate (comma-separated). Each gets its own grades
+    /// (`[thresholds.LOCATION]`). A location whose 10 % and 40 % runs do not separate at these
+    /// settings gets none, is reported, and makes the exit status 2; the others are written.
     #[arg(
         long,
         value_enum,
@@ -57,9 +59,21 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         .clone()
         .unwrap_or_else(|| tmp.path().to_path_buf());
     let backend = args.backend.open()?;
-    let result = run_study(&study, &dir, &DiagnosisConfig::default(), backend.as_ref())?;
-    eprint!("{}", markdown_table(&result));
-    let t = result.thresholds(&locations)?;
+    let diagnosis = DiagnosisConfig::default();
+    let mut result = run_study(&study, &dir, &diagnosis, backend.as_ref())?;
+    let calibration = result.calibrate(&locations)?;
+    let thresholds = calibration.thresholds();
+    // The check of the thresholds: the same archives diagnosed with them (10 % runs read
+    // incipient or healthy, 40 % runs severe).
+    if let Ok(t) = &thresholds {
+        result.regrade(*t, &diagnosis, backend.as_ref())?;
+    }
+    eprint!(
+        "{}\n{}",
+        markdown_table(&result),
+        calibration_lines(&calibration)
+    );
+    let t = thresholds?;
     let header = format!(
         "Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, {} s records \
          at {} Hz, {} dB SNR, {} rpm.",
@@ -73,19 +87,41 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         base.snr_db,
         base.input_rpm
     );
-    let toml = thresholds_toml(&header, &base.gearbox, &t);
+    let toml = thresholds_toml(&header, &base.gearbox, &calibration, &t);
     match &args.output {
         Some(p) => {
-            std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;
-            println!(
-                "wrote {}: alarm {:.3}, moderate {:.3}, severe {:.3}",
-                p.display(),
-                t.alarm,
-                t.moderate,
-                t.severe
-            );
+            write_whole(p, &toml)?;
+            println!("wrote {}: alarm {:.3}", p.display(), t.alarm);
+            for f in Fault::ALL {
+                if let Some(g) = t.own_grades(f) {
+                    println!("  {f}: moderate {:.3}, severe {:.3}", g.moderate, g.severe);
+                }
+            }
         }
         None => print!("{toml}"),
     }
-    Ok(Outcome::Clean)
+    let mut outcome = Outcome::Clean;
+    for (f, why) in calibration.failures() {
+        eprintln!("epicycle: error: {f} not calibrated (the common grades apply to it): {why}");
+        outcome = Outcome::SomeFailed;
+    }
+    Ok(outcome)
+}
+
+/// Writes `text` to a temporary file beside `path` and renames it over `path`, so an
+/// interrupted run leaves no half-written thresholds file.
+fn write_whole(path: &std::path::Path, text: &str) -> Result<()> {
+    use std::io::Write;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
+    tmp.write_all(text.as_bytes())
+        .and_then(|_| tmp.as_file().sync_all())
+        .with_context(|| format!("writing {}", path.display()))?;
+    tmp.persist(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }

@@ -740,6 +740,16 @@ fn parameters(
             AttrValue::F64(p.config.speed.tolerance),
         ),
     ]);
+    // Per-location grades, where a location has its own (calibrated).
+    for f in epicycle::geometry::Fault::ALL {
+        if let Some(g) = t.own_grades(f) {
+            v.push((
+                format!("threshold_moderate_{f}"),
+                AttrValue::F64(g.moderate),
+            ));
+            v.push((format!("threshold_severe_{f}"), AttrValue::F64(g.severe)));
+        }
+    }
     for c in &p.combs {
         v.push((
             format!("comb_lines_{}", c.fault),

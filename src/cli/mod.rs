@@ -153,10 +153,12 @@ pub struct ThresholdArgs {
     /// Largest ALR below which a record is healthy [default: 0.2].
     #[arg(long)]
     pub alarm: Option<f64>,
-    /// ALR above which a fault is moderate rather than incipient [default: 0.34, the paper's].
+    /// ALR above which a fault is moderate rather than incipient [default: 0.34, the paper's];
+    /// for locations without their own `[thresholds.LOCATION]` grades.
     #[arg(long)]
     pub moderate: Option<f64>,
-    /// ALR from which a fault is severe [default: 1.09, the paper's].
+    /// ALR from which a fault is severe [default: 1.09, the paper's]; for locations without
+    /// their own grades.
     #[arg(long)]
     pub severe: Option<f64>,
 }

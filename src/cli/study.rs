@@ -9,7 +9,7 @@ use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
 use epicycle::plan::DiagnosisConfig;
 use epicycle::simulate::study::{
-    markdown_table, run_study, StudyConfig, PAPER_MODERATE, PAPER_SEVERE,
+    calibration_lines, markdown_table, run_study, StudyConfig, PAPER_MODERATE, PAPER_SEVERE,
 };
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -48,10 +48,15 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
     };
     let diagnosis = DiagnosisConfig::default();
     let backend = args.backend.open()?;
-    let result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;
+    let mut result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;
+    let calibration = result.calibrate(&Fault::ALL)?;
+    let thresholds = calibration.thresholds();
+    if let Ok(t) = &thresholds {
+        result.regrade(*t, &diagnosis, backend.as_ref())?;
+    }
     let table = markdown_table(&result);
     let mut text = format!(
-        "# epicycle study paper\n\n{} records of {} samples ({} s at {} Hz), {} dB SNR, baseline of {} healthy records; {:.0} s of signal simulated in {:.0} s.\n\n{table}",
+        "# epicycle study paper\n\n{} records of {} samples ({} s at {} Hz), {} dB SNR, baseline of {} healthy records; {:.0} s of signal simulated and diagnosed in {:.0} s.\n\n`found` uses the default thresholds (alarm 0.2, the paper's moderate {PAPER_MODERATE} and severe {PAPER_SEVERE}); `found, calibrated thresholds` diagnoses the same archives again with the thresholds below.\n\n{table}\n{}",
         result.rows.iter().map(|r| r.found.len()).sum::<usize>() + args.baseline_records,
         result.n_samples,
         study.base.duration_s,
@@ -59,17 +64,12 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
         study.base.snr_db,
         args.baseline_records,
         result.simulated_s,
-        result.wall_s
+        result.wall_s,
+        calibration_lines(&calibration),
     );
-    let thresholds = |locs: &[Fault]| match result.thresholds(locs) {
-        Ok(t) => format!("moderate {:.3}, severe {:.3}", t.moderate, t.severe),
-        Err(e) => format!("not derivable ({e})"),
-    };
-    text.push_str(&format!(
-        "\nThresholds from the 10 % and 40 % runs: sun only {}; all locations {} (paper: moderate {PAPER_MODERATE}, severe {PAPER_SEVERE}).\n",
-        thresholds(&[Fault::Sun]),
-        thresholds(&Fault::ALL)
-    ));
+    if let Err(e) = &thresholds {
+        text.push_str(&format!("\nNo calibrated thresholds: {e}\n"));
+    }
     print!("{text}");
     let md = args.output.join("study.md");
     std::fs::write(&md, &text).with_context(|| format!("writing {}", md.display()))?;

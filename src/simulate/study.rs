@@ -9,7 +9,7 @@ use super::{simulate_records, write_simulated, LocalFault, SimConfig};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::geometry::Fault;
-use crate::indicator::{Location, Severity, Thresholds};
+use crate::indicator::{Grades, Location, Severity, Thresholds};
 use crate::pipeline::{run_job, Job, SourceOptions};
 use crate::plan::DiagnosisConfig;
 
@@ -66,10 +66,14 @@ impl StudyConfig {
 pub struct StudyRow {
     pub fault: Option<Fault>,
     pub loss: f64,
-    /// Mean ALR over the case's records, ring, sun, planet.
+    /// Mean ALR over the case's records, ring, sun, planet: each record's score, the ALR its
+    /// location and severity follow (the larger of the exclusive lines' ALR and the attributed
+    /// shared lines', [`crate::indicator::evidence`]); 0 where a hypothesis is not assessable.
     pub alr: [f64; 3],
     /// Diagnoses of the records (location, severity).
     pub found: Vec<(Location, Severity)>,
+    /// The same records diagnosed with other thresholds ([`StudyResult::regrade`]), if done.
+    pub regraded: Vec<(Location, Severity)>,
     pub file: PathBuf,
 }
 
@@ -90,54 +94,138 @@ impl StudyResult {
             .find(|r| r.fault == Some(fault) && (r.loss - loss).abs() < 1e-9)
     }
 
-    /// Thresholds as the paper derived them: moderate from the 10 % runs, severe from the 40 %
-    /// runs, each under the fault's own hypothesis. With several locations, the moderate
-    /// threshold is the largest 10 % ALR (so every 10 % fault reads incipient) and the severe
-    /// one the smallest 40 % ALR (so every 40 % fault reads severe); the alarm level is 1.5×
-    /// the largest ALR of the healthy test records, kept below the moderate threshold.
-    pub fn thresholds(&self, locations: &[Fault]) -> Result<Thresholds> {
-        let own = |f: Fault, loss: f64| {
-            self.row(f, loss).map(|r| r.alr[f.index()]).ok_or_else(|| {
-                Error::parameter(
-                    "calibration",
-                    format!("no {f} run at {:.0} % loss", loss * 100.0),
-                )
-            })
-        };
-        let mut moderate = 0.0f64;
-        let mut severe = f64::INFINITY;
-        for &f in locations {
-            moderate = moderate.max(own(f, 0.10)?);
-            severe = severe.min(own(f, 0.40)?);
-        }
+    /// The paper's threshold procedure, per location: each location's moderate grade from
+    /// its 10 % run and severe grade from its 40 % run, under its own hypothesis. The alarm
+    /// level is 1.5× the largest ALR of the healthy test records. Per location because each
+    /// hypothesis's ALR averages its own lines: at the paper's box a 10 % ring fault reads
+    /// higher than a 40 % planet fault, so no one pair of grades serves all three.
+    ///
+    /// A location whose 40 % run does not rise above the alarm level, or whose 10 % run reads
+    /// no lower than its 40 % run, gets no grades (its entry says why). A 10 % run under the
+    /// alarm level (undetectable at these settings) puts the moderate grade at the alarm: any
+    /// detection there is then worse than 10 % loss.
+    pub fn calibrate(&self, locations: &[Fault]) -> Result<Calibration> {
         let healthy = self
             .rows
             .iter()
             .filter(|r| r.fault.is_none())
             .flat_map(|r| r.alr)
-            .fold(0.0f64, f64::max);
-        // A 40 % fault that reads no higher than a healthy record gives no threshold at all,
-        // and a 10 % one that reads no higher gives an alarm level (≤ moderate) that a healthy
-        // record would trip.
-        if !(moderate < severe) || severe <= healthy || moderate <= healthy {
-            return Err(Error::parameter(
-                "calibration",
-                format!(
-                    "the 10 % runs reach ALR {moderate:.3}, a 40 % run only {severe:.3} and a \
-                     healthy record {healthy:.3}: this gearbox's ALR does not separate the \
-                     severities at these settings (try longer records or a higher SNR)"
-                ),
-            ));
-        }
-        let alarm = (1.5 * healthy).min(moderate);
-        let t = Thresholds {
+            .reduce(f64::max)
+            .ok_or_else(|| Error::parameter("calibration", "no healthy test record"))?;
+        let alarm = 1.5 * healthy;
+        let mut out = Calibration {
             alarm,
-            moderate,
-            severe,
+            healthy,
+            locations: Vec::new(),
+        };
+        for &f in locations {
+            let own = |loss: f64| {
+                self.row(f, loss).map(|r| r.alr[f.index()]).ok_or_else(|| {
+                    Error::parameter(
+                        "calibration",
+                        format!("no {f} run at {:.0} % loss", loss * 100.0),
+                    )
+                })
+            };
+            let (alr_10, alr_40) = (own(0.10)?, own(0.40)?);
+            let grades = if !(alr_40 > alarm) {
+                Err(format!(
+                    "the 40 % {f} fault reads ALR {alr_40:.3}, not above the alarm level \
+                     {alarm:.3} (1.5 × the healthy record's {healthy:.3}): the simulated {f} \
+                     fault does not show at these settings (try longer records or a higher SNR)"
+                ))
+            } else if !(alr_10 < alr_40) {
+                Err(format!(
+                    "the 10 % {f} fault reads ALR {alr_10:.3}, no lower than the 40 % one's \
+                     {alr_40:.3}: the runs do not separate the severities at these settings"
+                ))
+            } else {
+                Ok(Grades {
+                    moderate: alr_10.max(alarm),
+                    severe: alr_40,
+                })
+            };
+            out.locations.push(LocationCalibration {
+                fault: f,
+                alr_10,
+                alr_40,
+                grades,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// What the 10 % and 40 % runs give ([`StudyResult::calibrate`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    pub alarm: f64,
+    /// The largest ALR of the healthy test records, any hypothesis.
+    pub healthy: f64,
+    pub locations: Vec<LocationCalibration>,
+}
+
+/// One location's runs and its grades, or why it has none.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LocationCalibration {
+    pub fault: Fault,
+    pub alr_10: f64,
+    pub alr_40: f64,
+    pub grades: std::result::Result<Grades, String>,
+}
+
+impl LocationCalibration {
+    /// The 10 % run reads under the alarm level: its grade is the alarm level itself.
+    pub fn undetected_at_10(&self, alarm: f64) -> bool {
+        self.alr_10 < alarm
+    }
+}
+
+impl Calibration {
+    /// The thresholds to diagnose with: the alarm level, each calibrated location's own
+    /// grades, and as the common grades (for locations without their own) the sun's, the
+    /// paper's location, or else the first calibrated location's. An error when no location
+    /// could be calibrated.
+    pub fn thresholds(&self) -> Result<Thresholds> {
+        let calibrated: Vec<(Fault, Grades)> = self
+            .locations
+            .iter()
+            .filter_map(|l| l.grades.as_ref().ok().map(|g| (l.fault, *g)))
+            .collect();
+        let common = calibrated
+            .iter()
+            .find(|c| c.0 == Fault::Sun)
+            .or(calibrated.first())
+            .map(|c| c.1)
+            .ok_or_else(|| {
+                let why: Vec<String> = self
+                    .locations
+                    .iter()
+                    .filter_map(|l| l.grades.as_ref().err().cloned())
+                    .collect();
+                Error::parameter(
+                    "calibration",
+                    format!("no location could be calibrated: {}", why.join("; ")),
+                )
+            })?;
+        let mut t = Thresholds {
+            alarm: self.alarm,
+            moderate: common.moderate,
+            severe: common.severe,
             ..Thresholds::default()
         };
+        for (f, g) in calibrated {
+            t.set_grades(f, Some(g));
+        }
         t.validate()?;
         Ok(t)
+    }
+
+    /// The locations that got no grades, with the reason.
+    pub fn failures(&self) -> impl Iterator<Item = (Fault, &str)> {
+        self.locations
+            .iter()
+            .filter_map(|l| l.grades.as_ref().err().map(|e| (l.fault, e.as_str())))
     }
 }
 
@@ -217,41 +305,19 @@ pub fn run_study(
         inputs.push((fault, loss, path));
     }
     let paths: Vec<PathBuf> = inputs.iter().map(|i| i.2.clone()).collect();
-    let job = Job {
-        baseline: Some(&baseline),
-        baseline_map: None,
-        inputs: &paths,
-        options: SourceOptions {
-            chunk_records: 8,
-            ..SourceOptions::default()
-        },
-        config: diagnosis.clone(),
-        skip: None,
-    };
-    let mut outcomes = Vec::new();
-    run_job(&job, backend, |o| outcomes.push(o))?;
-    let mut rows = Vec::new();
-    for (fault, loss, path) in inputs {
-        let mut sum = [0.0; 3];
-        let mut found = Vec::new();
-        for o in outcomes.iter().filter(|o| o.file == path) {
-            let d = o.result.as_ref().map_err(|e| Error::Simulation {
-                reason: format!("diagnosing the simulated records failed: {e}"),
-            })?;
-            for (s, a) in sum.iter_mut().zip(&d.alr) {
-                *s += a.value;
-            }
-            found.push((d.location, d.severity));
-        }
-        let n = found.len().max(1) as f64;
-        rows.push(StudyRow {
+    let diagnosed = diagnose_cases(&baseline, &paths, diagnosis, backend)?;
+    let rows = inputs
+        .into_iter()
+        .zip(diagnosed)
+        .map(|((fault, loss, file), (alr, found))| StudyRow {
             fault,
             loss,
-            alr: sum.map(|s| s / n),
+            alr,
             found,
-            file: path,
-        });
-    }
+            regraded: Vec::new(),
+            file,
+        })
+        .collect();
     Ok(StudyResult {
         rows,
         baseline,
@@ -264,12 +330,98 @@ pub fn run_study(
     })
 }
 
-/// The study as a Markdown table beside the paper's values.
+/// Diagnoses every file against `baseline`: per file, the mean ALR under each hypothesis
+/// and the (location, severity) of each record.
+fn diagnose_cases(
+    baseline: &Path,
+    paths: &[PathBuf],
+    diagnosis: &DiagnosisConfig,
+    backend: &dyn Backend,
+) -> Result<Vec<CaseDiagnosis>> {
+    let job = Job {
+        baseline: Some(baseline),
+        baseline_map: None,
+        inputs: paths,
+        options: SourceOptions {
+            chunk_records: 8,
+            ..SourceOptions::default()
+        },
+        config: diagnosis.clone(),
+        skip: None,
+    };
+    let mut outcomes = Vec::new();
+    run_job(&job, backend, |o| outcomes.push(o))?;
+    paths
+        .iter()
+        .map(|path| {
+            let mut sum = [0.0; 3];
+            let mut found = Vec::new();
+            for o in outcomes.iter().filter(|o| &o.file == path) {
+                let d = o.result.as_ref().map_err(|e| Error::Simulation {
+                    reason: format!("diagnosing the simulated records failed: {e}"),
+                })?;
+                for (s, e) in sum.iter_mut().zip(&d.evidence) {
+                    *s += e.score.unwrap_or(0.0);
+                }
+                found.push((d.location, d.severity));
+            }
+            let n = found.len().max(1) as f64;
+            Ok((sum.map(|s| s / n), found))
+        })
+        .collect()
+}
+
+type CaseDiagnosis = ([f64; 3], Vec<(Location, Severity)>);
+
+impl StudyResult {
+    /// Diagnoses the study's archives again with `thresholds` (calibrated ones, say) and
+    /// records what each case's records are then found to be (`StudyRow::regraded`). A real
+    /// diagnosis, not a relabelling: the alarm level also decides which hypotheses count as
+    /// unchanged for the shared lines.
+    pub fn regrade(
+        &mut self,
+        thresholds: Thresholds,
+        diagnosis: &DiagnosisConfig,
+        backend: &dyn Backend,
+    ) -> Result<()> {
+        let t0 = std::time::Instant::now();
+        let config = DiagnosisConfig {
+            thresholds,
+            ..diagnosis.clone()
+        };
+        let paths: Vec<PathBuf> = self.rows.iter().map(|r| r.file.clone()).collect();
+        let diagnosed = diagnose_cases(&self.baseline, &paths, &config, backend)?;
+        for (row, (_, found)) in self.rows.iter_mut().zip(diagnosed) {
+            row.regraded = found;
+        }
+        self.wall_s += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+}
+
+/// The study as a Markdown table beside the paper's values, with a column of the regraded
+/// diagnoses when [`StudyResult::regrade`] was run.
 pub fn markdown_table(result: &StudyResult) -> String {
-    let mut s = String::from(
-        "| case | stiffness loss | ALR ring | ALR sun | ALR planet | found | paper (own hypothesis) |\n\
-         | --- | --- | --- | --- | --- | --- | --- |\n",
-    );
+    let regraded = result.rows.iter().any(|r| !r.regraded.is_empty());
+    let mut s = String::from("| case | stiffness loss | ALR ring | ALR sun | ALR planet | found |");
+    if regraded {
+        s.push_str(" found, calibrated thresholds |");
+    }
+    s.push_str(" paper (own hypothesis) |\n| --- | --- | --- | --- | --- | --- |");
+    if regraded {
+        s.push_str(" --- |");
+    }
+    s.push_str(" --- |\n");
+    let names = |found: &[(Location, Severity)]| {
+        found
+            .iter()
+            .map(|(l, s)| match l {
+                Location::Healthy => "healthy".to_string(),
+                _ => format!("{} {}", l.name(), s.name()),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     for r in &result.rows {
         let paper = match (r.fault, (r.loss * 100.0).round() as i64) {
             (Some(Fault::Sun), 35) => format!("{PAPER_ALR_35} (others ≈ 0)"),
@@ -279,29 +431,68 @@ pub fn markdown_table(result: &StudyResult) -> String {
             (None, _) => "0".into(),
             _ => "—".into(),
         };
-        let found: Vec<String> = r
-            .found
-            .iter()
-            .map(|(l, s)| format!("{} {}", l.name(), s.name()))
-            .collect();
         s.push_str(&format!(
-            "| {} | {:.0} % | {:.3} | {:.3} | {:.3} | {} | {} |\n",
+            "| {} | {:.0} % | {:.3} | {:.3} | {:.3} | {} |",
             r.fault.map_or("healthy", |f| f.name()),
             r.loss * 100.0,
             r.alr[0],
             r.alr[1],
             r.alr[2],
-            found.join(", "),
-            paper
+            names(&r.found),
         ));
+        if regraded {
+            s.push_str(&format!(" {} |", names(&r.regraded)));
+        }
+        s.push_str(&format!(" {paper} |\n"));
     }
     s
 }
 
-/// The file `calibrate` writes: `[gearbox]` and the calibrated `[thresholds]`, which
-/// `diagnose --gearbox` reads ([`crate::config::ConfigFile`]). Full precision: the 40 % run
-/// sits exactly on the severe threshold and must read severe.
-pub fn thresholds_toml(header: &str, g: &crate::geometry::GearboxSpec, t: &Thresholds) -> String {
+/// The calibration as Markdown lines: the alarm level and each location's grades (or why it
+/// has none), the sun's beside the paper's.
+pub fn calibration_lines(c: &Calibration) -> String {
+    let mut s = format!(
+        "Thresholds from the 10 % and 40 % runs, per location (alarm {:.3} = 1.5 × the healthy \
+         record's largest ALR {:.3}):\n\n",
+        c.alarm, c.healthy
+    );
+    for l in &c.locations {
+        let paper = if l.fault == Fault::Sun {
+            format!(" (paper: moderate {PAPER_MODERATE}, severe {PAPER_SEVERE})")
+        } else {
+            String::new()
+        };
+        match &l.grades {
+            Ok(g) => {
+                s.push_str(&format!(
+                    "- {}: moderate {:.3}, severe {:.3}{paper}",
+                    l.fault, g.moderate, g.severe
+                ));
+                if l.undetected_at_10(c.alarm) {
+                    s.push_str(&format!(
+                        "; the 10 % run reads {:.3}, under the alarm, so moderate is the alarm \
+                         level: a {} fault that is detected at all is past 10 % loss",
+                        l.alr_10, l.fault
+                    ));
+                }
+                s.push('\n');
+            }
+            Err(e) => s.push_str(&format!("- {}: not calibrated: {e}{paper}\n", l.fault)),
+        }
+    }
+    s
+}
+
+/// The file `calibrate` writes: `[gearbox]` and the calibrated `[thresholds]` with one
+/// `[thresholds.LOCATION]` per calibrated location, which `diagnose --gearbox` reads
+/// ([`crate::config::ConfigFile`]). Full precision: a 40 % run sits exactly on its severe
+/// grade and must read severe.
+pub fn thresholds_toml(
+    header: &str,
+    g: &crate::geometry::GearboxSpec,
+    c: &Calibration,
+    t: &Thresholds,
+) -> String {
     let mut toml = format!(
         "# {header}\n[gearbox]\nring_teeth = {}\nsun_teeth = {}\nplanet_teeth = {}\nplanets = {}\n",
         g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
@@ -310,9 +501,23 @@ pub fn thresholds_toml(header: &str, g: &crate::geometry::GearboxSpec, t: &Thres
         toml.push_str(&format!("planet_angles_deg = {a:?}\n"));
     }
     toml.push_str(&format!(
-        "\n[thresholds]\nalarm = {:?}\nmoderate = {:?}\nsevere = {:?}\n",
+        "\n# Common grades, for locations without their own: the sun's when calibrated.\n\
+         [thresholds]\nalarm = {:?}\nmoderate = {:?}\nsevere = {:?}\n",
         t.alarm, t.moderate, t.severe
     ));
+    for l in &c.locations {
+        match (&l.grades, t.own_grades(l.fault)) {
+            (Ok(_), Some(g)) => toml.push_str(&format!(
+                "\n# {}: ALR {:?} at 10 % loss, {:?} at 40 %.\n[thresholds.{}]\nmoderate = {:?}\nsevere = {:?}\n",
+                l.fault, l.alr_10, l.alr_40, l.fault, g.moderate, g.severe
+            )),
+            (Err(e), _) => toml.push_str(&format!(
+                "\n# {}: not calibrated, the common grades apply: {e}\n",
+                l.fault
+            )),
+            _ => {}
+        }
+    }
     toml
 }
 
@@ -320,38 +525,27 @@ pub fn thresholds_toml(header: &str, g: &crate::geometry::GearboxSpec, t: &Thres
 mod tests {
     use super::*;
 
-    /// What `calibrate` writes, `diagnose --gearbox` reads back unchanged.
-    #[test]
-    fn calibrated_thresholds_round_trip_through_the_gearbox_file() {
-        let t = result(0.3141592653589793, 1.0918, 0.05)
-            .thresholds(&[Fault::Sun])
-            .unwrap();
-        let mut g = crate::geometry::GearboxSpec::paper_simulation();
-        g.planet_angles_deg = Some(vec![0.0, 91.5, 180.0, 271.5]);
-        let text = thresholds_toml("calibrated", &g, &t);
-        let file = crate::config::ConfigFile::parse(&text).unwrap();
-        assert_eq!(file.gearbox.as_ref(), Some(&g), "{text}");
-        let read = &file.diagnosis.thresholds;
-        assert_eq!(
-            (read.alarm, read.moderate, read.severe),
-            (t.alarm, t.moderate, t.severe)
-        );
-    }
-
-    fn result(sun10: f64, sun40: f64, healthy: f64) -> StudyResult {
+    fn result(cases: &[(Fault, f64, f64)], healthy: f64) -> StudyResult {
         let row = |fault, loss, alr| StudyRow {
             fault,
             loss,
             alr,
             found: Vec::new(),
+            regraded: Vec::new(),
             file: PathBuf::new(),
         };
+        let mut rows = vec![row(None, 0.0, [healthy, 0.0, 0.0])];
+        for &(f, a10, a40) in cases {
+            let own = |a: f64| {
+                let mut v = [0.01; 3];
+                v[f.index()] = a;
+                v
+            };
+            rows.push(row(Some(f), 0.10, own(a10)));
+            rows.push(row(Some(f), 0.40, own(a40)));
+        }
         StudyResult {
-            rows: vec![
-                row(None, 0.0, [healthy, 0.0, 0.0]),
-                row(Some(Fault::Sun), 0.10, [0.0, sun10, 0.0]),
-                row(Some(Fault::Sun), 0.40, [0.0, sun40, 0.0]),
-            ],
+            rows,
             baseline: PathBuf::new(),
             n_samples: 0,
             simulated_s: 0.0,
@@ -359,23 +553,89 @@ mod tests {
         }
     }
 
+    /// What `calibrate` writes, `diagnose --gearbox` reads back unchanged, per location.
     #[test]
-    fn thresholds_come_from_the_10_and_40_percent_runs() {
-        let t = result(0.3, 1.1, 0.05).thresholds(&[Fault::Sun]).unwrap();
-        assert_eq!((t.moderate, t.severe), (0.3, 1.1));
-        assert!((t.alarm - 0.075).abs() < 1e-12, "{t:?}");
-        // A location without runs is an error, not a default.
-        assert!(result(0.3, 1.1, 0.05).thresholds(&[Fault::Ring]).is_err());
+    fn calibrated_thresholds_round_trip_through_the_gearbox_file() {
+        let c = result(
+            &[
+                (Fault::Ring, 0.2021, 0.5473),
+                (Fault::Sun, 0.0, 0.6170000000000001),
+                (Fault::Planet, 0.0, 0.02),
+            ],
+            0.0621,
+        )
+        .calibrate(&Fault::ALL)
+        .unwrap();
+        let t = c.thresholds().unwrap();
+        let mut g = crate::geometry::GearboxSpec::paper_simulation();
+        g.planet_angles_deg = Some(vec![0.0, 91.5, 180.0, 271.5]);
+        let text = thresholds_toml("calibrated", &g, &c, &t);
+        let file = crate::config::ConfigFile::parse(&text).unwrap();
+        assert_eq!(file.gearbox.as_ref(), Some(&g), "{text}");
+        assert_eq!(file.diagnosis.thresholds, t, "{text}");
+        assert!(text.contains("# planet: not calibrated"), "{text}");
     }
 
     #[test]
-    fn thresholds_a_healthy_record_would_trip_are_refused() {
-        // The 10 % run under the healthy level: the alarm (≤ moderate) would fire on health.
-        let e = result(0.0, 1.1, 0.06)
-            .thresholds(&[Fault::Sun])
-            .unwrap_err();
-        assert!(e.to_string().contains("does not separate"), "{e}");
-        // The 40 % run no higher than health.
-        assert!(result(0.01, 0.05, 0.06).thresholds(&[Fault::Sun]).is_err());
+    fn each_location_is_graded_by_its_own_10_and_40_percent_runs() {
+        let c = result(
+            &[(Fault::Ring, 0.2, 0.55), (Fault::Planet, 0.11, 0.13)],
+            0.06,
+        )
+        .calibrate(&[Fault::Ring, Fault::Planet])
+        .unwrap();
+        assert!((c.alarm - 0.09).abs() < 1e-12, "{c:?}");
+        let t = c.thresholds().unwrap();
+        let ring = t.own_grades(Fault::Ring).unwrap();
+        let planet = t.own_grades(Fault::Planet).unwrap();
+        assert_eq!((ring.moderate, ring.severe), (0.2, 0.55));
+        assert_eq!((planet.moderate, planet.severe), (0.11, 0.13));
+        // No sun run: the sun has no grades of its own, and the common ones are the first
+        // calibrated location's.
+        assert_eq!(t.own_grades(Fault::Sun), None);
+        assert_eq!(t.grades(Fault::Sun), ring);
+        // A location without runs is an error, not a default.
+        assert!(result(&[(Fault::Ring, 0.2, 0.55)], 0.06)
+            .calibrate(&[Fault::Sun])
+            .is_err());
+    }
+
+    #[test]
+    fn a_10_percent_run_under_the_alarm_puts_moderate_at_the_alarm() {
+        let c = result(&[(Fault::Sun, 0.0, 0.62)], 0.06)
+            .calibrate(&[Fault::Sun])
+            .unwrap();
+        let sun = &c.locations[0];
+        assert!(sun.undetected_at_10(c.alarm));
+        let g = sun.grades.clone().unwrap();
+        assert_eq!((g.moderate, g.severe), (c.alarm, 0.62));
+        let t = c.thresholds().unwrap();
+        assert_eq!(
+            (t.moderate, t.severe),
+            (c.alarm, 0.62),
+            "the sun's are common"
+        );
+        assert!(calibration_lines(&c).contains("past 10 % loss"));
+    }
+
+    #[test]
+    fn a_location_whose_runs_do_not_separate_gets_no_grades() {
+        // The 40 % run no higher than the alarm, and a 10 % run above its 40 % run.
+        let c = result(&[(Fault::Sun, 0.01, 0.08), (Fault::Ring, 0.5, 0.4)], 0.06)
+            .calibrate(&[Fault::Sun, Fault::Ring])
+            .unwrap();
+        let why: Vec<(Fault, &str)> = c.failures().collect();
+        assert_eq!(why.len(), 2, "{why:?}");
+        assert!(why[0].1.contains("not above the alarm level"), "{why:?}");
+        assert!(why[1].1.contains("do not separate"), "{why:?}");
+        let e = c.thresholds().unwrap_err().to_string();
+        assert!(e.contains("no location could be calibrated"), "{e}");
+        // With one good location the others are left to the common grades.
+        let c = result(&[(Fault::Sun, 0.01, 0.08), (Fault::Ring, 0.2, 0.4)], 0.06)
+            .calibrate(&[Fault::Sun, Fault::Ring])
+            .unwrap();
+        let t = c.thresholds().unwrap();
+        assert_eq!(t.own_grades(Fault::Sun), None);
+        assert_eq!(t.grades(Fault::Sun).severe, 0.4);
     }
 }
