@@ -109,7 +109,18 @@ fn calibrate_writes_per_location_thresholds_that_diagnose_uses() {
         )
     };
     let pair = |l: &str, s: &str| (l.to_string(), s.to_string());
-    assert_eq!(grade(&calibrated, "healthy"), pair("healthy", "none"));
+    let healthy: Vec<&serde_json::Value> = calibrated
+        .iter()
+        .filter(|r| r["file"].as_str().unwrap().ends_with("/healthy.h5"))
+        .collect();
+    assert_eq!(
+        healthy.len(),
+        3,
+        "calibrate simulates 3 healthy test records"
+    );
+    for r in healthy {
+        assert_eq!(r["location"], "healthy", "{r}");
+    }
     assert_eq!(grade(&calibrated, "ring-10"), pair("ring", "incipient"));
     assert_eq!(grade(&calibrated, "ring-40"), pair("ring", "severe"));
     // The grades are the runs' own ALRs (reported to 6 decimals).

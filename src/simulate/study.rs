@@ -49,9 +49,11 @@ impl StudyConfig {
         }
     }
 
-    /// Calibration: 10 % and 40 % at each location.
+    /// Calibration: 10 % and 40 % at each location, and 3 healthy test records, since the
+    /// alarm level follows the largest healthy ALR and one record is a thin sample of it.
     pub fn calibration(base: SimConfig) -> Self {
         StudyConfig {
+            healthy_records: 3,
             cases: Fault::ALL
                 .iter()
                 .flat_map(|&f| [0.10, 0.40].into_iter().map(move |l| (f, l)))
@@ -131,8 +133,9 @@ impl StudyResult {
             let grades = if !(alr_40 > alarm) {
                 Err(format!(
                     "the 40 % {f} fault reads ALR {alr_40:.3}, not above the alarm level \
-                     {alarm:.3} (1.5 × the healthy record's {healthy:.3}): the simulated {f} \
-                     fault does not show at these settings (try longer records or a higher SNR)"
+                     {alarm:.3} (1.5 × the healthy test records' largest, {healthy:.3}): the \
+                     simulated {f} fault does not show at these settings (try longer records \
+                     or a higher SNR)"
                 ))
             } else if !(alr_10 < alr_40) {
                 Err(format!(
@@ -453,7 +456,7 @@ pub fn markdown_table(result: &StudyResult) -> String {
 pub fn calibration_lines(c: &Calibration) -> String {
     let mut s = format!(
         "Thresholds from the 10 % and 40 % runs, per location (alarm {:.3} = 1.5 × the healthy \
-         record's largest ALR {:.3}):\n\n",
+         test records' largest ALR {:.3}):\n\n",
         c.alarm, c.healthy
     );
     for l in &c.locations {
@@ -508,8 +511,18 @@ pub fn thresholds_toml(
     for l in &c.locations {
         match (&l.grades, t.own_grades(l.fault)) {
             (Ok(_), Some(g)) => toml.push_str(&format!(
-                "\n# {}: ALR {:?} at 10 % loss, {:?} at 40 %.\n[thresholds.{}]\nmoderate = {:?}\nsevere = {:?}\n",
-                l.fault, l.alr_10, l.alr_40, l.fault, g.moderate, g.severe
+                "\n# {}: ALR {:?} at 10 % loss{}, {:?} at 40 %.\n[thresholds.{}]\nmoderate = {:?}\nsevere = {:?}\n",
+                l.fault,
+                l.alr_10,
+                if l.undetected_at_10(c.alarm) {
+                    " (under the alarm: moderate is the alarm level)"
+                } else {
+                    ""
+                },
+                l.alr_40,
+                l.fault,
+                g.moderate,
+                g.severe
             )),
             (Err(e), _) => toml.push_str(&format!(
                 "\n# {}: not calibrated, the common grades apply: {e}\n",
