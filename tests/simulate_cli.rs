@@ -262,3 +262,33 @@ fn plot_draws_every_record_up_to_the_cap() {
         "{names:?}"
     );
 }
+
+/// An integration that cannot converge (a tolerance far below what the step budget allows)
+/// says so, exits non-zero, and leaves a file already at the output path as it was.
+#[test]
+fn simulate_that_cannot_converge_says_so_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run.h5");
+    std::fs::write(&out, "an earlier run").unwrap();
+    let o = epicycle(&[
+        "simulate",
+        "--fault",
+        "none",
+        "--duration",
+        "0.1",
+        "--sample-rate",
+        "12000",
+        "--rtol",
+        "1e-13",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("did not converge") && err.contains("nothing was written"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier run");
+}
