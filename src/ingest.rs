@@ -32,6 +32,16 @@ pub const WORKER_SUBCOMMAND: &str = "__read-worker";
 /// separated by commas.
 pub const CRASH_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_CRASH";
 
+/// Test hook: as [`CRASH_HOOK_ENV`], but the worker hangs (sleeps for good) instead of
+/// crashing, as the HDF5 library can on a malformed file.
+pub const HANG_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_HANG";
+
+/// How long the parent waits for any answer from a worker before it stops it (seconds,
+/// default 600): a read that hangs costs that file (or its records not yet received), never
+/// the run.
+pub const READ_TIMEOUT_ENV: &str = "EPICYCLE_READ_TIMEOUT_S";
+const DEFAULT_READ_TIMEOUT_S: f64 = 600.0;
+
 /// The largest frame the parent accepts beyond what it asked for (metadata: ids, labels).
 const MAX_META_BYTES: u64 = 1 << 30;
 
@@ -169,6 +179,109 @@ struct WorkerProc {
     stderr_tail: Arc<Mutex<Vec<u8>>>,
     /// Set once the worker is gone; every later read gets this reason.
     dead: Option<String>,
+    watchdog: Watchdog,
+}
+
+/// Stops a worker that leaves a read unanswered for longer than the timeout. Armed only
+/// while the parent waits on the worker's stdout, so an idle worker between requests (the
+/// parent is computing) is never stopped.
+struct Watchdog {
+    shared: Arc<(Mutex<WatchState>, std::sync::Condvar)>,
+    timeout: std::time::Duration,
+}
+
+#[derive(Default)]
+struct WatchState {
+    deadline: Option<std::time::Instant>,
+    fired: bool,
+    done: bool,
+}
+
+impl Watchdog {
+    /// Watches the process `pid` on its own thread.
+    fn start(pid: u32, timeout: std::time::Duration) -> Self {
+        let shared = Arc::new((Mutex::new(WatchState::default()), std::sync::Condvar::new()));
+        let watched = shared.clone();
+        std::thread::spawn(move || {
+            let (lock, cv) = &*watched;
+            let mut st = lock.lock().unwrap_or_else(|p| p.into_inner());
+            while !st.done {
+                let now = std::time::Instant::now();
+                st = match st.deadline {
+                    Some(d) if now >= d => {
+                        stop_process(pid);
+                        st.fired = true;
+                        st.deadline = None;
+                        st
+                    }
+                    Some(d) => cv
+                        .wait_timeout(st, d - now)
+                        .map_or_else(|p| p.into_inner().0, |r| r.0),
+                    None => cv.wait(st).unwrap_or_else(|p| p.into_inner()),
+                };
+            }
+        });
+        Watchdog { shared, timeout }
+    }
+
+    fn set(&self, f: impl FnOnce(&mut WatchState)) {
+        let (lock, cv) = &*self.shared;
+        f(&mut lock.lock().unwrap_or_else(|p| p.into_inner()));
+        cv.notify_all();
+    }
+
+    fn arm(&self) {
+        let deadline = std::time::Instant::now() + self.timeout;
+        self.set(|st| st.deadline = Some(deadline));
+    }
+
+    fn disarm(&self) {
+        self.set(|st| st.deadline = None);
+    }
+
+    fn fired(&self) -> bool {
+        let (lock, _) = &*self.shared;
+        lock.lock().unwrap_or_else(|p| p.into_inner()).fired
+    }
+}
+
+impl std::fmt::Debug for Watchdog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Watchdog")
+            .field("timeout", &self.timeout)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Drop for Watchdog {
+    fn drop(&mut self) {
+        self.set(|st| {
+            st.deadline = None;
+            st.done = true;
+        });
+    }
+}
+
+/// SIGKILL to `pid`, which the watchdog only sends while the parent is blocked reading from
+/// that child (not yet reaped, so the pid is still its own).
+fn stop_process(pid: u32) {
+    #[cfg(unix)]
+    // SAFETY: kill(2) with a pid and a signal number has no memory effects.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGKILL);
+    }
+    #[cfg(not(unix))]
+    let _ = pid;
+}
+
+/// The read timeout from [`READ_TIMEOUT_ENV`].
+fn read_timeout() -> std::time::Duration {
+    let s = std::env::var(READ_TIMEOUT_ENV)
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .unwrap_or(DEFAULT_READ_TIMEOUT_S);
+    std::time::Duration::from_secs_f64(s)
 }
 
 /// The reason of an error, without the file name the parent puts back in front.
@@ -302,12 +415,14 @@ fn start_worker(
             t.drain(..excess);
         }
     });
+    let watchdog = Watchdog::start(child.id(), read_timeout());
     let mut proc = WorkerProc {
         child,
         stdin,
         stdout,
         stderr_tail,
         dead: None,
+        watchdog,
     };
     let rpm = f64s(&proc.expect_frame(b'P', MAX_META_BYTES)?);
     let meta: WorkerMeta = serde_json::from_slice(&proc.expect_frame(b'M', MAX_META_BYTES)?)
@@ -348,7 +463,7 @@ impl WorkerProc {
             return Err(why.clone());
         }
         let mut head = [0u8; 9];
-        if let Err(e) = self.stdout.read_exact(&mut head) {
+        if let Err(e) = self.read_watched(&mut head) {
             return Err(self.died(Some(e)));
         }
         let len = u64::from_le_bytes(head[1..].try_into().unwrap());
@@ -370,7 +485,15 @@ impl WorkerProc {
 
     /// Fills `buf` from the current frame's payload.
     fn payload(&mut self, buf: &mut [u8]) -> std::result::Result<(), String> {
-        self.stdout.read_exact(buf).map_err(|e| self.died(Some(e)))
+        self.read_watched(buf).map_err(|e| self.died(Some(e)))
+    }
+
+    /// `read_exact` from the worker with the watchdog armed.
+    fn read_watched(&mut self, buf: &mut [u8]) -> std::io::Result<()> {
+        self.watchdog.arm();
+        let r = self.stdout.read_exact(buf);
+        self.watchdog.disarm();
+        r
     }
 
     /// Reads a whole frame of kind `tag` of at most `limit` bytes.
@@ -392,6 +515,11 @@ impl WorkerProc {
             String::from_utf8_lossy(&t).trim().to_string()
         };
         let mut why = match status {
+            _ if self.watchdog.fired() => format!(
+                "reading this file did not finish: the reader process gave no answer for {} s \
+                 and was stopped (a hung HDF5 read?; {READ_TIMEOUT_ENV} sets the limit)",
+                self.watchdog.timeout.as_secs_f64()
+            ),
             Ok(s) => describe_exit(s),
             Err(e) => format!("the reader process was lost ({e})"),
         };
@@ -485,9 +613,9 @@ fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
     v.into_iter().flat_map(f64::to_le_bytes).collect()
 }
 
-/// Which crash the test hook asks for this file: on open (`Some(None)`), or at a record.
-fn crash_hook(path: &Path) -> Option<Option<u64>> {
-    let spec = std::env::var(CRASH_HOOK_ENV).ok()?;
+/// What a test hook (`env`) asks for this file: on open (`Some(None)`), or at a record.
+fn test_hook(env: &str, path: &Path) -> Option<Option<u64>> {
+    let spec = std::env::var(env).ok()?;
     let file = path.file_name()?.to_str()?;
     spec.split(',').find_map(|one| match one.split_once('@') {
         Some((n, k)) if n == file => Some(Some(k.parse().ok()?)),
@@ -518,6 +646,12 @@ fn limit_memory() {
     }
 }
 
+fn hang_forever() -> ! {
+    loop {
+        std::thread::sleep(std::time::Duration::from_secs(3600));
+    }
+}
+
 fn crash() -> ! {
     #[cfg(unix)]
     // SAFETY: restoring the default action and raising the signal ends this process, as a
@@ -538,9 +672,13 @@ pub fn serve(
     output: &mut impl Write,
 ) -> std::io::Result<()> {
     limit_memory();
-    let hook = crash_hook(path);
+    let hook = test_hook(CRASH_HOOK_ENV, path);
+    let hang = test_hook(HANG_HOOK_ENV, path);
     if hook == Some(None) {
         crash();
+    }
+    if hang == Some(None) {
+        hang_forever();
     }
     let opened = serde_json::from_str::<Layout>(layout_json)
         .map_err(|e| Error::archive(path, format!("bad layout given to the reader process: {e}")))
@@ -578,10 +716,12 @@ pub fn serve(
         }
         let start = u64::from_le_bytes(req[..8].try_into().unwrap());
         let count = u64::from_le_bytes(req[8..].try_into().unwrap());
-        if let Some(Some(k)) = hook {
-            if (start..start.saturating_add(count)).contains(&k) {
-                crash();
-            }
+        let asked = |h: Option<Option<u64>>| matches!(h, Some(Some(k)) if (start..start.saturating_add(count)).contains(&k));
+        if asked(hook) {
+            crash();
+        }
+        if asked(hang) {
+            hang_forever();
         }
         match reader.read_records(start as usize, count as usize) {
             Ok(rows) => {

@@ -71,6 +71,79 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
     assert_eq!(rows.len(), 2 * n + 1);
 }
 
+/// A worker that hangs (as the HDF5 library can on a malformed file) is stopped after the read
+/// timeout: its file, or its records not yet received, get an error row saying so, and the
+/// other files are diagnosed as usual.
+#[test]
+fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let inputs = dir.path().join("inputs");
+    std::fs::create_dir(&inputs).unwrap();
+    let config = fleet_config(&[0.6], 1, 5);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    let n = truth.len();
+    for name in ["a_good.h5", "hang_open.h5", "hang_mid.h5"] {
+        std::fs::copy(&test, inputs.join(name)).unwrap();
+    }
+    let child = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
+        .arg(&base)
+        .args(["--format", "json", "--chunk-records", "2"])
+        .env(
+            epicycle::ingest::HANG_HOOK_ENV,
+            "hang_open.h5,hang_mid.h5@3",
+        )
+        .env(epicycle::ingest::READ_TIMEOUT_ENV, "1")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Without the watchdog the run would wait on the hook's hour of sleep: fail, not hang.
+    let pid = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(child.wait_with_output()));
+    let out = match rx.recv_timeout(std::time::Duration::from_secs(120)) {
+        Ok(out) => out.unwrap(),
+        Err(_) => {
+            // SAFETY: kill(2) on the child this test started.
+            unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
+            panic!("diagnose did not stop the hung workers within 120 s");
+        }
+    };
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let rows = json_lines(&stdout(&out));
+    let of = |name: &str| -> Vec<&serde_json::Value> {
+        rows.iter()
+            .filter(|r| r["file"].as_str().unwrap().ends_with(name))
+            .collect()
+    };
+    let good = of("a_good.h5");
+    assert_eq!(good.len(), n);
+    assert!(good.iter().all(|r| r["error"].is_null()));
+    let hung = "gave no answer for 1 s and was stopped";
+    let open = of("hang_open.h5");
+    assert_eq!(open.len(), 1, "{open:?}");
+    assert!(
+        open[0]["error"].as_str().unwrap().contains(hung),
+        "{}",
+        open[0]
+    );
+    let mid = of("hang_mid.h5");
+    assert_eq!(mid.len(), n);
+    for (k, r) in mid.iter().enumerate() {
+        if k < 2 {
+            assert_eq!(r["alr"], good[k]["alr"], "record {k}");
+        } else {
+            let e = r["error"].as_str().unwrap();
+            assert!(
+                e.contains(&format!("record {k}")) && e.contains(hung),
+                "{e}"
+            );
+        }
+    }
+}
+
 #[test]
 fn in_process_reading_gives_the_same_rows() {
     let dir = tempfile::tempdir().unwrap();
