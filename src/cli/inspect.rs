@@ -125,10 +125,13 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
     match verdict {
         Ok(plan) => {
             println!(
-                "  records can be diagnosed: comb lines ring {} / sun {} / planet {}",
+                "  records can be diagnosed: comb lines ring {} / sun {} / planet {} at mesh \
+                 harmonics {:?} (`diagnose` chooses its harmonics from the baseline unless \
+                 [harmonics] choose = \"fixed\")",
                 plan.combs[0].lines.len(),
                 plan.combs[1].lines.len(),
-                plan.combs[2].lines.len()
+                plan.combs[2].lines.len(),
+                plan.config.model.mesh_harmonics
             );
             for w in plan.warnings() {
                 println!("  warning: {w}");
