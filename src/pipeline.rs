@@ -754,6 +754,17 @@ pub trait Sink: Send {
     fn chunk_done(&mut self) -> Result<()> {
         Ok(())
     }
+    /// An input was opened and will be diagnosed: it holds `records` records (some perhaps
+    /// skipped as done). Called before its rows; for progress.
+    fn file_opened(&mut self, _path: &Path, _records: usize) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// What the compute stage hands the writer.
+enum ToSink {
+    Opened(PathBuf, usize),
+    Rows(Vec<RecordOutcome>),
 }
 
 impl<F: FnMut(RecordOutcome) + Send> Sink for F {
@@ -855,14 +866,19 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
         // A rendezvous: the reader reads the next chunk while this one computes, no more, so
         // two chunks are in memory at most.
         let (read_tx, read_rx) = sync_channel::<Read>(0);
-        let (row_tx, row_rx) = sync_channel::<Vec<RecordOutcome>>(4);
+        let (row_tx, row_rx) = sync_channel::<ToSink>(4);
         scope.spawn(move || read_inputs(job, read_tx));
         let writer = scope.spawn(move || -> Result<()> {
-            for rows in row_rx {
-                for o in rows {
-                    sink.row(o)?;
+            for msg in row_rx {
+                match msg {
+                    ToSink::Opened(path, records) => sink.file_opened(&path, records)?,
+                    ToSink::Rows(rows) => {
+                        for o in rows {
+                            sink.row(o)?;
+                        }
+                        sink.chunk_done()?;
+                    }
                 }
-                sink.chunk_done()?;
             }
             Ok(())
         });
@@ -882,6 +898,13 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                                 source.sample_rate_hz,
                             );
                             current = Some((analyzer, reference));
+                            let opened = ToSink::Opened(
+                                source.path().to_path_buf(),
+                                source.reader.n_records(),
+                            );
+                            if row_tx.send(opened).is_err() {
+                                break;
+                            }
                             continue;
                         }
                         Err(e) => {
@@ -910,7 +933,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                         (Err(_), None) => files_failed += 1,
                     }
                 }
-                if row_tx.send(rows).is_err() {
+                if row_tx.send(ToSink::Rows(rows)).is_err() {
                     break; // the writer failed; its error is returned below
                 }
             }

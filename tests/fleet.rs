@@ -276,6 +276,23 @@ fn summary_counts_each_file_and_quiet_is_quiet() {
     let err = stderr(&o);
     assert!(err.contains("epicycle: progress: "), "{err}");
     assert!(err.contains("junk.h5"), "{err}");
+    // The total grows as inputs are opened (none is opened twice to count); the last line
+    // has every record of every input, the unreadable one counted as opened.
+    let last = err
+        .lines()
+        .filter(|l| l.starts_with("epicycle: progress: "))
+        .last()
+        .unwrap();
+    let records = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .filter(|l| !l.split(',').nth(1).unwrap_or("").is_empty())
+        .count();
+    assert!(
+        last.contains(&format!("{records}/{records} records (100 %), 5/5 files opened")),
+        "{last}"
+    );
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.summary.json")).unwrap())
             .unwrap();

@@ -309,10 +309,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let mut progress = if args.quiet {
         Progress::off()
     } else {
-        let (total, already) = count_records(&inputs, &options, &done);
+        let files = inputs.iter().filter(|p| !done.contains(p, None)).count();
         Progress::new(
-            total,
-            already,
+            files as u64,
             std::time::Duration::from_secs_f64(args.progress_interval.max(0.0)),
         )
     };
@@ -334,6 +333,8 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             progress: &mut progress,
             quiet: args.quiet,
             rows: &mut rows_written,
+            done: &done,
+            last_opened: None,
         },
     );
     progress.finish();
@@ -461,6 +462,10 @@ struct DiagnoseSink<'a> {
     progress: &'a mut Progress,
     quiet: bool,
     rows: &'a mut usize,
+    /// Rows an earlier run wrote (--resume), for the progress.
+    done: &'a Done,
+    /// The input last opened: a file-level error row for it is not another input.
+    last_opened: Option<PathBuf>,
 }
 
 impl Sink for DiagnoseSink<'_> {
@@ -486,7 +491,18 @@ impl Sink for DiagnoseSink<'_> {
         *self.rows += 1;
         if o.record.is_some() {
             self.progress.inc();
+        } else if self.last_opened.as_deref() != Some(o.file.as_path()) {
+            self.progress.file_failed();
         }
+        Ok(())
+    }
+
+    fn file_opened(&mut self, path: &Path, records: usize) -> epicycle::error::Result<()> {
+        let already = (0..records)
+            .filter(|&r| self.done.contains(path, Some(r)))
+            .count();
+        self.progress.file_opened(records as u64, already as u64);
+        self.last_opened = Some(path.to_path_buf());
         Ok(())
     }
 
@@ -496,22 +512,6 @@ impl Sink for DiagnoseSink<'_> {
             None => Ok(()),
         }
     }
-}
-
-/// Records to do and already done, for the progress: each input is opened once (and closed).
-fn count_records(inputs: &[PathBuf], options: &SourceOptions, done: &Done) -> (u64, u64) {
-    let (mut total, mut already) = (0u64, 0u64);
-    for p in inputs {
-        if done.contains(p, None) {
-            continue;
-        }
-        if let Ok(s) = epicycle::pipeline::Source::open(p, options) {
-            let n = s.reader.n_records();
-            total += n as u64;
-            already += (0..n).filter(|&r| done.contains(p, Some(r))).count() as u64;
-        }
-    }
-    (total, already)
 }
 
 /// What identifies a job for `--resume`: inputs (with sizes and times), baseline, settings,

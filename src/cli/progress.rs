@@ -9,16 +9,41 @@ pub struct Progress {
     bar: Option<ProgressBar>,
     log: Option<Log>,
     started: bool,
+    count: Count,
+}
+
+/// What is known of the work: inputs are counted up front, their records only as each is
+/// opened (opening every input once more just to count would start a reader per file).
+#[derive(Default)]
+struct Count {
+    files: u64,
+    files_seen: u64,
+    /// Records of the inputs seen so far, and how many of them an earlier run did.
+    records_seen: u64,
+    before: u64,
+    done: u64,
+}
+
+impl Count {
+    /// The records of all inputs: those seen, and the rest at the seen inputs' mean.
+    fn estimate(&self) -> u64 {
+        if self.files_seen == 0 || self.files_seen >= self.files {
+            return self.records_seen;
+        }
+        let left = self.files - self.files_seen;
+        self.records_seen
+            + (left as f64 * self.records_seen as f64 / self.files_seen as f64).round() as u64
+    }
+
+    fn exact(&self) -> bool {
+        self.files_seen >= self.files
+    }
 }
 
 struct Log {
     every: Duration,
     start: Instant,
     last: Instant,
-    /// Records done before this run (a resumed one) and in it.
-    before: u64,
-    done: u64,
-    total: u64,
 }
 
 impl Progress {
@@ -27,26 +52,31 @@ impl Progress {
             bar: None,
             log: None,
             started: false,
+            count: Count::default(),
         }
     }
 
-    /// `total` records, `already` of them done by an earlier run.
-    pub fn new(total: u64, already: u64, every: Duration) -> Progress {
+    /// Progress over `files` inputs.
+    pub fn new(files: u64, every: Duration) -> Progress {
+        let count = Count {
+            files,
+            ..Count::default()
+        };
         if std::io::stderr().is_terminal() {
-            let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+            let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
             bar.set_style(
                 ProgressStyle::with_template(
-                    "{elapsed_precise} [{wide_bar}] {pos}/{len} records, {per_sec}, ETA {eta}",
+                    "{elapsed_precise} [{wide_bar}] {pos}/{len} records ({msg}), {per_sec}, ETA {eta}",
                 )
                 .expect("a valid template")
                 .progress_chars("=> "),
             );
-            bar.set_position(already);
-            bar.reset_eta();
+            bar.set_message(format!("0/{files} files"));
             return Progress {
                 bar: Some(bar),
                 log: None,
                 started: false,
+                count,
             };
         }
         let now = Instant::now();
@@ -56,15 +86,37 @@ impl Progress {
                 every,
                 start: now,
                 last: now,
-                before: already,
-                done: 0,
-                total,
             }),
             started: false,
+            count,
         }
     }
 
+    /// An input was opened: `records` records, `already` of them done by an earlier run.
+    pub fn file_opened(&mut self, records: u64, already: u64) {
+        self.count.files_seen += 1;
+        self.count.records_seen += records;
+        self.count.before += already;
+        if let Some(b) = &self.bar {
+            b.set_length(self.count.estimate());
+            b.set_message(format!(
+                "{}/{} files",
+                self.count.files_seen, self.count.files
+            ));
+            if already > 0 {
+                b.inc(already);
+                b.reset_eta();
+            }
+        }
+    }
+
+    /// An input that could not be opened: it holds no records to count.
+    pub fn file_failed(&mut self) {
+        self.file_opened(0, 0);
+    }
+
     pub fn inc(&mut self) {
+        self.count.done += 1;
         if let Some(b) = &self.bar {
             // The rate counts from the first row, not from the baseline's measurement.
             if !self.started {
@@ -74,13 +126,12 @@ impl Progress {
             b.inc(1);
         }
         if let Some(l) = &mut self.log {
-            if l.done == 0 {
+            if self.count.done == 1 {
                 l.start = Instant::now();
             }
-            l.done += 1;
             if l.last.elapsed() >= l.every {
                 l.last = Instant::now();
-                eprintln!("{}", l.line());
+                eprintln!("{}", l.line(&self.count));
             }
         }
     }
@@ -101,20 +152,46 @@ impl Progress {
 }
 
 impl Log {
-    fn line(&self) -> String {
+    fn line(&self, c: &Count) -> String {
         let secs = self.start.elapsed().as_secs_f64().max(1e-9);
-        let rate = self.done as f64 / secs;
-        let pos = self.before + self.done;
-        let left = self.total.saturating_sub(pos);
+        let rate = c.done as f64 / secs;
+        let pos = c.before + c.done;
+        let total = c.estimate();
+        let left = total.saturating_sub(pos);
         let eta = if rate > 0.0 {
             format!("{:.0} s", left as f64 / rate)
         } else {
             "?".into()
         };
         format!(
-            "epicycle: progress: {pos}/{} records ({:.0} %), {rate:.1} records/s, ETA {eta}",
-            self.total,
-            100.0 * pos as f64 / self.total.max(1) as f64
+            "epicycle: progress: {pos}/{}{total} records ({:.0} %), {}/{} files opened, \
+             {rate:.1} records/s, ETA {eta}",
+            if c.exact() { "" } else { "~" },
+            100.0 * pos as f64 / total.max(1) as f64,
+            c.files_seen,
+            c.files
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_total_is_estimated_from_the_inputs_seen_until_all_are() {
+        let mut c = Count {
+            files: 4,
+            ..Count::default()
+        };
+        assert_eq!(c.estimate(), 0);
+        c.files_seen = 1;
+        c.records_seen = 10;
+        assert_eq!(c.estimate(), 40);
+        assert!(!c.exact());
+        c.files_seen = 4;
+        c.records_seen = 31;
+        assert_eq!(c.estimate(), 31);
+        assert!(c.exact());
     }
 }
