@@ -280,8 +280,7 @@ fn summary_counts_each_file_and_quiet_is_quiet() {
     // has every record of every input, the unreadable one counted as opened.
     let last = err
         .lines()
-        .filter(|l| l.starts_with("epicycle: progress: "))
-        .last()
+        .rfind(|l| l.starts_with("epicycle: progress: "))
         .unwrap();
     let records = std::fs::read_to_string(&out)
         .unwrap()
@@ -290,7 +289,9 @@ fn summary_counts_each_file_and_quiet_is_quiet() {
         .filter(|l| !l.split(',').nth(1).unwrap_or("").is_empty())
         .count();
     assert!(
-        last.contains(&format!("{records}/{records} records (100 %), 5/5 files opened")),
+        last.contains(&format!(
+            "{records}/{records} records (100 %), 5/5 files opened"
+        )),
         "{last}"
     );
     let summary: serde_json::Value =

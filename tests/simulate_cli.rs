@@ -27,7 +27,7 @@ fn calibrate_writes_per_location_thresholds_that_diagnose_uses() {
     std::fs::write(
         file("box.toml"),
         "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\n\
-         [simulation]\ninput_rpm = 913\n",
+         [simulation]\ninput_rpm = 913\n\n[comb]\nfloor_gate = 4.0\n",
     )
     .unwrap();
     let calibrate = |extra: &[&str], out: &str| {
@@ -70,6 +70,13 @@ fn calibrate_writes_per_location_thresholds_that_diagnose_uses() {
     let ring = &t["ring"];
     assert!(t.get("sun").is_none(), "{text}");
     assert!(text.contains("# sun: not calibrated"), "{text}");
+    // The settings the thresholds were calibrated with travel with them.
+    assert_eq!(table["comb"]["floor_gate"].as_float(), Some(4.0), "{text}");
+    assert_eq!(
+        table["simulation"]["input_rpm"].as_integer(),
+        Some(913),
+        "{text}"
+    );
     let (alarm, moderate, severe) = (
         t["alarm"].as_float().unwrap(),
         ring["moderate"].as_float().unwrap(),

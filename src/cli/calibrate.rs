@@ -7,7 +7,6 @@ use std::path::PathBuf;
 use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
-use epicycle::plan::DiagnosisConfig;
 use epicycle::simulate::study::{
     calibration_lines, markdown_table, run_study, thresholds_toml, StudyConfig,
 };
@@ -59,7 +58,7 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         .clone()
         .unwrap_or_else(|| tmp.path().to_path_buf());
     let backend = args.backend.open()?;
-    let diagnosis = DiagnosisConfig::default();
+    let diagnosis = args.sim.diagnosis()?;
     let mut result = run_study(&study, &dir, &diagnosis, backend.as_ref())?;
     let calibration = result.calibrate(&locations)?;
     let thresholds = calibration.thresholds();
@@ -87,7 +86,10 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         base.snr_db,
         base.input_rpm
     );
-    let toml = thresholds_toml(&header, &base.gearbox, &calibration, &t);
+    let mut toml = thresholds_toml(&header, &base.gearbox, &calibration, &t);
+    if let Some(path) = &args.sim.gearbox {
+        toml = with_settings_of(path, toml)?;
+    }
     match &args.output {
         Some(p) => {
             write_whole(p, &toml)?;
@@ -106,6 +108,29 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         outcome = Outcome::SomeFailed;
     }
     Ok(outcome)
+}
+
+/// `toml` with the other sections of the user's gearbox file (`[comb]`, `[model]`,
+/// `[simulation]`, ...) put in after its header comment: the thresholds hold only for the
+/// settings they were calibrated with, so `diagnose --gearbox` on the written file must use
+/// them too. First, so that no copied key falls into one of our tables.
+fn with_settings_of(path: &std::path::Path, toml: String) -> Result<String> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .with_context(|| format!("reading {}", path.display()))?;
+    table.remove("gearbox");
+    table.remove("thresholds");
+    if table.is_empty() {
+        return Ok(toml);
+    }
+    let copied = toml::to_string(&table).context("writing the copied settings")?;
+    let (header, rest) = toml.split_once('\n').unwrap_or((&toml, ""));
+    Ok(format!(
+        "{header}\n# Settings copied from {}: the thresholds were calibrated with them.\n{copied}\n{rest}",
+        path.display()
+    ))
 }
 
 /// Writes `text` to a temporary file beside `path` and renames it over `path`, so an

@@ -49,6 +49,16 @@ pub struct SimArgs {
 }
 
 impl SimArgs {
+    /// The diagnosis settings `study` and `calibrate` diagnose their runs with: the gearbox
+    /// file's `[comb]`, `[model]`, `[thresholds]`, ... sections, as `diagnose --gearbox` reads
+    /// them, or the defaults without a file.
+    pub fn diagnosis(&self) -> Result<epicycle::plan::DiagnosisConfig> {
+        Ok(match &self.gearbox {
+            Some(path) => epicycle::config::ConfigFile::load(path)?.diagnosis,
+            None => epicycle::plan::DiagnosisConfig::default(),
+        })
+    }
+
     pub fn config(&self) -> Result<SimConfig> {
         let mut c = SimConfig::paper();
         if let Some(path) = &self.gearbox {

@@ -7,7 +7,6 @@ use std::path::PathBuf;
 use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
 use epicycle::geometry::Fault;
-use epicycle::plan::DiagnosisConfig;
 use epicycle::simulate::study::{
     calibration_lines, markdown_table, run_study, StudyConfig, PAPER_MODERATE, PAPER_SEVERE,
 };
@@ -46,7 +45,7 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
         seed: args.sim.seed,
         ..StudyConfig::paper(base)
     };
-    let diagnosis = DiagnosisConfig::default();
+    let diagnosis = args.sim.diagnosis()?;
     let backend = args.backend.open()?;
     let mut result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;
     let calibration = result.calibrate(&Fault::ALL)?;
