@@ -49,8 +49,38 @@ impl ConfigFile {
     pub fn parse(text: &str) -> std::result::Result<Self, String> {
         let file: ConfigFile = toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
         file.diagnosis.validate().map_err(|e| e.to_string())?;
+        // A misspelt key would otherwise be ignored without a word and its default used.
+        let given: toml::Table = text.parse().map_err(|e| format!("invalid TOML: {e}"))?;
+        let known = toml::Table::try_from(&file).map_err(|e| format!("internal: {e}"))?;
+        if let Some(key) = unknown_key(&given, &known, "") {
+            return Err(format!(
+                "unknown setting `{key}` (misspelt, or not for this version?)"
+            ));
+        }
         Ok(file)
     }
+}
+
+/// Sections read by other parts of the program from the same file.
+const OTHER_SECTIONS: &[&str] = &["simulation"];
+
+/// The first key of `given` that `known` (what the parsed file writes back) does not have.
+fn unknown_key(given: &toml::Table, known: &toml::Table, prefix: &str) -> Option<String> {
+    given.iter().find_map(|(k, v)| {
+        if prefix.is_empty() && OTHER_SECTIONS.contains(&k.as_str()) {
+            return None;
+        }
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match (v, known.get(k)) {
+            (_, None) => Some(path),
+            (toml::Value::Table(g), Some(toml::Value::Table(kn))) => unknown_key(g, kn, &path),
+            _ => None,
+        }
+    })
 }
 
 #[cfg(test)]
@@ -100,6 +130,24 @@ mod tests {
         assert_eq!(f.diagnosis.harmonics.choose, HarmonicsMode::Fixed);
         assert_eq!(f.diagnosis.model.mesh_harmonics, vec![5, 7]);
         assert!(ConfigFile::parse("[harmonics]\nchoose = \"sometimes\"\n").is_err());
+    }
+
+    #[test]
+    fn rejects_misspelt_keys_and_keeps_other_sections() {
+        let e = ConfigFile::parse("[comb]\nfloor_gate_db = 6.0\n").unwrap_err();
+        assert!(e.contains("`comb.floor_gate_db`"), "{e}");
+        let e = ConfigFile::parse("[thersholds]\nalarm = 0.1\n").unwrap_err();
+        assert!(e.contains("`thersholds`"), "{e}");
+        let e = ConfigFile::parse("[gearbox]\nring_teeth = 84\nsun_teeth = 28\nplanet_teeth = 28\nplanets = 4\nplanet = 3\n")
+            .unwrap_err();
+        assert!(e.contains("`gearbox.planet`"), "{e}");
+        ConfigFile::parse("[simulation]\ninput_rpm = 913\n[comb]\nfloor_gate = 4.0\n").unwrap();
+        let shipped = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/datasets/paper-box/gearbox.toml"
+        ))
+        .unwrap();
+        ConfigFile::parse(&shipped).unwrap();
     }
 
     #[test]

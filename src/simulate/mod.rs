@@ -92,7 +92,7 @@ pub struct Inertia {
 /// Physical parameters. Defaults: the paper where it gives a value, Lin & Parker (1999)
 /// otherwise, our choices last (see the module docs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Parameters {
     pub sun: Inertia,
     pub ring: Inertia,
@@ -250,7 +250,7 @@ fn non_negative(name: &'static str, v: f64) -> Result<()> {
 
 /// The fixed-axis pair after the planetary stage: a wheel on the sun shaft and a pinion.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FixedStage {
     pub wheel_teeth: u32,
     pub pinion_teeth: u32,
@@ -1062,6 +1062,7 @@ pub fn write_simulated(path: &Path, config: &SimConfig, records: &[SimRecord]) -
 /// k_min = 3e8
 /// ```
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SimulationSection {
     pub input_rpm: Option<f64>,
     pub fixed_stage: Option<FixedStage>,

@@ -369,3 +369,29 @@ fn simulate_and_diagnose_agree_on_the_sample_rate() {
     // The range straddles the limit.
     assert!(refused > 0 && refused < 4, "{refused}");
 }
+
+#[test]
+fn a_misspelt_simulation_setting_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("box.toml");
+    std::fs::write(
+        &path,
+        "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\
+         [simulation]\ninput_rmp = 900\n",
+    )
+    .unwrap();
+    let e = load_simulation_file(&path).unwrap_err().to_string();
+    assert!(e.contains("input_rmp"), "{e}");
+    std::fs::write(
+        &path,
+        "[simulation]\ninput_rpm = 900\n[simulation.parameters]\nk_mn = 3e8\n",
+    )
+    .unwrap();
+    let e = load_simulation_file(&path).unwrap_err().to_string();
+    assert!(e.contains("k_mn"), "{e}");
+    std::fs::write(&path, "[simulation]\ninput_rpm = 900\n").unwrap();
+    assert_eq!(
+        load_simulation_file(&path).unwrap().1.unwrap().input_rpm,
+        Some(900.0)
+    );
+}
