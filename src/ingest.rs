@@ -130,6 +130,21 @@ impl Reader {
         }
     }
 
+    /// True when later reads of this file cannot succeed: its worker was given up (it hung,
+    /// or crashed [`MAX_CRASHES_IN_A_ROW`] times in a row). A chunk that failed otherwise may
+    /// be read again record by record, to keep the records that are readable.
+    pub fn given_up(&self) -> bool {
+        match self {
+            Reader::Local(_) => false,
+            Reader::Worker(w) => w
+                .live
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .dead
+                .is_some(),
+        }
+    }
+
     /// See [`ArchiveReader::read_records`].
     pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
         match self {
@@ -167,9 +182,16 @@ pub struct WorkerReader {
 #[derive(Debug, Default)]
 struct Live {
     proc: Option<WorkerProc>,
-    /// Why the worker died; every later read gets this reason.
+    /// Why the file is given up; every later read gets this reason.
     dead: Option<String>,
+    /// Workers that died in a row on this file. A crash may be one damaged record, so a later
+    /// read starts a fresh worker, up to [`MAX_CRASHES_IN_A_ROW`].
+    crashes: u32,
 }
+
+/// Worker deaths in a row after which a file is given up (a hang gives it up at once: each
+/// retry would wait the whole timeout again).
+const MAX_CRASHES_IN_A_ROW: u32 = 3;
 
 #[derive(Debug)]
 struct WorkerProc {
@@ -371,9 +393,22 @@ impl WorkerReader {
                     .collect()
             });
         if let Some(why) = &proc.dead {
-            live.dead = Some(why.clone());
+            let hung = proc.watchdog.fired();
+            let why = why.clone();
             live.proc = None;
-        } else if end == n {
+            live.crashes += 1;
+            if hung {
+                live.dead = Some(why);
+            } else if live.crashes >= MAX_CRASHES_IN_A_ROW {
+                live.dead = Some(format!(
+                    "{why}; the file was given up after {MAX_CRASHES_IN_A_ROW} reader crashes \
+                     in a row"
+                ));
+            }
+        } else if rows.is_ok() {
+            live.crashes = 0;
+        }
+        if live.dead.is_none() && end == n {
             // The last chunk: let the worker go.
             live.proc = None;
         }
@@ -613,15 +648,22 @@ fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
     v.into_iter().flat_map(f64::to_le_bytes).collect()
 }
 
-/// What a test hook (`env`) asks for this file: on open (`Some(None)`), or at a record.
-fn test_hook(env: &str, path: &Path) -> Option<Option<u64>> {
-    let spec = std::env::var(env).ok()?;
-    let file = path.file_name()?.to_str()?;
-    spec.split(',').find_map(|one| match one.split_once('@') {
-        Some((n, k)) if n == file => Some(Some(k.parse().ok()?)),
-        None if one == file => Some(None),
-        _ => None,
-    })
+/// What a test hook (`env`) asks for this file: every entry naming it, `None` for the open,
+/// `Some(k)` for a chunk holding record k.
+fn test_hook(env: &str, path: &Path) -> Vec<Option<u64>> {
+    let (Ok(spec), Some(file)) = (
+        std::env::var(env),
+        path.file_name().and_then(|f| f.to_str()),
+    ) else {
+        return Vec::new();
+    };
+    spec.split(',')
+        .filter_map(|one| match one.split_once('@') {
+            Some((n, k)) if n == file => Some(Some(k.parse().ok()?)),
+            None if one == file => Some(None),
+            _ => None,
+        })
+        .collect()
 }
 
 /// Caps the worker's address space (default 4 GiB, `EPICYCLE_WORKER_MEMORY_MB` overrides): a
@@ -674,10 +716,10 @@ pub fn serve(
     limit_memory();
     let hook = test_hook(CRASH_HOOK_ENV, path);
     let hang = test_hook(HANG_HOOK_ENV, path);
-    if hook == Some(None) {
+    if hook.contains(&None) {
         crash();
     }
-    if hang == Some(None) {
+    if hang.contains(&None) {
         hang_forever();
     }
     let opened = serde_json::from_str::<Layout>(layout_json)
@@ -716,11 +758,15 @@ pub fn serve(
         }
         let start = u64::from_le_bytes(req[..8].try_into().unwrap());
         let count = u64::from_le_bytes(req[8..].try_into().unwrap());
-        let asked = |h: Option<Option<u64>>| matches!(h, Some(Some(k)) if (start..start.saturating_add(count)).contains(&k));
-        if asked(hook) {
+        let asked = |h: &[Option<u64>]| {
+            h.iter()
+                .flatten()
+                .any(|k| (start..start.saturating_add(count)).contains(k))
+        };
+        if asked(&hook) {
             crash();
         }
-        if asked(hang) {
+        if asked(&hang) {
             hang_forever();
         }
         match reader.read_records(start as usize, count as usize) {

@@ -826,14 +826,25 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
                 .collect();
             if !todo.is_empty() {
                 let signals = source.reader.read_records(start, count);
-                let chunk = Read::Chunk {
-                    source: source.clone(),
-                    start,
-                    todo,
-                    signals,
+                // A chunk that failed as a whole (a damaged record, a worker crash) is read
+                // again record by record, so only the records that cannot be read fail.
+                let chunks = match signals {
+                    Err(_) if count > 1 && !source.reader.given_up() => todo
+                        .iter()
+                        .map(|&r| (r, vec![r], source.reader.read_records(r, 1)))
+                        .collect(),
+                    signals => vec![(start, todo, signals)],
                 };
-                if tx.send(chunk).is_err() {
-                    return;
+                for (start, todo, signals) in chunks {
+                    let chunk = Read::Chunk {
+                        source: source.clone(),
+                        start,
+                        todo,
+                        signals,
+                    };
+                    if tx.send(chunk).is_err() {
+                        return;
+                    }
                 }
             }
             start += count;

@@ -49,12 +49,15 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
         open[0]
     );
 
-    // Chunks of 2: records 0 and 1 arrived before the crash in the chunk holding record 3.
+    // Chunks of 2: the chunk holding record 3 crashes its worker; it is read again record by
+    // record by fresh workers, so only record 3 (which crashes every time) is lost, and the
+    // chunks after it are read as usual.
+    assert!(n > 5, "the fleet needs records after the crash");
     let mid = of("crash_mid.h5");
     assert_eq!(mid.len(), n);
     for (k, r) in mid.iter().enumerate() {
         assert_eq!(r["record"], k);
-        if k < 2 {
+        if k != 3 {
             assert_eq!(r["alr"], good[k]["alr"], "record {k}");
         } else {
             let e = r["error"].as_str().unwrap();
@@ -142,6 +145,43 @@ fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
             );
         }
     }
+}
+
+/// A file whose every read crashes is given up after three crashes in a row: its records
+/// all get the crash, and the run does not start a worker per record.
+#[test]
+fn a_file_that_crashes_on_every_read_is_given_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.6], 1, 5);
+    let (base, test, truth) = write_fleet(dir.path(), &config);
+    let n = truth.len();
+    let bad = dir.path().join("always.h5");
+    std::fs::copy(&test, &bad).unwrap();
+    let hook: Vec<String> = (0..n).map(|k| format!("always.h5@{k}")).collect();
+    let out = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(["diagnose", bad.to_str().unwrap(), "--baseline"])
+        .arg(&base)
+        .args(["--format", "json", "--chunk-records", "4"])
+        .env(epicycle::ingest::CRASH_HOOK_ENV, hook.join(","))
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), n);
+    for (k, r) in rows.iter().enumerate() {
+        let e = r["error"]
+            .as_str()
+            .unwrap_or_else(|| panic!("record {k}: {r}"));
+        assert!(e.contains("crashed"), "{e}");
+    }
+    // The chunk, then records 0 and 1 alone: three crashes, and the rest is not tried.
+    let last = rows[n - 1]["error"].as_str().unwrap();
+    assert!(
+        last.contains("given up after 3 reader crashes in a row"),
+        "{last}"
+    );
+    assert!(!rows[1]["error"].as_str().unwrap().contains("given up"));
 }
 
 #[test]
