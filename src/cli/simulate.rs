@@ -22,7 +22,8 @@ pub enum FaultArg {
 #[derive(Args, Debug, Clone)]
 pub struct SimArgs {
     /// TOML with [gearbox] and optional [simulation] (input_rpm, fixed_stage, parameters);
-    /// default: the paper's box with its fixed-axis stage.
+    /// default: the paper's box with its fixed-axis stage. `study` and `calibrate` also
+    /// diagnose with its [comb], [model], ... sections, as `diagnose --gearbox` would.
     #[arg(long, value_name = "FILE.toml")]
     pub gearbox: Option<PathBuf>,
     /// Input (carrier) speed in rpm [default: the file's, or 913].
