@@ -6,21 +6,36 @@ mod common;
 use common::*;
 use std::process::Command;
 
+/// A small synthetic fleet written once and copied into `dir/inputs` under each name: the
+/// inputs folder, the baseline and the records per copy.
+fn copies_of_a_fleet(
+    dir: &std::path::Path,
+    names: &[&str],
+) -> (std::path::PathBuf, std::path::PathBuf, usize) {
+    let inputs = dir.join("inputs");
+    std::fs::create_dir(&inputs).unwrap();
+    let (base, test, truth) = write_fleet(dir, &fleet_config(&[0.6], 1, 5));
+    for name in names {
+        std::fs::copy(&test, inputs.join(name)).unwrap();
+    }
+    (inputs, base, truth.len())
+}
+
+/// `epicycle diagnose INPUTS --baseline BASE --format json --chunk-records 2`, to be run.
+fn diagnose_dir(inputs: &std::path::Path, base: &std::path::Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+    c.args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
+        .arg(base)
+        .args(["--format", "json", "--chunk-records", "2"]);
+    c
+}
+
 #[test]
 fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
     let dir = tempfile::tempdir().unwrap();
-    let inputs = dir.path().join("inputs");
-    std::fs::create_dir(&inputs).unwrap();
-    let config = fleet_config(&[0.6], 1, 5);
-    let (base, test, truth) = write_fleet(dir.path(), &config);
-    let n = truth.len();
-    for name in ["a_good.h5", "crash_open.h5", "crash_mid.h5"] {
-        std::fs::copy(&test, inputs.join(name)).unwrap();
-    }
-    let out = Command::new(env!("CARGO_BIN_EXE_epicycle"))
-        .args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
-        .arg(&base)
-        .args(["--format", "json", "--chunk-records", "2"])
+    let (inputs, base, n) =
+        copies_of_a_fleet(dir.path(), &["a_good.h5", "crash_open.h5", "crash_mid.h5"]);
+    let out = diagnose_dir(&inputs, &base)
         .env(
             epicycle::ingest::CRASH_HOOK_ENV,
             "crash_open.h5,crash_mid.h5@3",
@@ -80,18 +95,9 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
 #[test]
 fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
     let dir = tempfile::tempdir().unwrap();
-    let inputs = dir.path().join("inputs");
-    std::fs::create_dir(&inputs).unwrap();
-    let config = fleet_config(&[0.6], 1, 5);
-    let (base, test, truth) = write_fleet(dir.path(), &config);
-    let n = truth.len();
-    for name in ["a_good.h5", "hang_open.h5", "hang_mid.h5"] {
-        std::fs::copy(&test, inputs.join(name)).unwrap();
-    }
-    let child = Command::new(env!("CARGO_BIN_EXE_epicycle"))
-        .args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
-        .arg(&base)
-        .args(["--format", "json", "--chunk-records", "2"])
+    let (inputs, base, n) =
+        copies_of_a_fleet(dir.path(), &["a_good.h5", "hang_open.h5", "hang_mid.h5"]);
+    let child = diagnose_dir(&inputs, &base)
         .env(
             epicycle::ingest::HANG_HOOK_ENV,
             "hang_open.h5,hang_mid.h5@3",
@@ -152,16 +158,9 @@ fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
 #[test]
 fn a_file_that_crashes_on_every_read_is_given_up() {
     let dir = tempfile::tempdir().unwrap();
-    let config = fleet_config(&[0.6], 1, 5);
-    let (base, test, truth) = write_fleet(dir.path(), &config);
-    let n = truth.len();
-    let bad = dir.path().join("always.h5");
-    std::fs::copy(&test, &bad).unwrap();
+    let (inputs, base, n) = copies_of_a_fleet(dir.path(), &["always.h5"]);
     let hook: Vec<String> = (0..n).map(|k| format!("always.h5@{k}")).collect();
-    let out = Command::new(env!("CARGO_BIN_EXE_epicycle"))
-        .args(["diagnose", bad.to_str().unwrap(), "--baseline"])
-        .arg(&base)
-        .args(["--format", "json", "--chunk-records", "4"])
+    let out = diagnose_dir(&inputs, &base)
         .env(epicycle::ingest::CRASH_HOOK_ENV, hook.join(","))
         .output()
         .unwrap();
