@@ -21,6 +21,13 @@ fn copies_of_a_fleet(
     (inputs, base, truth.len())
 }
 
+/// The rows of the input whose path ends with `name`.
+fn rows_of<'a>(rows: &'a [serde_json::Value], name: &str) -> Vec<&'a serde_json::Value> {
+    rows.iter()
+        .filter(|r| r["file"].as_str().unwrap().ends_with(name))
+        .collect()
+}
+
 /// `epicycle diagnose INPUTS --baseline BASE --format json --chunk-records 2`, to be run.
 fn diagnose_dir(inputs: &std::path::Path, base: &std::path::Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
@@ -45,11 +52,7 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
     let rows = json_lines(&stdout(&out));
-    let of = |name: &str| -> Vec<&serde_json::Value> {
-        rows.iter()
-            .filter(|r| r["file"].as_str().unwrap().ends_with(name))
-            .collect()
-    };
+    let of = |name: &str| rows_of(&rows, name);
     let good = of("a_good.h5");
     assert_eq!(good.len(), n);
     assert!(good.iter().all(|r| r["error"].is_null()));
@@ -122,11 +125,7 @@ fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
     let rows = json_lines(&stdout(&out));
-    let of = |name: &str| -> Vec<&serde_json::Value> {
-        rows.iter()
-            .filter(|r| r["file"].as_str().unwrap().ends_with(name))
-            .collect()
-    };
+    let of = |name: &str| rows_of(&rows, name);
     let good = of("a_good.h5");
     assert_eq!(good.len(), n);
     assert!(good.iter().all(|r| r["error"].is_null()));

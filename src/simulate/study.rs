@@ -509,8 +509,8 @@ pub fn thresholds_toml(
         t.alarm, t.moderate, t.severe
     ));
     for l in &c.locations {
-        match (&l.grades, t.own_grades(l.fault)) {
-            (Ok(_), Some(g)) => toml.push_str(&format!(
+        match &l.grades {
+            Ok(g) => toml.push_str(&format!(
                 "\n# {}: ALR {:?} at 10 % loss{}, {:?} at 40 %.\n[thresholds.{}]\nmoderate = {:?}\nsevere = {:?}\n",
                 l.fault,
                 l.alr_10,
@@ -524,11 +524,10 @@ pub fn thresholds_toml(
                 g.moderate,
                 g.severe
             )),
-            (Err(e), _) => toml.push_str(&format!(
+            Err(e) => toml.push_str(&format!(
                 "\n# {}: not calibrated, the common grades apply: {e}\n",
                 l.fault
             )),
-            _ => {}
         }
     }
     toml
