@@ -1,35 +1,33 @@
 //! epicycle: the diagnostic scheme of Hong, Qu, Dhupia et al., "Vibration based diagnosis for
-//! planetary gearboxes using an analytical model", as a library. One module per step:
-//! [`geometry`] (kinematics), [`model`] (eqs 1-5 and templates), [`spectrum`], [`comb`] (the
-//! comb filter), [`indicator`] (ALR, location, severity), [`plan`] (all of it prepared once per
-//! gearbox), [`backend`] (CPU, and the seam for others), [`baseline`] (saved baselines, per-file
-//! baselines), [`pipeline`] (records and archives), [`archive`] (HDF5), [`report`], [`journal`]
-//! (resumable runs), [`summary`], [`merge`] (shards), [`synth`] (records from the analytical model), [`track`]
-//! (tachless order tracking), [`simulate`] (records from the lumped-parameter dynamic model of
-//! section 4.1), [`figures`].
+//! planetary gearboxes using an analytical model", as a library.
+//!
+//! Five parts, whose dependencies run one way (`cli → simulate → fleet → backend → method`;
+//! `tests/layout.rs` guards it):
+//! - [`method`]: the paper's steps as plain data and functions (geometry, model, spectrum,
+//!   track, comb, envelope, indicator, plan, config);
+//! - [`backend`]: executes a plan over a batch of records, on the CPU (the oracle) or a GPU;
+//! - [`fleet`]: reads archives and runs jobs over them: baselines, reports, journals, shards;
+//! - [`simulate`]: test signals, from the lumped-parameter dynamic model and from the
+//!   analytical model ([`simulate::synth`]), and figures;
+//! - the `epicycle` binary's `cli` module, thin glue that parses arguments and reports.
+//!
+//! The entry points a library user needs are re-exported here: a [`GearboxSpec`] and a
+//! [`DiagnosisConfig`] make a [`Plan`]; a [`Job`] over archives, diagnosed against
+//! [`References`] (a [`SavedBaseline`] or a [`BaselineMap`]), runs with [`run_job`] on a
+//! [`Backend`] such as [`CpuBackend`].
 
 // Parameter checks are written `!(x > 0.0)` on purpose: they reject NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-pub mod archive;
 pub mod backend;
-pub mod baseline;
-pub mod comb;
-pub mod config;
-pub mod envelope;
 pub mod error;
-pub mod figures;
-pub mod geometry;
-pub mod indicator;
-pub mod ingest;
-pub mod journal;
-pub mod merge;
-pub mod model;
-pub mod pipeline;
-pub mod plan;
-pub mod report;
+pub mod fleet;
+pub mod method;
 pub mod simulate;
-pub mod spectrum;
-pub mod summary;
-pub mod synth;
-pub mod track;
+
+pub use backend::{cpu::CpuBackend, Backend};
+pub use error::{Error, Result};
+pub use fleet::baseline::{BaselineMap, References, SavedBaseline};
+pub use fleet::pipeline::{run_job, Job};
+pub use method::geometry::{Fault, Gearbox, GearboxSpec};
+pub use method::plan::{DiagnosisConfig, Plan};

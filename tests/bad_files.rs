@@ -130,8 +130,9 @@ fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_f
     let config = fleet_config(&[0.6], 1, 11);
     let fleet = config.generate().unwrap();
     let base = root.path().join("baseline.h5");
-    epicycle::synth::write_records(&base, &config, &fleet.baseline).unwrap();
-    epicycle::synth::write_records(&inputs.join("good.h5"), &config, &fleet.test).unwrap();
+    epicycle::simulate::synth::write_records(&base, &config, &fleet.baseline).unwrap();
+    epicycle::simulate::synth::write_records(&inputs.join("good.h5"), &config, &fleet.test)
+        .unwrap();
     let n = fleet.test.len();
     assert!(n >= 7, "{n}");
     write_corpus(py, &inputs);

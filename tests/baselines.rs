@@ -4,8 +4,8 @@
 mod common;
 
 use common::*;
-use epicycle::geometry::{Fault, GearboxSpec};
-use epicycle::synth::FleetConfig;
+use epicycle::method::geometry::{Fault, GearboxSpec};
+use epicycle::simulate::synth::FleetConfig;
 use std::path::{Path, PathBuf};
 
 fn build(input: &Path, output: &Path, extra: &[&str]) -> std::process::Output {

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use epicycle::geometry::GearboxSpec;
+use epicycle::method::geometry::GearboxSpec;
 
 #[test]
 fn locates_moderate_and_large_faults_and_leaves_healthy_records_alone() {
@@ -114,13 +114,13 @@ fn bad_records_are_reported_and_the_rest_is_diagnosed() {
     let config = fleet_config(&[0.5], 1, 9);
     let fleet = config.generate().unwrap();
     let base = dir.path().join("baseline.h5");
-    epicycle::synth::write_records(&base, &config, &fleet.baseline).unwrap();
+    epicycle::simulate::synth::write_records(&base, &config, &fleet.baseline).unwrap();
     let mut records = fleet.test.clone();
     records[1].signal[100] = f64::NAN;
     records[2].signal[7] = f64::INFINITY;
     records[3].input_rpm = -5.0;
     let test = dir.path().join("bad.h5");
-    epicycle::synth::write_records(&test, &config, &records).unwrap();
+    epicycle::simulate::synth::write_records(&test, &config, &records).unwrap();
     let out = diagnose_paths(&test, &base, &[]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let rows = json_lines(&stdout(&out));
@@ -178,7 +178,7 @@ fn missing_datasets_wrong_rank_and_other_gearbox_are_file_errors() {
     let (base, test, truth) = write_fleet(dir.path(), &config);
 
     // A baseline of another gear set.
-    let other_cfg = epicycle::synth::FleetConfig {
+    let other_cfg = epicycle::simulate::synth::FleetConfig {
         gearbox: GearboxSpec::new(84, 28, 28, 4),
         nominal_rpm: 350.0,
         ..config.clone()

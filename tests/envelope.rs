@@ -4,11 +4,12 @@
 mod common;
 
 use epicycle::backend::cpu::CpuBackend;
-use epicycle::geometry::{Fault, GearboxSpec};
-use epicycle::indicator::{Location, Witness};
-use epicycle::pipeline::{run_job, Job, SourceOptions};
-use epicycle::plan::DiagnosisConfig;
-use epicycle::synth::{FleetConfig, SensorConfig};
+use epicycle::fleet::pipeline::{run_job, Job};
+use epicycle::fleet::source::SourceOptions;
+use epicycle::method::geometry::{Fault, GearboxSpec};
+use epicycle::method::indicator::{Location, Witness};
+use epicycle::method::plan::DiagnosisConfig;
+use epicycle::simulate::synth::{FleetConfig, SensorConfig};
 
 /// Na=84/Ns=21/Np=31/P=3 (the exclusive sun comb is empty), a window weight of 0.2 and the
 /// strongest mesh harmonic at 5.

@@ -10,11 +10,11 @@ use std::sync::{Arc, Mutex};
 
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, ALR_TOLERANCE};
 use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands, WithCpuFallback};
-use epicycle::comb::{Band, LineMeasure};
 use epicycle::error::{Error, Result};
-use epicycle::geometry::{Gearbox, GearboxSpec};
-use epicycle::indicator::{combine_baseline, locate, Alr};
-use epicycle::plan::{DiagnosisConfig, Plan};
+use epicycle::method::comb::{Band, LineMeasure};
+use epicycle::method::geometry::{Gearbox, GearboxSpec};
+use epicycle::method::indicator::{combine_baseline, locate, Alr};
+use epicycle::method::plan::{DiagnosisConfig, Plan};
 
 fn gpu() -> Option<GpuBackend> {
     match GpuContext::new(AdapterChoice::Any) {
@@ -182,7 +182,7 @@ impl Backend for LostDevice {
     }
     fn measure(
         &self,
-        _: &epicycle::comb::CombConfig,
+        _: &epicycle::method::comb::CombConfig,
         _: &[RecordBands],
     ) -> Result<Vec<Vec<LineMeasure>>> {
         Err(Error::Backend {

@@ -44,7 +44,7 @@ fn a_worker_crash_costs_only_its_file_or_its_remaining_records() {
         copies_of_a_fleet(dir.path(), &["a_good.h5", "crash_open.h5", "crash_mid.h5"]);
     let out = diagnose_dir(&inputs, &base)
         .env(
-            epicycle::ingest::CRASH_HOOK_ENV,
+            epicycle::fleet::ingest::CRASH_HOOK_ENV,
             "crash_open.h5,crash_mid.h5@3",
         )
         .output()
@@ -102,10 +102,10 @@ fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
         copies_of_a_fleet(dir.path(), &["a_good.h5", "hang_open.h5", "hang_mid.h5"]);
     let child = diagnose_dir(&inputs, &base)
         .env(
-            epicycle::ingest::HANG_HOOK_ENV,
+            epicycle::fleet::ingest::HANG_HOOK_ENV,
             "hang_open.h5,hang_mid.h5@3",
         )
-        .env(epicycle::ingest::READ_TIMEOUT_ENV, "1")
+        .env(epicycle::fleet::ingest::READ_TIMEOUT_ENV, "1")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -160,7 +160,7 @@ fn a_file_that_crashes_on_every_read_is_given_up() {
     let (inputs, base, n) = copies_of_a_fleet(dir.path(), &["always.h5"]);
     let hook: Vec<String> = (0..n).map(|k| format!("always.h5@{k}")).collect();
     let out = diagnose_dir(&inputs, &base)
-        .env(epicycle::ingest::CRASH_HOOK_ENV, hook.join(","))
+        .env(epicycle::fleet::ingest::CRASH_HOOK_ENV, hook.join(","))
         .output()
         .unwrap();
     let err = stderr(&out);
@@ -222,18 +222,18 @@ fn workers_run_only_while_records_are_read() {
     let signals: Vec<Vec<f64>> = (0..5).map(|r| vec![r as f64; 32]).collect();
     write_signals(
         &path,
-        &epicycle::geometry::GearboxSpec::paper_simulation(),
+        &epicycle::method::geometry::GearboxSpec::paper_simulation(),
         1000.0,
         &signals,
         900.0,
     );
-    let options = epicycle::pipeline::SourceOptions {
+    let options = epicycle::fleet::source::SourceOptions {
         isolation: Some(env!("CARGO_BIN_EXE_epicycle").into()),
         chunk_records: 2,
         ..Default::default()
     };
     let sources: Vec<_> = (0..20)
-        .map(|_| epicycle::pipeline::Source::open(&path, &options).unwrap())
+        .map(|_| epicycle::fleet::source::Source::open(&path, &options).unwrap())
         .collect();
     assert_eq!(children(&path), 0, "no worker stays up after the metadata");
     let s = &sources[0];

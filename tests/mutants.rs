@@ -129,10 +129,10 @@ fn ingest_never_panics_on_mutants() {
         .map(|r| (0..64).map(|k| ((r * 64 + k) as f64).sin()).collect())
         .collect();
     let ids: Vec<String> = (0..3).map(|i| format!("rec-{i}")).collect();
-    epicycle::archive::write_archive(
+    epicycle::fleet::archive::write_archive(
         &path,
-        &epicycle::archive::ArchiveContents {
-            gearbox: &epicycle::geometry::GearboxSpec::paper_simulation(),
+        &epicycle::fleet::archive::ArchiveContents {
+            gearbox: &epicycle::method::geometry::GearboxSpec::paper_simulation(),
             sample_rate_hz: 1000.0,
             signals: &signals,
             input_rpm: &[900.0, 910.0, 920.0],
@@ -142,9 +142,9 @@ fn ingest_never_panics_on_mutants() {
         },
     )
     .unwrap();
-    let layout = epicycle::archive::Layout::default();
+    let layout = epicycle::fleet::archive::Layout::default();
     let exe = Path::new(env!("CARGO_BIN_EXE_epicycle"));
-    use epicycle::ingest::exercise;
+    use epicycle::fleet::ingest::exercise;
     assert_eq!(exercise(&path, &layout, None).unwrap(), 3);
     assert_eq!(exercise(&path, &layout, Some(exe)).unwrap(), 3);
     let bytes = std::fs::read(&path).unwrap();

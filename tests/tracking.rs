@@ -3,7 +3,7 @@
 mod common;
 
 use common::*;
-use epicycle::synth::{FleetConfig, SpeedProfile};
+use epicycle::simulate::synth::{FleetConfig, SpeedProfile};
 
 fn drifting(config: FleetConfig, depth: f64) -> FleetConfig {
     FleetConfig {
@@ -16,7 +16,10 @@ fn diagnose(
     dir: &std::path::Path,
     config: &FleetConfig,
     extra: &[&str],
-) -> (Vec<serde_json::Value>, Vec<epicycle::synth::SynthRecord>) {
+) -> (
+    Vec<serde_json::Value>,
+    Vec<epicycle::simulate::synth::SynthRecord>,
+) {
     let (base, test, truth) = write_fleet(dir, config);
     let out = diagnose_paths(&test, &base, extra);
     assert!(out.status.success(), "{}", stderr(&out));

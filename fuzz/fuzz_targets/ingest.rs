@@ -11,6 +11,6 @@ fuzz_target!(|data: &[u8]| {
     let mut file = tempfile::NamedTempFile::new().expect("temporary file");
     file.write_all(data).expect("write");
     file.flush().expect("flush");
-    let layout = epicycle::archive::Layout::default();
-    let _ = epicycle::ingest::exercise(file.path(), &layout, None);
+    let layout = epicycle::fleet::archive::Layout::default();
+    let _ = epicycle::fleet::ingest::exercise(file.path(), &layout, None);
 });

@@ -3,10 +3,10 @@
 use rayon::prelude::*;
 
 use super::{Backend, RecordBands};
-use crate::comb::{measure_line, CombConfig, LineMeasure};
 use crate::error::Result;
-use crate::indicator::{alr, Alr};
-use crate::plan::Plan;
+use crate::method::comb::{measure_line, CombConfig, LineMeasure};
+use crate::method::indicator::{alr, Alr};
+use crate::method::plan::Plan;
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CpuBackend;

@@ -13,11 +13,11 @@ use std::time::{Duration, Instant};
 use wgpu::util::DeviceExt;
 
 use super::{Backend, RecordBands};
-use crate::comb::{CombConfig, LineMeasure};
 use crate::error::{Error, Result};
-use crate::indicator::Alr;
-use crate::plan::Plan;
-use crate::spectrum::HANN_ENBW;
+use crate::method::comb::{CombConfig, LineMeasure};
+use crate::method::indicator::Alr;
+use crate::method::plan::Plan;
+use crate::method::spectrum::HANN_ENBW;
 
 /// Relative agreement of GPU and CPU ALR values when no band decision is tied.
 pub const ALR_TOLERANCE: f64 = 1e-4;
@@ -226,7 +226,7 @@ fn pack(batch: &[RecordBands]) -> Packed {
     let mut bands = Vec::new();
     for r in batch {
         let len = r.magnitude.len();
-        let clamp = |b: &crate::comb::Band| {
+        let clamp = |b: &crate::method::comb::Band| {
             let hmax = b.max_half_width.min(b.centre).min(len - 1 - b.centre);
             (hmax, b.min_half_width.min(hmax))
         };
@@ -687,7 +687,7 @@ mod tests {
 
     #[test]
     fn packing_keeps_the_band_neighbourhoods() {
-        use crate::comb::Band;
+        use crate::method::comb::Band;
         let magnitude: Vec<f64> = (0..10_000).map(|i| i as f64).collect();
         let band = |centre| Band {
             centre,

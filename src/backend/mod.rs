@@ -7,10 +7,10 @@ pub mod gpu;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use crate::comb::{Band, CombConfig, LineMeasure};
 use crate::error::{Error, Result};
-use crate::indicator::Alr;
-use crate::plan::Plan;
+use crate::method::comb::{Band, CombConfig, LineMeasure};
+use crate::method::indicator::Alr;
+use crate::method::plan::Plan;
 
 /// One record ready for the comb: its amplitude spectrum and one band per plan line, in the
 /// plan's flat line order (ring, sun, planet).

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use super::diagnose::SourceArgs;
 use super::{BackendArgs, GearboxArgs, Outcome};
-use epicycle::baseline::{measure, SavedBaseline};
+use epicycle::fleet::baseline::{measure, SavedBaseline};
 
 #[derive(Args, Debug)]
 pub struct BaselineArgs {
@@ -49,7 +49,7 @@ pub fn run(args: BaselineArgs) -> Result<Outcome> {
 
 fn build(args: BuildArgs) -> Result<Outcome> {
     anyhow::ensure!(
-        epicycle::baseline::is_saved(&args.output),
+        epicycle::fleet::baseline::is_saved(&args.output),
         "the saved baseline is JSON: name the output *.json, not {}",
         args.output.display()
     );

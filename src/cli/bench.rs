@@ -8,22 +8,22 @@ use rayon::prelude::*;
 use std::time::Instant;
 
 use super::{BackendKind, Outcome};
-use epicycle::archive::{ArchiveReader, Layout};
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};
 use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands};
-use epicycle::comb::LineMeasure;
-use epicycle::geometry::{Fault, Gearbox, GearboxSpec};
-use epicycle::indicator::combine_baseline;
-use epicycle::ingest::Reader;
-use epicycle::model::FaultModulation;
-use epicycle::pipeline::prepare;
-use epicycle::plan::{DiagnosisConfig, Plan};
-use epicycle::spectrum::SpectrumAnalyzer;
-use epicycle::synth::{
+use epicycle::fleet::archive::{ArchiveReader, Layout};
+use epicycle::fleet::ingest::Reader;
+use epicycle::fleet::record::prepare;
+use epicycle::method::comb::LineMeasure;
+use epicycle::method::geometry::{Fault, Gearbox, GearboxSpec};
+use epicycle::method::indicator::combine_baseline;
+use epicycle::method::model::FaultModulation;
+use epicycle::method::plan::{DiagnosisConfig, Plan};
+use epicycle::method::spectrum::SpectrumAnalyzer;
+use epicycle::method::track::{ridge, track, TrackingMode};
+use epicycle::simulate::synth::{
     add_noise, constant_speed_angles, ideal_condition, planetary_signal, write_records,
     FleetConfig, SensorConfig, SpeedProfile, SynthRecord,
 };
-use epicycle::track::{ridge, track, TrackingMode};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -126,7 +126,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
                 fault: None,
                 depth: 0.0,
                 true_rpm: rpm,
-                speed: epicycle::synth::SpeedProfile::Constant,
+                speed: epicycle::simulate::synth::SpeedProfile::Constant,
                 input_rpm,
                 signal,
             })

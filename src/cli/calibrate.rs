@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
-use epicycle::geometry::Fault;
+use epicycle::method::geometry::Fault;
 use epicycle::simulate::study::{
     calibration_lines, markdown_table, run_study, thresholds_toml, StudyConfig,
 };

@@ -9,9 +9,10 @@ use std::time::Instant;
 
 use super::synth::FleetArgs;
 use super::{BackendArgs, Outcome};
-use epicycle::indicator::Location;
-use epicycle::pipeline::{run_job, Job, SourceOptions};
-use epicycle::synth::{depth_class, write_records};
+use epicycle::fleet::pipeline::{run_job, Job};
+use epicycle::fleet::source::SourceOptions;
+use epicycle::method::indicator::Location;
+use epicycle::simulate::synth::{depth_class, write_records};
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -33,7 +34,7 @@ pub struct DemoArgs {
 /// docs/study-paper.md), a healthy record and a 65 % stiffness loss (the paper's severe case)
 /// at the sun, the ring and one planet.
 fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
-    use epicycle::geometry::Fault;
+    use epicycle::method::geometry::Fault;
     use epicycle::simulate::{simulate_records, write_simulated, LocalFault, SimConfig};
     let base = SimConfig {
         duration_s: 4.0,

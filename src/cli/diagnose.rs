@@ -7,12 +7,14 @@ use std::path::{Path, PathBuf};
 
 use super::progress::Progress;
 use super::{BackendArgs, GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
-use epicycle::archive::{AttrValue, Layout};
 use epicycle::backend::Backend;
-use epicycle::journal::{journal_path, Done, Journal};
-use epicycle::pipeline::{run_job, Job, JobSummary, RecordOutcome, Sink, SourceOptions};
-use epicycle::report::{self, Format};
-use epicycle::summary::{summary_path, SummaryBuilder};
+use epicycle::fleet::archive::{AttrValue, Layout};
+use epicycle::fleet::journal::{journal_path, Done, Journal};
+use epicycle::fleet::pipeline::{run_job, Job, JobSummary, Sink};
+use epicycle::fleet::record::RecordOutcome;
+use epicycle::fleet::report::{self, Format};
+use epicycle::fleet::source::SourceOptions;
+use epicycle::fleet::summary::{summary_path, SummaryBuilder};
 
 #[derive(Args, Debug)]
 pub struct DiagnoseArgs {
@@ -135,8 +137,8 @@ fn parse_harmonics(s: &str) -> std::result::Result<HarmonicsArg, String> {
 }
 
 impl HarmonicsArg {
-    pub fn apply(&self, config: &mut epicycle::plan::DiagnosisConfig) {
-        use epicycle::plan::HarmonicsMode;
+    pub fn apply(&self, config: &mut epicycle::method::plan::DiagnosisConfig) {
+        use epicycle::method::plan::HarmonicsMode;
         match self {
             HarmonicsArg::Auto => config.harmonics.choose = HarmonicsMode::Auto,
             HarmonicsArg::Fixed(list) => {
@@ -155,8 +157,8 @@ pub enum TrackingArg {
 }
 
 impl TrackingArg {
-    pub fn mode(self) -> epicycle::track::TrackingMode {
-        use epicycle::track::TrackingMode;
+    pub fn mode(self) -> epicycle::method::track::TrackingMode {
+        use epicycle::method::track::TrackingMode;
         match self {
             TrackingArg::Auto => TrackingMode::Auto,
             TrackingArg::On => TrackingMode::On,
@@ -201,7 +203,10 @@ pub struct SourceArgs {
 }
 
 impl SourceArgs {
-    pub fn options(&self, gearbox: Option<epicycle::geometry::GearboxSpec>) -> SourceOptions {
+    pub fn options(
+        &self,
+        gearbox: Option<epicycle::method::geometry::GearboxSpec>,
+    ) -> SourceOptions {
         let layout = Layout {
             signal: self.signal_dataset.clone(),
             input_rpm: self.rpm_dataset.clone(),
@@ -251,19 +256,19 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     };
     let backend = args.backend.open()?;
     let backend = backend.as_ref();
-    let (mut inputs, unmatched) = epicycle::pipeline::expand_inputs(&args.inputs);
+    let (mut inputs, unmatched) = epicycle::fleet::pipeline::expand_inputs(&args.inputs);
     for e in &unmatched {
         eprintln!("epicycle: error: {e}");
     }
-    epicycle::pipeline::canonical_order(&mut inputs);
+    epicycle::fleet::pipeline::canonical_order(&mut inputs);
     if let Some((k, n)) = args.shard {
         let all = inputs.len();
-        inputs = epicycle::pipeline::shard(&inputs, k, n);
+        inputs = epicycle::fleet::pipeline::shard(&inputs, k, n);
         eprintln!("epicycle: shard {k}/{n}: {} of {all} inputs", inputs.len());
     }
     let options = args.source.options(gearbox.clone());
     let baseline_map = match &args.baseline_map {
-        Some(p) => Some(epicycle::baseline::BaselineMap::load(p)?),
+        Some(p) => Some(epicycle::fleet::baseline::BaselineMap::load(p)?),
         None => None,
     };
 
@@ -400,7 +405,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         let n = report::write_report_streaming(
             path,
             format,
-            || epicycle::journal::read_rows(jp),
+            || epicycle::fleet::journal::read_rows(jp),
             &parameters(&run, backend, &args),
             |o| summary.add(o),
         )?;
@@ -520,7 +525,7 @@ impl Sink for DiagnoseSink<'_> {
 fn job_description(
     args: &DiagnoseArgs,
     inputs: &[PathBuf],
-    config: &epicycle::plan::DiagnosisConfig,
+    config: &epicycle::method::plan::DiagnosisConfig,
 ) -> serde_json::Value {
     fn stamp(p: &Path) -> serde_json::Value {
         let m = std::fs::metadata(p).ok();
@@ -557,19 +562,19 @@ fn job_description(
 /// `--plot`: Fig 2 for the plan, Figs 9 and 10 for every input record (up to
 /// `--plot-records` per file) against the baseline's first.
 fn plot(
-    reference: &epicycle::baseline::Reference,
+    reference: &epicycle::fleet::baseline::Reference,
     args: &DiagnoseArgs,
     inputs: &[PathBuf],
-    gearbox: Option<epicycle::geometry::GearboxSpec>,
+    gearbox: Option<epicycle::method::geometry::GearboxSpec>,
     dir: &std::path::Path,
 ) -> Result<Vec<PathBuf>> {
-    use epicycle::figures::{predicted_spectra, record_figures, Trace};
-    use epicycle::geometry::Fault;
-    use epicycle::pipeline::Source;
+    use epicycle::fleet::source::Source;
+    use epicycle::method::geometry::Fault;
+    use epicycle::simulate::figures::{predicted_spectra, record_figures, Trace};
     let plan = &reference.plan;
     let baseline_path = &reference.baseline.source;
     anyhow::ensure!(
-        !epicycle::baseline::is_saved(baseline_path),
+        !epicycle::fleet::baseline::is_saved(baseline_path),
         "Figs 9 and 10 need the baseline's records, and {} is a saved baseline: pass the \
          healthy archive as --baseline to draw them",
         baseline_path.display()
@@ -741,7 +746,7 @@ fn parameters(
         ),
     ]);
     // Per-location grades, where a location has its own (calibrated).
-    for f in epicycle::geometry::Fault::ALL {
+    for f in epicycle::method::geometry::Fault::ALL {
         if let Some(g) = t.own_grades(f) {
             v.push((
                 format!("threshold_moderate_{f}"),
@@ -780,7 +785,7 @@ fn parameters(
         "envelope_severe".into(),
         AttrValue::F64(e.thresholds.severe),
     ));
-    for f in epicycle::geometry::Fault::ALL {
+    for f in epicycle::method::geometry::Fault::ALL {
         let orders: Vec<f64> = p
             .envelope
             .orders

@@ -6,10 +6,10 @@ use std::path::PathBuf;
 
 use super::diagnose::SourceArgs;
 use super::{GearboxArgs, Outcome};
-use epicycle::archive::contents;
-use epicycle::geometry::Gearbox;
-use epicycle::pipeline::Source;
-use epicycle::plan::Plan;
+use epicycle::fleet::archive::contents;
+use epicycle::fleet::source::Source;
+use epicycle::method::geometry::Gearbox;
+use epicycle::method::plan::Plan;
 
 #[derive(Args, Debug)]
 pub struct InspectArgs {
@@ -54,7 +54,7 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
         println!("  (first 200 objects)");
     }
     println!();
-    if epicycle::archive::is_mat_file(&args.file) {
+    if epicycle::fleet::archive::is_mat_file(&args.file) {
         print_mat_variables(&args);
     }
     let (gearbox, config) = args.gearbox.resolve()?;
@@ -112,7 +112,7 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
         .map_err(|e| e.to_string())
         .and_then(|gb| {
             let rpm = if n > 0 {
-                epicycle::spectrum::median(rpm)
+                epicycle::method::spectrum::median(rpm)
             } else {
                 0.0
             };
@@ -148,7 +148,7 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
 /// What a MATLAB v7.3 file holds, in MATLAB's terms, and the flags that read it.
 fn print_mat_variables(args: &InspectArgs) {
     println!("a MATLAB v7.3 file; its variables (as MATLAB shows them):");
-    for v in epicycle::archive::mat_variables(&args.file).unwrap_or_default() {
+    for v in epicycle::fleet::archive::mat_variables(&args.file).unwrap_or_default() {
         let shape: Vec<String> = v.matlab_shape.iter().map(|d| d.to_string()).collect();
         println!("  {:<28} {} {}", v.name, v.class, shape.join("×"));
     }

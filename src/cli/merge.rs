@@ -5,8 +5,8 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 
 use super::Outcome;
-use epicycle::report::Format;
-use epicycle::summary::{summary_path, Summary};
+use epicycle::fleet::report::Format;
+use epicycle::fleet::summary::{summary_path, Summary};
 
 #[derive(Args, Debug)]
 pub struct MergeArgs {
@@ -36,7 +36,7 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
         }
     }
     let shards: Vec<&Path> = args.shards.iter().map(|p| p.as_path()).collect();
-    let n = epicycle::merge::merge_reports(&shards, &args.output, format)?;
+    let n = epicycle::fleet::merge::merge_reports(&shards, &args.output, format)?;
     eprintln!(
         "epicycle: merged {n} rows from {} shards into {}",
         shards.len(),

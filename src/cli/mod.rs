@@ -17,9 +17,9 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
-use epicycle::config::ConfigFile;
-use epicycle::geometry::GearboxSpec;
-use epicycle::plan::DiagnosisConfig;
+use epicycle::method::config::ConfigFile;
+use epicycle::method::geometry::GearboxSpec;
+use epicycle::method::plan::DiagnosisConfig;
 
 /// Finds and names damaged gear teeth in planetary gearboxes from one ring-mounted
 /// accelerometer (Hong, Qu, Dhupia et al., "Vibration based diagnosis for planetary
@@ -60,7 +60,7 @@ pub enum Command {
     Study(study::StudyArgs),
     /// Simulate 10 % and 40 % stiffness loss at each location and write severity thresholds.
     Calibrate(calibrate::CalibrateArgs),
-    /// Internal: read one archive for a parent `diagnose` (see `epicycle::ingest`).
+    /// Internal: read one archive for a parent `diagnose` (see `epicycle::fleet::ingest`).
     #[command(name = "__read-worker", hide = true)]
     ReadWorker(ReadWorkerArgs),
 }
@@ -92,7 +92,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::ReadWorker(a) => {
             let (stdin, stdout) = (std::io::stdin(), std::io::stdout());
             // A parent that went away is no failure of ours.
-            let _ = epicycle::ingest::serve(
+            let _ = epicycle::fleet::ingest::serve(
                 &a.file,
                 &a.layout_json,
                 &mut stdin.lock(),

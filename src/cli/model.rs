@@ -5,8 +5,8 @@ use clap::Args;
 use serde_json::{json, Value};
 
 use super::{GearboxArgs, Outcome, OutputFormat};
-use epicycle::geometry::{Fault, Gearbox, Kinematics};
-use epicycle::model::{Template, Templates};
+use epicycle::method::geometry::{Fault, Gearbox, Kinematics};
+use epicycle::method::model::{Template, Templates};
 
 #[derive(Args, Debug)]
 pub struct ModelArgs {
@@ -48,7 +48,7 @@ pub fn run(args: ModelArgs) -> Result<Outcome> {
     Ok(Outcome::Clean)
 }
 
-fn lines_json(t: &Template, comb: &[epicycle::model::Line], fc: f64) -> Value {
+fn lines_json(t: &Template, comb: &[epicycle::method::model::Line], fc: f64) -> Value {
     let peak = t.max_magnitude();
     Value::Array(
         t.lines
@@ -97,7 +97,7 @@ pub fn to_json(k: &Kinematics, t: &Templates) -> Value {
 fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat) {
     if format == OutputFormat::Csv {
         println!("hypothesis,hz,order,weight,harmonic,comb");
-        let row = |name: &str, tpl: &Template, comb: &[epicycle::model::Line]| {
+        let row = |name: &str, tpl: &Template, comb: &[epicycle::method::model::Line]| {
             let peak = tpl.max_magnitude();
             for l in &tpl.lines {
                 println!(
@@ -148,7 +148,7 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
     println!(
         "template lines (weight = predicted magnitude / largest; * = comb line, differs from healthy):"
     );
-    let show = |name: &str, tpl: &Template, comb: &[epicycle::model::Line]| {
+    let show = |name: &str, tpl: &Template, comb: &[epicycle::method::model::Line]| {
         let peak = tpl.max_magnitude();
         println!(
             "  {name} ({} lines, {} in comb)",

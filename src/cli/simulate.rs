@@ -5,7 +5,7 @@ use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 
 use super::Outcome;
-use epicycle::geometry::{Fault, GearboxSpec};
+use epicycle::method::geometry::{Fault, GearboxSpec};
 use epicycle::simulate::{
     load_simulation_file, simulate_records, write_simulated, FixedStage, LocalFault, SimConfig,
 };
@@ -53,10 +53,10 @@ impl SimArgs {
     /// The diagnosis settings `study` and `calibrate` diagnose their runs with: the gearbox
     /// file's `[comb]`, `[model]`, `[thresholds]`, ... sections, as `diagnose --gearbox` reads
     /// them, or the defaults without a file.
-    pub fn diagnosis(&self) -> Result<epicycle::plan::DiagnosisConfig> {
+    pub fn diagnosis(&self) -> Result<epicycle::method::plan::DiagnosisConfig> {
         Ok(match &self.gearbox {
-            Some(path) => epicycle::config::ConfigFile::load(path)?.diagnosis,
-            None => epicycle::plan::DiagnosisConfig::default(),
+            Some(path) => epicycle::method::config::ConfigFile::load(path)?.diagnosis,
+            None => epicycle::method::plan::DiagnosisConfig::default(),
         })
     }
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
-use epicycle::geometry::Fault;
+use epicycle::method::geometry::Fault;
 use epicycle::simulate::study::{
     calibration_lines, markdown_table, run_study, StudyConfig, PAPER_MODERATE, PAPER_SEVERE,
 };
@@ -72,7 +72,7 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
     print!("{text}");
     let md = args.output.join("study.md");
     std::fs::write(&md, &text).with_context(|| format!("writing {}", md.display()))?;
-    match epicycle::figures::study_figures(&result, &diagnosis, &args.output) {
+    match epicycle::simulate::figures::study_figures(&result, &diagnosis, &args.output) {
         Ok(files) => {
             for f in files {
                 eprintln!("epicycle: wrote {}", f.display());

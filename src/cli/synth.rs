@@ -5,8 +5,8 @@ use clap::Args;
 use std::path::PathBuf;
 
 use super::{GearboxArgs, Outcome};
-use epicycle::geometry::{Fault, GearboxSpec};
-use epicycle::synth::{write_records, FleetConfig, SensorConfig, SpeedProfile};
+use epicycle::method::geometry::{Fault, GearboxSpec};
+use epicycle::simulate::synth::{write_records, FleetConfig, SensorConfig, SpeedProfile};
 
 /// Fleet generation parameters shared by `synth` and `demo`.
 #[derive(Args, Debug, Clone)]

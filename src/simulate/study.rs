@@ -8,10 +8,11 @@ use std::path::{Path, PathBuf};
 use super::{simulate_records, write_simulated, LocalFault, SimConfig};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::geometry::Fault;
-use crate::indicator::{Grades, Location, Severity, Thresholds};
-use crate::pipeline::{run_job, Job, SourceOptions};
-use crate::plan::DiagnosisConfig;
+use crate::fleet::pipeline::{run_job, Job};
+use crate::fleet::source::SourceOptions;
+use crate::method::geometry::Fault;
+use crate::method::indicator::{Grades, Location, Severity, Thresholds};
+use crate::method::plan::DiagnosisConfig;
 
 /// The paper's reported values (section 4.2-4.3).
 pub const PAPER_ALR_35: f64 = 0.99;
@@ -70,7 +71,7 @@ pub struct StudyRow {
     pub loss: f64,
     /// Mean ALR over the case's records, ring, sun, planet: each record's score, the ALR its
     /// location and severity follow (the larger of the exclusive lines' ALR and the attributed
-    /// shared lines', [`crate::indicator::evidence`]); 0 where a hypothesis is not assessable.
+    /// shared lines', [`crate::method::indicator::evidence`]); 0 where a hypothesis is not assessable.
     pub alr: [f64; 3],
     /// Diagnoses of the records (location, severity).
     pub found: Vec<(Location, Severity)>,
@@ -488,11 +489,11 @@ pub fn calibration_lines(c: &Calibration) -> String {
 
 /// The file `calibrate` writes: `[gearbox]` and the calibrated `[thresholds]` with one
 /// `[thresholds.LOCATION]` per calibrated location, which `diagnose --gearbox` reads
-/// ([`crate::config::ConfigFile`]). Full precision: a 40 % run sits exactly on its severe
+/// ([`crate::method::config::ConfigFile`]). Full precision: a 40 % run sits exactly on its severe
 /// grade and must read severe.
 pub fn thresholds_toml(
     header: &str,
-    g: &crate::geometry::GearboxSpec,
+    g: &crate::method::geometry::GearboxSpec,
     c: &Calibration,
     t: &Thresholds,
 ) -> String {
@@ -579,10 +580,10 @@ mod tests {
         .calibrate(&Fault::ALL)
         .unwrap();
         let t = c.thresholds().unwrap();
-        let mut g = crate::geometry::GearboxSpec::paper_simulation();
+        let mut g = crate::method::geometry::GearboxSpec::paper_simulation();
         g.planet_angles_deg = Some(vec![0.0, 91.5, 180.0, 271.5]);
         let text = thresholds_toml("calibrated", &g, &c, &t);
-        let file = crate::config::ConfigFile::parse(&text).unwrap();
+        let file = crate::method::config::ConfigFile::parse(&text).unwrap();
         assert_eq!(file.gearbox.as_ref(), Some(&g), "{text}");
         assert_eq!(file.diagnosis.thresholds, t, "{text}");
         assert!(text.contains("# planet: not calibrated"), "{text}");

@@ -1,6 +1,11 @@
+use super::integrate::Tolerance;
+use super::lumped::MeshKind;
 use super::modes::{mode_groups, ModeClass};
+use super::signal::fault_factor;
 use super::*;
-use crate::spectrum::SpectrumAnalyzer;
+use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
+use crate::method::spectrum::SpectrumAnalyzer;
+use std::f64::consts::PI;
 
 fn short(fault: Option<LocalFault>, seconds: f64) -> SimConfig {
     SimConfig {
@@ -242,7 +247,7 @@ fn records_are_labelled_deterministic_and_written_with_parameters() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("s.h5");
     write_simulated(&path, &c, &a).unwrap();
-    let r = crate::archive::ArchiveReader::open(&path, &Default::default()).unwrap();
+    let r = crate::fleet::archive::ArchiveReader::open(&path, &Default::default()).unwrap();
     assert_eq!(r.n_records(), 2);
     assert_eq!(r.n_samples(), 12_000);
     assert_eq!(r.labels().unwrap()[1], "sun:35%");
@@ -346,7 +351,7 @@ fn teeth_stay_in_contact_at_the_default_load() {
 /// the diagnosis plan accepts for those records, and the other way round.
 #[test]
 fn simulate_and_diagnose_agree_on_the_sample_rate() {
-    use crate::plan::{DiagnosisConfig, Plan};
+    use crate::method::plan::{DiagnosisConfig, Plan};
     let mut refused = 0;
     for fs in (9_500..=12_500).step_by(1000) {
         let config = SimConfig {

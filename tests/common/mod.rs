@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use epicycle::archive::{write_archive, ArchiveContents};
-use epicycle::geometry::{Fault, GearboxSpec};
-use epicycle::synth::{write_records, FleetConfig, SensorConfig};
+use epicycle::fleet::archive::{write_archive, ArchiveContents};
+use epicycle::method::geometry::{Fault, GearboxSpec};
+use epicycle::simulate::synth::{write_records, FleetConfig, SensorConfig};
 
 /// The paper's gear set as command-line flags.
 pub const PAPER_GEAR: [&str; 8] = [
@@ -59,7 +59,11 @@ pub fn fleet_config(depths: &[f64], per_case: usize, seed: u64) -> FleetConfig {
 pub fn write_fleet(
     dir: &Path,
     config: &FleetConfig,
-) -> (PathBuf, PathBuf, Vec<epicycle::synth::SynthRecord>) {
+) -> (
+    PathBuf,
+    PathBuf,
+    Vec<epicycle::simulate::synth::SynthRecord>,
+) {
     let fleet = config.generate().expect("fleet");
     let base = dir.join("baseline.h5");
     let test = dir.join("fleet.h5");

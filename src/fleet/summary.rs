@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::pipeline::RecordOutcome;
+use crate::fleet::record::RecordOutcome;
 
 /// The worst record of a file: the highest severity, then the largest ALR.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -162,7 +162,7 @@ impl Summary {
     pub fn write(&self, path: &Path) -> Result<()> {
         let mut text = serde_json::to_string_pretty(self).expect("a summary serializes");
         text.push('\n');
-        crate::report::write_atomically(path, text.as_bytes())
+        crate::fleet::atomic::write_atomically(path, text.as_bytes())
     }
 
     pub fn read(path: &Path) -> Result<Summary> {

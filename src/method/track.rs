@@ -133,7 +133,7 @@ pub fn ridge(
         let k = (lo..=hi)
             .max_by(|&a, &b| power[a].total_cmp(&power[b]))
             .expect("non-empty range");
-        let floor = crate::spectrum::median(&power[plo..=phi]);
+        let floor = crate::method::spectrum::median(&power[plo..=phi]);
         if power[k] < 10.0 * floor {
             lost += 1;
         }
@@ -251,7 +251,7 @@ pub fn resample(
     }
     // Residual phase, unwrapped, at the decimated grid; amplitude for the confidence.
     let amps: Vec<f64> = at_grid.iter().map(|z| z.norm()).collect();
-    let typical = crate::spectrum::median(&amps);
+    let typical = crate::method::spectrum::median(&amps);
     let mut residual = Vec::with_capacity(grid.len());
     let mut last = 0.0;
     let mut steady = 0usize;
@@ -505,10 +505,10 @@ pub fn track(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Gearbox, GearboxSpec};
-    use crate::plan::{DiagnosisConfig, Plan};
-    use crate::spectrum::SpectrumAnalyzer;
-    use crate::synth::{add_noise, ideal_condition, SensorConfig, SpeedProfile};
+    use crate::method::geometry::{Gearbox, GearboxSpec};
+    use crate::method::plan::{DiagnosisConfig, Plan};
+    use crate::method::spectrum::SpectrumAnalyzer;
+    use crate::simulate::synth::{add_noise, ideal_condition, SensorConfig, SpeedProfile};
     use rand::SeedableRng;
 
     const FS: f64 = 12_000.0;
@@ -530,7 +530,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let cond = ideal_condition(g, sensor, None);
         let fc = 913.0 / 60.0;
-        crate::synth::synthesize(g, sensor, &cond, fc, profile, &mut rng)
+        crate::simulate::synth::synthesize(g, sensor, &cond, fc, profile, &mut rng)
     }
 
     fn profiles() -> Vec<SpeedProfile> {
@@ -587,10 +587,10 @@ mod tests {
         let an = SpectrumAnalyzer::new(N, FS);
         let steady = an.analyze(&record(&g, &sensor, SpeedProfile::Constant, 2), N / 2);
         // Line amplitude from the energy around its peak, free of Hann scalloping.
-        let peak = |s: &crate::spectrum::Spectrum, order: f64, fc: f64| {
+        let peak = |s: &crate::method::spectrum::Spectrum, order: f64, fc: f64| {
             let k = s.peak_near(order * fc / s.df, 3).unwrap().0.round() as usize;
             let e: f64 = s.magnitude[k - 3..=k + 3].iter().map(|m| m * m).sum();
-            (e / crate::spectrum::HANN_ENBW).sqrt()
+            (e / crate::method::spectrum::HANN_ENBW).sqrt()
         };
         for profile in profiles() {
             let z = record(&g, &sensor, profile, 2);

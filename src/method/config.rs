@@ -27,8 +27,8 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::geometry::GearboxSpec;
-use crate::plan::DiagnosisConfig;
+use crate::method::geometry::GearboxSpec;
+use crate::method::plan::DiagnosisConfig;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ConfigFile {
@@ -101,7 +101,7 @@ mod tests {
 
     #[test]
     fn parses_per_location_grades() {
-        use crate::geometry::Fault;
+        use crate::method::geometry::Fault;
         let f = ConfigFile::parse(
             "[thresholds]\nalarm = 0.1\n[thresholds.planet]\nmoderate = 0.12\nsevere = 0.2\n",
         )
@@ -119,7 +119,7 @@ mod tests {
 
     #[test]
     fn harmonics_default_to_auto_and_can_be_fixed() {
-        use crate::plan::HarmonicsMode;
+        use crate::method::plan::HarmonicsMode;
         let f = ConfigFile::parse("").unwrap();
         assert_eq!(f.diagnosis.harmonics.choose, HarmonicsMode::Auto);
         assert_eq!(f.diagnosis.harmonics.min_prominence_db, 20.0);

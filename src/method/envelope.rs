@@ -22,10 +22,10 @@
 //!    carrier-order sidebands — ring `P·k`, sun `P·(Na/Ns)·k`, planet `(Na/Np)·k` and
 //!    `2·(Na/Np)·k`, `k = 1..=max_k` — each as the energy within ±1 bin of the order's bin
 //!    (order → bin from the record's refined carrier frequency and length), gated against the
-//!    envelope spectrum's noise floor as the comb gates its bands ([`crate::comb::measure_line`]
+//!    envelope spectrum's noise floor as the comb gates its bands ([`crate::method::comb::measure_line`]
 //!    with a fixed half-width of one bin). Orders beyond what the band's half-width can carry
 //!    are not measured.
-//! 4. **Score.** Per hypothesis, eq 6 (the mean absolute log ratio, [`crate::indicator::alr`],
+//! 4. **Score.** Per hypothesis, eq 6 (the mean absolute log ratio, [`crate::method::indicator::alr`],
 //!    with its rule for lines at the floor) over its *exclusive* orders against the baseline's
 //!    median envelope lines. An order another hypothesis also predicts (within the comb's
 //!    resolution) is *shared*. A hypothesis with no exclusive order left (the sun of
@@ -43,11 +43,11 @@ use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
 use std::sync::Mutex;
 
-use crate::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
 use crate::error::{Error, Result};
-use crate::geometry::{Fault, Gearbox};
-use crate::indicator::{alr, Alr, Severity};
-use crate::spectrum::{quantile, SpectrumAnalyzer};
+use crate::method::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
+use crate::method::geometry::{Fault, Gearbox};
+use crate::method::indicator::{alr, Alr, EnvelopeThresholds};
+use crate::method::spectrum::{quantile, SpectrumAnalyzer};
 
 /// Envelope witness parameters. Defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,34 +73,6 @@ impl Default for EnvelopeConfig {
     }
 }
 
-/// Levels of the envelope score (eq 6 over envelope lines, so the same units as the ALR).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct EnvelopeThresholds {
-    /// Below this the envelope names no fault; default 0.5. Healthy synthetic records at
-    /// 10 dB SNR against a six-record baseline stay under 0.25 (see the tests).
-    pub alarm: f64,
-    /// Above this an envelope-only decision is graded moderate; default 1.0.
-    pub moderate: f64,
-    /// At or above this, severe; default 2.0. Neither level is calibrated against stiffness
-    /// loss as the paper's ALR thresholds are: they grade modulation depth on synthetic
-    /// records (depth 0.2 moderate, 0.5 large), nothing more.
-    pub severe: f64,
-    /// A hypothesis's score counts only when it rests on at least this many lines; default 2.
-    pub min_lines: usize,
-}
-
-impl Default for EnvelopeThresholds {
-    fn default() -> Self {
-        EnvelopeThresholds {
-            alarm: 0.5,
-            moderate: 1.0,
-            severe: 2.0,
-            min_lines: 2,
-        }
-    }
-}
-
 impl EnvelopeConfig {
     pub fn validate(&self) -> Result<()> {
         if self.max_k == 0 {
@@ -117,19 +89,6 @@ impl EnvelopeConfig {
             ));
         }
         Ok(())
-    }
-}
-
-impl EnvelopeThresholds {
-    /// Grade of an envelope score at or above the alarm level.
-    pub fn severity(&self, score: f64) -> Severity {
-        if score <= self.moderate {
-            Severity::Incipient
-        } else if score < self.severe {
-            Severity::Moderate
-        } else {
-            Severity::Severe
-        }
     }
 }
 

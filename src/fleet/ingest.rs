@@ -10,7 +10,7 @@
 //! worker that dies (signal, non-zero exit) or sends a torn frame becomes an [`Error::Archive`]
 //! that says so, for the open or for the records not yet received.
 //!
-//! [`Reader`] is what [`crate::pipeline::Source`] reads from: in-process ([`Reader::Local`],
+//! [`Reader`] is what [`crate::fleet::source::Source`] reads from: in-process ([`Reader::Local`],
 //! for library users and tests) or in a worker ([`Reader::Worker`], what `diagnose` uses).
 
 use std::io::{BufReader, BufWriter, Read, Write};
@@ -20,9 +20,9 @@ use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
-use crate::archive::{ArchiveReader, Layout, RecordMeta};
 use crate::error::{Error, Result};
-use crate::geometry::GearboxSpec;
+use crate::fleet::archive::{ArchiveReader, Layout, RecordMeta};
+use crate::method::geometry::GearboxSpec;
 
 /// The hidden subcommand the binary answers as a worker.
 pub const WORKER_SUBCOMMAND: &str = "__read-worker";

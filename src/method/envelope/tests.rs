@@ -1,9 +1,9 @@
 use super::*;
-use crate::geometry::GearboxSpec;
-use crate::indicator::combine_baseline;
-use crate::pipeline::prepare;
-use crate::plan::{DiagnosisConfig, Plan};
-use crate::synth::{FleetConfig, SensorConfig};
+use crate::fleet::record::prepare;
+use crate::method::geometry::GearboxSpec;
+use crate::method::indicator::combine_baseline;
+use crate::method::plan::{DiagnosisConfig, Plan};
+use crate::simulate::synth::{FleetConfig, SensorConfig};
 
 /// Envelope scores (ring, sun, planet) and the ALRs of every test record of a fleet, with the
 /// record's fault and depth.
@@ -19,7 +19,7 @@ fn scores(cfg: &FleetConfig, config: DiagnosisConfig) -> Vec<(Option<Fault>, f64
     )
     .unwrap();
     let analyzer = SpectrumAnalyzer::new(n, fs);
-    let lines = |r: &crate::synth::SynthRecord| {
+    let lines = |r: &crate::simulate::synth::SynthRecord| {
         prepare(&plan, &analyzer, &r.signal, r.input_rpm)
             .unwrap()
             .envelope

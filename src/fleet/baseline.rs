@@ -16,13 +16,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::backend::Backend;
-use crate::comb::LineMeasure;
 use crate::error::{Error, Result};
-use crate::geometry::{Fault, Gearbox, GearboxSpec};
-use crate::pipeline::{
-    build_baseline, check_same_gearbox, plan_for, Baseline, Source, SourceOptions,
-};
-use crate::plan::{DiagnosisConfig, Plan};
+use crate::fleet::record::Baseline;
+use crate::fleet::source::{build_baseline, check_same_gearbox, plan_for, Source, SourceOptions};
+use crate::method::comb::LineMeasure;
+use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
+use crate::method::plan::{DiagnosisConfig, Plan};
 
 /// What `format` says in every saved baseline.
 pub const SAVED_FORMAT: &str = "epicycle-baseline";
@@ -69,7 +68,7 @@ pub struct SavedBaseline {
     pub config: DiagnosisConfig,
     /// What the harmonic choice saw, when the harmonics were chosen from the baseline.
     #[serde(default)]
-    pub harmonic_choice: Option<crate::plan::HarmonicChoice>,
+    pub harmonic_choice: Option<crate::method::plan::HarmonicChoice>,
     /// Every comb line, exclusive lines then shared ones, in the plan's flat order.
     pub lines: Vec<SavedLine>,
     /// Median envelope order lines in the plan's `bands × orders` layout; absent in files
@@ -116,7 +115,7 @@ impl SavedBaseline {
 
     /// Writes the baseline atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::report::write_atomically(path, self.to_json().as_bytes())
+        crate::fleet::atomic::write_atomically(path, self.to_json().as_bytes())
     }
 
     pub fn load(path: &Path) -> Result<Self> {

@@ -7,9 +7,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::geometry::Fault;
-use crate::model::Templates;
-use crate::spectrum::HANN_ENBW;
+use crate::method::geometry::Fault;
+use crate::method::model::Templates;
+use crate::method::spectrum::HANN_ENBW;
 
 /// Comb parameters. Defaults are documented per field.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,8 +81,11 @@ impl CombConfig {
     /// Noise amplitude per bin of a span of amplitude bins, as the comb gates bands.
     pub fn floor_amplitude(&self, magnitude: &[f64]) -> f64 {
         let power: Vec<f64> = magnitude.iter().map(|m| m * m).collect();
-        self.floor_power_from_quantile(crate::spectrum::quantile(&power, self.floor_quantile))
-            .sqrt()
+        self.floor_power_from_quantile(crate::method::spectrum::quantile(
+            &power,
+            self.floor_quantile,
+        ))
+        .sqrt()
     }
 }
 
@@ -323,9 +326,9 @@ pub fn measure_line(magnitude: &[f64], band: Band, config: &CombConfig) -> LineM
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Gearbox, GearboxSpec};
-    use crate::model::ModelConfig;
-    use crate::spectrum::SpectrumAnalyzer;
+    use crate::method::geometry::{Gearbox, GearboxSpec};
+    use crate::method::model::ModelConfig;
+    use crate::method::spectrum::SpectrumAnalyzer;
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
 

@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
 use crate::error::{Error, Result};
-use crate::geometry::{Fault, Gearbox};
+use crate::method::geometry::{Fault, Gearbox};
 
 /// Shape of the transfer-path window, a bump centred on the sensor.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -565,7 +565,7 @@ impl Templates {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::GearboxSpec;
+    use crate::method::geometry::GearboxSpec;
 
     fn templates(spec: GearboxSpec) -> (Gearbox, Templates) {
         let g = Gearbox::new(spec).unwrap();

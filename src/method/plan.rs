@@ -6,13 +6,13 @@
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
-use crate::comb::{self, Comb, CombConfig, CombLine, Region};
-use crate::envelope::{EnvelopeConfig, EnvelopePlan};
 use crate::error::{Error, Result};
-use crate::geometry::{Fault, Gearbox, Kinematics};
-use crate::indicator::Thresholds;
-use crate::model::{ModelConfig, Templates};
-use crate::track::{TrackTarget, TrackingMode};
+use crate::method::comb::{self, Comb, CombConfig, CombLine, Region};
+use crate::method::envelope::{EnvelopeConfig, EnvelopePlan};
+use crate::method::geometry::{Fault, Gearbox, Kinematics};
+use crate::method::indicator::Thresholds;
+use crate::method::model::{ModelConfig, Templates};
+use crate::method::track::{TrackTarget, TrackingMode};
 
 /// Everything a user can tune, with the documented defaults of each part.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -106,7 +106,7 @@ impl HarmonicChoice {
 pub fn choose_harmonics(
     gearbox: &Gearbox,
     config: &DiagnosisConfig,
-    spectra: &[crate::spectrum::Spectrum],
+    spectra: &[crate::method::spectrum::Spectrum],
     carrier_hz: f64,
     sample_rate_hz: f64,
 ) -> Result<HarmonicChoice> {
@@ -151,7 +151,7 @@ pub fn choose_harmonics(
             proms.push(20.0 * (peak / floor.max(1e-300)).log10());
         }
         if !amps.is_empty() {
-            let m = crate::spectrum::median;
+            let m = crate::method::spectrum::median;
             seen.push((j, m(&amps), m(&proms)));
         }
     }
@@ -207,7 +207,7 @@ pub fn choose_harmonics(
 pub fn estimate_window_floor(
     gearbox: &Gearbox,
     config: &DiagnosisConfig,
-    spectra: &[crate::spectrum::Spectrum],
+    spectra: &[crate::method::spectrum::Spectrum],
     carrier_hz: f64,
     harmonics: &[u32],
 ) -> Option<f64> {
@@ -251,8 +251,8 @@ pub fn estimate_window_floor(
     if ratios.is_empty() {
         return None;
     }
-    let r = crate::spectrum::median(&ratios);
-    let bump = crate::model::Window {
+    let r = crate::method::spectrum::median(&ratios);
+    let bump = crate::method::model::Window {
         floor: 0.0,
         ..config.model.window
     }
@@ -441,7 +441,7 @@ impl Plan {
             .map(|l| l.harmonic)
             .min()
             .unwrap_or(1);
-        let first: Vec<&crate::model::Line> = templates
+        let first: Vec<&crate::method::model::Line> = templates
             .healthy
             .lines
             .iter()
@@ -649,7 +649,7 @@ impl Plan {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::GearboxSpec;
+    use crate::method::geometry::GearboxSpec;
 
     fn paper_plan(resolution_hz: f64) -> Result<Plan> {
         let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
@@ -689,8 +689,8 @@ mod tests {
         floor: f64,
         harmonics: Vec<(u32, f64)>,
         fs: f64,
-    ) -> Vec<crate::spectrum::Spectrum> {
-        use crate::synth::{FleetConfig, SensorConfig};
+    ) -> Vec<crate::method::spectrum::Spectrum> {
+        use crate::simulate::synth::{FleetConfig, SensorConfig};
         let n = 1 << 16;
         let mut sensor = SensorConfig {
             sample_rate_hz: fs,
@@ -711,7 +711,7 @@ mod tests {
         }
         .generate()
         .unwrap();
-        let a = crate::spectrum::SpectrumAnalyzer::new(n, fs);
+        let a = crate::method::spectrum::SpectrumAnalyzer::new(n, fs);
         fleet
             .baseline
             .iter()

@@ -15,14 +15,14 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use crate::comb::measure_line;
 use crate::error::{Error, Result};
-use crate::geometry::Fault;
-use crate::model::Templates;
-use crate::pipeline::prepare;
-use crate::plan::{DiagnosisConfig, Plan};
+use crate::fleet::record::prepare;
+use crate::method::comb::measure_line;
+use crate::method::geometry::Fault;
+use crate::method::model::Templates;
+use crate::method::plan::{DiagnosisConfig, Plan};
+use crate::method::spectrum::SpectrumAnalyzer;
 use crate::simulate::study::StudyResult;
-use crate::spectrum::SpectrumAnalyzer;
 
 const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -288,7 +288,7 @@ pub fn record_figures(
     let centre = harmonic as f64 * na * fc;
     let span = 30.0 * fc;
     let (lo, hi) = (centre - span, centre + span);
-    let db = |p: &crate::pipeline::Prepared| -> Vec<(f64, f64)> {
+    let db = |p: &crate::fleet::record::Prepared| -> Vec<(f64, f64)> {
         p.bands
             .magnitude
             .iter()
@@ -325,7 +325,7 @@ pub fn record_figures(
     // Fig 10: what the hypothesis's comb keeps of each spectrum around the fundamental.
     for &fault in faults {
         let range = plan.fault_ranges()[fault.index()].clone();
-        let filtered = |p: &crate::pipeline::Prepared| -> Vec<(f64, f64)> {
+        let filtered = |p: &crate::fleet::record::Prepared| -> Vec<(f64, f64)> {
             let mut out = Vec::new();
             for band in &p.bands.bands[range.clone()] {
                 let m = measure_line(&p.bands.magnitude, *band, &plan.config.comb);
@@ -374,9 +374,9 @@ pub fn study_figures(
     diagnosis: &DiagnosisConfig,
     dir: &Path,
 ) -> Result<Vec<PathBuf>> {
-    use crate::archive::ArchiveReader;
+    use crate::fleet::archive::ArchiveReader;
     let base = ArchiveReader::open(&result.baseline, &Default::default())?;
-    let gearbox = crate::geometry::Gearbox::new(base.gearbox()?.ok_or_else(|| {
+    let gearbox = crate::method::geometry::Gearbox::new(base.gearbox()?.ok_or_else(|| {
         Error::archive(&result.baseline, "no gearbox in the simulated baseline")
     })?)?;
     let fs = base.sample_rate_hz()?.ok_or_else(|| {
@@ -439,8 +439,8 @@ pub fn study_figures(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Gearbox, GearboxSpec};
-    use crate::model::ModelConfig;
+    use crate::method::geometry::{Gearbox, GearboxSpec};
+    use crate::method::model::ModelConfig;
 
     /// Fig 2 is written as SVG and PNG with its labels, or refused for want of a font.
     #[test]

@@ -8,8 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use std::f64::consts::PI;
 
-use crate::geometry::{Fault, Gearbox, GearboxSpec};
-use crate::model::{Condition, FaultModulation, ModelConfig, Window};
+use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
+use crate::method::model::{Condition, FaultModulation, ModelConfig, Window};
 
 /// What the sensor sees besides the planetary stage.
 #[derive(Clone, Debug, PartialEq)]
@@ -461,7 +461,7 @@ pub fn ideal_condition(
         mesh_harmonics: sensor.harmonics.iter().map(|h| h.0).collect(),
         ..ModelConfig::default()
     };
-    let mut c = Condition::ideal(gearbox, &config, crate::model::Hypothesis::Healthy);
+    let mut c = Condition::ideal(gearbox, &config, crate::method::model::Hypothesis::Healthy);
     for row in c.ring_gain.iter_mut().chain(c.sun_gain.iter_mut()) {
         for (g, &(_, amp)) in row.iter_mut().zip(&sensor.harmonics) {
             *g = amp;
@@ -478,7 +478,7 @@ pub fn write_records(
     config: &FleetConfig,
     records: &[SynthRecord],
 ) -> crate::error::Result<()> {
-    use crate::archive::{write_archive, ArchiveContents, AttrValue};
+    use crate::fleet::archive::{write_archive, ArchiveContents, AttrValue};
     let signals: Vec<Vec<f64>> = records.iter().map(|r| r.signal.clone()).collect();
     let rpm: Vec<f64> = records.iter().map(|r| r.input_rpm).collect();
     let ids: Vec<String> = records.iter().map(|r| r.id.clone()).collect();
@@ -547,8 +547,8 @@ pub fn write_records(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{evaluate, Hypothesis};
-    use crate::spectrum::SpectrumAnalyzer;
+    use crate::method::model::{evaluate, Hypothesis};
+    use crate::method::spectrum::SpectrumAnalyzer;
 
     /// The time-domain synthesis and the line series are two evaluations of eqs 1-5: with the
     /// lines placed exactly on bins, the spectrum must read the template's magnitudes and

@@ -14,7 +14,7 @@ use std::io::{BufRead, BufReader, BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::pipeline::{Diagnosis, RecordOutcome};
+use crate::fleet::record::{Diagnosis, RecordOutcome};
 
 const MAGIC: &str = "epicycle_journal";
 

@@ -6,11 +6,12 @@ use std::fmt::Write as _;
 use std::io::Write;
 use std::path::Path;
 
-use crate::archive::{write_table, AttrValue, Column};
-use crate::error::{Error, Result};
-use crate::geometry::Fault;
-use crate::indicator::{Alr, Basis};
-use crate::pipeline::{Diagnosis, RecordOutcome};
+use crate::error::Result;
+use crate::fleet::archive::{write_table, AttrValue, Column};
+use crate::fleet::atomic::write_atomically_with;
+use crate::fleet::record::{Diagnosis, RecordOutcome};
+use crate::method::geometry::Fault;
+use crate::method::indicator::{Alr, Basis};
 
 fn basis_name(b: Basis) -> &'static str {
     match b {
@@ -381,46 +382,6 @@ where
     Ok(n)
 }
 
-/// Writes bytes to a temporary file beside `path`, syncs it, and renames it over `path`.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomically_with(path, |w| w.write_all(bytes))
-}
-
-/// Writes through `fill` to a temporary file beside `path`, syncs it, and renames it over
-/// `path`: a reader sees the old file or the whole new one, never a part.
-pub fn write_atomically_with(
-    path: &Path,
-    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<()> {
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::archive(path, "output path has no file name"))?;
-    let tmp = dir.join(format!(
-        ".{}.{}.tmp",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
-        fill(&mut f)?;
-        let f = f.into_inner().map_err(|e| e.into_error())?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
-}
-
 fn ok(r: &RecordOutcome) -> Option<&Diagnosis> {
     r.result.as_ref().ok()
 }
@@ -580,8 +541,9 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::indicator::{Location, Severity, Witness};
-    use crate::track::TrackInfo;
+    use crate::error::Error;
+    use crate::method::indicator::{Location, Severity, Witness};
+    use crate::method::track::TrackInfo;
 
     fn outcome(result: std::result::Result<Diagnosis, Error>) -> RecordOutcome {
         RecordOutcome {
@@ -614,7 +576,7 @@ mod tests {
                 confidence: 0.0,
                 note: None,
             },
-            evidence: crate::indicator::evidence(
+            evidence: crate::method::indicator::evidence(
                 &w([0.0, 0.05, 0.0]),
                 &[4, 0, 4],
                 &[vec![], vec![], vec![]],

@@ -5,9 +5,10 @@
 use hdf5::types::VarLenUnicode;
 use std::path::Path;
 
-use crate::archive::{write_table, AttrValue, Column};
 use crate::error::{Error, Result};
-use crate::report::{columns, write_atomically_with, Format, CSV_HEADER};
+use crate::fleet::archive::{write_table, AttrValue, Column};
+use crate::fleet::atomic::write_atomically_with;
+use crate::fleet::report::{columns, Format, CSV_HEADER};
 
 type Key = (String, Option<usize>);
 

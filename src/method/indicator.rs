@@ -12,11 +12,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::comb::LineMeasure;
-use crate::envelope::EnvelopeThresholds;
 use crate::error::{Error, Result};
-use crate::geometry::Fault;
-use crate::spectrum::median;
+use crate::method::comb::LineMeasure;
+use crate::method::geometry::Fault;
+use crate::method::spectrum::median;
 
 /// ALR of one hypothesis and the number of lines N that entered it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -199,6 +198,47 @@ fn grade(value: f64, grades: Grades) -> Severity {
         Severity::Moderate
     } else {
         Severity::Severe
+    }
+}
+
+/// Levels of the envelope score (eq 6 over envelope lines, so the same units as the ALR).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnvelopeThresholds {
+    /// Below this the envelope names no fault; default 0.5. Healthy synthetic records at
+    /// 10 dB SNR against a six-record baseline stay under 0.25 (see the tests).
+    pub alarm: f64,
+    /// Above this an envelope-only decision is graded moderate; default 1.0.
+    pub moderate: f64,
+    /// At or above this, severe; default 2.0. Neither level is calibrated against stiffness
+    /// loss as the paper's ALR thresholds are: they grade modulation depth on synthetic
+    /// records (depth 0.2 moderate, 0.5 large), nothing more.
+    pub severe: f64,
+    /// A hypothesis's score counts only when it rests on at least this many lines; default 2.
+    pub min_lines: usize,
+}
+
+impl Default for EnvelopeThresholds {
+    fn default() -> Self {
+        EnvelopeThresholds {
+            alarm: 0.5,
+            moderate: 1.0,
+            severe: 2.0,
+            min_lines: 2,
+        }
+    }
+}
+
+impl EnvelopeThresholds {
+    /// Grade of an envelope score at or above the alarm level.
+    pub fn severity(&self, score: f64) -> Severity {
+        if score <= self.moderate {
+            Severity::Incipient
+        } else if score < self.severe {
+            Severity::Moderate
+        } else {
+            Severity::Severe
+        }
     }
 }
 

@@ -1,0 +1,96 @@
+//! HDF5 archives of vibration records: reading the user's layout and writing archives and
+//! report tables.
+//!
+//! The HDF5 C library's error-stack printing is silenced by `hdf5-metno` itself on first use,
+//! so failures surface only as [`Error`] values.
+
+//! [`read`] opens the user's archives and checks their layout; [`write`] writes archives and
+//! report tables, atomically.
+
+mod read;
+mod write;
+
+pub use read::*;
+pub use write::*;
+
+use std::path::Path;
+
+use hdf5::File;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Where the datasets live inside an archive (absolute HDF5 paths).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Layout {
+    /// 2-D numeric signal, `[n_records, n_samples]`, with attribute `sample_rate_hz`.
+    pub signal: String,
+    /// Optional 1-D input (carrier) speed per record, rpm.
+    pub input_rpm: String,
+    /// Optional 1-D string record ids.
+    pub id: String,
+    /// Optional 1-D string record labels.
+    pub label: String,
+    /// Optional group whose attributes hold the tooth counts.
+    pub gearbox: String,
+    /// The signal is stored `[n_samples, n_records]`, as MATLAB v7.3 stores an
+    /// n_records × n_samples matrix; 1-D datasets may then be `[n, 1]` or `[1, n]`.
+    pub transposed: bool,
+    /// Optional scalar dataset holding the sample rate in Hz (a MATLAB variable such as `fs`),
+    /// read when the signal has no `sample_rate_hz` attribute. Empty: none.
+    pub sample_rate: String,
+}
+
+impl Layout {
+    /// The layout of a MATLAB v7.3 `.mat` file: the records are variable `signal` (an
+    /// n_records × n_samples matrix), the speeds and the sample rate optional variables.
+    pub fn mat(signal: &str, input_rpm: Option<&str>, sample_rate: Option<&str>) -> Self {
+        let var = |v: &str| format!("/{}", v.trim_start_matches('/'));
+        Layout {
+            signal: var(signal),
+            input_rpm: input_rpm.map(var).unwrap_or_default(),
+            id: String::new(),
+            label: String::new(),
+            gearbox: "/gearbox".into(),
+            transposed: true,
+            sample_rate: sample_rate.map(var).unwrap_or_default(),
+        }
+    }
+}
+
+impl Default for Layout {
+    fn default() -> Self {
+        Layout {
+            signal: "/records/signal".into(),
+            input_rpm: "/records/input_rpm".into(),
+            id: "/records/id".into(),
+            label: "/records/label".into(),
+            gearbox: "/gearbox".into(),
+            transposed: false,
+            sample_rate: String::new(),
+        }
+    }
+}
+
+/// A file builder with HDF5's `flock` locking off. Reads then work on file systems without
+/// locks (NFS, Lustre) and on files whose lock a child process inherited: HDF5 opens files
+/// without `O_CLOEXEC`, so any process spawned while a file is open keeps its lock alive.
+/// Writes go to a private temporary file, where a lock protects nothing.
+fn unlocked() -> hdf5::file::FileBuilder {
+    let mut b = File::with_options();
+    b.with_fapl(|p| p.file_locking(false));
+    b
+}
+
+fn open_unlocked(path: &Path) -> Result<File> {
+    unlocked().open(path).map_err(|e| {
+        Error::archive(
+            path,
+            format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"),
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,655 @@
+//! Reading archives: the layout checked at open, records read in chunks, `.mat` variables and
+//! `inspect`'s listing.
+
+use std::path::{Path, PathBuf};
+
+use hdf5::types::{FixedAscii, FixedUnicode, TypeDescriptor, VarLenAscii, VarLenUnicode};
+use hdf5::{Attribute, Dataset, File, Group, Location};
+use ndarray::{s, Array2};
+
+use crate::error::{Error, Result};
+use crate::method::geometry::GearboxSpec;
+
+use super::{open_unlocked, Layout};
+
+/// The small per-record metadata of an archive.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RecordMeta {
+    pub id: Option<String>,
+    pub label: Option<String>,
+    pub input_rpm: Option<f64>,
+}
+
+/// An open archive: the layout has been checked, metadata read, the signal left on disk.
+#[derive(Debug)]
+pub struct ArchiveReader {
+    path: PathBuf,
+    file: File,
+    signal: Dataset,
+    layout: Layout,
+    n_records: usize,
+    n_samples: usize,
+    input_rpm: Option<Vec<f64>>,
+    ids: Option<Vec<String>>,
+    labels: Option<Vec<String>>,
+}
+
+impl ArchiveReader {
+    /// Opens and checks the layout: the signal dataset exists, is 2-D, numeric; optional datasets,
+    /// when present, have `n_records` entries (else an [`Error::Archive`] naming the dataset and
+    /// both counts). Metadata (rpm, ids, labels) are read eagerly; the signal is not read here.
+    pub fn open(path: &Path, layout: &Layout) -> Result<Self> {
+        let err = |reason: String| Error::archive(path, reason);
+        match std::fs::metadata(path) {
+            Ok(m) if m.is_dir() => return Err(err("is a directory, not an HDF5 file".into())),
+            Ok(_) => {}
+            Err(source) => {
+                return Err(Error::Io {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            }
+        }
+        let file = open_unlocked(path)?;
+
+        let sig_path = layout.signal.as_str();
+        let signal = match open_dataset(&file, sig_path).map_err(err)? {
+            Some(d) => d,
+            None => {
+                let hint = mat_hint(path, &file);
+                return Err(err(format!("`{sig_path}` is missing{hint}")));
+            }
+        };
+        if let Some(class) = matlab_class(&signal) {
+            if !MATLAB_NUMERIC.contains(&class.as_str()) {
+                return Err(err(format!(
+                    "MATLAB variable `{}` is of class {class}, expected a numeric matrix",
+                    sig_path.trim_start_matches('/')
+                )));
+            }
+        }
+        let shape = signal.shape();
+        let (rows, cols) = if layout.transposed {
+            ("n_samples", "n_records")
+        } else {
+            ("n_records", "n_samples")
+        };
+        if shape.len() != 2 {
+            return Err(err(format!(
+                "`{sig_path}` has rank {}, expected 2 ([{rows}, {cols}])",
+                shape.len()
+            )));
+        }
+        let desc = descriptor(signal.dtype(), sig_path).map_err(err)?;
+        if !is_numeric(&desc) {
+            return Err(err(format!(
+                "`{sig_path}` holds {}, expected floats",
+                describe(&desc)
+            )));
+        }
+        let (n_records, n_samples) = if layout.transposed {
+            (shape[1], shape[0])
+        } else {
+            (shape[0], shape[1])
+        };
+        if n_samples == 0 && n_records > 0 {
+            return Err(err(format!("`{sig_path}` has no samples per record")));
+        }
+        // Metadata is read whole: refuse counts no archive can have before allocating.
+        if n_records > MAX_RECORDS {
+            return Err(err(format!(
+                "`{sig_path}` claims {n_records} records, more than the {MAX_RECORDS} supported"
+            )));
+        }
+
+        let check_len = |name: &str, len: usize| -> Result<()> {
+            if len != n_records {
+                return Err(err(format!(
+                    "`{name}` has {len} entries but `{sig_path}` has {n_records} records"
+                )));
+            }
+            Ok(())
+        };
+        let open_meta = |name: &str| -> Result<Option<Dataset>> {
+            let ds = open_1d(&file, name, layout.transposed).map_err(err)?;
+            if let Some(ds) = &ds {
+                check_len(name, ds.size())?;
+            }
+            Ok(ds)
+        };
+        let input_rpm = match open_meta(&layout.input_rpm)? {
+            None => None,
+            Some(ds) => {
+                let name = layout.input_rpm.as_str();
+                let desc = descriptor(ds.dtype(), name).map_err(err)?;
+                if !is_numeric(&desc) {
+                    return Err(err(format!(
+                        "`{name}` holds {}, expected floats",
+                        describe(&desc)
+                    )));
+                }
+                let v: Vec<f64> = ds
+                    .read_raw()
+                    .map_err(|e| err(format!("cannot read `{name}`: {e}")))?;
+                check_len(name, v.len())?;
+                Some(v)
+            }
+        };
+        let strings = |name: &str| -> Result<Option<Vec<String>>> {
+            match open_meta(name)? {
+                None => Ok(None),
+                Some(ds) => {
+                    let v = read_strings(&ds, name).map_err(err)?;
+                    check_len(name, v.len())?;
+                    Ok(Some(v))
+                }
+            }
+        };
+        let ids = strings(&layout.id)?;
+        let labels = strings(&layout.label)?;
+
+        Ok(ArchiveReader {
+            path: path.to_path_buf(),
+            file,
+            signal,
+            layout: layout.clone(),
+            n_records,
+            n_samples,
+            input_rpm,
+            ids,
+            labels,
+        })
+    }
+
+    /// The file this reader was opened on.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The layout this reader was opened with.
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// Number of records (rows of the signal).
+    pub fn n_records(&self) -> usize {
+        self.n_records
+    }
+
+    /// Samples per record (columns of the signal).
+    pub fn n_samples(&self) -> usize {
+        self.n_samples
+    }
+
+    /// `sample_rate_hz` attribute of the signal dataset, if present (Err if present but not a
+    /// finite positive number).
+    pub fn sample_rate_hz(&self) -> Result<Option<f64>> {
+        let err = |reason: String| Error::archive(&self.path, reason);
+        let what = format!("attribute `sample_rate_hz` of `{}`", self.layout.signal);
+        let v = match open_attr(&self.signal, "sample_rate_hz").map_err(err)? {
+            Some(attr) => read_numeric_attr(&attr, &what).map_err(err)?,
+            None => {
+                let name = self.layout.sample_rate.as_str();
+                let Some(ds) = open_dataset(&self.file, name).map_err(err)? else {
+                    return Ok(None);
+                };
+                let what = format!("`{name}`");
+                let desc = descriptor(ds.dtype(), name).map_err(err)?;
+                if !is_numeric(&desc) {
+                    return Err(err(format!(
+                        "{what} holds {}, expected a number",
+                        describe(&desc)
+                    )));
+                }
+                if ds.size() != 1 {
+                    return Err(err(format!(
+                        "{what} has {} values, expected one",
+                        ds.size()
+                    )));
+                }
+                let v: Vec<f64> = ds
+                    .read_raw()
+                    .map_err(|e| err(format!("cannot read {what}: {e}")))?;
+                return check_rate(v[0], &what).map(Some).map_err(err);
+            }
+        };
+        if v.len() != 1 {
+            return Err(err(format!("{what} has {} values, expected one", v.len())));
+        }
+        check_rate(v[0], &what).map(Some).map_err(err)
+    }
+
+    /// The gearbox group's attributes; `Ok(None)` if the group is absent; [`Error::Archive`] naming
+    /// the attribute if one is missing, not an integer, not positive, or too large for u32.
+    pub fn gearbox(&self) -> Result<Option<GearboxSpec>> {
+        let err = |reason: String| Error::archive(&self.path, reason);
+        let gpath = self.layout.gearbox.as_str();
+        if !exists(&self.file, gpath) {
+            return Ok(None);
+        }
+        let group = self
+            .file
+            .group(gpath)
+            .map_err(|_| err(format!("`{gpath}` is not a group")))?;
+        let count = |name: &str| read_count(&group, gpath, name).map_err(err);
+        let ring_teeth = count("ring_teeth")?;
+        let sun_teeth = count("sun_teeth")?;
+        let planet_teeth = count("planet_teeth")?;
+        let planets = count("planets")?;
+        let planet_angles_deg = match open_attr(&group, "planet_angles_deg").map_err(err)? {
+            None => None,
+            Some(attr) => {
+                let what = format!("attribute `planet_angles_deg` of `{gpath}`");
+                Some(read_numeric_attr(&attr, &what).map_err(err)?)
+            }
+        };
+        Ok(Some(GearboxSpec {
+            ring_teeth,
+            sun_teeth,
+            planet_teeth,
+            planets,
+            planet_angles_deg,
+        }))
+    }
+
+    /// Metadata of one record; fields are `None` where the archive has no such dataset or the
+    /// record is out of range.
+    pub fn meta(&self, record: usize) -> RecordMeta {
+        RecordMeta {
+            id: self.ids.as_ref().and_then(|v| v.get(record).cloned()),
+            label: self.labels.as_ref().and_then(|v| v.get(record).cloned()),
+            input_rpm: self.input_rpm.as_ref().and_then(|v| v.get(record).copied()),
+        }
+    }
+
+    /// All record ids, if the archive has them.
+    pub fn ids(&self) -> Option<&[String]> {
+        self.ids.as_deref()
+    }
+
+    /// All record labels, if the archive has them.
+    pub fn labels(&self) -> Option<&[String]> {
+        self.labels.as_deref()
+    }
+
+    /// All input speeds, if the archive has them.
+    pub fn input_rpm(&self) -> Option<&[f64]> {
+        self.input_rpm.as_deref()
+    }
+
+    /// Reads rows `[start, start+count)` as f64, one Vec per record, via a hyperslab selection.
+    /// `count` is clamped at the end; a `start` at or past the end gives an empty Vec.
+    /// [`Error::Archive`] if the read fails.
+    pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
+        let end = start.saturating_add(count).min(self.n_records);
+        if start >= end {
+            return Ok(Vec::new());
+        }
+        let read = if self.layout.transposed {
+            self.signal
+                .read_slice_2d(s![.., start..end])
+                .map(|a: Array2<f64>| a.reversed_axes())
+        } else {
+            self.signal.read_slice_2d(s![start..end, ..])
+        };
+        let arr = read.map_err(|e| {
+            Error::archive(
+                &self.path,
+                format!(
+                    "cannot read records {start}..{end} of `{}`: {e}",
+                    self.layout.signal
+                ),
+            )
+        })?;
+        Ok(arr.outer_iter().map(|row| row.to_vec()).collect())
+    }
+}
+
+/// Records per archive beyond which the metadata (speeds, ids) could not be held.
+const MAX_RECORDS: usize = 1 << 28;
+
+fn check_rate(rate: f64, what: &str) -> std::result::Result<f64, String> {
+    if !(rate.is_finite() && rate > 0.0) {
+        return Err(format!("{what} is {rate}, expected a positive number"));
+    }
+    Ok(rate)
+}
+
+/// MATLAB classes a signal may have.
+const MATLAB_NUMERIC: [&str; 10] = [
+    "double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
+];
+
+/// The `MATLAB_class` attribute of a MATLAB v7.3 variable, if any.
+fn matlab_class(ds: &Dataset) -> Option<String> {
+    let attr = open_attr(ds, "MATLAB_class").ok()??;
+    read_string_attr(&attr)
+}
+
+/// A scalar string attribute of any HDF5 string type (None for other types).
+fn read_string_attr(attr: &Attribute) -> Option<String> {
+    match attr.dtype().ok()?.to_descriptor().ok()? {
+        TypeDescriptor::VarLenUnicode => attr
+            .read_scalar::<VarLenUnicode>()
+            .ok()
+            .map(|s| s.to_string()),
+        TypeDescriptor::VarLenAscii => attr
+            .read_scalar::<VarLenAscii>()
+            .ok()
+            .map(|s| s.to_string()),
+        TypeDescriptor::FixedAscii(n) if n <= 64 => attr
+            .read_scalar::<FixedAscii<64>>()
+            .ok()
+            .map(|s| s.as_str().to_owned()),
+        _ => None,
+    }
+}
+
+/// True if the file starts with MATLAB's v7.3 text header (in HDF5's user block).
+pub fn is_mat_file(path: &Path) -> bool {
+    let mut head = [0u8; 19];
+    std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
+        .is_ok()
+        && &head == b"MATLAB 7.3 MAT-file"
+}
+
+/// A MATLAB variable at the root of a v7.3 file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MatVariable {
+    pub name: String,
+    /// `MATLAB_class` (double, single, char, cell, ...), or "" without one.
+    pub class: String,
+    /// As MATLAB shows it (rows × columns): HDF5's shape reversed.
+    pub matlab_shape: Vec<usize>,
+}
+
+/// The root datasets of a MATLAB v7.3 file (at most 200).
+pub fn mat_variables(path: &Path) -> Result<Vec<MatVariable>> {
+    let file = open_unlocked(path)?;
+    Ok(mat_variables_of(&file))
+}
+
+fn mat_variables_of(file: &File) -> Vec<MatVariable> {
+    let mut names = file.member_names().unwrap_or_default();
+    names.sort();
+    names
+        .into_iter()
+        .filter(|n| !n.starts_with('#'))
+        .take(200)
+        .filter_map(|name| {
+            let ds = file.dataset(&name).ok()?;
+            let mut matlab_shape = ds.shape();
+            matlab_shape.reverse();
+            Some(MatVariable {
+                class: matlab_class(&ds).unwrap_or_default(),
+                name,
+                matlab_shape,
+            })
+        })
+        .collect()
+}
+
+/// For a missing signal in a `.mat` file: which variables could be named instead.
+fn mat_hint(path: &Path, file: &File) -> String {
+    if !is_mat_file(path) {
+        return String::new();
+    }
+    let vars: Vec<String> = mat_variables_of(file)
+        .iter()
+        .filter(|v| MATLAB_NUMERIC.contains(&v.class.as_str()) && v.matlab_shape.len() == 2)
+        .map(|v| format!("{} ({}×{})", v.name, v.matlab_shape[0], v.matlab_shape[1]))
+        .collect();
+    format!(
+        " (a MATLAB v7.3 file: name the records' variable with --mat-variable; numeric \
+         matrices: {})",
+        if vars.is_empty() {
+            "none".to_string()
+        } else {
+            vars.join(", ")
+        }
+    )
+}
+
+/// True if every component of the absolute or relative `path` exists; an empty path is
+/// absent (the layout's way of saying "none").
+fn exists(file: &File, path: &str) -> bool {
+    let trimmed = path.trim_matches('/');
+    if trimmed.is_empty() {
+        return path == "/";
+    }
+    let mut prefix = String::new();
+    for part in trimmed.split('/').filter(|p| !p.is_empty()) {
+        prefix.push('/');
+        prefix.push_str(part);
+        if !file.link_exists(&prefix) {
+            return false;
+        }
+    }
+    true
+}
+
+fn open_dataset(file: &File, path: &str) -> std::result::Result<Option<Dataset>, String> {
+    if !exists(file, path) {
+        return Ok(None);
+    }
+    file.dataset(path)
+        .map(Some)
+        .map_err(|_| format!("`{path}` is not a dataset"))
+}
+
+/// A 1-D dataset; with `vector_ok`, also a 2-D one with a single row or column (a MATLAB
+/// vector).
+fn open_1d(
+    file: &File,
+    path: &str,
+    vector_ok: bool,
+) -> std::result::Result<Option<Dataset>, String> {
+    let Some(ds) = open_dataset(file, path)? else {
+        return Ok(None);
+    };
+    let ndim = ds.ndim();
+    let shape = ds.shape();
+    let vector = ndim == 2 && shape.contains(&1);
+    if ndim != 1 && !(vector_ok && vector) {
+        return Err(format!(
+            "`{path}` has rank {ndim}, expected 1 ([n_records])"
+        ));
+    }
+    Ok(Some(ds))
+}
+
+fn open_attr(loc: &Location, name: &str) -> std::result::Result<Option<Attribute>, String> {
+    let names = loc
+        .attr_names()
+        .map_err(|e| format!("cannot list attributes of `{}`: {e}", loc.name()))?;
+    if !names.iter().any(|n| n == name) {
+        return Ok(None);
+    }
+    loc.attr(name)
+        .map(Some)
+        .map_err(|e| format!("cannot open attribute `{name}` of `{}`: {e}", loc.name()))
+}
+
+fn descriptor(
+    dtype: hdf5::Result<hdf5::Datatype>,
+    what: &str,
+) -> std::result::Result<TypeDescriptor, String> {
+    dtype
+        .and_then(|t| t.to_descriptor())
+        .map_err(|e| format!("`{what}` has an unsupported element type: {e}"))
+}
+
+fn is_numeric(desc: &TypeDescriptor) -> bool {
+    matches!(
+        desc,
+        TypeDescriptor::Float(_) | TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_)
+    )
+}
+
+fn is_integer(desc: &TypeDescriptor) -> bool {
+    matches!(
+        desc,
+        TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_)
+    )
+}
+
+/// One object of an HDF5 file, for `epicycle inspect`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    pub path: String,
+    /// "group", or the dataset's element type in plain words.
+    pub kind: String,
+    /// Dataset shape (empty for groups and scalars).
+    pub shape: Vec<usize>,
+    /// Attribute names.
+    pub attributes: Vec<String>,
+}
+
+/// Every group and dataset of the file, depth first in name order (at most `limit`).
+pub fn contents(path: &Path, limit: usize) -> Result<Vec<Entry>> {
+    let file = open_unlocked(path)?;
+    let mut out = Vec::new();
+    fn walk(group: &Group, prefix: &str, out: &mut Vec<Entry>, limit: usize) {
+        let mut names = group.member_names().unwrap_or_default();
+        names.sort();
+        for name in names {
+            if out.len() >= limit {
+                return;
+            }
+            let full = format!("{prefix}/{name}");
+            if let Ok(g) = group.group(&name) {
+                out.push(Entry {
+                    path: full.clone(),
+                    kind: "group".into(),
+                    shape: Vec::new(),
+                    attributes: g.attr_names().unwrap_or_default(),
+                });
+                walk(&g, &full, out, limit);
+            } else if let Ok(d) = group.dataset(&name) {
+                let kind = d
+                    .dtype()
+                    .and_then(|t| t.to_descriptor())
+                    .map(|t| describe(&t).to_string())
+                    .unwrap_or_else(|_| "unknown type".into());
+                out.push(Entry {
+                    path: full,
+                    kind,
+                    shape: d.shape(),
+                    attributes: d.attr_names().unwrap_or_default(),
+                });
+            }
+        }
+    }
+    let root: &Group = &file;
+    out.push(Entry {
+        path: "/".into(),
+        kind: "group".into(),
+        shape: Vec::new(),
+        attributes: root.attr_names().unwrap_or_default(),
+    });
+    walk(root, "", &mut out, limit);
+    Ok(out)
+}
+
+/// Plain words for an element type, for error messages.
+fn describe(desc: &TypeDescriptor) -> &'static str {
+    use TypeDescriptor as T;
+    match desc {
+        T::Integer(_) | T::Unsigned(_) => "integers",
+        T::Float(_) => "floats",
+        T::Boolean => "booleans",
+        T::Enum(_) => "enum values",
+        T::Compound(_) => "compound records",
+        T::FixedArray(..) | T::VarLenArray(_) => "arrays",
+        T::FixedAscii(_) | T::FixedUnicode(_) | T::VarLenAscii | T::VarLenUnicode => "strings",
+        T::Reference(_) => "references",
+    }
+}
+
+/// Any numeric attribute (scalar or array) as f64 values.
+fn read_numeric_attr(attr: &Attribute, what: &str) -> std::result::Result<Vec<f64>, String> {
+    let desc = descriptor(attr.dtype(), what)?;
+    if !is_numeric(&desc) {
+        return Err(format!(
+            "{what} holds {}, expected numbers",
+            describe(&desc)
+        ));
+    }
+    attr.read_raw::<f64>()
+        .map_err(|e| format!("cannot read {what}: {e}"))
+}
+
+/// A positive integer attribute that fits in u32, of any integer type.
+fn read_count(group: &Group, gpath: &str, name: &str) -> std::result::Result<u32, String> {
+    let what = format!("attribute `{name}` of `{gpath}`");
+    let attr = open_attr(group, name)?.ok_or_else(|| format!("{what} is missing"))?;
+    let desc = descriptor(attr.dtype(), &what)?;
+    if !is_integer(&desc) {
+        return Err(format!(
+            "{what} holds {}, expected an integer",
+            describe(&desc)
+        ));
+    }
+    let size = attr.size();
+    if size != 1 {
+        return Err(format!("{what} has {size} values, expected one integer"));
+    }
+    let value: i128 = if matches!(desc, TypeDescriptor::Unsigned(_)) {
+        attr.read_raw::<u64>()
+            .map_err(|e| format!("cannot read {what}: {e}"))?[0]
+            .into()
+    } else {
+        attr.read_raw::<i64>()
+            .map_err(|e| format!("cannot read {what}: {e}"))?[0]
+            .into()
+    };
+    if value <= 0 {
+        return Err(format!("{what} is {value}, expected a positive integer"));
+    }
+    u32::try_from(value).map_err(|_| format!("{what} is {value}, too large (at most {})", u32::MAX))
+}
+
+/// A 1-D string dataset: variable-length (as h5py writes) or fixed-length, ASCII or UTF-8.
+fn read_strings(ds: &Dataset, name: &str) -> std::result::Result<Vec<String>, String> {
+    let desc = descriptor(ds.dtype(), name)?;
+    let rd = |e: hdf5::Error| format!("cannot read `{name}`: {e}");
+    macro_rules! fixed {
+        ($ty:ident, $n:expr, $($cap:literal),+) => {{
+            $(
+                if $n <= $cap {
+                    return Ok(ds
+                        .read_raw::<$ty<$cap>>()
+                        .map_err(rd)?
+                        .iter()
+                        .map(|s| s.as_str().to_owned())
+                        .collect());
+                }
+            )+
+            Err(format!(
+                "`{name}` holds fixed-length strings of {} bytes, longer than the 4096 supported",
+                $n
+            ))
+        }};
+    }
+    match desc {
+        TypeDescriptor::VarLenUnicode => Ok(ds
+            .read_raw::<VarLenUnicode>()
+            .map_err(rd)?
+            .iter()
+            .map(|s| s.as_str().to_owned())
+            .collect()),
+        TypeDescriptor::VarLenAscii => Ok(ds
+            .read_raw::<VarLenAscii>()
+            .map_err(rd)?
+            .iter()
+            .map(|s| s.as_str().to_owned())
+            .collect()),
+        TypeDescriptor::FixedAscii(n) => fixed!(FixedAscii, n, 16, 64, 256, 4096),
+        TypeDescriptor::FixedUnicode(n) => fixed!(FixedUnicode, n, 16, 64, 256, 4096),
+        other => Err(format!(
+            "`{name}` holds {}, expected strings",
+            describe(&other)
+        )),
+    }
+}

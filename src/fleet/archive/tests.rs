@@ -1,0 +1,574 @@
+use super::*;
+use crate::method::geometry::GearboxSpec;
+use hdf5::types::VarLenUnicode;
+use ndarray::Array2;
+use std::path::PathBuf;
+use std::process::Command;
+
+const PY: &str = "/usr/bin/python3";
+
+/// Runs a Python script with h5py; false (after printing the skip notice) if unavailable.
+fn python(script: &str) -> Option<String> {
+    let ok = Path::new(PY).exists()
+        && Command::new(PY)
+            .args(["-c", "import h5py"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+    if !ok {
+        println!("skipped: h5py not available");
+        return None;
+    }
+    let out = Command::new(PY).args(["-c", script]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "python failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(String::from_utf8(out.stdout).unwrap())
+}
+
+fn signals(n: usize, m: usize) -> Vec<Vec<f64>> {
+    (0..n)
+        .map(|r| {
+            (0..m)
+                .map(|i| (r as f64) + (i as f64 * 0.37).sin())
+                .collect()
+        })
+        .collect()
+}
+
+fn write_sample(path: &Path, gearbox: &GearboxSpec, n: usize, m: usize) -> Vec<Vec<f64>> {
+    let sig = signals(n, m);
+    let rpm: Vec<f64> = (0..n).map(|i| 900.0 + i as f64).collect();
+    let ids: Vec<String> = (0..n).map(|i| format!("rec-{i}")).collect();
+    let labels: Vec<String> = (0..n).map(|i| format!("label é {i}")).collect();
+    let attrs = [
+        ("seed".to_string(), AttrValue::I64(42)),
+        ("snr_db".to_string(), AttrValue::F64(-3.5)),
+        ("model".to_string(), AttrValue::Str("paper".into())),
+        ("faults".to_string(), AttrValue::F64s(vec![1.0, 2.0])),
+    ];
+    write_archive(
+        path,
+        &ArchiveContents {
+            gearbox,
+            sample_rate_hz: 10_000.0,
+            signals: &sig,
+            input_rpm: &rpm,
+            ids: Some(&ids),
+            labels: Some(&labels),
+            attributes: &attrs,
+        },
+    )
+    .unwrap();
+    sig
+}
+
+fn open_err(path: &Path) -> String {
+    ArchiveReader::open(path, &Layout::default())
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.h5");
+    let mut gb = GearboxSpec::paper_simulation();
+    for angles in [None, Some(vec![0.0, 90.5, 180.0, 270.0])] {
+        gb.planet_angles_deg = angles;
+        let sig = write_sample(&path, &gb, 7, 50);
+        let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+        assert_eq!(r.path(), path);
+        assert_eq!((r.n_records(), r.n_samples()), (7, 50));
+        assert_eq!(r.sample_rate_hz().unwrap(), Some(10_000.0));
+        assert_eq!(r.gearbox().unwrap().as_ref(), Some(&gb));
+        assert_eq!(
+            r.meta(3),
+            RecordMeta {
+                id: Some("rec-3".into()),
+                label: Some("label é 3".into()),
+                input_rpm: Some(903.0),
+            }
+        );
+        assert_eq!(r.meta(7), RecordMeta::default());
+        let all = r.read_records(0, 7).unwrap();
+        assert_eq!(all.len(), 7);
+        for (got, want) in all.iter().zip(&sig) {
+            assert_eq!(got.len(), 50);
+            for (g, w) in got.iter().zip(want) {
+                assert_eq!(*g, *w as f32 as f64);
+            }
+        }
+        let tail = r.read_records(5, 4).unwrap();
+        assert_eq!(tail.len(), 2);
+        assert_eq!(tail[1], all[6]);
+        assert!(r.read_records(7, 3).unwrap().is_empty());
+        assert!(r.read_records(usize::MAX, usize::MAX).unwrap().is_empty());
+    }
+}
+
+#[test]
+fn write_rejects_inconsistent_contents() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.h5");
+    let gb = GearboxSpec::paper_simulation();
+    let sig = vec![vec![0.0; 10], vec![0.0; 9]];
+    let contents = ArchiveContents {
+        gearbox: &gb,
+        sample_rate_hz: 1000.0,
+        signals: &sig,
+        input_rpm: &[1.0, 2.0],
+        ids: None,
+        labels: None,
+        attributes: &[],
+    };
+    let e = write_archive(&path, &contents).unwrap_err().to_string();
+    assert!(e.contains("signal 1 has 9 samples"), "{e}");
+    let sig = vec![vec![0.0; 10]; 2];
+    let e = write_archive(
+        &path,
+        &ArchiveContents {
+            signals: &sig,
+            input_rpm: &[1.0],
+            ..contents.clone()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("1 input_rpm given for 2 signals"), "{e}");
+    assert!(!path.exists());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
+
+#[test]
+fn writes_atomically() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.h5");
+    std::fs::write(&path, b"old contents").unwrap();
+    write_sample(&path, &GearboxSpec::paper_simulation(), 3, 8);
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(names, ["a.h5"]);
+    assert_eq!(
+        ArchiveReader::open(&path, &Layout::default())
+            .unwrap()
+            .n_records(),
+        3
+    );
+    write_table(&dir.path().join("r.h5"), "/report", &[], &[]).unwrap();
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}
+
+#[test]
+fn reads_h5py_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("py.h5");
+    let script = format!(
+        r#"
+import h5py, numpy as np
+with h5py.File({path:?}, "w") as f:
+    g = f.create_group("gearbox")
+    g.attrs["ring_teeth"] = np.int64(100)
+    g.attrs["sun_teeth"] = np.uint8(28)
+    g.attrs["planet_teeth"] = np.array([36], dtype=np.int16)
+    g.attrs["planets"] = np.uint64(4)
+    g.attrs["planet_angles_deg"] = np.array([0, 90, 180, 270], dtype=np.float32)
+    sig = np.arange(12, dtype=np.float64).reshape(3, 4) / 8
+    d = f.create_dataset("records/signal", data=sig)
+    d.attrs["sample_rate_hz"] = 2560
+    f["records/input_rpm"] = np.array([900.0, 910.0, 920.0])
+    f.create_dataset("records/id", data=["a", "bé", "c"], dtype=h5py.string_dtype())
+    f.create_dataset("records/label", data=np.array([b"x", b"yy", b"zzz"], dtype="S3"))
+"#,
+        path = path.to_str().unwrap()
+    );
+    if python(&script).is_none() {
+        return;
+    }
+    let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+    assert_eq!((r.n_records(), r.n_samples()), (3, 4));
+    assert_eq!(r.sample_rate_hz().unwrap(), Some(2560.0));
+    let mut want = GearboxSpec::paper_simulation();
+    want.planet_angles_deg = Some(vec![0.0, 90.0, 180.0, 270.0]);
+    assert_eq!(r.gearbox().unwrap(), Some(want));
+    assert_eq!(r.ids().unwrap(), ["a", "bé", "c"]);
+    assert_eq!(r.labels().unwrap(), ["x", "yy", "zzz"]);
+    assert_eq!(r.meta(1).input_rpm, Some(910.0));
+    let rows = r.read_records(1, 10).unwrap();
+    assert_eq!(
+        rows,
+        [vec![0.5, 0.625, 0.75, 0.875], vec![1.0, 1.125, 1.25, 1.375]]
+    );
+}
+
+/// Writes a file with h5py from `body` (which sees `f`); None when h5py is missing.
+fn py_file(dir: &Path, name: &str, body: &str) -> Option<PathBuf> {
+    let path = dir.join(name);
+    let script = format!(
+        "import h5py, numpy as np\nwith h5py.File({:?}, 'w') as f:\n{}",
+        path.to_str().unwrap(),
+        body.lines()
+            .map(|l| format!("    {l}\n"))
+            .collect::<String>()
+    );
+    python(&script).map(|_| path)
+}
+
+#[test]
+fn layout_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            "f['records/other'] = np.zeros(3)",
+            "`/records/signal` is missing",
+        ),
+        (
+            "f['records/signal'] = np.zeros(3)",
+            "`/records/signal` has rank 1, expected 2 ([n_records, n_samples])",
+        ),
+        (
+            "f.create_dataset('records/signal', data=[['a', 'b']], dtype=h5py.string_dtype())",
+            "`/records/signal` holds strings, expected floats",
+        ),
+        (
+            "f['records/signal'] = np.zeros((6, 4))\nf['records/input_rpm'] = np.zeros(5)",
+            "`/records/input_rpm` has 5 entries but `/records/signal` has 6 records",
+        ),
+        (
+            "f['records/signal'] = np.zeros((2, 4))\nf['records/id'] = np.zeros(2)",
+            "`/records/id` holds floats, expected strings",
+        ),
+    ];
+    for (i, (body, want)) in cases.iter().enumerate() {
+        let Some(path) = py_file(dir.path(), &format!("e{i}.h5"), body) else {
+            return;
+        };
+        let e = open_err(&path);
+        assert!(e.contains(want), "{e}");
+        assert!(e.contains(&format!("e{i}.h5")), "{e}");
+    }
+}
+
+#[test]
+fn gearbox_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+            (
+                "g.attrs['ring_teeth'] = 100\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
+                "attribute `sun_teeth` of `/gearbox` is missing",
+            ),
+            (
+                "g.attrs['ring_teeth'] = 100.0\ng.attrs['sun_teeth'] = 28\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
+                "attribute `ring_teeth` of `/gearbox` holds floats, expected an integer",
+            ),
+            (
+                "g.attrs['ring_teeth'] = 100\ng.attrs['sun_teeth'] = np.int8(-28)\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
+                "attribute `sun_teeth` of `/gearbox` is -28, expected a positive integer",
+            ),
+            (
+                "g.attrs['ring_teeth'] = 2**40\ng.attrs['sun_teeth'] = 28\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
+                "attribute `ring_teeth` of `/gearbox` is 1099511627776, too large",
+            ),
+            (
+                "g.attrs['ring_teeth'] = 100\ng.attrs['sun_teeth'] = 28\ng.attrs['planet_teeth'] = [36, 37]\ng.attrs['planets'] = 4",
+                "attribute `planet_teeth` of `/gearbox` has 2 values, expected one integer",
+            ),
+        ];
+    for (i, (attrs, want)) in cases.iter().enumerate() {
+        let body = format!(
+            "f['records/signal'] = np.zeros((2, 4))\ng = f.create_group('gearbox')\n{attrs}"
+        );
+        let Some(path) = py_file(dir.path(), &format!("g{i}.h5"), &body) else {
+            return;
+        };
+        let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+        let e = r.gearbox().unwrap_err();
+        assert!(matches!(e, Error::Archive { .. }));
+        let e = e.to_string();
+        assert!(e.contains(want), "{e}");
+        assert_eq!(r.sample_rate_hz().unwrap(), None);
+    }
+    // No gearbox group at all, and a bad sample rate.
+    let body = "d = f.create_dataset('records/signal', data=np.zeros((2, 4), dtype=np.int16))\nd.attrs['sample_rate_hz'] = -1.0";
+    let Some(path) = py_file(dir.path(), "nogb.h5", body) else {
+        return;
+    };
+    let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+    assert_eq!(r.gearbox().unwrap(), None);
+    let e = r.sample_rate_hz().unwrap_err().to_string();
+    assert!(
+        e.contains("attribute `sample_rate_hz` of `/records/signal` is -1"),
+        "{e}"
+    );
+    assert_eq!(r.read_records(0, 2).unwrap(), vec![vec![0.0; 4]; 2]);
+}
+
+#[test]
+fn missing_gearbox_attribute_in_own_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.h5");
+    write_sample(&path, &GearboxSpec::paper_simulation(), 2, 4);
+    let layout = Layout {
+        gearbox: "/records".into(),
+        ..Layout::default()
+    };
+    let e = ArchiveReader::open(&path, &layout)
+        .unwrap()
+        .gearbox()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("attribute `ring_teeth` of `/records` is missing"),
+        "{e}"
+    );
+}
+
+#[test]
+fn own_files_with_bad_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.h5");
+    write_sample(&path, &GearboxSpec::paper_simulation(), 2, 4);
+    let e = ArchiveReader::open(
+        &path,
+        &Layout {
+            signal: "/nope/signal".into(),
+            ..Layout::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`/nope/signal` is missing"), "{e}");
+    // A 1-D dataset used as the signal.
+    let e = ArchiveReader::open(
+        &path,
+        &Layout {
+            signal: "/records/input_rpm".into(),
+            ..Layout::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("`/records/input_rpm` has rank 1, expected 2"),
+        "{e}"
+    );
+    // A group used as the signal.
+    let e = ArchiveReader::open(
+        &path,
+        &Layout {
+            signal: "/records".into(),
+            ..Layout::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`/records` is not a dataset"), "{e}");
+}
+
+/// A MATLAB-style transposed layout, written with the hdf5 crate (no h5py needed).
+#[test]
+fn transposed_layout_reads_columns_as_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.h5");
+    {
+        let f = File::create(&path).unwrap();
+        // 3 records of 4 samples, stored [n_samples, n_records]: value = 10 * record + k.
+        let sig = Array2::from_shape_fn((4, 3), |(k, r)| (10 * r + k) as f64);
+        f.new_dataset_builder()
+            .with_data(&sig)
+            .create("vib")
+            .unwrap();
+        f.new_dataset_builder()
+            .with_data(&Array2::from_shape_vec((3, 1), vec![900.0, 910.0, 920.0]).unwrap())
+            .create("rpm")
+            .unwrap();
+        f.new_dataset_builder()
+            .with_data(&Array2::from_elem((1, 1), 2560.0))
+            .create("fs")
+            .unwrap();
+    }
+    let r = ArchiveReader::open(&path, &Layout::mat("vib", Some("rpm"), Some("fs"))).unwrap();
+    assert_eq!((r.n_records(), r.n_samples()), (3, 4));
+    assert_eq!(
+        r.read_records(1, 5).unwrap(),
+        [[10.0, 11.0, 12.0, 13.0], [20.0, 21.0, 22.0, 23.0]]
+    );
+    assert_eq!(r.input_rpm().unwrap(), [900.0, 910.0, 920.0]);
+    assert_eq!(r.sample_rate_hz().unwrap(), Some(2560.0));
+    assert!(r.ids().is_none() && r.gearbox().unwrap().is_none());
+    // The same file without the transposed layout: the vector is not 1-D.
+    let e = open_err_with(&path, &Layout::mat("vib", Some("rpm"), None), false);
+    assert!(e.contains("`/rpm` has rank 2, expected 1"), "{e}");
+}
+
+fn open_err_with(path: &Path, layout: &Layout, transposed: bool) -> String {
+    let layout = Layout {
+        transposed,
+        ..layout.clone()
+    };
+    ArchiveReader::open(path, &layout).unwrap_err().to_string()
+}
+
+/// Errors on files written with the hdf5 crate directly, so they run without h5py.
+#[test]
+fn layout_errors_without_python() {
+    let dir = tempfile::tempdir().unwrap();
+    let strings = dir.path().join("strings.h5");
+    {
+        let f = File::create(&strings).unwrap();
+        let v: Vec<VarLenUnicode> = ["a", "b", "c", "d"]
+            .iter()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        let arr = Array2::from_shape_vec((2, 2), v).unwrap();
+        let rec = f.create_group("records").unwrap();
+        rec.new_dataset_builder()
+            .with_data(&arr)
+            .create("signal")
+            .unwrap();
+    }
+    let e = open_err(&strings);
+    assert!(
+        e.contains("`/records/signal` holds strings, expected floats"),
+        "{e}"
+    );
+
+    let rpm = dir.path().join("rpm.h5");
+    {
+        let f = File::create(&rpm).unwrap();
+        let rec = f.create_group("records").unwrap();
+        rec.new_dataset_builder()
+            .with_data(&Array2::<u8>::zeros((6, 4)))
+            .create("signal")
+            .unwrap();
+        rec.new_dataset_builder()
+            .with_data(&[900.0; 5])
+            .create("input_rpm")
+            .unwrap();
+    }
+    let e = open_err(&rpm);
+    assert!(
+        e.contains("`/records/input_rpm` has 5 entries but `/records/signal` has 6 records"),
+        "{e}"
+    );
+    assert!(e.starts_with(rpm.to_str().unwrap()), "{e}");
+}
+
+#[test]
+fn not_hdf5_and_truncated() {
+    let dir = tempfile::tempdir().unwrap();
+    let garbage = dir.path().join("garbage.h5");
+    std::fs::write(
+        &garbage,
+        b"this is not an HDF5 file at all, just bytes".repeat(100),
+    )
+    .unwrap();
+    let e = open_err(&garbage);
+    assert!(
+        e.contains("garbage.h5") && e.contains("cannot be opened as HDF5"),
+        "{e}"
+    );
+
+    let good = dir.path().join("good.h5");
+    write_sample(&good, &GearboxSpec::paper_simulation(), 40, 300);
+    let bytes = std::fs::read(&good).unwrap();
+    let cut = dir.path().join("cut.h5");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    // HDF5 compares the superblock's end-of-file address with the file size on open.
+    let e = open_err(&cut);
+    assert!(
+        e.contains("cut.h5") && e.contains("cannot be opened as HDF5") && e.contains("truncated"),
+        "{e}"
+    );
+
+    let e = ArchiveReader::open(&dir.path().join("absent.h5"), &Layout::default()).unwrap_err();
+    assert!(matches!(e, Error::Io { .. }), "{e}");
+}
+
+#[test]
+fn table_read_by_h5py() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("report.h5");
+    let columns = vec![
+        ("record".to_string(), Column::I64(vec![0, 1, 2])),
+        ("score".to_string(), Column::F64(vec![0.5, 1.5, -2.0])),
+        (
+            "fault".to_string(),
+            Column::Str(vec!["sun".into(), "ring".into(), "planète".into()]),
+        ),
+    ];
+    let attrs = [
+        ("version".to_string(), AttrValue::Str("0.1".into())),
+        ("threshold".to_string(), AttrValue::F64(3.0)),
+        ("n".to_string(), AttrValue::I64(3)),
+        ("bands".to_string(), AttrValue::F64s(vec![1.0, 2.5])),
+    ];
+    write_table(&path, "/report", &columns, &attrs).unwrap();
+    let bad = [
+        ("a".to_string(), Column::I64(vec![0])),
+        ("b".to_string(), Column::F64(vec![])),
+    ];
+    let e = write_table(&dir.path().join("x.h5"), "/report", &bad, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("column `b` has 0 rows but column `a` has 1"),
+        "{e}"
+    );
+
+    let script = format!(
+        r#"
+import h5py
+with h5py.File({:?}, "r") as f:
+    g = f["report"]
+    print(sorted(g.keys()))
+    print(g["record"].dtype, list(g["record"][()]))
+    print(g["score"].dtype, list(g["score"][()]))
+    print(list(g["fault"].asstr()[()]), type(g["fault"][0]).__name__)
+    print(g.attrs["version"], type(g.attrs["version"]).__name__, g.attrs["threshold"], g.attrs["n"], list(g.attrs["bands"]))
+"#,
+        path.to_str().unwrap()
+    );
+    let Some(out) = python(&script) else {
+        return;
+    };
+    let want = "['fault', 'record', 'score']\n\
+                    int64 [0, 1, 2]\n\
+                    float64 [0.5, 1.5, -2.0]\n\
+                    ['sun', 'ring', 'planète'] bytes\n\
+                    0.1 str 3.0 3 [1.0, 2.5]\n";
+    assert_eq!(out, want);
+}
+
+#[test]
+fn archive_read_by_h5py() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.h5");
+    write_sample(&path, &GearboxSpec::paper_simulation(), 3, 5);
+    let script = format!(
+        r#"
+import h5py
+with h5py.File({:?}, "r") as f:
+    s = f["records/signal"]
+    print(s.dtype, s.shape, s.chunks, s.attrs["sample_rate_hz"])
+    print(f["records/id"][0], f["records/label"].asstr()[2], f.attrs["model"], f["gearbox"].attrs["sun_teeth"])
+"#,
+        path.to_str().unwrap()
+    );
+    let Some(out) = python(&script) else {
+        return;
+    };
+    assert_eq!(
+        out,
+        "float32 (3, 5) (3, 5) 10000.0\nb'rec-0' label é 2 paper 28\n"
+    );
+}
+
+#[test]
+fn reader_is_send_and_sync() {
+    fn check<T: Send + Sync>() {}
+    check::<ArchiveReader>();
+}

@@ -1,0 +1,407 @@
+//! The run over archives: every input opened, read and diagnosed against its baseline,
+//! streamed to a sink in order.
+//!
+//! Every per-record failure becomes an [`Error::Record`] in the output stream; the rest of the
+//! batch goes on.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::backend::Backend;
+use crate::error::{Error, Result};
+use crate::fleet::baseline::{Reference, References};
+use crate::fleet::record::RecordOutcome;
+use crate::fleet::source::{diagnose_prepared, Source, SourceOptions};
+use crate::method::spectrum::SpectrumAnalyzer;
+
+/// Whether a (file, record) row is already done; `None` stands for the whole file.
+pub type Skip<'a> = &'a (dyn Fn(&Path, Option<usize>) -> bool + Sync);
+
+/// A whole `diagnose` run: a baseline (or a map from input files to baselines), any number of
+/// archives to diagnose.
+pub struct Job<'a> {
+    /// The baseline for files the map does not name: a healthy archive or a saved baseline.
+    pub baseline: Option<&'a Path>,
+    pub baseline_map: Option<crate::fleet::baseline::BaselineMap>,
+    pub inputs: &'a [PathBuf],
+    pub options: SourceOptions,
+    pub config: crate::method::plan::DiagnosisConfig,
+    /// Rows already done (a resumed run): `(file, None)` for a whole file, `(file, Some(r))`
+    /// for a record. Those are neither read nor emitted.
+    pub skip: Option<Skip<'a>>,
+}
+
+/// What a run did besides the per-record rows.
+pub struct JobSummary {
+    /// The default baseline's plan at its own resolution, when there is a default baseline:
+    /// the same in every shard of a run, so its parameters go into reports.
+    pub reference: Option<Arc<Reference>>,
+    /// The plans and baselines used, in the order first used.
+    pub references: Vec<Arc<Reference>>,
+    /// Baseline records that could not be used.
+    pub baseline_failures: Vec<Error>,
+    /// What the user should know about how files and baselines were paired.
+    pub notes: Vec<String>,
+    pub records_ok: usize,
+    pub records_failed: usize,
+    pub files_failed: usize,
+}
+
+impl JobSummary {
+    pub fn any_failed(&self) -> bool {
+        self.records_failed > 0 || self.files_failed > 0 || !self.baseline_failures.is_empty()
+    }
+
+    /// The default baseline's reference, or else the first used.
+    pub fn primary(&self) -> Option<&Reference> {
+        self.reference
+            .as_deref()
+            .or_else(|| self.references.first().map(|r| r.as_ref()))
+    }
+
+    /// Warnings of every plan used (and of the default's), each once.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut all: Vec<String> = Vec::new();
+        for r in self.reference.iter().chain(&self.references) {
+            for w in r.plan.warnings() {
+                if !all.contains(&w) {
+                    all.push(w);
+                }
+            }
+        }
+        all
+    }
+}
+
+/// Where `run_job` sends its rows, in input order then record order. `chunk_done` follows the
+/// rows of each chunk: a point to flush at.
+pub trait Sink: Send {
+    fn row(&mut self, outcome: RecordOutcome) -> Result<()>;
+    fn chunk_done(&mut self) -> Result<()> {
+        Ok(())
+    }
+    /// An input was opened and will be diagnosed: it holds `records` records (some perhaps
+    /// skipped as done). Called before its rows; for progress.
+    fn file_opened(&mut self, _path: &Path, _records: usize) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// What the compute stage hands the writer.
+enum ToSink {
+    Opened(PathBuf, usize),
+    Rows(Vec<RecordOutcome>),
+}
+
+impl<F: FnMut(RecordOutcome) + Send> Sink for F {
+    fn row(&mut self, outcome: RecordOutcome) -> Result<()> {
+        self(outcome);
+        Ok(())
+    }
+}
+
+/// What the reader thread hands the compute stage.
+enum Read {
+    Failed(PathBuf, Error),
+    Opened(std::sync::Arc<Source>),
+    Chunk {
+        source: std::sync::Arc<Source>,
+        start: usize,
+        todo: Vec<usize>,
+        signals: Result<Vec<Vec<f64>>>,
+    },
+}
+
+fn file_failed(file: PathBuf, e: Error) -> RecordOutcome {
+    RecordOutcome {
+        file,
+        record: None,
+        id: None,
+        label: None,
+        input_rpm: None,
+        result: Err(e),
+    }
+}
+
+/// Opens the inputs one at a time and reads their chunks (the records not skipped), so at
+/// most a few archives are open at once and memory is bounded by the chunk size.
+fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
+    let skip = |p: &Path, r: Option<usize>| job.skip.is_some_and(|f| f(p, r));
+    for path in job.inputs {
+        if skip(path, None) {
+            continue;
+        }
+        let source = match Source::open(path, &job.options) {
+            Ok(s) => std::sync::Arc::new(s),
+            Err(e) => {
+                if tx.send(Read::Failed(path.clone(), e)).is_err() {
+                    return;
+                }
+                continue;
+            }
+        };
+        if tx.send(Read::Opened(source.clone())).is_err() {
+            return;
+        }
+        let n = source.reader.n_records();
+        let mut start = 0;
+        while start < n {
+            let count = source.chunk_records.min(n - start);
+            let todo: Vec<usize> = (start..start + count)
+                .filter(|&r| !skip(path, Some(r)))
+                .collect();
+            if !todo.is_empty() {
+                let signals = source.reader.read_records(start, count);
+                // A chunk that failed as a whole (a damaged record, a worker crash) is read
+                // again record by record, so only the records that cannot be read fail.
+                let chunks = match signals {
+                    Err(_) if count > 1 && !source.reader.given_up() => todo
+                        .iter()
+                        .map(|&r| (r, vec![r], source.reader.read_records(r, 1)))
+                        .collect(),
+                    signals => vec![(start, todo, signals)],
+                };
+                for (start, todo, signals) in chunks {
+                    let chunk = Read::Chunk {
+                        source: source.clone(),
+                        start,
+                        todo,
+                        signals,
+                    };
+                    if tx.send(chunk).is_err() {
+                        return;
+                    }
+                }
+            }
+            start += count;
+        }
+    }
+}
+
+/// Runs a job as a pipeline: a reader thread opens the archives one at a time and reads
+/// chunks of records, the calling thread computes each chunk (spectra on rayon, comb and ALR
+/// on the backend), and a writer thread hands the rows to `sink`, so reading, computing and
+/// writing overlap and memory is bounded by a few chunks. One outcome per record, and one per
+/// archive that cannot be read at all. Only a baseline that cannot be used, or a sink that
+/// fails, stops the run.
+pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<JobSummary> {
+    use std::sync::mpsc::sync_channel;
+    let mut references = References::new(
+        job.options.clone(),
+        job.config.clone(),
+        backend,
+        job.baseline_map.clone(),
+        job.baseline.map(Path::to_path_buf),
+    );
+    let default_reference = match job.baseline {
+        Some(_) => Some(references.check_default()?),
+        None => None,
+    };
+    let mut used: Vec<Arc<Reference>> = Vec::new();
+    let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
+    std::thread::scope(|scope| -> Result<()> {
+        // A rendezvous: the reader reads the next chunk while this one computes, no more, so
+        // two chunks are in memory at most.
+        let (read_tx, read_rx) = sync_channel::<Read>(0);
+        let (row_tx, row_rx) = sync_channel::<ToSink>(4);
+        scope.spawn(move || read_inputs(job, read_tx));
+        let writer = scope.spawn(move || -> Result<()> {
+            for msg in row_rx {
+                match msg {
+                    ToSink::Opened(path, records) => sink.file_opened(&path, records)?,
+                    ToSink::Rows(rows) => {
+                        for o in rows {
+                            sink.row(o)?;
+                        }
+                        sink.chunk_done()?;
+                    }
+                }
+            }
+            Ok(())
+        });
+        // The archive being diagnosed: its analyzer and reference, or None when it has none.
+        let mut current: Option<(SpectrumAnalyzer, Arc<Reference>)> = None;
+        let mut compute = || -> Result<()> {
+            for msg in read_rx.iter() {
+                let rows = match msg {
+                    Read::Failed(path, e) => vec![file_failed(path, e)],
+                    Read::Opened(source) => match references.for_source(&source) {
+                        Ok(reference) => {
+                            if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
+                                used.push(reference.clone());
+                            }
+                            let analyzer = SpectrumAnalyzer::new(
+                                source.reader.n_samples(),
+                                source.sample_rate_hz,
+                            );
+                            current = Some((analyzer, reference));
+                            let opened = ToSink::Opened(
+                                source.path().to_path_buf(),
+                                source.reader.n_records(),
+                            );
+                            if row_tx.send(opened).is_err() {
+                                break;
+                            }
+                            continue;
+                        }
+                        Err(e) => {
+                            current = None;
+                            vec![file_failed(source.path().to_path_buf(), e)]
+                        }
+                    },
+                    Read::Chunk {
+                        source,
+                        start,
+                        todo,
+                        signals,
+                    } => {
+                        let Some((analyzer, pb)) = &current else {
+                            continue;
+                        };
+                        let prepared =
+                            source.prepare_chunk(&pb.plan, analyzer, start, signals, &todo);
+                        diagnose_prepared(&pb.plan, backend, &pb.baseline, &source, prepared)?
+                    }
+                };
+                for o in &rows {
+                    match (&o.result, o.record) {
+                        (Ok(_), _) => records_ok += 1,
+                        (Err(_), Some(_)) => records_failed += 1,
+                        (Err(_), None) => files_failed += 1,
+                    }
+                }
+                if row_tx.send(ToSink::Rows(rows)).is_err() {
+                    break; // the writer failed; its error is returned below
+                }
+            }
+            Ok(())
+        };
+        let computed = compute();
+        drop(row_tx);
+        // Unblock the reader if compute stopped early.
+        drop(read_rx);
+        let written = writer.join().expect("writer thread panicked");
+        computed.and(written)
+    })?;
+    Ok(JobSummary {
+        reference: default_reference,
+        references: used,
+        baseline_failures: std::mem::take(&mut references.skipped),
+        notes: std::mem::take(&mut references.notes),
+        records_ok,
+        records_failed,
+        files_failed,
+    })
+}
+
+/// Sorts inputs into the canonical order of reports: by path, as text (byte order). Shards
+/// and merges rely on it.
+pub fn canonical_order(inputs: &mut [PathBuf]) {
+    inputs.sort_by(|a, b| a.to_string_lossy().cmp(&b.to_string_lossy()));
+}
+
+/// The inputs of shard `k` of `n` (1-based): those whose index in the canonical order is
+/// `k - 1` modulo `n`. Every shard of a run must be given the same inputs.
+pub fn shard(inputs: &[PathBuf], k: usize, n: usize) -> Vec<PathBuf> {
+    inputs
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| n > 0 && i % n == k.wrapping_sub(1))
+        .map(|(_, p)| p.clone())
+        .collect()
+}
+
+/// Expands `diagnose`'s inputs: files as given, directories recursively (files ending in
+/// `.h5`, `.hdf5`, `.he5` or `.mat`), and glob patterns. Sorted within each argument and
+/// without duplicates, so runs are reproducible. An argument that matches nothing is an error
+/// for that argument only.
+pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
+    fn is_archive(p: &Path) -> bool {
+        matches!(
+            p.extension()
+                .and_then(|e| e.to_str())
+                .map(|e| e.to_ascii_lowercase())
+                .as_deref(),
+            Some("h5" | "hdf5" | "he5" | "mat")
+        )
+    }
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                walk(&p, out)?;
+            } else if is_archive(&p) {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut files = Vec::new();
+    let mut errors = Vec::new();
+    for arg in args {
+        let text = arg.to_string_lossy();
+        if arg.is_dir() {
+            let before = files.len();
+            if let Err(source) = walk(arg, &mut files) {
+                errors.push(Error::Io {
+                    path: arg.clone(),
+                    source,
+                });
+            } else if files.len() == before {
+                errors.push(Error::archive(
+                    arg,
+                    "directory holds no .h5/.hdf5/.mat file",
+                ));
+            }
+        } else if !arg.exists() && text.contains(['*', '?', '[']) {
+            match glob::glob(&text) {
+                Ok(paths) => {
+                    let mut found: Vec<PathBuf> = paths.filter_map(|p| p.ok()).collect();
+                    found.sort();
+                    if found.is_empty() {
+                        errors.push(Error::archive(arg, "pattern matches no file"));
+                    }
+                    files.extend(found);
+                }
+                Err(e) => errors.push(Error::archive(arg, format!("bad pattern: {e}"))),
+            }
+        } else {
+            files.push(arg.clone());
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    files.retain(|p| seen.insert(p.clone()));
+    (files, errors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inputs_expand_from_directories_and_globs() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("turbine-7");
+        std::fs::create_dir(&sub).unwrap();
+        for p in ["a.h5", "b.txt", "turbine-7/c.hdf5", "turbine-7/d.mat"] {
+            std::fs::write(dir.path().join(p), b"x").unwrap();
+        }
+        let (files, errors) = expand_inputs(&[dir.path().to_path_buf()]);
+        assert!(errors.is_empty());
+        let names: Vec<String> = files
+            .iter()
+            .map(|p| p.strip_prefix(dir.path()).unwrap().display().to_string())
+            .collect();
+        assert_eq!(names, ["a.h5", "turbine-7/c.hdf5", "turbine-7/d.mat"]);
+        let pattern = dir.path().join("turbine-*/*.hdf5");
+        let (files, errors) =
+            expand_inputs(&[pattern, dir.path().join("a.h5"), dir.path().join("a.h5")]);
+        assert!(errors.is_empty());
+        assert_eq!(files.len(), 2, "{files:?}");
+        let (_, errors) = expand_inputs(&[dir.path().join("none-*.h5")]);
+        assert_eq!(errors.len(), 1);
+    }
+}

@@ -1,0 +1,450 @@
+//! An opened archive with its gearbox, sample rate and speeds resolved; the healthy
+//! reference built from one; the plan for a baseline and its test archives; and the diagnosis
+//! of a source's records, chunk by chunk.
+
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+use crate::backend::Backend;
+use crate::error::{Error, Result};
+use crate::fleet::archive::Layout;
+use crate::fleet::ingest::Reader;
+use crate::fleet::record::{prepare, Baseline, Diagnosis, Prepared, RecordOutcome};
+use crate::method::comb::LineMeasure;
+use crate::method::geometry::{Gearbox, GearboxSpec};
+use crate::method::indicator::{combine_baseline, combine_witnesses, decide, evidence};
+use crate::method::plan::Plan;
+use crate::method::spectrum::SpectrumAnalyzer;
+
+/// How to read an archive, and what the user supplies or overrides.
+#[derive(Clone, Debug, Default)]
+pub struct SourceOptions {
+    pub layout: Layout,
+    pub sample_rate_hz: Option<f64>,
+    pub input_rpm: Option<f64>,
+    pub gearbox: Option<GearboxSpec>,
+    /// Records read at a time.
+    pub chunk_records: usize,
+    /// The layout of MATLAB v7.3 files (told apart by their header), e.g. from
+    /// [`Layout::mat`]; other files keep `layout`. None: every file uses `layout`.
+    pub mat_layout: Option<Layout>,
+    /// Read archives in a worker process run from this executable (the `epicycle` binary,
+    /// which answers [`crate::fleet::ingest::WORKER_SUBCOMMAND`]), so that a crash of the HDF5
+    /// library costs one file, not the run. None: read in this process.
+    pub isolation: Option<PathBuf>,
+}
+
+/// An opened archive with its gearbox, sample rate and per-record speeds resolved.
+pub struct Source {
+    pub reader: Reader,
+    pub gearbox: GearboxSpec,
+    pub sample_rate_hz: f64,
+    pub input_rpm: Vec<f64>,
+    pub(crate) chunk_records: usize,
+}
+
+impl Source {
+    pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
+        let layout = match &options.mat_layout {
+            Some(mat) if crate::fleet::archive::is_mat_file(path) => mat,
+            _ => &options.layout,
+        };
+        let reader = Reader::open(path, layout, options.isolation.as_deref())?;
+        if reader.n_records() == 0 {
+            return Err(Error::archive(
+                path,
+                format!("`{}` holds no records", layout.signal),
+            ));
+        }
+        // A record is held in memory whole (as f64, with its spectrum): refuse sizes that
+        // cannot be real rather than abort on allocation.
+        const MAX_SAMPLES: usize = 1 << 27;
+        if reader.n_samples() > MAX_SAMPLES {
+            return Err(Error::archive(
+                path,
+                format!(
+                    "`{}` claims {} samples per record, more than the {MAX_SAMPLES} one record \
+                     may hold",
+                    layout.signal,
+                    reader.n_samples()
+                ),
+            ));
+        }
+        let gearbox = match (&options.gearbox, reader.gearbox()?) {
+            (Some(g), _) => g.clone(),
+            (None, Some(g)) => g,
+            (None, None) => {
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "no gearbox: `{}` is missing and no --ring/--sun/--planet/--planets or \
+                         --gearbox was given",
+                        layout.gearbox
+                    ),
+                ))
+            }
+        };
+        let sample_rate_hz = match (options.sample_rate_hz, reader.sample_rate_hz()?) {
+            (Some(f), _) | (None, Some(f)) => f,
+            (None, None) => {
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "no sample rate: attribute `sample_rate_hz` of `{}` is missing and no \
+                         --sample-rate was given",
+                        layout.signal
+                    ),
+                ))
+            }
+        };
+        if !(sample_rate_hz.is_finite() && sample_rate_hz > 0.0) {
+            return Err(Error::archive(
+                path,
+                format!("sample rate {sample_rate_hz} Hz is not positive"),
+            ));
+        }
+        let n = reader.n_records();
+        let input_rpm = match (options.input_rpm, reader.input_rpm()) {
+            (Some(r), _) => vec![r; n],
+            (None, Some(r)) => r.to_vec(),
+            (None, None) => {
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "no speed: `{}` is missing and no --input-rpm was given",
+                        layout.input_rpm
+                    ),
+                ))
+            }
+        };
+        Ok(Source {
+            reader,
+            gearbox,
+            sample_rate_hz,
+            input_rpm,
+            chunk_records: options.chunk_records.max(1),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        self.reader.path()
+    }
+
+    /// Bin spacing of this archive's records.
+    pub fn resolution_hz(&self) -> f64 {
+        self.sample_rate_hz / self.reader.n_samples() as f64
+    }
+
+    /// Prepares the records `todo` of a chunk read from `start` (or failed to read).
+    pub(crate) fn prepare_chunk(
+        &self,
+        plan: &Plan,
+        analyzer: &SpectrumAnalyzer,
+        start: usize,
+        signals: Result<Vec<Vec<f64>>>,
+        todo: &[usize],
+    ) -> Vec<(usize, std::result::Result<Prepared, Error>)> {
+        match signals {
+            Ok(signals) => todo
+                .par_iter()
+                .map(|&record| {
+                    let r = match signals.get(record - start) {
+                        Some(s) => prepare(plan, analyzer, s, self.input_rpm[record]),
+                        None => Err("the archive returned fewer records than asked".into()),
+                    };
+                    (
+                        record,
+                        r.map_err(|reason| Error::record(self.path(), record, reason)),
+                    )
+                })
+                .collect(),
+            Err(e) => todo
+                .iter()
+                .map(|&record| {
+                    let reason = format!("cannot read: {e}");
+                    (record, Err(Error::record(self.path(), record, reason)))
+                })
+                .collect(),
+        }
+    }
+
+    /// Runs `f` over chunks of prepared records, in record order. Records that fail to read
+    /// or prepare come back as errors.
+    fn for_each_prepared_chunk(
+        &self,
+        plan: &Plan,
+        mut f: impl FnMut(Vec<(usize, std::result::Result<Prepared, Error>)>) -> Result<()>,
+    ) -> Result<()> {
+        let analyzer = SpectrumAnalyzer::new(self.reader.n_samples(), self.sample_rate_hz);
+        let n = self.reader.n_records();
+        let mut start = 0;
+        while start < n {
+            let count = self.chunk_records.min(n - start);
+            let todo: Vec<usize> = (start..start + count).collect();
+            let signals = self.reader.read_records(start, count);
+            f(self.prepare_chunk(plan, &analyzer, start, signals, &todo))?;
+            start += count;
+        }
+        Ok(())
+    }
+}
+
+/// Checks that a baseline belongs to the gearbox under test.
+pub fn check_same_gearbox(baseline: &GearboxSpec, test: &GearboxSpec, file: &Path) -> Result<()> {
+    let same = baseline.ring_teeth == test.ring_teeth
+        && baseline.sun_teeth == test.sun_teeth
+        && baseline.planet_teeth == test.planet_teeth
+        && baseline.planets == test.planets;
+    if !same {
+        return Err(Error::Baseline {
+            file: file.to_path_buf(),
+            reason: format!(
+                "baseline gearbox Na={} Ns={} Np={} P={} differs from the records' Na={} Ns={} \
+                 Np={} P={}",
+                baseline.ring_teeth,
+                baseline.sun_teeth,
+                baseline.planet_teeth,
+                baseline.planets,
+                test.ring_teeth,
+                test.sun_teeth,
+                test.planet_teeth,
+                test.planets
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Measures every healthy record of `source` and combines them. Records that fail are
+/// returned beside the baseline; a baseline with no usable record is an error.
+pub fn build_baseline(
+    plan: &Plan,
+    backend: &dyn Backend,
+    source: &Source,
+) -> Result<(Baseline, Vec<Error>)> {
+    let mut measures: Vec<Vec<LineMeasure>> = Vec::new();
+    let mut envelopes: Vec<Vec<LineMeasure>> = Vec::new();
+    let mut failures = Vec::new();
+    source.for_each_prepared_chunk(plan, |chunk| {
+        let mut ok = Vec::new();
+        for (_, r) in chunk {
+            match r {
+                Ok(p) => {
+                    ok.push(p.bands);
+                    envelopes.push(p.envelope);
+                }
+                Err(e) => failures.push(e),
+            }
+        }
+        measures.extend(backend.measure(&plan.config.comb, &ok)?);
+        Ok(())
+    })?;
+    if measures.is_empty() {
+        return Err(Error::Baseline {
+            file: source.path().to_path_buf(),
+            reason: match failures.first() {
+                Some(e) => format!("no usable healthy record (first failure: {e})"),
+                None => "holds no records".into(),
+            },
+        });
+    }
+    let refs: Vec<&[LineMeasure]> = measures.iter().map(|m| m.as_slice()).collect();
+    let envelope_refs: Vec<&[LineMeasure]> = envelopes.iter().map(|m| m.as_slice()).collect();
+    Ok((
+        Baseline {
+            lines: combine_baseline(&refs),
+            envelope: combine_baseline(&envelope_refs),
+            records: measures.len(),
+            gearbox: source.gearbox.clone(),
+            source: source.path().to_path_buf(),
+        },
+        failures,
+    ))
+}
+
+/// Diagnoses every record of `source` against `baseline`, calling `emit` once per record in
+/// record order.
+pub fn diagnose_source(
+    plan: &Plan,
+    backend: &dyn Backend,
+    baseline: &Baseline,
+    source: &Source,
+    mut emit: impl FnMut(RecordOutcome),
+) -> Result<()> {
+    check_same_gearbox(&baseline.gearbox, &source.gearbox, &baseline.source)?;
+    source.for_each_prepared_chunk(plan, |chunk| {
+        diagnose_prepared(plan, backend, baseline, source, chunk)?
+            .into_iter()
+            .for_each(&mut emit);
+        Ok(())
+    })
+}
+
+/// The comb, ALR, location and severity of a chunk of prepared records: one outcome each.
+pub(crate) fn diagnose_prepared(
+    plan: &Plan,
+    backend: &dyn Backend,
+    baseline: &Baseline,
+    source: &Source,
+    chunk: Vec<(usize, std::result::Result<Prepared, Error>)>,
+) -> Result<Vec<RecordOutcome>> {
+    let thresholds = plan.config.thresholds;
+    let mut batch = Vec::new();
+    let mut found = Vec::new();
+    let mut slots = Vec::with_capacity(chunk.len());
+    for (record, r) in chunk {
+        slots.push((
+            record,
+            r.map(|p| {
+                found.push((p.carrier_hz, p.tracking, p.envelope));
+                batch.push(p.bands);
+                batch.len() - 1
+            }),
+        ));
+    }
+    // The measures come back to the CPU: the shared-line evidence is computed here.
+    let measures = backend.measure(&plan.config.comb, &batch)?;
+    drop(batch);
+    let alrs = backend.alr(plan, &measures, &baseline.lines)?;
+    let shared_ranges = plan.shared_ranges();
+    let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
+    let shared_with = plan
+        .combs
+        .each_ref()
+        .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
+    Ok(slots
+        .into_iter()
+        .map(|(record, r)| {
+            let meta = source.reader.meta(record);
+            let result = r.map(|i| {
+                let alr = alrs[i];
+                let shared = std::array::from_fn(|h| {
+                    let r = shared_ranges[h].clone();
+                    plan.combs[h]
+                        .shared
+                        .iter()
+                        .zip(measures[i][r.clone()].iter().zip(&baseline.lines[r]))
+                        .map(|(l, (a, b))| {
+                            (crate::method::indicator::alr_term(a, b), l.shared_with)
+                        })
+                        .collect()
+                });
+                let evidence = evidence(&alr, &comb_lines, &shared, &thresholds);
+                let (location, severity, confidence) = decide(&evidence, &shared_with, &thresholds);
+                let (carrier_hz, tracking, lines) = found[i].clone();
+                let envelope = plan.envelope.witness(&lines, &baseline.envelope);
+                let d = combine_witnesses(
+                    (location, severity),
+                    &evidence.map(|e| e.score),
+                    &envelope,
+                    &thresholds,
+                    &plan.config.envelope.thresholds,
+                );
+                Diagnosis {
+                    carrier_hz,
+                    refined_rpm: carrier_hz * 60.0,
+                    alr,
+                    envelope,
+                    location: d.location,
+                    severity: d.severity,
+                    witness: d.evidence,
+                    agree: d.agree,
+                    tracking,
+                    evidence,
+                    confidence,
+                    harmonics: plan.harmonics().to_vec(),
+                }
+            });
+            RecordOutcome {
+                file: source.path().to_path_buf(),
+                record: Some(record),
+                id: meta.id,
+                label: meta.label,
+                input_rpm: source.input_rpm.get(record).copied(),
+                result,
+            }
+        })
+        .collect())
+}
+
+/// Builds the plan for a baseline and the archives to diagnose: the gearbox from the
+/// baseline, the nominal speed its median, and the combs designed for the coarsest
+/// resolution among the archives that can be served at all.
+pub fn plan_for(
+    config: crate::method::plan::DiagnosisConfig,
+    baseline: &Source,
+    tests: &[&Source],
+) -> Result<Plan> {
+    let gearbox = Gearbox::new(baseline.gearbox.clone())?;
+    let mut rpm = baseline.input_rpm.clone();
+    rpm.retain(|r| r.is_finite() && *r > 0.0);
+    if rpm.is_empty() {
+        return Err(Error::Baseline {
+            file: baseline.path().to_path_buf(),
+            reason: "no record has a positive input speed".into(),
+        });
+    }
+    let nominal_rpm = crate::method::spectrum::median(&rpm);
+    let fc = nominal_rpm / 60.0;
+    let limit = fc / config.speed.min_bins_per_order;
+    let resolution = tests
+        .iter()
+        .map(|s| s.resolution_hz())
+        .filter(|&r| r <= limit)
+        .fold(baseline.resolution_hz(), f64::max);
+    let as_baseline_error = |e: Error| Error::Baseline {
+        file: baseline.path().to_path_buf(),
+        reason: e.to_string(),
+    };
+    let mut config = config;
+    let choice = match config.harmonics.choose {
+        crate::method::plan::HarmonicsMode::Fixed => None,
+        crate::method::plan::HarmonicsMode::Auto => {
+            let spectra = baseline_spectra(baseline, config.harmonics.records)?;
+            if spectra.is_empty() {
+                return Err(Error::Baseline {
+                    file: baseline.path().to_path_buf(),
+                    reason: "no record with finite samples to choose the mesh harmonics from \
+                             (or give them with --harmonics 1,2,3)"
+                        .into(),
+                });
+            }
+            let c = crate::method::plan::choose_harmonics(
+                &gearbox,
+                &config,
+                &spectra,
+                fc,
+                baseline.sample_rate_hz,
+            )
+            .map_err(as_baseline_error)?;
+            config.model.mesh_harmonics = c.harmonics.clone();
+            if let Some(f) = c.window_floor {
+                config.model.window.floor = f;
+            }
+            Some(c)
+        }
+    };
+    let mut plan =
+        Plan::new(gearbox, config, nominal_rpm, resolution).map_err(as_baseline_error)?;
+    if let Some(c) = choice {
+        plan.set_harmonic_choice(c);
+    }
+    Ok(plan)
+}
+
+/// Full spectra of the first `count` baseline records with finite samples, for the harmonic
+/// choice.
+fn baseline_spectra(
+    source: &Source,
+    count: usize,
+) -> Result<Vec<crate::method::spectrum::Spectrum>> {
+    let n = source.reader.n_samples();
+    let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
+    let take = count.max(1).min(source.reader.n_records());
+    let signals = source.reader.read_records(0, take)?;
+    Ok(signals
+        .iter()
+        .filter(|s| s.iter().sum::<f64>().is_finite())
+        .map(|s| analyzer.analyze(s, n / 2))
+        .collect())
+}
