@@ -14,7 +14,28 @@
 //! The entry points a library user needs are re-exported here: a [`GearboxSpec`] and a
 //! [`DiagnosisConfig`] make a [`Plan`]; a [`Job`] over archives, diagnosed against
 //! [`References`] (a [`SavedBaseline`] or a [`BaselineMap`]), runs with [`run_job`] on a
-//! [`Backend`] such as [`CpuBackend`].
+//! [`Backend`] such as [`CpuBackend`]; each record's row is a [`RecordOutcome`].
+//!
+//! ```
+//! use std::path::{Path, PathBuf};
+//! use epicycle::{run_job, CpuBackend, DiagnosisConfig, Job, Location, RecordOutcome, SourceOptions};
+//!
+//! let inputs = [PathBuf::from("datasets/paper-box/fleet.h5")];
+//! let job = Job {
+//!     baseline: Some(Path::new("datasets/paper-box/baseline.h5")),
+//!     baseline_map: None,
+//!     inputs: &inputs,
+//!     options: SourceOptions { chunk_records: 64, ..SourceOptions::default() },
+//!     config: DiagnosisConfig::default(),
+//!     skip: None,
+//! };
+//! let mut rows: Vec<RecordOutcome> = Vec::new();
+//! let summary = run_job(&job, &CpuBackend, |row: RecordOutcome| rows.push(row))?;
+//! assert_eq!(summary.records_ok, 11);
+//! let large_sun = rows[7].result.as_ref().unwrap();
+//! assert_eq!(large_sun.location, Location::Sun);
+//! # Ok::<(), epicycle::Error>(())
+//! ```
 
 // Parameter checks are written `!(x > 0.0)` on purpose: they reject NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -28,6 +49,9 @@ pub mod simulate;
 pub use backend::{cpu::CpuBackend, Backend};
 pub use error::{Error, Result};
 pub use fleet::baseline::{BaselineMap, References, SavedBaseline};
-pub use fleet::pipeline::{run_job, Job};
+pub use fleet::pipeline::{run_job, Job, JobSummary};
+pub use fleet::record::{Diagnosis, RecordOutcome};
+pub use fleet::source::SourceOptions;
 pub use method::geometry::{Fault, Gearbox, GearboxSpec};
+pub use method::indicator::{Location, Severity};
 pub use method::plan::{DiagnosisConfig, Plan};
