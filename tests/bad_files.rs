@@ -120,10 +120,7 @@ fn rows_of<'a>(rows: &'a [Value], name: &str) -> Vec<&'a Value> {
 
 #[test]
 fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_file() {
-    let Some(py) = h5py() else {
-        eprintln!("skipped: the bad-file corpus needs h5py");
-        return;
-    };
+    let Some(py) = h5py() else { return };
     let root = tempfile::tempdir().unwrap();
     let inputs = root.path().join("inputs");
     std::fs::create_dir(&inputs).unwrap();

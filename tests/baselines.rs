@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use epicycle::method::geometry::{Fault, GearboxSpec};
+use epicycle::method::indicator::EnvelopeThresholds;
 use epicycle::simulate::synth::FleetConfig;
 use std::path::{Path, PathBuf};
 
@@ -81,6 +82,7 @@ fn a_saved_baseline_diagnoses_exactly_as_its_archive() {
 
     let from_archive = diagnose_paths(&fleet, &base, &[]);
     let from_saved = diagnose_paths(&fleet, &saved, &[]);
+    assert!(from_archive.status.success(), "{}", stderr(&from_archive));
     assert!(from_saved.status.success(), "{}", stderr(&from_saved));
     let (a, s) = (rows(&from_archive), rows(&from_saved));
     assert_eq!(a.len(), 11);
@@ -92,10 +94,33 @@ fn a_saved_baseline_diagnoses_exactly_as_its_archive() {
         &saved,
         &["--alarm", "100", "--moderate", "101", "--severe", "102"],
     );
-    // (--alarm is the ALR's; the envelope witness keeps its own level and may still decide.)
-    assert!(json_lines(&stdout(&strict))
-        .iter()
-        .all(|r| r["location"] == "healthy" || r["evidence"] == "envelope"));
+    assert!(strict.status.success(), "{}", stderr(&strict));
+    let strict = rows(&strict);
+    assert_eq!(strict.len(), s.len(), "one row per record");
+    // --alarm is the ALR's; the envelope witness keeps its own levels and may still decide,
+    // but only where the default run found the same fault and its envelope score alarms.
+    let envelope = EnvelopeThresholds::default();
+    let mut by_envelope = 0;
+    for ((_, t), (_, d)) in strict.iter().zip(&s) {
+        assert_eq!(t["alr"], d["alr"], "the same lines: {t}");
+        assert_eq!(t["envelope"], d["envelope"], "{t}");
+        let location = t["location"].as_str().unwrap();
+        if location == "healthy" {
+            assert_eq!(t["severity"], "none", "{t}");
+            continue;
+        }
+        by_envelope += 1;
+        assert_eq!(t["evidence"], "envelope", "no ALR reaches 100: {t}");
+        assert_eq!(t["location"], d["location"], "{t}\nvs {d}");
+        let score = t["envelope"][location].as_f64().unwrap();
+        assert!(score >= envelope.alarm, "{t}");
+        assert_eq!(t["severity"], envelope.severity(score).name(), "{t}");
+    }
+    // The paper box's moderate and large faults all have an alarming envelope.
+    assert!(
+        by_envelope >= 6,
+        "{by_envelope} rows decided by the envelope"
+    );
 }
 
 #[test]

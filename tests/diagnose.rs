@@ -91,10 +91,7 @@ fn writes_json_csv_and_hdf5_reports() {
     assert!(lines.next().unwrap().starts_with("file,record,id,label"));
     assert_eq!(lines.count(), truth.len());
 
-    let Some(py) = h5py() else {
-        eprintln!("skipped: h5py check of the .h5 report (no /usr/bin/python3 with h5py)");
-        return;
-    };
+    let Some(py) = h5py() else { return };
     let script = format!(
         "import h5py\nf = h5py.File('{}', 'r')\ng = f['report']\n\
          print(len(g['record']), g.attrs['ring_teeth'], g.attrs['threshold_severe'], \
@@ -224,22 +221,52 @@ fn missing_datasets_wrong_rank_and_other_gearbox_are_file_errors() {
     assert_eq!(rows[rows.len() - 2]["location"], "planet");
 
     // Wrong rank: a 1-D signal.
-    let Some(py) = h5py() else {
-        eprintln!("skipped: wrong-rank fixture needs h5py");
-        return;
-    };
     let rank1 = dir.path().join("rank1.h5");
-    let script = format!(
-        "import h5py, numpy as np\nf = h5py.File('{}', 'w')\ng = f.create_group('gearbox')\n\
-         g.attrs['ring_teeth'] = 100; g.attrs['sun_teeth'] = 28; g.attrs['planet_teeth'] = 36; \
-         g.attrs['planets'] = 4\nd = f.create_dataset('records/signal', data=np.zeros(65536))\n\
-         d.attrs['sample_rate_hz'] = 12000.0\nf['records/input_rpm'] = np.array([913.0])\n",
-        rank1.display()
-    );
-    run_python(py, &script);
+    write_odd_archive(&rank1, 1, |records| {
+        records
+            .new_dataset_builder()
+            .with_data(&vec![0.0f64; 65536])
+            .create("signal")
+    });
     let out = diagnose_paths(&rank1, &base, &[]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("rank 1"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("`/records/signal` has rank 1, expected 2"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+/// Writes an archive of the paper's gear set with the hdf5 crate, its `/records/signal` made
+/// by `signal` (then given a 12 kHz rate) and `records` input speeds of 913 rpm.
+fn write_odd_archive(
+    path: &std::path::Path,
+    records: usize,
+    signal: impl FnOnce(&hdf5::Group) -> hdf5::Result<hdf5::Dataset>,
+) {
+    let f = hdf5::File::create(path).unwrap();
+    let g = f.create_group("gearbox").unwrap();
+    for (name, teeth) in [
+        ("ring_teeth", 100i64),
+        ("sun_teeth", 28),
+        ("planet_teeth", 36),
+        ("planets", 4),
+    ] {
+        let a = g.new_attr::<i64>().shape(()).create(name).unwrap();
+        a.write_scalar(&teeth).unwrap();
+    }
+    let rec = f.create_group("records").unwrap();
+    let d = signal(&rec).unwrap();
+    let a = d
+        .new_attr::<f64>()
+        .shape(())
+        .create("sample_rate_hz")
+        .unwrap();
+    a.write_scalar(&12_000.0).unwrap();
+    rec.new_dataset_builder()
+        .with_data(&vec![913.0f64; records])
+        .create("input_rpm")
+        .unwrap();
 }
 
 #[test]
@@ -271,10 +298,7 @@ fn geometry_that_cannot_be_equally_spaced_is_refused() {
 
 #[test]
 fn reads_an_archive_written_by_h5py() {
-    let Some(py) = h5py() else {
-        eprintln!("skipped: h5py not available");
-        return;
-    };
+    let Some(py) = h5py() else { return };
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[0.5], 1, 8);
     let (base, test, truth) = write_fleet(dir.path(), &config);
@@ -303,24 +327,18 @@ fn reads_an_archive_written_by_h5py() {
 
 #[test]
 fn absurd_dimensions_are_refused_before_reading() {
-    let Some(py) = h5py() else {
-        eprintln!("skipped: absurd-dimension fixture needs h5py");
-        return;
-    };
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[], 1, 2);
     let (base, _, _) = write_fleet(dir.path(), &config);
     // A chunked dataset claiming 10^12 samples per record, never written (no disk used).
     let huge = dir.path().join("huge.h5");
-    let script = format!(
-        "import h5py, numpy as np\nf = h5py.File('{}', 'w')\ng = f.create_group('gearbox')\n\
-         g.attrs['ring_teeth'] = 100; g.attrs['sun_teeth'] = 28; g.attrs['planet_teeth'] = 36; \
-         g.attrs['planets'] = 4\nd = f.create_dataset('records/signal', shape=(2, 10**12), \
-         dtype='f4', chunks=(1, 1 << 20))\nd.attrs['sample_rate_hz'] = 12000.0\n\
-         f['records/input_rpm'] = np.array([913.0, 913.0])\n",
-        huge.display()
-    );
-    run_python(py, &script);
+    write_odd_archive(&huge, 2, |records| {
+        records
+            .new_dataset::<f32>()
+            .chunk((1, 1 << 20))
+            .shape((2, 1_000_000_000_000))
+            .create("signal")
+    });
     let out = diagnose_paths(&huge, &base, &[]);
     assert_eq!(out.status.code(), Some(2));
     assert!(

@@ -209,7 +209,7 @@ fn shards_merge_into_the_single_run_report() {
         assert_eq!(o.status.code(), Some(2));
         assert!(stderr(&o).contains("overlap"), "{}", stderr(&o));
     }
-    // HDF5 shards merge too (compared with h5py, where installed).
+    // HDF5 shards merge too (compared with h5py: required in CI, see `common::missing`).
     let whole = dir.path().join("whole.h5");
     run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
     let mut args = vec!["merge".to_string()];

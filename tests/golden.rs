@@ -1,6 +1,8 @@
 //! Outputs that must stay stable, compared with golden files in tests/golden/ (numbers within
-//! a tolerance, everything else exactly). `UPDATE_GOLDEN=1 cargo test --test golden` rewrites
-//! them after an intended change.
+//! a tolerance, everything else exactly). The golden files were copied from a run: they are a
+//! regression guard, not a statement of what is right, so each test also checks what it can
+//! against an outside reference (the paper's kinematics, the dataset's labels).
+//! `UPDATE_GOLDEN=1 cargo test --test golden` rewrites them after an intended change.
 
 mod common;
 
@@ -92,17 +94,16 @@ fn model_json_of_the_paper_box() {
     check_golden("model_paper_913.json", &[v], 1e-9);
 }
 
+/// The bundled dataset's diagnosis as a whole: a regression guard against the golden file,
+/// which records what one run gave, `sun:small` and `planet:small` as healthy included.
 #[test]
-fn diagnosis_of_the_bundled_paper_box_dataset() {
-    let (fleet, baseline) = paper_box();
-    let out = diagnose_paths(&fleet, &baseline, &[]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let mut rows = json_lines(&stdout(&out));
+fn diagnosis_of_the_bundled_paper_box_dataset_is_unchanged() {
+    let mut rows = paper_box_rows();
     for r in &mut rows {
         // The path depends on the checkout.
         r["file"] = Value::String("datasets/paper-box/fleet.h5".into());
     }
-    // Moderate and large faults are located; small ones may be missed; no false alarm.
+    // Moderate and large faults are located; no false alarm.
     for r in &rows {
         let label = r["label"].as_str().unwrap();
         let (truth, depth) = label.split_once(':').unwrap_or((label, "none"));
@@ -111,4 +112,53 @@ fn diagnosis_of_the_bundled_paper_box_dataset() {
         }
     }
     check_golden("paper_box.jsonl", &rows, 1e-4);
+}
+
+/// Independently of the golden file: each small fault raises its own hypothesis's score (the
+/// ALR or the envelope witness) above that score in every healthy record, even where it stays
+/// under the alarm level.
+#[test]
+fn small_faults_of_the_paper_box_score_above_every_healthy_record() {
+    let rows = paper_box_rows();
+    let healthy: Vec<&Value> = rows.iter().filter(|r| r["label"] == "healthy").collect();
+    assert!(healthy.len() >= 2, "{} healthy records", healthy.len());
+    let highest_healthy = |witness: &str, fault: &str| -> f64 {
+        healthy
+            .iter()
+            .map(|r| r[witness][fault].as_f64().unwrap())
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let mut small = 0;
+    for fault in ["ring", "sun", "planet"] {
+        for r in rows
+            .iter()
+            .filter(|r| r["label"] == format!("{fault}:small").as_str())
+        {
+            small += 1;
+            let above: Vec<&str> = ["alr", "envelope"]
+                .into_iter()
+                .filter(|w| r[w][fault].as_f64().unwrap() > highest_healthy(w, fault))
+                .collect();
+            assert!(
+                !above.is_empty(),
+                "{fault}:small scores no higher than a healthy record: alr {} (healthy up to \
+                 {}), envelope {} (healthy up to {})",
+                r["alr"][fault],
+                highest_healthy("alr", fault),
+                r["envelope"][fault],
+                highest_healthy("envelope", fault)
+            );
+        }
+    }
+    assert_eq!(small, 3, "one small fault per location");
+}
+
+/// `diagnose` of the bundled dataset, as JSON rows.
+fn paper_box_rows() -> Vec<Value> {
+    let (fleet, baseline) = paper_box();
+    let out = diagnose_paths(&fleet, &baseline, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), 11);
+    rows
 }

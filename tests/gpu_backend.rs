@@ -1,6 +1,6 @@
 //! The GPU backend against the CPU oracle, on random spectra and on synthetic records. These
-//! run wherever wgpu finds an adapter (in CI: Mesa's lavapipe); elsewhere they say they
-//! skipped.
+//! run wherever wgpu finds an adapter (in CI: Mesa's lavapipe, required there through
+//! `EPICYCLE_REQUIRE=gpu`); elsewhere they say they skipped.
 
 mod common;
 
@@ -23,11 +23,14 @@ fn gpu() -> Option<GpuBackend> {
             Some(GpuBackend::new(ctx).expect("shaders compile"))
         }
         Ok(None) => {
-            eprintln!("skipped: no GPU adapter (install mesa-vulkan-drivers for lavapipe)");
+            missing(
+                "gpu",
+                "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
+            );
             None
         }
         Err(e) => {
-            eprintln!("skipped: GPU adapter unusable: {e}");
+            missing("gpu", &format!("GPU adapter unusable: {e}"));
             None
         }
     }
@@ -83,6 +86,7 @@ fn random_batch(plan: &Plan, records: usize, seed: u64) -> Vec<RecordBands> {
 
 /// Bands where the two backends took different decisions (half-width or floor gate).
 fn decision_mismatches(cpu: &[LineMeasure], gpu: &[LineMeasure]) -> usize {
+    assert_eq!(cpu.len(), gpu.len(), "both backends measure every band");
     cpu.iter()
         .zip(gpu)
         .filter(|(c, g)| c.half_width != g.half_width || c.present() != g.present())
@@ -138,6 +142,7 @@ fn alr_matches_the_cpu_and_gives_the_same_diagnosis() {
     let cpu = CpuBackend.alr(&plan, &cpu_measures, &baseline).unwrap();
     let dev = gpu.measure_and_alr(&plan, &batch, &baseline).unwrap();
     let dev_measures = gpu.measure(config, &batch).unwrap();
+    assert_eq!((cpu.len(), dev.len(), dev_measures.len()), (200, 200, 200));
     let mut tied = 0;
     for (i, (c, g)) in cpu.iter().zip(&dev).enumerate() {
         if decision_mismatches(&cpu_measures[i], &dev_measures[i]) > 0 {

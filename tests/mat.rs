@@ -34,10 +34,7 @@ with open({mat:?}, "r+b") as f:
 
 #[test]
 fn mat_files_are_read_by_variable_name() {
-    let Some(py) = h5py() else {
-        eprintln!("skipped: the .mat fixture needs h5py");
-        return;
-    };
+    let Some(py) = h5py() else { return };
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[0.6], 1, 3);
     let (base, test, truth) = write_fleet(dir.path(), &config);
@@ -94,10 +91,7 @@ fn mat_files_are_read_by_variable_name() {
 
 #[test]
 fn inspect_shows_what_it_would_read_from_a_mat_file() {
-    let Some(py) = h5py() else {
-        eprintln!("skipped: the .mat fixture needs h5py");
-        return;
-    };
+    let Some(py) = h5py() else { return };
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[], 1, 4);
     let (_, test, truth) = write_fleet(dir.path(), &config);

@@ -82,15 +82,32 @@ fn diagnose_survives_mutated_archives() {
         assert_eq!(g["alr"], s["alr"]);
     }
     let (mut whole, mut file_errors, mut record_errors, mut crashes) = (0, 0, 0, 0);
+    let mut mutant_rows = 0;
     for i in 0..count {
         let name = format!("m{i:02}.h5");
         let r = of(&name);
         assert!(!r.is_empty(), "{name} has no row");
+        mutant_rows += r.len();
+        let errors: Vec<&str> = r.iter().filter_map(|row| row["error"].as_str()).collect();
+        for e in &errors {
+            // A crash of the HDF5 library is contained in its worker and said as such; a
+            // panic or another exit of the worker would be our bug.
+            assert!(!e.contains("panicked") && !e.contains("exit status"), "{e}");
+            if e.contains("crashed") {
+                assert!(
+                    e.contains("the HDF5 library crashed reading this file (signal "),
+                    "{e}"
+                );
+            }
+            // Every error row is also on stderr.
+            let first = e.lines().next().unwrap();
+            assert!(err.contains(first), "{name}: {first} not on stderr");
+        }
+        crashes += errors.iter().filter(|e| e.contains("crashed")).count();
         if r.len() == 1 && r[0]["record"].is_null() {
             let e = r[0]["error"].as_str().expect("a file row is an error");
             assert!(e.contains(&name) && e.len() > name.len() + 10, "{e}");
             file_errors += 1;
-            crashes += e.contains("crashed") as usize;
             continue;
         }
         for (k, row) in r.iter().enumerate() {
@@ -99,21 +116,18 @@ fn diagnose_survives_mutated_archives() {
                 Some(e) => {
                     assert!(e.contains(&format!("{name}: record {k}")), "{e}");
                     record_errors += 1;
-                    crashes += e.contains("crashed") as usize;
                 }
                 None => assert!(row["location"].is_string(), "{row}"),
             }
         }
-        whole += r.iter().all(|row| row["error"].is_null()) as usize;
+        whole += errors.is_empty() as usize;
     }
     eprintln!(
         "{count} mutants: {whole} read whole, {file_errors} refused, {record_errors} record \
          errors, {crashes} worker crashes"
     );
-    assert_eq!(
-        rows.len(),
-        rows.iter().filter(|r| r["file"].is_string()).count()
-    );
+    // Nothing but the good file's rows and the mutants' rows.
+    assert_eq!(rows.len(), good_rows.len() + mutant_rows);
     assert!(file_errors > count / 4, "truncations must be refused");
 }
 
@@ -158,7 +172,10 @@ fn ingest_never_panics_on_mutants() {
                 let e = e.to_string();
                 assert!(e.contains(&format!("mutant-{i}.h5")), "{e}");
                 assert!(!e.contains("panicked") && !e.contains("exit status"), "{e}");
-                crashed += e.contains("crashed") as usize;
+                if e.contains("crashed") {
+                    assert!(e.contains("HDF5 library crashed reading this file"), "{e}");
+                    crashed += 1;
+                }
                 refused += 1;
             }
         }

@@ -135,6 +135,25 @@ fn fixed_fundamental_harmonics_cannot_see_the_resonance() {
 fn report_carries_harmonics_lines_and_confidence_in_every_format() {
     let dir = tempfile::tempdir().unwrap();
     synth(dir.path(), "14", "0.5", "1");
+    // The JSON rows are the reference the other formats must carry field for field.
+    let json = diagnose_rows(dir.path(), &[]);
+    assert_eq!(json.len(), 7);
+    let harmonics_of = |r: &Value| -> Vec<u64> {
+        r["harmonics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect()
+    };
+    // Chosen from the data: the resonance, not the weak fundamental.
+    let harmonics = harmonics_of(&json[0]);
+    assert!(
+        harmonics.contains(&5) && !harmonics.contains(&1),
+        "{harmonics:?}"
+    );
+    assert!(json.iter().all(|r| harmonics_of(r) == harmonics));
+
     let csv_path = dir.path().join("r.csv");
     let out = diagnose_paths(
         &dir.path().join("fleet.h5"),
@@ -158,9 +177,43 @@ fn report_carries_harmonics_lines_and_confidence_in_every_format() {
         assert!(col(name) > col("error"), "{name}");
     }
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    assert!(rows.iter().all(|r| r.len() == header.len()));
-    assert!(rows.iter().all(|r| r[col("harmonics")].contains('5')));
+    assert_eq!(rows.len(), json.len());
+    let number = |text: &str| -> Value {
+        if text.is_empty() {
+            Value::Null
+        } else {
+            serde_json::json!(text.parse::<f64>().unwrap())
+        }
+    };
+    for (r, j) in rows.iter().zip(&json) {
+        assert_eq!(r.len(), header.len(), "{r:?}");
+        assert_eq!(r[col("record")], j["record"].to_string());
+        let h: Vec<u64> = r[col("harmonics")]
+            .split(' ')
+            .map(|h| h.parse().unwrap())
+            .collect();
+        assert_eq!(h, harmonics, "{r:?}");
+        assert_eq!(number(r[col("confidence")]), j["confidence"], "{r:?}");
+        for f in ["ring", "sun", "planet"] {
+            assert_eq!(
+                r[col(&format!("lines_shared_{f}"))],
+                j["lines"][f]["shared"].to_string(),
+                "{f}: {r:?}"
+            );
+            assert_eq!(
+                number(r[col(&format!("score_{f}"))]),
+                j["score"][f],
+                "{f}: {r:?}"
+            );
+            assert_eq!(
+                r[col(&format!("decided_by_{f}"))],
+                j["decided_by"][f].as_str().unwrap(),
+                "{f}: {r:?}"
+            );
+        }
+    }
 
+    // The text table: each record's line ends with its confidence and harmonics.
     let out = epicycle(&[
         "diagnose",
         dir.path().join("fleet.h5").to_str().unwrap(),
@@ -169,12 +222,29 @@ fn report_carries_harmonics_lines_and_confidence_in_every_format() {
         "--backend",
         "cpu",
     ]);
-    assert!(stdout(&out).contains("confidence"), "{}", stdout(&out));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    let listed: Vec<String> = harmonics.iter().map(|h| h.to_string()).collect();
+    for j in &json {
+        let record = j["record"].to_string();
+        let line = text
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(record.as_str()))
+            .unwrap_or_else(|| panic!("no line for record {record}:\n{text}"));
+        let want = format!(", harmonics {}", listed.join(","));
+        let rest = line
+            .strip_suffix(&want)
+            .unwrap_or_else(|| panic!("{line:?} does not end with {want:?}"));
+        let (_, shown) = rest.rsplit_once("confidence ").unwrap();
+        // Two decimals of the value JSON gives to three.
+        let c = j["confidence"].as_f64().unwrap();
+        assert!(
+            (shown.parse::<f64>().unwrap() - c).abs() <= 0.0055,
+            "{line:?}"
+        );
+    }
 
-    let Some(py) = h5py() else {
-        eprintln!("h5py missing: .h5 report not checked");
-        return;
-    };
+    // The HDF5 report, read with the hdf5 crate: full-precision columns, rounded in JSON.
     let h5 = dir.path().join("r.h5");
     let out = diagnose_paths(
         &dir.path().join("fleet.h5"),
@@ -182,15 +252,33 @@ fn report_carries_harmonics_lines_and_confidence_in_every_format() {
         &["--backend", "cpu", "--output", h5.to_str().unwrap()],
     );
     assert!(out.status.success(), "{}", stderr(&out));
-    let text = run_python(
-        py,
-        &format!(
-            "import h5py\nf = h5py.File({:?})\ng = f['report']\n\
-             print(list(g.attrs['mesh_harmonics']), g.attrs['harmonics_choice'])\n\
-             print(g['confidence'].shape[0], g['score_sun'].shape[0], g['lines_shared_ring'].shape[0])",
-            h5.to_str().unwrap()
-        ),
+    let file = hdf5::File::open(&h5).unwrap();
+    let g = file.group("report").unwrap();
+    let mesh: Vec<f64> = g.attr("mesh_harmonics").unwrap().read_raw().unwrap();
+    let want: Vec<f64> = harmonics.iter().map(|&h| h as f64).collect();
+    assert_eq!(mesh, want);
+    let choice: hdf5::types::VarLenUnicode =
+        g.attr("harmonics_choice").unwrap().read_scalar().unwrap();
+    assert_eq!(choice.as_str(), "auto");
+    let f64s = |name: &str| -> Vec<f64> { g.dataset(name).unwrap().read_raw().unwrap() };
+    let confidence = f64s("confidence");
+    let score_sun = f64s("score_sun");
+    let shared_ring: Vec<i64> = g.dataset("lines_shared_ring").unwrap().read_raw().unwrap();
+    assert_eq!(
+        (confidence.len(), score_sun.len(), shared_ring.len()),
+        (json.len(), json.len(), json.len())
     );
-    assert!(text.contains("5.0") && text.contains("auto"), "{text}");
-    assert!(text.contains("7 7 7"), "{text}");
+    for (i, j) in json.iter().enumerate() {
+        let c = j["confidence"].as_f64().unwrap();
+        assert!(
+            (confidence[i] - c).abs() <= 5e-4 + 1e-12,
+            "{} vs {c}",
+            confidence[i]
+        );
+        match j["score"]["sun"].as_f64() {
+            Some(s) => assert!((score_sun[i] - s).abs() <= 5e-7 + 1e-12, "{}", score_sun[i]),
+            None => assert!(score_sun[i].is_nan(), "{}", score_sun[i]),
+        }
+        assert_eq!(Some(shared_ring[i]), j["lines"]["ring"]["shared"].as_i64());
+    }
 }

@@ -258,10 +258,30 @@ fn plot_draws_every_record_up_to_the_cap() {
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
+    // Each figure is a PNG and an SVG whose panels are titled with the record's name.
+    let figure = |name: &str, title: &str| {
+        let png = std::fs::read(figs.join(format!("{name}.png")))
+            .unwrap_or_else(|e| panic!("{name}.png: {e} (have {names:?})"));
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{name}.png");
+        let svg = std::fs::read_to_string(figs.join(format!("{name}.svg")))
+            .unwrap_or_else(|e| panic!("{name}.svg: {e} (have {names:?})"));
+        assert!(
+            svg.starts_with("<svg") || svg.starts_with("<?xml"),
+            "{name}.svg"
+        );
+        assert!(svg.contains(title), "{name}.svg has no title {title:?}");
+    };
     for i in 0..3 {
-        for fig in ["fig9-raw-spectrum.png", "fig10-comb-sun.svg"] {
-            let want = format!("fleet-r{i}-{fig}");
-            assert!(names.contains(&want), "{want} not in {names:?}");
+        let record = format!("fleet-r{i}");
+        figure(
+            &format!("{record}-fig9-raw-spectrum"),
+            &format!("raw spectrum, {record}"),
+        );
+        for f in ["ring", "sun", "planet"] {
+            figure(
+                &format!("{record}-fig10-comb-{f}"),
+                &format!("{f} comb, {record}"),
+            );
         }
     }
     assert!(

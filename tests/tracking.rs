@@ -23,7 +23,11 @@ fn diagnose(
     let (base, test, truth) = write_fleet(dir, config);
     let out = diagnose_paths(&test, &base, extra);
     assert!(out.status.success(), "{}", stderr(&out));
-    (json_lines(&stdout(&out)), truth)
+    let rows = json_lines(&stdout(&out));
+    // The tests zip rows with the truth: one row per record, or zip would hide the rest.
+    assert_eq!(rows.len(), truth.len(), "one row per record");
+    assert!(!rows.is_empty());
+    (rows, truth)
 }
 
 #[test]
@@ -57,6 +61,7 @@ fn drifting_faulty_records_diagnose_as_at_constant_speed() {
         &drifting(steady_cfg, 0.03),
         &[],
     );
+    assert_eq!(steady.len(), drift.len());
     for ((s, d), t) in steady.iter().zip(&drift).zip(&truth) {
         assert_eq!(
             s["tracking"]["applied"], false,

@@ -652,13 +652,118 @@ impl Backend for GpuBackend {
 mod tests {
     use super::*;
 
+    /// A Rust struct's size and the offsets of its named (non-padding) fields.
+    macro_rules! rust_layout {
+        ($t:ty { $($field:ident),* }) => {
+            (
+                std::mem::size_of::<$t>() as u32,
+                vec![$((stringify!($field), std::mem::offset_of!($t, $field) as u32)),*],
+            )
+        };
+    }
+
+    /// Size, array stride and (name, offset) of the non-padding members of `name` in the
+    /// WGSL module `src`, as naga lays it out.
+    fn wgsl_layout(src: &str, name: &str) -> (u32, u32, Vec<(String, u32)>) {
+        let module = naga::front::wgsl::parse_str(src).unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let (handle, ty) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no struct {name}"));
+        let naga::TypeInner::Struct { members, .. } = &ty.inner else {
+            panic!("{name} is not a struct");
+        };
+        let fields = members
+            .iter()
+            .filter_map(|m| Some((m.name.clone()?, m.offset)))
+            .filter(|(n, _)| !n.starts_with('_'))
+            .collect();
+        let layout = layouter[handle];
+        (layout.size, layout.to_stride(), fields)
+    }
+
+    /// Each `#[repr(C)]` struct the shaders read or write has the size, array stride and
+    /// field offsets that naga computes for its WGSL struct.
     #[test]
-    fn uniform_and_storage_structs_have_pinned_sizes() {
-        assert_eq!(std::mem::size_of::<CombParams>(), 32);
-        assert_eq!(std::mem::size_of::<BandGpu>(), 16);
-        assert_eq!(std::mem::size_of::<MeasureGpu>(), 16);
-        assert_eq!(std::mem::size_of::<AlrParams>(), 48);
-        assert_eq!(std::mem::size_of::<AlrGpu>(), 8);
+    fn uniform_and_storage_structs_match_their_wgsl_layout() {
+        let pairs = [
+            (
+                "comb_search",
+                COMB_SEARCH_WGSL,
+                "Params",
+                rust_layout!(CombParams {
+                    n_items,
+                    row_stride,
+                    floor_gate,
+                    kurtosis_rise,
+                    enbw
+                }),
+            ),
+            (
+                "comb_search",
+                COMB_SEARCH_WGSL,
+                "Band",
+                rust_layout!(BandGpu {
+                    centre,
+                    min_half_width,
+                    max_half_width,
+                    floor_power
+                }),
+            ),
+            (
+                "comb_search",
+                COMB_SEARCH_WGSL,
+                "Measure",
+                rust_layout!(MeasureGpu {
+                    magnitude,
+                    limit,
+                    half_width
+                }),
+            ),
+            (
+                "alr",
+                ALR_WGSL,
+                "Params",
+                rust_layout!(AlrParams {
+                    n_records,
+                    n_lines,
+                    row_stride,
+                    starts,
+                    ends
+                }),
+            ),
+            (
+                "alr",
+                ALR_WGSL,
+                "Measure",
+                rust_layout!(MeasureGpu {
+                    magnitude,
+                    limit,
+                    half_width
+                }),
+            ),
+            (
+                "alr",
+                ALR_WGSL,
+                "Alr",
+                rust_layout!(AlrGpu { value, lines }),
+            ),
+        ];
+        for (shader, src, name, (rust_size, rust_fields)) in pairs {
+            let (size, stride, fields) = wgsl_layout(src, name);
+            let what = format!("{shader}.wgsl struct {name}");
+            assert_eq!(size, rust_size, "{what}: size");
+            // Storage arrays step by the stride; a Rust slice steps by the size.
+            assert_eq!(stride, rust_size, "{what}: array stride");
+            let rust_fields: Vec<(String, u32)> = rust_fields
+                .into_iter()
+                .map(|(n, o)| (n.to_string(), o))
+                .collect();
+            assert_eq!(fields, rust_fields, "{what}: (field, offset)");
+        }
     }
 
     #[test]

@@ -442,7 +442,8 @@ mod tests {
     use crate::method::geometry::{Gearbox, GearboxSpec};
     use crate::method::model::ModelConfig;
 
-    /// Fig 2 is written as SVG and PNG with its labels, or refused for want of a font.
+    /// Fig 2 is written as SVG and PNG with its labels. Without a font it is refused, and the
+    /// test fails or skips as `EPICYCLE_REQUIRE` says.
     #[test]
     fn predicted_spectra_are_drawn_as_svg_and_png() {
         let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
@@ -454,9 +455,12 @@ mod tests {
                 let svg = std::fs::read_to_string(&files[0]).unwrap();
                 assert!(svg.contains("predicted spectrum, sun"), "no title");
                 let png = std::fs::read(&files[1]).unwrap();
-                assert_eq!(&png[1..4], b"PNG");
+                assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
             }
-            Err(e) => assert!(e.to_string().contains("font"), "{e}"),
+            Err(e) if e.to_string().contains("no usable font") => {
+                crate::fleet::archive::tests::require::missing("fonts", &e.to_string())
+            }
+            Err(e) => panic!("{e}"),
         }
     }
 }

@@ -3,6 +3,7 @@ use super::lumped::MeshKind;
 use super::modes::{mode_groups, ModeClass};
 use super::signal::fault_factor;
 use super::*;
+use crate::error::Error;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::spectrum::SpectrumAnalyzer;
 use std::f64::consts::PI;
@@ -210,14 +211,12 @@ fn an_integration_that_cannot_converge_says_so() {
         rtol: 1e-12,
         ..short(None, 0.05)
     };
-    let e = simulate_clean(&c, 0.0);
-    // rtol 1e-12 is refused or fails; either way the error names the simulation.
-    if let Err(e) = e {
-        assert!(
-            e.to_string().contains("simulation") || e.to_string().contains("rtol"),
-            "{e}"
-        );
-    }
+    let e = simulate_clean(&c, 0.0).unwrap_err();
+    assert!(matches!(e, Error::Simulation { .. }), "{e:?}");
+    assert!(
+        e.to_string().contains("did not converge") && e.to_string().contains("nothing was written"),
+        "{e}"
+    );
     let e = integrate::dopri5(
         |_, y, d| d[0] = y[0] * y[0],
         0.0,

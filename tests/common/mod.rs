@@ -8,6 +8,9 @@ use epicycle::fleet::archive::{write_archive, ArchiveContents};
 use epicycle::method::geometry::{Fault, GearboxSpec};
 use epicycle::simulate::synth::{write_records, FleetConfig, SensorConfig};
 
+mod require;
+pub use require::missing;
+
 /// The paper's gear set as command-line flags.
 pub const PAPER_GEAR: [&str; 8] = [
     "--ring",
@@ -90,7 +93,8 @@ pub fn write_signals(path: &Path, gearbox: &GearboxSpec, fs: f64, signals: &[Vec
     .expect("write archive");
 }
 
-/// Debian's h5py, when installed (the pyenv python3 on PATH may lack it).
+/// Debian's h5py (the pyenv python3 on PATH may lack it); when it is not installed, the
+/// test fails or skips as `EPICYCLE_REQUIRE` says (see [`missing`]) and gets None.
 pub fn h5py() -> Option<&'static str> {
     let py = "/usr/bin/python3";
     let ok = Command::new(py)
@@ -98,6 +102,12 @@ pub fn h5py() -> Option<&'static str> {
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false);
+    if !ok {
+        missing(
+            "h5py",
+            "no /usr/bin/python3 that imports h5py (install python3-h5py)",
+        );
+    }
     ok.then_some(py)
 }
 

@@ -93,4 +93,4 @@ fn open_unlocked(path: &Path) -> Result<File> {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -1,13 +1,19 @@
 use super::*;
 use crate::method::geometry::GearboxSpec;
 use hdf5::types::VarLenUnicode;
+use hdf5::{Group, H5Type};
 use ndarray::Array2;
 use std::path::PathBuf;
 use std::process::Command;
 
+/// What a unit test may lack (h5py, a font) and what then happens: the one file the
+/// integration tests use too. `pub(crate)` for the other parts' test modules.
+#[path = "../../../tests/common/require.rs"]
+pub(crate) mod require;
+
 const PY: &str = "/usr/bin/python3";
 
-/// Runs a Python script with h5py; false (after printing the skip notice) if unavailable.
+/// Runs a Python script with h5py; None (after [`require::missing`]) if unavailable.
 fn python(script: &str) -> Option<String> {
     let ok = Path::new(PY).exists()
         && Command::new(PY)
@@ -15,7 +21,10 @@ fn python(script: &str) -> Option<String> {
             .output()
             .is_ok_and(|o| o.status.success());
     if !ok {
-        println!("skipped: h5py not available");
+        require::missing(
+            "h5py",
+            "no /usr/bin/python3 that imports h5py (install python3-h5py)",
+        );
         return None;
     }
     let out = Command::new(PY).args(["-c", script]).output().unwrap();
@@ -25,6 +34,31 @@ fn python(script: &str) -> Option<String> {
         String::from_utf8_lossy(&out.stderr)
     );
     Some(String::from_utf8(out.stdout).unwrap())
+}
+
+#[test]
+fn epicycle_require_is_a_strict_list() {
+    assert_eq!(require::names("", "gpu"), Ok(false));
+    assert_eq!(require::names("gpu,h5py,fonts", "h5py"), Ok(true));
+    assert_eq!(require::names(" fonts , gpu", "gpu"), Ok(true));
+    assert_eq!(require::names("fonts", "gpu"), Ok(false));
+    // A misspelt entry would skip silently: it is refused, naming it.
+    let e = require::names("gpu,h5pi", "h5py").unwrap_err();
+    assert!(e.contains("`h5pi`"), "{e}");
+}
+
+/// Writes `dir/name` with the hdf5 crate: `build` fills the new file.
+fn h5_file(dir: &Path, name: &str, build: impl FnOnce(&File) -> hdf5::Result<()>) -> PathBuf {
+    let path = dir.join(name);
+    build(&File::create(&path).unwrap()).unwrap();
+    path
+}
+
+fn scalar_attr<T: H5Type>(loc: &Group, name: &str, value: T) -> hdf5::Result<()> {
+    loc.new_attr::<T>()
+        .shape(())
+        .create(name)?
+        .write_scalar(&value)
 }
 
 fn signals(n: usize, m: usize) -> Vec<Vec<f64>> {
@@ -204,86 +238,155 @@ with h5py.File({path:?}, "w") as f:
     );
 }
 
-/// Writes a file with h5py from `body` (which sees `f`); None when h5py is missing.
-fn py_file(dir: &Path, name: &str, body: &str) -> Option<PathBuf> {
-    let path = dir.join(name);
-    let script = format!(
-        "import h5py, numpy as np\nwith h5py.File({:?}, 'w') as f:\n{}",
-        path.to_str().unwrap(),
-        body.lines()
-            .map(|l| format!("    {l}\n"))
-            .collect::<String>()
-    );
-    python(&script).map(|_| path)
-}
-
 #[test]
 fn layout_errors() {
     let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let zeros = |rows: usize| Array2::<f64>::zeros((rows, 4));
     let cases = [
         (
-            "f['records/other'] = np.zeros(3)",
+            h5_file(d, "e0.h5", |f| {
+                f.create_group("records")?
+                    .new_dataset_builder()
+                    .with_data(&[0.0; 3])
+                    .create("other")
+                    .map(drop)
+            }),
             "`/records/signal` is missing",
         ),
         (
-            "f['records/signal'] = np.zeros(3)",
+            h5_file(d, "e1.h5", |f| {
+                f.create_group("records")?
+                    .new_dataset_builder()
+                    .with_data(&[0.0; 3])
+                    .create("signal")
+                    .map(drop)
+            }),
             "`/records/signal` has rank 1, expected 2 ([n_records, n_samples])",
         ),
         (
-            "f.create_dataset('records/signal', data=[['a', 'b']], dtype=h5py.string_dtype())",
+            h5_file(d, "e2.h5", |f| {
+                let v: Vec<VarLenUnicode> = ["a", "b", "c", "d"]
+                    .iter()
+                    .map(|s| s.parse().unwrap())
+                    .collect();
+                let rec = f.create_group("records")?;
+                rec.new_dataset_builder()
+                    .with_data(&Array2::from_shape_vec((2, 2), v).unwrap())
+                    .create("signal")
+                    .map(drop)
+            }),
             "`/records/signal` holds strings, expected floats",
         ),
         (
-            "f['records/signal'] = np.zeros((6, 4))\nf['records/input_rpm'] = np.zeros(5)",
+            h5_file(d, "e3.h5", |f| {
+                let rec = f.create_group("records")?;
+                rec.new_dataset_builder()
+                    .with_data(&Array2::<u8>::zeros((6, 4)))
+                    .create("signal")?;
+                rec.new_dataset_builder()
+                    .with_data(&[900.0; 5])
+                    .create("input_rpm")
+                    .map(drop)
+            }),
             "`/records/input_rpm` has 5 entries but `/records/signal` has 6 records",
         ),
         (
-            "f['records/signal'] = np.zeros((2, 4))\nf['records/id'] = np.zeros(2)",
+            h5_file(d, "e4.h5", |f| {
+                let rec = f.create_group("records")?;
+                rec.new_dataset_builder()
+                    .with_data(&zeros(2))
+                    .create("signal")?;
+                rec.new_dataset_builder()
+                    .with_data(&[0.0; 2])
+                    .create("id")
+                    .map(drop)
+            }),
             "`/records/id` holds floats, expected strings",
         ),
     ];
-    for (i, (body, want)) in cases.iter().enumerate() {
-        let Some(path) = py_file(dir.path(), &format!("e{i}.h5"), body) else {
-            return;
-        };
-        let e = open_err(&path);
+    for (i, (path, want)) in cases.iter().enumerate() {
+        let e = open_err(path);
         assert!(e.contains(want), "{e}");
-        assert!(e.contains(&format!("e{i}.h5")), "{e}");
+        assert!(e.starts_with(path.to_str().unwrap()), "e{i}: {e}");
     }
+}
+
+/// A gearbox attribute as `gearbox_errors` writes it.
+enum Attr {
+    I64(i64),
+    F64(f64),
+    I8(i8),
+    I64s(&'static [i64]),
 }
 
 #[test]
 fn gearbox_errors() {
+    use Attr::*;
     let dir = tempfile::tempdir().unwrap();
-    let cases = [
-            (
-                "g.attrs['ring_teeth'] = 100\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
-                "attribute `sun_teeth` of `/gearbox` is missing",
-            ),
-            (
-                "g.attrs['ring_teeth'] = 100.0\ng.attrs['sun_teeth'] = 28\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
-                "attribute `ring_teeth` of `/gearbox` holds floats, expected an integer",
-            ),
-            (
-                "g.attrs['ring_teeth'] = 100\ng.attrs['sun_teeth'] = np.int8(-28)\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
-                "attribute `sun_teeth` of `/gearbox` is -28, expected a positive integer",
-            ),
-            (
-                "g.attrs['ring_teeth'] = 2**40\ng.attrs['sun_teeth'] = 28\ng.attrs['planet_teeth'] = 36\ng.attrs['planets'] = 4",
-                "attribute `ring_teeth` of `/gearbox` is 1099511627776, too large",
-            ),
-            (
-                "g.attrs['ring_teeth'] = 100\ng.attrs['sun_teeth'] = 28\ng.attrs['planet_teeth'] = [36, 37]\ng.attrs['planets'] = 4",
-                "attribute `planet_teeth` of `/gearbox` has 2 values, expected one integer",
-            ),
-        ];
+    let cases: [(&[(&str, Attr)], &str); 5] = [
+        (
+            &[
+                ("ring_teeth", I64(100)),
+                ("planet_teeth", I64(36)),
+                ("planets", I64(4)),
+            ],
+            "attribute `sun_teeth` of `/gearbox` is missing",
+        ),
+        (
+            &[
+                ("ring_teeth", F64(100.0)),
+                ("sun_teeth", I64(28)),
+                ("planet_teeth", I64(36)),
+                ("planets", I64(4)),
+            ],
+            "attribute `ring_teeth` of `/gearbox` holds floats, expected an integer",
+        ),
+        (
+            &[
+                ("ring_teeth", I64(100)),
+                ("sun_teeth", I8(-28)),
+                ("planet_teeth", I64(36)),
+                ("planets", I64(4)),
+            ],
+            "attribute `sun_teeth` of `/gearbox` is -28, expected a positive integer",
+        ),
+        (
+            &[
+                ("ring_teeth", I64(1 << 40)),
+                ("sun_teeth", I64(28)),
+                ("planet_teeth", I64(36)),
+                ("planets", I64(4)),
+            ],
+            "attribute `ring_teeth` of `/gearbox` is 1099511627776, too large",
+        ),
+        (
+            &[
+                ("ring_teeth", I64(100)),
+                ("sun_teeth", I64(28)),
+                ("planet_teeth", I64s(&[36, 37])),
+                ("planets", I64(4)),
+            ],
+            "attribute `planet_teeth` of `/gearbox` has 2 values, expected one integer",
+        ),
+    ];
     for (i, (attrs, want)) in cases.iter().enumerate() {
-        let body = format!(
-            "f['records/signal'] = np.zeros((2, 4))\ng = f.create_group('gearbox')\n{attrs}"
-        );
-        let Some(path) = py_file(dir.path(), &format!("g{i}.h5"), &body) else {
-            return;
-        };
+        let path = h5_file(dir.path(), &format!("g{i}.h5"), |f| {
+            f.create_group("records")?
+                .new_dataset_builder()
+                .with_data(&Array2::<f64>::zeros((2, 4)))
+                .create("signal")?;
+            let g = f.create_group("gearbox")?;
+            for (name, value) in attrs.iter() {
+                match value {
+                    I64(v) => scalar_attr(&g, name, *v)?,
+                    F64(v) => scalar_attr(&g, name, *v)?,
+                    I8(v) => scalar_attr(&g, name, *v)?,
+                    I64s(v) => drop(g.new_attr_builder().with_data(*v).create(*name)?),
+                }
+            }
+            Ok(())
+        });
         let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
         let e = r.gearbox().unwrap_err();
         assert!(matches!(e, Error::Archive { .. }));
@@ -291,11 +394,18 @@ fn gearbox_errors() {
         assert!(e.contains(want), "{e}");
         assert_eq!(r.sample_rate_hz().unwrap(), None);
     }
-    // No gearbox group at all, and a bad sample rate.
-    let body = "d = f.create_dataset('records/signal', data=np.zeros((2, 4), dtype=np.int16))\nd.attrs['sample_rate_hz'] = -1.0";
-    let Some(path) = py_file(dir.path(), "nogb.h5", body) else {
-        return;
-    };
+    // No gearbox group at all, integer samples, and a bad sample rate.
+    let path = h5_file(dir.path(), "nogb.h5", |f| {
+        let d = f
+            .create_group("records")?
+            .new_dataset_builder()
+            .with_data(&Array2::<i16>::zeros((2, 4)))
+            .create("signal")?;
+        d.new_attr::<f64>()
+            .shape(())
+            .create("sample_rate_hz")?
+            .write_scalar(&-1.0)
+    });
     let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
     assert_eq!(r.gearbox().unwrap(), None);
     let e = r.sample_rate_hz().unwrap_err().to_string();
@@ -410,51 +520,6 @@ fn open_err_with(path: &Path, layout: &Layout, transposed: bool) -> String {
         ..layout.clone()
     };
     ArchiveReader::open(path, &layout).unwrap_err().to_string()
-}
-
-/// Errors on files written with the hdf5 crate directly, so they run without h5py.
-#[test]
-fn layout_errors_without_python() {
-    let dir = tempfile::tempdir().unwrap();
-    let strings = dir.path().join("strings.h5");
-    {
-        let f = File::create(&strings).unwrap();
-        let v: Vec<VarLenUnicode> = ["a", "b", "c", "d"]
-            .iter()
-            .map(|s| s.parse().unwrap())
-            .collect();
-        let arr = Array2::from_shape_vec((2, 2), v).unwrap();
-        let rec = f.create_group("records").unwrap();
-        rec.new_dataset_builder()
-            .with_data(&arr)
-            .create("signal")
-            .unwrap();
-    }
-    let e = open_err(&strings);
-    assert!(
-        e.contains("`/records/signal` holds strings, expected floats"),
-        "{e}"
-    );
-
-    let rpm = dir.path().join("rpm.h5");
-    {
-        let f = File::create(&rpm).unwrap();
-        let rec = f.create_group("records").unwrap();
-        rec.new_dataset_builder()
-            .with_data(&Array2::<u8>::zeros((6, 4)))
-            .create("signal")
-            .unwrap();
-        rec.new_dataset_builder()
-            .with_data(&[900.0; 5])
-            .create("input_rpm")
-            .unwrap();
-    }
-    let e = open_err(&rpm);
-    assert!(
-        e.contains("`/records/input_rpm` has 5 entries but `/records/signal` has 6 records"),
-        "{e}"
-    );
-    assert!(e.starts_with(rpm.to_str().unwrap()), "{e}");
 }
 
 #[test]
