@@ -231,11 +231,16 @@ fn report_carries_harmonics_lines_and_confidence_in_every_format() {
             .lines()
             .find(|l| l.split_whitespace().next() == Some(record.as_str()))
             .unwrap_or_else(|| panic!("no line for record {record}:\n{text}"));
-        let want = format!(", harmonics {}", listed.join(","));
-        let rest = line
-            .strip_suffix(&want)
-            .unwrap_or_else(|| panic!("{line:?} does not end with {want:?}"));
-        let (_, shown) = rest.rsplit_once("confidence ").unwrap();
+        // "..., confidence 0.96, harmonics 3,5,6[, a note]"
+        let (_, after) = line
+            .split_once(", confidence ")
+            .unwrap_or_else(|| panic!("no confidence in {line:?}"));
+        let (shown, rest) = after.split_once(", harmonics ").unwrap();
+        assert_eq!(
+            rest.split(", ").next(),
+            Some(listed.join(",").as_str()),
+            "{line:?}"
+        );
         // Two decimals of the value JSON gives to three.
         let c = j["confidence"].as_f64().unwrap();
         assert!(
