@@ -5,6 +5,9 @@
 mod common;
 
 use common::*;
+use hdf5::types::VarLenUnicode;
+use hdf5::{Dataset, File, Group};
+use ndarray::{s, Array2, Axis};
 use serde_json::Value;
 use std::path::Path;
 
@@ -46,8 +49,58 @@ const BAD: &[(&str, &str)] = &[
     ),
 ];
 
-/// Writes the bad files (and the good variants) from `good.h5` in `dir`.
-fn write_corpus(py: &str, dir: &Path) {
+/// The paper's gear set as `/gearbox` attributes (None: left out).
+const PAPER_TEETH: [Option<i64>; 4] = [Some(100), Some(28), Some(36), Some(4)];
+
+/// What a corpus file has besides its signal.
+struct Extras {
+    /// `ring_teeth`, `sun_teeth`, `planet_teeth`, `planets`; None leaves the group out.
+    gearbox: Option<[Option<i64>; 4]>,
+    rate: Option<f64>,
+    /// `/records/input_rpm` at this speed, one per record (or this many).
+    speed: Option<(f64, Option<usize>)>,
+}
+
+/// Writes `dir/name` with the hdf5 crate: `signal` makes `/records/signal`, `extras` the rest.
+fn new_file(
+    dir: &Path,
+    name: &str,
+    extras: &Extras,
+    signal: impl FnOnce(&Group) -> hdf5::Result<Dataset>,
+) {
+    let f = File::create(dir.join(name)).unwrap();
+    if let Some(teeth) = extras.gearbox {
+        let g = f.create_group("gearbox").unwrap();
+        let names = ["ring_teeth", "sun_teeth", "planet_teeth", "planets"];
+        for (attr, value) in names.iter().zip(teeth) {
+            if let Some(v) = value {
+                let a = g.new_attr::<i64>().shape(()).create(*attr).unwrap();
+                a.write_scalar(&v).unwrap();
+            }
+        }
+    }
+    let rec = f.create_group("records").unwrap();
+    let s = signal(&rec).unwrap();
+    if let Some(rate) = extras.rate {
+        let a = s
+            .new_attr::<f64>()
+            .shape(())
+            .create("sample_rate_hz")
+            .unwrap();
+        a.write_scalar(&rate).unwrap();
+    }
+    if let Some((rpm, n_rpm)) = extras.speed {
+        let n = n_rpm.unwrap_or(s.shape().first().copied().unwrap_or(0));
+        rec.new_dataset_builder()
+            .with_data(&vec![rpm; n])
+            .create("input_rpm")
+            .unwrap();
+    }
+}
+
+/// Writes the bad files (and the good variants) from `good.h5` in `dir`, as a user's
+/// script might: with the HDF5 library, no h5py needed.
+fn write_corpus(dir: &Path) {
     let good = dir.join("good.h5");
     let bytes = std::fs::read(&good).unwrap();
     std::fs::write(dir.join("truncated.h5"), &bytes[..bytes.len() * 2 / 3]).unwrap();
@@ -59,57 +112,117 @@ fn write_corpus(py: &str, dir: &Path) {
         b"record,sample\n0,0.25\n1,0.5\n".repeat(50),
     )
     .unwrap();
-    let script = format!(
-        r#"
-import h5py, numpy as np, shutil, os
-d = {dir:?}
-good = os.path.join(d, "good.h5")
-with h5py.File(good, "r") as f:
-    sig = f["records/signal"][()]
-    fs = f["records/signal"].attrs["sample_rate_hz"]
-    rpm = f["records/input_rpm"][()]
-def new(name, signal, rate=True, speed=True, gearbox=(100, 28, 36, 4), n_rpm=None):
-    with h5py.File(os.path.join(d, name), "w") as f:
-        if gearbox is not None:
-            g = f.create_group("gearbox")
-            for k, v in zip(["ring_teeth", "sun_teeth", "planet_teeth", "planets"], gearbox):
-                if v is not None:
-                    g.attrs[k] = v
-        s = f.create_dataset("records/signal", data=signal) if not isinstance(signal, tuple) \
-            else f.create_dataset("records/signal", shape=signal, dtype="f4", chunks=(1, min(signal[1], 1 << 16)))
-        if rate:
-            s.attrs["sample_rate_hz"] = fs
-        n = s.shape[0] if s.ndim else 0
-        if speed:
-            f["records/input_rpm"] = np.full(n if n_rpm is None else n_rpm, rpm[0])
-# Good variants: NaN and Inf records inside a good file; integer ADC counts.
-shutil.copy(good, os.path.join(d, "nan_inside.h5"))
-with h5py.File(os.path.join(d, "nan_inside.h5"), "r+") as f:
-    s = f["records/signal"]
-    s[2, 100] = np.nan
-    s[4, 5000] = np.inf
-scale = 20000 / np.abs(sig).max()
-new("adc_counts.h5", np.round(sig * scale).astype(np.int16))
-# Bad files.
-new("strings.h5", np.array([["a", "b"], ["c", "d"]], dtype=object).astype(h5py.string_dtype()))
-new("rank3.h5", sig[:2].reshape(2, 2, -1))
-new("rank1.h5", sig[0])
-new("zero_records.h5", np.zeros((0, sig.shape[1]), dtype="f4"))
-new("zero_samples.h5", np.zeros((4, 0), dtype="f4"))
-new("huge_samples.h5", (2, 10**12))
-new("huge_records.h5", (10**12, 1024), speed=False)
-new("no_rate.h5", sig[:2], rate=False)
-new("no_speed.h5", sig[:2], speed=False)
-new("no_sun.h5", sig[:2], gearbox=(100, None, 36, 4))
-new("counts.h5", np.concatenate([sig, sig[:1]])[:8], n_rpm=7)
-new("other_gearbox.h5", sig[:2], gearbox=(101, 29, 36, 5))
-new("rpm_strings.h5", sig[:2], speed=False)
-with h5py.File(os.path.join(d, "rpm_strings.h5"), "r+") as f:
-    f.create_dataset("records/input_rpm", data=["913", "913"], dtype=h5py.string_dtype())
-"#,
-        dir = dir.to_str().unwrap()
+
+    let (sig, fs, rpm) = {
+        let f = File::open(&good).unwrap();
+        let s = f.dataset("records/signal").unwrap();
+        let sig: Array2<f32> = s.read_2d().unwrap();
+        let fs: f64 = s.attr("sample_rate_hz").unwrap().read_scalar().unwrap();
+        let rpm: Vec<f64> = f.dataset("records/input_rpm").unwrap().read_raw().unwrap();
+        (sig, fs, rpm[0])
+    };
+    let m = sig.ncols();
+    let full = Extras {
+        gearbox: Some(PAPER_TEETH),
+        rate: Some(fs),
+        speed: Some((rpm, None)),
+    };
+    let two = sig.slice(s![..2, ..]).to_owned();
+    let of = |arr: Array2<f32>| {
+        move |g: &Group| g.new_dataset_builder().with_data(&arr).create("signal")
+    };
+
+    // Good variants: NaN and Inf records inside a good file; integer ADC counts.
+    std::fs::copy(&good, dir.join("nan_inside.h5")).unwrap();
+    {
+        let f = File::open_rw(dir.join("nan_inside.h5")).unwrap();
+        let s = f.dataset("records/signal").unwrap();
+        let mut v = sig.clone();
+        v[[2, 100]] = f32::NAN;
+        v[[4, 5000]] = f32::INFINITY;
+        s.write(&v).unwrap();
+    }
+    let scale = 20_000.0 / sig.iter().fold(0.0f32, |a, x| a.max(x.abs()));
+    let counts = sig.mapv(|x| (x * scale).round() as i16);
+    new_file(dir, "adc_counts.h5", &full, |g| {
+        g.new_dataset_builder().with_data(&counts).create("signal")
+    });
+
+    // Bad files.
+    new_file(dir, "strings.h5", &full, |g| {
+        let v: Vec<VarLenUnicode> = ["a", "b", "c", "d"]
+            .iter()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        let arr = Array2::from_shape_vec((2, 2), v).unwrap();
+        g.new_dataset_builder().with_data(&arr).create("signal")
+    });
+    let rank3 = two.clone().into_shape_with_order((2, 2, m / 2)).unwrap();
+    new_file(dir, "rank3.h5", &full, |g| {
+        g.new_dataset_builder().with_data(&rank3).create("signal")
+    });
+    let rank1 = sig.row(0).to_owned();
+    new_file(dir, "rank1.h5", &full, |g| {
+        g.new_dataset_builder().with_data(&rank1).create("signal")
+    });
+    new_file(dir, "zero_records.h5", &full, of(Array2::zeros((0, m))));
+    new_file(dir, "zero_samples.h5", &full, of(Array2::zeros((4, 0))));
+    // Chunked datasets claiming absurd sizes, never written (no disk used).
+    let claimed = |shape: (usize, usize)| {
+        move |g: &Group| {
+            g.new_dataset::<f32>()
+                .chunk((1, shape.1.min(1 << 16)))
+                .shape(shape)
+                .create("signal")
+        }
+    };
+    new_file(
+        dir,
+        "huge_samples.h5",
+        &full,
+        claimed((2, 1_000_000_000_000)),
     );
-    run_python(py, &script);
+    let no_speed = Extras {
+        speed: None,
+        ..full
+    };
+    new_file(
+        dir,
+        "huge_records.h5",
+        &no_speed,
+        claimed((1_000_000_000_000, 1024)),
+    );
+    let no_rate = Extras { rate: None, ..full };
+    new_file(dir, "no_rate.h5", &no_rate, of(two.clone()));
+    new_file(dir, "no_speed.h5", &no_speed, of(two.clone()));
+    let mut teeth = PAPER_TEETH;
+    teeth[1] = None;
+    let no_sun = Extras {
+        gearbox: Some(teeth),
+        ..full
+    };
+    new_file(dir, "no_sun.h5", &no_sun, of(two.clone()));
+    let eight = ndarray::concatenate![Axis(0), sig.view(), sig.slice(s![..1, ..])]
+        .slice(s![..8, ..])
+        .to_owned();
+    let seven_speeds = Extras {
+        speed: Some((rpm, Some(7))),
+        ..full
+    };
+    new_file(dir, "counts.h5", &seven_speeds, of(eight));
+    let other = Extras {
+        gearbox: Some([Some(101), Some(29), Some(36), Some(5)]),
+        ..full
+    };
+    new_file(dir, "other_gearbox.h5", &other, of(two.clone()));
+    new_file(dir, "rpm_strings.h5", &no_speed, |g| {
+        let speeds: Vec<VarLenUnicode> =
+            ["913", "913"].iter().map(|s| s.parse().unwrap()).collect();
+        g.new_dataset_builder()
+            .with_data(&speeds)
+            .create("input_rpm")?;
+        of(two.clone())(g)
+    });
 }
 
 fn rows_of<'a>(rows: &'a [Value], name: &str) -> Vec<&'a Value> {
@@ -120,7 +233,6 @@ fn rows_of<'a>(rows: &'a [Value], name: &str) -> Vec<&'a Value> {
 
 #[test]
 fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_file() {
-    let Some(py) = h5py() else { return };
     let root = tempfile::tempdir().unwrap();
     let inputs = root.path().join("inputs");
     std::fs::create_dir(&inputs).unwrap();
@@ -132,7 +244,7 @@ fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_f
         .unwrap();
     let n = fleet.test.len();
     assert!(n >= 7, "{n}");
-    write_corpus(py, &inputs);
+    write_corpus(&inputs);
 
     let mut reports = Vec::new();
     for extra in [&[][..], &["--in-process"][..]] {

@@ -4,42 +4,87 @@
 mod common;
 
 use common::*;
+use hdf5::types::FixedAscii;
+use hdf5::File;
+use ndarray::Array2;
 use std::path::Path;
 
-/// Writes `dir/fleet.mat` from `fleet.h5` as MATLAB v7.3 would: `vib` (records × samples,
-/// double), `rpm` (1 × records), `fs` (1 × 1), `name` (a char array).
-fn write_mat(py: &str, h5: &Path, mat: &Path) {
-    let script = format!(
-        r#"
-import h5py, numpy as np
-with h5py.File({h5:?}, "r") as f:
-    sig = f["records/signal"][()].astype(np.float64)
-    fs = float(f["records/signal"].attrs["sample_rate_hz"])
-    rpm = f["records/input_rpm"][()]
-def var(f, name, data, cls):
-    d = f.create_dataset(name, data=data)
-    d.attrs["MATLAB_class"] = np.bytes_(cls)
-with h5py.File({mat:?}, "w", userblock_size=512) as f:
-    var(f, "vib", sig.T, "double")          # MATLAB stores column-major: dims reversed
-    var(f, "rpm", rpm.reshape(-1, 1), "double")
-    var(f, "fs", np.array([[fs]]), "double")
-    var(f, "name", np.frombuffer("turbine 7".encode("utf-16-le"), dtype=np.uint16).reshape(-1, 1), "char")
-header = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Sat Dec 12 12:00:00 2026 HDF5 schema 1.00 ."
-with open({mat:?}, "r+b") as f:
-    f.write(header.ljust(116, b" ") + b"\0" * 8 + b"\x00\x02IM")
-"#
-    );
-    run_python(py, &script);
+/// Writes `mat` from the archive `h5` as MATLAB v7.3 would (it writes with the HDF5 library,
+/// as this does): `vib` (records × samples, double), `rpm` (records × 1), `fs` (1 × 1), `name`
+/// (a char array), each HDF5 dataset with its dimensions reversed, MATLAB being column-major;
+/// MATLAB's text header in a 512-byte user block.
+fn write_mat(h5: &Path, mat: &Path) {
+    let (sig, fs, rpm) = {
+        let f = File::open(h5).unwrap();
+        let s = f.dataset("records/signal").unwrap();
+        let sig: Array2<f32> = s.read_2d().unwrap();
+        let fs: f64 = s.attr("sample_rate_hz").unwrap().read_scalar().unwrap();
+        let rpm: Vec<f64> = f.dataset("records/input_rpm").unwrap().read_raw().unwrap();
+        (sig, fs, rpm)
+    };
+    {
+        let f = File::with_options()
+            .with_fcpl(|p| p.userblock(512))
+            .create(mat)
+            .unwrap();
+        // Each variable a dataset at the root, tagged with its MATLAB class.
+        let var = |d: hdf5::Dataset, class: &str| {
+            let class = FixedAscii::<16>::from_ascii(class).unwrap();
+            let a = d
+                .new_attr::<FixedAscii<16>>()
+                .shape(())
+                .create("MATLAB_class");
+            a.unwrap().write_scalar(&class).unwrap();
+        };
+        let vib = Array2::from_shape_fn((sig.ncols(), sig.nrows()), |(k, r)| sig[[r, k]] as f64);
+        var(
+            f.new_dataset_builder()
+                .with_data(&vib)
+                .create("vib")
+                .unwrap(),
+            "double",
+        );
+        let rpm = Array2::from_shape_vec((rpm.len(), 1), rpm).unwrap();
+        var(
+            f.new_dataset_builder()
+                .with_data(&rpm)
+                .create("rpm")
+                .unwrap(),
+            "double",
+        );
+        let fs = Array2::from_elem((1, 1), fs);
+        var(
+            f.new_dataset_builder().with_data(&fs).create("fs").unwrap(),
+            "double",
+        );
+        let chars: Vec<u16> = "turbine 7".encode_utf16().collect();
+        let chars = Array2::from_shape_vec((chars.len(), 1), chars).unwrap();
+        var(
+            f.new_dataset_builder()
+                .with_data(&chars)
+                .create("name")
+                .unwrap(),
+            "char",
+        );
+    }
+    let header = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Sat Dec 12 12:00:00 2026 \
+                   HDF5 schema 1.00 .";
+    let mut block = header.to_vec();
+    block.resize(116, b' ');
+    block.extend_from_slice(&[0; 8]);
+    block.extend_from_slice(b"\x00\x02IM");
+    let mut bytes = std::fs::read(mat).unwrap();
+    bytes[..block.len()].copy_from_slice(&block);
+    std::fs::write(mat, bytes).unwrap();
 }
 
 #[test]
 fn mat_files_are_read_by_variable_name() {
-    let Some(py) = h5py() else { return };
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[0.6], 1, 3);
     let (base, test, truth) = write_fleet(dir.path(), &config);
     let mat = dir.path().join("fleet.mat");
-    write_mat(py, &test, &mat);
+    write_mat(&test, &mat);
     let gear = PAPER_GEAR;
 
     let h5_rows = json_lines(&stdout(&diagnose_paths(&test, &base, &[])));
@@ -91,12 +136,11 @@ fn mat_files_are_read_by_variable_name() {
 
 #[test]
 fn inspect_shows_what_it_would_read_from_a_mat_file() {
-    let Some(py) = h5py() else { return };
     let dir = tempfile::tempdir().unwrap();
     let config = fleet_config(&[], 1, 4);
     let (_, test, truth) = write_fleet(dir.path(), &config);
     let mat = dir.path().join("fleet.mat");
-    write_mat(py, &test, &mat);
+    write_mat(&test, &mat);
     let n = truth.len();
     let m = mat.to_str().unwrap();
     let out = epicycle(&["inspect", m]);
