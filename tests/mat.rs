@@ -9,6 +9,21 @@ use hdf5::File;
 use ndarray::Array2;
 use std::path::Path;
 
+/// A MATLAB variable: a dataset at the root, tagged with its MATLAB class.
+fn mat_variable<T: hdf5::H5Type>(f: &File, name: &str, data: &Array2<T>, class: &str) {
+    let d = f
+        .new_dataset_builder()
+        .with_data(data)
+        .create(name)
+        .unwrap();
+    let class = FixedAscii::<16>::from_ascii(class).unwrap();
+    let a = d
+        .new_attr::<FixedAscii<16>>()
+        .shape(())
+        .create("MATLAB_class");
+    a.unwrap().write_scalar(&class).unwrap();
+}
+
 /// Writes `mat` from the archive `h5` as MATLAB v7.3 would (it writes with the HDF5 library,
 /// as this does): `vib` (records × samples, double), `rpm` (records × 1), `fs` (1 × 1), `name`
 /// (a char array), each HDF5 dataset with its dimensions reversed, MATLAB being column-major;
@@ -27,45 +42,14 @@ fn write_mat(h5: &Path, mat: &Path) {
             .with_fcpl(|p| p.userblock(512))
             .create(mat)
             .unwrap();
-        // Each variable a dataset at the root, tagged with its MATLAB class.
-        let var = |d: hdf5::Dataset, class: &str| {
-            let class = FixedAscii::<16>::from_ascii(class).unwrap();
-            let a = d
-                .new_attr::<FixedAscii<16>>()
-                .shape(())
-                .create("MATLAB_class");
-            a.unwrap().write_scalar(&class).unwrap();
-        };
         let vib = Array2::from_shape_fn((sig.ncols(), sig.nrows()), |(k, r)| sig[[r, k]] as f64);
-        var(
-            f.new_dataset_builder()
-                .with_data(&vib)
-                .create("vib")
-                .unwrap(),
-            "double",
-        );
+        mat_variable(&f, "vib", &vib, "double");
         let rpm = Array2::from_shape_vec((rpm.len(), 1), rpm).unwrap();
-        var(
-            f.new_dataset_builder()
-                .with_data(&rpm)
-                .create("rpm")
-                .unwrap(),
-            "double",
-        );
-        let fs = Array2::from_elem((1, 1), fs);
-        var(
-            f.new_dataset_builder().with_data(&fs).create("fs").unwrap(),
-            "double",
-        );
+        mat_variable(&f, "rpm", &rpm, "double");
+        mat_variable(&f, "fs", &Array2::from_elem((1, 1), fs), "double");
         let chars: Vec<u16> = "turbine 7".encode_utf16().collect();
         let chars = Array2::from_shape_vec((chars.len(), 1), chars).unwrap();
-        var(
-            f.new_dataset_builder()
-                .with_data(&chars)
-                .create("name")
-                .unwrap(),
-            "char",
-        );
+        mat_variable(&f, "name", &chars, "char");
     }
     let header = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Sat Dec 12 12:00:00 2026 \
                    HDF5 schema 1.00 .";

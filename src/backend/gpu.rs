@@ -689,6 +689,12 @@ mod tests {
     /// field offsets that naga computes for its WGSL struct.
     #[test]
     fn uniform_and_storage_structs_match_their_wgsl_layout() {
+        // Both shaders read or write the comb's measures.
+        let measure = rust_layout!(MeasureGpu {
+            magnitude,
+            limit,
+            half_width
+        });
         let pairs = [
             (
                 "comb_search",
@@ -713,16 +719,7 @@ mod tests {
                     floor_power
                 }),
             ),
-            (
-                "comb_search",
-                COMB_SEARCH_WGSL,
-                "Measure",
-                rust_layout!(MeasureGpu {
-                    magnitude,
-                    limit,
-                    half_width
-                }),
-            ),
+            ("comb_search", COMB_SEARCH_WGSL, "Measure", measure.clone()),
             (
                 "alr",
                 ALR_WGSL,
@@ -735,16 +732,7 @@ mod tests {
                     ends
                 }),
             ),
-            (
-                "alr",
-                ALR_WGSL,
-                "Measure",
-                rust_layout!(MeasureGpu {
-                    magnitude,
-                    limit,
-                    half_width
-                }),
-            ),
+            ("alr", ALR_WGSL, "Measure", measure.clone()),
             (
                 "alr",
                 ALR_WGSL,

@@ -243,25 +243,23 @@ fn layout_errors() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let zeros = |rows: usize| Array2::<f64>::zeros((rows, 4));
+    // A file holding just `/records/NAME`, a vector.
+    let vector_at = |name: &'static str| {
+        move |f: &File| {
+            f.create_group("records")?
+                .new_dataset_builder()
+                .with_data(&[0.0; 3])
+                .create(name)
+                .map(drop)
+        }
+    };
     let cases = [
         (
-            h5_file(d, "e0.h5", |f| {
-                f.create_group("records")?
-                    .new_dataset_builder()
-                    .with_data(&[0.0; 3])
-                    .create("other")
-                    .map(drop)
-            }),
+            h5_file(d, "e0.h5", vector_at("other")),
             "`/records/signal` is missing",
         ),
         (
-            h5_file(d, "e1.h5", |f| {
-                f.create_group("records")?
-                    .new_dataset_builder()
-                    .with_data(&[0.0; 3])
-                    .create("signal")
-                    .map(drop)
-            }),
+            h5_file(d, "e1.h5", vector_at("signal")),
             "`/records/signal` has rank 1, expected 2 ([n_records, n_samples])",
         ),
         (
@@ -324,65 +322,59 @@ enum Attr {
 fn gearbox_errors() {
     use Attr::*;
     let dir = tempfile::tempdir().unwrap();
-    let cases: [(&[(&str, Attr)], &str); 5] = [
+    // The paper's gear set with one attribute changed (None: left out).
+    let paper = [
+        ("ring_teeth", 100),
+        ("sun_teeth", 28),
+        ("planet_teeth", 36),
+        ("planets", 4),
+    ];
+    let cases: [(&str, Option<Attr>, &str); 5] = [
         (
-            &[
-                ("ring_teeth", I64(100)),
-                ("planet_teeth", I64(36)),
-                ("planets", I64(4)),
-            ],
+            "sun_teeth",
+            None,
             "attribute `sun_teeth` of `/gearbox` is missing",
         ),
         (
-            &[
-                ("ring_teeth", F64(100.0)),
-                ("sun_teeth", I64(28)),
-                ("planet_teeth", I64(36)),
-                ("planets", I64(4)),
-            ],
+            "ring_teeth",
+            Some(F64(100.0)),
             "attribute `ring_teeth` of `/gearbox` holds floats, expected an integer",
         ),
         (
-            &[
-                ("ring_teeth", I64(100)),
-                ("sun_teeth", I8(-28)),
-                ("planet_teeth", I64(36)),
-                ("planets", I64(4)),
-            ],
+            "sun_teeth",
+            Some(I8(-28)),
             "attribute `sun_teeth` of `/gearbox` is -28, expected a positive integer",
         ),
         (
-            &[
-                ("ring_teeth", I64(1 << 40)),
-                ("sun_teeth", I64(28)),
-                ("planet_teeth", I64(36)),
-                ("planets", I64(4)),
-            ],
+            "ring_teeth",
+            Some(I64(1 << 40)),
             "attribute `ring_teeth` of `/gearbox` is 1099511627776, too large",
         ),
         (
-            &[
-                ("ring_teeth", I64(100)),
-                ("sun_teeth", I64(28)),
-                ("planet_teeth", I64s(&[36, 37])),
-                ("planets", I64(4)),
-            ],
+            "planet_teeth",
+            Some(I64s(&[36, 37])),
             "attribute `planet_teeth` of `/gearbox` has 2 values, expected one integer",
         ),
     ];
-    for (i, (attrs, want)) in cases.iter().enumerate() {
+    for (i, (changed, value, want)) in cases.iter().enumerate() {
         let path = h5_file(dir.path(), &format!("g{i}.h5"), |f| {
             f.create_group("records")?
                 .new_dataset_builder()
                 .with_data(&Array2::<f64>::zeros((2, 4)))
                 .create("signal")?;
             let g = f.create_group("gearbox")?;
-            for (name, value) in attrs.iter() {
+            for (name, teeth) in paper {
+                let value = if name == *changed {
+                    value
+                } else {
+                    &Some(I64(teeth))
+                };
                 match value {
-                    I64(v) => scalar_attr(&g, name, *v)?,
-                    F64(v) => scalar_attr(&g, name, *v)?,
-                    I8(v) => scalar_attr(&g, name, *v)?,
-                    I64s(v) => drop(g.new_attr_builder().with_data(*v).create(*name)?),
+                    None => {}
+                    Some(I64(v)) => scalar_attr(&g, name, *v)?,
+                    Some(F64(v)) => scalar_attr(&g, name, *v)?,
+                    Some(I8(v)) => scalar_attr(&g, name, *v)?,
+                    Some(I64s(v)) => drop(g.new_attr_builder().with_data(*v).create(name)?),
                 }
             }
             Ok(())
