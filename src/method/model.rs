@@ -14,7 +14,8 @@
 
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+use std::hash::{BuildHasherDefault, Hasher};
 use std::f64::consts::PI;
 
 use crate::error::{Error, Result};
@@ -100,10 +101,46 @@ impl Window {
         self.floor + (1.0 - self.floor) * bump
     }
 
-    /// Fourier coefficients `cₙ` for n in `-n_max..=n_max`, index `n + n_max`.
+    /// Fourier coefficients `cₙ = (1/2π)∫ w(φ)·e^{−inφ} dφ` for n in `-n_max..=n_max`, index
+    /// `n + n_max`, in closed form. The window is even, so they are real.
     pub fn fourier_series(&self, n_max: usize) -> Vec<Complex64> {
-        fourier_coefficients(4096, n_max, |phi| self.value(phi).into())
+        let half = self.width_deg.to_radians() / 2.0;
+        let taper = match self.shape {
+            WindowShape::Hann => 1.0,
+            WindowShape::Tukey { taper } => taper,
+        };
+        (-(n_max as i64)..=n_max as i64)
+            .map(|n| {
+                let floor = if n == 0 { self.floor } else { 0.0 };
+                let bump = bump_coefficient(half, taper, n.unsigned_abs() as f64);
+                Complex64::new(floor + (1.0 - self.floor) * bump, 0.0)
+            })
+            .collect()
     }
+}
+
+/// `∫₀ᵗ cos(u·y + phase) dy`, written with sinc so that u → 0 needs no special case.
+fn cos_integral(u: f64, phase: f64, t: f64) -> f64 {
+    let sinc = |x: f64| if x == 0.0 { 1.0 } else { x.sin() / x };
+    let half_angle = u * t / 2.0;
+    t * (phase.cos() * sinc(u * t) - phase.sin() * half_angle.sin() * sinc(half_angle))
+}
+
+/// Fourier coefficient `(1/2π)∫ b(x)·cos(n·x) dx` of the bump `b` of [`Window::value`]: 1 on
+/// `|x| ≤ F = half·(1 − taper)`, a cosine taper `½(1 + cos(β(|x| − F)))` with `β = π/T` on the
+/// `T = half − F` beyond, 0 outside (Hann: taper 1). By symmetry it is `(1/π)∫₀^half`; on the
+/// taper `y = x − F` and `cos(βy)·cos(n(y + F))` splits into the cosines of `(β ± n)y ± nF`.
+fn bump_coefficient(half: f64, taper: f64, n: f64) -> f64 {
+    let flat = half * (1.0 - taper);
+    let t = half - flat;
+    let mut sum = cos_integral(n, 0.0, flat);
+    if t > 0.0 {
+        let beta = PI / t;
+        sum += 0.5 * cos_integral(n, n * flat, t)
+            + 0.25 * cos_integral(beta + n, n * flat, t)
+            + 0.25 * cos_integral(beta - n, -n * flat, t);
+    }
+    sum / PI
 }
 
 /// Fourier coefficients `c_k = (1/M)·Σ f(2πm/M)·e^{-ik·2πm/M}` of a 2π-periodic function, for k
@@ -249,9 +286,28 @@ impl FaultModulation {
         Complex64::from_polar(a, b)
     }
 
-    /// Fourier coefficients d_q for q in `-q_max..=q_max`, index `q + q_max`.
+    /// Fourier coefficients d_q for q in `-q_max..=q_max`, index `q + q_max`. Templates ask
+    /// for the same modulation once per hypothesis and mesh, so the last one is kept.
     fn fourier_series(&self, q_max: usize) -> Vec<Complex64> {
-        fourier_coefficients(512, q_max, |theta| self.value(theta))
+        type Key = (Vec<f64>, Vec<f64>, usize);
+        thread_local! {
+            static LAST: std::cell::RefCell<Option<(Key, Vec<Complex64>)>> =
+                const { std::cell::RefCell::new(None) };
+        }
+        LAST.with(|last| {
+            let mut last = last.borrow_mut();
+            if let Some(((a, b, q), d)) = &*last {
+                if *a == self.amplitude && *b == self.phase && *q == q_max {
+                    return d.clone();
+                }
+            }
+            let d = fourier_coefficients(512, q_max, |theta| self.value(theta));
+            *last = Some((
+                (self.amplitude.clone(), self.phase.clone(), q_max),
+                d.clone(),
+            ));
+            d
+        })
     }
 }
 
@@ -318,6 +374,31 @@ pub fn order_denominator(gearbox: &Gearbox) -> i64 {
     gearbox.sun_teeth() as i64 * gearbox.planet_teeth() as i64
 }
 
+/// Hashes line keys with one multiply: they are plain integers, and std's SipHash costs
+/// more than the arithmetic of each contribution.
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(self.0 ^ b as u64);
+        }
+    }
+
+    fn write_u64(&mut self, k: u64) {
+        self.0 = (self.0 ^ k).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+
+    fn write_i64(&mut self, k: i64) {
+        self.write_u64(k as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0 ^ (self.0 >> 29)
+    }
+}
+
 /// Evaluates eqs 1-5 for one condition and returns every line above `config.prune` of the
 /// largest one.
 pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) -> Template {
@@ -343,18 +424,35 @@ pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) 
         }
     };
 
-    let mut lines: BTreeMap<i64, (Complex64, u32, f64)> = BTreeMap::new();
+    let mut lines: HashMap<i64, (Complex64, u32, f64), BuildHasherDefault<KeyHasher>> =
+        HashMap::default();
     let mut add = |key: i64, amp: Complex64, j: u32| {
         let e = lines
             .entry(key)
             .or_insert((Complex64::new(0.0, 0.0), j, 0.0));
         e.0 += amp;
         // Attribute the line to the harmonic that contributes most.
-        if amp.norm() > e.2 {
+        let norm = amp.norm();
+        if norm > e.2 {
             e.1 = j;
-            e.2 = amp.norm();
+            e.2 = norm;
         }
     };
+
+    // Window terms cₙ e^{−inψᵢ} per planet, without the negligible ones.
+    let window_terms: Vec<Vec<(i64, Complex64)>> = psi
+        .iter()
+        .map(|&psi_i| {
+            c.iter()
+                .enumerate()
+                .filter(|(_, cn)| cn.norm() >= 1e-9 * c_peak)
+                .map(|(ni, cn)| {
+                    let n = ni as i64 - n_max as i64;
+                    (n, cn * Complex64::from_polar(1.0, -(n as f64) * psi_i))
+                })
+                .collect()
+        })
+        .collect();
 
     for (ji, &j) in config.mesh_harmonics.iter().enumerate() {
         let jf = j as f64;
@@ -383,6 +481,10 @@ pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) 
             };
 
             for (mesh_amp, shift) in [(x, x_shift), (y, y_shift)] {
+                // A silent mesh (`evaluate_incoherent` runs each mesh alone) adds only zeros.
+                if mesh_amp == Complex64::new(0.0, 0.0) {
+                    continue;
+                }
                 let terms: Vec<(i64, Complex64)> = match shift {
                     None => vec![(0, Complex64::new(1.0, 0.0))],
                     Some(s) => (-(q_max as i64)..=q_max as i64)
@@ -396,13 +498,8 @@ pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) 
                     if dq.norm() < 1e-12 {
                         continue;
                     }
-                    for (ni, cn) in c.iter().enumerate() {
-                        if cn.norm() < 1e-9 * c_peak {
-                            continue;
-                        }
-                        let n = ni as i64 - n_max as i64;
+                    for &(n, w) in &window_terms[i] {
                         // Window term cₙ e^{in(ωc t − ψᵢ)}.
-                        let w = cn * Complex64::from_polar(1.0, -(n as f64) * psi_i);
                         let key = (j as i64 * na + n) * den + q * char_key;
                         if key <= 0 {
                             continue;
@@ -415,6 +512,8 @@ pub fn evaluate(gearbox: &Gearbox, config: &ModelConfig, condition: &Condition) 
     }
 
     let peak = lines.values().map(|v| v.0.norm()).fold(0.0, f64::max);
+    let mut lines: Vec<_> = lines.into_iter().collect();
+    lines.sort_unstable_by_key(|&(key, _)| key);
     let lines = lines
         .into_iter()
         .filter(|(_, (amp, _, _))| amp.norm() > config.prune * peak)
@@ -605,6 +704,66 @@ mod tests {
         assert!((c[64].re - 90.0 / 720.0).abs() < 1e-6);
     }
 
+    /// The quadrature the closed form replaced, at 4096 points, and a fine one at 2^16 whose
+    /// aliasing error (coefficients fall as n⁻³ for a tapered bump) is below 1e-13.
+    fn quadrature(w: &Window, points: usize, n_max: usize) -> Vec<Complex64> {
+        fourier_coefficients(points, n_max, |phi| w.value(phi).into())
+    }
+
+    #[test]
+    fn window_series_in_closed_form_matches_the_quadrature() {
+        let windows = [
+            Window::default(),
+            Window {
+                width_deg: 73.0,
+                floor: 0.3,
+                ..Window::default()
+            },
+            Window {
+                shape: WindowShape::Tukey { taper: 0.5 },
+                width_deg: 120.0,
+                floor: 0.0,
+            },
+            Window {
+                shape: WindowShape::Tukey { taper: 0.2 },
+                width_deg: 360.0,
+                floor: 0.1,
+            },
+            Window {
+                shape: WindowShape::Hann,
+                width_deg: 360.0,
+                floor: 0.0,
+            },
+        ];
+        for w in windows {
+            let exact = w.fourier_series(32);
+            let fine = quadrature(&w, 1 << 16, 32);
+            let old = quadrature(&w, 4096, 32);
+            for (n, ((e, f), o)) in exact.iter().zip(&fine).zip(&old).enumerate() {
+                assert_eq!(e.im, 0.0);
+                assert!((e - f).norm() < 1e-12, "{w:?} n {n}: {e} vs {f}");
+                assert!((e - o).norm() < 1e-9, "{w:?} n {n}: {e} vs {o}");
+            }
+        }
+    }
+
+    #[test]
+    fn window_series_of_a_rectangle_is_a_sinc() {
+        // Taper 0: a rectangle of half-width h, c_n = sin(n·h)/(π·n), c_0 = h/π.
+        let w = Window {
+            shape: WindowShape::Tukey { taper: 0.0 },
+            width_deg: 100.0,
+            floor: 0.0,
+        };
+        let h = 50f64.to_radians();
+        let c = w.fourier_series(20);
+        for (i, cn) in c.iter().enumerate() {
+            let n = i as f64 - 20.0;
+            let want = if n == 0.0 { h / PI } else { (n * h).sin() / (PI * n) };
+            assert!((cn.re - want).abs() < 1e-15, "n {n}: {} vs {want}", cn.re);
+        }
+    }
+
     #[test]
     fn healthy_lines_sit_on_the_planet_lattice() {
         let (g, t) = templates(GearboxSpec::paper_simulation());
@@ -745,5 +904,26 @@ mod tests {
             ..ModelConfig::default()
         };
         assert!(Templates::new(&g, &c).is_err());
+    }
+}
+#[cfg(test)]
+mod timing_tmp {
+    use super::*;
+    use crate::method::geometry::GearboxSpec;
+    #[test]
+    #[ignore]
+    fn time_templates() {
+        let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            let tp = Templates::new(&g, &ModelConfig::default()).unwrap();
+            println!("templates {:?} lines {}", t.elapsed(), tp.healthy.lines.len());
+        }
+        let cfg = crate::method::plan::DiagnosisConfig::default();
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            let p = crate::method::plan::Plan::new(g.clone(), cfg.clone(), 913.0, 20000.0 / 1048576.0).unwrap();
+            println!("plan {:?} lines {}", t.elapsed(), p.n_lines());
+        }
     }
 }
