@@ -226,16 +226,7 @@ fn plan_lines(plan: &Plan) -> impl Iterator<Item = (Fault, f64)> + '_ {
 
 /// The same plan for another bin spacing, with the harmonics as chosen for `plan`.
 fn replan(plan: &Plan, resolution_hz: f64) -> Result<Plan> {
-    let mut again = Plan::new(
-        plan.gearbox.clone(),
-        plan.config.clone(),
-        plan.nominal.carrier_hz * 60.0,
-        resolution_hz,
-    )?;
-    if let Some(c) = &plan.harmonic_choice {
-        again.set_harmonic_choice(c.clone());
-    }
-    Ok(again)
+    plan.at_resolution(resolution_hz)
 }
 
 /// The reason of a baseline error without the "baseline FILE:" prefix its display adds.

@@ -17,9 +17,10 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::hash::{BuildHasherDefault, Hasher};
 use std::f64::consts::PI;
+use std::sync::Mutex;
 
 use crate::error::{Error, Result};
-use crate::method::geometry::{Fault, Gearbox};
+use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 
 /// Shape of the transfer-path window, a bump centred on the sensor.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -612,8 +613,41 @@ fn differing(template: &Template, healthy: &BTreeMap<i64, Complex64>, limit: f64
         .collect()
 }
 
+/// Template sets kept for reuse, most recent first: a run asks for the same gear set and
+/// settings in its plan, its harmonic choice, each replan and each saved baseline.
+const CACHED_TEMPLATES: usize = 16;
+
+type TemplateCache = Vec<(GearboxSpec, ModelConfig, Templates)>;
+
 impl Templates {
+    /// The templates of a gear set under `config`, from a small process-wide cache when they
+    /// were computed before (see [`Templates::compute`]).
     pub fn new(gearbox: &Gearbox, config: &ModelConfig) -> Result<Self> {
+        static CACHE: Mutex<TemplateCache> = Mutex::new(Vec::new());
+        config.validate()?;
+        let spec = gearbox.spec();
+        {
+            let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(i) = cache.iter().position(|(s, c, _)| s == spec && c == config) {
+                let hit = cache.remove(i);
+                let templates = hit.2.clone();
+                cache.insert(0, hit);
+                return Ok(templates);
+            }
+        }
+        // Computed outside the lock, so that threads planning other gear sets do not wait.
+        let templates = Self::compute(gearbox, config)?;
+        let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+        if !cache.iter().any(|(s, c, _)| s == spec && c == config) {
+            cache.insert(0, (spec.clone(), config.clone(), templates.clone()));
+            cache.truncate(CACHED_TEMPLATES);
+        }
+        Ok(templates)
+    }
+
+    /// Evaluates the templates (eqs 1-5 for the healthy set and each fault, twice: at the
+    /// model's settings and at the deeper ones of `reach`), bypassing the cache.
+    pub fn compute(gearbox: &Gearbox, config: &ModelConfig) -> Result<Self> {
         config.validate()?;
         let predict = |config: &ModelConfig| {
             let healthy = evaluate_incoherent(
@@ -765,6 +799,42 @@ mod tests {
     }
 
     #[test]
+    fn cached_templates_are_the_computed_ones() {
+        let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let other = Gearbox::new(GearboxSpec::new(84, 21, 31, 3)).unwrap();
+        let wide = ModelConfig {
+            window: Window {
+                width_deg: 120.0,
+                ..Window::default()
+            },
+            ..ModelConfig::default()
+        };
+        for (gearbox, config) in [
+            (&g, ModelConfig::default()),
+            (&g, wide.clone()),
+            (&other, ModelConfig::default()),
+        ] {
+            let fresh = Templates::compute(gearbox, &config).unwrap();
+            // The first call may fill the cache, the second reads it; both equal a fresh one.
+            assert_eq!(Templates::new(gearbox, &config).unwrap(), fresh);
+            assert_eq!(Templates::new(gearbox, &config).unwrap(), fresh);
+        }
+        // Settings and gear sets are told apart.
+        assert_ne!(
+            Templates::new(&g, &wide).unwrap(),
+            Templates::new(&g, &ModelConfig::default()).unwrap()
+        );
+        assert_ne!(
+            Templates::new(&other, &ModelConfig::default()).unwrap(),
+            Templates::new(&g, &ModelConfig::default()).unwrap()
+        );
+        // A bad setting is an error, never a cached answer.
+        let mut bad = ModelConfig::default();
+        bad.window.width_deg = 0.0;
+        assert!(Templates::new(&g, &bad).is_err());
+    }
+
+    #[test]
     fn healthy_lines_sit_on_the_planet_lattice() {
         let (g, t) = templates(GearboxSpec::paper_simulation());
         let p = g.planets() as i64;
@@ -904,26 +974,5 @@ mod tests {
             ..ModelConfig::default()
         };
         assert!(Templates::new(&g, &c).is_err());
-    }
-}
-#[cfg(test)]
-mod timing_tmp {
-    use super::*;
-    use crate::method::geometry::GearboxSpec;
-    #[test]
-    #[ignore]
-    fn time_templates() {
-        let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            let tp = Templates::new(&g, &ModelConfig::default()).unwrap();
-            println!("templates {:?} lines {}", t.elapsed(), tp.healthy.lines.len());
-        }
-        let cfg = crate::method::plan::DiagnosisConfig::default();
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            let p = crate::method::plan::Plan::new(g.clone(), cfg.clone(), 913.0, 20000.0 / 1048576.0).unwrap();
-            println!("plan {:?} lines {}", t.elapsed(), p.n_lines());
-        }
     }
 }

@@ -363,6 +363,36 @@ impl Plan {
         resolution_hz: f64,
     ) -> Result<Self> {
         config.validate()?;
+        let templates = Templates::new(&gearbox, &config.model)?;
+        Self::with_templates(gearbox, config, templates, nominal_rpm, resolution_hz)
+    }
+
+    /// The same plan for records of another bin spacing: the templates, the harmonic choice
+    /// and the speed's reference weights are kept, the combs and bands designed anew.
+    pub fn at_resolution(&self, resolution_hz: f64) -> Result<Self> {
+        let mut again = Self::with_templates(
+            self.gearbox.clone(),
+            self.config.clone(),
+            self.templates.clone(),
+            self.nominal.carrier_hz * 60.0,
+            resolution_hz,
+        )?;
+        if let Some(c) = &self.harmonic_choice {
+            again.set_harmonic_choice(c.clone());
+        }
+        Ok(again)
+    }
+
+    /// [`Plan::new`] with the templates given: they must be `Templates::new(&gearbox,
+    /// &config.model)`'s.
+    pub fn with_templates(
+        gearbox: Gearbox,
+        config: DiagnosisConfig,
+        templates: Templates,
+        nominal_rpm: f64,
+        resolution_hz: f64,
+    ) -> Result<Self> {
+        config.validate()?;
         let nominal = gearbox.kinematics(nominal_rpm)?;
         let fc = nominal.carrier_hz;
         if !(resolution_hz > 0.0 && resolution_hz.is_finite()) {
@@ -382,7 +412,6 @@ impl Plan {
                 ),
             ));
         }
-        let templates = Templates::new(&gearbox, &config.model)?;
         let tol = config.speed.tolerance;
 
         let regions: Vec<Region> = config
@@ -681,6 +710,68 @@ mod tests {
         // Building twice gives the same plan.
         let again = paper_plan(0.1).unwrap();
         assert_eq!(again.combs, plan.combs);
+    }
+
+    /// Everything a plan computes, as one comparable value.
+    fn parts(p: &Plan) -> impl PartialEq + std::fmt::Debug {
+        (
+            (p.templates.clone(), p.regions.clone(), p.combs.clone()),
+            (p.reference_lines.clone(), p.max_order, p.track_target),
+            (p.envelope.clone(), p.nominal, p.resolution_hz),
+            (p.harmonic_choice.clone(), p.config.clone()),
+        )
+    }
+
+    #[test]
+    fn a_plan_from_given_templates_is_the_plan() {
+        let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let config = DiagnosisConfig::default();
+        let templates = Templates::compute(&g, &config.model).unwrap();
+        let given = Plan::with_templates(g.clone(), config.clone(), templates, 913.0, 0.1).unwrap();
+        let built = Plan::new(g, config, 913.0, 0.1).unwrap();
+        assert_eq!(parts(&given), parts(&built));
+    }
+
+    #[test]
+    fn a_plan_at_another_resolution_is_built_anew_but_keeps_the_choice() {
+        let g = Gearbox::new(GearboxSpec::new(84, 21, 31, 3)).unwrap();
+        let config = DiagnosisConfig {
+            model: ModelConfig {
+                mesh_harmonics: vec![1, 5],
+                ..ModelConfig::default()
+            },
+            ..DiagnosisConfig::default()
+        };
+        let choice = HarmonicChoice {
+            harmonics: vec![1, 5],
+            seen: vec![(1, 0.05, 25.0), (5, 1.0, 50.0)],
+            window_floor: None,
+        };
+        let mut fine = Plan::new(g.clone(), config.clone(), 900.0, 0.05).unwrap();
+        fine.set_harmonic_choice(choice.clone());
+        let coarse = fine.at_resolution(0.3).unwrap();
+        let mut fresh = Plan::new(g, config, fine.nominal.carrier_hz * 60.0, 0.3).unwrap();
+        fresh.set_harmonic_choice(choice);
+        assert_eq!(parts(&coarse), parts(&fresh));
+        assert_eq!(coarse.resolution_hz, 0.3);
+        assert_ne!(coarse.combs, fine.combs, "the combs follow the resolution");
+        assert_eq!(coarse.reference_lines, fine.reference_lines);
+        assert!(coarse.harmonic_choice.is_some());
+        // A resolution the carrier cannot take is refused as by `Plan::new`.
+        let err = fine.at_resolution(5.0).unwrap_err().to_string();
+        assert!(err.contains("too coarse"), "{err}");
+    }
+
+    #[test]
+    fn plans_for_long_records_resolve_every_comb_line() {
+        // 2^20 samples at 20 kHz: the resolution `epicycle bench` plans for.
+        let plan = paper_plan(20_000.0 / (1 << 20) as f64).unwrap();
+        let fine = paper_plan(0.01).unwrap();
+        assert!(plan.n_lines() > 0);
+        assert_eq!(plan.n_lines(), fine.n_lines(), "both finer than any line spacing");
+        for l in plan.lines() {
+            assert!(l.max_half_width_orders > 0.0 && l.max_half_width_orders <= 0.5);
+        }
     }
 
     /// Spectra of healthy records from the time-domain synthesizer.
