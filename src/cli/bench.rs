@@ -5,6 +5,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 use rand::SeedableRng;
 use rayon::prelude::*;
+use realfft::{RealFftPlanner, RealToComplex};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use super::{BackendKind, Outcome};
@@ -13,10 +16,11 @@ use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands};
 use epicycle::fleet::archive::{ArchiveReader, Layout};
 use epicycle::fleet::ingest::Reader;
 use epicycle::fleet::record::prepare;
+use epicycle::fleet::source::{plan_for, Source, SourceOptions};
 use epicycle::method::comb::LineMeasure;
 use epicycle::method::geometry::{Fault, Gearbox, GearboxSpec};
 use epicycle::method::indicator::combine_baseline;
-use epicycle::method::model::FaultModulation;
+use epicycle::method::model::{FaultModulation, Templates};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
 use epicycle::method::spectrum::SpectrumAnalyzer;
 use epicycle::method::track::{ridge, track, TrackingMode};
@@ -46,10 +50,25 @@ pub struct BenchArgs {
     /// there is one).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: BackendKind,
+    /// Instead of benchmarking, print as JSON the plan `diagnose` builds against this baseline
+    /// archive at the default settings (lines, bands, regions, speed references), for
+    /// `benches/numpy_reference.py`.
+    #[arg(long, value_name = "BASELINE.h5")]
+    pub dump_plan: Option<PathBuf>,
 }
 
 #[derive(Default)]
 struct Stages {
+    /// The floor: f32 Hann window and real FFT of each record, over all threads.
+    floor: f64,
+    /// The stages of `prepare`, each timed alone over all threads: the amplitude spectrum
+    /// (mean removal, window, FFT, magnitudes up to the plan's highest bin) and the envelope
+    /// witness; `prepare` is all of it with the floors, the speed and the bands.
+    spectrum: f64,
+    envelope: f64,
+    /// A plan for these records: cold (templates evaluated) and with the templates cached.
+    plan_cold: f64,
+    plan_cached: f64,
     /// Order tracking per record: the ridge alone (what `auto` costs on a steady record),
     /// and ridge + demodulation + resampling (a record that is tracked).
     track_ridge: f64,
@@ -69,6 +88,9 @@ struct Stages {
 }
 
 pub fn run(args: BenchArgs) -> Result<Outcome> {
+    if let Some(baseline) = &args.dump_plan {
+        return dump_plan(baseline);
+    }
     let spec = GearboxSpec::paper_simulation();
     let gearbox = Gearbox::new(spec.clone())?;
     let rpm = 913.0;
@@ -102,14 +124,23 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     };
 
     let df = args.sample_rate / args.samples as f64;
-    let plan = Plan::new(gearbox, DiagnosisConfig::default(), rpm, df)?;
+    let mut st = Stages::default();
+    let config = DiagnosisConfig::default();
+    let t = Instant::now();
+    let templates = Templates::compute(&gearbox, &config.model)?;
+    let plan = Plan::with_templates(gearbox.clone(), config.clone(), templates, rpm, df)?;
+    st.plan_cold = t.elapsed().as_secs_f64();
+    std::hint::black_box(Plan::new(gearbox.clone(), config.clone(), rpm, df)?);
+    let t = Instant::now();
+    std::hint::black_box(Plan::new(gearbox, config, rpm, df)?);
+    st.plan_cached = t.elapsed().as_secs_f64();
     let analyzer = SpectrumAnalyzer::new(args.samples, args.sample_rate);
     let input_rpm = rpm * 1.004;
     let gpu = open_gpu(args.backend)?;
     let cpu = CpuBackend;
     let name = gpu.as_ref().map_or(cpu.name(), |g| g.name());
     let chunk = args.chunk.max(2);
-    let mut st = Stages::default();
+    let floor = FftFloor::new(args.samples);
 
     // Reading: one chunk written to HDF5 and read back as `diagnose` reads it.
     {
@@ -227,13 +258,32 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         let n = chunk.min(args.records - done);
         let signals = make(done..done + n);
         let timed = warm;
-        let t = Instant::now();
-        let total: f64 = signals
+        // The stages one after the other, each over all threads. `prepare` runs them (and
+        // the floors, the speed and the bands) in one go per record.
+        let stored: Vec<Vec<f32>> = signals
             .par_iter()
-            .map(|s| analyzer.with_transform(s, |out| out[1].re))
-            .sum();
-        std::hint::black_box(total);
-        let t_fft = t.elapsed().as_secs_f64();
+            .map(|s| s.iter().map(|&v| v as f32).collect())
+            .collect();
+        let t_floor = timed_sum(|| floor.run(&stored));
+        drop(stored);
+        let t_fft = timed_sum(|| {
+            signals
+                .par_iter()
+                .map(|s| analyzer.with_transform(s, |out| out[1].re))
+                .sum()
+        });
+        let t_spectrum = timed_sum(|| {
+            signals
+                .par_iter()
+                .map(|s| run_spectrum(&plan, &analyzer, s, input_rpm))
+                .sum()
+        });
+        let t_envelope = timed_sum(|| {
+            signals
+                .par_iter()
+                .map(|s| run_envelope(&plan, &analyzer, s, input_rpm))
+                .sum()
+        });
         let t = Instant::now();
         let batch = run_prepare(&plan, &analyzer, &signals, input_rpm)?;
         let t_prepare = t.elapsed().as_secs_f64();
@@ -262,7 +312,10 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
             warm = true;
             continue;
         }
+        st.floor += t_floor;
         st.fft += t_fft;
+        st.spectrum += t_spectrum;
+        st.envelope += t_envelope;
         st.prepare += t_prepare;
         st.band += band;
         st.alr += alr;
@@ -290,6 +343,112 @@ fn open_gpu(kind: BackendKind) -> Result<Option<GpuBackend>> {
     }
 }
 
+/// Seconds `f` takes; its result is kept from the optimiser.
+fn timed_sum(f: impl FnOnce() -> f64) -> f64 {
+    let t = Instant::now();
+    std::hint::black_box(f());
+    t.elapsed().as_secs_f64()
+}
+
+/// The floor any batch analyzer pays: an f32 Hann window and a forward real FFT of each record
+/// (realfft), spread over all threads, each with its own buffers.
+struct FftFloor {
+    window: Vec<f32>,
+    fft: Arc<dyn RealToComplex<f32>>,
+}
+
+impl FftFloor {
+    fn new(n: usize) -> Self {
+        let window = (0..n)
+            .map(|k| (0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos()) as f32)
+            .collect();
+        let fft = RealFftPlanner::<f32>::new().plan_fft_forward(n);
+        FftFloor { window, fft }
+    }
+
+    fn run(&self, records: &[Vec<f32>]) -> f64 {
+        records
+            .par_iter()
+            .map_init(
+                || {
+                    (
+                        self.fft.make_input_vec(),
+                        self.fft.make_output_vec(),
+                        self.fft.make_scratch_vec(),
+                    )
+                },
+                |(input, output, scratch), record| {
+                    for ((x, &s), &w) in input.iter_mut().zip(record).zip(&self.window) {
+                        *x = s * w;
+                    }
+                    // Lengths come from the plan: the transform cannot fail.
+                    let _ = self.fft.process_with_scratch(input, output, scratch);
+                    output[1].re as f64
+                },
+            )
+            .sum()
+    }
+}
+
+/// Stage: the record's amplitude spectrum up to the highest bin the plan reads (as `prepare`
+/// takes it at the given speed, before the speed is refined).
+fn run_spectrum(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f64], input_rpm: f64) -> f64 {
+    let margin = plan.config.speed.tolerance + plan.config.tracking.max_variation;
+    let fc = input_rpm / 60.0;
+    let max_bin = (plan.max_order * fc * (1.0 + margin) / analyzer.df()).ceil() as usize + 2;
+    analyzer.analyze(signal, max_bin).magnitude[1]
+}
+
+/// Stage: the envelope witness of one record at the given speed.
+fn run_envelope(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f64], input_rpm: f64) -> f64 {
+    let lines = plan
+        .envelope
+        .measure(analyzer, signal, input_rpm / 60.0, &plan.config.comb);
+    lines.iter().map(|l| l.magnitude).sum()
+}
+
+/// The plan `diagnose` builds against `baseline` at the default settings, as the JSON that
+/// `benches/numpy_reference.py` reads: comb lines in the flat layout, the hypotheses' ranges
+/// in it, the regions, the speed's reference lines and the comb settings.
+fn dump_plan(baseline: &Path) -> Result<Outcome> {
+    let options = SourceOptions {
+        chunk_records: 64,
+        ..SourceOptions::default()
+    };
+    let source = Source::open(baseline, &options)?;
+    let plan = plan_for(DiagnosisConfig::default(), &source, &[])?;
+    let comb = &plan.config.comb;
+    let lines: Vec<serde_json::Value> = plan
+        .lines()
+        .map(|l| {
+            serde_json::json!({
+                "order": l.order, "max_half_width_orders": l.max_half_width_orders,
+                "region": l.region,
+            })
+        })
+        .collect();
+    let ranges: Vec<[usize; 2]> = plan
+        .fault_ranges()
+        .iter()
+        .map(|r| [r.start, r.end])
+        .collect();
+    println!(
+        "{}",
+        serde_json::json!({
+            "harmonics": plan.harmonics(), "resolution_hz": plan.resolution_hz,
+            "tolerance": plan.config.speed.tolerance,
+            "max_variation": plan.config.tracking.max_variation, "max_order": plan.max_order,
+            "regions": plan.regions, "reference_lines": plan.reference_lines,
+            "comb": {
+                "min_half_width_bins": comb.min_half_width_bins, "floor_gate": comb.floor_gate,
+                "floor_quantile": comb.floor_quantile, "kurtosis_rise": comb.kurtosis_rise,
+            },
+            "lines": lines, "fault_ranges": ranges,
+        })
+    );
+    Ok(Outcome::Clean)
+}
+
 fn run_prepare(
     plan: &Plan,
     analyzer: &SpectrumAnalyzer,
@@ -306,7 +465,10 @@ fn run_prepare(
 fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
     let n = args.records as f64;
     let read_per_record = st.read / st.read_records as f64;
+    let read_worker_per_record = st.read_worker.map(|w| w / st.read_records as f64);
     let pipeline = st.prepare + st.band + st.alr + st.transfer;
+    // What `prepare` does besides the spectrum and the witness: floors, speed, bands.
+    let rest = (st.prepare - st.spectrum - st.envelope).max(0.0);
     let threads = rayon::current_num_threads();
     if args.json {
         println!(
@@ -314,13 +476,19 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
             serde_json::json!({
                 "backend": name, "threads": threads, "records": args.records,
                 "samples": args.samples, "lines": plan.n_lines(), "bytes_to_device": st.bytes_up,
-                "read_s_per_record": read_per_record, "fft_only_s": st.fft,
-                "read_worker_s_per_record": st.read_worker.map(|w| w / st.read_records as f64),
+                "plan_cold_s": st.plan_cold, "plan_cached_s": st.plan_cached,
+                "read_s_per_record": read_per_record,
+                "read_worker_s_per_record": read_worker_per_record,
+                "read_worker_over_in_process": read_worker_per_record.map(|w| w / read_per_record),
+                "floor_f32_fft_s": st.floor, "floor_records_per_s": n / st.floor,
+                "fft_only_s": st.fft, "spectrum_s": st.spectrum, "envelope_s": st.envelope,
+                "floors_speed_bands_s": rest,
                 "spectrum_speed_s": st.prepare, "band_search_s": st.band, "alr_s": st.alr,
                 "transfer_s": st.transfer, "pipeline_records_per_s": n / pipeline,
                 "track_ridge_s_per_record": st.track_ridge, "track_full_s_per_record": st.track_full,
                 "fft_one_thread_s_per_record": st.track_fft,
                 "fft_only_records_per_s": n / st.fft, "pipeline_over_fft": pipeline / st.fft,
+                "pipeline_over_floor": pipeline / st.floor,
             })
         );
         return;
@@ -333,6 +501,11 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
         threads,
         name
     );
+    println!(
+        "  plan: {:.2} ms (templates evaluated), {:.3} ms (templates cached)",
+        st.plan_cold * 1e3,
+        st.plan_cached * 1e3
+    );
     let row =
         |what: &str, s: f64| println!("  {what:<38} {:>9.3} s  {:>9.3} ms/record", s, s * 1e3 / n);
     println!(
@@ -342,17 +515,20 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
         read_per_record * 1e3,
         st.read_records
     );
-    if let Some(w) = st.read_worker {
+    if let Some(w) = read_worker_per_record {
         println!(
-            "  {:<38} {:>11}  {:>9.3} ms/record ({:.0} records/s, in-process {:.0})",
+            "  {:<38} {:>11}  {:>9.3} ms/record ({:.0} % of in-process speed)",
             "read (worker process, chunks of 16)",
             "",
-            w * 1e3 / st.read_records as f64,
-            st.read_records as f64 / w,
-            st.read_records as f64 / st.read
+            w * 1e3,
+            100.0 * read_per_record / w
         );
     }
-    row("FFT only (window + real FFT)", st.fft);
+    row("floor: f32 window + real FFT", st.floor);
+    row("FFT only (f64 window + real FFT)", st.fft);
+    row("  spectrum (mean, window, FFT, |V|)", st.spectrum);
+    row("  envelope witness", st.envelope);
+    row("  floors + speed + bands (the rest)", rest);
     row("spectrum + floors + speed + bands", st.prepare);
     row("band search (kurtosis, gate)", st.band);
     row("ALR", st.alr);
@@ -374,9 +550,11 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
         st.track_full / st.track_fft
     );
     println!(
-        "  pipeline {:.1} records/s, FFT only {:.1} records/s: pipeline / FFT = {:.2}",
+        "  pipeline {:.1} records/s, floor {:.1} records/s: pipeline / floor = {:.2} \
+         (pipeline / f64 FFT = {:.2})",
         n / pipeline,
-        n / st.fft,
+        n / st.floor,
+        pipeline / st.floor,
         pipeline / st.fft
     );
 }

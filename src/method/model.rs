@@ -15,8 +15,8 @@
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
-use std::hash::{BuildHasherDefault, Hasher};
 use std::f64::consts::PI;
+use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::Mutex;
 
 use crate::error::{Error, Result};
@@ -793,7 +793,11 @@ mod tests {
         let c = w.fourier_series(20);
         for (i, cn) in c.iter().enumerate() {
             let n = i as f64 - 20.0;
-            let want = if n == 0.0 { h / PI } else { (n * h).sin() / (PI * n) };
+            let want = if n == 0.0 {
+                h / PI
+            } else {
+                (n * h).sin() / (PI * n)
+            };
             assert!((cn.re - want).abs() < 1e-15, "n {n}: {} vs {want}", cn.re);
         }
     }

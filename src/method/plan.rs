@@ -768,7 +768,11 @@ mod tests {
         let plan = paper_plan(20_000.0 / (1 << 20) as f64).unwrap();
         let fine = paper_plan(0.01).unwrap();
         assert!(plan.n_lines() > 0);
-        assert_eq!(plan.n_lines(), fine.n_lines(), "both finer than any line spacing");
+        assert_eq!(
+            plan.n_lines(),
+            fine.n_lines(),
+            "both finer than any line spacing"
+        );
         for l in plan.lines() {
             assert!(l.max_half_width_orders > 0.0 && l.max_half_width_orders <= 0.5);
         }
