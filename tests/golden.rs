@@ -102,13 +102,13 @@ fn diagnosis_of_the_bundled_paper_box_dataset() {
         // The path depends on the checkout.
         r["file"] = Value::String("datasets/paper-box/fleet.h5".into());
     }
-    // Moderate and large faults are located; small ones may be missed; no false alarm.
+    // Every fault is located, the small ones (depth 0.05) too against the alarms learnt from
+    // the baseline's 4 records (issue #11); no false alarm.
     for r in &rows {
         let label = r["label"].as_str().unwrap();
-        let (truth, depth) = label.split_once(':').unwrap_or((label, "none"));
-        if depth != "small" {
-            assert_eq!(r["location"], truth, "{r}");
-        }
+        let truth = label.split(':').next().unwrap();
+        assert_eq!(r["location"], truth, "{r}");
+        assert_eq!(r["alarm_from"], "baseline", "{r}");
     }
     check_golden("paper_box.jsonl", &rows, 1e-4);
 }

@@ -78,9 +78,61 @@ fn build(args: BuildArgs) -> Result<Outcome> {
         saved.records,
         saved.resolution_hz
     );
+    print_alarms(&saved);
     Ok(if skipped.is_empty() {
         Outcome::Clean
     } else {
         Outcome::SomeFailed
     })
+}
+
+/// The healthy spread and the alarms learnt from it, or why there are none.
+fn print_alarms(saved: &SavedBaseline) {
+    use epicycle::method::alarm::AlarmSource;
+    let fmt = |v: [f64; 3]| format!("ring {:.3}, sun {:.3}, planet {:.3}", v[0], v[1], v[2]);
+    let spread = |scores: &[Vec<Option<f64>>; 3]| {
+        ["ring", "sun", "planet"]
+            .iter()
+            .zip(scores)
+            .map(|(h, s)| {
+                let v: Vec<String> = s
+                    .iter()
+                    .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
+                    .collect();
+                format!("{h} [{}]", v.join(" "))
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match (&saved.spread, &saved.alarms) {
+        (Some(s), Some(a))
+            if a.alr_source == AlarmSource::Baseline
+                || a.envelope_source == AlarmSource::Baseline =>
+        {
+            eprintln!(
+                "epicycle: healthy spread (each record against the median of the others): ALR {}; envelope {}",
+                spread(&s.alr),
+                spread(&s.envelope)
+            );
+            eprintln!(
+                "epicycle: alarms learnt from {} records: ALR {}; envelope {}",
+                a.records,
+                fmt(a.alr),
+                fmt(a.envelope)
+            );
+        }
+        (_, a) => eprintln!(
+            "epicycle: alarms: the fixed levels ({}), not learnt: {}",
+            a.map_or("default".into(), |a| format!(
+                "ALR {}; envelope {}",
+                fmt(a.alr),
+                fmt(a.envelope)
+            )),
+            if saved.records < 3 {
+                format!("{} healthy records, fewer than 3", saved.records)
+            } else {
+                "learning is off, or the alarms are fixed in the settings".into()
+            }
+        ),
+    }
 }

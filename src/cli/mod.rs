@@ -150,7 +150,9 @@ impl GearboxArgs {
 /// Severity thresholds and alarm level; override the defaults or the TOML file.
 #[derive(Args, Debug, Clone, Default)]
 pub struct ThresholdArgs {
-    /// Largest ALR below which a record is healthy [default: 0.2].
+    /// Largest ALR below which a record is healthy, for every hypothesis. Without it the alarms
+    /// are learnt from the baseline's healthy spread when it has at least 3 records, and are
+    /// 0.2 otherwise.
     #[arg(long)]
     pub alarm: Option<f64>,
     /// ALR above which a fault is moderate rather than incipient [default: 0.34, the paper's];
@@ -168,6 +170,7 @@ impl ThresholdArgs {
         let t = &mut config.thresholds;
         if let Some(v) = self.alarm {
             t.alarm = v;
+            config.alarms.fixed_alr = true;
         }
         if let Some(v) = self.moderate {
             t.moderate = v;

@@ -18,7 +18,10 @@ use std::sync::Arc;
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::fleet::record::Baseline;
-use crate::fleet::source::{build_baseline, check_same_gearbox, plan_for, Source, SourceOptions};
+use crate::fleet::source::{
+    alarms_for, build_baseline, check_same_gearbox, plan_for, Source, SourceOptions,
+};
+use crate::method::alarm::{Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::plan::{DiagnosisConfig, Plan};
@@ -75,6 +78,15 @@ pub struct SavedBaseline {
     /// written before the envelope witness, which then diagnose on the ALR alone.
     #[serde(default)]
     pub envelope: Vec<LineMeasure>,
+    /// Each healthy record's scores against the median of the others, when it had at least 3
+    /// records: the alarms are learnt from it (`method::alarm`). Absent in files written
+    /// before, which then diagnose at the fixed alarm levels.
+    #[serde(default)]
+    pub spread: Option<HealthySpread>,
+    /// The alarms learnt from `spread` under the settings it was built with (for the reader;
+    /// `diagnose` learns them again under its own `[alarms]` settings).
+    #[serde(default)]
+    pub alarms: Option<Alarms>,
 }
 
 impl SavedBaseline {
@@ -104,6 +116,8 @@ impl SavedBaseline {
             harmonic_choice: plan.harmonic_choice.clone(),
             lines,
             envelope: reference.baseline.envelope.clone(),
+            spread: reference.baseline.spread.clone(),
+            alarms: Some(alarms_for(plan, &reference.baseline).0),
         }
     }
 
@@ -154,6 +168,7 @@ impl SavedBaseline {
         };
         let mut saved_config = self.config.clone();
         saved_config.thresholds = config.thresholds;
+        saved_config.alarms = config.alarms;
         saved_config.tracking.mode = config.tracking.mode;
         let gearbox = Gearbox::new(self.gearbox.clone()).map_err(|e| bad(e.to_string()))?;
         let mut plan = Plan::new(gearbox, saved_config, self.nominal_rpm, self.resolution_hz)
@@ -205,6 +220,7 @@ impl SavedBaseline {
                 records: self.records,
                 gearbox: self.gearbox.clone(),
                 source: path.to_path_buf(),
+                spread: self.spread.clone(),
             },
         })
     }
@@ -507,6 +523,17 @@ impl<'a> References<'a> {
         Ok(reference)
     }
 
+    /// Says once per baseline why its alarms are the fixed levels, when they could not be
+    /// learnt.
+    fn note_alarms(&mut self, path: &Path, reference: &Reference) {
+        if let (_, Some(why)) = alarms_for(&reference.plan, &reference.baseline) {
+            let note = format!("baseline {}: {why}", path.display());
+            if !self.notes.contains(&note) {
+                self.notes.push(note);
+            }
+        }
+    }
+
     fn saved_reference(&mut self, path: &Path) -> std::result::Result<Arc<Reference>, String> {
         if let Some(r) = self.saved.get(path) {
             return r.clone();
@@ -519,6 +546,9 @@ impl<'a> References<'a> {
             s.reference(path, &self.config)
         });
         let result = result.map(Arc::new).map_err(reason_of);
+        if let Ok(r) = &result {
+            self.note_alarms(path, r);
+        }
         self.saved.insert(path.to_path_buf(), result.clone());
         result
     }
@@ -572,7 +602,9 @@ impl<'a> References<'a> {
                 if !self.measured.keys().any(|(p, _)| p == path) {
                     self.skipped.extend(failures);
                 }
-                Ok(Arc::new(reference))
+                let reference = Arc::new(reference);
+                self.note_alarms(path, &reference);
+                Ok(reference)
             }
             Err(e) => Err(reason_of(e)),
         };
@@ -646,6 +678,7 @@ mod tests {
                 records: 4,
                 gearbox: GearboxSpec::paper_simulation(),
                 source: "baseline.h5".into(),
+                spread: None,
             },
             plan,
         };

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use crate::backend::RecordBands;
 use crate::error::Error;
+use crate::method::alarm::{Alarms, HealthySpread};
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::geometry::GearboxSpec;
 use crate::method::indicator::{Alr, Evidence, Location, Severity, Witness};
@@ -209,6 +210,9 @@ pub struct Baseline {
     pub records: usize,
     pub gearbox: GearboxSpec,
     pub source: PathBuf,
+    /// Each record against the median of the others, when there were at least 3: what the
+    /// alarms are learnt from (`method::alarm`).
+    pub spread: Option<HealthySpread>,
 }
 
 /// The diagnosis of one record.
@@ -234,6 +238,13 @@ pub struct Diagnosis {
     pub confidence: f64,
     /// Mesh harmonics the combs were built on.
     pub harmonics: Vec<u32>,
+    /// The alarm levels the record was judged against (`method::alarm`).
+    #[serde(default)]
+    pub alarms: Alarms,
+    /// The deciding score over its alarm (≥ 1 for a fault); for a healthy record the largest
+    /// score over its alarm (< 1).
+    #[serde(default)]
+    pub margin: f64,
 }
 
 /// One row of output: a record and what became of it.

@@ -115,6 +115,13 @@ pub fn json_row(o: &RecordOutcome) -> Value {
             );
             m.insert("evidence".into(), d.witness.name().into());
             m.insert("agree".into(), d.agree.into());
+            m.insert("alarm".into(), per_fault(d.alarms.alr.map(|a| round(a, 6))));
+            m.insert(
+                "envelope_alarm".into(),
+                per_fault(d.alarms.envelope.map(|a| round(a, 6))),
+            );
+            m.insert("alarm_from".into(), alarm_from(d).into());
+            m.insert("margin".into(), round(d.margin, 3).into());
             let t = &d.tracking;
             let mut tr = json!({
                 "applied": t.applied,
@@ -144,10 +151,24 @@ alr_planet,lines_ring,lines_sun,lines_planet,location,severity,tracked,rpm_min,r
 tracking_confidence,error,harmonics,confidence,lines_shared_ring,lines_shared_sun,\
 lines_shared_planet,alr_shared_ring,alr_shared_sun,alr_shared_planet,score_ring,score_sun,\
 score_planet,decided_by_ring,decided_by_sun,decided_by_planet,envelope_ring,envelope_sun,\
-envelope_planet,envelope_lines_ring,envelope_lines_sun,envelope_lines_planet,evidence,agree";
+envelope_planet,envelope_lines_ring,envelope_lines_sun,envelope_lines_planet,evidence,agree,\
+alarm_ring,alarm_sun,alarm_planet,envelope_alarm_ring,envelope_alarm_sun,envelope_alarm_planet,\
+alarm_from,margin";
 
 /// Columns appended after `error` (CSV and .h5), in order.
-const EXTRA_COLUMNS: usize = 22;
+const EXTRA_COLUMNS: usize = 30;
+
+/// Where a row's alarms came from: `baseline` (learnt from its healthy spread, either
+/// witness), or `fixed`.
+fn alarm_from(d: &Diagnosis) -> &'static str {
+    use crate::method::alarm::AlarmSource;
+    let a = &d.alarms;
+    if a.alr_source == AlarmSource::Baseline || a.envelope_source == AlarmSource::Baseline {
+        "baseline"
+    } else {
+        "fixed"
+    }
+}
 
 fn harmonics_text(d: &Diagnosis) -> String {
     d.harmonics
@@ -210,6 +231,10 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.extend(d.envelope.iter().map(|a| a.lines.to_string()));
             cells.push(d.witness.name().into());
             cells.push(d.agree.to_string());
+            cells.extend(d.alarms.alr.iter().map(|a| format!("{a:.6}")));
+            cells.extend(d.alarms.envelope.iter().map(|a| format!("{a:.6}")));
+            cells.push(alarm_from(d).into());
+            cells.push(format!("{:.3}", d.margin));
         }
         Err(e) => {
             cells.extend(std::iter::repeat_n(String::new(), 13));
@@ -252,7 +277,7 @@ pub fn table_row(o: &RecordOutcome) -> String {
             let _ = write!(
                 s,
                 " {:>9.2}  {:>7.3} {:>7.3} {:>7.3}  {:<8} {:<9} {:<8} env {:.2}/{:.2}/{:.2}{} \
-                 {:.1}-{:.1} rpm{}, confidence {:.2}, harmonics {}{}",
+                 {:.1}-{:.1} rpm{}, confidence {:.2}, margin {:.2}, harmonics {}{}",
                 d.refined_rpm,
                 d.alr[0].value,
                 d.alr[1].value,
@@ -268,6 +293,7 @@ pub fn table_row(o: &RecordOutcome) -> String {
                 d.tracking.rpm_max,
                 if d.tracking.applied { ", tracked" } else { "" },
                 d.confidence,
+                d.margin,
                 harmonics_text(d).replace(' ', ","),
                 match d.location.fault() {
                     Some(f) if d.evidence[f.index()].basis == Basis::Shared => {
@@ -453,6 +479,28 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
                 .collect(),
         ),
     ));
+    for (name, of) in [
+        (
+            "alarm",
+            (|d: &Diagnosis| d.alarms.alr) as fn(&Diagnosis) -> [f64; 3],
+        ),
+        ("envelope_alarm", |d: &Diagnosis| d.alarms.envelope),
+    ] {
+        for f in Fault::ALL {
+            cols.push((
+                format!("{name}_{f}"),
+                f64s(&|r| ok(r).map_or(f64::NAN, |d| of(d)[f.index()])),
+            ));
+        }
+    }
+    cols.push((
+        "alarm_from".into(),
+        strs(&|r| ok(r).map_or(String::new(), |d| alarm_from(d).into())),
+    ));
+    cols.push((
+        "margin".into(),
+        f64s(&|r| ok(r).map_or(f64::NAN, |d| d.margin)),
+    ));
     cols.push((
         "location".into(),
         strs(&|r| ok(r).map_or(String::new(), |d| d.location.name().into())),
@@ -542,7 +590,8 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
 mod tests {
     use super::*;
     use crate::error::Error;
-    use crate::method::indicator::{Location, Severity, Witness};
+    use crate::method::alarm::Alarms;
+    use crate::method::indicator::{Location, Severity, Thresholds, Witness};
     use crate::method::track::TrackInfo;
 
     fn outcome(result: std::result::Result<Diagnosis, Error>) -> RecordOutcome {
@@ -581,9 +630,12 @@ mod tests {
                 &[4, 0, 4],
                 &[vec![], vec![], vec![]],
                 &Default::default(),
+                &Thresholds::default().fixed_alarms(&Default::default()),
             ),
             confidence: 0.5,
             harmonics: vec![4, 5, 6],
+            alarms: Alarms::fixed(0.2, 3, 0.5, 2),
+            margin: 3.0,
         };
         let ok = outcome(Ok(d));
         let j = json_row(&ok);

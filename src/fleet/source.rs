@@ -10,9 +10,12 @@ use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
 use crate::fleet::ingest::Reader;
 use crate::fleet::record::{prepare, Baseline, Diagnosis, Prepared, RecordOutcome};
+use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Gearbox, GearboxSpec};
-use crate::method::indicator::{combine_baseline, combine_witnesses, decide, evidence};
+use crate::method::indicator::{
+    alr, alr_term, combine_baseline, combine_witnesses, decide, evidence, Alr, Decision, Evidence,
+};
 use crate::method::plan::Plan;
 use crate::method::spectrum::SpectrumAnalyzer;
 
@@ -257,9 +260,127 @@ pub fn build_baseline(
             records: measures.len(),
             gearbox: source.gearbox.clone(),
             source: source.path().to_path_buf(),
+            spread: healthy_spread(plan, &refs, &envelope_refs),
         },
         failures,
     ))
+}
+
+/// Each healthy record scored against the median of the others (leave-one-out), as a record
+/// under test is scored against the whole baseline: the healthy spread the alarms are learnt
+/// from. `None` for fewer than 3 records, where one left out leaves no median worth the name.
+pub fn healthy_spread(
+    plan: &Plan,
+    measures: &[&[LineMeasure]],
+    envelopes: &[&[LineMeasure]],
+) -> Option<HealthySpread> {
+    let n = measures.len();
+    if n < 3 || envelopes.len() != n {
+        return None;
+    }
+    let fixed = plan
+        .config
+        .thresholds
+        .fixed_alarms(&plan.config.envelope.thresholds);
+    let env_min = plan.config.envelope.thresholds.min_lines.max(1);
+    let ranges = plan.fault_ranges();
+    let mut spread = HealthySpread::default();
+    for i in 0..n {
+        let others = |all: &[&[LineMeasure]]| {
+            let rest: Vec<&[LineMeasure]> = (0..n).filter(|&j| j != i).map(|j| all[j]).collect();
+            combine_baseline(&rest)
+        };
+        let lines = others(measures);
+        let envelope = others(envelopes);
+        let exclusive = ranges
+            .clone()
+            .map(|r| alr(&measures[i][r.clone()], &lines[r]));
+        let v = judge(
+            plan,
+            measures[i],
+            &lines,
+            exclusive,
+            envelopes[i],
+            &envelope,
+            &fixed,
+        );
+        for h in 0..3 {
+            spread.alr[h].push(v.evidence[h].score);
+            let e = v.envelope[h];
+            spread.envelope[h].push((e.lines >= env_min).then_some(e.value));
+        }
+    }
+    Some(spread)
+}
+
+/// The alarms a record diagnosed against `baseline` under `plan` is judged against, and why
+/// the fixed levels serve when learning was wanted but cannot be done.
+pub fn alarms_for(plan: &Plan, baseline: &Baseline) -> (Alarms, Option<String>) {
+    let fixed = plan
+        .config
+        .thresholds
+        .fixed_alarms(&plan.config.envelope.thresholds);
+    alarms(
+        baseline.spread.as_ref(),
+        baseline.records,
+        &plan.config.alarms,
+        fixed,
+    )
+}
+
+/// What the decision made of one record.
+pub(crate) struct Verdict {
+    pub evidence: [Evidence; 3],
+    pub confidence: f64,
+    pub envelope: [Alr; 3],
+    pub decision: Decision,
+}
+
+/// The decision for one record from its line measures and envelope lines against a
+/// baseline's: the shared-line evidence, the ALR side's location, the envelope witness, and the
+/// two combined. `exclusive` is the ALR of each hypothesis's exclusive comb (from a backend).
+pub(crate) fn judge(
+    plan: &Plan,
+    measures: &[LineMeasure],
+    baseline_lines: &[LineMeasure],
+    exclusive: [Alr; 3],
+    envelope_lines: &[LineMeasure],
+    baseline_envelope: &[LineMeasure],
+    alarms: &Alarms,
+) -> Verdict {
+    let thresholds = &plan.config.thresholds;
+    let shared_ranges = plan.shared_ranges();
+    let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
+    let shared_with = plan
+        .combs
+        .each_ref()
+        .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
+    let shared = std::array::from_fn(|h| {
+        let r = shared_ranges[h].clone();
+        plan.combs[h]
+            .shared
+            .iter()
+            .zip(measures[r.clone()].iter().zip(&baseline_lines[r]))
+            .map(|(l, (a, b))| (alr_term(a, b), l.shared_with))
+            .collect()
+    });
+    let evidence = evidence(&exclusive, &comb_lines, &shared, thresholds, alarms);
+    let (location, severity, confidence) = decide(&evidence, &shared_with, thresholds, alarms);
+    let envelope = plan.envelope.witness(envelope_lines, baseline_envelope);
+    let decision = combine_witnesses(
+        (location, severity),
+        &evidence.map(|e| e.score),
+        &evidence.map(|e| e.score_lines()),
+        &envelope,
+        &plan.config.envelope.thresholds,
+        alarms,
+    );
+    Verdict {
+        evidence,
+        confidence,
+        envelope,
+        decision,
+    }
 }
 
 /// Diagnoses every record of `source` against `baseline`, calling `emit` once per record in
@@ -288,7 +409,6 @@ pub(crate) fn diagnose_prepared(
     source: &Source,
     chunk: Vec<(usize, std::result::Result<Prepared, Error>)>,
 ) -> Result<Vec<RecordOutcome>> {
-    let thresholds = plan.config.thresholds;
     let mut batch = Vec::new();
     let mut found = Vec::new();
     let mut slots = Vec::with_capacity(chunk.len());
@@ -306,53 +426,37 @@ pub(crate) fn diagnose_prepared(
     let measures = backend.measure(&plan.config.comb, &batch)?;
     drop(batch);
     let alrs = backend.alr(plan, &measures, &baseline.lines)?;
-    let shared_ranges = plan.shared_ranges();
-    let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
-    let shared_with = plan
-        .combs
-        .each_ref()
-        .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
+    let (alarms, _) = alarms_for(plan, baseline);
     Ok(slots
         .into_iter()
         .map(|(record, r)| {
             let meta = source.reader.meta(record);
             let result = r.map(|i| {
-                let alr = alrs[i];
-                let shared = std::array::from_fn(|h| {
-                    let r = shared_ranges[h].clone();
-                    plan.combs[h]
-                        .shared
-                        .iter()
-                        .zip(measures[i][r.clone()].iter().zip(&baseline.lines[r]))
-                        .map(|(l, (a, b))| {
-                            (crate::method::indicator::alr_term(a, b), l.shared_with)
-                        })
-                        .collect()
-                });
-                let evidence = evidence(&alr, &comb_lines, &shared, &thresholds);
-                let (location, severity, confidence) = decide(&evidence, &shared_with, &thresholds);
                 let (carrier_hz, tracking, lines) = found[i].clone();
-                let envelope = plan.envelope.witness(&lines, &baseline.envelope);
-                let d = combine_witnesses(
-                    (location, severity),
-                    &evidence.map(|e| e.score),
-                    &envelope,
-                    &thresholds,
-                    &plan.config.envelope.thresholds,
+                let v = judge(
+                    plan,
+                    &measures[i],
+                    &baseline.lines,
+                    alrs[i],
+                    &lines,
+                    &baseline.envelope,
+                    &alarms,
                 );
                 Diagnosis {
                     carrier_hz,
                     refined_rpm: carrier_hz * 60.0,
-                    alr,
-                    envelope,
-                    location: d.location,
-                    severity: d.severity,
-                    witness: d.evidence,
-                    agree: d.agree,
+                    alr: alrs[i],
+                    envelope: v.envelope,
+                    location: v.decision.location,
+                    severity: v.decision.severity,
+                    witness: v.decision.evidence,
+                    agree: v.decision.agree,
                     tracking,
-                    evidence,
-                    confidence,
+                    evidence: v.evidence,
+                    confidence: v.confidence,
                     harmonics: plan.harmonics().to_vec(),
+                    alarms,
+                    margin: v.decision.margin,
                 }
             });
             RecordOutcome {

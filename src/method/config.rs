@@ -9,7 +9,8 @@
 //! # planet_angles_deg = [0, 90, 180, 270]
 //!
 //! [thresholds]          # optional; written by calibration
-//! alarm = 0.2
+//! alarm = 0.2           # a fixed alarm level; without it the alarms are learnt from the
+//!                       # baseline's healthy spread (`[alarms]`, `method::alarm`)
 //! moderate = 0.34
 //! severe = 1.09
 //!
@@ -18,8 +19,9 @@
 //! severe = 0.62
 //! ```
 //!
-//! Sections `[model]`, `[comb]`, `[speed]`, `[harmonics]` and `[envelope]` take the fields of
-//! `ModelConfig`, `CombConfig`, `SpeedConfig`, `HarmonicsConfig` and `EnvelopeConfig`.
+//! Sections `[model]`, `[comb]`, `[speed]`, `[harmonics]`, `[envelope]` and `[alarms]` take the
+//! fields of `ModelConfig`, `CombConfig`, `SpeedConfig`, `HarmonicsConfig`, `EnvelopeConfig` and
+//! `AlarmConfig`.
 //! `[harmonics] choose = "fixed"` makes the combs use `[model] mesh_harmonics` instead of the
 //! harmonics chosen from the baseline.
 
@@ -47,10 +49,26 @@ impl ConfigFile {
     }
 
     pub fn parse(text: &str) -> std::result::Result<Self, String> {
-        let file: ConfigFile = toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
+        let mut file: ConfigFile =
+            toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
         file.diagnosis.validate().map_err(|e| e.to_string())?;
         // A misspelt key would otherwise be ignored without a word and its default used.
         let given: toml::Table = text.parse().map_err(|e| format!("invalid TOML: {e}"))?;
+        // An alarm level written in the file is meant: it is not learnt from the baseline.
+        let has = |path: &[&str]| {
+            let mut t = &given;
+            for (i, k) in path.iter().enumerate() {
+                match t.get(*k) {
+                    Some(toml::Value::Table(next)) if i + 1 < path.len() => t = next,
+                    Some(_) if i + 1 == path.len() => return true,
+                    _ => return false,
+                }
+            }
+            false
+        };
+        let alarms = &mut file.diagnosis.alarms;
+        alarms.fixed_alr |= has(&["thresholds", "alarm"]);
+        alarms.fixed_envelope |= has(&["envelope", "thresholds", "alarm"]);
         let known = toml::Table::try_from(&file).map_err(|e| format!("internal: {e}"))?;
         if let Some(key) = unknown_key(&given, &known, "") {
             return Err(format!(
@@ -115,6 +133,22 @@ mod tests {
         )
         .is_err());
         assert!(ConfigFile::parse("[thresholds.sun]\nmoderate = 0.4\nsevre = 1.0\n").is_err());
+    }
+
+    #[test]
+    fn an_alarm_in_the_file_is_fixed_and_otherwise_learnt() {
+        let f = ConfigFile::parse("[thresholds]\nmoderate = 0.3\n").unwrap();
+        let a = f.diagnosis.alarms;
+        assert!(a.learn && !a.fixed_alr && !a.fixed_envelope);
+        let f = ConfigFile::parse("[thresholds]\nalarm = 0.15\n").unwrap();
+        assert!(f.diagnosis.alarms.fixed_alr && !f.diagnosis.alarms.fixed_envelope);
+        let f = ConfigFile::parse("[envelope.thresholds]\nalarm = 0.6\nmoderate = 1.0\n").unwrap();
+        assert!(!f.diagnosis.alarms.fixed_alr && f.diagnosis.alarms.fixed_envelope);
+        let f = ConfigFile::parse("[alarms]\nlearn = false\nk = 4.0\n").unwrap();
+        assert!(!f.diagnosis.alarms.learn);
+        assert_eq!(f.diagnosis.alarms.k, 4.0);
+        assert!(ConfigFile::parse("[alarms]\nkk = 4.0\n").is_err());
+        assert!(ConfigFile::parse("[alarms]\nmin_records = 1\n").is_err());
     }
 
     #[test]

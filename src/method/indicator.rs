@@ -13,6 +13,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::method::alarm::Alarms;
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::Fault;
 use crate::method::spectrum::median;
@@ -85,13 +86,24 @@ pub struct Evidence {
     pub comb_lines: usize,
 }
 
+impl Evidence {
+    /// The lines the score rests on (0 when not assessable).
+    pub fn score_lines(&self) -> usize {
+        match self.basis {
+            Basis::Exclusive => self.exclusive.lines,
+            Basis::Shared => self.attributed.lines,
+            Basis::None => 0,
+        }
+    }
+}
+
 /// Scores each hypothesis from its exclusive lines and its shared lines.
 ///
 /// `shared[h]` holds, for each shared line of hypothesis h, its eq 6 term (`None` at the floor
 /// in both spectra) and the other hypotheses that predict it (bit `Fault::index()`);
 /// `comb_lines[h]` is the number of exclusive lines in h's comb (reported). A hypothesis G is
 /// *cleared* when its exclusive ALR rests on at least `min_lines` lines above the floor and
-/// stays under `clear_fraction` of the alarm level: its own lines were seen and did not change. A shared line is
+/// stays under `clear_fraction` of its alarm level: its own lines were seen and did not change. A shared line is
 /// attributed to h only when every other hypothesis predicting it is cleared and h itself is
 /// not (a cleared h is no more the fault than its rivals), since then only h explains a change
 /// there. The score is the larger of the exclusive ALR and the ALR over the attributed shared
@@ -102,11 +114,12 @@ pub fn evidence(
     comb_lines: &[usize; 3],
     shared: &[Vec<(Option<f64>, u8)>; 3],
     thresholds: &Thresholds,
+    alarms: &Alarms,
 ) -> [Evidence; 3] {
     let min = thresholds.min_lines.max(1);
-    let clear = thresholds.clear_fraction * thresholds.alarm;
-    let cleared: [bool; 3] =
-        std::array::from_fn(|g| exclusive[g].lines >= min && exclusive[g].value < clear);
+    let cleared: [bool; 3] = std::array::from_fn(|g| {
+        exclusive[g].lines >= min && exclusive[g].value < thresholds.clear_fraction * alarms.alr[g]
+    });
     let cleared_mask = (0..3)
         .filter(|&g| cleared[g])
         .fold(0u8, |m, g| m | (1 << g));
@@ -137,36 +150,39 @@ pub fn evidence(
     })
 }
 
-/// Location, severity and confidence from the evidence: the assessable hypothesis with the
-/// largest score, healthy when that is under the alarm level. Confidence in [0, 1]: for a
-/// fault, `1 − runner-up/score` (the runner-up among the other assessable hypotheses), times,
-/// when shared lines decided and the exclusive lines alone would not have raised the alarm,
-/// how clearly the hypotheses sharing them stayed unchanged
-/// (`1 − ALR/(clear_fraction·alarm)`, the least clear of them); for healthy, `1 − largest/alarm` over the
-/// scores and the exclusive ALRs of hypotheses with at least `min_lines` comb lines (lines at
-/// the floor in both spectra speak for health too), and 0 when there is no such evidence.
+/// Location, severity and confidence from the evidence: among the assessable hypotheses whose
+/// score reaches its alarm level (on at least that alarm's lines), the one with the largest
+/// score; healthy when there is none. Confidence in [0, 1]: for a fault, `1 − runner-up/score`
+/// (the runner-up among the other assessable hypotheses), times, when shared lines decided and
+/// the exclusive lines alone would not have raised the alarm, how clearly the hypotheses
+/// sharing them stayed unchanged (`1 − ALR/(clear_fraction·alarm)`, the least clear of them);
+/// for healthy, `1 − largest score/alarm` over the scores and the exclusive ALRs of hypotheses
+/// with at least `min_lines` comb lines (lines at the floor in both spectra speak for health
+/// too), and 0 when there is no such evidence.
 pub fn decide(
     ev: &[Evidence; 3],
     shared_with: &[u8; 3],
     thresholds: &Thresholds,
+    alarms: &Alarms,
 ) -> (Location, Severity, f64) {
     let scored = || {
         ev.iter()
             .enumerate()
             .filter_map(|(i, e)| e.score.map(|s| (i, s)))
     };
-    let best = scored().max_by(|a, b| a.1.total_cmp(&b.1));
-    let Some((fi, best)) = best.filter(|b| b.1 >= thresholds.alarm) else {
+    let alarmed = scored()
+        .filter(|&(i, s)| s >= alarms.alr[i] && ev[i].score_lines() >= alarms.alr_lines[i])
+        .max_by(|a, b| a.1.total_cmp(&b.1));
+    let Some((fi, best)) = alarmed else {
         let min = thresholds.min_lines.max(1);
         let evidence = ev
             .iter()
-            .filter(|e| e.score.is_some() || e.comb_lines >= min)
-            .map(|e| e.score.unwrap_or(e.exclusive.value))
+            .enumerate()
+            .filter(|(_, e)| e.score.is_some() || e.comb_lines >= min)
+            .filter(|&(i, _)| alarms.alr[i] > 0.0)
+            .map(|(i, e)| e.score.unwrap_or(e.exclusive.value) / alarms.alr[i])
             .reduce(f64::max);
-        let c = match evidence {
-            Some(b) if thresholds.alarm > 0.0 => 1.0 - b / thresholds.alarm,
-            _ => 0.0,
-        };
+        let c = evidence.map_or(0.0, |b| 1.0 - b);
         return (Location::Healthy, Severity::None, c.clamp(0.0, 1.0));
     };
     let runner = scored()
@@ -175,12 +191,12 @@ pub fn decide(
         .fold(0.0, f64::max);
     let mut c = 1.0 - runner / best;
     let min = thresholds.min_lines.max(1);
-    let exclusive_alone =
-        ev[fi].exclusive.lines >= min && ev[fi].exclusive.value >= thresholds.alarm;
-    if ev[fi].basis == Basis::Shared && !exclusive_alone && thresholds.alarm > 0.0 {
+    let exclusive_alone = ev[fi].exclusive.lines >= min && ev[fi].exclusive.value >= alarms.alr[fi];
+    if ev[fi].basis == Basis::Shared && !exclusive_alone {
         let clear = (0..3)
             .filter(|g| shared_with[fi] & (1 << g) != 0)
-            .map(|g| 1.0 - ev[g].exclusive.value / (thresholds.clear_fraction * thresholds.alarm))
+            .filter(|&g| alarms.alr[g] > 0.0)
+            .map(|g| 1.0 - ev[g].exclusive.value / (thresholds.clear_fraction * alarms.alr[g]))
             .fold(1.0, f64::min);
         c *= clear;
     }
@@ -299,6 +315,16 @@ impl Default for Thresholds {
 }
 
 impl Thresholds {
+    /// The fixed alarm levels for every hypothesis: this alarm and `envelope`'s.
+    pub fn fixed_alarms(&self, envelope: &EnvelopeThresholds) -> Alarms {
+        Alarms::fixed(
+            self.alarm,
+            self.min_lines,
+            envelope.alarm,
+            envelope.min_lines,
+        )
+    }
+
     pub fn validate(&self) -> Result<()> {
         if !(self.clear_fraction > 0.0 && self.clear_fraction <= 1.0) {
             return Err(Error::parameter(
@@ -470,19 +496,22 @@ impl Witness {
 }
 
 /// The combined verdict of the ALR and the envelope witness.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Decision {
     pub location: Location,
     pub severity: Severity,
     pub evidence: Witness,
     /// False when a witness that could speak on the other's verdict contradicts it.
     pub agree: bool,
+    /// How far past its alarm the deciding score is, as score / alarm (≥ 1 for a fault); for
+    /// a healthy record the largest score / alarm over both witnesses (< 1).
+    pub margin: f64,
 }
 
 /// Combines the two witnesses (issue #7). The ALR side names a hypothesis by [`decide`] (its
 /// exclusive and attributed shared lines, `alr_scores` being each hypothesis's score, `None`
-/// when not assessable); the envelope names the largest score among hypotheses resting on at
-/// least `envelope.min_lines` lines, if it reaches `envelope.alarm`. Then:
+/// when not assessable, resting on `alr_lines` lines); the envelope names the largest score among hypotheses that reach
+/// their envelope alarm on at least that alarm's lines (and `envelope.min_lines`). Then:
 ///
 /// - neither alarms: healthy (evidence `none`);
 /// - both name the same hypothesis: that one, graded by the ALR (evidence `both`);
@@ -500,50 +529,66 @@ pub struct Decision {
 pub fn combine_witnesses(
     alr_side: (Location, Severity),
     alr_scores: &[Option<f64>; 3],
+    alr_lines: &[usize; 3],
     envelope: &[Alr; 3],
-    thresholds: &Thresholds,
     envelope_levels: &EnvelopeThresholds,
+    alarms: &Alarms,
 ) -> Decision {
     let (alr_location, alr_severity) = alr_side;
-    let alr_strength = alr_location
-        .fault()
-        .and_then(|f| alr_scores[f.index()])
-        .unwrap_or(0.0)
-        / thresholds.alarm.max(1e-12);
+    let ratio = |v: f64, alarm: f64| v / alarm.max(1e-12);
+    let alr_strength = alr_location.fault().map_or(0.0, |f| {
+        ratio(alr_scores[f.index()].unwrap_or(0.0), alarms.alr_of(f))
+    });
     let env_min = envelope_levels.min_lines.max(1);
     let env_best = envelope
         .iter()
         .enumerate()
-        .filter(|(_, a)| a.lines >= env_min)
+        .filter(|&(i, a)| {
+            a.lines >= env_min.max(alarms.envelope_lines[i]) && a.value >= alarms.envelope[i]
+        })
         .max_by(|a, b| a.1.value.total_cmp(&b.1.value));
-    let (env_location, env_value) = match env_best {
-        Some((i, a)) if a.value >= envelope_levels.alarm => {
-            (Location::from(Fault::ALL[i]), a.value)
-        }
-        _ => (Location::Healthy, 0.0),
+    let (env_location, env_value, env_strength) = match env_best {
+        Some((i, a)) => (
+            Location::from(Fault::ALL[i]),
+            a.value,
+            ratio(a.value, alarms.envelope[i]),
+        ),
+        None => (Location::Healthy, 0.0, 0.0),
     };
-    let env_strength = env_value / envelope_levels.alarm;
     let by_alr = |agree| Decision {
         location: alr_location,
         severity: alr_severity,
         evidence: Witness::Alr,
         agree,
+        margin: alr_strength,
     };
     let by_envelope = |agree| Decision {
         location: env_location,
         severity: envelope_levels.severity(env_value),
         evidence: Witness::Envelope,
         agree,
+        margin: env_strength,
     };
     match (alr_location, env_location) {
-        (Location::Healthy, Location::Healthy) => Decision {
-            location: Location::Healthy,
-            severity: Severity::None,
-            evidence: Witness::None,
-            agree: true,
-        },
+        (Location::Healthy, Location::Healthy) => {
+            // Only scores that could have raised their alarm (enough lines) count.
+            let alr_ratios = (0..3)
+                .filter(|&i| alr_lines[i] >= alarms.alr_lines[i])
+                .filter_map(|i| alr_scores[i].map(|s| ratio(s, alarms.alr[i])));
+            let env_ratios = (0..3)
+                .filter(|&i| envelope[i].lines >= env_min.max(alarms.envelope_lines[i]))
+                .map(|i| ratio(envelope[i].value, alarms.envelope[i]));
+            Decision {
+                location: Location::Healthy,
+                severity: Severity::None,
+                evidence: Witness::None,
+                agree: true,
+                margin: alr_ratios.chain(env_ratios).fold(0.0, f64::max),
+            }
+        }
         (a, e) if a == e => Decision {
             evidence: Witness::Both,
+            margin: alr_strength.max(env_strength),
             ..by_alr(true)
         },
         (a, Location::Healthy) => by_alr(
@@ -581,6 +626,10 @@ pub fn combine_baseline(records: &[&[LineMeasure]]) -> Vec<LineMeasure> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn fixed(t: &Thresholds) -> Alarms {
+        t.fixed_alarms(&EnvelopeThresholds::default())
+    }
 
     fn m(magnitude: f64, limit: f64) -> LineMeasure {
         LineMeasure {
@@ -716,12 +765,12 @@ mod tests {
             },
         ];
         let shared = [big(6, 1 << Fault::Sun.index()), big(12, ring), vec![]];
-        let ev = evidence(&excl, &[10, 0, 20], &shared, &t);
+        let ev = evidence(&excl, &[10, 0, 20], &shared, &t, &fixed(&t));
         assert_eq!(ev[1].basis, Basis::Shared);
         assert!((ev[1].score.unwrap() - 0.8).abs() < 1e-12);
         // The ring's shared lines are shared with the sun, which is not cleared.
         assert_eq!(ev[0].basis, Basis::Exclusive);
-        let (loc, sev, conf) = decide(&ev, &[2, ring, 0], &t);
+        let (loc, sev, conf) = decide(&ev, &[2, ring, 0], &t, &fixed(&t));
         assert_eq!((loc, sev), (Location::Sun, Severity::Moderate));
         // 1 − runner-up/score, times how clearly the ring stayed under clear_fraction·alarm.
         let want = (1.0 - 0.05 / 0.8) * (1.0 - 0.05 / (0.5 * 0.2));
@@ -742,10 +791,10 @@ mod tests {
                 lines: 20,
             },
         ];
-        let ev = evidence(&excl, &[10, 0, 20], &shared, &t);
+        let ev = evidence(&excl, &[10, 0, 20], &shared, &t, &fixed(&t));
         assert_eq!(ev[1].score, None);
         assert_eq!(ev[1].basis, Basis::None);
-        assert_eq!(decide(&ev, &[2, ring, 0], &t).0, Location::Ring);
+        assert_eq!(decide(&ev, &[2, ring, 0], &t, &fixed(&t)).0, Location::Ring);
         // Both rivals seen unchanged (the paper box's sun and planet at a small depth): the
         // shared change is attributed to neither.
         let excl = [
@@ -763,16 +812,16 @@ mod tests {
             },
         ];
         let sun_planet = [vec![], big(6, 1 << Fault::Planet.index()), big(6, 2)];
-        let ev = evidence(&excl, &[10, 5, 5], &sun_planet, &t);
+        let ev = evidence(&excl, &[10, 5, 5], &sun_planet, &t, &fixed(&t));
         assert!(ev
             .iter()
             .all(|e| e.attributed.lines == 0 && e.basis == Basis::Exclusive));
-        assert_eq!(decide(&ev, &[0, 4, 2], &t).0, Location::Healthy);
+        assert_eq!(decide(&ev, &[0, 4, 2], &t, &fixed(&t)).0, Location::Healthy);
         // Nothing assessable at all: healthy with no confidence, never a default hypothesis.
         let none = [Alr::default(); 3];
-        let ev = evidence(&none, &[0; 3], &[vec![], vec![], vec![]], &t);
+        let ev = evidence(&none, &[0; 3], &[vec![], vec![], vec![]], &t, &fixed(&t));
         assert_eq!(
-            decide(&ev, &[0; 3], &t),
+            decide(&ev, &[0; 3], &t, &fixed(&t)),
             (Location::Healthy, Severity::None, 0.0)
         );
     }
@@ -786,7 +835,14 @@ mod tests {
         // The ALR side as `decide` gives it when no line is shared: `locate` and its scores.
         let decide = |alr: &[Alr; 3], env: &[Alr; 3], t: &Thresholds, e: &EnvelopeThresholds| {
             let scores = alr.map(|a| (a.lines >= t.min_lines.max(1)).then_some(a.value));
-            combine_witnesses(locate(alr, t), &scores, env, t, e)
+            combine_witnesses(
+                locate(alr, t),
+                &scores,
+                &alr.map(|a| a.lines),
+                env,
+                e,
+                &t.fixed_alarms(e),
+            )
         };
         // No envelope evidence: exactly `locate`.
         for a in [[0.05, 0.1, 0.02], [0.05, 0.6, 0.02], [1.5, 0.3, 0.0]] {
@@ -863,5 +919,87 @@ mod tests {
         assert_eq!(comb[0].magnitude, 2.0);
         assert_eq!(comb[0].limit, 0.2);
         assert_eq!(comb[1].magnitude, 0.0, "present in one record of three");
+    }
+
+    /// With learnt alarms each hypothesis is judged against its own level: a score over its
+    /// alarm locates even when another hypothesis scores higher under a higher alarm, and a
+    /// hypothesis the healthy records never showed needs its larger count of lines.
+    #[test]
+    fn each_hypothesis_is_judged_against_its_own_alarm() {
+        use crate::method::alarm::AlarmSource;
+        let t = Thresholds::default();
+        let e = EnvelopeThresholds::default();
+        let alarms = Alarms {
+            alr: [0.1, 0.3, 0.1],
+            envelope: [0.4, 0.25, 0.25],
+            alr_lines: [3, 3, 6],
+            envelope_lines: [2, 4, 4],
+            alr_source: AlarmSource::Baseline,
+            envelope_source: AlarmSource::Baseline,
+            records: 3,
+        };
+        let ev = |v: [f64; 3], lines: [usize; 3]| {
+            let excl = std::array::from_fn(|i| Alr {
+                value: v[i],
+                lines: lines[i],
+            });
+            evidence(&excl, &[20; 3], &[vec![], vec![], vec![]], &t, &alarms)
+        };
+        // Ring 0.13 over its 0.1; sun 0.25 under its 0.3 though larger.
+        let (loc, _, _) = decide(&ev([0.13, 0.25, 0.0], [10, 10, 0]), &[0; 3], &t, &alarms);
+        assert_eq!(loc, Location::Ring);
+        // At the fixed level (0.2) the ring would read healthy and the sun would alarm.
+        let fixed = t.fixed_alarms(&e);
+        let (loc, _, _) = decide(&ev([0.13, 0.25, 0.0], [10, 10, 0]), &[0; 3], &t, &fixed);
+        assert_eq!(loc, Location::Sun);
+        // The planet at 0.15 on 3 lines: not enough lines for its learnt floor.
+        let planet_few = ev([0.05, 0.0, 0.15], [10, 0, 3]);
+        assert_eq!(
+            decide(&planet_few, &[0; 3], &t, &alarms).0,
+            Location::Healthy
+        );
+        let planet_many = ev([0.05, 0.0, 0.15], [10, 0, 12]);
+        assert_eq!(
+            decide(&planet_many, &[0; 3], &t, &alarms).0,
+            Location::Planet
+        );
+        // The envelope: planet 0.3 on 3 lines does not alarm, on 20 it does; margin is the
+        // deciding score over its alarm.
+        let scores = |e: &[Evidence; 3]| e.map(|e| e.score);
+        let lines = |e: &[Evidence; 3]| e.map(|e| e.score_lines());
+        let quiet = ev([0.05, 0.0, 0.0], [10, 0, 0]);
+        let env = |lines: usize| {
+            [
+                Alr {
+                    value: 0.1,
+                    lines: 10,
+                },
+                Alr::default(),
+                Alr { value: 0.3, lines },
+            ]
+        };
+        let d = combine_witnesses(
+            (Location::Healthy, Severity::None),
+            &scores(&quiet),
+            &lines(&quiet),
+            &env(3),
+            &e,
+            &alarms,
+        );
+        assert_eq!(d.location, Location::Healthy);
+        assert!((d.margin - 0.5).abs() < 1e-12, "ring ALR 0.05 / 0.1: {d:?}");
+        let d = combine_witnesses(
+            (Location::Healthy, Severity::None),
+            &scores(&quiet),
+            &lines(&quiet),
+            &env(20),
+            &e,
+            &alarms,
+        );
+        assert_eq!(
+            (d.location, d.evidence),
+            (Location::Planet, Witness::Envelope)
+        );
+        assert!((d.margin - 1.2).abs() < 1e-12, "{d:?}");
     }
 }

@@ -8,9 +8,11 @@
 //! - [`comb`]: the comb filter, kurtosis-chosen band widths and the floor gate;
 //! - [`envelope`]: the envelope-order witness;
 //! - [`indicator`]: the ALR (eq 6), location, severity and their thresholds;
+//! - [`alarm`]: alarm levels learnt from the baseline's healthy spread;
 //! - [`plan`]: all of it prepared once per gearbox and record length;
 //! - [`config`]: the gearbox TOML file.
 
+pub mod alarm;
 pub mod comb;
 pub mod config;
 pub mod envelope;

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 use crate::error::{Error, Result};
+use crate::method::alarm::AlarmConfig;
 use crate::method::comb::{self, Comb, CombConfig, CombLine, Region};
 use crate::method::envelope::{EnvelopeConfig, EnvelopePlan};
 use crate::method::geometry::{Fault, Gearbox, Kinematics};
@@ -25,6 +26,7 @@ pub struct DiagnosisConfig {
     pub tracking: TrackingConfig,
     pub harmonics: HarmonicsConfig,
     pub envelope: EnvelopeConfig,
+    pub alarms: AlarmConfig,
 }
 
 /// How the mesh harmonics of the plan are chosen (`[harmonics]` in the TOML file,
@@ -307,6 +309,7 @@ impl DiagnosisConfig {
         self.comb.validate()?;
         self.thresholds.validate()?;
         self.envelope.validate()?;
+        self.alarms.validate()?;
         if !(self.speed.tolerance > 0.0 && self.speed.tolerance < 0.2) {
             return Err(Error::parameter("speed.tolerance", "must be in (0, 0.2)"));
         }

@@ -1,0 +1,387 @@
+//! Alarm levels learnt from the baseline's own healthy spread (issue #11).
+//!
+//! The paper's alarm is one fixed ALR level. How far a healthy record's scores wander depends
+//! on the noise, the record length and how many lines each hypothesis has, so a fixed level
+//! either throws incipient faults away or raises false alarms. When the baseline holds at least
+//! `min_records` records, each baseline record is diagnosed against the median of the others
+//! (leave-one-out): that gives, per hypothesis, a sample of healthy ALR-side scores and of
+//! healthy envelope scores ([`HealthySpread`]). Each alarm is then
+//!
+//! `alarm = max(floor, m + k · max(s, relative_scale · m))`
+//!
+//! with `m` the median of the leave-one-out scores and `s` their robust scale
+//! (1.2533 × the mean absolute deviation from the median, σ for normal scores; more stable than
+//! the MAD at three records). A score the hypothesis could not be assessed on (too few lines
+//! above the floor) counts as 0: the healthy records showed nothing there.
+//!
+//! Guards against a noisy spread, with few records the spread is itself a guess:
+//! - `k` (default 3): a nominal one-sided false-alarm rate of 0.13 % per score under a normal
+//!   model, about 1 % per record over the six scores;
+//! - the scale is never under `relative_scale` (default 0.5) of the location: three records can
+//!   agree by chance, and a healthy score's spread grows with its level;
+//! - never below the floor (ALR 0.1, envelope 0.25: half the fixed levels);
+//! - a hypothesis the healthy records could not assess at all has no spread to learn from; its
+//!   alarm is the floor, but a score there counts only when it rests on at least
+//!   `silent_lines_factor` (2) times the usual minimum of lines: a handful of lines barely over
+//!   the floor is what noise gives, and a real fault raises dozens.
+//!
+//! Measured on synthetic fleets of the paper's box (10 dB, 8 s, 3 baseline records): see
+//! `docs/method.md`, "Alarm levels".
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::method::geometry::Fault;
+use crate::method::spectrum::median;
+
+/// How alarm levels are set (`[alarms]` in the gearbox TOML).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlarmConfig {
+    /// Learn the alarms from the baseline's healthy spread; default true.
+    pub learn: bool,
+    /// Fewest baseline records to learn from; with fewer the fixed levels serve, with a
+    /// warning. Default 3.
+    pub min_records: usize,
+    /// Robust scales above the healthy location; default 3.
+    pub k: f64,
+    /// The scale is at least this fraction of the location; default 0.5.
+    pub relative_scale: f64,
+    /// Lowest learnt ALR-side alarm; default 0.1.
+    pub alr_floor: f64,
+    /// Lowest learnt envelope alarm; default 0.25.
+    pub envelope_floor: f64,
+    /// A hypothesis the healthy records could not assess needs this many times the minimum
+    /// of lines to alarm; default 2.
+    pub silent_lines_factor: usize,
+    /// The ALR-side alarm is `[thresholds] alarm`, not learnt: set by `--alarm` and by an
+    /// `alarm` key in `[thresholds]`.
+    pub fixed_alr: bool,
+    /// The envelope alarm is `[envelope.thresholds] alarm`, not learnt: set by an `alarm` key
+    /// there.
+    pub fixed_envelope: bool,
+}
+
+impl Default for AlarmConfig {
+    fn default() -> Self {
+        AlarmConfig {
+            learn: true,
+            min_records: 3,
+            k: 3.0,
+            relative_scale: 0.5,
+            alr_floor: 0.1,
+            envelope_floor: 0.25,
+            silent_lines_factor: 2,
+            fixed_alr: false,
+            fixed_envelope: false,
+        }
+    }
+}
+
+impl AlarmConfig {
+    pub fn validate(&self) -> Result<()> {
+        let positive = |name: &'static str, v: f64| {
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(Error::parameter(
+                    name,
+                    format!("{v} is not a positive number"),
+                ))
+            }
+        };
+        positive("alarms.k", self.k)?;
+        positive("alarms.alr_floor", self.alr_floor)?;
+        positive("alarms.envelope_floor", self.envelope_floor)?;
+        if !(self.relative_scale >= 0.0 && self.relative_scale.is_finite()) {
+            return Err(Error::parameter(
+                "alarms.relative_scale",
+                format!("{} is not a number ≥ 0", self.relative_scale),
+            ));
+        }
+        if self.min_records < 3 {
+            return Err(Error::parameter(
+                "alarms.min_records",
+                format!(
+                    "{} is too few: a spread needs at least 3 leave-one-out scores",
+                    self.min_records
+                ),
+            ));
+        }
+        if self.silent_lines_factor == 0 {
+            return Err(Error::parameter(
+                "alarms.silent_lines_factor",
+                "must be ≥ 1",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Each baseline record's scores against the median of the other baseline records: per
+/// hypothesis (ring, sun, planet), the ALR side's score and the envelope's, `None` where the
+/// hypothesis could not be assessed in that record.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct HealthySpread {
+    pub alr: [Vec<Option<f64>>; 3],
+    pub envelope: [Vec<Option<f64>>; 3],
+}
+
+impl HealthySpread {
+    pub fn records(&self) -> usize {
+        self.alr[0].len()
+    }
+}
+
+/// Where a record's alarms came from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AlarmSource {
+    /// The fixed levels (`[thresholds] alarm`, `[envelope.thresholds] alarm`).
+    #[default]
+    Fixed,
+    /// Learnt from the baseline's spread.
+    Baseline,
+}
+
+/// The alarm level of each hypothesis for each witness, and the fewest lines a score needs to
+/// alarm at that level.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Alarms {
+    pub alr: [f64; 3],
+    pub envelope: [f64; 3],
+    pub alr_lines: [usize; 3],
+    pub envelope_lines: [usize; 3],
+    pub alr_source: AlarmSource,
+    pub envelope_source: AlarmSource,
+    /// Baseline records the spread came from (0 when nothing was learnt).
+    pub records: usize,
+}
+
+impl Alarms {
+    /// The fixed levels for every hypothesis.
+    pub fn fixed(alr: f64, alr_lines: usize, envelope: f64, envelope_lines: usize) -> Self {
+        Alarms {
+            alr: [alr; 3],
+            envelope: [envelope; 3],
+            alr_lines: [alr_lines.max(1); 3],
+            envelope_lines: [envelope_lines.max(1); 3],
+            alr_source: AlarmSource::Fixed,
+            envelope_source: AlarmSource::Fixed,
+            records: 0,
+        }
+    }
+
+    pub fn alr_of(&self, f: Fault) -> f64 {
+        self.alr[f.index()]
+    }
+
+    pub fn envelope_of(&self, f: Fault) -> f64 {
+        self.envelope[f.index()]
+    }
+}
+
+/// A learnt level from one hypothesis's leave-one-out scores; `None` when the healthy
+/// records could not assess it at all.
+fn level(scores: &[Option<f64>], config: &AlarmConfig, floor: f64) -> Option<f64> {
+    if scores.iter().all(Option::is_none) {
+        return None;
+    }
+    let x: Vec<f64> = scores.iter().map(|s| s.unwrap_or(0.0)).collect();
+    let m = median(&x);
+    let mean_abs_dev = x.iter().map(|v| (v - m).abs()).sum::<f64>() / x.len() as f64;
+    let scale = (1.2533 * mean_abs_dev).max(config.relative_scale * m);
+    Some((m + config.k * scale).max(floor))
+}
+
+/// The alarms a record is judged against: learnt from `spread` (of a baseline of
+/// `baseline_records` records) when it holds at least `min_records` records and learning is
+/// on, else the fixed levels. The second value says why the fixed levels serve when learning
+/// was wanted.
+pub fn alarms(
+    spread: Option<&HealthySpread>,
+    baseline_records: usize,
+    config: &AlarmConfig,
+    fixed: Alarms,
+) -> (Alarms, Option<String>) {
+    if !config.learn || (config.fixed_alr && config.fixed_envelope) {
+        return (fixed, None);
+    }
+    let records = spread.map_or(baseline_records, HealthySpread::records);
+    let Some(spread) = spread.filter(|_| records >= config.min_records) else {
+        return (
+            fixed,
+            Some(format!(
+                "the baseline has {records} healthy record{}, fewer than the {} needed to learn \
+                 alarm levels from its spread: the fixed levels serve (alarm {}, envelope {})",
+                if records == 1 { "" } else { "s" },
+                config.min_records,
+                fixed.alr[0],
+                fixed.envelope[0]
+            )),
+        );
+    };
+    let mut out = fixed;
+    out.records = records;
+    let factor = config.silent_lines_factor.max(1);
+    if !config.fixed_alr {
+        out.alr_source = AlarmSource::Baseline;
+        for f in Fault::ALL {
+            let i = f.index();
+            match level(&spread.alr[i], config, config.alr_floor) {
+                Some(a) => out.alr[i] = a,
+                None => {
+                    out.alr[i] = config.alr_floor;
+                    out.alr_lines[i] = fixed.alr_lines[i] * factor;
+                }
+            }
+        }
+    }
+    if !config.fixed_envelope {
+        out.envelope_source = AlarmSource::Baseline;
+        for f in Fault::ALL {
+            let i = f.index();
+            match level(&spread.envelope[i], config, config.envelope_floor) {
+                Some(a) => out.envelope[i] = a,
+                None => {
+                    out.envelope[i] = config.envelope_floor;
+                    out.envelope_lines[i] = fixed.envelope_lines[i] * factor;
+                }
+            }
+        }
+    }
+    (out, None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spread(alr: [&[Option<f64>]; 3], envelope: [&[Option<f64>]; 3]) -> HealthySpread {
+        HealthySpread {
+            alr: alr.map(<[Option<f64>]>::to_vec),
+            envelope: envelope.map(<[Option<f64>]>::to_vec),
+        }
+    }
+
+    const FIXED: Alarms = Alarms {
+        alr: [0.2; 3],
+        envelope: [0.5; 3],
+        alr_lines: [3; 3],
+        envelope_lines: [2; 3],
+        alr_source: AlarmSource::Fixed,
+        envelope_source: AlarmSource::Fixed,
+        records: 0,
+    };
+
+    #[test]
+    fn the_level_is_the_median_plus_k_robust_scales() {
+        let c = AlarmConfig::default();
+        // Median 0.05, deviations 0.04, 0, 0.05: scale 1.2533 · 0.03 = 0.0376 > 0.5 · 0.05.
+        let s = spread(
+            [
+                &[Some(0.01), Some(0.05), Some(0.10)],
+                &[None; 3],
+                &[None; 3],
+            ],
+            [&[Some(0.1), Some(0.12), Some(0.14)], &[None; 3], &[None; 3]],
+        );
+        let (a, warn) = alarms(Some(&s), 3, &c, FIXED);
+        assert!(warn.is_none());
+        assert!(
+            (a.alr[0] - (0.05 + 3.0 * 1.2533 * 0.03)).abs() < 1e-12,
+            "{a:?}"
+        );
+        // Envelope: scale 1.2533 · 0.0133 = 0.0167 < 0.5 · 0.12 = 0.06, so the relative guard.
+        assert!((a.envelope[0] - (0.12 + 3.0 * 0.06)).abs() < 1e-12, "{a:?}");
+        assert_eq!(
+            (a.alr_source, a.envelope_source),
+            (AlarmSource::Baseline, AlarmSource::Baseline)
+        );
+        assert_eq!(a.records, 3);
+    }
+
+    /// Three records that agree by chance must not give a razor-thin alarm: the relative
+    /// scale and the floor hold it up.
+    #[test]
+    fn a_spread_that_agrees_by_chance_is_guarded() {
+        let c = AlarmConfig::default();
+        let s = spread(
+            [&[Some(0.06); 3], &[Some(0.01); 3], &[Some(0.0); 3]],
+            [&[Some(0.2); 3], &[None; 3], &[None; 3]],
+        );
+        let (a, _) = alarms(Some(&s), 3, &c, FIXED);
+        assert!(
+            (a.alr[0] - 0.06 * 2.5).abs() < 1e-12,
+            "relative scale: {a:?}"
+        );
+        assert_eq!(a.alr[1], 0.1, "floor");
+        assert_eq!(a.alr[2], 0.1, "floor");
+        assert!((a.envelope[0] - 0.5).abs() < 1e-12);
+        assert_eq!(
+            a.alr_lines,
+            [3, 3, 3],
+            "assessed hypotheses keep the usual minimum"
+        );
+        // Silent hypotheses: the floor, on twice the lines.
+        assert_eq!(a.envelope[1], 0.25);
+        assert_eq!(a.envelope_lines, [2, 4, 4]);
+        // An outlier in the spread raises the level rather than being averaged away.
+        let s = spread(
+            [
+                &[Some(0.03), Some(0.04), Some(0.30)],
+                &[None; 3],
+                &[None; 3],
+            ],
+            [&[None; 3], &[None; 3], &[None; 3]],
+        );
+        let (a, _) = alarms(Some(&s), 3, &c, FIXED);
+        assert!(a.alr[0] > 0.3, "{a:?}");
+    }
+
+    #[test]
+    fn too_few_records_or_an_override_keep_the_fixed_levels() {
+        let c = AlarmConfig::default();
+        let s = spread([&[Some(0.05); 2], &[None; 2], &[None; 2]], [&[None; 2]; 3]);
+        let (a, warn) = alarms(Some(&s), 3, &c, FIXED);
+        assert_eq!(a, FIXED);
+        assert!(warn.unwrap().contains("2 healthy records"));
+        let (a, warn) = alarms(None, 0, &c, FIXED);
+        assert_eq!(a, FIXED);
+        assert!(warn.unwrap().contains("0 healthy records"));
+        let s = spread([&[Some(0.05); 3], &[None; 3], &[None; 3]], [&[None; 3]; 3]);
+        let fixed_alr = AlarmConfig {
+            fixed_alr: true,
+            ..c
+        };
+        let (a, _) = alarms(Some(&s), 3, &fixed_alr, FIXED);
+        assert_eq!(a.alr, FIXED.alr);
+        assert_eq!(a.alr_source, AlarmSource::Fixed);
+        assert_eq!(a.envelope, [0.25; 3], "the envelope still learns");
+        let off = AlarmConfig { learn: false, ..c };
+        assert_eq!(alarms(Some(&s), 3, &off, FIXED), (FIXED, None));
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let ok = AlarmConfig::default();
+        ok.validate().unwrap();
+        for bad in [
+            AlarmConfig { k: 0.0, ..ok },
+            AlarmConfig {
+                min_records: 2,
+                ..ok
+            },
+            AlarmConfig {
+                alr_floor: f64::NAN,
+                ..ok
+            },
+            AlarmConfig {
+                relative_scale: -1.0,
+                ..ok
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+}
