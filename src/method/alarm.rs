@@ -17,8 +17,10 @@
 //! Guards against a noisy spread, with few records the spread is itself a guess:
 //! - `k` (default 3): a nominal one-sided false-alarm rate of 0.13 % per score under a normal
 //!   model, about 1 % per record over the six scores;
-//! - the scale is never under `relative_scale` (default 0.5) of the location: three records can
-//!   agree by chance, and a healthy score's spread grows with its level;
+//! - the scale is never under `relative_scale` (default 1) of the location: three records can
+//!   agree by chance, a healthy score's spread grows with its level, and records under test
+//!   wander more than the baseline's records do among themselves (measured: 0.5 left a healthy
+//!   envelope score at 0.99 of its alarm, 1 at 0.62, with the same detections);
 //! - never below the floor (ALR 0.1, envelope 0.25: half the fixed levels);
 //! - a hypothesis the healthy records could not assess at all has no spread to learn from; its
 //!   alarm is the floor, but a score there counts only when it rests on at least
@@ -45,7 +47,7 @@ pub struct AlarmConfig {
     pub min_records: usize,
     /// Robust scales above the healthy location; default 3.
     pub k: f64,
-    /// The scale is at least this fraction of the location; default 0.5.
+    /// The scale is at least this fraction of the location; default 1.
     pub relative_scale: f64,
     /// Lowest learnt ALR-side alarm; default 0.1.
     pub alr_floor: f64,
@@ -68,7 +70,7 @@ impl Default for AlarmConfig {
             learn: true,
             min_records: 3,
             k: 3.0,
-            relative_scale: 0.5,
+            relative_scale: 1.0,
             alr_floor: 0.1,
             envelope_floor: 0.25,
             silent_lines_factor: 2,
@@ -277,10 +279,10 @@ mod tests {
     #[test]
     fn the_level_is_the_median_plus_k_robust_scales() {
         let c = AlarmConfig::default();
-        // Median 0.05, deviations 0.04, 0, 0.05: scale 1.2533 · 0.03 = 0.0376 > 0.5 · 0.05.
+        // Median 0.02, deviations 0.01, 0, 0.08: scale 1.2533 · 0.03 = 0.0376 > 1 · 0.02.
         let s = spread(
             [
-                &[Some(0.01), Some(0.05), Some(0.10)],
+                &[Some(0.01), Some(0.02), Some(0.10)],
                 &[None; 3],
                 &[None; 3],
             ],
@@ -289,11 +291,11 @@ mod tests {
         let (a, warn) = alarms(Some(&s), 3, &c, FIXED);
         assert!(warn.is_none());
         assert!(
-            (a.alr[0] - (0.05 + 3.0 * 1.2533 * 0.03)).abs() < 1e-12,
+            (a.alr[0] - (0.02 + 3.0 * 1.2533 * 0.03)).abs() < 1e-12,
             "{a:?}"
         );
-        // Envelope: scale 1.2533 · 0.0133 = 0.0167 < 0.5 · 0.12 = 0.06, so the relative guard.
-        assert!((a.envelope[0] - (0.12 + 3.0 * 0.06)).abs() < 1e-12, "{a:?}");
+        // Envelope: scale 1.2533 · 0.0133 = 0.0167 < 1 · 0.12, so the relative guard.
+        assert!((a.envelope[0] - (0.12 + 3.0 * 0.12)).abs() < 1e-12, "{a:?}");
         assert_eq!(
             (a.alr_source, a.envelope_source),
             (AlarmSource::Baseline, AlarmSource::Baseline)
@@ -312,12 +314,12 @@ mod tests {
         );
         let (a, _) = alarms(Some(&s), 3, &c, FIXED);
         assert!(
-            (a.alr[0] - 0.06 * 2.5).abs() < 1e-12,
+            (a.alr[0] - 0.06 * 4.0).abs() < 1e-12,
             "relative scale: {a:?}"
         );
         assert_eq!(a.alr[1], 0.1, "floor");
         assert_eq!(a.alr[2], 0.1, "floor");
-        assert!((a.envelope[0] - 0.5).abs() < 1e-12);
+        assert!((a.envelope[0] - 0.8).abs() < 1e-12);
         assert_eq!(
             a.alr_lines,
             [3, 3, 3],
