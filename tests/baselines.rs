@@ -97,8 +97,8 @@ fn a_saved_baseline_diagnoses_exactly_as_its_archive() {
     assert!(strict.status.success(), "{}", stderr(&strict));
     let strict = rows(&strict);
     assert_eq!(strict.len(), s.len(), "one row per record");
-    // --alarm is the ALR's; the envelope witness keeps its own levels and may still decide,
-    // but only where the default run found the same fault and its envelope score alarms.
+    // --alarm is the ALR's; the envelope witness keeps its own (learnt) levels and may still
+    // decide, but only where the default run found the same fault and its envelope score alarms.
     let envelope = EnvelopeThresholds::default();
     let mut by_envelope = 0;
     for ((_, t), (_, d)) in strict.iter().zip(&s) {
@@ -113,7 +113,10 @@ fn a_saved_baseline_diagnoses_exactly_as_its_archive() {
         assert_eq!(t["evidence"], "envelope", "no ALR reaches 100: {t}");
         assert_eq!(t["location"], d["location"], "{t}\nvs {d}");
         let score = t["envelope"][location].as_f64().unwrap();
-        assert!(score >= envelope.alarm, "{t}");
+        // The envelope's alarm is learnt from the baseline's spread (`--alarm` fixes the ALR's).
+        assert_eq!(t["alarm_from"], "baseline", "{t}");
+        assert!(score >= t["envelope_alarm"][location].as_f64().unwrap(), "{t}");
+        assert!(score >= 0.25, "never under the envelope's floor: {t}");
         assert_eq!(t["severity"], envelope.severity(score).name(), "{t}");
     }
     // The paper box's moderate and large faults all have an alarming envelope.
