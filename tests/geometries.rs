@@ -89,7 +89,8 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
         "84/21/31 P3",
         &["sun:large -> ring", "sun:moderate -> ring"],
         "the sun's envelope orders (P·Na/Ns = 12, 24) are ring orders (multiples of P): the \
-         envelope's ring score rises on a sun fault and outvotes the ALR's sun",
+         envelope's ring score rises on a sun fault and outvotes the ALR's sun (with \
+         `[envelope] enabled = false` all 8 are located, on 3 seeds)",
     ),
     (
         "80/40/20 P3",
