@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::{epicycle, stderr, stdout};
+use common::{diagnose_paths, epicycle, json_lines, stderr, stdout};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -175,20 +175,9 @@ fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize) {
 
 /// `diagnose` rows of one geometry's fleet.
 fn diagnose(dir: &Path) -> Vec<Value> {
-    let (fleet, baseline) = (dir.join("fleet.h5"), dir.join("baseline.h5"));
-    let o = epicycle(&[
-        "diagnose",
-        fleet.to_str().unwrap(),
-        "--baseline",
-        baseline.to_str().unwrap(),
-        "--format",
-        "json",
-    ]);
+    let o = diagnose_paths(&dir.join("fleet.h5"), &dir.join("baseline.h5"), &[]);
     assert_eq!(o.status.code(), Some(0), "diagnose: {}", stderr(&o));
-    stdout(&o)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("a JSON row"))
-        .collect()
+    json_lines(&stdout(&o))
 }
 
 /// The wrong verdicts of one geometry's rows, sorted, as `label -> location`.
