@@ -235,7 +235,13 @@ fn report_carries_harmonics_lines_and_confidence_in_every_format() {
         let (_, after) = line
             .split_once(", confidence ")
             .unwrap_or_else(|| panic!("no confidence in {line:?}"));
-        let (shown, rest) = after.split_once(", harmonics ").unwrap();
+        let (shown, after) = after.split_once(", margin ").unwrap();
+        let (margin, rest) = after.split_once(", harmonics ").unwrap();
+        let m = j["margin"].as_f64().unwrap();
+        assert!(
+            (margin.parse::<f64>().unwrap() - m).abs() <= 0.0055,
+            "{line:?}"
+        );
         assert_eq!(
             rest.split(", ").next(),
             Some(listed.join(",").as_str()),
