@@ -95,7 +95,8 @@ fn model_json_of_the_paper_box() {
 }
 
 /// The bundled dataset's diagnosis as a whole: a regression guard against the golden file,
-/// which records what one run gave, `sun:small` and `planet:small` as healthy included.
+/// which records what one run gave (regenerated when the alarms began to be learnt from the
+/// baseline, which located `sun:small` and `planet:small`).
 #[test]
 fn diagnosis_of_the_bundled_paper_box_dataset_is_unchanged() {
     let mut rows = paper_box_rows();
@@ -103,13 +104,13 @@ fn diagnosis_of_the_bundled_paper_box_dataset_is_unchanged() {
         // The path depends on the checkout.
         r["file"] = Value::String("datasets/paper-box/fleet.h5".into());
     }
-    // Moderate and large faults are located; no false alarm.
+    // Every fault is located, the small ones (depth 0.05) too against the alarms learnt from
+    // the baseline's 4 records (issue #11); no false alarm.
     for r in &rows {
         let label = r["label"].as_str().unwrap();
-        let (truth, depth) = label.split_once(':').unwrap_or((label, "none"));
-        if depth != "small" {
-            assert_eq!(r["location"], truth, "{r}");
-        }
+        let truth = label.split(':').next().unwrap();
+        assert_eq!(r["location"], truth, "{r}");
+        assert_eq!(r["alarm_from"], "baseline", "{r}");
     }
     check_golden("paper_box.jsonl", &rows, 1e-4);
 }
