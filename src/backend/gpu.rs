@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use wgpu::util::DeviceExt;
 
-use super::{Backend, RecordBands};
+use super::{Backend, Measured, RawRecord, RecordBands, RecordMeasures};
 use crate::error::{Error, Result};
 use crate::method::comb::{CombConfig, LineMeasure};
 use crate::method::indicator::Alr;
@@ -620,6 +620,58 @@ fn from_gpu(m: &MeasureGpu) -> LineMeasure {
 impl Backend for GpuBackend {
     fn name(&self) -> String {
         format!("gpu: {}", self.ctx.describe())
+    }
+
+    /// Records are prepared on the CPU (the oracle's own preparation); the band search and
+    /// the ALR run on the device. Issue #14 moves the preparation onto it.
+    fn measure_records(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+    ) -> Result<Vec<Measured>> {
+        use rayon::prelude::*;
+        let prepared: Vec<_> = records
+            .par_iter()
+            .map(|r| {
+                let a = super::cpu::analyzer(r.samples.len(), sample_rate_hz);
+                super::cpu::prepare(plan, a.as_ref(), r.samples, r.input_rpm)
+            })
+            .collect();
+        let mut bands = Vec::new();
+        let mut rest = Vec::with_capacity(prepared.len());
+        for p in prepared {
+            rest.push(p.map(|p| {
+                bands.push(p.bands);
+                (p.carrier_hz, p.tracking, p.envelope)
+            }));
+        }
+        let alr = baseline.map(|b| (plan, b));
+        let ((lines, alrs), _) = self.run_timed(&plan.config.comb, &bands, alr, true)?;
+        let want_alrs = if baseline.is_some() { bands.len() } else { 0 };
+        if lines.len() != bands.len() || alrs.len() != want_alrs {
+            return Err(self.fail(format!(
+                "the device returned {} measures and {} ALRs for {} records",
+                lines.len(),
+                alrs.len(),
+                bands.len()
+            )));
+        }
+        drop(bands);
+        let (mut lines, mut alrs) = (lines.into_iter(), alrs.into_iter());
+        Ok(rest
+            .into_iter()
+            .map(|r| {
+                r.map(|(carrier_hz, tracking, envelope)| RecordMeasures {
+                    lines: lines.next().unwrap_or_default(),
+                    alr: alrs.next(),
+                    envelope,
+                    carrier_hz,
+                    tracking,
+                })
+            })
+            .collect())
     }
 
     fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>> {

@@ -1,5 +1,9 @@
-//! The backend seam: what runs the comb filter and the ALR over a batch of spectra. The CPU
-//! backend is the oracle; the GPU backend gives the same numbers within its stated tolerance.
+//! The backend seam: what turns a batch of raw records (f32 samples, their speeds and sample
+//! rate) into everything the decision needs: per record the comb's line measures, the ALR
+//! against a baseline, the envelope lines, the carrier speed found and what order tracking
+//! did ([`Backend::measure_records`]). The CPU backend is the oracle; the GPU backend gives
+//! the same numbers within its stated tolerance. The lower stages (band search and ALR over
+//! spectra already made) stay callable on their own, for tests and `bench`.
 
 pub mod cpu;
 pub mod gpu;
@@ -11,6 +15,31 @@ use crate::error::{Error, Result};
 use crate::method::comb::{Band, CombConfig, LineMeasure};
 use crate::method::indicator::Alr;
 use crate::method::plan::Plan;
+use crate::method::track::TrackInfo;
+
+/// One record as read: its samples and the input speed given for it.
+#[derive(Clone, Copy, Debug)]
+pub struct RawRecord<'a> {
+    pub samples: &'a [f32],
+    pub input_rpm: f64,
+}
+
+/// Everything the decision needs from one record.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordMeasures {
+    /// One measure per plan line, in the plan's flat line order (ring, sun, planet).
+    pub lines: Vec<LineMeasure>,
+    /// ALR per hypothesis against the baseline's lines, when a baseline was given.
+    pub alr: Option<[Alr; 3]>,
+    /// Envelope order lines, in the plan's `bands × orders` layout.
+    pub envelope: Vec<LineMeasure>,
+    /// The carrier speed found in the record (of the resampled record when tracked).
+    pub carrier_hz: f64,
+    pub tracking: TrackInfo,
+}
+
+/// A record measured, or why its data could not be (the batch goes on without it).
+pub type Measured = std::result::Result<RecordMeasures, String>;
 
 /// One record ready for the comb: its amplitude spectrum and one band per plan line, in the
 /// plan's flat line order (ring, sun, planet).
@@ -23,6 +52,17 @@ pub struct RecordBands {
 pub trait Backend: Send + Sync {
     /// Human-readable name, with the adapter for a GPU backend.
     fn name(&self) -> String;
+
+    /// Raw records of `sample_rate_hz` to line measures (and ALRs against `baseline`'s lines,
+    /// flat order, when given), one result per record in order. An `Err` of the whole call is
+    /// a backend failure; a record's own bad data is its `Err(reason)`.
+    fn measure_records(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+    ) -> Result<Vec<Measured>>;
 
     /// Kurtosis band search, floor gate and line magnitude for every band of every record.
     fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>>;
@@ -135,6 +175,19 @@ impl<B: Backend> Backend for WithCpuFallback<B> {
         } else {
             self.primary.name()
         }
+    }
+
+    fn measure_records(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+    ) -> Result<Vec<Measured>> {
+        self.run(
+            |p| p.measure_records(plan, sample_rate_hz, records, baseline),
+            |c| c.measure_records(plan, sample_rate_hz, records, baseline),
+        )
     }
 
     fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>> {

@@ -8,18 +8,18 @@ use rayon::prelude::*;
 use std::time::Instant;
 
 use super::{BackendKind, Outcome};
+use epicycle::backend::cpu::{prepare, CpuBackend};
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};
-use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands};
+use epicycle::backend::{Backend, RecordBands};
 use epicycle::fleet::archive::{ArchiveReader, Layout};
 use epicycle::fleet::ingest::Reader;
-use epicycle::fleet::record::prepare;
 use epicycle::method::comb::LineMeasure;
 use epicycle::method::geometry::{Fault, Gearbox, GearboxSpec};
 use epicycle::method::indicator::combine_baseline;
 use epicycle::method::model::FaultModulation;
 use epicycle::method::plan::{DiagnosisConfig, Plan};
 use epicycle::method::spectrum::SpectrumAnalyzer;
-use epicycle::method::track::{ridge, track, TrackingMode};
+use epicycle::method::track::{line_band, ridge, track, TrackingMode};
 use epicycle::simulate::synth::{
     add_noise, constant_speed_angles, ideal_condition, planetary_signal, write_records,
     FleetConfig, SensorConfig, SpeedProfile, SynthRecord,
@@ -177,7 +177,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
             &ideal_condition(gearbox, &sensor, None),
             &phi,
         );
-        let drifting: Vec<Vec<f64>> = (0..n)
+        let drifting: Vec<Vec<f32>> = (0..n)
             .map(|i| {
                 let mut s = clean.clone();
                 add_noise(
@@ -185,28 +185,32 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
                     10.0,
                     &mut rand_chacha::ChaCha8Rng::seed_from_u64(i as u64),
                 );
-                s
+                s.into_iter().map(|v| v as f32).collect()
             })
             .collect();
         let fc = input_rpm / 60.0;
-        let t = Instant::now();
+        // Tracking works on the record's transform, which the record's spectrum pays for:
+        // only what tracking adds is timed.
         for s in &drifting {
-            std::hint::black_box(ridge(s, args.sample_rate, fc, &plan.track_target).ok());
+            analyzer.with_transform(s, |x| {
+                let t = Instant::now();
+                let band = line_band(x, args.samples, args.sample_rate, fc, &plan.track_target);
+                std::hint::black_box(band.and_then(|b| ridge(&b, fc, &plan.track_target)).ok());
+                st.track_ridge += t.elapsed().as_secs_f64() / n as f64;
+                let t = Instant::now();
+                let r = track(
+                    s,
+                    x,
+                    args.sample_rate,
+                    fc,
+                    &plan.track_target,
+                    TrackingMode::On,
+                    1.0,
+                );
+                std::hint::black_box(r);
+                st.track_full += t.elapsed().as_secs_f64() / n as f64;
+            });
         }
-        st.track_ridge = t.elapsed().as_secs_f64() / n as f64;
-        let t = Instant::now();
-        for s in &drifting {
-            let r = track(
-                s,
-                args.sample_rate,
-                fc,
-                &plan.track_target,
-                TrackingMode::On,
-                1.0,
-            );
-            std::hint::black_box(r);
-        }
-        st.track_full = t.elapsed().as_secs_f64() / n as f64;
         let t = Instant::now();
         for s in &drifting {
             std::hint::black_box(analyzer.with_transform(s, |out| out[1].re));
@@ -216,7 +220,12 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
 
     // A baseline from the first records, then every chunk through every stage. The first
     // chunk runs once untimed to warm caches, pages and (on a GPU) pipelines.
-    let first = run_prepare(&plan, &analyzer, &make(0..chunk.min(8)), input_rpm)?;
+    let to_f32 = |s: Vec<Vec<f64>>| -> Vec<Vec<f32>> {
+        s.into_iter()
+            .map(|r| r.into_iter().map(|v| v as f32).collect())
+            .collect()
+    };
+    let first = run_prepare(&plan, &analyzer, &to_f32(make(0..chunk.min(8))), input_rpm)?;
     let base_measures = cpu.measure(&plan.config.comb, &first)?;
     let refs: Vec<&[LineMeasure]> = base_measures.iter().map(|m| m.as_slice()).collect();
     let baseline = combine_baseline(&refs);
@@ -225,12 +234,12 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     let mut warm = false;
     while done < args.records {
         let n = chunk.min(args.records - done);
-        let signals = make(done..done + n);
+        let signals = to_f32(make(done..done + n));
         let timed = warm;
         let t = Instant::now();
         let total: f64 = signals
             .par_iter()
-            .map(|s| analyzer.with_transform(s, |out| out[1].re))
+            .map(|s| analyzer.with_transform(s, |out| out[1].re as f64))
             .sum();
         std::hint::black_box(total);
         let t_fft = t.elapsed().as_secs_f64();
@@ -293,7 +302,7 @@ fn open_gpu(kind: BackendKind) -> Result<Option<GpuBackend>> {
 fn run_prepare(
     plan: &Plan,
     analyzer: &SpectrumAnalyzer,
-    signals: &[Vec<f64>],
+    signals: &[Vec<f32>],
     input_rpm: f64,
 ) -> Result<Vec<RecordBands>> {
     signals

@@ -11,8 +11,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::fleet::baseline::{Reference, References};
 use crate::fleet::record::RecordOutcome;
-use crate::fleet::source::{diagnose_prepared, Source, SourceOptions};
-use crate::method::spectrum::SpectrumAnalyzer;
+use crate::fleet::source::{diagnose_measured, to_f32, Source, SourceOptions};
 
 /// Whether a (file, record) row is already done; `None` stands for the whole file.
 pub type Skip<'a> = &'a (dyn Fn(&Path, Option<usize>) -> bool + Sync);
@@ -108,7 +107,7 @@ enum Read {
         source: std::sync::Arc<Source>,
         start: usize,
         todo: Vec<usize>,
-        signals: Result<Vec<Vec<f64>>>,
+        signals: Result<Vec<Vec<f32>>>,
     },
 }
 
@@ -151,13 +150,13 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
                 .filter(|&r| !skip(path, Some(r)))
                 .collect();
             if !todo.is_empty() {
-                let signals = source.reader.read_records(start, count);
+                let signals = source.reader.read_records(start, count).map(to_f32);
                 // A chunk that failed as a whole (a damaged record, a worker crash) is read
                 // again record by record, so only the records that cannot be read fail.
                 let chunks = match signals {
                     Err(_) if count > 1 && !source.reader.given_up() => todo
                         .iter()
-                        .map(|&r| (r, vec![r], source.reader.read_records(r, 1)))
+                        .map(|&r| (r, vec![r], source.reader.read_records(r, 1).map(to_f32)))
                         .collect(),
                     signals => vec![(start, todo, signals)],
                 };
@@ -179,8 +178,8 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
 }
 
 /// Runs a job as a pipeline: a reader thread opens the archives one at a time and reads
-/// chunks of records, the calling thread computes each chunk (spectra on rayon, comb and ALR
-/// on the backend), and a writer thread hands the rows to `sink`, so reading, computing and
+/// chunks of records, the calling thread computes each chunk (raw records to line measures
+/// and ALRs on the backend, then the decision), and a writer thread hands the rows to `sink`, so reading, computing and
 /// writing overlap and memory is bounded by a few chunks. One outcome per record, and one per
 /// archive that cannot be read at all. Only a baseline that cannot be used, or a sink that
 /// fails, stops the run.
@@ -219,8 +218,8 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
             }
             Ok(())
         });
-        // The archive being diagnosed: its analyzer and reference, or None when it has none.
-        let mut current: Option<(SpectrumAnalyzer, Arc<Reference>)> = None;
+        // The archive being diagnosed: its reference, or None when it has none.
+        let mut current: Option<Arc<Reference>> = None;
         let mut compute = || -> Result<()> {
             for msg in read_rx.iter() {
                 let rows = match msg {
@@ -230,11 +229,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                             if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
                                 used.push(reference.clone());
                             }
-                            let analyzer = SpectrumAnalyzer::new(
-                                source.reader.n_samples(),
-                                source.sample_rate_hz,
-                            );
-                            current = Some((analyzer, reference));
+                            current = Some(reference);
                             let opened = ToSink::Opened(
                                 source.path().to_path_buf(),
                                 source.reader.n_records(),
@@ -255,12 +250,13 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                         todo,
                         signals,
                     } => {
-                        let Some((analyzer, pb)) = &current else {
+                        let Some(pb) = &current else {
                             continue;
                         };
-                        let prepared =
-                            source.prepare_chunk(&pb.plan, analyzer, start, signals, &todo);
-                        diagnose_prepared(&pb.plan, backend, &pb.baseline, &source, prepared)?
+                        let baseline = Some(pb.baseline.lines.as_slice());
+                        let measured = source
+                            .measure_chunk(&pb.plan, backend, baseline, start, signals, &todo)?;
+                        diagnose_measured(&pb.plan, &pb.baseline, &source, measured)
                     }
                 };
                 for o in &rows {

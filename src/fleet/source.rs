@@ -2,14 +2,14 @@
 //! reference built from one; the plan for a baseline and its test archives; and the diagnosis
 //! of a source's records, chunk by chunk.
 
-use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-use crate::backend::Backend;
+use crate::backend::cpu::record_alr;
+use crate::backend::{Backend, RawRecord, RecordMeasures};
 use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
 use crate::fleet::ingest::Reader;
-use crate::fleet::record::{prepare, Baseline, Diagnosis, Prepared, RecordOutcome};
+use crate::fleet::record::{Baseline, Diagnosis, RecordOutcome};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Gearbox, GearboxSpec};
 use crate::method::indicator::{combine_baseline, combine_witnesses, decide, evidence};
@@ -135,58 +135,91 @@ impl Source {
         self.sample_rate_hz / self.reader.n_samples() as f64
     }
 
-    /// Prepares the records `todo` of a chunk read from `start` (or failed to read).
-    pub(crate) fn prepare_chunk(
+    /// Measures the records `todo` of a chunk read from `start` (or failed to read) on the
+    /// backend, with ALRs against `baseline` when given. Only a backend failure is an `Err`.
+    pub(crate) fn measure_chunk(
         &self,
         plan: &Plan,
-        analyzer: &SpectrumAnalyzer,
+        backend: &dyn Backend,
+        baseline: Option<&[LineMeasure]>,
         start: usize,
-        signals: Result<Vec<Vec<f64>>>,
+        signals: Result<Vec<Vec<f32>>>,
         todo: &[usize],
-    ) -> Vec<(usize, std::result::Result<Prepared, Error>)> {
-        match signals {
-            Ok(signals) => todo
-                .par_iter()
-                .map(|&record| {
-                    let r = match signals.get(record - start) {
-                        Some(s) => prepare(plan, analyzer, s, self.input_rpm[record]),
-                        None => Err("the archive returned fewer records than asked".into()),
-                    };
-                    (
-                        record,
-                        r.map_err(|reason| Error::record(self.path(), record, reason)),
-                    )
-                })
-                .collect(),
-            Err(e) => todo
-                .iter()
-                .map(|&record| {
-                    let reason = format!("cannot read: {e}");
-                    (record, Err(Error::record(self.path(), record, reason)))
-                })
-                .collect(),
-        }
+    ) -> Result<Vec<(usize, std::result::Result<RecordMeasures, Error>)>> {
+        let signals = match signals {
+            Ok(s) => s,
+            Err(e) => {
+                return Ok(todo
+                    .iter()
+                    .map(|&record| {
+                        let reason = format!("cannot read: {e}");
+                        (record, Err(Error::record(self.path(), record, reason)))
+                    })
+                    .collect())
+            }
+        };
+        let present: Vec<usize> = todo
+            .iter()
+            .copied()
+            .filter(|&r| signals.get(r - start).is_some())
+            .collect();
+        let raw: Vec<RawRecord> = present
+            .iter()
+            .map(|&r| RawRecord {
+                samples: &signals[r - start],
+                input_rpm: self.input_rpm[r],
+            })
+            .collect();
+        let mut measured = backend
+            .measure_records(plan, self.sample_rate_hz, &raw, baseline)?
+            .into_iter();
+        Ok(todo
+            .iter()
+            .map(|&record| {
+                let r = if signals.get(record - start).is_some() {
+                    measured
+                        .next()
+                        .unwrap_or_else(|| Err("the backend returned fewer records".into()))
+                } else {
+                    Err("the archive returned fewer records than asked".into())
+                };
+                (
+                    record,
+                    r.map_err(|reason| Error::record(self.path(), record, reason)),
+                )
+            })
+            .collect())
     }
 
-    /// Runs `f` over chunks of prepared records, in record order. Records that fail to read
+    /// Runs `f` over chunks of measured records, in record order. Records that fail to read
     /// or prepare come back as errors.
-    fn for_each_prepared_chunk(
+    fn for_each_measured_chunk(
         &self,
         plan: &Plan,
-        mut f: impl FnMut(Vec<(usize, std::result::Result<Prepared, Error>)>) -> Result<()>,
+        backend: &dyn Backend,
+        baseline: Option<&[LineMeasure]>,
+        mut f: impl FnMut(Vec<(usize, std::result::Result<RecordMeasures, Error>)>) -> Result<()>,
     ) -> Result<()> {
-        let analyzer = SpectrumAnalyzer::new(self.reader.n_samples(), self.sample_rate_hz);
         let n = self.reader.n_records();
         let mut start = 0;
         while start < n {
             let count = self.chunk_records.min(n - start);
             let todo: Vec<usize> = (start..start + count).collect();
-            let signals = self.reader.read_records(start, count);
-            f(self.prepare_chunk(plan, &analyzer, start, signals, &todo))?;
+            let signals = self.reader.read_records(start, count).map(to_f32);
+            f(self.measure_chunk(plan, backend, baseline, start, signals, &todo)?)?;
             start += count;
         }
         Ok(())
     }
+}
+
+/// Records as f32 samples, the precision the spectrum runs in.
+// TODO(#13 reading): goes once the reader returns f32.
+pub(crate) fn to_f32(records: Vec<Vec<f64>>) -> Vec<Vec<f32>> {
+    records
+        .into_iter()
+        .map(|r| r.into_iter().map(|v| v as f32).collect())
+        .collect()
 }
 
 /// Checks that a baseline belongs to the gearbox under test.
@@ -225,18 +258,16 @@ pub fn build_baseline(
     let mut measures: Vec<Vec<LineMeasure>> = Vec::new();
     let mut envelopes: Vec<Vec<LineMeasure>> = Vec::new();
     let mut failures = Vec::new();
-    source.for_each_prepared_chunk(plan, |chunk| {
-        let mut ok = Vec::new();
+    source.for_each_measured_chunk(plan, backend, None, |chunk| {
         for (_, r) in chunk {
             match r {
-                Ok(p) => {
-                    ok.push(p.bands);
-                    envelopes.push(p.envelope);
+                Ok(m) => {
+                    measures.push(m.lines);
+                    envelopes.push(m.envelope);
                 }
                 Err(e) => failures.push(e),
             }
         }
-        measures.extend(backend.measure(&plan.config.comb, &ok)?);
         Ok(())
     })?;
     if measures.is_empty() {
@@ -272,58 +303,44 @@ pub fn diagnose_source(
     mut emit: impl FnMut(RecordOutcome),
 ) -> Result<()> {
     check_same_gearbox(&baseline.gearbox, &source.gearbox, &baseline.source)?;
-    source.for_each_prepared_chunk(plan, |chunk| {
-        diagnose_prepared(plan, backend, baseline, source, chunk)?
+    source.for_each_measured_chunk(plan, backend, Some(&baseline.lines), |chunk| {
+        diagnose_measured(plan, baseline, source, chunk)
             .into_iter()
             .for_each(&mut emit);
         Ok(())
     })
 }
 
-/// The comb, ALR, location and severity of a chunk of prepared records: one outcome each.
-pub(crate) fn diagnose_prepared(
+/// Location and severity of a chunk of measured records (with their ALRs): one outcome
+/// each.
+pub(crate) fn diagnose_measured(
     plan: &Plan,
-    backend: &dyn Backend,
     baseline: &Baseline,
     source: &Source,
-    chunk: Vec<(usize, std::result::Result<Prepared, Error>)>,
-) -> Result<Vec<RecordOutcome>> {
+    chunk: Vec<(usize, std::result::Result<RecordMeasures, Error>)>,
+) -> Vec<RecordOutcome> {
     let thresholds = plan.config.thresholds;
-    let mut batch = Vec::new();
-    let mut found = Vec::new();
-    let mut slots = Vec::with_capacity(chunk.len());
-    for (record, r) in chunk {
-        slots.push((
-            record,
-            r.map(|p| {
-                found.push((p.carrier_hz, p.tracking, p.envelope));
-                batch.push(p.bands);
-                batch.len() - 1
-            }),
-        ));
-    }
-    // The measures come back to the CPU: the shared-line evidence is computed here.
-    let measures = backend.measure(&plan.config.comb, &batch)?;
-    drop(batch);
-    let alrs = backend.alr(plan, &measures, &baseline.lines)?;
     let shared_ranges = plan.shared_ranges();
     let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
     let shared_with = plan
         .combs
         .each_ref()
         .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
-    Ok(slots
+    chunk
         .into_iter()
         .map(|(record, r)| {
             let meta = source.reader.meta(record);
-            let result = r.map(|i| {
-                let alr = alrs[i];
+            let result = r.map(|m| {
+                // The backend was given the baseline; the CPU's ALR stands in otherwise.
+                let alr = m
+                    .alr
+                    .unwrap_or_else(|| record_alr(plan, &m.lines, &baseline.lines));
                 let shared = std::array::from_fn(|h| {
                     let r = shared_ranges[h].clone();
                     plan.combs[h]
                         .shared
                         .iter()
-                        .zip(measures[i][r.clone()].iter().zip(&baseline.lines[r]))
+                        .zip(m.lines[r.clone()].iter().zip(&baseline.lines[r]))
                         .map(|(l, (a, b))| {
                             (crate::method::indicator::alr_term(a, b), l.shared_with)
                         })
@@ -331,7 +348,12 @@ pub(crate) fn diagnose_prepared(
                 });
                 let evidence = evidence(&alr, &comb_lines, &shared, &thresholds);
                 let (location, severity, confidence) = decide(&evidence, &shared_with, &thresholds);
-                let (carrier_hz, tracking, lines) = found[i].clone();
+                let RecordMeasures {
+                    carrier_hz,
+                    tracking,
+                    envelope: lines,
+                    ..
+                } = m;
                 let envelope = plan.envelope.witness(&lines, &baseline.envelope);
                 let d = combine_witnesses(
                     (location, severity),
@@ -364,7 +386,7 @@ pub(crate) fn diagnose_prepared(
                 result,
             }
         })
-        .collect())
+        .collect()
 }
 
 /// Builds the plan for a baseline and the archives to diagnose: the gearbox from the
@@ -441,10 +463,10 @@ fn baseline_spectra(
     let n = source.reader.n_samples();
     let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
     let take = count.max(1).min(source.reader.n_records());
-    let signals = source.reader.read_records(0, take)?;
+    let signals = to_f32(source.reader.read_records(0, take)?);
     Ok(signals
         .iter()
-        .filter(|s| s.iter().sum::<f64>().is_finite())
+        .filter(|s| crate::method::spectrum::sum(s).is_finite())
         .map(|s| analyzer.analyze(s, n / 2))
         .collect())
 }

@@ -47,7 +47,7 @@ use crate::error::{Error, Result};
 use crate::method::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
 use crate::method::geometry::{Fault, Gearbox};
 use crate::method::indicator::{alr, Alr, EnvelopeThresholds};
-use crate::method::spectrum::{quantile, SpectrumAnalyzer};
+use crate::method::spectrum::{quantile, Bin};
 
 /// Envelope witness parameters. Defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -248,12 +248,13 @@ impl EnvelopePlan {
     }
 
     /// A record's envelope lines: `bands × orders`, each a [`LineMeasure`] of modulation depth
-    /// (relative to the envelope's mean). `signal` is the record the spectrum was taken from
-    /// (resampled when tracked), `carrier_hz` its refined carrier frequency.
-    pub fn measure(
+    /// (relative to the envelope's mean). `transform` is the Hann-windowed FFT the record's
+    /// spectrum was taken from (of the resampled record when tracked), with bin spacing `df`;
+    /// `carrier_hz` its refined carrier frequency. Only the bands' bins are read.
+    pub fn measure<B: Bin>(
         &self,
-        analyzer: &SpectrumAnalyzer,
-        signal: &[f64],
+        transform: &[B],
+        df: f64,
         carrier_hz: f64,
         comb: &CombConfig,
     ) -> Vec<LineMeasure> {
@@ -265,9 +266,9 @@ impl EnvelopePlan {
         if self.orders.is_empty() {
             return vec![absent; self.n_lines()];
         }
-        let df = analyzer.df();
         let bin_of = |order: f64| order * carrier_hz / df;
-        analyzer.with_transform(signal, |x| {
+        let x = transform;
+        {
             let mut out = Vec::with_capacity(self.n_lines());
             for band in &self.bands {
                 let lo = (bin_of(band.lo_order).ceil() as usize).max(1);
@@ -309,7 +310,7 @@ impl EnvelopePlan {
                 }
             }
             out
-        })
+        }
     }
 
     /// The witness: one score per hypothesis (ring, sun, planet), see the module's step 4.
@@ -359,7 +360,7 @@ impl EnvelopePlan {
 /// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
 /// bins of a Hann-windowed FFT), relative to the envelope's mean; bin k is k·df as in the
 /// record's own spectrum. None when the band holds no energy.
-fn envelope_spectrum(x: &[Complex64]) -> Option<Vec<f64>> {
+fn envelope_spectrum<B: Bin>(x: &[B]) -> Option<Vec<f64>> {
     static PLANNER: Mutex<Option<FftPlanner<f64>>> = Mutex::new(None);
     thread_local! {
         static BUFFER: RefCell<Vec<Complex64>> = const { RefCell::new(Vec::new()) };
@@ -375,7 +376,7 @@ fn envelope_spectrum(x: &[Complex64]) -> Option<Vec<f64>> {
     BUFFER.with(|b| {
         let buf = &mut *b.borrow_mut();
         buf.clear();
-        buf.extend_from_slice(x);
+        buf.extend(x.iter().map(|b| b.c64()));
         buf.resize(m, Complex64::new(0.0, 0.0));
         inverse.process(buf);
         // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.

@@ -6,7 +6,7 @@
 //! A²·ENBW, whatever its position between bins.
 
 use realfft::{RealFftPlanner, RealToComplex};
-use rustfft::num_complex::Complex64;
+use rustfft::num_complex::{Complex32, Complex64};
 use std::cell::RefCell;
 use std::sync::{Arc, Mutex};
 
@@ -23,6 +23,19 @@ pub struct Spectrum {
 }
 
 impl Spectrum {
+    /// The amplitude spectrum of a transform up to bin `max_bin` (inclusive, clamped to the
+    /// transform), |bin|·`scale` per bin.
+    pub fn from_bins<B: Bin>(bins: &[B], max_bin: usize, scale: f64, df: f64) -> Spectrum {
+        let top = max_bin.min(bins.len() - 1);
+        Spectrum {
+            magnitude: bins[..=top]
+                .iter()
+                .map(|b| b.power().sqrt() * scale)
+                .collect(),
+            df,
+        }
+    }
+
     /// Linear interpolation of |V| at a fractional bin.
     pub fn magnitude_at(&self, bin: f64) -> f64 {
         if bin < 0.0 {
@@ -61,30 +74,106 @@ impl Spectrum {
     }
 }
 
-/// Computes spectra of one record length. Cheap to share across threads.
+/// One bin of a record's transform. Everything downstream of the transform reads bins as
+/// f64, whatever precision the transform ran in.
+pub trait Bin: Copy + Send + Sync {
+    fn c64(self) -> Complex64;
+    /// |bin|², without `norm()`'s overflow-safe hypot (it costs more than the butterflies).
+    fn power(self) -> f64;
+}
+
+impl Bin for Complex32 {
+    fn c64(self) -> Complex64 {
+        Complex64::new(self.re as f64, self.im as f64)
+    }
+    fn power(self) -> f64 {
+        (self.re * self.re + self.im * self.im) as f64
+    }
+}
+
+impl Bin for Complex64 {
+    fn c64(self) -> Complex64 {
+        self
+    }
+    fn power(self) -> f64 {
+        self.re * self.re + self.im * self.im
+    }
+}
+
+/// A sample as a record may hold it.
+pub trait Sample: Copy + Send + Sync {
+    fn to_f32(self) -> f32;
+}
+
+impl Sample for f32 {
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+impl Sample for f64 {
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
+/// The sum of a record's samples, accumulated in f64 over short f32 runs (eight lanes, so
+/// that it vectorises; a run of 1024 keeps the f32 part exact to ~1e-5 relative). NaN or
+/// infinity in the record makes it non-finite.
+pub fn sum<S: Sample>(signal: &[S]) -> f64 {
+    signal
+        .chunks(1024)
+        .map(|run| {
+            let mut lanes = [0.0f32; 8];
+            let mut blocks = run.chunks_exact(8);
+            for b in &mut blocks {
+                for (l, v) in lanes.iter_mut().zip(b) {
+                    *l += v.to_f32();
+                }
+            }
+            let tail: f64 = blocks.remainder().iter().map(|v| v.to_f32() as f64).sum();
+            lanes.iter().map(|&l| l as f64).sum::<f64>() + tail
+        })
+        .sum()
+}
+
+/// What a record's preparation needs of a spectrum analyzer: the record's Hann-windowed
+/// transform. [`SpectrumAnalyzer`] runs it in f32; a test can run an f64 reference.
+pub trait Transform: Sync {
+    type Bin: Bin;
+    fn n_samples(&self) -> usize;
+    /// Bin spacing in Hz.
+    fn df(&self) -> f64;
+    /// |bin|·scale is the amplitude |V| of a line on the bin.
+    fn scale(&self) -> f64;
+    /// Runs `f` on the unscaled FFT (bins 0..=n/2) of `signal` (length n) with `mean` removed
+    /// and the periodic Hann window applied.
+    fn transform<R>(&self, signal: &[f32], mean: f64, f: impl FnOnce(&[Self::Bin]) -> R) -> R;
+}
+
+/// Computes f32 spectra of one record length. Cheap to share across threads.
 pub struct SpectrumAnalyzer {
     n: usize,
     sample_rate_hz: f64,
-    window: Vec<f64>,
-    fft: Arc<dyn RealToComplex<f64>>,
+    window: Vec<f32>,
+    fft: Arc<dyn RealToComplex<f32>>,
     scale: f64,
 }
 
 impl SpectrumAnalyzer {
     pub fn new(n: usize, sample_rate_hz: f64) -> Self {
         // One planner per process: realfft reuses twiddles for equal lengths.
-        static PLANNER: Mutex<Option<RealFftPlanner<f64>>> = Mutex::new(None);
+        static PLANNER: Mutex<Option<RealFftPlanner<f32>>> = Mutex::new(None);
         let fft = {
             let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
             guard
                 .get_or_insert_with(RealFftPlanner::new)
                 .plan_fft_forward(n)
         };
-        // Periodic Hann.
-        let window: Vec<f64> = (0..n)
-            .map(|k| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos())
-            .collect();
-        let scale = 2.0 / window.iter().sum::<f64>();
+        // Periodic Hann, computed in f64.
+        let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
+        let window: Vec<f32> = (0..n).map(|k| hann(k) as f32).collect();
+        let scale = 2.0 / (0..n).map(hann).sum::<f64>();
         SpectrumAnalyzer {
             n,
             sample_rate_hz,
@@ -102,44 +191,69 @@ impl SpectrumAnalyzer {
         self.sample_rate_hz / self.n as f64
     }
 
-    /// Runs `f` on the windowed, unscaled FFT of `signal` (length n, mean removed). The
-    /// buffers are the calling thread's own and are reused from record to record.
-    pub fn with_transform<R>(&self, signal: &[f64], f: impl FnOnce(&[Complex64]) -> R) -> R {
-        assert_eq!(signal.len(), self.n, "analyzer built for another length");
-        thread_local! {
-            static BUFFERS: RefCell<(Vec<f64>, Vec<Complex64>, Vec<Complex64>)> =
-                const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
-        }
-        BUFFERS.with(|b| {
-            let (input, output, scratch) = &mut *b.borrow_mut();
-            let mean = signal.iter().sum::<f64>() / self.n as f64;
-            input.clear();
-            input.extend(signal.iter().zip(&self.window).map(|(x, w)| (x - mean) * w));
-            output.resize(self.n / 2 + 1, Complex64::new(0.0, 0.0));
-            scratch.resize(self.fft.get_scratch_len(), Complex64::new(0.0, 0.0));
-            self.fft
-                .process_with_scratch(input, output, scratch)
-                .expect("buffer sizes come from the plan");
-            f(output)
-        })
+    /// Runs `f` on the windowed, unscaled FFT of `signal` (length n, mean removed).
+    pub fn with_transform<S: Sample, R>(
+        &self,
+        signal: &[S],
+        f: impl FnOnce(&[Complex32]) -> R,
+    ) -> R {
+        self.run(signal, sum(signal) / self.n as f64, f)
     }
 
     /// The amplitude spectrum of `signal` (length n) up to bin `max_bin` (inclusive, clamped
     /// to Nyquist). The signal's mean is removed first.
-    pub fn analyze(&self, signal: &[f64], max_bin: usize) -> Spectrum {
-        let scale = self.scale;
-        let magnitude = self.with_transform(signal, |output| {
-            let top = max_bin.min(output.len() - 1);
-            output[..=top]
-                .iter()
-                // Not `norm()`: its overflow-safe hypot costs more than the FFT's butterflies.
-                .map(|c| (c.re * c.re + c.im * c.im).sqrt() * scale)
-                .collect()
-        });
-        Spectrum {
-            magnitude,
-            df: self.df(),
+    pub fn analyze<S: Sample>(&self, signal: &[S], max_bin: usize) -> Spectrum {
+        self.with_transform(signal, |bins| {
+            Spectrum::from_bins(bins, max_bin, self.scale, self.df())
+        })
+    }
+
+    /// Mean removal and window in one pass into the FFT's input; the output buffer comes
+    /// from the calling thread's pool, so a transform taken inside another's `f` (a tracked
+    /// record's second spectrum) gets its own, and buffers are reused from record to record.
+    fn run<S: Sample, R>(&self, signal: &[S], mean: f64, f: impl FnOnce(&[Complex32]) -> R) -> R {
+        assert_eq!(signal.len(), self.n, "analyzer built for another length");
+        thread_local! {
+            static WORK: RefCell<(Vec<f32>, Vec<Complex32>)> =
+                const { RefCell::new((Vec::new(), Vec::new())) };
+            static OUTPUTS: RefCell<Vec<Vec<Complex32>>> = const { RefCell::new(Vec::new()) };
         }
+        let mut output = OUTPUTS.with(|p| p.borrow_mut().pop()).unwrap_or_default();
+        output.resize(self.n / 2 + 1, Complex32::new(0.0, 0.0));
+        WORK.with(|w| {
+            let (input, scratch) = &mut *w.borrow_mut();
+            let mean = mean as f32;
+            input.clear();
+            input.extend(
+                signal
+                    .iter()
+                    .zip(&self.window)
+                    .map(|(&x, &w)| (x.to_f32() - mean) * w),
+            );
+            scratch.resize(self.fft.get_scratch_len(), Complex32::new(0.0, 0.0));
+            self.fft
+                .process_with_scratch(input, &mut output, scratch)
+                .expect("buffer sizes come from the plan");
+        });
+        let r = f(&output);
+        OUTPUTS.with(|p| p.borrow_mut().push(output));
+        r
+    }
+}
+
+impl Transform for SpectrumAnalyzer {
+    type Bin = Complex32;
+    fn n_samples(&self) -> usize {
+        self.n
+    }
+    fn df(&self) -> f64 {
+        SpectrumAnalyzer::df(self)
+    }
+    fn scale(&self) -> f64 {
+        self.scale
+    }
+    fn transform<R>(&self, signal: &[f32], mean: f64, f: impl FnOnce(&[Complex32]) -> R) -> R {
+        self.run(signal, mean, f)
     }
 }
 
@@ -247,7 +361,8 @@ mod tests {
             assert!((bin - hz).abs() < 0.05, "hz {hz}: peak at {bin}");
         }
         let s = a.analyze(&tone(n, fs, 200.0, 2.0), 1000);
-        assert!((s.magnitude[200] - 2.0).abs() < 1e-9);
+        // f32 transform: a few parts in 10⁷.
+        assert!((s.magnitude[200] - 2.0).abs() < 1e-5);
     }
 
     #[test]

@@ -1,23 +1,33 @@
 //! Tachless order tracking (paper step 1): the shaft speed from the vibration itself, and the
 //! record resampled to uniform carrier angle.
 //!
-//! The classic angular-resampling scheme (after Bonnardot et al. 2005), in three passes:
-//! 1. a ridge: short-time spectra follow the tracked mesh line (the strongest healthy line of
-//!    the first mesh harmonic, placed from the approximate speed and the geometry), frame by
-//!    frame, with interpolated peaks;
-//! 2. phase demodulation: the record is heterodyned with the ridge's phase and low-passed by
+//! The classic angular-resampling scheme (after Bonnardot et al. 2005), worked on the record's
+//! own windowed transform, so that tracking costs no record-length FFT of its own:
+//! 1. the band: the bins around the tracked mesh line (the strongest healthy line of the first
+//!    mesh harmonic, placed from the approximate speed and the geometry), wide enough for the
+//!    speed's whole excursion, are cut from the transform and inverse-transformed at a
+//!    decimated length, giving the line's analytic signal at a low rate (the Hann window,
+//!    being real and positive, changes its amplitude only, and is divided out);
+//! 2. a ridge: short-time spectra of that band follow the line frame by frame, with
+//!    interpolated peaks;
+//! 3. phase demodulation: the band is heterodyned with the ridge's phase and low-passed by
 //!    moving averages whose nulls fall on the line's ±P·fc sidebands; the residual phase
-//!    corrects the ridge, so the tracked line's phase, and from it the carrier angle, is known
-//!    sample by sample;
-//! 3. resampling: the record is interpolated (windowed sinc) at uniform carrier angle, with as many
-//!    samples as it had, so that it reads as a record at the mean speed.
+//!    corrects the ridge, so the line's phase, and from it the carrier angle, is known on the
+//!    decimated grid;
+//! 4. resampling: the record is interpolated (windowed sinc) at uniform carrier angle, with as
+//!    many samples as it had, the sample times found inside the decimated phase map, so that
+//!    it reads as a record at the mean speed.
 //!
 //! The confidence is the share of the record over which the demodulated line stays strong
 //! and its phase steady.
 
 use rustfft::num_complex::Complex64;
+use rustfft::FftPlanner;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
+use std::sync::{Arc, Mutex};
+
+use crate::method::spectrum::Bin;
 
 /// `--order-tracking`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,7 +61,7 @@ pub struct TrackInfo {
 pub struct Tracked {
     /// The record at uniform carrier angle, same length and sample rate, as if at the mean
     /// speed.
-    pub signal: Vec<f64>,
+    pub signal: Vec<f32>,
     /// Carrier speed (Hz) at `profile_times` (s).
     pub profile_hz: Vec<f64>,
     pub profile_times: Vec<f64>,
@@ -70,65 +80,152 @@ pub struct TrackTarget {
     pub search: f64,
 }
 
-/// Follows the tracked line through short-time spectra. Returns frame centre times and the
-/// line's frequency there, or why it could not.
-pub fn ridge(
-    signal: &[f64],
+/// The tracked line's band at a decimated rate: `z[j]` is the band's analytic signal at
+/// `j / rate_hz` seconds, shifted down by `shift_hz` (the band's lowest bin).
+#[derive(Clone, Debug)]
+pub struct LineBand {
+    pub z: Vec<Complex64>,
+    pub rate_hz: f64,
+    pub shift_hz: f64,
+    /// The record's length and sample rate.
+    pub n_samples: usize,
+    pub sample_rate_hz: f64,
+    /// Highest baseband frequency the band holds (Hz).
+    pub width_hz: f64,
+}
+
+impl LineBand {
+    /// Record samples per decimated sample.
+    fn decimation(&self) -> f64 {
+        self.n_samples as f64 / self.z.len() as f64
+    }
+}
+
+/// A power-of-two-free complex FFT of length `len`, shared by every thread.
+fn complex_fft(len: usize, inverse: bool) -> Arc<dyn rustfft::Fft<f64>> {
+    static PLANNER: Mutex<Option<FftPlanner<f64>>> = Mutex::new(None);
+    let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
+    let planner = guard.get_or_insert_with(FftPlanner::new);
+    if inverse {
+        planner.plan_fft_inverse(len)
+    } else {
+        planner.plan_fft_forward(len)
+    }
+}
+
+/// Short-time frame length (record samples) that keeps the line's ±P·fc neighbours apart:
+/// bins a quarter of the neighbour spacing wide keep Hann main lobes apart.
+fn frame_samples(sample_rate_hz: f64, spacing_hz: f64) -> usize {
+    let min_len = (4.0 * sample_rate_hz / spacing_hz).ceil() as usize;
+    min_len.next_power_of_two().max(256)
+}
+
+/// Pass 1: cuts the tracked line's band from the record's Hann-windowed transform (bins
+/// 0..=n/2 of an n-sample record) and brings it to a decimated rate. The band spans the
+/// search range, two neighbour spacings either side and room for the ridge's floor.
+pub fn line_band<B: Bin>(
+    transform: &[B],
+    n_samples: usize,
     sample_rate_hz: f64,
+    carrier_hz: f64,
+    target: &TrackTarget,
+) -> Result<LineBand, String> {
+    let df = sample_rate_hz / n_samples as f64;
+    let f0 = target.order * carrier_hz;
+    let spacing_hz = target.neighbour_spacing * carrier_hz;
+    let frame = frame_samples(sample_rate_hz, spacing_hz);
+    if n_samples < 4 * frame {
+        return Err(format!(
+            "record too short to follow the speed: {n_samples} samples, need at least {}",
+            4 * frame
+        ));
+    }
+    let margin = 4.0 * spacing_hz;
+    let lo = (((f0 * (1.0 - target.search) - margin) / df)
+        .floor()
+        .max(1.0)) as usize;
+    let hi_hz = f0 * (1.0 + target.search) + margin;
+    let top = transform.len().saturating_sub(1);
+    if hi_hz / df >= top as f64 || lo + 16 >= top {
+        return Err("the tracked line lies beyond the Nyquist frequency".into());
+    }
+    let hi = (hi_hz / df).ceil() as usize;
+    let width = hi - lo + 1;
+    // A quarter more than the band, so that the complex band never wraps onto itself.
+    let m = (width + width / 4).next_power_of_two().max(256);
+    let mut z = vec![Complex64::new(0.0, 0.0); m];
+    for (v, b) in z.iter_mut().zip(&transform[lo..=hi]) {
+        *v = b.c64();
+    }
+    complex_fft(m, true).process(&mut z);
+    // z[j] sits at record sample j·n/m, where the periodic Hann window is hann_m(j); divide it
+    // out (it scales line and noise alike), held above 1e-4 at the record's very ends.
+    for (j, v) in z.iter_mut().enumerate() {
+        let w = 0.5 - 0.5 * (2.0 * PI * j as f64 / m as f64).cos();
+        *v /= w.max(1e-4) * n_samples as f64;
+    }
+    Ok(LineBand {
+        z,
+        rate_hz: m as f64 * df,
+        shift_hz: lo as f64 * df,
+        n_samples,
+        sample_rate_hz,
+        width_hz: width as f64 * df,
+    })
+}
+
+/// Pass 2: follows the tracked line through short-time spectra of its band. Returns frame
+/// centre times and the line's frequency there, or why it could not.
+pub fn ridge(
+    band: &LineBand,
     carrier_hz: f64,
     target: &TrackTarget,
 ) -> Result<(Vec<f64>, Vec<f64>), String> {
     let spacing_hz = target.neighbour_spacing * carrier_hz;
-    // Bins a quarter of the neighbour spacing wide keep Hann main lobes apart.
-    let min_len = (4.0 * sample_rate_hz / spacing_hz).ceil() as usize;
-    let frame = min_len.next_power_of_two().max(256);
-    if signal.len() < 4 * frame {
-        return Err(format!(
-            "record too short to follow the speed: {} samples, need at least {}",
-            signal.len(),
-            4 * frame
-        ));
-    }
+    // The frame lasts as long as a full-rate frame would.
+    let full = frame_samples(band.sample_rate_hz, spacing_hz);
+    let frame = ((full as f64 / band.decimation()).round() as usize).max(16) & !1;
     let hop = frame / 2;
-    let df = sample_rate_hz / frame as f64;
+    let df = band.rate_hz / frame as f64;
     let window: Vec<f64> = (0..frame)
         .map(|k| 0.5 - 0.5 * (2.0 * PI * k as f64 / frame as f64).cos())
         .collect();
-    let fft = realfft::RealFftPlanner::<f64>::new().plan_fft_forward(frame);
-    let mut input = fft.make_input_vec();
-    let mut output = fft.make_output_vec();
-    let mut scratch = fft.make_scratch_vec();
+    let fft = complex_fft(frame, false);
+    let mut buf = vec![Complex64::new(0.0, 0.0); frame];
+    let mut power = vec![0.0; frame];
+    // Bins that hold the band.
+    let last_bin = ((band.width_hz / df).floor() as usize).min(frame - 1);
     let f0 = target.order * carrier_hz;
     let mut times = Vec::new();
     let mut freqs = Vec::new();
     let mut lost = 0usize;
     let mut previous: Option<f64> = None;
     let mut start = 0;
-    while start + frame <= signal.len() {
-        let seg = &signal[start..start + frame];
-        let mean = seg.iter().sum::<f64>() / frame as f64;
-        for ((i, &x), w) in input.iter_mut().zip(seg).zip(&window) {
-            *i = (x - mean) * w;
+    while start + frame <= band.z.len() {
+        for ((b, &x), w) in buf
+            .iter_mut()
+            .zip(&band.z[start..start + frame])
+            .zip(&window)
+        {
+            *b = x * w;
         }
-        fft.process_with_scratch(&mut input, &mut output, &mut scratch)
-            .map_err(|e| format!("short-time FFT: {e}"))?;
-        let nbins = output.len();
+        fft.process(&mut buf);
         // First frame: anywhere in the search range; then near the last frequency, within a
         // third of the neighbour spacing so that the ridge cannot jump to a sideband.
         let (centre, reach) = match previous {
             None => (f0, f0 * target.search),
             Some(f) => (f, spacing_hz / 3.0),
         };
-        let lo = (((centre - reach) / df).floor().max(1.0)) as usize;
-        let hi = (((centre + reach) / df).ceil() as usize).min(nbins - 2);
+        let to_bin = |hz: f64| (hz - band.shift_hz) / df;
+        let lo = (to_bin(centre - reach).floor().max(1.0)) as usize;
+        let hi = (to_bin(centre + reach).ceil().max(0.0) as usize).min(last_bin - 1);
         if lo >= hi {
-            return Err("the tracked line lies beyond the Nyquist frequency".into());
+            return Err("the tracked line left its band".into());
         }
         // Power only where it is looked at: the search range and a margin for the floor.
-        let (plo, phi) = (lo.saturating_sub(64).max(1) - 1, (hi + 64).min(nbins - 1));
-        let mut power = vec![0.0; nbins];
+        let (plo, phi) = (lo.saturating_sub(64).max(1) - 1, (hi + 64).min(last_bin));
         for i in plo..=phi {
-            power[i] = output[i].re * output[i].re + output[i].im * output[i].im;
+            power[i] = buf[i].re * buf[i].re + buf[i].im * buf[i].im;
         }
         let k = (lo..=hi)
             .max_by(|&a, &b| power[a].total_cmp(&power[b]))
@@ -148,8 +245,8 @@ pub fn ridge(
         } else {
             0.0
         };
-        let f = (k as f64 + delta) * df;
-        times.push((start + frame / 2) as f64 / sample_rate_hz);
+        let f = band.shift_hz + (k as f64 + delta) * df;
+        times.push((start + frame / 2) as f64 / band.rate_hz);
         freqs.push(f);
         previous = Some(f);
         start += hop;
@@ -165,158 +262,148 @@ pub fn ridge(
     Ok((times, freqs))
 }
 
-/// Cumulative phase (radians) of a frequency track, per sample, by linear interpolation of
-/// the frequency between frame centres (held constant beyond them).
-fn phase_from_track(times: &[f64], freqs: &[f64], n: usize, sample_rate_hz: f64) -> Vec<f64> {
-    let mut phase = Vec::with_capacity(n);
-    let mut acc = 0.0;
-    let mut j = 0;
-    let dt = 1.0 / sample_rate_hz;
-    for k in 0..n {
-        let t = k as f64 * dt;
-        while j + 1 < times.len() && times[j + 1] <= t {
-            j += 1;
-        }
-        let f = if t <= times[0] {
-            freqs[0]
-        } else if j + 1 >= times.len() {
-            freqs[freqs.len() - 1]
-        } else {
-            let u = (t - times[j]) / (times[j + 1] - times[j]);
-            freqs[j] * (1.0 - u) + freqs[j + 1] * u
-        };
-        phase.push(acc);
-        acc += 2.0 * PI * f * dt;
+/// The frequency track at time `t`: linear between frame centres, held beyond them.
+fn track_at(times: &[f64], freqs: &[f64], t: f64, j: &mut usize) -> f64 {
+    while *j + 1 < times.len() && times[*j + 1] <= t {
+        *j += 1;
     }
-    phase
+    if t <= times[0] {
+        freqs[0]
+    } else if *j + 1 >= times.len() {
+        freqs[freqs.len() - 1]
+    } else {
+        let u = (t - times[*j]) / (times[*j + 1] - times[*j]);
+        freqs[*j] * (1.0 - u) + freqs[*j + 1] * u
+    }
 }
 
-/// Passes 2 and 3: demodulates the tracked line around the ridge's phase and resamples the
+/// A centred moving average of odd length `len` (shorter at the ends).
+fn moving_average(x: &[Complex64], len: usize) -> Vec<Complex64> {
+    let half = len / 2;
+    let mut prefix = Vec::with_capacity(x.len() + 1);
+    let mut acc = Complex64::new(0.0, 0.0);
+    prefix.push(acc);
+    for &v in x {
+        acc += v;
+        prefix.push(acc);
+    }
+    (0..x.len())
+        .map(|i| {
+            let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(x.len()));
+            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
+        })
+        .collect()
+}
+
+/// Passes 3 and 4: demodulates the tracked line around the ridge's phase and resamples the
 /// record to uniform carrier angle.
 pub fn resample(
-    signal: &[f64],
-    sample_rate_hz: f64,
+    signal: &[f32],
+    band: &LineBand,
     carrier_hz: f64,
     target: &TrackTarget,
     times: &[f64],
     freqs: &[f64],
 ) -> Result<Tracked, String> {
     let n = signal.len();
-    let coarse = phase_from_track(times, freqs, n, sample_rate_hz);
-    // Heterodyne the tracked line to 0 Hz; three cascaded moving averages with nulls at
-    // multiples of the neighbour spacing remove the strong sidebands. One streaming pass:
-    // running sums in ring buffers, kept only at the decimated grid.
+    let m = band.z.len();
+    let dt = 1.0 / band.rate_hz;
+    // Heterodyne the line to 0 Hz with the ridge's phase (and the band's shift).
+    let mut coarse = Vec::with_capacity(m + 1);
+    let (mut acc, mut j, mut f_prev) = (0.0, 0, track_at(times, freqs, 0.0, &mut 0));
+    let shifted: Vec<Complex64> = band
+        .z
+        .iter()
+        .enumerate()
+        .map(|(i, &z)| {
+            let f = track_at(times, freqs, i as f64 * dt, &mut j);
+            if i > 0 {
+                acc += PI * (f + f_prev) * dt;
+            }
+            f_prev = f;
+            coarse.push(acc);
+            z * Complex64::from_polar(1.0, -(acc - 2.0 * PI * band.shift_hz * i as f64 * dt))
+        })
+        .collect();
+    // Three cascaded moving averages with nulls at multiples of the neighbour spacing remove
+    // the strong sidebands. Odd, so that each is centred.
     let spacing_hz = target.neighbour_spacing * carrier_hz;
-    // Odd, so that the cascade's delay is a whole number of samples.
-    let len = ((sample_rate_hz / spacing_hz).round() as usize).max(3) | 1;
-    let step = (len / 2).max(1);
-    let edge = 2 * len;
-    if n <= 2 * edge + 4 * step {
+    let len = ((band.rate_hz / spacing_hz).round() as usize).max(3) | 1;
+    let mut low = shifted;
+    for _ in 0..3 {
+        low = moving_average(&low, len);
+    }
+    let edge = 3 * (len / 2) + len;
+    if m <= 2 * edge + 4 * len {
         return Err("record too short to demodulate the tracked line".into());
     }
-    let grid: Vec<usize> = (edge..n - edge).step_by(step).collect();
-    let delay = 3 * (len - 1) / 2;
-    let mean = signal.iter().sum::<f64>() / n as f64;
-    let zero = Complex64::new(0.0, 0.0);
-    let mut rings = [vec![zero; len], vec![zero; len], vec![zero; len]];
-    let mut sums = [zero; 3];
-    let scale = 1.0 / len as f64;
-    let mut at_grid = Vec::with_capacity(grid.len());
-    let (mut pos, mut next) = (0usize, 0usize);
-    // e^{-ip} by rotation from sample to sample, re-anchored exactly every 64 samples: the
-    // frequency barely moves in between, and a sincos per sample would cost more than the FFT.
-    for (b, (block_x, block_p)) in signal.chunks(64).zip(coarse.chunks(64)).enumerate() {
-        let mut rot = Complex64::from_polar(1.0, -block_p[0]);
-        let turn = if block_p.len() > 1 {
-            Complex64::from_polar(1.0, -(block_p[1] - block_p[0]))
-        } else {
-            Complex64::new(1.0, 0.0)
-        };
-        for (i, &x) in block_x.iter().enumerate() {
-            let mut v = (x - mean) * rot;
-            rot *= turn;
-            for (sum, ring) in sums.iter_mut().zip(rings.iter_mut()) {
-                *sum += v - ring[pos];
-                ring[pos] = v;
-                v = *sum * scale;
-            }
-            pos = if pos + 1 == len { 0 } else { pos + 1 };
-            // `v` is the cascade's output for the sample `delay` earlier.
-            let k = b * 64 + i;
-            if next < grid.len() && k >= delay && k - delay == grid[next] {
-                at_grid.push(v);
-                next += 1;
-            }
+    let valid = edge..m - edge;
+    // Residual phase, unwrapped, over the valid span; amplitude and steadiness on a grid of
+    // half a sideband period, for the confidence.
+    let mut residual = vec![0.0; m];
+    let mut last = low[valid.start].arg();
+    for i in valid.clone() {
+        let mut p = low[i].arg();
+        while p - last > PI {
+            p -= 2.0 * PI;
         }
-    }
-    // Residual phase, unwrapped, at the decimated grid; amplitude for the confidence.
-    let amps: Vec<f64> = at_grid.iter().map(|z| z.norm()).collect();
-    let typical = crate::method::spectrum::median(&amps);
-    let mut residual = Vec::with_capacity(grid.len());
-    let mut last = 0.0;
-    let mut steady = 0usize;
-    for (i, z) in at_grid.iter().enumerate() {
-        let mut p = z.arg();
-        if i > 0 {
-            while p - last > PI {
-                p -= 2.0 * PI;
-            }
-            while p - last < -PI {
-                p += 2.0 * PI;
-            }
-            if (p - last).abs() < 0.5 && amps[i] > 0.3 * typical {
-                steady += 1;
-            }
+        while p - last < -PI {
+            p += 2.0 * PI;
         }
-        residual.push(p);
+        residual[i] = p;
         last = p;
     }
+    let (first, end) = (residual[valid.start], residual[valid.end - 1]);
+    residual[..valid.start].fill(first);
+    residual[valid.end..].fill(end);
+    let step = (len / 2).max(1);
+    let grid: Vec<usize> = valid.clone().step_by(step).collect();
+    let amps: Vec<f64> = grid.iter().map(|&i| low[i].norm()).collect();
+    let typical = crate::method::spectrum::median(&amps);
+    let steady = grid
+        .windows(2)
+        .zip(amps.windows(2))
+        .filter(|(g, a)| (residual[g[1]] - residual[g[0]]).abs() < 0.5 && a[1] > 0.3 * typical)
+        .count();
     let confidence = steady as f64 / (grid.len() - 1).max(1) as f64;
 
-    // Line phase per sample: coarse + residual (linearly interpolated, held at the edges).
-    let mut phase = coarse;
-    let mut g = 0;
-    for (k, p) in phase.iter_mut().enumerate() {
-        while g + 1 < grid.len() && grid[g + 1] <= k {
-            g += 1;
-        }
-        let r = if k <= grid[0] {
-            residual[0]
-        } else if g + 1 >= grid.len() {
-            residual[residual.len() - 1]
-        } else {
-            let u = (k - grid[g]) as f64 / (grid[g + 1] - grid[g]) as f64;
-            residual[g] * (1.0 - u) + residual[g + 1] * u
-        };
-        *p += r;
-    }
+    // The line's phase on the decimated grid, one point past its end (record sample n).
+    let mut phase: Vec<f64> = coarse.iter().zip(&residual).map(|(c, r)| c + r).collect();
+    let next = 2.0 * phase[m - 1] - phase[m - 2];
+    phase.push(next);
     if phase.windows(2).any(|w| w[1] <= w[0]) {
         return Err("the tracked phase runs backwards: the line was not followed".into());
     }
-
-    // Uniform angle grid with n samples over the record's angle span.
-    let span = phase[n - 1] - phase[0];
+    let decimation = band.decimation();
+    // Phase at a (fractional) record sample.
+    let phase_at = |k: f64| {
+        let x = k / decimation;
+        let i = (x.floor() as usize).min(m - 1);
+        phase[i] + (phase[i + 1] - phase[i]) * (x - i as f64)
+    };
+    let (start, stop) = (phase_at(0.0), phase_at((n - 1) as f64));
+    let span = stop - start;
     let step_phase = span / (n - 1) as f64;
     static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
     let sinc = SINC.get_or_init(SincTable::new);
     let mut out = Vec::with_capacity(n);
-    let mut j = 0usize;
+    let mut g = 0usize;
     for k in 0..n {
-        let target_phase = phase[0] + k as f64 * step_phase;
-        while j + 2 < n && phase[j + 1] <= target_phase {
-            j += 1;
+        let target_phase = start + k as f64 * step_phase;
+        while g + 1 < m && phase[g + 1] <= target_phase {
+            g += 1;
         }
-        let u = ((target_phase - phase[j]) / (phase[j + 1] - phase[j])).clamp(0.0, 1.0);
-        out.push(sinc.at(signal, j, u));
+        let u = ((target_phase - phase[g]) / (phase[g + 1] - phase[g])).clamp(0.0, 1.0);
+        let at = ((g as f64 + u) * decimation).min((n - 1) as f64);
+        let j = at.floor() as usize;
+        out.push(sinc.at(signal, j, at - j as f64));
     }
-    let mean_line_hz = span / (2.0 * PI) / ((n - 1) as f64 / sample_rate_hz);
-    let profile_times: Vec<f64> = grid.iter().map(|&k| k as f64 / sample_rate_hz).collect();
+    let mean_line_hz = span / (2.0 * PI) / ((n - 1) as f64 / band.sample_rate_hz);
+    let profile_times: Vec<f64> = grid.iter().map(|&i| i as f64 * dt).collect();
     let profile_hz: Vec<f64> = grid
         .windows(2)
         .map(|w| {
-            (phase[w[1]] - phase[w[0]]) / (2.0 * PI) * sample_rate_hz
-                / (w[1] - w[0]) as f64
-                / target.order
+            (phase[w[1]] - phase[w[0]]) / (2.0 * PI) / ((w[1] - w[0]) as f64 * dt) / target.order
         })
         .chain(std::iter::once(f64::NAN))
         .collect();
@@ -333,7 +420,7 @@ pub fn resample(
 /// fractional positions. It keeps lines up to 0.4 of the sample rate (the third mesh harmonic
 /// at 12 kHz) within a few tenths of a dB, where a cubic loses 2.5 dB.
 struct SincTable {
-    weights: Vec<[f64; TAPS]>,
+    weights: Vec<[f32; TAPS]>,
 }
 
 const TAPS: usize = 16;
@@ -374,29 +461,28 @@ impl SincTable {
                     *wi = sinc * kaiser;
                 }
                 let sum: f64 = w.iter().sum();
-                w.iter_mut().for_each(|v| *v /= sum);
-                w
+                w.map(|v| (v / sum) as f32)
             })
             .collect();
         SincTable { weights }
     }
 
     /// `x` between samples `j` and `j+1` at fraction `u` (edges held).
-    fn at(&self, x: &[f64], j: usize, u: f64) -> f64 {
+    fn at(&self, x: &[f32], j: usize, u: f64) -> f32 {
         let w = &self.weights[(u * PHASES as f64).round() as usize];
         let first = j as isize - (TAPS as isize / 2 - 1);
         if first >= 0 && (first as usize + TAPS) <= x.len() {
-            let s: &[f64; TAPS] = x[first as usize..first as usize + TAPS]
+            let s: &[f32; TAPS] = x[first as usize..first as usize + TAPS]
                 .try_into()
                 .expect("TAPS samples");
-            // Four accumulators let the compiler use vector lanes.
-            let mut acc = [0.0; 4];
-            for (a, b) in s.chunks_exact(4).zip(w.chunks_exact(4)) {
-                for l in 0..4 {
+            // Eight lanes let the compiler use one vector register per half.
+            let mut acc = [0.0f32; 8];
+            for (a, b) in s.chunks_exact(8).zip(w.chunks_exact(8)) {
+                for l in 0..8 {
                     acc[l] += a[l] * b[l];
                 }
             }
-            (acc[0] + acc[1]) + (acc[2] + acc[3])
+            acc.iter().sum()
         } else {
             let last = x.len() as isize - 1;
             (0..TAPS)
@@ -418,16 +504,18 @@ fn smoothed(freqs: &[f64], width: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Decides and applies tracking for one record. Returns the signal to analyse (the input
-/// when not tracked), the carrier speed to start from, and what was done.
-pub fn track(
-    signal: &[f64],
+/// Decides and applies tracking for one record, from the record and its Hann-windowed
+/// transform. Returns the signal to analyse (None when not tracked), the carrier speed to
+/// start from, and what was done.
+pub fn track<B: Bin>(
+    signal: &[f32],
+    transform: &[B],
     sample_rate_hz: f64,
     carrier_hz: f64,
     target: &TrackTarget,
     mode: TrackingMode,
     smear_bins_per_hz: f64,
-) -> (Option<Vec<f64>>, f64, TrackInfo) {
+) -> (Option<Vec<f32>>, f64, TrackInfo) {
     let not_applied = |note: Option<String>, lo: f64, hi: f64, mean: f64| TrackInfo {
         applied: false,
         rpm_min: lo * 60.0,
@@ -443,7 +531,9 @@ pub fn track(
             not_applied(None, carrier_hz, carrier_hz, carrier_hz),
         );
     }
-    let (times, freqs) = match ridge(signal, sample_rate_hz, carrier_hz, target) {
+    let followed = line_band(transform, signal.len(), sample_rate_hz, carrier_hz, target)
+        .and_then(|band| ridge(&band, carrier_hz, target).map(|r| (band, r)));
+    let (band, (times, freqs)) = match followed {
         Ok(r) => r,
         Err(why) => {
             let note = format!("no tracking: {why}");
@@ -471,7 +561,7 @@ pub fn track(
     if mode == TrackingMode::Auto && !measurable {
         return (None, mean, not_applied(None, lo, hi, mean));
     }
-    match resample(signal, sample_rate_hz, carrier_hz, target, &times, &freqs) {
+    match resample(signal, &band, carrier_hz, target, &times, &freqs) {
         Ok(t) => {
             let valid: Vec<f64> = t
                 .profile_hz
@@ -526,11 +616,26 @@ mod tests {
         (g, plan, sensor)
     }
 
-    fn record(g: &Gearbox, sensor: &SensorConfig, profile: SpeedProfile, seed: u64) -> Vec<f64> {
+    fn record(g: &Gearbox, sensor: &SensorConfig, profile: SpeedProfile, seed: u64) -> Vec<f32> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let cond = ideal_condition(g, sensor, None);
         let fc = 913.0 / 60.0;
         crate::simulate::synth::synthesize(g, sensor, &cond, fc, profile, &mut rng)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect()
+    }
+
+    /// `track` of a record, with the record's transform as `prepare` takes it.
+    fn track_record(
+        z: &[f32],
+        fc: f64,
+        plan: &Plan,
+        mode: TrackingMode,
+        smear: f64,
+    ) -> (Option<Vec<f32>>, f64, TrackInfo) {
+        let an = SpectrumAnalyzer::new(z.len(), FS);
+        an.with_transform(z, |x| track(z, x, FS, fc, &plan.track_target, mode, smear))
     }
 
     fn profiles() -> Vec<SpeedProfile> {
@@ -556,8 +661,12 @@ mod tests {
         for profile in profiles() {
             let z = record(&g, &sensor, profile, 1);
             // The speed is known to 1 %.
-            let (times, freqs) = ridge(&z, FS, fc * 1.01, &plan.track_target).unwrap();
-            let t = resample(&z, FS, fc * 1.01, &plan.track_target, &times, &freqs).unwrap();
+            let an = SpectrumAnalyzer::new(N, FS);
+            let band = an
+                .with_transform(&z, |x| line_band(x, N, FS, fc * 1.01, &plan.track_target))
+                .unwrap();
+            let (times, freqs) = ridge(&band, fc * 1.01, &plan.track_target).unwrap();
+            let t = resample(&z, &band, fc * 1.01, &plan.track_target, &times, &freqs).unwrap();
             let (mut se, mut n) = (0.0, 0);
             for (&time, &f) in t.profile_times.iter().zip(&t.profile_hz) {
                 if f.is_finite() && time > 0.02 * duration && time < 0.98 * duration {
@@ -594,11 +703,10 @@ mod tests {
         };
         for profile in profiles() {
             let z = record(&g, &sensor, profile, 2);
-            let (signal, mean, info) = track(
+            let (signal, mean, info) = track_record(
                 &z,
-                FS,
                 fc * 0.99,
-                &plan.track_target,
+                &plan,
                 TrackingMode::Auto,
                 plan.max_order / an.df(),
             );
@@ -617,11 +725,10 @@ mod tests {
     fn auto_leaves_constant_speed_records_alone() {
         let (g, plan, sensor) = setup();
         let z = record(&g, &sensor, SpeedProfile::Constant, 3);
-        let (signal, _, info) = track(
+        let (signal, _, info) = track_record(
             &z,
-            FS,
             913.0 / 60.0,
-            &plan.track_target,
+            &plan,
             TrackingMode::Auto,
             plan.max_order / (FS / N as f64),
         );
@@ -643,14 +750,8 @@ mod tests {
             0.0,
             &mut rand_chacha::ChaCha8Rng::seed_from_u64(5),
         );
-        let (signal, _, info) = track(
-            &noise,
-            FS,
-            913.0 / 60.0,
-            &plan.track_target,
-            TrackingMode::On,
-            10.0,
-        );
+        let noise: Vec<f32> = noise.iter().map(|&v| v as f32).collect();
+        let (signal, _, info) = track_record(&noise, 913.0 / 60.0, &plan, TrackingMode::On, 10.0);
         assert!(signal.is_none());
         assert!(
             info.note.as_deref().unwrap_or("").contains("no tracking"),

@@ -15,8 +15,8 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use crate::backend::cpu::{prepare, Prepared};
 use crate::error::{Error, Result};
-use crate::fleet::record::prepare;
 use crate::method::comb::measure_line;
 use crate::method::geometry::Fault;
 use crate::method::model::Templates;
@@ -274,7 +274,8 @@ pub fn record_figures(
     let analyzer = SpectrumAnalyzer::new(n, record.sample_rate_hz);
     let df = analyzer.df();
     let prep = |t: &Trace| {
-        prepare(plan, &analyzer, &t.signal[..n], t.input_rpm).map_err(|reason| Error::Figure {
+        let samples: Vec<f32> = t.signal[..n].iter().map(|&v| v as f32).collect();
+        prepare(plan, &analyzer, &samples, t.input_rpm).map_err(|reason| Error::Figure {
             path: dir.to_path_buf(),
             reason: format!("{}: {reason}", t.name),
         })
@@ -288,7 +289,7 @@ pub fn record_figures(
     let centre = harmonic as f64 * na * fc;
     let span = 30.0 * fc;
     let (lo, hi) = (centre - span, centre + span);
-    let db = |p: &crate::fleet::record::Prepared| -> Vec<(f64, f64)> {
+    let db = |p: &Prepared| -> Vec<(f64, f64)> {
         p.bands
             .magnitude
             .iter()
@@ -325,7 +326,7 @@ pub fn record_figures(
     // Fig 10: what the hypothesis's comb keeps of each spectrum around the fundamental.
     for &fault in faults {
         let range = plan.fault_ranges()[fault.index()].clone();
-        let filtered = |p: &crate::fleet::record::Prepared| -> Vec<(f64, f64)> {
+        let filtered = |p: &Prepared| -> Vec<(f64, f64)> {
             let mut out = Vec::new();
             for band in &p.bands.bands[range.clone()] {
                 let m = measure_line(&p.bands.magnitude, *band, &plan.config.comb);

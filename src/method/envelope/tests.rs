@@ -1,8 +1,9 @@
 use super::*;
-use crate::fleet::record::prepare;
+use crate::backend::cpu::prepare;
 use crate::method::geometry::GearboxSpec;
 use crate::method::indicator::combine_baseline;
 use crate::method::plan::{DiagnosisConfig, Plan};
+use crate::method::spectrum::SpectrumAnalyzer;
 use crate::simulate::synth::{FleetConfig, SensorConfig};
 
 /// Envelope scores (ring, sun, planet) and the ALRs of every test record of a fleet, with the
@@ -20,7 +21,8 @@ fn scores(cfg: &FleetConfig, config: DiagnosisConfig) -> Vec<(Option<Fault>, f64
     .unwrap();
     let analyzer = SpectrumAnalyzer::new(n, fs);
     let lines = |r: &crate::simulate::synth::SynthRecord| {
-        prepare(&plan, &analyzer, &r.signal, r.input_rpm)
+        let samples: Vec<f32> = r.signal.iter().map(|&v| v as f32).collect();
+        prepare(&plan, &analyzer, &samples, r.input_rpm)
             .unwrap()
             .envelope
     };

@@ -1,0 +1,81 @@
+//! The rayon backend, and the reference for every other backend: each record is prepared
+//! ([`prepare`]: one f32 transform feeds its spectrum, speed, bands and envelope) and its
+//! lines measured on one thread, records in parallel.
+
+mod prepare;
+
+pub use prepare::{analyzer, prepare, Prepared};
+
+use rayon::prelude::*;
+
+use super::{Backend, Measured, RawRecord, RecordBands, RecordMeasures};
+use crate::error::Result;
+use crate::method::comb::{measure_line, CombConfig, LineMeasure};
+use crate::method::indicator::{alr, Alr};
+use crate::method::plan::Plan;
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CpuBackend;
+
+/// Kurtosis band search, gate and magnitude of every band of one record.
+fn lines_of(record: &RecordBands, config: &CombConfig) -> Vec<LineMeasure> {
+    record
+        .bands
+        .iter()
+        .map(|&b| measure_line(&record.magnitude, b, config))
+        .collect()
+}
+
+/// ALR per hypothesis of one record's lines against the baseline (flat line order).
+pub fn record_alr(plan: &Plan, lines: &[LineMeasure], baseline: &[LineMeasure]) -> [Alr; 3] {
+    plan.fault_ranges()
+        .map(|r| alr(&lines[r.clone()], &baseline[r]))
+}
+
+impl Backend for CpuBackend {
+    fn name(&self) -> String {
+        format!("cpu (rayon, {} threads)", rayon::current_num_threads())
+    }
+
+    fn measure_records(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+    ) -> Result<Vec<Measured>> {
+        // Prepared and measured on one thread: the spectrum is dropped as soon as its lines
+        // are read, while it is still in cache.
+        Ok(records
+            .par_iter()
+            .map(|r| {
+                let a = analyzer(r.samples.len(), sample_rate_hz);
+                let p = prepare(plan, a.as_ref(), r.samples, r.input_rpm)?;
+                let lines = lines_of(&p.bands, &plan.config.comb);
+                Ok(RecordMeasures {
+                    alr: baseline.map(|b| record_alr(plan, &lines, b)),
+                    lines,
+                    envelope: p.envelope,
+                    carrier_hz: p.carrier_hz,
+                    tracking: p.tracking,
+                })
+            })
+            .collect())
+    }
+
+    fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>> {
+        Ok(batch.par_iter().map(|r| lines_of(r, config)).collect())
+    }
+
+    fn alr(
+        &self,
+        plan: &Plan,
+        measures: &[Vec<LineMeasure>],
+        baseline: &[LineMeasure],
+    ) -> Result<Vec<[Alr; 3]>> {
+        Ok(measures
+            .par_iter()
+            .map(|m| record_alr(plan, m, baseline))
+            .collect())
+    }
+}

@@ -1,0 +1,234 @@
+//! One record's preparation: its spectrum, noise floors, refined speed (order tracked where
+//! needed), band limits and envelope lines, all from one Hann-windowed f32 transform of the
+//! record (two when it is tracked: the resampled record has its own).
+
+use std::sync::{Arc, Mutex};
+
+use crate::backend::RecordBands;
+use crate::method::comb::{Band, LineMeasure};
+use crate::method::plan::Plan;
+use crate::method::spectrum::{
+    self, quantile, refine_carrier_hz, Bin, Spectrum, SpectrumAnalyzer, Transform,
+};
+use crate::method::track::{track, TrackInfo, TrackingMode};
+
+/// A record's spectrum and bands, with the speed found in it.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    pub bands: RecordBands,
+    pub carrier_hz: f64,
+    pub tracking: TrackInfo,
+    /// Envelope order lines, in the plan's `bands × orders` layout.
+    pub envelope: Vec<LineMeasure>,
+}
+
+/// The analyzer for records of `n` samples at `sample_rate_hz`, built once (its window and
+/// FFT plan) and shared; the last few lengths are kept.
+pub fn analyzer(n: usize, sample_rate_hz: f64) -> Arc<SpectrumAnalyzer> {
+    static CACHE: Mutex<Vec<(usize, u64, Arc<SpectrumAnalyzer>)>> = Mutex::new(Vec::new());
+    let key = (n, sample_rate_hz.to_bits());
+    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(i) = cache.iter().position(|c| (c.0, c.1) == key) {
+        return cache[i].2.clone();
+    }
+    let a = Arc::new(SpectrumAnalyzer::new(n, sample_rate_hz));
+    if cache.len() == 4 {
+        cache.remove(0);
+    }
+    cache.push((key.0, key.1, a.clone()));
+    a
+}
+
+/// Spectrum, noise floors, refined speed and band limits of one record. The reason on failure.
+pub fn prepare<A: Transform>(
+    plan: &Plan,
+    analyzer: &A,
+    signal: &[f32],
+    input_rpm: f64,
+) -> std::result::Result<Prepared, String> {
+    if !(input_rpm.is_finite() && input_rpm > 0.0) {
+        return Err(format!(
+            "input speed {input_rpm} rpm is not a positive number"
+        ));
+    }
+    // One pass tells whether any sample is NaN or infinite; only then find which.
+    let total = spectrum::sum(signal);
+    if !total.is_finite() {
+        if let Some(k) = signal.iter().position(|v| !v.is_finite()) {
+            return Err(format!("sample {k} is {} (non-finite samples)", signal[k]));
+        }
+        return Err("the samples' sum overflows (values near f32::MAX)".into());
+    }
+    let df = analyzer.df();
+    let n = analyzer.n_samples();
+    let sample_rate = df * n as f64;
+    plan.check_record(signal.len(), sample_rate, input_rpm / 60.0)?;
+    // Step 1: order tracking, when the speed moves within the record. The record's own
+    // spectrum tells first: a steady record costs nothing more.
+    let mode = plan.config.tracking.mode;
+    let tol = plan.config.speed.tolerance;
+    let fc_in = input_rpm / 60.0;
+    let max_bin_at =
+        |fc: f64, margin: f64| (plan.max_order * fc * (1.0 + margin) / df).ceil() as usize + 2;
+    let scale = analyzer.scale();
+    analyzer.transform(signal, total / n as f64, |x| {
+        let first = Spectrum::from_bins(
+            x,
+            max_bin_at(fc_in, tol + plan.config.tracking.max_variation),
+            scale,
+            df,
+        );
+        if first.magnitude.iter().all(|&m| m == 0.0) {
+            return Err("the record is constant (no vibration)".into());
+        }
+        let wanted = match mode {
+            TrackingMode::Off => false,
+            TrackingMode::On => true,
+            TrackingMode::Auto => line_is_smeared(plan, &first, fc_in),
+        };
+        if !wanted {
+            let info = TrackInfo {
+                applied: false,
+                rpm_min: input_rpm,
+                rpm_max: input_rpm,
+                rpm_mean: input_rpm,
+                confidence: 0.0,
+                note: None,
+            };
+            return finish(plan, x, first, fc_in, info, input_rpm);
+        }
+        let (tracked, _, info) = track(
+            signal,
+            x,
+            sample_rate,
+            fc_in,
+            &plan.track_target,
+            TrackingMode::On,
+            plan.max_order / df,
+        );
+        match tracked {
+            // A resampled record reads as if at the tracked mean speed; its own transform
+            // feeds everything from here.
+            Some(resampled) => {
+                let fc = info.rpm_mean / 60.0;
+                let mean = spectrum::sum(&resampled) / n as f64;
+                analyzer.transform(&resampled, mean, |y| {
+                    let spectrum = Spectrum::from_bins(y, max_bin_at(fc, tol), scale, df);
+                    finish(plan, y, spectrum, fc, info, input_rpm)
+                })
+            }
+            None if mode == TrackingMode::On => {
+                Err(info.note.unwrap_or_else(|| "order tracking failed".into()))
+            }
+            None => finish(plan, x, first, fc_in, info, input_rpm),
+        }
+    })
+}
+
+/// Steps 2 on, from the transform the spectrum came from: noise floors, refined speed, bands
+/// and envelope lines.
+fn finish<B: Bin>(
+    plan: &Plan,
+    transform: &[B],
+    spectrum: Spectrum,
+    fc_given: f64,
+    mut tracking: TrackInfo,
+    input_rpm: f64,
+) -> std::result::Result<Prepared, String> {
+    let df = spectrum.df;
+    let tol = plan.config.speed.tolerance;
+    // Noise floor per harmonic region, from the regions placed at the given speed.
+    let comb_cfg = &plan.config.comb;
+    let floors: Vec<f64> = plan
+        .regions
+        .iter()
+        .map(|r| {
+            let lo = ((r.lo_order * fc_given / df) as usize).min(spectrum.magnitude.len() - 1);
+            let hi = ((r.hi_order * fc_given / df).ceil() as usize).min(spectrum.magnitude.len());
+            // A quantile needs no more than ~16k bins; long records are subsampled.
+            let stride = ((hi - lo) / 16_384).max(1);
+            let power: Vec<f64> = spectrum.magnitude[lo..hi]
+                .iter()
+                .step_by(stride)
+                .map(|m| m * m)
+                .collect();
+            comb_cfg.floor_power_from_quantile(quantile(&power, comb_cfg.floor_quantile))
+        })
+        .collect();
+    let floor_amplitude = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+
+    let speed = refine_carrier_hz(
+        &spectrum,
+        &plan.reference_lines,
+        fc_given,
+        tol,
+        floor_amplitude,
+    )
+    .ok_or_else(|| {
+        format!(
+            "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
+            tol * 100.0
+        )
+    })?;
+    let fc = speed.carrier_hz;
+    if !tracking.applied {
+        // Steady (or untracked) record: its range is the speed found in it.
+        tracking.rpm_min = fc * 60.0;
+        tracking.rpm_max = fc * 60.0;
+        tracking.rpm_mean = fc * 60.0;
+    }
+
+    let hmin = comb_cfg.min_half_width_bins as usize;
+    let last = spectrum.magnitude.len() - 1;
+    let bands = plan
+        .lines()
+        .map(|l| {
+            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
+            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
+            Band {
+                centre,
+                min_half_width: hmin,
+                max_half_width,
+                floor_power: floors[l.region],
+            }
+        })
+        .collect();
+    let envelope = plan.envelope.measure(transform, df, fc, comb_cfg);
+    Ok(Prepared {
+        bands: RecordBands {
+            magnitude: spectrum.magnitude,
+            bands,
+        },
+        carrier_hz: fc,
+        tracking,
+        envelope,
+    })
+}
+
+/// Whether the record's lines are smeared by a speed change: over the plan's reference lines
+/// (the strongest healthy lines), the Hann main lobes (±2 bins around each peak) hold under
+/// 70 % of the energy within ±8 bins. A steady line keeps nearly all of it in its lobe;
+/// weighting by energy lets the strong lines decide.
+fn line_is_smeared(plan: &Plan, spectrum: &Spectrum, fc: f64) -> bool {
+    let df = spectrum.df;
+    let m = &spectrum.magnitude;
+    let at = |k: isize| -> f64 {
+        if k >= 0 && (k as usize) < m.len() {
+            m[k as usize] * m[k as usize]
+        } else {
+            0.0
+        }
+    };
+    let (mut lobes, mut windows) = (0.0, 0.0);
+    for &(order, _) in &plan.reference_lines {
+        let centre = (order * fc / df).round() as isize;
+        let reach = (plan.config.speed.tolerance * order * fc / df).ceil() as isize + 2;
+        let Some(k) = (centre - reach..=centre + reach).max_by(|&a, &b| at(a).total_cmp(&at(b)))
+        else {
+            continue;
+        };
+        lobes += (k - 2..=k + 2).map(at).sum::<f64>();
+        windows += (k - 8..=k + 8).map(at).sum::<f64>();
+    }
+    windows > 0.0 && lobes < 0.7 * windows
+}
