@@ -9,7 +9,9 @@ use rand::{Rng, SeedableRng};
 use std::sync::{Arc, Mutex};
 
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, ALR_TOLERANCE};
-use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands, WithCpuFallback};
+use epicycle::backend::{
+    cpu::CpuBackend, Backend, Measured, RawRecord, RecordBands, WithCpuFallback,
+};
 use epicycle::error::{Error, Result};
 use epicycle::method::comb::{Band, LineMeasure};
 use epicycle::method::geometry::{Gearbox, GearboxSpec};
@@ -180,6 +182,18 @@ impl Backend for LostDevice {
     fn name(&self) -> String {
         "lost".into()
     }
+    fn measure_records(
+        &self,
+        _: &Plan,
+        _: f64,
+        _: &[RawRecord],
+        _: Option<&[LineMeasure]>,
+    ) -> Result<Vec<Measured>> {
+        Err(Error::Backend {
+            backend: "lost".into(),
+            reason: "device lost".into(),
+        })
+    }
     fn measure(
         &self,
         _: &epicycle::method::comb::CombConfig,
@@ -220,6 +234,66 @@ fn a_failing_device_finishes_the_batch_on_the_cpu_with_a_warning() {
         "{w:?}"
     );
     assert!(backend.name().contains("cpu fallback"));
+}
+
+/// Raw synthetic records through the whole seam on both backends: the same speeds, tracking
+/// and envelope lines (the CPU prepares for both), line measures and ALRs within tolerance.
+#[test]
+fn raw_records_give_the_same_measures_on_both_backends() {
+    let Some(gpu) = gpu() else { return };
+    let config = fleet_config(&[0.3], 1, 8);
+    let fleet = config.generate().unwrap();
+    let fs = config.sensor.sample_rate_hz;
+    let plan = paper_plan(fs / config.sensor.n_samples as f64);
+    let samples: Vec<Vec<f32>> = fleet
+        .baseline
+        .iter()
+        .chain(&fleet.test)
+        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
+        .collect();
+    let mut raw: Vec<RawRecord> = samples
+        .iter()
+        .zip(fleet.baseline.iter().chain(&fleet.test))
+        .map(|(s, r)| RawRecord {
+            samples: s,
+            input_rpm: r.input_rpm,
+        })
+        .collect();
+    // A record with bad data fails alone, on both.
+    let bad = vec![f32::NAN; samples[0].len()];
+    raw.push(RawRecord {
+        samples: &bad,
+        input_rpm: 913.0,
+    });
+    let base = CpuBackend
+        .measure_records(&plan, fs, &raw[..4], None)
+        .unwrap();
+    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
+    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    let cpu = CpuBackend
+        .measure_records(&plan, fs, &raw, Some(&baseline))
+        .unwrap();
+    let dev = gpu
+        .measure_records(&plan, fs, &raw, Some(&baseline))
+        .unwrap();
+    assert_eq!(cpu.len(), raw.len());
+    assert_eq!(dev.len(), raw.len());
+    assert!(cpu.last().unwrap().is_err() && dev.last().unwrap().is_err());
+    for (i, (c, g)) in cpu.iter().zip(&dev).enumerate().take(raw.len() - 1) {
+        let (c, g) = (c.as_ref().unwrap(), g.as_ref().unwrap());
+        assert_eq!(c.carrier_hz, g.carrier_hz, "record {i}");
+        assert_eq!(c.tracking, g.tracking, "record {i}");
+        assert_eq!(c.envelope, g.envelope, "record {i}");
+        if decision_mismatches(&c.lines, &g.lines) > 0 {
+            continue;
+        }
+        let (ca, ga) = (c.alr.unwrap(), g.alr.unwrap());
+        for h in 0..3 {
+            assert_eq!(ca[h].lines, ga[h].lines, "record {i} hypothesis {h}");
+            assert_close("ALR", ca[h].value, ga[h].value, ALR_TOLERANCE);
+        }
+    }
 }
 
 #[test]

@@ -319,74 +319,69 @@ pub(crate) fn diagnose_measured(
     source: &Source,
     chunk: Vec<(usize, std::result::Result<RecordMeasures, Error>)>,
 ) -> Vec<RecordOutcome> {
-    let thresholds = plan.config.thresholds;
-    let shared_ranges = plan.shared_ranges();
-    let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
-    let shared_with = plan
-        .combs
-        .each_ref()
-        .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
     chunk
         .into_iter()
         .map(|(record, r)| {
             let meta = source.reader.meta(record);
-            let result = r.map(|m| {
-                // The backend was given the baseline; the CPU's ALR stands in otherwise.
-                let alr = m
-                    .alr
-                    .unwrap_or_else(|| record_alr(plan, &m.lines, &baseline.lines));
-                let shared = std::array::from_fn(|h| {
-                    let r = shared_ranges[h].clone();
-                    plan.combs[h]
-                        .shared
-                        .iter()
-                        .zip(m.lines[r.clone()].iter().zip(&baseline.lines[r]))
-                        .map(|(l, (a, b))| {
-                            (crate::method::indicator::alr_term(a, b), l.shared_with)
-                        })
-                        .collect()
-                });
-                let evidence = evidence(&alr, &comb_lines, &shared, &thresholds);
-                let (location, severity, confidence) = decide(&evidence, &shared_with, &thresholds);
-                let RecordMeasures {
-                    carrier_hz,
-                    tracking,
-                    envelope: lines,
-                    ..
-                } = m;
-                let envelope = plan.envelope.witness(&lines, &baseline.envelope);
-                let d = combine_witnesses(
-                    (location, severity),
-                    &evidence.map(|e| e.score),
-                    &envelope,
-                    &thresholds,
-                    &plan.config.envelope.thresholds,
-                );
-                Diagnosis {
-                    carrier_hz,
-                    refined_rpm: carrier_hz * 60.0,
-                    alr,
-                    envelope,
-                    location: d.location,
-                    severity: d.severity,
-                    witness: d.evidence,
-                    agree: d.agree,
-                    tracking,
-                    evidence,
-                    confidence,
-                    harmonics: plan.harmonics().to_vec(),
-                }
-            });
             RecordOutcome {
                 file: source.path().to_path_buf(),
                 record: Some(record),
                 id: meta.id,
                 label: meta.label,
                 input_rpm: source.input_rpm.get(record).copied(),
-                result,
+                result: r.map(|m| diagnosis(plan, baseline, m)),
             }
         })
         .collect()
+}
+
+/// The diagnosis of one measured record against the baseline: the evidence of the combs'
+/// exclusive and shared lines, the envelope witness, location and severity.
+pub fn diagnosis(plan: &Plan, baseline: &Baseline, m: RecordMeasures) -> Diagnosis {
+    let thresholds = plan.config.thresholds;
+    let comb_lines = plan.combs.each_ref().map(|c| c.lines.len());
+    let shared_with = plan
+        .combs
+        .each_ref()
+        .map(|c| c.shared.iter().fold(0u8, |m, l| m | l.shared_with));
+    // The backend was given the baseline; the CPU's ALR stands in otherwise.
+    let alr = m
+        .alr
+        .unwrap_or_else(|| record_alr(plan, &m.lines, &baseline.lines));
+    let shared_ranges = plan.shared_ranges();
+    let shared = std::array::from_fn(|h| {
+        let r = shared_ranges[h].clone();
+        plan.combs[h]
+            .shared
+            .iter()
+            .zip(m.lines[r.clone()].iter().zip(&baseline.lines[r]))
+            .map(|(l, (a, b))| (crate::method::indicator::alr_term(a, b), l.shared_with))
+            .collect()
+    });
+    let evidence = evidence(&alr, &comb_lines, &shared, &thresholds);
+    let (location, severity, confidence) = decide(&evidence, &shared_with, &thresholds);
+    let envelope = plan.envelope.witness(&m.envelope, &baseline.envelope);
+    let d = combine_witnesses(
+        (location, severity),
+        &evidence.map(|e| e.score),
+        &envelope,
+        &thresholds,
+        &plan.config.envelope.thresholds,
+    );
+    Diagnosis {
+        carrier_hz: m.carrier_hz,
+        refined_rpm: m.carrier_hz * 60.0,
+        alr,
+        envelope,
+        location: d.location,
+        severity: d.severity,
+        witness: d.evidence,
+        agree: d.agree,
+        tracking: m.tracking,
+        evidence,
+        confidence,
+        harmonics: plan.harmonics().to_vec(),
+    }
 }
 
 /// Builds the plan for a baseline and the archives to diagnose: the gearbox from the
