@@ -37,7 +37,7 @@
 //!
 //! It runs on the CPU for every backend (it is a few small FFTs per record).
 
-use rustfft::num_complex::Complex64;
+use rustfft::num_complex::{Complex32, Complex64};
 use rustfft::FftPlanner;
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
@@ -359,11 +359,13 @@ impl EnvelopePlan {
 
 /// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
 /// bins of a Hann-windowed FFT), relative to the envelope's mean; bin k is k·df as in the
-/// record's own spectrum. None when the band holds no energy.
+/// record's own spectrum. None when the band holds no energy. The two short FFTs run in f32
+/// like the record's own; the envelope's mean is summed in f64.
 fn envelope_spectrum<B: Bin>(x: &[B]) -> Option<Vec<f64>> {
-    static PLANNER: Mutex<Option<FftPlanner<f64>>> = Mutex::new(None);
+    static PLANNER: Mutex<Option<FftPlanner<f32>>> = Mutex::new(None);
     thread_local! {
-        static BUFFER: RefCell<Vec<Complex64>> = const { RefCell::new(Vec::new()) };
+        static BUFFER: RefCell<(Vec<Complex32>, Vec<Complex32>)> =
+            const { RefCell::new((Vec::new(), Vec::new())) };
     }
     // |a| reaches about the band's width W; the orders read stop at W/2, so m ≥ 1.5·W keeps
     // whatever folds back about m/2 above them.
@@ -374,25 +376,52 @@ fn envelope_spectrum<B: Bin>(x: &[B]) -> Option<Vec<f64>> {
         (planner.plan_fft_inverse(m), planner.plan_fft_forward(m))
     };
     BUFFER.with(|b| {
-        let buf = &mut *b.borrow_mut();
+        let (buf, scratch) = &mut *b.borrow_mut();
         buf.clear();
-        buf.extend(x.iter().map(|b| b.c64()));
-        buf.resize(m, Complex64::new(0.0, 0.0));
-        inverse.process(buf);
-        // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.
-        let hann = |i: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / m as f64).cos();
-        let sum: f64 = buf.iter().map(|c| c.norm()).sum();
+        buf.extend(x.iter().map(|b| {
+            let c = b.c64();
+            Complex32::new(c.re as f32, c.im as f32)
+        }));
+        buf.resize(m, Complex32::new(0.0, 0.0));
+        scratch.resize(
+            inverse
+                .get_inplace_scratch_len()
+                .max(forward.get_inplace_scratch_len()),
+            Complex32::new(0.0, 0.0),
+        );
+        inverse.process_with_scratch(buf, scratch);
+        // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2. The
+        // magnitudes go back into the real parts.
+        let mut sum = 0.0f64;
+        for c in buf.iter_mut() {
+            let a = (c.re * c.re + c.im * c.im).sqrt();
+            sum += a as f64;
+            *c = Complex32::new(a, 0.0);
+        }
         let mean = sum / (m as f64 / 2.0);
         if !(mean > 0.0 && mean.is_finite()) {
             return None;
         }
+        // w·(|a| − M), with the periodic Hann of length m by rotation (no cosine per sample).
+        let turn = Complex64::from_polar(1.0, 2.0 * std::f64::consts::PI / m as f64);
+        let mut rot = Complex64::new(1.0, 0.0);
         for (i, c) in buf.iter_mut().enumerate() {
-            *c = Complex64::new(c.norm() - mean * hann(i), 0.0);
+            if i % 1024 == 0 {
+                rot = Complex64::from_polar(1.0, 2.0 * std::f64::consts::PI * i as f64 / m as f64);
+            }
+            let hann = 0.5 - 0.5 * rot.re;
+            c.re -= (mean * hann) as f32;
+            rot *= turn;
         }
-        forward.process(buf);
+        forward.process_with_scratch(buf, scratch);
         // Hann amplitude scaling 2/Σw, relative to the mean.
         let scale = 2.0 / (m as f64 / 2.0) / mean;
-        Some(buf[..m / 2].iter().map(|c| c.norm() * scale).collect())
+        Some(
+            buf[..m / 2]
+                .iter()
+                .map(|c| ((c.re * c.re + c.im * c.im) as f64).sqrt() * scale)
+                .collect(),
+        )
     })
 }
 

@@ -83,18 +83,22 @@ pub trait Bin: Copy + Send + Sync {
 }
 
 impl Bin for Complex32 {
+    #[inline]
     fn c64(self) -> Complex64 {
         Complex64::new(self.re as f64, self.im as f64)
     }
+    #[inline]
     fn power(self) -> f64 {
         (self.re * self.re + self.im * self.im) as f64
     }
 }
 
 impl Bin for Complex64 {
+    #[inline]
     fn c64(self) -> Complex64 {
         self
     }
+    #[inline]
     fn power(self) -> f64 {
         self.re * self.re + self.im * self.im
     }
@@ -106,12 +110,14 @@ pub trait Sample: Copy + Send + Sync {
 }
 
 impl Sample for f32 {
+    #[inline]
     fn to_f32(self) -> f32 {
         self
     }
 }
 
 impl Sample for f64 {
+    #[inline]
     fn to_f32(self) -> f32 {
         self as f32
     }

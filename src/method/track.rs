@@ -395,7 +395,8 @@ pub fn resample(
         }
         let u = ((target_phase - phase[g]) / (phase[g + 1] - phase[g])).clamp(0.0, 1.0);
         let at = ((g as f64 + u) * decimation).min((n - 1) as f64);
-        let j = at.floor() as usize;
+        // Truncation is the floor here (at ≥ 0), without a libm call per sample.
+        let j = at as usize;
         out.push(sinc.at(signal, j, at - j as f64));
     }
     let mean_line_hz = span / (2.0 * PI) / ((n - 1) as f64 / band.sample_rate_hz);
@@ -469,7 +470,8 @@ impl SincTable {
 
     /// `x` between samples `j` and `j+1` at fraction `u` (edges held).
     fn at(&self, x: &[f32], j: usize, u: f64) -> f32 {
-        let w = &self.weights[(u * PHASES as f64).round() as usize];
+        // u ∈ [0, 1]: rounding by truncation, without a libm call per sample.
+        let w = &self.weights[(u * PHASES as f64 + 0.5) as usize];
         let first = j as isize - (TAPS as isize / 2 - 1);
         if first >= 0 && (first as usize + TAPS) <= x.len() {
             let s: &[f32; TAPS] = x[first as usize..first as usize + TAPS]
