@@ -387,17 +387,25 @@ pub fn resample(
     static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
     let sinc = SINC.get_or_init(SincTable::new);
     let mut out = Vec::with_capacity(n);
-    let mut g = 0usize;
-    for k in 0..n {
-        let target_phase = start + k as f64 * step_phase;
-        while g + 1 < m && phase[g + 1] <= target_phase {
-            g += 1;
+    // Within one decimated step the phase is linear, so the source position advances by a
+    // constant from one output sample to the next: found once per step, not per sample.
+    let mut k = 0usize;
+    for g in 0..m {
+        let (p0, p1) = (phase[g], phase[g + 1]);
+        let last_step = g + 1 == m;
+        let samples_per_radian = decimation / (p1 - p0);
+        while k < n {
+            let target_phase = start + k as f64 * step_phase;
+            if target_phase >= p1 && !last_step {
+                break;
+            }
+            let at = (g as f64 * decimation + (target_phase - p0).max(0.0) * samples_per_radian)
+                .min((n - 1) as f64);
+            // Truncation is the floor here (at ≥ 0), without a libm call per sample.
+            let j = at as usize;
+            out.push(sinc.at(signal, j, at - j as f64));
+            k += 1;
         }
-        let u = ((target_phase - phase[g]) / (phase[g + 1] - phase[g])).clamp(0.0, 1.0);
-        let at = ((g as f64 + u) * decimation).min((n - 1) as f64);
-        // Truncation is the floor here (at ≥ 0), without a libm call per sample.
-        let j = at as usize;
-        out.push(sinc.at(signal, j, at - j as f64));
     }
     let mean_line_hz = span / (2.0 * PI) / ((n - 1) as f64 / band.sample_rate_hz);
     let profile_times: Vec<f64> = grid.iter().map(|&i| i as f64 * dt).collect();
@@ -469,22 +477,16 @@ impl SincTable {
     }
 
     /// `x` between samples `j` and `j+1` at fraction `u` (edges held).
+    #[inline(always)]
     fn at(&self, x: &[f32], j: usize, u: f64) -> f32 {
         // u ∈ [0, 1]: rounding by truncation, without a libm call per sample.
-        let w = &self.weights[(u * PHASES as f64 + 0.5) as usize];
+        let w = &self.weights[((u * PHASES as f64 + 0.5) as usize).min(PHASES)];
         let first = j as isize - (TAPS as isize / 2 - 1);
         if first >= 0 && (first as usize + TAPS) <= x.len() {
             let s: &[f32; TAPS] = x[first as usize..first as usize + TAPS]
                 .try_into()
                 .expect("TAPS samples");
-            // Eight lanes let the compiler use one vector register per half.
-            let mut acc = [0.0f32; 8];
-            for (a, b) in s.chunks_exact(8).zip(w.chunks_exact(8)) {
-                for l in 0..8 {
-                    acc[l] += a[l] * b[l];
-                }
-            }
-            acc.iter().sum()
+            dot(s, w)
         } else {
             let last = x.len() as isize - 1;
             (0..TAPS)
@@ -492,6 +494,41 @@ impl SincTable {
                 .sum()
         }
     }
+}
+
+/// The 16-tap dot product of the interpolator, four lanes at a time (SSE is part of x86-64;
+/// the compiler leaves the plain loop scalar).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
+    use std::arch::x86_64::{_mm_add_ps, _mm_loadu_ps, _mm_mul_ps, _mm_storeu_ps};
+    let mut lanes = [0.0f32; 4];
+    // SAFETY: SSE is always present on x86-64, and every load reads four of the sixteen
+    // elements of `s` and `w` (offsets 0, 4, 8, 12), in bounds.
+    unsafe {
+        let mut acc = _mm_mul_ps(_mm_loadu_ps(s.as_ptr()), _mm_loadu_ps(w.as_ptr()));
+        for i in [4, 8, 12] {
+            let (a, b) = (
+                _mm_loadu_ps(s.as_ptr().add(i)),
+                _mm_loadu_ps(w.as_ptr().add(i)),
+            );
+            acc = _mm_add_ps(acc, _mm_mul_ps(a, b));
+        }
+        _mm_storeu_ps(lanes.as_mut_ptr(), acc);
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
+    let mut lanes = [0.0f32; 4];
+    for (a, b) in s.chunks_exact(4).zip(w.chunks_exact(4)) {
+        for l in 0..4 {
+            lanes[l] += a[l] * b[l];
+        }
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
 }
 
 /// Moving average of a track over `width` frames, to judge its range without frame noise.
