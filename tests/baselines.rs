@@ -115,7 +115,10 @@ fn a_saved_baseline_diagnoses_exactly_as_its_archive() {
         let score = t["envelope"][location].as_f64().unwrap();
         // The envelope's alarm is learnt from the baseline's spread (`--alarm` fixes the ALR's).
         assert_eq!(t["alarm_from"], "baseline", "{t}");
-        assert!(score >= t["envelope_alarm"][location].as_f64().unwrap(), "{t}");
+        assert!(
+            score >= t["envelope_alarm"][location].as_f64().unwrap(),
+            "{t}"
+        );
         assert!(score >= 0.25, "never under the envelope's floor: {t}");
         assert_eq!(t["severity"], envelope.severity(score).name(), "{t}");
     }

@@ -11,11 +11,11 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use super::{BackendKind, Outcome};
+use epicycle::backend::cpu::{prepare, CpuBackend};
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};
-use epicycle::backend::{cpu::CpuBackend, Backend, RecordBands};
+use epicycle::backend::{Backend, RecordBands};
 use epicycle::fleet::archive::{ArchiveReader, Layout};
 use epicycle::fleet::ingest::Reader;
-use epicycle::fleet::record::prepare;
 use epicycle::fleet::source::{plan_for, Source, SourceOptions};
 use epicycle::method::comb::LineMeasure;
 use epicycle::method::geometry::{Fault, Gearbox, GearboxSpec};
@@ -23,7 +23,7 @@ use epicycle::method::indicator::combine_baseline;
 use epicycle::method::model::{FaultModulation, Templates};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
 use epicycle::method::spectrum::SpectrumAnalyzer;
-use epicycle::method::track::{ridge, track, TrackingMode};
+use epicycle::method::track::{line_band, ridge, track, TrackingMode};
 use epicycle::simulate::synth::{
     add_noise, constant_speed_angles, ideal_condition, planetary_signal, write_records,
     FleetConfig, SensorConfig, SpeedProfile, SynthRecord,
@@ -208,7 +208,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
             &ideal_condition(gearbox, &sensor, None),
             &phi,
         );
-        let drifting: Vec<Vec<f64>> = (0..n)
+        let drifting: Vec<Vec<f32>> = (0..n)
             .map(|i| {
                 let mut s = clean.clone();
                 add_noise(
@@ -216,28 +216,32 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
                     10.0,
                     &mut rand_chacha::ChaCha8Rng::seed_from_u64(i as u64),
                 );
-                s
+                s.into_iter().map(|v| v as f32).collect()
             })
             .collect();
         let fc = input_rpm / 60.0;
-        let t = Instant::now();
+        // Tracking works on the record's transform, which the record's spectrum pays for:
+        // only what tracking adds is timed.
         for s in &drifting {
-            std::hint::black_box(ridge(s, args.sample_rate, fc, &plan.track_target).ok());
+            analyzer.with_transform(s, |x| {
+                let t = Instant::now();
+                let band = line_band(x, args.samples, args.sample_rate, fc, &plan.track_target);
+                std::hint::black_box(band.and_then(|b| ridge(&b, fc, &plan.track_target)).ok());
+                st.track_ridge += t.elapsed().as_secs_f64() / n as f64;
+                let t = Instant::now();
+                let r = track(
+                    s,
+                    x,
+                    args.sample_rate,
+                    fc,
+                    &plan.track_target,
+                    TrackingMode::On,
+                    1.0,
+                );
+                std::hint::black_box(r);
+                st.track_full += t.elapsed().as_secs_f64() / n as f64;
+            });
         }
-        st.track_ridge = t.elapsed().as_secs_f64() / n as f64;
-        let t = Instant::now();
-        for s in &drifting {
-            let r = track(
-                s,
-                args.sample_rate,
-                fc,
-                &plan.track_target,
-                TrackingMode::On,
-                1.0,
-            );
-            std::hint::black_box(r);
-        }
-        st.track_full = t.elapsed().as_secs_f64() / n as f64;
         let t = Instant::now();
         for s in &drifting {
             std::hint::black_box(analyzer.with_transform(s, |out| out[1].re));
@@ -247,7 +251,12 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
 
     // A baseline from the first records, then every chunk through every stage. The first
     // chunk runs once untimed to warm caches, pages and (on a GPU) pipelines.
-    let first = run_prepare(&plan, &analyzer, &make(0..chunk.min(8)), input_rpm)?;
+    let to_f32 = |s: Vec<Vec<f64>>| -> Vec<Vec<f32>> {
+        s.into_iter()
+            .map(|r| r.into_iter().map(|v| v as f32).collect())
+            .collect()
+    };
+    let first = run_prepare(&plan, &analyzer, &to_f32(make(0..chunk.min(8))), input_rpm)?;
     let base_measures = cpu.measure(&plan.config.comb, &first)?;
     let refs: Vec<&[LineMeasure]> = base_measures.iter().map(|m| m.as_slice()).collect();
     let baseline = combine_baseline(&refs);
@@ -256,20 +265,15 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     let mut warm = false;
     while done < args.records {
         let n = chunk.min(args.records - done);
-        let signals = make(done..done + n);
+        let signals = to_f32(make(done..done + n));
         let timed = warm;
         // The stages one after the other, each over all threads. `prepare` runs them (and
         // the floors, the speed and the bands) in one go per record.
-        let stored: Vec<Vec<f32>> = signals
-            .par_iter()
-            .map(|s| s.iter().map(|&v| v as f32).collect())
-            .collect();
-        let t_floor = timed_sum(|| floor.run(&stored));
-        drop(stored);
+        let t_floor = timed_sum(|| floor.run(&signals));
         let t_fft = timed_sum(|| {
             signals
                 .par_iter()
-                .map(|s| analyzer.with_transform(s, |out| out[1].re))
+                .map(|s| analyzer.with_transform(s, |out| out[1].re as f64))
                 .sum()
         });
         let t_spectrum = timed_sum(|| {
@@ -278,12 +282,14 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
                 .map(|s| run_spectrum(&plan, &analyzer, s, input_rpm))
                 .sum()
         });
-        let t_envelope = timed_sum(|| {
+        // The witness reads the record's own transform: what it adds is timed.
+        let t_envelope = (timed_sum(|| {
             signals
                 .par_iter()
                 .map(|s| run_envelope(&plan, &analyzer, s, input_rpm))
                 .sum()
-        });
+        }) - t_fft)
+            .max(0.0);
         let t = Instant::now();
         let batch = run_prepare(&plan, &analyzer, &signals, input_rpm)?;
         let t_prepare = t.elapsed().as_secs_f64();
@@ -392,7 +398,7 @@ impl FftFloor {
 
 /// Stage: the record's amplitude spectrum up to the highest bin the plan reads (as `prepare`
 /// takes it at the given speed, before the speed is refined).
-fn run_spectrum(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f64], input_rpm: f64) -> f64 {
+fn run_spectrum(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f32], input_rpm: f64) -> f64 {
     let margin = plan.config.speed.tolerance + plan.config.tracking.max_variation;
     let fc = input_rpm / 60.0;
     let max_bin = (plan.max_order * fc * (1.0 + margin) / analyzer.df()).ceil() as usize + 2;
@@ -400,11 +406,14 @@ fn run_spectrum(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f64], input_
 }
 
 /// Stage: the envelope witness of one record at the given speed.
-fn run_envelope(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f64], input_rpm: f64) -> f64 {
-    let lines = plan
-        .envelope
-        .measure(analyzer, signal, input_rpm / 60.0, &plan.config.comb);
-    lines.iter().map(|l| l.magnitude).sum()
+/// (The record's transform, then the witness from its bins.)
+fn run_envelope(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f32], input_rpm: f64) -> f64 {
+    analyzer.with_transform(signal, |bins| {
+        let lines = plan
+            .envelope
+            .measure(bins, analyzer.df(), input_rpm / 60.0, &plan.config.comb);
+        lines.iter().map(|l| l.magnitude).sum()
+    })
 }
 
 /// The plan `diagnose` builds against `baseline` at the default settings, as the JSON that
@@ -452,7 +461,7 @@ fn dump_plan(baseline: &Path) -> Result<Outcome> {
 fn run_prepare(
     plan: &Plan,
     analyzer: &SpectrumAnalyzer,
-    signals: &[Vec<f64>],
+    signals: &[Vec<f32>],
     input_rpm: f64,
 ) -> Result<Vec<RecordBands>> {
     signals

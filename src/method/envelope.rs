@@ -37,7 +37,7 @@
 //!
 //! It runs on the CPU for every backend (it is a few small FFTs per record).
 
-use rustfft::num_complex::Complex64;
+use rustfft::num_complex::{Complex32, Complex64};
 use rustfft::FftPlanner;
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
@@ -47,7 +47,7 @@ use crate::error::{Error, Result};
 use crate::method::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
 use crate::method::geometry::{Fault, Gearbox};
 use crate::method::indicator::{alr, Alr, EnvelopeThresholds};
-use crate::method::spectrum::{quantile, SpectrumAnalyzer};
+use crate::method::spectrum::{quantile, Bin};
 
 /// Envelope witness parameters. Defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -248,12 +248,13 @@ impl EnvelopePlan {
     }
 
     /// A record's envelope lines: `bands × orders`, each a [`LineMeasure`] of modulation depth
-    /// (relative to the envelope's mean). `signal` is the record the spectrum was taken from
-    /// (resampled when tracked), `carrier_hz` its refined carrier frequency.
-    pub fn measure(
+    /// (relative to the envelope's mean). `transform` is the Hann-windowed FFT the record's
+    /// spectrum was taken from (of the resampled record when tracked), with bin spacing `df`;
+    /// `carrier_hz` its refined carrier frequency. Only the bands' bins are read.
+    pub fn measure<B: Bin>(
         &self,
-        analyzer: &SpectrumAnalyzer,
-        signal: &[f64],
+        transform: &[B],
+        df: f64,
         carrier_hz: f64,
         comb: &CombConfig,
     ) -> Vec<LineMeasure> {
@@ -265,9 +266,9 @@ impl EnvelopePlan {
         if self.orders.is_empty() {
             return vec![absent; self.n_lines()];
         }
-        let df = analyzer.df();
         let bin_of = |order: f64| order * carrier_hz / df;
-        analyzer.with_transform(signal, |x| {
+        let x = transform;
+        {
             let mut out = Vec::with_capacity(self.n_lines());
             for band in &self.bands {
                 let lo = (bin_of(band.lo_order).ceil() as usize).max(1);
@@ -309,7 +310,7 @@ impl EnvelopePlan {
                 }
             }
             out
-        })
+        }
     }
 
     /// The witness: one score per hypothesis (ring, sun, planet), see the module's step 4.
@@ -358,11 +359,13 @@ impl EnvelopePlan {
 
 /// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
 /// bins of a Hann-windowed FFT), relative to the envelope's mean; bin k is k·df as in the
-/// record's own spectrum. None when the band holds no energy.
-fn envelope_spectrum(x: &[Complex64]) -> Option<Vec<f64>> {
-    static PLANNER: Mutex<Option<FftPlanner<f64>>> = Mutex::new(None);
+/// record's own spectrum. None when the band holds no energy. The two short FFTs run in f32
+/// like the record's own; the envelope's mean is summed in f64.
+fn envelope_spectrum<B: Bin>(x: &[B]) -> Option<Vec<f64>> {
+    static PLANNER: Mutex<Option<FftPlanner<f32>>> = Mutex::new(None);
     thread_local! {
-        static BUFFER: RefCell<Vec<Complex64>> = const { RefCell::new(Vec::new()) };
+        static BUFFER: RefCell<(Vec<Complex32>, Vec<Complex32>)> =
+            const { RefCell::new((Vec::new(), Vec::new())) };
     }
     // |a| reaches about the band's width W; the orders read stop at W/2, so m ≥ 1.5·W keeps
     // whatever folds back about m/2 above them.
@@ -373,25 +376,52 @@ fn envelope_spectrum(x: &[Complex64]) -> Option<Vec<f64>> {
         (planner.plan_fft_inverse(m), planner.plan_fft_forward(m))
     };
     BUFFER.with(|b| {
-        let buf = &mut *b.borrow_mut();
+        let (buf, scratch) = &mut *b.borrow_mut();
         buf.clear();
-        buf.extend_from_slice(x);
-        buf.resize(m, Complex64::new(0.0, 0.0));
-        inverse.process(buf);
-        // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.
-        let hann = |i: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / m as f64).cos();
-        let sum: f64 = buf.iter().map(|c| c.norm()).sum();
+        buf.extend(x.iter().map(|b| {
+            let c = b.c64();
+            Complex32::new(c.re as f32, c.im as f32)
+        }));
+        buf.resize(m, Complex32::new(0.0, 0.0));
+        scratch.resize(
+            inverse
+                .get_inplace_scratch_len()
+                .max(forward.get_inplace_scratch_len()),
+            Complex32::new(0.0, 0.0),
+        );
+        inverse.process_with_scratch(buf, scratch);
+        // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2. The
+        // magnitudes go back into the real parts.
+        let mut sum = 0.0f64;
+        for c in buf.iter_mut() {
+            let a = (c.re * c.re + c.im * c.im).sqrt();
+            sum += a as f64;
+            *c = Complex32::new(a, 0.0);
+        }
         let mean = sum / (m as f64 / 2.0);
         if !(mean > 0.0 && mean.is_finite()) {
             return None;
         }
+        // w·(|a| − M), with the periodic Hann of length m by rotation (no cosine per sample).
+        let turn = Complex64::from_polar(1.0, 2.0 * std::f64::consts::PI / m as f64);
+        let mut rot = Complex64::new(1.0, 0.0);
         for (i, c) in buf.iter_mut().enumerate() {
-            *c = Complex64::new(c.norm() - mean * hann(i), 0.0);
+            if i % 1024 == 0 {
+                rot = Complex64::from_polar(1.0, 2.0 * std::f64::consts::PI * i as f64 / m as f64);
+            }
+            let hann = 0.5 - 0.5 * rot.re;
+            c.re -= (mean * hann) as f32;
+            rot *= turn;
         }
-        forward.process(buf);
+        forward.process_with_scratch(buf, scratch);
         // Hann amplitude scaling 2/Σw, relative to the mean.
         let scale = 2.0 / (m as f64 / 2.0) / mean;
-        Some(buf[..m / 2].iter().map(|c| c.norm() * scale).collect())
+        Some(
+            buf[..m / 2]
+                .iter()
+                .map(|c| ((c.re * c.re + c.im * c.im) as f64).sqrt() * scale)
+                .collect(),
+        )
     })
 }
 
