@@ -80,7 +80,11 @@ fn dependencies_run_one_way() {
                 .map(|v| format!("{v} (`{part}` may use only {allowed:?} and `error`)")),
         );
     }
-    assert!(bad.is_empty(), "imports against the direction:\n{}", bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "imports against the direction:\n{}",
+        bad.join("\n")
+    );
     // The command line is the binary's own: nothing in the library names it.
     let lib = std::fs::read_to_string(src.join("lib.rs")).unwrap();
     assert!(!lib.contains("mod cli"), "src/lib.rs must not hold the cli");

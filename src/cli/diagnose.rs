@@ -5,7 +5,7 @@ use clap::Args;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use super::progress::Progress;
+use super::progress::{ErrorLines, Progress};
 use super::{BackendArgs, GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
 use epicycle::backend::Backend;
 use epicycle::fleet::archive::{AttrValue, Layout};
@@ -328,6 +328,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     }
     let mut summary = SummaryBuilder::default();
     let mut rows_written = 0usize;
+    let mut errors = ErrorLines::default();
     let result = run_job(
         &job,
         backend,
@@ -336,12 +337,14 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             streaming,
             summary: &mut summary,
             progress: &mut progress,
+            errors: &mut errors,
             quiet: args.quiet,
             rows: &mut rows_written,
             done: &done,
             last_opened: None,
         },
     );
+    errors.end_file(&progress);
     progress.finish();
     let run = match result {
         Ok(run) => run,
@@ -465,6 +468,7 @@ struct DiagnoseSink<'a> {
     streaming: Option<OutputFormat>,
     summary: &'a mut SummaryBuilder,
     progress: &'a mut Progress,
+    errors: &'a mut ErrorLines,
     quiet: bool,
     rows: &'a mut usize,
     /// Rows an earlier run wrote (--resume), for the progress.
@@ -475,8 +479,9 @@ struct DiagnoseSink<'a> {
 
 impl Sink for DiagnoseSink<'_> {
     fn row(&mut self, o: RecordOutcome) -> epicycle::error::Result<()> {
-        if let (Err(e), false) = (&o.result, self.quiet) {
-            self.progress.println(&format!("epicycle: error: {e}"));
+        if !self.quiet {
+            self.errors
+                .row(self.progress, &o.file, o.result.as_ref().err());
         }
         if let Some(j) = self.journal.as_mut() {
             j.append(&o)?;

@@ -3,6 +3,9 @@
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use epicycle::error::Error;
 use std::time::{Duration, Instant};
 
 pub struct Progress {
@@ -174,9 +177,85 @@ impl Log {
     }
 }
 
+/// Error lines on stderr. A file's records that fail for the same reason are shown the first
+/// [`ErrorLines::SHOWN`] times, then counted; the count is said once the file's rows end. The
+/// report still has every row.
+#[derive(Default)]
+pub struct ErrorLines {
+    file: Option<PathBuf>,
+    /// The current file's record-error reasons in order of first appearance, and how often
+    /// each came.
+    reasons: Vec<(String, usize)>,
+}
+
+impl ErrorLines {
+    pub const SHOWN: usize = 5;
+
+    /// A row of `file` went out, failed with `error` or not.
+    pub fn row(&mut self, progress: &Progress, file: &Path, error: Option<&Error>) {
+        if self.file.as_deref() != Some(file) {
+            self.end_file(progress);
+            self.file = Some(file.to_path_buf());
+        }
+        let Some(error) = error else { return };
+        let Error::Record { reason, .. } = error else {
+            progress.println(&format!("epicycle: error: {error}"));
+            return;
+        };
+        let seen = match self.reasons.iter_mut().find(|(r, _)| r == reason) {
+            Some((_, n)) => {
+                *n += 1;
+                *n
+            }
+            None => {
+                self.reasons.push((reason.clone(), 1));
+                1
+            }
+        };
+        if seen <= Self::SHOWN {
+            progress.println(&format!("epicycle: error: {error}"));
+        }
+    }
+
+    /// Says how many lines of the current file were left out.
+    pub fn end_file(&mut self, progress: &Progress) {
+        let Some(file) = self.file.take() else { return };
+        for (reason, n) in self.reasons.drain(..) {
+            if n > Self::SHOWN {
+                progress.println(&format!(
+                    "epicycle: error: {}: … and {} more records: {reason}",
+                    file.display(),
+                    thousands(n - Self::SHOWN)
+                ));
+            }
+        }
+    }
+}
+
+/// 9995 as "9,995".
+fn thousands(n: usize) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn counts_are_written_with_thousands_separators() {
+        assert_eq!(thousands(7), "7");
+        assert_eq!(thousands(999), "999");
+        assert_eq!(thousands(9_995), "9,995");
+        assert_eq!(thousands(1_234_567), "1,234,567");
+    }
 
     #[test]
     fn the_total_is_estimated_from_the_inputs_seen_until_all_are() {

@@ -5,8 +5,9 @@
 //! the file with [`ArchiveReader`] and answers over its stdout in frames: one tag byte, a u64
 //! little-endian payload length, then the payload. It sends the per-record speeds (`P`, f64
 //! LE), then the metadata (`M`, JSON) or an error (`E`, UTF-8); then, for every request read
-//! from its stdin (u64 LE start, u64 LE count), the rows (`D`: u64 start, u64 count, then
-//! count × n_samples f64 LE) or an error (`E`). The parent reads with [`Reader::Worker`]; a
+//! from its stdin (a kind byte, u64 LE start, u64 LE count): for `R` the rows (`D`: u64 start,
+//! u64 count, then count × n_samples f64 LE), for `U` the records the file does not store in
+//! full (`U`: JSON pairs of record and reason), or an error (`E`). The parent reads with [`Reader::Worker`]; a
 //! worker that dies (signal, non-zero exit) or sends a torn frame becomes an [`Error::Archive`]
 //! that says so, for the open or for the records not yet received.
 //!
@@ -145,6 +146,23 @@ impl Reader {
         }
     }
 
+    /// See [`ArchiveReader::fully_stored`].
+    pub fn fully_stored(&self) -> bool {
+        match self {
+            Reader::Local(r) => r.fully_stored(),
+            Reader::Worker(w) => w.meta.fully_stored,
+        }
+    }
+
+    /// See [`ArchiveReader::unwritten`].
+    pub fn unwritten(&self, start: usize, count: usize) -> Result<Vec<(usize, String)>> {
+        match self {
+            Reader::Local(r) => r.unwritten(start, count),
+            Reader::Worker(w) if w.meta.fully_stored => Ok(Vec::new()),
+            Reader::Worker(w) => w.unwritten(start, count),
+        }
+    }
+
     /// See [`ArchiveReader::read_records`].
     pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
         match self {
@@ -162,6 +180,7 @@ struct WorkerMeta {
     sample_rate_hz: std::result::Result<Option<f64>, String>,
     gearbox: std::result::Result<Option<GearboxSpec>, String>,
     has_rpm: bool,
+    fully_stored: bool,
     ids: Option<Vec<String>>,
     labels: Option<Vec<String>>,
 }
@@ -342,6 +361,65 @@ impl WorkerReader {
             return Ok(Vec::new());
         }
         let m = self.meta.n_samples;
+        let count = (end - start) as u64;
+        // The last chunk lets the worker go.
+        self.with_worker(end == n, |proc| {
+            let len = proc.request(b'R', start as u64, count, b'D', u64::MAX)?;
+            let want = count
+                .saturating_mul(m as u64)
+                .saturating_mul(8)
+                .saturating_add(16);
+            if len != want {
+                return Err(proc.kill(format!(
+                    "the reader process answered records {start}..{end} with {len} bytes, not \
+                     {want}"
+                )));
+            }
+            let mut head = [0u8; 16];
+            proc.payload(&mut head)?;
+            if head != chunk_header(start as u64, count) {
+                return Err(proc.kill("the reader process sent the wrong records".into()));
+            }
+            // Straight into the records' buffers: no copy of the bulk data.
+            (start..end)
+                .map(|_| {
+                    let mut row = vec![0.0f64; m];
+                    proc.payload(bytemuck::cast_slice_mut(&mut row))?;
+                    if cfg!(target_endian = "big") {
+                        row.iter_mut()
+                            .for_each(|v| *v = f64::from_bits(u64::from_le(v.to_bits())));
+                    }
+                    Ok(row)
+                })
+                .collect()
+        })
+    }
+
+    fn unwritten(&self, start: usize, count: usize) -> Result<Vec<(usize, String)>> {
+        if start >= self.meta.n_records {
+            return Ok(Vec::new());
+        }
+        self.with_worker(false, |proc| {
+            let len = proc.request(b'U', start as u64, count as u64, b'U', MAX_META_BYTES)?;
+            let mut list = vec![0u8; len as usize];
+            proc.payload(&mut list)?;
+            serde_json::from_slice(&list).map_err(|e| {
+                proc.kill(format!(
+                    "the reader process sent a bad list of unwritten records: {e}"
+                ))
+            })
+        })
+    }
+
+    /// Runs `ask` on this file's worker, starting one if none runs; a worker that dies costs
+    /// this answer, and the file once it hung or crashed too often. `last`: the worker is not
+    /// needed after this answer.
+    fn with_worker<T>(
+        &self,
+        last: bool,
+        ask: impl FnOnce(&mut WorkerProc) -> std::result::Result<T, String>,
+    ) -> Result<T> {
+        let (n, m) = (self.meta.n_records, self.meta.n_samples);
         let mut live = self.live.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(why) = &live.dead {
             return Err(self.err(why.clone()));
@@ -361,37 +439,7 @@ impl WorkerReader {
             }
         }
         let proc = live.proc.as_mut().expect("started above");
-        let want = ((end - start) as u64)
-            .saturating_mul(m as u64)
-            .saturating_mul(8)
-            .saturating_add(16);
-        let rows = proc
-            .request(start as u64, (end - start) as u64)
-            .and_then(|len| {
-                if len != want {
-                    return Err(proc.kill(format!(
-                        "the reader process answered records {start}..{end} with {len} bytes, \
-                         not {want}"
-                    )));
-                }
-                let mut head = [0u8; 16];
-                proc.payload(&mut head)?;
-                if head != chunk_header(start as u64, (end - start) as u64) {
-                    return Err(proc.kill("the reader process sent the wrong records".into()));
-                }
-                // Straight into the records' buffers: no copy of the bulk data.
-                (start..end)
-                    .map(|_| {
-                        let mut row = vec![0.0f64; m];
-                        proc.payload(bytemuck::cast_slice_mut(&mut row))?;
-                        if cfg!(target_endian = "big") {
-                            row.iter_mut()
-                                .for_each(|v| *v = f64::from_bits(u64::from_le(v.to_bits())));
-                        }
-                        Ok(row)
-                    })
-                    .collect()
-            });
+        let answer = ask(proc);
         if let Some(why) = &proc.dead {
             let hung = proc.watchdog.fired();
             let why = why.clone();
@@ -405,14 +453,13 @@ impl WorkerReader {
                      in a row"
                 ));
             }
-        } else if rows.is_ok() {
+        } else if answer.is_ok() {
             live.crashes = 0;
         }
-        if live.dead.is_none() && end == n {
-            // The last chunk: let the worker go.
+        if live.dead.is_none() && last {
             live.proc = None;
         }
-        rows.map_err(|reason| self.err(reason))
+        answer.map_err(|reason| self.err(reason))
     }
 }
 
@@ -473,14 +520,23 @@ fn start_worker(
 }
 
 impl WorkerProc {
-    /// Sends a request and reads the head of the `D` frame that answers it: its length.
-    fn request(&mut self, start: u64, count: u64) -> std::result::Result<u64, String> {
+    /// Sends a request of `kind` and reads the head of the `answer` frame (of at most `limit`
+    /// bytes) that answers it: its length.
+    fn request(
+        &mut self,
+        kind: u8,
+        start: u64,
+        count: u64,
+        answer: u8,
+        limit: u64,
+    ) -> std::result::Result<u64, String> {
         if let Some(why) = &self.dead {
             return Err(why.clone());
         }
         let sent = match self.stdin.as_mut() {
             Some(w) => w
-                .write_all(&start.to_le_bytes())
+                .write_all(&[kind])
+                .and_then(|_| w.write_all(&start.to_le_bytes()))
                 .and_then(|_| w.write_all(&count.to_le_bytes()))
                 .and_then(|_| w.flush()),
             None => Err(std::io::ErrorKind::BrokenPipe.into()),
@@ -488,7 +544,7 @@ impl WorkerProc {
         if sent.is_err() {
             return Err(self.died(None));
         }
-        self.frame_head(b'D', u64::MAX)
+        self.frame_head(answer, limit)
     }
 
     /// Reads a frame's head; its length if it is of kind `tag`, the text of an `E` frame or
@@ -744,20 +800,31 @@ pub fn serve(
         sample_rate_hz: reader.sample_rate_hz().map_err(|e| reason_of(&e)),
         gearbox: reader.gearbox().map_err(|e| reason_of(&e)),
         has_rpm: rpm.is_some(),
+        fully_stored: reader.fully_stored(),
         ids: reader.ids().map(<[String]>::to_vec),
         labels: reader.labels().map(<[String]>::to_vec),
     };
     let json = serde_json::to_vec(&meta).expect("metadata serializes");
     write_frame(output, b'M', &[&json])?;
-    let mut req = [0u8; 16];
+    let mut req = [0u8; 17];
     loop {
         match input.read_exact(&mut req) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
             Err(e) => return Err(e),
         }
-        let start = u64::from_le_bytes(req[..8].try_into().unwrap());
-        let count = u64::from_le_bytes(req[8..].try_into().unwrap());
+        let start = u64::from_le_bytes(req[1..9].try_into().unwrap());
+        let count = u64::from_le_bytes(req[9..].try_into().unwrap());
+        if req[0] == b'U' {
+            match reader.unwritten(start as usize, count as usize) {
+                Ok(list) => {
+                    let json = serde_json::to_vec(&list).expect("a list serializes");
+                    write_frame(output, b'U', &[&json])?;
+                }
+                Err(e) => write_frame(output, b'E', &[reason_of(&e).as_bytes()])?,
+            }
+            continue;
+        }
         let asked = |h: &[Option<u64>]| {
             h.iter()
                 .flatten()

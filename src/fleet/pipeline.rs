@@ -11,7 +11,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::fleet::baseline::{Reference, References};
 use crate::fleet::record::RecordOutcome;
-use crate::fleet::source::{diagnose_prepared, Source, SourceOptions};
+use crate::fleet::source::{diagnose_prepared, ReadRecord, Source, SourceOptions};
 use crate::method::spectrum::SpectrumAnalyzer;
 
 /// Whether a (file, record) row is already done; `None` stands for the whole file.
@@ -106,9 +106,7 @@ enum Read {
     Opened(std::sync::Arc<Source>),
     Chunk {
         source: std::sync::Arc<Source>,
-        start: usize,
-        todo: Vec<usize>,
-        signals: Result<Vec<Vec<f64>>>,
+        records: Vec<ReadRecord>,
     },
 }
 
@@ -151,26 +149,12 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
                 .filter(|&r| !skip(path, Some(r)))
                 .collect();
             if !todo.is_empty() {
-                let signals = source.reader.read_records(start, count);
-                // A chunk that failed as a whole (a damaged record, a worker crash) is read
-                // again record by record, so only the records that cannot be read fail.
-                let chunks = match signals {
-                    Err(_) if count > 1 && !source.reader.given_up() => todo
-                        .iter()
-                        .map(|&r| (r, vec![r], source.reader.read_records(r, 1)))
-                        .collect(),
-                    signals => vec![(start, todo, signals)],
+                let chunk = Read::Chunk {
+                    records: source.read_chunk(start, count, &todo),
+                    source: source.clone(),
                 };
-                for (start, todo, signals) in chunks {
-                    let chunk = Read::Chunk {
-                        source: source.clone(),
-                        start,
-                        todo,
-                        signals,
-                    };
-                    if tx.send(chunk).is_err() {
-                        return;
-                    }
+                if tx.send(chunk).is_err() {
+                    return;
                 }
             }
             start += count;
@@ -249,17 +233,11 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                             vec![file_failed(source.path().to_path_buf(), e)]
                         }
                     },
-                    Read::Chunk {
-                        source,
-                        start,
-                        todo,
-                        signals,
-                    } => {
+                    Read::Chunk { source, records } => {
                         let Some((analyzer, pb)) = &current else {
                             continue;
                         };
-                        let prepared =
-                            source.prepare_chunk(&pb.plan, analyzer, start, signals, &todo);
+                        let prepared = source.prepare_chunk(&pb.plan, analyzer, records);
                         diagnose_prepared(&pb.plan, backend, &pb.baseline, &source, prepared)?
                     }
                 };

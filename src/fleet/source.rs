@@ -135,37 +135,82 @@ impl Source {
         self.sample_rate_hz / self.reader.n_samples() as f64
     }
 
-    /// Prepares the records `todo` of a chunk read from `start` (or failed to read).
+    /// Reads the records `todo` of the chunk `start..start + count`, in order. Records the
+    /// file never stored are not read. A chunk that fails as a whole (a damaged record, a
+    /// worker crash) is read again record by record, so only the records that cannot be read
+    /// fail.
+    pub(crate) fn read_chunk(&self, start: usize, count: usize, todo: &[usize]) -> Vec<ReadRecord> {
+        let cannot_read = |e: &Error| format!("cannot read: {e}");
+        let mut slots: Vec<Option<std::result::Result<Vec<f64>, String>>> = vec![None; count];
+        match self.reader.unwritten(start, count) {
+            Ok(unwritten) => {
+                for (record, reason) in unwritten {
+                    if let Some(s) = slots.get_mut(record.wrapping_sub(start)) {
+                        *s = Some(Err(reason));
+                    }
+                }
+            }
+            Err(e) => {
+                let reason = cannot_read(&e);
+                return todo.iter().map(|&r| (r, Err(reason.clone()))).collect();
+            }
+        }
+        let stored: Vec<usize> = todo
+            .iter()
+            .copied()
+            .filter(|&r| matches!(slots.get(r.wrapping_sub(start)), Some(None)))
+            .collect();
+        if let (Some(&first), Some(&last)) = (stored.first(), stored.last()) {
+            match self.reader.read_records(first, last + 1 - first) {
+                Ok(rows) => {
+                    // Rows between the stored ones read as fill: those keep their reason.
+                    for (i, row) in rows.into_iter().enumerate() {
+                        if let Some(s @ None) = slots.get_mut(first + i - start) {
+                            *s = Some(Ok(row));
+                        }
+                    }
+                }
+                Err(_) if stored.len() > 1 && !self.reader.given_up() => {
+                    for &r in &stored {
+                        slots[r - start] = Some(match self.reader.read_records(r, 1) {
+                            Ok(mut rows) => rows.pop().ok_or_else(|| FEWER.to_string()),
+                            Err(e) => Err(cannot_read(&e)),
+                        });
+                    }
+                }
+                Err(e) => {
+                    let reason = cannot_read(&e);
+                    for &r in &stored {
+                        slots[r - start] = Some(Err(reason.clone()));
+                    }
+                }
+            }
+        }
+        todo.iter()
+            .map(|&r| {
+                let got = slots.get_mut(r.wrapping_sub(start)).and_then(Option::take);
+                (r, got.unwrap_or_else(|| Err(FEWER.to_string())))
+            })
+            .collect()
+    }
+
+    /// Prepares records as read by [`Self::read_chunk`].
     pub(crate) fn prepare_chunk(
         &self,
         plan: &Plan,
         analyzer: &SpectrumAnalyzer,
-        start: usize,
-        signals: Result<Vec<Vec<f64>>>,
-        todo: &[usize],
+        records: Vec<ReadRecord>,
     ) -> Vec<(usize, std::result::Result<Prepared, Error>)> {
-        match signals {
-            Ok(signals) => todo
-                .par_iter()
-                .map(|&record| {
-                    let r = match signals.get(record - start) {
-                        Some(s) => prepare(plan, analyzer, s, self.input_rpm[record]),
-                        None => Err("the archive returned fewer records than asked".into()),
-                    };
-                    (
-                        record,
-                        r.map_err(|reason| Error::record(self.path(), record, reason)),
-                    )
-                })
-                .collect(),
-            Err(e) => todo
-                .iter()
-                .map(|&record| {
-                    let reason = format!("cannot read: {e}");
-                    (record, Err(Error::record(self.path(), record, reason)))
-                })
-                .collect(),
-        }
+        records
+            .into_par_iter()
+            .map(|(record, signal)| {
+                let r = signal.and_then(|s| prepare(plan, analyzer, &s, self.input_rpm[record]));
+                (
+                    record,
+                    r.map_err(|reason| Error::record(self.path(), record, reason)),
+                )
+            })
+            .collect()
     }
 
     /// Runs `f` over chunks of prepared records, in record order. Records that fail to read
@@ -181,13 +226,18 @@ impl Source {
         while start < n {
             let count = self.chunk_records.min(n - start);
             let todo: Vec<usize> = (start..start + count).collect();
-            let signals = self.reader.read_records(start, count);
-            f(self.prepare_chunk(plan, &analyzer, start, signals, &todo))?;
+            let records = self.read_chunk(start, count, &todo);
+            f(self.prepare_chunk(plan, &analyzer, records))?;
             start += count;
         }
         Ok(())
     }
 }
+
+/// One record as read: its samples, or why it cannot be diagnosed.
+pub(crate) type ReadRecord = (usize, std::result::Result<Vec<f64>, String>);
+
+const FEWER: &str = "the archive returned fewer records than asked";
 
 /// Checks that a baseline belongs to the gearbox under test.
 pub fn check_same_gearbox(baseline: &GearboxSpec, test: &GearboxSpec, file: &Path) -> Result<()> {
@@ -441,10 +491,12 @@ fn baseline_spectra(
     let n = source.reader.n_samples();
     let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
     let take = count.max(1).min(source.reader.n_records());
-    let signals = source.reader.read_records(0, take)?;
-    Ok(signals
-        .iter()
+    let todo: Vec<usize> = (0..take).collect();
+    Ok(source
+        .read_chunk(0, take, &todo)
+        .into_iter()
+        .filter_map(|(_, s)| s.ok())
         .filter(|s| s.iter().sum::<f64>().is_finite())
-        .map(|s| analyzer.analyze(s, n / 2))
+        .map(|s| analyzer.analyze(&s, n / 2))
         .collect())
 }

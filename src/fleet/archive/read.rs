@@ -32,7 +32,17 @@ pub struct ArchiveReader {
     input_rpm: Option<Vec<f64>>,
     ids: Option<Vec<String>>,
     labels: Option<Vec<String>>,
+    /// The signal's chunk shape when only some of its chunks were written: records are then
+    /// looked up before they are read. None when the file stores all of the signal.
+    partial: Option<Vec<usize>>,
 }
+
+/// A signal that claims more than this (bytes) cannot be a real archive, whatever its records'
+/// sizes: 1 TB.
+pub const MAX_CLAIMED_BYTES: u128 = 1_000_000_000_000;
+
+/// Why a record whose chunks the file never stored is not read.
+pub const NEVER_WRITTEN: &str = "never written (the file stores no data for this record)";
 
 impl ArchiveReader {
     /// Opens and checks the layout: the signal dataset exists, is 2-D, numeric; optional datasets,
@@ -101,6 +111,23 @@ impl ArchiveReader {
                 "`{sig_path}` claims {n_records} records, more than the {MAX_RECORDS} supported"
             )));
         }
+        let sample_bytes = signal.dtype().map(|t| t.size()).unwrap_or(8);
+        let claimed = n_records as u128 * n_samples as u128 * sample_bytes as u128;
+        if claimed > MAX_CLAIMED_BYTES {
+            return Err(err(format!(
+                "`{sig_path}` claims {n_samples} samples per record × {n_records} records of \
+                 {sample_bytes} bytes ({}), more than the {} an archive can sensibly hold",
+                in_bytes(claimed),
+                in_bytes(MAX_CLAIMED_BYTES)
+            )));
+        }
+        let partial = stored_part(&signal, &shape).map_err(|stored| {
+            err(format!(
+                "`{sig_path}` was never written: it claims {n_records} records × {n_samples} \
+                 samples ({}) and the file stores {stored} bytes of them",
+                in_bytes(claimed)
+            ))
+        })?;
 
         let check_len = |name: &str, len: usize| -> Result<()> {
             if len != n_records {
@@ -158,7 +185,89 @@ impl ArchiveReader {
             input_rpm,
             ids,
             labels,
+            partial,
         })
+    }
+
+    /// False when some of the signal's chunks were never written: [`Self::unwritten`] then
+    /// tells which records.
+    pub fn fully_stored(&self) -> bool {
+        self.partial.is_none()
+    }
+
+    /// The records of `start..start+count` the file does not store in full, with why. HDF5
+    /// reads a chunk never written as the fill value, which is no measurement, so these are not
+    /// read. One chunk lookup per chunk of the records, as a read of them would make.
+    pub fn unwritten(&self, start: usize, count: usize) -> Result<Vec<(usize, String)>> {
+        let Some(chunk) = &self.partial else {
+            return Ok(Vec::new());
+        };
+        let end = start.saturating_add(count).min(self.n_records);
+        let (record_axis, sample_axis) = if self.layout.transposed {
+            (1, 0)
+        } else {
+            (0, 1)
+        };
+        let (per_record, along) = (chunk[record_axis].max(1), chunk[sample_axis].max(1));
+        let spans = self.n_samples.div_ceil(along);
+        let mut out = Vec::new();
+        // Records that share a chunk row share the answer.
+        let mut row: Option<(usize, usize)> = None;
+        for record in start..end {
+            let first = record / per_record * per_record;
+            let stored = match row {
+                Some((r, stored)) if r == first => stored,
+                _ => {
+                    let mut stored = 0;
+                    for k in 0..spans {
+                        let mut offset = [0u64; 2];
+                        offset[record_axis] = first as u64;
+                        offset[sample_axis] = (k * along) as u64;
+                        stored += usize::from(self.chunk_stored(offset)?);
+                    }
+                    row = Some((first, stored));
+                    stored
+                }
+            };
+            if stored == 0 {
+                out.push((record, NEVER_WRITTEN.to_string()));
+            } else if stored < spans {
+                out.push((
+                    record,
+                    format!(
+                        "partly never written (the file stores {stored} of the {spans} chunks \
+                         that hold this record)"
+                    ),
+                ));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Whether the file stores the signal's chunk at `offset`.
+    fn chunk_stored(&self, offset: [u64; 2]) -> Result<bool> {
+        let (mut mask, mut addr, mut size) = (0, 0, 0);
+        // SAFETY: a live dataset id, an offset of the dataset's rank, and out-pointers to
+        // locals; under the hdf5 crate's library lock.
+        let rc = hdf5::sync::sync(|| unsafe {
+            hdf5_sys::h5d::H5Dget_chunk_info_by_coord(
+                self.signal.id(),
+                offset.as_ptr(),
+                &mut mask,
+                &mut addr,
+                &mut size,
+            )
+        });
+        if rc < 0 {
+            return Err(Error::archive(
+                &self.path,
+                format!(
+                    "cannot look up the chunk of `{}` at {offset:?}",
+                    self.layout.signal
+                ),
+            ));
+        }
+        Ok(addr != hdf5_sys::h5::HADDR_UNDEF && size > 0)
     }
 
     /// The file this reader was opened on.
@@ -307,6 +416,69 @@ impl ArchiveReader {
 
 /// Records per archive beyond which the metadata (speeds, ids) could not be held.
 const MAX_RECORDS: usize = 1 << 28;
+
+/// What the file stores of a signal that claims samples: Ok(None) all of it (or a layout whose
+/// storage tells nothing: compact, external files, virtual); Ok(Some(chunk shape)) a chunked
+/// signal only some of whose chunks were written; Err(bytes stored) when it stores nothing.
+/// Judged by allocation, not by size: compressed chunks are rightly smaller than their data.
+fn stored_part(signal: &Dataset, shape: &[usize]) -> std::result::Result<Option<Vec<usize>>, u64> {
+    use hdf5::dataset::Layout as Storage;
+    if shape.iter().product::<usize>() == 0 {
+        return Ok(None);
+    }
+    match signal.layout() {
+        Storage::Contiguous => {
+            let external = signal.dcpl().map_or(true, |p| !p.external().is_empty());
+            match signal.storage_size() {
+                0 if !external => Err(0),
+                _ => Ok(None),
+            }
+        }
+        Storage::Chunked => {
+            let (Some(chunk), Some(written)) = (signal.chunk(), signal.num_chunks()) else {
+                return Ok(None);
+            };
+            if written == 0 {
+                return Err(signal.storage_size());
+            }
+            let all: u128 = shape
+                .iter()
+                .zip(&chunk)
+                .map(|(&n, &c)| n.div_ceil(c.max(1)) as u128)
+                .product();
+            Ok((chunk.len() == 2 && (written as u128) < all).then_some(chunk))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// A byte count in decimal units, as disks are sold.
+pub(super) fn in_bytes(n: u128) -> String {
+    const UNITS: [&str; 6] = ["bytes", "kB", "MB", "GB", "TB", "PB"];
+    let mut v = n as f64;
+    let mut unit = 0;
+    while v >= 1000.0 && unit + 1 < UNITS.len() {
+        v /= 1000.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        return format!("{n} bytes");
+    }
+    // Three significant digits, without trailing zeros: 40 TB, 262 MB, 1.5 GB.
+    let decimals = if v >= 100.0 {
+        0
+    } else if v >= 10.0 {
+        1
+    } else {
+        2
+    };
+    let text = format!("{v:.decimals$}");
+    let text = match text.contains('.') {
+        true => text.trim_end_matches('0').trim_end_matches('.'),
+        false => &text,
+    };
+    format!("{text} {}", UNITS[unit])
+}
 
 fn check_rate(rate: f64, what: &str) -> std::result::Result<f64, String> {
     if !(rate.is_finite() && rate > 0.0) {

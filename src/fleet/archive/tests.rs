@@ -572,3 +572,66 @@ fn reader_is_send_and_sync() {
     fn check<T: Send + Sync>() {}
     check::<ArchiveReader>();
 }
+
+/// A chunked signal of `n` × `m` with chunks of `chunk`, of which only `written` rows (whole)
+/// are stored; transposed when `transposed`.
+fn sparse_file(path: &Path, (n, m): (usize, usize), chunk: (usize, usize), written: &[usize]) {
+    let file = File::create(path).unwrap();
+    let sig = file
+        .new_dataset::<f32>()
+        .chunk(chunk)
+        .shape((n, m))
+        .create("signal")
+        .unwrap();
+    for &r in written {
+        let row = Array2::<f32>::from_elem((1, m), r as f32 + 1.0);
+        sig.write_slice(&row, ndarray::s![r..r + 1, ..]).unwrap();
+    }
+}
+
+fn signal_only() -> Layout {
+    Layout {
+        signal: "/signal".into(),
+        ..Layout::default()
+    }
+}
+
+#[test]
+fn records_whose_chunks_were_never_written_are_listed_without_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sparse.h5");
+    // Chunks of 2 records × a quarter record: records 2 and 3 share their chunks.
+    sparse_file(&path, (7, 64), (2, 16), &[0, 1, 2, 5]);
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert!(!r.fully_stored());
+    let never: Vec<usize> = r.unwritten(0, 7).unwrap().iter().map(|u| u.0).collect();
+    // Record 3 is in record 2's chunks, and record 4 in record 5's: stored, as fill.
+    assert_eq!(never, [6]);
+    assert_eq!(r.unwritten(0, 7).unwrap()[0].1, NEVER_WRITTEN);
+    assert_eq!(r.unwritten(3, 2).unwrap(), []);
+    assert_eq!(r.unwritten(6, 100).unwrap().len(), 1);
+    assert_eq!(r.unwritten(7, 1).unwrap(), []);
+
+    let full = dir.path().join("full.h5");
+    sparse_file(&full, (3, 64), (1, 16), &[0, 1, 2]);
+    let r = ArchiveReader::open(&full, &signal_only()).unwrap();
+    assert!(r.fully_stored());
+    assert_eq!(r.unwritten(0, 3).unwrap(), []);
+
+    let none = dir.path().join("none.h5");
+    sparse_file(&none, (3, 64), (1, 16), &[]);
+    let e = open_err_with(&none, &signal_only(), false);
+    assert!(
+        e.contains("`/signal` was never written: it claims 3 records × 64 samples (768 bytes)"),
+        "{e}"
+    );
+}
+
+#[test]
+fn byte_counts_read_in_decimal_units() {
+    assert_eq!(read::in_bytes(768), "768 bytes");
+    assert_eq!(read::in_bytes(262_144_000), "262 MB");
+    assert_eq!(read::in_bytes(40_000_000_000_000), "40 TB");
+    assert_eq!(read::in_bytes(1_500_000_000), "1.5 GB");
+    assert_eq!(read::in_bytes(MAX_CLAIMED_BYTES), "1 TB");
+}
