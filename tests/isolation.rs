@@ -236,6 +236,10 @@ fn workers_run_only_while_records_are_read() {
         .map(|_| epicycle::fleet::source::Source::open(&path, &options).unwrap())
         .collect();
     assert_eq!(children(&path), 0, "no worker stays up after the metadata");
+    let signals: Vec<Vec<f32>> = signals
+        .iter()
+        .map(|r| r.iter().map(|&v| v as f32).collect())
+        .collect();
     let s = &sources[0];
     assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
     assert_eq!(children(&path), 1, "one worker while records are read");

@@ -105,12 +105,7 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
     let m = reader.n_samples();
     let n = truth.len();
     assert!(n >= 6, "{n}");
-    let signals: Vec<Vec<f32>> = reader
-        .read_records(0, n)
-        .unwrap()
-        .iter()
-        .map(|r| r.iter().map(|&v| v as f32).collect())
-        .collect();
+    let signals = reader.read_records(0, n).unwrap();
 
     // 10^6 records × 10^7 samples (40 TB) of which no chunk was written: a few kB on disk.
     write_fixture(

@@ -183,9 +183,10 @@ pub struct SourceArgs {
     /// Known to about ±1 % is enough: the speed is refined from each record.
     #[arg(long, value_name = "RPM")]
     pub input_rpm: Option<f64>,
-    /// Records read and processed at a time (bounds memory).
-    #[arg(long, default_value_t = 64, value_name = "N")]
-    pub chunk_records: usize,
+    /// Records read and processed at a time (bounds memory) [default: as many as make 64 MB
+    /// of samples].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    pub chunk_records: Option<u64>,
     /// MATLAB v7.3 .mat inputs (and baseline): the variable holding the records, an
     /// n_records × n_samples matrix. Other HDF5 files keep the --signal-dataset layout.
     #[arg(long, value_name = "NAME")]
@@ -230,7 +231,7 @@ impl SourceArgs {
             sample_rate_hz: self.sample_rate,
             input_rpm: self.input_rpm,
             gearbox,
-            chunk_records: self.chunk_records,
+            chunk_records: self.chunk_records.map_or(0, |n| n as usize),
             mat_layout,
             isolation,
         }
@@ -597,12 +598,12 @@ fn plot(
     let nominal = plan.nominal.carrier_hz * 60.0;
     let rpm = |s: &Source, i: usize| s.input_rpm.get(i).copied().unwrap_or(nominal);
     let b = base.reader.read_records(0, 1)?;
-    let Some(b) = b.first() else {
+    let Some(b) = b.first().map(|b| epicycle::fleet::archive::widen(b)) else {
         anyhow::bail!("{} holds no record", base.path().display());
     };
     let baseline = Trace {
         name: "baseline".into(),
-        signal: b,
+        signal: &b,
         input_rpm: rpm(&base, 0),
         sample_rate_hz: base.sample_rate_hz,
     };
@@ -625,7 +626,9 @@ fn plot(
             let Ok(mut r) = src.reader.read_records(i, 1) else {
                 continue;
             };
-            let Some(signal) = r.pop() else { continue };
+            let Some(signal) = r.pop().map(|s| epicycle::fleet::archive::widen(&s)) else {
+                continue;
+            };
             let name = format!("{stem}-r{i}");
             let drawn = record_figures(
                 plan,

@@ -6,7 +6,7 @@
 //! little-endian payload length, then the payload. It sends the per-record speeds (`P`, f64
 //! LE), then the metadata (`M`, JSON) or an error (`E`, UTF-8); then, for every request read
 //! from its stdin (a kind byte, u64 LE start, u64 LE count): for `R` the rows (`D`: u64 start,
-//! u64 count, then count × n_samples f64 LE), for `U` the records the file does not store in
+//! u64 count, then count × n_samples f32 LE, the samples as read), for `U` the records the file does not store in
 //! full (`U`: JSON pairs of record and reason), or an error (`E`). The parent reads with [`Reader::Worker`]; a
 //! worker that dies (signal, non-zero exit) or sends a torn frame becomes an [`Error::Archive`]
 //! that says so, for the open or for the records not yet received.
@@ -164,7 +164,7 @@ impl Reader {
     }
 
     /// See [`ArchiveReader::read_records`].
-    pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
+    pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f32>>> {
         match self {
             Reader::Local(r) => r.read_records(start, count),
             Reader::Worker(w) => w.read_records(start, count),
@@ -354,7 +354,7 @@ impl WorkerReader {
         })
     }
 
-    fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
+    fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f32>>> {
         let n = self.meta.n_records;
         let end = start.saturating_add(count).min(n);
         if start >= end {
@@ -367,7 +367,7 @@ impl WorkerReader {
             let len = proc.request(b'R', start as u64, count, b'D', u64::MAX)?;
             let want = count
                 .saturating_mul(m as u64)
-                .saturating_mul(8)
+                .saturating_mul(4)
                 .saturating_add(16);
             if len != want {
                 return Err(proc.kill(format!(
@@ -383,11 +383,11 @@ impl WorkerReader {
             // Straight into the records' buffers: no copy of the bulk data.
             (start..end)
                 .map(|_| {
-                    let mut row = vec![0.0f64; m];
+                    let mut row = vec![0.0f32; m];
                     proc.payload(bytemuck::cast_slice_mut(&mut row))?;
                     if cfg!(target_endian = "big") {
                         row.iter_mut()
-                            .for_each(|v| *v = f64::from_bits(u64::from_le(v.to_bits())));
+                            .for_each(|v| *v = f32::from_bits(u32::from_le(v.to_bits())));
                     }
                     Ok(row)
                 })
@@ -479,7 +479,9 @@ fn start_worker(
         .spawn()
         .map_err(|e| format!("cannot start the reader process {}: {e}", exe.display()))?;
     let stdin = child.stdin.take().map(BufWriter::new);
-    let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+    let stdout = child.stdout.take().expect("piped stdout");
+    widen_pipe(&stdout);
+    let stdout = BufReader::new(stdout);
     let stderr = child.stderr.take().expect("piped stderr");
     let stderr_tail = Arc::new(Mutex::new(Vec::new()));
     let tail = stderr_tail.clone();
@@ -517,6 +519,21 @@ fn start_worker(
         ));
     }
     Ok((proc, meta, rpm))
+}
+
+/// A 1 MiB pipe for the records (Linux; 64 KiB by default): a record then crosses in a few
+/// writes instead of dozens, with as many fewer switches between the processes.
+fn widen_pipe(pipe: &ChildStdout) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: fcntl on a pipe this process owns; a refusal leaves the pipe as it was.
+        unsafe {
+            libc::fcntl(pipe.as_raw_fd(), libc::F_SETPIPE_SZ, 1 << 20);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = pipe;
 }
 
 impl WorkerProc {
@@ -844,7 +861,10 @@ pub fn serve(
                     parts.push(if cfg!(target_endian = "little") {
                         bytemuck::cast_slice(row).into()
                     } else {
-                        f64_bytes(row.iter().copied()).into()
+                        row.iter()
+                            .flat_map(|v| v.to_le_bytes())
+                            .collect::<Vec<u8>>()
+                            .into()
                     });
                 }
                 let parts: Vec<&[u8]> = parts.iter().map(|p| p.as_ref()).collect();

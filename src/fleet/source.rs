@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::fleet::archive::Layout;
+use crate::fleet::archive::{widen, Layout};
 use crate::fleet::ingest::Reader;
 use crate::fleet::record::{prepare, Baseline, Diagnosis, Prepared, RecordOutcome};
 use crate::method::comb::LineMeasure;
@@ -23,7 +23,8 @@ pub struct SourceOptions {
     pub sample_rate_hz: Option<f64>,
     pub input_rpm: Option<f64>,
     pub gearbox: Option<GearboxSpec>,
-    /// Records read at a time.
+    /// Records read at a time; 0: as many as make about [`CHUNK_BYTES`] of f32 samples, so
+    /// memory follows the record length, not the record count.
     pub chunk_records: usize,
     /// The layout of MATLAB v7.3 files (told apart by their header), e.g. from
     /// [`Layout::mat`]; other files keep `layout`. None: every file uses `layout`.
@@ -33,6 +34,10 @@ pub struct SourceOptions {
     /// library costs one file, not the run. None: read in this process.
     pub isolation: Option<PathBuf>,
 }
+
+/// Bytes of samples read at a time by default: a chunk being computed and the next being read
+/// stay well under a laptop's memory whatever the record length.
+pub const CHUNK_BYTES: usize = 64 << 20;
 
 /// An opened archive with its gearbox, sample rate and per-record speeds resolved.
 pub struct Source {
@@ -118,11 +123,14 @@ impl Source {
             }
         };
         Ok(Source {
-            reader,
             gearbox,
             sample_rate_hz,
             input_rpm,
-            chunk_records: options.chunk_records.max(1),
+            chunk_records: match options.chunk_records {
+                0 => (CHUNK_BYTES / (4 * reader.n_samples()).max(1)).max(1),
+                n => n,
+            },
+            reader,
         })
     }
 
@@ -141,7 +149,7 @@ impl Source {
     /// fail.
     pub(crate) fn read_chunk(&self, start: usize, count: usize, todo: &[usize]) -> Vec<ReadRecord> {
         let cannot_read = |e: &Error| format!("cannot read: {e}");
-        let mut slots: Vec<Option<std::result::Result<Vec<f64>, String>>> = vec![None; count];
+        let mut slots: Vec<Option<std::result::Result<Vec<f32>, String>>> = vec![None; count];
         match self.reader.unwritten(start, count) {
             Ok(unwritten) => {
                 for (record, reason) in unwritten {
@@ -204,7 +212,10 @@ impl Source {
         records
             .into_par_iter()
             .map(|(record, signal)| {
-                let r = signal.and_then(|s| prepare(plan, analyzer, &s, self.input_rpm[record]));
+                let r = signal.and_then(|s| {
+                    // `prepare` takes f64 in this branch; one conversion per record.
+                    prepare(plan, analyzer, &widen(&s), self.input_rpm[record])
+                });
                 (
                     record,
                     r.map_err(|reason| Error::record(self.path(), record, reason)),
@@ -235,7 +246,7 @@ impl Source {
 }
 
 /// One record as read: its samples, or why it cannot be diagnosed.
-pub(crate) type ReadRecord = (usize, std::result::Result<Vec<f64>, String>);
+pub(crate) type ReadRecord = (usize, std::result::Result<Vec<f32>, String>);
 
 const FEWER: &str = "the archive returned fewer records than asked";
 
@@ -496,7 +507,7 @@ fn baseline_spectra(
         .read_chunk(0, take, &todo)
         .into_iter()
         .filter_map(|(_, s)| s.ok())
-        .filter(|s| s.iter().sum::<f64>().is_finite())
-        .map(|s| analyzer.analyze(&s, n / 2))
+        .filter(|s| s.iter().map(|&v| f64::from(v)).sum::<f64>().is_finite())
+        .map(|s| analyzer.analyze(&widen(&s), n / 2))
         .collect())
 }

@@ -374,7 +374,7 @@ pub fn study_figures(
     diagnosis: &DiagnosisConfig,
     dir: &Path,
 ) -> Result<Vec<PathBuf>> {
-    use crate::fleet::archive::ArchiveReader;
+    use crate::fleet::archive::{widen, ArchiveReader};
     let base = ArchiveReader::open(&result.baseline, &Default::default())?;
     let gearbox = crate::method::geometry::Gearbox::new(base.gearbox()?.ok_or_else(|| {
         Error::archive(&result.baseline, "no gearbox in the simulated baseline")
@@ -407,8 +407,12 @@ pub fn study_figures(
         .max_by(|a, b| a.loss.total_cmp(&b.loss));
     if let Some(row) = severe {
         let faulty = ArchiveReader::open(&row.file, &Default::default())?;
-        let b = base.read_records(0, 1)?;
-        let f = faulty.read_records(0, 1)?;
+        let b: Vec<Vec<f64>> = base.read_records(0, 1)?.iter().map(|r| widen(r)).collect();
+        let f: Vec<Vec<f64>> = faulty
+            .read_records(0, 1)?
+            .iter()
+            .map(|r| widen(r))
+            .collect();
         let frpm = faulty
             .input_rpm()
             .and_then(|r| r.first().copied())

@@ -3,7 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use hdf5::types::{FixedAscii, FixedUnicode, TypeDescriptor, VarLenAscii, VarLenUnicode};
+use hdf5::types::{
+    FixedAscii, FixedUnicode, FloatSize, IntSize, TypeDescriptor, VarLenAscii, VarLenUnicode,
+};
 use hdf5::{Attribute, Dataset, File, Group, Location};
 use ndarray::{s, Array2};
 
@@ -386,22 +388,31 @@ impl ArchiveReader {
         self.input_rpm.as_deref()
     }
 
-    /// Reads rows `[start, start+count)` as f64, one Vec per record, via a hyperslab selection.
-    /// `count` is clamped at the end; a `start` at or past the end gives an empty Vec.
-    /// [`Error::Archive`] if the read fails.
-    pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f64>>> {
+    /// Reads rows `[start, start+count)` as f32, one Vec per record. The stored samples are
+    /// read as they are stored (float32 without any conversion) and converted here; records
+    /// that own their chunks are read straight into their own buffers. `count` is clamped at
+    /// the end; a `start` at or past the end gives an empty Vec. [`Error::Archive`] if the read
+    /// fails.
+    pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f32>>> {
         let end = start.saturating_add(count).min(self.n_records);
         if start >= end {
             return Ok(Vec::new());
         }
-        let read = if self.layout.transposed {
-            self.signal
-                .read_slice_2d(s![.., start..end])
-                .map(|a: Array2<f64>| a.reversed_axes())
-        } else {
-            self.signal.read_slice_2d(s![start..end, ..])
+        let read = match self.signal.dtype().and_then(|t| t.to_descriptor()) {
+            Ok(TypeDescriptor::Float(FloatSize::U4)) => self.read_as::<f32>(start, end),
+            Ok(TypeDescriptor::Float(FloatSize::U8)) => self.read_as::<f64>(start, end),
+            Ok(TypeDescriptor::Integer(IntSize::U1)) => self.read_as::<i8>(start, end),
+            Ok(TypeDescriptor::Integer(IntSize::U2)) => self.read_as::<i16>(start, end),
+            Ok(TypeDescriptor::Integer(IntSize::U4)) => self.read_as::<i32>(start, end),
+            Ok(TypeDescriptor::Integer(IntSize::U8)) => self.read_as::<i64>(start, end),
+            Ok(TypeDescriptor::Unsigned(IntSize::U1)) => self.read_as::<u8>(start, end),
+            Ok(TypeDescriptor::Unsigned(IntSize::U2)) => self.read_as::<u16>(start, end),
+            Ok(TypeDescriptor::Unsigned(IntSize::U4)) => self.read_as::<u32>(start, end),
+            Ok(TypeDescriptor::Unsigned(IntSize::U8)) => self.read_as::<u64>(start, end),
+            // Anything else numeric (half floats): the library converts.
+            _ => self.read_as::<f32>(start, end),
         };
-        let arr = read.map_err(|e| {
+        read.map_err(|e| {
             Error::archive(
                 &self.path,
                 format!(
@@ -409,10 +420,80 @@ impl ArchiveReader {
                     self.layout.signal
                 ),
             )
-        })?;
-        Ok(arr.outer_iter().map(|row| row.to_vec()).collect())
+        })
+    }
+
+    /// Rows `start..end` read as `T` and converted to f32.
+    fn read_as<T: Sample>(&self, start: usize, end: usize) -> hdf5::Result<Vec<Vec<f32>>> {
+        if self.layout.transposed {
+            let block: Array2<T> = self.signal.read_slice_2d(s![.., start..end])?;
+            return Ok(block
+                .columns()
+                .into_iter()
+                .map(|c| c.iter().map(|v| v.to_f32()).collect())
+                .collect());
+        }
+        // A record whose chunks hold no other record is read alone, into its own buffer;
+        // chunks shared by several records are read once for all of them (a compressed chunk
+        // would otherwise be decompressed once per record).
+        let own_chunks = self.signal.chunk().is_none_or(|c| c.first() == Some(&1));
+        if own_chunks {
+            return (start..end)
+                .map(|r| {
+                    let row: ndarray::Array1<T> = self.signal.read_slice_1d(s![r, ..])?;
+                    Ok(T::into_f32s(row.into_raw_vec_and_offset().0))
+                })
+                .collect();
+        }
+        let block: Array2<T> = self.signal.read_slice_2d(s![start..end, ..])?;
+        Ok(block
+            .outer_iter()
+            .map(|row| match row.as_slice() {
+                Some(row) => T::to_f32s(row),
+                None => row.iter().map(|v| v.to_f32()).collect(),
+            })
+            .collect())
     }
 }
+
+/// Samples as f64, for the computations that still take f64.
+pub fn widen(samples: &[f32]) -> Vec<f64> {
+    samples.iter().map(|&v| f64::from(v)).collect()
+}
+
+/// A stored sample type, read as stored and converted to f32 here.
+trait Sample: hdf5::H5Type + Copy {
+    fn to_f32(self) -> f32;
+
+    fn to_f32s(values: &[Self]) -> Vec<f32> {
+        values.iter().map(|v| v.to_f32()).collect()
+    }
+
+    fn into_f32s(values: Vec<Self>) -> Vec<f32> {
+        Self::to_f32s(&values)
+    }
+}
+
+impl Sample for f32 {
+    fn to_f32(self) -> f32 {
+        self
+    }
+
+    fn into_f32s(values: Vec<f32>) -> Vec<f32> {
+        values
+    }
+}
+
+macro_rules! samples_as_f32 {
+    ($($t:ty),*) => {$(
+        impl Sample for $t {
+            fn to_f32(self) -> f32 {
+                self as f32
+            }
+        }
+    )*};
+}
+samples_as_f32!(f64, i8, i16, i32, i64, u8, u16, u32, u64);
 
 /// Records per archive beyond which the metadata (speeds, ids) could not be held.
 const MAX_RECORDS: usize = 1 << 28;

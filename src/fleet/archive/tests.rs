@@ -97,7 +97,7 @@ fn round_trip() {
         for (got, want) in all.iter().zip(&sig) {
             assert_eq!(got.len(), 50);
             for (g, w) in got.iter().zip(want) {
-                assert_eq!(*g, *w as f32 as f64);
+                assert_eq!(*g, *w as f32);
             }
         }
         let tail = r.read_records(5, 4).unwrap();
@@ -634,4 +634,41 @@ fn byte_counts_read_in_decimal_units() {
     assert_eq!(read::in_bytes(40_000_000_000_000), "40 TB");
     assert_eq!(read::in_bytes(1_500_000_000), "1.5 GB");
     assert_eq!(read::in_bytes(MAX_CLAIMED_BYTES), "1 TB");
+}
+
+#[test]
+fn samples_are_read_as_stored_and_converted_to_f32() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("types.h5");
+    let file = File::create(&path).unwrap();
+    let counts = ndarray::arr2(&[[-32768i16, -1, 0, 32767], [5, 6, 7, 8]]);
+    file.new_dataset_builder()
+        .with_data(&counts)
+        .create("counts")
+        .unwrap();
+    let doubles = ndarray::arr2(&[[0.1f64, -2.5e-8], [1e30, 3.0]]);
+    // Chunks of two records: read once for both.
+    file.new_dataset_builder()
+        .with_data(&doubles)
+        .chunk((2, 1))
+        .create("doubles")
+        .unwrap();
+    drop(file);
+    let layout = |name: &str, transposed: bool| Layout {
+        signal: format!("/{name}"),
+        transposed,
+        ..Layout::default()
+    };
+    let r = ArchiveReader::open(&path, &layout("counts", false)).unwrap();
+    assert_eq!(
+        r.read_records(0, 2).unwrap(),
+        [[-32768.0f32, -1.0, 0.0, 32767.0], [5.0, 6.0, 7.0, 8.0]]
+    );
+    let r = ArchiveReader::open(&path, &layout("counts", true)).unwrap();
+    assert_eq!(r.read_records(1, 2).unwrap(), [[-1.0f32, 6.0], [0.0, 7.0]]);
+    let r = ArchiveReader::open(&path, &layout("doubles", false)).unwrap();
+    assert_eq!(
+        r.read_records(0, 2).unwrap(),
+        [[0.1f64 as f32, -2.5e-8f64 as f32], [1e30, 3.0]]
+    );
 }
