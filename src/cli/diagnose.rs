@@ -183,7 +183,7 @@ pub struct SourceArgs {
     /// Known to about ±1 % is enough: the speed is refined from each record.
     #[arg(long, value_name = "RPM")]
     pub input_rpm: Option<f64>,
-    /// Records read and processed at a time (bounds memory) [default: as many as make 64 MB
+    /// Records read and processed at a time (bounds memory) [default: as many as make 32 MiB
     /// of samples].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub chunk_records: Option<u64>,

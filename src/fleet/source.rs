@@ -35,9 +35,10 @@ pub struct SourceOptions {
     pub isolation: Option<PathBuf>,
 }
 
-/// Bytes of samples read at a time by default: a chunk being computed and the next being read
-/// stay well under a laptop's memory whatever the record length.
-pub const CHUNK_BYTES: usize = 64 << 20;
+/// Bytes of samples read at a time by default, so memory follows the record length: a chunk
+/// being computed, the next being read and what the allocator keeps of the last come to about
+/// three chunks (64 records of 2^20 samples peak near 290 MB; 64 MiB chunks gave 380 MB).
+pub const CHUNK_BYTES: usize = 32 << 20;
 
 /// An opened archive with its gearbox, sample rate and per-record speeds resolved.
 pub struct Source {
