@@ -79,12 +79,6 @@ fn write_fixture(
     speeds.write_slice(&rpm[..given], s![..given]).unwrap();
 }
 
-fn rows_of<'a>(rows: &'a [Value], name: &str) -> Vec<&'a Value> {
-    rows.iter()
-        .filter(|r| r["file"].as_str().unwrap().ends_with(&format!("/{name}")))
-        .collect()
-}
-
 fn error_of(row: &Value) -> &str {
     row["error"]
         .as_str()
@@ -183,18 +177,14 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
     assert!(!half.fully_stored());
     assert_eq!(half.unwritten(0, 3).unwrap(), [(1, NEVER.to_string())]);
 
-    let mut reports = Vec::new();
-    for extra in [&[][..], &["--in-process"][..]] {
-        let out = diagnose_paths(&inputs, &base, extra);
-        let err = stderr(&out);
-        assert_eq!(out.status.code(), Some(2), "{extra:?}\n{err}");
-        let rows = json_lines(&stdout(&out));
-        let good = rows_of(&rows, "z_good.h5");
+    let runs = failing_runs_with_both_readers(&inputs, &base);
+    for (err, rows) in &runs {
+        let good = rows_of_file(rows, "z_good.h5");
         assert_eq!(good.len(), n, "the archive after the bad ones is diagnosed");
         assert!(good.iter().all(|r| r["error"].is_null()), "{good:?}");
 
         // One file error each, naming both sizes.
-        let huge = rows_of(&rows, "huge_unwritten.h5");
+        let huge = rows_of_file(rows, "huge_unwritten.h5");
         assert_eq!(huge.len(), 1, "{huge:?}");
         assert!(huge[0]["record"].is_null());
         let e = error_of(huge[0]);
@@ -203,7 +193,7 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
                 && e.contains("more than the 1 TB"),
             "{e}"
         );
-        let never = rows_of(&rows, "never_written.h5");
+        let never = rows_of_file(rows, "never_written.h5");
         assert_eq!(never.len(), 1, "{never:?}");
         let e = error_of(never[0]);
         assert!(
@@ -215,7 +205,7 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
 
         // Unwritten records are error rows; the written ones are diagnosed as the good file's.
         for (name, stored) in [("gzip.h5", n), ("contiguous.h5", n), ("half_written.h5", 0)] {
-            let got = rows_of(&rows, name);
+            let got = rows_of_file(rows, name);
             assert_eq!(got.len(), n, "{name}");
             for (k, r) in got.iter().enumerate() {
                 assert_eq!(r["record"], k);
@@ -230,7 +220,7 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
                 }
             }
         }
-        let part = rows_of(&rows, "part_written.h5");
+        let part = rows_of_file(rows, "part_written.h5");
         assert_eq!(part.len(), n);
         assert_eq!(part[0]["alr"], good[0]["alr"]);
         assert!(
@@ -244,7 +234,7 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
         assert!(part[2..].iter().all(|r| error_of(r).ends_with(NEVER)));
 
         // The report keeps every row; stderr shows five and counts the rest.
-        let sparse = rows_of(&rows, "sparse.h5");
+        let sparse = rows_of_file(rows, "sparse.h5");
         assert_eq!(sparse.len(), 40);
         assert_eq!(sparse[0]["alr"], good[0]["alr"]);
         assert!(sparse[1..].iter().all(|r| error_of(r).ends_with(NEVER)));
@@ -259,10 +249,9 @@ fn datasets_that_claim_more_than_they_store_cost_one_error_each_and_stall_nothin
             "{}",
             lines[5]
         );
-        reports.push(rows);
     }
     assert_eq!(
-        reports[0], reports[1],
+        runs[0].1, runs[1].1,
         "the worker answers as the in-process reader"
     );
 }

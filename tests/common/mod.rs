@@ -138,3 +138,24 @@ pub fn paper_box() -> (PathBuf, PathBuf) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
     (dir.join("fleet.h5"), dir.join("baseline.h5"))
 }
+
+/// The rows of the input file named `name`.
+pub fn rows_of_file<'a>(rows: &'a [serde_json::Value], name: &str) -> Vec<&'a serde_json::Value> {
+    rows.iter()
+        .filter(|r| r["file"].as_str().unwrap().ends_with(&format!("/{name}")))
+        .collect()
+}
+
+/// `diagnose_paths` of a run in which some rows fail (exit code 2): its stderr and rows, read
+/// by the worker process and then in-process.
+pub fn failing_runs_with_both_readers(
+    inputs: &Path,
+    base: &Path,
+) -> [(String, Vec<serde_json::Value>); 2] {
+    [&[][..], &["--in-process"][..]].map(|extra| {
+        let out = diagnose_paths(inputs, base, extra);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}\n{err}");
+        (err, json_lines(&stdout(&out)))
+    })
+}
