@@ -5,7 +5,7 @@ use clap::Args;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use super::progress::Progress;
+use super::progress::{ErrorLines, Progress};
 use super::{BackendArgs, GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
 use epicycle::backend::Backend;
 use epicycle::fleet::archive::{AttrValue, Layout};
@@ -183,9 +183,10 @@ pub struct SourceArgs {
     /// Known to about ±1 % is enough: the speed is refined from each record.
     #[arg(long, value_name = "RPM")]
     pub input_rpm: Option<f64>,
-    /// Records read and processed at a time (bounds memory).
-    #[arg(long, default_value_t = 64, value_name = "N")]
-    pub chunk_records: usize,
+    /// Records read and processed at a time (bounds memory) [default: as many as make 32 MiB
+    /// of samples].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    pub chunk_records: Option<u64>,
     /// MATLAB v7.3 .mat inputs (and baseline): the variable holding the records, an
     /// n_records × n_samples matrix. Other HDF5 files keep the --signal-dataset layout.
     #[arg(long, value_name = "NAME")]
@@ -230,7 +231,7 @@ impl SourceArgs {
             sample_rate_hz: self.sample_rate,
             input_rpm: self.input_rpm,
             gearbox,
-            chunk_records: self.chunk_records,
+            chunk_records: self.chunk_records.map_or(0, |n| n as usize),
             mat_layout,
             isolation,
         }
@@ -328,6 +329,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     }
     let mut summary = SummaryBuilder::default();
     let mut rows_written = 0usize;
+    let mut errors = ErrorLines::default();
     let result = run_job(
         &job,
         backend,
@@ -336,12 +338,14 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             streaming,
             summary: &mut summary,
             progress: &mut progress,
+            errors: &mut errors,
             quiet: args.quiet,
             rows: &mut rows_written,
             done: &done,
             last_opened: None,
         },
     );
+    errors.end_file(&progress);
     progress.finish();
     let run = match result {
         Ok(run) => run,
@@ -465,6 +469,7 @@ struct DiagnoseSink<'a> {
     streaming: Option<OutputFormat>,
     summary: &'a mut SummaryBuilder,
     progress: &'a mut Progress,
+    errors: &'a mut ErrorLines,
     quiet: bool,
     rows: &'a mut usize,
     /// Rows an earlier run wrote (--resume), for the progress.
@@ -475,8 +480,9 @@ struct DiagnoseSink<'a> {
 
 impl Sink for DiagnoseSink<'_> {
     fn row(&mut self, o: RecordOutcome) -> epicycle::error::Result<()> {
-        if let (Err(e), false) = (&o.result, self.quiet) {
-            self.progress.println(&format!("epicycle: error: {e}"));
+        if !self.quiet {
+            self.errors
+                .row(self.progress, &o.file, o.result.as_ref().err());
         }
         if let Some(j) = self.journal.as_mut() {
             j.append(&o)?;
@@ -597,7 +603,7 @@ fn plot(
     };
     let baseline = Trace {
         name: "baseline".into(),
-        signal: b,
+        signal: &b,
         input_rpm: rpm(&base, 0),
         sample_rate_hz: base.sample_rate_hz,
     };
@@ -620,7 +626,9 @@ fn plot(
             let Ok(mut r) = src.reader.read_records(i, 1) else {
                 continue;
             };
-            let Some(signal) = r.pop() else { continue };
+            let Some(signal) = r.pop() else {
+                continue;
+            };
             let name = format!("{stem}-r{i}");
             let drawn = record_figures(
                 plan,

@@ -11,7 +11,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::fleet::baseline::{Reference, References};
 use crate::fleet::record::RecordOutcome;
-use crate::fleet::source::{diagnose_measured, to_f32, Source, SourceOptions};
+use crate::fleet::source::{diagnose_measured, ReadRecord, Source, SourceOptions};
 
 /// Whether a (file, record) row is already done; `None` stands for the whole file.
 pub type Skip<'a> = &'a (dyn Fn(&Path, Option<usize>) -> bool + Sync);
@@ -105,9 +105,7 @@ enum Read {
     Opened(std::sync::Arc<Source>),
     Chunk {
         source: std::sync::Arc<Source>,
-        start: usize,
-        todo: Vec<usize>,
-        signals: Result<Vec<Vec<f32>>>,
+        records: Vec<ReadRecord>,
     },
 }
 
@@ -150,26 +148,12 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
                 .filter(|&r| !skip(path, Some(r)))
                 .collect();
             if !todo.is_empty() {
-                let signals = source.reader.read_records(start, count).map(to_f32);
-                // A chunk that failed as a whole (a damaged record, a worker crash) is read
-                // again record by record, so only the records that cannot be read fail.
-                let chunks = match signals {
-                    Err(_) if count > 1 && !source.reader.given_up() => todo
-                        .iter()
-                        .map(|&r| (r, vec![r], source.reader.read_records(r, 1).map(to_f32)))
-                        .collect(),
-                    signals => vec![(start, todo, signals)],
+                let chunk = Read::Chunk {
+                    records: source.read_chunk(start, count, &todo),
+                    source: source.clone(),
                 };
-                for (start, todo, signals) in chunks {
-                    let chunk = Read::Chunk {
-                        source: source.clone(),
-                        start,
-                        todo,
-                        signals,
-                    };
-                    if tx.send(chunk).is_err() {
-                        return;
-                    }
+                if tx.send(chunk).is_err() {
+                    return;
                 }
             }
             start += count;
@@ -244,18 +228,13 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                             vec![file_failed(source.path().to_path_buf(), e)]
                         }
                     },
-                    Read::Chunk {
-                        source,
-                        start,
-                        todo,
-                        signals,
-                    } => {
+                    Read::Chunk { source, records } => {
                         let Some(pb) = &current else {
                             continue;
                         };
                         let baseline = Some(pb.baseline.lines.as_slice());
-                        let measured = source
-                            .measure_chunk(&pb.plan, backend, baseline, start, signals, &todo)?;
+                        let measured =
+                            source.measure_chunk(&pb.plan, backend, baseline, records)?;
                         diagnose_measured(&pb.plan, &pb.baseline, &source, measured)
                     }
                 };

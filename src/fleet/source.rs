@@ -26,7 +26,8 @@ pub struct SourceOptions {
     pub sample_rate_hz: Option<f64>,
     pub input_rpm: Option<f64>,
     pub gearbox: Option<GearboxSpec>,
-    /// Records read at a time.
+    /// Records read at a time; 0: as many as make about [`CHUNK_BYTES`] of f32 samples, so
+    /// memory follows the record length, not the record count.
     pub chunk_records: usize,
     /// The layout of MATLAB v7.3 files (told apart by their header), e.g. from
     /// [`Layout::mat`]; other files keep `layout`. None: every file uses `layout`.
@@ -36,6 +37,11 @@ pub struct SourceOptions {
     /// library costs one file, not the run. None: read in this process.
     pub isolation: Option<PathBuf>,
 }
+
+/// Bytes of samples read at a time by default, so memory follows the record length: a chunk
+/// being computed, the next being read and what the allocator keeps of the last come to about
+/// three chunks (64 records of 2^20 samples peak near 290 MB; 64 MiB chunks gave 380 MB).
+pub const CHUNK_BYTES: usize = 32 << 20;
 
 /// An opened archive with its gearbox, sample rate and per-record speeds resolved.
 pub struct Source {
@@ -121,11 +127,14 @@ impl Source {
             }
         };
         Ok(Source {
-            reader,
             gearbox,
             sample_rate_hz,
             input_rpm,
-            chunk_records: options.chunk_records.max(1),
+            chunk_records: match options.chunk_records {
+                0 => (CHUNK_BYTES / (4 * reader.n_samples()).max(1)).max(1),
+                n => n,
+            },
+            reader,
         })
     }
 
@@ -138,57 +147,98 @@ impl Source {
         self.sample_rate_hz / self.reader.n_samples() as f64
     }
 
-    /// Measures the records `todo` of a chunk read from `start` (or failed to read) on the
-    /// backend, with ALRs against `baseline` when given. Only a backend failure is an `Err`.
+    /// Reads the records `todo` of the chunk `start..start + count`, in order. Records the
+    /// file never stored are not read. A chunk that fails as a whole (a damaged record, a
+    /// worker crash) is read again record by record, so only the records that cannot be read
+    /// fail.
+    pub(crate) fn read_chunk(&self, start: usize, count: usize, todo: &[usize]) -> Vec<ReadRecord> {
+        let cannot_read = |e: &Error| format!("cannot read: {e}");
+        let mut slots: Vec<Option<std::result::Result<Vec<f32>, String>>> = vec![None; count];
+        match self.reader.unwritten(start, count) {
+            Ok(unwritten) => {
+                for (record, reason) in unwritten {
+                    if let Some(s) = slots.get_mut(record.wrapping_sub(start)) {
+                        *s = Some(Err(reason));
+                    }
+                }
+            }
+            Err(e) => {
+                let reason = cannot_read(&e);
+                return todo.iter().map(|&r| (r, Err(reason.clone()))).collect();
+            }
+        }
+        let stored: Vec<usize> = todo
+            .iter()
+            .copied()
+            .filter(|&r| matches!(slots.get(r.wrapping_sub(start)), Some(None)))
+            .collect();
+        if let (Some(&first), Some(&last)) = (stored.first(), stored.last()) {
+            match self.reader.read_records(first, last + 1 - first) {
+                Ok(rows) => {
+                    // Rows between the stored ones read as fill: those keep their reason.
+                    for (i, row) in rows.into_iter().enumerate() {
+                        if let Some(s @ None) = slots.get_mut(first + i - start) {
+                            *s = Some(Ok(row));
+                        }
+                    }
+                }
+                Err(_) if stored.len() > 1 && !self.reader.given_up() => {
+                    for &r in &stored {
+                        slots[r - start] = Some(match self.reader.read_records(r, 1) {
+                            Ok(mut rows) => rows.pop().ok_or_else(|| FEWER.to_string()),
+                            Err(e) => Err(cannot_read(&e)),
+                        });
+                    }
+                }
+                Err(e) => {
+                    let reason = cannot_read(&e);
+                    for &r in &stored {
+                        slots[r - start] = Some(Err(reason.clone()));
+                    }
+                }
+            }
+        }
+        todo.iter()
+            .map(|&r| {
+                let got = slots.get_mut(r.wrapping_sub(start)).and_then(Option::take);
+                (r, got.unwrap_or_else(|| Err(FEWER.to_string())))
+            })
+            .collect()
+    }
+
+    /// Measures records as read by [`Self::read_chunk`] on the backend, with ALRs against
+    /// `baseline` when given. Only a backend failure is an `Err`.
     pub(crate) fn measure_chunk(
         &self,
         plan: &Plan,
         backend: &dyn Backend,
         baseline: Option<&[LineMeasure]>,
-        start: usize,
-        signals: Result<Vec<Vec<f32>>>,
-        todo: &[usize],
+        records: Vec<ReadRecord>,
     ) -> Result<Vec<(usize, std::result::Result<RecordMeasures, Error>)>> {
-        let signals = match signals {
-            Ok(s) => s,
-            Err(e) => {
-                return Ok(todo
-                    .iter()
-                    .map(|&record| {
-                        let reason = format!("cannot read: {e}");
-                        (record, Err(Error::record(self.path(), record, reason)))
-                    })
-                    .collect())
-            }
-        };
-        let present: Vec<usize> = todo
+        let raw: Vec<RawRecord> = records
             .iter()
-            .copied()
-            .filter(|&r| signals.get(r - start).is_some())
-            .collect();
-        let raw: Vec<RawRecord> = present
-            .iter()
-            .map(|&r| RawRecord {
-                samples: &signals[r - start],
-                input_rpm: self.input_rpm[r],
+            .filter_map(|(record, samples)| {
+                samples.as_ref().ok().map(|samples| RawRecord {
+                    samples,
+                    input_rpm: self.input_rpm[*record],
+                })
             })
             .collect();
         let mut measured = backend
             .measure_records(plan, self.sample_rate_hz, &raw, baseline)?
             .into_iter();
-        Ok(todo
+        Ok(records
             .iter()
-            .map(|&record| {
-                let r = if signals.get(record - start).is_some() {
-                    measured
+            .map(|(record, samples)| {
+                let r = match samples {
+                    Ok(_) => measured
                         .next()
-                        .unwrap_or_else(|| Err("the backend returned fewer records".into()))
-                } else {
-                    Err("the archive returned fewer records than asked".into())
+                        .unwrap_or_else(|| Err("the backend returned fewer records".into())),
+                    Err(reason) => Err(reason.clone()),
                 };
                 (
-                    record,
-                    r.map_err(|reason| Error::record(self.path(), record, reason)),
+                    *record,
+                    r.map_err(|reason| Error::record(self.path(), *record, reason)),
                 )
             })
             .collect())
@@ -208,22 +258,18 @@ impl Source {
         while start < n {
             let count = self.chunk_records.min(n - start);
             let todo: Vec<usize> = (start..start + count).collect();
-            let signals = self.reader.read_records(start, count).map(to_f32);
-            f(self.measure_chunk(plan, backend, baseline, start, signals, &todo)?)?;
+            let records = self.read_chunk(start, count, &todo);
+            f(self.measure_chunk(plan, backend, baseline, records)?)?;
             start += count;
         }
         Ok(())
     }
 }
 
-/// Records as f32 samples, the precision the spectrum runs in.
-// TODO(#13 reading): goes once the reader returns f32.
-pub(crate) fn to_f32(records: Vec<Vec<f64>>) -> Vec<Vec<f32>> {
-    records
-        .into_iter()
-        .map(|r| r.into_iter().map(|v| v as f32).collect())
-        .collect()
-}
+/// One record as read: its samples, or why it cannot be diagnosed.
+pub(crate) type ReadRecord = (usize, std::result::Result<Vec<f32>, String>);
+
+const FEWER: &str = "the archive returned fewer records than asked";
 
 /// Checks that a baseline belongs to the gearbox under test.
 pub fn check_same_gearbox(baseline: &GearboxSpec, test: &GearboxSpec, file: &Path) -> Result<()> {
@@ -563,10 +609,12 @@ fn baseline_spectra(
     let n = source.reader.n_samples();
     let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
     let take = count.max(1).min(source.reader.n_records());
-    let signals = to_f32(source.reader.read_records(0, take)?);
-    Ok(signals
-        .iter()
+    let todo: Vec<usize> = (0..take).collect();
+    Ok(source
+        .read_chunk(0, take, &todo)
+        .into_iter()
+        .filter_map(|(_, s)| s.ok())
         .filter(|s| crate::method::spectrum::sum(s).is_finite())
-        .map(|s| analyzer.analyze(s, n / 2))
+        .map(|s| analyzer.analyze(&s, n / 2))
         .collect())
 }

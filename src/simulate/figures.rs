@@ -248,7 +248,7 @@ pub fn predicted_spectra(
 /// One record to draw: its samples, nominal speed and a name for the legend.
 pub struct Trace<'a> {
     pub name: String,
-    pub signal: &'a [f64],
+    pub signal: &'a [f32],
     pub input_rpm: f64,
     pub sample_rate_hz: f64,
 }
@@ -274,8 +274,7 @@ pub fn record_figures(
     let analyzer = SpectrumAnalyzer::new(n, record.sample_rate_hz);
     let df = analyzer.df();
     let prep = |t: &Trace| {
-        let samples: Vec<f32> = t.signal[..n].iter().map(|&v| v as f32).collect();
-        prepare(plan, &analyzer, &samples, t.input_rpm).map_err(|reason| Error::Figure {
+        prepare(plan, &analyzer, &t.signal[..n], t.input_rpm).map_err(|reason| Error::Figure {
             path: dir.to_path_buf(),
             reason: format!("{}: {reason}", t.name),
         })
