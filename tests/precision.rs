@@ -217,7 +217,7 @@ fn f32_diagnoses_match_f64_on_the_bundled_dataset() {
             .unwrap()
             .into_iter()
             .zip(&s.input_rpm)
-            .map(|(r, &rpm)| (r.into_iter().map(|v| v as f32).collect(), rpm))
+            .map(|(r, &rpm)| (r, rpm))
             .collect()
     };
     let pairs = both(&plan, test.sample_rate_hz, &records(&base), &records(&test));

@@ -603,7 +603,7 @@ fn plot(
     };
     let baseline = Trace {
         name: "baseline".into(),
-        signal: &b,
+        signal: b,
         input_rpm: rpm(&base, 0),
         sample_rate_hz: base.sample_rate_hz,
     };
