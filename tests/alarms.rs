@@ -190,3 +190,49 @@ fn a_saved_baseline_keeps_the_spread_and_its_alarms() {
         assert_eq!(a["location"], s["location"]);
     }
 }
+
+/// Under ±3 % speed drift the harmonics are chosen from the tracked baseline spectra, the
+/// spectra the diagnosis uses: the same as at constant speed. Untracked, the drift smears
+/// harmonic 2 under the prominence gate (1, 3 were chosen).
+#[test]
+fn drift_leaves_the_harmonic_choice_as_at_constant_speed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut chosen = Vec::new();
+    for speed in ["constant", "drift"] {
+        let d = dir.path().join(speed);
+        let o = epicycle(&[
+            "synth",
+            "--output-dir",
+            d.to_str().unwrap(),
+            "--samples",
+            "160000",
+            "--sample-rate",
+            "20000",
+            "--baseline-records",
+            "3",
+            "--healthy-records",
+            "1",
+            "--depths",
+            "0.2",
+            "--seed",
+            "5",
+            "--speed",
+            speed,
+            "--speed-depth",
+            "0.03",
+            "--harmonic-gains",
+            "1:1,2:0.3,3:0.3",
+        ]);
+        assert!(o.status.success(), "synth: {}", stderr(&o));
+        let (rows, _) = diagnose(&d, None, &[]);
+        let harmonics: Vec<Value> = rows.iter().map(|r| r["harmonics"].clone()).collect();
+        assert!(harmonics.windows(2).all(|w| w[0] == w[1]), "{harmonics:?}");
+        // The ring fault of depth 0.2 is found under the drift too.
+        for r in &rows {
+            assert_eq!(r["location"].as_str().unwrap(), truth(r), "{speed}: {r}");
+        }
+        chosen.push(harmonics[0].clone());
+    }
+    assert_eq!(chosen[0], serde_json::json!([1, 2, 3]));
+    assert_eq!(chosen[1], chosen[0], "drift changed the harmonic choice");
+}

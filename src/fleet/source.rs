@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::backend::cpu::record_alr;
+use crate::backend::cpu::{diagnosed_spectrum, record_alr};
 use crate::backend::{Backend, RawRecord, RecordMeasures};
 use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
@@ -18,6 +18,7 @@ use crate::method::indicator::{
 };
 use crate::method::plan::Plan;
 use crate::method::spectrum::SpectrumAnalyzer;
+use crate::method::track::TrackingMode;
 
 /// How to read an archive, and what the user supplies or overrides.
 #[derive(Clone, Debug, Default)]
@@ -568,7 +569,13 @@ pub fn plan_for(
     let choice = match config.harmonics.choose {
         crate::method::plan::HarmonicsMode::Fixed => None,
         crate::method::plan::HarmonicsMode::Auto => {
-            let spectra = baseline_spectra(baseline, config.harmonics.records)?;
+            // The records are tracked as the diagnosis would track them, by a plan on the
+            // configured harmonics; one that cannot be built leaves them untracked.
+            let tracking = match config.tracking.mode {
+                TrackingMode::Off => None,
+                _ => Plan::new(gearbox.clone(), config.clone(), nominal_rpm, resolution).ok(),
+            };
+            let spectra = baseline_spectra(baseline, config.harmonics.records, tracking.as_ref())?;
             if spectra.is_empty() {
                 return Err(Error::Baseline {
                     file: baseline.path().to_path_buf(),
@@ -601,10 +608,11 @@ pub fn plan_for(
 }
 
 /// Full spectra of the first `count` baseline records with finite samples, for the harmonic
-/// choice.
+/// choice: order tracked as `tracking`'s plan would track them, when there is one.
 fn baseline_spectra(
     source: &Source,
     count: usize,
+    tracking: Option<&Plan>,
 ) -> Result<Vec<crate::method::spectrum::Spectrum>> {
     let n = source.reader.n_samples();
     let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
@@ -613,8 +621,11 @@ fn baseline_spectra(
     Ok(source
         .read_chunk(0, take, &todo)
         .into_iter()
-        .filter_map(|(_, s)| s.ok())
-        .filter(|s| crate::method::spectrum::sum(s).is_finite())
-        .map(|s| analyzer.analyze(&s, n / 2))
+        .filter_map(|(r, s)| s.ok().map(|s| (r, s)))
+        .filter(|(_, s)| crate::method::spectrum::sum(s).is_finite())
+        .filter_map(|(r, s)| match tracking {
+            Some(plan) => diagnosed_spectrum(plan, &analyzer, &s, source.input_rpm[r]),
+            None => Some(analyzer.analyze(&s, n / 2)),
+        })
         .collect())
 }

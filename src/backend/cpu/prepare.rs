@@ -125,6 +125,55 @@ pub fn prepare<A: Transform>(
     })
 }
 
+/// The whole spectrum (to the Nyquist bin) of a record as the diagnosis will see it: order
+/// tracked first when `plan` would track it (a smeared line under `auto`, always under `on`),
+/// so that the mesh harmonics are chosen from the spectra the combs will read (issue #11). A
+/// tracked record reads as if at its tracked mean speed. `None` for non-finite samples.
+pub fn diagnosed_spectrum<A: Transform>(
+    plan: &Plan,
+    analyzer: &A,
+    signal: &[f32],
+    input_rpm: f64,
+) -> Option<Spectrum> {
+    let total = spectrum::sum(signal);
+    if !total.is_finite() || signal.len() != analyzer.n_samples() {
+        return None;
+    }
+    let (n, df, scale) = (analyzer.n_samples(), analyzer.df(), analyzer.scale());
+    let fc = input_rpm / 60.0;
+    analyzer.transform(signal, total / n as f64, |x| {
+        let first = Spectrum::from_bins(x, n / 2, scale, df);
+        let wanted = fc.is_finite()
+            && fc > 0.0
+            && match plan.config.tracking.mode {
+                TrackingMode::Off => false,
+                TrackingMode::On => true,
+                TrackingMode::Auto => line_is_smeared(plan, &first, fc),
+            };
+        if !wanted {
+            return Some(first);
+        }
+        let (tracked, _, _) = track(
+            signal,
+            x,
+            df * n as f64,
+            fc,
+            &plan.track_target,
+            TrackingMode::On,
+            plan.max_order / df,
+        );
+        match tracked {
+            Some(resampled) => {
+                let mean = spectrum::sum(&resampled) / n as f64;
+                analyzer.transform(&resampled, mean, |y| {
+                    Some(Spectrum::from_bins(y, n / 2, scale, df))
+                })
+            }
+            None => Some(first),
+        }
+    })
+}
+
 /// Steps 2 on, from the transform the spectrum came from: noise floors, refined speed, bands
 /// and envelope lines.
 fn finish<B: Bin>(
