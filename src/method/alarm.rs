@@ -196,6 +196,26 @@ fn level(scores: &[Option<f64>], config: &AlarmConfig, floor: f64) -> Option<f64
     Some((m + config.k * scale).max(floor))
 }
 
+/// One witness's learnt levels: each hypothesis's from its leave-one-out scores, or the floor
+/// on `silent_lines_factor` times the lines where the healthy records never assessed it.
+fn learn(
+    levels: &mut [f64; 3],
+    lines: &mut [usize; 3],
+    scores: &[Vec<Option<f64>>; 3],
+    floor: f64,
+    config: &AlarmConfig,
+) {
+    for i in 0..3 {
+        match level(&scores[i], config, floor) {
+            Some(a) => levels[i] = a,
+            None => {
+                levels[i] = floor;
+                lines[i] *= config.silent_lines_factor.max(1);
+            }
+        }
+    }
+}
+
 /// The alarms a record is judged against: learnt from `spread` (of a baseline of
 /// `baseline_records` records) when it holds at least `min_records` records and learning is
 /// on, else the fixed levels. The second value says why the fixed levels serve when learning
@@ -225,32 +245,26 @@ pub fn alarms(
     };
     let mut out = fixed;
     out.records = records;
-    let factor = config.silent_lines_factor.max(1);
     if !config.fixed_alr {
         out.alr_source = AlarmSource::Baseline;
-        for f in Fault::ALL {
-            let i = f.index();
-            match level(&spread.alr[i], config, config.alr_floor) {
-                Some(a) => out.alr[i] = a,
-                None => {
-                    out.alr[i] = config.alr_floor;
-                    out.alr_lines[i] = fixed.alr_lines[i] * factor;
-                }
-            }
-        }
+        learn(
+            &mut out.alr,
+            &mut out.alr_lines,
+            &spread.alr,
+            config.alr_floor,
+            config,
+        );
     }
     if !config.fixed_envelope {
         out.envelope_source = AlarmSource::Baseline;
-        for f in Fault::ALL {
-            let i = f.index();
-            match level(&spread.envelope[i], config, config.envelope_floor) {
-                Some(a) => out.envelope[i] = a,
-                None => {
-                    out.envelope[i] = config.envelope_floor;
-                    out.envelope_lines[i] = fixed.envelope_lines[i] * factor;
-                }
-            }
-        }
+        let (levels, lines) = (&mut out.envelope, &mut out.envelope_lines);
+        learn(
+            levels,
+            lines,
+            &spread.envelope,
+            config.envelope_floor,
+            config,
+        );
     }
     (out, None)
 }
