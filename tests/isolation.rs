@@ -193,6 +193,16 @@ fn in_process_reading_gives_the_same_rows() {
     let rows = json_lines(&stdout(&worker));
     assert!(!rows.is_empty());
     assert_eq!(rows, json_lines(&stdout(&local)));
+    // The worker's records come through a scratch file by default; through its pipe alike.
+    let piped = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(["diagnose", test.to_str().unwrap(), "--baseline"])
+        .arg(&base)
+        .args(["--format", "json", "--chunk-records", "3"])
+        .env(epicycle::fleet::ingest::PIPE_ONLY_ENV, "1")
+        .output()
+        .unwrap();
+    assert!(piped.status.success(), "{}", stderr(&piped));
+    assert_eq!(rows, json_lines(&stdout(&piped)));
 }
 
 /// Live child processes of this test process whose command line mentions `file`.

@@ -69,6 +69,9 @@ pub enum Command {
 pub struct ReadWorkerArgs {
     pub file: PathBuf,
     pub layout_json: String,
+    /// A scratch file (in shared memory) the records are written to instead of the pipe.
+    #[arg(long)]
+    pub scratch: Option<PathBuf>,
 }
 
 pub enum Outcome {
@@ -95,6 +98,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             let _ = epicycle::fleet::ingest::serve(
                 &a.file,
                 &a.layout_json,
+                a.scratch.as_deref(),
                 &mut stdin.lock(),
                 &mut std::io::BufWriter::with_capacity(1 << 20, stdout.lock()),
             );

@@ -215,6 +215,9 @@ const MAX_CRASHES_IN_A_ROW: u32 = 3;
 #[derive(Debug)]
 struct WorkerProc {
     child: Child,
+    /// The records come through this file, which the worker writes, when there is one; the
+    /// pipe then carries only the frames that say so.
+    scratch: Option<std::fs::File>,
     stdin: Option<BufWriter<ChildStdin>>,
     stdout: BufReader<ChildStdout>,
     stderr_tail: Arc<Mutex<Vec<u8>>>,
@@ -364,11 +367,15 @@ impl WorkerReader {
         let count = (end - start) as u64;
         // The last chunk lets the worker go.
         self.with_worker(end == n, |proc| {
-            let len = proc.request(b'R', start as u64, count, b'D', u64::MAX)?;
-            let want = count
-                .saturating_mul(m as u64)
-                .saturating_mul(4)
-                .saturating_add(16);
+            let through_scratch = proc.scratch.is_some();
+            let tag = if through_scratch { b'S' } else { b'D' };
+            let len = proc.request(b'R', start as u64, count, tag, u64::MAX)?;
+            let bulk = count.saturating_mul(m as u64).saturating_mul(4);
+            let want = if through_scratch {
+                16
+            } else {
+                bulk.saturating_add(16)
+            };
             if len != want {
                 return Err(proc.kill(format!(
                     "the reader process answered records {start}..{end} with {len} bytes, not \
@@ -382,9 +389,24 @@ impl WorkerReader {
             }
             // Straight into the records' buffers: no copy of the bulk data.
             (start..end)
-                .map(|_| {
+                .enumerate()
+                .map(|(i, _)| {
                     let mut row = vec![0.0f32; m];
-                    proc.payload(bytemuck::cast_slice_mut(&mut row))?;
+                    match &proc.scratch {
+                        Some(file) => {
+                            use std::os::unix::fs::FileExt;
+                            let at = (i * m * 4) as u64;
+                            if let Err(e) =
+                                file.read_exact_at(bytemuck::cast_slice_mut(&mut row), at)
+                            {
+                                return Err(proc.kill(format!(
+                                    "cannot read the reader process's records from its scratch \
+                                     file: {e}"
+                                )));
+                            }
+                        }
+                        None => proc.payload(bytemuck::cast_slice_mut(&mut row))?,
+                    }
                     if cfg!(target_endian = "big") {
                         row.iter_mut()
                             .for_each(|v| *v = f32::from_bits(u32::from_le(v.to_bits())));
@@ -469,10 +491,13 @@ fn start_worker(
     path: &Path,
     layout_json: &str,
 ) -> std::result::Result<(WorkerProc, WorkerMeta, Vec<f64>), String> {
-    let mut child = Command::new(exe)
-        .arg(WORKER_SUBCOMMAND)
-        .arg(path)
-        .arg(layout_json)
+    let scratch = scratch_file();
+    let mut command = Command::new(exe);
+    command.arg(WORKER_SUBCOMMAND).arg(path).arg(layout_json);
+    if let Some(s) = &scratch {
+        command.arg("--scratch").arg(s.path());
+    }
+    let mut child = command
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -502,6 +527,7 @@ fn start_worker(
     let watchdog = Watchdog::start(child.id(), read_timeout());
     let mut proc = WorkerProc {
         child,
+        scratch: None,
         stdin,
         stdout,
         stderr_tail,
@@ -509,6 +535,9 @@ fn start_worker(
         watchdog,
     };
     let rpm = f64s(&proc.expect_frame(b'P', MAX_META_BYTES)?);
+    // The worker has opened the scratch file before its first frame: its name can go, so
+    // nothing is left in /dev/shm whatever becomes of either process.
+    proc.scratch = scratch.and_then(|s| s.reopen().ok());
     let meta: WorkerMeta = serde_json::from_slice(&proc.expect_frame(b'M', MAX_META_BYTES)?)
         .map_err(|e| format!("the reader process sent bad metadata: {e}"))?;
     if meta.has_rpm && rpm.len() != meta.n_records {
@@ -519,6 +548,29 @@ fn start_worker(
         ));
     }
     Ok((proc, meta, rpm))
+}
+
+/// `1`: the records come through the worker's pipe, not a scratch file (tests, and systems
+/// where neither /dev/shm nor the temporary directory can hold one).
+pub const PIPE_ONLY_ENV: &str = "EPICYCLE_WORKER_PIPE_ONLY";
+
+/// A scratch file for a worker's records, in shared memory where there is some: a chunk then
+/// crosses in one write and one read, not through a pipe a megabyte at a time (2-3× faster
+/// here). None: the records come through the pipe.
+fn scratch_file() -> Option<tempfile::NamedTempFile> {
+    if std::env::var_os(PIPE_ONLY_ENV).is_some_and(|v| v == "1") {
+        return None;
+    }
+    let shm = Path::new("/dev/shm");
+    let dir = if shm.is_dir() {
+        shm.to_path_buf()
+    } else {
+        std::env::temp_dir()
+    };
+    tempfile::Builder::new()
+        .prefix(".epicycle-worker-")
+        .tempfile_in(dir)
+        .ok()
 }
 
 /// A 1 MiB pipe for the records (Linux; 64 KiB by default): a record then crosses in a few
@@ -783,10 +835,16 @@ fn crash() -> ! {
 pub fn serve(
     path: &Path,
     layout_json: &str,
+    scratch: Option<&Path>,
     input: &mut impl Read,
     output: &mut impl Write,
 ) -> std::io::Result<()> {
     limit_memory();
+    // Opened before the first frame: the parent removes its name after that frame.
+    let scratch = match scratch {
+        Some(p) => Some(std::fs::OpenOptions::new().write(true).open(p)?),
+        None => None,
+    };
     let hook = test_hook(CRASH_HOOK_ENV, path);
     let hang = test_hook(HANG_HOOK_ENV, path);
     if hook.contains(&None) {
@@ -854,6 +912,24 @@ pub fn serve(
             hang_forever();
         }
         match reader.read_records(start as usize, count as usize) {
+            Ok(rows) if scratch.is_some() => {
+                use std::os::unix::fs::FileExt;
+                let file = scratch.as_ref().expect("matched");
+                let mut at = 0u64;
+                for row in &rows {
+                    let bytes: std::borrow::Cow<[u8]> = if cfg!(target_endian = "little") {
+                        bytemuck::cast_slice(row).into()
+                    } else {
+                        row.iter()
+                            .flat_map(|v| v.to_le_bytes())
+                            .collect::<Vec<u8>>()
+                            .into()
+                    };
+                    file.write_all_at(&bytes, at)?;
+                    at += bytes.len() as u64;
+                }
+                write_frame(output, b'S', &[&chunk_header(start, rows.len() as u64)])?;
+            }
             Ok(rows) => {
                 let head = chunk_header(start, rows.len() as u64);
                 let mut parts: Vec<std::borrow::Cow<[u8]>> = vec![head[..].into()];
