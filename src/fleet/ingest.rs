@@ -917,14 +917,7 @@ pub fn serve(
                 let file = scratch.as_ref().expect("matched");
                 let mut at = 0u64;
                 for row in &rows {
-                    let bytes: std::borrow::Cow<[u8]> = if cfg!(target_endian = "little") {
-                        bytemuck::cast_slice(row).into()
-                    } else {
-                        row.iter()
-                            .flat_map(|v| v.to_le_bytes())
-                            .collect::<Vec<u8>>()
-                            .into()
-                    };
+                    let bytes = le_bytes(row);
                     file.write_all_at(&bytes, at)?;
                     at += bytes.len() as u64;
                 }
@@ -933,21 +926,24 @@ pub fn serve(
             Ok(rows) => {
                 let head = chunk_header(start, rows.len() as u64);
                 let mut parts: Vec<std::borrow::Cow<[u8]>> = vec![head[..].into()];
-                for row in &rows {
-                    parts.push(if cfg!(target_endian = "little") {
-                        bytemuck::cast_slice(row).into()
-                    } else {
-                        row.iter()
-                            .flat_map(|v| v.to_le_bytes())
-                            .collect::<Vec<u8>>()
-                            .into()
-                    });
-                }
+                parts.extend(rows.iter().map(|r| le_bytes(r)));
                 let parts: Vec<&[u8]> = parts.iter().map(|p| p.as_ref()).collect();
                 write_frame(output, b'D', &parts)?;
             }
             Err(e) => write_frame(output, b'E', &[reason_of(&e).as_bytes()])?,
         }
+    }
+}
+
+/// A record's samples as little-endian bytes, borrowed where the machine is little-endian.
+fn le_bytes(row: &[f32]) -> std::borrow::Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        bytemuck::cast_slice(row).into()
+    } else {
+        row.iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>()
+            .into()
     }
 }
 
