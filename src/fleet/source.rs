@@ -484,6 +484,7 @@ pub(crate) fn diagnose_measured(
     source: &Source,
     chunk: Vec<(usize, std::result::Result<RecordMeasures, Error>)>,
 ) -> Vec<RecordOutcome> {
+    let (alarms, _) = alarms_for(plan, baseline);
     chunk
         .into_iter()
         .map(|(record, r)| {
@@ -494,7 +495,7 @@ pub(crate) fn diagnose_measured(
                 id: meta.id,
                 label: meta.label,
                 input_rpm: source.input_rpm.get(record).copied(),
-                result: r.map(|m| diagnosis(plan, baseline, m)),
+                result: r.map(|m| judged(plan, baseline, m, &alarms)),
             }
         })
         .collect()
@@ -504,11 +505,15 @@ pub(crate) fn diagnose_measured(
 /// exclusive and shared lines, the envelope witness, location and severity, judged against
 /// the baseline's alarms.
 pub fn diagnosis(plan: &Plan, baseline: &Baseline, m: RecordMeasures) -> Diagnosis {
+    judged(plan, baseline, m, &alarms_for(plan, baseline).0)
+}
+
+/// [`diagnosis`] with the baseline's alarms already learnt (once per chunk, not per record).
+fn judged(plan: &Plan, baseline: &Baseline, m: RecordMeasures, alarms: &Alarms) -> Diagnosis {
     // The backend was given the baseline; the CPU's ALR stands in otherwise.
     let alr = m
         .alr
         .unwrap_or_else(|| record_alr(plan, &m.lines, &baseline.lines));
-    let (alarms, _) = alarms_for(plan, baseline);
     let v = judge(
         plan,
         &m.lines,
@@ -516,7 +521,7 @@ pub fn diagnosis(plan: &Plan, baseline: &Baseline, m: RecordMeasures) -> Diagnos
         alr,
         &m.envelope,
         &baseline.envelope,
-        &alarms,
+        alarms,
     );
     Diagnosis {
         carrier_hz: m.carrier_hz,
@@ -531,7 +536,7 @@ pub fn diagnosis(plan: &Plan, baseline: &Baseline, m: RecordMeasures) -> Diagnos
         evidence: v.evidence,
         confidence: v.confidence,
         harmonics: plan.harmonics().to_vec(),
-        alarms,
+        alarms: *alarms,
         margin: v.decision.margin,
     }
 }
