@@ -4,13 +4,26 @@
 
 mod common;
 
-use common::{epicycle, stderr, stdout};
+use common::{diagnose_paths, epicycle, json_lines, stderr, stdout};
 use serde_json::Value;
 use std::path::Path;
 
 /// `synth` of the paper's box at 10 dB, 8 s at 20 kHz, as the issue measured it.
 fn synth(dir: &Path, seed: u64, baseline: usize, healthy: usize, depths: &str) {
-    let o = epicycle(&[
+    synth_with(dir, seed, baseline, healthy, depths, &[]);
+}
+
+/// [`synth`] with further `synth` options.
+fn synth_with(
+    dir: &Path,
+    seed: u64,
+    baseline: usize,
+    healthy: usize,
+    depths: &str,
+    extra: &[&str],
+) {
+    let (baseline, healthy, seed) = (baseline.to_string(), healthy.to_string(), seed.to_string());
+    let mut args = vec![
         "synth",
         "--output-dir",
         dir.to_str().unwrap(),
@@ -21,36 +34,25 @@ fn synth(dir: &Path, seed: u64, baseline: usize, healthy: usize, depths: &str) {
         "--snr-db",
         "10",
         "--baseline-records",
-        &baseline.to_string(),
+        &baseline,
         "--healthy-records",
-        &healthy.to_string(),
+        &healthy,
         "--depths",
         depths,
         "--seed",
-        &seed.to_string(),
-    ]);
+        &seed,
+    ];
+    args.extend_from_slice(extra);
+    let o = epicycle(&args);
     assert!(o.status.success(), "synth: {}", stderr(&o));
 }
 
 /// `diagnose` of `dir`'s fleet against its baseline (or `baseline`), JSON rows.
 fn diagnose(dir: &Path, baseline: Option<&Path>, extra: &[&str]) -> (Vec<Value>, String) {
     let base = baseline.map_or(dir.join("baseline.h5"), Path::to_path_buf);
-    let fleet = dir.join("fleet.h5");
-    let mut args = vec![
-        "diagnose",
-        fleet.to_str().unwrap(),
-        "--baseline",
-        base.to_str().unwrap(),
-        "--format",
-        "json",
-    ];
-    args.extend_from_slice(extra);
-    let o = epicycle(&args);
+    let o = diagnose_paths(&dir.join("fleet.h5"), &base, extra);
     assert_eq!(o.status.code(), Some(0), "diagnose: {}", stderr(&o));
-    let rows: Vec<Value> = stdout(&o)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("a JSON row"))
-        .collect();
+    let rows = json_lines(&stdout(&o));
     assert!(!rows.is_empty(), "no rows: {}", stderr(&o));
     (rows, stderr(&o))
 }
@@ -200,30 +202,21 @@ fn drift_leaves_the_harmonic_choice_as_at_constant_speed() {
     let mut chosen = Vec::new();
     for speed in ["constant", "drift"] {
         let d = dir.path().join(speed);
-        let o = epicycle(&[
-            "synth",
-            "--output-dir",
-            d.to_str().unwrap(),
-            "--samples",
-            "160000",
-            "--sample-rate",
-            "20000",
-            "--baseline-records",
-            "3",
-            "--healthy-records",
-            "1",
-            "--depths",
+        synth_with(
+            &d,
+            5,
+            3,
+            1,
             "0.2",
-            "--seed",
-            "5",
-            "--speed",
-            speed,
-            "--speed-depth",
-            "0.03",
-            "--harmonic-gains",
-            "1:1,2:0.3,3:0.3",
-        ]);
-        assert!(o.status.success(), "synth: {}", stderr(&o));
+            &[
+                "--speed",
+                speed,
+                "--speed-depth",
+                "0.03",
+                "--harmonic-gains",
+                "1:1,2:0.3,3:0.3",
+            ],
+        );
         let (rows, _) = diagnose(&d, None, &[]);
         let harmonics: Vec<Value> = rows.iter().map(|r| r["harmonics"].clone()).collect();
         assert!(harmonics.windows(2).all(|w| w[0] == w[1]), "{harmonics:?}");
