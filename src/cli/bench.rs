@@ -173,7 +173,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         let reader = ArchiveReader::open(&path, &Layout::default())?;
         let mut start = 0;
         while start < n {
-            std::hint::black_box(reader.read_records(start, 16)?);
+            std::hint::black_box(reader.read_block(start, 16)?);
             start += 16;
         }
         st.read = t.elapsed().as_secs_f64();
@@ -185,7 +185,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
             let reader = Reader::open(&path, &Layout::default(), Some(&exe))?;
             let mut start = 0;
             while start < n {
-                std::hint::black_box(reader.read_records(start, 16)?);
+                std::hint::black_box(reader.read_block(start, 16)?);
                 start += 16;
             }
             drop(reader);

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::fleet::archive::{ArchiveReader, Layout, RecordMeta};
+use crate::fleet::samples::{Block, Samples};
 use crate::method::geometry::GearboxSpec;
 
 /// The hidden subcommand the binary answers as a worker.
@@ -163,11 +164,24 @@ impl Reader {
         }
     }
 
-    /// See [`ArchiveReader::read_records`].
+    /// See [`ArchiveReader::read_block`]: a chunk in one block, which a worker reads into
+    /// shared memory that this process reads in place.
+    pub fn read_block(&self, start: usize, count: usize) -> Result<Vec<Samples>> {
+        match self {
+            Reader::Local(r) => r.read_block(start, count),
+            Reader::Worker(w) => w.read_block(start, count),
+        }
+    }
+
+    /// See [`ArchiveReader::read_records`]: one Vec per record (a copy of the block).
     pub fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f32>>> {
         match self {
             Reader::Local(r) => r.read_records(start, count),
-            Reader::Worker(w) => w.read_records(start, count),
+            Reader::Worker(w) => Ok(w
+                .read_block(start, count)?
+                .iter()
+                .map(|r| r.to_vec())
+                .collect()),
         }
     }
 }
@@ -215,9 +229,9 @@ const MAX_CRASHES_IN_A_ROW: u32 = 3;
 #[derive(Debug)]
 struct WorkerProc {
     child: Child,
-    /// The records come through this file, which the worker writes, when there is one; the
-    /// pipe then carries only the frames that say so.
-    scratch: Option<std::fs::File>,
+    /// The records come through this file, which the worker reads them into, when there is
+    /// one; the pipe then carries only the frames that say so.
+    scratch: Option<ScratchPool>,
     stdin: Option<BufWriter<ChildStdin>>,
     stdout: BufReader<ChildStdout>,
     stderr_tail: Arc<Mutex<Vec<u8>>>,
@@ -357,63 +371,57 @@ impl WorkerReader {
         })
     }
 
-    fn read_records(&self, start: usize, count: usize) -> Result<Vec<Vec<f32>>> {
+    fn read_block(&self, start: usize, count: usize) -> Result<Vec<Samples>> {
         let n = self.meta.n_records;
         let end = start.saturating_add(count).min(n);
         if start >= end {
             return Ok(Vec::new());
         }
         let m = self.meta.n_samples;
-        let count = (end - start) as u64;
+        let count = end - start;
+        let bulk = (count as u64).saturating_mul(m as u64).saturating_mul(4);
         // The last chunk lets the worker go.
         self.with_worker(end == n, |proc| {
-            let through_scratch = proc.scratch.is_some();
-            let tag = if through_scratch { b'S' } else { b'D' };
-            let len = proc.request(b'R', start as u64, count, tag, u64::MAX)?;
-            let bulk = count.saturating_mul(m as u64).saturating_mul(4);
-            let want = if through_scratch {
-                16
-            } else {
-                bulk.saturating_add(16)
+            let region = match proc.scratch.as_mut().map(|pool| pool.region(bulk)) {
+                Some(Ok(region)) => Some(region),
+                // No room for it: the pipe from now on.
+                Some(Err(_)) => {
+                    proc.scratch = None;
+                    None
+                }
+                None => None,
             };
-            if len != want {
+            let (start, count) = (start as u64, count as u64);
+            let Some((offset, map)) = region else {
+                let len = proc.request(b'R', start, count, &[], b'D', u64::MAX)?;
+                if len != bulk.saturating_add(16) {
+                    return Err(proc.kill(format!(
+                        "the reader process answered records {start}..{end} with {len} bytes, \
+                         not {}",
+                        bulk.saturating_add(16)
+                    )));
+                }
+                proc.check_chunk_header(start, count)?;
+                // Straight into the block: no copy of the bulk data.
+                let mut values = vec![0.0f32; count as usize * m];
+                proc.payload(bytemuck::cast_slice_mut(&mut values))?;
+                if cfg!(target_endian = "big") {
+                    values
+                        .iter_mut()
+                        .for_each(|v| *v = f32::from_bits(u32::from_le(v.to_bits())));
+                }
+                return Ok(Block::heap(values, m).records(count as usize));
+            };
+            let len = proc.request(b'W', start, count, &offset.to_le_bytes(), b'S', 16)?;
+            if len != 16 {
                 return Err(proc.kill(format!(
-                    "the reader process answered records {start}..{end} with {len} bytes, not \
-                     {want}"
+                    "the reader process answered records {start}..{end} with a {len}-byte frame"
                 )));
             }
-            let mut head = [0u8; 16];
-            proc.payload(&mut head)?;
-            if head != chunk_header(start as u64, count) {
-                return Err(proc.kill("the reader process sent the wrong records".into()));
-            }
-            // Straight into the records' buffers: no copy of the bulk data.
-            (start..end)
-                .enumerate()
-                .map(|(i, _)| {
-                    let mut row = vec![0.0f32; m];
-                    match &proc.scratch {
-                        Some(file) => {
-                            use std::os::unix::fs::FileExt;
-                            let at = (i * m * 4) as u64;
-                            if let Err(e) =
-                                file.read_exact_at(bytemuck::cast_slice_mut(&mut row), at)
-                            {
-                                return Err(proc.kill(format!(
-                                    "cannot read the reader process's records from its scratch \
-                                     file: {e}"
-                                )));
-                            }
-                        }
-                        None => proc.payload(bytemuck::cast_slice_mut(&mut row))?,
-                    }
-                    if cfg!(target_endian = "big") {
-                        row.iter_mut()
-                            .for_each(|v| *v = f32::from_bits(u32::from_le(v.to_bits())));
-                    }
-                    Ok(row)
-                })
-                .collect()
+            proc.check_chunk_header(start, count)?;
+            let block = Block::mapped(map, m)
+                .ok_or_else(|| proc.kill("the scratch mapping is not f32-aligned".into()))?;
+            Ok(block.records(count as usize))
         })
     }
 
@@ -422,7 +430,7 @@ impl WorkerReader {
             return Ok(Vec::new());
         }
         self.with_worker(false, |proc| {
-            let len = proc.request(b'U', start as u64, count as u64, b'U', MAX_META_BYTES)?;
+            let len = proc.request(b'U', start as u64, count as u64, &[], b'U', MAX_META_BYTES)?;
             let mut list = vec![0u8; len as usize];
             proc.payload(&mut list)?;
             serde_json::from_slice(&list).map_err(|e| {
@@ -537,7 +545,7 @@ fn start_worker(
     let rpm = f64s(&proc.expect_frame(b'P', MAX_META_BYTES)?);
     // The worker has opened the scratch file before its first frame: its name can go, so
     // nothing is left in /dev/shm whatever becomes of either process.
-    proc.scratch = scratch.and_then(|s| s.reopen().ok());
+    proc.scratch = scratch.and_then(|s| s.reopen().ok()).map(ScratchPool::new);
     let meta: WorkerMeta = serde_json::from_slice(&proc.expect_frame(b'M', MAX_META_BYTES)?)
         .map_err(|e| format!("the reader process sent bad metadata: {e}"))?;
     if meta.has_rpm && rpm.len() != meta.n_records {
@@ -573,6 +581,117 @@ fn scratch_file() -> Option<tempfile::NamedTempFile> {
         .ok()
 }
 
+/// Regions of the scratch file start on this boundary (a multiple of any page size).
+const REGION_ALIGN: u64 = 2 << 20;
+
+/// The parent's side of the scratch file: regions, each mapped once here. A chunk is read into
+/// a region no record still uses (only the pool holds its mapping), so the worker never
+/// writes under a record being computed; a run holds as many regions as chunks alive at once
+/// (two or three).
+#[derive(Debug)]
+struct ScratchPool {
+    file: std::fs::File,
+    regions: Vec<(u64, Arc<memmap2::Mmap>)>,
+    end: u64,
+}
+
+impl ScratchPool {
+    fn new(file: std::fs::File) -> Self {
+        ScratchPool {
+            file,
+            regions: Vec::new(),
+            end: 0,
+        }
+    }
+
+    /// A free region of at least `bytes`: its offset in the file and its mapping. An error
+    /// when the file cannot grow (its space is reserved here, so the worker never faults on
+    /// a full /dev/shm).
+    fn region(&mut self, bytes: u64) -> std::io::Result<(u64, Arc<memmap2::Mmap>)> {
+        let free = self
+            .regions
+            .iter()
+            .find(|(_, map)| Arc::strong_count(map) == 1 && map.len() as u64 >= bytes);
+        if let Some((offset, map)) = free {
+            return Ok((*offset, map.clone()));
+        }
+        let offset = self.end;
+        let len = bytes.max(1).div_ceil(REGION_ALIGN) * REGION_ALIGN;
+        reserve(&self.file, offset, len)?;
+        // SAFETY: the file is this run's own scratch file (its name is gone); the worker
+        // writes a region only when asked, and only a region no record maps (see above).
+        let map = unsafe {
+            memmap2::MmapOptions::new()
+                .offset(offset)
+                .len(len as usize)
+                .map(&self.file)?
+        };
+        let map = Arc::new(map);
+        self.end = offset + len;
+        self.regions.push((offset, map.clone()));
+        Ok((offset, map))
+    }
+}
+
+/// Grows `file` to hold `[offset, offset+len)`, with the space allocated where the system can.
+fn reserve(file: &std::fs::File, offset: u64, len: u64) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: fallocate on a file this process owns; it only sizes the file.
+        let status = unsafe {
+            libc::posix_fallocate(file.as_raw_fd(), offset as libc::off_t, len as libc::off_t)
+        };
+        if status == 0 {
+            return Ok(());
+        }
+        if status != libc::EOPNOTSUPP && status != libc::EINVAL {
+            return Err(std::io::Error::from_raw_os_error(status));
+        }
+    }
+    file.set_len(offset + len)
+}
+
+/// The worker's side: its mappings of the regions the parent names, each made once.
+#[derive(Default)]
+struct WorkerRegions {
+    maps: Vec<(u64, memmap2::MmapMut)>,
+}
+
+impl WorkerRegions {
+    /// The `values` f32 at `offset` of `file`, mapped for writing.
+    fn at(
+        &mut self,
+        file: &std::fs::File,
+        offset: u64,
+        values: usize,
+    ) -> std::io::Result<&mut [f32]> {
+        let bytes = values * 4;
+        let known = self
+            .maps
+            .iter()
+            .position(|(o, m)| *o == offset && m.len() >= bytes);
+        let i = match known {
+            Some(i) => i,
+            None => {
+                self.maps.retain(|(o, _)| *o != offset);
+                // SAFETY: the parent's scratch file; the parent reads a region only after
+                // this process has answered for it.
+                let map = unsafe {
+                    memmap2::MmapOptions::new()
+                        .offset(offset)
+                        .len(bytes.max(1))
+                        .map_mut(file)?
+                };
+                self.maps.push((offset, map));
+                self.maps.len() - 1
+            }
+        };
+        bytemuck::try_cast_slice_mut(&mut self.maps[i].1[..bytes])
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{e:?}")))
+    }
+}
+
 /// A 1 MiB pipe for the records (Linux; 64 KiB by default): a record then crosses in a few
 /// writes instead of dozens, with as many fewer switches between the processes.
 fn widen_pipe(pipe: &ChildStdout) {
@@ -596,6 +715,7 @@ impl WorkerProc {
         kind: u8,
         start: u64,
         count: u64,
+        extra: &[u8],
         answer: u8,
         limit: u64,
     ) -> std::result::Result<u64, String> {
@@ -607,6 +727,7 @@ impl WorkerProc {
                 .write_all(&[kind])
                 .and_then(|_| w.write_all(&start.to_le_bytes()))
                 .and_then(|_| w.write_all(&count.to_le_bytes()))
+                .and_then(|_| w.write_all(extra))
                 .and_then(|_| w.flush()),
             None => Err(std::io::ErrorKind::BrokenPipe.into()),
         };
@@ -641,6 +762,16 @@ impl WorkerProc {
             return Err(String::from_utf8_lossy(&text).into_owned());
         }
         Ok(len)
+    }
+
+    /// Reads a records frame's 16-byte head and checks it names the records asked for.
+    fn check_chunk_header(&mut self, start: u64, count: u64) -> std::result::Result<(), String> {
+        let mut head = [0u8; 16];
+        self.payload(&mut head)?;
+        if head != chunk_header(start, count) {
+            return Err(self.kill("the reader process sent the wrong records".into()));
+        }
+        Ok(())
     }
 
     /// Fills `buf` from the current frame's payload.
@@ -842,7 +973,7 @@ pub fn serve(
     limit_memory();
     // Opened before the first frame: the parent removes its name after that frame.
     let scratch = match scratch {
-        Some(p) => Some(std::fs::OpenOptions::new().write(true).open(p)?),
+        Some(p) => Some(std::fs::OpenOptions::new().read(true).write(true).open(p)?),
         None => None,
     };
     let hook = test_hook(CRASH_HOOK_ENV, path);
@@ -882,6 +1013,7 @@ pub fn serve(
     let json = serde_json::to_vec(&meta).expect("metadata serializes");
     write_frame(output, b'M', &[&json])?;
     let mut req = [0u8; 17];
+    let mut regions = WorkerRegions::default();
     loop {
         match input.read_exact(&mut req) {
             Ok(()) => {}
@@ -890,6 +1022,12 @@ pub fn serve(
         }
         let start = u64::from_le_bytes(req[1..9].try_into().unwrap());
         let count = u64::from_le_bytes(req[9..].try_into().unwrap());
+        // `W` carries the offset in the scratch file to read the records into.
+        let mut offset = [0u8; 8];
+        if req[0] == b'W' {
+            input.read_exact(&mut offset)?;
+        }
+        let offset = u64::from_le_bytes(offset);
         if req[0] == b'U' {
             match reader.unwritten(start as usize, count as usize) {
                 Ok(list) => {
@@ -911,18 +1049,28 @@ pub fn serve(
         if asked(&hang) {
             hang_forever();
         }
-        match reader.read_records(start as usize, count as usize) {
-            Ok(rows) if scratch.is_some() => {
-                use std::os::unix::fs::FileExt;
-                let file = scratch.as_ref().expect("matched");
-                let mut at = 0u64;
-                for row in &rows {
-                    let bytes = le_bytes(row);
-                    file.write_all_at(&bytes, at)?;
-                    at += bytes.len() as u64;
-                }
-                write_frame(output, b'S', &[&chunk_header(start, rows.len() as u64)])?;
+        if req[0] == b'W' {
+            let Some(file) = scratch.as_ref() else {
+                write_frame(
+                    output,
+                    b'E',
+                    &[b"records asked into a scratch file never given"],
+                )?;
+                continue;
+            };
+            let (first, n) = (start as usize, count as usize);
+            let values = n.saturating_mul(reader.n_samples());
+            let read = regions
+                .at(file, offset, values)
+                .map_err(|e| format!("cannot map the scratch file: {e}"))
+                .and_then(|out| reader.read_into(first, n, out).map_err(|e| reason_of(&e)));
+            match read {
+                Ok(()) => write_frame(output, b'S', &[&chunk_header(start, count)])?,
+                Err(reason) => write_frame(output, b'E', &[reason.as_bytes()])?,
             }
+            continue;
+        }
+        match reader.read_records(start as usize, count as usize) {
             Ok(rows) => {
                 let head = chunk_header(start, rows.len() as u64);
                 let mut parts: Vec<std::borrow::Cow<[u8]>> = vec![head[..].into()];

@@ -3,6 +3,7 @@
 //!
 //! - [`archive`]: HDF5 and `.mat` archives, read and written;
 //! - [`ingest`]: the reader, in-process or in an isolated worker process;
+//! - [`samples`]: records as read, a chunk in one block (shared with the worker process);
 //! - [`record`]: one record's preparation, and the rows of a run;
 //! - [`source`]: an opened archive, the healthy reference built from it, the plan and the
 //!   diagnosis of its records;
@@ -20,5 +21,6 @@ pub mod merge;
 pub mod pipeline;
 pub mod record;
 pub mod report;
+pub mod samples;
 pub mod source;
 pub mod summary;

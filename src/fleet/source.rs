@@ -10,6 +10,7 @@ use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
 use crate::fleet::ingest::Reader;
 use crate::fleet::record::{Baseline, Diagnosis, RecordOutcome};
+use crate::fleet::samples::Samples;
 use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Gearbox, GearboxSpec};
@@ -154,7 +155,7 @@ impl Source {
     /// fail.
     pub(crate) fn read_chunk(&self, start: usize, count: usize, todo: &[usize]) -> Vec<ReadRecord> {
         let cannot_read = |e: &Error| format!("cannot read: {e}");
-        let mut slots: Vec<Option<std::result::Result<Vec<f32>, String>>> = vec![None; count];
+        let mut slots: Vec<Option<std::result::Result<Samples, String>>> = vec![None; count];
         match self.reader.unwritten(start, count) {
             Ok(unwritten) => {
                 for (record, reason) in unwritten {
@@ -174,7 +175,7 @@ impl Source {
             .filter(|&r| matches!(slots.get(r.wrapping_sub(start)), Some(None)))
             .collect();
         if let (Some(&first), Some(&last)) = (stored.first(), stored.last()) {
-            match self.reader.read_records(first, last + 1 - first) {
+            match self.reader.read_block(first, last + 1 - first) {
                 Ok(rows) => {
                     // Rows between the stored ones read as fill: those keep their reason.
                     for (i, row) in rows.into_iter().enumerate() {
@@ -185,7 +186,7 @@ impl Source {
                 }
                 Err(_) if stored.len() > 1 && !self.reader.given_up() => {
                     for &r in &stored {
-                        slots[r - start] = Some(match self.reader.read_records(r, 1) {
+                        slots[r - start] = Some(match self.reader.read_block(r, 1) {
                             Ok(mut rows) => rows.pop().ok_or_else(|| FEWER.to_string()),
                             Err(e) => Err(cannot_read(&e)),
                         });
@@ -268,7 +269,7 @@ impl Source {
 }
 
 /// One record as read: its samples, or why it cannot be diagnosed.
-pub(crate) type ReadRecord = (usize, std::result::Result<Vec<f32>, String>);
+pub(crate) type ReadRecord = (usize, std::result::Result<Samples, String>);
 
 const FEWER: &str = "the archive returned fewer records than asked";
 

@@ -13,6 +13,7 @@ use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
 
 use super::{open_unlocked, Layout};
+use crate::fleet::samples::{Block, Samples};
 
 /// The small per-record metadata of an archive.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -421,6 +422,78 @@ impl ArchiveReader {
                 ),
             )
         })
+    }
+
+    /// Rows `[start, start+count)` in one block (`count` clamped at the end; empty past it),
+    /// read as [`Self::read_into`] reads them.
+    pub fn read_block(&self, start: usize, count: usize) -> Result<Vec<Samples>> {
+        let end = start.saturating_add(count).min(self.n_records);
+        if start >= end {
+            return Ok(Vec::new());
+        }
+        // Zeroed pages come fresh from the allocator: no pass over them before the read.
+        let mut values = vec![0.0f32; (end - start) * self.n_samples];
+        self.read_into(start, end - start, &mut values)?;
+        Ok(Block::heap(values, self.n_samples).records(end - start))
+    }
+
+    /// Reads rows `[start, start+count)` into `out`, record after record (`out` holds
+    /// `count × n_samples` values). float32 rows stored record-major are read by the HDF5
+    /// library straight into `out`, with no conversion and no copy; any other dtype or layout
+    /// is read as [`Self::read_records`] does and copied in.
+    pub fn read_into(&self, start: usize, count: usize, out: &mut [f32]) -> Result<()> {
+        let end = start.saturating_add(count);
+        if end > self.n_records || Some(out.len()) != count.checked_mul(self.n_samples) {
+            return Err(Error::archive(
+                &self.path,
+                format!(
+                    "records {start}..{end} of {} asked into room for {} samples",
+                    self.n_records,
+                    out.len()
+                ),
+            ));
+        }
+        if count == 0 {
+            return Ok(());
+        }
+        let stored_f32 = matches!(
+            self.signal.dtype().and_then(|t| t.to_descriptor()),
+            Ok(TypeDescriptor::Float(FloatSize::U4))
+        );
+        // On a failure the library path below reads again and reports its own reason.
+        if stored_f32 && !self.layout.transposed && self.read_f32_into(start, end, out).is_ok() {
+            return Ok(());
+        }
+        let rows = self.read_records(start, count)?;
+        for (into, row) in out.chunks_exact_mut(self.n_samples).zip(&rows) {
+            into.copy_from_slice(row);
+        }
+        Ok(())
+    }
+
+    /// One `H5Dread` of rows `start..end` of a float32 signal into `out`.
+    fn read_f32_into(&self, start: usize, end: usize, out: &mut [f32]) -> hdf5::Result<()> {
+        use hdf5_sys::{h5d::H5Dread, h5p::H5P_DEFAULT};
+        let selection: hdf5::Selection = s![start..end, ..].try_into()?;
+        let file_space = self.signal.space()?.select(selection)?;
+        let memory_space = hdf5::Dataspace::try_new([end - start, self.n_samples])?;
+        if file_space.selection_size() != out.len() {
+            return Err("selection and buffer differ in size".into());
+        }
+        let memory_type = hdf5::Datatype::from_type::<f32>()?;
+        // SAFETY: `out` holds exactly the selection's values as native f32, which is the
+        // memory type and space given; every id lives until the call returns.
+        let status = hdf5::sync::sync(|| unsafe {
+            H5Dread(
+                self.signal.id(),
+                memory_type.id(),
+                memory_space.id(),
+                file_space.id(),
+                H5P_DEFAULT,
+                out.as_mut_ptr().cast(),
+            )
+        });
+        hdf5::h5check(status).map(|_| ())
     }
 
     /// Rows `start..end` read as `T` and converted to f32.
