@@ -18,7 +18,6 @@ use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, Alr, Decision, Evidence,
 };
 use crate::method::plan::Plan;
-use crate::method::spectrum::SpectrumAnalyzer;
 use crate::method::track::TrackingMode;
 
 /// How to read an archive, and what the user supplies or overrides.
@@ -621,7 +620,7 @@ fn baseline_spectra(
     tracking: Option<&Plan>,
 ) -> Result<Vec<crate::method::spectrum::Spectrum>> {
     let n = source.reader.n_samples();
-    let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
+    let analyzer = crate::backend::cpu::analyzer(n, source.sample_rate_hz);
     let take = count.max(1).min(source.reader.n_records());
     let todo: Vec<usize> = (0..take).collect();
     Ok(source
@@ -630,7 +629,7 @@ fn baseline_spectra(
         .filter_map(|(r, s)| s.ok().map(|s| (r, s)))
         .filter(|(_, s)| crate::method::spectrum::sum(s).is_finite())
         .filter_map(|(r, s)| match tracking {
-            Some(plan) => diagnosed_spectrum(plan, &analyzer, &s, source.input_rpm[r]),
+            Some(plan) => diagnosed_spectrum(plan, &*analyzer, &s, source.input_rpm[r]),
             None => Some(analyzer.analyze(&s, n / 2)),
         })
         .collect())

@@ -37,7 +37,8 @@
 //!
 //! It runs on the CPU for every backend (it is a few small FFTs per record).
 
-use rustfft::num_complex::{Complex32, Complex64};
+use realfft::RealFftPlanner;
+use rustfft::num_complex::Complex32;
 use rustfft::FftPlanner;
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
@@ -47,7 +48,7 @@ use crate::error::{Error, Result};
 use crate::method::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
 use crate::method::geometry::{Fault, Gearbox};
 use crate::method::indicator::{alr, Alr, EnvelopeThresholds};
-use crate::method::spectrum::{quantile, Bin};
+use crate::method::spectrum::{periodic_hann, quantile, Bin};
 
 /// Envelope witness parameters. Defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -273,8 +274,10 @@ impl EnvelopePlan {
             for band in &self.bands {
                 let lo = (bin_of(band.lo_order).ceil() as usize).max(1);
                 let hi = (bin_of(band.hi_order).floor() as usize).min(x.len() - 1);
+                // The orders read stop at the band's reach: no bin beyond it is wanted.
+                let wanted = bin_of(band.reach).floor().max(0.0) as usize + 2;
                 let spectrum = (hi > lo + 8)
-                    .then(|| envelope_spectrum(&x[lo..=hi]))
+                    .then(|| envelope_spectrum(&x[lo..=hi], wanted))
                     .flatten();
                 let Some(spectrum) = spectrum else {
                     out.extend(std::iter::repeat_n(absent, self.orders.len()));
@@ -358,66 +361,88 @@ impl EnvelopePlan {
 }
 
 /// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
-/// bins of a Hann-windowed FFT), relative to the envelope's mean; bin k is k·df as in the
-/// record's own spectrum. None when the band holds no energy. The two short FFTs run in f32
-/// like the record's own; the envelope's mean is summed in f64.
-fn envelope_spectrum<B: Bin>(x: &[B]) -> Option<Vec<f64>> {
-    static PLANNER: Mutex<Option<FftPlanner<f32>>> = Mutex::new(None);
+/// bins of a Hann-windowed FFT), relative to the envelope's mean, up to bin `bins` (fewer if
+/// the transform has fewer); bin k is k·df as in the record's own spectrum. None when the
+/// band holds no energy. The two short FFTs run in f32 like the record's own (the second a
+/// real FFT: the envelope is real); the envelope's mean is summed in f64.
+fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
+    struct Plans {
+        inverse: FftPlanner<f32>,
+        forward: RealFftPlanner<f32>,
+    }
+    static PLANNERS: Mutex<Option<Plans>> = Mutex::new(None);
+    struct Work {
+        band: Vec<Complex32>,
+        scratch: Vec<Complex32>,
+        envelope: Vec<f32>,
+        spectrum: Vec<Complex32>,
+        /// The periodic Hann window of the last length used.
+        hann: Vec<f32>,
+    }
     thread_local! {
-        static BUFFER: RefCell<(Vec<Complex32>, Vec<Complex32>)> =
-            const { RefCell::new((Vec::new(), Vec::new())) };
+        static WORK: RefCell<Work> = const {
+            RefCell::new(Work {
+                band: Vec::new(),
+                scratch: Vec::new(),
+                envelope: Vec::new(),
+                spectrum: Vec::new(),
+                hann: Vec::new(),
+            })
+        };
     }
     // |a| reaches about the band's width W; the orders read stop at W/2, so m ≥ 1.5·W keeps
     // whatever folds back about m/2 above them.
     let m = (x.len() + x.len() / 2 + 16).next_power_of_two().max(64);
     let (inverse, forward) = {
-        let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
-        let planner = guard.get_or_insert_with(FftPlanner::new);
-        (planner.plan_fft_inverse(m), planner.plan_fft_forward(m))
+        let mut guard = PLANNERS.lock().unwrap_or_else(|e| e.into_inner());
+        let plans = guard.get_or_insert_with(|| Plans {
+            inverse: FftPlanner::new(),
+            forward: RealFftPlanner::new(),
+        });
+        (
+            plans.inverse.plan_fft_inverse(m),
+            plans.forward.plan_fft_forward(m),
+        )
     };
-    BUFFER.with(|b| {
-        let (buf, scratch) = &mut *b.borrow_mut();
-        buf.clear();
-        buf.extend(x.iter().map(|b| {
+    WORK.with(|w| {
+        let work = &mut *w.borrow_mut();
+        if work.hann.len() != m {
+            work.hann = periodic_hann(m);
+        }
+        let band = &mut work.band;
+        band.clear();
+        band.extend(x.iter().map(|b| {
             let c = b.c64();
             Complex32::new(c.re as f32, c.im as f32)
         }));
-        buf.resize(m, Complex32::new(0.0, 0.0));
-        scratch.resize(
-            inverse
-                .get_inplace_scratch_len()
-                .max(forward.get_inplace_scratch_len()),
-            Complex32::new(0.0, 0.0),
-        );
-        inverse.process_with_scratch(buf, scratch);
-        // buf is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2. The
-        // magnitudes go back into the real parts.
-        let mut sum = 0.0f64;
-        for c in buf.iter_mut() {
-            let a = (c.re * c.re + c.im * c.im).sqrt();
-            sum += a as f64;
-            *c = Complex32::new(a, 0.0);
-        }
+        band.resize(m, Complex32::new(0.0, 0.0));
+        let scratch_len = inverse
+            .get_inplace_scratch_len()
+            .max(forward.get_scratch_len());
+        work.scratch.resize(scratch_len, Complex32::new(0.0, 0.0));
+        inverse.process_with_scratch(band, &mut work.scratch);
+        // band is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.
+        let envelope = &mut work.envelope;
+        envelope.clear();
+        envelope.extend(band.iter().map(|c| (c.re * c.re + c.im * c.im).sqrt()));
+        let sum: f64 = crate::method::spectrum::sum(envelope);
         let mean = sum / (m as f64 / 2.0);
         if !(mean > 0.0 && mean.is_finite()) {
             return None;
         }
-        // w·(|a| − M), with the periodic Hann of length m by rotation (no cosine per sample).
-        let turn = Complex64::from_polar(1.0, 2.0 * std::f64::consts::PI / m as f64);
-        let mut rot = Complex64::new(1.0, 0.0);
-        for (i, c) in buf.iter_mut().enumerate() {
-            if i % 1024 == 0 {
-                rot = Complex64::from_polar(1.0, 2.0 * std::f64::consts::PI * i as f64 / m as f64);
-            }
-            let hann = 0.5 - 0.5 * rot.re;
-            c.re -= (mean * hann) as f32;
-            rot *= turn;
+        // w·(|a| − M).
+        let mean32 = mean as f32;
+        for (e, &h) in envelope.iter_mut().zip(&work.hann) {
+            *e -= mean32 * h;
         }
-        forward.process_with_scratch(buf, scratch);
+        work.spectrum.resize(m / 2 + 1, Complex32::new(0.0, 0.0));
+        forward
+            .process_with_scratch(envelope, &mut work.spectrum, &mut work.scratch)
+            .ok()?;
         // Hann amplitude scaling 2/Σw, relative to the mean.
         let scale = 2.0 / (m as f64 / 2.0) / mean;
         Some(
-            buf[..m / 2]
+            work.spectrum[..bins.min(m / 2)]
                 .iter()
                 .map(|c| ((c.re * c.re + c.im * c.im) as f64).sqrt() * scale)
                 .collect(),

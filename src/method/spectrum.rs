@@ -176,10 +176,9 @@ impl SpectrumAnalyzer {
                 .get_or_insert_with(RealFftPlanner::new)
                 .plan_fft_forward(n)
         };
-        // Periodic Hann, computed in f64.
-        let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
-        let window: Vec<f32> = (0..n).map(|k| hann(k) as f32).collect();
-        let scale = 2.0 / (0..n).map(hann).sum::<f64>();
+        let window = periodic_hann(n);
+        // Σ of the periodic Hann is n/2 exactly (Σ cos 2πk/n = 0 for n ≥ 2).
+        let scale = if n >= 2 { 4.0 / n as f64 } else { 2.0 };
         SpectrumAnalyzer {
             n,
             sample_rate_hz,
@@ -245,6 +244,28 @@ impl SpectrumAnalyzer {
         OUTPUTS.with(|p| p.borrow_mut().push(output));
         r
     }
+}
+
+/// The periodic Hann window of length `n`, in f32 from f64 cosines of the first quarter
+/// only: w(n/2 − k) = 1 − w(k) and w(n − k) = w(k) give the rest (a 2^20 window costs 2^18
+/// cosines, not 2^21 as it did: a tenth of a short run).
+pub fn periodic_hann(n: usize) -> Vec<f32> {
+    let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
+    if n < 8 || n % 4 != 0 {
+        return (0..n).map(|k| hann(k) as f32).collect();
+    }
+    let q = n / 4;
+    let mut w = vec![0.0f64; n];
+    for k in 0..=q {
+        w[k] = hann(k);
+    }
+    for k in q + 1..=n / 2 {
+        w[k] = 1.0 - w[n / 2 - k];
+    }
+    for k in n / 2 + 1..n {
+        w[k] = w[n - k];
+    }
+    w.into_iter().map(|v| v as f32).collect()
 }
 
 impl Transform for SpectrumAnalyzer {
@@ -352,6 +373,20 @@ mod tests {
         (0..n)
             .map(|k| amp * (2.0 * PI * hz * k as f64 / fs + 0.3).cos())
             .collect()
+    }
+
+    #[test]
+    fn the_window_by_symmetry_is_the_direct_one() {
+        for n in [4usize, 6, 8, 12, 1000, 4096, 1 << 16] {
+            let w = periodic_hann(n);
+            assert_eq!(w.len(), n);
+            for (k, &v) in w.iter().enumerate() {
+                let direct = 0.5 - 0.5 * (2.0 * PI * k as f64 / n as f64).cos();
+                assert!((v as f64 - direct).abs() < 1e-7, "n {n} k {k}: {v} vs {direct}");
+            }
+            let sum: f64 = w.iter().map(|&v| v as f64).sum();
+            assert!((sum - n as f64 / 2.0).abs() < 1e-4 * n as f64, "n {n}: Σw {sum}");
+        }
     }
 
     #[test]
