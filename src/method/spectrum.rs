@@ -382,10 +382,16 @@ mod tests {
             assert_eq!(w.len(), n);
             for (k, &v) in w.iter().enumerate() {
                 let direct = 0.5 - 0.5 * (2.0 * PI * k as f64 / n as f64).cos();
-                assert!((v as f64 - direct).abs() < 1e-7, "n {n} k {k}: {v} vs {direct}");
+                assert!(
+                    (v as f64 - direct).abs() < 1e-7,
+                    "n {n} k {k}: {v} vs {direct}"
+                );
             }
             let sum: f64 = w.iter().map(|&v| v as f64).sum();
-            assert!((sum - n as f64 / 2.0).abs() < 1e-4 * n as f64, "n {n}: Σw {sum}");
+            assert!(
+                (sum - n as f64 / 2.0).abs() < 1e-4 * n as f64,
+                "n {n}: Σw {sum}"
+            );
         }
     }
 

@@ -401,8 +401,9 @@ pub fn resample(
             }
             let at = (g as f64 * decimation + (target_phase - p0).max(0.0) * samples_per_radian)
                 .min((n - 1) as f64);
-            // Truncation is the floor here (at ≥ 0), without a libm call per sample.
-            let j = at as usize;
+            // Truncation is the floor here (at ≥ 0), without a libm call per sample; through
+            // i64, which x86-64 converts in one instruction (u64 takes several).
+            let j = at as i64 as usize;
             out.push(sinc.at(signal, j, at - j as f64));
             k += 1;
         }
@@ -480,7 +481,7 @@ impl SincTable {
     #[inline(always)]
     fn at(&self, x: &[f32], j: usize, u: f64) -> f32 {
         // u ∈ [0, 1]: rounding by truncation, without a libm call per sample.
-        let w = &self.weights[((u * PHASES as f64 + 0.5) as usize).min(PHASES)];
+        let w = &self.weights[((u * PHASES as f64 + 0.5) as i64 as usize).min(PHASES)];
         let first = j as isize - (TAPS as isize / 2 - 1);
         if first >= 0 && (first as usize + TAPS) <= x.len() {
             let s: &[f32; TAPS] = x[first as usize..first as usize + TAPS]
