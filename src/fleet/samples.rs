@@ -6,7 +6,7 @@
 
 use std::fmt;
 use std::ops::Deref;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// One record's samples, a view into its chunk's block.
 #[derive(Clone)]
@@ -19,6 +19,53 @@ pub struct Samples {
 pub(crate) struct Block {
     storage: Storage,
     n_samples: usize,
+    /// Where a heap block's buffer goes back once no record uses it.
+    pool: Option<Arc<BlockPool>>,
+}
+
+/// Buffers of blocks no record uses any more, for the next chunks: a reader reuses them
+/// instead of taking fresh pages from the system (a page fault and a zeroed page per 4 KiB,
+/// a quarter of a record's FFT). Holds as many as [`BlockPool::KEEP`].
+#[derive(Debug, Default)]
+pub(crate) struct BlockPool {
+    free: Mutex<Vec<Vec<f32>>>,
+}
+
+impl BlockPool {
+    const KEEP: usize = 3;
+
+    /// A buffer of `len` values (their contents are whatever a former block left).
+    pub(crate) fn take(&self, len: usize) -> Vec<f32> {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        match free.iter().position(|v| v.capacity() >= len) {
+            Some(i) => {
+                let mut v = free.swap_remove(i);
+                if v.len() >= len {
+                    v.truncate(len);
+                } else {
+                    v.resize(len, 0.0);
+                }
+                v
+            }
+            // Zeroed pages come fresh from the allocator: no pass over them.
+            None => vec![0.0f32; len],
+        }
+    }
+
+    fn give_back(&self, v: Vec<f32>) {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        if free.len() < Self::KEEP {
+            free.push(v);
+        }
+    }
+}
+
+impl Drop for Block {
+    fn drop(&mut self) {
+        if let (Some(pool), Storage::Heap(v)) = (&self.pool, &mut self.storage) {
+            pool.give_back(std::mem::take(v));
+        }
+    }
 }
 
 enum Storage {
@@ -32,6 +79,16 @@ impl Block {
         Block {
             storage: Storage::Heap(values),
             n_samples,
+            pool: None,
+        }
+    }
+
+    /// As [`Block::heap`], the buffer going back to `pool` when the block is dropped.
+    pub(crate) fn pooled(values: Vec<f32>, n_samples: usize, pool: Arc<BlockPool>) -> Self {
+        Block {
+            storage: Storage::Heap(values),
+            n_samples,
+            pool: Some(pool),
         }
     }
 
@@ -42,6 +99,7 @@ impl Block {
         Some(Block {
             storage: Storage::Mapped(map),
             n_samples,
+            pool: None,
         })
     }
 
@@ -132,6 +190,24 @@ mod tests {
         assert_eq!(rows[0], [0.0, 1.0, 2.0]);
         assert_eq!(rows[2], [6.0, 7.0, 8.0]);
         assert_eq!(Block::heap(vec![1.0; 6], 3).records(1).len(), 1);
+    }
+
+    #[test]
+    fn a_pooled_buffer_is_reused_once_its_records_are_gone() {
+        let pool = Arc::new(BlockPool::default());
+        let v = pool.take(8);
+        let first = v.as_ptr();
+        let rows = Block::pooled(v, 4, pool.clone()).records(2);
+        // Still in use: a second take gets another buffer.
+        let other = pool.take(8);
+        assert_ne!(other.as_ptr(), first);
+        drop(other);
+        drop(rows);
+        let again = pool.take(6);
+        assert_eq!(again.as_ptr(), first);
+        assert_eq!(again.len(), 6);
+        // A longer request than any free buffer holds gets a fresh one.
+        assert_eq!(pool.take(100).len(), 100);
     }
 
     #[test]

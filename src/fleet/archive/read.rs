@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
 
 use super::{open_unlocked, Layout};
-use crate::fleet::samples::{Block, Samples};
+use crate::fleet::samples::{Block, BlockPool, Samples};
 
 /// The small per-record metadata of an archive.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -38,6 +38,8 @@ pub struct ArchiveReader {
     /// The signal's chunk shape when only some of its chunks were written: records are then
     /// looked up before they are read. None when the file stores all of the signal.
     partial: Option<Vec<usize>>,
+    /// Buffers of chunks read before, reused for the next ones.
+    blocks: std::sync::Arc<BlockPool>,
 }
 
 /// A signal that claims more than this (bytes) cannot be a real archive, whatever its records'
@@ -189,6 +191,7 @@ impl ArchiveReader {
             ids,
             labels,
             partial,
+            blocks: Default::default(),
         })
     }
 
@@ -431,10 +434,9 @@ impl ArchiveReader {
         if start >= end {
             return Ok(Vec::new());
         }
-        // Zeroed pages come fresh from the allocator: no pass over them before the read.
-        let mut values = vec![0.0f32; (end - start) * self.n_samples];
+        let mut values = self.blocks.take((end - start) * self.n_samples);
         self.read_into(start, end - start, &mut values)?;
-        Ok(Block::heap(values, self.n_samples).records(end - start))
+        Ok(Block::pooled(values, self.n_samples, self.blocks.clone()).records(end - start))
     }
 
     /// Reads rows `[start, start+count)` into `out`, record after record (`out` holds

@@ -196,7 +196,7 @@ fn envelope_spectrum_reads_modulation_depth() {
     let df = analyzer.df();
     let spectrum = analyzer.with_transform(&signal, |x| {
         let (lo, hi) = ((800.0 / df) as usize, (1200.0 / df) as usize);
-        envelope_spectrum(&x[lo..=hi]).unwrap()
+        envelope_spectrum(&x[lo..=hi], usize::MAX).unwrap()
     });
     let at = |hz: f64| spectrum[(hz / df).round() as usize];
     assert!((at(fmod) - depth).abs() < 0.01 * depth, "{}", at(fmod));
@@ -207,5 +207,16 @@ fn envelope_spectrum_reads_modulation_depth() {
         at(53.0)
     );
     // No energy in the band: no spectrum rather than a division by zero.
-    assert!(envelope_spectrum(&vec![Complex64::new(0.0, 0.0); 64]).is_none());
+    assert!(envelope_spectrum(
+        &vec![rustfft::num_complex::Complex64::new(0.0, 0.0); 64],
+        32
+    )
+    .is_none());
+    // Only the bins asked for come back.
+    let short = analyzer.with_transform(&signal, |x| {
+        let (lo, hi) = ((800.0 / df) as usize, (1200.0 / df) as usize);
+        envelope_spectrum(&x[lo..=hi], 100).unwrap()
+    });
+    assert_eq!(short.len(), 100);
+    assert_eq!(short[..], spectrum[..100]);
 }
