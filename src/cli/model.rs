@@ -2,7 +2,6 @@
 
 use anyhow::{anyhow, Result};
 use clap::Args;
-use serde_json::{json, Value};
 
 use super::{GearboxArgs, Outcome, OutputFormat};
 use epicycle::method::geometry::{Fault, Gearbox, Kinematics};
@@ -39,59 +38,13 @@ pub fn run(args: ModelArgs) -> Result<Outcome> {
     match args.format {
         OutputFormat::Json => println!(
             "{}",
-            serde_json::to_string_pretty(&to_json(&k, &templates))?
+            serde_json::to_string_pretty(&epicycle::fleet::report::model_json(&k, &templates))?
         ),
         OutputFormat::Table | OutputFormat::Csv => {
             print_table(&gearbox, &k, &templates, args.format)
         }
     }
     Ok(Outcome::Clean)
-}
-
-fn lines_json(t: &Template, comb: &[epicycle::method::model::Line], fc: f64) -> Value {
-    let peak = t.max_magnitude();
-    Value::Array(
-        t.lines
-            .iter()
-            .map(|l| {
-                json!({
-                    "hz": l.order * fc,
-                    "order": l.order,
-                    "weight": l.magnitude() / peak,
-                    "harmonic": l.harmonic,
-                    "comb": comb.iter().any(|c| c.key == l.key),
-                })
-            })
-            .collect(),
-    )
-}
-
-pub fn to_json(k: &Kinematics, t: &Templates) -> Value {
-    let mut templates = serde_json::Map::new();
-    templates.insert("healthy".into(), lines_json(&t.healthy, &[], k.carrier_hz));
-    for f in Fault::ALL {
-        templates.insert(
-            f.name().into(),
-            lines_json(t.fault(f), t.candidates(f), k.carrier_hz),
-        );
-    }
-    json!({
-        "kinematics": {
-            "carrier_hz": k.carrier_hz,
-            "mesh_hz": k.mesh_hz,
-            "sun_hz": k.sun_hz,
-            "sun_rel_hz": k.sun_rel_hz,
-            "planet_rel_hz": k.planet_rel_hz,
-            "planet_hz": k.planet_hz,
-            "ratio": k.ratio,
-            "fault_hz": {
-                "ring": k.fault_hz(Fault::Ring),
-                "sun": k.fault_hz(Fault::Sun),
-                "planet": k.fault_hz(Fault::Planet),
-            },
-        },
-        "templates": Value::Object(templates),
-    })
 }
 
 fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat) {

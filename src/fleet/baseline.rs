@@ -253,6 +253,25 @@ fn reason_of(e: Error) -> String {
     }
 }
 
+/// Checks that a baseline's plan serves records resolving `df` Hz (those of `input`): a
+/// saved baseline's plan is fixed, and records coarser than it but fine enough to be served
+/// need a baseline built for them.
+pub fn check_resolution(plan: &Plan, df: f64, baseline: &Path, input: &Path) -> Result<()> {
+    let usable = plan.nominal.carrier_hz / plan.config.speed.min_bins_per_order;
+    if df > plan.resolution_hz * (1.0 + 1e-9) && df <= usable {
+        return Err(Error::Baseline {
+            file: baseline.to_path_buf(),
+            reason: format!(
+                "built for records resolving {:.5} Hz or finer; {} resolves {df:.5} Hz. \
+                 Rebuild it with `epicycle baseline build --resolution {df:.5}`",
+                plan.resolution_hz,
+                input.display()
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Whether a baseline path names a saved baseline (JSON) rather than an archive.
 pub fn is_saved(path: &Path) -> bool {
     path.extension()
@@ -482,20 +501,8 @@ impl<'a> References<'a> {
         // Named by the input, which is what is wrong for this run.
         check_same_gearbox(&reference.baseline.gearbox, &source.gearbox, &path)
             .map_err(|e| Error::archive(source.path(), e.to_string()))?;
-        let plan = &reference.plan;
         let df = source.resolution_hz();
-        let usable = plan.nominal.carrier_hz / plan.config.speed.min_bins_per_order;
-        if df > plan.resolution_hz * (1.0 + 1e-9) && df <= usable {
-            return Err(Error::Baseline {
-                file: path.clone(),
-                reason: format!(
-                    "built for records resolving {:.5} Hz or finer; {} resolves {df:.5} Hz. \
-                     Rebuild it with `epicycle baseline build --resolution {df:.5}`",
-                    plan.resolution_hz,
-                    source.path().display()
-                ),
-            });
-        }
+        check_resolution(&reference.plan, df, &path, source.path())?;
         if let Some(&own) = self.baseline_resolution.get(&path) {
             if (df - own).abs() > 0.01 * own {
                 let note = format!(

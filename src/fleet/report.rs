@@ -141,6 +141,61 @@ pub fn json_row(o: &RecordOutcome) -> Value {
     v
 }
 
+fn lines_json(
+    t: &crate::method::model::Template,
+    comb: &[crate::method::model::Line],
+    fc: f64,
+) -> Value {
+    let peak = t.max_magnitude();
+    Value::Array(
+        t.lines
+            .iter()
+            .map(|l| {
+                json!({
+                    "hz": l.order * fc,
+                    "order": l.order,
+                    "weight": l.magnitude() / peak,
+                    "harmonic": l.harmonic,
+                    "comb": comb.iter().any(|c| c.key == l.key),
+                })
+            })
+            .collect(),
+    )
+}
+
+/// The kinematics and templates of a gear set at one speed, as `epicycle model --format json`
+/// prints them.
+pub fn model_json(
+    k: &crate::method::geometry::Kinematics,
+    t: &crate::method::model::Templates,
+) -> Value {
+    let mut templates = serde_json::Map::new();
+    templates.insert("healthy".into(), lines_json(&t.healthy, &[], k.carrier_hz));
+    for f in Fault::ALL {
+        templates.insert(
+            f.name().into(),
+            lines_json(t.fault(f), t.candidates(f), k.carrier_hz),
+        );
+    }
+    json!({
+        "kinematics": {
+            "carrier_hz": k.carrier_hz,
+            "mesh_hz": k.mesh_hz,
+            "sun_hz": k.sun_hz,
+            "sun_rel_hz": k.sun_rel_hz,
+            "planet_rel_hz": k.planet_rel_hz,
+            "planet_hz": k.planet_hz,
+            "ratio": k.ratio,
+            "fault_hz": {
+                "ring": k.fault_hz(Fault::Ring),
+                "sun": k.fault_hz(Fault::Sun),
+                "planet": k.fault_hz(Fault::Planet),
+            },
+        },
+        "templates": Value::Object(templates),
+    })
+}
+
 fn round(x: f64, digits: i32) -> f64 {
     let s = 10f64.powi(digits);
     (x * s).round() / s

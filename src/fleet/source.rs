@@ -320,10 +320,116 @@ pub fn build_baseline(
         }
         Ok(())
     })?;
+    let baseline = combined(
+        plan,
+        &measures,
+        &envelopes,
+        &source.gearbox,
+        source.path(),
+        failures.first(),
+    )?;
+    Ok((baseline, failures))
+}
+
+/// [`build_baseline`] over records held in memory (of `sample_rate_hz`, `gearbox`), named
+/// `name` in errors and in the baseline; the records that fail come back as (index, reason).
+pub fn build_baseline_from_records(
+    plan: &Plan,
+    backend: &dyn Backend,
+    gearbox: &GearboxSpec,
+    name: &Path,
+    sample_rate_hz: f64,
+    records: &[RawRecord],
+) -> Result<(Baseline, Vec<(usize, String)>)> {
+    let mut measures: Vec<Vec<LineMeasure>> = Vec::new();
+    let mut envelopes: Vec<Vec<LineMeasure>> = Vec::new();
+    let mut failures = Vec::new();
+    measure_in_chunks(
+        plan,
+        backend,
+        sample_rate_hz,
+        records,
+        None,
+        |i, r| match r {
+            Ok(m) => {
+                measures.push(m.lines);
+                envelopes.push(m.envelope);
+            }
+            Err(reason) => failures.push((i, reason)),
+        },
+    )?;
+    let first = failures
+        .first()
+        .map(|(i, reason)| Error::record(name, *i, reason.clone()));
+    let baseline = combined(plan, &measures, &envelopes, gearbox, name, first.as_ref())?;
+    Ok((baseline, failures))
+}
+
+/// Diagnoses records held in memory (of `sample_rate_hz`) against `baseline`: one diagnosis,
+/// or the reason the record cannot be diagnosed, per record in order. Only a backend failure
+/// is an `Err`.
+pub fn diagnose_records(
+    plan: &Plan,
+    backend: &dyn Backend,
+    baseline: &Baseline,
+    sample_rate_hz: f64,
+    records: &[RawRecord],
+) -> Result<Vec<std::result::Result<Diagnosis, String>>> {
+    let (alarms, _) = alarms_for(plan, baseline);
+    let mut out = Vec::with_capacity(records.len());
+    measure_in_chunks(
+        plan,
+        backend,
+        sample_rate_hz,
+        records,
+        Some(&baseline.lines),
+        |_, r| out.push(r.map(|m| judged(plan, baseline, m, &alarms))),
+    )?;
+    Ok(out)
+}
+
+/// Runs records held in memory through the backend in chunks of about [`CHUNK_BYTES`], as a
+/// [`Source`] reads them, so the backend's working memory stays bounded; `f` gets each
+/// record's index and measures in order.
+fn measure_in_chunks(
+    plan: &Plan,
+    backend: &dyn Backend,
+    sample_rate_hz: f64,
+    records: &[RawRecord],
+    baseline: Option<&[LineMeasure]>,
+    mut f: impl FnMut(usize, crate::backend::Measured),
+) -> Result<()> {
+    let n_samples = records.first().map_or(1, |r| r.samples.len().max(1));
+    let chunk = (CHUNK_BYTES / (4 * n_samples)).max(1);
+    for (c, batch) in records.chunks(chunk).enumerate() {
+        let measured = backend.measure_records(plan, sample_rate_hz, batch, baseline)?;
+        if measured.len() != batch.len() {
+            return Err(Error::Backend {
+                backend: backend.name(),
+                reason: "the backend returned fewer records".into(),
+            });
+        }
+        for (i, m) in measured.into_iter().enumerate() {
+            f(c * chunk + i, m);
+        }
+    }
+    Ok(())
+}
+
+/// The healthy records' measures combined into a baseline; none usable is an error naming
+/// the first failure.
+fn combined(
+    plan: &Plan,
+    measures: &[Vec<LineMeasure>],
+    envelopes: &[Vec<LineMeasure>],
+    gearbox: &GearboxSpec,
+    source: &Path,
+    first_failure: Option<&Error>,
+) -> Result<Baseline> {
     if measures.is_empty() {
         return Err(Error::Baseline {
-            file: source.path().to_path_buf(),
-            reason: match failures.first() {
+            file: source.to_path_buf(),
+            reason: match first_failure {
                 Some(e) => format!("no usable healthy record (first failure: {e})"),
                 None => "holds no records".into(),
             },
@@ -331,17 +437,14 @@ pub fn build_baseline(
     }
     let refs: Vec<&[LineMeasure]> = measures.iter().map(|m| m.as_slice()).collect();
     let envelope_refs: Vec<&[LineMeasure]> = envelopes.iter().map(|m| m.as_slice()).collect();
-    Ok((
-        Baseline {
-            lines: combine_baseline(&refs),
-            envelope: combine_baseline(&envelope_refs),
-            records: measures.len(),
-            gearbox: source.gearbox.clone(),
-            source: source.path().to_path_buf(),
-            spread: healthy_spread(plan, &refs, &envelope_refs),
-        },
-        failures,
-    ))
+    Ok(Baseline {
+        lines: combine_baseline(&refs),
+        envelope: combine_baseline(&envelope_refs),
+        records: measures.len(),
+        gearbox: gearbox.clone(),
+        source: source.to_path_buf(),
+        spread: healthy_spread(plan, &refs, &envelope_refs),
+    })
 }
 
 /// Each healthy record scored against the median of the others (leave-one-out), as a record
@@ -549,25 +652,97 @@ pub fn plan_for(
     baseline: &Source,
     tests: &[&Source],
 ) -> Result<Plan> {
+    let healthy = HealthyRecords {
+        name: baseline.path(),
+        gearbox: &baseline.gearbox,
+        sample_rate_hz: baseline.sample_rate_hz,
+        n_samples: baseline.reader.n_samples(),
+        input_rpm: &baseline.input_rpm,
+    };
+    let tests: Vec<f64> = tests.iter().map(|s| s.resolution_hz()).collect();
+    plan_from(config, &healthy, &tests, |count, tracking| {
+        let take = count.max(1).min(baseline.reader.n_records());
+        let todo: Vec<usize> = (0..take).collect();
+        let read: Vec<(usize, Vec<f32>)> = baseline
+            .read_chunk(0, take, &todo)
+            .into_iter()
+            .filter_map(|(r, s)| s.ok().map(|s| (r, s)))
+            .collect();
+        choice_spectra(
+            &healthy,
+            read.iter()
+                .map(|(r, s)| (s.as_slice(), baseline.input_rpm[*r])),
+            tracking,
+        )
+    })
+}
+
+/// [`plan_for`] for healthy records held in memory, named `name` in errors.
+pub fn plan_for_records(
+    config: crate::method::plan::DiagnosisConfig,
+    name: &Path,
+    gearbox: &GearboxSpec,
+    sample_rate_hz: f64,
+    records: &[RawRecord],
+) -> Result<Plan> {
+    let input_rpm: Vec<f64> = records.iter().map(|r| r.input_rpm).collect();
+    let healthy = HealthyRecords {
+        name,
+        gearbox,
+        sample_rate_hz,
+        n_samples: records.first().map_or(0, |r| r.samples.len()),
+        input_rpm: &input_rpm,
+    };
+    plan_from(config, &healthy, &[], |count, tracking| {
+        let take = count.max(1).min(records.len());
+        choice_spectra(
+            &healthy,
+            records[..take].iter().map(|r| (r.samples, r.input_rpm)),
+            tracking,
+        )
+    })
+}
+
+/// What the plan of a baseline depends on: its records' gear set, sample rate, length and
+/// speeds.
+struct HealthyRecords<'a> {
+    name: &'a Path,
+    gearbox: &'a GearboxSpec,
+    sample_rate_hz: f64,
+    n_samples: usize,
+    input_rpm: &'a [f64],
+}
+
+/// The plan of [`plan_for`]; `spectra(count, tracking)` gives the full spectra of the first
+/// `count` healthy records with finite samples, for the harmonic choice.
+fn plan_from(
+    config: crate::method::plan::DiagnosisConfig,
+    baseline: &HealthyRecords,
+    test_resolutions: &[f64],
+    spectra: impl FnOnce(usize, Option<&Plan>) -> Vec<crate::method::spectrum::Spectrum>,
+) -> Result<Plan> {
     let gearbox = Gearbox::new(baseline.gearbox.clone())?;
-    let mut rpm = baseline.input_rpm.clone();
+    let mut rpm = baseline.input_rpm.to_vec();
     rpm.retain(|r| r.is_finite() && *r > 0.0);
     if rpm.is_empty() {
         return Err(Error::Baseline {
-            file: baseline.path().to_path_buf(),
+            file: baseline.name.to_path_buf(),
             reason: "no record has a positive input speed".into(),
         });
     }
     let nominal_rpm = crate::method::spectrum::median(&rpm);
     let fc = nominal_rpm / 60.0;
     let limit = fc / config.speed.min_bins_per_order;
-    let resolution = tests
+    let resolution = test_resolutions
         .iter()
-        .map(|s| s.resolution_hz())
+        .copied()
         .filter(|&r| r <= limit)
-        .fold(baseline.resolution_hz(), f64::max);
+        .fold(
+            baseline.sample_rate_hz / baseline.n_samples.max(1) as f64,
+            f64::max,
+        );
     let as_baseline_error = |e: Error| Error::Baseline {
-        file: baseline.path().to_path_buf(),
+        file: baseline.name.to_path_buf(),
         reason: e.to_string(),
     };
     let mut config = config;
@@ -580,10 +755,10 @@ pub fn plan_for(
                 TrackingMode::Off => None,
                 _ => Plan::new(gearbox.clone(), config.clone(), nominal_rpm, resolution).ok(),
             };
-            let spectra = baseline_spectra(baseline, config.harmonics.records, tracking.as_ref())?;
+            let spectra = spectra(config.harmonics.records, tracking.as_ref());
             if spectra.is_empty() {
                 return Err(Error::Baseline {
-                    file: baseline.path().to_path_buf(),
+                    file: baseline.name.to_path_buf(),
                     reason: "no record with finite samples to choose the mesh harmonics from \
                              (or give them with --harmonics 1,2,3)"
                         .into(),
@@ -612,25 +787,20 @@ pub fn plan_for(
     Ok(plan)
 }
 
-/// Full spectra of the first `count` baseline records with finite samples, for the harmonic
+/// Full spectra of healthy records (samples, input rpm) with finite samples, for the harmonic
 /// choice: order tracked as `tracking`'s plan would track them, when there is one.
-fn baseline_spectra(
-    source: &Source,
-    count: usize,
+fn choice_spectra<'s>(
+    healthy: &HealthyRecords,
+    records: impl Iterator<Item = (&'s [f32], f64)>,
     tracking: Option<&Plan>,
-) -> Result<Vec<crate::method::spectrum::Spectrum>> {
-    let n = source.reader.n_samples();
-    let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
-    let take = count.max(1).min(source.reader.n_records());
-    let todo: Vec<usize> = (0..take).collect();
-    Ok(source
-        .read_chunk(0, take, &todo)
-        .into_iter()
-        .filter_map(|(r, s)| s.ok().map(|s| (r, s)))
-        .filter(|(_, s)| crate::method::spectrum::sum(s).is_finite())
-        .filter_map(|(r, s)| match tracking {
-            Some(plan) => diagnosed_spectrum(plan, &analyzer, &s, source.input_rpm[r]),
-            None => Some(analyzer.analyze(&s, n / 2)),
+) -> Vec<crate::method::spectrum::Spectrum> {
+    let n = healthy.n_samples;
+    let analyzer = SpectrumAnalyzer::new(n, healthy.sample_rate_hz);
+    records
+        .filter(|(s, _)| s.len() == n && crate::method::spectrum::sum(s).is_finite())
+        .filter_map(|(s, rpm)| match tracking {
+            Some(plan) => diagnosed_spectrum(plan, &analyzer, s, rpm),
+            None => Some(analyzer.analyze(s, n / 2)),
         })
-        .collect())
+        .collect()
 }
