@@ -536,9 +536,10 @@ impl<'py> Signals<'py> {
     /// The rows, borrowed for use without the GIL.
     fn rows(&self) -> Rows<'_> {
         match self {
-            Signals::F32(a) => match a.as_slice() {
-                Ok(flat) => Rows::InPlace(flat.chunks(self.n_samples()).collect()),
-                Err(_) => Rows::F32(a.as_array()),
+            // In place only in C order (numpy's as_slice accepts Fortran order too).
+            Signals::F32(a) => match a.as_array().to_slice() {
+                Some(flat) => Rows::InPlace(flat.chunks(self.n_samples()).collect()),
+                None => Rows::F32(a.as_array()),
             },
             Signals::F64(a) => Rows::F64(a.as_array()),
             Signals::I16(a) => Rows::I16(a.as_array()),
