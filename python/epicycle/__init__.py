@@ -10,11 +10,8 @@ come back are dicts with the fields of ``epicycle diagnose --format json``.
     >>> rows[0]["location"], rows[0]["severity"]
 """
 
-import atexit
 import os
-import shutil
 import sys
-import tempfile
 
 
 class Error(Exception):
@@ -129,9 +126,15 @@ _reader = None
 
 def _reader_executable():
     """A small executable that runs this package's reader worker
-    (``python -m epicycle._worker``), which the library starts once per archive."""
+    (``python -m epicycle._worker``), which the library starts per archive. Without
+    site-packages (-S) it starts faster; PYTHONPATH finds this package."""
     global _reader
     if _reader is None:
+        # Imported here: the worker imports this package too, and starts once per archive.
+        import atexit
+        import shutil
+        import tempfile
+
         folder = tempfile.mkdtemp(prefix="epicycle-reader-")
         atexit.register(shutil.rmtree, folder, True)
         path = os.path.join(folder, "epicycle-reader")
@@ -141,7 +144,7 @@ def _reader_executable():
                 "#!/bin/sh\n"
                 f"PYTHONPATH={_sh_quote(package_parent)}${{PYTHONPATH:+:$PYTHONPATH}}\n"
                 "export PYTHONPATH\n"
-                f"exec {_sh_quote(sys.executable)} -m epicycle._worker \"$@\"\n"
+                f"exec {_sh_quote(sys.executable)} -S -m epicycle._worker \"$@\"\n"
             )
         os.chmod(path, 0o755)
         _reader = path
