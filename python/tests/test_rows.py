@@ -159,3 +159,21 @@ def test_model_is_the_cli_model(epicycle, cli):
     ours = epicycle.model(epicycle.Gearbox(ring=100, sun=28, planet=36, planets=4), 913)
     assert ours == theirs
     assert ours["kinematics"]["mesh_hz"] == pytest.approx(100 * 913 / 60)
+
+
+def test_the_gpu_backend_decides_as_the_cpu(epicycle, cli):
+    """backend="gpu" runs the WGSL kernels (lavapipe without a GPU) and gives the CLI's GPU
+    rows; its decisions are the CPU's on the dataset."""
+    from conftest import _missing
+
+    try:
+        epicycle.backend_name("gpu")
+    except epicycle.BackendError as e:
+        _missing("gpu", f"no GPU adapter: {e}")
+    args = ["--baseline", HEALTHY, "--format", "json", "-q"]
+    theirs = json_lines(cli("diagnose", FLEET, *args, "--backend", "gpu"))
+    ours = epicycle.diagnose_files(FLEET, baseline=HEALTHY, backend="gpu")
+    assert_same_rows(ours, theirs)
+    cpu = epicycle.diagnose_files(FLEET, baseline=HEALTHY, backend="cpu")
+    for g, c in zip(ours, cpu):
+        assert (g["location"], g["severity"]) == (c["location"], c["severity"])
