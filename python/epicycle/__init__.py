@@ -12,6 +12,7 @@ come back are dicts with the fields of ``epicycle diagnose --format json``.
 
 import os
 import sys
+import warnings
 
 
 class Error(Exception):
@@ -31,6 +32,11 @@ class BackendError(Error, RuntimeError):
     """A compute backend that is unavailable (``backend="gpu"`` without a GPU) or failed."""
 
 
+class DiagnosisWarning(UserWarning):
+    """What ``epicycle diagnose`` warns of on stderr: healthy records the baseline could not
+    use, plan warnings, notes on how files and baselines were paired."""
+
+
 # Defined before the extension is imported: it raises the classes above.
 from ._epicycle import Baseline, Gearbox, __version__  # noqa: E402
 from ._epicycle import backend_name  # noqa: E402
@@ -43,6 +49,7 @@ __all__ = [
     "FileError",
     "Gearbox",
     "InputError",
+    "DiagnosisWarning",
     "backend_name",
     "diagnose",
     "diagnose_files",
@@ -98,18 +105,21 @@ def diagnose_files(paths, *, baseline=None, baseline_map=None, in_process=False,
     ``config`` (a gearbox TOML file).
 
     A record or file that cannot be diagnosed gets a row with ``error``; a baseline that
-    cannot be used raises :class:`InputError`.
+    cannot be used raises :class:`InputError`. What the CLI warns of (healthy records the
+    baseline skipped, plan warnings) is issued as :class:`DiagnosisWarning`.
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     isolation = None if in_process else _reader_executable()
-    rows = _epicycle.diagnose_files(
+    rows, notes = _epicycle.diagnose_files(
         [os.fspath(p) for p in paths],
         baseline=None if baseline is None else os.fspath(baseline),
         baseline_map=None if baseline_map is None else os.fspath(baseline_map),
         isolation=isolation,
         **settings,
     )
+    for note in notes:
+        warnings.warn(note, DiagnosisWarning, stacklevel=2)
     return _as_frame(rows) if as_frame else rows
 
 

@@ -28,6 +28,9 @@ class FileError(Error, OSError):
 class BackendError(Error, RuntimeError):
     """A compute backend that is unavailable or failed."""
 
+class DiagnosisWarning(UserWarning):
+    """What `epicycle diagnose` warns of on stderr, issued by diagnose_files."""
+
 class Gearbox:
     """A planetary gear set: ring, sun and planet teeth, number of planets, and optionally the
     planets' angles in degrees (equally spaced when absent). Raises InputError for a set that

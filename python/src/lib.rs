@@ -367,7 +367,8 @@ fn diagnose<'py>(
 }
 
 /// `epicycle diagnose` over archives: the rows of its JSON output, read in a worker process
-/// per file (`isolation`, the reader executable) unless it is None.
+/// per file (`isolation`, the reader executable) unless it is None; and what the CLI warns of
+/// on stderr (baseline records skipped, plan warnings, notes on the pairing of baselines).
 #[pyfunction]
 #[pyo3(signature = (paths, *, baseline=None, baseline_map=None, backend="auto", isolation=None, gearbox=None, sample_rate=None, input_rpm=None, chunk_records=0, signal_dataset=None, rpm_dataset=None, alarm=None, moderate=None, severe=None, order_tracking="auto", harmonics=None, config=None))]
 #[allow(clippy::too_many_arguments)]
@@ -390,7 +391,7 @@ fn diagnose_files<'py>(
     order_tracking: &str,
     harmonics: Option<&Bound<'py, PyAny>>,
     config: Option<PathBuf>,
-) -> PyResult<Bound<'py, PyList>> {
+) -> PyResult<(Bound<'py, PyList>, Vec<String>)> {
     if baseline.is_none() && baseline_map.is_none() {
         return Err(input_error("give baseline= or baseline_map="));
     }
@@ -434,20 +435,28 @@ fn diagnose_files<'py>(
     };
     let rows: Arc<Mutex<Vec<Value>>> = Arc::default();
     let sink_rows = rows.clone();
-    py.detach(|| {
-        run_job(&job, backend.as_ref(), move |o: RecordOutcome| {
-            sink_rows
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .push(json_row(&o))
+    let summary = py
+        .detach(|| {
+            run_job(&job, backend.as_ref(), move |o: RecordOutcome| {
+                sink_rows
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .push(json_row(&o))
+            })
         })
-    })
-    .map_err(raise)?;
+        .map_err(raise)?;
     let list = PyList::empty(py);
     for row in rows.lock().unwrap_or_else(|p| p.into_inner()).iter() {
         list.append(to_py(py, row)?)?;
     }
-    Ok(list)
+    let mut warnings: Vec<String> = summary
+        .baseline_failures
+        .iter()
+        .map(|e| format!("baseline record skipped: {e}"))
+        .collect();
+    warnings.extend(summary.warnings());
+    warnings.extend(summary.notes.iter().cloned());
+    Ok((list, warnings))
 }
 
 /// The reader worker's side, for `python -m epicycle._worker`: `args` are what the library

@@ -124,3 +124,19 @@ def test_bad_inputs_of_diagnose_files(epicycle, tmp_path):
         bad = tmp_path / "bad.json"
         bad.write_text("{}")
         epicycle.diagnose_files(DATASET / "fleet.h5", baseline=bad, backend="cpu")
+
+
+def test_what_the_cli_warns_of_is_a_warning(epicycle, tmp_path, healthy, h5py):
+    # A healthy archive with one constant record: the baseline skips it, and says so.
+    path = tmp_path / "healthy.h5"
+    x = healthy["signals"].copy()
+    x[2] = 0.0
+    with h5py.File(path, "w") as f:
+        g = f.create_group("gearbox")
+        g.attrs.update(ring_teeth=100, sun_teeth=28, planet_teeth=36, planets=4)
+        d = f.create_dataset("records/signal", data=x)
+        d.attrs["sample_rate_hz"] = healthy["sample_rate"]
+        f["records/input_rpm"] = healthy["rpm"]
+    with pytest.warns(epicycle.DiagnosisWarning, match="baseline record skipped.*record 2"):
+        rows = epicycle.diagnose_files(DATASET / "fleet.h5", baseline=path, backend="cpu")
+    assert len(rows) == 11 and all("error" not in r for r in rows)
