@@ -804,3 +804,80 @@ fn choice_spectra<'s>(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::cpu::CpuBackend;
+    use crate::method::plan::DiagnosisConfig;
+
+    fn open(name: &str) -> Source {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("datasets/paper-box")
+            .join(name);
+        Source::open(&path, &SourceOptions::default()).unwrap()
+    }
+
+    fn records(source: &Source) -> Vec<Vec<f32>> {
+        let n = source.reader.n_records();
+        let todo: Vec<usize> = (0..n).collect();
+        source
+            .read_chunk(0, n, &todo)
+            .into_iter()
+            .map(|(_, s)| s.unwrap())
+            .collect()
+    }
+
+    fn raw<'a>(samples: &'a [Vec<f32>], rpm: &[f64]) -> Vec<RawRecord<'a>> {
+        samples
+            .iter()
+            .zip(rpm)
+            .map(|(s, &input_rpm)| RawRecord {
+                samples: s,
+                input_rpm,
+            })
+            .collect()
+    }
+
+    /// Records held in memory (the Python package's path) are planned, combined and
+    /// diagnosed exactly as the archive they were read from.
+    #[test]
+    fn records_in_memory_are_planned_and_diagnosed_as_their_archive() {
+        let healthy = open("baseline.h5");
+        let config = DiagnosisConfig::default();
+        let plan = plan_for(config.clone(), &healthy, &[]).unwrap();
+        let samples = records(&healthy);
+        let held = raw(&samples, &healthy.input_rpm);
+        let (fs, name) = (healthy.sample_rate_hz, healthy.path());
+        let in_memory = plan_for_records(config, name, &healthy.gearbox, fs, &held).unwrap();
+        assert_eq!(in_memory.combs, plan.combs);
+        assert_eq!(in_memory.resolution_hz, plan.resolution_hz);
+        assert_eq!(
+            in_memory.config.model.mesh_harmonics,
+            plan.config.model.mesh_harmonics
+        );
+
+        let (baseline, failed) = build_baseline(&plan, &CpuBackend, &healthy).unwrap();
+        let (from_records, none) =
+            build_baseline_from_records(&plan, &CpuBackend, &healthy.gearbox, name, fs, &held)
+                .unwrap();
+        assert!(failed.is_empty() && none.is_empty());
+        assert_eq!(from_records, baseline);
+
+        let fleet = open("fleet.h5");
+        let mut rows = Vec::new();
+        diagnose_source(&plan, &CpuBackend, &baseline, &fleet, |o| rows.push(o)).unwrap();
+        let mut samples = records(&fleet);
+        samples[4].iter_mut().for_each(|x| *x = 1.0);
+        let tested = raw(&samples, &fleet.input_rpm);
+        let got = diagnose_records(&plan, &CpuBackend, &baseline, fs, &tested).unwrap();
+        assert_eq!(got.len(), rows.len());
+        for (i, (g, row)) in got.iter().zip(&rows).enumerate() {
+            match (g, &row.result) {
+                (Ok(a), Ok(b)) if i != 4 => assert_eq!(a, b, "record {i}"),
+                (Err(reason), _) if i == 4 => assert!(reason.contains("constant"), "{reason}"),
+                _ => panic!("record {i}: {g:?}"),
+            }
+        }
+    }
+}
