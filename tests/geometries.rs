@@ -86,22 +86,10 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
          line is exclusive, and the envelope's ring and sun orders coincide",
     ),
     (
-        "84/21/31 P3",
-        &["sun:large -> ring", "sun:moderate -> ring"],
-        "the sun's envelope orders (P·Na/Ns = 12, 24) are ring orders (multiples of P): the \
-         envelope's ring score rises on a sun fault and outvotes the ALR's sun (with \
-         `[envelope] enabled = false` all 8 are located, on 3 seeds)",
-    ),
-    (
         "80/40/20 P3",
-        &[
-            "planet:large -> ring",
-            "planet:moderate -> ring",
-            "ring:large -> sun",
-            "ring:moderate -> sun",
-        ],
-        "Na/Ns = 2, Na/Np = 4: no ring or sun line is exclusive; the envelope's ring score \
-         rises on planet faults and outvotes the planet's ALR",
+        &["ring:large -> sun", "ring:moderate -> sun"],
+        "Na/Ns = 2, Na/Np = 4: no ring or sun line is exclusive, and every sun envelope order \
+         is a ring order",
     ),
     (
         "82/38/22 P5 weak high",

@@ -8,7 +8,7 @@ use crate::error::Error;
 use crate::method::alarm::{Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::GearboxSpec;
-use crate::method::indicator::{Alr, Evidence, Location, Severity, Witness};
+use crate::method::indicator::{Alr, Evidence, Fit, Location, Severity, Witness};
 use crate::method::track::TrackInfo;
 
 /// The healthy reference: combined line magnitudes of a set of healthy records.
@@ -45,6 +45,10 @@ pub struct Diagnosis {
     pub tracking: TrackInfo,
     /// Ring, sun, planet: exclusive and shared evidence, score (see `indicator::evidence`).
     pub evidence: [Evidence; 3],
+    /// Ring, sun, planet: the change on the comb lines each predicts and on those it does not
+    /// (`indicator::pattern_fit`).
+    #[serde(default)]
+    pub fit: [Fit; 3],
     /// How clearly the evidence decided, 0..1 (`indicator::decide`).
     pub confidence: f64,
     /// Mesh harmonics the combs were built on.

@@ -11,7 +11,7 @@ use crate::fleet::archive::{write_table, AttrValue, Column};
 use crate::fleet::atomic::write_atomically_with;
 use crate::fleet::record::{Diagnosis, RecordOutcome};
 use crate::method::geometry::Fault;
-use crate::method::indicator::{Alr, Basis};
+use crate::method::indicator::{Alr, Basis, Fit};
 
 fn basis_name(b: Basis) -> &'static str {
     match b {
@@ -94,6 +94,15 @@ pub fn json_row(o: &RecordOutcome) -> Value {
                 per_fault_value(d.evidence.map(|e| basis_name(e.basis).into())),
             );
             m.insert("confidence".into(), round(d.confidence, 3).into());
+            m.insert(
+                "fit".into(),
+                per_fault_value(d.fit.map(|f| {
+                    json!({
+                        "explained": round(f.explained.value, 6),
+                        "unexplained": round(f.unexplained.value, 6),
+                    })
+                })),
+            );
             m.insert("harmonics".into(), d.harmonics.clone().into());
             m.insert(
                 "lines".into(),
@@ -153,10 +162,11 @@ lines_shared_planet,alr_shared_ring,alr_shared_sun,alr_shared_planet,score_ring,
 score_planet,decided_by_ring,decided_by_sun,decided_by_planet,envelope_ring,envelope_sun,\
 envelope_planet,envelope_lines_ring,envelope_lines_sun,envelope_lines_planet,evidence,agree,\
 alarm_ring,alarm_sun,alarm_planet,envelope_alarm_ring,envelope_alarm_sun,envelope_alarm_planet,\
-alarm_from,margin";
+alarm_from,margin,fit_explained_ring,fit_explained_sun,fit_explained_planet,\
+fit_unexplained_ring,fit_unexplained_sun,fit_unexplained_planet";
 
 /// Columns appended after `error` (CSV and .h5), in order.
-const EXTRA_COLUMNS: usize = 30;
+const EXTRA_COLUMNS: usize = 36;
 
 /// Where a row's alarms came from: `baseline` (learnt from its healthy spread, either
 /// witness), or `fixed`.
@@ -235,6 +245,8 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.extend(d.alarms.envelope.iter().map(|a| format!("{a:.6}")));
             cells.push(alarm_from(d).into());
             cells.push(format!("{:.3}", d.margin));
+            cells.extend(d.fit.iter().map(|f| format!("{:.6}", f.explained.value)));
+            cells.extend(d.fit.iter().map(|f| format!("{:.6}", f.unexplained.value)));
         }
         Err(e) => {
             cells.extend(std::iter::repeat_n(String::new(), 13));
@@ -501,6 +513,19 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
         "margin".into(),
         f64s(&|r| ok(r).map_or(f64::NAN, |d| d.margin)),
     ));
+    type FitPart = fn(&Fit) -> f64;
+    let parts: [(&str, FitPart); 2] = [
+        ("fit_explained", |f| f.explained.value),
+        ("fit_unexplained", |f| f.unexplained.value),
+    ];
+    for (name, part) in parts {
+        for f in Fault::ALL {
+            cols.push((
+                format!("{name}_{f}"),
+                f64s(&|r| ok(r).map_or(f64::NAN, |d| part(&d.fit[f.index()]))),
+            ));
+        }
+    }
     cols.push((
         "location".into(),
         strs(&|r| ok(r).map_or(String::new(), |d| d.location.name().into())),
@@ -632,6 +657,7 @@ mod tests {
                 &Default::default(),
                 &Thresholds::default().fixed_alarms(&Default::default()),
             ),
+            fit: Default::default(),
             confidence: 0.5,
             harmonics: vec![4, 5, 6],
             alarms: Alarms::fixed(0.2, 3, 0.5, 2),

@@ -12,9 +12,10 @@ use crate::fleet::ingest::Reader;
 use crate::fleet::record::{Baseline, Diagnosis, RecordOutcome};
 use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
-use crate::method::geometry::{Gearbox, GearboxSpec};
+use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
-    alr_term, combine_baseline, combine_witnesses, decide, evidence, Alr, Decision, Evidence,
+    alr_term, combine_baseline, combine_witnesses, decide, evidence, pattern_fit, Alr, Basis,
+    Decision, Evidence, Fit,
 };
 use crate::method::plan::Plan;
 use crate::method::spectrum::SpectrumAnalyzer;
@@ -406,6 +407,7 @@ pub fn alarms_for(plan: &Plan, baseline: &Baseline) -> (Alarms, Option<String>) 
 /// What the decision made of one record.
 pub(crate) struct Verdict {
     pub evidence: [Evidence; 3],
+    pub fit: [Fit; 3],
     pub confidence: f64,
     pub envelope: [Alr; 3],
     pub decision: Decision,
@@ -440,8 +442,22 @@ pub(crate) fn judge(
             .collect()
     });
     let evidence = evidence(&exclusive, &comb_lines, &shared, thresholds, alarms);
+    let distinct: Vec<(Option<f64>, u8)> = plan
+        .distinct_lines()
+        .into_iter()
+        .map(|(i, mask)| (alr_term(&measures[i], &baseline_lines[i]), mask))
+        .collect();
+    let fit = pattern_fit(&distinct);
     let (location, severity, confidence) = decide(&evidence, &shared_with, thresholds, alarms);
     let envelope = plan.envelope.witness(envelope_lines, baseline_envelope);
+    // A verdict on exclusive comb lines accounts for the envelope orders its cross-terms reach.
+    let explained_by_alr = match location.fault() {
+        Some(a) if evidence[a.index()].basis == Basis::Exclusive => Fault::ALL
+            .iter()
+            .filter(|f| plan.envelope.reached_by[f.index()] & (1 << a.index()) != 0)
+            .fold(0u8, |m, f| m | (1 << f.index())),
+        _ => 0,
+    };
     let decision = combine_witnesses(
         (location, severity),
         &evidence.map(|e| e.score),
@@ -449,9 +465,11 @@ pub(crate) fn judge(
         &envelope,
         &plan.config.envelope.thresholds,
         alarms,
+        explained_by_alr,
     );
     Verdict {
         evidence,
+        fit,
         confidence,
         envelope,
         decision,
@@ -534,6 +552,7 @@ fn judged(plan: &Plan, baseline: &Baseline, m: RecordMeasures, alarms: &Alarms) 
         agree: v.decision.agree,
         tracking: m.tracking,
         evidence: v.evidence,
+        fit: v.fit,
         confidence: v.confidence,
         harmonics: plan.harmonics().to_vec(),
         alarms: *alarms,

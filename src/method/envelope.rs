@@ -127,6 +127,9 @@ pub struct EnvelopePlan {
     pub orders: Vec<EnvelopeOrder>,
     /// Lowest order the noise floor is taken from.
     pub floor_from_order: f64,
+    /// Per hypothesis, the other hypotheses whose window cross-terms land on its exclusive
+    /// orders (bit `Fault::index()`): a fault there raises this hypothesis's score too.
+    pub reached_by: [u8; 3],
 }
 
 impl EnvelopePlan {
@@ -200,6 +203,21 @@ impl EnvelopePlan {
             v.sort_by(f64::total_cmp);
             v
         };
+        // A planet fault's defect turns with the planet: the window adds every integer order to
+        // its l·Na/Np, so when one of those is whole, every whole order is reached. The ring's
+        // defect stands still: its orders stay on the P·k lattice.
+        let planet_cross: Vec<f64> = {
+            let o = na / gearbox.planet_teeth() as f64;
+            let whole = (1..=2 * config.max_k).any(|l| {
+                let x = l as f64 * o;
+                (x - x.round()).abs() < tol
+            });
+            if whole {
+                (1..=(reach + 1.0) as u32).map(f64::from).collect()
+            } else {
+                Vec::new()
+            }
+        };
         let measured = Fault::ALL.map(|f| {
             if config.enabled {
                 series(f, config.max_k)
@@ -226,11 +244,29 @@ impl EnvelopePlan {
                 });
             }
         }
+        let cross = |g: Fault| match g {
+            Fault::Ring => &[][..],
+            Fault::Sun => &sun_cross[..],
+            Fault::Planet => &planet_cross[..],
+        };
+        let reached_by = Fault::ALL.map(|f| {
+            Fault::ALL
+                .iter()
+                .filter(|&&g| g != f)
+                .filter(|&&g| {
+                    orders
+                        .iter()
+                        .filter(|o| o.fault == f && !o.is_shared())
+                        .any(|o| cross(g).iter().any(|&q| (q - o.order).abs() < tol))
+                })
+                .fold(0u8, |m, g| m | (1 << g.index()))
+        });
         EnvelopePlan {
             enabled: config.enabled,
             bands,
             orders,
             floor_from_order: 0.5,
+            reached_by,
         }
     }
 

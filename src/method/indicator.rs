@@ -150,6 +150,30 @@ pub fn evidence(
     })
 }
 
+/// How well each hypothesis explains a record's change at every comb line (issue #16): the
+/// change (eq 6) on the lines the hypothesis predicts, and on the lines it does not. Where
+/// the lines coincide (every fault frequency a whole carrier order) the sets differ only on
+/// the lines one hypothesis predicts and its rival does not, and that is what tells them apart.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Fit {
+    /// Eq 6 over the lines the hypothesis predicts.
+    pub explained: Alr,
+    /// Eq 6 over the comb lines it does not predict: the change it leaves unexplained.
+    pub unexplained: Alr,
+}
+
+/// The [`Fit`] of each hypothesis from every distinct comb line's eq 6 term (`None` at the
+/// floor in both spectra) and the hypotheses predicting it (bit `Fault::index()`).
+pub fn pattern_fit(lines: &[(Option<f64>, u8)]) -> [Fit; 3] {
+    std::array::from_fn(|h| {
+        let predicted = |m: u8| m & (1 << h) != 0;
+        Fit {
+            explained: mean_of(lines.iter().filter(|l| predicted(l.1)).filter_map(|l| l.0)),
+            unexplained: mean_of(lines.iter().filter(|l| !predicted(l.1)).filter_map(|l| l.0)),
+        }
+    })
+}
+
 /// Location, severity and confidence from the evidence: among the assessable hypotheses whose
 /// score reaches its alarm level (on at least that alarm's lines), the one with the largest
 /// score; healthy when there is none. Confidence in [0, 1]: for a fault, `1 − runner-up/score`
@@ -521,7 +545,10 @@ pub struct Decision {
 ///   assess (the sun of Na=84/Ns=21/P=3, all lines shared) leaves the envelope to decide
 ///   alone, without disagreement;
 /// - they name different hypotheses: the stronger relative to its own alarm level decides,
-///   and they disagree.
+///   and they disagree; except when the envelope's hypothesis is in `explained_by_alr` (bit
+///   `Fault::index()`): the ALR's hypothesis, named on its exclusive lines, modulates that
+///   hypothesis's envelope orders too (a sun fault's window cross-terms on the ring's orders),
+///   so the ALR decides and the envelope's rise is accounted for (they agree).
 ///
 /// Severity is the ALR's (the paper's thresholds) whenever the ALR's hypothesis is the one
 /// named; an envelope-only verdict is graded by the envelope's own levels. With no envelope
@@ -533,6 +560,7 @@ pub fn combine_witnesses(
     envelope: &[Alr; 3],
     envelope_levels: &EnvelopeThresholds,
     alarms: &Alarms,
+    explained_by_alr: u8,
 ) -> Decision {
     let (alr_location, alr_severity) = alr_side;
     let ratio = |v: f64, alarm: f64| v / alarm.max(1e-12);
@@ -597,6 +625,12 @@ pub fn combine_witnesses(
         ),
         (Location::Healthy, e) => {
             by_envelope(e.fault().is_none_or(|f| alr_scores[f.index()].is_none()))
+        }
+        (_, e)
+            if e.fault()
+                .is_some_and(|f| explained_by_alr & (1 << f.index()) != 0) =>
+        {
+            by_alr(true)
         }
         _ if alr_strength >= env_strength => by_alr(false),
         _ => by_envelope(false),
@@ -842,6 +876,7 @@ mod tests {
                 env,
                 e,
                 &t.fixed_alarms(e),
+                0,
             )
         };
         // No envelope evidence: exactly `locate`.
@@ -908,6 +943,63 @@ mod tests {
             (d.location, d.severity, d.evidence, d.agree),
             (Location::Ring, Severity::Severe, Witness::Alr, false)
         );
+    }
+
+    /// A sun fault on the 84/21/31 pattern: the ALR names the sun on its exclusive lines, the
+    /// envelope's ring orders rose more (the sun's cross-terms reach them). Told that the sun
+    /// explains the ring's envelope orders, the ALR decides; not told, the stronger wins.
+    #[test]
+    fn an_envelope_rise_the_alr_verdict_explains_does_not_outvote_it() {
+        let t = Thresholds::default();
+        let e = EnvelopeThresholds::default();
+        let alarms = t.fixed_alarms(&e);
+        let alr = [Some(0.05), Some(0.3), Some(0.0)];
+        let env = [
+            Alr {
+                value: 1.4,
+                lines: 30,
+            },
+            Alr {
+                value: 0.0,
+                lines: 12,
+            },
+            Alr::default(),
+        ];
+        let sun = (Location::Sun, Severity::Incipient);
+        let d = combine_witnesses(sun, &alr, &[10, 10, 10], &env, &e, &alarms, 0);
+        assert_eq!((d.location, d.agree), (Location::Ring, false));
+        let ring = 1 << Fault::Ring.index();
+        let d = combine_witnesses(sun, &alr, &[10, 10, 10], &env, &e, &alarms, ring);
+        assert_eq!(
+            (d.location, d.severity, d.evidence, d.agree),
+            (Location::Sun, Severity::Incipient, Witness::Alr, true)
+        );
+        // Only the hypothesis explained is set aside: a planet envelope verdict still wins.
+        let planet_env = [Alr::default(), Alr::default(), env[0]];
+        let d = combine_witnesses(sun, &alr, &[10, 10, 10], &planet_env, &e, &alarms, ring);
+        assert_eq!(d.location, Location::Planet);
+    }
+
+    /// Each hypothesis's fit: the change on the lines it predicts and on the rest. Lines at
+    /// the floor in both spectra (`None`) count nowhere.
+    #[test]
+    fn the_pattern_fit_splits_the_change_by_prediction() {
+        let (ring, sun, planet) = (1u8, 2u8, 4u8);
+        let lines = [
+            (Some(1.0), ring | sun),
+            (Some(0.8), sun),
+            (Some(0.1), planet),
+            (None, ring),
+            (Some(0.2), ring | planet),
+        ];
+        let f = pattern_fit(&lines);
+        let close = |a: Alr, v: f64, n: usize| (a.value - v).abs() < 1e-12 && a.lines == n;
+        assert!(close(f[0].explained, 0.6, 2), "{:?}", f[0]);
+        assert!(close(f[0].unexplained, 0.45, 2), "{:?}", f[0]);
+        assert!(close(f[1].explained, 0.9, 2), "{:?}", f[1]);
+        assert!(close(f[1].unexplained, 0.15, 2), "{:?}", f[1]);
+        assert!(close(f[2].explained, 0.15, 2), "{:?}", f[2]);
+        assert!(close(f[2].unexplained, 0.9, 2), "{:?}", f[2]);
     }
 
     #[test]
@@ -985,6 +1077,7 @@ mod tests {
             &env(3),
             &e,
             &alarms,
+            0,
         );
         assert_eq!(d.location, Location::Healthy);
         assert!((d.margin - 0.5).abs() < 1e-12, "ring ALR 0.05 / 0.1: {d:?}");
@@ -995,6 +1088,7 @@ mod tests {
             &env(20),
             &e,
             &alarms,
+            0,
         );
         assert_eq!(
             (d.location, d.evidence),

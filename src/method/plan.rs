@@ -597,6 +597,23 @@ impl Plan {
             .chain(self.combs.iter().flat_map(|c| c.shared.iter()))
     }
 
+    /// Every distinct comb line once (a shared line sits in each sharer's comb): its index in
+    /// a flat line array and the hypotheses predicting it (bit `Fault::index()`), in order.
+    pub fn distinct_lines(&self) -> Vec<(usize, u8)> {
+        let mut by_key: std::collections::BTreeMap<i64, (usize, u8)> = Default::default();
+        let owners = self
+            .combs
+            .iter()
+            .map(|c| (c.fault, &c.lines))
+            .chain(self.combs.iter().map(|c| (c.fault, &c.shared)))
+            .flat_map(|(f, lines)| lines.iter().map(move |l| (f, l)));
+        for (i, (f, l)) in owners.enumerate() {
+            let e = by_key.entry(l.key).or_insert((i, 0));
+            e.1 |= (1 << f.index()) | l.shared_with;
+        }
+        by_key.into_values().collect()
+    }
+
     pub fn n_lines(&self) -> usize {
         self.combs
             .iter()

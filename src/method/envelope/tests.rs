@@ -146,6 +146,25 @@ fn sun_orders_of_the_hard_geometry_are_shared_with_the_ring() {
     }
 }
 
+/// A sun fault's window cross-terms `l·(1 + Na/Ns) + P·j` land on the ring's orders when
+/// `l·(1 + Na/Ns)` is whole within the orders measured: l = 3 gives 15 on Na=84/Ns=21/P=3,
+/// l = 2 gives 6 on 72/36/P=6; on the paper's box 100/28 it takes l = 7, beyond max_k = 6.
+/// A planet reaches them when `l·Na/Np` is whole within the resolution (80/20 at l = 1).
+#[test]
+fn cross_terms_that_reach_the_ring_orders_are_known() {
+    let reached = |spec: GearboxSpec| {
+        let g = Gearbox::new(spec).unwrap();
+        let plan = Plan::new(g, DiagnosisConfig::default(), 1400.0, 20_000.0 / 65_536.0).unwrap();
+        plan.envelope.reached_by[Fault::Ring.index()]
+    };
+    let (sun, planet) = (1 << Fault::Sun.index(), 1 << Fault::Planet.index());
+    assert_eq!(reached(GearboxSpec::new(84, 21, 31, 3)) & sun, sun);
+    assert_eq!(reached(GearboxSpec::new(72, 36, 18, 6)) & sun, sun);
+    // 80/40/P3: the sun reaches only multiples of 3, all shared with the planet already.
+    assert_eq!(reached(GearboxSpec::new(80, 40, 20, 3)), planet);
+    assert_eq!(reached(GearboxSpec::paper_simulation()) & sun, 0);
+}
+
 #[test]
 fn paper_box_orders_follow_the_kinematics() {
     let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
