@@ -3,7 +3,9 @@
 //! fault and depth 0.2 and 0.5), `diagnose` judges it. Every fault must be located and no
 //! healthy record may alarm, except on the geometries of [`KNOWN_FAILURES`], which must still
 //! fail exactly as recorded there, so that a fix shows up as a failing test (then move the
-//! geometry out of the list).
+//! geometry out of the list). On a geometry whose ring or sun has no exclusive comb line
+//! ([`SHARED_ONLY`]) a fault reported between two hypotheses that include the truth ("ring or
+//! sun") is the honest answer, not a failure; anywhere else it is wrong.
 //!
 //! The longer variant (`cargo test --test geometries -- --ignored`) runs 3 seeds with two
 //! records per case and prints the table the docs quote.
@@ -77,31 +79,43 @@ const GEOMETRIES: [Geometry; 12] = [
 ];
 
 /// Geometries the method does not yet separate, with the wrong verdicts (`label -> location`)
-/// measured on the CI sweep's seed, and why.
+/// measured on the CI sweep's seed (none where only the long sweep's seeds fail), and why.
 const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "paper-rig 84/28/28 P4",
-        &["planet:moderate -> healthy", "ring:moderate -> sun"],
-        "Na/Ns = Na/Np = 3: every fault frequency is a whole carrier order, no ring or sun \
-         line is exclusive, and the envelope's ring and sun orders coincide",
+        &["planet:moderate -> healthy"],
+        "the planet's ALR alarm is learnt at 0.6-1.0 from three healthy records whose planet \
+         ALR wanders 0.1-0.3, above the moderate fault's 0.2-0.7 (ring faults are reported as \
+         \"ring or sun\": Na/Ns = Na/Np = 3 leaves neither an exclusive line)",
+    ),
+    (
+        "84/21/31 P3",
+        &[],
+        "on the long sweep 1 of 42: a large ring fault read by both witnesses as the sun (sun \
+         ALR 0.62 over its learnt 0.47, ring 0.60 over its 0.10: the larger score wins)",
     ),
     (
         "80/40/20 P3",
-        &["ring:large -> sun", "ring:moderate -> sun"],
-        "Na/Ns = 2, Na/Np = 4: no ring or sun line is exclusive, and every sun envelope order \
-         is a ring order",
+        &[],
+        "on the long sweep 6 of 42: ring and sun faults named planet by the envelope (every \
+         planet envelope order is shared), moderate planet faults under the learnt alarms",
+    ),
+    (
+        "72/36/18 P6 weak",
+        &[],
+        "on the long sweep 3 of 42: moderate sun faults under the alarms or named planet (no \
+         hypothesis has an exclusive comb line)",
+    ),
+    (
+        "76/32/22 P6 high",
+        &[],
+        "on the long sweep 1 of 42: a moderate ring fault named planet",
     ),
     (
         "82/38/22 P5 weak high",
         &["sun:large -> ring", "sun:moderate -> planet"],
         "the 0.8 window floor goes unestimated on harmonics 3-4 (templates built for a \
          fully windowed path), and the envelope's ring score rises on a sun fault",
-    ),
-    (
-        "72/36/18 P6 weak",
-        &["sun:large -> ring", "sun:moderate -> ring"],
-        "the sun's envelope orders (P·Na/Ns = 12) are ring orders: the envelope's ring \
-         score outvotes the sun",
     ),
 ];
 
@@ -168,22 +182,45 @@ fn diagnose(dir: &Path) -> Vec<Value> {
     json_lines(&stdout(&o))
 }
 
-/// The wrong verdicts of one geometry's rows, sorted, as `label -> location`.
-fn wrong_verdicts(rows: &[Value]) -> Vec<String> {
-    let mut wrong: Vec<String> = rows
-        .iter()
-        .filter_map(|r| {
-            let label = r["label"].as_str().unwrap();
-            let location = r["location"].as_str().unwrap();
-            let truth = label.split(':').next().unwrap();
-            (location != truth).then(|| format!("{label} -> {location}"))
-        })
-        .collect();
-    wrong.sort();
-    wrong
+/// Geometries where some hypotheses have no exclusive comb line (the plan warns), so a fault
+/// may be reported between two of them ("ring or sun"); anywhere else such a verdict is wrong.
+const SHARED_ONLY: &[&str] = &["paper-rig 84/28/28 P4", "80/40/20 P3", "72/36/18 P6 weak"];
+
+/// One geometry's verdicts: the rows, the honest ambiguities (`label -> "a or b"` naming
+/// the truth, on a [`SHARED_ONLY`] geometry) and the wrong verdicts, each sorted, as
+/// `label -> location`.
+#[derive(Default)]
+struct Verdicts {
+    rows: usize,
+    ambiguous: Vec<String>,
+    wrong: Vec<String>,
 }
 
-fn sweep(seed: u64, per_case: usize) -> BTreeMap<&'static str, (usize, Vec<String>)> {
+fn verdicts(name: &str, rows: &[Value]) -> Verdicts {
+    let mut v = Verdicts {
+        rows: rows.len(),
+        ..Verdicts::default()
+    };
+    for r in rows {
+        let label = r["label"].as_str().unwrap();
+        let location = r["location"].as_str().unwrap();
+        let truth = label.split(':').next().unwrap();
+        let named: Vec<&str> = location.split(" or ").collect();
+        let line = format!("{label} -> {location}");
+        if location == truth {
+            continue;
+        } else if named.len() == 2 && named.contains(&truth) && SHARED_ONLY.contains(&name) {
+            v.ambiguous.push(line);
+        } else {
+            v.wrong.push(line);
+        }
+    }
+    v.ambiguous.sort();
+    v.wrong.sort();
+    v
+}
+
+fn sweep(seed: u64, per_case: usize) -> BTreeMap<&'static str, Verdicts> {
     let dir = tempfile::tempdir().unwrap();
     GEOMETRIES
         .iter()
@@ -200,7 +237,7 @@ fn sweep(seed: u64, per_case: usize) -> BTreeMap<&'static str, (usize, Vec<Strin
             synth(&d, geometry, seed, per_case);
             let rows = diagnose(&d);
             assert_eq!(rows.len(), 2 + 6 * per_case, "{}", geometry.name);
-            (geometry.name, (rows.len(), wrong_verdicts(&rows)))
+            (geometry.name, verdicts(geometry.name, &rows))
         })
         .collect()
 }
@@ -209,18 +246,35 @@ fn sweep(seed: u64, per_case: usize) -> BTreeMap<&'static str, (usize, Vec<Strin
 fn every_geometry_locates_its_faults_or_fails_as_recorded() {
     let outcome = sweep(7, 1);
     let mut report = Vec::new();
-    for (name, (_, wrong)) in &outcome {
+    for (name, v) in &outcome {
         let known = KNOWN_FAILURES.iter().find(|(n, ..)| n == name);
         let expected: Vec<String> = known.map_or(Vec::new(), |(_, w, _)| {
             w.iter().map(|s| s.to_string()).collect()
         });
-        if *wrong != expected {
-            report.push(format!("{name}: wrong {wrong:?}, recorded {expected:?}"));
+        if v.wrong != expected {
+            report.push(format!(
+                "{name}: wrong {:?}, recorded {expected:?}",
+                v.wrong
+            ));
         }
+        // No healthy record is ever placed between two hypotheses.
+        assert!(
+            v.ambiguous.iter().all(|a| !a.starts_with("healthy")),
+            "{name}: {:?}",
+            v.ambiguous
+        );
     }
     for (name, ..) in KNOWN_FAILURES {
         assert!(outcome.contains_key(name), "{name} is not in the table");
     }
+    // The paper's rig cannot tell its ring from its sun on these records: its ring faults
+    // are reported as "ring or sun", never as the sun.
+    let rig = &outcome["paper-rig 84/28/28 P4"];
+    assert!(
+        rig.ambiguous.iter().any(|a| a.starts_with("ring:")),
+        "{:?}",
+        rig.ambiguous
+    );
     assert!(report.is_empty(), "{}", report.join("\n"));
 }
 
@@ -230,27 +284,30 @@ fn every_geometry_locates_its_faults_or_fails_as_recorded() {
 #[test]
 #[ignore = "the long sweep (a few minutes): cargo test --test geometries -- --ignored"]
 fn geometry_table_over_three_seeds() {
-    let mut totals: BTreeMap<&str, (usize, Vec<String>)> = BTreeMap::new();
+    let mut totals: BTreeMap<&str, Verdicts> = BTreeMap::new();
     for seed in [7, 8, 9] {
-        for (name, (n, wrong)) in sweep(seed, 2) {
+        for (name, v) in sweep(seed, 2) {
             let t = totals.entry(name).or_default();
-            t.0 += n;
-            t.1.extend(wrong);
+            t.rows += v.rows;
+            t.ambiguous.extend(v.ambiguous);
+            t.wrong.extend(v.wrong);
         }
     }
     let mut unexpected = Vec::new();
+    println!("| geometry | located | between two | wrong |");
     for geometry in &GEOMETRIES {
-        let (n, wrong) = &totals[geometry.name];
+        let v = &totals[geometry.name];
         println!(
-            "| {} | {}/{} | {} |",
+            "| {} | {}/{} | {} | {} |",
             geometry.name,
-            n - wrong.len(),
-            n,
-            wrong.join(", ")
+            v.rows - v.wrong.len() - v.ambiguous.len(),
+            v.rows,
+            v.ambiguous.len(),
+            v.wrong.join(", ")
         );
         let known = KNOWN_FAILURES.iter().any(|(k, ..)| *k == geometry.name);
-        if !known && !wrong.is_empty() {
-            unexpected.push(format!("{}: {wrong:?}", geometry.name));
+        if !known && !v.wrong.is_empty() {
+            unexpected.push(format!("{}: {:?}", geometry.name, v.wrong));
         }
     }
     assert!(unexpected.is_empty(), "{}", unexpected.join("\n"));

@@ -14,8 +14,8 @@ use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
-    alr_term, combine_baseline, combine_witnesses, decide, evidence, pattern_fit, Alr, Basis,
-    Decision, Evidence, Fit,
+    alr_term, combine_baseline, combine_witnesses, decide, evidence, pattern_fit,
+    place_among_shared, Alr, Basis, Decision, Evidence, Fit,
 };
 use crate::method::plan::Plan;
 use crate::method::spectrum::SpectrumAnalyzer;
@@ -467,6 +467,14 @@ pub(crate) fn judge(
         alarms,
         explained_by_alr,
     );
+    let no_exclusive = Fault::ALL
+        .iter()
+        .filter(|f| plan.combs[f.index()].lines.is_empty())
+        .fold(0u8, |m, f| m | (1 << f.index()));
+    let decision = Decision {
+        location: place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms),
+        ..decision
+    };
     Verdict {
         evidence,
         fit,

@@ -423,6 +423,14 @@ pub enum Location {
     Ring,
     Sun,
     Planet,
+    /// A fault the geometry cannot place between two hypotheses: neither has an exclusive
+    /// comb line and the change fits both (see [`place_among_shared`]).
+    #[serde(rename = "ring or sun")]
+    RingOrSun,
+    #[serde(rename = "ring or planet")]
+    RingOrPlanet,
+    #[serde(rename = "sun or planet")]
+    SunOrPlanet,
 }
 
 impl From<Fault> for Location {
@@ -436,13 +444,37 @@ impl From<Fault> for Location {
 }
 
 impl Location {
-    /// The fault hypothesis, `None` for healthy.
+    /// The fault hypothesis, `None` for healthy and for a fault between two hypotheses.
     pub fn fault(self) -> Option<Fault> {
         match self {
-            Location::Healthy => None,
             Location::Ring => Some(Fault::Ring),
             Location::Sun => Some(Fault::Sun),
             Location::Planet => Some(Fault::Planet),
+            _ => None,
+        }
+    }
+
+    /// A fault at `a` or `b` (the same hypothesis twice is that hypothesis).
+    pub fn either(a: Fault, b: Fault) -> Location {
+        match (a.min(b), a.max(b)) {
+            (Fault::Ring, Fault::Sun) => Location::RingOrSun,
+            (Fault::Ring, Fault::Planet) => Location::RingOrPlanet,
+            (Fault::Sun, Fault::Planet) => Location::SunOrPlanet,
+            (f, _) => f.into(),
+        }
+    }
+
+    /// The hypotheses the location names (bit `Fault::index()`): none for healthy, two for
+    /// a fault between two.
+    pub fn candidates(self) -> u8 {
+        match self {
+            Location::Healthy => 0,
+            Location::Ring => 1,
+            Location::Sun => 2,
+            Location::Planet => 4,
+            Location::RingOrSun => 3,
+            Location::RingOrPlanet => 5,
+            Location::SunOrPlanet => 6,
         }
     }
 
@@ -452,7 +484,50 @@ impl Location {
             Location::Ring => "ring",
             Location::Sun => "sun",
             Location::Planet => "planet",
+            Location::RingOrSun => "ring or sun",
+            Location::RingOrPlanet => "ring or planet",
+            Location::SunOrPlanet => "sun or planet",
         }
+    }
+}
+
+/// Places a fault among hypotheses told apart only by shared lines (issue #16). When the
+/// decision names F on one witness alone (not both) and F has no exclusive comb line, the
+/// pattern fit speaks among the hypotheses with no exclusive line (`no_exclusive`, bit
+/// `Fault::index()`): each leaves some change unexplained (on the lines it does not
+/// predict). Those within `thresholds.alarm` of the least, whose own lines changed by their
+/// alarm, fit the record: one is named; two are reported as "F or G", the honest answer where
+/// the geometry cannot tell them apart; of three, the two that leave the least. A decision
+/// both witnesses agree on, or on a hypothesis with exclusive lines, stands.
+pub fn place_among_shared(
+    decision: &Decision,
+    fit: &[Fit; 3],
+    no_exclusive: u8,
+    thresholds: &Thresholds,
+    alarms: &Alarms,
+) -> Location {
+    let Some(f) = decision.location.fault() else {
+        return decision.location;
+    };
+    if decision.evidence == Witness::Both || no_exclusive & (1 << f.index()) == 0 {
+        return decision.location;
+    }
+    let unexplained = |h: &Fault| fit[h.index()].unexplained.value;
+    let shared: Vec<Fault> = Fault::ALL
+        .into_iter()
+        .filter(|h| no_exclusive & (1 << h.index()) != 0)
+        .collect();
+    let least = shared.iter().map(unexplained).fold(f64::INFINITY, f64::min);
+    let mut fitting: Vec<Fault> = shared
+        .into_iter()
+        .filter(|h| unexplained(h) - least < thresholds.alarm)
+        .filter(|h| fit[h.index()].explained.value >= alarms.alr[h.index()])
+        .collect();
+    fitting.sort_by(|a, b| unexplained(a).total_cmp(&unexplained(b)));
+    match fitting[..] {
+        [] => decision.location,
+        [one] => one.into(),
+        [a, b, ..] => Location::either(a, b),
     }
 }
 
