@@ -311,6 +311,13 @@ pub fn table_row(o: &RecordOutcome) -> String {
                     Some(f) if d.evidence[f.index()].basis == Basis::Shared => {
                         format!(", {f} from shared lines")
                     }
+                    // Between two: the fit that could not tell them apart.
+                    None if d.location.candidates() != 0 => format!(
+                        ", change left unexplained {:.2}/{:.2}/{:.2}",
+                        d.fit[0].unexplained.value,
+                        d.fit[1].unexplained.value,
+                        d.fit[2].unexplained.value
+                    ),
                     _ => String::new(),
                 }
             );
@@ -688,5 +695,67 @@ mod tests {
         ] {
             assert!(names.iter().any(|c| c == n), "{names:?}");
         }
+    }
+
+    /// A fault between two hypotheses reads the same in every format, with the fit that
+    /// could not tell them apart.
+    #[test]
+    fn a_fault_between_two_reads_alike_in_every_format() {
+        let a = |value| Alr { value, lines: 12 };
+        let d = Diagnosis {
+            carrier_hz: 15.0,
+            refined_rpm: 900.0,
+            alr: [a(0.0); 3],
+            envelope: [a(0.5), a(0.7), a(0.3)],
+            location: Location::RingOrSun,
+            severity: Severity::Moderate,
+            witness: Witness::Envelope,
+            agree: true,
+            tracking: TrackInfo {
+                applied: false,
+                rpm_min: 900.0,
+                rpm_max: 900.0,
+                rpm_mean: 900.0,
+                confidence: 0.0,
+                note: None,
+            },
+            evidence: crate::method::indicator::evidence(
+                &[a(0.0); 3],
+                &[0, 0, 4],
+                &[vec![], vec![], vec![]],
+                &Default::default(),
+                &Thresholds::default().fixed_alarms(&Default::default()),
+            ),
+            fit: [(1.0, 0.25), (1.0, 0.25), (0.7, 0.0)].map(|(e, u)| Fit {
+                explained: a(e),
+                unexplained: a(u),
+            }),
+            confidence: 0.0,
+            harmonics: vec![1, 2, 3],
+            alarms: Alarms::fixed(0.2, 3, 0.5, 2),
+            margin: 2.8,
+        };
+        let ok = outcome(Ok(d));
+        let j = json_row(&ok);
+        assert_eq!(j["location"], "ring or sun");
+        assert_eq!(j["fit"]["sun"]["unexplained"], 0.25);
+        assert_eq!(j["fit"]["planet"]["explained"], 0.7);
+        let header: Vec<&str> = CSV_HEADER.split(',').collect();
+        let row = csv_row(&ok);
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells.len(), header.len(), "{row}");
+        let at = |name: &str| cells[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(at("location"), "ring or sun");
+        assert_eq!(at("fit_unexplained_ring"), "0.250000");
+        let table = table_row(&ok);
+        assert!(table.contains("ring or sun"), "{table}");
+        assert!(
+            table.contains("change left unexplained 0.25/0.25/0.00"),
+            "{table}"
+        );
+        let cols = columns(&[ok]);
+        let col = |name: &str| &cols.iter().find(|c| c.0 == name).unwrap().1;
+        assert!(matches!(col("location"), Column::Str(v) if v[0] == "ring or sun"));
+        assert!(matches!(col("fit_explained_planet"), Column::F64(v) if v[0] == 0.7));
     }
 }

@@ -1077,6 +1077,79 @@ mod tests {
         assert!(close(f[2].unexplained, 0.9, 2), "{:?}", f[2]);
     }
 
+    /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
+    /// a decision on one witness alone is placed by the fit, or reported between two.
+    #[test]
+    fn a_fault_told_apart_only_by_shared_lines_is_placed_by_the_fit_or_between_two() {
+        let t = Thresholds::default();
+        let alarms = t.fixed_alarms(&EnvelopeThresholds::default());
+        let fit = |e: [f64; 3], u: [f64; 3]| {
+            std::array::from_fn(|i| Fit {
+                explained: Alr {
+                    value: e[i],
+                    lines: 20,
+                },
+                unexplained: Alr {
+                    value: u[i],
+                    lines: 20,
+                },
+            })
+        };
+        let by = |location, evidence| Decision {
+            location,
+            severity: Severity::Moderate,
+            evidence,
+            agree: true,
+            margin: 2.0,
+        };
+        let (ring_sun, all) = (0b011, 0b111);
+        let env = |l| by(l, Witness::Envelope);
+        // A ring fault: the lines only the sun predicts stayed put, so both fit.
+        let ring_fault = fit([1.0, 1.0, 0.7], [0.25, 0.25, 0.0]);
+        let at = |d: &Decision, f: &[Fit; 3], m| place_among_shared(d, f, m, &t, &alarms);
+        assert_eq!(
+            at(&env(Location::Sun), &ring_fault, ring_sun),
+            Location::RingOrSun
+        );
+        assert_eq!(
+            at(&env(Location::Ring), &ring_fault, ring_sun),
+            Location::RingOrSun
+        );
+        // A sun fault: the sun-only lines changed, which the ring leaves unexplained.
+        let sun_fault = fit([1.45, 1.48, 1.2], [0.75, 0.24, 0.0]);
+        assert_eq!(
+            at(&env(Location::Ring), &sun_fault, ring_sun),
+            Location::Sun
+        );
+        // Both witnesses agreeing, a hypothesis with exclusive lines, healthy: unchanged.
+        let both = by(Location::Ring, Witness::Both);
+        assert_eq!(at(&both, &sun_fault, ring_sun), Location::Ring);
+        assert_eq!(
+            at(&env(Location::Planet), &sun_fault, ring_sun),
+            Location::Planet
+        );
+        let healthy = by(Location::Healthy, Witness::None);
+        assert_eq!(at(&healthy, &sun_fault, ring_sun), Location::Healthy);
+        // Three without exclusive lines: the two that leave the least, least first.
+        let three = fit([1.07, 0.82, 0.91], [0.49, 0.0, 0.03]);
+        assert_eq!(
+            at(&env(Location::Planet), &three, all),
+            Location::SunOrPlanet
+        );
+        // The names and their JSON form.
+        assert_eq!(
+            Location::either(Fault::Sun, Fault::Ring),
+            Location::RingOrSun
+        );
+        assert_eq!(Location::RingOrSun.name(), "ring or sun");
+        assert_eq!(Location::RingOrSun.fault(), None);
+        assert_eq!(Location::SunOrPlanet.candidates(), 0b110);
+        let json = serde_json::to_string(&Location::RingOrPlanet).unwrap();
+        assert_eq!(json, "\"ring or planet\"");
+        let back: Location = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, Location::RingOrPlanet);
+    }
+
     #[test]
     fn baseline_combines_by_median() {
         let a = [m(1.0, 0.1), m(0.0, 0.1)];
