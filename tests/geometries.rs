@@ -114,8 +114,10 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "82/38/22 P5 weak high",
         &["sun:large -> ring", "sun:moderate -> planet"],
-        "the 0.8 window floor goes unestimated on harmonics 3-4 (templates built for a \
-         fully windowed path), and the envelope's ring score rises on a sun fault",
+        "the 0.8 window floor cannot be read from healthy spectra: below the Nyquist \
+         frequency only harmonics 3-4 fit, and 82·3, 82·4 are no multiples of P = 5, so no \
+         healthy line carries the window's c_0 (templates stay built for a fully windowed \
+         path); the envelope's ring score rises on a sun fault",
     ),
 ];
 

@@ -187,8 +187,26 @@ pub fn choose_harmonics(
             ),
         ));
     }
+    // The floor shows only where the mesh line itself is a line (j·Na a multiple of P); the
+    // window is one for every harmonic, so a prominent such harmonic serves when no chosen
+    // one is.
     let window_floor = if hc.window_floor {
-        estimate_window_floor(gearbox, config, spectra, carrier_hz, &harmonics)
+        let p = gearbox.planets() as u32;
+        let on_lattice = |j: u32| (j * gearbox.ring_teeth()).is_multiple_of(p);
+        let mut from: Vec<u32> = harmonics
+            .iter()
+            .copied()
+            .filter(|&j| on_lattice(j))
+            .collect();
+        if from.is_empty() {
+            from = ranked
+                .iter()
+                .map(|s| s.0)
+                .filter(|&j| on_lattice(j))
+                .take(hc.max_count.max(1))
+                .collect();
+        }
+        estimate_window_floor(gearbox, config, spectra, carrier_hz, &from)
     } else {
         None
     };
@@ -205,7 +223,10 @@ pub fn choose_harmonics(
 /// coefficients). Solving for f from the median ratio over `harmonics` and records; a
 /// sideband at the noise floor counts at the floor (an upper bound). Estimates under 0.2
 /// are taken as the model's own window (a width or shape mismatch alone gives a few
-/// hundredths); the result is capped at 0.95. Equally spaced planets only.
+/// hundredths); the result is capped at 0.95. Equally spaced planets only, and only
+/// harmonics whose mesh order j·Na is a multiple of P count: elsewhere the planets' phases
+/// cancel the mesh line, the window's c_0 appears in no healthy line, and the floor cannot
+/// be read from that harmonic.
 pub fn estimate_window_floor(
     gearbox: &Gearbox,
     config: &DiagnosisConfig,
@@ -221,7 +242,11 @@ pub fn estimate_window_floor(
     let tol = config.speed.tolerance;
     let mut ratios = Vec::new();
     for s in spectra {
-        for &j in harmonics {
+        // Elsewhere the line at j·Na is absent and its neighbours carry no c_0.
+        for &j in harmonics
+            .iter()
+            .filter(|&&j| (j as usize * na as usize).is_multiple_of(p))
+        {
             let centre = j as f64 * na;
             let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
             let Some((bin, mesh)) = s.peak_near(centre * carrier_hz / s.df, reach) else {
@@ -870,6 +895,26 @@ mod tests {
         let full = healthy_spectra(spec, 0.0, gains, 20_000.0);
         let c = choose_harmonics(&g, &config, &full, 15.0, 20_000.0).unwrap();
         assert_eq!(c.window_floor, None);
+    }
+
+    /// On 82 teeth and 4 planets only even harmonics put a line at the mesh order (82·j a
+    /// multiple of 4): the floor is read from those alone, and not at all from odd ones.
+    #[test]
+    fn the_window_floor_is_read_only_where_the_mesh_line_is_a_line() {
+        let spec = GearboxSpec::new(82, 30, 26, 4);
+        let g = Gearbox::new(spec.clone()).unwrap();
+        let gains = vec![(1, 1.0), (2, 0.8), (3, 0.6)];
+        let spectra = healthy_spectra(spec, 0.8, gains, 20_000.0);
+        let config = DiagnosisConfig::default();
+        let floor = |j: &[u32]| estimate_window_floor(&g, &config, &spectra, 15.0, j);
+        assert_eq!(floor(&[1, 3]), None);
+        let even = floor(&[2]).expect("harmonic 2 carries the mesh line");
+        assert!((even - 0.8).abs() < 0.08, "{even}");
+        assert_eq!(
+            floor(&[1, 2, 3]),
+            Some(even),
+            "the odd harmonics are left out"
+        );
     }
 
     #[test]
