@@ -637,6 +637,31 @@ mod tests {
         }
     }
 
+    fn untracked() -> TrackInfo {
+        TrackInfo {
+            applied: false,
+            rpm_min: 900.0,
+            rpm_max: 900.0,
+            rpm_mean: 900.0,
+            confidence: 0.0,
+            note: None,
+        }
+    }
+
+    /// The evidence of combs with no shared line, at the fixed alarms.
+    fn exclusive_only(
+        alr: &[Alr; 3],
+        comb_lines: &[usize; 3],
+    ) -> [crate::method::indicator::Evidence; 3] {
+        crate::method::indicator::evidence(
+            alr,
+            comb_lines,
+            &[vec![], vec![], vec![]],
+            &Default::default(),
+            &Thresholds::default().fixed_alarms(&Default::default()),
+        )
+    }
+
     #[test]
     fn rows_carry_both_witnesses_and_keep_the_csv_rectangular() {
         let w = |v: [f64; 3]| v.map(|value| Alr { value, lines: 4 });
@@ -649,21 +674,8 @@ mod tests {
             severity: Severity::Moderate,
             witness: Witness::Envelope,
             agree: false,
-            tracking: TrackInfo {
-                applied: false,
-                rpm_min: 900.0,
-                rpm_max: 900.0,
-                rpm_mean: 900.0,
-                confidence: 0.0,
-                note: None,
-            },
-            evidence: crate::method::indicator::evidence(
-                &w([0.0, 0.05, 0.0]),
-                &[4, 0, 4],
-                &[vec![], vec![], vec![]],
-                &Default::default(),
-                &Thresholds::default().fixed_alarms(&Default::default()),
-            ),
+            tracking: untracked(),
+            evidence: exclusive_only(&w([0.0, 0.05, 0.0]), &[4, 0, 4]),
             fit: Default::default(),
             confidence: 0.5,
             harmonics: vec![4, 5, 6],
@@ -711,21 +723,8 @@ mod tests {
             severity: Severity::Moderate,
             witness: Witness::Envelope,
             agree: true,
-            tracking: TrackInfo {
-                applied: false,
-                rpm_min: 900.0,
-                rpm_max: 900.0,
-                rpm_mean: 900.0,
-                confidence: 0.0,
-                note: None,
-            },
-            evidence: crate::method::indicator::evidence(
-                &[a(0.0); 3],
-                &[0, 0, 4],
-                &[vec![], vec![], vec![]],
-                &Default::default(),
-                &Thresholds::default().fixed_alarms(&Default::default()),
-            ),
+            tracking: untracked(),
+            evidence: exclusive_only(&[a(0.0); 3], &[0, 0, 4]),
             fit: [(1.0, 0.25), (1.0, 0.25), (0.7, 0.0)].map(|(e, u)| Fit {
                 explained: a(e),
                 unexplained: a(u),
