@@ -11,7 +11,7 @@ use crate::fleet::archive::{write_table, AttrValue, Column};
 use crate::fleet::atomic::write_atomically_with;
 use crate::fleet::record::{Diagnosis, RecordOutcome};
 use crate::method::geometry::Fault;
-use crate::method::indicator::{Alr, Basis};
+use crate::method::indicator::{Alr, Basis, Fit};
 
 fn basis_name(b: Basis) -> &'static str {
     match b {
@@ -94,6 +94,15 @@ pub fn json_row(o: &RecordOutcome) -> Value {
                 per_fault_value(d.evidence.map(|e| basis_name(e.basis).into())),
             );
             m.insert("confidence".into(), round(d.confidence, 3).into());
+            m.insert(
+                "fit".into(),
+                per_fault_value(d.fit.map(|f| {
+                    json!({
+                        "explained": round(f.explained.value, 6),
+                        "unexplained": round(f.unexplained.value, 6),
+                    })
+                })),
+            );
             m.insert("harmonics".into(), d.harmonics.clone().into());
             m.insert(
                 "lines".into(),
@@ -208,10 +217,11 @@ lines_shared_planet,alr_shared_ring,alr_shared_sun,alr_shared_planet,score_ring,
 score_planet,decided_by_ring,decided_by_sun,decided_by_planet,envelope_ring,envelope_sun,\
 envelope_planet,envelope_lines_ring,envelope_lines_sun,envelope_lines_planet,evidence,agree,\
 alarm_ring,alarm_sun,alarm_planet,envelope_alarm_ring,envelope_alarm_sun,envelope_alarm_planet,\
-alarm_from,margin";
+alarm_from,margin,fit_explained_ring,fit_explained_sun,fit_explained_planet,\
+fit_unexplained_ring,fit_unexplained_sun,fit_unexplained_planet";
 
 /// Columns appended after `error` (CSV and .h5), in order.
-const EXTRA_COLUMNS: usize = 30;
+const EXTRA_COLUMNS: usize = 36;
 
 /// Where a row's alarms came from: `baseline` (learnt from its healthy spread, either
 /// witness), or `fixed`.
@@ -290,6 +300,8 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.extend(d.alarms.envelope.iter().map(|a| format!("{a:.6}")));
             cells.push(alarm_from(d).into());
             cells.push(format!("{:.3}", d.margin));
+            cells.extend(d.fit.iter().map(|f| format!("{:.6}", f.explained.value)));
+            cells.extend(d.fit.iter().map(|f| format!("{:.6}", f.unexplained.value)));
         }
         Err(e) => {
             cells.extend(std::iter::repeat_n(String::new(), 13));
@@ -354,6 +366,13 @@ pub fn table_row(o: &RecordOutcome) -> String {
                     Some(f) if d.evidence[f.index()].basis == Basis::Shared => {
                         format!(", {f} from shared lines")
                     }
+                    // Between two: the fit that could not tell them apart.
+                    None if d.location.candidates() != 0 => format!(
+                        ", change left unexplained {:.2}/{:.2}/{:.2}",
+                        d.fit[0].unexplained.value,
+                        d.fit[1].unexplained.value,
+                        d.fit[2].unexplained.value
+                    ),
                     _ => String::new(),
                 }
             );
@@ -556,6 +575,19 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
         "margin".into(),
         f64s(&|r| ok(r).map_or(f64::NAN, |d| d.margin)),
     ));
+    type FitPart = fn(&Fit) -> f64;
+    let parts: [(&str, FitPart); 2] = [
+        ("fit_explained", |f| f.explained.value),
+        ("fit_unexplained", |f| f.unexplained.value),
+    ];
+    for (name, part) in parts {
+        for f in Fault::ALL {
+            cols.push((
+                format!("{name}_{f}"),
+                f64s(&|r| ok(r).map_or(f64::NAN, |d| part(&d.fit[f.index()]))),
+            ));
+        }
+    }
     cols.push((
         "location".into(),
         strs(&|r| ok(r).map_or(String::new(), |d| d.location.name().into())),
@@ -660,6 +692,31 @@ mod tests {
         }
     }
 
+    fn untracked() -> TrackInfo {
+        TrackInfo {
+            applied: false,
+            rpm_min: 900.0,
+            rpm_max: 900.0,
+            rpm_mean: 900.0,
+            confidence: 0.0,
+            note: None,
+        }
+    }
+
+    /// The evidence of combs with no shared line, at the fixed alarms.
+    fn exclusive_only(
+        alr: &[Alr; 3],
+        comb_lines: &[usize; 3],
+    ) -> [crate::method::indicator::Evidence; 3] {
+        crate::method::indicator::evidence(
+            alr,
+            comb_lines,
+            &[vec![], vec![], vec![]],
+            &Default::default(),
+            &Thresholds::default().fixed_alarms(&Default::default()),
+        )
+    }
+
     #[test]
     fn rows_carry_both_witnesses_and_keep_the_csv_rectangular() {
         let w = |v: [f64; 3]| v.map(|value| Alr { value, lines: 4 });
@@ -672,21 +729,9 @@ mod tests {
             severity: Severity::Moderate,
             witness: Witness::Envelope,
             agree: false,
-            tracking: TrackInfo {
-                applied: false,
-                rpm_min: 900.0,
-                rpm_max: 900.0,
-                rpm_mean: 900.0,
-                confidence: 0.0,
-                note: None,
-            },
-            evidence: crate::method::indicator::evidence(
-                &w([0.0, 0.05, 0.0]),
-                &[4, 0, 4],
-                &[vec![], vec![], vec![]],
-                &Default::default(),
-                &Thresholds::default().fixed_alarms(&Default::default()),
-            ),
+            tracking: untracked(),
+            evidence: exclusive_only(&w([0.0, 0.05, 0.0]), &[4, 0, 4]),
+            fit: Default::default(),
             confidence: 0.5,
             harmonics: vec![4, 5, 6],
             alarms: Alarms::fixed(0.2, 3, 0.5, 2),
@@ -717,5 +762,54 @@ mod tests {
         ] {
             assert!(names.iter().any(|c| c == n), "{names:?}");
         }
+    }
+
+    /// A fault between two hypotheses reads the same in every format, with the fit that
+    /// could not tell them apart.
+    #[test]
+    fn a_fault_between_two_reads_alike_in_every_format() {
+        let a = |value| Alr { value, lines: 12 };
+        let d = Diagnosis {
+            carrier_hz: 15.0,
+            refined_rpm: 900.0,
+            alr: [a(0.0); 3],
+            envelope: [a(0.5), a(0.7), a(0.3)],
+            location: Location::RingOrSun,
+            severity: Severity::Moderate,
+            witness: Witness::Envelope,
+            agree: true,
+            tracking: untracked(),
+            evidence: exclusive_only(&[a(0.0); 3], &[0, 0, 4]),
+            fit: [(1.0, 0.25), (1.0, 0.25), (0.7, 0.0)].map(|(e, u)| Fit {
+                explained: a(e),
+                unexplained: a(u),
+            }),
+            confidence: 0.0,
+            harmonics: vec![1, 2, 3],
+            alarms: Alarms::fixed(0.2, 3, 0.5, 2),
+            margin: 2.8,
+        };
+        let ok = outcome(Ok(d));
+        let j = json_row(&ok);
+        assert_eq!(j["location"], "ring or sun");
+        assert_eq!(j["fit"]["sun"]["unexplained"], 0.25);
+        assert_eq!(j["fit"]["planet"]["explained"], 0.7);
+        let header: Vec<&str> = CSV_HEADER.split(',').collect();
+        let row = csv_row(&ok);
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells.len(), header.len(), "{row}");
+        let at = |name: &str| cells[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(at("location"), "ring or sun");
+        assert_eq!(at("fit_unexplained_ring"), "0.250000");
+        let table = table_row(&ok);
+        assert!(table.contains("ring or sun"), "{table}");
+        assert!(
+            table.contains("change left unexplained 0.25/0.25/0.00"),
+            "{table}"
+        );
+        let cols = columns(&[ok]);
+        let col = |name: &str| &cols.iter().find(|c| c.0 == name).unwrap().1;
+        assert!(matches!(col("location"), Column::Str(v) if v[0] == "ring or sun"));
+        assert!(matches!(col("fit_explained_planet"), Column::F64(v) if v[0] == 0.7));
     }
 }

@@ -150,6 +150,30 @@ pub fn evidence(
     })
 }
 
+/// How well each hypothesis explains a record's change at every comb line (issue #16): the
+/// change (eq 6) on the lines the hypothesis predicts, and on the lines it does not. Where
+/// the lines coincide (every fault frequency a whole carrier order) the sets differ only on
+/// the lines one hypothesis predicts and its rival does not, and that is what tells them apart.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Fit {
+    /// Eq 6 over the lines the hypothesis predicts.
+    pub explained: Alr,
+    /// Eq 6 over the comb lines it does not predict: the change it leaves unexplained.
+    pub unexplained: Alr,
+}
+
+/// The [`Fit`] of each hypothesis from every distinct comb line's eq 6 term (`None` at the
+/// floor in both spectra) and the hypotheses predicting it (bit `Fault::index()`).
+pub fn pattern_fit(lines: &[(Option<f64>, u8)]) -> [Fit; 3] {
+    std::array::from_fn(|h| {
+        let predicted = |m: u8| m & (1 << h) != 0;
+        Fit {
+            explained: mean_of(lines.iter().filter(|l| predicted(l.1)).filter_map(|l| l.0)),
+            unexplained: mean_of(lines.iter().filter(|l| !predicted(l.1)).filter_map(|l| l.0)),
+        }
+    })
+}
+
 /// Location, severity and confidence from the evidence: among the assessable hypotheses whose
 /// score reaches its alarm level (on at least that alarm's lines), the one with the largest
 /// score; healthy when there is none. Confidence in [0, 1]: for a fault, `1 − runner-up/score`
@@ -399,6 +423,14 @@ pub enum Location {
     Ring,
     Sun,
     Planet,
+    /// A fault the geometry cannot place between two hypotheses: neither has an exclusive
+    /// comb line and the change fits both (see [`place_among_shared`]).
+    #[serde(rename = "ring or sun")]
+    RingOrSun,
+    #[serde(rename = "ring or planet")]
+    RingOrPlanet,
+    #[serde(rename = "sun or planet")]
+    SunOrPlanet,
 }
 
 impl From<Fault> for Location {
@@ -412,13 +444,37 @@ impl From<Fault> for Location {
 }
 
 impl Location {
-    /// The fault hypothesis, `None` for healthy.
+    /// The fault hypothesis, `None` for healthy and for a fault between two hypotheses.
     pub fn fault(self) -> Option<Fault> {
         match self {
-            Location::Healthy => None,
             Location::Ring => Some(Fault::Ring),
             Location::Sun => Some(Fault::Sun),
             Location::Planet => Some(Fault::Planet),
+            _ => None,
+        }
+    }
+
+    /// A fault at `a` or `b` (the same hypothesis twice is that hypothesis).
+    pub fn either(a: Fault, b: Fault) -> Location {
+        match (a.min(b), a.max(b)) {
+            (Fault::Ring, Fault::Sun) => Location::RingOrSun,
+            (Fault::Ring, Fault::Planet) => Location::RingOrPlanet,
+            (Fault::Sun, Fault::Planet) => Location::SunOrPlanet,
+            (f, _) => f.into(),
+        }
+    }
+
+    /// The hypotheses the location names (bit `Fault::index()`): none for healthy, two for
+    /// a fault between two.
+    pub fn candidates(self) -> u8 {
+        match self {
+            Location::Healthy => 0,
+            Location::Ring => 1,
+            Location::Sun => 2,
+            Location::Planet => 4,
+            Location::RingOrSun => 3,
+            Location::RingOrPlanet => 5,
+            Location::SunOrPlanet => 6,
         }
     }
 
@@ -428,7 +484,50 @@ impl Location {
             Location::Ring => "ring",
             Location::Sun => "sun",
             Location::Planet => "planet",
+            Location::RingOrSun => "ring or sun",
+            Location::RingOrPlanet => "ring or planet",
+            Location::SunOrPlanet => "sun or planet",
         }
+    }
+}
+
+/// Places a fault among hypotheses told apart only by shared lines (issue #16). When the
+/// decision names F on one witness alone (not both) and F has no exclusive comb line, the
+/// pattern fit speaks among the hypotheses with no exclusive line (`no_exclusive`, bit
+/// `Fault::index()`): each leaves some change unexplained (on the lines it does not
+/// predict). Those within `thresholds.alarm` of the least, whose own lines changed by their
+/// alarm, fit the record: one is named; two are reported as "F or G", the honest answer where
+/// the geometry cannot tell them apart; of three, the two that leave the least. A decision
+/// both witnesses agree on, or on a hypothesis with exclusive lines, stands.
+pub fn place_among_shared(
+    decision: &Decision,
+    fit: &[Fit; 3],
+    no_exclusive: u8,
+    thresholds: &Thresholds,
+    alarms: &Alarms,
+) -> Location {
+    let Some(f) = decision.location.fault() else {
+        return decision.location;
+    };
+    if decision.evidence == Witness::Both || no_exclusive & (1 << f.index()) == 0 {
+        return decision.location;
+    }
+    let unexplained = |h: &Fault| fit[h.index()].unexplained.value;
+    let shared: Vec<Fault> = Fault::ALL
+        .into_iter()
+        .filter(|h| no_exclusive & (1 << h.index()) != 0)
+        .collect();
+    let least = shared.iter().map(unexplained).fold(f64::INFINITY, f64::min);
+    let mut fitting: Vec<Fault> = shared
+        .into_iter()
+        .filter(|h| unexplained(h) - least < thresholds.alarm)
+        .filter(|h| fit[h.index()].explained.value >= alarms.alr[h.index()])
+        .collect();
+    fitting.sort_by(|a, b| unexplained(a).total_cmp(&unexplained(b)));
+    match fitting[..] {
+        [] => decision.location,
+        [one] => one.into(),
+        [a, b, ..] => Location::either(a, b),
     }
 }
 
@@ -521,7 +620,10 @@ pub struct Decision {
 ///   assess (the sun of Na=84/Ns=21/P=3, all lines shared) leaves the envelope to decide
 ///   alone, without disagreement;
 /// - they name different hypotheses: the stronger relative to its own alarm level decides,
-///   and they disagree.
+///   and they disagree; except when the envelope's hypothesis is in `explained_by_alr` (bit
+///   `Fault::index()`): the ALR's hypothesis, named on its exclusive lines, modulates that
+///   hypothesis's envelope orders too (a sun fault's window cross-terms on the ring's orders),
+///   so the ALR decides and the envelope's rise is accounted for (they agree).
 ///
 /// Severity is the ALR's (the paper's thresholds) whenever the ALR's hypothesis is the one
 /// named; an envelope-only verdict is graded by the envelope's own levels. With no envelope
@@ -533,6 +635,7 @@ pub fn combine_witnesses(
     envelope: &[Alr; 3],
     envelope_levels: &EnvelopeThresholds,
     alarms: &Alarms,
+    explained_by_alr: u8,
 ) -> Decision {
     let (alr_location, alr_severity) = alr_side;
     let ratio = |v: f64, alarm: f64| v / alarm.max(1e-12);
@@ -597,6 +700,12 @@ pub fn combine_witnesses(
         ),
         (Location::Healthy, e) => {
             by_envelope(e.fault().is_none_or(|f| alr_scores[f.index()].is_none()))
+        }
+        (_, e)
+            if e.fault()
+                .is_some_and(|f| explained_by_alr & (1 << f.index()) != 0) =>
+        {
+            by_alr(true)
         }
         _ if alr_strength >= env_strength => by_alr(false),
         _ => by_envelope(false),
@@ -842,6 +951,7 @@ mod tests {
                 env,
                 e,
                 &t.fixed_alarms(e),
+                0,
             )
         };
         // No envelope evidence: exactly `locate`.
@@ -908,6 +1018,136 @@ mod tests {
             (d.location, d.severity, d.evidence, d.agree),
             (Location::Ring, Severity::Severe, Witness::Alr, false)
         );
+    }
+
+    /// A sun fault on the 84/21/31 pattern: the ALR names the sun on its exclusive lines, the
+    /// envelope's ring orders rose more (the sun's cross-terms reach them). Told that the sun
+    /// explains the ring's envelope orders, the ALR decides; not told, the stronger wins.
+    #[test]
+    fn an_envelope_rise_the_alr_verdict_explains_does_not_outvote_it() {
+        let t = Thresholds::default();
+        let e = EnvelopeThresholds::default();
+        let alarms = t.fixed_alarms(&e);
+        let alr = [Some(0.05), Some(0.3), Some(0.0)];
+        let env = [
+            Alr {
+                value: 1.4,
+                lines: 30,
+            },
+            Alr {
+                value: 0.0,
+                lines: 12,
+            },
+            Alr::default(),
+        ];
+        let sun = (Location::Sun, Severity::Incipient);
+        let d = combine_witnesses(sun, &alr, &[10, 10, 10], &env, &e, &alarms, 0);
+        assert_eq!((d.location, d.agree), (Location::Ring, false));
+        let ring = 1 << Fault::Ring.index();
+        let d = combine_witnesses(sun, &alr, &[10, 10, 10], &env, &e, &alarms, ring);
+        assert_eq!(
+            (d.location, d.severity, d.evidence, d.agree),
+            (Location::Sun, Severity::Incipient, Witness::Alr, true)
+        );
+        // Only the hypothesis explained is set aside: a planet envelope verdict still wins.
+        let planet_env = [Alr::default(), Alr::default(), env[0]];
+        let d = combine_witnesses(sun, &alr, &[10, 10, 10], &planet_env, &e, &alarms, ring);
+        assert_eq!(d.location, Location::Planet);
+    }
+
+    /// Each hypothesis's fit: the change on the lines it predicts and on the rest. Lines at
+    /// the floor in both spectra (`None`) count nowhere.
+    #[test]
+    fn the_pattern_fit_splits_the_change_by_prediction() {
+        let (ring, sun, planet) = (1u8, 2u8, 4u8);
+        let lines = [
+            (Some(1.0), ring | sun),
+            (Some(0.8), sun),
+            (Some(0.1), planet),
+            (None, ring),
+            (Some(0.2), ring | planet),
+        ];
+        let f = pattern_fit(&lines);
+        let close = |a: Alr, v: f64, n: usize| (a.value - v).abs() < 1e-12 && a.lines == n;
+        assert!(close(f[0].explained, 0.6, 2), "{:?}", f[0]);
+        assert!(close(f[0].unexplained, 0.45, 2), "{:?}", f[0]);
+        assert!(close(f[1].explained, 0.9, 2), "{:?}", f[1]);
+        assert!(close(f[1].unexplained, 0.15, 2), "{:?}", f[1]);
+        assert!(close(f[2].explained, 0.15, 2), "{:?}", f[2]);
+        assert!(close(f[2].unexplained, 0.9, 2), "{:?}", f[2]);
+    }
+
+    /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
+    /// a decision on one witness alone is placed by the fit, or reported between two.
+    #[test]
+    fn a_fault_told_apart_only_by_shared_lines_is_placed_by_the_fit_or_between_two() {
+        let t = Thresholds::default();
+        let alarms = t.fixed_alarms(&EnvelopeThresholds::default());
+        let fit = |e: [f64; 3], u: [f64; 3]| {
+            std::array::from_fn(|i| Fit {
+                explained: Alr {
+                    value: e[i],
+                    lines: 20,
+                },
+                unexplained: Alr {
+                    value: u[i],
+                    lines: 20,
+                },
+            })
+        };
+        let by = |location, evidence| Decision {
+            location,
+            severity: Severity::Moderate,
+            evidence,
+            agree: true,
+            margin: 2.0,
+        };
+        let (ring_sun, all) = (0b011, 0b111);
+        let env = |l| by(l, Witness::Envelope);
+        // A ring fault: the lines only the sun predicts stayed put, so both fit.
+        let ring_fault = fit([1.0, 1.0, 0.7], [0.25, 0.25, 0.0]);
+        let at = |d: &Decision, f: &[Fit; 3], m| place_among_shared(d, f, m, &t, &alarms);
+        assert_eq!(
+            at(&env(Location::Sun), &ring_fault, ring_sun),
+            Location::RingOrSun
+        );
+        assert_eq!(
+            at(&env(Location::Ring), &ring_fault, ring_sun),
+            Location::RingOrSun
+        );
+        // A sun fault: the sun-only lines changed, which the ring leaves unexplained.
+        let sun_fault = fit([1.45, 1.48, 1.2], [0.75, 0.24, 0.0]);
+        assert_eq!(
+            at(&env(Location::Ring), &sun_fault, ring_sun),
+            Location::Sun
+        );
+        // Both witnesses agreeing, a hypothesis with exclusive lines, healthy: unchanged.
+        let both = by(Location::Ring, Witness::Both);
+        assert_eq!(at(&both, &sun_fault, ring_sun), Location::Ring);
+        assert_eq!(
+            at(&env(Location::Planet), &sun_fault, ring_sun),
+            Location::Planet
+        );
+        let healthy = by(Location::Healthy, Witness::None);
+        assert_eq!(at(&healthy, &sun_fault, ring_sun), Location::Healthy);
+        // Three without exclusive lines: the two that leave the least, least first.
+        let three = fit([1.07, 0.82, 0.91], [0.49, 0.0, 0.03]);
+        assert_eq!(
+            at(&env(Location::Planet), &three, all),
+            Location::SunOrPlanet
+        );
+        // The names and their JSON form.
+        assert_eq!(
+            Location::either(Fault::Sun, Fault::Ring),
+            Location::RingOrSun
+        );
+        assert_eq!(Location::RingOrSun.name(), "ring or sun");
+        assert_eq!(Location::RingOrSun.fault(), None);
+        assert_eq!(Location::SunOrPlanet.candidates(), 0b110);
+        let json = serde_json::to_string(&Location::RingOrPlanet).unwrap();
+        assert_eq!(json, "\"ring or planet\"");
+        let back: Location = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, Location::RingOrPlanet);
     }
 
     #[test]
@@ -985,6 +1225,7 @@ mod tests {
             &env(3),
             &e,
             &alarms,
+            0,
         );
         assert_eq!(d.location, Location::Healthy);
         assert!((d.margin - 0.5).abs() < 1e-12, "ring ALR 0.05 / 0.1: {d:?}");
@@ -995,6 +1236,7 @@ mod tests {
             &env(20),
             &e,
             &alarms,
+            0,
         );
         assert_eq!(
             (d.location, d.evidence),
