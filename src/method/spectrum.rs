@@ -251,14 +251,12 @@ impl SpectrumAnalyzer {
 /// cosines, not 2^21 as it did: a tenth of a short run).
 pub fn periodic_hann(n: usize) -> Vec<f32> {
     let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
-    if n < 8 || n % 4 != 0 {
+    if n < 8 || !n.is_multiple_of(4) {
         return (0..n).map(|k| hann(k) as f32).collect();
     }
     let q = n / 4;
-    let mut w = vec![0.0f64; n];
-    for k in 0..=q {
-        w[k] = hann(k);
-    }
+    let mut w: Vec<f64> = (0..=q).map(hann).collect();
+    w.resize(n, 0.0);
     for k in q + 1..=n / 2 {
         w[k] = 1.0 - w[n / 2 - k];
     }
