@@ -17,6 +17,7 @@ use epicycle::method::comb::{Band, LineMeasure};
 use epicycle::method::geometry::{Gearbox, GearboxSpec};
 use epicycle::method::indicator::{combine_baseline, locate, Alr};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
+use epicycle::method::spectrum::SpectrumAnalyzer;
 
 fn gpu() -> Option<GpuBackend> {
     match GpuContext::new(AdapterChoice::Any) {
@@ -241,8 +242,79 @@ fn a_failing_device_finishes_the_batch_on_the_cpu_with_a_warning() {
     assert!(backend.name().contains("cpu fallback"));
 }
 
-/// Raw synthetic records through the whole seam on both backends: the same speeds, tracking
-/// and envelope lines (the CPU prepares for both), line measures and ALRs within tolerance.
+/// The device's windowed real FFT against realfft's (the CPU analyzer) on random records
+/// with an offset and a few tones: every bin within 1e-4 of the record's peak bin.
+#[test]
+fn device_fft_matches_realfft_within_1e_4_of_the_peak() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    for (log2, count) in [(10, 3), (12, 2), (14, 2), (16, 2), (20, 1)] {
+        let n = 1usize << log2;
+        let records: Vec<Vec<f32>> = (0..count)
+            .map(|_| {
+                let offset: f32 = rng.gen_range(-3.0..3.0);
+                let tones: Vec<(f32, f32)> = (0..4)
+                    .map(|_| (rng.gen_range(0.0..n as f32 / 2.0), rng.gen_range(0.1..5.0)))
+                    .collect();
+                (0..n)
+                    .map(|k| {
+                        let x = k as f32 / n as f32 * std::f32::consts::TAU;
+                        let lines: f32 = tones.iter().map(|&(f, a)| a * (f * x).sin()).sum();
+                        offset + lines + rng.gen_range(-1.0..1.0)
+                    })
+                    .collect()
+            })
+            .collect();
+        let slices: Vec<&[f32]> = records.iter().map(|r| r.as_slice()).collect();
+        let dev = gpu.transform(&slices).unwrap();
+        let analyzer = SpectrumAnalyzer::new(n, 1000.0);
+        for (r, d) in records.iter().zip(&dev) {
+            assert_eq!(d.len(), n / 2 + 1);
+            analyzer.with_transform(r, |c| {
+                let peak = c.iter().map(|b| b.norm()).fold(0.0, f32::max);
+                let worst = c
+                    .iter()
+                    .zip(d)
+                    .map(|(a, b)| (a - b).norm())
+                    .fold(0.0, f32::max);
+                eprintln!(
+                    "n = 2^{log2}: worst bin error {:.2e} of the peak",
+                    worst / peak
+                );
+                assert!(worst <= 1e-4 * peak, "n = 2^{log2}: {worst} vs peak {peak}");
+            });
+        }
+    }
+}
+
+/// Relative agreement of line measures whose band decisions agree; the count of those
+/// that do not (ties at f32 precision).
+fn compare_lines(what: &str, cpu: &[LineMeasure], gpu: &[LineMeasure], tol: f64) -> usize {
+    let scale = cpu
+        .iter()
+        .map(|l| l.magnitude.max(l.limit))
+        .fold(0.0, f64::max);
+    let mut tied = 0;
+    for (c, g) in cpu.iter().zip(gpu) {
+        if c.half_width != g.half_width || c.present() != g.present() {
+            tied += 1;
+            continue;
+        }
+        for (x, y) in [(c.magnitude, g.magnitude), (c.limit, g.limit)] {
+            assert!(
+                (x - y).abs() <= tol * x.abs().max(1e-3 * scale),
+                "{what}: cpu {c:?} gpu {g:?}"
+            );
+        }
+    }
+    tied
+}
+
+/// Raw records through the whole seam on both backends: a small synthetic fleet (FFT,
+/// spectrum, floors, band search and ALR on the device), plus records the device hands to
+/// the CPU or refuses: a length that is not a power of two, NaN samples, a constant record,
+/// pure noise. Same speeds (to f32 rounding), same locations and severities, ALR within
+/// 1e-3, the same reasons for the records that fail.
 #[test]
 fn raw_records_give_the_same_measures_on_both_backends() {
     let Some(gpu) = gpu() else { return };
@@ -250,26 +322,38 @@ fn raw_records_give_the_same_measures_on_both_backends() {
     let fleet = config.generate().unwrap();
     let fs = config.sensor.sample_rate_hz;
     let plan = paper_plan(fs / config.sensor.n_samples as f64);
-    let samples: Vec<Vec<f32>> = fleet
+    let mut samples: Vec<Vec<f32>> = fleet
         .baseline
         .iter()
         .chain(&fleet.test)
         .map(|r| r.signal.iter().map(|&v| v as f32).collect())
         .collect();
-    let mut raw: Vec<RawRecord> = samples
+    let mut rpms: Vec<f64> = fleet
+        .baseline
         .iter()
-        .zip(fleet.baseline.iter().chain(&fleet.test))
-        .map(|(s, r)| RawRecord {
+        .chain(&fleet.test)
+        .map(|r| r.input_rpm)
+        .collect();
+    let n = samples[0].len();
+    let fleet_records = samples.len();
+    // Not a power of two: the CPU measures it.
+    let mut longer = samples[5].clone();
+    longer.extend_from_within(..4000);
+    samples.push(longer);
+    rpms.push(rpms[5]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    samples.push(vec![f32::NAN; n]);
+    samples.push(vec![0.25; n]);
+    samples.push((0..n).map(|_| rng.gen_range(-1.0..1.0)).collect());
+    rpms.extend([913.0, 913.0, 913.0]);
+    let raw: Vec<RawRecord> = samples
+        .iter()
+        .zip(&rpms)
+        .map(|(s, &input_rpm)| RawRecord {
             samples: s,
-            input_rpm: r.input_rpm,
+            input_rpm,
         })
         .collect();
-    // A record with bad data fails alone, on both.
-    let bad = vec![f32::NAN; samples[0].len()];
-    raw.push(RawRecord {
-        samples: &bad,
-        input_rpm: 913.0,
-    });
     let base = CpuBackend
         .measure_records(&plan, fs, &raw[..4], None)
         .unwrap();
@@ -279,25 +363,52 @@ fn raw_records_give_the_same_measures_on_both_backends() {
     let cpu = CpuBackend
         .measure_records(&plan, fs, &raw, Some(&baseline))
         .unwrap();
-    let dev = gpu
-        .measure_records(&plan, fs, &raw, Some(&baseline))
+    let (dev, timings) = gpu
+        .measure_records_timed(&plan, fs, &raw, Some(&baseline))
         .unwrap();
     assert_eq!(cpu.len(), raw.len());
     assert_eq!(dev.len(), raw.len());
-    assert!(cpu.last().unwrap().is_err() && dev.last().unwrap().is_err());
-    for (i, (c, g)) in cpu.iter().zip(&dev).enumerate().take(raw.len() - 1) {
-        let (c, g) = (c.as_ref().unwrap(), g.as_ref().unwrap());
-        assert_eq!(c.carrier_hz, g.carrier_hz, "record {i}");
-        assert_eq!(c.tracking, g.tracking, "record {i}");
-        assert_eq!(c.envelope, g.envelope, "record {i}");
-        if decision_mismatches(&c.lines, &g.lines) > 0 {
+    eprintln!("{timings:?}");
+    // The odd length and the NaN record go to the CPU, and the noise record too: its
+    // "lines" read as smeared, so `auto` tracks it there.
+    assert_eq!(timings.cpu_records, 3);
+    assert_eq!(timings.device_records, raw.len() - 3);
+    let (mut tied, mut compared) = (0, 0);
+    for (i, (c, g)) in cpu.iter().zip(&dev).enumerate() {
+        let (c, g) = match (c, g) {
+            (Err(a), Err(b)) => {
+                assert_eq!(a, b, "record {i}");
+                continue;
+            }
+            (Ok(c), Ok(g)) => (c, g),
+            _ => panic!("record {i}: cpu {c:?} gpu {g:?}"),
+        };
+        compared += 1;
+        assert_close("carrier", c.carrier_hz, g.carrier_hz, 1e-6);
+        assert_eq!(c.tracking.applied, g.tracking.applied, "record {i}");
+        assert_close("rpm", c.tracking.rpm_mean, g.tracking.rpm_mean, 1e-6);
+        assert_eq!(c.envelope.len(), g.envelope.len());
+        tied += compare_lines("envelope", &c.envelope, &g.envelope, 1e-3);
+        if compare_lines("lines", &c.lines, &g.lines, 1e-3) > 0 {
+            tied += 1;
             continue;
         }
         let (ca, ga) = (c.alr.unwrap(), g.alr.unwrap());
         for h in 0..3 {
             assert_eq!(ca[h].lines, ga[h].lines, "record {i} hypothesis {h}");
-            assert_close("ALR", ca[h].value, ga[h].value, ALR_TOLERANCE);
+            assert_close("ALR", ca[h].value, ga[h].value, 1e-3);
         }
+        let t = &plan.config.thresholds;
+        assert_eq!(locate(&ca, t), locate(&ga, t), "record {i}");
+    }
+    assert_eq!(compared, fleet_records + 1);
+    assert!(tied <= 1, "{tied} records had a tied decision");
+    for (i, what) in [
+        (fleet_records + 1, "NaN"),
+        (fleet_records + 2, "constant"),
+        (fleet_records + 3, "noise"),
+    ] {
+        assert!(dev[i].is_err(), "the {what} record fails");
     }
 }
 

@@ -12,7 +12,14 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use wgpu::util::DeviceExt;
 
-use super::{Backend, Measured, RawRecord, RecordBands, RecordMeasures};
+mod records;
+
+pub use records::{
+    upload_bandwidth, FftParams, MagnitudeParams, RecordTimings, SelectItem, SelectParams,
+    DEVICE_STAGES, HOST_STAGES,
+};
+
+use super::{Backend, Measured, RawRecord, RecordBands};
 use crate::error::{Error, Result};
 use crate::method::comb::{CombConfig, LineMeasure};
 use crate::method::indicator::Alr;
@@ -205,6 +212,7 @@ pub struct GpuBackend {
     ctx: Arc<GpuContext>,
     comb: wgpu::ComputePipeline,
     alr: wgpu::ComputePipeline,
+    record: records::RecordPipelines,
 }
 
 pub const COMB_SEARCH_WGSL: &str = include_str!("../../shaders/comb_search.wgsl");
@@ -272,10 +280,15 @@ fn pack(batch: &[RecordBands]) -> Packed {
 
 /// Workgroup grid for `n` items: x capped at the dispatch limit, y for the rest.
 fn grid(n: u32, max_per_dim: u32) -> (u32, u32, u32) {
-    let groups = n.div_ceil(WORKGROUP).max(1);
+    grid_of(n, WORKGROUP, max_per_dim)
+}
+
+/// The same for workgroups of `size` invocations: (x, y, invocations per grid row).
+fn grid_of(n: u32, size: u32, max_per_dim: u32) -> (u32, u32, u32) {
+    let groups = n.div_ceil(size).max(1);
     let x = groups.min(max_per_dim);
     let y = groups.div_ceil(x);
-    (x, y, x * WORKGROUP)
+    (x, y, x * size)
 }
 
 impl GpuBackend {
@@ -298,10 +311,16 @@ impl GpuBackend {
         };
         let comb = pipeline("comb_search", COMB_SEARCH_WGSL);
         let alr = pipeline("alr", ALR_WGSL);
+        let record = records::RecordPipelines::new(pipeline);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(backend_error(&ctx.info, format!("shader rejected: {e}")));
         }
-        Ok(GpuBackend { ctx, comb, alr })
+        Ok(GpuBackend {
+            ctx,
+            comb,
+            alr,
+            record,
+        })
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {
@@ -410,9 +429,20 @@ impl GpuBackend {
         if count == 0 {
             return Ok(Vec::new());
         }
+        let bytes = self.read_copies(&[(buffer, 0, size)])?;
+        Ok(pods(&bytes))
+    }
+
+    /// Copies byte ranges `(buffer, offset, size)` (multiples of 4) back to the host, one
+    /// after the other, through one staging buffer and one submit.
+    fn read_copies(&self, copies: &[(&wgpu::Buffer, u64, u64)]) -> Result<Vec<u8>> {
+        let total: u64 = copies.iter().map(|c| c.2).sum();
+        if total == 0 {
+            return Ok(Vec::new());
+        }
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
-            size,
+            size: total,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -420,7 +450,13 @@ impl GpuBackend {
             .ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        let mut at = 0;
+        for &(buffer, offset, size) in copies {
+            if size > 0 {
+                encoder.copy_buffer_to_buffer(buffer, offset, &staging, at, size);
+            }
+            at += size;
+        }
         self.ctx.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
@@ -433,7 +469,7 @@ impl GpuBackend {
         let view = staging
             .get_mapped_range(..)
             .map_err(|e| self.fail(format!("cannot read the results: {e}")))?;
-        let out = bytemuck::cast_slice(&view).to_vec();
+        let out = view.to_vec();
         drop(view);
         staging.unmap();
         Ok(out)
@@ -600,6 +636,14 @@ impl GpuBackend {
     }
 }
 
+/// Bytes read back as `T`s (the staging copy need not be aligned for `T`).
+fn pods<T: Pod>(bytes: &[u8]) -> Vec<T> {
+    bytes
+        .chunks_exact(std::mem::size_of::<T>())
+        .map(bytemuck::pod_read_unaligned)
+        .collect()
+}
+
 fn to_gpu(m: &LineMeasure) -> MeasureGpu {
     MeasureGpu {
         magnitude: m.magnitude as f32,
@@ -622,8 +666,9 @@ impl Backend for GpuBackend {
         format!("gpu: {}", self.ctx.describe())
     }
 
-    /// Records are prepared on the CPU (the oracle's own preparation); the band search and
-    /// the ALR run on the device. Issue #14 moves the preparation onto it.
+    /// The whole record on the device where it can run there (see [`records`]): FFT,
+    /// spectrum, floors, band search and ALR; the host refines the speed and measures the
+    /// envelope from bins read back; records the device does not take go to the CPU.
     fn measure_records(
         &self,
         plan: &Plan,
@@ -631,47 +676,9 @@ impl Backend for GpuBackend {
         records: &[RawRecord],
         baseline: Option<&[LineMeasure]>,
     ) -> Result<Vec<Measured>> {
-        use rayon::prelude::*;
-        let prepared: Vec<_> = records
-            .par_iter()
-            .map(|r| {
-                let a = super::cpu::analyzer(r.samples.len(), sample_rate_hz);
-                super::cpu::prepare(plan, a.as_ref(), r.samples, r.input_rpm)
-            })
-            .collect();
-        let mut bands = Vec::new();
-        let mut rest = Vec::with_capacity(prepared.len());
-        for p in prepared {
-            rest.push(p.map(|p| {
-                bands.push(p.bands);
-                (p.carrier_hz, p.tracking, p.envelope)
-            }));
-        }
-        let alr = baseline.map(|b| (plan, b));
-        let ((lines, alrs), _) = self.run_timed(&plan.config.comb, &bands, alr, true)?;
-        let want_alrs = if baseline.is_some() { bands.len() } else { 0 };
-        if lines.len() != bands.len() || alrs.len() != want_alrs {
-            return Err(self.fail(format!(
-                "the device returned {} measures and {} ALRs for {} records",
-                lines.len(),
-                alrs.len(),
-                bands.len()
-            )));
-        }
-        drop(bands);
-        let (mut lines, mut alrs) = (lines.into_iter(), alrs.into_iter());
-        Ok(rest
-            .into_iter()
-            .map(|r| {
-                r.map(|(carrier_hz, tracking, envelope)| RecordMeasures {
-                    lines: lines.next().unwrap_or_default(),
-                    alr: alrs.next(),
-                    envelope,
-                    carrier_hz,
-                    tracking,
-                })
-            })
-            .collect())
+        Ok(self
+            .measure_records_timed(plan, sample_rate_hz, records, baseline)?
+            .0)
     }
 
     fn measure(&self, config: &CombConfig, batch: &[RecordBands]) -> Result<Vec<Vec<LineMeasure>>> {
@@ -747,6 +754,13 @@ mod tests {
             limit,
             half_width
         });
+        // The FFT kernels share one uniform layout.
+        let fft = rust_layout!(FftParams {
+            n_records,
+            half,
+            stage,
+            row_stride
+        });
         let pairs = [
             (
                 "comb_search",
@@ -785,6 +799,38 @@ mod tests {
                 }),
             ),
             ("alr", ALR_WGSL, "Measure", measure.clone()),
+            ("fft_load", records::FFT_LOAD_WGSL, "Params", fft.clone()),
+            ("fft_pass", records::FFT_PASS_WGSL, "Params", fft.clone()),
+            ("fft_post", records::FFT_POST_WGSL, "Params", fft.clone()),
+            (
+                "spectrum_magnitude",
+                records::SPECTRUM_MAGNITUDE_WGSL,
+                "Params",
+                rust_layout!(MagnitudeParams {
+                    n_records,
+                    bins_row,
+                    len,
+                    row_stride,
+                    scale
+                }),
+            ),
+            (
+                "floor_select",
+                records::FLOOR_SELECT_WGSL,
+                "Params",
+                rust_layout!(SelectParams { n_items, groups_x }),
+            ),
+            (
+                "floor_select",
+                records::FLOOR_SELECT_WGSL,
+                "Item",
+                rust_layout!(SelectItem {
+                    base,
+                    count,
+                    step,
+                    rank
+                }),
+            ),
             (
                 "alr",
                 ALR_WGSL,
@@ -808,7 +854,15 @@ mod tests {
 
     #[test]
     fn every_shader_validates_with_naga() {
-        for (name, src) in [("comb_search", COMB_SEARCH_WGSL), ("alr", ALR_WGSL)] {
+        for (name, src) in [
+            ("comb_search", COMB_SEARCH_WGSL),
+            ("alr", ALR_WGSL),
+            ("fft_load", records::FFT_LOAD_WGSL),
+            ("fft_pass", records::FFT_PASS_WGSL),
+            ("fft_post", records::FFT_POST_WGSL),
+            ("spectrum_magnitude", records::SPECTRUM_MAGNITUDE_WGSL),
+            ("floor_select", records::FLOOR_SELECT_WGSL),
+        ] {
             let module = naga::front::wgsl::parse_str(src)
                 .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
             naga::valid::Validator::new(

@@ -258,7 +258,7 @@ fn finish<B: Bin>(
 /// (the strongest healthy lines), the Hann main lobes (±2 bins around each peak) hold under
 /// 70 % of the energy within ±8 bins. A steady line keeps nearly all of it in its lobe;
 /// weighting by energy lets the strong lines decide.
-fn line_is_smeared(plan: &Plan, spectrum: &Spectrum, fc: f64) -> bool {
+pub fn line_is_smeared(plan: &Plan, spectrum: &Spectrum, fc: f64) -> bool {
     let df = spectrum.df;
     let m = &spectrum.magnitude;
     let at = |k: isize| -> f64 {

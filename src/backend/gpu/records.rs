@@ -1,0 +1,961 @@
+//! The whole record on the device (issue #14): raw f32 samples go up once; the windowed real
+//! FFT, the amplitude spectrum, the regional noise floors, the band search and the ALR run
+//! in WGSL. The host reads back only what its own stages need: a few bins around the speed
+//! reference lines and the floors (smear test and speed refinement, then the bands), and the
+//! complex bins of the envelope bands (the witness's band-limited inverse FFTs).
+//!
+//! Records the device does not take go to the CPU oracle, whole: lengths that are not powers
+//! of two (no Bluestein path), records the plan wants order tracked (`tracking = on`, or a
+//! smeared line under `auto`), and records whose speed, samples or length `prepare` refuses
+//! (so that their reasons are the CPU's own).
+
+use rayon::prelude::*;
+use rustfft::num_complex::Complex32;
+use std::ops::Range;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use super::{
+    backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
+    MeasureGpu,
+};
+use crate::backend::cpu::{analyzer, line_is_smeared, CpuBackend};
+use crate::backend::{Backend, Measured, RawRecord, RecordMeasures};
+use crate::error::Result;
+use crate::method::comb::{Band, LineMeasure};
+use crate::method::indicator::Alr;
+use crate::method::plan::Plan;
+use crate::method::spectrum::{self, refine_carrier_hz, Spectrum, Transform, HANN_ENBW};
+use crate::method::track::{TrackInfo, TrackingMode};
+
+pub const FFT_LOAD_WGSL: &str = include_str!("../../../shaders/fft_load.wgsl");
+pub const FFT_PASS_WGSL: &str = include_str!("../../../shaders/fft_pass.wgsl");
+pub const FFT_POST_WGSL: &str = include_str!("../../../shaders/fft_post.wgsl");
+pub const SPECTRUM_MAGNITUDE_WGSL: &str = include_str!("../../../shaders/spectrum_magnitude.wgsl");
+pub const FLOOR_SELECT_WGSL: &str = include_str!("../../../shaders/floor_select.wgsl");
+
+/// Stages that run on the device for every record it takes.
+pub const DEVICE_STAGES: [&str; 7] = [
+    "upload",
+    "fft",
+    "spectrum",
+    "floors",
+    "band_search",
+    "alr",
+    "readback",
+];
+/// Stages that stay on the host, from the bins read back.
+pub const HOST_STAGES: [&str; 3] = ["smear_test+speed+bands", "envelope", "cpu_records"];
+
+/// Invocations per workgroup of the record kernels.
+const RECORD_WORKGROUP: u32 = 256;
+/// Shortest record the device takes (a magnitude row must hold ≥ 64 bins).
+const MIN_DEVICE_SAMPLES: usize = 256;
+/// Device memory one chunk of records may hold (samples, FFT work, bins, spectra).
+const CHUNK_BYTES: u64 = 512 << 20;
+
+/// Uniforms of `fft_load`, `fft_pass` and `fft_post`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct FftParams {
+    pub n_records: u32,
+    pub half: u32,
+    pub stage: u32,
+    pub row_stride: u32,
+}
+
+/// Uniforms of `spectrum_magnitude`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct MagnitudeParams {
+    pub n_records: u32,
+    pub bins_row: u32,
+    pub len: u32,
+    pub row_stride: u32,
+    pub scale: f32,
+    pub _pad: [u32; 3],
+}
+
+/// Uniforms of `floor_select`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SelectParams {
+    pub n_items: u32,
+    pub groups_x: u32,
+    pub _pad: [u32; 2],
+}
+
+/// One strided run of magnitudes whose `rank`-th smallest `floor_select` finds.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SelectItem {
+    pub base: u32,
+    pub count: u32,
+    pub step: u32,
+    pub rank: u32,
+}
+
+/// The record kernels' pipelines, built with the backend.
+pub(super) struct RecordPipelines {
+    load: wgpu::ComputePipeline,
+    pass: wgpu::ComputePipeline,
+    post: wgpu::ComputePipeline,
+    magnitude: wgpu::ComputePipeline,
+    select: wgpu::ComputePipeline,
+    /// Window and twiddles of the last record length, kept for the next call.
+    tables: Mutex<Option<Arc<LengthTables>>>,
+}
+
+impl RecordPipelines {
+    pub(super) fn new(pipeline: impl Fn(&str, &str) -> wgpu::ComputePipeline) -> Self {
+        RecordPipelines {
+            load: pipeline("fft_load", FFT_LOAD_WGSL),
+            pass: pipeline("fft_pass", FFT_PASS_WGSL),
+            post: pipeline("fft_post", FFT_POST_WGSL),
+            magnitude: pipeline("spectrum_magnitude", SPECTRUM_MAGNITUDE_WGSL),
+            select: pipeline("floor_select", FLOOR_SELECT_WGSL),
+            tables: Mutex::new(None),
+        }
+    }
+}
+
+/// The periodic Hann window (as the CPU's analyzer makes it, f64 rounded to f32) and the
+/// twiddles exp(-2πik/n), k < n/2, of one record length.
+struct LengthTables {
+    n: usize,
+    window: wgpu::Buffer,
+    twiddles: wgpu::Buffer,
+}
+
+/// Time per stage of `measure_records_timed`: wall time of each stage's submit to its
+/// completion (the device is asked for no timestamp queries), and the host's stages.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RecordTimings {
+    pub upload: Duration,
+    pub fft: Duration,
+    pub spectrum: Duration,
+    pub floors: Duration,
+    pub band_search: Duration,
+    pub alr: Duration,
+    pub readback: Duration,
+    /// Smear test, speed refinement and bands on the host, from the bins read back.
+    pub host_speed: Duration,
+    /// The envelope witness on the host, from the envelope bands' bins read back.
+    pub host_envelope: Duration,
+    /// Records the device did not take, measured by the CPU backend.
+    pub cpu_records_time: Duration,
+    pub cpu_records: usize,
+    pub device_records: usize,
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+}
+
+/// A record on the device: its index in the call and what the host knows of it.
+struct DeviceRecord {
+    index: usize,
+    mean: f32,
+    fc_given: f64,
+    /// Last bin of its spectrum (as the CPU's `Spectrum::from_bins` clamps it).
+    top: usize,
+}
+
+/// What the host made of a record after the first readback.
+enum AfterSpectrum {
+    Done(Measured),
+    ToCpu,
+    Measure {
+        bands: Vec<Band>,
+        carrier_hz: f64,
+        tracking: TrackInfo,
+    },
+}
+
+/// Where a record's first readback sits in the staging bytes.
+struct Windows {
+    /// (first bin, bins) of each reference-line window, and its byte offset.
+    spans: Vec<(usize, usize, usize)>,
+}
+
+fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
+    let n = r.samples.len();
+    if !n.is_power_of_two()
+        || n < MIN_DEVICE_SAMPLES
+        || plan.config.tracking.mode == TrackingMode::On
+        || !(r.input_rpm.is_finite() && r.input_rpm > 0.0)
+    {
+        return None;
+    }
+    let total = spectrum::sum(r.samples);
+    if !total.is_finite()
+        || plan
+            .check_record(n, sample_rate_hz, r.input_rpm / 60.0)
+            .is_err()
+    {
+        return None;
+    }
+    // The CPU's mean: the f64 sum over n, rounded to f32 where it is removed.
+    Some((total / n as f64) as f32)
+}
+
+impl GpuBackend {
+    /// [`Backend::measure_records`] with the time of each stage.
+    pub fn measure_records_timed(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+    ) -> Result<(Vec<Measured>, RecordTimings)> {
+        let mut t = RecordTimings::default();
+        let mut out: Vec<Option<Measured>> = vec![None; records.len()];
+        let means: Vec<Option<f32>> = records
+            .par_iter()
+            .map(|r| cpu_needed(plan, sample_rate_hz, r))
+            .collect();
+        let mut to_cpu: Vec<usize> = (0..records.len()).filter(|&i| means[i].is_none()).collect();
+        // Records of one length share the device's tables; a batch normally has one.
+        let mut lengths: Vec<usize> = records
+            .iter()
+            .zip(&means)
+            .filter(|(_, m)| m.is_some())
+            .map(|(r, _)| r.samples.len())
+            .collect();
+        lengths.sort_unstable();
+        lengths.dedup();
+        for n in lengths {
+            let a = analyzer(n, sample_rate_hz);
+            let df = a.df();
+            let tol = plan.config.speed.tolerance;
+            let margin = tol + plan.config.tracking.max_variation;
+            let on_device: Vec<DeviceRecord> = (0..records.len())
+                .filter(|&i| records[i].samples.len() == n)
+                .filter_map(|i| {
+                    let fc_given = records[i].input_rpm / 60.0;
+                    let max_bin =
+                        (plan.max_order * fc_given * (1.0 + margin) / df).ceil() as usize + 2;
+                    Some(DeviceRecord {
+                        index: i,
+                        mean: means[i]?,
+                        fc_given,
+                        top: max_bin.min(n / 2),
+                    })
+                })
+                .collect();
+            let tables = self.tables(n)?;
+            let per_record = self.bytes_per_record(n, &on_device);
+            let limit = (CHUNK_BYTES.min(self.ctx.max_binding()) / per_record).max(1) as usize;
+            for chunk in on_device.chunks(limit) {
+                let done = self.guarded(|| {
+                    self.run_records(plan, a.as_ref(), &tables, records, chunk, baseline, &mut t)
+                })?;
+                for (i, m) in done {
+                    match m {
+                        Some(m) => out[i] = Some(m),
+                        None => to_cpu.push(i),
+                    }
+                }
+                t.device_records += chunk.len();
+            }
+        }
+        if !to_cpu.is_empty() {
+            let t0 = Instant::now();
+            to_cpu.sort_unstable();
+            let raw: Vec<RawRecord> = to_cpu.iter().map(|&i| records[i]).collect();
+            let measured = CpuBackend.measure_records(plan, sample_rate_hz, &raw, baseline)?;
+            for (&i, m) in to_cpu.iter().zip(measured) {
+                out[i] = Some(m);
+            }
+            t.cpu_records = to_cpu.len();
+            t.device_records -= to_cpu.iter().filter(|&&i| means[i].is_some()).count();
+            t.cpu_records_time += t0.elapsed();
+        }
+        let out = out
+            .into_iter()
+            .map(|m| m.ok_or_else(|| self.fail("a record was left unmeasured")))
+            .collect::<Result<Vec<_>>>()?;
+        Ok((out, t))
+    }
+
+    /// Device bytes per record of length `n`: samples (reused as FFT work), FFT work, bins,
+    /// and a magnitude row.
+    fn bytes_per_record(&self, n: usize, records: &[DeviceRecord]) -> u64 {
+        let row = records.iter().map(|r| r.top + 1).max().unwrap_or(1);
+        (n * 4 + n * 4 + (n / 2 + 1) * 8 + row * 4) as u64
+    }
+
+    /// Runs `f` inside validation and out-of-memory scopes: a device error is the call's.
+    fn guarded<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let device = &self.ctx.device;
+        let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let result = f();
+        let v = pollster::block_on(validation.pop());
+        let o = pollster::block_on(oom.pop());
+        if let Some(e) = v.or(o) {
+            return Err(self.fail(format!("dispatch failed: {e}")));
+        }
+        result
+    }
+
+    fn tables(&self, n: usize) -> Result<Arc<LengthTables>> {
+        let mut cached = self.record.tables.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(t) = cached.as_ref().filter(|t| t.n == n) {
+            return Ok(t.clone());
+        }
+        let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
+        let window: Vec<f32> = (0..n).map(|k| hann(k) as f32).collect();
+        let twiddles: Vec<[f32; 2]> = (0..n / 2)
+            .map(|k| {
+                let a = -2.0 * std::f64::consts::PI * k as f64 / n as f64;
+                [a.cos() as f32, a.sin() as f32]
+            })
+            .collect();
+        let t = Arc::new(LengthTables {
+            n,
+            window: self.storage("window", bytemuck::cast_slice(&window)),
+            twiddles: self.storage("twiddles", bytemuck::cast_slice(&twiddles)),
+        });
+        *cached = Some(t.clone());
+        Ok(t)
+    }
+
+    fn uniform<T: bytemuck::Pod>(&self, value: &T) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
+        self.ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("params"),
+                contents: bytemuck::bytes_of(value),
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+    }
+
+    /// Encodes one dispatch per pipeline over `(x, y)` workgroups, submits and waits: the
+    /// wall time of the submit is the stage's.
+    fn submit_passes(
+        &self,
+        passes: &[(&wgpu::ComputePipeline, &wgpu::BindGroup, (u32, u32))],
+        before: impl FnOnce(&mut wgpu::CommandEncoder),
+    ) -> Result<Duration> {
+        let t0 = Instant::now();
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        before(&mut encoder);
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+            for (pipeline, group, (x, y)) in passes {
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, *group, &[]);
+                pass.dispatch_workgroups(*x, *y, 1);
+            }
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        self.wait()?;
+        Ok(t0.elapsed())
+    }
+
+    /// The device's windowed real FFT (mean removed, periodic Hann, unscaled) of records
+    /// of one power-of-two length: bins 0..=n/2 of each, as the CPU's analyzer gives them.
+    pub fn transform(&self, records: &[&[f32]]) -> Result<Vec<Vec<Complex32>>> {
+        let Some(n) = records.first().map(|r| r.len()) else {
+            return Ok(Vec::new());
+        };
+        if !n.is_power_of_two() || n < 4 || records.iter().any(|r| r.len() != n) {
+            return Err(self.fail(format!(
+                "the device FFT takes one power-of-two length, not {n}"
+            )));
+        }
+        let tables = self.tables(n)?;
+        let inputs: Vec<(&[f32], f32)> = records
+            .iter()
+            .map(|r| (*r, (spectrum::sum(r) / n as f64) as f32))
+            .collect();
+        let bins =
+            self.guarded(|| self.fft_rows(&tables, &inputs, &mut RecordTimings::default()))?;
+        let size = (records.len() * (n / 2 + 1) * 8) as u64;
+        let bytes = self.read_copies(&[(&bins, 0, size)])?;
+        Ok(pods::<[f32; 2]>(&bytes)
+            .chunks(n / 2 + 1)
+            .map(|row| row.iter().map(|v| Complex32::new(v[0], v[1])).collect())
+            .collect())
+    }
+
+    /// Uploads records of the tables' length (samples, mean) and runs their windowed real
+    /// FFT: bins 0..=n/2 of each, rows of n/2 + 1 complex values.
+    fn fft_rows(
+        &self,
+        tables: &LengthTables,
+        inputs: &[(&[f32], f32)],
+        t: &mut RecordTimings,
+    ) -> Result<wgpu::Buffer> {
+        let device = &self.ctx.device;
+        let queue = &self.ctx.queue;
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let n = tables.n;
+        let half = n / 2;
+        let rows = inputs.len();
+        if rows * (half + 1) * 8 > self.ctx.max_binding() as usize
+            || rows * (half + 1) > u32::MAX as usize / 2
+        {
+            return Err(self.fail(format!(
+                "{rows} records of {n} samples do not fit one binding"
+            )));
+        }
+        let work_usage = wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_DST
+            | wgpu::BufferUsages::COPY_SRC;
+        let buffer = |label: &str, size: usize| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (size as u64).max(16),
+                usage: work_usage,
+                mapped_at_creation: false,
+            })
+        };
+
+        // Upload: the raw samples, once, into the buffer the FFT then works in.
+        let t0 = Instant::now();
+        let work_a = buffer("samples / fft work", rows * n * 4);
+        for (row, (samples, _)) in inputs.iter().enumerate() {
+            queue.write_buffer(&work_a, (row * n * 4) as u64, bytemuck::cast_slice(samples));
+        }
+        let means: Vec<f32> = inputs.iter().map(|r| r.1).collect();
+        let means = self.storage("means", bytemuck::cast_slice(&means));
+        queue.submit([]);
+        self.wait()?;
+        t.upload += t0.elapsed();
+        t.bytes_up += (rows * n * 4 + rows * 4) as u64;
+
+        // FFT: the fused load and first pass, log2(n/2) - 1 passes, the post-twiddle.
+        let work_b = buffer("fft work", rows * half * 8);
+        let bins = buffer("bins", rows * (half + 1) * 8);
+        let stages = half.trailing_zeros();
+        let butterflies = (rows * half / 2) as u32;
+        let (bx, by, b_stride) = grid_of(butterflies, RECORD_WORKGROUP, max_dim);
+        let fft_params = |stage: u32, row_stride: u32| FftParams {
+            n_records: rows as u32,
+            half: half as u32,
+            stage,
+            row_stride,
+        };
+        let mut groups = Vec::new();
+        let p0 = self.uniform(&fft_params(0, b_stride));
+        groups.push(self.bind(
+            &self.record.load,
+            &[
+                &p0,
+                &work_a,
+                &tables.window,
+                &means,
+                &tables.twiddles,
+                &work_b,
+            ],
+        ));
+        let stage_params: Vec<wgpu::Buffer> = (1..stages)
+            .map(|s| self.uniform(&fft_params(s, b_stride)))
+            .collect();
+        for (s, p) in (1..stages).zip(&stage_params) {
+            let (src, dst) = if s % 2 == 1 {
+                (&work_b, &work_a)
+            } else {
+                (&work_a, &work_b)
+            };
+            groups.push(self.bind(&self.record.pass, &[p, &tables.twiddles, src, dst]));
+        }
+        let z = if (stages - 1) % 2 == 0 {
+            &work_b
+        } else {
+            &work_a
+        };
+        let n_bins = (rows * (half + 1)) as u32;
+        let (px, py, p_stride) = grid_of(n_bins, RECORD_WORKGROUP, max_dim);
+        let post_params = self.uniform(&fft_params(0, p_stride));
+        let post_group = self.bind(
+            &self.record.post,
+            &[&post_params, &tables.twiddles, z, &bins],
+        );
+        let mut passes: Vec<_> = groups
+            .iter()
+            .enumerate()
+            .map(|(i, g)| {
+                let pipeline = if i == 0 {
+                    &self.record.load
+                } else {
+                    &self.record.pass
+                };
+                (pipeline, g, (bx, by))
+            })
+            .collect();
+        passes.push((&self.record.post, &post_group, (px, py)));
+        t.fft += self.submit_passes(&passes, |_| {})?;
+        Ok(bins)
+    }
+
+    /// One chunk of records of one length through the device and the host's stages.
+    /// `(index, None)` sends a record to the CPU.
+    #[allow(clippy::too_many_arguments)]
+    fn run_records(
+        &self,
+        plan: &Plan,
+        analyzer: &crate::method::spectrum::SpectrumAnalyzer,
+        tables: &LengthTables,
+        records: &[RawRecord],
+        chunk: &[DeviceRecord],
+        baseline: Option<&[LineMeasure]>,
+        t: &mut RecordTimings,
+    ) -> Result<Vec<(usize, Option<Measured>)>> {
+        let device = &self.ctx.device;
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let n = tables.n;
+        let half = n / 2;
+        let rows = chunk.len();
+        let row_len = chunk.iter().map(|r| r.top + 1).max().unwrap_or(1);
+        let df = analyzer.df();
+        let work_usage = wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_DST
+            | wgpu::BufferUsages::COPY_SRC;
+        let buffer = |label: &str, size: usize, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (size as u64).max(16),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let inputs: Vec<(&[f32], f32)> = chunk
+            .iter()
+            .map(|r| (records[r.index].samples, r.mean))
+            .collect();
+        let bins = self.fft_rows(tables, &inputs, t)?;
+
+        // The amplitude spectrum, and whether each record has any vibration.
+        let magnitude = buffer(
+            "magnitude",
+            rows * row_len * 4,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        );
+        let nonzero = buffer("nonzero", rows * 4, work_usage);
+        let n_mags = (rows * row_len) as u32;
+        let (mx, my, m_stride) = grid_of(n_mags, RECORD_WORKGROUP, max_dim);
+        let mag_params = self.uniform(&MagnitudeParams {
+            n_records: rows as u32,
+            bins_row: (half + 1) as u32,
+            len: row_len as u32,
+            row_stride: m_stride,
+            scale: analyzer.scale() as f32,
+            _pad: [0; 3],
+        });
+        let mag_group = self.bind(
+            &self.record.magnitude,
+            &[&mag_params, &bins, &magnitude, &nonzero],
+        );
+        t.spectrum += self
+            .submit_passes(&[(&self.record.magnitude, &mag_group, (mx, my))], |e| {
+                e.clear_buffer(&nonzero, 0, None)
+            })?;
+
+        // Floors: per record and region, the quantile of the (subsampled) region's power.
+        let comb = &plan.config.comb;
+        let n_regions = plan.regions.len();
+        let mut items = Vec::with_capacity(rows * n_regions);
+        for (row, r) in chunk.iter().enumerate() {
+            for region in &plan.regions {
+                let span = floor_span(region.lo_order, region.hi_order, r.fc_given, df, r.top + 1);
+                let count = span.0.len().div_ceil(span.1);
+                items.push(SelectItem {
+                    base: (row * row_len + span.0.start) as u32,
+                    count: count as u32,
+                    step: span.1 as u32,
+                    rank: (count.saturating_sub(1) as f64 * comb.floor_quantile).round() as u32,
+                });
+            }
+        }
+        let selected = buffer("selected", items.len() * 4, work_usage);
+        if !items.is_empty() {
+            let items_buf = self.storage("select items", bytemuck::cast_slice(&items));
+            let (sx, sy, _) = grid_of(items.len() as u32, 1, max_dim);
+            let params = self.uniform(&SelectParams {
+                n_items: items.len() as u32,
+                groups_x: sx,
+                _pad: [0; 2],
+            });
+            let group = self.bind(
+                &self.record.select,
+                &[&params, &magnitude, &items_buf, &selected],
+            );
+            t.floors += self.submit_passes(&[(&self.record.select, &group, (sx, sy))], |_| {})?;
+        }
+
+        // Readback 1: flags, floors and the bins around each reference line.
+        let t0 = Instant::now();
+        let mut copies: Vec<(&wgpu::Buffer, u64, u64)> = vec![
+            (&nonzero, 0, (rows * 4) as u64),
+            (&selected, 0, (items.len() * 4) as u64),
+        ];
+        let mut at = rows * 4 + items.len() * 4;
+        let windows: Vec<Windows> = chunk
+            .iter()
+            .enumerate()
+            .map(|(row, r)| {
+                let spans = plan
+                    .reference_lines
+                    .iter()
+                    .map(|&(order, _)| {
+                        let (lo, len) = reference_window(order, r.fc_given, df, tol(plan), r.top);
+                        copies.push((
+                            &magnitude,
+                            ((row * row_len + lo) * 4) as u64,
+                            (len * 4) as u64,
+                        ));
+                        at += len * 4;
+                        (lo, len, at - len * 4)
+                    })
+                    .collect();
+                Windows { spans }
+            })
+            .collect();
+        let bytes = self.read_copies(&copies)?;
+        t.readback += t0.elapsed();
+        t.bytes_down += bytes.len() as u64;
+        let flags: Vec<u32> = pods(&bytes[..rows * 4]);
+        let kth: Vec<f32> = pods(&bytes[rows * 4..rows * 4 + items.len() * 4]);
+
+        // Host: smear test, floors, speed and bands, from those bins.
+        let t0 = Instant::now();
+        let after: Vec<AfterSpectrum> = chunk
+            .par_iter()
+            .enumerate()
+            .map(|(row, r)| {
+                if flags[row] == 0 {
+                    return AfterSpectrum::Done(
+                        Err("the record is constant (no vibration)".into()),
+                    );
+                }
+                let mut spectrum = Spectrum {
+                    magnitude: vec![0.0; r.top + 1],
+                    df,
+                };
+                for &(lo, len, offset) in &windows[row].spans {
+                    let values: Vec<f32> = pods(&bytes[offset..offset + len * 4]);
+                    for (m, v) in spectrum.magnitude[lo..lo + len].iter_mut().zip(values) {
+                        *m = v as f64;
+                    }
+                }
+                let floors: Vec<f64> = kth[row * n_regions..(row + 1) * n_regions]
+                    .iter()
+                    .map(|&m| comb.floor_power_from_quantile(m as f64 * m as f64))
+                    .collect();
+                after_spectrum(
+                    plan,
+                    &spectrum,
+                    &floors,
+                    r.fc_given,
+                    records[r.index].input_rpm,
+                )
+            })
+            .collect();
+        t.host_speed += t0.elapsed();
+
+        // Band search and ALR on the device, over the magnitude rows still there.
+        let measured: Vec<usize> = (0..rows)
+            .filter(|&row| matches!(after[row], AfterSpectrum::Measure { .. }))
+            .collect();
+        let lines = plan.n_lines();
+        let mut bands_gpu = Vec::with_capacity(measured.len() * lines);
+        for &row in &measured {
+            let AfterSpectrum::Measure { bands, .. } = &after[row] else {
+                continue;
+            };
+            let last = chunk[row].top;
+            for b in bands {
+                let hmax = b.max_half_width.min(b.centre).min(last - b.centre);
+                bands_gpu.push(BandGpu {
+                    centre: (row * row_len + b.centre) as u32,
+                    min_half_width: b.min_half_width.min(hmax) as u32,
+                    max_half_width: hmax as u32,
+                    floor_power: b.floor_power as f32,
+                });
+            }
+        }
+        let n_items = bands_gpu.len();
+        let measures = buffer(
+            "measures",
+            n_items * std::mem::size_of::<MeasureGpu>(),
+            work_usage,
+        );
+        let alrs = buffer(
+            "alrs",
+            measured.len() * 3 * std::mem::size_of::<AlrGpu>(),
+            work_usage,
+        );
+        if n_items > 0 {
+            let (cx, cy, c_stride) = grid(n_items as u32, max_dim);
+            let params = self.uniform(&CombParams {
+                n_items: n_items as u32,
+                row_stride: c_stride,
+                floor_gate: comb.floor_gate as f32,
+                kurtosis_rise: comb.kurtosis_rise as f32,
+                enbw: HANN_ENBW as f32,
+                _pad: [0; 3],
+            });
+            let bands_buf = self.storage("bands", bytemuck::cast_slice(&bands_gpu));
+            t.bytes_up += (n_items * std::mem::size_of::<BandGpu>()) as u64;
+            let group = self.bind(&self.comb, &[&params, &magnitude, &bands_buf, &measures]);
+            t.band_search += self.submit_passes(&[(&self.comb, &group, (cx, cy))], |_| {})?;
+            if let Some(baseline) = baseline {
+                let ranges = plan.fault_ranges();
+                let n = (measured.len() * 3) as u32;
+                let (ax, ay, a_stride) = grid(n, max_dim);
+                let edge = |i: usize, end: bool| {
+                    if i < 3 {
+                        (if end { ranges[i].end } else { ranges[i].start }) as u32
+                    } else {
+                        0
+                    }
+                };
+                let params = self.uniform(&AlrParams {
+                    n_records: measured.len() as u32,
+                    n_lines: lines as u32,
+                    row_stride: a_stride,
+                    _pad: 0,
+                    starts: std::array::from_fn(|i| edge(i, false)),
+                    ends: std::array::from_fn(|i| edge(i, true)),
+                });
+                let base: Vec<MeasureGpu> = baseline.iter().map(to_gpu).collect();
+                let base = self.storage("baseline", bytemuck::cast_slice(&base));
+                let group = self.bind(&self.alr, &[&params, &measures, &base, &alrs]);
+                t.alr += self.submit_passes(&[(&self.alr, &group, (ax, ay))], |_| {})?;
+            }
+        }
+
+        // Readback 2: the measures, the ALRs and the envelope bands' complex bins.
+        let t0 = Instant::now();
+        let measure_bytes = n_items * std::mem::size_of::<MeasureGpu>();
+        let alr_bytes = if baseline.is_some() {
+            measured.len() * 3 * std::mem::size_of::<AlrGpu>()
+        } else {
+            0
+        };
+        let mut copies: Vec<(&wgpu::Buffer, u64, u64)> = vec![
+            (&measures, 0, measure_bytes as u64),
+            (&alrs, 0, alr_bytes as u64),
+        ];
+        let mut at = measure_bytes + alr_bytes;
+        let envelope_spans: Vec<Vec<(Range<usize>, usize)>> = measured
+            .iter()
+            .map(|&row| {
+                let AfterSpectrum::Measure { carrier_hz, .. } = &after[row] else {
+                    return Vec::new();
+                };
+                envelope_bins(plan, *carrier_hz, df, half)
+                    .into_iter()
+                    .map(|span| {
+                        let bytes = span.len() * 8;
+                        copies.push((
+                            &bins,
+                            ((row * (half + 1) + span.start) * 8) as u64,
+                            bytes as u64,
+                        ));
+                        at += bytes;
+                        (span, at - bytes)
+                    })
+                    .collect()
+            })
+            .collect();
+        let bytes = self.read_copies(&copies)?;
+        t.readback += t0.elapsed();
+        t.bytes_down += bytes.len() as u64;
+        let lines_back: Vec<LineMeasure> = pods::<MeasureGpu>(&bytes[..measure_bytes])
+            .iter()
+            .map(super::from_gpu)
+            .collect();
+        let alrs_back: Vec<AlrGpu> = pods(&bytes[measure_bytes..measure_bytes + alr_bytes]);
+
+        // Host: the envelope witness from the bins of its bands.
+        let t0 = Instant::now();
+        let envelopes: Vec<Vec<LineMeasure>> = measured
+            .par_iter()
+            .zip(&envelope_spans)
+            .map_init(
+                || vec![Complex32::new(0.0, 0.0); half + 1],
+                |x, (&row, spans)| {
+                    let AfterSpectrum::Measure { carrier_hz, .. } = &after[row] else {
+                        return Vec::new();
+                    };
+                    for (span, offset) in spans {
+                        let values: Vec<[f32; 2]> = pods(&bytes[*offset..offset + span.len() * 8]);
+                        for (b, v) in x[span.clone()].iter_mut().zip(values) {
+                            *b = Complex32::new(v[0], v[1]);
+                        }
+                    }
+                    let lines = plan.envelope.measure(x, df, *carrier_hz, comb);
+                    for (span, _) in spans {
+                        x[span.clone()].fill(Complex32::new(0.0, 0.0));
+                    }
+                    lines
+                },
+            )
+            .collect();
+        t.host_envelope += t0.elapsed();
+
+        let mut done = Vec::with_capacity(rows);
+        let mut k = 0;
+        let mut envelopes = envelopes.into_iter();
+        for (row, a) in after.into_iter().enumerate() {
+            let index = chunk[row].index;
+            let m = match a {
+                AfterSpectrum::Done(m) => Some(m),
+                AfterSpectrum::ToCpu => None,
+                AfterSpectrum::Measure {
+                    carrier_hz,
+                    tracking,
+                    ..
+                } => {
+                    let lines_of = lines_back[k * lines..(k + 1) * lines].to_vec();
+                    let alr = baseline.map(|_| -> [Alr; 3] {
+                        std::array::from_fn(|h| Alr {
+                            value: alrs_back[k * 3 + h].value as f64,
+                            lines: alrs_back[k * 3 + h].lines as usize,
+                        })
+                    });
+                    k += 1;
+                    Some(Ok(RecordMeasures {
+                        lines: lines_of,
+                        alr,
+                        envelope: envelopes.next().unwrap_or_default(),
+                        carrier_hz,
+                        tracking,
+                    }))
+                }
+            };
+            done.push((index, m));
+        }
+        Ok(done)
+    }
+}
+
+fn tol(plan: &Plan) -> f64 {
+    plan.config.speed.tolerance
+}
+
+/// A region's bins and subsampling stride, as the CPU's `prepare` takes them: placed at the
+/// given speed, in a spectrum of `len` bins, at most ~16k bins.
+fn floor_span(lo_order: f64, hi_order: f64, fc: f64, df: f64, len: usize) -> (Range<usize>, usize) {
+    let lo = ((lo_order * fc / df) as usize).min(len - 1);
+    let hi = ((hi_order * fc / df).ceil() as usize).min(len).max(lo);
+    (lo..hi, ((hi - lo) / 16_384).max(1))
+}
+
+/// The bins around a reference line that the smear test and the speed refinement read: the
+/// speed's tolerance, the ±8-bin window around the peak, and the interpolation's neighbours.
+fn reference_window(order: f64, fc: f64, df: f64, tol: f64, top: usize) -> (usize, usize) {
+    let centre = (order * fc / df).round() as isize;
+    let reach = (tol * order * fc / df).ceil() as isize + 12;
+    let lo = (centre - reach).clamp(0, top as isize) as usize;
+    let hi = (centre + reach).clamp(0, top as isize) as usize;
+    (lo, hi - lo + 1)
+}
+
+/// The envelope bands' bins (a bin of margin each side) at the refined speed.
+fn envelope_bins(plan: &Plan, fc: f64, df: f64, half: usize) -> Vec<Range<usize>> {
+    if plan.envelope.orders.is_empty() {
+        return Vec::new();
+    }
+    plan.envelope
+        .bands
+        .iter()
+        .filter_map(|b| {
+            let lo = ((b.lo_order * fc / df).ceil() as usize).saturating_sub(1);
+            let hi = ((b.hi_order * fc / df).floor() as usize + 1).min(half);
+            (lo <= hi).then(|| lo..hi + 1)
+        })
+        .collect()
+}
+
+/// Steps 1 to 4 of the CPU's `prepare` for an untracked record, on the host: the smear test,
+/// the speed refinement and the bands, from the reference-line bins and the floors.
+fn after_spectrum(
+    plan: &Plan,
+    spectrum: &Spectrum,
+    floors: &[f64],
+    fc_given: f64,
+    input_rpm: f64,
+) -> AfterSpectrum {
+    if plan.config.tracking.mode == TrackingMode::Auto && line_is_smeared(plan, spectrum, fc_given)
+    {
+        return AfterSpectrum::ToCpu;
+    }
+    let tol = tol(plan);
+    let floor_amplitude = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+    let Some(speed) = refine_carrier_hz(
+        spectrum,
+        &plan.reference_lines,
+        fc_given,
+        tol,
+        floor_amplitude,
+    ) else {
+        return AfterSpectrum::Done(Err(format!(
+            "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
+            tol * 100.0
+        )));
+    };
+    let fc = speed.carrier_hz;
+    let df = spectrum.df;
+    let hmin = plan.config.comb.min_half_width_bins as usize;
+    let last = spectrum.magnitude.len() - 1;
+    let bands = plan
+        .lines()
+        .map(|l| {
+            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
+            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
+            Band {
+                centre,
+                min_half_width: hmin,
+                max_half_width,
+                floor_power: floors[l.region],
+            }
+        })
+        .collect();
+    AfterSpectrum::Measure {
+        bands,
+        carrier_hz: fc,
+        tracking: TrackInfo {
+            applied: false,
+            rpm_min: fc * 60.0,
+            rpm_max: fc * 60.0,
+            rpm_mean: fc * 60.0,
+            confidence: 0.0,
+            note: None,
+        },
+    }
+}
+
+/// The host-to-device bandwidth of `queue.write_buffer` + submit, in bytes/s, over `bytes`.
+pub fn upload_bandwidth(backend: &GpuBackend, bytes: usize) -> Result<f64> {
+    let device = &backend.ctx.device;
+    let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("bandwidth"),
+        size: bytes as u64,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let data = vec![1u8; bytes];
+    // Once to page everything in, then timed.
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        backend.ctx.queue.write_buffer(&buffer, 0, &data);
+        backend.ctx.queue.submit([]);
+        backend.wait()?;
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    if !best.is_finite() || best <= 0.0 {
+        return Err(backend_error(
+            &backend.ctx.info,
+            "bandwidth not measurable".into(),
+        ));
+    }
+    Ok(bytes as f64 / best)
+}
