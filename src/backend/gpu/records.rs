@@ -356,6 +356,33 @@ impl GpuBackend {
         Ok(t0.elapsed())
     }
 
+    /// The `rank`-th smallest magnitude of each item's strided run (as f32 bits), one
+    /// workgroup per item.
+    fn select(
+        &self,
+        magnitude: &wgpu::Buffer,
+        items: &[SelectItem],
+        t: &mut RecordTimings,
+    ) -> Result<wgpu::Buffer> {
+        let selected = self.output("selected", (items.len() * 4) as u64);
+        if !items.is_empty() {
+            let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+            let items_buf = self.storage("select items", bytemuck::cast_slice(items));
+            let (sx, sy, _) = grid_of(items.len() as u32, 1, max_dim);
+            let params = self.uniform(&SelectParams {
+                n_items: items.len() as u32,
+                groups_x: sx,
+                _pad: [0; 2],
+            });
+            let group = self.bind(
+                &self.record.select,
+                &[&params, magnitude, &items_buf, &selected],
+            );
+            t.floors += self.submit_passes(&[(&self.record.select, &group, (sx, sy))], |_| {})?;
+        }
+        Ok(selected)
+    }
+
     /// The device's windowed real FFT (mean removed, periodic Hann, unscaled) of records
     /// of one power-of-two length: bins 0..=n/2 of each, as the CPU's analyzer gives them.
     pub fn transform(&self, records: &[&[f32]]) -> Result<Vec<Vec<Complex32>>> {
@@ -572,21 +599,7 @@ impl GpuBackend {
                 });
             }
         }
-        let selected = buffer("selected", items.len() * 4, work_usage);
-        if !items.is_empty() {
-            let items_buf = self.storage("select items", bytemuck::cast_slice(&items));
-            let (sx, sy, _) = grid_of(items.len() as u32, 1, max_dim);
-            let params = self.uniform(&SelectParams {
-                n_items: items.len() as u32,
-                groups_x: sx,
-                _pad: [0; 2],
-            });
-            let group = self.bind(
-                &self.record.select,
-                &[&params, &magnitude, &items_buf, &selected],
-            );
-            t.floors += self.submit_passes(&[(&self.record.select, &group, (sx, sy))], |_| {})?;
-        }
+        let selected = self.select(&magnitude, &items, t)?;
 
         // Readback 1: flags, floors and the bins around each reference line.
         let t0 = Instant::now();
@@ -958,4 +971,68 @@ pub fn upload_bandwidth(backend: &GpuBackend, bytes: usize) -> Result<f64> {
         ));
     }
     Ok(bytes as f64 / best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::gpu::{AdapterChoice, GpuContext};
+    use rand::{Rng, SeedableRng};
+
+    /// The device's floor selection gives exactly the CPU's quantile of the same strided runs
+    /// (subsampled, tied, empty and one-element runs included).
+    #[test]
+    fn floor_selection_is_the_cpu_quantile() {
+        let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
+            eprintln!("skipped: no GPU adapter");
+            return;
+        };
+        let gpu = GpuBackend::new(ctx).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Rayleigh-like magnitudes over six decades, with runs of repeated values.
+        let magnitude: Vec<f32> = (0..200_000)
+            .map(|i| {
+                if i % 97 < 5 {
+                    0.5
+                } else {
+                    rng.gen_range(1e-6f32..1.0).powi(3)
+                }
+            })
+            .collect();
+        let mut items = Vec::new();
+        let mut want = Vec::new();
+        for (lo, hi, q) in [
+            (0, 200_000, 0.5),
+            (10, 50_000, 0.25),
+            (1_000, 1_001, 0.5),
+            (7, 7, 0.5),
+            (123, 180_000, 0.9),
+            (0, 33_000, 0.0),
+        ] {
+            let (span, step) = (lo..hi, ((hi - lo) / 16_384).max(1));
+            let run: Vec<f64> = magnitude[span.clone()]
+                .iter()
+                .step_by(step)
+                .map(|&m| m as f64 * m as f64)
+                .collect();
+            want.push(spectrum::quantile(&run, q));
+            let count = span.len().div_ceil(step);
+            items.push(SelectItem {
+                base: lo as u32,
+                count: count as u32,
+                step: step as u32,
+                rank: (count.saturating_sub(1) as f64 * q).round() as u32,
+            });
+        }
+        let buffer = gpu.storage("magnitude", bytemuck::cast_slice(&magnitude));
+        let selected = gpu
+            .select(&buffer, &items, &mut RecordTimings::default())
+            .unwrap();
+        let got: Vec<f32> = pods(
+            &gpu.read_copies(&[(&selected, 0, items.len() as u64 * 4)])
+                .unwrap(),
+        );
+        let got: Vec<f64> = got.iter().map(|&m| m as f64 * m as f64).collect();
+        assert_eq!(got, want);
+    }
 }
