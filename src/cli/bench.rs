@@ -12,8 +12,11 @@ use std::time::Instant;
 
 use super::{BackendKind, Outcome};
 use epicycle::backend::cpu::{prepare, CpuBackend};
-use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};
-use epicycle::backend::{Backend, RecordBands};
+use epicycle::backend::gpu::{
+    upload_bandwidth, AdapterChoice, GpuBackend, GpuContext, RecordTimings, DEVICE_STAGES,
+    HOST_STAGES,
+};
+use epicycle::backend::{Backend, RawRecord, RecordBands};
 use epicycle::fleet::archive::{ArchiveReader, Layout};
 use epicycle::fleet::ingest::Reader;
 use epicycle::fleet::source::{plan_for, Source, SourceOptions};
@@ -85,6 +88,17 @@ struct Stages {
     alr: f64,
     transfer: f64,
     bytes_up: u64,
+    /// The GPU backend's whole `measure_records` (raw samples in, measures out).
+    gpu: Option<GpuStages>,
+}
+
+#[derive(Default)]
+struct GpuStages {
+    /// Wall time of `measure_records` over all timed chunks.
+    end_to_end: f64,
+    stages: RecordTimings,
+    /// Host to device, bytes/s (`write_buffer` + submit, best of three).
+    bandwidth: f64,
 }
 
 pub fn run(args: BenchArgs) -> Result<Outcome> {
@@ -139,6 +153,13 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
     let gpu = open_gpu(args.backend)?;
     let cpu = CpuBackend;
     let name = gpu.as_ref().map_or(cpu.name(), |g| g.name());
+    if let Some(g) = &gpu {
+        let bytes = (256usize << 20).min(g.context().limits.max_buffer_size as usize);
+        st.gpu = Some(GpuStages {
+            bandwidth: upload_bandwidth(g, bytes)?,
+            ..GpuStages::default()
+        });
+    }
     let chunk = args.chunk.max(2);
     let floor = FftFloor::new(args.samples);
 
@@ -293,6 +314,27 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         let t = Instant::now();
         let batch = run_prepare(&plan, &analyzer, &signals, input_rpm)?;
         let t_prepare = t.elapsed().as_secs_f64();
+        // The GPU backend's whole record: raw samples up, measures back.
+        let gpu_run = match &gpu {
+            Some(g) => {
+                let raw: Vec<RawRecord> = signals
+                    .iter()
+                    .map(|s| RawRecord {
+                        samples: s,
+                        input_rpm,
+                    })
+                    .collect();
+                let t = Instant::now();
+                let (out, stages) =
+                    g.measure_records_timed(&plan, args.sample_rate, &raw, Some(&baseline))?;
+                let wall = t.elapsed().as_secs_f64();
+                if let Some(e) = out.iter().find_map(|m| m.as_ref().err()) {
+                    anyhow::bail!("the GPU backend refused a bench record: {e}");
+                }
+                Some((wall, stages))
+            }
+            None => None,
+        };
         drop(signals);
         let (band, alr, transfer, bytes) = match &gpu {
             None => {
@@ -327,6 +369,10 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         st.alr += alr;
         st.transfer += transfer;
         st.bytes_up += bytes;
+        if let (Some(acc), Some((wall, stages))) = (st.gpu.as_mut(), gpu_run) {
+            acc.end_to_end += wall;
+            acc.stages.add(&stages);
+        }
         done += n;
     }
 
@@ -416,6 +462,34 @@ fn run_envelope(plan: &Plan, analyzer: &SpectrumAnalyzer, signal: &[f32], input_
     })
 }
 
+/// The GPU section of the report: where each stage ran, the time per stage, the measured
+/// host-to-device bandwidth, records/s end to end and the fraction of the transfer bound.
+fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
+    let t = &g.stages;
+    let s = |d: std::time::Duration| d.as_secs_f64();
+    let n = args.records as f64;
+    let records_per_s = n / g.end_to_end;
+    let bytes_per_record = (args.samples * 4) as f64;
+    serde_json::json!({
+        "device_stages": DEVICE_STAGES, "host_stages": HOST_STAGES,
+        "stage_timing": "wall time of each stage's submit to its completion (no timestamp queries)",
+        "device_s": {
+            "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),
+            "floors": s(t.floors), "band_search": s(t.band_search), "alr": s(t.alr),
+            "readback": s(t.readback),
+        },
+        "host_s": {
+            "smear_test+speed+bands": s(t.host_speed), "envelope": s(t.host_envelope),
+            "cpu_records": s(t.cpu_records_time),
+        },
+        "device_records": t.device_records, "cpu_records": t.cpu_records,
+        "bytes_up": t.bytes_up, "bytes_down": t.bytes_down,
+        "end_to_end_s": g.end_to_end, "records_per_s": records_per_s,
+        "h2d_bytes_per_s": g.bandwidth, "bytes_per_record": bytes_per_record,
+        "pcie_fraction": records_per_s * bytes_per_record / g.bandwidth,
+    })
+}
+
 /// The plan `diagnose` builds against `baseline` at the default settings, as the JSON that
 /// `benches/numpy_reference.py` reads: comb lines in the flat layout, the hypotheses' ranges
 /// in it, the regions, the speed's reference lines and the comb settings.
@@ -479,10 +553,12 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
     // What `prepare` does besides the spectrum and the witness: floors, speed, bands.
     let rest = (st.prepare - st.spectrum - st.envelope).max(0.0);
     let threads = rayon::current_num_threads();
+    let gpu = st.gpu.as_ref().map(|g| gpu_report(args, g));
     if args.json {
         println!(
             "{}",
             serde_json::json!({
+                "gpu": gpu,
                 "backend": name, "threads": threads, "records": args.records,
                 "samples": args.samples, "lines": plan.n_lines(), "bytes_to_device": st.bytes_up,
                 "plan_cold_s": st.plan_cold, "plan_cached_s": st.plan_cached,
@@ -547,6 +623,16 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
             "  {:.1} MB to the device ({:.0} KB/record)",
             st.bytes_up as f64 / 1e6,
             st.bytes_up as f64 / 1e3 / n
+        );
+    }
+    if let Some(g) = &gpu {
+        println!(
+            "  gpu measure_records (raw samples in, measures out): {:.1} records/s; \
+             host→device {:.2} GB/s measured, {:.1} % of that bound; stages (wall per submit): {}",
+            g["records_per_s"].as_f64().unwrap_or(0.0),
+            g["h2d_bytes_per_s"].as_f64().unwrap_or(0.0) / 1e9,
+            100.0 * g["pcie_fraction"].as_f64().unwrap_or(0.0),
+            g["device_s"]
         );
     }
     println!(

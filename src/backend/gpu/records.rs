@@ -150,6 +150,26 @@ pub struct RecordTimings {
     pub bytes_down: u64,
 }
 
+impl RecordTimings {
+    /// Sums another call's timings into these.
+    pub fn add(&mut self, o: &RecordTimings) {
+        self.upload += o.upload;
+        self.fft += o.fft;
+        self.spectrum += o.spectrum;
+        self.floors += o.floors;
+        self.band_search += o.band_search;
+        self.alr += o.alr;
+        self.readback += o.readback;
+        self.host_speed += o.host_speed;
+        self.host_envelope += o.host_envelope;
+        self.cpu_records_time += o.cpu_records_time;
+        self.cpu_records += o.cpu_records;
+        self.device_records += o.device_records;
+        self.bytes_up += o.bytes_up;
+        self.bytes_down += o.bytes_down;
+    }
+}
+
 /// A record on the device: its index in the call and what the host knows of it.
 struct DeviceRecord {
     index: usize,
