@@ -504,17 +504,18 @@ impl GpuBackend {
             .map(|s| self.uniform(&fft_params(s, b_stride)))
             .collect();
         for (s, p) in (1..stages).zip(&stage_params) {
-            let (src, dst) = if s % 2 == 1 {
+            let (src, dst) = if !s.is_multiple_of(2) {
                 (&work_b, &work_a)
             } else {
                 (&work_a, &work_b)
             };
             groups.push(self.bind(&self.record.pass, &[p, &tables.twiddles, src, dst]));
         }
-        let z = if (stages - 1) % 2 == 0 {
-            &work_b
-        } else {
+        // Stage t writes B when t is even: the last, stages - 1, ends in B for odd stages.
+        let z = if stages.is_multiple_of(2) {
             &work_a
+        } else {
+            &work_b
         };
         let n_bins = (rows * (half + 1)) as u32;
         let (px, py, p_stride) = grid_of(n_bins, RECORD_WORKGROUP, max_dim);
