@@ -3,13 +3,7 @@
 // of `samples`. One invocation per butterfly (j < M/2 of each record, M = n/2):
 // y[2j] = a + b, y[2j+1] = (a - b)·W^j, a = z[j], b = z[j + M/2], W = exp(-2πi/M).
 // The window and the mean are the CPU's own (window from the host, mean removed in f32).
-
-struct Params {
-    n_records: u32,
-    half: u32,        // M = n/2 complex points per record
-    stage: u32,       // always 0 here
-    row_stride: u32,  // invocations per grid row
-}
+// `fft_common.wgsl` is prepended.
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> samples: array<f32>;
@@ -28,19 +22,16 @@ fn load(row: u32, j: u32, mean: f32) -> vec2<f32> {
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let idx = gid.x + gid.y * params.row_stride;
-    let quarter = params.half / 2u;
-    if (idx >= params.n_records * quarter) {
+    let at = butterfly_of(gid.x + gid.y * params.row_stride);
+    let row = at.x;
+    let j = at.y;
+    if (row == 0xffffffffu) {
         return;
     }
-    let row = idx / quarter;
-    let j = idx % quarter;
     let mean = means[row];
     let a = load(row, j, mean);
-    let b = load(row, j + quarter, mean);
-    let d = a - b;
-    let w = twiddles[2u * j];
+    let b = load(row, j + params.half / 2u, mean);
     let base = row * params.half;
     dst[base + 2u * j] = a + b;
-    dst[base + 2u * j + 1u] = vec2<f32>(d.x * w.x - d.y * w.y, d.x * w.y + d.y * w.x);
+    dst[base + 2u * j + 1u] = cmul(a - b, twiddles[2u * j]);
 }

@@ -2,13 +2,7 @@
 // memory to global memory; the output after the last stage is in natural order. With
 // s = 2^t and j = q + s·p (q < s): a = x[j], b = x[j + M/2],
 // y[q + 2s·p] = a + b, y[q + 2s·p + s] = (a - b)·exp(-2πi·p·2^(t+1)/n).
-
-struct Params {
-    n_records: u32,
-    half: u32,        // M = n/2 complex points per record
-    stage: u32,       // t
-    row_stride: u32,  // invocations per grid row
-}
+// `fft_common.wgsl` is prepended.
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> twiddles: array<vec2<f32>>; // exp(-2πik/n), k < M
@@ -17,23 +11,20 @@ struct Params {
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let idx = gid.x + gid.y * params.row_stride;
-    let quarter = params.half / 2u;
-    if (idx >= params.n_records * quarter) {
+    let at = butterfly_of(gid.x + gid.y * params.row_stride);
+    let row = at.x;
+    let j = at.y;
+    if (row == 0xffffffffu) {
         return;
     }
-    let row = idx / quarter;
-    let j = idx % quarter;
     let t = params.stage;
     let s = 1u << t;
     let p = j >> t;
     let q = j & (s - 1u);
     let base = row * params.half;
     let a = src[base + j];
-    let b = src[base + j + quarter];
-    let d = a - b;
-    let w = twiddles[p << (t + 1u)];
+    let b = src[base + j + params.half / 2u];
     let out = base + q + 2u * s * p;
     dst[out] = a + b;
-    dst[out + s] = vec2<f32>(d.x * w.x - d.y * w.y, d.x * w.y + d.y * w.x);
+    dst[out + s] = cmul(a - b, twiddles[p << (t + 1u)]);
 }

@@ -2,13 +2,7 @@
 // half-length complex FFT Z of z[j] = x[2j] + i·x[2j+1]:
 // X[k] = E + W^k·O, E = (Z[k] + conj Z[M-k]) / 2, O = -i·(Z[k] - conj Z[M-k]) / 2,
 // W = exp(-2πi/n), indices mod M. Unscaled, as realfft's forward transform.
-
-struct Params {
-    n_records: u32,
-    half: u32,        // M
-    stage: u32,       // unused
-    row_stride: u32,  // invocations per grid row
-}
+// `fft_common.wgsl` is prepended.
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> twiddles: array<vec2<f32>>; // exp(-2πik/n), k < M
@@ -34,5 +28,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (k < m) {
         w = twiddles[k];
     }
-    bins[idx] = e + vec2<f32>(o.x * w.x - o.y * w.y, o.x * w.y + o.y * w.x);
+    bins[idx] = e + cmul(o, w);
 }

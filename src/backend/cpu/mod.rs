@@ -4,7 +4,7 @@
 
 mod prepare;
 
-pub use prepare::{analyzer, diagnosed_spectrum, line_is_smeared, prepare, Prepared};
+pub use prepare::{analyzer, diagnosed_spectrum, line_bands, line_is_smeared, prepare, Prepared};
 
 use rayon::prelude::*;
 

@@ -227,21 +227,7 @@ fn finish<B: Bin>(
         tracking.rpm_mean = fc * 60.0;
     }
 
-    let hmin = comb_cfg.min_half_width_bins as usize;
-    let last = spectrum.magnitude.len() - 1;
-    let bands = plan
-        .lines()
-        .map(|l| {
-            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
-            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
-            Band {
-                centre,
-                min_half_width: hmin,
-                max_half_width,
-                floor_power: floors[l.region],
-            }
-        })
-        .collect();
+    let bands = line_bands(plan, fc, df, spectrum.magnitude.len() - 1, &floors);
     let envelope = plan.envelope.measure(transform, df, fc, comb_cfg);
     Ok(Prepared {
         bands: RecordBands {
@@ -252,6 +238,24 @@ fn finish<B: Bin>(
         tracking,
         envelope,
     })
+}
+
+/// One band per plan line at carrier speed `fc`, in a spectrum whose last bin is `last`,
+/// with its region's noise floor (flat line order).
+pub fn line_bands(plan: &Plan, fc: f64, df: f64, last: usize, floors: &[f64]) -> Vec<Band> {
+    let hmin = plan.config.comb.min_half_width_bins as usize;
+    plan.lines()
+        .map(|l| {
+            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
+            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
+            Band {
+                centre,
+                min_half_width: hmin,
+                max_half_width,
+                floor_power: floors[l.region],
+            }
+        })
+        .collect()
 }
 
 /// Whether the record's lines are smeared by a speed change: over the plan's reference lines

@@ -19,7 +19,7 @@ use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
     MeasureGpu,
 };
-use crate::backend::cpu::{analyzer, line_is_smeared, CpuBackend};
+use crate::backend::cpu::{analyzer, line_bands, line_is_smeared, CpuBackend};
 use crate::backend::{Backend, Measured, RawRecord, RecordMeasures};
 use crate::error::Result;
 use crate::method::comb::{Band, LineMeasure};
@@ -28,9 +28,18 @@ use crate::method::plan::Plan;
 use crate::method::spectrum::{self, refine_carrier_hz, Spectrum, Transform, HANN_ENBW};
 use crate::method::track::{TrackInfo, TrackingMode};
 
-pub const FFT_LOAD_WGSL: &str = include_str!("../../../shaders/fft_load.wgsl");
-pub const FFT_PASS_WGSL: &str = include_str!("../../../shaders/fft_pass.wgsl");
-pub const FFT_POST_WGSL: &str = include_str!("../../../shaders/fft_post.wgsl");
+pub const FFT_LOAD_WGSL: &str = concat!(
+    include_str!("../../../shaders/fft_common.wgsl"),
+    include_str!("../../../shaders/fft_load.wgsl")
+);
+pub const FFT_PASS_WGSL: &str = concat!(
+    include_str!("../../../shaders/fft_common.wgsl"),
+    include_str!("../../../shaders/fft_pass.wgsl")
+);
+pub const FFT_POST_WGSL: &str = concat!(
+    include_str!("../../../shaders/fft_common.wgsl"),
+    include_str!("../../../shaders/fft_post.wgsl")
+);
 pub const SPECTRUM_MAGNITUDE_WGSL: &str = include_str!("../../../shaders/spectrum_magnitude.wgsl");
 pub const FLOOR_SELECT_WGSL: &str = include_str!("../../../shaders/floor_select.wgsl");
 
@@ -936,22 +945,7 @@ fn after_spectrum(
         )));
     };
     let fc = speed.carrier_hz;
-    let df = spectrum.df;
-    let hmin = plan.config.comb.min_half_width_bins as usize;
-    let last = spectrum.magnitude.len() - 1;
-    let bands = plan
-        .lines()
-        .map(|l| {
-            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
-            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
-            Band {
-                centre,
-                min_half_width: hmin,
-                max_half_width,
-                floor_power: floors[l.region],
-            }
-        })
-        .collect();
+    let bands = line_bands(plan, fc, spectrum.df, spectrum.magnitude.len() - 1, floors);
     AfterSpectrum::Measure {
         bands,
         carrier_hz: fc,
