@@ -471,7 +471,9 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
     let records_per_s = n / g.end_to_end;
     let bytes_per_record = (args.samples * 4) as f64;
     serde_json::json!({
-        "device_stages": DEVICE_STAGES, "host_stages": HOST_STAGES,
+        // Stages name where they ran only if the device took any record.
+        "device_stages": if t.device_records > 0 { &DEVICE_STAGES[..] } else { &[][..] },
+        "host_stages": HOST_STAGES,
         "stage_timing": "wall time of each stage's submit to its completion (no timestamp queries)",
         "device_s": {
             "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),

@@ -999,7 +999,10 @@ mod tests {
     #[test]
     fn floor_selection_is_the_cpu_quantile() {
         let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
-            eprintln!("skipped: no GPU adapter");
+            crate::fleet::archive::tests::require::missing(
+                "gpu",
+                "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
+            );
             return;
         };
         let gpu = GpuBackend::new(ctx).unwrap();
