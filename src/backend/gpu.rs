@@ -1,10 +1,12 @@
-//! The wgpu backend: WGSL compute shaders run the comb band search and the ALR over batches
-//! of spectra. The CPU backend is the oracle; this one agrees with it to f32 accuracy (see
-//! [`ALR_TOLERANCE`]), except where a band's kurtosis or power sits within f32 rounding of a
-//! decision threshold (a documented tie: the two may then pick neighbouring half-widths).
+//! The wgpu backend. `measure_records` takes raw f32 records to measures with the FFT, the
+//! spectrum, the floors, the band search and the ALR in WGSL ([`records`]); the lower entry
+//! points run the comb band search and the ALR over spectra made elsewhere. The CPU backend
+//! is the oracle; this one agrees with it to f32 accuracy (see [`ALR_TOLERANCE`]), except
+//! where a band's kurtosis or power sits within f32 rounding of a decision threshold (a
+//! documented tie: the two may then pick neighbouring half-widths).
 //!
-//! Only the bins the bands need travel to the GPU when that is less than the spectrum, and
-//! batches are split to fit the adapter's buffer limits.
+//! For spectra made elsewhere, only the bins the bands need travel to the GPU when that is
+//! less than the spectrum, and batches are split to fit the adapter's buffer limits.
 
 use bytemuck::{Pod, Zeroable};
 use std::sync::atomic::{AtomicBool, Ordering};
