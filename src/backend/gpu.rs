@@ -1,5 +1,5 @@
 //! The wgpu backend. `measure_records` takes raw f32 records to measures with the FFT, the
-//! spectrum, the floors, the band search and the ALR in WGSL ([`records`]); the lower entry
+//! spectrum, the floors, the band search and the ALR in WGSL (`gpu::records`); the lower entry
 //! points run the comb band search and the ALR over spectra made elsewhere. The CPU backend
 //! is the oracle; this one agrees with it to f32 accuracy (see [`ALR_TOLERANCE`]), except
 //! where a band's kurtosis or power sits within f32 rounding of a decision threshold (a
@@ -668,7 +668,7 @@ impl Backend for GpuBackend {
         format!("gpu: {}", self.ctx.describe())
     }
 
-    /// The whole record on the device where it can run there (see [`records`]): FFT,
+    /// The whole record on the device where it can run there (see `gpu::records`): FFT,
     /// spectrum, floors, band search and ALR; the host refines the speed and measures the
     /// envelope from bins read back; records the device does not take go to the CPU.
     fn measure_records(
