@@ -10,6 +10,7 @@ use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
 use crate::fleet::ingest::Reader;
 use crate::fleet::record::{Baseline, Diagnosis, RecordOutcome};
+use crate::fleet::samples::Samples;
 use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Gearbox, GearboxSpec};
@@ -17,7 +18,6 @@ use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, Alr, Decision, Evidence,
 };
 use crate::method::plan::Plan;
-use crate::method::spectrum::SpectrumAnalyzer;
 use crate::method::track::TrackingMode;
 
 /// How to read an archive, and what the user supplies or overrides.
@@ -154,7 +154,7 @@ impl Source {
     /// fail.
     pub(crate) fn read_chunk(&self, start: usize, count: usize, todo: &[usize]) -> Vec<ReadRecord> {
         let cannot_read = |e: &Error| format!("cannot read: {e}");
-        let mut slots: Vec<Option<std::result::Result<Vec<f32>, String>>> = vec![None; count];
+        let mut slots: Vec<Option<std::result::Result<Samples, String>>> = vec![None; count];
         match self.reader.unwritten(start, count) {
             Ok(unwritten) => {
                 for (record, reason) in unwritten {
@@ -174,7 +174,7 @@ impl Source {
             .filter(|&r| matches!(slots.get(r.wrapping_sub(start)), Some(None)))
             .collect();
         if let (Some(&first), Some(&last)) = (stored.first(), stored.last()) {
-            match self.reader.read_records(first, last + 1 - first) {
+            match self.reader.read_block(first, last + 1 - first) {
                 Ok(rows) => {
                     // Rows between the stored ones read as fill: those keep their reason.
                     for (i, row) in rows.into_iter().enumerate() {
@@ -185,7 +185,7 @@ impl Source {
                 }
                 Err(_) if stored.len() > 1 && !self.reader.given_up() => {
                     for &r in &stored {
-                        slots[r - start] = Some(match self.reader.read_records(r, 1) {
+                        slots[r - start] = Some(match self.reader.read_block(r, 1) {
                             Ok(mut rows) => rows.pop().ok_or_else(|| FEWER.to_string()),
                             Err(e) => Err(cannot_read(&e)),
                         });
@@ -268,7 +268,7 @@ impl Source {
 }
 
 /// One record as read: its samples, or why it cannot be diagnosed.
-pub(crate) type ReadRecord = (usize, std::result::Result<Vec<f32>, String>);
+pub(crate) type ReadRecord = (usize, std::result::Result<Samples, String>);
 
 const FEWER: &str = "the archive returned fewer records than asked";
 
@@ -620,7 +620,7 @@ fn baseline_spectra(
     tracking: Option<&Plan>,
 ) -> Result<Vec<crate::method::spectrum::Spectrum>> {
     let n = source.reader.n_samples();
-    let analyzer = SpectrumAnalyzer::new(n, source.sample_rate_hz);
+    let analyzer = crate::backend::cpu::analyzer(n, source.sample_rate_hz);
     let take = count.max(1).min(source.reader.n_records());
     let todo: Vec<usize> = (0..take).collect();
     Ok(source
@@ -629,7 +629,7 @@ fn baseline_spectra(
         .filter_map(|(r, s)| s.ok().map(|s| (r, s)))
         .filter(|(_, s)| crate::method::spectrum::sum(s).is_finite())
         .filter_map(|(r, s)| match tracking {
-            Some(plan) => diagnosed_spectrum(plan, &analyzer, &s, source.input_rpm[r]),
+            Some(plan) => diagnosed_spectrum(plan, &*analyzer, &s, source.input_rpm[r]),
             None => Some(analyzer.analyze(&s, n / 2)),
         })
         .collect())
