@@ -14,6 +14,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use wgpu::util::DeviceExt;
 
+mod envelope;
 mod records;
 
 pub use records::{
@@ -839,6 +840,52 @@ mod tests {
                 "Alr",
                 rust_layout!(AlrGpu { value, lines }),
             ),
+            (
+                "envelope_gather",
+                envelope::ENVELOPE_GATHER_WGSL,
+                "Params",
+                rust_layout!(envelope::GatherParams {
+                    n_items,
+                    m,
+                    row_stride
+                }),
+            ),
+            (
+                "envelope_gather",
+                envelope::ENVELOPE_GATHER_WGSL,
+                "Item",
+                rust_layout!(envelope::GatherItem { src, len }),
+            ),
+            (
+                "envelope_center",
+                envelope::ENVELOPE_CENTER_WGSL,
+                "Params",
+                rust_layout!(envelope::CenterParams {
+                    n_items,
+                    m,
+                    groups_x
+                }),
+            ),
+            (
+                "envelope_lines",
+                envelope::ENVELOPE_LINES_WGSL,
+                "Params",
+                rust_layout!(envelope::LinesParams {
+                    n_slots,
+                    n_orders,
+                    row_stride,
+                    row,
+                    floor_scale,
+                    floor_gate,
+                    enbw
+                }),
+            ),
+            (
+                "envelope_lines",
+                envelope::ENVELOPE_LINES_WGSL,
+                "Measure",
+                measure.clone(),
+            ),
         ];
         for (shader, src, name, (rust_size, rust_fields)) in pairs {
             let (size, stride, fields) = wgsl_layout(src, name);
@@ -864,6 +911,9 @@ mod tests {
             ("fft_post", records::FFT_POST_WGSL),
             ("spectrum_magnitude", records::SPECTRUM_MAGNITUDE_WGSL),
             ("floor_select", records::FLOOR_SELECT_WGSL),
+            ("envelope_gather", envelope::ENVELOPE_GATHER_WGSL),
+            ("envelope_center", envelope::ENVELOPE_CENTER_WGSL),
+            ("envelope_lines", envelope::ENVELOPE_LINES_WGSL),
         ] {
             let module = naga::front::wgsl::parse_str(src)
                 .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));

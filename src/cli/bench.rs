@@ -478,10 +478,10 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         "device_s": {
             "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),
             "floors": s(t.floors), "band_search": s(t.band_search), "alr": s(t.alr),
-            "readback": s(t.readback),
+            "envelope": s(t.envelope), "readback": s(t.readback),
         },
         "host_s": {
-            "smear_test+speed+bands": s(t.host_speed), "envelope": s(t.host_envelope),
+            "smear_test+speed+bands": s(t.host_speed),
             "cpu_records": s(t.cpu_records_time),
         },
         "device_records": t.device_records, "cpu_records": t.cpu_records,

@@ -1,8 +1,8 @@
 //! The whole record on the device (issue #14): raw f32 samples go up once; the windowed real
-//! FFT, the amplitude spectrum, the regional noise floors, the band search and the ALR run
-//! in WGSL. The host reads back only what its own stages need: a few bins around the speed
-//! reference lines and the floors (smear test and speed refinement, then the bands), and the
-//! complex bins of the envelope bands (the witness's band-limited inverse FFTs).
+//! FFT, the amplitude spectrum, the regional noise floors, the band search, the ALR and the
+//! envelope witness (`gpu::envelope`) run in WGSL. The host reads back only what its own
+//! stages need: a few bins around the speed reference lines and the floors (smear test and
+//! speed refinement, then the bands), and then the measures: lines, ALRs, envelope lines.
 //!
 //! Records the device does not take go to the CPU oracle, whole: lengths that are not powers
 //! of two (no Bluestein path), records the plan wants order tracked (`tracking = on`, or a
@@ -15,6 +15,7 @@ use std::ops::Range;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use super::envelope::EnvelopePipelines;
 use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
     MeasureGpu,
@@ -44,17 +45,18 @@ pub const SPECTRUM_MAGNITUDE_WGSL: &str = include_str!("../../../shaders/spectru
 pub const FLOOR_SELECT_WGSL: &str = include_str!("../../../shaders/floor_select.wgsl");
 
 /// Stages that run on the device for every record it takes.
-pub const DEVICE_STAGES: [&str; 7] = [
+pub const DEVICE_STAGES: [&str; 8] = [
     "upload",
     "fft",
     "spectrum",
     "floors",
     "band_search",
     "alr",
+    "envelope",
     "readback",
 ];
 /// Stages that stay on the host, from the bins read back.
-pub const HOST_STAGES: [&str; 3] = ["smear_test+speed+bands", "envelope", "cpu_records"];
+pub const HOST_STAGES: [&str; 2] = ["smear_test+speed+bands", "cpu_records"];
 
 /// Invocations per workgroup of the record kernels.
 const RECORD_WORKGROUP: u32 = 256;
@@ -107,10 +109,11 @@ pub struct SelectItem {
 /// The record kernels' pipelines, built with the backend.
 pub(super) struct RecordPipelines {
     load: wgpu::ComputePipeline,
-    pass: wgpu::ComputePipeline,
-    post: wgpu::ComputePipeline,
-    magnitude: wgpu::ComputePipeline,
-    select: wgpu::ComputePipeline,
+    pub(super) pass: wgpu::ComputePipeline,
+    pub(super) post: wgpu::ComputePipeline,
+    pub(super) magnitude: wgpu::ComputePipeline,
+    pub(super) select: wgpu::ComputePipeline,
+    pub(super) envelope: EnvelopePipelines,
     /// Window and twiddles of the last record length, kept for the next call.
     tables: Mutex<Option<Arc<LengthTables>>>,
 }
@@ -123,6 +126,7 @@ impl RecordPipelines {
             post: pipeline("fft_post", FFT_POST_WGSL),
             magnitude: pipeline("spectrum_magnitude", SPECTRUM_MAGNITUDE_WGSL),
             select: pipeline("floor_select", FLOOR_SELECT_WGSL),
+            envelope: EnvelopePipelines::new(&pipeline),
             tables: Mutex::new(None),
         }
     }
@@ -149,8 +153,9 @@ pub struct RecordTimings {
     pub readback: Duration,
     /// Smear test, speed refinement and bands on the host, from the bins read back.
     pub host_speed: Duration,
-    /// The envelope witness on the host, from the envelope bands' bins read back.
-    pub host_envelope: Duration,
+    /// The envelope witness: its bands' inverse FFTs, envelopes, real FFTs, floors and
+    /// lines on the device (and the host's choice of bins and orders, from the carrier).
+    pub envelope: Duration,
     /// Records the device did not take, measured by the CPU backend.
     pub cpu_records_time: Duration,
     pub cpu_records: usize,
@@ -170,7 +175,7 @@ impl RecordTimings {
         self.alr += o.alr;
         self.readback += o.readback;
         self.host_speed += o.host_speed;
-        self.host_envelope += o.host_envelope;
+        self.envelope += o.envelope;
         self.cpu_records_time += o.cpu_records_time;
         self.cpu_records += o.cpu_records;
         self.device_records += o.device_records;
@@ -333,22 +338,16 @@ impl GpuBackend {
         }
         let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
         let window: Vec<f32> = (0..n).map(|k| hann(k) as f32).collect();
-        let twiddles: Vec<[f32; 2]> = (0..n / 2)
-            .map(|k| {
-                let a = -2.0 * std::f64::consts::PI * k as f64 / n as f64;
-                [a.cos() as f32, a.sin() as f32]
-            })
-            .collect();
         let t = Arc::new(LengthTables {
             n,
             window: self.storage("window", bytemuck::cast_slice(&window)),
-            twiddles: self.storage("twiddles", bytemuck::cast_slice(&twiddles)),
+            twiddles: self.storage("twiddles", bytemuck::cast_slice(&twiddles(n))),
         });
         *cached = Some(t.clone());
         Ok(t)
     }
 
-    fn uniform<T: bytemuck::Pod>(&self, value: &T) -> wgpu::Buffer {
+    pub(super) fn uniform<T: bytemuck::Pod>(&self, value: &T) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
         self.ctx
             .device
@@ -361,7 +360,7 @@ impl GpuBackend {
 
     /// Encodes one dispatch per pipeline over `(x, y)` workgroups, submits and waits: the
     /// wall time of the submit is the stage's.
-    fn submit_passes(
+    pub(super) fn submit_passes(
         &self,
         passes: &[(&wgpu::ComputePipeline, &wgpu::BindGroup, (u32, u32))],
         before: impl FnOnce(&mut wgpu::CommandEncoder),
@@ -773,7 +772,19 @@ impl GpuBackend {
             }
         }
 
-        // Readback 2: the measures, the ALRs and the envelope bands' complex bins.
+        // The envelope witness, from the record transforms still on the device.
+        let t0 = Instant::now();
+        let carriers: Vec<(usize, f64)> = measured
+            .iter()
+            .filter_map(|&row| match &after[row] {
+                AfterSpectrum::Measure { carrier_hz, .. } => Some((row, *carrier_hz)),
+                _ => None,
+            })
+            .collect();
+        let envelope = self.envelope(plan, &bins, half + 1, df, &carriers, t)?;
+        t.envelope += t0.elapsed();
+
+        // Readback 2: the measures, the ALRs and the envelope lines.
         let t0 = Instant::now();
         let measure_bytes = n_items * std::mem::size_of::<MeasureGpu>();
         let alr_bytes = if baseline.is_some() {
@@ -785,28 +796,7 @@ impl GpuBackend {
             (&measures, 0, measure_bytes as u64),
             (&alrs, 0, alr_bytes as u64),
         ];
-        let mut at = measure_bytes + alr_bytes;
-        let envelope_spans: Vec<Vec<(Range<usize>, usize)>> = measured
-            .iter()
-            .map(|&row| {
-                let AfterSpectrum::Measure { carrier_hz, .. } = &after[row] else {
-                    return Vec::new();
-                };
-                envelope_bins(plan, *carrier_hz, df, half)
-                    .into_iter()
-                    .map(|span| {
-                        let bytes = span.len() * 8;
-                        copies.push((
-                            &bins,
-                            ((row * (half + 1) + span.start) * 8) as u64,
-                            bytes as u64,
-                        ));
-                        at += bytes;
-                        (span, at - bytes)
-                    })
-                    .collect()
-            })
-            .collect();
+        copies.extend(envelope.copies());
         let bytes = self.read_copies(&copies)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
@@ -815,33 +805,7 @@ impl GpuBackend {
             .map(super::from_gpu)
             .collect();
         let alrs_back: Vec<AlrGpu> = pods(&bytes[measure_bytes..measure_bytes + alr_bytes]);
-
-        // Host: the envelope witness from the bins of its bands.
-        let t0 = Instant::now();
-        let envelopes: Vec<Vec<LineMeasure>> = measured
-            .par_iter()
-            .zip(&envelope_spans)
-            .map_init(
-                || vec![Complex32::new(0.0, 0.0); half + 1],
-                |x, (&row, spans)| {
-                    let AfterSpectrum::Measure { carrier_hz, .. } = &after[row] else {
-                        return Vec::new();
-                    };
-                    for (span, offset) in spans {
-                        let values: Vec<[f32; 2]> = pods(&bytes[*offset..offset + span.len() * 8]);
-                        for (b, v) in x[span.clone()].iter_mut().zip(values) {
-                            *b = Complex32::new(v[0], v[1]);
-                        }
-                    }
-                    let lines = plan.envelope.measure(x, df, *carrier_hz, comb);
-                    for (span, _) in spans {
-                        x[span.clone()].fill(Complex32::new(0.0, 0.0));
-                    }
-                    lines
-                },
-            )
-            .collect();
-        t.host_envelope += t0.elapsed();
+        let envelopes = envelope.lines(&bytes[measure_bytes + alr_bytes..]);
 
         let mut done = Vec::with_capacity(rows);
         let mut k = 0;
@@ -879,6 +843,17 @@ impl GpuBackend {
     }
 }
 
+/// The twiddles exp(-2πik/n), k < n/2, of a real FFT of n points (those of its half-length
+/// complex FFT's passes, and of its post-twiddle).
+pub(super) fn twiddles(n: usize) -> Vec<[f32; 2]> {
+    (0..n / 2)
+        .map(|k| {
+            let a = -2.0 * std::f64::consts::PI * k as f64 / n as f64;
+            [a.cos() as f32, a.sin() as f32]
+        })
+        .collect()
+}
+
 fn tol(plan: &Plan) -> f64 {
     plan.config.speed.tolerance
 }
@@ -899,22 +874,6 @@ fn reference_window(order: f64, fc: f64, df: f64, tol: f64, top: usize) -> (usiz
     let lo = (centre - reach).clamp(0, top as isize) as usize;
     let hi = (centre + reach).clamp(0, top as isize) as usize;
     (lo, hi - lo + 1)
-}
-
-/// The envelope bands' bins (a bin of margin each side) at the refined speed.
-fn envelope_bins(plan: &Plan, fc: f64, df: f64, half: usize) -> Vec<Range<usize>> {
-    if plan.envelope.orders.is_empty() {
-        return Vec::new();
-    }
-    plan.envelope
-        .bands
-        .iter()
-        .filter_map(|b| {
-            let lo = ((b.lo_order * fc / df).ceil() as usize).saturating_sub(1);
-            let hi = ((b.hi_order * fc / df).floor() as usize + 1).min(half);
-            (lo <= hi).then(|| lo..hi + 1)
-        })
-        .collect()
 }
 
 /// Steps 1 to 4 of the CPU's `prepare` for an untracked record, on the host: the smear test,
