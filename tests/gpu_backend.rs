@@ -373,7 +373,7 @@ fn raw_records_give_the_same_measures_on_both_backends() {
     // "lines" read as smeared, so `auto` tracks it there.
     assert_eq!(timings.cpu_records, 3);
     assert_eq!(timings.device_records, raw.len() - 3);
-    let (mut tied, mut compared) = (0, 0);
+    let (mut tied, mut compared, mut envelope_present) = (0, 0, 0);
     for (i, (c, g)) in cpu.iter().zip(&dev).enumerate() {
         let (c, g) = match (c, g) {
             (Err(a), Err(b)) => {
@@ -389,6 +389,7 @@ fn raw_records_give_the_same_measures_on_both_backends() {
         assert_close("rpm", c.tracking.rpm_mean, g.tracking.rpm_mean, 1e-6);
         assert_eq!(c.envelope.len(), g.envelope.len());
         tied += compare_lines("envelope", &c.envelope, &g.envelope, 1e-3);
+        envelope_present += c.envelope.iter().filter(|l| l.present()).count();
         if compare_lines("lines", &c.lines, &g.lines, 1e-3) > 0 {
             tied += 1;
             continue;
@@ -402,6 +403,11 @@ fn raw_records_give_the_same_measures_on_both_backends() {
         assert_eq!(locate(&ca, t), locate(&ga, t), "record {i}");
     }
     assert_eq!(compared, fleet_records + 1);
+    // The envelope comparison is not vacuous: the faulty records modulate.
+    assert!(
+        envelope_present >= compared,
+        "{envelope_present} envelope lines present"
+    );
     assert!(tied <= 1, "{tied} records had a tied decision");
     for (i, what) in [
         (fleet_records + 1, "NaN"),
