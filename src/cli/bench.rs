@@ -486,6 +486,7 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         },
         "device_records": t.device_records, "cpu_records": t.cpu_records,
         "bytes_up": t.bytes_up, "bytes_down": t.bytes_down,
+        "bytes_down_envelope": t.bytes_down_envelope,
         "end_to_end_s": g.end_to_end, "records_per_s": records_per_s,
         "h2d_bytes_per_s": g.bandwidth, "bytes_per_record": bytes_per_record,
         "pcie_fraction": records_per_s * bytes_per_record / g.bandwidth,

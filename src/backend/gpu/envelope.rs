@@ -243,11 +243,15 @@ impl GpuBackend {
                 stage: s,
                 row_stride: stride,
             });
-            let (from, to) = if s % 2 == 0 { work } else { (work.1, work.0) };
+            let (from, to) = if s.is_multiple_of(2) {
+                work
+            } else {
+                (work.1, work.0)
+            };
             groups.push(self.bind(&self.record.pass, &[&p, twiddles, from, to]));
             steps.push((&self.record.pass, (bx, by)));
         }
-        stages % 2 == 1
+        !stages.is_multiple_of(2)
     }
 
     fn envelope_tables(&self, m: usize) -> Arc<EnvelopeTables> {

@@ -162,6 +162,8 @@ pub struct RecordTimings {
     pub device_records: usize,
     pub bytes_up: u64,
     pub bytes_down: u64,
+    /// Of `bytes_down`, the envelope lines.
+    pub bytes_down_envelope: u64,
 }
 
 impl RecordTimings {
@@ -181,6 +183,7 @@ impl RecordTimings {
         self.device_records += o.device_records;
         self.bytes_up += o.bytes_up;
         self.bytes_down += o.bytes_down;
+        self.bytes_down_envelope += o.bytes_down_envelope;
     }
 }
 
@@ -796,7 +799,9 @@ impl GpuBackend {
             (&measures, 0, measure_bytes as u64),
             (&alrs, 0, alr_bytes as u64),
         ];
-        copies.extend(envelope.copies());
+        let envelope_copies = envelope.copies();
+        t.bytes_down_envelope += envelope_copies.iter().map(|c| c.2).sum::<u64>();
+        copies.extend(envelope_copies);
         let bytes = self.read_copies(&copies)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
