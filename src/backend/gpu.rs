@@ -1,6 +1,7 @@
 //! The wgpu backend. `measure_records` takes raw f32 records to measures with the FFT, the
-//! spectrum, the floors, the band search and the ALR in WGSL (`gpu::records`); the lower entry
-//! points run the comb band search and the ALR over spectra made elsewhere. The CPU backend
+//! spectrum, the floors, the band search, the ALR (`gpu::records`) and the envelope witness
+//! (`gpu::envelope`) in WGSL; the lower entry points run the comb band search and the ALR
+//! over spectra made elsewhere. The CPU backend
 //! is the oracle; this one agrees with it to f32 accuracy (see [`ALR_TOLERANCE`]), except
 //! where a band's kurtosis or power sits within f32 rounding of a decision threshold (a
 //! documented tie: the two may then pick neighbouring half-widths).
@@ -670,8 +671,9 @@ impl Backend for GpuBackend {
     }
 
     /// The whole record on the device where it can run there (see `gpu::records`): FFT,
-    /// spectrum, floors, band search and ALR; the host refines the speed and measures the
-    /// envelope from bins read back; records the device does not take go to the CPU.
+    /// spectrum, floors, band search, ALR and the envelope witness (`gpu::envelope`); the
+    /// host refines the speed from bins read back; records the device does not take go to
+    /// the CPU.
     fn measure_records(
         &self,
         plan: &Plan,
