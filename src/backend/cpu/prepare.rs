@@ -227,21 +227,7 @@ fn finish<B: Bin>(
         tracking.rpm_mean = fc * 60.0;
     }
 
-    let hmin = comb_cfg.min_half_width_bins as usize;
-    let last = spectrum.magnitude.len() - 1;
-    let bands = plan
-        .lines()
-        .map(|l| {
-            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
-            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
-            Band {
-                centre,
-                min_half_width: hmin,
-                max_half_width,
-                floor_power: floors[l.region],
-            }
-        })
-        .collect();
+    let bands = line_bands(plan, fc, df, spectrum.magnitude.len() - 1, &floors);
     let envelope = plan.envelope.measure(transform, df, fc, comb_cfg);
     Ok(Prepared {
         bands: RecordBands {
@@ -254,11 +240,29 @@ fn finish<B: Bin>(
     })
 }
 
+/// One band per plan line at carrier speed `fc`, in a spectrum whose last bin is `last`,
+/// with its region's noise floor (flat line order).
+pub fn line_bands(plan: &Plan, fc: f64, df: f64, last: usize, floors: &[f64]) -> Vec<Band> {
+    let hmin = plan.config.comb.min_half_width_bins as usize;
+    plan.lines()
+        .map(|l| {
+            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
+            let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
+            Band {
+                centre,
+                min_half_width: hmin,
+                max_half_width,
+                floor_power: floors[l.region],
+            }
+        })
+        .collect()
+}
+
 /// Whether the record's lines are smeared by a speed change: over the plan's reference lines
 /// (the strongest healthy lines), the Hann main lobes (±2 bins around each peak) hold under
 /// 70 % of the energy within ±8 bins. A steady line keeps nearly all of it in its lobe;
 /// weighting by energy lets the strong lines decide.
-fn line_is_smeared(plan: &Plan, spectrum: &Spectrum, fc: f64) -> bool {
+pub fn line_is_smeared(plan: &Plan, spectrum: &Spectrum, fc: f64) -> bool {
     let df = spectrum.df;
     let m = &spectrum.magnitude;
     let at = |k: isize| -> f64 {
