@@ -35,7 +35,8 @@
 //!    against every k the bands carry (not only `max_k`), and the planet's dense orders also
 //!    count as shared with the sun near the sun fault's window cross-terms `l·(1 + Na/Ns) + P·j`.
 //!
-//! It runs on the CPU for every backend (it is a few small FFTs per record).
+//! This is the CPU oracle; the GPU backend computes the same on the device
+//! (`backend::gpu::envelope`).
 
 use realfft::RealFftPlanner;
 use rustfft::num_complex::Complex32;
