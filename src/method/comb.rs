@@ -130,6 +130,17 @@ pub struct Region {
     pub hi_order: f64,
 }
 
+impl Region {
+    /// The bins of a spectrum of `len` bins (spacing `df`, carrier `fc`) the region's noise
+    /// floor is taken from, and the stride that keeps a quantile to about 16k of them (long
+    /// records are subsampled). Every backend reads the floor from these.
+    pub fn floor_bins(&self, fc: f64, df: f64, len: usize) -> (std::ops::Range<usize>, usize) {
+        let lo = ((self.lo_order * fc / df) as usize).min(len.saturating_sub(1));
+        let hi = ((self.hi_order * fc / df).ceil() as usize).min(len).max(lo);
+        (lo..hi, ((hi - lo) / 16_384).max(1))
+    }
+}
+
 /// Builds the three combs. `resolution_orders` is the coarsest record resolution (df/fc) the
 /// plan serves, times `resolution_bins`.
 pub fn design(

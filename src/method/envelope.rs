@@ -104,6 +104,33 @@ pub struct EnvelopeBand {
     pub reach: f64,
 }
 
+impl EnvelopeBand {
+    /// The record transform's bins the band covers (`n_bins` bins of spacing `df`, carrier
+    /// `carrier_hz`); None when it spans too few to demodulate.
+    pub fn bins(
+        &self,
+        carrier_hz: f64,
+        df: f64,
+        n_bins: usize,
+    ) -> Option<std::ops::RangeInclusive<usize>> {
+        let lo = ((self.lo_order * carrier_hz / df).ceil() as usize).max(1);
+        let hi = ((self.hi_order * carrier_hz / df).floor() as usize).min(n_bins.saturating_sub(1));
+        (hi > lo + 8).then_some(lo..=hi)
+    }
+
+    /// How many bins of the envelope spectrum the orders read: up to the band's reach.
+    pub fn wanted_bins(&self, carrier_hz: f64, df: f64) -> usize {
+        (self.reach * carrier_hz / df).floor().max(0.0) as usize + 2
+    }
+}
+
+/// The envelope transform's length for a band of `band_bins` bins: |a| reaches about the
+/// band's width W and the orders read stop at W/2, so m ≥ 1.5·W keeps whatever folds back
+/// about m/2 above them.
+pub fn envelope_length(band_bins: usize) -> usize {
+    (band_bins + band_bins / 2 + 16).next_power_of_two().max(64)
+}
+
 /// One modulation order of one hypothesis.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct EnvelopeOrder {
@@ -309,13 +336,10 @@ impl EnvelopePlan {
         {
             let mut out = Vec::with_capacity(self.n_lines());
             for band in &self.bands {
-                let lo = (bin_of(band.lo_order).ceil() as usize).max(1);
-                let hi = (bin_of(band.hi_order).floor() as usize).min(x.len() - 1);
-                // The orders read stop at the band's reach: no bin beyond it is wanted.
-                let wanted = bin_of(band.reach).floor().max(0.0) as usize + 2;
-                let spectrum = (hi > lo + 8)
-                    .then(|| envelope_spectrum(&x[lo..=hi], wanted))
-                    .flatten();
+                let wanted = band.wanted_bins(carrier_hz, df);
+                let spectrum = band
+                    .bins(carrier_hz, df, x.len())
+                    .and_then(|bins| envelope_spectrum(&x[bins], wanted));
                 let Some(spectrum) = spectrum else {
                     out.extend(std::iter::repeat_n(absent, self.orders.len()));
                     continue;
@@ -427,9 +451,7 @@ fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
             })
         };
     }
-    // |a| reaches about the band's width W; the orders read stop at W/2, so m ≥ 1.5·W keeps
-    // whatever folds back about m/2 above them.
-    let m = (x.len() + x.len() / 2 + 16).next_power_of_two().max(64);
+    let m = envelope_length(x.len());
     let (inverse, forward) = {
         let mut guard = PLANNERS.lock().unwrap_or_else(|e| e.into_inner());
         let plans = guard.get_or_insert_with(|| Plans {

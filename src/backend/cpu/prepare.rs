@@ -192,11 +192,8 @@ fn finish<B: Bin>(
         .regions
         .iter()
         .map(|r| {
-            let lo = ((r.lo_order * fc_given / df) as usize).min(spectrum.magnitude.len() - 1);
-            let hi = ((r.hi_order * fc_given / df).ceil() as usize).min(spectrum.magnitude.len());
-            // A quantile needs no more than ~16k bins; long records are subsampled.
-            let stride = ((hi - lo) / 16_384).max(1);
-            let power: Vec<f64> = spectrum.magnitude[lo..hi]
+            let (bins, stride) = r.floor_bins(fc_given, df, spectrum.magnitude.len());
+            let power: Vec<f64> = spectrum.magnitude[bins]
                 .iter()
                 .step_by(stride)
                 .map(|m| m * m)

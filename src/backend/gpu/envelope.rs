@@ -119,14 +119,10 @@ fn band_plan(
     n_bins: usize,
 ) -> Option<BandPlan> {
     let bin_of = |order: f64| order * carrier_hz / df;
-    let lo = (bin_of(band.lo_order).ceil() as usize).max(1);
-    let hi = (bin_of(band.hi_order).floor() as usize).min(n_bins - 1);
-    if hi <= lo + 8 {
-        return None;
-    }
-    let len = hi - lo + 1;
-    let m = (len + len / 2 + 16).next_power_of_two().max(64);
-    let wanted = bin_of(band.reach).floor().max(0.0) as usize + 2;
+    let bins = band.bins(carrier_hz, df, n_bins)?;
+    let (lo, len) = (*bins.start(), bins.end() - bins.start() + 1);
+    let m = crate::method::envelope::envelope_length(len);
+    let wanted = band.wanted_bins(carrier_hz, df);
     let spectrum_len = wanted.min(m / 2);
     let top = (bin_of(band.reach).floor() as usize).min(spectrum_len - 2);
     let from = (bin_of(plan.envelope.floor_from_order).ceil() as usize).max(1);

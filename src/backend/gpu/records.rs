@@ -11,7 +11,6 @@
 
 use rayon::prelude::*;
 use rustfft::num_complex::Complex32;
-use std::ops::Range;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -621,7 +620,7 @@ impl GpuBackend {
         let mut items = Vec::with_capacity(rows * n_regions);
         for (row, r) in chunk.iter().enumerate() {
             for region in &plan.regions {
-                let span = floor_span(region.lo_order, region.hi_order, r.fc_given, df, r.top + 1);
+                let span = region.floor_bins(r.fc_given, df, r.top + 1);
                 let count = span.0.len().div_ceil(span.1);
                 items.push(SelectItem {
                     base: (row * row_len + span.0.start) as u32,
@@ -861,14 +860,6 @@ pub(super) fn twiddles(n: usize) -> Vec<[f32; 2]> {
 
 fn tol(plan: &Plan) -> f64 {
     plan.config.speed.tolerance
-}
-
-/// A region's bins and subsampling stride, as the CPU's `prepare` takes them: placed at the
-/// given speed, in a spectrum of `len` bins, at most ~16k bins.
-fn floor_span(lo_order: f64, hi_order: f64, fc: f64, df: f64, len: usize) -> (Range<usize>, usize) {
-    let lo = ((lo_order * fc / df) as usize).min(len - 1);
-    let hi = ((hi_order * fc / df).ceil() as usize).min(len).max(lo);
-    (lo..hi, ((hi - lo) / 16_384).max(1))
 }
 
 /// The bins around a reference line that the smear test and the speed refinement read: the
