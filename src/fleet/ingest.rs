@@ -841,12 +841,16 @@ impl Drop for WorkerProc {
             match self.child.try_wait() {
                 Ok(Some(_)) => {}
                 _ => {
+                    // A healthy worker exits within a millisecond or so of its stdin closing:
+                    // look again soon, then less often (a flat 5 ms cost each file 5 ms twice).
                     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+                    let mut pause = std::time::Duration::from_micros(50);
                     while std::time::Instant::now() < deadline {
                         if let Ok(Some(_)) = self.child.try_wait() {
                             return;
                         }
-                        std::thread::sleep(std::time::Duration::from_millis(5));
+                        std::thread::sleep(pause);
+                        pause = (pause * 2).min(std::time::Duration::from_millis(5));
                     }
                     let _ = self.child.kill();
                     let _ = self.child.wait();

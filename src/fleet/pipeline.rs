@@ -176,10 +176,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
         job.baseline_map.clone(),
         job.baseline.map(Path::to_path_buf),
     );
-    let default_reference = match job.baseline {
-        Some(_) => Some(references.check_default()?),
-        None => None,
-    };
+    let mut default_reference = None;
     let mut used: Vec<Arc<Reference>> = Vec::new();
     let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
     std::thread::scope(|scope| -> Result<()> {
@@ -187,7 +184,13 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
         // two chunks are in memory at most.
         let (read_tx, read_rx) = sync_channel::<Read>(0);
         let (row_tx, row_rx) = sync_channel::<ToSink>(4);
+        // The reader starts first, so that the first chunk is read while the default
+        // baseline's plan is built (a plan is mostly one thread's work).
         scope.spawn(move || read_inputs(job, read_tx));
+        if job.baseline.is_some() {
+            // On an error the receiver is dropped with this closure, which stops the reader.
+            default_reference = Some(references.check_default()?);
+        }
         let writer = scope.spawn(move || -> Result<()> {
             for msg in row_rx {
                 match msg {

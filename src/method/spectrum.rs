@@ -170,13 +170,17 @@ impl SpectrumAnalyzer {
     pub fn new(n: usize, sample_rate_hz: f64) -> Self {
         // One planner per process: realfft reuses twiddles for equal lengths.
         static PLANNER: Mutex<Option<RealFftPlanner<f32>>> = Mutex::new(None);
-        let fft = {
-            let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
-            guard
-                .get_or_insert_with(RealFftPlanner::new)
-                .plan_fft_forward(n)
-        };
-        let window = periodic_hann(n);
+        // Planning (the twiddles) and the window are a few tens of ms at 2^20, once per
+        // process and length: side by side.
+        let (fft, window) = rayon::join(
+            || {
+                let mut guard = PLANNER.lock().unwrap_or_else(|e| e.into_inner());
+                guard
+                    .get_or_insert_with(RealFftPlanner::new)
+                    .plan_fft_forward(n)
+            },
+            || periodic_hann(n),
+        );
         // Σ of the periodic Hann is n/2 exactly (Σ cos 2πk/n = 0 for n ≥ 2).
         let scale = if n >= 2 { 4.0 / n as f64 } else { 2.0 };
         SpectrumAnalyzer {
@@ -250,20 +254,29 @@ impl SpectrumAnalyzer {
 /// only: w(n/2 − k) = 1 − w(k) and w(n − k) = w(k) give the rest (a 2^20 window costs 2^18
 /// cosines, not 2^21 as it did: a tenth of a short run).
 pub fn periodic_hann(n: usize) -> Vec<f32> {
+    use rayon::prelude::*;
     let hann = |k: usize| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos();
     if n < 8 || !n.is_multiple_of(4) {
         return (0..n).map(|k| hann(k) as f32).collect();
     }
     let q = n / 4;
-    let mut w: Vec<f64> = (0..=q).map(hann).collect();
-    w.resize(n, 0.0);
+    // The cosines over the threads (they are most of the cost), in f64 as before the split.
+    let quarter: Vec<f64> = (0..q + 1)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(hann)
+        .collect();
+    let mut w = vec![0.0f32; n];
+    for k in 0..=q {
+        w[k] = quarter[k] as f32;
+    }
     for k in q + 1..=n / 2 {
-        w[k] = 1.0 - w[n / 2 - k];
+        w[k] = (1.0 - quarter[n / 2 - k]) as f32;
     }
     for k in n / 2 + 1..n {
         w[k] = w[n - k];
     }
-    w.into_iter().map(|v| v as f32).collect()
+    w
 }
 
 impl Transform for SpectrumAnalyzer {

@@ -384,30 +384,9 @@ pub fn resample(
     let (start, stop) = (phase_at(0.0), phase_at((n - 1) as f64));
     let span = stop - start;
     let step_phase = span / (n - 1) as f64;
-    static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
-    let sinc = SINC.get_or_init(SincTable::new);
-    let mut out = Vec::with_capacity(n);
-    // Within one decimated step the phase is linear, so the source position advances by a
-    // constant from one output sample to the next: found once per step, not per sample.
-    let mut k = 0usize;
-    for g in 0..m {
-        let (p0, p1) = (phase[g], phase[g + 1]);
-        let last_step = g + 1 == m;
-        let samples_per_radian = decimation / (p1 - p0);
-        while k < n {
-            let target_phase = start + k as f64 * step_phase;
-            if target_phase >= p1 && !last_step {
-                break;
-            }
-            let at = (g as f64 * decimation + (target_phase - p0).max(0.0) * samples_per_radian)
-                .min((n - 1) as f64);
-            // Truncation is the floor here (at ≥ 0), without a libm call per sample; through
-            // i64, which x86-64 converts in one instruction (u64 takes several).
-            let j = at as i64 as usize;
-            out.push(sinc.at(signal, j, at - j as f64));
-            k += 1;
-        }
-    }
+    let t_i = std::time::Instant::now();
+    let out = interpolate_at_phase(signal, &phase, decimation, start, step_phase);
+    eprintln!("interp {:.3}", t_i.elapsed().as_secs_f64() * 1e3);
     let mean_line_hz = span / (2.0 * PI) / ((n - 1) as f64 / band.sample_rate_hz);
     let profile_times: Vec<f64> = grid.iter().map(|&i| i as f64 * dt).collect();
     let profile_hz: Vec<f64> = grid
@@ -426,14 +405,170 @@ pub fn resample(
     })
 }
 
+/// The record at uniform phase: output sample k sits where the phase map (`phase[g]` at record
+/// sample g·decimation, linear between) reaches `start + k·step_phase`. Within one decimated
+/// step the phase is linear, so the source position is a linear function of k there, and the
+/// output samples of a step are found once per step, not per sample.
+fn interpolate_at_phase(
+    signal: &[f32],
+    phase: &[f64],
+    decimation: f64,
+    start: f64,
+    step_phase: f64,
+) -> Vec<f32> {
+    static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
+    let sinc = SINC.get_or_init(SincTable::new);
+    let mut out = vec![0.0f32; signal.len()];
+    let n = signal.len();
+    let m = phase.len() - 1;
+    let mut k = 0usize;
+    for g in 0..m {
+        let step = Step {
+            p0: phase[g],
+            samples_per_radian: decimation / (phase[g + 1] - phase[g]),
+            origin: g as f64 * decimation,
+            start,
+            step_phase,
+            last: (n - 1) as f64,
+        };
+        // The output samples whose phase falls before the step's end (all the rest in the
+        // last step).
+        let first = k;
+        k = if g + 1 == m {
+            n
+        } else {
+            step_end(first, n, start, step_phase, phase[g + 1])
+        };
+        #[cfg(target_arch = "x86_64")]
+        if n < i32::MAX as usize && std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { step.interpolate_avx2(signal, sinc, first, &mut out[first..k]) };
+            continue;
+        }
+        for (o, kk) in out[first..k].iter_mut().zip(first..) {
+            let at = step.position(kk as f64);
+            // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts in one
+            // instruction (u64 takes several).
+            let j = at as i64 as usize;
+            *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
+        }
+    }
+    out
+}
+
+/// The first k ≥ `from` (at most `n`) whose phase `start + k·step_phase` reaches `end`: the
+/// predicate is monotonic in k, so a guess from the division, corrected by a step or two,
+/// gives what a scan from `from` would.
+fn step_end(from: usize, n: usize, start: f64, step_phase: f64, end: f64) -> usize {
+    // The scan's test, NaN included: a sample belongs to the step until its phase reaches the end.
+    let before = |k: usize| !(start + k as f64 * step_phase >= end);
+    let guess = ((end - start) / step_phase).ceil();
+    let mut k = if guess.is_finite() {
+        (guess.max(from as f64) as usize).min(n)
+    } else {
+        from
+    };
+    while k > from && !before(k - 1) {
+        k -= 1;
+    }
+    while k < n && before(k) {
+        k += 1;
+    }
+    k
+}
+
+/// One decimated step of the phase map: there the source position of output sample k is
+/// linear in k.
+struct Step {
+    p0: f64,
+    samples_per_radian: f64,
+    origin: f64,
+    start: f64,
+    step_phase: f64,
+    last: f64,
+}
+
+impl Step {
+    /// The (fractional) record sample of output sample `k`, within `0..=last`.
+    #[inline(always)]
+    fn position(&self, k: f64) -> f64 {
+        let target_phase = self.start + k * self.step_phase;
+        (self.origin + (target_phase - self.p0).max(0.0) * self.samples_per_radian).min(self.last)
+    }
+
+    /// [`Step::position`] and the table row, four output samples at a time in f64 lanes (the
+    /// same operations in the same order, so the same bits as the scalar path), and the
+    /// 16-tap dot product in 8-lane halves. `out[i]` is output sample `first + i`.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, and the record must hold fewer than `i32::MAX` samples.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn interpolate_avx2(
+        &self,
+        signal: &[f32],
+        sinc: &SincTable,
+        first: usize,
+        out: &mut [f32],
+    ) {
+        use std::arch::x86_64::*;
+        let lanes = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+        let (start, step_phase) = (_mm256_set1_pd(self.start), _mm256_set1_pd(self.step_phase));
+        let (p0, spr) = (
+            _mm256_set1_pd(self.p0),
+            _mm256_set1_pd(self.samples_per_radian),
+        );
+        let (origin, last) = (_mm256_set1_pd(self.origin), _mm256_set1_pd(self.last));
+        let (phases, half) = (_mm256_set1_pd(PHASES as f64), _mm256_set1_pd(0.5));
+        let mut chunks = out.chunks_exact_mut(4);
+        let mut k = first;
+        for o in &mut chunks {
+            let kv = _mm256_add_pd(_mm256_set1_pd(k as f64), lanes);
+            let target_phase = _mm256_add_pd(start, _mm256_mul_pd(kv, step_phase));
+            // max/min return their second operand on NaN, as f64::max(0.0)/min(last) do.
+            let d = _mm256_max_pd(_mm256_sub_pd(target_phase, p0), _mm256_setzero_pd());
+            let at = _mm256_min_pd(_mm256_add_pd(origin, _mm256_mul_pd(d, spr)), last);
+            let j = _mm256_cvttpd_epi32(at);
+            let u = _mm256_sub_pd(at, _mm256_cvtepi32_pd(j));
+            let row = _mm_min_epi32(
+                _mm256_cvttpd_epi32(_mm256_add_pd(_mm256_mul_pd(u, phases), half)),
+                _mm_set1_epi32(PHASES as i32),
+            );
+            let (mut js, mut rows) = ([0i32; 4], [0i32; 4]);
+            _mm_storeu_si128(js.as_mut_ptr().cast(), j);
+            _mm_storeu_si128(rows.as_mut_ptr().cast(), row);
+            for l in 0..4 {
+                let w = &sinc.weights[rows[l] as usize].0;
+                // SAFETY: AVX2 is present (this function's contract).
+                o[l] = sinc.apply(signal, js[l] as usize, w, |s, w| unsafe { dot_avx2(s, w) });
+            }
+            k += 4;
+        }
+        for o in chunks.into_remainder() {
+            let at = self.position(k as f64);
+            let j = at as i64 as usize;
+            // SAFETY: AVX2 is present (this function's contract).
+            *o = sinc.apply(signal, j, sinc.row(at - j as f64), |s, w| unsafe {
+                dot_avx2(s, w)
+            });
+            k += 1;
+        }
+    }
+}
+
 /// Band-limited interpolation: a Kaiser-windowed sinc of 16 taps, tabulated at 4096
 /// fractional positions. It keeps lines up to 0.4 of the sample rate (the third mesh harmonic
 /// at 12 kHz) within a few tenths of a dB, where a cubic loses 2.5 dB.
 struct SincTable {
-    weights: Vec<[f32; TAPS]>,
+    /// One row per fractional position, each one cache line (a row read per output sample).
+    weights: Vec<Row>,
 }
 
 const TAPS: usize = 16;
+
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Row([f32; TAPS]);
 const PHASES: usize = 4096;
 
 impl SincTable {
@@ -471,17 +606,28 @@ impl SincTable {
                     *wi = sinc * kaiser;
                 }
                 let sum: f64 = w.iter().sum();
-                w.map(|v| (v / sum) as f32)
+                Row(w.map(|v| (v / sum) as f32))
             })
             .collect();
         SincTable { weights }
     }
 
-    /// `x` between samples `j` and `j+1` at fraction `u` (edges held).
+    /// The weights for fraction `u` ∈ [0, 1] between two samples: the nearest of the
+    /// tabulated positions, by truncation (without a libm call per sample).
     #[inline(always)]
-    fn at(&self, x: &[f32], j: usize, u: f64) -> f32 {
-        // u ∈ [0, 1]: rounding by truncation, without a libm call per sample.
-        let w = &self.weights[((u * PHASES as f64 + 0.5) as i64 as usize).min(PHASES)];
+    fn row(&self, u: f64) -> &[f32; TAPS] {
+        &self.weights[((u * PHASES as f64 + 0.5) as i64 as usize).min(PHASES)].0
+    }
+
+    /// `x` between samples `j` and `j+1`, with the weights `w` of the fraction (edges held).
+    #[inline(always)]
+    fn apply(
+        &self,
+        x: &[f32],
+        j: usize,
+        w: &[f32; TAPS],
+        dot: impl Fn(&[f32; TAPS], &[f32; TAPS]) -> f32,
+    ) -> f32 {
         let first = j as isize - (TAPS as isize / 2 - 1);
         if first >= 0 && (first as usize + TAPS) <= x.len() {
             let s: &[f32; TAPS] = x[first as usize..first as usize + TAPS]
@@ -497,39 +643,69 @@ impl SincTable {
     }
 }
 
-/// The 16-tap dot product of the interpolator, four lanes at a time (SSE is part of x86-64;
-/// the compiler leaves the plain loop scalar).
+/// The 16-tap dot product of the interpolator, four lanes at a time: per lane
+/// `((s[l]·w[l] + s[4+l]·w[4+l]) + s[8+l]·w[8+l]) + s[12+l]·w[12+l]`, then
+/// `(x0 + x1) + (x2 + x3)`. Every variant sums in this order, so SSE, AVX2 and plain code give
+/// the same bits.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
-    use std::arch::x86_64::{_mm_add_ps, _mm_loadu_ps, _mm_mul_ps, _mm_storeu_ps};
-    let mut lanes = [0.0f32; 4];
+    use std::arch::x86_64::{_mm_add_ps, _mm_loadu_ps, _mm_mul_ps};
     // SAFETY: SSE is always present on x86-64, and every load reads four of the sixteen
     // elements of `s` and `w` (offsets 0, 4, 8, 12), in bounds.
     unsafe {
-        let mut acc = _mm_mul_ps(_mm_loadu_ps(s.as_ptr()), _mm_loadu_ps(w.as_ptr()));
-        for i in [4, 8, 12] {
-            let (a, b) = (
+        let p = |i: usize| {
+            _mm_mul_ps(
                 _mm_loadu_ps(s.as_ptr().add(i)),
                 _mm_loadu_ps(w.as_ptr().add(i)),
-            );
-            acc = _mm_add_ps(acc, _mm_mul_ps(a, b));
-        }
-        _mm_storeu_ps(lanes.as_mut_ptr(), acc);
+            )
+        };
+        let x = _mm_add_ps(_mm_add_ps(_mm_add_ps(p(0), p(4)), p(8)), p(12));
+        horizontal_sum(x)
     }
-    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
+}
+
+/// [`dot`] on AVX2: two 8-lane products, whose halves are added in [`dot`]'s order.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn dot_avx2(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
+    use std::arch::x86_64::{
+        _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm_add_ps,
+    };
+    // The loads read elements 0..8 and 8..16 of the sixteen.
+    let p = |i: usize| unsafe {
+        _mm256_mul_ps(
+            _mm256_loadu_ps(s.as_ptr().add(i)),
+            _mm256_loadu_ps(w.as_ptr().add(i)),
+        )
+    };
+    let (a, b) = (p(0), p(8));
+    let (lo, hi) = (_mm256_castps256_ps128, |v| _mm256_extractf128_ps::<1>(v));
+    let x = _mm_add_ps(_mm_add_ps(_mm_add_ps(lo(a), hi(a)), lo(b)), hi(b));
+    horizontal_sum(x)
+}
+
+/// `(x0 + x1) + (x2 + x3)`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn horizontal_sum(x: std::arch::x86_64::__m128) -> f32 {
+    let mut l = [0.0f32; 4];
+    // SAFETY: SSE is always present on x86-64; the store writes the four lanes.
+    unsafe { std::arch::x86_64::_mm_storeu_ps(l.as_mut_ptr(), x) };
+    (l[0] + l[1]) + (l[2] + l[3])
 }
 
 #[cfg(not(target_arch = "x86_64"))]
 #[inline(always)]
 fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
-    let mut lanes = [0.0f32; 4];
-    for (a, b) in s.chunks_exact(4).zip(w.chunks_exact(4)) {
-        for l in 0..4 {
-            lanes[l] += a[l] * b[l];
-        }
-    }
-    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
+    let x: [f32; 4] = std::array::from_fn(|l| {
+        ((s[l] * w[l] + s[4 + l] * w[4 + l]) + s[8 + l] * w[8 + l]) + s[12 + l] * w[12 + l]
+    });
+    (x[0] + x[1]) + (x[2] + x[3])
 }
 
 /// Moving average of a track over `width` frames, to judge its range without frame noise.
@@ -643,6 +819,91 @@ mod tests {
 
     const FS: f64 = 12_000.0;
     const N: usize = 1 << 17;
+
+    /// The interpolation as first written, one output sample at a time with the step found by
+    /// scanning: the reference for the per-step (and AVX2) version.
+    fn interpolate_by_scan(
+        signal: &[f32],
+        phase: &[f64],
+        decimation: f64,
+        start: f64,
+        step_phase: f64,
+    ) -> Vec<f32> {
+        let sinc = SincTable::new();
+        let (n, m) = (signal.len(), phase.len() - 1);
+        let mut out = Vec::with_capacity(n);
+        let mut k = 0usize;
+        for g in 0..m {
+            let (p0, p1) = (phase[g], phase[g + 1]);
+            let samples_per_radian = decimation / (p1 - p0);
+            while k < n {
+                let target_phase = start + k as f64 * step_phase;
+                if target_phase >= p1 && g + 1 != m {
+                    break;
+                }
+                let at = (g as f64 * decimation
+                    + (target_phase - p0).max(0.0) * samples_per_radian)
+                    .min((n - 1) as f64);
+                let j = at as i64 as usize;
+                out.push(sinc.apply(signal, j, sinc.row(at - j as f64), dot));
+                k += 1;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn interpolation_per_step_gives_the_bits_of_the_per_sample_scan() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for (n, m) in [(4096usize, 256usize), (10_007, 613), (333, 64)] {
+            let signal: Vec<f32> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            // A phase map that speeds up and slows down by up to ±20 % per step.
+            let mut phase = vec![0.3];
+            for _ in 0..m {
+                let last = *phase.last().unwrap();
+                phase.push(last + 0.7 * rng.gen_range(0.8..1.2));
+            }
+            let decimation = n as f64 / m as f64;
+            let at = |k: f64| {
+                let x = k / decimation;
+                let i = (x.floor() as usize).min(m - 1);
+                phase[i] + (phase[i + 1] - phase[i]) * (x - i as f64)
+            };
+            let (start, stop) = (at(0.0), at((n - 1) as f64));
+            let step_phase = (stop - start) / (n - 1) as f64;
+            let want = interpolate_by_scan(&signal, &phase, decimation, start, step_phase);
+            let got = interpolate_at_phase(&signal, &phase, decimation, start, step_phase);
+            assert_eq!(got.len(), want.len());
+            let differ = got
+                .iter()
+                .zip(&want)
+                .filter(|(a, b)| a.to_bits() != b.to_bits());
+            assert_eq!(differ.count(), 0, "n = {n}, m = {m}");
+        }
+    }
+
+    #[test]
+    fn step_end_is_where_the_scan_stops() {
+        for (start, step, end, from) in [
+            (0.0, 0.1, 0.95, 0),
+            (0.0, 0.1, 1.0, 3),
+            (1.0, 1e-3, 1.0, 0),
+            (0.0, 0.1, 100.0, 0),
+            (0.0, 0.1, 0.05, 5),
+        ] {
+            let n = 50;
+            let mut scan = from;
+            while scan < n && !(start + scan as f64 * step >= end) {
+                scan += 1;
+            }
+            assert_eq!(
+                step_end(from, n, start, step, end),
+                scan,
+                "{start} {step} {end} {from}"
+            );
+        }
+    }
 
     fn setup() -> (Gearbox, Plan, SensorConfig) {
         let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
