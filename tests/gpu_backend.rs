@@ -10,14 +10,15 @@ use std::sync::{Arc, Mutex};
 
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, ALR_TOLERANCE};
 use epicycle::backend::{
-    cpu::CpuBackend, Backend, Measured, RawRecord, RecordBands, WithCpuFallback,
+    cpu::{line_is_smeared, CpuBackend},
+    Backend, Measured, RawRecord, RecordBands, WithCpuFallback,
 };
 use epicycle::error::{Error, Result};
 use epicycle::method::comb::{Band, LineMeasure};
 use epicycle::method::geometry::{Gearbox, GearboxSpec};
 use epicycle::method::indicator::{combine_baseline, locate, Alr};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
-use epicycle::method::spectrum::SpectrumAnalyzer;
+use epicycle::method::spectrum::{refine_carrier_hz, Spectrum, SpectrumAnalyzer};
 
 fn gpu() -> Option<GpuBackend> {
     match GpuContext::new(AdapterChoice::Any) {
@@ -285,6 +286,87 @@ fn device_fft_matches_realfft_within_1e_4_of_the_peak() {
             });
         }
     }
+}
+
+/// The device's smear test and speed refinement against the CPU's `line_is_smeared` and
+/// `refine_carrier_hz` on the same (f32) amplitude spectra: Hann main lobes at the reference
+/// lines off the given speed by up to 80 % of the tolerance, some smeared, some buried in
+/// the noise. The device picks the scale and the peak bins, the host interpolates in f64,
+/// so the speed is the CPU's to the last bit and every verdict is the same.
+#[test]
+fn device_speed_refinement_is_the_cpus() {
+    let Some(gpu) = gpu() else { return };
+    let df = 0.3;
+    let plan = paper_plan(df);
+    let tol = plan.config.speed.tolerance;
+    let fc_nominal = plan.nominal.carrier_hz;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let lobe = |x: f64| {
+        // |W(x)| of the Hann window, normalised to 1 at x = 0.
+        if x.abs() < 1e-9 {
+            1.0
+        } else if (x.abs() - 1.0).abs() < 1e-9 {
+            0.5
+        } else {
+            let px = std::f64::consts::PI * x;
+            (px.sin() / (px * (1.0 - x * x))).abs()
+        }
+    };
+    let mut cases = Vec::new();
+    for i in 0..48 {
+        let fc_given = fc_nominal * (1.0 + rng.gen_range(-0.01..0.01));
+        let fc_true = fc_given * (1.0 + rng.gen_range(-0.8..0.8) * tol);
+        let len = (plan.max_order * fc_given * 1.05 / df) as usize;
+        let sigma: f64 = rng.gen_range(1e-3..1e-2);
+        let mut m: Vec<f64> = (0..len)
+            .map(|_| {
+                let (a, b): (f64, f64) = (rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0));
+                sigma * (a * a + b * b).sqrt()
+            })
+            .collect();
+        // Every fourth record smeared, every seventh without lines.
+        let spread = if i % 4 == 1 { 6.0 } else { 0.0 };
+        let amp = if i % 7 == 3 {
+            0.0
+        } else {
+            rng.gen_range(30.0..300.0) * sigma
+        };
+        for &(order, weight) in &plan.reference_lines {
+            let centre = order * fc_true / df;
+            let lo = (centre - 12.0).max(0.0) as usize;
+            for (k, v) in m.iter_mut().enumerate().take(len).skip(lo).take(25) {
+                let x = k as f64 - centre;
+                *v += amp
+                    * weight
+                    * if spread > 0.0 {
+                        (-(x / spread).powi(2)).exp() / spread.sqrt()
+                    } else {
+                        lobe(x)
+                    };
+            }
+        }
+        let magnitude = m.iter().map(|&v| v as f32 as f64).collect();
+        let floors = vec![sigma * sigma * 1.3; plan.regions.len()];
+        cases.push((Spectrum { magnitude, df }, fc_given, floors));
+    }
+    let inputs: Vec<(&Spectrum, f64, &[f64])> = cases
+        .iter()
+        .map(|(s, fc, f)| (s, *fc, f.as_slice()))
+        .collect();
+    let dev = gpu.device_speeds(&plan, &inputs).unwrap();
+    let (mut smeared, mut found) = (0, 0);
+    for (i, ((spectrum, fc_given, floors), d)) in cases.iter().zip(&dev).enumerate() {
+        let floor = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+        let cpu = refine_carrier_hz(spectrum, &plan.reference_lines, *fc_given, tol, floor);
+        let cpu_smeared = line_is_smeared(&plan, spectrum, *fc_given);
+        assert_eq!(d.speed, cpu, "record {i}: speed");
+        assert_eq!(d.smeared, cpu_smeared, "record {i}: smear test");
+        smeared += cpu_smeared as usize;
+        found += cpu.is_some() as usize;
+    }
+    // Not vacuous: smeared and steady records, found and missing speeds.
+    assert!(smeared >= 6 && smeared < cases.len(), "{smeared} smeared");
+    assert!(found >= 30 && found < cases.len(), "{found} speeds found");
 }
 
 /// Relative agreement of line measures whose band decisions agree; the count of those

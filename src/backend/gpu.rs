@@ -19,8 +19,8 @@ mod envelope;
 mod records;
 
 pub use records::{
-    upload_bandwidth, FftParams, MagnitudeParams, RecordTimings, SelectItem, SelectParams,
-    DEVICE_STAGES, HOST_STAGES,
+    upload_bandwidth, DeviceSpeed, FftParams, MagnitudeParams, RecordTimings, SelectItem,
+    SelectParams, SpeedLineGpu, SpeedParams, SpeedRecordGpu, DEVICE_STAGES, HOST_STAGES,
 };
 
 use super::{Backend, Measured, RawRecord, RecordBands};
@@ -826,6 +826,37 @@ mod tests {
                 rust_layout!(SelectParams { n_items, groups_x }),
             ),
             (
+                "speed_refine",
+                records::SPEED_REFINE_WGSL,
+                "Params",
+                rust_layout!(SpeedParams {
+                    n_records,
+                    groups_x,
+                    n_lines,
+                    n_strong,
+                    weights
+                }),
+            ),
+            (
+                "speed_refine",
+                records::SPEED_REFINE_WGSL,
+                "Record",
+                rust_layout!(SpeedRecordGpu { base, len, n_steps }),
+            ),
+            (
+                "speed_refine",
+                records::SPEED_REFINE_WGSL,
+                "Line",
+                rust_layout!(SpeedLineGpu {
+                    whole,
+                    frac,
+                    d_hi,
+                    d_lo,
+                    smear_lo,
+                    smear_hi
+                }),
+            ),
+            (
                 "floor_select",
                 records::FLOOR_SELECT_WGSL,
                 "Item",
@@ -913,6 +944,7 @@ mod tests {
             ("fft_post", records::FFT_POST_WGSL),
             ("spectrum_magnitude", records::SPECTRUM_MAGNITUDE_WGSL),
             ("floor_select", records::FLOOR_SELECT_WGSL),
+            ("speed_refine", records::SPEED_REFINE_WGSL),
             ("envelope_gather", envelope::ENVELOPE_GATHER_WGSL),
             ("envelope_center", envelope::ENVELOPE_CENTER_WGSL),
             ("envelope_lines", envelope::ENVELOPE_LINES_WGSL),

@@ -477,11 +477,12 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         "stage_timing": "wall time of each stage's submit to its completion (no timestamp queries)",
         "device_s": {
             "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),
-            "floors": s(t.floors), "band_search": s(t.band_search), "alr": s(t.alr),
+            "floors": s(t.floors), "smear_test+speed": s(t.speed),
+            "band_search": s(t.band_search), "alr": s(t.alr),
             "envelope": s(t.envelope), "readback": s(t.readback),
         },
         "host_s": {
-            "smear_test+speed+bands": s(t.host_speed),
+            "bands": s(t.host_bands),
             "cpu_records": s(t.cpu_records_time),
         },
         "device_records": t.device_records, "cpu_records": t.cpu_records,

@@ -59,19 +59,22 @@ impl Spectrum {
             return None;
         }
         let k = (lo..=hi).max_by(|&a, &b| self.magnitude[a].total_cmp(&self.magnitude[b]))?;
-        let (a, b, c) = (
-            self.magnitude[k - 1].max(1e-300).ln(),
-            self.magnitude[k].max(1e-300).ln(),
-            self.magnitude[k + 1].max(1e-300).ln(),
-        );
-        let denom = a - 2.0 * b + c;
-        let delta = if denom < 0.0 {
-            (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
-        } else {
-            0.0
-        };
-        Some((k as f64 + delta, self.magnitude[k]))
+        let m = &self.magnitude;
+        Some((parabolic_peak(k, m[k - 1], m[k], m[k + 1]), m[k]))
     }
+}
+
+/// The fractional bin of a peak at bin `k` with magnitudes `a`, `b`, `c` at k − 1, k, k + 1:
+/// the vertex of the parabola through their logs (near-exact for a Hann main lobe).
+pub fn parabolic_peak(k: usize, a: f64, b: f64, c: f64) -> f64 {
+    let (a, b, c) = (a.max(1e-300).ln(), b.max(1e-300).ln(), c.max(1e-300).ln());
+    let denom = a - 2.0 * b + c;
+    let delta = if denom < 0.0 {
+        (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
+    k as f64 + delta
 }
 
 /// One bin of a record's transform. Everything downstream of the transform reads bins as
@@ -302,35 +305,89 @@ pub fn refine_carrier_hz(
     floor: f64,
 ) -> Option<SpeedEstimate> {
     let df = spectrum.df;
-    let top_order = reference.iter().map(|r| r.0).fold(0.0, f64::max);
-    if top_order <= 0.0 {
-        return None;
-    }
-    let bin_of = |order: f64, s: f64| order * nominal_carrier_hz * s / df;
-    // Steps of half a bin at the highest reference line.
-    let step = 0.5 * df / (top_order * nominal_carrier_hz);
-    let n_steps = (tolerance / step).ceil() as i64;
-    // The coarse search scores the three strongest lines; all lines refine the result.
-    let mut strongest = reference.to_vec();
-    strongest.sort_by(|a, b| b.1.total_cmp(&a.1));
-    strongest.truncate(3);
+    let search = SpeedSearch::new(reference, nominal_carrier_hz, tolerance, df)?;
     let score = |s: f64| -> f64 {
-        strongest
+        search
+            .strongest
             .iter()
-            .map(|&(o, w)| w * spectrum.magnitude_at(bin_of(o, s)))
+            .map(|&(o, w)| w * spectrum.magnitude_at(search.bin_of(o, s)))
             .sum()
     };
-    let (best_s, _) = (-n_steps..=n_steps)
+    let (best_s, _) = (-search.n_steps..=search.n_steps)
         .map(|i| {
-            let s = 1.0 + i as f64 * step;
+            let s = search.scale(i);
             (s, score(s))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let peaks = reference
+        .iter()
+        .map(|&(o, _)| spectrum.peak_near(search.bin_of(o, best_s), 2));
+    carrier_from_peaks(reference, peaks, df, floor)
+}
 
+/// The coarse search of [`refine_carrier_hz`]: scales `1 + i·step`, |i| ≤ `n_steps`, scored
+/// by the three strongest reference lines.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpeedSearch {
+    pub nominal_carrier_hz: f64,
+    pub df: f64,
+    /// Half a bin at the highest reference line, as a fraction of the speed.
+    pub step: f64,
+    pub n_steps: i64,
+    /// (order, weight) of the lines that score, strongest first.
+    pub strongest: Vec<(f64, f64)>,
+}
+
+impl SpeedSearch {
+    /// `None` without a reference line of positive order.
+    pub fn new(
+        reference: &[(f64, f64)],
+        nominal_carrier_hz: f64,
+        tolerance: f64,
+        df: f64,
+    ) -> Option<SpeedSearch> {
+        let top_order = reference.iter().map(|r| r.0).fold(0.0, f64::max);
+        if top_order <= 0.0 {
+            return None;
+        }
+        // Steps of half a bin at the highest reference line.
+        let step = 0.5 * df / (top_order * nominal_carrier_hz);
+        let n_steps = (tolerance / step).ceil() as i64;
+        // The coarse search scores the three strongest lines; all lines refine the result.
+        let mut strongest = reference.to_vec();
+        strongest.sort_by(|a, b| b.1.total_cmp(&a.1));
+        strongest.truncate(3);
+        Some(SpeedSearch {
+            nominal_carrier_hz,
+            df,
+            step,
+            n_steps,
+            strongest,
+        })
+    }
+
+    /// The speed's scale at step `i`.
+    pub fn scale(&self, i: i64) -> f64 {
+        1.0 + i as f64 * self.step
+    }
+
+    /// The fractional bin of a line of `order` at scale `s`.
+    pub fn bin_of(&self, order: f64, s: f64) -> f64 {
+        order * self.nominal_carrier_hz * s / self.df
+    }
+}
+
+/// The carrier from each reference line's peak (fractional bin, magnitude), or `None` where
+/// none was found: the weighted mean over the peaks above `10·floor`.
+pub fn carrier_from_peaks(
+    reference: &[(f64, f64)],
+    peaks: impl IntoIterator<Item = Option<(f64, f64)>>,
+    df: f64,
+    floor: f64,
+) -> Option<SpeedEstimate> {
     let (mut sum_w, mut sum_fc, mut used) = (0.0, 0.0, 0);
-    for &(o, w) in reference {
-        let predicted = bin_of(o, best_s);
-        if let Some((bin, mag)) = spectrum.peak_near(predicted, 2) {
+    for (&(o, w), peak) in reference.iter().zip(peaks) {
+        if let Some((bin, mag)) = peak {
             // Only lines that stand well out of the noise steer the speed.
             if mag > 10.0 * floor {
                 let weight = w * mag;

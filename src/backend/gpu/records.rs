@@ -19,13 +19,16 @@ use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
     MeasureGpu,
 };
-use crate::backend::cpu::{analyzer, line_bands, line_is_smeared, CpuBackend};
+use crate::backend::cpu::{analyzer, line_bands, CpuBackend};
 use crate::backend::{Backend, Measured, RawRecord, RecordMeasures};
 use crate::error::Result;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::indicator::Alr;
 use crate::method::plan::Plan;
-use crate::method::spectrum::{self, refine_carrier_hz, Spectrum, Transform, HANN_ENBW};
+use crate::method::spectrum::{
+    self, carrier_from_peaks, parabolic_peak, Spectrum, SpeedEstimate, SpeedSearch, Transform,
+    HANN_ENBW,
+};
 use crate::method::track::{TrackInfo, TrackingMode};
 
 pub const FFT_LOAD_WGSL: &str = concat!(
@@ -42,20 +45,24 @@ pub const FFT_POST_WGSL: &str = concat!(
 );
 pub const SPECTRUM_MAGNITUDE_WGSL: &str = include_str!("../../../shaders/spectrum_magnitude.wgsl");
 pub const FLOOR_SELECT_WGSL: &str = include_str!("../../../shaders/floor_select.wgsl");
+pub const SPEED_REFINE_WGSL: &str = include_str!("../../../shaders/speed_refine.wgsl");
 
 /// Stages that run on the device for every record it takes.
-pub const DEVICE_STAGES: [&str; 8] = [
+pub const DEVICE_STAGES: [&str; 9] = [
     "upload",
     "fft",
     "spectrum",
     "floors",
+    "smear_test+speed",
     "band_search",
     "alr",
     "envelope",
     "readback",
 ];
-/// Stages that stay on the host, from the bins read back.
-pub const HOST_STAGES: [&str; 2] = ["smear_test+speed+bands", "cpu_records"];
+/// Stages that stay on the host: the bands, from the refined speed and the floors read back
+/// (and the speed's last step, the peaks' interpolation and weighting in f64), and the
+/// records the device does not take.
+pub const HOST_STAGES: [&str; 2] = ["bands", "cpu_records"];
 
 /// Invocations per workgroup of the record kernels.
 const RECORD_WORKGROUP: u32 = 256;
@@ -95,6 +102,40 @@ pub struct SelectParams {
     pub _pad: [u32; 2],
 }
 
+/// Uniforms of `speed_refine`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SpeedParams {
+    pub n_records: u32,
+    pub groups_x: u32,
+    pub n_lines: u32,
+    pub n_strong: u32,
+    pub weights: [f32; 4],
+}
+
+/// A magnitude row of `speed_refine`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SpeedRecordGpu {
+    pub base: u32,
+    pub len: u32,
+    pub n_steps: u32,
+    pub _pad: u32,
+}
+
+/// A line of `speed_refine`: its bin at step i is whole + frac + i·(d_hi + d_lo).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SpeedLineGpu {
+    pub whole: i32,
+    pub frac: f32,
+    pub d_hi: f32,
+    pub d_lo: f32,
+    pub smear_lo: i32,
+    pub smear_hi: i32,
+    pub _pad: [u32; 2],
+}
+
 /// One strided run of magnitudes whose `rank`-th smallest `floor_select` finds.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
@@ -112,6 +153,7 @@ pub(super) struct RecordPipelines {
     pub(super) post: wgpu::ComputePipeline,
     pub(super) magnitude: wgpu::ComputePipeline,
     pub(super) select: wgpu::ComputePipeline,
+    speed: wgpu::ComputePipeline,
     pub(super) envelope: EnvelopePipelines,
     /// Window and twiddles of the last record length, kept for the next call.
     tables: Mutex<Option<Arc<LengthTables>>>,
@@ -125,6 +167,7 @@ impl RecordPipelines {
             post: pipeline("fft_post", FFT_POST_WGSL),
             magnitude: pipeline("spectrum_magnitude", SPECTRUM_MAGNITUDE_WGSL),
             select: pipeline("floor_select", FLOOR_SELECT_WGSL),
+            speed: pipeline("speed_refine", SPEED_REFINE_WGSL),
             envelope: EnvelopePipelines::new(&pipeline),
             tables: Mutex::new(None),
         }
@@ -150,8 +193,10 @@ pub struct RecordTimings {
     pub band_search: Duration,
     pub alr: Duration,
     pub readback: Duration,
-    /// Smear test, speed refinement and bands on the host, from the bins read back.
-    pub host_speed: Duration,
+    /// The smear test and the speed refinement on the device.
+    pub speed: Duration,
+    /// The bands on the host, from the speeds and floors read back.
+    pub host_bands: Duration,
     /// The envelope witness: its bands' inverse FFTs, envelopes, real FFTs, floors and
     /// lines on the device (and the host's choice of bins and orders, from the carrier).
     pub envelope: Duration,
@@ -175,7 +220,8 @@ impl RecordTimings {
         self.band_search += o.band_search;
         self.alr += o.alr;
         self.readback += o.readback;
-        self.host_speed += o.host_speed;
+        self.speed += o.speed;
+        self.host_bands += o.host_bands;
         self.envelope += o.envelope;
         self.cpu_records_time += o.cpu_records_time;
         self.cpu_records += o.cpu_records;
@@ -204,12 +250,6 @@ enum AfterSpectrum {
         carrier_hz: f64,
         tracking: TrackInfo,
     },
-}
-
-/// Where a record's first readback sits in the staging bytes.
-struct Windows {
-    /// (first bin, bins) of each reference-line window, and its byte offset.
-    spans: Vec<(usize, usize, usize)>,
 }
 
 fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
@@ -632,44 +672,36 @@ impl GpuBackend {
         }
         let selected = self.select(&magnitude, &items, t)?;
 
-        // Readback 1: flags, floors and the bins around each reference line.
-        let t0 = Instant::now();
-        let mut copies: Vec<(&wgpu::Buffer, u64, u64)> = vec![
-            (&nonzero, 0, (rows * 4) as u64),
-            (&selected, 0, (items.len() * 4) as u64),
-        ];
-        let mut at = rows * 4 + items.len() * 4;
-        let windows: Vec<Windows> = chunk
+        // The smear test and the speed refinement, on the magnitude rows.
+        let speed_rows: Vec<SpeedRow> = chunk
             .iter()
             .enumerate()
-            .map(|(row, r)| {
-                let spans = plan
-                    .reference_lines
-                    .iter()
-                    .map(|&(order, _)| {
-                        let (lo, len) = reference_window(order, r.fc_given, df, tol(plan), r.top);
-                        copies.push((
-                            &magnitude,
-                            ((row * row_len + lo) * 4) as u64,
-                            (len * 4) as u64,
-                        ));
-                        at += len * 4;
-                        (lo, len, at - len * 4)
-                    })
-                    .collect();
-                Windows { spans }
+            .map(|(row, r)| SpeedRow {
+                base: row * row_len,
+                len: r.top + 1,
+                fc_given: r.fc_given,
             })
             .collect();
+        let (speeds, speed_words) = self.refine_speeds(plan, df, &magnitude, &speed_rows, t)?;
+
+        // Readback 1: flags, floors and speeds, a few words per record.
+        let t0 = Instant::now();
+        let copies: Vec<(&wgpu::Buffer, u64, u64)> = vec![
+            (&nonzero, 0, (rows * 4) as u64),
+            (&selected, 0, (items.len() * 4) as u64),
+            (&speeds, 0, (rows * speed_words * 4) as u64),
+        ];
         let bytes = self.read_copies(&copies)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
         let flags: Vec<u32> = pods(&bytes[..rows * 4]);
         let kth: Vec<f32> = pods(&bytes[rows * 4..rows * 4 + items.len() * 4]);
+        let words: Vec<u32> = pods(&bytes[rows * 4 + items.len() * 4..]);
 
-        // Host: smear test, floors, speed and bands, from those bins.
+        // Host: the speed's last step and the bands, from the floors and the speeds.
         let t0 = Instant::now();
         let after: Vec<AfterSpectrum> = chunk
-            .par_iter()
+            .iter()
             .enumerate()
             .map(|(row, r)| {
                 if flags[row] == 0 {
@@ -677,30 +709,21 @@ impl GpuBackend {
                         Err("the record is constant (no vibration)".into()),
                     );
                 }
-                let mut spectrum = Spectrum {
-                    magnitude: vec![0.0; r.top + 1],
-                    df,
-                };
-                for &(lo, len, offset) in &windows[row].spans {
-                    let values: Vec<f32> = pods(&bytes[offset..offset + len * 4]);
-                    for (m, v) in spectrum.magnitude[lo..lo + len].iter_mut().zip(values) {
-                        *m = v as f64;
-                    }
-                }
                 let floors: Vec<f64> = kth[row * n_regions..(row + 1) * n_regions]
                     .iter()
                     .map(|&m| comb.floor_power_from_quantile(m as f64 * m as f64))
                     .collect();
-                after_spectrum(
+                let found = DeviceSpeed::decode(
                     plan,
-                    &spectrum,
-                    &floors,
+                    df,
                     r.fc_given,
-                    records[r.index].input_rpm,
-                )
+                    &words[row * speed_words..(row + 1) * speed_words],
+                    &floors,
+                );
+                after_spectrum(plan, found, &floors, df, r.top, records[r.index].input_rpm)
             })
             .collect();
-        t.host_speed += t0.elapsed();
+        t.host_bands += t0.elapsed();
 
         // Band search and ALR on the device, over the magnitude rows still there.
         let measured: Vec<usize> = (0..rows)
@@ -862,45 +885,193 @@ fn tol(plan: &Plan) -> f64 {
     plan.config.speed.tolerance
 }
 
-/// The bins around a reference line that the smear test and the speed refinement read: the
-/// speed's tolerance, the ±8-bin window around the peak, and the interpolation's neighbours.
-fn reference_window(order: f64, fc: f64, df: f64, tol: f64, top: usize) -> (usize, usize) {
-    let centre = (order * fc / df).round() as isize;
-    let reach = (tol * order * fc / df).ceil() as isize + 12;
-    let lo = (centre - reach).clamp(0, top as isize) as usize;
-    let hi = (centre + reach).clamp(0, top as isize) as usize;
-    (lo, hi - lo + 1)
+/// What the device found of one record's speed: the smear test's verdict and, unless no
+/// reference line stood out, the refined speed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DeviceSpeed {
+    pub smeared: bool,
+    pub speed: Option<SpeedEstimate>,
 }
 
-/// Steps 1 to 4 of the CPU's `prepare` for an untracked record, on the host: the smear test,
-/// the speed refinement and the bands, from the reference-line bins and the floors.
+impl DeviceSpeed {
+    /// The CPU's `refine_carrier_hz` and `line_is_smeared` from `speed_refine`'s words: the
+    /// device chose the scale and each line's peak bin; the host interpolates and weighs
+    /// the peaks in f64, as the CPU does, and compares the smear energies.
+    fn decode(plan: &Plan, df: f64, fc_given: f64, words: &[u32], floors: &[f64]) -> Self {
+        let (lobes, windows) = (
+            f32::from_bits(words[1]) as f64,
+            f32::from_bits(words[2]) as f64,
+        );
+        let smeared = windows > 0.0 && lobes < 0.7 * windows;
+        let floor = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+        let reference = &plan.reference_lines;
+        let speed = SpeedSearch::new(reference, fc_given, tol(plan), df).and_then(|_| {
+            let peaks = words[4..].chunks_exact(4).map(|w| {
+                (w[0] != u32::MAX).then(|| {
+                    let [a, b, c] = [w[1], w[2], w[3]].map(|v| f32::from_bits(v) as f64);
+                    (parabolic_peak(w[0] as usize, a, b, c), b)
+                })
+            });
+            carrier_from_peaks(reference, peaks, df, floor)
+        });
+        DeviceSpeed { smeared, speed }
+    }
+}
+
+/// A magnitude row for `speed_refine`: where it starts, its length and the given speed.
+pub(super) struct SpeedRow {
+    base: usize,
+    len: usize,
+    fc_given: f64,
+}
+
+/// `d` rounded down to `bits` significant bits (so that i·d is exact in f32 for |i| <
+/// 2^(24 − bits)), and the rest.
+fn split_step(d: f64, bits: u32) -> (f32, f32) {
+    if d <= 0.0 || !d.is_finite() {
+        return (0.0, d as f32);
+    }
+    let quantum = 2f64.powi(d.log2().floor() as i32 - bits as i32 + 1);
+    let hi = (d / quantum).floor() * quantum;
+    (hi as f32, (d - hi) as f32)
+}
+
+impl GpuBackend {
+    /// Runs `speed_refine` over magnitude rows: a buffer of `words` u32 per row.
+    fn refine_speeds(
+        &self,
+        plan: &Plan,
+        df: f64,
+        magnitude: &wgpu::Buffer,
+        rows: &[SpeedRow],
+        t: &mut RecordTimings,
+    ) -> Result<(wgpu::Buffer, usize)> {
+        let reference = &plan.reference_lines;
+        let words = 4 + 4 * reference.len();
+        let speeds = self.output("speeds", (rows.len() * words * 4) as u64);
+        let tol = tol(plan);
+        let mut records = Vec::with_capacity(rows.len());
+        let mut lines = Vec::new();
+        let mut weights = [0f32; 4];
+        let mut n_strong = 0;
+        for r in rows {
+            let search = SpeedSearch::new(reference, r.fc_given, tol, df);
+            let n_steps = search.as_ref().map_or(0, |s| s.n_steps.max(0) as u64);
+            records.push(SpeedRecordGpu {
+                base: r.base as u32,
+                len: r.len as u32,
+                n_steps: n_steps as u32,
+                _pad: 0,
+            });
+            let bits = 24u32.saturating_sub(64 - n_steps.leading_zeros()).max(1);
+            let strongest = search.as_ref().map_or(&[][..], |s| &s.strongest[..]);
+            n_strong = strongest.len();
+            for (k, &(_, w)) in strongest.iter().enumerate() {
+                weights[k] = w as f32;
+            }
+            let step = search.as_ref().map_or(0.0, |s| s.step);
+            for (i, &(order, _)) in reference.iter().chain(strongest).enumerate() {
+                let b0 = order * r.fc_given / df;
+                let (d_hi, d_lo) = split_step(order * r.fc_given * step / df, bits);
+                let (mut smear_lo, mut smear_hi) = (0, -1);
+                if i < reference.len() {
+                    let centre = b0.round() as i32;
+                    let reach = (tol * b0).ceil() as i32 + 2;
+                    (smear_lo, smear_hi) = (centre - reach, centre + reach);
+                }
+                lines.push(SpeedLineGpu {
+                    whole: b0.floor() as i32,
+                    frac: (b0 - b0.floor()) as f32,
+                    d_hi,
+                    d_lo,
+                    smear_lo,
+                    smear_hi,
+                    _pad: [0; 2],
+                });
+            }
+        }
+        if rows.is_empty() {
+            return Ok((speeds, words));
+        }
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let (gx, gy, _) = grid_of(rows.len() as u32, 1, max_dim);
+        let params = self.uniform(&SpeedParams {
+            n_records: rows.len() as u32,
+            groups_x: gx,
+            n_lines: reference.len() as u32,
+            n_strong: n_strong as u32,
+            weights,
+        });
+        let records = self.storage("speed rows", bytemuck::cast_slice(&records));
+        let lines_buf = self.storage("speed lines", bytemuck::cast_slice(&lines));
+        t.bytes_up += (rows.len() * std::mem::size_of::<SpeedRecordGpu>()
+            + lines.len() * std::mem::size_of::<SpeedLineGpu>()) as u64;
+        let group = self.bind(
+            &self.record.speed,
+            &[&params, magnitude, &records, &lines_buf, &speeds],
+        );
+        t.speed += self.submit_passes(&[(&self.record.speed, &group, (gx, gy))], |_| {})?;
+        Ok((speeds, words))
+    }
+
+    /// The device's smear test and speed refinement of amplitude spectra (f32 on the
+    /// device) at their given carrier speeds, each against the floors of its regions.
+    pub fn device_speeds(
+        &self,
+        plan: &Plan,
+        spectra: &[(&Spectrum, f64, &[f64])],
+    ) -> Result<Vec<DeviceSpeed>> {
+        let Some(df) = spectra.first().map(|s| s.0.df) else {
+            return Ok(Vec::new());
+        };
+        let mut flat = Vec::new();
+        let rows: Vec<SpeedRow> = spectra
+            .iter()
+            .map(|(s, fc_given, _)| {
+                let base = flat.len();
+                flat.extend(s.magnitude.iter().map(|&m| m as f32));
+                SpeedRow {
+                    base,
+                    len: s.magnitude.len(),
+                    fc_given: *fc_given,
+                }
+            })
+            .collect();
+        let magnitude = self.storage("magnitude", bytemuck::cast_slice(&flat));
+        let mut t = RecordTimings::default();
+        let (speeds, words) =
+            self.guarded(|| self.refine_speeds(plan, df, &magnitude, &rows, &mut t))?;
+        let back: Vec<u32> =
+            pods(&self.read_copies(&[(&speeds, 0, (rows.len() * words * 4) as u64)])?);
+        Ok(spectra
+            .iter()
+            .zip(back.chunks_exact(words))
+            .map(|((_, fc_given, floors), w)| DeviceSpeed::decode(plan, df, *fc_given, w, floors))
+            .collect())
+    }
+}
+
+/// Steps 1 to 4 of the CPU's `prepare` for an untracked record, after the device's smear
+/// test and speed: the bands, or the CPU for a smeared record under `auto`.
 fn after_spectrum(
     plan: &Plan,
-    spectrum: &Spectrum,
+    found: DeviceSpeed,
     floors: &[f64],
-    fc_given: f64,
+    df: f64,
+    top: usize,
     input_rpm: f64,
 ) -> AfterSpectrum {
-    if plan.config.tracking.mode == TrackingMode::Auto && line_is_smeared(plan, spectrum, fc_given)
-    {
+    if plan.config.tracking.mode == TrackingMode::Auto && found.smeared {
         return AfterSpectrum::ToCpu;
     }
-    let tol = tol(plan);
-    let floor_amplitude = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
-    let Some(speed) = refine_carrier_hz(
-        spectrum,
-        &plan.reference_lines,
-        fc_given,
-        tol,
-        floor_amplitude,
-    ) else {
+    let Some(speed) = found.speed else {
         return AfterSpectrum::Done(Err(format!(
             "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
-            tol * 100.0
+            tol(plan) * 100.0
         )));
     };
     let fc = speed.carrier_hz;
-    let bands = line_bands(plan, fc, spectrum.df, spectrum.magnitude.len() - 1, floors);
+    let bands = line_bands(plan, fc, df, top, floors);
     AfterSpectrum::Measure {
         bands,
         carrier_hz: fc,
