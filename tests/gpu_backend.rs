@@ -244,9 +244,9 @@ fn a_failing_device_finishes_the_batch_on_the_cpu_with_a_warning() {
 }
 
 /// The device's windowed real FFT against realfft's (the CPU analyzer) on random records
-/// with an offset and a few tones: every bin within 1e-4 of the record's peak bin.
+/// with an offset and a few tones: every bin within 1e-5 of the record's peak bin (measured ~1e-7).
 #[test]
-fn device_fft_matches_realfft_within_1e_4_of_the_peak() {
+fn device_fft_matches_realfft_within_1e_5_of_the_peak() {
     let Some(gpu) = gpu() else { return };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     for (log2, count) in [(10, 3), (12, 2), (14, 2), (16, 2), (20, 1)] {
@@ -282,7 +282,7 @@ fn device_fft_matches_realfft_within_1e_4_of_the_peak() {
                     "n = 2^{log2}: worst bin error {:.2e} of the peak",
                     worst / peak
                 );
-                assert!(worst <= 1e-4 * peak, "n = 2^{log2}: {worst} vs peak {peak}");
+                assert!(worst <= 1e-5 * peak, "n = 2^{log2}: {worst} vs peak {peak}");
             });
         }
     }

@@ -19,8 +19,9 @@ mod envelope;
 mod records;
 
 pub use records::{
-    upload_bandwidth, DeviceSpeed, FftParams, MagnitudeParams, RecordTimings, SelectItem,
-    SelectParams, SpeedLineGpu, SpeedParams, SpeedRecordGpu, DEVICE_STAGES, HOST_STAGES,
+    fft_passes, upload_bandwidth, DeviceSpeed, FftParams, FftSubParams, MagnitudeParams,
+    RecordTimings, SelectItem, SelectParams, SpeedLineGpu, SpeedParams, SpeedRecordGpu,
+    DEVICE_STAGES, HOST_STAGES,
 };
 
 use super::{Backend, Measured, RawRecord, RecordBands};
@@ -808,6 +809,25 @@ mod tests {
             ("fft_pass", records::FFT_PASS_WGSL, "Params", fft.clone()),
             ("fft_post", records::FFT_POST_WGSL, "Params", fft.clone()),
             (
+                "fft_sub",
+                records::FFT_SUB_WGSL,
+                "Params",
+                rust_layout!(FftSubParams {
+                    n_records,
+                    half,
+                    log2_len,
+                    columns,
+                    n_cols,
+                    in_col,
+                    in_elem,
+                    out_col,
+                    out_elem,
+                    load,
+                    twiddle,
+                    groups_x
+                }),
+            ),
+            (
                 "spectrum_magnitude",
                 records::SPECTRUM_MAGNITUDE_WGSL,
                 "Params",
@@ -942,6 +962,7 @@ mod tests {
             ("fft_load", records::FFT_LOAD_WGSL),
             ("fft_pass", records::FFT_PASS_WGSL),
             ("fft_post", records::FFT_POST_WGSL),
+            ("fft_sub", records::FFT_SUB_WGSL),
             ("spectrum_magnitude", records::SPECTRUM_MAGNITUDE_WGSL),
             ("floor_select", records::FLOOR_SELECT_WGSL),
             ("speed_refine", records::SPEED_REFINE_WGSL),

@@ -13,8 +13,8 @@ use std::time::Instant;
 use super::{BackendKind, Outcome};
 use epicycle::backend::cpu::{prepare, CpuBackend};
 use epicycle::backend::gpu::{
-    upload_bandwidth, AdapterChoice, GpuBackend, GpuContext, RecordTimings, DEVICE_STAGES,
-    HOST_STAGES,
+    fft_passes, upload_bandwidth, AdapterChoice, GpuBackend, GpuContext, RecordTimings,
+    DEVICE_STAGES, HOST_STAGES,
 };
 use epicycle::backend::{Backend, RawRecord, RecordBands};
 use epicycle::fleet::archive::{ArchiveReader, Layout};
@@ -474,6 +474,7 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         // Stages name where they ran only if the device took any record.
         "device_stages": if t.device_records > 0 { &DEVICE_STAGES[..] } else { &[][..] },
         "host_stages": HOST_STAGES,
+        "fft_passes": fft_passes(args.samples),
         "stage_timing": "wall time of each stage's submit to its completion (no timestamp queries)",
         "device_s": {
             "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),

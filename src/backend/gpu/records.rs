@@ -39,6 +39,7 @@ pub const FFT_PASS_WGSL: &str = concat!(
     include_str!("../../../shaders/fft_common.wgsl"),
     include_str!("../../../shaders/fft_pass.wgsl")
 );
+pub const FFT_SUB_WGSL: &str = include_str!("../../../shaders/fft_sub.wgsl");
 pub const FFT_POST_WGSL: &str = concat!(
     include_str!("../../../shaders/fft_common.wgsl"),
     include_str!("../../../shaders/fft_post.wgsl")
@@ -79,6 +80,56 @@ pub struct FftParams {
     pub half: u32,
     pub stage: u32,
     pub row_stride: u32,
+}
+
+/// Uniforms of `fft_sub`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct FftSubParams {
+    pub n_records: u32,
+    pub half: u32,
+    pub log2_len: u32,
+    pub columns: u32,
+    pub n_cols: u32,
+    pub in_col: u32,
+    pub in_elem: u32,
+    pub out_col: u32,
+    pub out_elem: u32,
+    pub load: u32,
+    pub twiddle: u32,
+    pub groups_x: u32,
+}
+
+/// Points one `fft_sub` workgroup holds (16 KiB of `vec2<f32>`, WebGPU's guaranteed
+/// workgroup memory).
+const SHARED_POINTS: usize = 2048;
+
+/// One dispatch of an FFT: pipeline, bindings, workgroups.
+type FftPass<'a> = (&'a wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32));
+
+/// The four-step split M = N1·N2 of a half-length complex FFT of M points in workgroup
+/// memory (N1 ≤ N2 ≤ 2048), or `None` past 2^22 points (the global passes take those).
+/// Up to 2048 points it is one sub-transform (N2 = 1).
+fn shared_split(half: usize) -> Option<(usize, usize)> {
+    if !half.is_power_of_two() || half < 2 {
+        return None;
+    }
+    if half <= SHARED_POINTS {
+        return Some((half, 1));
+    }
+    let n1 = 1usize << (half.trailing_zeros() / 2);
+    let n2 = half / n1;
+    (n2 <= SHARED_POINTS).then_some((n1, n2))
+}
+
+/// Passes over global memory of the device's real FFT of `n` samples: `fft_sub`'s one or
+/// two steps, or the global radix-2 passes, then the post-twiddle.
+pub fn fft_passes(n: usize) -> usize {
+    match shared_split(n / 2) {
+        Some((_, 1)) => 2,
+        Some(_) => 3,
+        None => (n / 2).trailing_zeros() as usize + 1,
+    }
 }
 
 /// Uniforms of `spectrum_magnitude`.
@@ -151,6 +202,7 @@ pub(super) struct RecordPipelines {
     load: wgpu::ComputePipeline,
     pub(super) pass: wgpu::ComputePipeline,
     pub(super) post: wgpu::ComputePipeline,
+    sub: wgpu::ComputePipeline,
     pub(super) magnitude: wgpu::ComputePipeline,
     pub(super) select: wgpu::ComputePipeline,
     speed: wgpu::ComputePipeline,
@@ -165,6 +217,7 @@ impl RecordPipelines {
             load: pipeline("fft_load", FFT_LOAD_WGSL),
             pass: pipeline("fft_pass", FFT_PASS_WGSL),
             post: pipeline("fft_post", FFT_POST_WGSL),
+            sub: pipeline("fft_sub", FFT_SUB_WGSL),
             magnitude: pipeline("spectrum_magnitude", SPECTRUM_MAGNITUDE_WGSL),
             select: pipeline("floor_select", FLOOR_SELECT_WGSL),
             speed: pipeline("speed_refine", SPEED_REFINE_WGSL),
@@ -456,6 +509,11 @@ impl GpuBackend {
     /// The device's windowed real FFT (mean removed, periodic Hann, unscaled) of records
     /// of one power-of-two length: bins 0..=n/2 of each, as the CPU's analyzer gives them.
     pub fn transform(&self, records: &[&[f32]]) -> Result<Vec<Vec<Complex32>>> {
+        self.transform_on(records, false)
+    }
+
+    /// [`Self::transform`] in workgroup memory, or (`global`) in global-memory passes.
+    fn transform_on(&self, records: &[&[f32]], global: bool) -> Result<Vec<Vec<Complex32>>> {
         let Some(n) = records.first().map(|r| r.len()) else {
             return Ok(Vec::new());
         };
@@ -469,8 +527,8 @@ impl GpuBackend {
             .iter()
             .map(|r| (*r, (spectrum::sum(r) / n as f64) as f32))
             .collect();
-        let bins =
-            self.guarded(|| self.fft_rows(&tables, &inputs, &mut RecordTimings::default()))?;
+        let bins = self
+            .guarded(|| self.fft_rows(&tables, &inputs, global, &mut RecordTimings::default()))?;
         let size = (records.len() * (n / 2 + 1) * 8) as u64;
         let bytes = self.read_copies(&[(&bins, 0, size)])?;
         Ok(pods::<[f32; 2]>(&bytes)
@@ -485,6 +543,7 @@ impl GpuBackend {
         &self,
         tables: &LengthTables,
         inputs: &[(&[f32], f32)],
+        global: bool,
         t: &mut RecordTimings,
     ) -> Result<wgpu::Buffer> {
         let device = &self.ctx.device;
@@ -525,70 +584,132 @@ impl GpuBackend {
         t.upload += t0.elapsed();
         t.bytes_up += (rows * n * 4 + rows * 4) as u64;
 
-        // FFT: the fused load and first pass, log2(n/2) - 1 passes, the post-twiddle.
-        let work_b = buffer("fft work", rows * half * 8);
         let bins = buffer("bins", rows * (half + 1) * 8);
-        let stages = half.trailing_zeros();
-        let butterflies = (rows * half / 2) as u32;
-        let (bx, by, b_stride) = grid_of(butterflies, RECORD_WORKGROUP, max_dim);
-        let fft_params = |stage: u32, row_stride: u32| FftParams {
-            n_records: rows as u32,
-            half: half as u32,
-            stage,
-            row_stride,
+        let work_b = buffer("fft work", rows * half * 8);
+        let (mut passes, z) = match shared_split(half).filter(|_| !global) {
+            Some(split) => self.fft_shared_passes(tables, rows, split, &work_a, &means, &work_b),
+            None => self.fft_global_passes(tables, rows, &work_a, &means, &work_b),
         };
-        let mut groups = Vec::new();
-        let p0 = self.uniform(&fft_params(0, b_stride));
-        groups.push(self.bind(
-            &self.record.load,
-            &[
-                &p0,
-                &work_a,
-                &tables.window,
-                &means,
-                &tables.twiddles,
-                &work_b,
-            ],
-        ));
-        let stage_params: Vec<wgpu::Buffer> = (1..stages)
-            .map(|s| self.uniform(&fft_params(s, b_stride)))
-            .collect();
-        for (s, p) in (1..stages).zip(&stage_params) {
-            let (src, dst) = if !s.is_multiple_of(2) {
-                (&work_b, &work_a)
-            } else {
-                (&work_a, &work_b)
-            };
-            groups.push(self.bind(&self.record.pass, &[p, &tables.twiddles, src, dst]));
-        }
-        // Stage t writes B when t is even: the last, stages - 1, ends in B for odd stages.
-        let z = if stages.is_multiple_of(2) {
-            &work_a
-        } else {
-            &work_b
-        };
+        // The post-twiddle, from the complex FFT in natural order to the bins.
         let n_bins = (rows * (half + 1)) as u32;
         let (px, py, p_stride) = grid_of(n_bins, RECORD_WORKGROUP, max_dim);
-        let post_params = self.uniform(&fft_params(0, p_stride));
+        let post_params = self.uniform(&FftParams {
+            n_records: rows as u32,
+            half: half as u32,
+            stage: 0,
+            row_stride: p_stride,
+        });
         let post_group = self.bind(
             &self.record.post,
             &[&post_params, &tables.twiddles, z, &bins],
         );
-        let mut passes: Vec<_> = groups
-            .iter()
-            .enumerate()
-            .map(|(i, g)| {
-                let pipeline = if i == 0 {
-                    &self.record.load
-                } else {
-                    &self.record.pass
-                };
-                (pipeline, g, (bx, by))
-            })
-            .collect();
-        passes.push((&self.record.post, &post_group, (px, py)));
+        passes.push((&self.record.post, post_group, (px, py)));
+        let passes: Vec<_> = passes.iter().map(|(p, g, d)| (*p, g, *d)).collect();
         t.fft += self.submit_passes(&passes, |_| {})?;
         Ok(bins)
+    }
+
+    /// The half-length complex FFT in workgroup memory (`fft_sub`): step A (N1-point
+    /// sub-transforms with the load and the twiddles fused) and, for records of more than
+    /// 2048 points, step B (N2-point sub-transforms). The result lands in `work_a`.
+    fn fft_shared_passes<'a>(
+        &'a self,
+        tables: &'a LengthTables,
+        rows: usize,
+        (n1, n2): (usize, usize),
+        work_a: &'a wgpu::Buffer,
+        means: &'a wgpu::Buffer,
+        work_b: &'a wgpu::Buffer,
+    ) -> (Vec<FftPass<'a>>, &'a wgpu::Buffer) {
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let half = n1 * n2;
+        let step = |len: usize, n_cols: usize, strides: [usize; 4], load: bool, from, to| {
+            let columns = (SHARED_POINTS / len).max(1);
+            let groups = (rows * n_cols).div_ceil(columns) as u32;
+            let (gx, gy, _) = grid_of(groups, 1, max_dim);
+            let params = self.uniform(&FftSubParams {
+                n_records: rows as u32,
+                half: half as u32,
+                log2_len: len.trailing_zeros(),
+                columns: columns as u32,
+                n_cols: n_cols as u32,
+                in_col: strides[0] as u32,
+                in_elem: strides[1] as u32,
+                out_col: strides[2] as u32,
+                out_elem: strides[3] as u32,
+                load: load as u32,
+                twiddle: (load && n2 > 1) as u32,
+                groups_x: gx,
+            });
+            let group = self.bind(
+                &self.record.sub,
+                &[&params, from, &tables.window, means, &tables.twiddles, to],
+            );
+            (&self.record.sub, group, (gx, gy))
+        };
+        if n2 == 1 {
+            // One sub-transform per record, element i at i.
+            let a = step(n1, 1, [0, 1, 0, 1], true, work_a, work_b);
+            return (vec![a], work_b);
+        }
+        // Step A: column j2, element j1 at N2·j1 + j2, out Y[k1·N2 + j2]; step B: column k1,
+        // element j2 at k1·N2 + j2, out X[k1 + N1·k2].
+        let a = step(n1, n2, [1, n2, 1, n2], true, work_a, work_b);
+        let b = step(n2, n1, [n2, 1, 1, n1], false, work_b, work_a);
+        (vec![a, b], work_a)
+    }
+
+    /// The half-length complex FFT as radix-2 Stockham passes in global memory (records of
+    /// more than 2^22 points): the fused load and first pass, then log2(M) − 1 passes.
+    fn fft_global_passes<'a>(
+        &'a self,
+        tables: &'a LengthTables,
+        rows: usize,
+        work_a: &'a wgpu::Buffer,
+        means: &'a wgpu::Buffer,
+        work_b: &'a wgpu::Buffer,
+    ) -> (Vec<FftPass<'a>>, &'a wgpu::Buffer) {
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let half = tables.n / 2;
+        let stages = half.trailing_zeros();
+        let butterflies = (rows * half / 2) as u32;
+        let (bx, by, b_stride) = grid_of(butterflies, RECORD_WORKGROUP, max_dim);
+        let params = |stage: u32| {
+            self.uniform(&FftParams {
+                n_records: rows as u32,
+                half: half as u32,
+                stage,
+                row_stride: b_stride,
+            })
+        };
+        let load = self.bind(
+            &self.record.load,
+            &[
+                &params(0),
+                work_a,
+                &tables.window,
+                means,
+                &tables.twiddles,
+                work_b,
+            ],
+        );
+        let mut passes = vec![(&self.record.load, load, (bx, by))];
+        for s in 1..stages {
+            let (src, dst) = if !s.is_multiple_of(2) {
+                (work_b, work_a)
+            } else {
+                (work_a, work_b)
+            };
+            let group = self.bind(&self.record.pass, &[&params(s), &tables.twiddles, src, dst]);
+            passes.push((&self.record.pass, group, (bx, by)));
+        }
+        // Stage t writes B when t is even: the last, stages - 1, ends in B for odd stages.
+        let z = if stages.is_multiple_of(2) {
+            work_a
+        } else {
+            work_b
+        };
+        (passes, z)
     }
 
     /// One chunk of records of one length through the device and the host's stages.
@@ -626,7 +747,7 @@ impl GpuBackend {
             .iter()
             .map(|r| (records[r.index].samples, r.mean))
             .collect();
-        let bins = self.fft_rows(tables, &inputs, t)?;
+        let bins = self.fft_rows(tables, &inputs, false, t)?;
 
         // The amplitude spectrum, and whether each record has any vibration.
         let magnitude = buffer(
@@ -1119,6 +1240,56 @@ mod tests {
     use super::*;
     use crate::backend::gpu::{AdapterChoice, GpuContext};
     use rand::{Rng, SeedableRng};
+
+    /// The FFT in workgroup memory (one step up to 2048 points, two beyond) and the global
+    /// radix-2 passes both give realfft's bins within 1e-5 of the record's peak.
+    #[test]
+    fn shared_and_global_ffts_match_realfft() {
+        let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
+            crate::fleet::archive::tests::require::missing(
+                "gpu",
+                "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
+            );
+            return;
+        };
+        let gpu = GpuBackend::new(ctx).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for log2 in [2, 3, 9, 12, 13, 15] {
+            let n = 1usize << log2;
+            let records: Vec<Vec<f32>> = (0..3)
+                .map(|_| {
+                    let f: f32 = rng.gen_range(0.0..n as f32 / 2.0);
+                    (0..n)
+                        .map(|k| {
+                            1.5 + (f * k as f32 / n as f32 * 6.283).sin() + rng.gen_range(-1.0..1.0)
+                        })
+                        .collect()
+                })
+                .collect();
+            let slices: Vec<&[f32]> = records.iter().map(|r| r.as_slice()).collect();
+            let analyzer = spectrum::SpectrumAnalyzer::new(n, 1000.0);
+            for global in [false, true] {
+                let dev = gpu.transform_on(&slices, global).unwrap();
+                for (r, d) in records.iter().zip(&dev) {
+                    analyzer.with_transform(r, |c| {
+                        let peak = c.iter().map(|b| b.norm()).fold(0.0, f32::max);
+                        let worst = c
+                            .iter()
+                            .zip(d)
+                            .map(|(a, b)| (a - b).norm())
+                            .fold(0.0, f32::max);
+                        assert!(
+                            worst <= 1e-5 * peak,
+                            "n = 2^{log2}, global {global}: {worst} of peak {peak}"
+                        );
+                    });
+                }
+            }
+        }
+        assert_eq!(fft_passes(1 << 20), 3);
+        assert_eq!(fft_passes(1 << 12), 2);
+        assert_eq!(fft_passes(1 << 24), 24);
+    }
 
     /// The device's floor selection gives exactly the CPU's quantile of the same strided runs
     /// (subsampled, tied, empty and one-element runs included).

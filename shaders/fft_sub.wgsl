@@ -1,0 +1,121 @@
+// One step of the batched half-length complex FFT (M points per record) in workgroup
+// memory, by the four-step split M = N1·N2, j = N2·j1 + j2, k = k1 + N1·k2:
+//   step A: for each j2, Y[k1·N2 + j2] = W_M^(j2·k1) · Σ_j1 z[N2·j1 + j2] W_N1^(j1·k1),
+//           with the load fused in: z[j] = (x[2j] − mean, x[2j+1] − mean) · Hann;
+//   step B: for each k1, X[k1 + N1·k2] = Σ_j2 Y[k1·N2 + j2] W_N2^(j2·k2), natural order.
+// (A record of M ≤ 2048 points is step A alone, with N2 = 1.) Each workgroup transforms
+// `columns` sub-sequences of `len` = 2^log2_len points (columns · len = 2048 at most, the
+// 16 KiB of workgroup memory WebGPU guarantees): loaded in bit-reversed order, log2_len
+// in-place radix-2 butterfly stages, written in natural order. Element i of column c of a
+// record sits at c·in_col + i·in_elem, its output k at c·out_col + k·out_elem. Invocations
+// walk the unit-stride side of each so that neighbours touch neighbouring addresses.
+
+struct Params {
+    n_records: u32,
+    half: u32,         // M
+    log2_len: u32,     // log2 of the sub-transform's length
+    columns: u32,      // sub-transforms per workgroup
+    n_cols: u32,       // sub-transforms per record (N2 in step A, N1 in step B)
+    in_col: u32,
+    in_elem: u32,
+    out_col: u32,
+    out_elem: u32,
+    load: u32,         // 1: step A's fused load from real samples
+    twiddle: u32,      // 1: step A's W_M^(j2·k1)
+    groups_x: u32,     // workgroups per grid row
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+// Real samples (step A) or complex points as (re, im) pairs (step B).
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read> window: array<f32>;
+@group(0) @binding(3) var<storage, read> means: array<f32>;
+@group(0) @binding(4) var<storage, read> twiddles: array<vec2<f32>>; // exp(-2πik/n), k < M
+@group(0) @binding(5) var<storage, read_write> dst: array<vec2<f32>>;
+
+const POINTS: u32 = 2048u;
+var<workgroup> work: array<vec2<f32>, 2048>;
+
+fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(a.x * b.x - a.y * b.y, a.x * b.y + a.y * b.x);
+}
+
+// exp(-2πi·x/M), x < M, from the table of exp(-2πik/n), n = 2M.
+fn w_m(x: u32) -> vec2<f32> {
+    let e = 2u * x;
+    if (e < params.half) {
+        return twiddles[e];
+    }
+    return -twiddles[e - params.half];
+}
+
+// (column c in the workgroup, element i) of the workgroup's e-th point, unit-stride side
+// fastest.
+fn point_of(e: u32, col_stride: u32) -> vec2<u32> {
+    let len = 1u << params.log2_len;
+    if (col_stride == 1u) {
+        return vec2<u32>(e % params.columns, e / params.columns);
+    }
+    return vec2<u32>(e / len, e % len);
+}
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let group = wg.x + wg.y * params.groups_x;
+    let len = 1u << params.log2_len;
+    let points = params.columns * len;
+    let n_cols = params.n_records * params.n_cols;
+
+    for (var e = lid; e < points; e += 256u) {
+        let at = point_of(e, params.in_col);
+        let column = group * params.columns + at.x;
+        var v = vec2<f32>(0.0, 0.0);
+        if (column < n_cols) {
+            let row = column / params.n_cols;
+            let j = (column % params.n_cols) * params.in_col + at.y * params.in_elem;
+            let s = 2u * (row * params.half + j);
+            v = vec2<f32>(src[s], src[s + 1u]);
+            if (params.load == 1u) {
+                let mean = means[row];
+                v = (v - vec2<f32>(mean, mean)) * vec2<f32>(window[2u * j], window[2u * j + 1u]);
+            }
+        }
+        work[at.x * len + (reverseBits(at.y) >> (32u - params.log2_len))] = v;
+    }
+    workgroupBarrier();
+
+    // Radix-2 decimation in time, in place: butterflies of span h = 2^(s−1).
+    let n = 2u * params.half;
+    for (var s = 1u; s <= params.log2_len; s++) {
+        let h = 1u << (s - 1u);
+        for (var b = lid; b < points / 2u; b += 256u) {
+            let c = b >> (params.log2_len - 1u);
+            let r = b & (len / 2u - 1u);
+            let p = r & (h - 1u);
+            let i0 = c * len + ((r >> (s - 1u)) << s) + p;
+            // exp(-2πi·p/2h) = exp(-2πi·p·(n/2h)/n).
+            let t = cmul(work[i0 + h], twiddles[p * (n >> s)]);
+            let u = work[i0];
+            work[i0] = u + t;
+            work[i0 + h] = u - t;
+        }
+        workgroupBarrier();
+    }
+
+    for (var e = lid; e < points; e += 256u) {
+        let at = point_of(e, params.out_col);
+        let column = group * params.columns + at.x;
+        if (column < n_cols) {
+            let row = column / params.n_cols;
+            let col = column % params.n_cols;
+            var v = work[at.x * len + at.y];
+            if (params.twiddle == 1u) {
+                v = cmul(v, w_m(col * at.y));
+            }
+            dst[row * params.half + col * params.out_col + at.y * params.out_elem] = v;
+        }
+    }
+}
