@@ -8,7 +8,7 @@ use common::*;
 use rand::{Rng, SeedableRng};
 use std::sync::{Arc, Mutex};
 
-use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, ALR_TOLERANCE};
+use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, Submission, ALR_TOLERANCE};
 use epicycle::backend::{
     cpu::{line_is_smeared, CpuBackend},
     Backend, Measured, RawRecord, RecordBands, WithCpuFallback,
@@ -498,6 +498,62 @@ fn raw_records_give_the_same_measures_on_both_backends() {
     ] {
         assert!(dev[i].is_err(), "the {what} record fails");
     }
+}
+
+/// Double-buffered chunks (chunk k + 1 uploaded and transformed while the host finishes
+/// chunk k) give exactly what one timed chunk gives, over a batch of many chunks with
+/// records the device refuses or hands to the CPU among them.
+#[test]
+fn overlapped_chunks_give_what_one_timed_chunk_gives() {
+    let Some(gpu) = gpu() else { return };
+    let config = fleet_config(&[0.3], 1, 5);
+    let fleet = config.generate().unwrap();
+    let fs = config.sensor.sample_rate_hz;
+    let plan = paper_plan(fs / config.sensor.n_samples as f64);
+    let mut samples: Vec<Vec<f32>> = fleet
+        .baseline
+        .iter()
+        .chain(&fleet.test)
+        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
+        .collect();
+    let n = samples[0].len();
+    samples.insert(3, vec![0.25; n]);
+    samples.insert(7, vec![f32::NAN; n]);
+    let raw: Vec<RawRecord> = samples
+        .iter()
+        .map(|s| RawRecord {
+            samples: s,
+            input_rpm: 913.0,
+        })
+        .collect();
+    let base = CpuBackend
+        .measure_records(&plan, fs, &raw[..3], None)
+        .unwrap();
+    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
+    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    let (timed, t) = gpu
+        .measure_records_timed(&plan, fs, &raw, Some(&baseline))
+        .unwrap();
+    for chunk in [1, 3, 4] {
+        let (overlapped, o) = gpu
+            .measure_records_with(
+                &plan,
+                fs,
+                &raw,
+                Some(&baseline),
+                Submission::Overlapped,
+                Some(chunk),
+            )
+            .unwrap();
+        assert_eq!(overlapped, timed, "chunks of {chunk}");
+        assert_eq!(
+            (o.device_records, o.cpu_records),
+            (t.device_records, t.cpu_records)
+        );
+    }
+    assert!(timed.iter().filter(|m| m.is_ok()).count() >= raw.len() - 3);
+    assert!(t.device_records >= 8, "{t:?}");
 }
 
 #[test]

@@ -20,7 +20,7 @@ mod records;
 
 pub use records::{
     fft_passes, upload_bandwidth, DeviceSpeed, FftParams, FftSubParams, MagnitudeParams,
-    RecordTimings, SelectItem, SelectParams, SpeedLineGpu, SpeedParams, SpeedRecordGpu,
+    RecordTimings, SelectItem, SelectParams, SpeedLineGpu, SpeedParams, SpeedRecordGpu, Submission,
     DEVICE_STAGES, HOST_STAGES,
 };
 
@@ -222,6 +222,13 @@ pub struct GpuBackend {
 
 pub const COMB_SEARCH_WGSL: &str = include_str!("../../shaders/comb_search.wgsl");
 pub const ALR_WGSL: &str = include_str!("../../shaders/alr.wgsl");
+
+/// The answer to a staging buffer's `map_async`.
+type MapAnswer = std::sync::mpsc::Receiver<std::result::Result<(), wgpu::BufferAsyncError>>;
+
+/// A readback submitted and asked to map: the staging buffer, its answer and its
+/// submission (none for an empty read).
+struct PendingRead(Option<(wgpu::Buffer, MapAnswer, wgpu::SubmissionIndex)>);
 
 /// What a device run brings back: per-record line measures (when asked for) and ALRs.
 type RunOutput = (Vec<Vec<LineMeasure>>, Vec<[Alr; 3]>);
@@ -441,9 +448,16 @@ impl GpuBackend {
     /// Copies byte ranges `(buffer, offset, size)` (multiples of 4) back to the host, one
     /// after the other, through one staging buffer and one submit.
     fn read_copies(&self, copies: &[(&wgpu::Buffer, u64, u64)]) -> Result<Vec<u8>> {
+        let read = self.start_read(copies)?;
+        self.finish_read(read)
+    }
+
+    /// Submits the copies of [`Self::read_copies`] and asks for their mapping, without
+    /// waiting.
+    fn start_read(&self, copies: &[(&wgpu::Buffer, u64, u64)]) -> Result<PendingRead> {
         let total: u64 = copies.iter().map(|c| c.2).sum();
         if total == 0 {
-            return Ok(Vec::new());
+            return Ok(PendingRead(None));
         }
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
@@ -462,12 +476,29 @@ impl GpuBackend {
             }
             at += size;
         }
-        self.ctx.queue.submit([encoder.finish()]);
+        let index = self.ctx.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);
         });
-        self.wait()?;
+        Ok(PendingRead(Some((staging, rx, index))))
+    }
+
+    /// Waits for a read's own submission (not for work submitted after it) and copies it out.
+    fn finish_read(&self, read: PendingRead) -> Result<Vec<u8>> {
+        let Some((staging, rx, index)) = read.0 else {
+            return Ok(Vec::new());
+        };
+        self.ctx
+            .device
+            .poll(wgpu::PollType::Wait {
+                submission_index: Some(index),
+                timeout: None,
+            })
+            .map_err(|e| self.fail(format!("waiting for the device: {e}")))?;
+        if self.ctx.lost.load(Ordering::SeqCst) {
+            return Err(self.fail("device lost"));
+        }
         rx.recv()
             .map_err(|_| self.fail("mapping was never answered"))?
             .map_err(|e| self.fail(format!("cannot map the results: {e}")))?;
@@ -682,8 +713,9 @@ impl Backend for GpuBackend {
         records: &[RawRecord],
         baseline: Option<&[LineMeasure]>,
     ) -> Result<Vec<Measured>> {
+        let overlapped = Submission::Overlapped;
         Ok(self
-            .measure_records_timed(plan, sample_rate_hz, records, baseline)?
+            .measure_records_with(plan, sample_rate_hz, records, baseline, overlapped, None)?
             .0)
     }
 

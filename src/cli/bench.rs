@@ -13,7 +13,7 @@ use std::time::Instant;
 use super::{BackendKind, Outcome};
 use epicycle::backend::cpu::{prepare, CpuBackend};
 use epicycle::backend::gpu::{
-    fft_passes, upload_bandwidth, AdapterChoice, GpuBackend, GpuContext, RecordTimings,
+    fft_passes, upload_bandwidth, AdapterChoice, GpuBackend, GpuContext, RecordTimings, Submission,
     DEVICE_STAGES, HOST_STAGES,
 };
 use epicycle::backend::{Backend, RawRecord, RecordBands};
@@ -324,13 +324,23 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
                         input_rpm,
                     })
                     .collect();
+                // End to end as `diagnose` runs it (double-buffered), then once more with
+                // every stage waited for, for the time of each.
                 let t = Instant::now();
-                let (out, stages) =
-                    g.measure_records_timed(&plan, args.sample_rate, &raw, Some(&baseline))?;
+                let (out, _) = g.measure_records_with(
+                    &plan,
+                    args.sample_rate,
+                    &raw,
+                    Some(&baseline),
+                    Submission::Overlapped,
+                    None,
+                )?;
                 let wall = t.elapsed().as_secs_f64();
                 if let Some(e) = out.iter().find_map(|m| m.as_ref().err()) {
                     anyhow::bail!("the GPU backend refused a bench record: {e}");
                 }
+                let (_, stages) =
+                    g.measure_records_timed(&plan, args.sample_rate, &raw, Some(&baseline))?;
                 Some((wall, stages))
             }
             None => None,
@@ -475,7 +485,7 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         "device_stages": if t.device_records > 0 { &DEVICE_STAGES[..] } else { &[][..] },
         "host_stages": HOST_STAGES,
         "fft_passes": fft_passes(args.samples),
-        "stage_timing": "wall time of each stage's submit to its completion (no timestamp queries)",
+        "stage_timing": "a second, timed run: wall time of each stage's submit to its completion (no timestamp queries); end_to_end_s is the double-buffered run",
         "device_s": {
             "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),
             "floors": s(t.floors), "smear_test+speed": s(t.speed),

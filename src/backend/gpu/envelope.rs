@@ -273,6 +273,7 @@ impl GpuBackend {
     /// Encodes and runs the envelope of every `(row, carrier_hz)` record whose transform is
     /// row `row` of `bins` (rows of `n_bins`, bin spacing `df`); the lines stay on the device
     /// for the caller's readback.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn envelope(
         &self,
         plan: &Plan,
@@ -280,6 +281,7 @@ impl GpuBackend {
         n_bins: usize,
         df: f64,
         records: &[(usize, f64)],
+        wait: bool,
         t: &mut RecordTimings,
     ) -> Result<EnvelopeRun> {
         let n_orders = plan.envelope.orders.len();
@@ -452,7 +454,7 @@ impl GpuBackend {
                 .iter()
                 .map(|&(batch, i, pipeline, dims)| (pipeline, &keep[batch].2[i], dims))
                 .collect();
-            self.submit_passes(&passes, |_| {})?;
+            self.submit_passes(&passes, wait, |_| {})?;
         }
         Ok(run)
     }

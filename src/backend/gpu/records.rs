@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use super::envelope::EnvelopePipelines;
 use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
-    MeasureGpu,
+    MeasureGpu, PendingRead,
 };
 use crate::backend::cpu::{analyzer, line_bands, CpuBackend};
 use crate::backend::{Backend, Measured, RawRecord, RecordMeasures};
@@ -294,6 +294,28 @@ struct DeviceRecord {
     top: usize,
 }
 
+/// How [`GpuBackend::measure_records_with`] submits the device's work.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Submission {
+    /// Each stage waited for, one chunk at a time: its wall time is its device time.
+    Timed,
+    /// Double-buffered: chunk k + 1 goes up (its own buffers) and through its first stages
+    /// while the host finishes chunk k; the host waits only for readbacks.
+    Overlapped,
+}
+
+/// A chunk on the device, up to its first readback.
+struct Launched {
+    bins: wgpu::Buffer,
+    magnitude: wgpu::Buffer,
+    read: PendingRead,
+    half: usize,
+    row_len: usize,
+    /// Floor selections (records × regions).
+    n_items: usize,
+    speed_words: usize,
+}
+
 /// What the host made of a record after the first readback.
 enum AfterSpectrum {
     Done(Measured),
@@ -327,7 +349,8 @@ fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
 }
 
 impl GpuBackend {
-    /// [`Backend::measure_records`] with the time of each stage.
+    /// [`Backend::measure_records`] with the time of each stage: every stage is waited for
+    /// (no overlap), so that its wall time is its device time.
     pub fn measure_records_timed(
         &self,
         plan: &Plan,
@@ -335,6 +358,28 @@ impl GpuBackend {
         records: &[RawRecord],
         baseline: Option<&[LineMeasure]>,
     ) -> Result<(Vec<Measured>, RecordTimings)> {
+        self.measure_records_with(
+            plan,
+            sample_rate_hz,
+            records,
+            baseline,
+            Submission::Timed,
+            None,
+        )
+    }
+
+    /// [`Backend::measure_records`], submitted as `submission` asks, in chunks of at most
+    /// `chunk_records` records (and of what fits the device's chunk budget).
+    pub fn measure_records_with(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+        submission: Submission,
+        chunk_records: Option<usize>,
+    ) -> Result<(Vec<Measured>, RecordTimings)> {
+        let wait = submission == Submission::Timed;
         let mut t = RecordTimings::default();
         let mut out: Vec<Option<Measured>> = vec![None; records.len()];
         let means: Vec<Option<f32>> = records
@@ -372,10 +417,31 @@ impl GpuBackend {
                 .collect();
             let tables = self.tables(n)?;
             let per_record = self.bytes_per_record(n, &on_device);
-            let limit = (CHUNK_BYTES.min(self.ctx.max_binding()) / per_record).max(1) as usize;
-            for chunk in on_device.chunks(limit) {
+            // Two chunks are on the device at once when they overlap.
+            let budget = CHUNK_BYTES / if wait { 1 } else { 2 };
+            let limit = (budget.min(self.ctx.max_binding()) / per_record).max(1) as usize;
+            let limit = limit.min(chunk_records.unwrap_or(usize::MAX)).max(1);
+            let mut pending: Option<(&[DeviceRecord], Launched)> = None;
+            for chunk in on_device.chunks(limit).map(Some).chain([None]) {
                 let done = self.guarded(|| {
-                    self.run_records(plan, a.as_ref(), &tables, records, chunk, baseline, &mut t)
+                    let launched = match chunk {
+                        Some(c) => {
+                            Some((c, self.launch(plan, &a, &tables, records, c, wait, &mut t)?))
+                        }
+                        None => None,
+                    };
+                    // Overlapped, chunk k finishes after chunk k + 1 went up; timed, at once.
+                    let finishing = if wait {
+                        launched
+                    } else {
+                        std::mem::replace(&mut pending, launched)
+                    };
+                    match finishing {
+                        Some((c, l)) => {
+                            self.finish(plan, df, records, c, l, baseline, wait, &mut t)
+                        }
+                        None => Ok(Vec::new()),
+                    }
                 })?;
                 for (i, m) in done {
                     match m {
@@ -383,7 +449,7 @@ impl GpuBackend {
                         None => to_cpu.push(i),
                     }
                 }
-                t.device_records += chunk.len();
+                t.device_records += chunk.map_or(0, |c| c.len());
             }
         }
         if !to_cpu.is_empty() {
@@ -458,6 +524,7 @@ impl GpuBackend {
     pub(super) fn submit_passes(
         &self,
         passes: &[(&wgpu::ComputePipeline, &wgpu::BindGroup, (u32, u32))],
+        wait: bool,
         before: impl FnOnce(&mut wgpu::CommandEncoder),
     ) -> Result<Duration> {
         let t0 = Instant::now();
@@ -475,7 +542,9 @@ impl GpuBackend {
             }
         }
         self.ctx.queue.submit([encoder.finish()]);
-        self.wait()?;
+        if wait {
+            self.wait()?;
+        }
         Ok(t0.elapsed())
     }
 
@@ -485,6 +554,7 @@ impl GpuBackend {
         &self,
         magnitude: &wgpu::Buffer,
         items: &[SelectItem],
+        wait: bool,
         t: &mut RecordTimings,
     ) -> Result<wgpu::Buffer> {
         let selected = self.output("selected", (items.len() * 4) as u64);
@@ -501,7 +571,8 @@ impl GpuBackend {
                 &self.record.select,
                 &[&params, magnitude, &items_buf, &selected],
             );
-            t.floors += self.submit_passes(&[(&self.record.select, &group, (sx, sy))], |_| {})?;
+            t.floors +=
+                self.submit_passes(&[(&self.record.select, &group, (sx, sy))], wait, |_| {})?;
         }
         Ok(selected)
     }
@@ -527,8 +598,15 @@ impl GpuBackend {
             .iter()
             .map(|r| (*r, (spectrum::sum(r) / n as f64) as f32))
             .collect();
-        let bins = self
-            .guarded(|| self.fft_rows(&tables, &inputs, global, &mut RecordTimings::default()))?;
+        let bins = self.guarded(|| {
+            self.fft_rows(
+                &tables,
+                &inputs,
+                global,
+                true,
+                &mut RecordTimings::default(),
+            )
+        })?;
         let size = (records.len() * (n / 2 + 1) * 8) as u64;
         let bytes = self.read_copies(&[(&bins, 0, size)])?;
         Ok(pods::<[f32; 2]>(&bytes)
@@ -544,6 +622,7 @@ impl GpuBackend {
         tables: &LengthTables,
         inputs: &[(&[f32], f32)],
         global: bool,
+        wait: bool,
         t: &mut RecordTimings,
     ) -> Result<wgpu::Buffer> {
         let device = &self.ctx.device;
@@ -580,7 +659,9 @@ impl GpuBackend {
         let means: Vec<f32> = inputs.iter().map(|r| r.1).collect();
         let means = self.storage("means", bytemuck::cast_slice(&means));
         queue.submit([]);
-        self.wait()?;
+        if wait {
+            self.wait()?;
+        }
         t.upload += t0.elapsed();
         t.bytes_up += (rows * n * 4 + rows * 4) as u64;
 
@@ -605,7 +686,7 @@ impl GpuBackend {
         );
         passes.push((&self.record.post, post_group, (px, py)));
         let passes: Vec<_> = passes.iter().map(|(p, g, d)| (*p, g, *d)).collect();
-        t.fft += self.submit_passes(&passes, |_| {})?;
+        t.fft += self.submit_passes(&passes, wait, |_| {})?;
         Ok(bins)
     }
 
@@ -712,19 +793,19 @@ impl GpuBackend {
         (passes, z)
     }
 
-    /// One chunk of records of one length through the device and the host's stages.
-    /// `(index, None)` sends a record to the CPU.
+    /// Sends one chunk of records of one length up and through the device's stages to the
+    /// speeds, and asks for their first readback; waits for nothing unless `wait`.
     #[allow(clippy::too_many_arguments)]
-    fn run_records(
+    fn launch(
         &self,
         plan: &Plan,
         analyzer: &crate::method::spectrum::SpectrumAnalyzer,
         tables: &LengthTables,
         records: &[RawRecord],
         chunk: &[DeviceRecord],
-        baseline: Option<&[LineMeasure]>,
+        wait: bool,
         t: &mut RecordTimings,
-    ) -> Result<Vec<(usize, Option<Measured>)>> {
+    ) -> Result<Launched> {
         let device = &self.ctx.device;
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let n = tables.n;
@@ -747,7 +828,7 @@ impl GpuBackend {
             .iter()
             .map(|r| (records[r.index].samples, r.mean))
             .collect();
-        let bins = self.fft_rows(tables, &inputs, false, t)?;
+        let bins = self.fft_rows(tables, &inputs, false, wait, t)?;
 
         // The amplitude spectrum, and whether each record has any vibration.
         let magnitude = buffer(
@@ -770,10 +851,11 @@ impl GpuBackend {
             &self.record.magnitude,
             &[&mag_params, &bins, &magnitude, &nonzero],
         );
-        t.spectrum += self
-            .submit_passes(&[(&self.record.magnitude, &mag_group, (mx, my))], |e| {
-                e.clear_buffer(&nonzero, 0, None)
-            })?;
+        t.spectrum += self.submit_passes(
+            &[(&self.record.magnitude, &mag_group, (mx, my))],
+            wait,
+            |e| e.clear_buffer(&nonzero, 0, None),
+        )?;
 
         // Floors: per record and region, the quantile of the (subsampled) region's power.
         let comb = &plan.config.comb;
@@ -791,7 +873,7 @@ impl GpuBackend {
                 });
             }
         }
-        let selected = self.select(&magnitude, &items, t)?;
+        let selected = self.select(&magnitude, &items, wait, t)?;
 
         // The smear test and the speed refinement, on the magnitude rows.
         let speed_rows: Vec<SpeedRow> = chunk
@@ -803,21 +885,73 @@ impl GpuBackend {
                 fc_given: r.fc_given,
             })
             .collect();
-        let (speeds, speed_words) = self.refine_speeds(plan, df, &magnitude, &speed_rows, t)?;
+        let (speeds, speed_words) =
+            self.refine_speeds(plan, df, &magnitude, &speed_rows, wait, t)?;
 
-        // Readback 1: flags, floors and speeds, a few words per record.
-        let t0 = Instant::now();
-        let copies: Vec<(&wgpu::Buffer, u64, u64)> = vec![
+        // Readback 1, asked for: flags, floors and speeds, a few words per record.
+        let read = self.start_read(&[
             (&nonzero, 0, (rows * 4) as u64),
             (&selected, 0, (items.len() * 4) as u64),
             (&speeds, 0, (rows * speed_words * 4) as u64),
-        ];
-        let bytes = self.read_copies(&copies)?;
+        ])?;
+        Ok(Launched {
+            bins,
+            magnitude,
+            read,
+            half,
+            row_len,
+            n_items: items.len(),
+            speed_words,
+        })
+    }
+
+    /// Finishes a launched chunk: its first readback, the host's bands, the band search,
+    /// the ALR and the envelope on the device, and the measures' readback. `(index, None)`
+    /// sends a record to the CPU.
+    #[allow(clippy::too_many_arguments)]
+    fn finish(
+        &self,
+        plan: &Plan,
+        df: f64,
+        records: &[RawRecord],
+        chunk: &[DeviceRecord],
+        launched: Launched,
+        baseline: Option<&[LineMeasure]>,
+        wait: bool,
+        t: &mut RecordTimings,
+    ) -> Result<Vec<(usize, Option<Measured>)>> {
+        let device = &self.ctx.device;
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let rows = chunk.len();
+        let Launched {
+            bins,
+            magnitude,
+            read,
+            half,
+            row_len,
+            n_items: n_floor_items,
+            speed_words,
+        } = launched;
+        let comb = &plan.config.comb;
+        let n_regions = plan.regions.len();
+        let work_usage = wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_DST
+            | wgpu::BufferUsages::COPY_SRC;
+        let buffer = |label: &str, size: usize, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (size as u64).max(16),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let t0 = Instant::now();
+        let bytes = self.finish_read(read)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
         let flags: Vec<u32> = pods(&bytes[..rows * 4]);
-        let kth: Vec<f32> = pods(&bytes[rows * 4..rows * 4 + items.len() * 4]);
-        let words: Vec<u32> = pods(&bytes[rows * 4 + items.len() * 4..]);
+        let kth: Vec<f32> = pods(&bytes[rows * 4..rows * 4 + n_floor_items * 4]);
+        let words: Vec<u32> = pods(&bytes[rows * 4 + n_floor_items * 4..]);
 
         // Host: the speed's last step and the bands, from the floors and the speeds.
         let t0 = Instant::now();
@@ -891,7 +1025,7 @@ impl GpuBackend {
             let bands_buf = self.storage("bands", bytemuck::cast_slice(&bands_gpu));
             t.bytes_up += (n_items * std::mem::size_of::<BandGpu>()) as u64;
             let group = self.bind(&self.comb, &[&params, &magnitude, &bands_buf, &measures]);
-            t.band_search += self.submit_passes(&[(&self.comb, &group, (cx, cy))], |_| {})?;
+            t.band_search += self.submit_passes(&[(&self.comb, &group, (cx, cy))], wait, |_| {})?;
             if let Some(baseline) = baseline {
                 let ranges = plan.fault_ranges();
                 let n = (measured.len() * 3) as u32;
@@ -914,7 +1048,7 @@ impl GpuBackend {
                 let base: Vec<MeasureGpu> = baseline.iter().map(to_gpu).collect();
                 let base = self.storage("baseline", bytemuck::cast_slice(&base));
                 let group = self.bind(&self.alr, &[&params, &measures, &base, &alrs]);
-                t.alr += self.submit_passes(&[(&self.alr, &group, (ax, ay))], |_| {})?;
+                t.alr += self.submit_passes(&[(&self.alr, &group, (ax, ay))], wait, |_| {})?;
             }
         }
 
@@ -927,7 +1061,7 @@ impl GpuBackend {
                 _ => None,
             })
             .collect();
-        let envelope = self.envelope(plan, &bins, half + 1, df, &carriers, t)?;
+        let envelope = self.envelope(plan, &bins, half + 1, df, &carriers, wait, t)?;
         t.envelope += t0.elapsed();
 
         // Readback 2: the measures, the ALRs and the envelope lines.
@@ -1065,6 +1199,7 @@ impl GpuBackend {
         df: f64,
         magnitude: &wgpu::Buffer,
         rows: &[SpeedRow],
+        wait: bool,
         t: &mut RecordTimings,
     ) -> Result<(wgpu::Buffer, usize)> {
         let reference = &plan.reference_lines;
@@ -1131,7 +1266,7 @@ impl GpuBackend {
             &self.record.speed,
             &[&params, magnitude, &records, &lines_buf, &speeds],
         );
-        t.speed += self.submit_passes(&[(&self.record.speed, &group, (gx, gy))], |_| {})?;
+        t.speed += self.submit_passes(&[(&self.record.speed, &group, (gx, gy))], wait, |_| {})?;
         Ok((speeds, words))
     }
 
@@ -1161,7 +1296,7 @@ impl GpuBackend {
         let magnitude = self.storage("magnitude", bytemuck::cast_slice(&flat));
         let mut t = RecordTimings::default();
         let (speeds, words) =
-            self.guarded(|| self.refine_speeds(plan, df, &magnitude, &rows, &mut t))?;
+            self.guarded(|| self.refine_speeds(plan, df, &magnitude, &rows, true, &mut t))?;
         let back: Vec<u32> =
             pods(&self.read_copies(&[(&speeds, 0, (rows.len() * words * 4) as u64)])?);
         Ok(spectra
@@ -1261,7 +1396,8 @@ mod tests {
                     let f: f32 = rng.gen_range(0.0..n as f32 / 2.0);
                     (0..n)
                         .map(|k| {
-                            1.5 + (f * k as f32 / n as f32 * 6.283).sin() + rng.gen_range(-1.0..1.0)
+                            1.5 + (f * k as f32 / n as f32 * std::f32::consts::TAU).sin()
+                                + rng.gen_range(-1.0..1.0)
                         })
                         .collect()
                 })
@@ -1341,7 +1477,7 @@ mod tests {
         }
         let buffer = gpu.storage("magnitude", bytemuck::cast_slice(&magnitude));
         let selected = gpu
-            .select(&buffer, &items, &mut RecordTimings::default())
+            .select(&buffer, &items, true, &mut RecordTimings::default())
             .unwrap();
         let got: Vec<f32> = pods(
             &gpu.read_copies(&[(&selected, 0, items.len() as u64 * 4)])
