@@ -14,7 +14,7 @@ use rustfft::num_complex::Complex32;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use super::envelope::EnvelopePipelines;
+use super::envelope::{EnvelopePipelines, EnvelopeRun};
 use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
     MeasureGpu, PendingRead,
@@ -299,8 +299,9 @@ struct DeviceRecord {
 pub enum Submission {
     /// Each stage waited for, one chunk at a time: its wall time is its device time.
     Timed,
-    /// Double-buffered: chunk k + 1 goes up (its own buffers) and through its first stages
-    /// while the host finishes chunk k; the host waits only for readbacks.
+    /// Pipelined chunks, each in its own buffers: while the host copies chunk k up, the
+    /// device works through chunk k − 1's first stages and chunk k − 2's measures; the
+    /// host waits only for readbacks, each for its own submission.
     Overlapped,
 }
 
@@ -314,6 +315,17 @@ struct Launched {
     /// Floor selections (records × regions).
     n_items: usize,
     speed_words: usize,
+}
+
+/// A chunk on the device past its first readback, until its measures are back.
+struct Measuring {
+    after: Vec<AfterSpectrum>,
+    read: PendingRead,
+    envelope: EnvelopeRun,
+    measure_bytes: usize,
+    alr_bytes: usize,
+    /// Lines per measured record.
+    n_lines: usize,
 }
 
 /// What the host made of a record after the first readback.
@@ -417,29 +429,42 @@ impl GpuBackend {
                 .collect();
             let tables = self.tables(n)?;
             let per_record = self.bytes_per_record(n, &on_device);
-            // Two chunks are on the device at once when they overlap.
-            let budget = CHUNK_BYTES / if wait { 1 } else { 2 };
+            // Three chunks are on the device at once when they overlap.
+            let budget = CHUNK_BYTES / if wait { 1 } else { 3 };
             let limit = (budget.min(self.ctx.max_binding()) / per_record).max(1) as usize;
             let limit = limit.min(chunk_records.unwrap_or(usize::MAX)).max(1);
-            let mut pending: Option<(&[DeviceRecord], Launched)> = None;
-            for chunk in on_device.chunks(limit).map(Some).chain([None]) {
+            // Overlapped, each step launches chunk k (its upload's copy runs on the host
+            // while the device works through chunks k − 1 and k − 2), sends chunk k − 1 on
+            // from its first readback, and collects chunk k − 2's measures.
+            let mut launched: Option<(&[DeviceRecord], Launched)> = None;
+            let mut measuring: Option<(&[DeviceRecord], Measuring)> = None;
+            for chunk in on_device.chunks(limit).map(Some).chain([None, None]) {
                 let done = self.guarded(|| {
-                    let launched = match chunk {
+                    let new = match chunk {
                         Some(c) => {
                             Some((c, self.launch(plan, &a, &tables, records, c, wait, &mut t)?))
                         }
                         None => None,
                     };
-                    // Overlapped, chunk k finishes after chunk k + 1 went up; timed, at once.
-                    let finishing = if wait {
-                        launched
+                    let ready = if wait {
+                        new
                     } else {
-                        std::mem::replace(&mut pending, launched)
+                        std::mem::replace(&mut launched, new)
                     };
-                    match finishing {
-                        Some((c, l)) => {
-                            self.finish(plan, df, records, c, l, baseline, wait, &mut t)
-                        }
+                    let next = match ready {
+                        Some((c, l)) => Some((
+                            c,
+                            self.measure_chunk(plan, df, records, c, l, baseline, wait, &mut t)?,
+                        )),
+                        None => None,
+                    };
+                    let finished = if wait {
+                        next
+                    } else {
+                        std::mem::replace(&mut measuring, next)
+                    };
+                    match finished {
+                        Some((c, m)) => self.collect(c, m, baseline, &mut t),
                         None => Ok(Vec::new()),
                     }
                 })?;
@@ -905,11 +930,10 @@ impl GpuBackend {
         })
     }
 
-    /// Finishes a launched chunk: its first readback, the host's bands, the band search,
-    /// the ALR and the envelope on the device, and the measures' readback. `(index, None)`
-    /// sends a record to the CPU.
+    /// Sends a launched chunk on: its first readback, the host's bands, then the band
+    /// search, the ALR and the envelope on the device, and asks for the measures' readback.
     #[allow(clippy::too_many_arguments)]
-    fn finish(
+    fn measure_chunk(
         &self,
         plan: &Plan,
         df: f64,
@@ -919,7 +943,7 @@ impl GpuBackend {
         baseline: Option<&[LineMeasure]>,
         wait: bool,
         t: &mut RecordTimings,
-    ) -> Result<Vec<(usize, Option<Measured>)>> {
+    ) -> Result<Measuring> {
         let device = &self.ctx.device;
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let rows = chunk.len();
@@ -1064,8 +1088,7 @@ impl GpuBackend {
         let envelope = self.envelope(plan, &bins, half + 1, df, &carriers, wait, t)?;
         t.envelope += t0.elapsed();
 
-        // Readback 2: the measures, the ALRs and the envelope lines.
-        let t0 = Instant::now();
+        // Readback 2, asked for: the measures, the ALRs and the envelope lines.
         let measure_bytes = n_items * std::mem::size_of::<MeasureGpu>();
         let alr_bytes = if baseline.is_some() {
             measured.len() * 3 * std::mem::size_of::<AlrGpu>()
@@ -1079,7 +1102,38 @@ impl GpuBackend {
         let envelope_copies = envelope.copies();
         t.bytes_down_envelope += envelope_copies.iter().map(|c| c.2).sum::<u64>();
         copies.extend(envelope_copies);
-        let bytes = self.read_copies(&copies)?;
+        let read = self.start_read(&copies)?;
+        drop(copies);
+        Ok(Measuring {
+            after,
+            read,
+            envelope,
+            measure_bytes,
+            alr_bytes,
+            n_lines: lines,
+        })
+    }
+
+    /// A chunk's measures, from its second readback. `(index, None)` sends a record to the
+    /// CPU.
+    fn collect(
+        &self,
+        chunk: &[DeviceRecord],
+        measuring: Measuring,
+        baseline: Option<&[LineMeasure]>,
+        t: &mut RecordTimings,
+    ) -> Result<Vec<(usize, Option<Measured>)>> {
+        let Measuring {
+            after,
+            read,
+            envelope,
+            measure_bytes,
+            alr_bytes,
+            n_lines: lines,
+        } = measuring;
+        let rows = chunk.len();
+        let t0 = Instant::now();
+        let bytes = self.finish_read(read)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
         let lines_back: Vec<LineMeasure> = pods::<MeasureGpu>(&bytes[..measure_bytes])
