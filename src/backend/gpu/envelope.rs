@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use super::records::{
-    twiddles, FftParams, MagnitudeParams, RecordTimings, SelectItem, SelectParams,
+    shared_split, twiddles, FftParams, MagnitudeParams, RecordTimings, SelectItem, SelectParams,
 };
 use super::{grid_of, pods, GpuBackend, MeasureGpu};
 use crate::error::Result;
@@ -217,9 +217,10 @@ impl EnvelopeRun {
 }
 
 impl GpuBackend {
-    /// Encodes the radix-2 Stockham passes of a batched complex FFT of `half` points per row
-    /// (`fft_pass`, twiddles of a 2·`half`-point real FFT), ping-ponging from `work.0`; true
-    /// when the result ends in `work.1`.
+    /// Encodes a batched complex FFT of `half` points per row (twiddles of a 2·`half`-point
+    /// real FFT) from `work.0`: in workgroup memory (`fft_sub`) up to 2^22 points, else
+    /// radix-2 Stockham passes (`fft_pass`) ping-ponging; true when the result ends in
+    /// `work.1`.
     fn stockham<'a>(
         &'a self,
         rows: usize,
@@ -229,6 +230,14 @@ impl GpuBackend {
         groups: &mut Vec<wgpu::BindGroup>,
         steps: &mut Vec<(&'a wgpu::ComputePipeline, (u32, u32))>,
     ) -> bool {
+        if let Some(split) = shared_split(half) {
+            let (passes, z) = self.fft_shared_passes(rows, split, twiddles, None, work.0, work.1);
+            for (pipeline, group, dims) in passes {
+                groups.push(group);
+                steps.push((pipeline, dims));
+            }
+            return std::ptr::eq(z, work.1);
+        }
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let stages = half.trailing_zeros();
         let (bx, by, stride) = grid_of((rows * half / 2) as u32, 256, max_dim);

@@ -105,12 +105,12 @@ pub struct FftSubParams {
 const SHARED_POINTS: usize = 2048;
 
 /// One dispatch of an FFT: pipeline, bindings, workgroups.
-type FftPass<'a> = (&'a wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32));
+pub(super) type FftPass<'a> = (&'a wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32));
 
 /// The four-step split M = N1·N2 of a half-length complex FFT of M points in workgroup
 /// memory (N1 ≤ N2 ≤ 2048), or `None` past 2^22 points (the global passes take those).
 /// Up to 2048 points it is one sub-transform (N2 = 1).
-fn shared_split(half: usize) -> Option<(usize, usize)> {
+pub(super) fn shared_split(half: usize) -> Option<(usize, usize)> {
     if !half.is_power_of_two() || half < 2 {
         return None;
     }
@@ -693,7 +693,14 @@ impl GpuBackend {
         let bins = buffer("bins", rows * (half + 1) * 8);
         let work_b = buffer("fft work", rows * half * 8);
         let (mut passes, z) = match shared_split(half).filter(|_| !global) {
-            Some(split) => self.fft_shared_passes(tables, rows, split, &work_a, &means, &work_b),
+            Some(split) => self.fft_shared_passes(
+                rows,
+                split,
+                &tables.twiddles,
+                Some((&tables.window, &means)),
+                &work_a,
+                &work_b,
+            ),
             None => self.fft_global_passes(tables, rows, &work_a, &means, &work_b),
         };
         // The post-twiddle, from the complex FFT in natural order to the bins.
@@ -715,21 +722,25 @@ impl GpuBackend {
         Ok(bins)
     }
 
-    /// The half-length complex FFT in workgroup memory (`fft_sub`): step A (N1-point
-    /// sub-transforms with the load and the twiddles fused) and, for records of more than
-    /// 2048 points, step B (N2-point sub-transforms). The result lands in `work_a`.
-    fn fft_shared_passes<'a>(
-        &'a self,
-        tables: &'a LengthTables,
+    /// A batched complex FFT of `n1·n2` points per row in workgroup memory (`fft_sub`),
+    /// `twiddles` those of a real FFT of twice that: step A (N1-point sub-transforms, with
+    /// the twiddles and, given `load` = (window, means), the load from real samples fused
+    /// in) and, past 2048 points, step B (N2-point sub-transforms). From `work_a`; returns
+    /// the buffer the result lands in.
+    pub(super) fn fft_shared_passes<'s, 'b>(
+        &'s self,
         rows: usize,
         (n1, n2): (usize, usize),
-        work_a: &'a wgpu::Buffer,
-        means: &'a wgpu::Buffer,
-        work_b: &'a wgpu::Buffer,
-    ) -> (Vec<FftPass<'a>>, &'a wgpu::Buffer) {
+        twiddles: &'b wgpu::Buffer,
+        load: Option<(&'b wgpu::Buffer, &'b wgpu::Buffer)>,
+        work_a: &'b wgpu::Buffer,
+        work_b: &'b wgpu::Buffer,
+    ) -> (Vec<FftPass<'s>>, &'b wgpu::Buffer) {
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let half = n1 * n2;
-        let step = |len: usize, n_cols: usize, strides: [usize; 4], load: bool, from, to| {
+        // Without a load the kernel reads neither window nor means: any buffer binds.
+        let (window, means) = load.unwrap_or((twiddles, twiddles));
+        let step = |len: usize, n_cols: usize, strides: [usize; 4], first: bool, from, to| {
             let columns = (SHARED_POINTS / len).max(1);
             let groups = (rows * n_cols).div_ceil(columns) as u32;
             let (gx, gy, _) = grid_of(groups, 1, max_dim);
@@ -743,13 +754,13 @@ impl GpuBackend {
                 in_elem: strides[1] as u32,
                 out_col: strides[2] as u32,
                 out_elem: strides[3] as u32,
-                load: load as u32,
-                twiddle: (load && n2 > 1) as u32,
+                load: (first && load.is_some()) as u32,
+                twiddle: (first && n2 > 1) as u32,
                 groups_x: gx,
             });
             let group = self.bind(
                 &self.record.sub,
-                &[&params, from, &tables.window, means, &tables.twiddles, to],
+                &[&params, from, window, means, twiddles, to],
             );
             (&self.record.sub, group, (gx, gy))
         };
