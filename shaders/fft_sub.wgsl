@@ -5,8 +5,8 @@
 //   step B: for each k1, X[k1 + N1·k2] = Σ_j2 Y[k1·N2 + j2] W_N2^(j2·k2), natural order.
 // (A record of M ≤ 2048 points is step A alone, with N2 = 1.) Each workgroup transforms
 // `columns` sub-sequences of `len` = 2^log2_len points (columns · len = 2048 at most, the
-// 16 KiB of workgroup memory WebGPU guarantees): loaded in bit-reversed order, log2_len
-// in-place radix-2 butterfly stages, written in natural order. Element i of column c of a
+// 16 KiB of workgroup memory WebGPU guarantees): loaded in bit-reversed order, its log2_len
+// radix-2 stages done in place two at a time, written in natural order. Element i of column c of a
 // record sits at c·in_col + i·in_elem, its output k at c·out_col + k·out_elem. Invocations
 // walk the unit-stride side of each so that neighbours touch neighbouring addresses.
 
@@ -87,9 +87,39 @@ fn main(
     }
     workgroupBarrier();
 
-    // Radix-2 decimation in time, in place: butterflies of span h = 2^(s−1).
+    // Decimation in time, in place, two radix-2 stages at a time (radix 2², one barrier per
+    // pair): stages s and s + 1 of spans h = 2^(s−1) and 2h on the four points p, p + h,
+    // p + 2h, p + 3h of a block of 4h, each product as the radix-2 stages take it.
     let n = 2u * params.half;
-    for (var s = 1u; s <= params.log2_len; s++) {
+    var s = 1u;
+    for (; s + 1u <= params.log2_len; s += 2u) {
+        let h = 1u << (s - 1u);
+        for (var b = lid; b < points / 4u; b += 256u) {
+            let c = b >> (params.log2_len - 2u);
+            let r = b & (len / 4u - 1u);
+            let p = r & (h - 1u);
+            let i0 = c * len + ((r >> (s - 1u)) << (s + 1u)) + p;
+            // exp(-2πi·p/2h), exp(-2πi·p/4h), exp(-2πi·(p + h)/4h).
+            let w2 = twiddles[p * (n >> s)];
+            let w4 = twiddles[p * (n >> (s + 1u))];
+            let w4h = twiddles[(p + h) * (n >> (s + 1u))];
+            let x0 = work[i0];
+            let t1 = cmul(work[i0 + h], w2);
+            let x2 = work[i0 + 2u * h];
+            let t3 = cmul(work[i0 + 3u * h], w2);
+            let a = x0 + t1;
+            let b1 = x0 - t1;
+            let c2 = cmul(x2 + t3, w4);
+            let d3 = cmul(x2 - t3, w4h);
+            work[i0] = a + c2;
+            work[i0 + 2u * h] = a - c2;
+            work[i0 + h] = b1 + d3;
+            work[i0 + 3u * h] = b1 - d3;
+        }
+        workgroupBarrier();
+    }
+    // An odd stage count ends with one radix-2 stage of span h = 2^(s−1).
+    if (s == params.log2_len) {
         let h = 1u << (s - 1u);
         for (var b = lid; b < points / 2u; b += 256u) {
             let c = b >> (params.log2_len - 1u);
