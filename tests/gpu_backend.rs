@@ -19,6 +19,7 @@ use epicycle::method::geometry::{Gearbox, GearboxSpec};
 use epicycle::method::indicator::{combine_baseline, locate, Alr};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
 use epicycle::method::spectrum::{refine_carrier_hz, Spectrum, SpectrumAnalyzer};
+use epicycle::simulate::synth::Fleet;
 
 fn gpu() -> Option<GpuBackend> {
     match GpuContext::new(AdapterChoice::Any) {
@@ -244,7 +245,8 @@ fn a_failing_device_finishes_the_batch_on_the_cpu_with_a_warning() {
 }
 
 /// The device's windowed real FFT against realfft's (the CPU analyzer) on random records
-/// with an offset and a few tones: every bin within 1e-5 of the record's peak bin (measured ~1e-7).
+/// with an offset and a few tones: every bin within 1e-5 of the record's peak bin (measured
+/// ~1e-7).
 #[test]
 fn device_fft_matches_realfft_within_1e_5_of_the_peak() {
     let Some(gpu) = gpu() else { return };
@@ -392,6 +394,22 @@ fn compare_lines(what: &str, cpu: &[LineMeasure], gpu: &[LineMeasure], tol: f64)
     tied
 }
 
+/// A small synthetic fleet of 2^16-sample records (baseline, then test), its sample rate,
+/// the paper's plan at its resolution, and its records' samples as f32.
+fn small_fleet(seed: u64) -> (Fleet, f64, Plan, Vec<Vec<f32>>) {
+    let config = fleet_config(&[0.3], 1, seed);
+    let fleet = config.generate().unwrap();
+    let fs = config.sensor.sample_rate_hz;
+    let plan = paper_plan(fs / config.sensor.n_samples as f64);
+    let samples = fleet
+        .baseline
+        .iter()
+        .chain(&fleet.test)
+        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
+        .collect();
+    (fleet, fs, plan, samples)
+}
+
 /// Raw records through the whole seam on both backends: a small synthetic fleet (FFT,
 /// spectrum, floors, band search and ALR on the device), plus records the device hands to
 /// the CPU or refuses: a length that is not a power of two, NaN samples, a constant record,
@@ -400,16 +418,7 @@ fn compare_lines(what: &str, cpu: &[LineMeasure], gpu: &[LineMeasure], tol: f64)
 #[test]
 fn raw_records_give_the_same_measures_on_both_backends() {
     let Some(gpu) = gpu() else { return };
-    let config = fleet_config(&[0.3], 1, 8);
-    let fleet = config.generate().unwrap();
-    let fs = config.sensor.sample_rate_hz;
-    let plan = paper_plan(fs / config.sensor.n_samples as f64);
-    let mut samples: Vec<Vec<f32>> = fleet
-        .baseline
-        .iter()
-        .chain(&fleet.test)
-        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
-        .collect();
+    let (fleet, fs, plan, mut samples) = small_fleet(8);
     let mut rpms: Vec<f64> = fleet
         .baseline
         .iter()
@@ -506,16 +515,7 @@ fn raw_records_give_the_same_measures_on_both_backends() {
 #[test]
 fn overlapped_chunks_give_what_one_timed_chunk_gives() {
     let Some(gpu) = gpu() else { return };
-    let config = fleet_config(&[0.3], 1, 5);
-    let fleet = config.generate().unwrap();
-    let fs = config.sensor.sample_rate_hz;
-    let plan = paper_plan(fs / config.sensor.n_samples as f64);
-    let mut samples: Vec<Vec<f32>> = fleet
-        .baseline
-        .iter()
-        .chain(&fleet.test)
-        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
-        .collect();
+    let (_, fs, plan, mut samples) = small_fleet(5);
     let n = samples[0].len();
     samples.insert(3, vec![0.25; n]);
     samples.insert(7, vec![f32::NAN; n]);

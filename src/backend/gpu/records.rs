@@ -1441,18 +1441,23 @@ mod tests {
     use crate::backend::gpu::{AdapterChoice, GpuContext};
     use rand::{Rng, SeedableRng};
 
-    /// The FFT in workgroup memory (one step up to 2048 points, two beyond) and the global
-    /// radix-2 passes both give realfft's bins within 1e-5 of the record's peak.
-    #[test]
-    fn shared_and_global_ffts_match_realfft() {
+    /// The backend on any adapter (lavapipe in CI), or none, said so.
+    fn test_gpu() -> Option<GpuBackend> {
         let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
             crate::fleet::archive::tests::require::missing(
                 "gpu",
                 "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
             );
-            return;
+            return None;
         };
-        let gpu = GpuBackend::new(ctx).unwrap();
+        Some(GpuBackend::new(ctx).unwrap())
+    }
+
+    /// The FFT in workgroup memory (one step up to 2048 points, two beyond) and the global
+    /// radix-2 passes both give realfft's bins within 1e-5 of the record's peak.
+    #[test]
+    fn shared_and_global_ffts_match_realfft() {
+        let Some(gpu) = test_gpu() else { return };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         for log2 in [2, 3, 9, 12, 13, 15] {
             let n = 1usize << log2;
@@ -1496,14 +1501,7 @@ mod tests {
     /// (subsampled, tied, empty and one-element runs included).
     #[test]
     fn floor_selection_is_the_cpu_quantile() {
-        let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
-            crate::fleet::archive::tests::require::missing(
-                "gpu",
-                "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
-            );
-            return;
-        };
-        let gpu = GpuBackend::new(ctx).unwrap();
+        let Some(gpu) = test_gpu() else { return };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // Rayleigh-like magnitudes over six decades, with runs of repeated values.
         let magnitude: Vec<f32> = (0..200_000)
