@@ -65,6 +65,11 @@ pub const DEVICE_STAGES: [&str; 9] = [
 /// records the device does not take.
 pub const HOST_STAGES: [&str; 2] = ["bands", "cpu_records"];
 
+/// Usage of the buffers the record kernels work in.
+const WORK_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_DST)
+    .union(wgpu::BufferUsages::COPY_SRC);
+
 /// Invocations per workgroup of the record kernels.
 const RECORD_WORKGROUP: u32 = 256;
 /// Shortest record the device takes (a magnitude row must hold ≥ 64 bins).
@@ -533,6 +538,17 @@ impl GpuBackend {
         Ok(t)
     }
 
+    /// An uninitialised device buffer of `size` bytes (16 at least: bindings cannot be
+    /// empty).
+    fn work_buffer(&self, label: &str, size: usize, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (size as u64).max(16),
+            usage,
+            mapped_at_creation: false,
+        })
+    }
+
     pub(super) fn uniform<T: bytemuck::Pod>(&self, value: &T) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
         self.ctx
@@ -650,7 +666,6 @@ impl GpuBackend {
         wait: bool,
         t: &mut RecordTimings,
     ) -> Result<wgpu::Buffer> {
-        let device = &self.ctx.device;
         let queue = &self.ctx.queue;
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let n = tables.n;
@@ -663,17 +678,7 @@ impl GpuBackend {
                 "{rows} records of {n} samples do not fit one binding"
             )));
         }
-        let work_usage = wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_DST
-            | wgpu::BufferUsages::COPY_SRC;
-        let buffer = |label: &str, size: usize| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (size as u64).max(16),
-                usage: work_usage,
-                mapped_at_creation: false,
-            })
-        };
+        let buffer = |label: &str, size: usize| self.work_buffer(label, size, WORK_USAGE);
 
         // Upload: the raw samples, once, into the buffer the FFT then works in.
         let t0 = Instant::now();
@@ -842,24 +847,14 @@ impl GpuBackend {
         wait: bool,
         t: &mut RecordTimings,
     ) -> Result<Launched> {
-        let device = &self.ctx.device;
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let n = tables.n;
         let half = n / 2;
         let rows = chunk.len();
         let row_len = chunk.iter().map(|r| r.top + 1).max().unwrap_or(1);
         let df = analyzer.df();
-        let work_usage = wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_DST
-            | wgpu::BufferUsages::COPY_SRC;
-        let buffer = |label: &str, size: usize, usage| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (size as u64).max(16),
-                usage,
-                mapped_at_creation: false,
-            })
-        };
+        let work_usage = WORK_USAGE;
+        let buffer = |label: &str, size: usize, usage| self.work_buffer(label, size, usage);
         let inputs: Vec<(&[f32], f32)> = chunk
             .iter()
             .map(|r| (records[r.index].samples, r.mean))
@@ -955,7 +950,6 @@ impl GpuBackend {
         wait: bool,
         t: &mut RecordTimings,
     ) -> Result<Measuring> {
-        let device = &self.ctx.device;
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let rows = chunk.len();
         let Launched {
@@ -969,17 +963,8 @@ impl GpuBackend {
         } = launched;
         let comb = &plan.config.comb;
         let n_regions = plan.regions.len();
-        let work_usage = wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_DST
-            | wgpu::BufferUsages::COPY_SRC;
-        let buffer = |label: &str, size: usize, usage| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (size as u64).max(16),
-                usage,
-                mapped_at_creation: false,
-            })
-        };
+        let work_usage = WORK_USAGE;
+        let buffer = |label: &str, size: usize, usage| self.work_buffer(label, size, usage);
         let t0 = Instant::now();
         let bytes = self.finish_read(read)?;
         t.readback += t0.elapsed();
