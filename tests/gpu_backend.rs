@@ -8,16 +8,18 @@ use common::*;
 use rand::{Rng, SeedableRng};
 use std::sync::{Arc, Mutex};
 
-use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, ALR_TOLERANCE};
+use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext, Submission, ALR_TOLERANCE};
 use epicycle::backend::{
-    cpu::CpuBackend, Backend, Measured, RawRecord, RecordBands, WithCpuFallback,
+    cpu::{line_is_smeared, CpuBackend},
+    Backend, Measured, RawRecord, RecordBands, WithCpuFallback,
 };
 use epicycle::error::{Error, Result};
 use epicycle::method::comb::{Band, LineMeasure};
 use epicycle::method::geometry::{Gearbox, GearboxSpec};
 use epicycle::method::indicator::{combine_baseline, locate, Alr};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
-use epicycle::method::spectrum::SpectrumAnalyzer;
+use epicycle::method::spectrum::{refine_carrier_hz, Spectrum, SpectrumAnalyzer};
+use epicycle::simulate::synth::Fleet;
 
 fn gpu() -> Option<GpuBackend> {
     match GpuContext::new(AdapterChoice::Any) {
@@ -243,9 +245,10 @@ fn a_failing_device_finishes_the_batch_on_the_cpu_with_a_warning() {
 }
 
 /// The device's windowed real FFT against realfft's (the CPU analyzer) on random records
-/// with an offset and a few tones: every bin within 1e-4 of the record's peak bin.
+/// with an offset and a few tones: every bin within 1e-5 of the record's peak bin (measured
+/// ~1e-7).
 #[test]
-fn device_fft_matches_realfft_within_1e_4_of_the_peak() {
+fn device_fft_matches_realfft_within_1e_5_of_the_peak() {
     let Some(gpu) = gpu() else { return };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     for (log2, count) in [(10, 3), (12, 2), (14, 2), (16, 2), (20, 1)] {
@@ -281,10 +284,91 @@ fn device_fft_matches_realfft_within_1e_4_of_the_peak() {
                     "n = 2^{log2}: worst bin error {:.2e} of the peak",
                     worst / peak
                 );
-                assert!(worst <= 1e-4 * peak, "n = 2^{log2}: {worst} vs peak {peak}");
+                assert!(worst <= 1e-5 * peak, "n = 2^{log2}: {worst} vs peak {peak}");
             });
         }
     }
+}
+
+/// The device's smear test and speed refinement against the CPU's `line_is_smeared` and
+/// `refine_carrier_hz` on the same (f32) amplitude spectra: Hann main lobes at the reference
+/// lines off the given speed by up to 80 % of the tolerance, some smeared, some buried in
+/// the noise. The device picks the scale and the peak bins, the host interpolates in f64,
+/// so the speed is the CPU's to the last bit and every verdict is the same.
+#[test]
+fn device_speed_refinement_is_the_cpus() {
+    let Some(gpu) = gpu() else { return };
+    let df = 0.3;
+    let plan = paper_plan(df);
+    let tol = plan.config.speed.tolerance;
+    let fc_nominal = plan.nominal.carrier_hz;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let lobe = |x: f64| {
+        // |W(x)| of the Hann window, normalised to 1 at x = 0.
+        if x.abs() < 1e-9 {
+            1.0
+        } else if (x.abs() - 1.0).abs() < 1e-9 {
+            0.5
+        } else {
+            let px = std::f64::consts::PI * x;
+            (px.sin() / (px * (1.0 - x * x))).abs()
+        }
+    };
+    let mut cases = Vec::new();
+    for i in 0..48 {
+        let fc_given = fc_nominal * (1.0 + rng.gen_range(-0.01..0.01));
+        let fc_true = fc_given * (1.0 + rng.gen_range(-0.8..0.8) * tol);
+        let len = (plan.max_order * fc_given * 1.05 / df) as usize;
+        let sigma: f64 = rng.gen_range(1e-3..1e-2);
+        let mut m: Vec<f64> = (0..len)
+            .map(|_| {
+                let (a, b): (f64, f64) = (rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0));
+                sigma * (a * a + b * b).sqrt()
+            })
+            .collect();
+        // Every fourth record smeared, every seventh without lines.
+        let spread = if i % 4 == 1 { 6.0 } else { 0.0 };
+        let amp = if i % 7 == 3 {
+            0.0
+        } else {
+            rng.gen_range(30.0..300.0) * sigma
+        };
+        for &(order, weight) in &plan.reference_lines {
+            let centre = order * fc_true / df;
+            let lo = (centre - 12.0).max(0.0) as usize;
+            for (k, v) in m.iter_mut().enumerate().take(len).skip(lo).take(25) {
+                let x = k as f64 - centre;
+                *v += amp
+                    * weight
+                    * if spread > 0.0 {
+                        (-(x / spread).powi(2)).exp() / spread.sqrt()
+                    } else {
+                        lobe(x)
+                    };
+            }
+        }
+        let magnitude = m.iter().map(|&v| v as f32 as f64).collect();
+        let floors = vec![sigma * sigma * 1.3; plan.regions.len()];
+        cases.push((Spectrum { magnitude, df }, fc_given, floors));
+    }
+    let inputs: Vec<(&Spectrum, f64, &[f64])> = cases
+        .iter()
+        .map(|(s, fc, f)| (s, *fc, f.as_slice()))
+        .collect();
+    let dev = gpu.device_speeds(&plan, &inputs).unwrap();
+    let (mut smeared, mut found) = (0, 0);
+    for (i, ((spectrum, fc_given, floors), d)) in cases.iter().zip(&dev).enumerate() {
+        let floor = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+        let cpu = refine_carrier_hz(spectrum, &plan.reference_lines, *fc_given, tol, floor);
+        let cpu_smeared = line_is_smeared(&plan, spectrum, *fc_given);
+        assert_eq!(d.speed, cpu, "record {i}: speed");
+        assert_eq!(d.smeared, cpu_smeared, "record {i}: smear test");
+        smeared += cpu_smeared as usize;
+        found += cpu.is_some() as usize;
+    }
+    // Not vacuous: smeared and steady records, found and missing speeds.
+    assert!(smeared >= 6 && smeared < cases.len(), "{smeared} smeared");
+    assert!(found >= 30 && found < cases.len(), "{found} speeds found");
 }
 
 /// Relative agreement of line measures whose band decisions agree; the count of those
@@ -310,6 +394,22 @@ fn compare_lines(what: &str, cpu: &[LineMeasure], gpu: &[LineMeasure], tol: f64)
     tied
 }
 
+/// A small synthetic fleet of 2^16-sample records (baseline, then test), its sample rate,
+/// the paper's plan at its resolution, and its records' samples as f32.
+fn small_fleet(seed: u64) -> (Fleet, f64, Plan, Vec<Vec<f32>>) {
+    let config = fleet_config(&[0.3], 1, seed);
+    let fleet = config.generate().unwrap();
+    let fs = config.sensor.sample_rate_hz;
+    let plan = paper_plan(fs / config.sensor.n_samples as f64);
+    let samples = fleet
+        .baseline
+        .iter()
+        .chain(&fleet.test)
+        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
+        .collect();
+    (fleet, fs, plan, samples)
+}
+
 /// Raw records through the whole seam on both backends: a small synthetic fleet (FFT,
 /// spectrum, floors, band search and ALR on the device), plus records the device hands to
 /// the CPU or refuses: a length that is not a power of two, NaN samples, a constant record,
@@ -318,16 +418,7 @@ fn compare_lines(what: &str, cpu: &[LineMeasure], gpu: &[LineMeasure], tol: f64)
 #[test]
 fn raw_records_give_the_same_measures_on_both_backends() {
     let Some(gpu) = gpu() else { return };
-    let config = fleet_config(&[0.3], 1, 8);
-    let fleet = config.generate().unwrap();
-    let fs = config.sensor.sample_rate_hz;
-    let plan = paper_plan(fs / config.sensor.n_samples as f64);
-    let mut samples: Vec<Vec<f32>> = fleet
-        .baseline
-        .iter()
-        .chain(&fleet.test)
-        .map(|r| r.signal.iter().map(|&v| v as f32).collect())
-        .collect();
+    let (fleet, fs, plan, mut samples) = small_fleet(8);
     let mut rpms: Vec<f64> = fleet
         .baseline
         .iter()
@@ -416,6 +507,53 @@ fn raw_records_give_the_same_measures_on_both_backends() {
     ] {
         assert!(dev[i].is_err(), "the {what} record fails");
     }
+}
+
+/// Double-buffered chunks (chunk k + 1 uploaded and transformed while the host finishes
+/// chunk k) give exactly what one timed chunk gives, over a batch of many chunks with
+/// records the device refuses or hands to the CPU among them.
+#[test]
+fn overlapped_chunks_give_what_one_timed_chunk_gives() {
+    let Some(gpu) = gpu() else { return };
+    let (_, fs, plan, mut samples) = small_fleet(5);
+    let n = samples[0].len();
+    samples.insert(3, vec![0.25; n]);
+    samples.insert(7, vec![f32::NAN; n]);
+    let raw: Vec<RawRecord> = samples
+        .iter()
+        .map(|s| RawRecord {
+            samples: s,
+            input_rpm: 913.0,
+        })
+        .collect();
+    let base = CpuBackend
+        .measure_records(&plan, fs, &raw[..3], None)
+        .unwrap();
+    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
+    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    let (timed, t) = gpu
+        .measure_records_timed(&plan, fs, &raw, Some(&baseline))
+        .unwrap();
+    for chunk in [1, 3, 4] {
+        let (overlapped, o) = gpu
+            .measure_records_with(
+                &plan,
+                fs,
+                &raw,
+                Some(&baseline),
+                Submission::Overlapped,
+                Some(chunk),
+            )
+            .unwrap();
+        assert_eq!(overlapped, timed, "chunks of {chunk}");
+        assert_eq!(
+            (o.device_records, o.cpu_records),
+            (t.device_records, t.cpu_records)
+        );
+    }
+    assert!(timed.iter().filter(|m| m.is_ok()).count() >= raw.len() - 3);
+    assert!(t.device_records >= 8, "{t:?}");
 }
 
 #[test]

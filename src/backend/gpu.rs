@@ -19,7 +19,8 @@ mod envelope;
 mod records;
 
 pub use records::{
-    upload_bandwidth, FftParams, MagnitudeParams, RecordTimings, SelectItem, SelectParams,
+    fft_passes, upload_bandwidth, DeviceSpeed, FftParams, FftSubParams, MagnitudeParams,
+    RecordTimings, SelectItem, SelectParams, SpeedLineGpu, SpeedParams, SpeedRecordGpu, Submission,
     DEVICE_STAGES, HOST_STAGES,
 };
 
@@ -221,6 +222,13 @@ pub struct GpuBackend {
 
 pub const COMB_SEARCH_WGSL: &str = include_str!("../../shaders/comb_search.wgsl");
 pub const ALR_WGSL: &str = include_str!("../../shaders/alr.wgsl");
+
+/// The answer to a staging buffer's `map_async`.
+type MapAnswer = std::sync::mpsc::Receiver<std::result::Result<(), wgpu::BufferAsyncError>>;
+
+/// A readback submitted and asked to map: the staging buffer, its answer and its
+/// submission (none for an empty read).
+struct PendingRead(Option<(wgpu::Buffer, MapAnswer, wgpu::SubmissionIndex)>);
 
 /// What a device run brings back: per-record line measures (when asked for) and ALRs.
 type RunOutput = (Vec<Vec<LineMeasure>>, Vec<[Alr; 3]>);
@@ -440,9 +448,16 @@ impl GpuBackend {
     /// Copies byte ranges `(buffer, offset, size)` (multiples of 4) back to the host, one
     /// after the other, through one staging buffer and one submit.
     fn read_copies(&self, copies: &[(&wgpu::Buffer, u64, u64)]) -> Result<Vec<u8>> {
+        let read = self.start_read(copies)?;
+        self.finish_read(read)
+    }
+
+    /// Submits the copies of [`Self::read_copies`] and asks for their mapping, without
+    /// waiting.
+    fn start_read(&self, copies: &[(&wgpu::Buffer, u64, u64)]) -> Result<PendingRead> {
         let total: u64 = copies.iter().map(|c| c.2).sum();
         if total == 0 {
-            return Ok(Vec::new());
+            return Ok(PendingRead(None));
         }
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
@@ -461,12 +476,29 @@ impl GpuBackend {
             }
             at += size;
         }
-        self.ctx.queue.submit([encoder.finish()]);
+        let index = self.ctx.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);
         });
-        self.wait()?;
+        Ok(PendingRead(Some((staging, rx, index))))
+    }
+
+    /// Waits for a read's own submission (not for work submitted after it) and copies it out.
+    fn finish_read(&self, read: PendingRead) -> Result<Vec<u8>> {
+        let Some((staging, rx, index)) = read.0 else {
+            return Ok(Vec::new());
+        };
+        self.ctx
+            .device
+            .poll(wgpu::PollType::Wait {
+                submission_index: Some(index),
+                timeout: None,
+            })
+            .map_err(|e| self.fail(format!("waiting for the device: {e}")))?;
+        if self.ctx.lost.load(Ordering::SeqCst) {
+            return Err(self.fail("device lost"));
+        }
         rx.recv()
             .map_err(|_| self.fail("mapping was never answered"))?
             .map_err(|e| self.fail(format!("cannot map the results: {e}")))?;
@@ -681,8 +713,9 @@ impl Backend for GpuBackend {
         records: &[RawRecord],
         baseline: Option<&[LineMeasure]>,
     ) -> Result<Vec<Measured>> {
+        let overlapped = Submission::Overlapped;
         Ok(self
-            .measure_records_timed(plan, sample_rate_hz, records, baseline)?
+            .measure_records_with(plan, sample_rate_hz, records, baseline, overlapped, None)?
             .0)
     }
 
@@ -808,6 +841,25 @@ mod tests {
             ("fft_pass", records::FFT_PASS_WGSL, "Params", fft.clone()),
             ("fft_post", records::FFT_POST_WGSL, "Params", fft.clone()),
             (
+                "fft_sub",
+                records::FFT_SUB_WGSL,
+                "Params",
+                rust_layout!(FftSubParams {
+                    n_records,
+                    half,
+                    log2_len,
+                    columns,
+                    n_cols,
+                    in_col,
+                    in_elem,
+                    out_col,
+                    out_elem,
+                    load,
+                    twiddle,
+                    groups_x
+                }),
+            ),
+            (
                 "spectrum_magnitude",
                 records::SPECTRUM_MAGNITUDE_WGSL,
                 "Params",
@@ -824,6 +876,37 @@ mod tests {
                 records::FLOOR_SELECT_WGSL,
                 "Params",
                 rust_layout!(SelectParams { n_items, groups_x }),
+            ),
+            (
+                "speed_refine",
+                records::SPEED_REFINE_WGSL,
+                "Params",
+                rust_layout!(SpeedParams {
+                    n_records,
+                    groups_x,
+                    n_lines,
+                    n_strong,
+                    weights
+                }),
+            ),
+            (
+                "speed_refine",
+                records::SPEED_REFINE_WGSL,
+                "Record",
+                rust_layout!(SpeedRecordGpu { base, len, n_steps }),
+            ),
+            (
+                "speed_refine",
+                records::SPEED_REFINE_WGSL,
+                "Line",
+                rust_layout!(SpeedLineGpu {
+                    whole,
+                    frac,
+                    d_hi,
+                    d_lo,
+                    smear_lo,
+                    smear_hi
+                }),
             ),
             (
                 "floor_select",
@@ -911,8 +994,10 @@ mod tests {
             ("fft_load", records::FFT_LOAD_WGSL),
             ("fft_pass", records::FFT_PASS_WGSL),
             ("fft_post", records::FFT_POST_WGSL),
+            ("fft_sub", records::FFT_SUB_WGSL),
             ("spectrum_magnitude", records::SPECTRUM_MAGNITUDE_WGSL),
             ("floor_select", records::FLOOR_SELECT_WGSL),
+            ("speed_refine", records::SPEED_REFINE_WGSL),
             ("envelope_gather", envelope::ENVELOPE_GATHER_WGSL),
             ("envelope_center", envelope::ENVELOPE_CENTER_WGSL),
             ("envelope_lines", envelope::ENVELOPE_LINES_WGSL),

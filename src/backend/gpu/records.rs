@@ -14,18 +14,21 @@ use rustfft::num_complex::Complex32;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use super::envelope::EnvelopePipelines;
+use super::envelope::{EnvelopePipelines, EnvelopeRun};
 use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
-    MeasureGpu,
+    MeasureGpu, PendingRead,
 };
-use crate::backend::cpu::{analyzer, line_bands, line_is_smeared, CpuBackend};
+use crate::backend::cpu::{analyzer, line_bands, CpuBackend};
 use crate::backend::{Backend, Measured, RawRecord, RecordMeasures};
 use crate::error::Result;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::indicator::Alr;
 use crate::method::plan::Plan;
-use crate::method::spectrum::{self, refine_carrier_hz, Spectrum, Transform, HANN_ENBW};
+use crate::method::spectrum::{
+    self, carrier_from_peaks, parabolic_peak, Spectrum, SpeedEstimate, SpeedSearch, Transform,
+    HANN_ENBW,
+};
 use crate::method::track::{TrackInfo, TrackingMode};
 
 pub const FFT_LOAD_WGSL: &str = concat!(
@@ -36,26 +39,36 @@ pub const FFT_PASS_WGSL: &str = concat!(
     include_str!("../../../shaders/fft_common.wgsl"),
     include_str!("../../../shaders/fft_pass.wgsl")
 );
+pub const FFT_SUB_WGSL: &str = include_str!("../../../shaders/fft_sub.wgsl");
 pub const FFT_POST_WGSL: &str = concat!(
     include_str!("../../../shaders/fft_common.wgsl"),
     include_str!("../../../shaders/fft_post.wgsl")
 );
 pub const SPECTRUM_MAGNITUDE_WGSL: &str = include_str!("../../../shaders/spectrum_magnitude.wgsl");
 pub const FLOOR_SELECT_WGSL: &str = include_str!("../../../shaders/floor_select.wgsl");
+pub const SPEED_REFINE_WGSL: &str = include_str!("../../../shaders/speed_refine.wgsl");
 
 /// Stages that run on the device for every record it takes.
-pub const DEVICE_STAGES: [&str; 8] = [
+pub const DEVICE_STAGES: [&str; 9] = [
     "upload",
     "fft",
     "spectrum",
     "floors",
+    "smear_test+speed",
     "band_search",
     "alr",
     "envelope",
     "readback",
 ];
-/// Stages that stay on the host, from the bins read back.
-pub const HOST_STAGES: [&str; 2] = ["smear_test+speed+bands", "cpu_records"];
+/// Stages that stay on the host: the bands, from the refined speed and the floors read back
+/// (and the speed's last step, the peaks' interpolation and weighting in f64), and the
+/// records the device does not take.
+pub const HOST_STAGES: [&str; 2] = ["bands", "cpu_records"];
+
+/// Usage of the buffers the record kernels work in.
+const WORK_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_DST)
+    .union(wgpu::BufferUsages::COPY_SRC);
 
 /// Invocations per workgroup of the record kernels.
 const RECORD_WORKGROUP: u32 = 256;
@@ -72,6 +85,56 @@ pub struct FftParams {
     pub half: u32,
     pub stage: u32,
     pub row_stride: u32,
+}
+
+/// Uniforms of `fft_sub`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct FftSubParams {
+    pub n_records: u32,
+    pub half: u32,
+    pub log2_len: u32,
+    pub columns: u32,
+    pub n_cols: u32,
+    pub in_col: u32,
+    pub in_elem: u32,
+    pub out_col: u32,
+    pub out_elem: u32,
+    pub load: u32,
+    pub twiddle: u32,
+    pub groups_x: u32,
+}
+
+/// Points one `fft_sub` workgroup holds (16 KiB of `vec2<f32>`, WebGPU's guaranteed
+/// workgroup memory).
+const SHARED_POINTS: usize = 2048;
+
+/// One dispatch of an FFT: pipeline, bindings, workgroups.
+pub(super) type FftPass<'a> = (&'a wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32));
+
+/// The four-step split M = N1·N2 of a half-length complex FFT of M points in workgroup
+/// memory (N1 ≤ N2 ≤ 2048), or `None` past 2^22 points (the global passes take those).
+/// Up to 2048 points it is one sub-transform (N2 = 1).
+pub(super) fn shared_split(half: usize) -> Option<(usize, usize)> {
+    if !half.is_power_of_two() || half < 2 {
+        return None;
+    }
+    if half <= SHARED_POINTS {
+        return Some((half, 1));
+    }
+    let n1 = 1usize << (half.trailing_zeros() / 2);
+    let n2 = half / n1;
+    (n2 <= SHARED_POINTS).then_some((n1, n2))
+}
+
+/// Passes over global memory of the device's real FFT of `n` samples: `fft_sub`'s one or
+/// two steps, or the global radix-2 passes, then the post-twiddle.
+pub fn fft_passes(n: usize) -> usize {
+    match shared_split(n / 2) {
+        Some((_, 1)) => 2,
+        Some(_) => 3,
+        None => (n / 2).trailing_zeros() as usize + 1,
+    }
 }
 
 /// Uniforms of `spectrum_magnitude`.
@@ -95,6 +158,40 @@ pub struct SelectParams {
     pub _pad: [u32; 2],
 }
 
+/// Uniforms of `speed_refine`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SpeedParams {
+    pub n_records: u32,
+    pub groups_x: u32,
+    pub n_lines: u32,
+    pub n_strong: u32,
+    pub weights: [f32; 4],
+}
+
+/// A magnitude row of `speed_refine`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SpeedRecordGpu {
+    pub base: u32,
+    pub len: u32,
+    pub n_steps: u32,
+    pub _pad: u32,
+}
+
+/// A line of `speed_refine`: its bin at step i is whole + frac + i·(d_hi + d_lo).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SpeedLineGpu {
+    pub whole: i32,
+    pub frac: f32,
+    pub d_hi: f32,
+    pub d_lo: f32,
+    pub smear_lo: i32,
+    pub smear_hi: i32,
+    pub _pad: [u32; 2],
+}
+
 /// One strided run of magnitudes whose `rank`-th smallest `floor_select` finds.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
@@ -110,8 +207,10 @@ pub(super) struct RecordPipelines {
     load: wgpu::ComputePipeline,
     pub(super) pass: wgpu::ComputePipeline,
     pub(super) post: wgpu::ComputePipeline,
+    sub: wgpu::ComputePipeline,
     pub(super) magnitude: wgpu::ComputePipeline,
     pub(super) select: wgpu::ComputePipeline,
+    speed: wgpu::ComputePipeline,
     pub(super) envelope: EnvelopePipelines,
     /// Window and twiddles of the last record length, kept for the next call.
     tables: Mutex<Option<Arc<LengthTables>>>,
@@ -123,8 +222,10 @@ impl RecordPipelines {
             load: pipeline("fft_load", FFT_LOAD_WGSL),
             pass: pipeline("fft_pass", FFT_PASS_WGSL),
             post: pipeline("fft_post", FFT_POST_WGSL),
+            sub: pipeline("fft_sub", FFT_SUB_WGSL),
             magnitude: pipeline("spectrum_magnitude", SPECTRUM_MAGNITUDE_WGSL),
             select: pipeline("floor_select", FLOOR_SELECT_WGSL),
+            speed: pipeline("speed_refine", SPEED_REFINE_WGSL),
             envelope: EnvelopePipelines::new(&pipeline),
             tables: Mutex::new(None),
         }
@@ -150,8 +251,10 @@ pub struct RecordTimings {
     pub band_search: Duration,
     pub alr: Duration,
     pub readback: Duration,
-    /// Smear test, speed refinement and bands on the host, from the bins read back.
-    pub host_speed: Duration,
+    /// The smear test and the speed refinement on the device.
+    pub speed: Duration,
+    /// The bands on the host, from the speeds and floors read back.
+    pub host_bands: Duration,
     /// The envelope witness: its bands' inverse FFTs, envelopes, real FFTs, floors and
     /// lines on the device (and the host's choice of bins and orders, from the carrier).
     pub envelope: Duration,
@@ -175,7 +278,8 @@ impl RecordTimings {
         self.band_search += o.band_search;
         self.alr += o.alr;
         self.readback += o.readback;
-        self.host_speed += o.host_speed;
+        self.speed += o.speed;
+        self.host_bands += o.host_bands;
         self.envelope += o.envelope;
         self.cpu_records_time += o.cpu_records_time;
         self.cpu_records += o.cpu_records;
@@ -195,6 +299,40 @@ struct DeviceRecord {
     top: usize,
 }
 
+/// How [`GpuBackend::measure_records_with`] submits the device's work.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Submission {
+    /// Each stage waited for, one chunk at a time: its wall time is its device time.
+    Timed,
+    /// Pipelined chunks, each in its own buffers: while the host copies chunk k up, the
+    /// device works through chunk k − 1's first stages and chunk k − 2's measures; the
+    /// host waits only for readbacks, each for its own submission.
+    Overlapped,
+}
+
+/// A chunk on the device, up to its first readback.
+struct Launched {
+    bins: wgpu::Buffer,
+    magnitude: wgpu::Buffer,
+    read: PendingRead,
+    half: usize,
+    row_len: usize,
+    /// Floor selections (records × regions).
+    n_items: usize,
+    speed_words: usize,
+}
+
+/// A chunk on the device past its first readback, until its measures are back.
+struct Measuring {
+    after: Vec<AfterSpectrum>,
+    read: PendingRead,
+    envelope: EnvelopeRun,
+    measure_bytes: usize,
+    alr_bytes: usize,
+    /// Lines per measured record.
+    n_lines: usize,
+}
+
 /// What the host made of a record after the first readback.
 enum AfterSpectrum {
     Done(Measured),
@@ -204,12 +342,6 @@ enum AfterSpectrum {
         carrier_hz: f64,
         tracking: TrackInfo,
     },
-}
-
-/// Where a record's first readback sits in the staging bytes.
-struct Windows {
-    /// (first bin, bins) of each reference-line window, and its byte offset.
-    spans: Vec<(usize, usize, usize)>,
 }
 
 fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
@@ -234,7 +366,8 @@ fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
 }
 
 impl GpuBackend {
-    /// [`Backend::measure_records`] with the time of each stage.
+    /// [`Backend::measure_records`] with the time of each stage: every stage is waited for
+    /// (no overlap), so that its wall time is its device time.
     pub fn measure_records_timed(
         &self,
         plan: &Plan,
@@ -242,6 +375,28 @@ impl GpuBackend {
         records: &[RawRecord],
         baseline: Option<&[LineMeasure]>,
     ) -> Result<(Vec<Measured>, RecordTimings)> {
+        self.measure_records_with(
+            plan,
+            sample_rate_hz,
+            records,
+            baseline,
+            Submission::Timed,
+            None,
+        )
+    }
+
+    /// [`Backend::measure_records`], submitted as `submission` asks, in chunks of at most
+    /// `chunk_records` records (and of what fits the device's chunk budget).
+    pub fn measure_records_with(
+        &self,
+        plan: &Plan,
+        sample_rate_hz: f64,
+        records: &[RawRecord],
+        baseline: Option<&[LineMeasure]>,
+        submission: Submission,
+        chunk_records: Option<usize>,
+    ) -> Result<(Vec<Measured>, RecordTimings)> {
+        let wait = submission == Submission::Timed;
         let mut t = RecordTimings::default();
         let mut out: Vec<Option<Measured>> = vec![None; records.len()];
         let means: Vec<Option<f32>> = records
@@ -279,10 +434,44 @@ impl GpuBackend {
                 .collect();
             let tables = self.tables(n)?;
             let per_record = self.bytes_per_record(n, &on_device);
-            let limit = (CHUNK_BYTES.min(self.ctx.max_binding()) / per_record).max(1) as usize;
-            for chunk in on_device.chunks(limit) {
+            // Three chunks are on the device at once when they overlap.
+            let budget = CHUNK_BYTES / if wait { 1 } else { 3 };
+            let limit = (budget.min(self.ctx.max_binding()) / per_record).max(1) as usize;
+            let limit = limit.min(chunk_records.unwrap_or(usize::MAX)).max(1);
+            // Overlapped, each step launches chunk k (its upload's copy runs on the host
+            // while the device works through chunks k − 1 and k − 2), sends chunk k − 1 on
+            // from its first readback, and collects chunk k − 2's measures.
+            let mut launched: Option<(&[DeviceRecord], Launched)> = None;
+            let mut measuring: Option<(&[DeviceRecord], Measuring)> = None;
+            for chunk in on_device.chunks(limit).map(Some).chain([None, None]) {
                 let done = self.guarded(|| {
-                    self.run_records(plan, a.as_ref(), &tables, records, chunk, baseline, &mut t)
+                    let new = match chunk {
+                        Some(c) => {
+                            Some((c, self.launch(plan, &a, &tables, records, c, wait, &mut t)?))
+                        }
+                        None => None,
+                    };
+                    let ready = if wait {
+                        new
+                    } else {
+                        std::mem::replace(&mut launched, new)
+                    };
+                    let next = match ready {
+                        Some((c, l)) => Some((
+                            c,
+                            self.measure_chunk(plan, df, records, c, l, baseline, wait, &mut t)?,
+                        )),
+                        None => None,
+                    };
+                    let finished = if wait {
+                        next
+                    } else {
+                        std::mem::replace(&mut measuring, next)
+                    };
+                    match finished {
+                        Some((c, m)) => self.collect(c, m, baseline, &mut t),
+                        None => Ok(Vec::new()),
+                    }
                 })?;
                 for (i, m) in done {
                     match m {
@@ -290,7 +479,7 @@ impl GpuBackend {
                         None => to_cpu.push(i),
                     }
                 }
-                t.device_records += chunk.len();
+                t.device_records += chunk.map_or(0, |c| c.len());
             }
         }
         if !to_cpu.is_empty() {
@@ -349,6 +538,17 @@ impl GpuBackend {
         Ok(t)
     }
 
+    /// An uninitialised device buffer of `size` bytes (16 at least: bindings cannot be
+    /// empty).
+    fn work_buffer(&self, label: &str, size: usize, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (size as u64).max(16),
+            usage,
+            mapped_at_creation: false,
+        })
+    }
+
     pub(super) fn uniform<T: bytemuck::Pod>(&self, value: &T) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
         self.ctx
@@ -365,6 +565,7 @@ impl GpuBackend {
     pub(super) fn submit_passes(
         &self,
         passes: &[(&wgpu::ComputePipeline, &wgpu::BindGroup, (u32, u32))],
+        wait: bool,
         before: impl FnOnce(&mut wgpu::CommandEncoder),
     ) -> Result<Duration> {
         let t0 = Instant::now();
@@ -382,7 +583,9 @@ impl GpuBackend {
             }
         }
         self.ctx.queue.submit([encoder.finish()]);
-        self.wait()?;
+        if wait {
+            self.wait()?;
+        }
         Ok(t0.elapsed())
     }
 
@@ -392,6 +595,7 @@ impl GpuBackend {
         &self,
         magnitude: &wgpu::Buffer,
         items: &[SelectItem],
+        wait: bool,
         t: &mut RecordTimings,
     ) -> Result<wgpu::Buffer> {
         let selected = self.output("selected", (items.len() * 4) as u64);
@@ -408,7 +612,8 @@ impl GpuBackend {
                 &self.record.select,
                 &[&params, magnitude, &items_buf, &selected],
             );
-            t.floors += self.submit_passes(&[(&self.record.select, &group, (sx, sy))], |_| {})?;
+            t.floors +=
+                self.submit_passes(&[(&self.record.select, &group, (sx, sy))], wait, |_| {})?;
         }
         Ok(selected)
     }
@@ -416,6 +621,11 @@ impl GpuBackend {
     /// The device's windowed real FFT (mean removed, periodic Hann, unscaled) of records
     /// of one power-of-two length: bins 0..=n/2 of each, as the CPU's analyzer gives them.
     pub fn transform(&self, records: &[&[f32]]) -> Result<Vec<Vec<Complex32>>> {
+        self.transform_on(records, false)
+    }
+
+    /// [`Self::transform`] in workgroup memory, or (`global`) in global-memory passes.
+    fn transform_on(&self, records: &[&[f32]], global: bool) -> Result<Vec<Vec<Complex32>>> {
         let Some(n) = records.first().map(|r| r.len()) else {
             return Ok(Vec::new());
         };
@@ -429,8 +639,15 @@ impl GpuBackend {
             .iter()
             .map(|r| (*r, (spectrum::sum(r) / n as f64) as f32))
             .collect();
-        let bins =
-            self.guarded(|| self.fft_rows(&tables, &inputs, &mut RecordTimings::default()))?;
+        let bins = self.guarded(|| {
+            self.fft_rows(
+                &tables,
+                &inputs,
+                global,
+                true,
+                &mut RecordTimings::default(),
+            )
+        })?;
         let size = (records.len() * (n / 2 + 1) * 8) as u64;
         let bytes = self.read_copies(&[(&bins, 0, size)])?;
         Ok(pods::<[f32; 2]>(&bytes)
@@ -445,9 +662,10 @@ impl GpuBackend {
         &self,
         tables: &LengthTables,
         inputs: &[(&[f32], f32)],
+        global: bool,
+        wait: bool,
         t: &mut RecordTimings,
     ) -> Result<wgpu::Buffer> {
-        let device = &self.ctx.device;
         let queue = &self.ctx.queue;
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let n = tables.n;
@@ -460,17 +678,7 @@ impl GpuBackend {
                 "{rows} records of {n} samples do not fit one binding"
             )));
         }
-        let work_usage = wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_DST
-            | wgpu::BufferUsages::COPY_SRC;
-        let buffer = |label: &str, size: usize| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (size as u64).max(16),
-                usage: work_usage,
-                mapped_at_creation: false,
-            })
-        };
+        let buffer = |label: &str, size: usize| self.work_buffer(label, size, WORK_USAGE);
 
         // Upload: the raw samples, once, into the buffer the FFT then works in.
         let t0 = Instant::now();
@@ -481,112 +689,177 @@ impl GpuBackend {
         let means: Vec<f32> = inputs.iter().map(|r| r.1).collect();
         let means = self.storage("means", bytemuck::cast_slice(&means));
         queue.submit([]);
-        self.wait()?;
+        if wait {
+            self.wait()?;
+        }
         t.upload += t0.elapsed();
         t.bytes_up += (rows * n * 4 + rows * 4) as u64;
 
-        // FFT: the fused load and first pass, log2(n/2) - 1 passes, the post-twiddle.
-        let work_b = buffer("fft work", rows * half * 8);
         let bins = buffer("bins", rows * (half + 1) * 8);
-        let stages = half.trailing_zeros();
-        let butterflies = (rows * half / 2) as u32;
-        let (bx, by, b_stride) = grid_of(butterflies, RECORD_WORKGROUP, max_dim);
-        let fft_params = |stage: u32, row_stride: u32| FftParams {
-            n_records: rows as u32,
-            half: half as u32,
-            stage,
-            row_stride,
-        };
-        let mut groups = Vec::new();
-        let p0 = self.uniform(&fft_params(0, b_stride));
-        groups.push(self.bind(
-            &self.record.load,
-            &[
-                &p0,
-                &work_a,
-                &tables.window,
-                &means,
+        let work_b = buffer("fft work", rows * half * 8);
+        let (mut passes, z) = match shared_split(half).filter(|_| !global) {
+            Some(split) => self.fft_shared_passes(
+                rows,
+                split,
                 &tables.twiddles,
+                Some((&tables.window, &means)),
+                &work_a,
                 &work_b,
-            ],
-        ));
-        let stage_params: Vec<wgpu::Buffer> = (1..stages)
-            .map(|s| self.uniform(&fft_params(s, b_stride)))
-            .collect();
-        for (s, p) in (1..stages).zip(&stage_params) {
-            let (src, dst) = if !s.is_multiple_of(2) {
-                (&work_b, &work_a)
-            } else {
-                (&work_a, &work_b)
-            };
-            groups.push(self.bind(&self.record.pass, &[p, &tables.twiddles, src, dst]));
-        }
-        // Stage t writes B when t is even: the last, stages - 1, ends in B for odd stages.
-        let z = if stages.is_multiple_of(2) {
-            &work_a
-        } else {
-            &work_b
+            ),
+            None => self.fft_global_passes(tables, rows, &work_a, &means, &work_b),
         };
+        // The post-twiddle, from the complex FFT in natural order to the bins.
         let n_bins = (rows * (half + 1)) as u32;
         let (px, py, p_stride) = grid_of(n_bins, RECORD_WORKGROUP, max_dim);
-        let post_params = self.uniform(&fft_params(0, p_stride));
+        let post_params = self.uniform(&FftParams {
+            n_records: rows as u32,
+            half: half as u32,
+            stage: 0,
+            row_stride: p_stride,
+        });
         let post_group = self.bind(
             &self.record.post,
             &[&post_params, &tables.twiddles, z, &bins],
         );
-        let mut passes: Vec<_> = groups
-            .iter()
-            .enumerate()
-            .map(|(i, g)| {
-                let pipeline = if i == 0 {
-                    &self.record.load
-                } else {
-                    &self.record.pass
-                };
-                (pipeline, g, (bx, by))
-            })
-            .collect();
-        passes.push((&self.record.post, &post_group, (px, py)));
-        t.fft += self.submit_passes(&passes, |_| {})?;
+        passes.push((&self.record.post, post_group, (px, py)));
+        let passes: Vec<_> = passes.iter().map(|(p, g, d)| (*p, g, *d)).collect();
+        t.fft += self.submit_passes(&passes, wait, |_| {})?;
         Ok(bins)
     }
 
-    /// One chunk of records of one length through the device and the host's stages.
-    /// `(index, None)` sends a record to the CPU.
+    /// A batched complex FFT of `n1·n2` points per row in workgroup memory (`fft_sub`),
+    /// `twiddles` those of a real FFT of twice that: step A (N1-point sub-transforms, with
+    /// the twiddles and, given `load` = (window, means), the load from real samples fused
+    /// in) and, past 2048 points, step B (N2-point sub-transforms). From `work_a`; returns
+    /// the buffer the result lands in.
+    pub(super) fn fft_shared_passes<'s, 'b>(
+        &'s self,
+        rows: usize,
+        (n1, n2): (usize, usize),
+        twiddles: &'b wgpu::Buffer,
+        load: Option<(&'b wgpu::Buffer, &'b wgpu::Buffer)>,
+        work_a: &'b wgpu::Buffer,
+        work_b: &'b wgpu::Buffer,
+    ) -> (Vec<FftPass<'s>>, &'b wgpu::Buffer) {
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let half = n1 * n2;
+        // Without a load the kernel reads neither window nor means: any buffer binds.
+        let (window, means) = load.unwrap_or((twiddles, twiddles));
+        let step = |len: usize, n_cols: usize, strides: [usize; 4], first: bool, from, to| {
+            let columns = (SHARED_POINTS / len).max(1);
+            let groups = (rows * n_cols).div_ceil(columns) as u32;
+            let (gx, gy, _) = grid_of(groups, 1, max_dim);
+            let params = self.uniform(&FftSubParams {
+                n_records: rows as u32,
+                half: half as u32,
+                log2_len: len.trailing_zeros(),
+                columns: columns as u32,
+                n_cols: n_cols as u32,
+                in_col: strides[0] as u32,
+                in_elem: strides[1] as u32,
+                out_col: strides[2] as u32,
+                out_elem: strides[3] as u32,
+                load: (first && load.is_some()) as u32,
+                twiddle: (first && n2 > 1) as u32,
+                groups_x: gx,
+            });
+            let group = self.bind(
+                &self.record.sub,
+                &[&params, from, window, means, twiddles, to],
+            );
+            (&self.record.sub, group, (gx, gy))
+        };
+        if n2 == 1 {
+            // One sub-transform per record, element i at i.
+            let a = step(n1, 1, [0, 1, 0, 1], true, work_a, work_b);
+            return (vec![a], work_b);
+        }
+        // Step A: column j2, element j1 at N2·j1 + j2, out Y[k1·N2 + j2]; step B: column k1,
+        // element j2 at k1·N2 + j2, out X[k1 + N1·k2].
+        let a = step(n1, n2, [1, n2, 1, n2], true, work_a, work_b);
+        let b = step(n2, n1, [n2, 1, 1, n1], false, work_b, work_a);
+        (vec![a, b], work_a)
+    }
+
+    /// The half-length complex FFT as radix-2 Stockham passes in global memory (records of
+    /// more than 2^22 points): the fused load and first pass, then log2(M) − 1 passes.
+    fn fft_global_passes<'a>(
+        &'a self,
+        tables: &'a LengthTables,
+        rows: usize,
+        work_a: &'a wgpu::Buffer,
+        means: &'a wgpu::Buffer,
+        work_b: &'a wgpu::Buffer,
+    ) -> (Vec<FftPass<'a>>, &'a wgpu::Buffer) {
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let half = tables.n / 2;
+        let stages = half.trailing_zeros();
+        let butterflies = (rows * half / 2) as u32;
+        let (bx, by, b_stride) = grid_of(butterflies, RECORD_WORKGROUP, max_dim);
+        let params = |stage: u32| {
+            self.uniform(&FftParams {
+                n_records: rows as u32,
+                half: half as u32,
+                stage,
+                row_stride: b_stride,
+            })
+        };
+        let load = self.bind(
+            &self.record.load,
+            &[
+                &params(0),
+                work_a,
+                &tables.window,
+                means,
+                &tables.twiddles,
+                work_b,
+            ],
+        );
+        let mut passes = vec![(&self.record.load, load, (bx, by))];
+        for s in 1..stages {
+            let (src, dst) = if !s.is_multiple_of(2) {
+                (work_b, work_a)
+            } else {
+                (work_a, work_b)
+            };
+            let group = self.bind(&self.record.pass, &[&params(s), &tables.twiddles, src, dst]);
+            passes.push((&self.record.pass, group, (bx, by)));
+        }
+        // Stage t writes B when t is even: the last, stages - 1, ends in B for odd stages.
+        let z = if stages.is_multiple_of(2) {
+            work_a
+        } else {
+            work_b
+        };
+        (passes, z)
+    }
+
+    /// Sends one chunk of records of one length up and through the device's stages to the
+    /// speeds, and asks for their first readback; waits for nothing unless `wait`.
     #[allow(clippy::too_many_arguments)]
-    fn run_records(
+    fn launch(
         &self,
         plan: &Plan,
         analyzer: &crate::method::spectrum::SpectrumAnalyzer,
         tables: &LengthTables,
         records: &[RawRecord],
         chunk: &[DeviceRecord],
-        baseline: Option<&[LineMeasure]>,
+        wait: bool,
         t: &mut RecordTimings,
-    ) -> Result<Vec<(usize, Option<Measured>)>> {
-        let device = &self.ctx.device;
+    ) -> Result<Launched> {
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let n = tables.n;
         let half = n / 2;
         let rows = chunk.len();
         let row_len = chunk.iter().map(|r| r.top + 1).max().unwrap_or(1);
         let df = analyzer.df();
-        let work_usage = wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_DST
-            | wgpu::BufferUsages::COPY_SRC;
-        let buffer = |label: &str, size: usize, usage| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (size as u64).max(16),
-                usage,
-                mapped_at_creation: false,
-            })
-        };
+        let work_usage = WORK_USAGE;
+        let buffer = |label: &str, size: usize, usage| self.work_buffer(label, size, usage);
         let inputs: Vec<(&[f32], f32)> = chunk
             .iter()
             .map(|r| (records[r.index].samples, r.mean))
             .collect();
-        let bins = self.fft_rows(tables, &inputs, t)?;
+        let bins = self.fft_rows(tables, &inputs, false, wait, t)?;
 
         // The amplitude spectrum, and whether each record has any vibration.
         let magnitude = buffer(
@@ -609,10 +882,11 @@ impl GpuBackend {
             &self.record.magnitude,
             &[&mag_params, &bins, &magnitude, &nonzero],
         );
-        t.spectrum += self
-            .submit_passes(&[(&self.record.magnitude, &mag_group, (mx, my))], |e| {
-                e.clear_buffer(&nonzero, 0, None)
-            })?;
+        t.spectrum += self.submit_passes(
+            &[(&self.record.magnitude, &mag_group, (mx, my))],
+            wait,
+            |e| e.clear_buffer(&nonzero, 0, None),
+        )?;
 
         // Floors: per record and region, the quantile of the (subsampled) region's power.
         let comb = &plan.config.comb;
@@ -630,46 +904,79 @@ impl GpuBackend {
                 });
             }
         }
-        let selected = self.select(&magnitude, &items, t)?;
+        let selected = self.select(&magnitude, &items, wait, t)?;
 
-        // Readback 1: flags, floors and the bins around each reference line.
-        let t0 = Instant::now();
-        let mut copies: Vec<(&wgpu::Buffer, u64, u64)> = vec![
-            (&nonzero, 0, (rows * 4) as u64),
-            (&selected, 0, (items.len() * 4) as u64),
-        ];
-        let mut at = rows * 4 + items.len() * 4;
-        let windows: Vec<Windows> = chunk
+        // The smear test and the speed refinement, on the magnitude rows.
+        let speed_rows: Vec<SpeedRow> = chunk
             .iter()
             .enumerate()
-            .map(|(row, r)| {
-                let spans = plan
-                    .reference_lines
-                    .iter()
-                    .map(|&(order, _)| {
-                        let (lo, len) = reference_window(order, r.fc_given, df, tol(plan), r.top);
-                        copies.push((
-                            &magnitude,
-                            ((row * row_len + lo) * 4) as u64,
-                            (len * 4) as u64,
-                        ));
-                        at += len * 4;
-                        (lo, len, at - len * 4)
-                    })
-                    .collect();
-                Windows { spans }
+            .map(|(row, r)| SpeedRow {
+                base: row * row_len,
+                len: r.top + 1,
+                fc_given: r.fc_given,
             })
             .collect();
-        let bytes = self.read_copies(&copies)?;
+        let (speeds, speed_words) =
+            self.refine_speeds(plan, df, &magnitude, &speed_rows, wait, t)?;
+
+        // Readback 1, asked for: flags, floors and speeds, a few words per record.
+        let read = self.start_read(&[
+            (&nonzero, 0, (rows * 4) as u64),
+            (&selected, 0, (items.len() * 4) as u64),
+            (&speeds, 0, (rows * speed_words * 4) as u64),
+        ])?;
+        Ok(Launched {
+            bins,
+            magnitude,
+            read,
+            half,
+            row_len,
+            n_items: items.len(),
+            speed_words,
+        })
+    }
+
+    /// Sends a launched chunk on: its first readback, the host's bands, then the band
+    /// search, the ALR and the envelope on the device, and asks for the measures' readback.
+    #[allow(clippy::too_many_arguments)]
+    fn measure_chunk(
+        &self,
+        plan: &Plan,
+        df: f64,
+        records: &[RawRecord],
+        chunk: &[DeviceRecord],
+        launched: Launched,
+        baseline: Option<&[LineMeasure]>,
+        wait: bool,
+        t: &mut RecordTimings,
+    ) -> Result<Measuring> {
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let rows = chunk.len();
+        let Launched {
+            bins,
+            magnitude,
+            read,
+            half,
+            row_len,
+            n_items: n_floor_items,
+            speed_words,
+        } = launched;
+        let comb = &plan.config.comb;
+        let n_regions = plan.regions.len();
+        let work_usage = WORK_USAGE;
+        let buffer = |label: &str, size: usize, usage| self.work_buffer(label, size, usage);
+        let t0 = Instant::now();
+        let bytes = self.finish_read(read)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
         let flags: Vec<u32> = pods(&bytes[..rows * 4]);
-        let kth: Vec<f32> = pods(&bytes[rows * 4..rows * 4 + items.len() * 4]);
+        let kth: Vec<f32> = pods(&bytes[rows * 4..rows * 4 + n_floor_items * 4]);
+        let words: Vec<u32> = pods(&bytes[rows * 4 + n_floor_items * 4..]);
 
-        // Host: smear test, floors, speed and bands, from those bins.
+        // Host: the speed's last step and the bands, from the floors and the speeds.
         let t0 = Instant::now();
         let after: Vec<AfterSpectrum> = chunk
-            .par_iter()
+            .iter()
             .enumerate()
             .map(|(row, r)| {
                 if flags[row] == 0 {
@@ -677,30 +984,21 @@ impl GpuBackend {
                         Err("the record is constant (no vibration)".into()),
                     );
                 }
-                let mut spectrum = Spectrum {
-                    magnitude: vec![0.0; r.top + 1],
-                    df,
-                };
-                for &(lo, len, offset) in &windows[row].spans {
-                    let values: Vec<f32> = pods(&bytes[offset..offset + len * 4]);
-                    for (m, v) in spectrum.magnitude[lo..lo + len].iter_mut().zip(values) {
-                        *m = v as f64;
-                    }
-                }
                 let floors: Vec<f64> = kth[row * n_regions..(row + 1) * n_regions]
                     .iter()
                     .map(|&m| comb.floor_power_from_quantile(m as f64 * m as f64))
                     .collect();
-                after_spectrum(
+                let found = DeviceSpeed::decode(
                     plan,
-                    &spectrum,
-                    &floors,
+                    df,
                     r.fc_given,
-                    records[r.index].input_rpm,
-                )
+                    &words[row * speed_words..(row + 1) * speed_words],
+                    &floors,
+                );
+                after_spectrum(plan, found, &floors, df, r.top, records[r.index].input_rpm)
             })
             .collect();
-        t.host_speed += t0.elapsed();
+        t.host_bands += t0.elapsed();
 
         // Band search and ALR on the device, over the magnitude rows still there.
         let measured: Vec<usize> = (0..rows)
@@ -747,7 +1045,7 @@ impl GpuBackend {
             let bands_buf = self.storage("bands", bytemuck::cast_slice(&bands_gpu));
             t.bytes_up += (n_items * std::mem::size_of::<BandGpu>()) as u64;
             let group = self.bind(&self.comb, &[&params, &magnitude, &bands_buf, &measures]);
-            t.band_search += self.submit_passes(&[(&self.comb, &group, (cx, cy))], |_| {})?;
+            t.band_search += self.submit_passes(&[(&self.comb, &group, (cx, cy))], wait, |_| {})?;
             if let Some(baseline) = baseline {
                 let ranges = plan.fault_ranges();
                 let n = (measured.len() * 3) as u32;
@@ -770,7 +1068,7 @@ impl GpuBackend {
                 let base: Vec<MeasureGpu> = baseline.iter().map(to_gpu).collect();
                 let base = self.storage("baseline", bytemuck::cast_slice(&base));
                 let group = self.bind(&self.alr, &[&params, &measures, &base, &alrs]);
-                t.alr += self.submit_passes(&[(&self.alr, &group, (ax, ay))], |_| {})?;
+                t.alr += self.submit_passes(&[(&self.alr, &group, (ax, ay))], wait, |_| {})?;
             }
         }
 
@@ -783,11 +1081,10 @@ impl GpuBackend {
                 _ => None,
             })
             .collect();
-        let envelope = self.envelope(plan, &bins, half + 1, df, &carriers, t)?;
+        let envelope = self.envelope(plan, &bins, half + 1, df, &carriers, wait, t)?;
         t.envelope += t0.elapsed();
 
-        // Readback 2: the measures, the ALRs and the envelope lines.
-        let t0 = Instant::now();
+        // Readback 2, asked for: the measures, the ALRs and the envelope lines.
         let measure_bytes = n_items * std::mem::size_of::<MeasureGpu>();
         let alr_bytes = if baseline.is_some() {
             measured.len() * 3 * std::mem::size_of::<AlrGpu>()
@@ -801,7 +1098,38 @@ impl GpuBackend {
         let envelope_copies = envelope.copies();
         t.bytes_down_envelope += envelope_copies.iter().map(|c| c.2).sum::<u64>();
         copies.extend(envelope_copies);
-        let bytes = self.read_copies(&copies)?;
+        let read = self.start_read(&copies)?;
+        drop(copies);
+        Ok(Measuring {
+            after,
+            read,
+            envelope,
+            measure_bytes,
+            alr_bytes,
+            n_lines: lines,
+        })
+    }
+
+    /// A chunk's measures, from its second readback. `(index, None)` sends a record to the
+    /// CPU.
+    fn collect(
+        &self,
+        chunk: &[DeviceRecord],
+        measuring: Measuring,
+        baseline: Option<&[LineMeasure]>,
+        t: &mut RecordTimings,
+    ) -> Result<Vec<(usize, Option<Measured>)>> {
+        let Measuring {
+            after,
+            read,
+            envelope,
+            measure_bytes,
+            alr_bytes,
+            n_lines: lines,
+        } = measuring;
+        let rows = chunk.len();
+        let t0 = Instant::now();
+        let bytes = self.finish_read(read)?;
         t.readback += t0.elapsed();
         t.bytes_down += bytes.len() as u64;
         let lines_back: Vec<LineMeasure> = pods::<MeasureGpu>(&bytes[..measure_bytes])
@@ -862,45 +1190,194 @@ fn tol(plan: &Plan) -> f64 {
     plan.config.speed.tolerance
 }
 
-/// The bins around a reference line that the smear test and the speed refinement read: the
-/// speed's tolerance, the ±8-bin window around the peak, and the interpolation's neighbours.
-fn reference_window(order: f64, fc: f64, df: f64, tol: f64, top: usize) -> (usize, usize) {
-    let centre = (order * fc / df).round() as isize;
-    let reach = (tol * order * fc / df).ceil() as isize + 12;
-    let lo = (centre - reach).clamp(0, top as isize) as usize;
-    let hi = (centre + reach).clamp(0, top as isize) as usize;
-    (lo, hi - lo + 1)
+/// What the device found of one record's speed: the smear test's verdict and, unless no
+/// reference line stood out, the refined speed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DeviceSpeed {
+    pub smeared: bool,
+    pub speed: Option<SpeedEstimate>,
 }
 
-/// Steps 1 to 4 of the CPU's `prepare` for an untracked record, on the host: the smear test,
-/// the speed refinement and the bands, from the reference-line bins and the floors.
+impl DeviceSpeed {
+    /// The CPU's `refine_carrier_hz` and `line_is_smeared` from `speed_refine`'s words: the
+    /// device chose the scale and each line's peak bin; the host interpolates and weighs
+    /// the peaks in f64, as the CPU does, and compares the smear energies.
+    fn decode(plan: &Plan, df: f64, fc_given: f64, words: &[u32], floors: &[f64]) -> Self {
+        let (lobes, windows) = (
+            f32::from_bits(words[1]) as f64,
+            f32::from_bits(words[2]) as f64,
+        );
+        let smeared = windows > 0.0 && lobes < 0.7 * windows;
+        let floor = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
+        let reference = &plan.reference_lines;
+        let speed = SpeedSearch::new(reference, fc_given, tol(plan), df).and_then(|_| {
+            let peaks = words[4..].chunks_exact(4).map(|w| {
+                (w[0] != u32::MAX).then(|| {
+                    let [a, b, c] = [w[1], w[2], w[3]].map(|v| f32::from_bits(v) as f64);
+                    (parabolic_peak(w[0] as usize, a, b, c), b)
+                })
+            });
+            carrier_from_peaks(reference, peaks, df, floor)
+        });
+        DeviceSpeed { smeared, speed }
+    }
+}
+
+/// A magnitude row for `speed_refine`: where it starts, its length and the given speed.
+pub(super) struct SpeedRow {
+    base: usize,
+    len: usize,
+    fc_given: f64,
+}
+
+/// `d` rounded down to `bits` significant bits (so that i·d is exact in f32 for |i| <
+/// 2^(24 − bits)), and the rest.
+fn split_step(d: f64, bits: u32) -> (f32, f32) {
+    if d <= 0.0 || !d.is_finite() {
+        return (0.0, d as f32);
+    }
+    let quantum = 2f64.powi(d.log2().floor() as i32 - bits as i32 + 1);
+    let hi = (d / quantum).floor() * quantum;
+    (hi as f32, (d - hi) as f32)
+}
+
+impl GpuBackend {
+    /// Runs `speed_refine` over magnitude rows: a buffer of `words` u32 per row.
+    fn refine_speeds(
+        &self,
+        plan: &Plan,
+        df: f64,
+        magnitude: &wgpu::Buffer,
+        rows: &[SpeedRow],
+        wait: bool,
+        t: &mut RecordTimings,
+    ) -> Result<(wgpu::Buffer, usize)> {
+        let reference = &plan.reference_lines;
+        let words = 4 + 4 * reference.len();
+        let speeds = self.output("speeds", (rows.len() * words * 4) as u64);
+        let tol = tol(plan);
+        let mut records = Vec::with_capacity(rows.len());
+        let mut lines = Vec::new();
+        let mut weights = [0f32; 4];
+        let mut n_strong = 0;
+        for r in rows {
+            let search = SpeedSearch::new(reference, r.fc_given, tol, df);
+            let n_steps = search.as_ref().map_or(0, |s| s.n_steps.max(0) as u64);
+            records.push(SpeedRecordGpu {
+                base: r.base as u32,
+                len: r.len as u32,
+                n_steps: n_steps as u32,
+                _pad: 0,
+            });
+            let bits = 24u32.saturating_sub(64 - n_steps.leading_zeros()).max(1);
+            let strongest = search.as_ref().map_or(&[][..], |s| &s.strongest[..]);
+            n_strong = strongest.len();
+            for (k, &(_, w)) in strongest.iter().enumerate() {
+                weights[k] = w as f32;
+            }
+            let step = search.as_ref().map_or(0.0, |s| s.step);
+            for (i, &(order, _)) in reference.iter().chain(strongest).enumerate() {
+                let b0 = order * r.fc_given / df;
+                let (d_hi, d_lo) = split_step(order * r.fc_given * step / df, bits);
+                let (mut smear_lo, mut smear_hi) = (0, -1);
+                if i < reference.len() {
+                    let centre = b0.round() as i32;
+                    let reach = (tol * b0).ceil() as i32 + 2;
+                    (smear_lo, smear_hi) = (centre - reach, centre + reach);
+                }
+                lines.push(SpeedLineGpu {
+                    whole: b0.floor() as i32,
+                    frac: (b0 - b0.floor()) as f32,
+                    d_hi,
+                    d_lo,
+                    smear_lo,
+                    smear_hi,
+                    _pad: [0; 2],
+                });
+            }
+        }
+        if rows.is_empty() {
+            return Ok((speeds, words));
+        }
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let (gx, gy, _) = grid_of(rows.len() as u32, 1, max_dim);
+        let params = self.uniform(&SpeedParams {
+            n_records: rows.len() as u32,
+            groups_x: gx,
+            n_lines: reference.len() as u32,
+            n_strong: n_strong as u32,
+            weights,
+        });
+        let records = self.storage("speed rows", bytemuck::cast_slice(&records));
+        let lines_buf = self.storage("speed lines", bytemuck::cast_slice(&lines));
+        t.bytes_up += (rows.len() * std::mem::size_of::<SpeedRecordGpu>()
+            + lines.len() * std::mem::size_of::<SpeedLineGpu>()) as u64;
+        let group = self.bind(
+            &self.record.speed,
+            &[&params, magnitude, &records, &lines_buf, &speeds],
+        );
+        t.speed += self.submit_passes(&[(&self.record.speed, &group, (gx, gy))], wait, |_| {})?;
+        Ok((speeds, words))
+    }
+
+    /// The device's smear test and speed refinement of amplitude spectra (f32 on the
+    /// device) at their given carrier speeds, each against the floors of its regions.
+    pub fn device_speeds(
+        &self,
+        plan: &Plan,
+        spectra: &[(&Spectrum, f64, &[f64])],
+    ) -> Result<Vec<DeviceSpeed>> {
+        let Some(df) = spectra.first().map(|s| s.0.df) else {
+            return Ok(Vec::new());
+        };
+        let mut flat = Vec::new();
+        let rows: Vec<SpeedRow> = spectra
+            .iter()
+            .map(|(s, fc_given, _)| {
+                let base = flat.len();
+                flat.extend(s.magnitude.iter().map(|&m| m as f32));
+                SpeedRow {
+                    base,
+                    len: s.magnitude.len(),
+                    fc_given: *fc_given,
+                }
+            })
+            .collect();
+        let magnitude = self.storage("magnitude", bytemuck::cast_slice(&flat));
+        let mut t = RecordTimings::default();
+        let (speeds, words) =
+            self.guarded(|| self.refine_speeds(plan, df, &magnitude, &rows, true, &mut t))?;
+        let back: Vec<u32> =
+            pods(&self.read_copies(&[(&speeds, 0, (rows.len() * words * 4) as u64)])?);
+        Ok(spectra
+            .iter()
+            .zip(back.chunks_exact(words))
+            .map(|((_, fc_given, floors), w)| DeviceSpeed::decode(plan, df, *fc_given, w, floors))
+            .collect())
+    }
+}
+
+/// Steps 1 to 4 of the CPU's `prepare` for an untracked record, after the device's smear
+/// test and speed: the bands, or the CPU for a smeared record under `auto`.
 fn after_spectrum(
     plan: &Plan,
-    spectrum: &Spectrum,
+    found: DeviceSpeed,
     floors: &[f64],
-    fc_given: f64,
+    df: f64,
+    top: usize,
     input_rpm: f64,
 ) -> AfterSpectrum {
-    if plan.config.tracking.mode == TrackingMode::Auto && line_is_smeared(plan, spectrum, fc_given)
-    {
+    if plan.config.tracking.mode == TrackingMode::Auto && found.smeared {
         return AfterSpectrum::ToCpu;
     }
-    let tol = tol(plan);
-    let floor_amplitude = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
-    let Some(speed) = refine_carrier_hz(
-        spectrum,
-        &plan.reference_lines,
-        fc_given,
-        tol,
-        floor_amplitude,
-    ) else {
+    let Some(speed) = found.speed else {
         return AfterSpectrum::Done(Err(format!(
             "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
-            tol * 100.0
+            tol(plan) * 100.0
         )));
     };
     let fc = speed.carrier_hz;
-    let bands = line_bands(plan, fc, spectrum.df, spectrum.magnitude.len() - 1, floors);
+    let bands = line_bands(plan, fc, df, top, floors);
     AfterSpectrum::Measure {
         bands,
         carrier_hz: fc,
@@ -949,18 +1426,67 @@ mod tests {
     use crate::backend::gpu::{AdapterChoice, GpuContext};
     use rand::{Rng, SeedableRng};
 
-    /// The device's floor selection gives exactly the CPU's quantile of the same strided runs
-    /// (subsampled, tied, empty and one-element runs included).
-    #[test]
-    fn floor_selection_is_the_cpu_quantile() {
+    /// The backend on any adapter (lavapipe in CI), or none, said so.
+    fn test_gpu() -> Option<GpuBackend> {
         let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
             crate::fleet::archive::tests::require::missing(
                 "gpu",
                 "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
             );
-            return;
+            return None;
         };
-        let gpu = GpuBackend::new(ctx).unwrap();
+        Some(GpuBackend::new(ctx).unwrap())
+    }
+
+    /// The FFT in workgroup memory (one step up to 2048 points, two beyond) and the global
+    /// radix-2 passes both give realfft's bins within 1e-5 of the record's peak.
+    #[test]
+    fn shared_and_global_ffts_match_realfft() {
+        let Some(gpu) = test_gpu() else { return };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for log2 in [2, 3, 9, 12, 13, 15] {
+            let n = 1usize << log2;
+            let records: Vec<Vec<f32>> = (0..3)
+                .map(|_| {
+                    let f: f32 = rng.gen_range(0.0..n as f32 / 2.0);
+                    (0..n)
+                        .map(|k| {
+                            1.5 + (f * k as f32 / n as f32 * std::f32::consts::TAU).sin()
+                                + rng.gen_range(-1.0..1.0)
+                        })
+                        .collect()
+                })
+                .collect();
+            let slices: Vec<&[f32]> = records.iter().map(|r| r.as_slice()).collect();
+            let analyzer = spectrum::SpectrumAnalyzer::new(n, 1000.0);
+            for global in [false, true] {
+                let dev = gpu.transform_on(&slices, global).unwrap();
+                for (r, d) in records.iter().zip(&dev) {
+                    analyzer.with_transform(r, |c| {
+                        let peak = c.iter().map(|b| b.norm()).fold(0.0, f32::max);
+                        let worst = c
+                            .iter()
+                            .zip(d)
+                            .map(|(a, b)| (a - b).norm())
+                            .fold(0.0, f32::max);
+                        assert!(
+                            worst <= 1e-5 * peak,
+                            "n = 2^{log2}, global {global}: {worst} of peak {peak}"
+                        );
+                    });
+                }
+            }
+        }
+        assert_eq!(fft_passes(1 << 20), 3);
+        assert_eq!(fft_passes(1 << 12), 2);
+        assert_eq!(fft_passes(1 << 24), 24);
+    }
+
+    /// The device's floor selection gives exactly the CPU's quantile of the same strided runs
+    /// (subsampled, tied, empty and one-element runs included).
+    #[test]
+    fn floor_selection_is_the_cpu_quantile() {
+        let Some(gpu) = test_gpu() else { return };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // Rayleigh-like magnitudes over six decades, with runs of repeated values.
         let magnitude: Vec<f32> = (0..200_000)
@@ -999,7 +1525,7 @@ mod tests {
         }
         let buffer = gpu.storage("magnitude", bytemuck::cast_slice(&magnitude));
         let selected = gpu
-            .select(&buffer, &items, &mut RecordTimings::default())
+            .select(&buffer, &items, true, &mut RecordTimings::default())
             .unwrap();
         let got: Vec<f32> = pods(
             &gpu.read_copies(&[(&selected, 0, items.len() as u64 * 4)])
