@@ -100,6 +100,7 @@ pub fn json_row(o: &RecordOutcome) -> Value {
                     json!({
                         "explained": round(f.explained.value, 6),
                         "unexplained": round(f.unexplained.value, 6),
+                        "residual": f.residual.map(|r| round(r, 6)),
                     })
                 })),
             );

@@ -15,8 +15,9 @@ use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
-    alr_term, combine_baseline, combine_witnesses, decide, evidence, pattern_fit,
-    place_among_shared, Alr, Basis, Decision, Evidence, Fit,
+    alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
+    observed_change, pattern_fit, place_among_shared, place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision,
+    Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;
@@ -550,7 +551,20 @@ pub(crate) fn judge(
         .into_iter()
         .map(|(i, mask)| (alr_term(&measures[i], &baseline_lines[i]), mask))
         .collect();
-    let fit = pattern_fit(&distinct);
+    let mut fit = pattern_fit(&distinct);
+    let pattern: Vec<PatternLine> = plan
+        .distinct_lines()
+        .into_iter()
+        .zip(plan.predicted_changes())
+        .map(|((i, _), (harmonic, predicted))| PatternLine {
+            change: observed_change(&measures[i], &baseline_lines[i]),
+            harmonic,
+            predicted: predicted.map(signed_amplitude),
+        })
+        .collect();
+    for (f, r) in fit.iter_mut().zip(magnitude_fit(&pattern)) {
+        f.residual = r;
+    }
     let (location, severity, confidence) = decide(&evidence, &shared_with, thresholds, alarms);
     let envelope = plan.envelope.witness(envelope_lines, baseline_envelope);
     // A verdict on exclusive comb lines accounts for the envelope orders its cross-terms reach.
@@ -574,8 +588,18 @@ pub(crate) fn judge(
         .iter()
         .filter(|f| plan.combs[f.index()].lines.is_empty())
         .fold(0u8, |m, f| m | (1 << f.index()));
+    let among_shared = place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms);
+    let location = place_by_magnitude_fit(among_shared, &fit.map(|f| f.residual));
+    // A hypothesis the fit names in place of another is graded by its own ALR score.
+    let severity = match location.fault() {
+        Some(f) if location != decision.location => evidence[f.index()]
+            .score
+            .map_or(decision.severity, |s| grade(s, thresholds.grades(f))),
+        _ => decision.severity,
+    };
     let decision = Decision {
-        location: place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms),
+        location,
+        severity,
         ..decision
     };
     Verdict {

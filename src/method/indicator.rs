@@ -160,6 +160,10 @@ pub struct Fit {
     pub explained: Alr,
     /// Eq 6 over the comb lines it does not predict: the change it leaves unexplained.
     pub unexplained: Alr,
+    /// The magnitude-pattern fit's residual ([`magnitude_fit`]): the share of the record's
+    /// change the hypothesis's predicted sizes of change leave unexplained; `None` when no
+    /// line changed.
+    pub residual: Option<f64>,
 }
 
 /// The [`Fit`] of each hypothesis from every distinct comb line's eq 6 term (`None` at the
@@ -170,7 +174,72 @@ pub fn pattern_fit(lines: &[(Option<f64>, u8)]) -> [Fit; 3] {
         Fit {
             explained: mean_of(lines.iter().filter(|l| predicted(l.1)).filter_map(|l| l.0)),
             unexplained: mean_of(lines.iter().filter(|l| !predicted(l.1)).filter_map(|l| l.0)),
+            residual: None,
         }
+    })
+}
+
+/// One distinct comb line as the magnitude-pattern fit sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PatternLine {
+    /// The record's change against the baseline, as a signed amplitude
+    /// `sgn(A² − B²)·√|A² − B²|` (a line at the floor counts 0); `None` at the floor in both.
+    pub change: Option<f64>,
+    /// The mesh harmonic the line belongs to: each harmonic gets its own scale, since the
+    /// transfer path's gain per harmonic is not the model's.
+    pub harmonic: u32,
+    /// Per hypothesis, the change eqs 1-5 predict there, in the same signed amplitude.
+    pub predicted: [f64; 3],
+}
+
+/// The signed amplitude of a power change, `sgn(p)·√|p|`: linear in a fault's depth where the
+/// fault adds a line.
+pub fn signed_amplitude(power_change: f64) -> f64 {
+    power_change.signum() * power_change.abs().sqrt()
+}
+
+/// A record's line change in the fit's terms (see [`PatternLine::change`]).
+pub fn observed_change(record: &LineMeasure, baseline: &LineMeasure) -> Option<f64> {
+    if !record.present() && !baseline.present() {
+        return None;
+    }
+    Some(signed_amplitude(
+        record.magnitude.powi(2) - baseline.magnitude.powi(2),
+    ))
+}
+
+/// The magnitude-pattern fit (issue #16): per hypothesis, the share of the record's change
+/// across the comb lines that its predicted pattern leaves unexplained, after the best
+/// non-negative scale per mesh harmonic (least squares). 0 is a perfect fit, 1 nothing
+/// explained; `None` when no line changed. Where the lines coincide the hypotheses still
+/// predict different sizes of change at each shared line, and this is what tells them apart.
+pub fn magnitude_fit(lines: &[PatternLine]) -> [Option<f64>; 3] {
+    let seen = || lines.iter().filter_map(|l| l.change.map(|c| (c, l)));
+    let total: f64 = seen().map(|(c, _)| c * c).sum();
+    let mut harmonics: Vec<u32> = lines.iter().map(|l| l.harmonic).collect();
+    harmonics.sort_unstable();
+    harmonics.dedup();
+    std::array::from_fn(|h| {
+        if !(total > 0.0) {
+            return None;
+        }
+        let explained: f64 = harmonics
+            .iter()
+            .map(|&j| {
+                let (xy, yy) = seen()
+                    .filter(|(_, l)| l.harmonic == j)
+                    .fold((0.0, 0.0), |(xy, yy), (c, l)| {
+                        (xy + c * l.predicted[h], yy + l.predicted[h].powi(2))
+                    });
+                // The least-squares scale s = xy/yy removes xy²/yy of the squared change.
+                if xy > 0.0 && yy > 0.0 {
+                    xy * xy / yy
+                } else {
+                    0.0
+                }
+            })
+            .sum();
+        Some((1.0 - explained / total).clamp(0.0, 1.0))
     })
 }
 
@@ -231,7 +300,8 @@ pub fn decide(
     )
 }
 
-fn grade(value: f64, grades: Grades) -> Severity {
+/// The paper's grading of a score: `≤ moderate` incipient, `< severe` moderate, else severe.
+pub fn grade(value: f64, grades: Grades) -> Severity {
     if value <= grades.moderate {
         Severity::Incipient
     } else if value < grades.severe {
@@ -528,6 +598,80 @@ pub fn place_among_shared(
         [] => decision.location,
         [one] => one.into(),
         [a, b, ..] => Location::either(a, b),
+    }
+}
+
+/// A residual at most this is a good fit: the hypothesis explains most of the change.
+pub const FIT_GOOD: f64 = 0.25;
+/// Between two, one is named when its residual is at most this share of the other's.
+pub const FIT_PAIR_SEPARATION: f64 = 0.4;
+/// A hypothesis the fit explains this well (residual at most) may replace a single name...
+pub const FIT_OVERRIDE: f64 = 0.1;
+/// ...when its residual is at most this share of the named one's (and half the third's).
+pub const FIT_OVERRIDE_SEPARATION: f64 = 0.25;
+/// A named hypothesis fitting worst, with both others fitting well and this far better,
+/// gives way to the two of them, between two.
+pub const FIT_OUT_SEPARATION: f64 = 0.5;
+
+/// How clearly the magnitude-pattern fit prefers its best hypothesis: `1 − best/runner-up`
+/// over the residuals, `None` without a fit.
+pub fn fit_confidence(residuals: &[Option<f64>; 3]) -> Option<f64> {
+    let mut r: Vec<f64> = residuals.iter().copied().collect::<Option<Vec<f64>>>()?;
+    r.sort_by(f64::total_cmp);
+    Some(if r[1] > 0.0 { 1.0 - r[0] / r[1] } else { 0.0 })
+}
+
+/// The magnitude-pattern fit's word on a fault's location (issue #16), after the witnesses
+/// and [`place_among_shared`]; `residuals` from [`magnitude_fit`]. Healthy stays healthy (the
+/// fit locates, it does not detect), and without a residual for every hypothesis the
+/// location stands. Otherwise, with the hypotheses ordered by residual:
+///
+/// - between two, the one that fits best is named when it fits well ([`FIT_GOOD`]) and its
+///   residual is at most [`FIT_PAIR_SEPARATION`] of the other's (the shared lines' sizes of
+///   change tell them apart where their frequencies do not);
+/// - a single name the fit explains best stands;
+/// - a hypothesis explained almost entirely ([`FIT_OVERRIDE`]), far better than the named one
+///   ([`FIT_OVERRIDE_SEPARATION`]) and than the third ([`FIT_OUT_SEPARATION`]) is named
+///   instead: the witnesses' scores were lifted by another fault's lines;
+/// - a name that fits worst, where both others fit well and far better
+///   ([`FIT_OUT_SEPARATION`]), gives way to those two, between two: a wrong name is worse than
+///   an honest "ring or sun".
+pub fn place_by_magnitude_fit(location: Location, residuals: &[Option<f64>; 3]) -> Location {
+    let Some(r) = residuals.iter().copied().collect::<Option<Vec<f64>>>() else {
+        return location;
+    };
+    let named: Vec<usize> = Fault::ALL
+        .iter()
+        .map(|f| f.index())
+        .filter(|&i| location.candidates() & (1 << i) != 0)
+        .collect();
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
+    let [b1, b2, b3] = order;
+    match named[..] {
+        [a, b] => {
+            let other = if b1 == a { b } else { a };
+            if (b1 == a || b1 == b) && r[b1] <= FIT_GOOD && r[b1] <= FIT_PAIR_SEPARATION * r[other]
+            {
+                Fault::ALL[b1].into()
+            } else {
+                location
+            }
+        }
+        [f] if f != b1 => {
+            let third = if b2 == f { b3 } else { b2 };
+            if r[b1] <= FIT_OVERRIDE
+                && r[b1] <= FIT_OVERRIDE_SEPARATION * r[f]
+                && r[b1] <= FIT_OUT_SEPARATION * r[third]
+            {
+                Fault::ALL[b1].into()
+            } else if f == b3 && r[b2] <= FIT_GOOD && r[b2] <= FIT_OUT_SEPARATION * r[f] {
+                Location::either(Fault::ALL[b1], Fault::ALL[b2])
+            } else {
+                location
+            }
+        }
+        _ => location,
     }
 }
 

@@ -639,6 +639,41 @@ impl Plan {
         by_key.into_values().collect()
     }
 
+    /// What eqs 1-5 predict at each distinct comb line (as [`Plan::distinct_lines`], same
+    /// order): the line's mesh harmonic and, per hypothesis (`Fault::index()`), the change of
+    /// the line's power a fault there makes, `|T_fault|² − |T_healthy|²` from the templates
+    /// (0 where the hypothesis predicts no line). The magnitude-pattern fit
+    /// (`indicator::magnitude_fit`) compares a record's change with these.
+    pub fn predicted_changes(&self) -> Vec<(u32, [f64; 3])> {
+        use std::collections::HashMap;
+        let power = |t: &crate::method::model::Template| -> HashMap<i64, (f64, u32)> {
+            t.lines
+                .iter()
+                .map(|l| (l.key, (l.magnitude().powi(2), l.harmonic)))
+                .collect()
+        };
+        let healthy = power(&self.templates.healthy);
+        let faults = self.templates.faults.each_ref().map(power);
+        let flat: Vec<&CombLine> = self.lines().collect();
+        self.distinct_lines()
+            .into_iter()
+            .map(|(i, _)| {
+                let key = flat[i].key;
+                let (h, j) = healthy.get(&key).copied().unwrap_or((0.0, 0));
+                let harmonic = faults
+                    .iter()
+                    .find_map(|f| f.get(&key).map(|e| e.1))
+                    .unwrap_or(j);
+                (
+                    harmonic,
+                    faults
+                        .each_ref()
+                        .map(|f| f.get(&key).map_or(0.0, |e| e.0) - h),
+                )
+            })
+            .collect()
+    }
+
     pub fn n_lines(&self) -> usize {
         self.combs
             .iter()
