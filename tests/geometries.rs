@@ -85,31 +85,22 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
         "paper-rig 84/28/28 P4",
         &["planet:moderate -> healthy"],
         "the planet's ALR alarm is learnt at 0.6-1.0 from three healthy records whose planet \
-         ALR wanders 0.1-0.3, above the moderate fault's 0.2-0.7 (ring faults are reported as \
-         \"ring or sun\": Na/Ns = Na/Np = 3 leaves neither an exclusive line)",
-    ),
-    (
-        "84/21/31 P3",
-        &[],
-        "on the long sweep 1 of 42: a large ring fault read by both witnesses as the sun (sun \
-         ALR 0.62 over its learnt 0.47, ring 0.60 over its 0.10: the larger score wins)",
+         ALR wanders 0.1-0.3, above the moderate fault's 0.2-0.7; on the long sweep 2 of 42 \
+         moderate planet faults come out \"ring or sun\" (ring faults are located by the \
+         magnitude-pattern fit: Na/Ns = Na/Np = 3 leaves neither an exclusive line)",
     ),
     (
         "80/40/20 P3",
         &[],
-        "on the long sweep 6 of 42: ring and sun faults named planet by the envelope (every \
-         planet envelope order is shared), moderate planet faults under the learnt alarms",
+        "on the long sweep 4 of 42: moderate planet faults under the learnt alarms or \"ring or \
+         sun\", one large sun fault named planet by the envelope (every planet envelope order \
+         is shared; the pattern fit's sun residual, 0.12, is not clear enough to overrule)",
     ),
     (
         "72/36/18 P6 weak",
         &[],
         "on the long sweep 3 of 42: moderate sun faults under the alarms or named planet (no \
          hypothesis has an exclusive comb line)",
-    ),
-    (
-        "76/32/22 P6 high",
-        &[],
-        "on the long sweep 1 of 42: a moderate ring fault named planet",
     ),
     (
         "82/38/22 P5 weak high",
@@ -269,13 +260,16 @@ fn every_geometry_locates_its_faults_or_fails_as_recorded() {
     for (name, ..) in KNOWN_FAILURES {
         assert!(outcome.contains_key(name), "{name} is not in the table");
     }
-    // The paper's rig cannot tell its ring from its sun on these records: its ring faults
-    // are reported as "ring or sun", never as the sun.
+    // The paper's rig: no ring or sun line is exclusive, yet the magnitude-pattern fit
+    // locates its ring faults (as the paper did), not "ring or sun".
     let rig = &outcome["paper-rig 84/28/28 P4"];
-    assert!(
-        rig.ambiguous.iter().any(|a| a.starts_with("ring:")),
-        "{:?}",
-        rig.ambiguous
+    let ring_faults = |v: &[String]| v.iter().filter(|a| a.starts_with("ring:")).count();
+    assert_eq!(
+        (ring_faults(&rig.ambiguous), ring_faults(&rig.wrong)),
+        (0, 0),
+        "{:?} {:?}",
+        rig.ambiguous,
+        rig.wrong
     );
     assert!(report.is_empty(), "{}", report.join("\n"));
 }

@@ -11,7 +11,7 @@ use crate::fleet::archive::{write_table, AttrValue, Column};
 use crate::fleet::atomic::write_atomically_with;
 use crate::fleet::record::{Diagnosis, RecordOutcome};
 use crate::method::geometry::Fault;
-use crate::method::indicator::{Alr, Basis, Fit};
+use crate::method::indicator::{Alr, Basis, Fit, Location};
 
 fn basis_name(b: Basis) -> &'static str {
     match b {
@@ -219,10 +219,11 @@ score_planet,decided_by_ring,decided_by_sun,decided_by_planet,envelope_ring,enve
 envelope_planet,envelope_lines_ring,envelope_lines_sun,envelope_lines_planet,evidence,agree,\
 alarm_ring,alarm_sun,alarm_planet,envelope_alarm_ring,envelope_alarm_sun,envelope_alarm_planet,\
 alarm_from,margin,fit_explained_ring,fit_explained_sun,fit_explained_planet,\
-fit_unexplained_ring,fit_unexplained_sun,fit_unexplained_planet";
+fit_unexplained_ring,fit_unexplained_sun,fit_unexplained_planet,fit_residual_ring,\
+fit_residual_sun,fit_residual_planet";
 
 /// Columns appended after `error` (CSV and .h5), in order.
-const EXTRA_COLUMNS: usize = 36;
+const EXTRA_COLUMNS: usize = 39;
 
 /// Where a row's alarms came from: `baseline` (learnt from its healthy spread, either
 /// witness), or `fixed`.
@@ -234,6 +235,18 @@ fn alarm_from(d: &Diagnosis) -> &'static str {
     } else {
         "fixed"
     }
+}
+
+/// The magnitude-pattern fit's residuals for the table line, ring/sun/planet (`-` where there
+/// is none), on fault rows that have them.
+fn residuals_text(d: &Diagnosis) -> String {
+    if d.location == Location::Healthy || d.fit.iter().all(|f| f.residual.is_none()) {
+        return String::new();
+    }
+    let r = d
+        .fit
+        .map(|f| f.residual.map_or("-".to_string(), |r| format!("{r:.2}")));
+    format!(", pattern residual {}/{}/{}", r[0], r[1], r[2])
 }
 
 fn harmonics_text(d: &Diagnosis) -> String {
@@ -303,6 +316,11 @@ pub fn csv_row(o: &RecordOutcome) -> String {
             cells.push(format!("{:.3}", d.margin));
             cells.extend(d.fit.iter().map(|f| format!("{:.6}", f.explained.value)));
             cells.extend(d.fit.iter().map(|f| format!("{:.6}", f.unexplained.value)));
+            cells.extend(
+                d.fit
+                    .iter()
+                    .map(|f| f.residual.map_or(String::new(), |r| format!("{r:.6}"))),
+            );
         }
         Err(e) => {
             cells.extend(std::iter::repeat_n(String::new(), 13));
@@ -375,7 +393,7 @@ pub fn table_row(o: &RecordOutcome) -> String {
                         d.fit[2].unexplained.value
                     ),
                     _ => String::new(),
-                }
+                } + &residuals_text(d)
             );
         }
         Err(e) => {
@@ -577,9 +595,10 @@ pub fn columns(rows: &[RecordOutcome]) -> Vec<(String, Column)> {
         f64s(&|r| ok(r).map_or(f64::NAN, |d| d.margin)),
     ));
     type FitPart = fn(&Fit) -> f64;
-    let parts: [(&str, FitPart); 2] = [
+    let parts: [(&str, FitPart); 3] = [
         ("fit_explained", |f| f.explained.value),
         ("fit_unexplained", |f| f.unexplained.value),
+        ("fit_residual", |f| f.residual.unwrap_or(f64::NAN)),
     ];
     for (name, part) in parts {
         for f in Fault::ALL {
@@ -781,9 +800,12 @@ mod tests {
             agree: true,
             tracking: untracked(),
             evidence: exclusive_only(&[a(0.0); 3], &[0, 0, 4]),
-            fit: [(1.0, 0.25), (1.0, 0.25), (0.7, 0.0)].map(|(e, u)| Fit {
-                explained: a(e),
-                unexplained: a(u),
+            fit: [(1.0, 0.25, 0.3), (1.0, 0.25, 0.35), (0.7, 0.0, 0.9)].map(|(e, u, r)| {
+                Fit {
+                    explained: a(e),
+                    unexplained: a(u),
+                    residual: Some(r),
+                }
             }),
             confidence: 0.0,
             harmonics: vec![1, 2, 3],
@@ -795,6 +817,7 @@ mod tests {
         assert_eq!(j["location"], "ring or sun");
         assert_eq!(j["fit"]["sun"]["unexplained"], 0.25);
         assert_eq!(j["fit"]["planet"]["explained"], 0.7);
+        assert_eq!(j["fit"]["sun"]["residual"], 0.35);
         let header: Vec<&str> = CSV_HEADER.split(',').collect();
         let row = csv_row(&ok);
         let cells: Vec<&str> = row.split(',').collect();
@@ -802,15 +825,17 @@ mod tests {
         let at = |name: &str| cells[header.iter().position(|h| *h == name).unwrap()];
         assert_eq!(at("location"), "ring or sun");
         assert_eq!(at("fit_unexplained_ring"), "0.250000");
+        assert_eq!(at("fit_residual_planet"), "0.900000");
         let table = table_row(&ok);
         assert!(table.contains("ring or sun"), "{table}");
         assert!(
-            table.contains("change left unexplained 0.25/0.25/0.00"),
+            table.contains("change left unexplained 0.25/0.25/0.00, pattern residual 0.30/0.35/0.90"),
             "{table}"
         );
         let cols = columns(&[ok]);
         let col = |name: &str| &cols.iter().find(|c| c.0 == name).unwrap().1;
         assert!(matches!(col("location"), Column::Str(v) if v[0] == "ring or sun"));
         assert!(matches!(col("fit_explained_planet"), Column::F64(v) if v[0] == 0.7));
+        assert!(matches!(col("fit_residual_sun"), Column::F64(v) if v[0] == 0.35));
     }
 }

@@ -613,14 +613,6 @@ pub const FIT_OVERRIDE_SEPARATION: f64 = 0.25;
 /// gives way to the two of them, between two.
 pub const FIT_OUT_SEPARATION: f64 = 0.5;
 
-/// How clearly the magnitude-pattern fit prefers its best hypothesis: `1 − best/runner-up`
-/// over the residuals, `None` without a fit.
-pub fn fit_confidence(residuals: &[Option<f64>; 3]) -> Option<f64> {
-    let mut r: Vec<f64> = residuals.iter().copied().collect::<Option<Vec<f64>>>()?;
-    r.sort_by(f64::total_cmp);
-    Some(if r[1] > 0.0 { 1.0 - r[0] / r[1] } else { 0.0 })
-}
-
 /// The magnitude-pattern fit's word on a fault's location (issue #16), after the witnesses
 /// and [`place_among_shared`]; `residuals` from [`magnitude_fit`]. Healthy stays healthy (the
 /// fit locates, it does not detect), and without a residual for every hypothesis the
@@ -1221,6 +1213,99 @@ mod tests {
         assert!(close(f[2].unexplained, 0.9, 2), "{:?}", f[2]);
     }
 
+    /// Lines where ring and sun coincide in frequency but not in the size of change they
+    /// predict: a record changed as the ring predicts fits the ring and not the sun, and a
+    /// scale per harmonic absorbs the transfer path's gain.
+    #[test]
+    fn the_magnitude_fit_tells_apart_what_the_frequencies_do_not() {
+        // Predicted changes (ring, sun, planet) at four shared lines of harmonic 1 and two
+        // of harmonic 2; the planet predicts nothing here.
+        let predicted = [
+            [1.0, 0.2, 0.0],
+            [0.5, 1.0, 0.0],
+            [0.0, 0.8, 0.0],
+            [0.7, 0.1, 0.0],
+            [1.0, 0.3, 0.0],
+            [0.2, 1.0, 0.0],
+        ];
+        let harmonic = [1, 1, 1, 1, 2, 2];
+        // The record: the ring's pattern, 3× at harmonic 1 and 0.5× at harmonic 2.
+        let gain = |j: u32| if j == 1 { 3.0 } else { 0.5 };
+        let lines: Vec<PatternLine> = (0..6)
+            .map(|i| PatternLine {
+                change: Some(gain(harmonic[i]) * predicted[i][0]),
+                harmonic: harmonic[i],
+                predicted: predicted[i],
+            })
+            .collect();
+        let r = magnitude_fit(&lines);
+        assert!(r[0].unwrap() < 1e-12, "{r:?}");
+        assert!(r[1].unwrap() > 0.3, "{r:?}");
+        assert_eq!(r[2], Some(1.0), "nothing predicted explains nothing");
+        // A change against the prediction's sign is not explained by a negative scale.
+        let against: Vec<PatternLine> = lines
+            .iter()
+            .map(|l| PatternLine {
+                change: l.change.map(|c| -c),
+                ..*l
+            })
+            .collect();
+        assert_eq!(magnitude_fit(&against)[0], Some(1.0));
+        // Lines at the floor in both spectra are left out; no change at all is no fit.
+        let quiet: Vec<PatternLine> = lines
+            .iter()
+            .map(|l| PatternLine {
+                change: None,
+                ..*l
+            })
+            .collect();
+        assert_eq!(magnitude_fit(&quiet), [None; 3]);
+        let m = |magnitude| LineMeasure {
+            magnitude,
+            limit: 0.1,
+            half_width: 2,
+        };
+        assert_eq!(observed_change(&m(0.0), &m(0.0)), None);
+        assert!((observed_change(&m(0.5), &m(0.3)).unwrap() - 0.4).abs() < 1e-12);
+        assert!((observed_change(&m(0.0), &m(0.3)).unwrap() + 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_magnitude_fit_names_keeps_or_widens_a_location() {
+        let r = |a: f64, b: f64, c: f64| [Some(a), Some(b), Some(c)];
+        let place = place_by_magnitude_fit;
+        // Between two: the one fitting well and far better is named (the paper's rig).
+        assert_eq!(place(Location::RingOrSun, &r(0.02, 0.27, 0.3)), Location::Ring);
+        assert_eq!(place(Location::RingOrSun, &r(0.3, 0.09, 0.3)), Location::Sun);
+        // Not far enough apart, or neither fitting well: still between two.
+        assert_eq!(
+            place(Location::RingOrSun, &r(0.06, 0.05, 0.3)),
+            Location::RingOrSun
+        );
+        assert_eq!(
+            place(Location::RingOrSun, &r(0.3, 0.9, 0.9)),
+            Location::RingOrSun
+        );
+        // A single name the fit explains best stands; so does one it cannot judge.
+        assert_eq!(place(Location::Planet, &r(0.9, 0.9, 0.5)), Location::Planet);
+        assert_eq!(
+            place(Location::Sun, &[Some(0.01), None, Some(1.0)]),
+            Location::Sun
+        );
+        // A name contradicted by an almost perfect fit elsewhere gives way to it.
+        assert_eq!(place(Location::Planet, &r(0.05, 0.19, 1.0)), Location::Ring);
+        assert_eq!(place(Location::Sun, &r(0.06, 0.95, 1.0)), Location::Ring);
+        // ... but not to a merely good one (a planet fault whose own pattern fits poorly).
+        assert_eq!(place(Location::Planet, &r(0.76, 0.24, 0.78)), Location::Planet);
+        // A name fitting worst, both others fitting well: between those two.
+        assert_eq!(
+            place(Location::Planet, &r(0.06, 0.06, 0.32)),
+            Location::RingOrSun
+        );
+        // Healthy stays healthy: the fit locates, it does not detect.
+        assert_eq!(place(Location::Healthy, &r(0.0, 1.0, 1.0)), Location::Healthy);
+    }
+
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
     /// a decision on one witness alone is placed by the fit, or reported between two.
     #[test]
@@ -1237,6 +1322,7 @@ mod tests {
                     value: u[i],
                     lines: 20,
                 },
+                residual: None,
             })
         };
         let by = |location, evidence| Decision {
