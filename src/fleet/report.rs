@@ -800,12 +800,10 @@ mod tests {
             agree: true,
             tracking: untracked(),
             evidence: exclusive_only(&[a(0.0); 3], &[0, 0, 4]),
-            fit: [(1.0, 0.25, 0.3), (1.0, 0.25, 0.35), (0.7, 0.0, 0.9)].map(|(e, u, r)| {
-                Fit {
-                    explained: a(e),
-                    unexplained: a(u),
-                    residual: Some(r),
-                }
+            fit: [(1.0, 0.25, 0.3), (1.0, 0.25, 0.35), (0.7, 0.0, 0.9)].map(|(e, u, r)| Fit {
+                explained: a(e),
+                unexplained: a(u),
+                residual: Some(r),
             }),
             confidence: 0.0,
             harmonics: vec![1, 2, 3],
@@ -829,7 +827,9 @@ mod tests {
         let table = table_row(&ok);
         assert!(table.contains("ring or sun"), "{table}");
         assert!(
-            table.contains("change left unexplained 0.25/0.25/0.00, pattern residual 0.30/0.35/0.90"),
+            table.contains(
+                "change left unexplained 0.25/0.25/0.00, pattern residual 0.30/0.35/0.90"
+            ),
             "{table}"
         );
         let cols = columns(&[ok]);

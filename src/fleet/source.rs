@@ -16,8 +16,8 @@ use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
-    observed_change, pattern_fit, place_among_shared, place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision,
-    Evidence, Fit, PatternLine,
+    observed_change, pattern_fit, place_among_shared, place_by_magnitude_fit, signed_amplitude,
+    Alr, Basis, Decision, Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;

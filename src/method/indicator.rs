@@ -1254,10 +1254,7 @@ mod tests {
         // Lines at the floor in both spectra are left out; no change at all is no fit.
         let quiet: Vec<PatternLine> = lines
             .iter()
-            .map(|l| PatternLine {
-                change: None,
-                ..*l
-            })
+            .map(|l| PatternLine { change: None, ..*l })
             .collect();
         assert_eq!(magnitude_fit(&quiet), [None; 3]);
         let m = |magnitude| LineMeasure {
@@ -1275,8 +1272,14 @@ mod tests {
         let r = |a: f64, b: f64, c: f64| [Some(a), Some(b), Some(c)];
         let place = place_by_magnitude_fit;
         // Between two: the one fitting well and far better is named (the paper's rig).
-        assert_eq!(place(Location::RingOrSun, &r(0.02, 0.27, 0.3)), Location::Ring);
-        assert_eq!(place(Location::RingOrSun, &r(0.3, 0.09, 0.3)), Location::Sun);
+        assert_eq!(
+            place(Location::RingOrSun, &r(0.02, 0.27, 0.3)),
+            Location::Ring
+        );
+        assert_eq!(
+            place(Location::RingOrSun, &r(0.3, 0.09, 0.3)),
+            Location::Sun
+        );
         // Not far enough apart, or neither fitting well: still between two.
         assert_eq!(
             place(Location::RingOrSun, &r(0.06, 0.05, 0.3)),
@@ -1296,14 +1299,20 @@ mod tests {
         assert_eq!(place(Location::Planet, &r(0.05, 0.19, 1.0)), Location::Ring);
         assert_eq!(place(Location::Sun, &r(0.06, 0.95, 1.0)), Location::Ring);
         // ... but not to a merely good one (a planet fault whose own pattern fits poorly).
-        assert_eq!(place(Location::Planet, &r(0.76, 0.24, 0.78)), Location::Planet);
+        assert_eq!(
+            place(Location::Planet, &r(0.76, 0.24, 0.78)),
+            Location::Planet
+        );
         // A name fitting worst, both others fitting well: between those two.
         assert_eq!(
             place(Location::Planet, &r(0.06, 0.06, 0.32)),
             Location::RingOrSun
         );
         // Healthy stays healthy: the fit locates, it does not detect.
-        assert_eq!(place(Location::Healthy, &r(0.0, 1.0, 1.0)), Location::Healthy);
+        assert_eq!(
+            place(Location::Healthy, &r(0.0, 1.0, 1.0)),
+            Location::Healthy
+        );
     }
 
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
