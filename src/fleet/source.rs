@@ -556,7 +556,7 @@ pub(crate) fn judge(
         .distinct_lines()
         .into_iter()
         .zip(plan.predicted_changes())
-        .map(|((i, _), (harmonic, predicted))| PatternLine {
+        .map(|((i, _), &(harmonic, predicted))| PatternLine {
             change: observed_change(&measures[i], &baseline_lines[i]),
             harmonic,
             predicted: predicted.map(signed_amplitude),

@@ -379,6 +379,9 @@ pub struct Plan {
     pub harmonic_choice: Option<HarmonicChoice>,
     /// Envelope bands and modulation orders (see `envelope`).
     pub envelope: EnvelopePlan,
+    /// What eqs 1-5 predict at each distinct comb line (see [`Plan::predicted_changes`]),
+    /// computed once per plan.
+    predicted: Vec<(u32, [f64; 3])>,
 }
 
 impl Plan {
@@ -522,7 +525,7 @@ impl Plan {
             },
             search: tol + config.tracking.max_variation,
         };
-        Ok(Plan {
+        let mut plan = Plan {
             track_target,
             gearbox,
             config,
@@ -535,7 +538,10 @@ impl Plan {
             max_order,
             harmonic_choice: None,
             envelope,
-        })
+            predicted: Vec::new(),
+        };
+        plan.predicted = plan.predict_changes();
+        Ok(plan)
     }
 
     /// Records the harmonic choice and weights the speed's reference lines by the measured
@@ -644,7 +650,11 @@ impl Plan {
     /// the line's power a fault there makes, `|T_fault|² − |T_healthy|²` from the templates
     /// (0 where the hypothesis predicts no line). The magnitude-pattern fit
     /// (`indicator::magnitude_fit`) compares a record's change with these.
-    pub fn predicted_changes(&self) -> Vec<(u32, [f64; 3])> {
+    pub fn predicted_changes(&self) -> &[(u32, [f64; 3])] {
+        &self.predicted
+    }
+
+    fn predict_changes(&self) -> Vec<(u32, [f64; 3])> {
         use std::collections::HashMap;
         let power = |t: &crate::method::model::Template| -> HashMap<i64, (f64, u32)> {
             t.lines
@@ -979,6 +989,37 @@ mod tests {
             .reference_lines
             .iter()
             .any(|&(o, w)| o == 420.0 && w == 1.0));
+    }
+
+    /// On the paper's rig every ring and sun line coincide in frequency, yet eqs 1-5 predict
+    /// different sizes of change there: what the magnitude-pattern fit reads.
+    #[test]
+    fn shared_lines_carry_different_predicted_changes() {
+        let rig = Gearbox::new(GearboxSpec::new(84, 28, 28, 4)).unwrap();
+        let plan = Plan::new(rig, DiagnosisConfig::default(), 350.0, 0.05).unwrap();
+        let distinct = plan.distinct_lines();
+        let predicted = plan.predicted_changes();
+        assert_eq!(predicted.len(), distinct.len());
+        assert!(predicted.iter().all(|(j, _)| plan.harmonics().contains(j)));
+        let (ring, sun) = (Fault::Ring.index(), Fault::Sun.index());
+        let both: Vec<[f64; 3]> = distinct
+            .iter()
+            .zip(predicted)
+            .filter(|((_, mask), _)| mask & 0b011 == 0b011)
+            .map(|(_, (_, p))| *p)
+            .collect();
+        assert!(
+            both.len() >= 3,
+            "{} lines shared by ring and sun",
+            both.len()
+        );
+        // Normalised per hypothesis, the two patterns over the shared lines are not one.
+        let unit = |h: usize| {
+            let n = both.iter().map(|p| p[h] * p[h]).sum::<f64>().sqrt();
+            both.iter().map(|p| p[h] / n).collect::<Vec<f64>>()
+        };
+        let cosine: f64 = unit(ring).iter().zip(unit(sun)).map(|(a, b)| a * b).sum();
+        assert!(cosine < 0.9, "ring and sun predict alike: cos {cosine}");
     }
 
     #[test]
