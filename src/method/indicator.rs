@@ -1269,50 +1269,35 @@ mod tests {
 
     #[test]
     fn the_magnitude_fit_names_keeps_or_widens_a_location() {
-        let r = |a: f64, b: f64, c: f64| [Some(a), Some(b), Some(c)];
-        let place = place_by_magnitude_fit;
-        // Between two: the one fitting well and far better is named (the paper's rig).
-        assert_eq!(
-            place(Location::RingOrSun, &r(0.02, 0.27, 0.3)),
-            Location::Ring
-        );
-        assert_eq!(
-            place(Location::RingOrSun, &r(0.3, 0.09, 0.3)),
-            Location::Sun
-        );
-        // Not far enough apart, or neither fitting well: still between two.
-        assert_eq!(
-            place(Location::RingOrSun, &r(0.06, 0.05, 0.3)),
-            Location::RingOrSun
-        );
-        assert_eq!(
-            place(Location::RingOrSun, &r(0.3, 0.9, 0.9)),
-            Location::RingOrSun
-        );
-        // A single name the fit explains best stands; so does one it cannot judge.
-        assert_eq!(place(Location::Planet, &r(0.9, 0.9, 0.5)), Location::Planet);
-        assert_eq!(
-            place(Location::Sun, &[Some(0.01), None, Some(1.0)]),
-            Location::Sun
-        );
-        // A name contradicted by an almost perfect fit elsewhere gives way to it.
-        assert_eq!(place(Location::Planet, &r(0.05, 0.19, 1.0)), Location::Ring);
-        assert_eq!(place(Location::Sun, &r(0.06, 0.95, 1.0)), Location::Ring);
-        // ... but not to a merely good one (a planet fault whose own pattern fits poorly).
-        assert_eq!(
-            place(Location::Planet, &r(0.76, 0.24, 0.78)),
-            Location::Planet
-        );
-        // A name fitting worst, both others fitting well: between those two.
-        assert_eq!(
-            place(Location::Planet, &r(0.06, 0.06, 0.32)),
-            Location::RingOrSun
-        );
-        // Healthy stays healthy: the fit locates, it does not detect.
-        assert_eq!(
-            place(Location::Healthy, &r(0.0, 1.0, 1.0)),
-            Location::Healthy
-        );
+        use Location::*;
+        let s = Some;
+        let cases = [
+            // Between two: the one fitting well and far better is named (the paper's rig).
+            (RingOrSun, [s(0.02), s(0.27), s(0.3)], Ring),
+            (RingOrSun, [s(0.3), s(0.09), s(0.3)], Sun),
+            // Not far enough apart, or neither fitting well: still between two.
+            (RingOrSun, [s(0.06), s(0.05), s(0.3)], RingOrSun),
+            (RingOrSun, [s(0.3), s(0.9), s(0.9)], RingOrSun),
+            // A single name the fit explains best stands; so does one it cannot judge.
+            (Planet, [s(0.9), s(0.9), s(0.5)], Planet),
+            (Sun, [s(0.01), None, s(1.0)], Sun),
+            // A name contradicted by an almost perfect fit elsewhere gives way to it...
+            (Planet, [s(0.05), s(0.19), s(1.0)], Ring),
+            (Sun, [s(0.06), s(0.95), s(1.0)], Ring),
+            // ... but not to a merely good one (a planet fault whose own pattern fits poorly).
+            (Planet, [s(0.76), s(0.24), s(0.78)], Planet),
+            // A name fitting worst, both others fitting well: between those two.
+            (Planet, [s(0.06), s(0.06), s(0.32)], RingOrSun),
+            // Healthy stays healthy: the fit locates, it does not detect.
+            (Healthy, [s(0.0), s(1.0), s(1.0)], Healthy),
+        ];
+        for (location, residuals, want) in cases {
+            assert_eq!(
+                place_by_magnitude_fit(location, &residuals),
+                want,
+                "{location:?} {residuals:?}"
+            );
+        }
     }
 
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
