@@ -384,9 +384,7 @@ pub fn resample(
     let (start, stop) = (phase_at(0.0), phase_at((n - 1) as f64));
     let span = stop - start;
     let step_phase = span / (n - 1) as f64;
-    let t_i = std::time::Instant::now();
     let out = interpolate_at_phase(signal, &phase, decimation, start, step_phase);
-    eprintln!("interp {:.3}", t_i.elapsed().as_secs_f64() * 1e3);
     let mean_line_hz = span / (2.0 * PI) / ((n - 1) as f64 / band.sample_rate_hz);
     let profile_times: Vec<f64> = grid.iter().map(|&i| i as f64 * dt).collect();
     let profile_hz: Vec<f64> = grid
