@@ -1,7 +1,8 @@
 // One step of the batched half-length complex FFT (M points per record) in workgroup
 // memory, by the four-step split M = N1·N2, j = N2·j1 + j2, k = k1 + N1·k2:
 //   step A: for each j2, Y[k1·N2 + j2] = W_M^(j2·k1) · Σ_j1 z[N2·j1 + j2] W_N1^(j1·k1),
-//           with the load fused in: z[j] = (x[2j] − mean, x[2j+1] − mean) · Hann;
+//           with the load fused in: z[j] = (x[2j] − mean, x[2j+1] − mean) · Hann, x f32 or
+//           int16 ADC counts two to a word (x[2j] the low half), converted exactly here;
 //   step B: for each k1, X[k1 + N1·k2] = Σ_j2 Y[k1·N2 + j2] W_N2^(j2·k2), natural order.
 // (A record of M ≤ 2048 points is step A alone, with N2 = 1.) Each workgroup transforms
 // `columns` sub-sequences of `len` = 2^log2_len points (columns · len = 2048 at most, the
@@ -20,14 +21,15 @@ struct Params {
     in_elem: u32,
     out_col: u32,
     out_elem: u32,
-    load: u32,         // 1: step A's fused load from real samples
+    load: u32,         // step A's fused load from real samples: 1 f32, 2 packed int16
     twiddle: u32,      // 1: step A's W_M^(j2·k1)
     groups_x: u32,     // workgroups per grid row
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-// Real samples (step A) or complex points as (re, im) pairs (step B).
-@group(0) @binding(1) var<storage, read> src: array<f32>;
+// Real samples (step A: f32 bits, or two int16 counts a word) or complex points as (re, im)
+// pairs of f32 bits (step B).
+@group(0) @binding(1) var<storage, read> src: array<u32>;
 @group(0) @binding(2) var<storage, read> window: array<f32>;
 @group(0) @binding(3) var<storage, read> means: array<f32>;
 @group(0) @binding(4) var<storage, read> twiddles: array<vec2<f32>>; // exp(-2πik/n), k < M
@@ -77,8 +79,13 @@ fn main(
             let row = column / params.n_cols;
             let j = (column % params.n_cols) * params.in_col + at.y * params.in_elem;
             let s = 2u * (row * params.half + j);
-            v = vec2<f32>(src[s], src[s + 1u]);
-            if (params.load == 1u) {
+            if (params.load == 2u) {
+                let word = src[s / 2u];
+                v = vec2<f32>(f32(bitcast<i32>(word << 16u) >> 16u), f32(bitcast<i32>(word) >> 16u));
+            } else {
+                v = vec2<f32>(bitcast<f32>(src[s]), bitcast<f32>(src[s + 1u]));
+            }
+            if (params.load != 0u) {
                 let mean = means[row];
                 v = (v - vec2<f32>(mean, mean)) * vec2<f32>(window[2u * j], window[2u * j + 1u]);
             }

@@ -441,7 +441,7 @@ fn raw_records_give_the_same_measures_on_both_backends() {
         .iter()
         .zip(&rpms)
         .map(|(s, &input_rpm)| RawRecord {
-            samples: s,
+            samples: s.into(),
             input_rpm,
         })
         .collect();
@@ -522,7 +522,7 @@ fn overlapped_chunks_give_what_one_timed_chunk_gives() {
     let raw: Vec<RawRecord> = samples
         .iter()
         .map(|s| RawRecord {
-            samples: s,
+            samples: s.into(),
             input_rpm: 913.0,
         })
         .collect();
@@ -554,6 +554,77 @@ fn overlapped_chunks_give_what_one_timed_chunk_gives() {
     }
     assert!(timed.iter().filter(|m| m.is_ok()).count() >= raw.len() - 3);
     assert!(t.device_records >= 8, "{t:?}");
+}
+
+/// int16 ADC counts as stored: each backend gives exactly what it gives for the counts'
+/// f32 values, the device having received half the sample bytes; CPU and GPU give the same
+/// locations, ALR within 1e-3.
+#[test]
+fn int16_records_measure_as_their_f32_values_on_both_backends() {
+    let Some(gpu) = gpu() else { return };
+    let (_, fs, plan, samples) = small_fleet(6);
+    let peak = samples[0].iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let counts: Vec<Vec<i16>> = samples
+        .iter()
+        .map(|s| {
+            s.iter()
+                .map(|&v| (v / peak * 8000.0).round() as i16)
+                .collect()
+        })
+        .collect();
+    let floats: Vec<Vec<f32>> = counts
+        .iter()
+        .map(|s| s.iter().map(|&v| f32::from(v)).collect())
+        .collect();
+    let as_i16: Vec<RawRecord> = counts
+        .iter()
+        .map(|s| RawRecord {
+            samples: s.as_slice().into(),
+            input_rpm: 913.0,
+        })
+        .collect();
+    let as_f32: Vec<RawRecord> = floats
+        .iter()
+        .map(|s| RawRecord {
+            samples: s.into(),
+            input_rpm: 913.0,
+        })
+        .collect();
+    let base = CpuBackend
+        .measure_records(&plan, fs, &as_f32[..3], None)
+        .unwrap();
+    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
+    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
+    let baseline = combine_baseline(&refs);
+    let cpu = |raw| {
+        CpuBackend
+            .measure_records(&plan, fs, raw, Some(&baseline))
+            .unwrap()
+    };
+    let cpu_i16 = cpu(&as_i16);
+    assert_eq!(cpu_i16, cpu(&as_f32));
+    let (gpu_i16, t16) = gpu
+        .measure_records_timed(&plan, fs, &as_i16, Some(&baseline))
+        .unwrap();
+    let (gpu_f32, t32) = gpu
+        .measure_records_timed(&plan, fs, &as_f32, Some(&baseline))
+        .unwrap();
+    assert_eq!(gpu_i16, gpu_f32);
+    assert_eq!(t16.device_records, samples.len(), "{t16:?}");
+    let n = samples[0].len() as u64;
+    assert_eq!(
+        t32.bytes_up - t16.bytes_up,
+        t16.device_records as u64 * n * 2
+    );
+    let t = &plan.config.thresholds;
+    for (i, (c, g)) in cpu_i16.iter().zip(&gpu_i16).enumerate() {
+        let (c, g) = (c.as_ref().unwrap(), g.as_ref().unwrap());
+        let (ca, ga) = (c.alr.unwrap(), g.alr.unwrap());
+        for h in 0..3 {
+            assert_close("ALR", ca[h].value, ga[h].value, 1e-3);
+        }
+        assert_eq!(locate(&ca, t), locate(&ga, t), "record {i}");
+    }
 }
 
 #[test]

@@ -19,7 +19,7 @@ use epicycle::fleet::source::{diagnosis, healthy_spread, plan_for, Source, Sourc
 use epicycle::method::comb::{measure_line, LineMeasure};
 use epicycle::method::indicator::combine_baseline;
 use epicycle::method::plan::{DiagnosisConfig, Plan};
-use epicycle::method::spectrum::Transform;
+use epicycle::method::spectrum::{Sample, Transform};
 use epicycle::simulate::synth::{FleetConfig, SpeedProfile};
 
 /// ALR and envelope scores of the f32 path stay within this of the f64 reference, absolute
@@ -60,12 +60,17 @@ impl Transform for F64Reference {
     fn scale(&self) -> f64 {
         self.scale
     }
-    fn transform<R>(&self, signal: &[f32], _: f64, f: impl FnOnce(&[Complex64]) -> R) -> R {
-        let mean = signal.iter().map(|&v| v as f64).sum::<f64>() / signal.len() as f64;
+    fn transform<S: Sample, R>(
+        &self,
+        signal: &[S],
+        _: f64,
+        f: impl FnOnce(&[Complex64]) -> R,
+    ) -> R {
+        let mean = signal.iter().map(|&v| v.to_f32() as f64).sum::<f64>() / signal.len() as f64;
         let mut input: Vec<f64> = signal
             .iter()
             .zip(&self.window)
-            .map(|(&x, w)| (x as f64 - mean) * w)
+            .map(|(&x, w)| (x.to_f32() as f64 - mean) * w)
             .collect();
         let mut out = self.fft.make_output_vec();
         self.fft.process(&mut input, &mut out).unwrap();

@@ -20,8 +20,71 @@ use crate::method::track::TrackInfo;
 /// One record as read: its samples and the input speed given for it.
 #[derive(Clone, Copy, Debug)]
 pub struct RawRecord<'a> {
-    pub samples: &'a [f32],
+    pub samples: SampleSlice<'a>,
     pub input_rpm: f64,
+}
+
+/// A record's samples as stored: f32, or int16 ADC counts (half the bytes), which a backend
+/// converts where it loads them (each count is exact in f32, so both read the same values).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SampleSlice<'a> {
+    F32(&'a [f32]),
+    I16(&'a [i16]),
+}
+
+impl<'a> SampleSlice<'a> {
+    pub fn len(&self) -> usize {
+        match self {
+            SampleSlice::F32(s) => s.len(),
+            SampleSlice::I16(s) => s.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Bytes the samples take as stored.
+    pub fn bytes(&self) -> usize {
+        match self {
+            SampleSlice::F32(s) => std::mem::size_of_val(*s),
+            SampleSlice::I16(s) => std::mem::size_of_val(*s),
+        }
+    }
+
+    /// The samples as f32: borrowed when they are f32, converted (exactly) when not.
+    pub fn to_f32(&self) -> std::borrow::Cow<'a, [f32]> {
+        match *self {
+            SampleSlice::F32(s) => s.into(),
+            SampleSlice::I16(s) => s.iter().map(|&v| f32::from(v)).collect::<Vec<_>>().into(),
+        }
+    }
+
+    /// The sum of the samples, as [`crate::method::spectrum::sum`] takes it.
+    pub fn sum(&self) -> f64 {
+        match self {
+            SampleSlice::F32(s) => crate::method::spectrum::sum(s),
+            SampleSlice::I16(s) => crate::method::spectrum::sum(s),
+        }
+    }
+}
+
+impl<'a> From<&'a [f32]> for SampleSlice<'a> {
+    fn from(s: &'a [f32]) -> Self {
+        SampleSlice::F32(s)
+    }
+}
+
+impl<'a> From<&'a Vec<f32>> for SampleSlice<'a> {
+    fn from(s: &'a Vec<f32>) -> Self {
+        SampleSlice::F32(s)
+    }
+}
+
+impl<'a> From<&'a [i16]> for SampleSlice<'a> {
+    fn from(s: &'a [i16]) -> Self {
+        SampleSlice::I16(s)
+    }
 }
 
 /// Everything the decision needs from one record.

@@ -53,11 +53,31 @@ pub struct BenchArgs {
     /// there is one).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: BackendKind,
+    /// The records' sample type: `f32`, or `int16` ADC counts (the signals quantized; the
+    /// GPU backend then uploads the counts as stored, half the bytes). The CPU stages and the
+    /// archive read run on f32 either way (the counts' f32 values for `int16`).
+    #[arg(long, value_enum, default_value = "f32")]
+    pub dtype: BenchDtype,
     /// Instead of benchmarking, print as JSON the plan `diagnose` builds against this baseline
     /// archive at the default settings (lines, bands, regions, speed references), for
     /// `benches/numpy_reference.py`.
     #[arg(long, value_name = "BASELINE.h5")]
     pub dump_plan: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchDtype {
+    F32,
+    Int16,
+}
+
+impl BenchDtype {
+    fn size(self) -> usize {
+        match self {
+            BenchDtype::F32 => 4,
+            BenchDtype::Int16 => 2,
+        }
+    }
 }
 
 #[derive(Default)]
@@ -272,9 +292,18 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
 
     // A baseline from the first records, then every chunk through every stage. The first
     // chunk runs once untimed to warm caches, pages and (on a GPU) pipelines.
+    // int16: counts of an ADC whose full scale is four times the clean healthy peak.
+    let peak = clean[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let counts_per_unit = f64::from(i16::MAX) / (4.0 * peak.max(f64::MIN_POSITIVE));
     let to_f32 = |s: Vec<Vec<f64>>| -> Vec<Vec<f32>> {
         s.into_iter()
-            .map(|r| r.into_iter().map(|v| v as f32).collect())
+            .map(|r| match args.dtype {
+                BenchDtype::F32 => r.into_iter().map(|v| v as f32).collect(),
+                BenchDtype::Int16 => r
+                    .into_iter()
+                    .map(|v| (v * counts_per_unit).round().clamp(-32768.0, 32767.0) as f32)
+                    .collect(),
+            })
             .collect()
     };
     let first = run_prepare(&plan, &analyzer, &to_f32(make(0..chunk.min(8))), input_rpm)?;
@@ -317,13 +346,30 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         // The GPU backend's whole record: raw samples up, measures back.
         let gpu_run = match &gpu {
             Some(g) => {
-                let raw: Vec<RawRecord> = signals
-                    .iter()
-                    .map(|s| RawRecord {
-                        samples: s,
-                        input_rpm,
-                    })
-                    .collect();
+                // The counts as stored (exact: each value is an integer within i16).
+                let counts: Vec<Vec<i16>> = match args.dtype {
+                    BenchDtype::F32 => Vec::new(),
+                    BenchDtype::Int16 => signals
+                        .iter()
+                        .map(|s| s.iter().map(|&v| v as i16).collect())
+                        .collect(),
+                };
+                let raw: Vec<RawRecord> = match args.dtype {
+                    BenchDtype::F32 => signals
+                        .iter()
+                        .map(|s| RawRecord {
+                            samples: s.into(),
+                            input_rpm,
+                        })
+                        .collect(),
+                    BenchDtype::Int16 => counts
+                        .iter()
+                        .map(|s| RawRecord {
+                            samples: s.as_slice().into(),
+                            input_rpm,
+                        })
+                        .collect(),
+                };
                 // End to end as `diagnose` runs it (double-buffered), then once more with
                 // every stage waited for, for the time of each.
                 let t = Instant::now();
@@ -479,7 +525,7 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
     let s = |d: std::time::Duration| d.as_secs_f64();
     let n = args.records as f64;
     let records_per_s = n / g.end_to_end;
-    let bytes_per_record = (args.samples * 4) as f64;
+    let bytes_per_record = (args.samples * args.dtype.size()) as f64;
     serde_json::json!({
         // Stages name where they ran only if the device took any record.
         "device_stages": if t.device_records > 0 { &DEVICE_STAGES[..] } else { &[][..] },
@@ -501,6 +547,9 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         "bytes_down_envelope": t.bytes_down_envelope,
         "end_to_end_s": g.end_to_end, "records_per_s": records_per_s,
         "h2d_bytes_per_s": g.bandwidth, "bytes_per_record": bytes_per_record,
+        "dtype": format!("{:?}", args.dtype).to_lowercase(),
+        // Measured: what the timed run sent up per device record (samples, means, uniforms).
+        "bytes_up_per_record": t.bytes_up as f64 / t.device_records.max(1) as f64,
         "pcie_fraction": records_per_s * bytes_per_record / g.bandwidth,
     })
 }

@@ -6,7 +6,8 @@
 //! little-endian payload length, then the payload. It sends the per-record speeds (`P`, f64
 //! LE), then the metadata (`M`, JSON) or an error (`E`, UTF-8); then, for every request read
 //! from its stdin (a kind byte, u64 LE start, u64 LE count): for `R` the rows (`D`: u64 start,
-//! u64 count, then count × n_samples f32 LE, the samples as read), for `U` the records the file does not store in
+//! u64 count, then count × n_samples samples LE of the type the metadata names, f32 or int16
+//! counts, as read), for `U` the records the file does not store in
 //! full (`U`: JSON pairs of record and reason), or an error (`E`). The parent reads with [`Reader::Worker`]; a
 //! worker that dies (signal, non-zero exit) or sends a torn frame becomes an [`Error::Archive`]
 //! that says so, for the open or for the records not yet received.
@@ -21,9 +22,10 @@ use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
+use crate::backend::SampleSlice;
 use crate::error::{Error, Result};
 use crate::fleet::archive::{ArchiveReader, Layout, RecordMeta};
-use crate::fleet::samples::{Block, Samples};
+use crate::fleet::samples::{Block, SampleType, Samples};
 use crate::method::geometry::GearboxSpec;
 
 /// The hidden subcommand the binary answers as a worker.
@@ -180,7 +182,7 @@ impl Reader {
             Reader::Worker(w) => Ok(w
                 .read_block(start, count)?
                 .iter()
-                .map(|r| r.to_vec())
+                .map(|r| r.to_f32().into_owned())
                 .collect()),
         }
     }
@@ -197,6 +199,9 @@ struct WorkerMeta {
     fully_stored: bool,
     ids: Option<Vec<String>>,
     labels: Option<Vec<String>>,
+    /// The type the records come in (int16 counts travel as stored, half the bytes).
+    #[serde(default)]
+    sample_type: SampleType,
 }
 
 /// An archive read by a worker process. A worker runs only while records are being read: the
@@ -379,7 +384,10 @@ impl WorkerReader {
         }
         let m = self.meta.n_samples;
         let count = end - start;
-        let bulk = (count as u64).saturating_mul(m as u64).saturating_mul(4);
+        let dtype = self.meta.sample_type;
+        let bulk = (count as u64)
+            .saturating_mul(m as u64)
+            .saturating_mul(dtype.size() as u64);
         // The last chunk lets the worker go.
         self.with_worker(end == n, |proc| {
             let region = match proc.scratch.as_mut().map(|pool| pool.region(bulk)) {
@@ -403,14 +411,25 @@ impl WorkerReader {
                 }
                 proc.check_chunk_header(start, count)?;
                 // Straight into the block: no copy of the bulk data.
-                let mut values = vec![0.0f32; count as usize * m];
-                proc.payload(bytemuck::cast_slice_mut(&mut values))?;
-                if cfg!(target_endian = "big") {
-                    values
-                        .iter_mut()
-                        .for_each(|v| *v = f32::from_bits(u32::from_le(v.to_bits())));
-                }
-                return Ok(Block::heap(values, m).records(count as usize));
+                let block = match dtype {
+                    SampleType::F32 => {
+                        let mut values = vec![0.0f32; count as usize * m];
+                        proc.payload(bytemuck::cast_slice_mut(&mut values))?;
+                        if cfg!(target_endian = "big") {
+                            values
+                                .iter_mut()
+                                .for_each(|v| *v = f32::from_bits(u32::from_le(v.to_bits())));
+                        }
+                        Block::heap(values, m)
+                    }
+                    SampleType::I16 => {
+                        let mut values = vec![0i16; count as usize * m];
+                        proc.payload(bytemuck::cast_slice_mut(&mut values))?;
+                        values.iter_mut().for_each(|v| *v = i16::from_le(*v));
+                        Block::heap_i16(values, m)
+                    }
+                };
+                return Ok(block.records(count as usize));
             };
             let len = proc.request(b'W', start, count, &offset.to_le_bytes(), b'S', 16)?;
             if len != 16 {
@@ -419,8 +438,9 @@ impl WorkerReader {
                 )));
             }
             proc.check_chunk_header(start, count)?;
-            let block = Block::mapped(map, m)
-                .ok_or_else(|| proc.kill("the scratch mapping is not f32-aligned".into()))?;
+            let block = Block::mapped(map, m, dtype).ok_or_else(|| {
+                proc.kill(format!("the scratch mapping is not aligned for {dtype:?}"))
+            })?;
             Ok(block.records(count as usize))
         })
     }
@@ -659,14 +679,13 @@ struct WorkerRegions {
 }
 
 impl WorkerRegions {
-    /// The `values` f32 at `offset` of `file`, mapped for writing.
+    /// The `bytes` at `offset` of `file`, mapped for writing.
     fn at(
         &mut self,
         file: &std::fs::File,
         offset: u64,
-        values: usize,
-    ) -> std::io::Result<&mut [f32]> {
-        let bytes = values * 4;
+        bytes: usize,
+    ) -> std::io::Result<&mut [u8]> {
         let known = self
             .maps
             .iter()
@@ -687,8 +706,7 @@ impl WorkerRegions {
                 self.maps.len() - 1
             }
         };
-        bytemuck::try_cast_slice_mut(&mut self.maps[i].1[..bytes])
-            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{e:?}")))
+        Ok(&mut self.maps[i].1[..bytes])
     }
 }
 
@@ -1013,6 +1031,7 @@ pub fn serve(
         fully_stored: reader.fully_stored(),
         ids: reader.ids().map(<[String]>::to_vec),
         labels: reader.labels().map(<[String]>::to_vec),
+        sample_type: reader.sample_type(),
     };
     let json = serde_json::to_vec(&meta).expect("metadata serializes");
     write_frame(output, b'M', &[&json])?;
@@ -1063,22 +1082,41 @@ pub fn serve(
                 continue;
             };
             let (first, n) = (start as usize, count as usize);
-            let values = n.saturating_mul(reader.n_samples());
+            let dtype = reader.sample_type();
+            let bytes = n
+                .saturating_mul(reader.n_samples())
+                .saturating_mul(dtype.size());
             let read = regions
-                .at(file, offset, values)
+                .at(file, offset, bytes)
                 .map_err(|e| format!("cannot map the scratch file: {e}"))
-                .and_then(|out| reader.read_into(first, n, out).map_err(|e| reason_of(&e)));
+                .and_then(|out| {
+                    let misaligned = |e| format!("the scratch region is misaligned: {e:?}");
+                    match dtype {
+                        SampleType::F32 => bytemuck::try_cast_slice_mut(out)
+                            .map_err(misaligned)
+                            .and_then(|out| {
+                                reader.read_into(first, n, out).map_err(|e| reason_of(&e))
+                            }),
+                        SampleType::I16 => bytemuck::try_cast_slice_mut(out)
+                            .map_err(misaligned)
+                            .and_then(|out| {
+                                reader
+                                    .read_i16_into(first, n, out)
+                                    .map_err(|e| reason_of(&e))
+                            }),
+                    }
+                });
             match read {
                 Ok(()) => write_frame(output, b'S', &[&chunk_header(start, count)])?,
                 Err(reason) => write_frame(output, b'E', &[reason.as_bytes()])?,
             }
             continue;
         }
-        match reader.read_records(start as usize, count as usize) {
+        match reader.read_block(start as usize, count as usize) {
             Ok(rows) => {
                 let head = chunk_header(start, rows.len() as u64);
                 let mut parts: Vec<std::borrow::Cow<[u8]>> = vec![head[..].into()];
-                parts.extend(rows.iter().map(|r| le_bytes(r)));
+                parts.extend(rows.iter().map(|r| le_bytes(r.slice())));
                 let parts: Vec<&[u8]> = parts.iter().map(|p| p.as_ref()).collect();
                 write_frame(output, b'D', &parts)?;
             }
@@ -1088,14 +1126,20 @@ pub fn serve(
 }
 
 /// A record's samples as little-endian bytes, borrowed where the machine is little-endian.
-fn le_bytes(row: &[f32]) -> std::borrow::Cow<'_, [u8]> {
-    if cfg!(target_endian = "little") {
-        bytemuck::cast_slice(row).into()
-    } else {
-        row.iter()
+fn le_bytes(row: SampleSlice<'_>) -> std::borrow::Cow<'_, [u8]> {
+    match row {
+        SampleSlice::F32(row) if cfg!(target_endian = "little") => bytemuck::cast_slice(row).into(),
+        SampleSlice::I16(row) if cfg!(target_endian = "little") => bytemuck::cast_slice(row).into(),
+        SampleSlice::F32(row) => row
+            .iter()
             .flat_map(|v| v.to_le_bytes())
             .collect::<Vec<u8>>()
-            .into()
+            .into(),
+        SampleSlice::I16(row) => row
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>()
+            .into(),
     }
 }
 

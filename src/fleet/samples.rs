@@ -1,12 +1,34 @@
-//! Records as read: a chunk's samples in one contiguous f32 block, on the heap (reading
-//! in-process, or through the worker's pipe) or in a mapping of the scratch file the worker
-//! process read them into, so that no copy is made between the processes. A [`Samples`] is
-//! one record of a block and derefs to its `&[f32]`; the block lives while any record of it
-//! does.
+//! Records as read: a chunk's samples in one contiguous block of their stored type (f32, or
+//! int16 ADC counts at half the bytes), on the heap (reading in-process, or through the
+//! worker's pipe) or in a mapping of the scratch file the worker process read them into, so
+//! that no copy is made between the processes. A [`Samples`] is one record of a block and
+//! gives its [`SampleSlice`]; the block lives while any record of it does.
 
+use std::borrow::Cow;
 use std::fmt;
-use std::ops::Deref;
 use std::sync::{Arc, Mutex};
+
+use serde::{Deserialize, Serialize};
+
+use crate::backend::SampleSlice;
+
+/// How a block holds its samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SampleType {
+    #[default]
+    F32,
+    /// int16 counts as stored, converted where a backend loads them.
+    I16,
+}
+
+impl SampleType {
+    pub fn size(self) -> usize {
+        match self {
+            SampleType::F32 => 4,
+            SampleType::I16 => 2,
+        }
+    }
+}
 
 /// One record's samples, a view into its chunk's block.
 #[derive(Clone)]
@@ -25,59 +47,82 @@ pub(crate) struct Block {
 
 /// Buffers of blocks no record uses any more, for the next chunks: a reader reuses them
 /// instead of taking fresh pages from the system (a page fault and a zeroed page per 4 KiB,
-/// a quarter of a record's FFT). Holds as many as [`BlockPool::KEEP`].
+/// a quarter of a record's FFT). Holds as many as [`BlockPool::KEEP`] of each type.
 #[derive(Debug, Default)]
 pub(crate) struct BlockPool {
     free: Mutex<Vec<Vec<f32>>>,
+    free_i16: Mutex<Vec<Vec<i16>>>,
+}
+
+/// A buffer of `len` values from `free` (contents whatever a former block left), or fresh.
+fn take_from<T: Copy + Default>(free: &Mutex<Vec<Vec<T>>>, len: usize) -> Vec<T> {
+    let mut free = free.lock().unwrap_or_else(|e| e.into_inner());
+    match free.iter().position(|v| v.capacity() >= len) {
+        Some(i) => {
+            let mut v = free.swap_remove(i);
+            if v.len() >= len {
+                v.truncate(len);
+            } else {
+                v.resize(len, T::default());
+            }
+            v
+        }
+        // Zeroed pages come fresh from the allocator: no pass over them.
+        None => vec![T::default(); len],
+    }
+}
+
+fn give_back_to<T>(free: &Mutex<Vec<Vec<T>>>, v: Vec<T>) {
+    let mut free = free.lock().unwrap_or_else(|e| e.into_inner());
+    if free.len() < BlockPool::KEEP {
+        free.push(v);
+    }
 }
 
 impl BlockPool {
     const KEEP: usize = 3;
 
-    /// A buffer of `len` values (their contents are whatever a former block left).
+    /// A buffer of `len` f32 (their contents are whatever a former block left).
     pub(crate) fn take(&self, len: usize) -> Vec<f32> {
-        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        match free.iter().position(|v| v.capacity() >= len) {
-            Some(i) => {
-                let mut v = free.swap_remove(i);
-                if v.len() >= len {
-                    v.truncate(len);
-                } else {
-                    v.resize(len, 0.0);
-                }
-                v
-            }
-            // Zeroed pages come fresh from the allocator: no pass over them.
-            None => vec![0.0f32; len],
-        }
+        take_from(&self.free, len)
     }
 
-    fn give_back(&self, v: Vec<f32>) {
-        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        if free.len() < Self::KEEP {
-            free.push(v);
-        }
+    /// As [`Self::take`], of int16 counts.
+    pub(crate) fn take_i16(&self, len: usize) -> Vec<i16> {
+        take_from(&self.free_i16, len)
     }
 }
 
 impl Drop for Block {
     fn drop(&mut self) {
-        if let (Some(pool), Storage::Heap(v)) = (&self.pool, &mut self.storage) {
-            pool.give_back(std::mem::take(v));
+        match (&self.pool, &mut self.storage) {
+            (Some(pool), Storage::F32(v)) => give_back_to(&pool.free, std::mem::take(v)),
+            (Some(pool), Storage::I16(v)) => give_back_to(&pool.free_i16, std::mem::take(v)),
+            _ => {}
         }
     }
 }
 
 enum Storage {
-    Heap(Vec<f32>),
-    Mapped(Arc<memmap2::Mmap>),
+    F32(Vec<f32>),
+    I16(Vec<i16>),
+    Mapped(Arc<memmap2::Mmap>, SampleType),
 }
 
 impl Block {
     /// A block of `values.len() / n_samples` records (a partial last record is dropped).
     pub(crate) fn heap(values: Vec<f32>, n_samples: usize) -> Self {
         Block {
-            storage: Storage::Heap(values),
+            storage: Storage::F32(values),
+            n_samples,
+            pool: None,
+        }
+    }
+
+    /// As [`Block::heap`], of int16 counts.
+    pub(crate) fn heap_i16(values: Vec<i16>, n_samples: usize) -> Self {
+        Block {
+            storage: Storage::I16(values),
             n_samples,
             pool: None,
         }
@@ -86,28 +131,51 @@ impl Block {
     /// As [`Block::heap`], the buffer going back to `pool` when the block is dropped.
     pub(crate) fn pooled(values: Vec<f32>, n_samples: usize, pool: Arc<BlockPool>) -> Self {
         Block {
-            storage: Storage::Heap(values),
+            storage: Storage::F32(values),
             n_samples,
             pool: Some(pool),
         }
     }
 
-    /// A block over a mapping that holds the records' f32 samples in native byte order, from
-    /// its start. `None` if the mapping is not f32-aligned.
-    pub(crate) fn mapped(map: Arc<memmap2::Mmap>, n_samples: usize) -> Option<Self> {
-        bytemuck::try_cast_slice::<u8, f32>(&map[..map.len() / 4 * 4]).ok()?;
-        Some(Block {
-            storage: Storage::Mapped(map),
+    /// As [`Block::pooled`], of int16 counts.
+    pub(crate) fn pooled_i16(values: Vec<i16>, n_samples: usize, pool: Arc<BlockPool>) -> Self {
+        Block {
+            storage: Storage::I16(values),
+            n_samples,
+            pool: Some(pool),
+        }
+    }
+
+    /// A block over a mapping that holds the records' samples of type `dtype` in native byte
+    /// order, from its start. `None` if the mapping is not aligned for the type.
+    pub(crate) fn mapped(
+        map: Arc<memmap2::Mmap>,
+        n_samples: usize,
+        dtype: SampleType,
+    ) -> Option<Self> {
+        let whole = &map[..map.len() / dtype.size() * dtype.size()];
+        let aligned = match dtype {
+            SampleType::F32 => bytemuck::try_cast_slice::<u8, f32>(whole).is_ok(),
+            SampleType::I16 => bytemuck::try_cast_slice::<u8, i16>(whole).is_ok(),
+        };
+        aligned.then_some(Block {
+            storage: Storage::Mapped(map, dtype),
             n_samples,
             pool: None,
         })
     }
 
-    fn values(&self) -> &[f32] {
+    fn values(&self) -> SampleSlice<'_> {
         match &self.storage {
-            Storage::Heap(v) => v,
+            Storage::F32(v) => SampleSlice::F32(v),
+            Storage::I16(v) => SampleSlice::I16(v),
             // Alignment checked in `mapped`.
-            Storage::Mapped(m) => bytemuck::cast_slice(&m[..m.len() / 4 * 4]),
+            Storage::Mapped(m, SampleType::F32) => {
+                SampleSlice::F32(bytemuck::cast_slice(&m[..m.len() / 4 * 4]))
+            }
+            Storage::Mapped(m, SampleType::I16) => {
+                SampleSlice::I16(bytemuck::cast_slice(&m[..m.len() / 2 * 2]))
+            }
         }
     }
 
@@ -137,44 +205,53 @@ impl Samples {
             index: 0,
         }
     }
-}
 
-impl Deref for Samples {
-    type Target = [f32];
-
-    fn deref(&self) -> &[f32] {
+    /// The record's samples as stored.
+    pub fn slice(&self) -> SampleSlice<'_> {
         let n = self.block.n_samples;
-        &self.block.values()[self.index * n..(self.index + 1) * n]
+        let range = self.index * n..(self.index + 1) * n;
+        match self.block.values() {
+            SampleSlice::F32(v) => SampleSlice::F32(&v[range]),
+            SampleSlice::I16(v) => SampleSlice::I16(&v[range]),
+        }
     }
-}
 
-impl AsRef<[f32]> for Samples {
-    fn as_ref(&self) -> &[f32] {
-        self
+    /// The record's samples as f32 (converted when stored as counts).
+    pub fn to_f32(&self) -> Cow<'_, [f32]> {
+        self.slice().to_f32()
+    }
+
+    pub fn len(&self) -> usize {
+        self.block.n_samples
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
     }
 }
 
 impl fmt::Debug for Samples {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_list().entries(self.iter()).finish()
+        f.debug_list().entries(self.to_f32().iter()).finish()
     }
 }
 
+/// Records are equal when their values are, whatever type holds them.
 impl PartialEq for Samples {
     fn eq(&self, other: &Samples) -> bool {
-        **self == **other
+        self.to_f32() == other.to_f32()
     }
 }
 
 impl PartialEq<Vec<f32>> for Samples {
     fn eq(&self, other: &Vec<f32>) -> bool {
-        **self == other[..]
+        *self.to_f32() == other[..]
     }
 }
 
 impl<const N: usize> PartialEq<[f32; N]> for Samples {
     fn eq(&self, other: &[f32; N]) -> bool {
-        **self == other[..]
+        *self.to_f32() == other[..]
     }
 }
 
@@ -218,11 +295,37 @@ mod tests {
         file.write_all(bytemuck::cast_slice(&values)).unwrap();
         // SAFETY: a private temporary file nothing else writes.
         let map = unsafe { memmap2::Mmap::map(&file) }.unwrap();
-        let rows = Block::mapped(Arc::new(map), 4).unwrap().records(2);
+        let rows = Block::mapped(Arc::new(map), 4, SampleType::F32)
+            .unwrap()
+            .records(2);
         assert_eq!(rows[1], values[4..].to_vec());
         // The block outlives the other records and the file handle.
         drop(file);
         let last = rows.into_iter().nth(1).unwrap();
-        assert_eq!(last[3], 3.5);
+        assert_eq!(last.to_f32()[3], 3.5);
+    }
+
+    #[test]
+    fn an_int16_block_keeps_its_counts() {
+        use std::io::Write;
+        let counts: Vec<i16> = vec![-32768, -1, 0, 1, 7, 32767];
+        let rows = Block::heap_i16(counts.clone(), 3).records(2);
+        assert_eq!(rows[1].slice(), SampleSlice::I16(&counts[3..]));
+        assert_eq!(rows[0], [-32768.0, -1.0, 0.0]);
+        let mut file = tempfile::tempfile().unwrap();
+        file.write_all(bytemuck::cast_slice(&counts)).unwrap();
+        // SAFETY: a private temporary file nothing else writes.
+        let map = unsafe { memmap2::Mmap::map(&file) }.unwrap();
+        let mapped = Block::mapped(Arc::new(map), 3, SampleType::I16)
+            .unwrap()
+            .records(2);
+        assert_eq!(mapped[1].slice(), SampleSlice::I16(&counts[3..]));
+        // A pooled int16 buffer is reused as an f32 one is.
+        let pool = Arc::new(BlockPool::default());
+        let v = pool.take_i16(6);
+        let first = v.as_ptr();
+        drop(Block::pooled_i16(v, 3, pool.clone()).records(2));
+        let again = pool.take_i16(4);
+        assert_eq!(again.as_ptr(), first);
     }
 }

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::backend::cpu::{diagnosed_spectrum, record_alr};
-use crate::backend::{Backend, RawRecord, RecordMeasures};
+use crate::backend::{Backend, RawRecord, RecordMeasures, SampleSlice};
 use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
 use crate::fleet::ingest::Reader;
@@ -222,7 +222,7 @@ impl Source {
             .iter()
             .filter_map(|(record, samples)| {
                 samples.as_ref().ok().map(|samples| RawRecord {
-                    samples,
+                    samples: samples.slice(),
                     input_rpm: self.input_rpm[*record],
                 })
             })
@@ -721,7 +721,8 @@ pub fn plan_for(
             .collect();
         choice_spectra(
             &healthy,
-            read.iter().map(|(r, s)| (&s[..], baseline.input_rpm[*r])),
+            read.iter()
+                .map(|(r, s)| (s.slice(), baseline.input_rpm[*r])),
             tracking,
         )
     })
@@ -841,16 +842,28 @@ fn plan_from(
 /// choice: order tracked as `tracking`'s plan would track them, when there is one.
 fn choice_spectra<'s>(
     healthy: &HealthyRecords,
-    records: impl Iterator<Item = (&'s [f32], f64)>,
+    records: impl Iterator<Item = (SampleSlice<'s>, f64)>,
     tracking: Option<&Plan>,
 ) -> Vec<crate::method::spectrum::Spectrum> {
+    use crate::method::spectrum::{Sample, Spectrum, SpectrumAnalyzer};
+    fn spectrum_of<S: Sample>(
+        a: &SpectrumAnalyzer,
+        s: &[S],
+        rpm: f64,
+        tracking: Option<&Plan>,
+    ) -> Option<Spectrum> {
+        match tracking {
+            Some(plan) => diagnosed_spectrum(plan, a, s, rpm),
+            None => Some(a.analyze(s, a.n_samples() / 2)),
+        }
+    }
     let n = healthy.n_samples;
     let analyzer = crate::backend::cpu::analyzer(n, healthy.sample_rate_hz);
     records
-        .filter(|(s, _)| s.len() == n && crate::method::spectrum::sum(s).is_finite())
-        .filter_map(|(s, rpm)| match tracking {
-            Some(plan) => diagnosed_spectrum(plan, &*analyzer, s, rpm),
-            None => Some(analyzer.analyze(s, n / 2)),
+        .filter(|(s, _)| s.len() == n && s.sum().is_finite())
+        .filter_map(|(s, rpm)| match s {
+            SampleSlice::F32(s) => spectrum_of(&analyzer, s, rpm, tracking),
+            SampleSlice::I16(s) => spectrum_of(&analyzer, s, rpm, tracking),
         })
         .collect()
 }
@@ -874,7 +887,7 @@ mod tests {
         source
             .read_chunk(0, n, &todo)
             .into_iter()
-            .map(|(_, s)| s.unwrap().to_vec())
+            .map(|(_, s)| s.unwrap().to_f32().into_owned())
             .collect()
     }
 
@@ -883,7 +896,7 @@ mod tests {
             .iter()
             .zip(rpm)
             .map(|(s, &input_rpm)| RawRecord {
-                samples: s,
+                samples: s.into(),
                 input_rpm,
             })
             .collect()

@@ -110,6 +110,11 @@ impl Bin for Complex64 {
 /// A sample as a record may hold it.
 pub trait Sample: Copy + Send + Sync {
     fn to_f32(self) -> f32;
+
+    /// A record as f32 (order tracking resamples f32): converted, or borrowed if it is.
+    fn to_f32s(signal: &[Self]) -> std::borrow::Cow<'_, [f32]> {
+        signal.iter().map(|v| v.to_f32()).collect::<Vec<_>>().into()
+    }
 }
 
 impl Sample for f32 {
@@ -117,12 +122,24 @@ impl Sample for f32 {
     fn to_f32(self) -> f32 {
         self
     }
+
+    fn to_f32s(signal: &[f32]) -> std::borrow::Cow<'_, [f32]> {
+        signal.into()
+    }
 }
 
 impl Sample for f64 {
     #[inline]
     fn to_f32(self) -> f32 {
         self as f32
+    }
+}
+
+/// int16 ADC counts as stored: every count is exact in f32.
+impl Sample for i16 {
+    #[inline]
+    fn to_f32(self) -> f32 {
+        f32::from(self)
     }
 }
 
@@ -157,7 +174,12 @@ pub trait Transform: Sync {
     fn scale(&self) -> f64;
     /// Runs `f` on the unscaled FFT (bins 0..=n/2) of `signal` (length n) with `mean` removed
     /// and the periodic Hann window applied.
-    fn transform<R>(&self, signal: &[f32], mean: f64, f: impl FnOnce(&[Self::Bin]) -> R) -> R;
+    fn transform<S: Sample, R>(
+        &self,
+        signal: &[S],
+        mean: f64,
+        f: impl FnOnce(&[Self::Bin]) -> R,
+    ) -> R;
 }
 
 /// Computes f32 spectra of one record length. Cheap to share across threads.
@@ -293,7 +315,12 @@ impl Transform for SpectrumAnalyzer {
     fn scale(&self) -> f64 {
         self.scale
     }
-    fn transform<R>(&self, signal: &[f32], mean: f64, f: impl FnOnce(&[Complex32]) -> R) -> R {
+    fn transform<S: Sample, R>(
+        &self,
+        signal: &[S],
+        mean: f64,
+        f: impl FnOnce(&[Complex32]) -> R,
+    ) -> R {
         self.run(signal, mean, f)
     }
 }

@@ -8,7 +8,7 @@ pub use prepare::{analyzer, diagnosed_spectrum, line_bands, line_is_smeared, pre
 
 use rayon::prelude::*;
 
-use super::{Backend, Measured, RawRecord, RecordBands, RecordMeasures};
+use super::{Backend, Measured, RawRecord, RecordBands, RecordMeasures, SampleSlice};
 use crate::error::Result;
 use crate::method::comb::{measure_line, CombConfig, LineMeasure};
 use crate::method::indicator::{alr, Alr};
@@ -50,7 +50,11 @@ impl Backend for CpuBackend {
             .par_iter()
             .map(|r| {
                 let a = analyzer(r.samples.len(), sample_rate_hz);
-                let p = prepare(plan, a.as_ref(), r.samples, r.input_rpm)?;
+                // int16 counts go into the window load as they are (the generic path).
+                let p = match r.samples {
+                    SampleSlice::F32(s) => prepare(plan, a.as_ref(), s, r.input_rpm),
+                    SampleSlice::I16(s) => prepare(plan, a.as_ref(), s, r.input_rpm),
+                }?;
                 let lines = lines_of(&p.bands, &plan.config.comb);
                 Ok(RecordMeasures {
                     alr: baseline.map(|b| record_alr(plan, &lines, b)),

@@ -8,7 +8,7 @@ use crate::backend::RecordBands;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::plan::Plan;
 use crate::method::spectrum::{
-    self, quantile, refine_carrier_hz, Bin, Spectrum, SpectrumAnalyzer, Transform,
+    self, quantile, refine_carrier_hz, Bin, Sample, Spectrum, SpectrumAnalyzer, Transform,
 };
 use crate::method::track::{track, TrackInfo, TrackingMode};
 
@@ -40,10 +40,10 @@ pub fn analyzer(n: usize, sample_rate_hz: f64) -> Arc<SpectrumAnalyzer> {
 }
 
 /// Spectrum, noise floors, refined speed and band limits of one record. The reason on failure.
-pub fn prepare<A: Transform>(
+pub fn prepare<A: Transform, S: Sample>(
     plan: &Plan,
     analyzer: &A,
-    signal: &[f32],
+    signal: &[S],
     input_rpm: f64,
 ) -> std::result::Result<Prepared, String> {
     if !(input_rpm.is_finite() && input_rpm > 0.0) {
@@ -54,8 +54,11 @@ pub fn prepare<A: Transform>(
     // One pass tells whether any sample is NaN or infinite; only then find which.
     let total = spectrum::sum(signal);
     if !total.is_finite() {
-        if let Some(k) = signal.iter().position(|v| !v.is_finite()) {
-            return Err(format!("sample {k} is {} (non-finite samples)", signal[k]));
+        if let Some(k) = signal.iter().position(|v| !v.to_f32().is_finite()) {
+            return Err(format!(
+                "sample {k} is {} (non-finite samples)",
+                signal[k].to_f32()
+            ));
         }
         return Err("the samples' sum overflows (values near f32::MAX)".into());
     }
@@ -98,7 +101,7 @@ pub fn prepare<A: Transform>(
             return finish(plan, x, first, fc_in, info, input_rpm);
         }
         let (tracked, _, info) = track(
-            signal,
+            &S::to_f32s(signal),
             x,
             sample_rate,
             fc_in,
@@ -129,10 +132,10 @@ pub fn prepare<A: Transform>(
 /// tracked first when `plan` would track it (a smeared line under `auto`, always under `on`),
 /// so that the mesh harmonics are chosen from the spectra the combs will read (issue #11). A
 /// tracked record reads as if at its tracked mean speed. `None` for non-finite samples.
-pub fn diagnosed_spectrum<A: Transform>(
+pub fn diagnosed_spectrum<A: Transform, S: Sample>(
     plan: &Plan,
     analyzer: &A,
-    signal: &[f32],
+    signal: &[S],
     input_rpm: f64,
 ) -> Option<Spectrum> {
     let total = spectrum::sum(signal);
@@ -154,7 +157,7 @@ pub fn diagnosed_spectrum<A: Transform>(
             return Some(first);
         }
         let (tracked, _, _) = track(
-            signal,
+            &S::to_f32s(signal),
             x,
             df * n as f64,
             fc,

@@ -20,14 +20,13 @@ use super::{
     MeasureGpu, PendingRead,
 };
 use crate::backend::cpu::{analyzer, line_bands, CpuBackend};
-use crate::backend::{Backend, Measured, RawRecord, RecordMeasures};
+use crate::backend::{Backend, Measured, RawRecord, RecordMeasures, SampleSlice};
 use crate::error::Result;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::indicator::Alr;
 use crate::method::plan::Plan;
 use crate::method::spectrum::{
-    self, carrier_from_peaks, parabolic_peak, Spectrum, SpeedEstimate, SpeedSearch, Transform,
-    HANN_ENBW,
+    carrier_from_peaks, parabolic_peak, Spectrum, SpeedEstimate, SpeedSearch, Transform, HANN_ENBW,
 };
 use crate::method::track::{TrackInfo, TrackingMode};
 
@@ -353,7 +352,7 @@ fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
     {
         return None;
     }
-    let total = spectrum::sum(r.samples);
+    let total = r.samples.sum();
     if !total.is_finite()
         || plan
             .check_record(n, sample_rate_hz, r.input_rpm / 60.0)
@@ -621,11 +620,17 @@ impl GpuBackend {
     /// The device's windowed real FFT (mean removed, periodic Hann, unscaled) of records
     /// of one power-of-two length: bins 0..=n/2 of each, as the CPU's analyzer gives them.
     pub fn transform(&self, records: &[&[f32]]) -> Result<Vec<Vec<Complex32>>> {
+        let records: Vec<SampleSlice> = records.iter().map(|&r| r.into()).collect();
+        self.transform_on(&records, false)
+    }
+
+    /// [`Self::transform`] of records as stored (int16 counts go up as they are).
+    pub fn transform_samples(&self, records: &[SampleSlice]) -> Result<Vec<Vec<Complex32>>> {
         self.transform_on(records, false)
     }
 
     /// [`Self::transform`] in workgroup memory, or (`global`) in global-memory passes.
-    fn transform_on(&self, records: &[&[f32]], global: bool) -> Result<Vec<Vec<Complex32>>> {
+    fn transform_on(&self, records: &[SampleSlice], global: bool) -> Result<Vec<Vec<Complex32>>> {
         let Some(n) = records.first().map(|r| r.len()) else {
             return Ok(Vec::new());
         };
@@ -635,9 +640,9 @@ impl GpuBackend {
             )));
         }
         let tables = self.tables(n)?;
-        let inputs: Vec<(&[f32], f32)> = records
+        let inputs: Vec<(SampleSlice, f32)> = records
             .iter()
-            .map(|r| (*r, (spectrum::sum(r) / n as f64) as f32))
+            .map(|r| (*r, (r.sum() / n as f64) as f32))
             .collect();
         let bins = self.guarded(|| {
             self.fft_rows(
@@ -661,7 +666,7 @@ impl GpuBackend {
     fn fft_rows(
         &self,
         tables: &LengthTables,
-        inputs: &[(&[f32], f32)],
+        inputs: &[(SampleSlice, f32)],
         global: bool,
         wait: bool,
         t: &mut RecordTimings,
@@ -680,11 +685,24 @@ impl GpuBackend {
         }
         let buffer = |label: &str, size: usize| self.work_buffer(label, size, WORK_USAGE);
 
-        // Upload: the raw samples, once, into the buffer the FFT then works in.
+        // Upload: the raw samples, once and as stored, into the buffer the FFT then works in:
+        // int16 counts two to a word when every record holds counts (the load converts them).
         let t0 = Instant::now();
+        let packed = inputs.iter().all(|(s, _)| matches!(s, SampleSlice::I16(_)));
+        let row_bytes = if packed { n * 2 } else { n * 4 };
         let work_a = buffer("samples / fft work", rows * n * 4);
         for (row, (samples, _)) in inputs.iter().enumerate() {
-            queue.write_buffer(&work_a, (row * n * 4) as u64, bytemuck::cast_slice(samples));
+            let at = (row * row_bytes) as u64;
+            match samples {
+                SampleSlice::I16(s) if packed => {
+                    queue.write_buffer(&work_a, at, bytemuck::cast_slice(s))
+                }
+                SampleSlice::F32(s) => queue.write_buffer(&work_a, at, bytemuck::cast_slice(s)),
+                // Counts in a chunk that also holds f32 records go up as f32.
+                SampleSlice::I16(_) => {
+                    queue.write_buffer(&work_a, at, bytemuck::cast_slice(&samples.to_f32()))
+                }
+            }
         }
         let means: Vec<f32> = inputs.iter().map(|r| r.1).collect();
         let means = self.storage("means", bytemuck::cast_slice(&means));
@@ -693,7 +711,7 @@ impl GpuBackend {
             self.wait()?;
         }
         t.upload += t0.elapsed();
-        t.bytes_up += (rows * n * 4 + rows * 4) as u64;
+        t.bytes_up += (rows * row_bytes + rows * 4) as u64;
 
         let bins = buffer("bins", rows * (half + 1) * 8);
         let work_b = buffer("fft work", rows * half * 8);
@@ -702,11 +720,11 @@ impl GpuBackend {
                 rows,
                 split,
                 &tables.twiddles,
-                Some((&tables.window, &means)),
+                Some((&tables.window, &means, packed)),
                 &work_a,
                 &work_b,
             ),
-            None => self.fft_global_passes(tables, rows, &work_a, &means, &work_b),
+            None => self.fft_global_passes(tables, rows, (&work_a, packed), &means, &work_b),
         };
         // The post-twiddle, from the complex FFT in natural order to the bins.
         let n_bins = (rows * (half + 1)) as u32;
@@ -729,22 +747,28 @@ impl GpuBackend {
 
     /// A batched complex FFT of `n1·n2` points per row in workgroup memory (`fft_sub`),
     /// `twiddles` those of a real FFT of twice that: step A (N1-point sub-transforms, with
-    /// the twiddles and, given `load` = (window, means), the load from real samples fused
-    /// in) and, past 2048 points, step B (N2-point sub-transforms). From `work_a`; returns
-    /// the buffer the result lands in.
+    /// the twiddles and, given `load` = (window, means, packed), the load from real samples
+    /// fused in, f32 or (`packed`) int16 counts two to a word) and, past 2048 points, step B
+    /// (N2-point sub-transforms). From `work_a`; returns the buffer the result lands in.
     pub(super) fn fft_shared_passes<'s, 'b>(
         &'s self,
         rows: usize,
         (n1, n2): (usize, usize),
         twiddles: &'b wgpu::Buffer,
-        load: Option<(&'b wgpu::Buffer, &'b wgpu::Buffer)>,
+        load: Option<(&'b wgpu::Buffer, &'b wgpu::Buffer, bool)>,
         work_a: &'b wgpu::Buffer,
         work_b: &'b wgpu::Buffer,
     ) -> (Vec<FftPass<'s>>, &'b wgpu::Buffer) {
         let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
         let half = n1 * n2;
         // Without a load the kernel reads neither window nor means: any buffer binds.
-        let (window, means) = load.unwrap_or((twiddles, twiddles));
+        let (window, means, packed) = load.unwrap_or((twiddles, twiddles, false));
+        // `fft_sub`'s load: 0 none, 1 from f32, 2 from packed int16.
+        let load_kind = match (load.is_some(), packed) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => 2,
+        };
         let step = |len: usize, n_cols: usize, strides: [usize; 4], first: bool, from, to| {
             let columns = (SHARED_POINTS / len).max(1);
             let groups = (rows * n_cols).div_ceil(columns) as u32;
@@ -759,7 +783,7 @@ impl GpuBackend {
                 in_elem: strides[1] as u32,
                 out_col: strides[2] as u32,
                 out_elem: strides[3] as u32,
-                load: (first && load.is_some()) as u32,
+                load: if first { load_kind } else { 0 },
                 twiddle: (first && n2 > 1) as u32,
                 groups_x: gx,
             });
@@ -782,12 +806,13 @@ impl GpuBackend {
     }
 
     /// The half-length complex FFT as radix-2 Stockham passes in global memory (records of
-    /// more than 2^22 points): the fused load and first pass, then log2(M) − 1 passes.
+    /// more than 2^22 points): the fused load and first pass, then log2(M) − 1 passes. The
+    /// samples in `work_a` are f32, or int16 counts two to a word when `packed`.
     fn fft_global_passes<'a>(
         &'a self,
         tables: &'a LengthTables,
         rows: usize,
-        work_a: &'a wgpu::Buffer,
+        (work_a, packed): (&'a wgpu::Buffer, bool),
         means: &'a wgpu::Buffer,
         work_b: &'a wgpu::Buffer,
     ) -> (Vec<FftPass<'a>>, &'a wgpu::Buffer) {
@@ -806,8 +831,9 @@ impl GpuBackend {
         };
         let load = self.bind(
             &self.record.load,
+            // `fft_load` reads `stage` as its sample type: 1 for packed int16.
             &[
-                &params(0),
+                &params(packed as u32),
                 work_a,
                 &tables.window,
                 means,
@@ -855,7 +881,7 @@ impl GpuBackend {
         let df = analyzer.df();
         let work_usage = WORK_USAGE;
         let buffer = |label: &str, size: usize, usage| self.work_buffer(label, size, usage);
-        let inputs: Vec<(&[f32], f32)> = chunk
+        let inputs: Vec<(SampleSlice, f32)> = chunk
             .iter()
             .map(|r| (records[r.index].samples, r.mean))
             .collect();
@@ -1424,6 +1450,7 @@ pub fn upload_bandwidth(backend: &GpuBackend, bytes: usize) -> Result<f64> {
 mod tests {
     use super::*;
     use crate::backend::gpu::{AdapterChoice, GpuContext};
+    use crate::method::spectrum;
     use rand::{Rng, SeedableRng};
 
     /// The backend on any adapter (lavapipe in CI), or none, said so.
@@ -1457,7 +1484,7 @@ mod tests {
                         .collect()
                 })
                 .collect();
-            let slices: Vec<&[f32]> = records.iter().map(|r| r.as_slice()).collect();
+            let slices: Vec<SampleSlice> = records.iter().map(|r| r.into()).collect();
             let analyzer = spectrum::SpectrumAnalyzer::new(n, 1000.0);
             for global in [false, true] {
                 let dev = gpu.transform_on(&slices, global).unwrap();
@@ -1480,6 +1507,31 @@ mod tests {
         assert_eq!(fft_passes(1 << 20), 3);
         assert_eq!(fft_passes(1 << 12), 2);
         assert_eq!(fft_passes(1 << 24), 24);
+    }
+
+    /// int16 counts uploaded two to a word give exactly the bins of the same counts uploaded
+    /// as f32 (the load converts them exactly), in both FFT paths, the extreme counts included.
+    #[test]
+    fn int16_counts_transform_as_their_f32_values() {
+        let Some(gpu) = test_gpu() else { return };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        for log2 in [3, 12, 13] {
+            let n = 1usize << log2;
+            let counts: Vec<Vec<i16>> = (0..3)
+                .map(|_| (0..n).map(|_| rng.gen_range(i16::MIN..=i16::MAX)).collect())
+                .collect();
+            let floats: Vec<Vec<f32>> = counts
+                .iter()
+                .map(|r| r.iter().map(|&v| f32::from(v)).collect())
+                .collect();
+            let as_i16: Vec<SampleSlice> = counts.iter().map(|r| r.as_slice().into()).collect();
+            let as_f32: Vec<SampleSlice> = floats.iter().map(|r| r.into()).collect();
+            for global in [false, true] {
+                let from_i16 = gpu.transform_on(&as_i16, global).unwrap();
+                let from_f32 = gpu.transform_on(&as_f32, global).unwrap();
+                assert_eq!(from_i16, from_f32, "n = 2^{log2}, global {global}");
+            }
+        }
     }
 
     /// The device's floor selection gives exactly the CPU's quantile of the same strided runs

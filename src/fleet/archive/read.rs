@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
 
 use super::{open_unlocked, Layout};
-use crate::fleet::samples::{Block, BlockPool, Samples};
+use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
 
 /// The small per-record metadata of an archive.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -427,12 +427,34 @@ impl ArchiveReader {
         })
     }
 
+    /// The type [`Self::read_block`] gives records in: int16 counts for an int16 signal stored
+    /// record-major (read as stored, one `H5Dread`), f32 for everything else.
+    pub fn sample_type(&self) -> SampleType {
+        let stored_i16 = matches!(
+            self.signal.dtype().and_then(|t| t.to_descriptor()),
+            Ok(TypeDescriptor::Integer(IntSize::U2))
+        );
+        if stored_i16 && !self.layout.transposed {
+            SampleType::I16
+        } else {
+            SampleType::F32
+        }
+    }
+
     /// Rows `[start, start+count)` in one block (`count` clamped at the end; empty past it),
-    /// read as [`Self::read_into`] reads them.
+    /// of [`Self::sample_type`]: read as [`Self::read_into`] or [`Self::read_i16_into`] reads
+    /// them.
     pub fn read_block(&self, start: usize, count: usize) -> Result<Vec<Samples>> {
         let end = start.saturating_add(count).min(self.n_records);
         if start >= end {
             return Ok(Vec::new());
+        }
+        if self.sample_type() == SampleType::I16 {
+            let mut values = self.blocks.take_i16((end - start) * self.n_samples);
+            self.read_i16_into(start, end - start, &mut values)?;
+            return Ok(
+                Block::pooled_i16(values, self.n_samples, self.blocks.clone()).records(end - start),
+            );
         }
         let mut values = self.blocks.take((end - start) * self.n_samples);
         self.read_into(start, end - start, &mut values)?;
@@ -445,16 +467,7 @@ impl ArchiveReader {
     /// is read as [`Self::read_records`] does and copied in.
     pub fn read_into(&self, start: usize, count: usize, out: &mut [f32]) -> Result<()> {
         let end = start.saturating_add(count);
-        if end > self.n_records || Some(out.len()) != count.checked_mul(self.n_samples) {
-            return Err(Error::archive(
-                &self.path,
-                format!(
-                    "records {start}..{end} of {} asked into room for {} samples",
-                    self.n_records,
-                    out.len()
-                ),
-            ));
-        }
+        self.check_room(start, count, out.len())?;
         if count == 0 {
             return Ok(());
         }
@@ -463,7 +476,7 @@ impl ArchiveReader {
             Ok(TypeDescriptor::Float(FloatSize::U4))
         );
         // On a failure the library path below reads again and reports its own reason.
-        if stored_f32 && !self.layout.transposed && self.read_f32_into(start, end, out).is_ok() {
+        if stored_f32 && !self.layout.transposed && self.read_native_into(start, end, out).is_ok() {
             return Ok(());
         }
         let rows = self.read_records(start, count)?;
@@ -473,8 +486,57 @@ impl ArchiveReader {
         Ok(())
     }
 
-    /// One `H5Dread` of rows `start..end` of a float32 signal into `out`.
-    fn read_f32_into(&self, start: usize, end: usize, out: &mut [f32]) -> hdf5::Result<()> {
+    /// Reads rows `[start, start+count)` of an int16 signal stored record-major into `out` as
+    /// the counts stored, in one `H5Dread` ([`Self::sample_type`] says when it applies).
+    pub fn read_i16_into(&self, start: usize, count: usize, out: &mut [i16]) -> Result<()> {
+        let end = start.saturating_add(count);
+        self.check_room(start, count, out.len())?;
+        if self.sample_type() != SampleType::I16 {
+            return Err(Error::archive(
+                &self.path,
+                format!(
+                    "`{}` is not int16 stored record after record: its records read as f32",
+                    self.layout.signal
+                ),
+            ));
+        }
+        if count == 0 {
+            return Ok(());
+        }
+        self.read_native_into(start, end, out).map_err(|e| {
+            Error::archive(
+                &self.path,
+                format!(
+                    "cannot read records {start}..{end} of `{}`: {e}",
+                    self.layout.signal
+                ),
+            )
+        })
+    }
+
+    /// An error unless `[start, start+count)` are records of the file and `room` holds them.
+    fn check_room(&self, start: usize, count: usize, room: usize) -> Result<()> {
+        let end = start.saturating_add(count);
+        if end > self.n_records || Some(room) != count.checked_mul(self.n_samples) {
+            return Err(Error::archive(
+                &self.path,
+                format!(
+                    "records {start}..{end} of {} asked into room for {room} samples",
+                    self.n_records
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// One `H5Dread` of rows `start..end` of the signal into `out`, as native `T` (the library
+    /// converts if the stored type differs).
+    fn read_native_into<T: hdf5::H5Type>(
+        &self,
+        start: usize,
+        end: usize,
+        out: &mut [T],
+    ) -> hdf5::Result<()> {
         use hdf5_sys::{h5d::H5Dread, h5p::H5P_DEFAULT};
         let selection: hdf5::Selection = s![start..end, ..].try_into()?;
         let file_space = self.signal.space()?.select(selection)?;
@@ -482,8 +544,8 @@ impl ArchiveReader {
         if file_space.selection_size() != out.len() {
             return Err("selection and buffer differ in size".into());
         }
-        let memory_type = hdf5::Datatype::from_type::<f32>()?;
-        // SAFETY: `out` holds exactly the selection's values as native f32, which is the
+        let memory_type = hdf5::Datatype::from_type::<T>()?;
+        // SAFETY: `out` holds exactly the selection's values as native T, which is the
         // memory type and space given; every id lives until the call returns.
         let status = hdf5::sync::sync(|| unsafe {
             H5Dread(
