@@ -11,7 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use serde_json::Value;
 
-use epicycle::backend::{select, Backend, BackendChoice, RawRecord};
+use epicycle::backend::{select, Backend, BackendChoice, RawRecord, SampleSlice};
 use epicycle::fleet::baseline::{check_resolution, BaselineMap, Reference, SavedBaseline};
 use epicycle::fleet::record::RecordOutcome;
 use epicycle::fleet::report::{json_row, model_json};
@@ -489,9 +489,9 @@ fn _serve_reader(py: Python<'_>, args: Vec<String>) -> PyResult<()> {
     Ok(())
 }
 
-/// A 2-D array of records × samples, borrowed from numpy: float32 rows are used in place when
-/// the array is C-contiguous; other dtypes and layouts are converted to f32 (as the archive
-/// reader converts them).
+/// A 2-D array of records × samples, borrowed from numpy: float32 rows, and int16 ADC counts
+/// (which the backends take as stored), are used in place when the array is C-contiguous;
+/// other dtypes and layouts are converted to f32 (as the archive reader converts them).
 enum Signals<'py> {
     F32(PyReadonlyArray2<'py, f32>),
     F64(PyReadonlyArray2<'py, f64>),
@@ -547,19 +547,30 @@ impl<'py> Signals<'py> {
         match self {
             // In place only in C order (numpy's as_slice accepts Fortran order too).
             Signals::F32(a) => match a.as_array().to_slice() {
-                Some(flat) => Rows::InPlace(flat.chunks(self.n_samples()).collect()),
+                Some(flat) => Rows::InPlace(
+                    flat.chunks(self.n_samples())
+                        .map(SampleSlice::F32)
+                        .collect(),
+                ),
                 None => Rows::F32(a.as_array()),
             },
             Signals::F64(a) => Rows::F64(a.as_array()),
-            Signals::I16(a) => Rows::I16(a.as_array()),
+            Signals::I16(a) => match a.as_array().to_slice() {
+                Some(flat) => Rows::InPlace(
+                    flat.chunks(self.n_samples())
+                        .map(SampleSlice::I16)
+                        .collect(),
+                ),
+                None => Rows::I16(a.as_array()),
+            },
         }
     }
 }
 
-/// The records of [`Signals`] as they can be read without the GIL: C-contiguous float32
-/// rows in place, or a view whose rows are converted to f32.
+/// The records of [`Signals`] as they can be read without the GIL: C-contiguous float32 or
+/// int16 rows in place, or a view whose rows are converted to f32.
 enum Rows<'a> {
-    InPlace(Vec<&'a [f32]>),
+    InPlace(Vec<SampleSlice<'a>>),
     F32(numpy::ndarray::ArrayView2<'a, f32>),
     F64(numpy::ndarray::ArrayView2<'a, f64>),
     I16(numpy::ndarray::ArrayView2<'a, i16>),
@@ -574,9 +585,9 @@ impl Rows<'_> {
             Rows::F64(a) => converted(a, |&x| x as f32),
             Rows::I16(a) => converted(a, |&x| x as f32),
         };
-        let rows: Vec<&[f32]> = match self {
+        let rows: Vec<SampleSlice> = match self {
             Rows::InPlace(rows) => rows.clone(),
-            _ => owned.iter().map(Vec::as_slice).collect(),
+            _ => owned.iter().map(|r| r.as_slice().into()).collect(),
         };
         let records: Vec<RawRecord> = rows
             .into_iter()
