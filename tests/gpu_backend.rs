@@ -410,6 +410,14 @@ fn small_fleet(seed: u64) -> (Fleet, f64, Plan, Vec<Vec<f32>>) {
     (fleet, fs, plan, samples)
 }
 
+/// The combined baseline of `raw`'s lines, measured on the CPU.
+fn cpu_baseline(plan: &Plan, fs: f64, raw: &[RawRecord]) -> Vec<LineMeasure> {
+    let base = CpuBackend.measure_records(plan, fs, raw, None).unwrap();
+    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
+    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
+    combine_baseline(&refs)
+}
+
 /// Raw records through the whole seam on both backends: a small synthetic fleet (FFT,
 /// spectrum, floors, band search and ALR on the device), plus records the device hands to
 /// the CPU or refuses: a length that is not a power of two, NaN samples, a constant record,
@@ -445,12 +453,7 @@ fn raw_records_give_the_same_measures_on_both_backends() {
             input_rpm,
         })
         .collect();
-    let base = CpuBackend
-        .measure_records(&plan, fs, &raw[..4], None)
-        .unwrap();
-    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
-    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
-    let baseline = combine_baseline(&refs);
+    let baseline = cpu_baseline(&plan, fs, &raw[..4]);
     let cpu = CpuBackend
         .measure_records(&plan, fs, &raw, Some(&baseline))
         .unwrap();
@@ -526,12 +529,7 @@ fn overlapped_chunks_give_what_one_timed_chunk_gives() {
             input_rpm: 913.0,
         })
         .collect();
-    let base = CpuBackend
-        .measure_records(&plan, fs, &raw[..3], None)
-        .unwrap();
-    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
-    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
-    let baseline = combine_baseline(&refs);
+    let baseline = cpu_baseline(&plan, fs, &raw[..3]);
     let (timed, t) = gpu
         .measure_records_timed(&plan, fs, &raw, Some(&baseline))
         .unwrap();
@@ -590,12 +588,7 @@ fn int16_records_measure_as_their_f32_values_on_both_backends() {
             input_rpm: 913.0,
         })
         .collect();
-    let base = CpuBackend
-        .measure_records(&plan, fs, &as_f32[..3], None)
-        .unwrap();
-    let lines: Vec<Vec<LineMeasure>> = base.into_iter().map(|m| m.unwrap().lines).collect();
-    let refs: Vec<&[LineMeasure]> = lines.iter().map(|m| m.as_slice()).collect();
-    let baseline = combine_baseline(&refs);
+    let baseline = cpu_baseline(&plan, fs, &as_f32[..3]);
     let cpu = |raw| {
         CpuBackend
             .measure_records(&plan, fs, raw, Some(&baseline))
