@@ -4,8 +4,9 @@
 //! healthy record may alarm, except on the geometries of [`KNOWN_FAILURES`], which must still
 //! fail exactly as recorded there, so that a fix shows up as a failing test (then move the
 //! geometry out of the list). On a geometry whose ring or sun has no exclusive comb line
-//! ([`SHARED_ONLY`]) a fault reported between two hypotheses that include the truth ("ring or
-//! sun") is the honest answer, not a failure; anywhere else it is wrong.
+//! ([`SHARED_ONLY`]), or where a hypothesis keeps too few lines to be judged ([`THIN_COMBS`]),
+//! a fault reported between two hypotheses that include the truth ("ring or sun") is the
+//! honest answer, not a failure; anywhere else it is wrong.
 //!
 //! The longer variant (`cargo test --test geometries -- --ignored`) runs 3 seeds with two
 //! records per case and prints the table the docs quote.
@@ -104,11 +105,14 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     ),
     (
         "82/38/22 P5 weak high",
-        &["sun:large -> ring", "sun:moderate -> planet"],
-        "the 0.8 window floor cannot be read from healthy spectra: below the Nyquist \
-         frequency only harmonics 3-4 fit, and 82·3, 82·4 are no multiples of P = 5, so no \
-         healthy line carries the window's c_0 (templates stay built for a fully windowed \
-         path); the envelope's ring score rises on a sun fault",
+        &["sun:large -> ring or planet", "sun:moderate -> planet"],
+        "below the Nyquist frequency only harmonics 3-4 fit, where the sun's comb keeps 1-3 \
+         exclusive lines above the floor and the planet's a few: their scores cannot reach an \
+         alarm learnt as silent (6 lines), so sun faults read healthy or lift the ring's and \
+         planet's lines. A name beside an unjudged hypothesis whose lines moved clearly more \
+         is reported as a pair (long sweep: 3 pairs, 4 wrong names and 9 missed of 42, \
+         against 7 wrong names without it); here the planet's lines moved more than the sun's. \
+         Giving the true window floor (0.8) does not help: 28/42 against 26/42",
     ),
 ];
 
@@ -179,8 +183,17 @@ fn diagnose(dir: &Path) -> Vec<Value> {
 /// may be reported between two of them ("ring or sun"); anywhere else such a verdict is wrong.
 const SHARED_ONLY: &[&str] = &["paper-rig 84/28/28 P4", "80/40/20 P3", "72/36/18 P6 weak"];
 
+/// Geometries where a hypothesis keeps too few lines above the floor at the usable harmonics
+/// for its score to reach its alarm, so a name may be set beside it
+/// (`indicator::place_beside_unjudged`): a pair naming the truth is honest there too.
+const THIN_COMBS: &[&str] = &["82/38/22 P5 weak high"];
+
+fn pairs_allowed(name: &str) -> bool {
+    SHARED_ONLY.contains(&name) || THIN_COMBS.contains(&name)
+}
+
 /// One geometry's verdicts: the rows, the honest ambiguities (`label -> "a or b"` naming
-/// the truth, on a [`SHARED_ONLY`] geometry) and the wrong verdicts, each sorted, as
+/// the truth, where [`pairs_allowed`]) and the wrong verdicts, each sorted, as
 /// `label -> location`.
 #[derive(Default)]
 struct Verdicts {
@@ -202,7 +215,7 @@ fn verdicts(name: &str, rows: &[Value]) -> Verdicts {
         let line = format!("{label} -> {location}");
         if location == truth {
             continue;
-        } else if named.len() == 2 && named.contains(&truth) && SHARED_ONLY.contains(&name) {
+        } else if named.len() == 2 && named.contains(&truth) && pairs_allowed(name) {
             v.ambiguous.push(line);
         } else {
             v.wrong.push(line);

@@ -16,8 +16,8 @@ use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
-    observed_change, pattern_fit, place_among_shared, place_by_magnitude_fit, signed_amplitude,
-    Alr, Basis, Decision, Evidence, Fit, PatternLine,
+    observed_change, pattern_fit, place_among_shared, place_beside_unjudged,
+    place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision, Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;
@@ -589,7 +589,9 @@ pub(crate) fn judge(
         .filter(|f| plan.combs[f.index()].lines.is_empty())
         .fold(0u8, |m, f| m | (1 << f.index()));
     let among_shared = place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms);
-    let location = place_by_magnitude_fit(among_shared, &fit.map(|f| f.residual));
+    let residuals = fit.map(|f| f.residual);
+    let by_fit = place_by_magnitude_fit(among_shared, &residuals);
+    let location = place_beside_unjudged(by_fit, &evidence, &residuals, alarms);
     // A hypothesis the fit names in place of another is graded by its own ALR score.
     let severity = match location.fault() {
         Some(f) if location != decision.location => evidence[f.index()]

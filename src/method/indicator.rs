@@ -264,7 +264,7 @@ pub fn decide(
             .filter_map(|(i, e)| e.score.map(|s| (i, s)))
     };
     let alarmed = scored()
-        .filter(|&(i, s)| s >= alarms.alr[i] && ev[i].score_lines() >= alarms.alr_lines[i])
+        .filter(|&(i, s)| s >= alarms.alr[i] && judged(&ev[i], alarms.alr_lines[i]))
         .max_by(|a, b| a.1.total_cmp(&b.1));
     let Some((fi, best)) = alarmed else {
         let min = thresholds.min_lines.max(1);
@@ -665,6 +665,71 @@ pub fn place_by_magnitude_fit(location: Location, residuals: &[Option<f64>; 3]) 
         }
         _ => location,
     }
+}
+
+/// An unjudged hypothesis sets a name beside it when its exclusive lines changed at least
+/// this many times the named one's score: a change of the same size on a line or two is
+/// what a real fault of the named hypothesis spills there (measured on the geometry sweep).
+pub const UNJUDGED_MARGIN: f64 = 1.5;
+
+/// Whether a hypothesis's score could raise its alarm: it rests on at least the alarm's lines
+/// (twice the usual minimum where the healthy records never assessed it).
+pub fn judged(ev: &Evidence, alarm_lines: usize) -> bool {
+    ev.score.is_some() && ev.score_lines() >= alarm_lines
+}
+
+/// A single name set beside a hypothesis the alarms could not judge (issue #16). Where the
+/// chosen harmonics leave a hypothesis G only a line or two above the floor (the sun of a
+/// 5-planet box whose lattice harmonics lie above fs/2), its fault moves those few lines and
+/// spills onto the lines of the others, which then carry the alarm. A named F stands when
+/// its magnitude pattern fits ([`FIT_GOOD`]) or no unjudged G changed [`UNJUDGED_MARGIN`]
+/// times F's score or more;
+/// otherwise the record is reported as "F or G", with G the unjudged hypothesis whose
+/// exclusive lines changed most (by at least its alarm), when they also outweigh F's score
+/// as evidence (value·√lines: a mean over n lines wanders as 1/√n, so 89 lines at 0.9 say
+/// more than 2 at 2.2): its few lines then say more than F's score does, and a wrong name
+/// is worse than an honest pair.
+pub fn place_beside_unjudged(
+    location: Location,
+    ev: &[Evidence; 3],
+    residuals: &[Option<f64>; 3],
+    alarms: &Alarms,
+) -> Location {
+    let Some(f) = location
+        .fault()
+        .filter(|_| location.candidates().count_ones() == 1)
+    else {
+        return location;
+    };
+    let fi = f.index();
+    if residuals[fi].is_some_and(|r| r <= FIT_GOOD) {
+        return location;
+    }
+    let named = ev[fi].score.unwrap_or(ev[fi].exclusive.value);
+    let named_lines = match ev[fi].score_lines() {
+        0 => ev[fi].exclusive.lines,
+        n => n,
+    };
+    // A mean over n lines wanders as 1/√n: value·√n weighs a score by what it rests on.
+    let weight = |value: f64, lines: usize| value * (lines as f64).sqrt();
+    Fault::ALL
+        .into_iter()
+        .filter(|g| *g != f)
+        .filter(|g| {
+            let (e, i) = (&ev[g.index()], g.index());
+            !judged(e, alarms.alr_lines[i])
+                && e.exclusive.lines >= 1
+                && e.exclusive.value >= alarms.alr[i]
+                && e.exclusive.value >= UNJUDGED_MARGIN * named
+                && weight(e.exclusive.value, e.exclusive.lines) >= weight(named, named_lines)
+        })
+        .max_by(|a, b| {
+            ev[a.index()]
+                .exclusive
+                .value
+                .total_cmp(&ev[b.index()].exclusive.value)
+        })
+        .map_or(location, |g| Location::either(f, g))
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -1298,6 +1363,75 @@ mod tests {
                 "{location:?} {residuals:?}"
             );
         }
+    }
+
+    /// The 82/38/22 P5 pattern: the sun's comb keeps a line or two above the floor at the
+    /// usable harmonics, so its score cannot reach its alarm; its fault lifts the ring's lines.
+    #[test]
+    fn a_name_beside_a_hypothesis_the_alarms_could_not_judge_becomes_a_pair() {
+        use Location::*;
+        let alarms = Alarms {
+            alr_lines: [3, 6, 6],
+            ..Alarms::fixed(0.1, 3, 0.5, 2)
+        };
+        let ev = |values: [f64; 3], lines: [usize; 3]| -> [Evidence; 3] {
+            std::array::from_fn(|i| {
+                let exclusive = Alr {
+                    value: values[i],
+                    lines: lines[i],
+                };
+                Evidence {
+                    exclusive,
+                    shared: Alr::default(),
+                    attributed: Alr::default(),
+                    score: (lines[i] >= 3).then_some(values[i]),
+                    basis: if lines[i] >= 3 {
+                        Basis::Exclusive
+                    } else {
+                        Basis::None
+                    },
+                    comb_lines: lines[i].max(3),
+                }
+            })
+        };
+        let s = Some;
+        let poor = [s(0.9), s(0.95), s(0.7)];
+        // Ring named on 6 lines at 0.8, the sun's 2 lines moved 2.5: ring or sun.
+        let sun_fault = ev([0.8, 2.5, 0.0], [6, 2, 0]);
+        assert_eq!(
+            place_beside_unjudged(Ring, &sun_fault, &poor, &alarms),
+            RingOrSun
+        );
+        // The same with the ring's pattern fitting well: the ring stands.
+        let good = [s(0.15), s(1.0), s(1.0)];
+        assert_eq!(
+            place_beside_unjudged(Ring, &sun_fault, &good, &alarms),
+            Ring
+        );
+        // The sun's lines moved, but not clearly more than the ring's score: the ring stands.
+        let spill = ev([0.8, 1.1, 0.0], [6, 2, 0]);
+        assert_eq!(place_beside_unjudged(Ring, &spill, &poor, &alarms), Ring);
+        // A sun judged on enough lines is no reason to doubt: decide() already weighed it.
+        let judged_sun = ev([0.8, 2.5, 0.0], [6, 8, 0]);
+        assert_eq!(
+            place_beside_unjudged(Ring, &judged_sun, &poor, &alarms),
+            Ring
+        );
+        // Of two unjudged hypotheses the one whose lines moved most goes beside the name.
+        let both = ev([0.9, 1.5, 2.6], [6, 2, 4]);
+        assert_eq!(
+            place_beside_unjudged(Ring, &both, &poor, &alarms),
+            RingOrPlanet
+        );
+        // Healthy and pairs stay as they are.
+        assert_eq!(
+            place_beside_unjudged(Healthy, &sun_fault, &poor, &alarms),
+            Healthy
+        );
+        assert_eq!(
+            place_beside_unjudged(SunOrPlanet, &sun_fault, &poor, &alarms),
+            SunOrPlanet
+        );
     }
 
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
