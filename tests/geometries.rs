@@ -100,8 +100,9 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "72/36/18 P6 weak",
         &[],
-        "on the long sweep 3 of 42: moderate sun faults under the alarms or named planet (no \
-         hypothesis has an exclusive comb line)",
+        "on the long sweep 2 of 42: moderate sun faults under the alarms (no hypothesis has an \
+         exclusive comb line; the sun's few envelope orders move by 1.3 but are too few for its \
+         alarm); a third, named planet by the envelope, is reported \"sun or planet\"",
     ),
     (
         "82/38/22 P5 weak high",

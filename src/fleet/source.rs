@@ -591,7 +591,17 @@ pub(crate) fn judge(
     let among_shared = place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms);
     let residuals = fit.map(|f| f.residual);
     let by_fit = place_by_magnitude_fit(among_shared, &residuals);
-    let location = place_beside_unjudged(by_fit, &evidence, &residuals, alarms);
+    let location = place_beside_unjudged(
+        &Decision {
+            location: by_fit,
+            ..decision
+        },
+        &evidence,
+        &envelope,
+        plan.config.envelope.thresholds.min_lines,
+        &residuals,
+        alarms,
+    );
     // A hypothesis the fit names in place of another is graded by its own ALR score.
     let severity = match location.fault() {
         Some(f) if location != decision.location => evidence[f.index()]

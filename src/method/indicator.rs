@@ -688,13 +688,18 @@ pub fn judged(ev: &Evidence, alarm_lines: usize) -> bool {
 /// exclusive lines changed most (by at least its alarm), when they also outweigh F's score
 /// as evidence (value·√lines: a mean over n lines wanders as 1/√n, so 89 lines at 0.9 say
 /// more than 2 at 2.2): its few lines then say more than F's score does, and a wrong name
-/// is worse than an honest pair.
+/// is worse than an honest pair. Where the envelope named F (alone or with the ALR) and the
+/// ALR side sets nothing beside it, the envelope's own scores are read the same way (the sun
+/// of 72/36/18 P6 moves its few envelope orders by 1.9 while the planet's named 0.7).
 pub fn place_beside_unjudged(
-    location: Location,
+    decision: &Decision,
     ev: &[Evidence; 3],
+    envelope: &[Alr; 3],
+    envelope_min_lines: usize,
     residuals: &[Option<f64>; 3],
     alarms: &Alarms,
 ) -> Location {
+    let location = decision.location;
     let Some(f) = location
         .fault()
         .filter(|_| location.candidates().count_ones() == 1)
@@ -705,31 +710,63 @@ pub fn place_beside_unjudged(
     if residuals[fi].is_some_and(|r| r <= FIT_GOOD) {
         return location;
     }
-    let named = ev[fi].score.unwrap_or(ev[fi].exclusive.value);
-    let named_lines = match ev[fi].score_lines() {
-        0 => ev[fi].exclusive.lines,
-        n => n,
+    // The ALR side: the named score against the others' exclusive lines.
+    let mut alr = WitnessView {
+        value: ev.map(|e| e.exclusive.value),
+        lines: ev.map(|e| e.exclusive.lines),
+        judged: std::array::from_fn(|i| judged(&ev[i], alarms.alr_lines[i])),
+        alarm: alarms.alr,
     };
-    // A mean over n lines wanders as 1/√n: value·√n weighs a score by what it rests on.
-    let weight = |value: f64, lines: usize| value * (lines as f64).sqrt();
-    Fault::ALL
-        .into_iter()
-        .filter(|g| *g != f)
-        .filter(|g| {
-            let (e, i) = (&ev[g.index()], g.index());
-            !judged(e, alarms.alr_lines[i])
-                && e.exclusive.lines >= 1
-                && e.exclusive.value >= alarms.alr[i]
-                && e.exclusive.value >= UNJUDGED_MARGIN * named
-                && weight(e.exclusive.value, e.exclusive.lines) >= weight(named, named_lines)
-        })
-        .max_by(|a, b| {
-            ev[a.index()]
-                .exclusive
-                .value
-                .total_cmp(&ev[b.index()].exclusive.value)
-        })
-        .map_or(location, |g| Location::either(f, g))
+    alr.value[fi] = ev[fi].score.unwrap_or(ev[fi].exclusive.value);
+    if ev[fi].score_lines() > 0 {
+        alr.lines[fi] = ev[fi].score_lines();
+    }
+    let mut beside = alr.beside(f);
+    // The envelope side, where the envelope named the fault.
+    if beside.is_none() && matches!(decision.evidence, Witness::Envelope | Witness::Both) {
+        let env = WitnessView {
+            value: envelope.map(|a| a.value),
+            lines: envelope.map(|a| a.lines),
+            judged: std::array::from_fn(|i| {
+                envelope[i].lines >= envelope_min_lines.max(alarms.envelope_lines[i])
+            }),
+            alarm: alarms.envelope,
+        };
+        beside = env.beside(f);
+    }
+    beside.map_or(location, |g| Location::either(f, g))
+}
+
+/// One witness's view of the hypotheses for [`place_beside_unjudged`].
+struct WitnessView {
+    value: [f64; 3],
+    lines: [usize; 3],
+    /// Whether the value could raise its alarm (it rests on enough lines).
+    judged: [bool; 3],
+    alarm: [f64; 3],
+}
+
+impl WitnessView {
+    /// The unjudged hypothesis, other than `f`, whose lines moved most, when they moved by its
+    /// alarm, by [`UNJUDGED_MARGIN`] times `f`'s value and by more as evidence.
+    fn beside(&self, f: Fault) -> Option<Fault> {
+        // A mean over n lines wanders as 1/√n: value·√n weighs a score by what it rests on.
+        let weight = |i: usize| self.value[i] * (self.lines[i] as f64).sqrt();
+        let fi = f.index();
+        Fault::ALL
+            .into_iter()
+            .map(|g| g.index())
+            .filter(|&i| i != fi)
+            .filter(|&i| {
+                !self.judged[i]
+                    && self.lines[i] >= 1
+                    && self.value[i] >= self.alarm[i]
+                    && self.value[i] >= UNJUDGED_MARGIN * self.value[fi]
+                    && weight(i) >= weight(fi)
+            })
+            .max_by(|&a, &b| self.value[a].total_cmp(&self.value[b]))
+            .map(|i| Fault::ALL[i])
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -1396,42 +1433,71 @@ mod tests {
         };
         let s = Some;
         let poor = [s(0.9), s(0.95), s(0.7)];
+        let decided = |location, evidence| Decision {
+            location,
+            severity: Severity::Moderate,
+            evidence,
+            agree: true,
+            margin: 2.0,
+        };
+        let quiet = [Alr::default(); 3];
+        let at = |l, ev: &[Evidence; 3], r: &[Option<f64>; 3]| {
+            place_beside_unjudged(&decided(l, Witness::Alr), ev, &quiet, 2, r, &alarms)
+        };
         // Ring named on 6 lines at 0.8, the sun's 2 lines moved 2.5: ring or sun.
         let sun_fault = ev([0.8, 2.5, 0.0], [6, 2, 0]);
-        assert_eq!(
-            place_beside_unjudged(Ring, &sun_fault, &poor, &alarms),
-            RingOrSun
-        );
+        assert_eq!(at(Ring, &sun_fault, &poor), RingOrSun);
         // The same with the ring's pattern fitting well: the ring stands.
         let good = [s(0.15), s(1.0), s(1.0)];
-        assert_eq!(
-            place_beside_unjudged(Ring, &sun_fault, &good, &alarms),
-            Ring
-        );
+        assert_eq!(at(Ring, &sun_fault, &good), Ring);
         // The sun's lines moved, but not clearly more than the ring's score: the ring stands.
         let spill = ev([0.8, 1.1, 0.0], [6, 2, 0]);
-        assert_eq!(place_beside_unjudged(Ring, &spill, &poor, &alarms), Ring);
+        assert_eq!(at(Ring, &spill, &poor), Ring);
         // A sun judged on enough lines is no reason to doubt: decide() already weighed it.
         let judged_sun = ev([0.8, 2.5, 0.0], [6, 8, 0]);
-        assert_eq!(
-            place_beside_unjudged(Ring, &judged_sun, &poor, &alarms),
-            Ring
-        );
+        assert_eq!(at(Ring, &judged_sun, &poor), Ring);
         // Of two unjudged hypotheses the one whose lines moved most goes beside the name.
         let both = ev([0.9, 1.5, 2.6], [6, 2, 4]);
-        assert_eq!(
-            place_beside_unjudged(Ring, &both, &poor, &alarms),
-            RingOrPlanet
-        );
+        assert_eq!(at(Ring, &both, &poor), RingOrPlanet);
         // Healthy and pairs stay as they are.
-        assert_eq!(
-            place_beside_unjudged(Healthy, &sun_fault, &poor, &alarms),
-            Healthy
-        );
-        assert_eq!(
-            place_beside_unjudged(SunOrPlanet, &sun_fault, &poor, &alarms),
-            SunOrPlanet
-        );
+        assert_eq!(at(Healthy, &sun_fault, &poor), Healthy);
+        assert_eq!(at(SunOrPlanet, &sun_fault, &poor), SunOrPlanet);
+        // The envelope named the planet on its orders; the sun's few orders, too few for
+        // its alarm, moved far more (72/36/18 P6): sun or planet. Named by the ALR alone, the
+        // envelope's unjudged orders are not read.
+        let alr_quiet = ev([0.0, 0.0, 0.0], [0, 0, 0]);
+        let envelope = [
+            Alr {
+                value: 0.6,
+                lines: 6,
+            },
+            Alr {
+                value: 1.9,
+                lines: 3,
+            },
+            Alr {
+                value: 0.7,
+                lines: 6,
+            },
+        ];
+        let env_alarms = Alarms {
+            envelope_lines: [2, 4, 2],
+            envelope: [0.8, 0.25, 0.25],
+            ..alarms
+        };
+        let named_by = |evidence| {
+            place_beside_unjudged(
+                &decided(Planet, evidence),
+                &alr_quiet,
+                &envelope,
+                2,
+                &poor,
+                &env_alarms,
+            )
+        };
+        assert_eq!(named_by(Witness::Envelope), SunOrPlanet);
+        assert_eq!(named_by(Witness::Both), SunOrPlanet);
+        assert_eq!(named_by(Witness::Alr), Planet);
     }
 
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
