@@ -683,10 +683,9 @@ pub fn judged(ev: &Evidence, alarm_lines: usize) -> bool {
 /// 5-planet box whose lattice harmonics lie above fs/2), its fault moves those few lines and
 /// spills onto the lines of the others, which then carry the alarm. A named F stands when
 /// its magnitude pattern fits ([`FIT_GOOD`]) or no unjudged G changed [`UNJUDGED_MARGIN`]
-/// times F's score or more;
-/// otherwise the record is reported as "F or G", with G the unjudged hypothesis whose
-/// exclusive lines changed most (by at least its alarm), when they also outweigh F's score
-/// as evidence (value·√lines: a mean over n lines wanders as 1/√n, so 89 lines at 0.9 say
+/// times F's score or more; otherwise the record is reported as "F or G", with G the
+/// unjudged hypothesis whose exclusive lines changed most (by at least its alarm), when they
+/// also outweigh F's score as evidence (value·√lines: a mean over n lines wanders as 1/√n, so 89 lines at 0.9 say
 /// more than 2 at 2.2): its few lines then say more than F's score does, and a wrong name
 /// is worse than an honest pair. Where the envelope named F (alone or with the ALR) and the
 /// ALR side sets nothing beside it, the envelope's own scores are read the same way (the sun
