@@ -181,6 +181,12 @@ impl Alarms {
     pub fn envelope_of(&self, f: Fault) -> f64 {
         self.envelope[f.index()]
     }
+
+    /// Whether hypothesis `i`'s envelope score, resting on `lines` lines, could raise its
+    /// alarm: at least the alarm's lines and the witness's `min_lines`.
+    pub fn envelope_judged(&self, i: usize, lines: usize, min_lines: usize) -> bool {
+        lines >= min_lines.max(1).max(self.envelope_lines[i])
+    }
 }
 
 /// A learnt level from one hypothesis's leave-one-out scores; `None` when the healthy

@@ -727,7 +727,7 @@ pub fn place_beside_unjudged(
             value: envelope.map(|a| a.value),
             lines: envelope.map(|a| a.lines),
             judged: std::array::from_fn(|i| {
-                envelope[i].lines >= envelope_min_lines.max(alarms.envelope_lines[i])
+                alarms.envelope_judged(i, envelope[i].lines, envelope_min_lines)
             }),
             alarm: alarms.envelope,
         };
@@ -884,7 +884,7 @@ pub fn combine_witnesses(
         .iter()
         .enumerate()
         .filter(|&(i, a)| {
-            a.lines >= env_min.max(alarms.envelope_lines[i]) && a.value >= alarms.envelope[i]
+            alarms.envelope_judged(i, a.lines, env_min) && a.value >= alarms.envelope[i]
         })
         .max_by(|a, b| a.1.value.total_cmp(&b.1.value));
     let (env_location, env_value, env_strength) = match env_best {
@@ -916,7 +916,7 @@ pub fn combine_witnesses(
                 .filter(|&i| alr_lines[i] >= alarms.alr_lines[i])
                 .filter_map(|i| alr_scores[i].map(|s| ratio(s, alarms.alr[i])));
             let env_ratios = (0..3)
-                .filter(|&i| envelope[i].lines >= env_min.max(alarms.envelope_lines[i]))
+                .filter(|&i| alarms.envelope_judged(i, envelope[i].lines, env_min))
                 .map(|i| ratio(envelope[i].value, alarms.envelope[i]));
             Decision {
                 location: Location::Healthy,
