@@ -207,22 +207,31 @@ fn in_process_reading_gives_the_same_rows() {
 
 /// Live child processes of this test process whose command line mentions `file`.
 fn children(file: &std::path::Path) -> usize {
+    worker_pids(file).len()
+}
+
+/// Their process ids, ascending.
+fn worker_pids(file: &std::path::Path) -> Vec<u32> {
     let me = std::process::id().to_string();
     let file = file.to_str().unwrap();
-    std::fs::read_dir("/proc")
+    let mut pids: Vec<u32> = std::fs::read_dir("/proc")
         .unwrap()
         .filter_map(|e| {
             let dir = e.ok()?.path();
+            let pid = dir.file_name()?.to_str()?.parse().ok()?;
             let stat = std::fs::read_to_string(dir.join("stat")).ok()?;
             let cmdline = std::fs::read(dir.join("cmdline")).ok()?;
-            Some((stat, String::from_utf8_lossy(&cmdline).into_owned()))
+            Some((pid, stat, String::from_utf8_lossy(&cmdline).into_owned()))
         })
-        .filter(|(stat, cmdline)| {
+        .filter(|(_, stat, cmdline)| {
             // pid (comm) state ppid ...: comm may hold spaces, so split after the last ')'.
             let rest = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
             rest.split_whitespace().nth(1) == Some(me.as_str()) && cmdline.contains(file)
         })
-        .count()
+        .map(|(pid, ..)| pid)
+        .collect();
+    pids.sort_unstable();
+    pids
 }
 
 #[test]
@@ -258,4 +267,46 @@ fn workers_run_only_while_records_are_read() {
     // A later read (out of order) starts a fresh one.
     assert_eq!(s.reader.read_records(1, 1).unwrap(), signals[1..2]);
     assert_eq!(s.reader.meta(3).input_rpm, Some(900.0));
+}
+
+/// An archive opened to be read keeps the worker that read its metadata for the records (one
+/// process start, not two), and lets it go after the last chunk or when released.
+#[test]
+fn a_file_opened_to_read_keeps_its_metadata_worker_until_the_last_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("kept.h5");
+    let signals: Vec<Vec<f64>> = (0..5).map(|r| vec![r as f64 + 0.5; 32]).collect();
+    write_signals(
+        &path,
+        &epicycle::method::geometry::GearboxSpec::paper_simulation(),
+        1000.0,
+        &signals,
+        900.0,
+    );
+    let options = epicycle::fleet::source::SourceOptions {
+        isolation: Some(env!("CARGO_BIN_EXE_epicycle").into()),
+        chunk_records: 2,
+        ..Default::default()
+    };
+    let s = epicycle::fleet::source::Source::open_to_read(&path, &options).unwrap();
+    assert_eq!(children(&path), 1, "the metadata worker stays");
+    let pid_before = worker_pids(&path);
+    let signals: Vec<Vec<f32>> = signals
+        .iter()
+        .map(|r| r.iter().map(|&v| v as f32).collect())
+        .collect();
+    assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
+    assert_eq!(
+        worker_pids(&path),
+        pid_before,
+        "the same worker reads the records"
+    );
+    assert_eq!(s.reader.read_records(2, 3).unwrap(), signals[2..]);
+    assert_eq!(children(&path), 0, "the worker ends after the last record");
+    // Opened to read but never read: released, it goes.
+    let idle = epicycle::fleet::source::Source::open_to_read(&path, &options).unwrap();
+    assert_eq!(children(&path), 1);
+    idle.release_worker();
+    assert_eq!(children(&path), 0, "a released worker goes");
+    assert_eq!(idle.reader.read_records(4, 1).unwrap(), signals[4..]);
 }

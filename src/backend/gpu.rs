@@ -10,6 +10,7 @@
 //! less than the spectrum, and batches are split to fit the adapter's buffer limits.
 
 use bytemuck::{Pod, Zeroable};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -96,6 +97,29 @@ pub enum AdapterChoice {
     Any,
 }
 
+/// Whether a hardware GPU could be present, from the device nodes its drivers create under
+/// `dev` (`/dev`): DRM (`dri/`), NVIDIA's (`nvidia*`), WSL's (`dxg`) and the Android and
+/// embedded ones (`kgsl*`, `mali*`, `nvhost*`). Without any of them only a CPU adapter can
+/// exist. Other systems keep no such nodes, so there the answer is always yes.
+pub fn hardware_gpu_possible(dev: &Path) -> bool {
+    if !cfg!(any(target_os = "linux", target_os = "android")) {
+        return true;
+    }
+    let Ok(entries) = std::fs::read_dir(dev) else {
+        return true; // cannot tell: probe
+    };
+    entries.flatten().any(|e| {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        let is_dri =
+            name == "dri" && std::fs::read_dir(e.path()).is_ok_and(|mut d| d.next().is_some());
+        is_dri
+            || ["nvidia", "dxg", "kgsl", "mali", "nvhost"]
+                .iter()
+                .any(|p| name.starts_with(p))
+    })
+}
+
 /// The device, requested in one place and shared by everything that runs on it.
 pub struct GpuContext {
     pub device: wgpu::Device,
@@ -109,10 +133,19 @@ impl GpuContext {
     /// The best acceptable adapter and a device on it with the adapter's own limits.
     /// `Ok(None)` when no adapter is acceptable.
     pub fn new(choice: AdapterChoice) -> Result<Option<Arc<GpuContext>>> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+        // Probing loads every installed driver (Mesa's lavapipe brings LLVM): about 0.1 s,
+        // a quarter of a small run, spent for nothing where no GPU device exists.
+        if choice == AdapterChoice::Hardware && !hardware_gpu_possible(Path::new("/dev")) {
+            return Ok(None);
+        }
         // Vulkan, Metal or DX12 (WGPU_BACKEND overrides); GL's compute is rarely worth it and
-        // its probing is noisy on headless machines.
+        // its probing is noisy on headless machines. The instance starts only these: one
+        // with every backend would also load EGL and Mesa's GL drivers.
         let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+            backends,
+            ..wgpu::InstanceDescriptor::new_without_display_handle()
+        });
         let adapters = pollster::block_on(instance.enumerate_adapters(backends));
         let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
             wgpu::DeviceType::DiscreteGpu => 0,
@@ -748,6 +781,28 @@ impl Backend for GpuBackend {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `auto` probes only where a GPU's device node exists; a directory it cannot read
+    /// is no evidence either way, so it probes.
+    #[test]
+    fn a_hardware_gpu_needs_a_device_node() {
+        let dev = tempfile::tempdir().unwrap();
+        let p = dev.path();
+        std::fs::write(p.join("null"), b"").unwrap();
+        std::fs::create_dir(p.join("dri")).unwrap();
+        let linux = cfg!(any(target_os = "linux", target_os = "android"));
+        // An empty dri/ (a container that mounts it without a card) holds no GPU.
+        assert_eq!(hardware_gpu_possible(p), !linux);
+        std::fs::write(p.join("dri").join("renderD128"), b"").unwrap();
+        assert!(hardware_gpu_possible(p));
+        std::fs::remove_file(p.join("dri").join("renderD128")).unwrap();
+        std::fs::write(p.join("nvidia0"), b"").unwrap();
+        assert!(hardware_gpu_possible(p));
+        std::fs::remove_file(p.join("nvidia0")).unwrap();
+        std::fs::write(p.join("dxg"), b"").unwrap();
+        assert!(hardware_gpu_possible(p));
+        assert!(hardware_gpu_possible(&p.join("missing")));
+    }
 
     /// A Rust struct's size and the offsets of its named (non-padding) fields.
     macro_rules! rust_layout {

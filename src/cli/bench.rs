@@ -220,10 +220,11 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         st.read = t.elapsed().as_secs_f64();
         st.read_records = n;
         drop(reader);
-        // The same through a worker process, as `diagnose` reads by default.
+        // The same through a worker process, as `diagnose` reads by default (one worker
+        // reads the metadata and then the records).
         if let Ok(exe) = std::env::current_exe() {
             let t = Instant::now();
-            let reader = Reader::open(&path, &Layout::default(), Some(&exe))?;
+            let reader = Reader::open_to_read(&path, &Layout::default(), Some(&exe))?;
             let mut start = 0;
             while start < n {
                 std::hint::black_box(reader.read_block(start, 16)?);

@@ -19,7 +19,8 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::fleet::record::Baseline;
 use crate::fleet::source::{
-    alarms_for, build_baseline, check_same_gearbox, plan_for, Source, SourceOptions,
+    alarms_for, build_baseline_from, check_same_gearbox, plan_for_reading, FirstChunk, Source,
+    SourceOptions,
 };
 use crate::method::alarm::{Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
@@ -288,11 +289,11 @@ pub fn measure(
     backend: &dyn Backend,
     resolution_hz: Option<f64>,
 ) -> Result<(Reference, Source, Vec<Error>)> {
-    let source = Source::open(path, options).map_err(|e| Error::Baseline {
+    let source = Source::open_to_read(path, options).map_err(|e| Error::Baseline {
         file: path.to_path_buf(),
         reason: e.to_string(),
     })?;
-    let mut plan = plan_for(config.clone(), &source, &[])?;
+    let (mut plan, first) = plan_for_reading(config.clone(), &source, &[])?;
     if let Some(r) = resolution_hz {
         if r < plan.resolution_hz {
             return Err(Error::Baseline {
@@ -308,7 +309,7 @@ pub fn measure(
             reason: e.to_string(),
         })?;
     }
-    let (baseline, failures) = build_baseline(&plan, backend, &source)?;
+    let (baseline, failures) = build_baseline_from(&plan, backend, &source, first)?;
     Ok((Reference { plan, baseline }, source, failures))
 }
 
@@ -419,6 +420,8 @@ pub struct References<'a> {
     saved: HashMap<PathBuf, std::result::Result<Arc<Reference>, String>>,
     measured: HashMap<(PathBuf, u64), std::result::Result<Arc<Reference>, String>>,
     own_plans: HashMap<PathBuf, std::result::Result<Plan, String>>,
+    /// The first chunk each own plan read, until the baseline is measured.
+    first_chunks: HashMap<PathBuf, FirstChunk>,
     /// Baseline records that could not be used, reported once per baseline.
     pub skipped: Vec<Error>,
     /// What the user should know about the pairing of files and baselines, each once.
@@ -445,6 +448,7 @@ impl<'a> References<'a> {
             saved: HashMap::new(),
             measured: HashMap::new(),
             own_plans: HashMap::new(),
+            first_chunks: HashMap::new(),
             skipped: Vec::new(),
             notes: Vec::new(),
             baseline_resolution: HashMap::new(),
@@ -560,7 +564,10 @@ impl<'a> References<'a> {
         let archive = self
             .archives
             .entry(path.to_path_buf())
-            .or_insert_with(|| Arc::new(Source::open(path, options).map_err(|e| e.to_string())))
+            .or_insert_with(|| {
+                // Its records are read next, for the plan and the baseline.
+                Arc::new(Source::open_to_read(path, options).map_err(|e| e.to_string()))
+            })
             .clone();
         let archive = archive.as_ref().as_ref().map_err(Clone::clone)?;
         self.baseline_resolution
@@ -571,11 +578,20 @@ impl<'a> References<'a> {
         let key_plan = match self.own_plans.get(path) {
             Some(p) => p.clone(),
             None => {
-                let p = plan_for(self.config.clone(), archive, &[]).map_err(reason_of);
+                let p = match plan_for_reading(self.config.clone(), archive, &[]) {
+                    Ok((p, first)) => {
+                        if let Some(first) = first {
+                            self.first_chunks.insert(path.to_path_buf(), first);
+                        }
+                        Ok(p)
+                    }
+                    Err(e) => Err(reason_of(e)),
+                };
                 self.own_plans.insert(path.to_path_buf(), p.clone());
                 p
             }
-        }?;
+        }
+        .inspect_err(|_| archive.release_worker())?;
         let usable = key_plan.nominal.carrier_hz / key_plan.config.speed.min_bins_per_order;
         let resolution = if test_resolution_hz <= usable {
             test_resolution_hz.max(key_plan.resolution_hz)
@@ -591,9 +607,12 @@ impl<'a> References<'a> {
                 file: path.to_path_buf(),
                 reason: e.to_string(),
             })?;
-            let (baseline, failures) = build_baseline(&plan, self.backend, archive)?;
+            let first = self.first_chunks.remove(path);
+            let (baseline, failures) = build_baseline_from(&plan, self.backend, archive, first)?;
             Ok::<_, Error>((Reference { plan, baseline }, failures))
         })();
+        // Every record was read (or the baseline failed): no worker waits on this archive.
+        archive.release_worker();
         let result = match result {
             Ok((reference, failures)) => {
                 // Skipped records are the same under every plan: report them once.

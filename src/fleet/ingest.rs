@@ -59,9 +59,32 @@ pub enum Reader {
 impl Reader {
     /// Opens `path` in-process, or in a worker run from `worker_exe`.
     pub fn open(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Result<Self> {
+        Self::open_with(path, layout, worker_exe, false)
+    }
+
+    /// [`Reader::open`] for a file whose records are read next: the worker that read the
+    /// metadata stays to read them (one process start, not two). It ends after the last
+    /// chunk, as any reading worker does, or at [`Reader::release`].
+    pub fn open_to_read(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Result<Self> {
+        Self::open_with(path, layout, worker_exe, true)
+    }
+
+    fn open_with(
+        path: &Path,
+        layout: &Layout,
+        worker_exe: Option<&Path>,
+        keep: bool,
+    ) -> Result<Self> {
         match worker_exe {
             None => ArchiveReader::open(path, layout).map(Reader::Local),
-            Some(exe) => WorkerReader::spawn(exe, path, layout).map(Reader::Worker),
+            Some(exe) => WorkerReader::spawn(exe, path, layout, keep).map(Reader::Worker),
+        }
+    }
+
+    /// Lets this file's worker go, if one runs (a later read starts a fresh one).
+    pub fn release(&self) {
+        if let Reader::Worker(w) = self {
+            w.live.lock().unwrap_or_else(|p| p.into_inner()).proc = None;
         }
     }
 
@@ -360,11 +383,11 @@ impl WorkerReader {
         Error::archive(&self.path, reason)
     }
 
-    /// Starts `exe __read-worker path layout`, reads what it says about the file, and lets that
-    /// worker go.
-    pub fn spawn(exe: &Path, path: &Path, layout: &Layout) -> Result<Self> {
+    /// Starts `exe __read-worker path layout` and reads what it says about the file. `keep`:
+    /// that worker stays for the reads to come; otherwise it goes at once.
+    pub fn spawn(exe: &Path, path: &Path, layout: &Layout, keep: bool) -> Result<Self> {
         let layout_json = serde_json::to_string(layout).expect("a layout serializes");
-        let (_, meta, rpm) =
+        let (proc, meta, rpm) =
             start_worker(exe, path, &layout_json).map_err(|e| Error::archive(path, e))?;
         Ok(WorkerReader {
             path: path.to_path_buf(),
@@ -372,7 +395,10 @@ impl WorkerReader {
             layout_json,
             input_rpm: meta.has_rpm.then_some(rpm),
             meta,
-            live: Mutex::default(),
+            live: Mutex::new(Live {
+                proc: keep.then_some(proc),
+                ..Live::default()
+            }),
         })
     }
 

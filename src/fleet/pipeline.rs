@@ -128,7 +128,7 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
         if skip(path, None) {
             continue;
         }
-        let source = match Source::open(path, &job.options) {
+        let source = match Source::open_to_read(path, &job.options) {
             Ok(s) => std::sync::Arc::new(s),
             Err(e) => {
                 if tx.send(Read::Failed(path.clone(), e)).is_err() {
@@ -137,9 +137,10 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
                 continue;
             }
         };
-        if tx.send(Read::Opened(source.clone())).is_err() {
-            return;
-        }
+        // The archive is announced once its first chunk is in hand: the announcement waits
+        // for the computation (the baseline's plan, the previous archive's last chunk), and
+        // the first chunk (a worker's start and its read) is read meanwhile.
+        let mut opened = Some(Read::Opened(source.clone()));
         let n = source.reader.n_records();
         let mut start = 0;
         while start < n {
@@ -152,11 +153,24 @@ fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
                     records: source.read_chunk(start, count, &todo),
                     source: source.clone(),
                 };
+                if let Some(o) = opened.take() {
+                    if tx.send(o).is_err() {
+                        return;
+                    }
+                }
                 if tx.send(chunk).is_err() {
                     return;
                 }
             }
             start += count;
+        }
+        // A worker ends after the last chunk; with none read (all done before a resume),
+        // it goes now.
+        source.release_worker();
+        if let Some(o) = opened {
+            if tx.send(o).is_err() {
+                return;
+            }
         }
     }
 }

@@ -57,11 +57,32 @@ pub struct Source {
 
 impl Source {
     pub fn open(path: &Path, options: &SourceOptions) -> Result<Self> {
+        Self::open_with(path, options, false)
+    }
+
+    /// [`Source::open`] for an archive whose records are read next: its metadata worker
+    /// stays to read them ([`Reader::open_to_read`]); [`Source::release_worker`] lets it go
+    /// when nothing is read after all.
+    pub fn open_to_read(path: &Path, options: &SourceOptions) -> Result<Self> {
+        Self::open_with(path, options, true)
+    }
+
+    /// Lets the archive's worker go, if one runs.
+    pub fn release_worker(&self) {
+        self.reader.release();
+    }
+
+    fn open_with(path: &Path, options: &SourceOptions, to_read: bool) -> Result<Self> {
         let layout = match &options.mat_layout {
             Some(mat) if crate::fleet::archive::is_mat_file(path) => mat,
             _ => &options.layout,
         };
-        let reader = Reader::open(path, layout, options.isolation.as_deref())?;
+        let isolation = options.isolation.as_deref();
+        let reader = if to_read {
+            Reader::open_to_read(path, layout, isolation)?
+        } else {
+            Reader::open(path, layout, isolation)?
+        };
         if reader.n_records() == 0 {
             return Err(Error::archive(
                 path,
@@ -249,11 +270,13 @@ impl Source {
 
     /// Runs `f` over chunks of measured records, in record order. Records that fail to read
     /// or prepare come back as errors.
+    /// `first`, when given, is the first chunk already read.
     fn for_each_measured_chunk(
         &self,
         plan: &Plan,
         backend: &dyn Backend,
         baseline: Option<&[LineMeasure]>,
+        mut first: Option<FirstChunk>,
         mut f: impl FnMut(Vec<(usize, std::result::Result<RecordMeasures, Error>)>) -> Result<()>,
     ) -> Result<()> {
         let n = self.reader.n_records();
@@ -261,7 +284,11 @@ impl Source {
         while start < n {
             let count = self.chunk_records.min(n - start);
             let todo: Vec<usize> = (start..start + count).collect();
-            let records = self.read_chunk(start, count, &todo);
+            let kept = first
+                .take()
+                .map(|c| c.0)
+                .filter(|c| c.iter().map(|r| r.0).eq(todo.iter().copied()));
+            let records = kept.unwrap_or_else(|| self.read_chunk(start, count, &todo));
             f(self.measure_chunk(plan, backend, baseline, records)?)?;
             start += count;
         }
@@ -271,6 +298,10 @@ impl Source {
 
 /// One record as read: its samples, or why it cannot be diagnosed.
 pub(crate) type ReadRecord = (usize, std::result::Result<Samples, String>);
+
+/// The first chunk of a baseline, read for its plan's harmonic choice and kept for its
+/// measurement, so that a small baseline is read once (one worker start, not two).
+pub struct FirstChunk(Vec<ReadRecord>);
 
 const FEWER: &str = "the archive returned fewer records than asked";
 
@@ -307,10 +338,20 @@ pub fn build_baseline(
     backend: &dyn Backend,
     source: &Source,
 ) -> Result<(Baseline, Vec<Error>)> {
+    build_baseline_from(plan, backend, source, None)
+}
+
+/// [`build_baseline`], with the first chunk [`plan_for_reading`] kept, if any.
+pub fn build_baseline_from(
+    plan: &Plan,
+    backend: &dyn Backend,
+    source: &Source,
+    first: Option<FirstChunk>,
+) -> Result<(Baseline, Vec<Error>)> {
     let mut measures: Vec<Vec<LineMeasure>> = Vec::new();
     let mut envelopes: Vec<Vec<LineMeasure>> = Vec::new();
     let mut failures = Vec::new();
-    source.for_each_measured_chunk(plan, backend, None, |chunk| {
+    source.for_each_measured_chunk(plan, backend, None, first, |chunk| {
         for (_, r) in chunk {
             match r {
                 Ok(m) => {
@@ -633,7 +674,7 @@ pub fn diagnose_source(
     mut emit: impl FnMut(RecordOutcome),
 ) -> Result<()> {
     check_same_gearbox(&baseline.gearbox, &source.gearbox, &baseline.source)?;
-    source.for_each_measured_chunk(plan, backend, Some(&baseline.lines), |chunk| {
+    source.for_each_measured_chunk(plan, backend, Some(&baseline.lines), None, |chunk| {
         diagnose_measured(plan, baseline, source, chunk)
             .into_iter()
             .for_each(&mut emit);
@@ -715,6 +756,18 @@ pub fn plan_for(
     baseline: &Source,
     tests: &[&Source],
 ) -> Result<Plan> {
+    plan_for_reading(config, baseline, tests).map(|(plan, _)| plan)
+}
+
+/// [`plan_for`], with the records read for the harmonic choice when they are the baseline's
+/// whole first chunk (a baseline of up to `harmonics.records` records), for
+/// [`build_baseline_from`].
+pub fn plan_for_reading(
+    config: crate::method::plan::DiagnosisConfig,
+    baseline: &Source,
+    tests: &[&Source],
+) -> Result<(Plan, Option<FirstChunk>)> {
+    let mut kept = None;
     let healthy = HealthyRecords {
         name: baseline.path(),
         gearbox: &baseline.gearbox,
@@ -723,21 +776,23 @@ pub fn plan_for(
         input_rpm: &baseline.input_rpm,
     };
     let tests: Vec<f64> = tests.iter().map(|s| s.resolution_hz()).collect();
-    plan_from(config, &healthy, &tests, |count, tracking| {
-        let take = count.max(1).min(baseline.reader.n_records());
+    let plan = plan_from(config, &healthy, &tests, |count, tracking| {
+        let n = baseline.reader.n_records();
+        let take = count.max(1).min(n);
         let todo: Vec<usize> = (0..take).collect();
-        let read: Vec<(usize, Samples)> = baseline
-            .read_chunk(0, take, &todo)
-            .into_iter()
-            .filter_map(|(r, s)| s.ok().map(|s| (r, s)))
-            .collect();
-        choice_spectra(
+        let read = baseline.read_chunk(0, take, &todo);
+        let spectra = choice_spectra(
             &healthy,
             read.iter()
-                .map(|(r, s)| (s.slice(), baseline.input_rpm[*r])),
+                .filter_map(|(r, s)| s.as_ref().ok().map(|s| (s.slice(), baseline.input_rpm[*r]))),
             tracking,
-        )
-    })
+        );
+        if take == baseline.chunk_records.min(n) {
+            kept = Some(FirstChunk(read));
+        }
+        spectra
+    })?;
+    Ok((plan, kept))
 }
 
 /// [`plan_for`] for healthy records held in memory, named `name` in errors.
@@ -869,11 +924,16 @@ fn choice_spectra<'s>(
             None => Some(a.analyze(s, a.n_samples() / 2)),
         }
     }
+    use rayon::prelude::*;
     let n = healthy.n_samples;
     let analyzer = crate::backend::cpu::analyzer(n, healthy.sample_rate_hz);
-    records
+    let records: Vec<(SampleSlice, f64)> = records
         .filter(|(s, _)| s.len() == n && s.sum().is_finite())
-        .filter_map(|(s, rpm)| match s {
+        .collect();
+    // On the pool: the plan waits for these spectra, and nothing else runs meanwhile.
+    records
+        .par_iter()
+        .filter_map(|&(s, rpm)| match s {
             SampleSlice::F32(s) => spectrum_of(&analyzer, s, rpm, tracking),
             SampleSlice::I16(s) => spectrum_of(&analyzer, s, rpm, tracking),
         })
@@ -912,6 +972,47 @@ mod tests {
                 input_rpm,
             })
             .collect()
+    }
+
+    /// A baseline no longer than the harmonic choice's records is read once: the chunk the
+    /// plan read is kept and gives the same baseline as reading it again. A kept chunk that
+    /// is not the first chunk's records is not used.
+    #[test]
+    fn a_small_baseline_is_read_once_for_its_plan_and_its_lines() {
+        let healthy = open("baseline.h5");
+        let n = healthy.reader.n_records();
+        let config = DiagnosisConfig::default();
+        assert!(n <= config.harmonics.records && n <= healthy.chunk_records);
+        let (plan, first) = plan_for_reading(config.clone(), &healthy, &[]).unwrap();
+        let first = first.expect("the whole first chunk was read for the plan");
+        assert_eq!(first.0.len(), n);
+        assert_eq!(
+            plan.combs,
+            plan_for(config.clone(), &healthy, &[]).unwrap().combs
+        );
+        let reread = build_baseline(&plan, &CpuBackend, &healthy).unwrap().0;
+        let shifted = FirstChunk(
+            healthy
+                .read_chunk(1, n - 1, &(1..n).collect::<Vec<_>>())
+                .into_iter()
+                .collect(),
+        );
+        assert_eq!(
+            build_baseline_from(&plan, &CpuBackend, &healthy, Some(first))
+                .unwrap()
+                .0,
+            reread
+        );
+        assert_eq!(
+            build_baseline_from(&plan, &CpuBackend, &healthy, Some(shifted))
+                .unwrap()
+                .0,
+            reread
+        );
+        // Fixed harmonics read nothing for the plan, so nothing is kept.
+        let mut fixed = config;
+        fixed.harmonics.choose = crate::method::plan::HarmonicsMode::Fixed;
+        assert!(plan_for_reading(fixed, &healthy, &[]).unwrap().1.is_none());
     }
 
     /// Records held in memory (the Python package's path) are planned, combined and
