@@ -414,10 +414,76 @@ fn interpolate_at_phase(
     start: f64,
     step_phase: f64,
 ) -> Vec<f32> {
-    static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
-    let sinc = SINC.get_or_init(SincTable::new);
+    let sinc = SincTable::shared();
     let mut out = vec![0.0f32; signal.len()];
     let n = signal.len();
+    #[cfg(target_arch = "x86_64")]
+    if n < i32::MAX as usize && std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { interpolate_steps_avx2(signal, phase, decimation, start, step_phase, &mut out) };
+        return out;
+    }
+    for_each_step(
+        phase,
+        decimation,
+        start,
+        step_phase,
+        n,
+        |step, first, end| {
+            for (o, kk) in out[first..end].iter_mut().zip(first..) {
+                let at = step.position(kk as f64);
+                // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts in one
+                // instruction (u64 takes several).
+                let j = at as i64 as usize;
+                *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
+            }
+        },
+    );
+    out
+}
+
+/// [`interpolate_at_phase`]'s steps on AVX2, in one function so that the per-step work is
+/// inlined (a call per step of 16 samples showed in the profile).
+///
+/// # Safety
+/// The CPU must have AVX2, and the record must hold fewer than `i32::MAX` samples.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn interpolate_steps_avx2(
+    signal: &[f32],
+    phase: &[f64],
+    decimation: f64,
+    start: f64,
+    step_phase: f64,
+    out: &mut [f32],
+) {
+    let sinc = SincTable::shared();
+    let n = signal.len();
+    for_each_step(
+        phase,
+        decimation,
+        start,
+        step_phase,
+        n,
+        |step, first, end| {
+            // SAFETY: AVX2 is present (this function's contract).
+            unsafe { step.interpolate_avx2(signal, sinc, first, &mut out[first..end]) };
+        },
+    );
+}
+
+/// Calls `body(step, first, end)` for each decimated step of the phase map (`phase[g]` at
+/// record sample g·decimation) with the output samples `first..end` whose phase falls in it
+/// (all the rest in the last step).
+#[inline(always)]
+fn for_each_step(
+    phase: &[f64],
+    decimation: f64,
+    start: f64,
+    step_phase: f64,
+    n: usize,
+    mut body: impl FnMut(&Step, usize, usize),
+) {
     let m = phase.len() - 1;
     let mut k = 0usize;
     for g in 0..m {
@@ -429,29 +495,14 @@ fn interpolate_at_phase(
             step_phase,
             last: (n - 1) as f64,
         };
-        // The output samples whose phase falls before the step's end (all the rest in the
-        // last step).
         let first = k;
         k = if g + 1 == m {
             n
         } else {
             step_end(first, n, start, step_phase, phase[g + 1])
         };
-        #[cfg(target_arch = "x86_64")]
-        if n < i32::MAX as usize && std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            unsafe { step.interpolate_avx2(signal, sinc, first, &mut out[first..k]) };
-            continue;
-        }
-        for (o, kk) in out[first..k].iter_mut().zip(first..) {
-            let at = step.position(kk as f64);
-            // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts in one
-            // instruction (u64 takes several).
-            let j = at as i64 as usize;
-            *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
-        }
+        body(&step, first, k);
     }
-    out
 }
 
 /// The first k ≥ `from` (at most `n`) whose phase `start + k·step_phase` reaches `end`: the
@@ -502,6 +553,7 @@ impl Step {
     /// The CPU must have AVX2, and the record must hold fewer than `i32::MAX` samples.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
+    #[inline]
     unsafe fn interpolate_avx2(
         &self,
         signal: &[f32],
@@ -535,6 +587,27 @@ impl Step {
             let (mut js, mut rows) = ([0i32; 4], [0i32; 4]);
             _mm_storeu_si128(js.as_mut_ptr().cast(), j);
             _mm_storeu_si128(rows.as_mut_ptr().cast(), row);
+            let taps = |l: usize| -> Option<&[f32; TAPS]> {
+                let first = (js[l] as usize).checked_sub(TAPS / 2 - 1)?;
+                signal.get(first..first + TAPS)?.try_into().ok()
+            };
+            if let (Some(a), Some(b), Some(c), Some(d)) = (taps(0), taps(1), taps(2), taps(3)) {
+                // Four dot products at once: their lane sums transposed, then added as
+                // `horizontal_sum` adds one, `(x0 + x1) + (x2 + x3)`: the same bits.
+                let w = |l: usize| &sinc.weights[rows[l] as usize].0;
+                let (xa, xb) = (partial_dot_avx2(a, w(0)), partial_dot_avx2(b, w(1)));
+                let (xc, xd) = (partial_dot_avx2(c, w(2)), partial_dot_avx2(d, w(3)));
+                let (ab_lo, ab_hi) = (_mm_unpacklo_ps(xa, xb), _mm_unpackhi_ps(xa, xb));
+                let (cd_lo, cd_hi) = (_mm_unpacklo_ps(xc, xd), _mm_unpackhi_ps(xc, xd));
+                let x0 = _mm_movelh_ps(ab_lo, cd_lo);
+                let x1 = _mm_movehl_ps(cd_lo, ab_lo);
+                let x2 = _mm_movelh_ps(ab_hi, cd_hi);
+                let x3 = _mm_movehl_ps(cd_hi, ab_hi);
+                let sums = _mm_add_ps(_mm_add_ps(x0, x1), _mm_add_ps(x2, x3));
+                _mm_storeu_ps(o.as_mut_ptr(), sums);
+                k += 4;
+                continue;
+            }
             for l in 0..4 {
                 let w = &sinc.weights[rows[l] as usize].0;
                 // SAFETY: AVX2 is present (this function's contract).
@@ -570,6 +643,12 @@ struct Row([f32; TAPS]);
 const PHASES: usize = 4096;
 
 impl SincTable {
+    /// The one table, built on first use.
+    fn shared() -> &'static SincTable {
+        static SINC: std::sync::OnceLock<SincTable> = std::sync::OnceLock::new();
+        SINC.get_or_init(SincTable::new)
+    }
+
     fn new() -> Self {
         let half = (TAPS / 2) as f64;
         let beta = 7.0;
@@ -671,6 +750,18 @@ fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
 #[target_feature(enable = "avx2")]
 #[inline]
 unsafe fn dot_avx2(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
+    horizontal_sum(partial_dot_avx2(s, w))
+}
+
+/// [`dot_avx2`] before its lanes are summed: lane l holds
+/// `((s[l]·w[l] + s[4+l]·w[4+l]) + s[8+l]·w[8+l]) + s[12+l]·w[12+l]`.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn partial_dot_avx2(s: &[f32; TAPS], w: &[f32; TAPS]) -> std::arch::x86_64::__m128 {
     use std::arch::x86_64::{
         _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm_add_ps,
     };
@@ -683,8 +774,7 @@ unsafe fn dot_avx2(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
     };
     let (a, b) = (p(0), p(8));
     let (lo, hi) = (_mm256_castps256_ps128, |v| _mm256_extractf128_ps::<1>(v));
-    let x = _mm_add_ps(_mm_add_ps(_mm_add_ps(lo(a), hi(a)), lo(b)), hi(b));
-    horizontal_sum(x)
+    _mm_add_ps(_mm_add_ps(_mm_add_ps(lo(a), hi(a)), lo(b)), hi(b))
 }
 
 /// `(x0 + x1) + (x2 + x3)`.
