@@ -93,9 +93,9 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "80/40/20 P3",
         &[],
-        "on the long sweep 4 of 42: moderate planet faults under the learnt alarms or \"ring or \
-         sun\", one large sun fault named planet by the envelope (every planet envelope order \
-         is shared; the pattern fit's sun residual, 0.12, is not clear enough to overrule)",
+        "on the long sweep 3 of 42: moderate planet faults under the learnt alarms or \"ring or \
+         sun\"; a large sun fault whose envelope ties with the planet's (every planet envelope \
+         order is shared) reads \"sun or planet\"",
     ),
     (
         "72/36/18 P6 weak",

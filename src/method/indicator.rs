@@ -844,13 +844,20 @@ pub struct Decision {
     pub margin: f64,
 }
 
+/// Two envelope scores past their alarms whose values differ by at most this share of the
+/// larger are a tie: the envelope names both, between two, and the ALR or the pattern fit may
+/// then pick one. On 80/40/20 P3 a large sun fault read sun 1.12 and planet 1.13.
+pub const ENVELOPE_TIE: f64 = 0.05;
+
 /// Combines the two witnesses (issue #7). The ALR side names a hypothesis by [`decide`] (its
 /// exclusive and attributed shared lines, `alr_scores` being each hypothesis's score, `None`
 /// when not assessable, resting on `alr_lines` lines); the envelope names the largest score among hypotheses that reach
-/// their envelope alarm on at least that alarm's lines (and `envelope.min_lines`). Then:
+/// their envelope alarm on at least that alarm's lines (and `envelope.min_lines`), or two
+/// when the next is within [`ENVELOPE_TIE`] of it. Then:
 ///
 /// - neither alarms: healthy (evidence `none`);
-/// - both name the same hypothesis: that one, graded by the ALR (evidence `both`);
+/// - both name the same hypothesis, or the ALR one of the envelope's tied two: the ALR's,
+///   graded by the ALR (evidence `both`);
 /// - only one alarms: its hypothesis (evidence `alr` or `envelope`); they disagree when the
 ///   silent witness could assess that hypothesis (an ALR score, or the envelope on at least
 ///   `envelope.min_lines` lines) and found it below its alarm. A hypothesis the ALR cannot
@@ -880,20 +887,34 @@ pub fn combine_witnesses(
         ratio(alr_scores[f.index()].unwrap_or(0.0), alarms.alr_of(f))
     });
     let env_min = envelope_levels.min_lines.max(1);
-    let env_best = envelope
+    let env_alarmed: Vec<(usize, &Alr)> = envelope
         .iter()
         .enumerate()
         .filter(|&(i, a)| {
             alarms.envelope_judged(i, a.lines, env_min) && a.value >= alarms.envelope[i]
         })
+        .collect();
+    let env_best = env_alarmed
+        .iter()
+        .copied()
         .max_by(|a, b| a.1.value.total_cmp(&b.1.value));
-    let (env_location, env_value, env_strength) = match env_best {
-        Some((i, a)) => (
-            Location::from(Fault::ALL[i]),
+    // A runner-up within ENVELOPE_TIE of the best: the envelope cannot tell the two apart.
+    let env_tied = env_best.and_then(|(i, best)| {
+        env_alarmed
+            .iter()
+            .filter(|&&(j, a)| j != i && a.value >= (1.0 - ENVELOPE_TIE) * best.value)
+            .max_by(|a, b| a.1.value.total_cmp(&b.1.value))
+            .map(|&(j, _)| j)
+    });
+    let (env_location, env_value, env_strength) = match (env_best, env_tied) {
+        (Some((i, a)), tied) => (
+            tied.map_or(Location::from(Fault::ALL[i]), |j| {
+                Location::either(Fault::ALL[i], Fault::ALL[j])
+            }),
             a.value,
             ratio(a.value, alarms.envelope[i]),
         ),
-        None => (Location::Healthy, 0.0, 0.0),
+        (None, _) => (Location::Healthy, 0.0, 0.0),
     };
     let by_alr = |agree| Decision {
         location: alr_location,
@@ -931,6 +952,18 @@ pub fn combine_witnesses(
             margin: alr_strength.max(env_strength),
             ..by_alr(true)
         },
+        // The ALR names one of the envelope's tied pair: it decides between them.
+        (a, e)
+            if e.fault().is_none()
+                && a.fault()
+                    .is_some_and(|f| e.candidates() & (1 << f.index()) != 0) =>
+        {
+            Decision {
+                evidence: Witness::Both,
+                margin: alr_strength.max(env_strength),
+                ..by_alr(true)
+            }
+        }
         (a, Location::Healthy) => by_alr(
             a.fault()
                 .is_none_or(|f| envelope[f.index()].lines < env_min),
@@ -1254,6 +1287,34 @@ mod tests {
         assert_eq!(
             (d.location, d.severity, d.evidence, d.agree),
             (Location::Ring, Severity::Severe, Witness::Alr, false)
+        );
+    }
+
+    /// Two envelope scores past their alarms within `ENVELOPE_TIE` of each other name both,
+    /// between two (80/40/20 P3: a large sun fault read sun 1.12, planet 1.13); an ALR verdict
+    /// on one of them decides; scores further apart keep the larger's name.
+    #[test]
+    fn an_envelope_tie_names_both_unless_the_alr_picks_one() {
+        let t = Thresholds::default();
+        let e = EnvelopeThresholds::default();
+        let alarms = t.fixed_alarms(&e);
+        let env = |sun: f64, planet: f64| [0.1, sun, planet].map(|value| Alr { value, lines: 12 });
+        let healthy = (Location::Healthy, Severity::None);
+        let quiet = [Some(0.0), Some(0.0), Some(0.19)];
+        let d = combine_witnesses(healthy, &quiet, &[10; 3], &env(1.12, 1.13), &e, &alarms, 0);
+        assert_eq!(
+            (d.location, d.evidence),
+            (Location::SunOrPlanet, Witness::Envelope)
+        );
+        let d = combine_witnesses(healthy, &quiet, &[10; 3], &env(1.0, 1.13), &e, &alarms, 0);
+        assert_eq!(d.location, Location::Planet);
+        // The ALR names the sun: it decides between the tied two, and grades.
+        let sun = (Location::Sun, Severity::Moderate);
+        let alr = [Some(0.0), Some(0.5), Some(0.0)];
+        let d = combine_witnesses(sun, &alr, &[10; 3], &env(1.12, 1.13), &e, &alarms, 0);
+        assert_eq!(
+            (d.location, d.severity, d.evidence, d.agree),
+            (Location::Sun, Severity::Moderate, Witness::Both, true)
         );
     }
 
