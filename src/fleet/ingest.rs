@@ -69,15 +69,16 @@ impl Reader {
         Self::open_with(path, layout, worker_exe, true)
     }
 
-    fn open_with(
+    /// [`Reader::open_to_read`] when `to_read`, else [`Reader::open`].
+    pub fn open_with(
         path: &Path,
         layout: &Layout,
         worker_exe: Option<&Path>,
-        keep: bool,
+        to_read: bool,
     ) -> Result<Self> {
         match worker_exe {
             None => ArchiveReader::open(path, layout).map(Reader::Local),
-            Some(exe) => WorkerReader::spawn(exe, path, layout, keep).map(Reader::Worker),
+            Some(exe) => WorkerReader::spawn(exe, path, layout, to_read).map(Reader::Worker),
         }
     }
 
@@ -228,8 +229,9 @@ struct WorkerMeta {
 }
 
 /// An archive read by a worker process. A worker runs only while records are being read: the
-/// one that read the metadata ends at once, a new one starts at the first chunk and ends after
-/// the last, so a run over thousands of files holds a few processes, not one per file.
+/// one that read the metadata ends at once (or, opened to read, stays for the records), a new
+/// one starts at the first chunk otherwise, and it ends after the last, so a run over
+/// thousands of files holds a few processes, not one per file.
 #[derive(Debug)]
 pub struct WorkerReader {
     path: PathBuf,

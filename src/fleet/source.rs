@@ -77,12 +77,7 @@ impl Source {
             Some(mat) if crate::fleet::archive::is_mat_file(path) => mat,
             _ => &options.layout,
         };
-        let isolation = options.isolation.as_deref();
-        let reader = if to_read {
-            Reader::open_to_read(path, layout, isolation)?
-        } else {
-            Reader::open(path, layout, isolation)?
-        };
+        let reader = Reader::open_with(path, layout, options.isolation.as_deref(), to_read)?;
         if reader.n_records() == 0 {
             return Err(Error::archive(
                 path,
@@ -991,12 +986,7 @@ mod tests {
             plan_for(config.clone(), &healthy, &[]).unwrap().combs
         );
         let reread = build_baseline(&plan, &CpuBackend, &healthy).unwrap().0;
-        let shifted = FirstChunk(
-            healthy
-                .read_chunk(1, n - 1, &(1..n).collect::<Vec<_>>())
-                .into_iter()
-                .collect(),
-        );
+        let shifted = FirstChunk(healthy.read_chunk(1, n - 1, &(1..n).collect::<Vec<_>>()));
         assert_eq!(
             build_baseline_from(&plan, &CpuBackend, &healthy, Some(first))
                 .unwrap()
