@@ -25,18 +25,32 @@ pub struct Prepared {
 /// The analyzer for records of `n` samples at `sample_rate_hz`, built once (its window and
 /// FFT plan) and shared; the last few lengths are kept.
 pub fn analyzer(n: usize, sample_rate_hz: f64) -> Arc<SpectrumAnalyzer> {
-    static CACHE: Mutex<Vec<(usize, u64, Arc<SpectrumAnalyzer>)>> = Mutex::new(Vec::new());
+    type Cache = Vec<(usize, u64, Arc<SpectrumAnalyzer>)>;
+    static CACHE: Mutex<Cache> = Mutex::new(Vec::new());
     let key = (n, sample_rate_hz.to_bits());
-    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(i) = cache.iter().position(|c| (c.0, c.1) == key) {
-        return cache[i].2.clone();
+    let cached = |cache: &Cache| {
+        cache
+            .iter()
+            .find(|c| (c.0, c.1) == key)
+            .map(|c| c.2.clone())
+    };
+    let lock = || CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(a) = cached(&lock()) {
+        return a;
     }
-    let a = Arc::new(SpectrumAnalyzer::new(n, sample_rate_hz));
+    // Built with the cache unlocked: the build joins on the pool, and a pool thread waiting
+    // there may run another record's job that asks for an analyzer (a lock held across it
+    // would be taken twice by that thread). Two first callers may both build; one is kept.
+    let built = Arc::new(SpectrumAnalyzer::new(n, sample_rate_hz));
+    let mut cache = lock();
+    if let Some(a) = cached(&cache) {
+        return a;
+    }
     if cache.len() == 4 {
         cache.remove(0);
     }
-    cache.push((key.0, key.1, a.clone()));
-    a
+    cache.push((key.0, key.1, built.clone()));
+    built
 }
 
 /// Spectrum, noise floors, refined speed and band limits of one record. The reason on failure.
@@ -284,4 +298,29 @@ pub fn line_is_smeared(plan: &Plan, spectrum: &Spectrum, fc: f64) -> bool {
         windows += (k - 8..=k + 8).map(at).sum::<f64>();
     }
     windows > 0.0 && lobes < 0.7 * windows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rayon::prelude::*;
+
+    /// First calls for a new length from many pool threads at once all get one analyzer, and
+    /// none waits on a lock it holds itself (the build joins on the pool while others ask).
+    #[test]
+    fn first_calls_from_the_pool_share_one_analyzer() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
+        let got: Vec<Arc<SpectrumAnalyzer>> = pool.install(|| {
+            (0..64)
+                .into_par_iter()
+                .map(|_| analyzer(3 << 14, 12_345.0))
+                .collect()
+        });
+        assert!(got.iter().all(|a| Arc::ptr_eq(a, &got[0])));
+        assert_eq!(got[0].n_samples(), 3 << 14);
+        assert!(Arc::ptr_eq(&analyzer(3 << 14, 12_345.0), &got[0]));
+    }
 }
