@@ -947,16 +947,12 @@ pub fn combine_witnesses(
                 margin: alr_ratios.chain(env_ratios).fold(0.0, f64::max),
             }
         }
-        (a, e) if a == e => Decision {
-            evidence: Witness::Both,
-            margin: alr_strength.max(env_strength),
-            ..by_alr(true)
-        },
-        // The ALR names one of the envelope's tied pair: it decides between them.
+        // The same hypothesis, or the ALR names one of the envelope's tied two.
         (a, e)
-            if e.fault().is_none()
-                && a.fault()
-                    .is_some_and(|f| e.candidates() & (1 << f.index()) != 0) =>
+            if a == e
+                || (e.fault().is_none()
+                    && a.fault()
+                        .is_some_and(|f| e.candidates() & (1 << f.index()) != 0)) =>
         {
             Decision {
                 evidence: Witness::Both,
