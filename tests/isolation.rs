@@ -234,11 +234,19 @@ fn worker_pids(file: &std::path::Path) -> Vec<u32> {
     pids
 }
 
-#[test]
-fn workers_run_only_while_records_are_read() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("small.h5");
-    let signals: Vec<Vec<f64>> = (0..5).map(|r| vec![r as f64; 32]).collect();
+/// Five records of 32 constant samples (record r holds r + `offset`) in `dir/name`, read
+/// through worker processes two records a chunk; the samples as f32.
+fn five_records(
+    dir: &std::path::Path,
+    name: &str,
+    offset: f64,
+) -> (
+    std::path::PathBuf,
+    epicycle::fleet::source::SourceOptions,
+    Vec<Vec<f32>>,
+) {
+    let path = dir.join(name);
+    let signals: Vec<Vec<f64>> = (0..5).map(|r| vec![r as f64 + offset; 32]).collect();
     write_signals(
         &path,
         &epicycle::method::geometry::GearboxSpec::paper_simulation(),
@@ -251,14 +259,21 @@ fn workers_run_only_while_records_are_read() {
         chunk_records: 2,
         ..Default::default()
     };
+    let signals = signals
+        .iter()
+        .map(|r| r.iter().map(|&v| v as f32).collect())
+        .collect();
+    (path, options, signals)
+}
+
+#[test]
+fn workers_run_only_while_records_are_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, options, signals) = five_records(dir.path(), "small.h5", 0.0);
     let sources: Vec<_> = (0..20)
         .map(|_| epicycle::fleet::source::Source::open(&path, &options).unwrap())
         .collect();
     assert_eq!(children(&path), 0, "no worker stays up after the metadata");
-    let signals: Vec<Vec<f32>> = signals
-        .iter()
-        .map(|r| r.iter().map(|&v| v as f32).collect())
-        .collect();
     let s = &sources[0];
     assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
     assert_eq!(children(&path), 1, "one worker while records are read");
@@ -274,27 +289,10 @@ fn workers_run_only_while_records_are_read() {
 #[test]
 fn a_file_opened_to_read_keeps_its_metadata_worker_until_the_last_chunk() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("kept.h5");
-    let signals: Vec<Vec<f64>> = (0..5).map(|r| vec![r as f64 + 0.5; 32]).collect();
-    write_signals(
-        &path,
-        &epicycle::method::geometry::GearboxSpec::paper_simulation(),
-        1000.0,
-        &signals,
-        900.0,
-    );
-    let options = epicycle::fleet::source::SourceOptions {
-        isolation: Some(env!("CARGO_BIN_EXE_epicycle").into()),
-        chunk_records: 2,
-        ..Default::default()
-    };
+    let (path, options, signals) = five_records(dir.path(), "kept.h5", 0.5);
     let s = epicycle::fleet::source::Source::open_to_read(&path, &options).unwrap();
     assert_eq!(children(&path), 1, "the metadata worker stays");
     let pid_before = worker_pids(&path);
-    let signals: Vec<Vec<f32>> = signals
-        .iter()
-        .map(|r| r.iter().map(|&v| v as f32).collect())
-        .collect();
     assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
     assert_eq!(
         worker_pids(&path),
