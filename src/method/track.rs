@@ -417,28 +417,27 @@ fn interpolate_at_phase(
     let sinc = SincTable::shared();
     let mut out = vec![0.0f32; signal.len()];
     let n = signal.len();
-    #[cfg(target_arch = "x86_64")]
-    if n < i32::MAX as usize && std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        unsafe { interpolate_steps_avx2(signal, phase, decimation, start, step_phase, &mut out) };
-        return out;
-    }
-    for_each_step(
+    let map = PhaseMap {
         phase,
         decimation,
         start,
         step_phase,
-        n,
-        |step, first, end| {
-            for (o, kk) in out[first..end].iter_mut().zip(first..) {
-                let at = step.position(kk as f64);
-                // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts in one
-                // instruction (u64 takes several).
-                let j = at as i64 as usize;
-                *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
-            }
-        },
-    );
+    };
+    #[cfg(target_arch = "x86_64")]
+    if n < i32::MAX as usize && std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { interpolate_steps_avx2(signal, &map, &mut out) };
+        return out;
+    }
+    map.for_each_step(n, |step, first, end| {
+        for (o, kk) in out[first..end].iter_mut().zip(first..) {
+            let at = step.position(kk as f64);
+            // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts in one
+            // instruction (u64 takes several).
+            let j = at as i64 as usize;
+            *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
+        }
+    });
     out
 }
 
@@ -449,59 +448,48 @@ fn interpolate_at_phase(
 /// The CPU must have AVX2, and the record must hold fewer than `i32::MAX` samples.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn interpolate_steps_avx2(
-    signal: &[f32],
-    phase: &[f64],
-    decimation: f64,
-    start: f64,
-    step_phase: f64,
-    out: &mut [f32],
-) {
+unsafe fn interpolate_steps_avx2(signal: &[f32], map: &PhaseMap, out: &mut [f32]) {
     let sinc = SincTable::shared();
-    let n = signal.len();
-    for_each_step(
-        phase,
-        decimation,
-        start,
-        step_phase,
-        n,
-        |step, first, end| {
-            // SAFETY: AVX2 is present (this function's contract).
-            unsafe { step.interpolate_avx2(signal, sinc, first, &mut out[first..end]) };
-        },
-    );
+    map.for_each_step(signal.len(), |step, first, end| {
+        // SAFETY: AVX2 is present (this function's contract).
+        unsafe { step.interpolate_avx2(signal, sinc, first, &mut out[first..end]) };
+    });
 }
 
-/// Calls `body(step, first, end)` for each decimated step of the phase map (`phase[g]` at
-/// record sample g·decimation) with the output samples `first..end` whose phase falls in it
-/// (all the rest in the last step).
-#[inline(always)]
-fn for_each_step(
-    phase: &[f64],
+/// The phase map of [`interpolate_at_phase`] (`phase[g]` at record sample g·decimation,
+/// linear between) and the uniform phase grid `start + k·step_phase` of the output.
+struct PhaseMap<'a> {
+    phase: &'a [f64],
     decimation: f64,
     start: f64,
     step_phase: f64,
-    n: usize,
-    mut body: impl FnMut(&Step, usize, usize),
-) {
-    let m = phase.len() - 1;
-    let mut k = 0usize;
-    for g in 0..m {
-        let step = Step {
-            p0: phase[g],
-            samples_per_radian: decimation / (phase[g + 1] - phase[g]),
-            origin: g as f64 * decimation,
-            start,
-            step_phase,
-            last: (n - 1) as f64,
-        };
-        let first = k;
-        k = if g + 1 == m {
-            n
-        } else {
-            step_end(first, n, start, step_phase, phase[g + 1])
-        };
-        body(&step, first, k);
+}
+
+impl PhaseMap<'_> {
+    /// Calls `body(step, first, end)` for each decimated step with the output samples
+    /// `first..end` (of `n`) whose phase falls in it (all the rest in the last step).
+    #[inline(always)]
+    fn for_each_step(&self, n: usize, mut body: impl FnMut(&Step, usize, usize)) {
+        let (phase, start, step_phase) = (self.phase, self.start, self.step_phase);
+        let m = phase.len() - 1;
+        let mut k = 0usize;
+        for g in 0..m {
+            let step = Step {
+                p0: phase[g],
+                samples_per_radian: self.decimation / (phase[g + 1] - phase[g]),
+                origin: g as f64 * self.decimation,
+                start,
+                step_phase,
+                last: (n - 1) as f64,
+            };
+            let first = k;
+            k = if g + 1 == m {
+                n
+            } else {
+                step_end(first, n, start, step_phase, phase[g + 1])
+            };
+            body(&step, first, k);
+        }
     }
 }
 
