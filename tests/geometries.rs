@@ -107,17 +107,16 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "82/38/22 P5 weak high",
         &["sun:large -> ring or planet", "sun:moderate -> planet"],
-        "below the Nyquist frequency only harmonics 3-4 fit, where the sun's comb keeps 1-3 \
-         exclusive lines above the floor and the planet's a few: their scores cannot reach an \
-         alarm learnt as silent (6 lines), so sun faults read healthy or lift the ring's and \
-         planet's lines. A name beside an unjudged hypothesis whose lines moved clearly more \
-         is reported as a pair (long sweep: 3 pairs, 4 wrong names and 9 missed of 42, \
-         against 7 wrong names without it); here the planet's lines moved more than the sun's. \
-         Giving the true window floor (0.8) does not help: 28/42 against 26/42",
+        "below the Nyquist frequency only harmonics 3-4 fit (the simulated front end filters \
+         5-7). Planet faults are found; a sun fault often keeps only 1-3 exclusive sun lines \
+         above the floor while the ring's and planet's exclusive lines move by 0.9-1.4 and no \
+         hypothesis's pattern fits, so the ring or the planet is named (long sweep: 32/42, 8 \
+         wrong names, 2 pairs, none missed). Before the front end filtered, the 6th and 7th \
+         harmonics folded onto 3-4 (26/42, 9 missed, 4 wrong)",
     ),
 ];
 
-fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize) {
+fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize, healthy: usize) {
     let teeth = [
         geometry.ring,
         geometry.sun,
@@ -125,10 +124,11 @@ fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize) {
         geometry.planets,
     ]
     .map(|n| n.to_string());
-    let (window_floor, seed, per_case) = (
+    let (window_floor, seed, per_case, healthy) = (
         geometry.window_floor.to_string(),
         seed.to_string(),
         per_case.to_string(),
+        healthy.to_string(),
     );
     let mut args = vec![
         "synth",
@@ -151,7 +151,7 @@ fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize) {
         "--baseline-records",
         "3",
         "--healthy-records",
-        "2",
+        &healthy,
         "--depths",
         "0.2,0.5",
         "--records-per-case",
@@ -241,7 +241,7 @@ fn sweep(seed: u64, per_case: usize) -> BTreeMap<&'static str, Verdicts> {
             );
             assert!(na > ns + geometry.planet, "{}", geometry.name);
             let d = dir.path().join(geometry.name.replace(['/', ' '], "_"));
-            synth(&d, geometry, seed, per_case);
+            synth(&d, geometry, seed, per_case, 2);
             let rows = diagnose(&d);
             assert_eq!(rows.len(), 2 + 6 * per_case, "{}", geometry.name);
             (geometry.name, verdicts(geometry.name, &rows))
@@ -321,4 +321,65 @@ fn geometry_table_over_three_seeds() {
         }
     }
     assert!(unexpected.is_empty(), "{}", unexpected.join("\n"));
+}
+
+/// Geometries whose healthy records raise alarms on the healthy sweep's seeds, with the count
+/// of 30 and why.
+const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[
+    (
+        "paper-rig 84/28/28 P4",
+        4,
+        "seed 13: the planet's envelope alarm is learnt at 0.32 from three baseline records, \
+         and healthy records read 0.35-0.57 on 2-3 envelope orders (a planet fault moves 12-15); \
+         with 8 baseline records 2 of 100 healthy records alarm, with 3 9 of 100",
+    ),
+    (
+        "68/22/23 P5 high",
+        1,
+        "one healthy record's planet ALR over its learnt alarm",
+    ),
+];
+
+/// False alarms on more healthy records than the table's two per seed: 10 per seed on 3 other
+/// seeds (and one record per fault at depth 0.2, which is not judged here). Prints the count
+/// per geometry; fails where it differs from [`KNOWN_FALSE_ALARMS`].
+#[test]
+#[ignore = "the healthy sweep (a minute or two): cargo test --test geometries -- --ignored"]
+fn healthy_records_raise_no_alarm_over_more_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut report = Vec::new();
+    for geometry in &GEOMETRIES {
+        let mut alarms = Vec::new();
+        for seed in [11, 12, 13] {
+            let d = dir
+                .path()
+                .join(format!("{}_{seed}", geometry.name.replace(['/', ' '], "_")));
+            synth(&d, geometry, seed, 1, 10);
+            for r in diagnose(&d) {
+                let label = r["label"].as_str().unwrap();
+                let location = r["location"].as_str().unwrap();
+                if label.starts_with("healthy") && location != "healthy" {
+                    alarms.push(format!("seed {seed} {} -> {location}", r["id"]));
+                }
+            }
+        }
+        println!(
+            "| {} | {} of 30 | {} |",
+            geometry.name,
+            alarms.len(),
+            alarms.join(", ")
+        );
+        let known = KNOWN_FALSE_ALARMS
+            .iter()
+            .find(|(n, ..)| *n == geometry.name)
+            .map_or(0, |k| k.1);
+        if alarms.len() != known {
+            report.push(format!(
+                "{}: {} false alarms, recorded {known}: {alarms:?}",
+                geometry.name,
+                alarms.len()
+            ));
+        }
+    }
+    assert!(report.is_empty(), "{}", report.join("\n"));
 }

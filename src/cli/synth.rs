@@ -52,7 +52,8 @@ pub struct FleetArgs {
     #[arg(long, default_value_t = 0.0)]
     pub window_floor: f64,
     /// Mesh harmonics and their amplitudes, `j:gain,...` (e.g. a structural resonance:
-    /// `1:0.05,5:1,6:0.7,7:0.5`) [default: 1:1,2:0.7,3:0.5].
+    /// `1:0.05,5:1,6:0.7,7:0.5`) [default: 1:1,2:0.7,3:0.5]. Harmonics above Nyquist are
+    /// removed by the simulated anti-alias filter (flat to 0.4·fs), not folded back.
     #[arg(long, value_delimiter = ',', value_parser = parse_harmonic_gain)]
     pub harmonic_gains: Vec<(u32, f64)>,
 }

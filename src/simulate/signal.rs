@@ -274,7 +274,7 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
 
 /// Blackman-windowed sinc low-pass for decimation by `os`, cut at 0.45 of the output rate
 /// (passband flat to 0.4 of it, where the mesh harmonics the diagnosis uses lie).
-fn decimation_filter(os: usize) -> Vec<f64> {
+pub(crate) fn decimation_filter(os: usize) -> Vec<f64> {
     if os == 1 {
         return vec![1.0];
     }

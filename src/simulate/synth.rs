@@ -421,7 +421,10 @@ pub fn synthesize(
     rng: &mut impl Rng,
 ) -> Vec<f64> {
     let phi = profile.angles(carrier_hz, sensor.sample_rate_hz, sensor.n_samples);
-    let mut z = planetary_signal(gearbox, sensor, condition, &phi);
+    let mut z = match front_end_oversampling(gearbox, sensor, &phi) {
+        1 => planetary_signal(gearbox, sensor, condition, &phi),
+        os => band_limited_signal(gearbox, sensor, condition, carrier_hz, profile, os),
+    };
     for &(order, amp) in &sensor.interference_orders {
         let phase = rng.gen_range(0.0..2.0 * PI);
         for (v, &ph) in z.iter_mut().zip(&phi) {
@@ -436,6 +439,61 @@ pub fn synthesize(
     }
     add_noise(&mut z, sensor.snr_db, rng);
     z
+}
+
+/// How many times the output rate the sensor's front end samples at, so that nothing the
+/// model puts above Nyquist folds back into the record: 1 when every mesh harmonic with half a
+/// mesh order of sidebands stays under fs/2 at the record's fastest instant (the record is
+/// then synthesized at its own rate, as before), else enough that what lies above the
+/// anti-alias filter's cut (0.45·fs) lands beyond it once sampled. A real acquisition filters
+/// before it samples; without this, a gear set whose upper harmonics pass Nyquist (82/38/22 P5
+/// at 20 kHz: harmonics 6-7 at 11-14 kHz) put their folded images on other hypotheses' lines.
+pub fn front_end_oversampling(gearbox: &Gearbox, sensor: &SensorConfig, phi: &[f64]) -> usize {
+    let fs = sensor.sample_rate_hz;
+    let fastest_carrier_hz = phi
+        .windows(2)
+        .map(|w| (w[1] - w[0]) * fs / (2.0 * PI))
+        .fold(0.0, f64::max);
+    let top_harmonic = sensor.harmonics.iter().map(|h| h.0).max().unwrap_or(0) as f64;
+    let top_hz = (top_harmonic + 0.5) * gearbox.ring_teeth() as f64 * fastest_carrier_hz;
+    if !(top_hz.is_finite() && fs > 0.0) || top_hz <= 0.5 * fs {
+        return 1;
+    }
+    // Past 8× (harmonics far above the sample rate) what is left folds, as before.
+    ((top_hz / fs + 0.55).ceil() as usize).clamp(2, 8)
+}
+
+/// [`planetary_signal`] as the front end delivers it: synthesized at `os`× the rate and
+/// decimated through the simulator's anti-alias filter (flat to 0.4·fs, cut at 0.45·fs).
+fn band_limited_signal(
+    gearbox: &Gearbox,
+    sensor: &SensorConfig,
+    condition: &Condition,
+    carrier_hz: f64,
+    profile: SpeedProfile,
+    os: usize,
+) -> Vec<f64> {
+    let taps = super::signal::decimation_filter(os);
+    let (n, mid) = (sensor.n_samples, taps.len() / 2);
+    if n == 0 {
+        return Vec::new();
+    }
+    let raw_fs = sensor.sample_rate_hz * os as f64;
+    let duration = n as f64 / sensor.sample_rate_hz;
+    // Output sample k is the filter centred on raw sample k·os + mid, at time k/fs.
+    let phi: Vec<f64> = (0..(n - 1) * os + taps.len())
+        .map(|i| {
+            let t = (i as f64 - mid as f64) / raw_fs;
+            2.0 * PI * carrier_hz * profile.integral(t, duration)
+        })
+        .collect();
+    let raw = planetary_signal(gearbox, sensor, condition, &phi);
+    (0..n)
+        .map(|k| {
+            let window = &raw[k * os..k * os + taps.len()];
+            taps.iter().zip(window).map(|(h, v)| h * v).sum()
+        })
+        .collect()
 }
 
 /// Adds white Gaussian noise at `snr_db` below the signal's power.
@@ -549,6 +607,69 @@ mod tests {
     use super::*;
     use crate::method::model::{evaluate, Hypothesis};
     use crate::method::spectrum::SpectrumAnalyzer;
+
+    /// 76/32/22 P6 at 20 kHz with energy at mesh harmonics 4 and 6: the 6th (10.7 kHz) lies
+    /// above Nyquist. Sampled straight, it folds to 9.28 kHz, onto the 5th harmonic's planet
+    /// lines; through the front end it is gone, and the 4th (7.1 kHz, in the passband) reads
+    /// as before.
+    #[test]
+    fn what_lies_above_nyquist_is_filtered_not_folded() {
+        let gearbox = Gearbox::new(GearboxSpec::new(76, 32, 22, 6)).unwrap();
+        let (n, fs, fc) = (1 << 16, 20_000.0, 23.5);
+        let sensor = SensorConfig {
+            sample_rate_hz: fs,
+            n_samples: n,
+            snr_db: 300.0,
+            harmonics: vec![(4, 1.0), (6, 0.5)],
+            ..SensorConfig::default()
+        };
+        let condition = ideal_condition(&gearbox, &sensor, None);
+        let profile = SpeedProfile::Constant;
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let phi = profile.angles(fc, fs, n);
+        assert_eq!(front_end_oversampling(&gearbox, &sensor, &phi), 2);
+        let folded = planetary_signal(&gearbox, &sensor, &condition, &phi);
+        let filtered = synthesize(&gearbox, &sensor, &condition, fc, profile, &mut rng);
+        let analyzer = SpectrumAnalyzer::new(n, fs);
+        let (a, b) = (
+            analyzer.analyze(&folded, n / 2).magnitude,
+            analyzer.analyze(&filtered, n / 2).magnitude,
+        );
+        let df = fs / n as f64;
+        let peak = |m: &[f64], hz: f64| {
+            let k = (hz / df).round() as usize;
+            m[k - 3..=k + 3].iter().cloned().fold(0.0, f64::max)
+        };
+        let mesh = 76.0 * fc;
+        let image = fs - 6.0 * mesh;
+        assert!(
+            peak(&a, image) > 0.1,
+            "the straight sampling folds the 6th harmonic"
+        );
+        assert!(
+            peak(&b, image) < 1e-3 * peak(&a, image),
+            "{} against {}",
+            peak(&b, image),
+            peak(&a, image)
+        );
+        // The 4th harmonic's strongest sideband (six planets cancel its mesh line).
+        let region = |m: &[f64]| {
+            let (lo, hi) = ((3.5 * mesh / df) as usize, (4.5 * mesh / df) as usize);
+            m[lo..hi].iter().cloned().fold(0.0, f64::max)
+        };
+        let (fourth_a, fourth_b) = (region(&a), region(&b));
+        assert!(fourth_a > 0.1, "{fourth_a}");
+        assert!(
+            (fourth_a - fourth_b).abs() < 0.01 * fourth_a,
+            "{fourth_a} {fourth_b}"
+        );
+        // A record whose harmonics stay under Nyquist is sampled at its own rate, as before.
+        let low = SensorConfig {
+            harmonics: vec![(1, 1.0), (2, 0.7), (3, 0.5)],
+            ..sensor.clone()
+        };
+        assert_eq!(front_end_oversampling(&gearbox, &low, &phi), 1);
+    }
 
     /// The time-domain synthesis and the line series are two evaluations of eqs 1-5: with the
     /// lines placed exactly on bins, the spectrum must read the template's magnitudes and
