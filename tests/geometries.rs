@@ -331,7 +331,7 @@ const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[
         4,
         "seed 13: the planet's envelope alarm is learnt at 0.32 from three baseline records, \
          and healthy records read 0.35-0.57 on 2-3 envelope orders (a planet fault moves 12-15); \
-         with 8 baseline records 2 of 100 healthy records alarm, with 3 9 of 100",
+         of 100 healthy records, 9 alarm against 3 baseline records and 2 against 8",
     ),
     (
         "68/22/23 P5 high",
