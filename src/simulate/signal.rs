@@ -252,15 +252,7 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
             reason: "the sensor signal is non-finite; nothing was written".into(),
         });
     }
-    let clean: Vec<f64> = (0..n_out)
-        .map(|k| {
-            let base = k * os;
-            taps.iter()
-                .enumerate()
-                .map(|(j, h)| h * raw[base + j])
-                .sum()
-        })
-        .collect();
+    let clean = decimate(&raw, &taps, os, n_out);
     Ok(Simulated {
         clean,
         sample_rate_hz: fs_out,
@@ -270,6 +262,17 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
         highest_mode_hz: freqs.last().copied().unwrap_or(0.0),
         contact_margin,
     })
+}
+
+/// `n_out` samples of `raw` filtered by `taps` and kept every `os`-th: output k is the filter
+/// over `raw[k·os..k·os + taps.len()]` (`raw` holds at least that much).
+pub(crate) fn decimate(raw: &[f64], taps: &[f64], os: usize, n_out: usize) -> Vec<f64> {
+    (0..n_out)
+        .map(|k| {
+            let window = &raw[k * os..k * os + taps.len()];
+            taps.iter().zip(window).map(|(h, v)| h * v).sum()
+        })
+        .collect()
 }
 
 /// Blackman-windowed sinc low-pass for decimation by `os`, cut at 0.45 of the output rate

@@ -488,12 +488,7 @@ fn band_limited_signal(
         })
         .collect();
     let raw = planetary_signal(gearbox, sensor, condition, &phi);
-    (0..n)
-        .map(|k| {
-            let window = &raw[k * os..k * os + taps.len()];
-            taps.iter().zip(window).map(|(h, v)| h * v).sum()
-        })
-        .collect()
+    super::signal::decimate(&raw, &taps, os, n)
 }
 
 /// Adds white Gaussian noise at `snr_db` below the signal's power.
