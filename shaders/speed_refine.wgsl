@@ -1,8 +1,9 @@
 // The speed refinement and the smear test of each record, on its magnitude row, one
 // workgroup per record (the CPU's `refine_carrier_hz` and `line_is_smeared`):
-// - the coarse search: over scales 1 + i·step, |i| ≤ n_steps, the score Σ w·|V|(bin) of the
-//   strongest lines, linearly interpolated; the best i (the last of equal scores, as the
-//   CPU's `max_by`);
+// - the coarse search: over scales 1 + i·step, |i| ≤ n_steps, the score Σ ln max(|V|, floor)
+//   of the strongest lines (|V| linearly interpolated; the floor is the least of the
+//   record's region floors, from `floor_select`'s k-th magnitudes); the best i (the last of
+//   equal scores, as the CPU's `max_by`);
 // - at that scale, each reference line's peak within ±2 bins of its rounded bin: its bin k
 //   and the magnitudes at k − 1, k, k + 1 (the host interpolates and weighs them in f64);
 // - the smear test's energies: per reference line the largest bin within its window, then
@@ -15,8 +16,11 @@ struct Params {
     n_records: u32,
     groups_x: u32,     // workgroups per grid row
     n_lines: u32,      // reference lines L
-    n_strong: u32,     // scoring lines S ≤ 4, after the L reference lines of each record
-    weights: vec4<f32>,  // the scoring lines' weights
+    n_strong: u32,     // scoring lines S, after the L reference lines of each record
+    n_regions: u32,    // floors per record
+    floor_scale: f32,  // a region's floor amplitude is its k-th magnitude times this
+    floor_min: f32,    // the least floor (the CPU's SCORE_FLOOR_MIN)
+    _pad: u32,
 }
 
 struct Record {
@@ -44,6 +48,8 @@ struct Line {
 // Per record 4 + 4·L words: best i (i32), lobe and window energies (f32), 0; then per
 // reference line its peak bin (u32, 0xffffffff for none) and the three magnitudes.
 @group(0) @binding(4) var<storage, read_write> speeds: array<u32>;
+// Per record n_regions k-th magnitudes (`floor_select`'s output).
+@group(0) @binding(5) var<storage, read> floors: array<f32>;
 
 var<workgroup> best_score: array<f32, 256>;
 var<workgroup> best_index: array<i32, 256>;
@@ -120,13 +126,22 @@ fn main(
     let n_steps = i32(r.n_steps);
 
     // The coarse search.
-    var s_best = -1.0;
+    var floor = 3.0e38;
+    for (var k = 0u; k < params.n_regions; k++) {
+        floor = min(floor, floors[row * params.n_regions + k] * params.floor_scale);
+    }
+    // No region (the CPU's floor is then infinite) or a tiny floor: the least one.
+    if (floor >= 3.0e38) {
+        floor = params.floor_min;
+    }
+    floor = max(floor, params.floor_min);
+    var s_best = -3.0e38;
     var i_best = -n_steps - 1;
     for (var i = -n_steps + i32(lid); i <= n_steps; i += 256) {
         var score = 0.0;
         for (var l = 0u; l < params.n_strong; l++) {
             let line = lines[first + params.n_lines + l];
-            score += params.weights[l] * magnitude_at(r, position(line, i));
+            score += log(max(magnitude_at(r, position(line, i)), floor));
         }
         if (beats(score, i, s_best, i_best)) {
             s_best = score;

@@ -106,13 +106,15 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     ),
     (
         "82/38/22 P5 weak high",
-        &["sun:large -> ring or planet", "sun:moderate -> planet"],
-        "below the Nyquist frequency only harmonics 3-4 fit (the simulated front end filters \
-         5-7). Planet faults are found; a sun fault often keeps only 1-3 exclusive sun lines \
-         above the floor while the ring's and planet's exclusive lines move by 0.9-1.4 and no \
-         hypothesis's pattern fits, so the ring or the planet is named (long sweep: 32/42, 8 \
-         wrong names, 2 pairs, none missed). Before the front end filtered, the 6th and 7th \
-         harmonics folded onto 3-4 (26/42, 9 missed, 4 wrong)",
+        &[],
+        "on the long sweep 1 of 42: a large sun fault named ring, its speed found 0.74 % low \
+         (the line at order 250 on the sideband at 248.16, the 4th harmonic's at the floor). \
+         Below the Nyquist frequency only harmonics 3-4 fit (the simulated front end filters \
+         5-7), and with 5 planets the healthy mesh mostly cancels, so a large sun fault's \
+         sidebands stand ten times above the healthy lines the speed search reads. Scored by \
+         the sum of those lines' magnitudes, the search locked onto a sideband (1.3 % high) in \
+         most large sun faults, and every hypothesis's lines then moved (32/42, 8 wrong \
+         names); scored by their log magnitudes, 41/42",
     ),
 ];
 

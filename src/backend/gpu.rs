@@ -941,7 +941,9 @@ mod tests {
                     groups_x,
                     n_lines,
                     n_strong,
-                    weights
+                    n_regions,
+                    floor_scale,
+                    floor_min
                 }),
             ),
             (

@@ -334,9 +334,10 @@ pub struct SpeedEstimate {
 }
 
 /// Refines the carrier speed from the record: first the scale `s` within ±`tolerance` of the
-/// nominal speed that best fits the reference lines (order, weight) to the spectrum, then
-/// the interpolated peaks of those lines. Only peaks above `10·floor` (|V| units) count.
-/// `None` when no line stands out.
+/// nominal speed at which the strongest reference lines (order, weight) stand out of the
+/// spectrum together ([`SpeedSearch::score`]), then the interpolated peaks of all the
+/// reference lines. Only peaks above `10·floor` (|V| units) count. `None` when no line stands
+/// out.
 pub fn refine_carrier_hz(
     spectrum: &Spectrum,
     reference: &[(f64, f64)],
@@ -346,17 +347,13 @@ pub fn refine_carrier_hz(
 ) -> Option<SpeedEstimate> {
     let df = spectrum.df;
     let search = SpeedSearch::new(reference, nominal_carrier_hz, tolerance, df)?;
-    let score = |s: f64| -> f64 {
-        search
-            .strongest
-            .iter()
-            .map(|&(o, w)| w * spectrum.magnitude_at(search.bin_of(o, s)))
-            .sum()
-    };
+    // The product of the clamped magnitudes orders the scales as their log sum does, without a
+    // logarithm per step (at most three lines of at least 1e-30 each: no underflow).
+    let floor = score_floor(floor);
     let (best_s, _) = (-search.n_steps..=search.n_steps)
         .map(|i| {
             let s = search.scale(i);
-            (s, score(s))
+            (s, search.fit(spectrum, s, floor))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))?;
     let peaks = reference
@@ -367,6 +364,13 @@ pub fn refine_carrier_hz(
 
 /// The coarse search of [`refine_carrier_hz`]: scales `1 + i·step`, |i| ≤ `n_steps`, scored
 /// by the three strongest reference lines.
+///
+/// The score is the sum of the lines' log magnitudes, each no lower than the noise floor: the
+/// scale where the lines stand out together. A sum of the magnitudes themselves let one
+/// strong line decide, and a fault's sideband can be ten times the healthy line it sits
+/// beside: a large sun fault on Na=82/Ns=38/P=5, whose healthy mesh mostly cancels, put its
+/// sideband 3.16 orders above the strongest line within the ±1.5 % search, and the
+/// speed came out 1.3 % high for most such records (issue #16).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SpeedSearch {
     pub nominal_carrier_hz: f64,
@@ -415,7 +419,36 @@ impl SpeedSearch {
     pub fn bin_of(&self, order: f64, s: f64) -> f64 {
         order * self.nominal_carrier_hz * s / self.df
     }
+
+    /// How well scale `s` fits: Σ ln max(|V|, floor) over the scoring lines (|V| linearly
+    /// interpolated at each line's bin). A line at or under the floor counts the same at
+    /// every scale, so it neither helps nor hides the others.
+    pub fn score(&self, spectrum: &Spectrum, s: f64, floor: f64) -> f64 {
+        self.fit(spectrum, s, score_floor(floor)).ln()
+    }
+
+    /// The product of the scoring lines' magnitudes at scale `s`, each at least `floor`.
+    fn fit(&self, spectrum: &Spectrum, s: f64, floor: f64) -> f64 {
+        self.strongest
+            .iter()
+            .map(|&(o, _)| spectrum.magnitude_at(self.bin_of(o, s)).max(floor))
+            .product()
+    }
 }
+
+/// The floor under the speed search's log magnitudes: the record's noise floor, or a tiny
+/// amplitude where it has none (a noise-free record), so that no logarithm is of 0.
+pub fn score_floor(floor: f64) -> f64 {
+    if floor.is_finite() {
+        floor.max(SCORE_FLOOR_MIN)
+    } else {
+        SCORE_FLOOR_MIN
+    }
+}
+
+/// The least floor of [`score_floor`] (an amplitude far under any f32 record's resolution,
+/// and a normal number in f32, as the device computes).
+pub const SCORE_FLOOR_MIN: f64 = 1e-30;
 
 /// The carrier from each reference line's peak (fractional bin, magnitude), or `None` where
 /// none was found: the weighted mean over the peaks above `10·floor`.
@@ -526,6 +559,47 @@ mod tests {
             est.carrier_hz
         );
         assert_eq!(est.lines_used, 2);
+    }
+
+    /// A fault's sideband ten times the strongest healthy line, 3.16 orders above it (a
+    /// large sun fault on Na=82/Ns=38/P=5), lies within the ±1.5 % search. Scored by the sum
+    /// of magnitudes it won and the speed came out 1.3 % high; by the log magnitudes the
+    /// healthy lines win together.
+    #[test]
+    fn a_strong_sideband_beside_the_strongest_line_does_not_steer_the_speed() {
+        let (n, fs) = (1 << 15, 8192.0);
+        let fc_true = 10.0;
+        let reference = [(245.0, 1.0), (250.0, 0.52), (330.0, 0.31)];
+        let mut sig = vec![0.0; n];
+        for (order, amp) in reference.into_iter().chain([(245.0 + 3.16, 10.0)]) {
+            for (s, t) in sig.iter_mut().zip(tone(n, fs, order * fc_true, amp)) {
+                *s += t;
+            }
+        }
+        let s = SpectrumAnalyzer::new(n, fs).analyze(&sig, n / 2);
+        let floor = 0.01;
+        let search = SpeedSearch::new(&reference, fc_true, 0.015, s.df).unwrap();
+        let trap = (245.0 + 3.16) / 245.0;
+        // The trap is real: a sum of magnitudes prefers the sideband's scale.
+        let linear = |scale: f64| -> f64 {
+            reference
+                .iter()
+                .map(|&(o, w)| w * s.magnitude_at(search.bin_of(o, scale)))
+                .sum()
+        };
+        assert!(linear(trap) > 3.0 * linear(1.0));
+        assert!(search.score(&s, 1.0, floor) > search.score(&s, trap, floor) + 3.0);
+        for given in [fc_true, fc_true * 1.004, fc_true * 0.996] {
+            let est = refine_carrier_hz(&s, &reference, given, 0.015, floor).unwrap();
+            assert!(
+                (est.carrier_hz / fc_true - 1.0).abs() < 1e-5,
+                "given {given}: {}",
+                est.carrier_hz
+            );
+        }
+        // A noise-free record (floor 0) still scores finitely.
+        assert!(search.score(&s, 1.0, 0.0).is_finite());
+        assert_eq!(score_floor(f64::NAN), SCORE_FLOOR_MIN);
     }
 
     #[test]

@@ -27,6 +27,7 @@ use crate::method::indicator::Alr;
 use crate::method::plan::Plan;
 use crate::method::spectrum::{
     carrier_from_peaks, parabolic_peak, Spectrum, SpeedEstimate, SpeedSearch, Transform, HANN_ENBW,
+    SCORE_FLOOR_MIN,
 };
 use crate::method::track::{TrackInfo, TrackingMode};
 
@@ -165,7 +166,10 @@ pub struct SpeedParams {
     pub groups_x: u32,
     pub n_lines: u32,
     pub n_strong: u32,
-    pub weights: [f32; 4],
+    pub n_regions: u32,
+    pub floor_scale: f32,
+    pub floor_min: f32,
+    pub _pad: u32,
 }
 
 /// A magnitude row of `speed_refine`.
@@ -943,7 +947,7 @@ impl GpuBackend {
             })
             .collect();
         let (speeds, speed_words) =
-            self.refine_speeds(plan, df, &magnitude, &speed_rows, wait, t)?;
+            self.refine_speeds(plan, df, &magnitude, &selected, &speed_rows, wait, t)?;
 
         // Readback 1, asked for: flags, floors and speeds, a few words per record.
         let read = self.start_read(&[
@@ -1256,6 +1260,12 @@ pub(super) struct SpeedRow {
     fc_given: f64,
 }
 
+/// A region's floor amplitude per unit of its k-th magnitude: the quantile's power over
+/// `-ln(1 − q)` (`CombConfig::floor_power_from_quantile`), as an amplitude.
+fn floor_scale(plan: &Plan) -> f64 {
+    plan.config.comb.floor_power_from_quantile(1.0).sqrt()
+}
+
 /// `d` rounded down to `bits` significant bits (so that i·d is exact in f32 for |i| <
 /// 2^(24 − bits)), and the rest.
 fn split_step(d: f64, bits: u32) -> (f32, f32) {
@@ -1268,12 +1278,16 @@ fn split_step(d: f64, bits: u32) -> (f32, f32) {
 }
 
 impl GpuBackend {
-    /// Runs `speed_refine` over magnitude rows: a buffer of `words` u32 per row.
+    /// Runs `speed_refine` over magnitude rows, each with its regions' floors as
+    /// `floor_select` finds them (`floors`: per row, per region, the k-th magnitude): a
+    /// buffer of `words` u32 per row.
+    #[allow(clippy::too_many_arguments)]
     fn refine_speeds(
         &self,
         plan: &Plan,
         df: f64,
         magnitude: &wgpu::Buffer,
+        floors: &wgpu::Buffer,
         rows: &[SpeedRow],
         wait: bool,
         t: &mut RecordTimings,
@@ -1284,7 +1298,6 @@ impl GpuBackend {
         let tol = tol(plan);
         let mut records = Vec::with_capacity(rows.len());
         let mut lines = Vec::new();
-        let mut weights = [0f32; 4];
         let mut n_strong = 0;
         for r in rows {
             let search = SpeedSearch::new(reference, r.fc_given, tol, df);
@@ -1298,9 +1311,6 @@ impl GpuBackend {
             let bits = 24u32.saturating_sub(64 - n_steps.leading_zeros()).max(1);
             let strongest = search.as_ref().map_or(&[][..], |s| &s.strongest[..]);
             n_strong = strongest.len();
-            for (k, &(_, w)) in strongest.iter().enumerate() {
-                weights[k] = w as f32;
-            }
             let step = search.as_ref().map_or(0.0, |s| s.step);
             for (i, &(order, _)) in reference.iter().chain(strongest).enumerate() {
                 let b0 = order * r.fc_given / df;
@@ -1332,7 +1342,10 @@ impl GpuBackend {
             groups_x: gx,
             n_lines: reference.len() as u32,
             n_strong: n_strong as u32,
-            weights,
+            n_regions: plan.regions.len() as u32,
+            floor_scale: floor_scale(plan) as f32,
+            floor_min: SCORE_FLOOR_MIN as f32,
+            _pad: 0,
         });
         let records = self.storage("speed rows", bytemuck::cast_slice(&records));
         let lines_buf = self.storage("speed lines", bytemuck::cast_slice(&lines));
@@ -1340,7 +1353,7 @@ impl GpuBackend {
             + lines.len() * std::mem::size_of::<SpeedLineGpu>()) as u64;
         let group = self.bind(
             &self.record.speed,
-            &[&params, magnitude, &records, &lines_buf, &speeds],
+            &[&params, magnitude, &records, &lines_buf, &speeds, floors],
         );
         t.speed += self.submit_passes(&[(&self.record.speed, &group, (gx, gy))], wait, |_| {})?;
         Ok((speeds, words))
@@ -1370,9 +1383,23 @@ impl GpuBackend {
             })
             .collect();
         let magnitude = self.storage("magnitude", bytemuck::cast_slice(&flat));
+        // The host's floors (powers) as the k-th magnitudes `floor_select` would give.
+        let scale = floor_scale(plan);
+        let n_regions = plan.regions.len();
+        let kth: Vec<f32> = spectra
+            .iter()
+            .flat_map(|(_, _, floors)| {
+                (0..n_regions).map(move |k| {
+                    floors
+                        .get(k)
+                        .map_or(f32::MAX, |&p| (p.max(0.0).sqrt() / scale) as f32)
+                })
+            })
+            .collect();
+        let floors = self.storage("speed floors", bytemuck::cast_slice(&kth));
         let mut t = RecordTimings::default();
-        let (speeds, words) =
-            self.guarded(|| self.refine_speeds(plan, df, &magnitude, &rows, true, &mut t))?;
+        let (speeds, words) = self
+            .guarded(|| self.refine_speeds(plan, df, &magnitude, &floors, &rows, true, &mut t))?;
         let back: Vec<u32> =
             pods(&self.read_copies(&[(&speeds, 0, (rows.len() * words * 4) as u64)])?);
         Ok(spectra
