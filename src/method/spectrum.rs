@@ -482,14 +482,20 @@ pub fn median(values: &[f64]) -> f64 {
 }
 
 /// The q-quantile of a slice by selection (NaN-free input); 0 for an empty slice.
+///
+/// The selection runs on integer keys that order as `f64::total_cmp` does (the sign bit
+/// flips the rest), so the value is the one a `total_cmp` selection picks, in a third fewer
+/// instructions: the floors select over tens of thousands of bins per record.
 pub fn quantile(values: &[f64], q: f64) -> f64 {
     if values.is_empty() {
         return 0.0;
     }
-    let mut v = values.to_vec();
+    // An involution: applied twice it gives the bits back.
+    let key = |bits: i64| bits ^ (((bits >> 63) as u64) >> 1) as i64;
+    let mut v: Vec<i64> = values.iter().map(|x| key(x.to_bits() as i64)).collect();
     let k = ((v.len() - 1) as f64 * q).round() as usize;
-    let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
-    *x
+    let (_, x, _) = v.select_nth_unstable(k);
+    f64::from_bits(key(*x) as u64)
 }
 
 #[cfg(test)]
@@ -607,5 +613,23 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(quantile(&[], 0.5), 0.0);
         assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0, 5.0], 0.25), 2.0);
+        // The order of `total_cmp`, signs, zeros and infinities included.
+        let values = [
+            -3.5,
+            f64::INFINITY,
+            0.0,
+            -0.0,
+            1e-300,
+            -1e300,
+            2.25,
+            f64::NEG_INFINITY,
+            7.0,
+        ];
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        for (k, want) in sorted.iter().enumerate() {
+            let q = k as f64 / (values.len() - 1) as f64;
+            assert_eq!(quantile(&values, q).to_bits(), want.to_bits(), "q {q}");
+        }
     }
 }
