@@ -290,6 +290,32 @@ fn every_geometry_locates_its_faults_or_fails_as_recorded() {
     assert!(report.is_empty(), "{}", report.join("\n"));
 }
 
+/// 82/30/26 P4 on seed 11: the odd harmonics' mesh lines cancel among the 4 planets and read
+/// under the harmonic choice's 20 dB, so only the 2nd is kept and the sun has 2 comb lines
+/// and 2 envelope orders. Its faults move both by ten times their alarms; each witness alone
+/// is too thin to alarm, and together they name the sun (`indicator::name_corroborated`).
+#[test]
+fn a_sun_both_witnesses_see_on_too_few_lines_is_named() {
+    let geometry = GEOMETRIES
+        .iter()
+        .find(|g| g.name == "82/30/26 P4 weak")
+        .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    synth(dir.path(), geometry, 11, 1, 2);
+    let rows = diagnose(dir.path());
+    assert_eq!(rows.len(), 8);
+    for r in &rows {
+        assert_eq!(r["harmonics"], serde_json::json!([2]), "{r}");
+        let label = r["label"].as_str().unwrap();
+        let truth = label.split(':').next().unwrap();
+        assert_eq!(r["location"].as_str().unwrap(), truth, "{label}: {r}");
+        if truth == "sun" {
+            assert!(r["lines"]["sun"]["exclusive"].as_u64().unwrap() < 3, "{r}");
+            assert_eq!(r["evidence"], "both", "{r}");
+        }
+    }
+}
+
 /// The on-demand table: 3 seeds, 2 records per fault and depth. Prints one line per
 /// geometry (located / records, the wrong verdicts); fails where a geometry outside
 /// [`KNOWN_FAILURES`] names a wrong hypothesis or raises a false alarm.

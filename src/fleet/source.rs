@@ -16,7 +16,7 @@ use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
-    observed_change, pattern_fit, place_among_shared, place_beside_unjudged,
+    name_corroborated, observed_change, pattern_fit, place_among_shared, place_beside_unjudged,
     place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision, Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
@@ -611,14 +611,20 @@ pub(crate) fn judge(
             .fold(0u8, |m, f| m | (1 << f.index())),
         _ => 0,
     };
-    let decision = combine_witnesses(
-        (location, severity),
-        &evidence.map(|e| e.score),
-        &evidence.map(|e| e.score_lines()),
+    let decision = name_corroborated(
+        &combine_witnesses(
+            (location, severity),
+            &evidence.map(|e| e.score),
+            &evidence.map(|e| e.score_lines()),
+            &envelope,
+            &plan.config.envelope.thresholds,
+            alarms,
+            explained_by_alr,
+        ),
+        &evidence,
         &envelope,
-        &plan.config.envelope.thresholds,
         alarms,
-        explained_by_alr,
+        thresholds,
     );
     let no_exclusive = Fault::ALL
         .iter()

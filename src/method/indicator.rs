@@ -736,6 +736,53 @@ pub fn place_beside_unjudged(
     beside.map_or(location, |g| Location::either(f, g))
 }
 
+/// How many times its alarm each witness must read, on a hypothesis neither could judge, for
+/// [`name_corroborated`] to name it.
+pub const CORROBORATED: f64 = 3.0;
+
+/// A fault both witnesses see on a hypothesis neither can judge (issue #16). Where the chosen
+/// harmonics leave a hypothesis only a line or two (82/30/26 P4 when the choice keeps only
+/// the 2nd harmonic: its odd harmonics' mesh lines cancel among the 4 planets and read under
+/// 20 dB), its fault moves those lines and its few envelope orders by ten times their alarms,
+/// yet each witness alone rests on too few lines to alarm, and the record read healthy. A
+/// healthy verdict is replaced by hypothesis G when G's exclusive ALR and its envelope score
+/// each stand at least [`CORROBORATED`] times their alarms, on at least one line each, G is
+/// the only such hypothesis, and no hypothesis raised an alarm. Graded by G's exclusive ALR,
+/// as the ALR grades; evidence `both`.
+pub fn name_corroborated(
+    decision: &Decision,
+    ev: &[Evidence; 3],
+    envelope: &[Alr; 3],
+    alarms: &Alarms,
+    thresholds: &Thresholds,
+) -> Decision {
+    if decision.location != Location::Healthy {
+        return *decision;
+    }
+    let seen: Vec<usize> = (0..3)
+        .filter(|&i| {
+            let e = &ev[i].exclusive;
+            e.lines >= 1
+                && e.value >= CORROBORATED * alarms.alr[i]
+                && envelope[i].lines >= 1
+                && envelope[i].value >= CORROBORATED * alarms.envelope[i]
+        })
+        .collect();
+    let [g] = seen[..] else {
+        return *decision;
+    };
+    let f = Fault::ALL[g];
+    let value = ev[g].exclusive.value;
+    Decision {
+        location: f.into(),
+        severity: grade(value, thresholds.grades(f)),
+        evidence: Witness::Both,
+        agree: true,
+        margin: (value / alarms.alr[g].max(1e-12))
+            .min(envelope[g].value / alarms.envelope[g].max(1e-12)),
+    }
+}
+
 /// One witness's view of the hypotheses for [`place_beside_unjudged`].
 struct WitnessView {
     value: [f64; 3],
@@ -1456,6 +1503,88 @@ mod tests {
                 "{location:?} {residuals:?}"
             );
         }
+    }
+
+    /// The 82/30/26 P4 pattern when the choice keeps only the 2nd harmonic: the sun's fault
+    /// moves its 2 lines and its 2 envelope orders by ten times their alarms, each too few
+    /// to alarm alone.
+    #[test]
+    fn both_witnesses_on_a_hypothesis_neither_can_judge_name_it() {
+        let alarms = Alarms {
+            alr: [0.46, 0.1, 0.1],
+            ..Alarms::fixed(0.1, 6, 0.25, 4)
+        };
+        let thresholds = Thresholds::default();
+        let ev = |values: [f64; 3], lines: [usize; 3]| -> [Evidence; 3] {
+            std::array::from_fn(|i| Evidence {
+                exclusive: Alr {
+                    value: values[i],
+                    lines: lines[i],
+                },
+                shared: Alr::default(),
+                attributed: Alr::default(),
+                score: None,
+                basis: Basis::None,
+                comb_lines: lines[i],
+            })
+        };
+        let env = |values: [f64; 3], lines: [usize; 3]| -> [Alr; 3] {
+            std::array::from_fn(|i| Alr {
+                value: values[i],
+                lines: lines[i],
+            })
+        };
+        let healthy = Decision {
+            location: Location::Healthy,
+            severity: Severity::None,
+            evidence: Witness::None,
+            agree: true,
+            margin: 0.4,
+        };
+        let sun = ev([0.18, 2.84, 0.0], [3, 2, 0]);
+        let named = name_corroborated(
+            &healthy,
+            &sun,
+            &env([0.07, 3.0, 0.0], [1, 2, 0]),
+            &alarms,
+            &thresholds,
+        );
+        assert_eq!(named.location, Location::Sun);
+        assert_eq!(named.evidence, Witness::Both);
+        assert_eq!(named.severity, grade(2.84, thresholds.grades(Fault::Sun)));
+        assert!((named.margin - 12.0).abs() < 1e-9, "{}", named.margin);
+        // One witness alone is not enough, nor both under three times their alarms.
+        for e in [
+            env([0.07, 0.0, 0.0], [1, 0, 0]),
+            env([0.07, 0.7, 0.0], [1, 2, 0]),
+        ] {
+            assert_eq!(
+                name_corroborated(&healthy, &sun, &e, &alarms, &thresholds),
+                healthy
+            );
+        }
+        let weak = ev([0.18, 0.25, 0.0], [3, 2, 0]);
+        let e = env([0.07, 3.0, 0.0], [1, 2, 0]);
+        assert_eq!(
+            name_corroborated(&healthy, &weak, &e, &alarms, &thresholds),
+            healthy
+        );
+        // Two such hypotheses: no single name.
+        let two = ev([0.18, 2.84, 1.0], [3, 2, 1]);
+        let e2 = env([0.07, 3.0, 1.0], [1, 2, 1]);
+        assert_eq!(
+            name_corroborated(&healthy, &two, &e2, &alarms, &thresholds),
+            healthy
+        );
+        // A record already named keeps its name.
+        let ring = Decision {
+            location: Location::Ring,
+            ..healthy
+        };
+        assert_eq!(
+            name_corroborated(&ring, &sun, &e, &alarms, &thresholds),
+            ring
+        );
     }
 
     /// The 82/38/22 P5 pattern: the sun's comb keeps a line or two above the floor at the
