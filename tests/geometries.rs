@@ -14,7 +14,7 @@
 mod common;
 
 use common::{diagnose_paths, epicycle, json_lines, stderr, stdout};
-use serde_json::Value;
+use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -84,18 +84,12 @@ const GEOMETRIES: [Geometry; 12] = [
 const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "paper-rig 84/28/28 P4",
-        &["planet:moderate -> healthy"],
-        "the planet's ALR alarm is learnt at 0.6-1.0 from three healthy records whose planet \
-         ALR wanders 0.1-0.3, above the moderate fault's 0.2-0.7; on the long sweep 2 of 42 \
-         moderate planet faults come out \"ring or sun\" (ring faults are located by the \
-         magnitude-pattern fit: Na/Ns = Na/Np = 3 leaves neither an exclusive line)",
-    ),
-    (
-        "80/40/20 P3",
         &[],
-        "on the long sweep 3 of 42: moderate planet faults under the learnt alarms or \"ring or \
-         sun\"; a large sun fault whose envelope ties with the planet's (every planet envelope \
-         order is shared) reads \"sun or planet\"",
+        "on the long sweep 2 of 42 moderate planet faults: one under the planet's learnt alarm, \
+         one \"ring or sun\" (ring faults are located by the magnitude-pattern fit: Na/Ns = \
+         Na/Np = 3 leaves neither an exclusive line). Until the alarms shrank with the lines a \
+         score rests on, the alarm learnt from healthy planet scores on 6-15 lines (0.6-1.9) \
+         missed 3 more",
     ),
     (
         "72/36/18 P6 weak",
@@ -290,10 +284,12 @@ fn every_geometry_locates_its_faults_or_fails_as_recorded() {
     assert!(report.is_empty(), "{}", report.join("\n"));
 }
 
-/// 82/30/26 P4 on seed 11: the odd harmonics' mesh lines cancel among the 4 planets and read
-/// under the harmonic choice's 20 dB, so only the 2nd is kept and the sun has 2 comb lines
-/// and 2 envelope orders. Its faults move both by ten times their alarms; each witness alone
-/// is too thin to alarm, and together they name the sun (`indicator::name_corroborated`).
+/// 82/30/26 P4 on seed 11, on the 2nd harmonic alone (and the true window floor, 0.8): the
+/// odd harmonics' mesh lines cancel among the 4 planets, and until 2026-12-19 the harmonic
+/// choice, measuring them by that cancelled line, kept only the 2nd. The sun then has 2 comb
+/// lines and 2 envelope orders. Its faults move both by ten times their alarms; each witness
+/// alone is too thin to alarm, and together they name the sun (`indicator::name_corroborated`).
+/// The choice itself now measures the odd harmonics by their sidebands and keeps 1-3.
 #[test]
 fn a_sun_both_witnesses_see_on_too_few_lines_is_named() {
     let geometry = GEOMETRIES
@@ -302,16 +298,67 @@ fn a_sun_both_witnesses_see_on_too_few_lines_is_named() {
         .unwrap();
     let dir = tempfile::tempdir().unwrap();
     synth(dir.path(), geometry, 11, 1, 2);
+    let (fleet, baseline) = (dir.path().join("fleet.h5"), dir.path().join("baseline.h5"));
+    let gearbox = dir.path().join("gearbox.toml");
+    std::fs::write(
+        &gearbox,
+        "[gearbox]\nring_teeth = 82\nsun_teeth = 30\nplanet_teeth = 26\nplanets = 4\n\
+         [model.window]\nshape = { shape = \"hann\" }\nwidth_deg = 90.0\nfloor = 0.8\n",
+    )
+    .unwrap();
+    let only_the_second = ["--harmonics", "2", "--gearbox", gearbox.to_str().unwrap()];
+    for (args, expected) in [
+        (&only_the_second[..], json!([2])),
+        (&["--harmonics", "auto"][..], json!([1, 2, 3])),
+    ] {
+        let harmonics = args[1];
+        let o = diagnose_paths(&fleet, &baseline, args);
+        assert_eq!(o.status.code(), Some(0), "diagnose: {}", stderr(&o));
+        let rows = json_lines(&stdout(&o));
+        assert_eq!(rows.len(), 8);
+        for r in &rows {
+            assert_eq!(r["harmonics"], expected, "{r}");
+            let label = r["label"].as_str().unwrap();
+            let truth = label.split(':').next().unwrap();
+            assert_eq!(r["location"].as_str().unwrap(), truth, "{label}: {r}");
+            if truth == "sun" && harmonics == "2" {
+                assert!(r["lines"]["sun"]["exclusive"].as_u64().unwrap() < 3, "{r}");
+                assert_eq!(r["evidence"], "both", "{r}");
+            }
+        }
+    }
+}
+
+/// 84/21/31 P3 (Ns divisible by P): every sun envelope order lies on the ring's, and a
+/// moderate sun fault raises the ring's exclusive envelope orders to twice their alarm. Its
+/// ALR, on about 40 lines, stood just under the sun's alarm as learnt from healthy scores on
+/// far fewer lines, so the envelope decided alone and named the ring, on every seed from 10
+/// to 14. The alarm now shrinks for a score on more lines than the healthy ones
+/// (`Alarms::for_lines`), and the ALR names the sun.
+#[test]
+fn a_sun_fault_the_envelope_reads_on_the_ring_orders_is_named_sun() {
+    let geometry = GEOMETRIES.iter().find(|g| g.name == "84/21/31 P3").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    synth(dir.path(), geometry, 10, 1, 2);
     let rows = diagnose(dir.path());
     assert_eq!(rows.len(), 8);
+    let f = |v: &Value| v.as_f64().unwrap();
     for r in &rows {
-        assert_eq!(r["harmonics"], serde_json::json!([2]), "{r}");
         let label = r["label"].as_str().unwrap();
         let truth = label.split(':').next().unwrap();
         assert_eq!(r["location"].as_str().unwrap(), truth, "{label}: {r}");
-        if truth == "sun" {
-            assert!(r["lines"]["sun"]["exclusive"].as_u64().unwrap() < 3, "{r}");
-            assert_eq!(r["evidence"], "both", "{r}");
+        if label == "sun:moderate" {
+            // The trap is there: the ring's envelope alarms, its comb lines are unchanged.
+            assert!(
+                f(&r["envelope"]["ring"]) > f(&r["envelope_alarm"]["ring"]),
+                "{r}"
+            );
+            assert!(f(&r["alr"]["ring"]) < 0.5 * f(&r["alarm"]["ring"]), "{r}");
+            assert!(
+                r["lines"]["sun"]["exclusive"].as_u64().unwrap() >= 30,
+                "{r}"
+            );
+            assert!(f(&r["score"]["sun"]) > f(&r["alarm"]["sun"]), "{r}");
         }
     }
 }

@@ -522,6 +522,7 @@ pub fn healthy_spread(
         );
         for h in 0..3 {
             spread.alr[h].push(v.evidence[h].score);
+            spread.alr_lines[h].push(v.evidence[h].exclusive.lines);
             let e = v.envelope[h];
             spread.envelope[h].push((e.lines >= env_min).then_some(e.value));
         }
@@ -721,6 +722,8 @@ fn judged(plan: &Plan, baseline: &Baseline, m: RecordMeasures, alarms: &Alarms) 
     let alr = m
         .alr
         .unwrap_or_else(|| record_alr(plan, &m.lines, &baseline.lines));
+    // Judged, and reported, against alarms for the lines its scores rest on.
+    let alarms = &alarms.for_lines(alr.map(|a| a.lines));
     let v = judge(
         plan,
         &m.lines,

@@ -25,7 +25,9 @@
 //! - a hypothesis the healthy records could not assess at all has no spread to learn from; its
 //!   alarm is the floor, but a score there counts only when it rests on at least
 //!   `silent_lines_factor` (2) times the usual minimum of lines: a handful of lines barely over
-//!   the floor is what noise gives, and a real fault raises dozens.
+//!   the floor is what noise gives, and a real fault raises dozens;
+//! - a record whose score rests on more exclusive lines than any healthy score did meets a
+//!   tighter alarm ([`Alarms::for_lines`]): the spread of a mean over n lines falls as 1/√n.
 //!
 //! Measured on synthetic fleets of the paper's box (10 dB, 8 s, 3 baseline records): see
 //! `docs/method.md`, "Alarm levels".
@@ -127,6 +129,10 @@ impl AlarmConfig {
 pub struct HealthySpread {
     pub alr: [Vec<Option<f64>>; 3],
     pub envelope: [Vec<Option<f64>>; 3],
+    /// Per hypothesis, the exclusive comb lines above the floor each ALR score rested on
+    /// (empty in baselines saved before they were kept).
+    #[serde(default)]
+    pub alr_lines: [Vec<usize>; 3],
 }
 
 impl HealthySpread {
@@ -158,6 +164,16 @@ pub struct Alarms {
     pub envelope_source: AlarmSource,
     /// Baseline records the spread came from (0 when nothing was learnt).
     pub records: usize,
+    /// Per hypothesis, the learnt ALR alarm's location (the healthy median) and the most
+    /// exclusive lines a healthy score rested on: a score resting on more lines has its
+    /// alarm's spread part shrunk ([`Alarms::for_lines`]). 0 lines: not learnt.
+    #[serde(default)]
+    pub alr_location: [f64; 3],
+    #[serde(default)]
+    pub alr_healthy_lines: [usize; 3],
+    /// The lowest learnt ALR alarm.
+    #[serde(default)]
+    pub alr_floor: f64,
 }
 
 impl Alarms {
@@ -171,7 +187,30 @@ impl Alarms {
             alr_source: AlarmSource::Fixed,
             envelope_source: AlarmSource::Fixed,
             records: 0,
+            alr_location: [0.0; 3],
+            alr_healthy_lines: [0; 3],
+            alr_floor: 0.0,
         }
+    }
+
+    /// The alarms for a record whose hypotheses' scores rest on `lines` exclusive lines above
+    /// the floor. A learnt ALR alarm is the healthy location plus k robust scales of scores
+    /// that rested on at most `alr_healthy_lines` lines; a mean over n lines wanders as 1/√n,
+    /// so where n is larger the scales shrink by √(healthy lines / n), never under the
+    /// floor. Healthy records on the rig keep 6-15 planet lines above the floor, a planet
+    /// fault lifts 60-100.
+    pub fn for_lines(&self, lines: [usize; 3]) -> Alarms {
+        let mut out = *self;
+        for (i, &n) in lines.iter().enumerate() {
+            let healthy = self.alr_healthy_lines[i];
+            if healthy == 0 || n <= healthy || self.alr[i] <= self.alr_location[i] {
+                continue;
+            }
+            let shrink = (healthy as f64 / n as f64).sqrt();
+            out.alr[i] = (self.alr_location[i] + (self.alr[i] - self.alr_location[i]) * shrink)
+                .max(self.alr_floor);
+        }
+        out
     }
 
     pub fn alr_of(&self, f: Fault) -> f64 {
@@ -189,9 +228,9 @@ impl Alarms {
     }
 }
 
-/// A learnt level from one hypothesis's leave-one-out scores; `None` when the healthy
-/// records could not assess it at all.
-fn level(scores: &[Option<f64>], config: &AlarmConfig, floor: f64) -> Option<f64> {
+/// A learnt level from one hypothesis's leave-one-out scores, with their location (median);
+/// `None` when the healthy records could not assess it at all.
+fn level(scores: &[Option<f64>], config: &AlarmConfig, floor: f64) -> Option<(f64, f64)> {
     if scores.iter().all(Option::is_none) {
         return None;
     }
@@ -199,7 +238,7 @@ fn level(scores: &[Option<f64>], config: &AlarmConfig, floor: f64) -> Option<f64
     let m = median(&x);
     let mean_abs_dev = x.iter().map(|v| (v - m).abs()).sum::<f64>() / x.len() as f64;
     let scale = (1.2533 * mean_abs_dev).max(config.relative_scale * m);
-    Some((m + config.k * scale).max(floor))
+    Some(((m + config.k * scale).max(floor), m))
 }
 
 /// One witness's learnt levels: each hypothesis's from its leave-one-out scores, or the floor
@@ -210,16 +249,21 @@ fn learn(
     scores: &[Vec<Option<f64>>; 3],
     floor: f64,
     config: &AlarmConfig,
-) {
+) -> [f64; 3] {
+    let mut locations = [0.0; 3];
     for i in 0..3 {
         match level(&scores[i], config, floor) {
-            Some(a) => levels[i] = a,
+            Some((a, m)) => {
+                levels[i] = a;
+                locations[i] = m;
+            }
             None => {
                 levels[i] = floor;
                 lines[i] *= config.silent_lines_factor.max(1);
             }
         }
     }
+    locations
 }
 
 /// The alarms a record is judged against: learnt from `spread` (of a baseline of
@@ -253,13 +297,17 @@ pub fn alarms(
     out.records = records;
     if !config.fixed_alr {
         out.alr_source = AlarmSource::Baseline;
-        learn(
+        out.alr_location = learn(
             &mut out.alr,
             &mut out.alr_lines,
             &spread.alr,
             config.alr_floor,
             config,
         );
+        out.alr_floor = config.alr_floor;
+        for i in 0..3 {
+            out.alr_healthy_lines[i] = spread.alr_lines[i].iter().copied().max().unwrap_or(0);
+        }
     }
     if !config.fixed_envelope {
         out.envelope_source = AlarmSource::Baseline;
@@ -283,6 +331,7 @@ mod tests {
         HealthySpread {
             alr: alr.map(<[Option<f64>]>::to_vec),
             envelope: envelope.map(<[Option<f64>]>::to_vec),
+            alr_lines: Default::default(),
         }
     }
 
@@ -294,6 +343,9 @@ mod tests {
         alr_source: AlarmSource::Fixed,
         envelope_source: AlarmSource::Fixed,
         records: 0,
+        alr_location: [0.0; 3],
+        alr_healthy_lines: [0; 3],
+        alr_floor: 0.0,
     };
 
     #[test]
@@ -321,6 +373,40 @@ mod tests {
             (AlarmSource::Baseline, AlarmSource::Baseline)
         );
         assert_eq!(a.records, 3);
+    }
+
+    /// The rig's planet: healthy scores on at most 14 lines, a fault's on 100. The alarm's
+    /// spread part shrinks by √(14/100); a score on no more lines than the healthy ones keeps
+    /// the learnt alarm, and nothing goes under the floor.
+    #[test]
+    fn a_score_on_more_lines_than_the_healthy_ones_meets_a_tighter_alarm() {
+        let c = AlarmConfig::default();
+        let mut s = spread(
+            [&[None; 3], &[None; 3], &[Some(0.2), Some(0.24), Some(0.3)]],
+            [&[None; 3], &[None; 3], &[None; 3]],
+        );
+        s.alr_lines = [vec![0; 3], vec![0; 3], vec![9, 14, 12]];
+        let (a, _) = alarms(Some(&s), 3, &c, FIXED);
+        let learnt = a.alr[2];
+        assert!((learnt - 0.24 * 4.0).abs() < 1e-12, "{a:?}");
+        assert_eq!((a.alr_location[2], a.alr_healthy_lines[2]), (0.24, 14));
+        let many = a.for_lines([0, 0, 100]);
+        let want = 0.24 + (learnt - 0.24) * (14.0f64 / 100.0).sqrt();
+        assert!((many.alr[2] - want).abs() < 1e-12, "{many:?}");
+        assert_eq!(a.for_lines([0, 0, 14]), a);
+        assert_eq!(a.for_lines([0, 0, 3]), a);
+        // Hypotheses the healthy records never assessed stay at the floor.
+        assert_eq!(many.alr[..2], a.alr[..2]);
+        // A baseline saved before the lines were kept learns the same alarms, never shrunk.
+        s.alr_lines = Default::default();
+        let (old, _) = alarms(Some(&s), 3, &c, FIXED);
+        assert_eq!(old.for_lines([0, 0, 100]), old);
+        // Never under the floor.
+        let tight = Alarms {
+            alr_location: [0.0; 3],
+            ..a
+        };
+        assert!(tight.for_lines([0, 0, 100_000]).alr[2] >= c.alr_floor);
     }
 
     /// Three records that agree by chance must not give a razor-thin alarm: the relative

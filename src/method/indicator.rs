@@ -1786,6 +1786,7 @@ mod tests {
             alr_source: AlarmSource::Baseline,
             envelope_source: AlarmSource::Baseline,
             records: 3,
+            ..Alarms::default()
         };
         let ev = |v: [f64; 3], lines: [usize; 3]| {
             let excl = std::array::from_fn(|i| Alr {

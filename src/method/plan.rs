@@ -38,7 +38,8 @@ pub struct HarmonicsConfig {
     /// `[model] mesh_harmonics` list.
     pub choose: HarmonicsMode,
     /// A harmonic is used when its mesh line stands at least this far above its region's
-    /// noise floor in the baseline (median over the records looked at); default 20 dB.
+    /// noise floor in the baseline (median over the records looked at), or, where the planets
+    /// cancel the mesh line, would stand by its sidebands ([`choose_harmonics`]); default 20 dB.
     pub min_prominence_db: f64,
     /// At most this many harmonics, the most prominent; default 3.
     pub max_count: usize,
@@ -105,6 +106,15 @@ impl HarmonicChoice {
 /// the speed tolerance of j·Na·fc, its floor the region's noise floor (`comb.floor_quantile`
 /// of |V|² over the region, as the comb gates bands). The `max_count` most prominent
 /// harmonics at least `min_prominence_db` above the floor are chosen. An error when none is.
+///
+/// Where equally spaced planets cancel the mesh line (j·Na not a multiple of P), what is left
+/// of it measures only their scatter, while a fault's lines keep the mesh's full strength.
+/// Such a harmonic is also measured by its surviving healthy sidebands j·Na + k (the nearest
+/// multiples of P), found from the most prominent on-lattice mesh line's speed, and counts
+/// with the prominence its mesh line would have had: the sideband's plus 20·log10 |c₀/c_k| of
+/// the window, for the window floor estimated from the on-lattice harmonics. A sideband
+/// counts only where it stands [`SIDEBAND_CLEAR_DB`] above its floor, and the extrapolation
+/// only where it clears the threshold by [`EXTRAPOLATION_MARGIN_DB`].
 pub fn choose_harmonics(
     gearbox: &Gearbox,
     config: &DiagnosisConfig,
@@ -129,7 +139,10 @@ pub fn choose_harmonics(
         .map(|l| (l.order - na).abs())
         .fold(0.0, f64::max);
     let nyquist = sample_rate_hz / 2.0;
-    let mut seen = Vec::new();
+    let m = crate::method::spectrum::median;
+    // Per harmonic looked at: per spectrum, the mesh peak's (bin, amplitude) and the floor.
+    type PeakAndFloor = Option<(f64, f64, f64)>;
+    let mut looked: Vec<(u32, Vec<PeakAndFloor>)> = Vec::new();
     for j in 1..=hc.max_harmonic {
         let centre = j as f64 * na;
         let hi = centre + span + 2.0 + tol * (centre + span);
@@ -137,24 +150,96 @@ pub fn choose_harmonics(
             break;
         }
         let lo = (centre - span - 2.0 - tol * centre).max(0.5);
-        let (mut amps, mut proms) = (Vec::new(), Vec::new());
-        for s in spectra {
-            let bin = |o: f64| ((o * carrier_hz / s.df) as usize).min(s.magnitude.len() - 1);
-            let (b0, b1) = (bin(lo), bin(hi) + 1);
-            if b1 <= b0 + 4 {
-                continue;
+        let per_spectrum = spectra
+            .iter()
+            .map(|s| {
+                let bin = |o: f64| ((o * carrier_hz / s.df) as usize).min(s.magnitude.len() - 1);
+                let (b0, b1) = (bin(lo), bin(hi) + 1);
+                if b1 <= b0 + 4 {
+                    return None;
+                }
+                let floor = config.comb.floor_amplitude(&s.magnitude[b0..b1]);
+                let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
+                let (at, peak) = s.peak_near(centre * carrier_hz / s.df, reach)?;
+                Some((at, peak, floor))
+            })
+            .collect();
+        looked.push((j, per_spectrum));
+    }
+    let db = |a: f64, floor: f64| 20.0 * (a / floor.max(1e-300)).log10();
+    let mut seen: Vec<(u32, f64, f64)> = looked
+        .iter()
+        .filter_map(|(j, per)| {
+            let (amps, proms): (Vec<f64>, Vec<f64>) =
+                per.iter().flatten().map(|&(_, a, f)| (a, db(a, f))).unzip();
+            (!amps.is_empty()).then(|| (*j, m(&amps), m(&proms)))
+        })
+        .collect();
+    let p = gearbox.planets() as u32;
+    let equally_spaced = gearbox.spec().planet_angles_deg.is_none();
+    let on_lattice = |j: u32| (j * gearbox.ring_teeth()).is_multiple_of(p);
+    let prominent_on_lattice: Vec<u32> = {
+        let mut on: Vec<&(u32, f64, f64)> = seen
+            .iter()
+            .filter(|s| on_lattice(s.0) && s.2 >= hc.min_prominence_db)
+            .collect();
+        on.sort_by(|a, b| b.2.total_cmp(&a.2));
+        on.iter().map(|s| s.0).take(hc.max_count.max(1)).collect()
+    };
+    // The floor shows only where the mesh line itself is a line; the window is one for every
+    // harmonic.
+    let window_floor = if hc.window_floor {
+        estimate_window_floor(gearbox, config, spectra, carrier_hz, &prominent_on_lattice)
+    } else {
+        None
+    };
+    if let (true, Some(&anchor)) = (equally_spaced, prominent_on_lattice.first()) {
+        let window = crate::method::model::Window {
+            floor: window_floor.unwrap_or(config.model.window.floor),
+            ..config.model.window
+        };
+        let c = window.fourier_series(p as usize);
+        let gain_db =
+            |k: i64| 20.0 * (c[p as usize].norm() / c[(k + p as i64) as usize].norm()).log10();
+        let anchors = &looked.iter().find(|l| l.0 == anchor).expect("looked at").1;
+        for (j, per) in looked.iter().filter(|l| !on_lattice(l.0)) {
+            let d = ((j * gearbox.ring_teeth()) % p) as i64;
+            let (mut amps, mut proms) = (Vec::new(), Vec::new());
+            for ((s, mine), anchored) in spectra.iter().zip(per).zip(anchors) {
+                let (Some(&(_, mesh, floor)), Some(&(at, _, _))) =
+                    (mine.as_ref(), anchored.as_ref())
+                else {
+                    continue;
+                };
+                let fc = at * s.df / (anchor as f64 * na);
+                let (mut amp, mut prom) = (mesh, db(mesh, floor));
+                // A sideband the window does not carry would extrapolate without bound.
+                for k in [-d, p as i64 - d]
+                    .into_iter()
+                    .filter(|&k| gain_db(k) < 60.0)
+                {
+                    let o = *j as f64 * na + k as f64;
+                    let Some((_, side)) = s.peak_near(o * fc / s.df, 2) else {
+                        continue;
+                    };
+                    let clear = db(side, floor);
+                    let extrapolated = clear + gain_db(k);
+                    if clear >= SIDEBAND_CLEAR_DB
+                        && extrapolated > prom
+                        && extrapolated >= hc.min_prominence_db + EXTRAPOLATION_MARGIN_DB
+                    {
+                        prom = extrapolated;
+                        amp = side * 10f64.powf(gain_db(k) / 20.0);
+                    }
+                }
+                amps.push(amp);
+                proms.push(prom);
             }
-            let floor = config.comb.floor_amplitude(&s.magnitude[b0..b1]);
-            let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
-            let Some((_, peak)) = s.peak_near(centre * carrier_hz / s.df, reach) else {
-                continue;
-            };
-            amps.push(peak);
-            proms.push(20.0 * (peak / floor.max(1e-300)).log10());
-        }
-        if !amps.is_empty() {
-            let m = crate::method::spectrum::median;
-            seen.push((j, m(&amps), m(&proms)));
+            if let Some(entry) = seen.iter_mut().find(|s| s.0 == *j) {
+                if !amps.is_empty() {
+                    *entry = (*j, m(&amps), m(&proms));
+                }
+            }
         }
     }
     let mut ranked: Vec<&(u32, f64, f64)> = seen
@@ -187,35 +272,23 @@ pub fn choose_harmonics(
             ),
         ));
     }
-    // The floor shows only where the mesh line itself is a line (j·Na a multiple of P); the
-    // window is one for every harmonic, so a prominent such harmonic serves when no chosen
-    // one is.
-    let window_floor = if hc.window_floor {
-        let p = gearbox.planets() as u32;
-        let on_lattice = |j: u32| (j * gearbox.ring_teeth()).is_multiple_of(p);
-        let mut from: Vec<u32> = harmonics
-            .iter()
-            .copied()
-            .filter(|&j| on_lattice(j))
-            .collect();
-        if from.is_empty() {
-            from = ranked
-                .iter()
-                .map(|s| s.0)
-                .filter(|&j| on_lattice(j))
-                .take(hc.max_count.max(1))
-                .collect();
-        }
-        estimate_window_floor(gearbox, config, spectra, carrier_hz, &from)
-    } else {
-        None
-    };
     Ok(HarmonicChoice {
         harmonics,
         seen,
         window_floor,
     })
 }
+
+/// How far a healthy sideband must stand above its region's floor to measure a harmonic
+/// whose mesh line the planets cancel: the noise's own largest peaks within a few bins of
+/// a line reach 8-10 dB over the floor.
+pub const SIDEBAND_CLEAR_DB: f64 = 12.0;
+
+/// How far a prominence extrapolated from sidebands must clear `min_prominence_db`: the
+/// window's true shape, and the planets' scatter, make |c₀/c_k| uncertain by several dB,
+/// and a harmonic that barely clears adds more noisy comb lines than evidence (on a
+/// 5-planet box, a fundamental 25 dB under the resonance raised false alarms).
+pub const EXTRAPOLATION_MARGIN_DB: f64 = 15.0;
 
 /// Estimates the window floor from healthy spectra: the healthy ±P·fc sidebands of a mesh
 /// line, relative to the line, are `|c_P|/|c_0|` of the window, and for the model's window
@@ -960,6 +1033,44 @@ mod tests {
             Some(even),
             "the odd harmonics are left out"
         );
+    }
+
+    #[test]
+    fn a_harmonic_whose_mesh_line_the_planets_cancel_is_measured_by_its_sidebands() {
+        // 82·j is a multiple of 4 only for even j: the odd harmonics' mesh lines cancel, and
+        // behind a weak window (floor 0.8) their surviving sidebands are small, yet a fault
+        // modulates the full mesh.
+        let spec = GearboxSpec::new(82, 30, 26, 4);
+        let g = Gearbox::new(spec.clone()).unwrap();
+        let config = DiagnosisConfig::default();
+        let spectra = healthy_spectra(
+            spec.clone(),
+            0.8,
+            vec![(1, 1.0), (2, 1.0), (3, 1.0)],
+            20_000.0,
+        );
+        let c = choose_harmonics(&g, &config, &spectra, 15.0, 20_000.0).unwrap();
+        assert_eq!(c.harmonics, vec![1, 2, 3], "{:?}", c.seen);
+        let prominence = |c: &HarmonicChoice, j: u32| c.seen.iter().find(|s| s.0 == j).unwrap().2;
+        // Extrapolated to the mesh line, an odd harmonic stands near the even one.
+        assert!(
+            (prominence(&c, 1) - prominence(&c, 2)).abs() < 10.0,
+            "{:?}",
+            c.seen
+        );
+        assert!(
+            (c.relative_gain(3).unwrap() - 1.0).abs() < 0.5,
+            "{:?}",
+            c.seen
+        );
+        // A weak fundamental, 26 dB under the resonance (68·1 not a multiple of 5, fully
+        // windowed path): its sidebands stand clear, but what they extrapolate to is too
+        // thin to add.
+        let spec = GearboxSpec::new(68, 22, 23, 5);
+        let g = Gearbox::new(spec.clone()).unwrap();
+        let weak = healthy_spectra(spec, 0.0, vec![(1, 0.05), (5, 1.0)], 20_000.0);
+        let c = choose_harmonics(&g, &config, &weak, 15.0, 20_000.0).unwrap();
+        assert_eq!(c.harmonics, vec![5], "{:?}", c.seen);
     }
 
     #[test]
