@@ -193,7 +193,10 @@ pub fn choose_harmonics(
     } else {
         None
     };
-    if let (true, Some(&anchor)) = (equally_spaced, prominent_on_lattice.first()) {
+    let anchor = prominent_on_lattice
+        .first()
+        .and_then(|&a| looked.iter().find(|l| l.0 == a).map(|l| (a, &l.1)));
+    if let (true, Some((anchor, anchors))) = (equally_spaced, anchor) {
         let window = crate::method::model::Window {
             floor: window_floor.unwrap_or(config.model.window.floor),
             ..config.model.window
@@ -201,7 +204,6 @@ pub fn choose_harmonics(
         let c = window.fourier_series(p as usize);
         let gain_db =
             |k: i64| 20.0 * (c[p as usize].norm() / c[(k + p as i64) as usize].norm()).log10();
-        let anchors = &looked.iter().find(|l| l.0 == anchor).expect("looked at").1;
         for (j, per) in looked.iter().filter(|l| !on_lattice(l.0)) {
             let d = ((j * gearbox.ring_teeth()) % p) as i64;
             let (mut amps, mut proms) = (Vec::new(), Vec::new());
