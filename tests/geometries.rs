@@ -92,13 +92,6 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
          missed 3 more",
     ),
     (
-        "72/36/18 P6 weak",
-        &[],
-        "on the long sweep 2 of 42: moderate sun faults under the alarms (no hypothesis has an \
-         exclusive comb line; the sun's few envelope orders move by 1.3 but are too few for its \
-         alarm); a third, named planet by the envelope, is reported \"sun or planet\"",
-    ),
-    (
         "82/38/22 P5 weak high",
         &[],
         "on the long sweep 1 of 42: a large sun fault named ring, its speed found 0.74 % low \
@@ -170,6 +163,19 @@ fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize, healthy: u
 }
 
 /// `diagnose` rows of one geometry's fleet.
+/// A synthetic fleet of the named geometry in a fresh temporary folder.
+fn synthesized(
+    name: &str,
+    seed: u64,
+    per_case: usize,
+    healthy: usize,
+) -> (&'static Geometry, tempfile::TempDir) {
+    let geometry = GEOMETRIES.iter().find(|g| g.name == name).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    synth(dir.path(), geometry, seed, per_case, healthy);
+    (geometry, dir)
+}
+
 fn diagnose(dir: &Path) -> Vec<Value> {
     let o = diagnose_paths(&dir.join("fleet.h5"), &dir.join("baseline.h5"), &[]);
     assert_eq!(o.status.code(), Some(0), "diagnose: {}", stderr(&o));
@@ -292,12 +298,7 @@ fn every_geometry_locates_its_faults_or_fails_as_recorded() {
 /// The choice itself now measures the odd harmonics by their sidebands and keeps 1-3.
 #[test]
 fn a_sun_both_witnesses_see_on_too_few_lines_is_named() {
-    let geometry = GEOMETRIES
-        .iter()
-        .find(|g| g.name == "82/30/26 P4 weak")
-        .unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    synth(dir.path(), geometry, 11, 1, 2);
+    let (_, dir) = synthesized("82/30/26 P4 weak", 11, 1, 2);
     let (fleet, baseline) = (dir.path().join("fleet.h5"), dir.path().join("baseline.h5"));
     let gearbox = dir.path().join("gearbox.toml");
     std::fs::write(
@@ -337,9 +338,7 @@ fn a_sun_both_witnesses_see_on_too_few_lines_is_named() {
 /// (`Alarms::for_lines`), and the ALR names the sun.
 #[test]
 fn a_sun_fault_the_envelope_reads_on_the_ring_orders_is_named_sun() {
-    let geometry = GEOMETRIES.iter().find(|g| g.name == "84/21/31 P3").unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    synth(dir.path(), geometry, 10, 1, 2);
+    let (_, dir) = synthesized("84/21/31 P3", 10, 1, 2);
     let rows = diagnose(dir.path());
     assert_eq!(rows.len(), 8);
     let f = |v: &Value| v.as_f64().unwrap();
@@ -360,6 +359,32 @@ fn a_sun_fault_the_envelope_reads_on_the_ring_orders_is_named_sun() {
             );
             assert!(f(&r["score"]["sun"]) > f(&r["alarm"]["sun"]), "{r}");
         }
+    }
+}
+
+/// 72/36/18 P6 behind a half window (seed 8): no hypothesis has an exclusive comb line, and a
+/// moderate sun fault moves only the sun's 3 envelope orders, to 5 times its alarm. The
+/// healthy records never assessed the sun, so its alarm asks for twice the usual 2 orders, and
+/// both moderate sun faults read healthy. A strong score there now counts on the usual
+/// minimum when it is the only one (`indicator::name_strong_silent`).
+#[test]
+fn a_sun_fault_seen_strongly_on_a_few_envelope_orders_is_found() {
+    let (geometry, dir) = synthesized("72/36/18 P6 weak", 8, 2, 2);
+    let rows = diagnose(dir.path());
+    let v = verdicts(geometry.name, &rows);
+    assert!(v.wrong.is_empty(), "{:?}", v.wrong);
+    let found: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"] == "sun:moderate" && r["evidence"] == "envelope")
+        .collect();
+    assert_eq!(found.len(), 2, "{rows:?}");
+    for r in found {
+        let f = |v: &Value| v.as_f64().unwrap();
+        assert!(r["envelope_lines"]["sun"].as_u64().unwrap() < 4, "{r}");
+        assert!(
+            f(&r["envelope"]["sun"]) >= 3.0 * f(&r["envelope_alarm"]["sun"]),
+            "{r}"
+        );
     }
 }
 

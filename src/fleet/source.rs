@@ -16,8 +16,9 @@ use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
-    name_corroborated, observed_change, pattern_fit, place_among_shared, place_beside_unjudged,
-    place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision, Evidence, Fit, PatternLine,
+    name_corroborated, name_strong_silent, observed_change, pattern_fit, place_among_shared,
+    place_beside_unjudged, place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision,
+    Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;
@@ -612,7 +613,7 @@ pub(crate) fn judge(
             .fold(0u8, |m, f| m | (1 << f.index())),
         _ => 0,
     };
-    let decision = name_corroborated(
+    let corroborated = name_corroborated(
         &combine_witnesses(
             (location, severity),
             &evidence.map(|e| e.score),
@@ -626,6 +627,12 @@ pub(crate) fn judge(
         &envelope,
         alarms,
         thresholds,
+    );
+    let decision = name_strong_silent(
+        &corroborated,
+        &envelope,
+        &plan.config.envelope.thresholds,
+        alarms,
     );
     let no_exclusive = Fault::ALL
         .iter()

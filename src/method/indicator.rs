@@ -783,6 +783,54 @@ pub fn name_corroborated(
     }
 }
 
+/// How many times its alarm an envelope score must read, on a hypothesis the healthy
+/// records never assessed, for [`name_strong_silent`] to name it on the usual minimum of
+/// orders: healthy records' scores on 1-3 such orders reach 2.2 times over 2 728 sweep
+/// records, a fault's 5-12.
+pub const SILENT_STRONG: f64 = 3.0;
+
+/// A fault the envelope sees, strongly, on a hypothesis the healthy records never assessed
+/// (issue #16). Such a hypothesis's alarm is the floor on twice the usual minimum of orders
+/// (`[alarms] silent_lines_factor`): a handful of orders barely over the floor is what noise
+/// gives. On 72/36/18 P6 (no hypothesis has an exclusive comb line) a moderate sun fault moves
+/// the sun's 3 envelope orders to 5 times that floor and nothing else alarms, so it read
+/// healthy. A healthy verdict is replaced by hypothesis G when G's envelope score stands at
+/// least [`SILENT_STRONG`] times its alarm on at least the witness's `min_lines` orders (but
+/// fewer than its alarm needs), G was never assessed by the healthy records, and G is the
+/// only such hypothesis. Graded by the envelope's levels; evidence `envelope`.
+pub fn name_strong_silent(
+    decision: &Decision,
+    envelope: &[Alr; 3],
+    envelope_levels: &EnvelopeThresholds,
+    alarms: &Alarms,
+) -> Decision {
+    if decision.location != Location::Healthy
+        || alarms.envelope_source != crate::method::alarm::AlarmSource::Baseline
+    {
+        return *decision;
+    }
+    let min = envelope_levels.min_lines.max(1);
+    let strong: Vec<usize> = (0..3)
+        .filter(|&i| {
+            alarms.envelope_lines[i] > min
+                && !alarms.envelope_judged(i, envelope[i].lines, min)
+                && envelope[i].lines >= min
+                && envelope[i].value >= SILENT_STRONG * alarms.envelope[i]
+        })
+        .collect();
+    let [g] = strong[..] else {
+        return *decision;
+    };
+    let value = envelope[g].value;
+    Decision {
+        location: Fault::ALL[g].into(),
+        severity: envelope_levels.severity(value),
+        evidence: Witness::Envelope,
+        agree: true,
+        margin: value / alarms.envelope[g].max(1e-12),
+    }
+}
+
 /// One witness's view of the hypotheses for [`place_beside_unjudged`].
 struct WitnessView {
     value: [f64; 3],
@@ -1585,6 +1633,71 @@ mod tests {
             name_corroborated(&ring, &sun, &e, &alarms, &thresholds),
             ring
         );
+    }
+
+    /// 72/36/18 P6, a moderate sun fault (seed 8): no comb line anywhere, the sun's 3
+    /// envelope orders at 5 times its floor alarm; the healthy records never assessed the sun,
+    /// so its alarm needs 4 orders.
+    #[test]
+    fn a_strong_envelope_on_a_hypothesis_the_healthy_records_never_assessed_names_it() {
+        use crate::method::alarm::AlarmSource;
+        let levels = EnvelopeThresholds::default();
+        let alarms = Alarms {
+            envelope: [0.81, 0.25, 0.25],
+            envelope_lines: [2, 4, 4],
+            envelope_source: AlarmSource::Baseline,
+            ..Alarms::fixed(0.1, 3, 0.25, 2)
+        };
+        let healthy = Decision {
+            location: Location::Healthy,
+            severity: Severity::None,
+            evidence: Witness::None,
+            agree: true,
+            margin: 0.9,
+        };
+        let env = |values: [f64; 3], lines: [usize; 3]| -> [Alr; 3] {
+            std::array::from_fn(|i| Alr {
+                value: values[i],
+                lines: lines[i],
+            })
+        };
+        let sun = env([0.69, 1.27, 0.18], [3, 3, 11]);
+        let named = name_strong_silent(&healthy, &sun, &levels, &alarms);
+        assert_eq!(named.location, Location::Sun);
+        assert_eq!(named.evidence, Witness::Envelope);
+        assert_eq!(named.severity, levels.severity(1.27));
+        assert!((named.margin - 1.27 / 0.25).abs() < 1e-9);
+        let stands = |e: &[Alr; 3], a: &Alarms| {
+            assert_eq!(name_strong_silent(&healthy, e, &levels, a), healthy);
+        };
+        // Under three times the alarm: what noise on a few orders can give.
+        stands(&env([0.69, 0.7, 0.18], [3, 3, 11]), &alarms);
+        // Fewer orders than the witness's minimum.
+        stands(&env([0.69, 1.27, 0.18], [3, 1, 11]), &alarms);
+        // A hypothesis the healthy records assessed has its own learnt alarm and lines.
+        stands(
+            &sun,
+            &Alarms {
+                envelope_lines: [2, 2, 4],
+                ..alarms
+            },
+        );
+        // Fixed levels: nothing was learnt, nothing is silent.
+        stands(
+            &sun,
+            &Alarms {
+                envelope_source: AlarmSource::Fixed,
+                ..alarms
+            },
+        );
+        // Two such hypotheses: no single name.
+        stands(&env([0.69, 1.27, 0.9], [3, 3, 2]), &alarms);
+        // A record already named keeps its name.
+        let ring = Decision {
+            location: Location::Ring,
+            ..healthy
+        };
+        assert_eq!(name_strong_silent(&ring, &sun, &levels, &alarms), ring);
     }
 
     /// The 82/38/22 P5 pattern: the sun's comb keeps a line or two above the floor at the
