@@ -810,10 +810,11 @@ pub fn name_strong_silent(
         return *decision;
     }
     let min = envelope_levels.min_lines.max(1);
+    // Unjudged on the witness's minimum of orders: only an alarm learnt for a hypothesis the
+    // healthy records never assessed asks for more (`silent_lines_factor`).
     let strong: Vec<usize> = (0..3)
         .filter(|&i| {
-            alarms.envelope_lines[i] > min
-                && !alarms.envelope_judged(i, envelope[i].lines, min)
+            !alarms.envelope_judged(i, envelope[i].lines, min)
                 && envelope[i].lines >= min
                 && envelope[i].value >= SILENT_STRONG * alarms.envelope[i]
         })
