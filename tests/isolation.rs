@@ -203,6 +203,20 @@ fn in_process_reading_gives_the_same_rows() {
         .unwrap();
     assert!(piped.status.success(), "{}", stderr(&piped));
     assert_eq!(rows, json_lines(&stdout(&piped)));
+    // The records lie in the file as plain bytes, which this process reads itself where the
+    // worker places them; through the library (in the worker) they give the same rows.
+    for extra in [&[][..], &["--in-process"][..]] {
+        let library = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+            .args(["diagnose", test.to_str().unwrap(), "--baseline"])
+            .arg(&base)
+            .args(["--format", "json", "--chunk-records", "3"])
+            .args(extra)
+            .env(epicycle::fleet::archive::RAW_READS_ENV, "0")
+            .output()
+            .unwrap();
+        assert!(library.status.success(), "{}", stderr(&library));
+        assert_eq!(rows, json_lines(&stdout(&library)), "{extra:?}");
+    }
 }
 
 /// Live child processes of this test process whose command line mentions `file`.

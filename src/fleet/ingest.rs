@@ -24,8 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::backend::SampleSlice;
 use crate::error::{Error, Result};
-use crate::fleet::archive::{ArchiveReader, Layout, RecordMeta};
-use crate::fleet::samples::{Block, SampleType, Samples};
+use crate::fleet::archive::{read_records_at, ArchiveReader, Layout, RecordMeta};
+use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
 use crate::method::geometry::GearboxSpec;
 
 /// The hidden subcommand the binary answers as a worker.
@@ -226,6 +226,10 @@ struct WorkerMeta {
     /// The type the records come in (int16 counts travel as stored, half the bytes).
     #[serde(default)]
     sample_type: SampleType,
+    /// The file stores the records as plain bytes the parent can read itself, once the worker
+    /// has placed them (request `A`).
+    #[serde(default)]
+    raw_reads: bool,
 }
 
 /// An archive read by a worker process. A worker runs only while records are being read: the
@@ -240,6 +244,11 @@ pub struct WorkerReader {
     meta: WorkerMeta,
     input_rpm: Option<Vec<f64>>,
     live: Mutex<Live>,
+    /// The file, read here at the offsets the worker gives, when it stores the records as
+    /// plain bytes (see `archive::raw`): one copy from the page cache, none between processes.
+    raw_file: Option<std::fs::File>,
+    /// Buffers of blocks read here, reused for the next chunks.
+    blocks: Arc<BlockPool>,
 }
 
 #[derive(Debug, Default)]
@@ -391,12 +400,18 @@ impl WorkerReader {
         let layout_json = serde_json::to_string(layout).expect("a layout serializes");
         let (proc, meta, rpm) =
             start_worker(exe, path, &layout_json).map_err(|e| Error::archive(path, e))?;
+        let raw_file = meta
+            .raw_reads
+            .then(|| std::fs::File::open(path).ok())
+            .flatten();
         Ok(WorkerReader {
             path: path.to_path_buf(),
             exe: exe.to_path_buf(),
             layout_json,
             input_rpm: meta.has_rpm.then_some(rpm),
             meta,
+            raw_file,
+            blocks: Arc::default(),
             live: Mutex::new(Live {
                 proc: keep.then_some(proc),
                 ..Live::default()
@@ -418,6 +433,9 @@ impl WorkerReader {
             .saturating_mul(dtype.size() as u64);
         // The last chunk lets the worker go.
         self.with_worker(end == n, |proc| {
+            if let Some(block) = self.read_raw(proc, start as u64, count as u64)? {
+                return Ok(block.records(count));
+            }
             let region = match proc.scratch.as_mut().map(|pool| pool.region(bulk)) {
                 Some(Ok(region)) => Some(region),
                 // No room for it: the pipe from now on.
@@ -470,6 +488,47 @@ impl WorkerReader {
                 proc.kill(format!("the scratch mapping is not aligned for {dtype:?}"))
             })?;
             Ok(block.records(count as usize))
+        })
+    }
+
+    /// Records `start..start+count` read here at the offsets the worker places them at, when
+    /// the file stores them as plain bytes; None when it does not (or a read here fails: the
+    /// worker's own read then reports why).
+    fn read_raw(
+        &self,
+        proc: &mut WorkerProc,
+        start: u64,
+        count: u64,
+    ) -> std::result::Result<Option<Block>, String> {
+        let Some(file) = &self.raw_file else {
+            return Ok(None);
+        };
+        let len = proc.request(b'A', start, count, &[], b'A', count.saturating_mul(8))?;
+        let mut bytes = vec![0u8; len as usize];
+        proc.payload(&mut bytes)?;
+        let offsets: Vec<u64> = bytes
+            .chunks_exact(8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+            .collect();
+        if offsets.len() as u64 != count {
+            return Ok(None);
+        }
+        let m = self.meta.n_samples;
+        let record_bytes = (m * self.meta.sample_type.size()) as u64;
+        let n = count as usize * m;
+        let pool = &self.blocks;
+        let read = |bytes: &mut [u8]| read_records_at(file, &offsets, record_bytes, bytes).is_ok();
+        Ok(match self.meta.sample_type {
+            SampleType::F32 => {
+                let mut values = pool.take(n);
+                read(bytemuck::cast_slice_mut(&mut values))
+                    .then(|| Block::pooled(values, m, pool.clone()))
+            }
+            SampleType::I16 => {
+                let mut values = pool.take_i16(n);
+                read(bytemuck::cast_slice_mut(&mut values))
+                    .then(|| Block::pooled_i16(values, m, pool.clone()))
+            }
         })
     }
 
@@ -950,6 +1009,10 @@ fn write_frame(out: &mut impl Write, tag: u8, parts: &[&[u8]]) -> std::io::Resul
     out.flush()
 }
 
+fn u64_bytes(v: &[u64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
 fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
     v.into_iter().flat_map(f64::to_le_bytes).collect()
 }
@@ -1060,6 +1123,7 @@ pub fn serve(
         ids: reader.ids().map(<[String]>::to_vec),
         labels: reader.labels().map(<[String]>::to_vec),
         sample_type: reader.sample_type(),
+        raw_reads: reader.raw_offsets(0, 1).is_some(),
     };
     let json = serde_json::to_vec(&meta).expect("metadata serializes");
     write_frame(output, b'M', &[&json])?;
@@ -1099,6 +1163,14 @@ pub fn serve(
         }
         if asked(&hang) {
             hang_forever();
+        }
+        if req[0] == b'A' {
+            let offsets = reader
+                .raw_offsets(start as usize, count as usize)
+                .filter(|o| o.len() as u64 == count)
+                .unwrap_or_default();
+            write_frame(output, b'A', &[&u64_bytes(&offsets)])?;
+            continue;
         }
         if req[0] == b'W' {
             let Some(file) = scratch.as_ref() else {

@@ -7,9 +7,11 @@
 //! [`read`] opens the user's archives and checks their layout; [`write`] writes archives and
 //! report tables, atomically.
 
+mod raw;
 mod read;
 mod write;
 
+pub(crate) use raw::read_records_at;
 pub use read::*;
 pub use write::*;
 

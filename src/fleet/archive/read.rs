@@ -12,6 +12,7 @@ use ndarray::{s, Array2};
 use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
 
+use super::raw::{read_records_at, RawPlacement};
 use super::{open_unlocked, Layout};
 use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
 
@@ -40,11 +41,18 @@ pub struct ArchiveReader {
     partial: Option<Vec<usize>>,
     /// Buffers of chunks read before, reused for the next ones.
     blocks: std::sync::Arc<BlockPool>,
+    /// Where the records lie as plain bytes, when they do, and the file to read them from
+    /// (see [`super::raw`]).
+    raw: Option<(RawPlacement, std::fs::File)>,
 }
 
 /// A signal that claims more than this (bytes) cannot be a real archive, whatever its records'
 /// sizes: 1 TB.
 pub const MAX_CLAIMED_BYTES: u128 = 1_000_000_000_000;
+
+/// `0`: records are always read through the HDF5 library, never as the plain bytes the file
+/// stores (see [`super::raw`]); for tests that compare the two.
+pub const RAW_READS_ENV: &str = "EPICYCLE_RAW_READS";
 
 /// Why a record whose chunks the file never stored is not read.
 pub const NEVER_WRITTEN: &str = "never written (the file stores no data for this record)";
@@ -179,6 +187,16 @@ impl ArchiveReader {
         };
         let ids = strings(&layout.id)?;
         let labels = strings(&layout.label)?;
+        let raw_allowed = std::env::var_os(RAW_READS_ENV).is_none_or(|v| v != "0");
+        let raw = if raw_allowed && partial.is_none() && !layout.transposed {
+            std::fs::File::open(path).ok().and_then(|f| {
+                let dtype = stored_sample_type(&signal, layout);
+                RawPlacement::find(&signal, &f, file.userblock(), (n_records, n_samples), dtype)
+                    .map(|p| (p, f))
+            })
+        } else {
+            None
+        };
 
         Ok(ArchiveReader {
             path: path.to_path_buf(),
@@ -192,6 +210,7 @@ impl ArchiveReader {
             labels,
             partial,
             blocks: Default::default(),
+            raw,
         })
     }
 
@@ -430,15 +449,28 @@ impl ArchiveReader {
     /// The type [`Self::read_block`] gives records in: int16 counts for an int16 signal stored
     /// record-major (read as stored, one `H5Dread`), f32 for everything else.
     pub fn sample_type(&self) -> SampleType {
-        let stored_i16 = matches!(
-            self.signal.dtype().and_then(|t| t.to_descriptor()),
-            Ok(TypeDescriptor::Integer(IntSize::U2))
-        );
-        if stored_i16 && !self.layout.transposed {
-            SampleType::I16
-        } else {
-            SampleType::F32
-        }
+        stored_sample_type(&self.signal, &self.layout)
+    }
+
+    /// The byte offset in the file of each record of `start..start+count` (clamped at the
+    /// end), when the file stores them as plain bytes of [`Self::sample_type`] in this
+    /// machine's byte order and the library can place them; None otherwise.
+    pub fn raw_offsets(&self, start: usize, count: usize) -> Option<Vec<u64>> {
+        let end = start.saturating_add(count).min(self.n_records);
+        let (placement, _) = self.raw.as_ref()?;
+        placement.offsets(&self.signal, start.min(end), end)
+    }
+
+    /// Records `start..start+count` read as plain bytes into `out` (room for exactly them),
+    /// when [`Self::raw_offsets`] places them. False when it does not, or a read fails (the
+    /// library's read then reports why).
+    fn read_raw_into(&self, start: usize, count: usize, out: &mut [u8]) -> bool {
+        let (Some((placement, file)), Some(offsets)) = (&self.raw, self.raw_offsets(start, count))
+        else {
+            return false;
+        };
+        offsets.len() == count
+            && read_records_at(file, &offsets, placement.record_bytes(), out).is_ok()
     }
 
     /// Rows `[start, start+count)` in one block (`count` clamped at the end; empty past it),
@@ -476,6 +508,11 @@ impl ArchiveReader {
             Ok(TypeDescriptor::Float(FloatSize::U4))
         );
         // On a failure the library path below reads again and reports its own reason.
+        if self.sample_type() == SampleType::F32
+            && self.read_raw_into(start, count, bytemuck::cast_slice_mut(out))
+        {
+            return Ok(());
+        }
         if stored_f32 && !self.layout.transposed && self.read_native_into(start, end, out).is_ok() {
             return Ok(());
         }
@@ -500,7 +537,7 @@ impl ArchiveReader {
                 ),
             ));
         }
-        if count == 0 {
+        if count == 0 || self.read_raw_into(start, count, bytemuck::cast_slice_mut(out)) {
             return Ok(());
         }
         self.read_native_into(start, end, out).map_err(|e| {
@@ -626,6 +663,19 @@ macro_rules! samples_as_f32 {
     )*};
 }
 samples_as_f32!(f64, i8, i16, i32, i64, u8, u16, u32, u64);
+
+/// See [`ArchiveReader::sample_type`].
+fn stored_sample_type(signal: &Dataset, layout: &Layout) -> SampleType {
+    let stored_i16 = matches!(
+        signal.dtype().and_then(|t| t.to_descriptor()),
+        Ok(TypeDescriptor::Integer(IntSize::U2))
+    );
+    if stored_i16 && !layout.transposed {
+        SampleType::I16
+    } else {
+        SampleType::F32
+    }
+}
 
 /// Records per archive beyond which the metadata (speeds, ids) could not be held.
 const MAX_RECORDS: usize = 1 << 28;

@@ -6,6 +6,8 @@ use ndarray::Array2;
 use std::path::PathBuf;
 use std::process::Command;
 
+use crate::fleet::samples::SampleType;
+
 /// What a unit test may lack (h5py, a font) and what then happens: the one file the
 /// integration tests use too. `pub(crate)` for the other parts' test modules.
 #[path = "../../../tests/common/require.rs"]
@@ -727,5 +729,114 @@ fn samples_are_read_as_stored_and_converted_to_f32() {
     assert_eq!(
         r.read_records(0, 2).unwrap(),
         [[0.1f64 as f32, -2.5e-8f64 as f32], [1e30, 3.0]]
+    );
+}
+
+/// Records the file stores as plain bytes (contiguous, or unfiltered chunks of whole records,
+/// f32 or int16 in this machine's order) are placed and read without the library, with the
+/// library's values; any other storage is read by the library as before.
+#[test]
+fn records_stored_as_plain_bytes_are_read_as_the_library_reads_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let (n, m) = (5, 300);
+    let values = Array2::from_shape_fn((n, m), |(r, i)| r as f32 * 10.0 + (i as f32 * 0.37).sin());
+    let counts = values.mapv(|v| (v * 1000.0) as i16);
+    let build = |file: &File| -> hdf5::Result<()> {
+        file.new_dataset_builder()
+            .with_data(&values)
+            .create("contiguous")?;
+        file.new_dataset_builder()
+            .with_data(&values)
+            .chunk((1, m))
+            .create("rows")?;
+        // Chunks of two records, the last one half outside the signal.
+        file.new_dataset_builder()
+            .with_data(&values)
+            .chunk((2, m))
+            .create("pairs")?;
+        file.new_dataset_builder()
+            .with_data(&values)
+            .chunk((1, 100))
+            .create("split_rows")?;
+        file.new_dataset_builder()
+            .with_data(&values)
+            .chunk((2, m))
+            .deflate(4)
+            .create("compressed")?;
+        file.new_dataset_builder()
+            .with_data(&values.mapv(f64::from))
+            .create("doubles")?;
+        file.new_dataset_builder()
+            .with_data(&counts)
+            .chunk((2, m))
+            .create("counts")?;
+        Ok(())
+    };
+    let plain = h5_file(dir.path(), "plain.h5", build);
+    // A user block of 512 bytes before the HDF5 data, as MATLAB writes.
+    let with_block = dir.path().join("userblock.h5");
+    build(
+        &File::with_options()
+            .with_fcpl(|p| p.userblock(512))
+            .create(&with_block)
+            .unwrap(),
+    )
+    .unwrap();
+    for path in [&plain, &with_block] {
+        for (name, raw) in [
+            ("contiguous", true),
+            ("rows", true),
+            ("pairs", true),
+            ("split_rows", false),
+            ("compressed", false),
+            ("doubles", false),
+            ("counts", true),
+        ] {
+            let layout = Layout {
+                signal: format!("/{name}"),
+                ..Layout::default()
+            };
+            let r = ArchiveReader::open(path, &layout).unwrap();
+            let at = r.raw_offsets(1, 3);
+            assert_eq!(at.is_some(), raw, "{name} in {}", path.display());
+            if let Some(at) = at {
+                assert_eq!(at.len(), 3);
+                assert!(at.windows(2).all(|w| w[1] > w[0]), "{name}: {at:?}");
+            }
+            // The library's own read (one Vec per record) is the oracle.
+            let library = r.read_records(0, n).unwrap();
+            for (start, count) in [(0, n), (1, 3), (4, 1)] {
+                let block = r.read_block(start, count).unwrap();
+                assert_eq!(block.len(), count);
+                for (k, rec) in block.iter().enumerate() {
+                    assert_eq!(
+                        rec.to_f32().as_ref(),
+                        library[start + k].as_slice(),
+                        "{name}, record {}",
+                        start + k
+                    );
+                }
+            }
+            let mut into = vec![0.0f32; 2 * m];
+            if r.sample_type() == SampleType::F32 {
+                r.read_into(3, 2, &mut into).unwrap();
+                assert_eq!(&into[..m], library[3].as_slice(), "{name}");
+                assert_eq!(&into[m..], library[4].as_slice(), "{name}");
+            }
+        }
+    }
+    // Switched off, the same records come through the library.
+    std::env::set_var(RAW_READS_ENV, "0");
+    let layout = Layout {
+        signal: "/rows".into(),
+        ..Layout::default()
+    };
+    let off = ArchiveReader::open(&plain, &layout);
+    std::env::remove_var(RAW_READS_ENV);
+    let off = off.unwrap();
+    assert!(off.raw_offsets(0, 1).is_none());
+    assert_eq!(
+        off.read_block(2, 1).unwrap()[0].to_f32().as_ref(),
+        values.row(2).to_vec()
     );
 }
