@@ -388,6 +388,48 @@ fn a_sun_fault_seen_strongly_on_a_few_envelope_orders_is_found() {
     }
 }
 
+/// The paper's rig on seed 13: the planet's envelope alarm is learnt at 0.32 from three
+/// baseline records, and healthy records read the planet's two envelope orders at 1.1-1.8
+/// times it while their ALR stays under its alarm. Those two orders alone no longer name a
+/// fault short of twice the alarm (`indicator::ENVELOPE_FEW_ORDERS`); the planet faults of
+/// the same fleet are still found.
+#[test]
+fn two_envelope_orders_alone_do_not_alarm_the_healthy_rig() {
+    let (geometry, dir) = synthesized("paper-rig 84/28/28 P4", 13, 1, 10);
+    let rows = diagnose(dir.path());
+    let f = |v: &Value| v.as_f64().unwrap();
+    let healthy: Vec<&Value> = rows.iter().filter(|r| r["label"] == "healthy").collect();
+    assert_eq!(healthy.len(), 10);
+    // The case: healthy records whose two planet orders stand over their alarm.
+    let over = healthy
+        .iter()
+        .filter(|r| {
+            r["envelope_lines"]["planet"] == 2
+                && f(&r["envelope"]["planet"]) > f(&r["envelope_alarm"]["planet"])
+        })
+        .count();
+    assert!(over >= 3, "{healthy:?}");
+    for r in &healthy {
+        let alarmed = r["location"] != "healthy";
+        assert!(
+            !alarmed || r["envelope_lines"]["planet"].as_u64().unwrap() > 2,
+            "{r}"
+        );
+    }
+    let v = verdicts(geometry.name, &rows);
+    assert!(
+        v.wrong.iter().all(|w| w.starts_with("healthy")),
+        "{:?}",
+        v.wrong
+    );
+    let large: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"] == "planet:large")
+        .collect();
+    assert!(!large.is_empty());
+    assert!(large.iter().all(|r| r["location"] == "planet"), "{large:?}");
+}
+
 /// The on-demand table: 3 seeds, 2 records per fault and depth. Prints one line per
 /// geometry (located / records, the wrong verdicts); fails where a geometry outside
 /// [`KNOWN_FAILURES`] names a wrong hypothesis or raises a false alarm.
@@ -428,10 +470,11 @@ fn geometry_table_over_three_seeds() {
 const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[
     (
         "paper-rig 84/28/28 P4",
-        4,
+        1,
         "seed 13: the planet's envelope alarm is learnt at 0.32 from three baseline records, \
-         and healthy records read 0.35-0.57 on 2-3 envelope orders (a planet fault moves 12-15); \
-         of 100 healthy records, 9 alarm against 3 baseline records and 2 against 8",
+         and one healthy record reads 0.35 on 3 envelope orders (a planet fault moves 12-15); \
+         three more on 2 orders at 1.1-1.8 times the alarm no longer alarm \
+         (`indicator::ENVELOPE_FEW_ORDERS`)",
     ),
     (
         "68/22/23 P5 high",

@@ -936,7 +936,8 @@ pub struct Decision {
     /// False when a witness that could speak on the other's verdict contradicts it.
     pub agree: bool,
     /// How far past its alarm the deciding score is, as score / alarm (≥ 1 for a fault); for
-    /// a healthy record the largest score / alarm over both witnesses (< 1).
+    /// a healthy record the largest score / alarm over both witnesses (< 1, but for an
+    /// envelope score on its fewest orders under [`ENVELOPE_FEW_ORDERS`]).
     pub margin: f64,
 }
 
@@ -944,6 +945,15 @@ pub struct Decision {
 /// larger are a tie: the envelope names both, between two, and the ALR or the pattern fit may
 /// then pick one. On 80/40/20 P3 a large sun fault read sun 1.12 and planet 1.13.
 pub const ENVELOPE_TIE: f64 = 0.05;
+
+/// How many times its alarm an envelope score must stand to name a fault alone (the ALR side
+/// healthy) when it rests on no more orders than the witness's minimum (issue #16). A mean
+/// over two orders swings far more than the few healthy records an alarm is learnt from
+/// show: healthy records of the paper's rig read the planet's two envelope orders at up to
+/// 1.8 times the alarm learnt from 3 baseline records, and 82/30/26's ring orders at 1.2
+/// times the floor alarm, while the faults named so over the sweeps (seeds 7-16) stand 2.3
+/// times and more.
+pub const ENVELOPE_FEW_ORDERS: f64 = 2.0;
 
 /// Combines the two witnesses (issue #7). The ALR side names a hypothesis by [`decide`] (its
 /// exclusive and attributed shared lines, `alr_scores` being each hypothesis's score, `None`
@@ -954,7 +964,9 @@ pub const ENVELOPE_TIE: f64 = 0.05;
 /// - neither alarms: healthy (evidence `none`);
 /// - both name the same hypothesis, or the ALR one of the envelope's tied two: the ALR's,
 ///   graded by the ALR (evidence `both`);
-/// - only one alarms: its hypothesis (evidence `alr` or `envelope`); they disagree when the
+/// - only one alarms: its hypothesis (evidence `alr` or `envelope`), the envelope alone on
+///   no more than `envelope.min_lines` orders only at [`ENVELOPE_FEW_ORDERS`] times its
+///   alarm (else healthy); they disagree when the
 ///   silent witness could assess that hypothesis (an ALR score, or the envelope on at least
 ///   `envelope.min_lines` lines) and found it below its alarm. A hypothesis the ALR cannot
 ///   assess (the sun of Na=84/Ns=21/P=3, all lines shared) leaves the envelope to decide
@@ -1026,8 +1038,12 @@ pub fn combine_witnesses(
         agree,
         margin: env_strength,
     };
+    // The envelope alone on its fewest orders, short of the margin they need.
+    let weak_alone = env_best.is_some_and(|(i, a)| {
+        a.lines <= env_min && ratio(a.value, alarms.envelope[i]) < ENVELOPE_FEW_ORDERS
+    });
     match (alr_location, env_location) {
-        (Location::Healthy, Location::Healthy) => {
+        (Location::Healthy, e) if e == Location::Healthy || weak_alone => {
             // Only scores that could have raised their alarm (enough lines) count.
             let alr_ratios = (0..3)
                 .filter(|&i| alr_lines[i] >= alarms.alr_lines[i])
@@ -1380,6 +1396,55 @@ mod tests {
             (d.location, d.severity, d.evidence, d.agree),
             (Location::Ring, Severity::Severe, Witness::Alr, false)
         );
+    }
+
+    /// The envelope alone on no more than its minimum of orders names a fault only at
+    /// `ENVELOPE_FEW_ORDERS` times its alarm (the paper rig's healthy records read 1.1-1.8
+    /// times on the planet's two orders); on more orders, or with the ALR naming the same
+    /// hypothesis, its alarm is enough.
+    #[test]
+    fn the_envelope_alone_on_its_fewest_orders_needs_twice_its_alarm() {
+        let t = Thresholds::default();
+        let e = EnvelopeThresholds::default();
+        let alarms = t.fixed_alarms(&e);
+        let planet =
+            |value: f64, lines: usize| [Alr::default(), Alr::default(), Alr { value, lines }];
+        let healthy = (Location::Healthy, Severity::None);
+        let quiet = [Some(0.0), Some(0.0), Some(0.1)];
+        let judge =
+            |env: &[Alr; 3]| combine_witnesses(healthy, &quiet, &[10; 3], env, &e, &alarms, 0);
+        let alarm = alarms.envelope[Fault::Planet.index()];
+        let min = e.min_lines;
+        for (value, lines, named) in [
+            (1.5 * alarm, min, false),
+            (1.99 * alarm, min, false),
+            (2.01 * alarm, min, true),
+            (1.5 * alarm, min + 1, true),
+        ] {
+            let d = judge(&planet(value, lines));
+            let want = if named {
+                (Location::Planet, Witness::Envelope)
+            } else {
+                (Location::Healthy, Witness::None)
+            };
+            assert_eq!((d.location, d.evidence), want, "{value} on {lines} orders");
+            if !named {
+                // The healthy verdict's margin still says how close it came.
+                assert!((d.margin - value / alarm).abs() < 1e-9, "{}", d.margin);
+            }
+        }
+        // The ALR names the planet too: both witnesses, at the envelope's plain alarm.
+        let alr = [Some(0.0), Some(0.0), Some(0.5)];
+        let d = combine_witnesses(
+            (Location::Planet, Severity::Moderate),
+            &alr,
+            &[10; 3],
+            &planet(1.5 * alarm, min),
+            &e,
+            &alarms,
+            0,
+        );
+        assert_eq!((d.location, d.evidence), (Location::Planet, Witness::Both));
     }
 
     /// Two envelope scores past their alarms within `ENVELOPE_TIE` of each other name both,
