@@ -389,12 +389,14 @@ fn a_sun_fault_seen_strongly_on_a_few_envelope_orders_is_found() {
 }
 
 /// The paper's rig on seed 13: the planet's envelope alarm is learnt at 0.32 from three
-/// baseline records, and healthy records read the planet's two envelope orders at 1.1-1.8
-/// times it while their ALR stays under its alarm. Those two orders alone no longer name a
-/// fault short of twice the alarm (`indicator::ENVELOPE_FEW_ORDERS`); the planet faults of
-/// the same fleet are still found.
+/// baseline records, and healthy records read the planet's envelope orders over it while
+/// their ALR stays under its alarm: three on 2 orders at 1.1-1.8 times, one on 3 orders at
+/// 1.08 times. The envelope alone now names a fault on 2 orders only at twice its alarm
+/// (`indicator::ENVELOPE_FEW_ORDERS`), and against an ALR that assessed the hypothesis and
+/// found it quiet only at 1.25 times (`indicator::ENVELOPE_CONTESTED`), twice on 3 orders: no
+/// healthy record alarms, and the planet faults of the same fleet are still found.
 #[test]
-fn two_envelope_orders_alone_do_not_alarm_the_healthy_rig() {
+fn the_envelope_alone_on_thin_evidence_does_not_alarm_the_healthy_rig() {
     let (geometry, dir) = synthesized("paper-rig 84/28/28 P4", 13, 1, 10);
     let rows = diagnose(dir.path());
     let f = |v: &Value| v.as_f64().unwrap();
@@ -410,18 +412,10 @@ fn two_envelope_orders_alone_do_not_alarm_the_healthy_rig() {
         .count();
     assert!(over >= 3, "{healthy:?}");
     for r in &healthy {
-        let alarmed = r["location"] != "healthy";
-        assert!(
-            !alarmed || r["envelope_lines"]["planet"].as_u64().unwrap() > 2,
-            "{r}"
-        );
+        assert_eq!(r["location"], "healthy", "{r}");
     }
     let v = verdicts(geometry.name, &rows);
-    assert!(
-        v.wrong.iter().all(|w| w.starts_with("healthy")),
-        "{:?}",
-        v.wrong
-    );
+    assert!(v.wrong.is_empty(), "{:?}", v.wrong);
     let large: Vec<&Value> = rows
         .iter()
         .filter(|r| r["label"] == "planet:large")
@@ -467,21 +461,11 @@ fn geometry_table_over_three_seeds() {
 
 /// Geometries whose healthy records raise alarms on the healthy sweep's seeds, with the count
 /// of 30 and why.
-const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[
-    (
-        "paper-rig 84/28/28 P4",
-        1,
-        "seed 13: the planet's envelope alarm is learnt at 0.32 from three baseline records, \
-         and one healthy record reads 0.35 on 3 envelope orders (a planet fault moves 12-15); \
-         three more on 2 orders at 1.1-1.8 times the alarm no longer alarm \
-         (`indicator::ENVELOPE_FEW_ORDERS`)",
-    ),
-    (
-        "68/22/23 P5 high",
-        1,
-        "one healthy record's planet ALR over its learnt alarm",
-    ),
-];
+const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[(
+    "68/22/23 P5 high",
+    1,
+    "one healthy record's planet ALR over its learnt alarm",
+)];
 
 /// False alarms on more healthy records than the table's two per seed: 10 per seed on 3 other
 /// seeds (and one record per fault at depth 0.2, which is not judged here). Prints the count

@@ -936,8 +936,8 @@ pub struct Decision {
     /// False when a witness that could speak on the other's verdict contradicts it.
     pub agree: bool,
     /// How far past its alarm the deciding score is, as score / alarm (≥ 1 for a fault); for
-    /// a healthy record the largest score / alarm over both witnesses (< 1, but for an
-    /// envelope score on its fewest orders under [`ENVELOPE_FEW_ORDERS`]).
+    /// a healthy record the largest score / alarm over both witnesses (< 1, but an envelope
+    /// score held to [`ENVELOPE_FEW_ORDERS`] or [`ENVELOPE_CONTESTED`] may stand under those).
     pub margin: f64,
 }
 
@@ -955,6 +955,14 @@ pub const ENVELOPE_TIE: f64 = 0.05;
 /// times and more.
 pub const ENVELOPE_FEW_ORDERS: f64 = 2.0;
 
+/// How many times its alarm an envelope score must stand to name a fault alone that the ALR
+/// could assess and found under its alarm (issue #16), on more orders than the minimum and
+/// one; on those few it needs [`ENVELOPE_FEW_ORDERS`]. Over the sweeps (seeds 7-16) such
+/// verdicts on faults stand 1.4 times and more (4 times and more on 3 orders); 100 healthy
+/// records of the paper's rig (seed 13) read the planet's 3 orders at up to 1.9 times, their
+/// planet ALR on 7-11 lines at under 0.6 of its alarm.
+pub const ENVELOPE_CONTESTED: f64 = 1.25;
+
 /// Combines the two witnesses (issue #7). The ALR side names a hypothesis by [`decide`] (its
 /// exclusive and attributed shared lines, `alr_scores` being each hypothesis's score, `None`
 /// when not assessable, resting on `alr_lines` lines); the envelope names the largest score among hypotheses that reach
@@ -966,7 +974,9 @@ pub const ENVELOPE_FEW_ORDERS: f64 = 2.0;
 ///   graded by the ALR (evidence `both`);
 /// - only one alarms: its hypothesis (evidence `alr` or `envelope`), the envelope alone on
 ///   no more than `envelope.min_lines` orders only at [`ENVELOPE_FEW_ORDERS`] times its
-///   alarm (else healthy); they disagree when the
+///   alarm, and on a hypothesis the ALR assessed and found quiet only at
+///   [`ENVELOPE_CONTESTED`] times (at [`ENVELOPE_FEW_ORDERS`] on one order more than the
+///   minimum) (else healthy); they disagree when the
 ///   silent witness could assess that hypothesis (an ALR score, or the envelope on at least
 ///   `envelope.min_lines` lines) and found it below its alarm. A hypothesis the ALR cannot
 ///   assess (the sun of Na=84/Ns=21/P=3, all lines shared) leaves the envelope to decide
@@ -1038,9 +1048,20 @@ pub fn combine_witnesses(
         agree,
         margin: env_strength,
     };
-    // The envelope alone on its fewest orders, short of the margin they need.
+    // The envelope alone on its fewest orders, or against the ALR's assessment, short of the
+    // margin it then needs.
     let weak_alone = env_best.is_some_and(|(i, a)| {
-        a.lines <= env_min && ratio(a.value, alarms.envelope[i]) < ENVELOPE_FEW_ORDERS
+        let contested = env_tied.is_none() && alr_scores[i].is_some();
+        // Against a quiet ALR, one order more than the minimum is still few.
+        let few = a.lines <= env_min + usize::from(contested);
+        let needed = if few {
+            ENVELOPE_FEW_ORDERS
+        } else if contested {
+            ENVELOPE_CONTESTED
+        } else {
+            1.0
+        };
+        ratio(a.value, alarms.envelope[i]) < needed
     });
     match (alr_location, env_location) {
         (Location::Healthy, e) if e == Location::Healthy || weak_alone => {
@@ -1400,17 +1421,19 @@ mod tests {
 
     /// The envelope alone on no more than its minimum of orders names a fault only at
     /// `ENVELOPE_FEW_ORDERS` times its alarm (the paper rig's healthy records read 1.1-1.8
-    /// times on the planet's two orders); on more orders, or with the ALR naming the same
-    /// hypothesis, its alarm is enough.
+    /// times on the planet's two orders), and against the ALR's quiet assessment at
+    /// `ENVELOPE_CONTESTED` times (`ENVELOPE_FEW_ORDERS` on one order more than the minimum);
+    /// otherwise, or with the ALR naming the same hypothesis, its alarm is enough.
     #[test]
-    fn the_envelope_alone_on_its_fewest_orders_needs_twice_its_alarm() {
+    fn the_envelope_alone_on_thin_evidence_needs_more_than_its_alarm() {
         let t = Thresholds::default();
         let e = EnvelopeThresholds::default();
         let alarms = t.fixed_alarms(&e);
         let planet =
             |value: f64, lines: usize| [Alr::default(), Alr::default(), Alr { value, lines }];
         let healthy = (Location::Healthy, Severity::None);
-        let quiet = [Some(0.0), Some(0.0), Some(0.1)];
+        // The ALR cannot assess the planet: the envelope is uncontested.
+        let quiet = [Some(0.0), Some(0.0), None];
         let judge =
             |env: &[Alr; 3]| combine_witnesses(healthy, &quiet, &[10; 3], env, &e, &alarms, 0);
         let alarm = alarms.envelope[Fault::Planet.index()];
@@ -1432,6 +1455,33 @@ mod tests {
                 // The healthy verdict's margin still says how close it came.
                 assert!((d.margin - value / alarm).abs() < 1e-9, "{}", d.margin);
             }
+        }
+        // Against an ALR that assessed the planet and found it quiet, one order more than
+        // the minimum is still few, and more orders need a quarter more than the alarm;
+        // where the ALR cannot assess the planet, the alarm is enough.
+        for (alr_planet, value, lines, named) in [
+            (Some(0.1), 1.9 * alarm, min + 1, false),
+            (Some(0.1), 2.1 * alarm, min + 1, true),
+            (Some(0.1), 1.1 * alarm, min + 2, false),
+            (Some(0.1), 1.3 * alarm, min + 2, true),
+            (None, 1.1 * alarm, min + 1, true),
+        ] {
+            let scores = [Some(0.0), Some(0.0), alr_planet];
+            let d = combine_witnesses(
+                healthy,
+                &scores,
+                &[10; 3],
+                &planet(value, lines),
+                &e,
+                &alarms,
+                0,
+            );
+            assert_eq!(
+                d.location == Location::Planet,
+                named,
+                "{alr_planet:?} {value} on {lines}"
+            );
+            assert_eq!(d.agree, !named || alr_planet.is_none());
         }
         // The ALR names the planet too: both witnesses, at the envelope's plain alarm.
         let alr = [Some(0.0), Some(0.0), Some(0.5)];
