@@ -1051,7 +1051,8 @@ pub fn combine_witnesses(
     // The envelope alone on its fewest orders, or against the ALR's assessment, short of the
     // margin it then needs.
     let weak_alone = env_best.is_some_and(|(i, a)| {
-        let contested = env_tied.is_none() && alr_scores[i].is_some();
+        // The ALR assessed the hypothesis and found it under its alarm.
+        let contested = env_tied.is_none() && alr_scores[i].is_some_and(|s| s < alarms.alr[i]);
         // Against a quiet ALR, one order more than the minimum is still few.
         let few = a.lines <= env_min + usize::from(contested);
         let needed = if few {
@@ -1465,6 +1466,8 @@ mod tests {
             (Some(0.1), 1.1 * alarm, min + 2, false),
             (Some(0.1), 1.3 * alarm, min + 2, true),
             (None, 1.1 * alarm, min + 1, true),
+            // An ALR score over its alarm, on too few lines to alarm, does not contest.
+            (Some(1.5 * alarms.alr[2]), 1.1 * alarm, min + 1, true),
         ] {
             let scores = [Some(0.0), Some(0.0), alr_planet];
             let d = combine_witnesses(
