@@ -165,7 +165,16 @@ impl RawPlacement {
 /// The library's address of the chunk whose first record is `first`, when it is stored whole
 /// at `chunk_bytes`.
 fn chunk_address(signal: &Dataset, first: usize, chunk_bytes: u64) -> Option<u64> {
-    let offset = [first as u64, 0];
+    stored_chunk(signal, [first as u64, 0])
+        .ok()
+        .flatten()
+        .filter(|&(_, size)| size == chunk_bytes)
+        .map(|(addr, _)| addr)
+}
+
+/// Where the file stores `signal`'s chunk at `offset` (a 2-D chunk origin), as (address,
+/// bytes); None when it stores none there; Err when the library cannot look it up.
+pub(super) fn stored_chunk(signal: &Dataset, offset: [u64; 2]) -> Result<Option<(u64, u64)>, ()> {
     let (mut mask, mut addr, mut size) = (0, 0, 0);
     // SAFETY: a live dataset id, an offset of the dataset's rank (2), and out-pointers to
     // locals; under the hdf5 crate's library lock.
@@ -178,7 +187,10 @@ fn chunk_address(signal: &Dataset, first: usize, chunk_bytes: u64) -> Option<u64
             &mut size,
         )
     });
-    (rc >= 0 && addr != hdf5_sys::h5::HADDR_UNDEF && size == chunk_bytes).then_some(addr)
+    if rc < 0 {
+        return Err(());
+    }
+    Ok((addr != hdf5_sys::h5::HADDR_UNDEF && size > 0).then_some((addr, size)))
 }
 
 /// Fills `out` from `file` at `offset`; an error for a file that ends first.

@@ -12,7 +12,7 @@ use ndarray::{s, Array2};
 use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
 
-use super::raw::{read_records_at, RawPlacement};
+use super::raw::{read_records_at, stored_chunk, RawPlacement};
 use super::{open_unlocked, Layout};
 use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
 
@@ -271,28 +271,17 @@ impl ArchiveReader {
 
     /// Whether the file stores the signal's chunk at `offset`.
     fn chunk_stored(&self, offset: [u64; 2]) -> Result<bool> {
-        let (mut mask, mut addr, mut size) = (0, 0, 0);
-        // SAFETY: a live dataset id, an offset of the dataset's rank, and out-pointers to
-        // locals; under the hdf5 crate's library lock.
-        let rc = hdf5::sync::sync(|| unsafe {
-            hdf5_sys::h5d::H5Dget_chunk_info_by_coord(
-                self.signal.id(),
-                offset.as_ptr(),
-                &mut mask,
-                &mut addr,
-                &mut size,
-            )
-        });
-        if rc < 0 {
-            return Err(Error::archive(
-                &self.path,
-                format!(
-                    "cannot look up the chunk of `{}` at {offset:?}",
-                    self.layout.signal
-                ),
-            ));
-        }
-        Ok(addr != hdf5_sys::h5::HADDR_UNDEF && size > 0)
+        stored_chunk(&self.signal, offset)
+            .map(|c| c.is_some())
+            .map_err(|()| {
+                Error::archive(
+                    &self.path,
+                    format!(
+                        "cannot look up the chunk of `{}` at {offset:?}",
+                        self.layout.signal
+                    ),
+                )
+            })
     }
 
     /// The file this reader was opened on.
