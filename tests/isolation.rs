@@ -203,19 +203,25 @@ fn in_process_reading_gives_the_same_rows() {
         .unwrap();
     assert!(piped.status.success(), "{}", stderr(&piped));
     assert_eq!(rows, json_lines(&stdout(&piped)));
-    // The records lie in the file as plain bytes, which this process reads itself where the
-    // worker places them; through the library (in the worker) they give the same rows.
+    // The records lie in the file as plain bytes, which this process maps where the worker
+    // places them; read into buffers from there, or through the library (in the worker), they
+    // give the same rows.
     for extra in [&[][..], &["--in-process"][..]] {
-        let library = Command::new(env!("CARGO_BIN_EXE_epicycle"))
-            .args(["diagnose", test.to_str().unwrap(), "--baseline"])
-            .arg(&base)
-            .args(["--format", "json", "--chunk-records", "3"])
-            .args(extra)
-            .env(epicycle::fleet::archive::RAW_READS_ENV, "0")
-            .output()
-            .unwrap();
-        assert!(library.status.success(), "{}", stderr(&library));
-        assert_eq!(rows, json_lines(&stdout(&library)), "{extra:?}");
+        for off in [
+            epicycle::fleet::archive::MAPPED_READS_ENV,
+            epicycle::fleet::archive::RAW_READS_ENV,
+        ] {
+            let other = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+                .args(["diagnose", test.to_str().unwrap(), "--baseline"])
+                .arg(&base)
+                .args(["--format", "json", "--chunk-records", "3"])
+                .args(extra)
+                .env(off, "0")
+                .output()
+                .unwrap();
+            assert!(other.status.success(), "{}", stderr(&other));
+            assert_eq!(rows, json_lines(&stdout(&other)), "{extra:?} {off}=0");
+        }
     }
 }
 

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::backend::SampleSlice;
 use crate::error::{Error, Result};
+use crate::fleet::archive::mapped::mapped_block;
 use crate::fleet::archive::{read_records_at, ArchiveReader, Layout, RecordMeta};
 use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
 use crate::method::geometry::GearboxSpec;
@@ -514,6 +515,9 @@ impl WorkerReader {
             return Ok(None);
         }
         let m = self.meta.n_samples;
+        if let Some(block) = mapped_block(file, &offsets, m, self.meta.sample_type) {
+            return Ok(Some(block));
+        }
         let record_bytes = (m * self.meta.sample_type.size()) as u64;
         let n = count as usize * m;
         let pool = &self.blocks;
@@ -1084,6 +1088,7 @@ pub fn serve(
     output: &mut impl Write,
 ) -> std::io::Result<()> {
     limit_memory();
+    crate::fleet::archive::mapped::forbid_in_this_process();
     // Opened before the first frame: the parent removes its name after that frame.
     let scratch = match scratch {
         Some(p) => Some(std::fs::OpenOptions::new().read(true).write(true).open(p)?),

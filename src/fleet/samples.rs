@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use serde::{Deserialize, Serialize};
 
 use crate::backend::SampleSlice;
+use crate::fleet::archive::mapped::MappedRecords;
 
 /// How a block holds its samples.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -107,6 +108,8 @@ enum Storage {
     F32(Vec<f32>),
     I16(Vec<i16>),
     Mapped(Arc<memmap2::Mmap>, SampleType),
+    /// Records of a mapping of the archive itself, at these sample indices.
+    Placed(Arc<MappedRecords>, Vec<usize>, SampleType),
 }
 
 impl Block {
@@ -165,22 +168,67 @@ impl Block {
         })
     }
 
+    /// A block of the records at byte `offsets` of `map`, each `n_samples` of `dtype`. `None`
+    /// if one lies outside the mapping or is not aligned for the type.
+    pub(crate) fn placed(
+        map: Arc<MappedRecords>,
+        offsets: &[usize],
+        n_samples: usize,
+        dtype: SampleType,
+    ) -> Option<Self> {
+        let size = dtype.size();
+        let whole = map.bytes();
+        // The mapping starts on a page, so an offset aligned for the type is a sample index.
+        let starts: Option<Vec<usize>> = offsets
+            .iter()
+            .map(|&o| {
+                let fits = (whole.as_ptr() as usize).wrapping_add(o) % size == 0
+                    && o.checked_add(n_samples.checked_mul(size)?)? <= whole.len();
+                fits.then_some(o / size)
+            })
+            .collect();
+        Some(Block {
+            storage: Storage::Placed(map, starts?, dtype),
+            n_samples,
+            pool: None,
+        })
+    }
+
+    /// Record `index`'s samples.
+    fn record(&self, index: usize) -> SampleSlice<'_> {
+        let n = self.n_samples;
+        let start = match &self.storage {
+            Storage::Placed(_, starts, _) => starts[index],
+            _ => index * n,
+        };
+        match self.values() {
+            SampleSlice::F32(v) => SampleSlice::F32(&v[start..start + n]),
+            SampleSlice::I16(v) => SampleSlice::I16(&v[start..start + n]),
+        }
+    }
+
     fn values(&self) -> SampleSlice<'_> {
+        // Alignment checked in `mapped` and `placed`.
+        fn cast(bytes: &[u8], dtype: SampleType) -> SampleSlice<'_> {
+            let whole = &bytes[..bytes.len() / dtype.size() * dtype.size()];
+            match dtype {
+                SampleType::F32 => SampleSlice::F32(bytemuck::cast_slice(whole)),
+                SampleType::I16 => SampleSlice::I16(bytemuck::cast_slice(whole)),
+            }
+        }
         match &self.storage {
             Storage::F32(v) => SampleSlice::F32(v),
             Storage::I16(v) => SampleSlice::I16(v),
-            // Alignment checked in `mapped`.
-            Storage::Mapped(m, SampleType::F32) => {
-                SampleSlice::F32(bytemuck::cast_slice(&m[..m.len() / 4 * 4]))
-            }
-            Storage::Mapped(m, SampleType::I16) => {
-                SampleSlice::I16(bytemuck::cast_slice(&m[..m.len() / 2 * 2]))
-            }
+            Storage::Mapped(m, dtype) => cast(m, *dtype),
+            Storage::Placed(m, _, dtype) => cast(m.bytes(), *dtype),
         }
     }
 
     fn n_records(&self) -> usize {
-        self.values().len().checked_div(self.n_samples).unwrap_or(0)
+        match &self.storage {
+            Storage::Placed(_, starts, _) => starts.len(),
+            _ => self.values().len().checked_div(self.n_samples).unwrap_or(0),
+        }
     }
 
     /// The first `count` records of the block (fewer if it holds fewer).
@@ -208,12 +256,7 @@ impl Samples {
 
     /// The record's samples as stored.
     pub fn slice(&self) -> SampleSlice<'_> {
-        let n = self.block.n_samples;
-        let range = self.index * n..(self.index + 1) * n;
-        match self.block.values() {
-            SampleSlice::F32(v) => SampleSlice::F32(&v[range]),
-            SampleSlice::I16(v) => SampleSlice::I16(&v[range]),
-        }
+        self.block.record(self.index)
     }
 
     /// The record's samples as f32 (converted when stored as counts).
@@ -223,6 +266,15 @@ impl Samples {
 
     pub fn len(&self) -> usize {
         self.block.n_samples
+    }
+
+    /// False when the samples were read from a mapping of a file that shrank or failed to
+    /// read meanwhile (see [`crate::fleet::archive::mapped`]): they may hold zeros.
+    pub fn intact(&self) -> bool {
+        match &self.block.storage {
+            Storage::Placed(map, ..) => map.intact(),
+            _ => true,
+        }
     }
 
     pub fn is_empty(&self) -> bool {

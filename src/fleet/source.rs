@@ -251,9 +251,18 @@ impl Source {
             .iter()
             .map(|(record, samples)| {
                 let r = match samples {
-                    Ok(_) => measured
-                        .next()
-                        .unwrap_or_else(|| Err("the backend returned fewer records".into())),
+                    Ok(samples) => {
+                        let m = measured
+                            .next()
+                            .unwrap_or_else(|| Err("the backend returned fewer records".into()));
+                        // Checked after the measuring, which is when the fault comes; whatever
+                        // the zeros it read gave is not the record's.
+                        if samples.intact() {
+                            m
+                        } else {
+                            Err(CHANGED_WHILE_READ.into())
+                        }
+                    }
                     Err(reason) => Err(reason.clone()),
                 };
                 (
@@ -300,6 +309,10 @@ pub(crate) type ReadRecord = (usize, std::result::Result<Samples, String>);
 pub struct FirstChunk(Vec<ReadRecord>);
 
 const FEWER: &str = "the archive returned fewer records than asked";
+
+/// Why a record read from a mapping whose file shrank or failed to read is not diagnosed.
+pub const CHANGED_WHILE_READ: &str =
+    "the file changed while it was read (it shrank, or the disk failed to return its pages)";
 
 /// Checks that a baseline belongs to the gearbox under test.
 pub fn check_same_gearbox(baseline: &GearboxSpec, test: &GearboxSpec, file: &Path) -> Result<()> {
@@ -983,6 +996,45 @@ mod tests {
                 input_rpm,
             })
             .collect()
+    }
+
+    /// A file that shrinks while its records are mapped costs the records of that chunk, each
+    /// with the reason, and not the process: the reads that fault find zeros.
+    #[test]
+    fn records_of_a_file_that_shrinks_while_they_are_read_fail_with_the_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fleet.h5");
+        let bundled = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box/fleet.h5");
+        std::fs::copy(bundled, &path).unwrap();
+        let healthy = open("baseline.h5");
+        let (plan, _) = plan_for_reading(DiagnosisConfig::default(), &healthy, &[]).unwrap();
+        let source = Source::open(&path, &SourceOptions::default()).unwrap();
+        let n = source.reader.n_records();
+        let todo: Vec<usize> = (0..n).collect();
+        let whole = source.measure_chunk(&plan, &CpuBackend, None, source.read_chunk(0, n, &todo));
+        assert!(whole.unwrap().iter().all(|(_, r)| r.is_ok()));
+        let read = source.read_chunk(0, n, &todo);
+        assert!(read
+            .iter()
+            .all(|(_, s)| s.as_ref().is_ok_and(|s| s.intact())));
+        let len = std::fs::metadata(&path).unwrap().len();
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .unwrap()
+            .set_len(len / 2)
+            .unwrap();
+        let measured = source
+            .measure_chunk(&plan, &CpuBackend, None, read)
+            .unwrap();
+        assert_eq!(measured.len(), n);
+        for (record, r) in measured {
+            let e = r.expect_err("a record of the shrunk file");
+            assert!(
+                e.to_string().contains(CHANGED_WHILE_READ),
+                "record {record}: {e}"
+            );
+        }
     }
 
     /// A baseline no longer than the harmonic choice's records is read once: the chunk the

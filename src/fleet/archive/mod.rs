@@ -7,10 +7,12 @@
 //! [`read`] opens the user's archives and checks their layout; [`write`] writes archives and
 //! report tables, atomically.
 
+pub(crate) mod mapped;
 mod raw;
 mod read;
 mod write;
 
+pub use mapped::MAPPED_READS_ENV;
 pub(crate) use raw::read_records_at;
 pub use read::*;
 pub use write::*;

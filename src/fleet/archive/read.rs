@@ -12,6 +12,7 @@ use ndarray::{s, Array2};
 use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
 
+use super::mapped::mapped_block;
 use super::raw::{read_records_at, stored_chunk, RawPlacement};
 use super::{open_unlocked, Layout};
 use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
@@ -469,6 +470,15 @@ impl ArchiveReader {
         let end = start.saturating_add(count).min(self.n_records);
         if start >= end {
             return Ok(Vec::new());
+        }
+        if let (Some((_, file)), Some(offsets)) = (&self.raw, self.raw_offsets(start, end - start))
+        {
+            let block = (offsets.len() == end - start)
+                .then(|| mapped_block(file, &offsets, self.n_samples, self.sample_type()))
+                .flatten();
+            if let Some(block) = block {
+                return Ok(block.records(end - start));
+            }
         }
         if self.sample_type() == SampleType::I16 {
             let mut values = self.blocks.take_i16((end - start) * self.n_samples);
