@@ -304,6 +304,62 @@ fn workers_run_only_while_records_are_read() {
     assert_eq!(s.reader.meta(3).input_rpm, Some(900.0));
 }
 
+/// Files opened through one pool share their workers: a worker done with a file opens the
+/// next (request `O`), so a run over many files starts few processes, and each file reads as it
+/// would with a worker of its own. A file the worker cannot open costs only that file, and the
+/// worker goes on to the next. (A worker that crashes or hangs is not kept: the crash and hang
+/// tests above run `diagnose`, whose files share a pool.)
+#[test]
+fn files_opened_through_one_pool_share_their_workers() {
+    use epicycle::fleet::source::Source;
+    let dir = tempfile::tempdir().unwrap();
+    let pool = epicycle::fleet::ingest::WorkerPool::new();
+    let files: Vec<_> = ["a.h5", "b.h5", "c.h5"]
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let (path, mut options, signals) = five_records(dir.path(), name, k as f64);
+            options.workers = Some(pool.clone());
+            (path, options, signals)
+        })
+        .collect();
+    for (path, options, signals) in &files {
+        let s = Source::open_to_read(path, options).unwrap();
+        assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
+        assert_eq!(s.reader.read_records(2, 3).unwrap(), signals[2..]);
+    }
+    assert_eq!(pool.workers_started(), 1, "one worker read the three files");
+    // Started for a.h5 (its command line names it), it is kept for the next file.
+    assert_eq!(children(&files[0].0), 1);
+    assert_eq!(children(&files[1].0) + children(&files[2].0), 0);
+    // A layout the file does not have: that file's error, from the same worker.
+    let mut wrong = files[1].1.clone();
+    wrong.layout.signal = "/no/such/signal".into();
+    let e = Source::open_to_read(&files[1].0, &wrong)
+        .err()
+        .expect("no such signal")
+        .to_string();
+    assert!(e.contains("b.h5") && e.contains("/no/such/signal"), "{e}");
+    let (path, options, signals) = &files[2];
+    let s = Source::open_to_read(path, options).unwrap();
+    assert_eq!(s.reader.read_records(0, 5).unwrap(), *signals);
+    assert_eq!(pool.workers_started(), 1);
+    drop(s);
+    // Without a pool, each file has its own.
+    let mut alone = files[0].1.clone();
+    alone.workers = None;
+    let s = Source::open_to_read(&files[1].0, &alone).unwrap();
+    assert_eq!(children(&files[1].0), 1);
+    assert_eq!(s.reader.read_records(0, 5).unwrap(), files[1].2);
+    assert_eq!(children(&files[1].0), 0);
+    drop((s, pool, files, wrong));
+    assert_eq!(
+        children(&dir.path().join("a.h5")),
+        0,
+        "the pool's workers end with it"
+    );
+}
+
 /// An archive opened to be read keeps the worker that read its metadata for the records (one
 /// process start, not two), and lets it go after the last chunk or when released.
 #[test]

@@ -416,6 +416,10 @@ fn diagnose_files<'py>(
         input_rpm,
         gearbox: gearbox.map(|g| g.spec).or(file_gearbox),
         chunk_records,
+        // One pool for the call: each file's worker opens the next.
+        workers: isolation
+            .is_some()
+            .then(epicycle::fleet::ingest::WorkerPool::new),
         isolation,
         ..SourceOptions::default()
     };

@@ -18,7 +18,7 @@ use epicycle::backend::gpu::{
 };
 use epicycle::backend::{Backend, RawRecord, RecordBands};
 use epicycle::fleet::archive::{ArchiveReader, Layout};
-use epicycle::fleet::ingest::Reader;
+use epicycle::fleet::ingest::{Reader, WorkerPool};
 use epicycle::fleet::source::{plan_for, Source, SourceOptions};
 use epicycle::method::comb::LineMeasure;
 use epicycle::method::geometry::{Fault, Gearbox, GearboxSpec};
@@ -102,6 +102,9 @@ struct Stages {
     read_records: usize,
     /// The same read through a worker process (start, frames, exit).
     read_worker: Option<f64>,
+    /// The same read by a worker kept from an earlier file, as every file after the first of
+    /// a `diagnose` run is read (request `O`, frames; no process start).
+    read_kept_worker: Option<f64>,
     fft: f64,
     prepare: f64,
     band: f64,
@@ -232,6 +235,21 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
             }
             drop(reader);
             st.read_worker = Some(t.elapsed().as_secs_f64());
+            let pool = WorkerPool::new();
+            let read_all = |reader: Reader| -> Result<()> {
+                let mut start = 0;
+                while start < n {
+                    std::hint::black_box(reader.read_block(start, 16)?);
+                    start += 16;
+                }
+                Ok(())
+            };
+            let open =
+                || Reader::open_with(&path, &Layout::default(), Some(&exe), true, Some(&pool));
+            read_all(open()?)?;
+            let t = Instant::now();
+            read_all(open()?)?;
+            st.read_kept_worker = Some(t.elapsed().as_secs_f64());
         }
     }
 
@@ -614,6 +632,7 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
     let n = args.records as f64;
     let read_per_record = st.read / st.read_records as f64;
     let read_worker_per_record = st.read_worker.map(|w| w / st.read_records as f64);
+    let read_kept_per_record = st.read_kept_worker.map(|w| w / st.read_records as f64);
     let pipeline = st.prepare + st.band + st.alr + st.transfer;
     // What `prepare` does besides the spectrum and the witness: floors, speed, bands.
     let rest = (st.prepare - st.spectrum - st.envelope).max(0.0);
@@ -630,6 +649,8 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
                 "read_s_per_record": read_per_record,
                 "read_worker_s_per_record": read_worker_per_record,
                 "read_worker_over_in_process": read_worker_per_record.map(|w| w / read_per_record),
+                "read_kept_worker_s_per_record": read_kept_per_record,
+                "read_kept_worker_over_in_process": read_kept_per_record.map(|w| w / read_per_record),
                 "floor_f32_fft_s": st.floor, "floor_records_per_s": n / st.floor,
                 "fft_only_s": st.fft, "spectrum_s": st.spectrum, "envelope_s": st.envelope,
                 "floors_speed_bands_s": rest,
@@ -669,6 +690,15 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
         println!(
             "  {:<38} {:>11}  {:>9.3} ms/record ({:.0} % of in-process speed)",
             "read (worker process, chunks of 16)",
+            "",
+            w * 1e3,
+            100.0 * read_per_record / w
+        );
+    }
+    if let Some(w) = read_kept_per_record {
+        println!(
+            "  {:<38} {:>11}  {:>9.3} ms/record ({:.0} % of in-process speed)",
+            "read (kept worker: files after the 1st)",
             "",
             w * 1e3,
             100.0 * read_per_record / w

@@ -9,6 +9,7 @@ use super::progress::{ErrorLines, Progress};
 use super::{BackendArgs, GearboxArgs, Outcome, OutputFormat, ThresholdArgs};
 use epicycle::backend::Backend;
 use epicycle::fleet::archive::{AttrValue, Layout};
+use epicycle::fleet::ingest::WorkerPool;
 use epicycle::fleet::journal::{journal_path, Done, Journal};
 use epicycle::fleet::pipeline::{run_job, Job, JobSummary, Sink};
 use epicycle::fleet::record::RecordOutcome;
@@ -233,6 +234,8 @@ impl SourceArgs {
             gearbox,
             chunk_records: self.chunk_records.map_or(0, |n| n as usize),
             mat_layout,
+            // One pool for the run: each file's worker opens the next file.
+            workers: isolation.is_some().then(WorkerPool::new),
             isolation,
         }
     }

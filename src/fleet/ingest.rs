@@ -7,8 +7,12 @@
 //! LE), then the metadata (`M`, JSON) or an error (`E`, UTF-8); then, for every request read
 //! from its stdin (a kind byte, u64 LE start, u64 LE count): for `R` the rows (`D`: u64 start,
 //! u64 count, then count × n_samples samples LE of the type the metadata names, f32 or int16
-//! counts, as read), for `U` the records the file does not store in
-//! full (`U`: JSON pairs of record and reason), or an error (`E`). The parent reads with [`Reader::Worker`]; a
+//! counts, as read), for `W` the same into its scratch file (`S`), for `A` where the records
+//! lie in the file (`A`: u64 offsets, empty when they are not stored as plain bytes), for `U`
+//! the records the file does not store in full (`U`: JSON pairs of record and reason), or an
+//! error (`E`). A request `O` (start: the file name's length, count: the layout's, then both)
+//! makes it serve another file, answered with `P` and `M` (or `E`) as at its start: a
+//! [`WorkerPool`] keeps workers from file to file. The parent reads with [`Reader::Worker`]; a
 //! worker that dies (signal, non-zero exit) or sends a torn frame becomes an [`Error::Archive`]
 //! that says so, for the open or for the records not yet received.
 //!
@@ -60,33 +64,39 @@ pub enum Reader {
 impl Reader {
     /// Opens `path` in-process, or in a worker run from `worker_exe`.
     pub fn open(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Result<Self> {
-        Self::open_with(path, layout, worker_exe, false)
+        Self::open_with(path, layout, worker_exe, false, None)
     }
 
     /// [`Reader::open`] for a file whose records are read next: the worker that read the
     /// metadata stays to read them (one process start, not two). It ends after the last
     /// chunk, as any reading worker does, or at [`Reader::release`].
     pub fn open_to_read(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Result<Self> {
-        Self::open_with(path, layout, worker_exe, true)
+        Self::open_with(path, layout, worker_exe, true, None)
     }
 
-    /// [`Reader::open_to_read`] when `to_read`, else [`Reader::open`].
+    /// [`Reader::open_to_read`] when `to_read`, else [`Reader::open`]. A worker comes from
+    /// `pool` when it keeps one, and goes back to it once this file is read.
     pub fn open_with(
         path: &Path,
         layout: &Layout,
         worker_exe: Option<&Path>,
         to_read: bool,
+        pool: Option<&Arc<WorkerPool>>,
     ) -> Result<Self> {
         match worker_exe {
             None => ArchiveReader::open(path, layout).map(Reader::Local),
-            Some(exe) => WorkerReader::spawn(exe, path, layout, to_read).map(Reader::Worker),
+            Some(exe) => {
+                WorkerReader::spawn(exe, path, layout, to_read, pool.cloned()).map(Reader::Worker)
+            }
         }
     }
 
-    /// Lets this file's worker go, if one runs (a later read starts a fresh one).
+    /// Lets this file's worker go, if one runs (back to its pool, if it has one; a later read
+    /// starts a fresh one).
     pub fn release(&self) {
         if let Reader::Worker(w) = self {
-            w.live.lock().unwrap_or_else(|p| p.into_inner()).proc = None;
+            let proc = w.live.lock().unwrap_or_else(|p| p.into_inner()).proc.take();
+            w.let_go(proc);
         }
     }
 
@@ -250,6 +260,78 @@ pub struct WorkerReader {
     raw_file: Option<std::fs::File>,
     /// Buffers of blocks read here, reused for the next chunks.
     blocks: Arc<BlockPool>,
+    /// Where this file's workers come from and go back to, when the run keeps workers.
+    pool: Option<Arc<WorkerPool>>,
+}
+
+impl Drop for WorkerReader {
+    fn drop(&mut self) {
+        let proc = self
+            .live
+            .get_mut()
+            .unwrap_or_else(|p| p.into_inner())
+            .proc
+            .take();
+        self.let_go(proc);
+    }
+}
+
+/// Workers that finished a file, kept to open the next one instead of ending: a worker's
+/// start (a process, and the 38 libraries the HDF5 library pulls in) costs about 15 ms, as
+/// much as reading a file of a few records. The files of one run share a pool
+/// ([`crate::fleet::source::SourceOptions::workers`]); the workers it keeps end with it. A
+/// worker that died or hung is never kept, so a crash still costs only the file it read.
+#[derive(Default)]
+pub struct WorkerPool {
+    idle: Mutex<Vec<(PathBuf, WorkerProc)>>,
+    started: std::sync::atomic::AtomicUsize,
+}
+
+impl std::fmt::Debug for WorkerPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WorkerPool")
+            .field("started", &self.workers_started())
+            .finish_non_exhaustive()
+    }
+}
+
+impl WorkerPool {
+    /// Workers kept at most: the reader opens one file at a time, and a baseline may be read
+    /// beside it.
+    const KEEP: usize = 2;
+
+    pub fn new() -> Arc<Self> {
+        Arc::default()
+    }
+
+    /// Worker processes started for this pool's files so far.
+    pub fn workers_started(&self) -> usize {
+        self.started.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    fn take(&self, exe: &Path) -> Option<WorkerProc> {
+        let mut idle = self.idle.lock().unwrap_or_else(|p| p.into_inner());
+        let i = idle.iter().position(|(e, _)| e == exe)?;
+        Some(idle.swap_remove(i).1)
+    }
+
+    /// Keeps a healthy worker for the next file; one that is not kept ends (outside the lock:
+    /// an ending worker is waited for).
+    fn keep(&self, exe: &Path, proc: WorkerProc) {
+        if proc.dead.is_some() {
+            return;
+        }
+        let refused = {
+            let mut idle = self.idle.lock().unwrap_or_else(|p| p.into_inner());
+            if idle.len() < Self::KEEP {
+                idle.push((exe.to_path_buf(), proc));
+                None
+            } else {
+                Some(proc)
+            }
+        };
+        drop(refused);
+    }
 }
 
 #[derive(Debug, Default)]
@@ -397,15 +479,27 @@ impl WorkerReader {
 
     /// Starts `exe __read-worker path layout` and reads what it says about the file. `keep`:
     /// that worker stays for the reads to come; otherwise it goes at once.
-    pub fn spawn(exe: &Path, path: &Path, layout: &Layout, keep: bool) -> Result<Self> {
+    pub fn spawn(
+        exe: &Path,
+        path: &Path,
+        layout: &Layout,
+        keep: bool,
+        pool: Option<Arc<WorkerPool>>,
+    ) -> Result<Self> {
         let layout_json = serde_json::to_string(layout).expect("a layout serializes");
-        let (proc, meta, rpm) =
-            start_worker(exe, path, &layout_json).map_err(|e| Error::archive(path, e))?;
+        let (proc, meta, rpm) = start_worker(exe, path, &layout_json, pool.as_deref())
+            .map_err(|e| Error::archive(path, e))?;
         let raw_file = meta
             .raw_reads
             .then(|| std::fs::File::open(path).ok())
             .flatten();
-        Ok(WorkerReader {
+        // The worker that read the metadata stays for the reads to come, or goes at once.
+        let (kept, spare) = if keep {
+            (Some(proc), None)
+        } else {
+            (None, Some(proc))
+        };
+        let reader = WorkerReader {
             path: path.to_path_buf(),
             exe: exe.to_path_buf(),
             layout_json,
@@ -414,10 +508,20 @@ impl WorkerReader {
             raw_file,
             blocks: Arc::default(),
             live: Mutex::new(Live {
-                proc: keep.then_some(proc),
+                proc: kept,
                 ..Live::default()
             }),
-        })
+            pool,
+        };
+        reader.let_go(spare);
+        Ok(reader)
+    }
+
+    /// A worker this file no longer needs: back to the pool, or it ends.
+    fn let_go(&self, proc: Option<WorkerProc>) {
+        if let (Some(pool), Some(proc)) = (&self.pool, proc) {
+            pool.keep(&self.exe, proc);
+        }
     }
 
     fn read_block(&self, start: usize, count: usize) -> Result<Vec<Samples>> {
@@ -566,7 +670,12 @@ impl WorkerReader {
             return Err(self.err(why.clone()));
         }
         if live.proc.is_none() {
-            match start_worker(&self.exe, &self.path, &self.layout_json) {
+            match start_worker(
+                &self.exe,
+                &self.path,
+                &self.layout_json,
+                self.pool.as_deref(),
+            ) {
                 Ok((_, meta, _)) if (meta.n_records, meta.n_samples) != (n, m) => {
                     let why = "the file changed while it was being read".to_string();
                     live.dead = Some(why.clone());
@@ -598,18 +707,39 @@ impl WorkerReader {
             live.crashes = 0;
         }
         if live.dead.is_none() && last {
-            live.proc = None;
+            let proc = live.proc.take();
+            self.let_go(proc);
         }
         answer.map_err(|reason| self.err(reason))
     }
 }
 
-/// Starts a worker on `path` and reads its speeds and metadata.
+/// A worker on `path`, with its speeds and metadata: one from `pool`, asked to open the file
+/// (request `O`), or a fresh one.
 fn start_worker(
     exe: &Path,
     path: &Path,
     layout_json: &str,
+    pool: Option<&WorkerPool>,
 ) -> std::result::Result<(WorkerProc, WorkerMeta, Vec<f64>), String> {
+    if let (Some(pool), Some(name)) = (pool, path.to_str()) {
+        if let Some(mut proc) = pool.take(exe) {
+            match proc.open(name, layout_json) {
+                Ok((meta, rpm)) => return Ok((proc, meta, rpm)),
+                // The file's own fault: the worker serves the next one.
+                Err(why) if proc.dead.is_none() => {
+                    pool.keep(exe, proc);
+                    return Err(why);
+                }
+                // A hang would only hang again, after another whole timeout.
+                Err(why) if proc.watchdog.fired() => return Err(why),
+                // It crashed (on this file, or from one before it): a fresh one tries.
+                Err(_) => {}
+            }
+        }
+        pool.started
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
     let scratch = scratch_file();
     let mut command = Command::new(exe);
     command.arg(WORKER_SUBCOMMAND).arg(path).arg(layout_json);
@@ -657,15 +787,7 @@ fn start_worker(
     // The worker has opened the scratch file before its first frame: its name can go, so
     // nothing is left in /dev/shm whatever becomes of either process.
     proc.scratch = scratch.and_then(|s| s.reopen().ok()).map(ScratchPool::new);
-    let meta: WorkerMeta = serde_json::from_slice(&proc.expect_frame(b'M', MAX_META_BYTES)?)
-        .map_err(|e| format!("the reader process sent bad metadata: {e}"))?;
-    if meta.has_rpm && rpm.len() != meta.n_records {
-        return Err(format!(
-            "the reader process sent {} speeds for {} records",
-            rpm.len(),
-            meta.n_records
-        ));
-    }
+    let meta = proc.opened(&rpm)?;
     Ok((proc, meta, rpm))
 }
 
@@ -817,6 +939,36 @@ fn widen_pipe(pipe: &ChildStdout) {
 }
 
 impl WorkerProc {
+    /// Asks a kept worker to serve `path` (with `layout_json`) from now on: its speeds and
+    /// metadata, as a fresh worker sends them.
+    fn open(
+        &mut self,
+        path: &str,
+        layout_json: &str,
+    ) -> std::result::Result<(WorkerMeta, Vec<f64>), String> {
+        let names = [path.as_bytes(), layout_json.as_bytes()].concat();
+        let (p, l) = (path.len() as u64, layout_json.len() as u64);
+        let len = self.request(b'O', p, l, &names, b'P', MAX_META_BYTES)?;
+        let mut rpm = vec![0u8; len as usize];
+        self.payload(&mut rpm)?;
+        let rpm = f64s(&rpm);
+        Ok((self.opened(&rpm)?, rpm))
+    }
+
+    /// The metadata frame that follows the speeds of a file opened, checked against them.
+    fn opened(&mut self, rpm: &[f64]) -> std::result::Result<WorkerMeta, String> {
+        let meta: WorkerMeta = serde_json::from_slice(&self.expect_frame(b'M', MAX_META_BYTES)?)
+            .map_err(|e| format!("the reader process sent bad metadata: {e}"))?;
+        if meta.has_rpm && rpm.len() != meta.n_records {
+            return Err(format!(
+                "the reader process sent {} speeds for {} records",
+                rpm.len(),
+                meta.n_records
+            ));
+        }
+        Ok(meta)
+    }
+
     /// Sends a request of `kind` and reads the head of the `answer` frame (of at most `limit`
     /// bytes) that answers it: its length.
     fn request(
@@ -1079,7 +1231,8 @@ fn crash() -> ! {
 }
 
 /// The worker's side: opens `path`, sends the metadata, then answers requests from `input`
-/// until it closes. Returns Err only when the parent went away.
+/// until it closes; a request `O` names the next file to serve instead. Returns Err only when
+/// the parent went away.
 pub fn serve(
     path: &Path,
     layout_json: &str,
@@ -1094,6 +1247,24 @@ pub fn serve(
         Some(p) => Some(std::fs::OpenOptions::new().read(true).write(true).open(p)?),
         None => None,
     };
+    let mut file = (path.to_path_buf(), layout_json.to_string());
+    while let Some(next) = serve_file(&file.0, &file.1, scratch.as_ref(), input, output)? {
+        file = next;
+    }
+    Ok(())
+}
+
+/// The longest file name or layout a request `O` may carry.
+const MAX_NAME_BYTES: u64 = 1 << 20;
+
+/// [`serve`] for one file: the next file asked for, or None when the input closed.
+fn serve_file(
+    path: &Path,
+    layout_json: &str,
+    scratch: Option<&std::fs::File>,
+    input: &mut impl Read,
+    output: &mut impl Write,
+) -> std::io::Result<Option<(PathBuf, String)>> {
     let hook = test_hook(CRASH_HOOK_ENV, path);
     let hang = test_hook(HANG_HOOK_ENV, path);
     if hook.contains(&None) {
@@ -1109,7 +1280,17 @@ pub fn serve(
         Ok(r) => r,
         Err(e) => {
             write_frame(output, b'P', &[])?;
-            return write_frame(output, b'E', &[reason_of(&e).as_bytes()]);
+            write_frame(output, b'E', &[reason_of(&e).as_bytes()])?;
+            // Ready for another file; anything else is refused.
+            loop {
+                match next_request(input)? {
+                    Request::End => return Ok(None),
+                    Request::Open(next) => return Ok(Some(next)),
+                    Request::Records { .. } => {
+                        write_frame(output, b'E', &[b"no file is open"])?;
+                    }
+                }
+            }
         }
     };
     let rpm = reader.input_rpm();
@@ -1132,23 +1313,19 @@ pub fn serve(
     };
     let json = serde_json::to_vec(&meta).expect("metadata serializes");
     write_frame(output, b'M', &[&json])?;
-    let mut req = [0u8; 17];
     let mut regions = WorkerRegions::default();
     loop {
-        match input.read_exact(&mut req) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
-            Err(e) => return Err(e),
-        }
-        let start = u64::from_le_bytes(req[1..9].try_into().unwrap());
-        let count = u64::from_le_bytes(req[9..].try_into().unwrap());
-        // `W` carries the offset in the scratch file to read the records into.
-        let mut offset = [0u8; 8];
-        if req[0] == b'W' {
-            input.read_exact(&mut offset)?;
-        }
-        let offset = u64::from_le_bytes(offset);
-        if req[0] == b'U' {
+        let (kind, start, count, offset) = match next_request(input)? {
+            Request::End => return Ok(None),
+            Request::Open(next) => return Ok(Some(next)),
+            Request::Records {
+                kind,
+                start,
+                count,
+                offset,
+            } => (kind, start, count, offset),
+        };
+        if kind == b'U' {
             match reader.unwritten(start as usize, count as usize) {
                 Ok(list) => {
                     let json = serde_json::to_vec(&list).expect("a list serializes");
@@ -1169,7 +1346,7 @@ pub fn serve(
         if asked(&hang) {
             hang_forever();
         }
-        if req[0] == b'A' {
+        if kind == b'A' {
             let offsets = reader
                 .raw_offsets(start as usize, count as usize)
                 .filter(|o| o.len() as u64 == count)
@@ -1177,8 +1354,8 @@ pub fn serve(
             write_frame(output, b'A', &[&u64_bytes(&offsets)])?;
             continue;
         }
-        if req[0] == b'W' {
-            let Some(file) = scratch.as_ref() else {
+        if kind == b'W' {
+            let Some(file) = scratch else {
                 write_frame(
                     output,
                     b'E',
@@ -1245,6 +1422,62 @@ fn le_bytes(row: SampleSlice<'_>) -> std::borrow::Cow<'_, [u8]> {
             .flat_map(|v| v.to_le_bytes())
             .collect::<Vec<u8>>()
             .into(),
+    }
+}
+
+/// A request from the parent, as [`next_request`] reads it.
+enum Request {
+    /// The input closed: the parent is done.
+    End,
+    /// Serve this file (and layout, as JSON) from now on.
+    Open((PathBuf, String)),
+    /// Records `start..start+count`: `R` rows, `W` into the scratch file at `offset`, `A`
+    /// their places in the file, `U` those not stored.
+    Records {
+        kind: u8,
+        start: u64,
+        count: u64,
+        offset: u64,
+    },
+}
+
+fn next_request(input: &mut impl Read) -> std::io::Result<Request> {
+    let mut req = [0u8; 17];
+    match input.read_exact(&mut req) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(Request::End),
+        Err(e) => return Err(e),
+    }
+    let start = u64::from_le_bytes(req[1..9].try_into().expect("8 bytes"));
+    let count = u64::from_le_bytes(req[9..].try_into().expect("8 bytes"));
+    let bad = |what: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, what.to_string());
+    match req[0] {
+        b'O' => {
+            if start > MAX_NAME_BYTES || count > MAX_NAME_BYTES {
+                return Err(bad("a file name or layout too long to be real"));
+            }
+            let mut names = vec![0u8; (start + count) as usize];
+            input.read_exact(&mut names)?;
+            let layout = names.split_off(start as usize);
+            let (Ok(path), Ok(layout)) = (String::from_utf8(names), String::from_utf8(layout))
+            else {
+                return Err(bad("a file name or layout that is not UTF-8"));
+            };
+            Ok(Request::Open((PathBuf::from(path), layout)))
+        }
+        kind => {
+            // `W` carries the offset in the scratch file to read the records into.
+            let mut offset = [0u8; 8];
+            if kind == b'W' {
+                input.read_exact(&mut offset)?;
+            }
+            Ok(Request::Records {
+                kind,
+                start,
+                count,
+                offset: u64::from_le_bytes(offset),
+            })
+        }
     }
 }
 

@@ -8,7 +8,7 @@ use crate::backend::cpu::{diagnosed_spectrum, record_alr};
 use crate::backend::{Backend, RawRecord, RecordMeasures, SampleSlice};
 use crate::error::{Error, Result};
 use crate::fleet::archive::Layout;
-use crate::fleet::ingest::Reader;
+use crate::fleet::ingest::{Reader, WorkerPool};
 use crate::fleet::record::{Baseline, Diagnosis, RecordOutcome};
 use crate::fleet::samples::Samples;
 use crate::method::alarm::{alarms, Alarms, HealthySpread};
@@ -40,6 +40,9 @@ pub struct SourceOptions {
     /// which answers [`crate::fleet::ingest::WORKER_SUBCOMMAND`]), so that a crash of the HDF5
     /// library costs one file, not the run. None: read in this process.
     pub isolation: Option<PathBuf>,
+    /// With `isolation`: workers done with one file open the next from this pool instead of
+    /// ending (see [`crate::fleet::ingest::WorkerPool`]). None: a worker per file.
+    pub workers: Option<std::sync::Arc<WorkerPool>>,
 }
 
 /// Bytes of samples read at a time by default, so memory follows the record length: a chunk
@@ -78,7 +81,13 @@ impl Source {
             Some(mat) if crate::fleet::archive::is_mat_file(path) => mat,
             _ => &options.layout,
         };
-        let reader = Reader::open_with(path, layout, options.isolation.as_deref(), to_read)?;
+        let reader = Reader::open_with(
+            path,
+            layout,
+            options.isolation.as_deref(),
+            to_read,
+            options.workers.as_ref(),
+        )?;
         if reader.n_records() == 0 {
             return Err(Error::archive(
                 path,
