@@ -1010,6 +1010,7 @@ mod tests {
     /// A file that shrinks while its records are mapped costs the records of that chunk, each
     /// with the reason, and not the process: the reads that fault find zeros.
     #[test]
+    #[cfg(target_os = "linux")]
     fn records_of_a_file_that_shrinks_while_they_are_read_fail_with_the_reason() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("fleet.h5");

@@ -9,6 +9,7 @@
 //! and a mark on the mapping; the records read from a marked mapping are then reported as
 //! failed ([`MappedRecords::intact`]), and the run goes on. A fault anywhere else goes to the
 //! handler that was there before (Rust's own, which reports stack overflows) or to the default.
+//! Linux only; elsewhere the records are read into buffers.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -55,7 +56,7 @@ pub(crate) fn map_records(
     record_bytes: u64,
     align: usize,
 ) -> Option<(Arc<MappedRecords>, Vec<usize>)> {
-    if !cfg!(unix)
+    if !cfg!(target_os = "linux")
         || NOT_HERE.load(Ordering::Relaxed)
         || std::env::var_os(MAPPED_READS_ENV).is_some_and(|v| v == "0")
     {
@@ -176,7 +177,7 @@ impl Drop for Guard {
     }
 }
 
-#[cfg(unix)]
+#[cfg(target_os = "linux")]
 mod handler {
     use super::*;
 
@@ -263,17 +264,17 @@ mod handler {
     }
 }
 
-#[cfg(unix)]
+#[cfg(target_os = "linux")]
 fn install_handler() -> bool {
     handler::install()
 }
 
-#[cfg(not(unix))]
+#[cfg(not(target_os = "linux"))]
 fn install_handler() -> bool {
     false
 }
 
-#[cfg(test)]
+#[cfg(all(test, target_os = "linux"))]
 mod tests {
     use super::*;
     use std::io::Write;
