@@ -388,6 +388,27 @@ fn a_sun_fault_seen_strongly_on_a_few_envelope_orders_is_found() {
     }
 }
 
+/// 72/36/18 P6 behind a half window (seed 10, 4 records a case): no hypothesis has an
+/// exclusive comb line, and the sun's envelope orders (12k) all lie on the ring's (6k), so
+/// the sun's envelope score is its orders' change less the ring's own. Large ring faults move
+/// the ring's own orders to 2-3.5 times their alarm and leave the sun's net score at 0, yet
+/// the comb's shared lines alone fit the sun as well or better, and one was named sun, others
+/// "ring or sun". The envelope now rules out such a sun (`indicator::ruled_out_by_envelope`):
+/// the large ring faults are named ring, and no fault gets a wrong name.
+#[test]
+fn large_ring_faults_whose_own_envelope_orders_moved_are_not_named_sun() {
+    let (geometry, dir) = synthesized("72/36/18 P6 weak", 10, 4, 2);
+    let rows = diagnose(dir.path());
+    let v = verdicts(geometry.name, &rows);
+    assert!(v.wrong.is_empty(), "{:?}", v.wrong);
+    let large: Vec<&Value> = rows.iter().filter(|r| r["label"] == "ring:large").collect();
+    assert_eq!(large.len(), 4);
+    for r in large {
+        assert_eq!(r["location"], "ring", "{r}");
+        assert_eq!(r["envelope"]["sun"].as_f64(), Some(0.0), "{r}");
+    }
+}
+
 /// The paper's rig on seed 13: the planet's envelope alarm is learnt at 0.32 from three
 /// baseline records, and healthy records read the planet's envelope orders over it while
 /// their ALR stays under its alarm: three on 2 orders at 1.1-1.8 times, one on 3 orders at

@@ -17,8 +17,8 @@ use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
     name_corroborated, name_strong_silent, observed_change, pattern_fit, place_among_shared,
-    place_beside_unjudged, place_by_magnitude_fit, signed_amplitude, Alr, Basis, Decision,
-    Evidence, Fit, PatternLine,
+    place_beside_unjudged, place_by_magnitude_fit, ruled_out_by_envelope, signed_amplitude, Alr,
+    Basis, Decision, Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;
@@ -660,7 +660,23 @@ pub(crate) fn judge(
         .iter()
         .filter(|f| plan.combs[f.index()].lines.is_empty())
         .fold(0u8, |m, f| m | (1 << f.index()));
-    let among_shared = place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms);
+    // Hypotheses with no envelope order of their own are scored net of their partners'.
+    let net_of_partners = Fault::ALL
+        .iter()
+        .filter(|f| {
+            let own = plan.envelope.orders.iter().filter(|o| o.fault == **f);
+            own.clone().next().is_some() && own.into_iter().all(|o| o.is_shared())
+        })
+        .fold(0u8, |m, f| m | (1 << f.index()));
+    let ruled_out = ruled_out_by_envelope(
+        &decision,
+        &envelope,
+        net_of_partners,
+        alarms,
+        plan.config.envelope.thresholds.min_lines,
+    );
+    let among_shared =
+        place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms, ruled_out);
     let residuals = fit.map(|f| f.residual);
     let by_fit = place_by_magnitude_fit(among_shared, &residuals);
     let location = place_beside_unjudged(

@@ -569,12 +569,16 @@ impl Location {
 /// alarm, fit the record: one is named; two are reported as "F or G", the honest answer where
 /// the geometry cannot tell them apart; of three, the two that leave the least. A decision
 /// both witnesses agree on, or on a hypothesis with exclusive lines, stands.
+///
+/// Hypotheses in `ruled_out` (bit `Fault::index()`, see [`ruled_out_by_envelope`]) are not
+/// named, though the least is still taken over all.
 pub fn place_among_shared(
     decision: &Decision,
     fit: &[Fit; 3],
     no_exclusive: u8,
     thresholds: &Thresholds,
     alarms: &Alarms,
+    ruled_out: u8,
 ) -> Location {
     let Some(f) = decision.location.fault() else {
         return decision.location;
@@ -590,6 +594,7 @@ pub fn place_among_shared(
     let least = shared.iter().map(unexplained).fold(f64::INFINITY, f64::min);
     let mut fitting: Vec<Fault> = shared
         .into_iter()
+        .filter(|h| ruled_out & (1 << h.index()) == 0)
         .filter(|h| unexplained(h) - least < thresholds.alarm)
         .filter(|h| fit[h.index()].explained.value >= alarms.alr[h.index()])
         .collect();
@@ -599,6 +604,50 @@ pub fn place_among_shared(
         [one] => one.into(),
         [a, b, ..] => Location::either(a, b),
     }
+}
+
+/// How many times its alarm the envelope's verdict must stand to rule others out
+/// ([`ruled_out_by_envelope`]). The large ring faults of 72/36/18 P6 it separates stand 2 to
+/// 3.5 times; a moderate planet fault of 80/40/20 P3 (its ALR just under the alarm) read the
+/// ring's orders at 1.16 times, and ruling the sun out named it ring, not "ring or sun".
+pub const ENVELOPE_RULES_OUT: f64 = 1.5;
+
+/// The hypotheses the envelope rules out beside the fault it named (bits `Fault::index()`),
+/// for [`place_among_shared`]. A hypothesis with no envelope order of its own is scored on its
+/// shared orders less the named one's own orders ([`crate::method::envelope`], step 4; bit in
+/// `net_of_partners`): when that score, on at least `min_lines` orders, stays under its
+/// alarm while the named fault has orders of its own, the named fault's own orders moved as
+/// much as the shared ones, which a fault of the other does not do. On 72/36/18 P6 a large ring fault read envelope ring 2.3 times its
+/// alarm and sun 0; the comb's shared lines alone (sun leaving nothing unexplained, the ring
+/// 0.27) named it sun. A low score on a hypothesis's own orders rules nothing out: on
+/// 80/40/20 P3 ring faults that modulate mostly at the sun's (shared) orders read ring 0.2
+/// and sun 0.8.
+pub fn ruled_out_by_envelope(
+    decision: &Decision,
+    envelope: &[Alr; 3],
+    net_of_partners: u8,
+    alarms: &Alarms,
+    min_lines: usize,
+) -> u8 {
+    let Some(f) = decision.location.fault() else {
+        return 0;
+    };
+    // Only a fault named on orders of its own tells: one scored net of its partners is
+    // itself a difference of the same orders.
+    if decision.evidence != Witness::Envelope
+        || net_of_partners & (1 << f.index()) != 0
+        || decision.margin < ENVELOPE_RULES_OUT
+    {
+        return 0;
+    }
+    Fault::ALL
+        .iter()
+        .filter(|h| **h != f && net_of_partners & (1 << h.index()) != 0)
+        .filter(|h| {
+            let e = envelope[h.index()];
+            e.lines >= min_lines && e.value < alarms.envelope[h.index()]
+        })
+        .fold(0, |m, h| m | (1 << h.index()))
 }
 
 /// A residual at most this is a good fit: the hypothesis explains most of the change.
@@ -1917,6 +1966,76 @@ mod tests {
         assert_eq!(named_by(Witness::Alr), Planet);
     }
 
+    /// 72/36/18 P6: the sun's envelope orders all lie on the ring's, so the sun is scored net
+    /// of the ring's own orders. A ring fault named by the envelope on its own orders, well
+    /// past its alarm, rules out a sun whose net score stays under its alarm; the comb's shared
+    /// lines, which fit the sun best, then cannot name it.
+    #[test]
+    fn the_envelope_rules_out_a_hypothesis_its_named_fault_outscored_on_its_own_orders() {
+        let t = Thresholds::default();
+        let alarms = t.fixed_alarms(&EnvelopeThresholds::default());
+        let (ring, sun, planet) = (0b001u8, 0b010u8, 0b100u8);
+        let by = |location, evidence, margin| Decision {
+            location,
+            severity: Severity::Moderate,
+            evidence,
+            agree: true,
+            margin,
+        };
+        let scores = |r: f64, s: f64, p: f64| [r, s, p].map(|value| Alr { value, lines: 4 });
+        let ring_fault = scores(1.96, 0.0, 0.06);
+        let named = by(Location::Ring, Witness::Envelope, 2.3);
+        let out = |d: &Decision, e: &[Alr; 3], net| ruled_out_by_envelope(d, e, net, &alarms, 2);
+        assert_eq!(out(&named, &ring_fault, sun), sun);
+        // Not ruled out: a sun with orders of its own; a net sun over its alarm or on too few
+        // orders; a verdict of the ALR, or both; a ring scored net itself; a weak verdict.
+        assert_eq!(out(&named, &ring_fault, 0), 0);
+        let over = 1.2 * alarms.envelope[Fault::Sun.index()];
+        assert_eq!(out(&named, &scores(1.96, over, 0.06), sun), 0);
+        let few = [
+            ring_fault[0],
+            Alr {
+                value: 0.0,
+                lines: 1,
+            },
+            ring_fault[2],
+        ];
+        assert_eq!(out(&named, &few, sun), 0);
+        assert_eq!(
+            out(&by(Location::Ring, Witness::Alr, 2.3), &ring_fault, sun),
+            0
+        );
+        assert_eq!(
+            out(&by(Location::Ring, Witness::Both, 2.3), &ring_fault, sun),
+            0
+        );
+        assert_eq!(out(&named, &ring_fault, ring | sun), 0);
+        let weak = by(Location::Ring, Witness::Envelope, ENVELOPE_RULES_OUT - 0.01);
+        assert_eq!(out(&weak, &ring_fault, sun), 0);
+        assert_eq!(
+            out(&by(Location::Healthy, Witness::None, 0.5), &ring_fault, sun),
+            0
+        );
+        // The planet net and quiet too: both go.
+        assert_eq!(out(&named, &ring_fault, sun | planet), sun | planet);
+        // Placed among the shared lines: the sun fits best (nothing unexplained), the ring
+        // leaves 0.27; ruled out, the sun is not named, and the envelope's ring stands.
+        let fit: [Fit; 3] = std::array::from_fn(|i| Fit {
+            explained: Alr {
+                value: [1.97, 1.77, 2.07][i],
+                lines: 10,
+            },
+            unexplained: Alr {
+                value: [0.27, 0.0, 0.37][i],
+                lines: 10,
+            },
+            residual: None,
+        });
+        let place = |r| place_among_shared(&named, &fit, 0b111, &t, &alarms, r);
+        assert_eq!(place(0), Location::Sun);
+        assert_eq!(place(sun), Location::Ring);
+    }
+
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
     /// a decision on one witness alone is placed by the fit, or reported between two.
     #[test]
@@ -1947,7 +2066,7 @@ mod tests {
         let env = |l| by(l, Witness::Envelope);
         // A ring fault: the lines only the sun predicts stayed put, so both fit.
         let ring_fault = fit([1.0, 1.0, 0.7], [0.25, 0.25, 0.0]);
-        let at = |d: &Decision, f: &[Fit; 3], m| place_among_shared(d, f, m, &t, &alarms);
+        let at = |d: &Decision, f: &[Fit; 3], m| place_among_shared(d, f, m, &t, &alarms, 0);
         assert_eq!(
             at(&env(Location::Sun), &ring_fault, ring_sun),
             Location::RingOrSun
