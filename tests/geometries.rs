@@ -85,11 +85,12 @@ const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
     (
         "paper-rig 84/28/28 P4",
         &[],
-        "on the long sweep 2 of 42 moderate planet faults: one under the planet's learnt alarm, \
-         one \"ring or sun\" (ring faults are located by the magnitude-pattern fit: Na/Ns = \
-         Na/Np = 3 leaves neither an exclusive line). Until the alarms shrank with the lines a \
-         score rests on, the alarm learnt from healthy planet scores on 6-15 lines (0.6-1.9) \
-         missed 3 more",
+        "on the long sweep 1 of 42 moderate planet faults, under the planet's learnt alarm \
+         (ring faults are located by the magnitude-pattern fit: Na/Ns = Na/Np = 3 leaves \
+         neither an exclusive line). Until the alarms shrank with the lines a score rests on, \
+         the alarm learnt from healthy planet scores on 6-15 lines (0.6-1.9) missed 3 more; \
+         until a hypothesis explaining all of the comb's change was named (seed 7), 1 more \
+         read \"ring or sun\"",
     ),
     (
         "82/38/22 P5 weak high",
@@ -407,6 +408,43 @@ fn large_ring_faults_whose_own_envelope_orders_moved_are_not_named_sun() {
         assert_eq!(r["location"], "ring", "{r}");
         assert_eq!(r["envelope"]["sun"].as_f64(), Some(0.0), "{r}");
     }
+}
+
+/// The paper's rig on seed 7 (2 records a case): a moderate planet fault whose ALR and
+/// envelope scores stand just under their alarms lifts the sun's net envelope score past its
+/// alarm, so the envelope alone names the sun, which has no exclusive comb line. The comb's
+/// fit reads the planet explaining all of the change (0.37, nothing left) and the ring and
+/// the sun explaining less than they leave (0.29-0.32 against 0.39): it read "ring or sun",
+/// and is now named planet (`indicator::FIT_EXPLAINS_ALL`).
+#[test]
+fn a_planet_fault_the_envelope_reads_on_the_suns_orders_is_named_planet() {
+    let (geometry, dir) = synthesized("paper-rig 84/28/28 P4", 7, 2, 2);
+    let rows = diagnose(dir.path());
+    let v = verdicts(geometry.name, &rows);
+    assert!(v.wrong.is_empty(), "{:?}", v.wrong);
+    let planets: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"].as_str().unwrap().starts_with("planet:"))
+        .collect();
+    assert_eq!(planets.len(), 4);
+    for r in &planets {
+        assert_eq!(r["location"], "planet", "{r}");
+    }
+    let f = |v: &Value| v.as_f64().unwrap();
+    let by_envelope: Vec<&&Value> = planets
+        .iter()
+        .filter(|r| r["evidence"] == "envelope")
+        .collect();
+    assert_eq!(by_envelope.len(), 1, "{planets:?}");
+    let r = by_envelope[0];
+    assert!(
+        f(&r["envelope"]["sun"]) > f(&r["envelope_alarm"]["sun"]),
+        "{r}"
+    );
+    assert!(
+        f(&r["envelope"]["planet"]) < f(&r["envelope_alarm"]["planet"]),
+        "{r}"
+    );
 }
 
 /// The paper's rig on seed 13: the planet's envelope alarm is learnt at 0.32 from three

@@ -586,6 +586,9 @@ pub fn place_among_shared(
     if decision.evidence == Witness::Both || no_exclusive & (1 << f.index()) == 0 {
         return decision.location;
     }
+    if let Some(g) = explains_it_all(f, fit, no_exclusive) {
+        return g.into();
+    }
     let unexplained = |h: &Fault| fit[h.index()].unexplained.value;
     let shared: Vec<Fault> = Fault::ALL
         .into_iter()
@@ -604,6 +607,33 @@ pub fn place_among_shared(
         [one] => one.into(),
         [a, b, ..] => Location::either(a, b),
     }
+}
+
+/// A hypothesis leaving at most this unexplained (eq 6 over the comb lines it does not
+/// predict) explains all of the change: those lines stayed where the baseline has them.
+pub const FIT_EXPLAINS_ALL: f64 = 0.05;
+
+/// For [`place_among_shared`]: a hypothesis with exclusive comb lines that explains all of the
+/// comb's change ([`FIT_EXPLAINS_ALL`]), at least as much of it as the named `f` explains,
+/// where `f` (with no exclusive line) leaves more unexplained than it explains. The envelope
+/// named `f` on orders the other's fault reaches: on the paper's rig and on 80/40/20 P3,
+/// moderate planet faults (their ALR and envelope scores just under their alarms) lifted
+/// the ring's or the sun's net envelope score past its alarm, while the fit read the planet
+/// explaining 0.37-0.53 and leaving nothing, the ring and the sun explaining 0.29-0.52 and
+/// leaving 0.39-0.55, and read "ring or sun". Of the sweeps' 2 728 records (seeds 7-16) only
+/// those 4 change; of 1 872 held out (seeds 21-23), 3 more, rig planet faults alike.
+fn explains_it_all(f: Fault, fit: &[Fit; 3], no_exclusive: u8) -> Option<Fault> {
+    let named = &fit[f.index()];
+    if named.unexplained.value <= named.explained.value {
+        return None;
+    }
+    Fault::ALL.into_iter().find(|g| {
+        let other = &fit[g.index()];
+        no_exclusive & (1 << g.index()) == 0
+            && other.explained.lines > 0
+            && other.unexplained.value <= FIT_EXPLAINS_ALL
+            && other.explained.value >= named.explained.value
+    })
 }
 
 /// How many times its alarm the envelope's verdict must stand to rule others out
@@ -2034,6 +2064,65 @@ mod tests {
         let place = |r| place_among_shared(&named, &fit, 0b111, &t, &alarms, r);
         assert_eq!(place(0), Location::Sun);
         assert_eq!(place(sun), Location::Ring);
+    }
+
+    /// The rig: the envelope names the sun (no exclusive comb line) on orders a moderate
+    /// planet fault reached, and the comb's fit reads the planet (exclusive lines) explaining
+    /// all of the change while the sun leaves more than it explains: the planet is named.
+    #[test]
+    fn a_hypothesis_that_explains_all_the_change_is_named_over_one_that_explains_less() {
+        let t = Thresholds::default();
+        let alarms = t.fixed_alarms(&EnvelopeThresholds::default());
+        let fit = |e: [f64; 3], u: [f64; 3]| -> [Fit; 3] {
+            std::array::from_fn(|i| Fit {
+                explained: Alr {
+                    value: e[i],
+                    lines: 20,
+                },
+                unexplained: Alr {
+                    value: u[i],
+                    lines: 20,
+                },
+                residual: None,
+            })
+        };
+        let named = Decision {
+            location: Location::Sun,
+            severity: Severity::Moderate,
+            evidence: Witness::Envelope,
+            agree: true,
+            margin: 1.36,
+        };
+        let ring_sun = 0b011;
+        let at = |f: &[Fit; 3]| place_among_shared(&named, f, ring_sun, &t, &alarms, 0);
+        assert_eq!(
+            at(&fit([0.38, 0.38, 0.42], [0.44, 0.44, 0.0])),
+            Location::Planet
+        );
+        // Not when the sun explains at least what it leaves, the planet leaves some change,
+        // or explains less than the sun.
+        assert_eq!(
+            at(&fit([0.38, 0.45, 0.42], [0.44, 0.44, 0.0])),
+            Location::RingOrSun
+        );
+        assert_eq!(
+            at(&fit([0.38, 0.38, 0.42], [0.44, 0.44, 0.06])),
+            Location::RingOrSun
+        );
+        assert_eq!(
+            at(&fit([0.38, 0.38, 0.30], [0.44, 0.44, 0.0])),
+            Location::RingOrSun
+        );
+        // Nor when both witnesses named the sun.
+        let both = Decision {
+            evidence: Witness::Both,
+            ..named
+        };
+        let f = fit([0.38, 0.38, 0.42], [0.44, 0.44, 0.0]);
+        assert_eq!(
+            place_among_shared(&both, &f, ring_sun, &t, &alarms, 0),
+            Location::Sun
+        );
     }
 
     /// The rig's pattern (ring and sun with no exclusive comb line, the planet with its own):
