@@ -660,13 +660,9 @@ pub(crate) fn judge(
         .iter()
         .filter(|f| plan.combs[f.index()].lines.is_empty())
         .fold(0u8, |m, f| m | (1 << f.index()));
-    // Hypotheses with no envelope order of their own are scored net of their partners'.
     let net_of_partners = Fault::ALL
         .iter()
-        .filter(|f| {
-            let own = plan.envelope.orders.iter().filter(|o| o.fault == **f);
-            own.clone().next().is_some() && own.into_iter().all(|o| o.is_shared())
-        })
+        .filter(|f| plan.envelope.scored_net(**f))
         .fold(0u8, |m, f| m | (1 << f.index()));
     let ruled_out = ruled_out_by_envelope(
         &decision,

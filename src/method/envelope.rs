@@ -303,6 +303,13 @@ impl EnvelopePlan {
         self.bands.len() * self.orders.len()
     }
 
+    /// Whether `fault` has orders and every one is shared: the witness then scores it net of
+    /// its partners' own orders (step 4).
+    pub fn scored_net(&self, fault: Fault) -> bool {
+        let mut own = self.orders.iter().filter(|o| o.fault == fault).peekable();
+        own.peek().is_some() && own.all(|o| o.is_shared())
+    }
+
     /// Orders of `fault` shared with another hypothesis, for the plan's warnings.
     pub fn shared_orders(&self, fault: Fault) -> Vec<(f64, u8)> {
         self.orders

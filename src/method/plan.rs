@@ -667,9 +667,8 @@ impl Plan {
             }
         }
         for f in Fault::ALL {
-            let shared = self.envelope.shared_orders(f);
-            let all = self.envelope.orders.iter().filter(|o| o.fault == f).count();
-            if !shared.is_empty() && shared.len() == all {
+            if self.envelope.scored_net(f) {
+                let shared = self.envelope.shared_orders(f);
                 let partners = shared.iter().fold(0u8, |m, s| m | s.1);
                 let names: Vec<&str> = Fault::ALL
                     .iter()
