@@ -1215,6 +1215,21 @@ pub fn combine_baseline(records: &[&[LineMeasure]]) -> Vec<LineMeasure> {
 mod tests {
     use super::*;
 
+    /// Pattern fits of the three hypotheses: what each explains and leaves, on `lines` each.
+    fn fits(explained: [f64; 3], unexplained: [f64; 3], lines: usize) -> [Fit; 3] {
+        std::array::from_fn(|i| Fit {
+            explained: Alr {
+                value: explained[i],
+                lines,
+            },
+            unexplained: Alr {
+                value: unexplained[i],
+                lines,
+            },
+            residual: None,
+        })
+    }
+
     fn fixed(t: &Thresholds) -> Alarms {
         t.fixed_alarms(&EnvelopeThresholds::default())
     }
@@ -2050,17 +2065,7 @@ mod tests {
         assert_eq!(out(&named, &ring_fault, sun | planet), sun | planet);
         // Placed among the shared lines: the sun fits best (nothing unexplained), the ring
         // leaves 0.27; ruled out, the sun is not named, and the envelope's ring stands.
-        let fit: [Fit; 3] = std::array::from_fn(|i| Fit {
-            explained: Alr {
-                value: [1.97, 1.77, 2.07][i],
-                lines: 10,
-            },
-            unexplained: Alr {
-                value: [0.27, 0.0, 0.37][i],
-                lines: 10,
-            },
-            residual: None,
-        });
+        let fit = fits([1.97, 1.77, 2.07], [0.27, 0.0, 0.37], 10);
         let place = |r| place_among_shared(&named, &fit, 0b111, &t, &alarms, r);
         assert_eq!(place(0), Location::Sun);
         assert_eq!(place(sun), Location::Ring);
@@ -2073,19 +2078,7 @@ mod tests {
     fn a_hypothesis_that_explains_all_the_change_is_named_over_one_that_explains_less() {
         let t = Thresholds::default();
         let alarms = t.fixed_alarms(&EnvelopeThresholds::default());
-        let fit = |e: [f64; 3], u: [f64; 3]| -> [Fit; 3] {
-            std::array::from_fn(|i| Fit {
-                explained: Alr {
-                    value: e[i],
-                    lines: 20,
-                },
-                unexplained: Alr {
-                    value: u[i],
-                    lines: 20,
-                },
-                residual: None,
-            })
-        };
+        let fit = |e, u| fits(e, u, 20);
         let named = Decision {
             location: Location::Sun,
             severity: Severity::Moderate,
@@ -2131,19 +2124,7 @@ mod tests {
     fn a_fault_told_apart_only_by_shared_lines_is_placed_by_the_fit_or_between_two() {
         let t = Thresholds::default();
         let alarms = t.fixed_alarms(&EnvelopeThresholds::default());
-        let fit = |e: [f64; 3], u: [f64; 3]| {
-            std::array::from_fn(|i| Fit {
-                explained: Alr {
-                    value: e[i],
-                    lines: 20,
-                },
-                unexplained: Alr {
-                    value: u[i],
-                    lines: 20,
-                },
-                residual: None,
-            })
-        };
+        let fit = |e, u| fits(e, u, 20);
         let by = |location, evidence| Decision {
             location,
             severity: Severity::Moderate,
