@@ -2088,24 +2088,20 @@ mod tests {
         };
         let ring_sun = 0b011;
         let at = |f: &[Fit; 3]| place_among_shared(&named, f, ring_sun, &t, &alarms, 0);
-        assert_eq!(
-            at(&fit([0.38, 0.38, 0.42], [0.44, 0.44, 0.0])),
-            Location::Planet
-        );
-        // Not when the sun explains at least what it leaves, the planet leaves some change,
-        // or explains less than the sun.
-        assert_eq!(
-            at(&fit([0.38, 0.45, 0.42], [0.44, 0.44, 0.0])),
-            Location::RingOrSun
-        );
-        assert_eq!(
-            at(&fit([0.38, 0.38, 0.42], [0.44, 0.44, 0.06])),
-            Location::RingOrSun
-        );
-        assert_eq!(
-            at(&fit([0.38, 0.38, 0.30], [0.44, 0.44, 0.0])),
-            Location::RingOrSun
-        );
+        // Named planet; not when the sun explains at least what it leaves, the planet leaves
+        // some change, or explains less than the sun.
+        for (explained, unexplained, want) in [
+            ([0.38, 0.38, 0.42], [0.44, 0.44, 0.0], Location::Planet),
+            ([0.38, 0.45, 0.42], [0.44, 0.44, 0.0], Location::RingOrSun),
+            ([0.38, 0.38, 0.42], [0.44, 0.44, 0.06], Location::RingOrSun),
+            ([0.38, 0.38, 0.30], [0.44, 0.44, 0.0], Location::RingOrSun),
+        ] {
+            assert_eq!(
+                at(&fit(explained, unexplained)),
+                want,
+                "{explained:?} {unexplained:?}"
+            );
+        }
         // Nor when both witnesses named the sun.
         let both = Decision {
             evidence: Witness::Both,
