@@ -177,6 +177,15 @@ fn synthesized(
     (geometry, dir)
 }
 
+/// A synthesized fleet's rows, after checking that no fault got a wrong name.
+fn rows_without_wrong_names(name: &str, seed: u64, per_case: usize, healthy: usize) -> Vec<Value> {
+    let (geometry, dir) = synthesized(name, seed, per_case, healthy);
+    let rows = diagnose(dir.path());
+    let v = verdicts(geometry.name, &rows);
+    assert!(v.wrong.is_empty(), "{name}, seed {seed}: {:?}", v.wrong);
+    rows
+}
+
 fn diagnose(dir: &Path) -> Vec<Value> {
     let o = diagnose_paths(&dir.join("fleet.h5"), &dir.join("baseline.h5"), &[]);
     assert_eq!(o.status.code(), Some(0), "diagnose: {}", stderr(&o));
@@ -398,16 +407,34 @@ fn a_sun_fault_seen_strongly_on_a_few_envelope_orders_is_found() {
 /// the large ring faults are named ring, and no fault gets a wrong name.
 #[test]
 fn large_ring_faults_whose_own_envelope_orders_moved_are_not_named_sun() {
-    let (geometry, dir) = synthesized("72/36/18 P6 weak", 10, 4, 2);
-    let rows = diagnose(dir.path());
-    let v = verdicts(geometry.name, &rows);
-    assert!(v.wrong.is_empty(), "{:?}", v.wrong);
+    let rows = rows_without_wrong_names("72/36/18 P6 weak", 10, 4, 2);
     let large: Vec<&Value> = rows.iter().filter(|r| r["label"] == "ring:large").collect();
     assert_eq!(large.len(), 4);
     for r in large {
         assert_eq!(r["location"], "ring", "{r}");
         assert_eq!(r["envelope"]["sun"].as_f64(), Some(0.0), "{r}");
     }
+}
+
+/// 80/40/20 P3 on seed 10 (4 records a case): every fault frequency is a whole carrier order,
+/// and no ring or sun comb line is exclusive. A large ring fault read "sun or planet" from the
+/// envelope (the ring's orders move in healthy records too, so its alarm stands at 1.05), and
+/// the magnitude fit, choosing within that pair, named the sun (residual 0.05 against the
+/// planet's 0.30) while the ring fitted almost as well (0.09). The third hypothesis now
+/// counts where it has no exclusive line (`indicator::place_by_magnitude_fit`): the record
+/// reads "ring or sun", and no fault of the fleet gets a wrong name.
+#[test]
+fn a_ring_fault_the_fit_cannot_tell_from_the_sun_reads_ring_or_sun() {
+    let rows = rows_without_wrong_names("80/40/20 P3", 10, 4, 2);
+    let r = rows
+        .iter()
+        .find(|r| r["id"] == "rec-0009")
+        .expect("record 9");
+    assert_eq!(r["label"], "ring:large", "{r}");
+    assert_eq!(r["location"], "ring or sun", "{r}");
+    let residual = |h: &str| r["fit"][h]["residual"].as_f64().unwrap();
+    assert!(residual("sun") < residual("ring"), "{r}");
+    assert!(residual("ring") < 0.4 * residual("planet"), "{r}");
 }
 
 /// The paper's rig on seed 7 (2 records a case): a moderate planet fault whose ALR and
@@ -418,10 +445,7 @@ fn large_ring_faults_whose_own_envelope_orders_moved_are_not_named_sun() {
 /// and is now named planet (`indicator::FIT_EXPLAINS_ALL`).
 #[test]
 fn a_planet_fault_the_envelope_reads_on_the_suns_orders_is_named_planet() {
-    let (geometry, dir) = synthesized("paper-rig 84/28/28 P4", 7, 2, 2);
-    let rows = diagnose(dir.path());
-    let v = verdicts(geometry.name, &rows);
-    assert!(v.wrong.is_empty(), "{:?}", v.wrong);
+    let rows = rows_without_wrong_names("paper-rig 84/28/28 P4", 7, 2, 2);
     let planets: Vec<&Value> = rows
         .iter()
         .filter(|r| r["label"].as_str().unwrap().starts_with("planet:"))
@@ -483,6 +507,48 @@ fn the_envelope_alone_on_thin_evidence_does_not_alarm_the_healthy_rig() {
     assert!(large.iter().all(|r| r["location"] == "planet"), "{large:?}");
 }
 
+/// Healthy records whose ALR alone reads one hypothesis a little past its learnt alarm, on no
+/// more lines than healthy records keep, with nothing else in the record speaking of a fault
+/// (`indicator::doubt_thin_alarm`): on the paper's rig (seed 15) a healthy record read the
+/// planet's exclusive lines at 1.13 times on 9 lines, on 68/22/23 P5 high (seed 13) one at
+/// 1.38 times on 3 lines, and both were named planet; on seed 32 two read the ring's shared
+/// lines, which the healthy records never assessed, at 1.02-1.12 times its floor alarm. They
+/// read healthy, the faults of the same fleets are still found, and every record keeps its
+/// margin.
+#[test]
+fn a_thin_alr_score_nothing_else_supports_does_not_alarm() {
+    for (name, seed, id, hypothesis) in [
+        ("paper-rig 84/28/28 P4", 15, "rec-0007", "planet"),
+        ("68/22/23 P5 high", 13, "rec-0008", "planet"),
+        ("68/22/23 P5 high", 32, "rec-0001", "ring"),
+    ] {
+        let rows = rows_without_wrong_names(name, seed, 1, 10);
+        let r = rows.iter().find(|r| r["id"] == id).expect(id);
+        let f = |v: &Value| v.as_f64().unwrap();
+        assert_eq!(r["label"], "healthy", "{r}");
+        assert_eq!(r["location"], "healthy", "{r}");
+        // The case: the hypothesis's score past its alarm, the margin reported.
+        assert!(
+            f(&r["score"][hypothesis]) > f(&r["alarm"][hypothesis]),
+            "{r}"
+        );
+        assert!(f(&r["margin"]) > 1.0 && f(&r["margin"]) < 1.5, "{r}");
+        for other in rows.iter().filter(|r| r["label"] == "healthy") {
+            assert_eq!(other["location"], "healthy", "{name} {other}");
+        }
+        let large: Vec<&Value> = rows
+            .iter()
+            .filter(|r| r["label"].as_str().unwrap().ends_with(":large"))
+            .collect();
+        assert_eq!(large.len(), 3, "{name}");
+        for r in large {
+            let truth = r["label"].as_str().unwrap().split(':').next().unwrap();
+            let location = r["location"].as_str().unwrap();
+            assert!(location.split(" or ").any(|l| l == truth), "{name} {r}");
+        }
+    }
+}
+
 /// The on-demand table: 3 seeds, 2 records per fault and depth. Prints one line per
 /// geometry (located / records, the wrong verdicts); fails where a geometry outside
 /// [`KNOWN_FAILURES`] names a wrong hypothesis or raises a false alarm.
@@ -520,11 +586,9 @@ fn geometry_table_over_three_seeds() {
 
 /// Geometries whose healthy records raise alarms on the healthy sweep's seeds, with the count
 /// of 30 and why.
-const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[(
-    "68/22/23 P5 high",
-    1,
-    "one healthy record's planet ALR over its learnt alarm",
-)];
+/// None since `indicator::doubt_thin_alarm`: 68/22/23 P5 high raised one (seed 13, the
+/// planet's ALR at 1.38 times its learnt alarm on 3 lines).
+const KNOWN_FALSE_ALARMS: &[(&str, usize, &str)] = &[];
 
 /// False alarms on more healthy records than the table's two per seed: 10 per seed on 3 other
 /// seeds (and one record per fault at depth 0.2, which is not judged here). Prints the count

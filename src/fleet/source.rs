@@ -15,10 +15,10 @@ use crate::method::alarm::{alarms, Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
-    alr_term, combine_baseline, combine_witnesses, decide, evidence, grade, magnitude_fit,
-    name_corroborated, name_strong_silent, observed_change, pattern_fit, place_among_shared,
-    place_beside_unjudged, place_by_magnitude_fit, ruled_out_by_envelope, signed_amplitude, Alr,
-    Basis, Decision, Evidence, Fit, PatternLine,
+    alr_term, combine_baseline, combine_witnesses, decide, doubt_thin_alarm, evidence, grade,
+    magnitude_fit, name_corroborated, name_strong_silent, observed_change, pattern_fit,
+    place_among_shared, place_beside_unjudged, place_by_magnitude_fit, ruled_out_by_envelope,
+    signed_amplitude, Alr, Basis, Decision, Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;
@@ -650,10 +650,16 @@ pub(crate) fn judge(
         alarms,
         thresholds,
     );
-    let decision = name_strong_silent(
-        &corroborated,
+    let decision = doubt_thin_alarm(
+        &name_strong_silent(
+            &corroborated,
+            &envelope,
+            &plan.config.envelope.thresholds,
+            alarms,
+        ),
+        &evidence,
         &envelope,
-        &plan.config.envelope.thresholds,
+        &fit.map(|f| f.residual),
         alarms,
     );
     let no_exclusive = Fault::ALL
@@ -674,7 +680,7 @@ pub(crate) fn judge(
     let among_shared =
         place_among_shared(&decision, &fit, no_exclusive, thresholds, alarms, ruled_out);
     let residuals = fit.map(|f| f.residual);
-    let by_fit = place_by_magnitude_fit(among_shared, &residuals);
+    let by_fit = place_by_magnitude_fit(among_shared, &residuals, no_exclusive);
     let location = place_beside_unjudged(
         &Decision {
             location: by_fit,

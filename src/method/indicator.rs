@@ -699,7 +699,11 @@ pub const FIT_OUT_SEPARATION: f64 = 0.5;
 ///
 /// - between two, the one that fits best is named when it fits well ([`FIT_GOOD`]) and its
 ///   residual is at most [`FIT_PAIR_SEPARATION`] of the other's (the shared lines' sizes of
-///   change tell them apart where their frequencies do not);
+///   change tell them apart where their frequencies do not), and of the third's where the
+///   third has no exclusive comb line (bit in `no_exclusive`); a third with none that fits
+///   well but not that far worse takes the other's place beside it. On 80/40/20 P3 a large
+///   ring fault read "sun or planet" from the envelope, whose ring orders move in healthy
+///   records too; the fit read sun 0.05, ring 0.09 and planet 0.30, and named sun;
 /// - a single name the fit explains best stands;
 /// - a hypothesis explained almost entirely ([`FIT_OVERRIDE`]), far better than the named one
 ///   ([`FIT_OVERRIDE_SEPARATION`]) and than the third ([`FIT_OUT_SEPARATION`]) is named
@@ -707,7 +711,11 @@ pub const FIT_OUT_SEPARATION: f64 = 0.5;
 /// - a name that fits worst, where both others fit well and far better
 ///   ([`FIT_OUT_SEPARATION`]), gives way to those two, between two: a wrong name is worse than
 ///   an honest "ring or sun".
-pub fn place_by_magnitude_fit(location: Location, residuals: &[Option<f64>; 3]) -> Location {
+pub fn place_by_magnitude_fit(
+    location: Location,
+    residuals: &[Option<f64>; 3],
+    no_exclusive: u8,
+) -> Location {
     let Some(r) = residuals.iter().copied().collect::<Option<Vec<f64>>>() else {
         return location;
     };
@@ -724,7 +732,15 @@ pub fn place_by_magnitude_fit(location: Location, residuals: &[Option<f64>; 3]) 
             let other = if b1 == a { b } else { a };
             if (b1 == a || b1 == b) && r[b1] <= FIT_GOOD && r[b1] <= FIT_PAIR_SEPARATION * r[other]
             {
-                Fault::ALL[b1].into()
+                let third = 3 - a - b;
+                let unseparated = no_exclusive & (1 << third) != 0
+                    && r[third] <= FIT_GOOD
+                    && r[b1] > FIT_PAIR_SEPARATION * r[third];
+                if unseparated {
+                    Location::either(Fault::ALL[b1], Fault::ALL[third])
+                } else {
+                    Fault::ALL[b1].into()
+                }
             } else {
                 location
             }
@@ -859,6 +875,65 @@ pub fn name_corroborated(
         agree: true,
         margin: (value / alarms.alr[g].max(1e-12))
             .min(envelope[g].value / alarms.envelope[g].max(1e-12)),
+    }
+}
+
+/// An ALR verdict under this many times its alarm is held to [`doubt_thin_alarm`].
+pub const THIN_ALARM_MARGIN: f64 = 1.5;
+/// ...when its score rests on at most this many times the lines the healthy records' scores
+/// rested on.
+pub const THIN_ALARM_LINES: usize = 2;
+
+/// A fault the ALR alone names, barely, on no more lines than healthy records keep, that
+/// nothing else supports (issue #16). A learnt alarm comes from a few baseline records, and a
+/// healthy record under test sometimes reads past it: on the paper's rig (seed 15) a healthy
+/// record read the planet's 9 exclusive lines at 1.13 times the alarm learnt from 3 records,
+/// and on 68/22/23 P5 (seed 13) one read 3 lines at 1.38 times. A real fault lifts many
+/// lines above the floor (a planet fault of the rig 60-100, where healthy records keep 6-15),
+/// moves its envelope orders, or moves its lines in the pattern eqs 1-5 predict. A verdict
+/// of the ALR alone on hypothesis F is read healthy when it stands under
+/// [`THIN_ALARM_MARGIN`] times F's learnt alarm, F's score rests on at most
+/// [`THIN_ALARM_LINES`] times the lines the healthy records' scores of F rested on (where the
+/// healthy records never assessed F, its alarm is the floor, itself a guess, and any count
+/// will do: on 68/22/23 P5, seed 32, five healthy records read the ring's 7 shared lines at
+/// 1.02-1.42 times that floor), and nothing else in the record speaks of a fault: every envelope score stays under its alarm and no hypothesis's
+/// magnitude fit is good ([`FIT_GOOD`]). (A large ring fault of the rig read planet at 1.25
+/// times on 13 lines, but the ring's pattern fitted at 0.04 and the sun's envelope stood at
+/// 6.7 times: the fit then names the ring.) The margin is kept, so the report shows how far
+/// past its alarm the score stood.
+pub fn doubt_thin_alarm(
+    decision: &Decision,
+    ev: &[Evidence; 3],
+    envelope: &[Alr; 3],
+    residuals: &[Option<f64>; 3],
+    alarms: &Alarms,
+) -> Decision {
+    let Some(f) = decision
+        .location
+        .fault()
+        .filter(|_| decision.location.candidates().count_ones() == 1)
+    else {
+        return *decision;
+    };
+    let i = f.index();
+    let healthy = alarms.alr_healthy_lines[i];
+    // Lines count against the healthy records' where they assessed F; where they never did,
+    // F's alarm is the floor, itself a guess.
+    let few_lines = healthy == 0 || ev[i].score_lines() <= THIN_ALARM_LINES * healthy;
+    let thin = decision.evidence == Witness::Alr
+        && alarms.alr_source == crate::method::alarm::AlarmSource::Baseline
+        && decision.margin < THIN_ALARM_MARGIN
+        && few_lines
+        && (0..3).all(|h| envelope[h].value < alarms.envelope[h])
+        && residuals.iter().all(|r| r.is_none_or(|r| r > FIT_GOOD));
+    if !thin {
+        return *decision;
+    }
+    Decision {
+        location: Location::Healthy,
+        severity: Severity::None,
+        evidence: Witness::None,
+        ..*decision
     }
 }
 
@@ -1741,6 +1816,10 @@ mod tests {
             // Between two: the one fitting well and far better is named (the paper's rig).
             (RingOrSun, [s(0.02), s(0.27), s(0.3)], Ring),
             (RingOrSun, [s(0.3), s(0.09), s(0.3)], Sun),
+            // ... and than the third, when the third has no exclusive line (80/40/20 P3):
+            // then the two fitting well.
+            (SunOrPlanet, [s(0.086), s(0.05), s(0.3)], RingOrSun),
+            (SunOrPlanet, [s(0.2), s(0.05), s(0.3)], Sun),
             // Not far enough apart, or neither fitting well: still between two.
             (RingOrSun, [s(0.06), s(0.05), s(0.3)], RingOrSun),
             (RingOrSun, [s(0.3), s(0.9), s(0.9)], RingOrSun),
@@ -1759,11 +1838,111 @@ mod tests {
         ];
         for (location, residuals, want) in cases {
             assert_eq!(
-                place_by_magnitude_fit(location, &residuals),
+                place_by_magnitude_fit(location, &residuals, 0b001),
                 want,
                 "{location:?} {residuals:?}"
             );
         }
+    }
+
+    /// The paper's rig, seed 15: a healthy record read the planet's 9 exclusive lines at 1.13
+    /// times an alarm learnt from 3 records whose scores rested on up to 14 lines, with every
+    /// envelope score under its alarm and no pattern fitting. Each condition, broken alone,
+    /// keeps the name.
+    #[test]
+    fn a_thin_alr_verdict_nothing_else_supports_reads_healthy() {
+        let mut alarms = Alarms {
+            alr: [0.1, 0.1, 0.35],
+            envelope: [0.25, 0.25, 0.78],
+            alr_source: crate::method::alarm::AlarmSource::Baseline,
+            ..Alarms::fixed(0.1, 2, 0.25, 2)
+        };
+        alarms.alr_healthy_lines = [0, 0, 14];
+        let planet = |value: f64, lines: usize| -> [Evidence; 3] {
+            std::array::from_fn(|i| Evidence {
+                exclusive: Alr {
+                    value: if i == 2 { value } else { 0.0 },
+                    lines: if i == 2 { lines } else { 0 },
+                },
+                shared: Alr::default(),
+                attributed: Alr::default(),
+                score: (i == 2).then_some(value),
+                basis: if i == 2 {
+                    Basis::Exclusive
+                } else {
+                    Basis::None
+                },
+                comb_lines: lines,
+            })
+        };
+        let named = |margin: f64, evidence: Witness| Decision {
+            location: Location::Planet,
+            severity: Severity::Moderate,
+            evidence,
+            agree: true,
+            margin,
+        };
+        let quiet = [
+            Alr {
+                value: 0.0,
+                lines: 8,
+            },
+            Alr {
+                value: 0.0,
+                lines: 0,
+            },
+            Alr {
+                value: 0.19,
+                lines: 3,
+            },
+        ];
+        let poor = [Some(0.79), Some(0.81), Some(0.81)];
+        let doubt = |d: &Decision, ev: &[Evidence; 3], env: &[Alr; 3], fit: &[Option<f64>; 3]| {
+            doubt_thin_alarm(d, ev, env, fit, &alarms).location
+        };
+        let ev = planet(0.397, 9);
+        let d = named(1.133, Witness::Alr);
+        assert_eq!(doubt(&d, &ev, &quiet, &poor), Location::Healthy);
+        let kept = doubt_thin_alarm(&d, &ev, &quiet, &poor, &alarms);
+        assert_eq!((kept.severity, kept.margin), (Severity::None, 1.133));
+        // Far enough past the alarm; on many more lines than healthy records keep; seen by
+        // the envelope too; an envelope score past its alarm elsewhere; a pattern that fits.
+        assert_eq!(
+            doubt(&named(1.6, Witness::Alr), &ev, &quiet, &poor),
+            Location::Planet
+        );
+        assert_eq!(
+            doubt(&d, &planet(0.397, 29), &quiet, &poor),
+            Location::Planet
+        );
+        assert_eq!(
+            doubt(&named(1.133, Witness::Both), &ev, &quiet, &poor),
+            Location::Planet
+        );
+        let mut sun_moved = quiet;
+        sun_moved[1] = Alr {
+            value: 1.7,
+            lines: 3,
+        };
+        assert_eq!(doubt(&d, &ev, &sun_moved, &poor), Location::Planet);
+        let ring_fits = [Some(0.04), Some(0.22), Some(0.26)];
+        assert_eq!(doubt(&d, &ev, &quiet, &ring_fits), Location::Planet);
+        // A hypothesis the healthy records never assessed: its alarm is the floor, and any
+        // number of lines is few.
+        let never = Alarms {
+            alr_healthy_lines: [0; 3],
+            ..alarms
+        };
+        let far_more = planet(0.397, 90);
+        let d_never = doubt_thin_alarm(&d, &far_more, &quiet, &poor, &never);
+        assert_eq!(d_never.location, Location::Healthy);
+        // Fixed alarms are the user's: they stand.
+        let fixed = Alarms {
+            alr_source: crate::method::alarm::AlarmSource::Fixed,
+            ..alarms
+        };
+        let d = doubt_thin_alarm(&d, &ev, &quiet, &poor, &fixed);
+        assert_eq!(d.location, Location::Planet);
     }
 
     /// The 82/30/26 P4 pattern when the choice keeps only the 2nd harmonic: the sun's fault
