@@ -81,30 +81,16 @@ const GEOMETRIES: [Geometry; 12] = [
 
 /// Geometries the method does not yet separate, with the wrong verdicts (`label -> location`)
 /// measured on the CI sweep's seed (none where only the long sweep's seeds fail), and why.
-const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[
-    (
-        "paper-rig 84/28/28 P4",
-        &[],
-        "on the long sweep 1 of 42 moderate planet faults, under the planet's learnt alarm \
+const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[(
+    "paper-rig 84/28/28 P4",
+    &[],
+    "on the long sweep 1 of 42 moderate planet faults, under the planet's learnt alarm \
          (ring faults are located by the magnitude-pattern fit: Na/Ns = Na/Np = 3 leaves \
          neither an exclusive line). Until the alarms shrank with the lines a score rests on, \
          the alarm learnt from healthy planet scores on 6-15 lines (0.6-1.9) missed 3 more; \
          until a hypothesis explaining all of the comb's change was named (seed 7), 1 more \
          read \"ring or sun\"",
-    ),
-    (
-        "82/38/22 P5 weak high",
-        &[],
-        "on the long sweep 1 of 42: a large sun fault named ring, its speed found 0.74 % low \
-         (the line at order 250 on the sideband at 248.16, the 4th harmonic's at the floor). \
-         Below the Nyquist frequency only harmonics 3-4 fit (the simulated front end filters \
-         5-7), and with 5 planets the healthy mesh mostly cancels, so a large sun fault's \
-         sidebands stand ten times above the healthy lines the speed search reads. Scored by \
-         the sum of those lines' magnitudes, the search locked onto a sideband (1.3 % high) in \
-         most large sun faults, and every hypothesis's lines then moved (32/42, 8 wrong \
-         names); scored by their log magnitudes, 41/42",
-    ),
-];
+)];
 
 fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize, healthy: usize) {
     let teeth = [
@@ -435,6 +421,38 @@ fn a_ring_fault_the_fit_cannot_tell_from_the_sun_reads_ring_or_sun() {
     let residual = |h: &str| r["fit"][h]["residual"].as_f64().unwrap();
     assert!(residual("sun") < residual("ring"), "{r}");
     assert!(residual("ring") < 0.4 * residual("planet"), "{r}");
+}
+
+/// 82/38/22 P5 behind a weak window, energy at harmonics 3-7, seed 8: the healthy mesh mostly
+/// cancels among the 5 planets, and a large sun fault's sidebands stand ten times over the
+/// healthy lines the speed search reads. Two of them lie 2.16 orders under the lines at 245
+/// and 250, where those fall at a scale 0.74 % low, and the 4th harmonic's line sits at the
+/// floor: scored by the healthy lines alone the speed came out 0.74 % low, every line was
+/// read off its bin, and the fault was named ring. Each hypothesis's strongest fault lines now
+/// score the search too (`plan::speed_fault_lines`): the speed is found within 0.01 % of the
+/// true one and the fault is named sun.
+#[test]
+fn a_large_sun_faults_sidebands_do_not_steer_the_speed() {
+    let (_, dir) = synthesized("82/38/22 P5 weak high", 8, 2, 2);
+    let rows = diagnose(dir.path());
+    let file = hdf5::File::open(dir.path().join("fleet.h5")).unwrap();
+    let truth: Vec<f64> = file.attr("true_rpm").unwrap().read_raw().unwrap();
+    let r = rows
+        .iter()
+        .find(|r| r["id"] == "rec-0008")
+        .expect("record 8");
+    assert_eq!(r["label"], "sun:large", "{r}");
+    let refined = r["refined_rpm"].as_f64().unwrap();
+    assert!(
+        (refined / truth[8] - 1.0).abs() < 1e-4,
+        "{refined} against {}",
+        truth[8]
+    );
+    assert_eq!(r["location"], "sun", "{r}");
+    for (r, t) in rows.iter().zip(&truth) {
+        let refined = r["refined_rpm"].as_f64().unwrap();
+        assert!((refined / t - 1.0).abs() < 1e-3, "{r}");
+    }
 }
 
 /// The paper's rig on seed 7 (2 records a case): a moderate planet fault whose ALR and

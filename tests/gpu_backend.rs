@@ -359,7 +359,14 @@ fn device_speed_refinement_is_the_cpus() {
     let (mut smeared, mut found) = (0, 0);
     for (i, ((spectrum, fc_given, floors), d)) in cases.iter().zip(&dev).enumerate() {
         let floor = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
-        let cpu = refine_carrier_hz(spectrum, &plan.reference_lines, *fc_given, tol, floor);
+        let cpu = refine_carrier_hz(
+            spectrum,
+            &plan.reference_lines,
+            *fc_given,
+            tol,
+            floor,
+            &plan.speed_fault_lines,
+        );
         let cpu_smeared = line_is_smeared(&plan, spectrum, *fc_given);
         assert_eq!(d.speed, cpu, "record {i}: speed");
         assert_eq!(d.smeared, cpu_smeared, "record {i}: smear test");

@@ -99,6 +99,41 @@ impl HarmonicChoice {
     }
 }
 
+/// How many lines of each fault hypothesis score the speed search.
+pub const SPEED_FAULT_LINES: usize = 3;
+
+/// The lines of each fault hypothesis that score the speed search beside the strongest
+/// healthy lines (`spectrum::SpeedSearch`): its [`SPEED_FAULT_LINES`] strongest candidate
+/// lines (those whose predicted magnitude differs from healthy) where no healthy line is,
+/// weighed by the chosen harmonics' measured gains when there is a choice. A healthy record
+/// leaves them at the floor, where they score the same at every speed; a fault's own lines
+/// then vote for the speed at which they stand.
+pub fn speed_fault_lines(
+    templates: &crate::method::model::Templates,
+    choice: Option<&HarmonicChoice>,
+) -> Vec<(f64, f64)> {
+    let healthy: std::collections::HashSet<i64> =
+        templates.healthy.lines.iter().map(|l| l.key).collect();
+    let mut out: Vec<(f64, f64)> = Vec::new();
+    for candidates in &templates.candidates {
+        let mut lines: Vec<(f64, f64)> = candidates
+            .iter()
+            .filter(|l| !healthy.contains(&l.key))
+            .map(|l| {
+                let gain = choice.and_then(|c| c.relative_gain(l.harmonic));
+                (l.order, l.magnitude() * gain.unwrap_or(1.0))
+            })
+            .collect();
+        lines.sort_by(|a, b| b.1.total_cmp(&a.1));
+        for line in lines.into_iter().take(SPEED_FAULT_LINES) {
+            if !out.iter().any(|o| o.0 == line.0) {
+                out.push(line);
+            }
+        }
+    }
+    out
+}
+
 /// Chooses the mesh harmonics from healthy spectra (amplitude spectra as `spectrum` makes
 /// them, carrier near `carrier_hz`, sampled at `sample_rate_hz`): each harmonic j whose
 /// every predicted sideband (the template's span around j·Na, plus the region margin and
@@ -444,6 +479,9 @@ pub struct Plan {
     pub regions: Vec<Region>,
     /// Strongest healthy lines (order, weight), which steer the speed refinement.
     pub reference_lines: Vec<(f64, f64)>,
+    /// Each hypothesis's strongest fault lines, which score the speed search beside the
+    /// reference lines (see [`speed_fault_lines`]).
+    pub speed_fault_lines: Vec<(f64, f64)>,
     /// Ring, sun and planet combs, indexed by `Fault::index()`.
     pub combs: [Comb; 3],
     /// Highest order any band or search may touch.
@@ -600,6 +638,7 @@ impl Plan {
             },
             search: tol + config.tracking.max_variation,
         };
+        let speed_fault_lines = speed_fault_lines(&templates, None);
         let mut plan = Plan {
             track_target,
             gearbox,
@@ -608,6 +647,7 @@ impl Plan {
             nominal,
             resolution_hz,
             regions,
+            speed_fault_lines,
             reference_lines,
             combs,
             max_order,
@@ -641,6 +681,7 @@ impl Plan {
             weighted.retain(|r| r.1 >= 0.1 * top);
             self.reference_lines = weighted;
         }
+        self.speed_fault_lines = speed_fault_lines(&self.templates, Some(&choice));
         self.harmonic_choice = Some(choice);
     }
 
@@ -1101,6 +1142,48 @@ mod tests {
             .reference_lines
             .iter()
             .any(|&(o, w)| o == 420.0 && w == 1.0));
+        // The faults' speed lines follow the measured gains too: the 5th harmonic's.
+        let fifth = |o: f64| (o - 420.0).abs() < 42.0;
+        assert!(plan.speed_fault_lines.iter().all(|&(o, _)| fifth(o)));
+    }
+
+    /// Each hypothesis's strongest fault lines score the speed search: at most
+    /// [`SPEED_FAULT_LINES`] of each, none where a healthy line is, each a line the fault's
+    /// template predicts a change at.
+    #[test]
+    fn speed_fault_lines_are_each_faults_strongest_changed_lines() {
+        let plan = Plan::new(
+            Gearbox::new(GearboxSpec::paper_simulation()).unwrap(),
+            DiagnosisConfig::default(),
+            900.0,
+            0.3,
+        )
+        .unwrap();
+        let lines = &plan.speed_fault_lines;
+        assert!(lines.len() > SPEED_FAULT_LINES && lines.len() <= 3 * SPEED_FAULT_LINES);
+        let healthy = &plan.templates.healthy.lines;
+        for &(o, w) in lines {
+            assert!(w > 0.0);
+            assert!(
+                !healthy.iter().any(|l| l.order == o),
+                "{o} is a healthy line"
+            );
+            assert!(
+                plan.templates
+                    .candidates
+                    .iter()
+                    .flatten()
+                    .any(|l| l.order == o),
+                "{o} is no fault's candidate"
+            );
+        }
+        for candidates in &plan.templates.candidates {
+            let own = lines
+                .iter()
+                .filter(|&&(o, _)| candidates.iter().any(|l| l.order == o))
+                .count();
+            assert!(own >= 1, "a hypothesis without speed lines");
+        }
     }
 
     /// On the paper's rig every ring and sun line coincide in frequency, yet eqs 1-5 predict

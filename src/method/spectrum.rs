@@ -334,28 +334,21 @@ pub struct SpeedEstimate {
 }
 
 /// Refines the carrier speed from the record: first the scale `s` within ±`tolerance` of the
-/// nominal speed at which the strongest reference lines (order, weight) stand out of the
-/// spectrum together ([`SpeedSearch::score`]), then the interpolated peaks of all the
-/// reference lines. Only peaks above `10·floor` (|V| units) count. `None` when no line stands
-/// out.
+/// nominal speed at which the strongest reference lines (order, weight) and the faults' lines
+/// `fault_lines` stand out of the spectrum together ([`SpeedSearch::score`]), then the
+/// interpolated peaks of all the reference lines. Only peaks above `10·floor` (|V| units)
+/// count. `None` when no line stands out.
 pub fn refine_carrier_hz(
     spectrum: &Spectrum,
     reference: &[(f64, f64)],
     nominal_carrier_hz: f64,
     tolerance: f64,
     floor: f64,
+    fault_lines: &[(f64, f64)],
 ) -> Option<SpeedEstimate> {
     let df = spectrum.df;
-    let search = SpeedSearch::new(reference, nominal_carrier_hz, tolerance, df)?;
-    // The product of the clamped magnitudes orders the scales as their log sum does, without a
-    // logarithm per step (at most three lines of at least 1e-30 each: no underflow).
-    let floor = score_floor(floor);
-    let (best_s, _) = (-search.n_steps..=search.n_steps)
-        .map(|i| {
-            let s = search.scale(i);
-            (s, search.fit(spectrum, s, floor))
-        })
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let search = SpeedSearch::new(reference, nominal_carrier_hz, tolerance, df, fault_lines)?;
+    let best_s = search.scale(search.best_step(spectrum, floor));
     let peaks = reference
         .iter()
         .map(|&(o, _)| spectrum.peak_near(search.bin_of(o, best_s), 2));
@@ -363,7 +356,8 @@ pub fn refine_carrier_hz(
 }
 
 /// The coarse search of [`refine_carrier_hz`]: scales `1 + i·step`, |i| ≤ `n_steps`, scored
-/// by the three strongest reference lines.
+/// by the [`SPEED_HEALTHY_LINES`] strongest reference lines and the faults' lines the plan
+/// gives (`Plan::speed_fault_lines`).
 ///
 /// The score is the sum of the lines' log magnitudes, each no lower than the noise floor: the
 /// scale where the lines stand out together. A sum of the magnitudes themselves let one
@@ -371,6 +365,14 @@ pub fn refine_carrier_hz(
 /// beside: a large sun fault on Na=82/Ns=38/P=5, whose healthy mesh mostly cancels, put its
 /// sideband 3.16 orders above the strongest line within the ±1.5 % search, and the
 /// speed came out 1.3 % high for most such records (issue #16).
+///
+/// The faults' lines score too. A fault's lines at the true speed stand where no healthy line
+/// is, and a healthy record leaves them at the floor, where they count the same at every
+/// scale. Scored by the healthy lines alone, a large sun fault of 82/38/22 put two sidebands
+/// 2.16 orders below the lines at 245 and 250, at a scale 0.74 % low, while the 4th
+/// harmonic's line sat at the floor at the true scale: two healthy lines against two
+/// sidebands, and the speed came out 0.74 % low. With each hypothesis's three strongest fault
+/// lines beside them, the sun's own sidebands vote at the true scale.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SpeedSearch {
     pub nominal_carrier_hz: f64,
@@ -378,17 +380,27 @@ pub struct SpeedSearch {
     /// Half a bin at the highest reference line, as a fraction of the speed.
     pub step: f64,
     pub n_steps: i64,
-    /// (order, weight) of the lines that score, strongest first.
+    /// (order, weight) of the lines that score: the strongest reference lines, strongest
+    /// first (`healthy` of them), then the faults' lines.
     pub strongest: Vec<(f64, f64)>,
+    /// How many of `strongest` are reference lines.
+    pub healthy: usize,
 }
 
+/// How many of the strongest reference lines score the speed search.
+pub const SPEED_HEALTHY_LINES: usize = 3;
+/// Steps over which [`SpeedSearch::best_step`] bounds what the faults' lines can add.
+pub const SPEED_BLOCK: usize = 32;
+
 impl SpeedSearch {
-    /// `None` without a reference line of positive order.
+    /// `None` without a reference line of positive order. The steps follow the reference
+    /// lines; `fault_lines` (order, weight) only score.
     pub fn new(
         reference: &[(f64, f64)],
         nominal_carrier_hz: f64,
         tolerance: f64,
         df: f64,
+        fault_lines: &[(f64, f64)],
     ) -> Option<SpeedSearch> {
         let top_order = reference.iter().map(|r| r.0).fold(0.0, f64::max);
         if top_order <= 0.0 {
@@ -397,17 +409,82 @@ impl SpeedSearch {
         // Steps of half a bin at the highest reference line.
         let step = 0.5 * df / (top_order * nominal_carrier_hz);
         let n_steps = (tolerance / step).ceil() as i64;
-        // The coarse search scores the three strongest lines; all lines refine the result.
+        // The coarse search scores the strongest lines; all lines refine the result.
         let mut strongest = reference.to_vec();
         strongest.sort_by(|a, b| b.1.total_cmp(&a.1));
-        strongest.truncate(3);
+        strongest.truncate(SPEED_HEALTHY_LINES);
+        let healthy = strongest.len();
+        strongest.extend(fault_lines.iter().filter(|l| l.0 > 0.0));
         Some(SpeedSearch {
             nominal_carrier_hz,
             df,
             step,
             n_steps,
             strongest,
+            healthy,
         })
+    }
+
+    /// The step of the highest [`SpeedSearch::score`], the last of equal ones: what scoring
+    /// every step gives, with the faults' lines scored only where they could win. The
+    /// reference lines' product is taken at every step (a logarithm per step costs more than
+    /// the rest of the search). Over a block of [`SPEED_BLOCK`] steps, the faults' lines can
+    /// add at most the sum of their largest log magnitudes over the bins they cross there, so
+    /// a step whose reference lines read that much under the best full score cannot reach it.
+    pub fn best_step(&self, spectrum: &Spectrum, floor: f64) -> i64 {
+        let floor = score_floor(floor);
+        let n = self.n_steps;
+        let lead: Vec<f64> = (-n..=n)
+            .map(|i| self.lead_fit(spectrum, self.scale(i), floor))
+            .collect();
+        let Some(top) = (0..lead.len()).max_by(|&a, &b| lead[a].total_cmp(&lead[b])) else {
+            return 0;
+        };
+        let step_of = |index: usize| index as i64 - n;
+        let faults = &self.strongest[self.healthy..];
+        if faults.is_empty() {
+            return step_of(top);
+        }
+        let last_bin = spectrum.magnitude.len().saturating_sub(1);
+        let bounds: Vec<f64> = lead
+            .chunks(SPEED_BLOCK)
+            .enumerate()
+            .map(|(b, block)| {
+                let (first, last) = (b * SPEED_BLOCK, b * SPEED_BLOCK + block.len() - 1);
+                faults
+                    .iter()
+                    .map(|&(o, _)| {
+                        let lo = self.bin_of(o, self.scale(step_of(first)));
+                        let hi = self.bin_of(o, self.scale(step_of(last)));
+                        // |V| interpolated between bins k and k + 1 is at most their larger.
+                        let from = (lo.min(hi).floor().max(0.0) as usize).min(last_bin);
+                        let to = (lo.max(hi).ceil().max(0.0) as usize + 1).min(last_bin);
+                        let most = spectrum.magnitude[from..=to]
+                            .iter()
+                            .cloned()
+                            .fold(0.0, f64::max);
+                        most.max(floor).ln()
+                    })
+                    .sum()
+            })
+            .collect();
+        let at_top = self.score(spectrum, self.scale(step_of(top)), floor);
+        let mut best = (f64::NEG_INFINITY, step_of(top));
+        for (b, block) in lead.chunks(SPEED_BLOCK).enumerate() {
+            // With a margin for the rounding of exp and ln.
+            let threshold = (at_top - bounds[b] - 1e-9).exp();
+            for (k, &fit) in block.iter().enumerate() {
+                if fit < threshold {
+                    continue;
+                }
+                let i = step_of(b * SPEED_BLOCK + k);
+                let score = self.score(spectrum, self.scale(i), floor);
+                if score >= best.0 {
+                    best = (score, i);
+                }
+            }
+        }
+        best.1
     }
 
     /// The speed's scale at step `i`.
@@ -424,12 +501,19 @@ impl SpeedSearch {
     /// interpolated at each line's bin). A line at or under the floor counts the same at
     /// every scale, so it neither helps nor hides the others.
     pub fn score(&self, spectrum: &Spectrum, s: f64, floor: f64) -> f64 {
-        self.fit(spectrum, s, score_floor(floor)).ln()
+        let floor = score_floor(floor);
+        let magnitude = |o: f64| spectrum.magnitude_at(self.bin_of(o, s)).max(floor);
+        self.lead_fit(spectrum, s, floor).ln()
+            + self.strongest[self.healthy..]
+                .iter()
+                .map(|&(o, _)| magnitude(o).ln())
+                .sum::<f64>()
     }
 
-    /// The product of the scoring lines' magnitudes at scale `s`, each at least `floor`.
-    fn fit(&self, spectrum: &Spectrum, s: f64, floor: f64) -> f64 {
-        self.strongest
+    /// The product of the reference lines' magnitudes at scale `s`, each at least `floor`
+    /// (at most [`SPEED_HEALTHY_LINES`] lines of at least 1e-30 each: no underflow).
+    fn lead_fit(&self, spectrum: &Spectrum, s: f64, floor: f64) -> f64 {
+        self.strongest[..self.healthy]
             .iter()
             .map(|&(o, _)| spectrum.magnitude_at(self.bin_of(o, s)).max(floor))
             .product()
@@ -557,8 +641,15 @@ mod tests {
             .collect();
         let a = SpectrumAnalyzer::new(n, fs);
         let s = a.analyze(&sig, n / 2);
-        let est =
-            refine_carrier_hz(&s, &[(100.0, 1.0), (96.0, 0.5)], 15.3 * 1.012, 0.015, 1e-6).unwrap();
+        let est = refine_carrier_hz(
+            &s,
+            &[(100.0, 1.0), (96.0, 0.5)],
+            15.3 * 1.012,
+            0.015,
+            1e-6,
+            &[],
+        )
+        .unwrap();
         assert!(
             (est.carrier_hz / fc_true - 1.0).abs() < 1e-5,
             "{}",
@@ -584,7 +675,7 @@ mod tests {
         }
         let s = SpectrumAnalyzer::new(n, fs).analyze(&sig, n / 2);
         let floor = 0.01;
-        let search = SpeedSearch::new(&reference, fc_true, 0.015, s.df).unwrap();
+        let search = SpeedSearch::new(&reference, fc_true, 0.015, s.df, &[]).unwrap();
         let trap = (245.0 + 3.16) / 245.0;
         // The trap is real: a sum of magnitudes prefers the sideband's scale.
         let linear = |scale: f64| -> f64 {
@@ -596,7 +687,7 @@ mod tests {
         assert!(linear(trap) > 3.0 * linear(1.0));
         assert!(search.score(&s, 1.0, floor) > search.score(&s, trap, floor) + 3.0);
         for given in [fc_true, fc_true * 1.004, fc_true * 0.996] {
-            let est = refine_carrier_hz(&s, &reference, given, 0.015, floor).unwrap();
+            let est = refine_carrier_hz(&s, &reference, given, 0.015, floor, &[]).unwrap();
             assert!(
                 (est.carrier_hz / fc_true - 1.0).abs() < 1e-5,
                 "given {given}: {}",
@@ -606,6 +697,91 @@ mod tests {
         // A noise-free record (floor 0) still scores finitely.
         assert!(search.score(&s, 1.0, 0.0).is_finite());
         assert_eq!(score_floor(f64::NAN), SCORE_FLOOR_MIN);
+    }
+
+    /// Sums of tones (order, amplitude) at carrier `fc`, analysed.
+    fn lines_spectrum(n: usize, fs: f64, fc: f64, lines: &[(f64, f64)]) -> Spectrum {
+        let mut sig = vec![0.0; n];
+        for &(order, amp) in lines {
+            for (s, t) in sig.iter_mut().zip(tone(n, fs, order * fc, amp)) {
+                *s += t;
+            }
+        }
+        SpectrumAnalyzer::new(n, fs).analyze(&sig, n / 2)
+    }
+
+    /// The 82/38/22 P5 trap (a large sun fault, seed 8): the healthy lines at 245 and 250 are
+    /// weak and the 4th harmonic's (330) is at the floor, while the fault's sidebands stand
+    /// ten times higher at 243.20 and 248.16, where 245 and 250 fall at a scale 0.74 % low.
+    /// Scored by the healthy lines alone the speed comes out there; with the fault's lines
+    /// beside them (the sidebands themselves, and one more), at the true speed.
+    #[test]
+    fn a_faults_own_lines_keep_its_sidebands_from_steering_the_speed() {
+        let (n, fs, fc_true) = (1 << 15, 8192.0, 10.0);
+        let reference = [(245.0, 1.0), (250.0, 0.52), (330.0, 0.14)];
+        let trap = 0.99264;
+        let faults = [(245.0 * trap, 10.0), (250.0 * trap, 10.0), (253.1, 5.0)];
+        let s = lines_spectrum(
+            n,
+            fs,
+            fc_true,
+            &[(245.0, 1.0), (250.0, 0.52)]
+                .iter()
+                .chain(&faults)
+                .copied()
+                .collect::<Vec<_>>(),
+        );
+        let floor = 0.01;
+        let given = fc_true * 0.996;
+        let alone = refine_carrier_hz(&s, &reference, given, 0.015, floor, &[]).unwrap();
+        assert!(
+            (alone.carrier_hz / (fc_true * trap) - 1.0).abs() < 1e-3,
+            "the trap: {}",
+            alone.carrier_hz
+        );
+        let fault_lines = faults.map(|(o, _)| (o, 1.0));
+        let est = refine_carrier_hz(&s, &reference, given, 0.015, floor, &fault_lines).unwrap();
+        assert!(
+            (est.carrier_hz / fc_true - 1.0).abs() < 1e-5,
+            "{}",
+            est.carrier_hz
+        );
+    }
+
+    /// [`SpeedSearch::best_step`] skips steps only where the faults' lines could not make up
+    /// the difference: it finds what scoring every step finds (the last of equal scores), on
+    /// spectra of noise and lines, with fault lines present, absent or beyond the spectrum.
+    #[test]
+    fn the_pruned_speed_search_finds_the_exhaustive_one() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (n, fs, fc) = (1 << 13, 4096.0, 10.0);
+        let reference = [(100.0, 1.0), (104.0, 0.6), (96.0, 0.3)];
+        for trial in 0..40 {
+            let mut lines: Vec<(f64, f64)> = reference
+                .iter()
+                .map(|&(o, a)| (o * rng.gen_range(0.99..1.01), a * rng.gen_range(0.0..2.0)))
+                .collect();
+            let faults: Vec<(f64, f64)> = (0..rng.gen_range(0..5))
+                .map(|_| (rng.gen_range(90.0..230.0), 1.0))
+                .collect();
+            lines.extend(faults.iter().map(|&(o, _)| (o, rng.gen_range(0.0..3.0))));
+            let mut sig: Vec<f64> = (0..n).map(|_| rng.gen_range(-0.3..0.3)).collect();
+            for &(order, amp) in &lines {
+                for (s, t) in sig.iter_mut().zip(tone(n, fs, order * fc, amp)) {
+                    *s += t;
+                }
+            }
+            let s = SpectrumAnalyzer::new(n, fs).analyze(&sig, n / 2);
+            let floor = rng.gen_range(0.0..0.05);
+            let search = SpeedSearch::new(&reference, fc, 0.015, s.df, &faults).unwrap();
+            let exhaustive = (-search.n_steps..=search.n_steps)
+                .map(|i| (i, search.score(&s, search.scale(i), floor)))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap()
+                .0;
+            assert_eq!(search.best_step(&s, floor), exhaustive, "trial {trial}");
+        }
     }
 
     #[test]

@@ -226,6 +226,7 @@ fn finish<B: Bin>(
         fc_given,
         tol,
         floor_amplitude,
+        &plan.speed_fault_lines,
     )
     .ok_or_else(|| {
         format!(

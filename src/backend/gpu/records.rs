@@ -1240,15 +1240,16 @@ impl DeviceSpeed {
         let smeared = windows > 0.0 && lobes < 0.7 * windows;
         let floor = floors.iter().cloned().fold(f64::INFINITY, f64::min).sqrt();
         let reference = &plan.reference_lines;
-        let speed = SpeedSearch::new(reference, fc_given, tol(plan), df).and_then(|_| {
-            let peaks = words[4..].chunks_exact(4).map(|w| {
-                (w[0] != u32::MAX).then(|| {
-                    let [a, b, c] = [w[1], w[2], w[3]].map(|v| f32::from_bits(v) as f64);
-                    (parabolic_peak(w[0] as usize, a, b, c), b)
-                })
+        let speed = SpeedSearch::new(reference, fc_given, tol(plan), df, &plan.speed_fault_lines)
+            .and_then(|_| {
+                let peaks = words[4..].chunks_exact(4).map(|w| {
+                    (w[0] != u32::MAX).then(|| {
+                        let [a, b, c] = [w[1], w[2], w[3]].map(|v| f32::from_bits(v) as f64);
+                        (parabolic_peak(w[0] as usize, a, b, c), b)
+                    })
+                });
+                carrier_from_peaks(reference, peaks, df, floor)
             });
-            carrier_from_peaks(reference, peaks, df, floor)
-        });
         DeviceSpeed { smeared, speed }
     }
 }
@@ -1300,7 +1301,7 @@ impl GpuBackend {
         let mut lines = Vec::new();
         let mut n_strong = 0;
         for r in rows {
-            let search = SpeedSearch::new(reference, r.fc_given, tol, df);
+            let search = SpeedSearch::new(reference, r.fc_given, tol, df, &plan.speed_fault_lines);
             let n_steps = search.as_ref().map_or(0, |s| s.n_steps.max(0) as u64);
             records.push(SpeedRecordGpu {
                 base: r.base as u32,
