@@ -103,7 +103,8 @@ impl Evidence {
 /// in both spectra) and the other hypotheses that predict it (bit `Fault::index()`);
 /// `comb_lines[h]` is the number of exclusive lines in h's comb (reported). A hypothesis G is
 /// *cleared* when its exclusive ALR rests on at least `min_lines` lines above the floor and
-/// stays under `clear_fraction` of its alarm level: its own lines were seen and did not change. A shared line is
+/// stays under `clear_fraction` of its alarm level: its own lines were seen and did not change. A
+/// shared line is
 /// attributed to h only when every other hypothesis predicting it is cleared and h itself is
 /// not (a cleared h is no more the fault than its rivals), since then only h explains a change
 /// there. The score is the larger of the exclusive ALR and the ALR over the attributed shared
@@ -647,7 +648,8 @@ pub const ENVELOPE_RULES_OUT: f64 = 1.5;
 /// shared orders less the named one's own orders ([`crate::method::envelope`], step 4; bit in
 /// `net_of_partners`): when that score, on at least `min_lines` orders, stays under its
 /// alarm while the named fault has orders of its own, the named fault's own orders moved as
-/// much as the shared ones, which a fault of the other does not do. On 72/36/18 P6 a large ring fault read envelope ring 2.3 times its
+/// much as the shared ones, which a fault of the other does not do. On 72/36/18 P6 a large ring
+/// fault read envelope ring 2.3 times its
 /// alarm and sun 0; the comb's shared lines alone (sun leaving nothing unexplained, the ring
 /// 0.27) named it sun. A low score on a hypothesis's own orders rules nothing out: on
 /// 80/40/20 P3 ring faults that modulate mostly at the sun's (shared) orders read ring 0.2
@@ -780,7 +782,8 @@ pub fn judged(ev: &Evidence, alarm_lines: usize) -> bool {
 /// its magnitude pattern fits ([`FIT_GOOD`]) or no unjudged G changed [`UNJUDGED_MARGIN`]
 /// times F's score or more; otherwise the record is reported as "F or G", with G the
 /// unjudged hypothesis whose exclusive lines changed most (by at least its alarm), when they
-/// also outweigh F's score as evidence (value·√lines: a mean over n lines wanders as 1/√n, so 89 lines at 0.9 say
+/// also outweigh F's score as evidence (value·√lines: a mean over n lines wanders as 1/√n, so 89
+/// lines at 0.9 say
 /// more than 2 at 2.2): its few lines then say more than F's score does, and a wrong name
 /// is worse than an honest pair. Where the envelope named F (alone or with the ALR) and the
 /// ALR side sets nothing beside it, the envelope's own scores are read the same way (the sun
@@ -896,8 +899,9 @@ pub const THIN_ALARM_LINES: usize = 2;
 /// [`THIN_ALARM_LINES`] times the lines the healthy records' scores of F rested on (where the
 /// healthy records never assessed F, its alarm is the floor, itself a guess, and any count
 /// will do: on 68/22/23 P5, seed 32, five healthy records read the ring's 7 shared lines at
-/// 1.02-1.42 times that floor), and nothing else in the record speaks of a fault: every envelope score stays under its alarm and no hypothesis's
-/// magnitude fit is good ([`FIT_GOOD`]). (A large ring fault of the rig read planet at 1.25
+/// 1.02-1.42 times that floor), and nothing else in the record speaks of a fault: every
+/// envelope score stays under its alarm and no hypothesis's magnitude fit is good
+/// ([`FIT_GOOD`]). (A large ring fault of the rig read planet at 1.25
 /// times on 13 lines, but the ring's pattern fitted at 0.04 and the sun's envelope stood at
 /// 6.7 times: the fit then names the ring.) The margin is kept, so the report shows how far
 /// past its alarm the score stood.
@@ -1039,7 +1043,8 @@ impl Severity {
 }
 
 /// The hypothesis with the largest ALR among those resting on at least `min_lines` lines, or
-/// healthy below the alarm level; graded by the thresholds (`0 < ALR ≤ moderate` incipient, `< severe` moderate, else severe).
+/// healthy below the alarm level; graded by the thresholds (`0 < ALR ≤ moderate` incipient,
+/// `< severe` moderate, else severe).
 pub fn locate(alr: &[Alr; 3], thresholds: &Thresholds) -> (Location, Severity) {
     let Some((fi, best)) = alr
         .iter()
@@ -1119,7 +1124,8 @@ pub const ENVELOPE_CONTESTED: f64 = 1.25;
 
 /// Combines the two witnesses (issue #7). The ALR side names a hypothesis by [`decide`] (its
 /// exclusive and attributed shared lines, `alr_scores` being each hypothesis's score, `None`
-/// when not assessable, resting on `alr_lines` lines); the envelope names the largest score among hypotheses that reach
+/// when not assessable, resting on `alr_lines` lines); the envelope names the largest score among
+/// hypotheses that reach
 /// their envelope alarm on at least that alarm's lines (and `envelope.min_lines`), or two
 /// when the next is within [`ENVELOPE_TIE`] of it. Then:
 ///
@@ -1851,13 +1857,13 @@ mod tests {
     /// keeps the name.
     #[test]
     fn a_thin_alr_verdict_nothing_else_supports_reads_healthy() {
-        let mut alarms = Alarms {
+        let alarms = Alarms {
             alr: [0.1, 0.1, 0.35],
             envelope: [0.25, 0.25, 0.78],
             alr_source: crate::method::alarm::AlarmSource::Baseline,
+            alr_healthy_lines: [0, 0, 14],
             ..Alarms::fixed(0.1, 2, 0.25, 2)
         };
-        alarms.alr_healthy_lines = [0, 0, 14];
         let planet = |value: f64, lines: usize| -> [Evidence; 3] {
             std::array::from_fn(|i| Evidence {
                 exclusive: Alr {
