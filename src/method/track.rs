@@ -160,9 +160,8 @@ pub fn line_band<B: Bin>(
     complex_fft(m, true).process(&mut z);
     // z[j] sits at record sample j·n/m, where the periodic Hann window is hann_m(j); divide it
     // out (it scales line and noise alike), held above 1e-4 at the record's very ends.
-    for (j, v) in z.iter_mut().enumerate() {
-        let w = 0.5 - 0.5 * (2.0 * PI * j as f64 / m as f64).cos();
-        *v /= w.max(1e-4) * n_samples as f64;
+    for (v, d) in z.iter_mut().zip(window_divisors(m, n_samples).iter()) {
+        *v /= d;
     }
     Ok(LineBand {
         z,
@@ -172,6 +171,30 @@ pub fn line_band<B: Bin>(
         sample_rate_hz,
         width_hz: width as f64 * df,
     })
+}
+
+/// `line_band`'s divisors `max(hann_m(j), 1e-4)·n`, kept for the last (m, n): every record of
+/// a fleet has the same, and a cosine per decimated sample showed in the profile.
+fn window_divisors(m: usize, n: usize) -> Arc<Vec<f64>> {
+    /// The divisors, with the (m, n) they are for.
+    type Divisors = ((usize, usize), Arc<Vec<f64>>);
+    static LAST: Mutex<Option<Divisors>> = Mutex::new(None);
+    let mut last = LAST.lock().unwrap_or_else(|e| e.into_inner());
+    match &*last {
+        Some((key, d)) if *key == (m, n) => d.clone(),
+        _ => {
+            let d: Arc<Vec<f64>> = Arc::new(
+                (0..m)
+                    .map(|j| {
+                        let w = 0.5 - 0.5 * (2.0 * PI * j as f64 / m as f64).cos();
+                        w.max(1e-4) * n as f64
+                    })
+                    .collect(),
+            );
+            *last = Some(((m, n), d.clone()));
+            d
+        }
+    }
 }
 
 /// Pass 2: follows the tracked line through short-time spectra of its band. Returns frame
