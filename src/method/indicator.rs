@@ -797,10 +797,8 @@ pub fn place_beside_unjudged(
     alarms: &Alarms,
 ) -> Location {
     let location = decision.location;
-    let Some(f) = location
-        .fault()
-        .filter(|_| location.candidates().count_ones() == 1)
-    else {
+    // `fault()` is None for a pair.
+    let Some(f) = location.fault() else {
         return location;
     };
     let fi = f.index();
@@ -912,11 +910,8 @@ pub fn doubt_thin_alarm(
     residuals: &[Option<f64>; 3],
     alarms: &Alarms,
 ) -> Decision {
-    let Some(f) = decision
-        .location
-        .fault()
-        .filter(|_| decision.location.candidates().count_ones() == 1)
-    else {
+    // `fault()` is None for a pair.
+    let Some(f) = decision.location.fault() else {
         return *decision;
     };
     let i = f.index();

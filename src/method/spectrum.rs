@@ -667,13 +667,11 @@ mod tests {
         let (n, fs) = (1 << 15, 8192.0);
         let fc_true = 10.0;
         let reference = [(245.0, 1.0), (250.0, 0.52), (330.0, 0.31)];
-        let mut sig = vec![0.0; n];
-        for (order, amp) in reference.into_iter().chain([(245.0 + 3.16, 10.0)]) {
-            for (s, t) in sig.iter_mut().zip(tone(n, fs, order * fc_true, amp)) {
-                *s += t;
-            }
-        }
-        let s = SpectrumAnalyzer::new(n, fs).analyze(&sig, n / 2);
+        let lines: Vec<(f64, f64)> = reference
+            .into_iter()
+            .chain([(245.0 + 3.16, 10.0)])
+            .collect();
+        let s = lines_spectrum(n, fs, fc_true, &lines);
         let floor = 0.01;
         let search = SpeedSearch::new(&reference, fc_true, 0.015, s.df, &[]).unwrap();
         let trap = (245.0 + 3.16) / 245.0;
