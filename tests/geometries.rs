@@ -81,16 +81,10 @@ const GEOMETRIES: [Geometry; 12] = [
 
 /// Geometries the method does not yet separate, with the wrong verdicts (`label -> location`)
 /// measured on the CI sweep's seed (none where only the long sweep's seeds fail), and why.
-const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[(
-    "paper-rig 84/28/28 P4",
-    &[],
-    "on the long sweep 1 of 42 moderate planet faults, under the planet's learnt alarm \
-         (ring faults are located by the magnitude-pattern fit: Na/Ns = Na/Np = 3 leaves \
-         neither an exclusive line). Until the alarms shrank with the lines a score rests on, \
-         the alarm learnt from healthy planet scores on 6-15 lines (0.6-1.9) missed 3 more; \
-         until a hypothesis explaining all of the comb's change was named (seed 7), 1 more \
-         read \"ring or sun\"",
-)];
+/// None since `indicator::name_many_lines_raised`: the paper's rig missed 1 of 42 moderate
+/// planet faults on the long sweep, under the planet's learnt alarm (ring faults are located
+/// by the magnitude-pattern fit: Na/Ns = Na/Np = 3 leaves neither an exclusive line).
+const KNOWN_FAILURES: &[(&str, &[&str], &str)] = &[];
 
 fn synth(dir: &Path, geometry: &Geometry, seed: u64, per_case: usize, healthy: usize) {
     let teeth = [
@@ -523,6 +517,96 @@ fn the_envelope_alone_on_thin_evidence_does_not_alarm_the_healthy_rig() {
         .collect();
     assert!(!large.is_empty());
     assert!(large.iter().all(|r| r["location"] == "planet"), "{large:?}");
+}
+
+/// 84/21/31 P3 (seed 34, 40 healthy records): two moderate sun faults read the ring's
+/// envelope orders, which the sun's window cross-terms reach, at 1.9 times their alarm and
+/// were named ring, while the ring's own comb lines stood at 0.01-0.09 of their alarm and the
+/// sun's at 0.8 of its. An envelope verdict the named hypothesis's own lines deny goes to the
+/// fault reaching its orders (`indicator::name_the_reaching_fault`).
+#[test]
+fn a_ring_verdict_the_rings_own_lines_deny_goes_to_the_sun() {
+    let rows = rows_without_wrong_names("84/21/31 P3", 34, 2, 40);
+    let f = |v: &Value| v.as_f64().unwrap();
+    let sun: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"].as_str().unwrap().starts_with("sun:"))
+        .collect();
+    assert_eq!(sun.len(), 4);
+    assert!(sun.iter().all(|r| r["location"] == "sun"), "{sun:?}");
+    // The case: the envelope decided, on the ring's orders, with the sun's ALR under its alarm.
+    let moved = sun
+        .iter()
+        .filter(|r| {
+            r["evidence"] == "envelope"
+                && f(&r["envelope"]["ring"]) > f(&r["envelope_alarm"]["ring"])
+                && f(&r["alr"]["sun"]) < f(&r["alarm"]["sun"])
+        })
+        .count();
+    assert_eq!(moved, 2, "{sun:?}");
+}
+
+/// 72/36/18 P6 (seed 23, 40 healthy records): the ring and the sun share every comb line,
+/// and two ring faults the envelope named ring were named sun by the shared lines' change
+/// (the sun leaving none of it unexplained). Their magnitude patterns fit ring 0.115 and
+/// 0.138 against sun 0.56-0.69: the fit's override now takes a fit that good
+/// (`indicator::FIT_OVERRIDE`), and every ring fault of the fleet is named ring.
+#[test]
+fn a_ring_fault_whose_pattern_fits_far_best_is_not_named_sun() {
+    let rows = rows_without_wrong_names("72/36/18 P6 weak", 23, 2, 40);
+    let ring: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"].as_str().unwrap().starts_with("ring:"))
+        .collect();
+    assert_eq!(ring.len(), 4);
+    assert!(ring.iter().all(|r| r["location"] == "ring"), "{ring:?}");
+    // The case: the pattern fits the ring well, but not under the old 0.1.
+    let f = |v: &Value| v.as_f64().unwrap();
+    assert!(
+        ring.iter().any(
+            |r| f(&r["fit"]["ring"]["residual"]) > 0.1 && f(&r["fit"]["sun"]["residual"]) > 0.5
+        ),
+        "{ring:?}"
+    );
+}
+
+/// A moderate planet fault of the paper's rig (seed 8, the long sweep's) lifts 62 exclusive
+/// lines a little over the floor, where the healthy records keep 16: its ALR, a mean, read
+/// 0.36 against an alarm of 0.61 and the record read healthy. Its total log change (the ALR
+/// times its lines) stands 1.4 times the total's learnt alarm, and names the planet
+/// (`indicator::name_many_lines_raised`); the fleet's healthy records stay healthy.
+#[test]
+fn a_planet_fault_lifting_many_lines_a_little_is_found() {
+    let rows = rows_without_wrong_names("paper-rig 84/28/28 P4", 8, 2, 2);
+    let f = |v: &Value| v.as_f64().unwrap();
+    let planet: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"].as_str().unwrap().starts_with("planet:"))
+        .collect();
+    assert_eq!(planet.len(), 4);
+    assert!(
+        planet.iter().all(|r| r["location"] == "planet"),
+        "{planet:?}"
+    );
+    // The case: named though its ALR stands under its alarm, on many more lines.
+    let by_total: Vec<&&Value> = planet
+        .iter()
+        .filter(|r| f(&r["alr"]["planet"]) < f(&r["alarm"]["planet"]))
+        .collect();
+    assert_eq!(by_total.len(), 1, "{planet:?}");
+    let r = by_total[0];
+    assert_eq!(
+        (&r["label"], &r["evidence"]),
+        (&json!("planet:moderate"), &json!("alr"))
+    );
+    assert!(
+        r["lines"]["planet"]["exclusive"].as_u64().unwrap() > 32,
+        "{r}"
+    );
+    assert!(f(&r["margin"]) > 1.0, "{r}");
+    for r in rows.iter().filter(|r| r["label"] == "healthy") {
+        assert_eq!(r["location"], "healthy", "{r}");
+    }
 }
 
 /// Healthy records whose ALR alone reads one hypothesis a little past its learnt alarm, on no

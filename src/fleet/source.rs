@@ -16,9 +16,10 @@ use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::indicator::{
     alr_term, combine_baseline, combine_witnesses, decide, doubt_thin_alarm, evidence, grade,
-    magnitude_fit, name_corroborated, name_strong_silent, observed_change, pattern_fit,
-    place_among_shared, place_beside_unjudged, place_by_magnitude_fit, ruled_out_by_envelope,
-    signed_amplitude, Alr, Basis, Decision, Evidence, Fit, PatternLine,
+    magnitude_fit, name_corroborated, name_many_lines_raised, name_strong_silent,
+    name_the_reaching_fault, observed_change, pattern_fit, place_among_shared,
+    place_beside_unjudged, place_by_magnitude_fit, ruled_out_by_envelope, signed_amplitude, Alr,
+    Basis, Decision, Evidence, Fit, PatternLine,
 };
 use crate::method::plan::Plan;
 use crate::method::track::TrackingMode;
@@ -650,16 +651,27 @@ pub(crate) fn judge(
         alarms,
         thresholds,
     );
-    let decision = doubt_thin_alarm(
-        &name_strong_silent(
-            &corroborated,
-            &envelope,
-            &plan.config.envelope.thresholds,
+    let decision = name_the_reaching_fault(
+        &name_many_lines_raised(
+            &doubt_thin_alarm(
+                &name_strong_silent(
+                    &corroborated,
+                    &envelope,
+                    &plan.config.envelope.thresholds,
+                    alarms,
+                ),
+                &evidence,
+                &envelope,
+                &fit.map(|f| f.residual),
+                alarms,
+            ),
+            &evidence,
             alarms,
+            thresholds,
         ),
         &evidence,
-        &envelope,
-        &fit.map(|f| f.residual),
+        &plan.envelope.reached_by,
+        thresholds,
         alarms,
     );
     let no_exclusive = Fault::ALL

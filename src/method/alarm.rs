@@ -174,6 +174,11 @@ pub struct Alarms {
     /// The lowest learnt ALR alarm.
     #[serde(default)]
     pub alr_floor: f64,
+    /// Per hypothesis, the learnt alarm of the total log change (eq 6's sum: the ALR times
+    /// the lines it rests on), from the healthy records' scores; 0: not learnt
+    /// ([`crate::method::indicator::name_many_lines_raised`]).
+    #[serde(default)]
+    pub alr_total: [f64; 3],
 }
 
 impl Alarms {
@@ -190,6 +195,7 @@ impl Alarms {
             alr_location: [0.0; 3],
             alr_healthy_lines: [0; 3],
             alr_floor: 0.0,
+            alr_total: [0.0; 3],
         }
     }
 
@@ -239,6 +245,21 @@ fn level(scores: &[Option<f64>], config: &AlarmConfig, floor: f64) -> Option<(f6
     let mean_abs_dev = x.iter().map(|v| (v - m).abs()).sum::<f64>() / x.len() as f64;
     let scale = (1.2533 * mean_abs_dev).max(config.relative_scale * m);
     Some(((m + config.k * scale).max(floor), m))
+}
+
+/// The alarm of hypothesis `i`'s total log change (score × lines), learnt as the scores' own
+/// alarm is; 0 where the spread kept no line counts or never assessed `i`.
+fn healthy_total_alarm(spread: &HealthySpread, i: usize, config: &AlarmConfig) -> f64 {
+    let (scores, lines) = (&spread.alr[i], &spread.alr_lines[i]);
+    if lines.len() != scores.len() {
+        return 0.0;
+    }
+    let totals: Vec<Option<f64>> = scores
+        .iter()
+        .zip(lines)
+        .map(|(s, &n)| s.map(|v| v * n as f64))
+        .collect();
+    level(&totals, config, config.alr_floor).map_or(0.0, |(a, _)| a)
 }
 
 /// One witness's learnt levels: each hypothesis's from its leave-one-out scores, or the floor
@@ -307,6 +328,7 @@ pub fn alarms(
         out.alr_floor = config.alr_floor;
         for i in 0..3 {
             out.alr_healthy_lines[i] = spread.alr_lines[i].iter().copied().max().unwrap_or(0);
+            out.alr_total[i] = healthy_total_alarm(spread, i, config);
         }
     }
     if !config.fixed_envelope {
@@ -346,6 +368,7 @@ mod tests {
         alr_location: [0.0; 3],
         alr_healthy_lines: [0; 3],
         alr_floor: 0.0,
+        alr_total: [0.0; 3],
     };
 
     #[test]
@@ -407,6 +430,37 @@ mod tests {
             ..a
         };
         assert!(tight.for_lines([0, 0, 100_000]).alr[2] >= c.alr_floor);
+    }
+
+    /// The rig's planet as `baseline build` learnt it on seed 8: scores 0.253, 0.176, 0.243,
+    /// each on 16 lines. The total's alarm is learnt from the totals as a score's is from the
+    /// scores; nothing is learnt without line counts or where no healthy record assessed
+    /// the hypothesis.
+    #[test]
+    fn the_totals_alarm_is_learnt_from_the_healthy_totals() {
+        let c = AlarmConfig::default();
+        let mut s = spread(
+            [
+                &[None; 3],
+                &[Some(0.05), None, Some(0.1)],
+                &[Some(0.253), Some(0.176), Some(0.243)],
+            ],
+            [&[None; 3], &[None; 3], &[None; 3]],
+        );
+        s.alr_lines = [vec![0; 3], vec![2, 0, 4], vec![16, 16, 16]];
+        let (a, _) = alarms(Some(&s), 3, &c, FIXED);
+        // Totals 4.048, 2.816, 3.888: median 3.888, mean deviation 0.4107 · 1.2533 under the
+        // median, so 4 times the median.
+        assert!((a.alr_total[2] - 4.0 * 0.243 * 16.0).abs() < 1e-9, "{a:?}");
+        // The sun: totals 0.1, 0 (not assessed), 0.4; median 0.1, mean deviation 0.4 / 3.
+        assert!(
+            (a.alr_total[1] - (0.1 + 1.2533 * 0.4)).abs() < 1e-12,
+            "{a:?}"
+        );
+        assert_eq!(a.alr_total[0], 0.0);
+        s.alr_lines = Default::default();
+        assert_eq!(alarms(Some(&s), 3, &c, FIXED).0.alr_total, [0.0; 3]);
+        assert_eq!(FIXED.alr_total, [0.0; 3]);
     }
 
     /// Three records that agree by chance must not give a razor-thin alarm: the relative
