@@ -300,6 +300,51 @@ fn track_at(times: &[f64], freqs: &[f64], t: f64, j: &mut usize) -> f64 {
     }
 }
 
+/// `e^{−iθ}` for successive phases θ whose steps change by the same amount along each piece
+/// (a frequency linear in time): two complex products a sample instead of a sine and a
+/// cosine, which showed in the profile. Taken from θ itself where a piece starts and every
+/// [`Rotor::RESYNC`] samples, so rounding never builds up. The steps come from the
+/// frequencies, not from differences of θ: θ grows to 10^5-10^6 rad over a record, and its
+/// rounding, compounded over a period, would reach 1e-7 rad.
+#[derive(Default)]
+struct Rotor {
+    value: Complex64,
+    /// `e^{−i(θ_k − θ_{k−1})}` and its ratio from sample to sample.
+    step: Complex64,
+    turn: Complex64,
+    /// Samples since the value was last taken from θ (0: not yet).
+    since: usize,
+    piece: usize,
+    last_step: f64,
+}
+
+impl Rotor {
+    const RESYNC: usize = 64;
+
+    /// `e^{−iθ}`, with `step` = θ less the previous θ.
+    fn next(&mut self, theta: f64, step: f64, piece: usize) -> Complex64 {
+        let polar = |a: f64| Complex64::from_polar(1.0, -a);
+        if self.since == 0 || piece != self.piece || self.since >= Self::RESYNC {
+            self.value = polar(theta);
+            self.since = 1;
+        } else {
+            if self.since == 1 {
+                self.step = polar(step);
+            } else {
+                if self.since == 2 {
+                    self.turn = polar(step - self.last_step);
+                }
+                self.step *= self.turn;
+            }
+            self.value *= self.step;
+            self.since += 1;
+        }
+        self.piece = piece;
+        self.last_step = step;
+        self.value
+    }
+}
+
 /// A centred moving average of odd length `len` (shorter at the ends).
 fn moving_average(x: &[Complex64], len: usize) -> Vec<Complex64> {
     let half = len / 2;
@@ -310,10 +355,17 @@ fn moving_average(x: &[Complex64], len: usize) -> Vec<Complex64> {
         acc += v;
         prefix.push(acc);
     }
+    // One reciprocal for the full-length windows: a division per sample showed in the profile.
+    let inverse = 1.0 / len as f64;
     (0..x.len())
         .map(|i| {
             let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(x.len()));
-            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
+            let sum = prefix[hi] - prefix[lo];
+            if hi - lo == len {
+                sum * inverse
+            } else {
+                sum / (hi - lo) as f64
+            }
         })
         .collect()
 }
@@ -334,18 +386,25 @@ pub fn resample(
     // Heterodyne the line to 0 Hz with the ridge's phase (and the band's shift).
     let mut coarse = Vec::with_capacity(m + 1);
     let (mut acc, mut j, mut f_prev) = (0.0, 0, track_at(times, freqs, 0.0, &mut 0));
+    let mut rotor = Rotor::default();
+    let shift_step = 2.0 * PI * band.shift_hz * dt;
     let shifted: Vec<Complex64> = band
         .z
         .iter()
         .enumerate()
         .map(|(i, &z)| {
-            let f = track_at(times, freqs, i as f64 * dt, &mut j);
+            let t = i as f64 * dt;
+            let f = track_at(times, freqs, t, &mut j);
+            let advance = PI * (f + f_prev) * dt;
             if i > 0 {
-                acc += PI * (f + f_prev) * dt;
+                acc += advance;
             }
             f_prev = f;
             coarse.push(acc);
-            z * Complex64::from_polar(1.0, -(acc - 2.0 * PI * band.shift_hz * i as f64 * dt))
+            // The track is linear between frame centres (held outside them): one piece each.
+            let piece = if t <= times[0] { 0 } else { j + 1 };
+            let theta = acc - 2.0 * PI * band.shift_hz * t;
+            z * rotor.next(theta, advance - shift_step, piece)
         })
         .collect();
     // Three cascaded moving averages with nulls at multiples of the neighbour spacing remove
@@ -980,6 +1039,30 @@ mod tests {
                 .filter(|(a, b)| a.to_bits() != b.to_bits());
             assert_eq!(differ.count(), 0, "n = {n}, m = {m}");
         }
+    }
+
+    /// The rotor against the sine and cosine it replaces: a phase quadratic in pieces (a
+    /// frequency linear between frame centres, held at the ends), over far more samples than
+    /// the resynchronisation period, with large phases.
+    #[test]
+    fn the_rotor_is_the_polar_of_its_phase() {
+        let (dt, f0) = (1.0 / 1250.0, 310.0);
+        let mut rotor = Rotor::default();
+        let (mut theta, mut worst) = (1.0e4, 0.0f64);
+        for i in 0..20_000usize {
+            let piece = i / 700;
+            let slope = [3.0, -1.5, 0.25][piece % 3];
+            let f = f0 + slope * (i % 700) as f64 * dt;
+            let step = 2.0 * PI * f * dt;
+            theta += step;
+            let got = rotor.next(theta, step, piece);
+            let want = Complex64::from_polar(1.0, -theta);
+            worst = worst.max((got - want).norm());
+        }
+        assert!(worst < 1e-10, "{worst}");
+        // Restarted at a new piece, it is exact there.
+        let at = rotor.next(theta + 1.0, 1.0, 99);
+        assert_eq!(at, Complex64::from_polar(1.0, -(theta + 1.0)));
     }
 
     #[test]
