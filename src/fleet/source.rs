@@ -651,24 +651,23 @@ pub(crate) fn judge(
         alarms,
         thresholds,
     );
+    // The witnesses' verdict, then each rule's word on it, in turn.
+    let decision = name_strong_silent(
+        &corroborated,
+        &envelope,
+        &plan.config.envelope.thresholds,
+        alarms,
+    );
+    let decision = doubt_thin_alarm(
+        &decision,
+        &evidence,
+        &envelope,
+        &fit.map(|f| f.residual),
+        alarms,
+    );
+    let decision = name_many_lines_raised(&decision, &evidence, alarms, thresholds);
     let decision = name_the_reaching_fault(
-        &name_many_lines_raised(
-            &doubt_thin_alarm(
-                &name_strong_silent(
-                    &corroborated,
-                    &envelope,
-                    &plan.config.envelope.thresholds,
-                    alarms,
-                ),
-                &evidence,
-                &envelope,
-                &fit.map(|f| f.residual),
-                alarms,
-            ),
-            &evidence,
-            alarms,
-            thresholds,
-        ),
+        &decision,
         &evidence,
         &plan.envelope.reached_by,
         thresholds,

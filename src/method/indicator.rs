@@ -1966,7 +1966,7 @@ mod tests {
             alr_healthy_lines: [0, 0, 14],
             ..Alarms::fixed(0.1, 2, 0.25, 2)
         };
-        let planet = |value: f64, lines: usize| planet_on_exclusive_lines(value, lines);
+        let planet = planet_on_exclusive_lines;
         let named = |margin: f64, evidence: Witness| Decision {
             location: Location::Planet,
             severity: Severity::Moderate,
