@@ -166,6 +166,21 @@ fn rows_without_wrong_names(name: &str, seed: u64, per_case: usize, healthy: usi
     rows
 }
 
+/// The rows of `hypothesis`'s faults, after checking there are `count` and each is named so.
+fn faults_all_named<'a>(rows: &'a [Value], hypothesis: &str, count: usize) -> Vec<&'a Value> {
+    let prefix = format!("{hypothesis}:");
+    let faults: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["label"].as_str().unwrap().starts_with(&prefix))
+        .collect();
+    assert_eq!(faults.len(), count, "{faults:?}");
+    assert!(
+        faults.iter().all(|r| r["location"] == hypothesis),
+        "{faults:?}"
+    );
+    faults
+}
+
 fn diagnose(dir: &Path) -> Vec<Value> {
     let o = diagnose_paths(&dir.join("fleet.h5"), &dir.join("baseline.h5"), &[]);
     assert_eq!(o.status.code(), Some(0), "diagnose: {}", stderr(&o));
@@ -528,12 +543,7 @@ fn the_envelope_alone_on_thin_evidence_does_not_alarm_the_healthy_rig() {
 fn a_ring_verdict_the_rings_own_lines_deny_goes_to_the_sun() {
     let rows = rows_without_wrong_names("84/21/31 P3", 34, 2, 40);
     let f = |v: &Value| v.as_f64().unwrap();
-    let sun: Vec<&Value> = rows
-        .iter()
-        .filter(|r| r["label"].as_str().unwrap().starts_with("sun:"))
-        .collect();
-    assert_eq!(sun.len(), 4);
-    assert!(sun.iter().all(|r| r["location"] == "sun"), "{sun:?}");
+    let sun = faults_all_named(&rows, "sun", 4);
     // The case: the envelope decided, on the ring's orders, with the sun's ALR under its alarm.
     let moved = sun
         .iter()
@@ -554,12 +564,7 @@ fn a_ring_verdict_the_rings_own_lines_deny_goes_to_the_sun() {
 #[test]
 fn a_ring_fault_whose_pattern_fits_far_best_is_not_named_sun() {
     let rows = rows_without_wrong_names("72/36/18 P6 weak", 23, 2, 40);
-    let ring: Vec<&Value> = rows
-        .iter()
-        .filter(|r| r["label"].as_str().unwrap().starts_with("ring:"))
-        .collect();
-    assert_eq!(ring.len(), 4);
-    assert!(ring.iter().all(|r| r["location"] == "ring"), "{ring:?}");
+    let ring = faults_all_named(&rows, "ring", 4);
     // The case: the pattern fits the ring well, but not under the old 0.1.
     let f = |v: &Value| v.as_f64().unwrap();
     assert!(
@@ -579,15 +584,7 @@ fn a_ring_fault_whose_pattern_fits_far_best_is_not_named_sun() {
 fn a_planet_fault_lifting_many_lines_a_little_is_found() {
     let rows = rows_without_wrong_names("paper-rig 84/28/28 P4", 8, 2, 2);
     let f = |v: &Value| v.as_f64().unwrap();
-    let planet: Vec<&Value> = rows
-        .iter()
-        .filter(|r| r["label"].as_str().unwrap().starts_with("planet:"))
-        .collect();
-    assert_eq!(planet.len(), 4);
-    assert!(
-        planet.iter().all(|r| r["location"] == "planet"),
-        "{planet:?}"
-    );
+    let planet = faults_all_named(&rows, "planet", 4);
     // The case: named though its ALR stands under its alarm, on many more lines.
     let by_total: Vec<&&Value> = planet
         .iter()
