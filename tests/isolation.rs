@@ -304,6 +304,41 @@ fn workers_run_only_while_records_are_read() {
     assert_eq!(s.reader.meta(3).input_rpm, Some(900.0));
 }
 
+/// A pool that keeps two workers (two files read at once) ends both when it goes: it tells
+/// every worker to end before it waits for any.
+#[test]
+fn a_pool_ends_every_worker_it_keeps() {
+    use epicycle::fleet::source::Source;
+    let dir = tempfile::tempdir().unwrap();
+    let pool = epicycle::fleet::ingest::WorkerPool::new();
+    let files: Vec<_> = ["a.h5", "b.h5"]
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let (path, mut options, signals) = five_records(dir.path(), name, k as f64);
+            options.workers = Some(pool.clone());
+            (path, options, signals)
+        })
+        .collect();
+    // Both open at once: the second cannot take the first's worker.
+    let sources: Vec<Source> = files
+        .iter()
+        .map(|(path, options, _)| Source::open_to_read(path, options).unwrap())
+        .collect();
+    for (s, (_, _, signals)) in sources.iter().zip(&files) {
+        assert_eq!(s.reader.read_records(0, 5).unwrap(), *signals);
+    }
+    assert_eq!(pool.workers_started(), 2);
+    assert_eq!(
+        children(&files[0].0) + children(&files[1].0),
+        2,
+        "both kept"
+    );
+    drop((sources, files, pool));
+    assert_eq!(children(&dir.path().join("a.h5")), 0);
+    assert_eq!(children(&dir.path().join("b.h5")), 0);
+}
+
 /// Files opened through one pool share their workers: a worker done with a file opens the
 /// next (request `O`), so a run over many files starts few processes, and each file reads as it
 /// would with a worker of its own. A file the worker cannot open costs only that file, and the

@@ -334,6 +334,18 @@ impl WorkerPool {
     }
 }
 
+impl Drop for WorkerPool {
+    /// Every kept worker is told to end before any is waited for, so that they end side by
+    /// side (each takes a few ms), not one after the other at the end of every run.
+    fn drop(&mut self) {
+        let mut idle = std::mem::take(self.idle.get_mut().unwrap_or_else(|p| p.into_inner()));
+        for (_, proc) in &mut idle {
+            proc.stdin = None;
+        }
+        drop(idle);
+    }
+}
+
 #[derive(Debug, Default)]
 struct Live {
     proc: Option<WorkerProc>,

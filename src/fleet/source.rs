@@ -931,10 +931,19 @@ fn plan_from(
         crate::method::plan::HarmonicsMode::Auto => {
             // The records are tracked as the diagnosis would track them, by a plan on the
             // configured harmonics; one that cannot be built leaves them untracked.
-            let tracking = match config.tracking.mode {
-                TrackingMode::Off => None,
-                _ => Plan::new(gearbox.clone(), config.clone(), nominal_rpm, resolution).ok(),
-            };
+            // The analyzer the spectra need is built beside this plan's templates: each takes
+            // milliseconds, mostly on one core.
+            let (tracking, ()) = rayon::join(
+                || match config.tracking.mode {
+                    TrackingMode::Off => None,
+                    _ => Plan::new(gearbox.clone(), config.clone(), nominal_rpm, resolution).ok(),
+                },
+                || {
+                    if baseline.n_samples >= 2 && baseline.sample_rate_hz > 0.0 {
+                        crate::backend::cpu::analyzer(baseline.n_samples, baseline.sample_rate_hz);
+                    }
+                },
+            );
             let spectra = spectra(config.harmonics.records, tracking.as_ref());
             if spectra.is_empty() {
                 return Err(Error::Baseline {
@@ -944,14 +953,26 @@ fn plan_from(
                         .into(),
                 });
             }
-            let c = crate::method::plan::choose_harmonics(
-                &gearbox,
-                &config,
-                &spectra,
-                fc,
-                baseline.sample_rate_hz,
-            )
-            .map_err(as_baseline_error)?;
+            // The choice runs on one core; the other plans the envelope's transforms, which
+            // the baseline's first record would otherwise wait for.
+            let (c, ()) = rayon::join(
+                || {
+                    crate::method::plan::choose_harmonics(
+                        &gearbox,
+                        &config,
+                        &spectra,
+                        fc,
+                        baseline.sample_rate_hz,
+                    )
+                },
+                || {
+                    if let (Some(plan), Some(s)) = (&tracking, spectra.first()) {
+                        plan.envelope
+                            .plan_transforms(fc, s.df, baseline.n_samples / 2 + 1);
+                    }
+                },
+            );
+            let c = c.map_err(as_baseline_error)?;
             config.model.mesh_harmonics = c.harmonics.clone();
             if let Some(f) = c.window_floor {
                 config.model.window.floor = f;

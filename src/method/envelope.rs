@@ -38,12 +38,12 @@
 //! This is the CPU oracle; the GPU backend computes the same on the device
 //! (`backend::gpu::envelope`).
 
-use realfft::RealFftPlanner;
+use realfft::{RealFftPlanner, RealToComplex};
 use rustfft::num_complex::Complex32;
-use rustfft::FftPlanner;
+use rustfft::{Fft, FftPlanner};
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
 use crate::method::comb::{measure_line, Band, CombConfig, LineMeasure, Region};
@@ -303,6 +303,27 @@ impl EnvelopePlan {
         self.bands.len() * self.orders.len()
     }
 
+    /// Plans the transforms [`EnvelopePlan::measure`] will take for records of `n_bins` bins of
+    /// spacing `df` at carrier `carrier_hz`, so that the first record does not (at 2^17 points
+    /// the pair costs several ms, while the start of a run leaves a core idle). The lengths
+    /// planned: one per distinct band width at that speed.
+    pub fn plan_transforms(&self, carrier_hz: f64, df: f64, n_bins: usize) {
+        if !self.enabled || self.orders.is_empty() {
+            return;
+        }
+        let mut lengths: Vec<usize> = self
+            .bands
+            .iter()
+            .filter_map(|b| b.bins(carrier_hz, df, n_bins))
+            .map(|bins| envelope_length(bins.count()))
+            .collect();
+        lengths.sort_unstable();
+        lengths.dedup();
+        for m in lengths {
+            transforms(m);
+        }
+    }
+
     /// Whether `fault` has orders and every one is shared: the witness then scores it net of
     /// its partners' own orders (step 4).
     pub fn scored_net(&self, fault: Fault) -> bool {
@@ -428,17 +449,33 @@ impl EnvelopePlan {
     }
 }
 
+/// The envelope's two transforms of length `m` (complex inverse, real forward), planned once
+/// per process and length: the planners keep them.
+fn transforms(m: usize) -> (Arc<dyn Fft<f32>>, Arc<dyn RealToComplex<f32>>) {
+    struct Plans {
+        inverse: FftPlanner<f32>,
+        forward: RealFftPlanner<f32>,
+    }
+    static PLANNERS: Mutex<Option<Plans>> = Mutex::new(None);
+    #[cfg(test)]
+    tests::ASKED.with(|a| a.borrow_mut().push(m));
+    let mut guard = PLANNERS.lock().unwrap_or_else(|e| e.into_inner());
+    let plans = guard.get_or_insert_with(|| Plans {
+        inverse: FftPlanner::new(),
+        forward: RealFftPlanner::new(),
+    });
+    (
+        plans.inverse.plan_fft_inverse(m),
+        plans.forward.plan_fft_forward(m),
+    )
+}
+
 /// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
 /// bins of a Hann-windowed FFT), relative to the envelope's mean, up to bin `bins` (fewer if
 /// the transform has fewer); bin k is k·df as in the record's own spectrum. None when the
 /// band holds no energy. The two short FFTs run in f32 like the record's own (the second a
 /// real FFT: the envelope is real); the envelope's mean is summed in f64.
 fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
-    struct Plans {
-        inverse: FftPlanner<f32>,
-        forward: RealFftPlanner<f32>,
-    }
-    static PLANNERS: Mutex<Option<Plans>> = Mutex::new(None);
     struct Work {
         band: Vec<Complex32>,
         scratch: Vec<Complex32>,
@@ -459,17 +496,7 @@ fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
         };
     }
     let m = envelope_length(x.len());
-    let (inverse, forward) = {
-        let mut guard = PLANNERS.lock().unwrap_or_else(|e| e.into_inner());
-        let plans = guard.get_or_insert_with(|| Plans {
-            inverse: FftPlanner::new(),
-            forward: RealFftPlanner::new(),
-        });
-        (
-            plans.inverse.plan_fft_inverse(m),
-            plans.forward.plan_fft_forward(m),
-        )
-    };
+    let (inverse, forward) = transforms(m);
     WORK.with(|w| {
         let work = &mut *w.borrow_mut();
         if work.hann.len() != m {

@@ -6,6 +6,62 @@ use crate::method::plan::{DiagnosisConfig, Plan};
 use crate::method::spectrum::SpectrumAnalyzer;
 use crate::simulate::synth::{FleetConfig, SensorConfig};
 
+thread_local! {
+    /// The transform lengths asked of [`transforms`] on this thread.
+    pub(super) static ASKED: RefCell<Vec<usize>> = const { RefCell::new(Vec::new()) };
+}
+
+fn asked(run: impl FnOnce()) -> Vec<usize> {
+    ASKED.with(|a| a.borrow_mut().clear());
+    run();
+    let mut lengths = ASKED.with(|a| a.take());
+    lengths.sort_unstable();
+    lengths.dedup();
+    lengths
+}
+
+/// The transforms planned ahead at the start of a run are the ones a record's lines then ask
+/// for, so that the first record finds them planned: on the paper's box (whose bands take two
+/// lengths) and on Na=84/P=3 at a low sample rate.
+#[test]
+fn the_transforms_planned_ahead_are_those_the_records_take() {
+    for (spec, rpm, n, fs, harmonics) in [
+        (
+            GearboxSpec::new(100, 28, 36, 4),
+            913.0,
+            1 << 16,
+            12_000.0,
+            vec![1, 2, 3],
+        ),
+        (
+            GearboxSpec::new(84, 21, 31, 3),
+            480.0,
+            3 << 14,
+            1_200.0,
+            vec![1, 2, 3, 4],
+        ),
+    ] {
+        let gearbox = Gearbox::new(spec).unwrap();
+        let mut config = DiagnosisConfig::default();
+        config.model.mesh_harmonics = harmonics;
+        let plan = Plan::new(gearbox, config, rpm, fs / n as f64).unwrap();
+        let fc = plan.nominal.carrier_hz;
+        let df = fs / n as f64;
+        let analyzer = SpectrumAnalyzer::new(n, fs);
+        let noise: Vec<f32> = (0..n)
+            .map(|i| ((i as f32 * 0.618_034).fract() - 0.5) + (i as f32 * 0.37).sin())
+            .collect();
+        let ahead = asked(|| plan.envelope.plan_transforms(fc, df, n / 2 + 1));
+        let taken = asked(|| {
+            analyzer.with_transform(&noise, |x| {
+                plan.envelope.measure(x, df, fc, &plan.config.comb);
+            })
+        });
+        assert!(!ahead.is_empty(), "{rpm} rpm: nothing planned");
+        assert_eq!(ahead, taken, "{rpm} rpm");
+    }
+}
+
 /// Envelope scores (ring, sun, planet) and the ALRs of every test record of a fleet, with the
 /// record's fault and depth.
 fn scores(cfg: &FleetConfig, config: DiagnosisConfig) -> Vec<(Option<Fault>, f64, [Alr; 3])> {
