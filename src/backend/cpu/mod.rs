@@ -44,6 +44,22 @@ impl Backend for CpuBackend {
         records: &[RawRecord],
         baseline: Option<&[LineMeasure]>,
     ) -> Result<Vec<Measured>> {
+        // A run's first batch of a record length would otherwise have every thread build the
+        // same analyzer (FFT plan and window) while the envelope's planning waits on a lock:
+        // one core builds the analyzer and the other plans the envelope's transforms. Later
+        // batches find both cached.
+        if let Some(n) = records.first().map(|r| r.samples.len()) {
+            if n >= 2 && sample_rate_hz > 0.0 {
+                let df = sample_rate_hz / n as f64;
+                rayon::join(
+                    || drop(analyzer(n, sample_rate_hz)),
+                    || {
+                        plan.envelope
+                            .plan_transforms(plan.nominal.carrier_hz, df, n / 2 + 1)
+                    },
+                );
+            }
+        }
         // Prepared and measured on one thread: the spectrum is dropped as soon as its lines
         // are read, while it is still in cache.
         Ok(records
