@@ -286,6 +286,28 @@ fn five_records(
     (path, options, signals)
 }
 
+/// [`five_records`] in each of the files `names` (file k's records offset by k), read through
+/// workers of `pool`.
+fn pooled(
+    dir: &std::path::Path,
+    pool: &std::sync::Arc<epicycle::fleet::ingest::WorkerPool>,
+    names: &[&str],
+) -> Vec<(
+    std::path::PathBuf,
+    epicycle::fleet::source::SourceOptions,
+    Vec<Vec<f32>>,
+)> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let (path, mut options, signals) = five_records(dir, name, k as f64);
+            options.workers = Some(pool.clone());
+            (path, options, signals)
+        })
+        .collect()
+}
+
 #[test]
 fn workers_run_only_while_records_are_read() {
     let dir = tempfile::tempdir().unwrap();
@@ -311,15 +333,7 @@ fn a_pool_ends_every_worker_it_keeps() {
     use epicycle::fleet::source::Source;
     let dir = tempfile::tempdir().unwrap();
     let pool = epicycle::fleet::ingest::WorkerPool::new();
-    let files: Vec<_> = ["a.h5", "b.h5"]
-        .iter()
-        .enumerate()
-        .map(|(k, name)| {
-            let (path, mut options, signals) = five_records(dir.path(), name, k as f64);
-            options.workers = Some(pool.clone());
-            (path, options, signals)
-        })
-        .collect();
+    let files = pooled(dir.path(), &pool, &["a.h5", "b.h5"]);
     // Both open at once: the second cannot take the first's worker.
     let sources: Vec<Source> = files
         .iter()
@@ -349,15 +363,7 @@ fn files_opened_through_one_pool_share_their_workers() {
     use epicycle::fleet::source::Source;
     let dir = tempfile::tempdir().unwrap();
     let pool = epicycle::fleet::ingest::WorkerPool::new();
-    let files: Vec<_> = ["a.h5", "b.h5", "c.h5"]
-        .iter()
-        .enumerate()
-        .map(|(k, name)| {
-            let (path, mut options, signals) = five_records(dir.path(), name, k as f64);
-            options.workers = Some(pool.clone());
-            (path, options, signals)
-        })
-        .collect();
+    let files = pooled(dir.path(), &pool, &["a.h5", "b.h5", "c.h5"]);
     for (path, options, signals) in &files {
         let s = Source::open_to_read(path, options).unwrap();
         assert_eq!(s.reader.read_records(0, 2).unwrap(), signals[..2]);
