@@ -285,18 +285,52 @@ pub fn ridge(
     Ok((times, freqs))
 }
 
-/// The frequency track at time `t`: linear between frame centres, held beyond them.
-fn track_at(times: &[f64], freqs: &[f64], t: f64, j: &mut usize) -> f64 {
-    while *j + 1 < times.len() && times[*j + 1] <= t {
-        *j += 1;
+/// The frequency track read at increasing times: linear between frame centres, held beyond
+/// them. Each piece's slope is found once: a division per sample showed in the profile.
+struct TrackCursor<'a> {
+    times: &'a [f64],
+    freqs: &'a [f64],
+    /// The frame centre at or before the last time read.
+    j: usize,
+    slope: f64,
+}
+
+impl<'a> TrackCursor<'a> {
+    fn new(times: &'a [f64], freqs: &'a [f64]) -> Self {
+        let mut cursor = TrackCursor {
+            times,
+            freqs,
+            j: 0,
+            slope: 0.0,
+        };
+        cursor.slope = cursor.slope_after(0);
+        cursor
     }
-    if t <= times[0] {
-        freqs[0]
-    } else if *j + 1 >= times.len() {
-        freqs[freqs.len() - 1]
-    } else {
-        let u = (t - times[*j]) / (times[*j + 1] - times[*j]);
-        freqs[*j] * (1.0 - u) + freqs[*j + 1] * u
+
+    fn slope_after(&self, j: usize) -> f64 {
+        match (self.times.get(j + 1), self.freqs.get(j + 1)) {
+            (Some(t1), Some(f1)) => (f1 - self.freqs[j]) / (t1 - self.times[j]),
+            _ => 0.0,
+        }
+    }
+
+    /// The frequency at `t` (no earlier than the last time read), and the piece of the track
+    /// it lies on: 0 before the first frame centre, j + 1 after centre j.
+    #[inline(always)]
+    fn at(&mut self, t: f64) -> (f64, usize) {
+        let (times, freqs) = (self.times, self.freqs);
+        while self.j + 1 < times.len() && times[self.j + 1] <= t {
+            self.j += 1;
+            self.slope = self.slope_after(self.j);
+        }
+        let j = self.j;
+        if t <= times[0] {
+            (freqs[0], 0)
+        } else if j + 1 >= times.len() {
+            (freqs[freqs.len() - 1], j + 1)
+        } else {
+            (freqs[j] + self.slope * (t - times[j]), j + 1)
+        }
     }
 }
 
@@ -345,29 +379,56 @@ impl Rotor {
     }
 }
 
-/// A centred moving average of odd length `len` (shorter at the ends).
-fn moving_average(x: &[Complex64], len: usize) -> Vec<Complex64> {
-    let half = len / 2;
-    let mut prefix = Vec::with_capacity(x.len() + 1);
-    let mut acc = Complex64::new(0.0, 0.0);
-    prefix.push(acc);
-    for &v in x {
-        acc += v;
-        prefix.push(acc);
+/// A centred moving average of odd length `len` (shorter at the ends), into `out`, by a
+/// running sum: one addition and one subtraction a sample.
+fn moving_average(x: &[Complex64], len: usize, out: &mut Vec<Complex64>) {
+    let (n, half) = (x.len(), len / 2);
+    out.clear();
+    out.resize(n, Complex64::new(0.0, 0.0));
+    // The windows cut by the ends, summed afresh: `half` samples at each end at most.
+    let head = half.min(n);
+    for i in (0..head).chain(n.saturating_sub(half).max(head)..n) {
+        let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(n));
+        out[i] = x[lo..hi].iter().sum::<Complex64>() / (hi - lo) as f64;
     }
-    // One reciprocal for the full-length windows: a division per sample showed in the profile.
-    let inverse = 1.0 / len as f64;
-    (0..x.len())
-        .map(|i| {
-            let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(x.len()));
-            let sum = prefix[hi] - prefix[lo];
-            if hi - lo == len {
-                sum * inverse
-            } else {
-                sum / (hi - lo) as f64
-            }
-        })
-        .collect()
+    if n > 2 * half {
+        // One reciprocal for the full windows: a division per sample showed in the profile.
+        let inverse = 1.0 / len as f64;
+        let mut sum: Complex64 = x[..2 * half].iter().sum();
+        let (added, removed) = (&x[2 * half..], &x[..n - 2 * half]);
+        for ((o, &add), &remove) in out[half..n - half].iter_mut().zip(added).zip(removed) {
+            sum += add;
+            *o = sum * inverse;
+            sum -= remove;
+        }
+    }
+}
+
+/// The angle of `z` in (−π, π]: by the arctangent's series where it is within ±1/8 rad or
+/// so, and by `atan2` elsewhere.
+#[inline(always)]
+fn angle(z: Complex64) -> f64 {
+    if z.re > 0.0 && z.im.abs() <= 0.125 * z.re {
+        // atan t = t·(1 − t²/3 + t⁴/5 − …): at |t| ≤ 1/8 the terms left out are below 1e-19
+        // of it.
+        let t = z.im / z.re;
+        let t2 = t * t;
+        let series = [
+            1.0 / 19.0,
+            -1.0 / 17.0,
+            1.0 / 15.0,
+            -1.0 / 13.0,
+            1.0 / 11.0,
+            -1.0 / 9.0,
+            1.0 / 7.0,
+            -1.0 / 5.0,
+            1.0 / 3.0,
+            -1.0,
+        ];
+        -t * series.iter().fold(0.0, |acc, c| acc * t2 + c)
+    } else {
+        z.im.atan2(z.re)
+    }
 }
 
 /// Passes 3 and 4: demodulates the tracked line around the ridge's phase and resamples the
@@ -385,7 +446,8 @@ pub fn resample(
     let dt = 1.0 / band.rate_hz;
     // Heterodyne the line to 0 Hz with the ridge's phase (and the band's shift).
     let mut coarse = Vec::with_capacity(m + 1);
-    let (mut acc, mut j, mut f_prev) = (0.0, 0, track_at(times, freqs, 0.0, &mut 0));
+    let mut track = TrackCursor::new(times, freqs);
+    let (mut acc, mut f_prev) = (0.0, track.at(0.0).0);
     let mut rotor = Rotor::default();
     let shift_step = 2.0 * PI * band.shift_hz * dt;
     let shifted: Vec<Complex64> = band
@@ -394,15 +456,13 @@ pub fn resample(
         .enumerate()
         .map(|(i, &z)| {
             let t = i as f64 * dt;
-            let f = track_at(times, freqs, t, &mut j);
+            let (f, piece) = track.at(t);
             let advance = PI * (f + f_prev) * dt;
             if i > 0 {
                 acc += advance;
             }
             f_prev = f;
             coarse.push(acc);
-            // The track is linear between frame centres (held outside them): one piece each.
-            let piece = if t <= times[0] { 0 } else { j + 1 };
             let theta = acc - 2.0 * PI * band.shift_hz * t;
             z * rotor.next(theta, advance - shift_step, piece)
         })
@@ -411,9 +471,10 @@ pub fn resample(
     // the strong sidebands. Odd, so that each is centred.
     let spacing_hz = target.neighbour_spacing * carrier_hz;
     let len = ((band.rate_hz / spacing_hz).round() as usize).max(3) | 1;
-    let mut low = shifted;
+    let (mut low, mut spare) = (shifted, Vec::new());
     for _ in 0..3 {
-        low = moving_average(&low, len);
+        moving_average(&low, len, &mut spare);
+        std::mem::swap(&mut low, &mut spare);
     }
     let edge = 3 * (len / 2) + len;
     if m <= 2 * edge + 4 * len {
@@ -422,18 +483,12 @@ pub fn resample(
     let valid = edge..m - edge;
     // Residual phase, unwrapped, over the valid span; amplitude and steadiness on a grid of
     // half a sideband period, for the confidence.
+    // Unwrapped by adding the angle from each sample to the next, which is small where the
+    // line is followed (an arctangent a sample showed in the profile).
     let mut residual = vec![0.0; m];
-    let mut last = low[valid.start].arg();
-    for i in valid.clone() {
-        let mut p = low[i].arg();
-        while p - last > PI {
-            p -= 2.0 * PI;
-        }
-        while p - last < -PI {
-            p += 2.0 * PI;
-        }
-        residual[i] = p;
-        last = p;
+    residual[valid.start] = low[valid.start].arg();
+    for i in valid.start + 1..valid.end {
+        residual[i] = residual[i - 1] + angle(low[i] * low[i - 1].conj());
     }
     let (first, end) = (residual[valid.start], residual[valid.end - 1]);
     residual[..valid.start].fill(first);
@@ -487,8 +542,9 @@ pub fn resample(
 
 /// The record at uniform phase: output sample k sits where the phase map (`phase[g]` at record
 /// sample g·decimation, linear between) reaches `start + k·step_phase`. Within one decimated
-/// step the phase is linear, so the source position is a linear function of k there, and the
-/// output samples of a step are found once per step, not per sample.
+/// step the phase is linear, so the source position is a linear function of k there: each
+/// step's positions are laid down in fixed point, one addition an output sample, and the
+/// interpolation kernel then runs over blocks of them.
 fn interpolate_at_phase(
     signal: &[f32],
     phase: &[f64],
@@ -497,45 +553,156 @@ fn interpolate_at_phase(
     step_phase: f64,
 ) -> Vec<f32> {
     let sinc = SincTable::shared();
-    let mut out = vec![0.0f32; signal.len()];
     let n = signal.len();
+    let mut out = vec![0.0f32; n];
     let map = PhaseMap {
         phase,
         decimation,
         start,
         step_phase,
     };
-    #[cfg(target_arch = "x86_64")]
-    if n < i32::MAX as usize && std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        unsafe { interpolate_steps_avx2(signal, &map, &mut out) };
-        return out;
-    }
-    map.for_each_step(n, |step, first, end| {
-        for (o, kk) in out[first..end].iter_mut().zip(first..) {
-            let at = step.position(kk as f64);
-            // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts in one
-            // instruction (u64 takes several).
-            let j = at as i64 as usize;
-            *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
+    let mut block = Block {
+        positions: [0; Block::LEN],
+        len: 0,
+        first: 0,
+    };
+    map.for_each_step(n, |step, first, end| match step.fixed_run(first, end, n) {
+        Some((mut position, increment)) => {
+            let mut k = first;
+            while k < end {
+                if block.len == 0 {
+                    block.first = k;
+                }
+                let take = (end - k).min(Block::LEN - block.len);
+                for slot in &mut block.positions[block.len..block.len + take] {
+                    *slot = position;
+                    position += increment;
+                }
+                block.len += take;
+                k += take;
+                if block.len == Block::LEN {
+                    block.interpolate(signal, sinc, &mut out);
+                }
+            }
+        }
+        None => {
+            // Near the record's ends (taps held at the edges) or where a clamp acts.
+            block.interpolate(signal, sinc, &mut out);
+            for (o, k) in out[first..end].iter_mut().zip(first..) {
+                let at = step.position(k as f64);
+                // Truncation is the floor here (at ≥ 0); through i64, which x86-64 converts
+                // in one instruction (u64 takes several).
+                let j = at as i64 as usize;
+                *o = sinc.apply(signal, j, sinc.row(at - j as f64), dot);
+            }
         }
     });
+    block.interpolate(signal, sinc, &mut out);
     out
 }
 
-/// [`interpolate_at_phase`]'s steps on AVX2, in one function so that the per-step work is
-/// inlined (a call per step of 16 samples showed in the profile).
+/// Output positions waiting for the interpolation kernel: `positions[i]` is that of output
+/// sample `first + i`, in [`Step::fixed_run`]'s fixed point. Small enough to stay in L1.
+struct Block {
+    positions: [u64; Block::LEN],
+    len: usize,
+    first: usize,
+}
+
+impl Block {
+    const LEN: usize = 512;
+
+    /// Interpolates the waiting positions into `out` and empties the block.
+    fn interpolate(&mut self, signal: &[f32], sinc: &SincTable, out: &mut [f32]) {
+        let positions = &self.positions[..self.len];
+        let out = &mut out[self.first..self.first + self.len];
+        self.len = 0;
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above), and every position was laid down
+            // by `Step::fixed_run`, which keeps the taps inside the record.
+            unsafe { interpolate_fixed_avx2(signal, sinc, positions, out) };
+            return;
+        }
+        for (o, &p) in out.iter_mut().zip(positions) {
+            let (j, row) = fixed_sample(p);
+            let taps = signal[j + 1 - TAPS / 2..j + 1 + TAPS / 2]
+                .try_into()
+                .expect("TAPS samples");
+            *o = dot(taps, &sinc.weights[row].0);
+        }
+    }
+}
+
+/// The left neighbour and the table row of a fixed-point position.
+#[inline(always)]
+fn fixed_sample(p: u64) -> (usize, usize) {
+    (
+        (p >> 32) as usize,
+        ((p >> 20) & (PHASES as u64 - 1)) as usize,
+    )
+}
+
+/// The interpolation kernel on AVX2, eight output samples at a time: for each, two 8-lane
+/// products of taps and weights, whose halves are added in [`dot`]'s order, then the lane sums
+/// of eight by three horizontal additions, which add as [`dot`] does. The same bits as [`dot`].
 ///
 /// # Safety
-/// The CPU must have AVX2, and the record must hold fewer than `i32::MAX` samples.
+/// The CPU must have AVX2, and every position's taps, samples `j − 7 ..= j + 8`, must lie in
+/// `signal`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn interpolate_steps_avx2(signal: &[f32], map: &PhaseMap, out: &mut [f32]) {
-    let sinc = SincTable::shared();
-    map.for_each_step(signal.len(), |step, first, end| {
-        // SAFETY: AVX2 is present (this function's contract).
-        unsafe { step.interpolate_avx2(signal, sinc, first, &mut out[first..end]) };
-    });
+unsafe fn interpolate_fixed_avx2(
+    signal: &[f32],
+    sinc: &SincTable,
+    positions: &[u64],
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (s, w) = (signal.as_ptr(), sinc.weights.as_ptr().cast::<f32>());
+    // Products of taps and weights, elements 0..8 and 8..16.
+    let products = |p: u64| {
+        let (j, row) = fixed_sample(p);
+        debug_assert!(j + 1 >= TAPS / 2 && j + 1 + TAPS / 2 <= signal.len());
+        // SAFETY: the taps lie in `signal` (this function's contract); the row is one of the
+        // table's, 64-byte aligned.
+        unsafe {
+            let (taps, weights) = (s.add(j + 1 - TAPS / 2), w.add(row * TAPS));
+            (
+                _mm256_mul_ps(_mm256_loadu_ps(taps), _mm256_load_ps(weights)),
+                _mm256_mul_ps(_mm256_loadu_ps(taps.add(8)), _mm256_load_ps(weights.add(8))),
+            )
+        }
+    };
+    // Two outputs' four lane partials, `[x_a | x_b]`, each lane
+    // `((s[l]·w[l] + s[4+l]·w[4+l]) + s[8+l]·w[8+l]) + s[12+l]·w[12+l]`.
+    let pair = |a: (__m256, __m256), b: (__m256, __m256)| {
+        let low = |x, y| _mm256_permute2f128_ps::<0x20>(x, y);
+        let high = |x, y| _mm256_permute2f128_ps::<0x31>(x, y);
+        _mm256_add_ps(
+            _mm256_add_ps(_mm256_add_ps(low(a.0, b.0), high(a.0, b.0)), low(a.1, b.1)),
+            high(a.1, b.1),
+        )
+    };
+    let mut chunks = out.chunks_exact_mut(8);
+    for (o, p) in (&mut chunks).zip(positions.chunks_exact(8)) {
+        let x04 = pair(products(p[0]), products(p[4]));
+        let x15 = pair(products(p[1]), products(p[5]));
+        let x26 = pair(products(p[2]), products(p[6]));
+        let x37 = pair(products(p[3]), products(p[7]));
+        // hadd adds neighbouring lanes: twice gives `(x0 + x1) + (x2 + x3)` of each output,
+        // in the order 0..8.
+        let sums = _mm256_hadd_ps(_mm256_hadd_ps(x04, x15), _mm256_hadd_ps(x26, x37));
+        // SAFETY: `o` holds eight floats.
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), sums) };
+    }
+    let rest = positions.len() / 8 * 8;
+    for (o, &p) in chunks.into_remainder().iter_mut().zip(&positions[rest..]) {
+        let (j, row) = fixed_sample(p);
+        // SAFETY: as above.
+        let taps = unsafe { &*s.add(j + 1 - TAPS / 2).cast::<[f32; TAPS]>() };
+        *o = dot(taps, &sinc.weights[row].0);
+    }
 }
 
 /// The phase map of [`interpolate_at_phase`] (`phase[g]` at record sample g·decimation,
@@ -549,10 +716,12 @@ struct PhaseMap<'a> {
 
 impl PhaseMap<'_> {
     /// Calls `body(step, first, end)` for each decimated step with the output samples
-    /// `first..end` (of `n`) whose phase falls in it (all the rest in the last step).
+    /// `first..end` (of `n`) whose phase falls in it (all the rest in the last step). A sample
+    /// within rounding of a step's end may go to either side: the map is continuous there.
     #[inline(always)]
     fn for_each_step(&self, n: usize, mut body: impl FnMut(&Step, usize, usize)) {
         let (phase, start, step_phase) = (self.phase, self.start, self.step_phase);
+        let per_radian = 1.0 / step_phase;
         let m = phase.len() - 1;
         let mut k = 0usize;
         for g in 0..m {
@@ -568,32 +737,16 @@ impl PhaseMap<'_> {
             k = if g + 1 == m {
                 n
             } else {
-                step_end(first, n, start, step_phase, phase[g + 1])
+                // The first sample whose phase reaches the step's end, by a ceiling without
+                // a libm call (NaN gives none).
+                let x = (phase[g + 1] - start) * per_radian;
+                let below = x as i64;
+                let ceiling = below + i64::from((below as f64) < x);
+                ceiling.clamp(first as i64, n as i64) as usize
             };
             body(&step, first, k);
         }
     }
-}
-
-/// The first k ≥ `from` (at most `n`) whose phase `start + k·step_phase` reaches `end`: the
-/// predicate is monotonic in k, so a guess from the division, corrected by a step or two,
-/// gives what a scan from `from` would.
-fn step_end(from: usize, n: usize, start: f64, step_phase: f64, end: f64) -> usize {
-    // The scan's test, NaN included: a sample belongs to the step until its phase reaches the end.
-    let before = |k: usize| !(start + k as f64 * step_phase >= end);
-    let guess = ((end - start) / step_phase).ceil();
-    let mut k = if guess.is_finite() {
-        (guess.max(from as f64) as usize).min(n)
-    } else {
-        from
-    };
-    while k > from && !before(k - 1) {
-        k -= 1;
-    }
-    while k < n && before(k) {
-        k += 1;
-    }
-    k
 }
 
 /// One decimated step of the phase map: there the source position of output sample k is
@@ -615,85 +768,35 @@ impl Step {
         (self.origin + (target_phase - self.p0).max(0.0) * self.samples_per_radian).min(self.last)
     }
 
-    /// [`Step::position`] and the table row, four output samples at a time in f64 lanes (the
-    /// same operations in the same order, so the same bits as the scalar path), and the
-    /// 16-tap dot product in 8-lane halves. `out[i]` is output sample `first + i`.
-    ///
-    /// # Safety
-    /// The CPU must have AVX2, and the record must hold fewer than `i32::MAX` samples.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[inline]
-    unsafe fn interpolate_avx2(
-        &self,
-        signal: &[f32],
-        sinc: &SincTable,
-        first: usize,
-        out: &mut [f32],
-    ) {
-        use std::arch::x86_64::*;
-        let lanes = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
-        let (start, step_phase) = (_mm256_set1_pd(self.start), _mm256_set1_pd(self.step_phase));
-        let (p0, spr) = (
-            _mm256_set1_pd(self.p0),
-            _mm256_set1_pd(self.samples_per_radian),
-        );
-        let (origin, last) = (_mm256_set1_pd(self.origin), _mm256_set1_pd(self.last));
-        let (phases, half) = (_mm256_set1_pd(PHASES as f64), _mm256_set1_pd(0.5));
-        let mut chunks = out.chunks_exact_mut(4);
-        let mut k = first;
-        for o in &mut chunks {
-            let kv = _mm256_add_pd(_mm256_set1_pd(k as f64), lanes);
-            let target_phase = _mm256_add_pd(start, _mm256_mul_pd(kv, step_phase));
-            // max/min return their second operand on NaN, as f64::max(0.0)/min(last) do.
-            let d = _mm256_max_pd(_mm256_sub_pd(target_phase, p0), _mm256_setzero_pd());
-            let at = _mm256_min_pd(_mm256_add_pd(origin, _mm256_mul_pd(d, spr)), last);
-            let j = _mm256_cvttpd_epi32(at);
-            let u = _mm256_sub_pd(at, _mm256_cvtepi32_pd(j));
-            let row = _mm_min_epi32(
-                _mm256_cvttpd_epi32(_mm256_add_pd(_mm256_mul_pd(u, phases), half)),
-                _mm_set1_epi32(PHASES as i32),
-            );
-            let (mut js, mut rows) = ([0i32; 4], [0i32; 4]);
-            _mm_storeu_si128(js.as_mut_ptr().cast(), j);
-            _mm_storeu_si128(rows.as_mut_ptr().cast(), row);
-            let taps = |l: usize| -> Option<&[f32; TAPS]> {
-                let first = (js[l] as usize).checked_sub(TAPS / 2 - 1)?;
-                signal.get(first..first + TAPS)?.try_into().ok()
-            };
-            if let (Some(a), Some(b), Some(c), Some(d)) = (taps(0), taps(1), taps(2), taps(3)) {
-                // Four dot products at once: their lane sums transposed, then added as
-                // `horizontal_sum` adds one, `(x0 + x1) + (x2 + x3)`: the same bits.
-                let w = |l: usize| &sinc.weights[rows[l] as usize].0;
-                let (xa, xb) = (partial_dot_avx2(a, w(0)), partial_dot_avx2(b, w(1)));
-                let (xc, xd) = (partial_dot_avx2(c, w(2)), partial_dot_avx2(d, w(3)));
-                let (ab_lo, ab_hi) = (_mm_unpacklo_ps(xa, xb), _mm_unpackhi_ps(xa, xb));
-                let (cd_lo, cd_hi) = (_mm_unpacklo_ps(xc, xd), _mm_unpackhi_ps(xc, xd));
-                let x0 = _mm_movelh_ps(ab_lo, cd_lo);
-                let x1 = _mm_movehl_ps(cd_lo, ab_lo);
-                let x2 = _mm_movelh_ps(ab_hi, cd_hi);
-                let x3 = _mm_movehl_ps(cd_hi, ab_hi);
-                let sums = _mm_add_ps(_mm_add_ps(x0, x1), _mm_add_ps(x2, x3));
-                _mm_storeu_ps(o.as_mut_ptr(), sums);
-                k += 4;
-                continue;
-            }
-            for l in 0..4 {
-                let w = &sinc.weights[rows[l] as usize].0;
-                // SAFETY: AVX2 is present (this function's contract).
-                o[l] = sinc.apply(signal, js[l] as usize, w, |s, w| unsafe { dot_avx2(s, w) });
-            }
-            k += 4;
+    /// The positions of output samples `first..end` (of `n`) as a run in fixed point: the
+    /// first, and the increment from one to the next, with 32 fractional bits and biased by
+    /// half a table row, so that the bits above 32 are the left neighbour and the next 12 the
+    /// nearest row. None where a tap would fall outside the record (the edges are held there)
+    /// or a clamp of [`Step::position`] acts, and for NaN.
+    #[inline(always)]
+    fn fixed_run(&self, first: usize, end: usize, n: usize) -> Option<(u64, u64)> {
+        const ONE: f64 = (1u64 << 32) as f64;
+        if end <= first {
+            return None;
         }
-        for o in chunks.into_remainder() {
-            let at = self.position(k as f64);
-            let j = at as i64 as usize;
-            // SAFETY: AVX2 is present (this function's contract).
-            *o = sinc.apply(signal, j, sinc.row(at - j as f64), |s, w| unsafe {
-                dot_avx2(s, w)
-            });
-            k += 1;
+        let slope = self.step_phase * self.samples_per_radian;
+        let at = self.origin
+            + (self.start + first as f64 * self.step_phase - self.p0) * self.samples_per_radian;
+        let last = at + (end - 1 - first) as f64 * slope;
+        // A sample's margin either side covers the bias and the increments' rounding.
+        let inside = at >= self.origin
+            && at >= TAPS as f64 / 2.0
+            && last + (TAPS / 2 + 2) as f64 <= n as f64
+            && (0.0..4.0).contains(&slope);
+        if !inside {
+            return None;
         }
+        let half_row = 1u64 << (32 - PHASES.trailing_zeros() - 1);
+        // Through i64, which x86-64 converts in one instruction; both are positive here.
+        Some((
+            (at * ONE) as i64 as u64 + half_row,
+            (slope * ONE + 0.5) as i64 as u64,
+        ))
     }
 }
 
@@ -719,39 +822,56 @@ impl SincTable {
         SINC.get_or_init(SincTable::new)
     }
 
+    /// Built once a process, on first use: the sixteen taps of a row side by side, so that
+    /// the Bessel series runs in SIMD lanes, and one sine a row (every tap's sine is ± the
+    /// same), which took 3.5 ms a process before.
     fn new() -> Self {
         let half = (TAPS / 2) as f64;
         let beta = 7.0;
-        let i0 = |x: f64| {
-            // Modified Bessel function of the first kind, order 0 (series).
-            let (mut sum, mut term) = (1.0, 1.0);
-            for k in 1..30 {
-                term *= (x / 2.0) * (x / 2.0) / (k * k) as f64;
-                sum += term;
+        // 1/k² for the Bessel series' terms: at β = 7 the 24th is below 1e-22 of the sum.
+        let inverse_squares: [f64; 24] = std::array::from_fn(|k| 1.0 / (k * k).max(1) as f64);
+        // Modified Bessel function of the first kind, order 0 (series), of each lane.
+        let i0 = |x: [f64; TAPS]| {
+            let quarter_squares = x.map(|x| (x / 2.0) * (x / 2.0));
+            let (mut sum, mut term) = ([1.0; TAPS], [1.0; TAPS]);
+            for c in &inverse_squares[1..] {
+                for i in 0..TAPS {
+                    term[i] *= quarter_squares[i] * c;
+                    sum[i] += term[i];
+                }
             }
             sum
         };
-        let norm = i0(beta);
+        let norm = i0([beta; TAPS])[0];
         let weights = (0..=PHASES)
             .map(|p| {
                 let u = p as f64 / PHASES as f64;
-                let mut w = [0.0; TAPS];
-                for (i, wi) in w.iter_mut().enumerate() {
-                    // Tap i sits at sample offset i − (TAPS/2 − 1) from the left neighbour.
-                    let x = i as f64 - (half - 1.0) - u;
-                    let sinc = if x.abs() < 1e-12 {
+                let sin_u = (PI * u).sin();
+                // Tap i sits at sample offset i − (TAPS/2 − 1) from the left neighbour.
+                let x: [f64; TAPS] = std::array::from_fn(|i| i as f64 - (half - 1.0) - u);
+                let kaiser = i0(x.map(|x| {
+                    let r = x / half;
+                    beta * (1.0 - r * r).max(0.0).sqrt()
+                }));
+                let w: [f64; TAPS] = std::array::from_fn(|i| {
+                    // sin(π(c − u)) = −(−1)^c·sin(πu) for the integer c = x + u.
+                    let sinc = if x[i].abs() < 1e-12 {
                         1.0
                     } else {
-                        (PI * x).sin() / (PI * x)
+                        let sign = if (i + TAPS / 2 + 1).is_multiple_of(2) {
+                            -1.0
+                        } else {
+                            1.0
+                        };
+                        sign * sin_u / (PI * x[i])
                     };
-                    let r = x / half;
-                    let kaiser = if r.abs() >= 1.0 {
-                        0.0
+                    let inside = (x[i] / half).abs() < 1.0;
+                    if inside {
+                        sinc * kaiser[i] / norm
                     } else {
-                        i0(beta * (1.0 - r * r).sqrt()) / norm
-                    };
-                    *wi = sinc * kaiser;
-                }
+                        0.0
+                    }
+                });
                 let sum: f64 = w.iter().sum();
                 Row(w.map(|v| (v / sum) as f32))
             })
@@ -810,41 +930,6 @@ fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
         let x = _mm_add_ps(_mm_add_ps(_mm_add_ps(p(0), p(4)), p(8)), p(12));
         horizontal_sum(x)
     }
-}
-
-/// [`dot`] on AVX2: two 8-lane products, whose halves are added in [`dot`]'s order.
-///
-/// # Safety
-/// The CPU must have AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-unsafe fn dot_avx2(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
-    horizontal_sum(partial_dot_avx2(s, w))
-}
-
-/// [`dot_avx2`] before its lanes are summed: lane l holds
-/// `((s[l]·w[l] + s[4+l]·w[4+l]) + s[8+l]·w[8+l]) + s[12+l]·w[12+l]`.
-///
-/// # Safety
-/// The CPU must have AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-unsafe fn partial_dot_avx2(s: &[f32; TAPS], w: &[f32; TAPS]) -> std::arch::x86_64::__m128 {
-    use std::arch::x86_64::{
-        _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm_add_ps,
-    };
-    // The loads read elements 0..8 and 8..16 of the sixteen.
-    let p = |i: usize| unsafe {
-        _mm256_mul_ps(
-            _mm256_loadu_ps(s.as_ptr().add(i)),
-            _mm256_loadu_ps(w.as_ptr().add(i)),
-        )
-    };
-    let (a, b) = (p(0), p(8));
-    let (lo, hi) = (_mm256_castps256_ps128, |v| _mm256_extractf128_ps::<1>(v));
-    _mm_add_ps(_mm_add_ps(_mm_add_ps(lo(a), hi(a)), lo(b)), hi(b))
 }
 
 /// `(x0 + x1) + (x2 + x3)`.
@@ -1010,11 +1095,19 @@ mod tests {
         out
     }
 
+    /// The fixed-point runs against the per-sample scan in f64: a position differs by
+    /// nanosamples, so an output differs only where that moves it to the neighbouring table
+    /// row, and then by about the table's resolution.
     #[test]
-    fn interpolation_per_step_gives_the_bits_of_the_per_sample_scan() {
+    fn interpolation_in_fixed_point_follows_the_per_sample_scan() {
         use rand::Rng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        for (n, m) in [(4096usize, 256usize), (10_007, 613), (333, 64)] {
+        for (n, m) in [
+            (4096usize, 256usize),
+            (10_007, 613),
+            (333, 64),
+            (1 << 16, 4096),
+        ] {
             let signal: Vec<f32> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
             // A phase map that speeds up and slows down by up to ±20 % per step.
             let mut phase = vec![0.3];
@@ -1033,12 +1126,99 @@ mod tests {
             let want = interpolate_by_scan(&signal, &phase, decimation, start, step_phase);
             let got = interpolate_at_phase(&signal, &phase, decimation, start, step_phase);
             assert_eq!(got.len(), want.len());
-            let differ = got
+            let differ: Vec<f32> = got
                 .iter()
                 .zip(&want)
-                .filter(|(a, b)| a.to_bits() != b.to_bits());
-            assert_eq!(differ.count(), 0, "n = {n}, m = {m}");
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .map(|(a, b)| (a - b).abs())
+                .collect();
+            // A neighbouring row moves the output by at most Σ|Δw| ≈ 16·π/4096 for samples
+            // within ±1.
+            let worst = differ.iter().cloned().fold(0.0, f32::max);
+            assert!(worst < 0.02, "n = {n}, m = {m}: worst difference {worst}");
+            assert!(
+                differ.len() * 1000 <= n,
+                "n = {n}, m = {m}: {} of {n} outputs differ",
+                differ.len()
+            );
         }
+    }
+
+    /// The AVX2 kernel against the plain one on the same positions: the same bits.
+    #[test]
+    fn the_kernels_give_the_same_bits() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let n = 5000;
+        let signal: Vec<f32> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let sinc = SincTable::shared();
+        let mut block = Block {
+            positions: [0; Block::LEN],
+            len: 0,
+            first: 3,
+        };
+        for p in block.positions.iter_mut().take(Block::LEN - 5) {
+            *p = rng.gen_range(8u64 << 32..((n as u64 - 9) << 32));
+        }
+        block.len = Block::LEN - 5;
+        let mut plain = vec![0.0f32; n];
+        for (o, &p) in plain[3..].iter_mut().zip(&block.positions[..block.len]) {
+            let (j, row) = fixed_sample(p);
+            *o = dot(
+                signal[j - 7..j + 9].try_into().unwrap(),
+                &sinc.weights[row].0,
+            );
+        }
+        let mut fast = vec![0.0f32; n];
+        block.interpolate(&signal, sinc, &mut fast);
+        assert!(plain
+            .iter()
+            .zip(&fast)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert!(plain[3..3 + Block::LEN - 5].iter().all(|v| *v != 0.0));
+    }
+
+    /// The running sum against the window summed afresh at every sample, ends included.
+    #[test]
+    fn the_moving_average_is_the_mean_of_its_window() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (n, len) in [
+            (1000usize, 21usize),
+            (30, 21),
+            (21, 21),
+            (5, 21),
+            (7, 3),
+            (1, 3),
+        ] {
+            let x: Vec<Complex64> = (0..n)
+                .map(|_| Complex64::new(rng.gen_range(-1.0..1.0), rng.gen_range(5.0..6.0)))
+                .collect();
+            let mut got = vec![Complex64::new(9.0, 9.0); 3];
+            moving_average(&x, len, &mut got);
+            assert_eq!(got.len(), n);
+            for (i, g) in got.iter().enumerate() {
+                let window = &x[i.saturating_sub(len / 2)..(i + len / 2 + 1).min(n)];
+                let want = window.iter().sum::<Complex64>() / window.len() as f64;
+                assert!((g - want).norm() < 1e-12, "n = {n}, len = {len}, i = {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_angle_is_atan2() {
+        let mut worst = 0.0f64;
+        for k in 0..20_000 {
+            let a = -PI + 2.0 * PI * k as f64 / 20_000.0;
+            let z = Complex64::from_polar(0.5 + k as f64 * 1e-4, a);
+            worst = worst.max((angle(z) - z.im.atan2(z.re)).abs());
+            for small in [1e-9, -3e-5, 0.1, 0.124] {
+                let z = Complex64::new(2.0, 2.0 * small);
+                worst = worst.max((angle(z) - z.im.atan2(z.re)).abs());
+            }
+        }
+        assert!(worst < 1e-15, "{worst}");
+        assert_eq!(angle(Complex64::new(-1.0, 0.0)), PI);
     }
 
     /// The rotor against the sine and cosine it replaces: a phase quadratic in pieces (a
@@ -1063,28 +1243,6 @@ mod tests {
         // Restarted at a new piece, it is exact there.
         let at = rotor.next(theta + 1.0, 1.0, 99);
         assert_eq!(at, Complex64::from_polar(1.0, -(theta + 1.0)));
-    }
-
-    #[test]
-    fn step_end_is_where_the_scan_stops() {
-        for (start, step, end, from) in [
-            (0.0, 0.1, 0.95, 0),
-            (0.0, 0.1, 1.0, 3),
-            (1.0, 1e-3, 1.0, 0),
-            (0.0, 0.1, 100.0, 0),
-            (0.0, 0.1, 0.05, 5),
-        ] {
-            let n = 50;
-            let mut scan = from;
-            while scan < n && !(start + scan as f64 * step >= end) {
-                scan += 1;
-            }
-            assert_eq!(
-                step_end(from, n, start, step, end),
-                scan,
-                "{start} {step} {end} {from}"
-            );
-        }
     }
 
     fn setup() -> (Gearbox, Plan, SensorConfig) {
