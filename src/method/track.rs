@@ -356,6 +356,7 @@ impl Rotor {
     const RESYNC: usize = 64;
 
     /// `e^{−iθ}`, with `step` = θ less the previous θ.
+    #[inline(always)]
     fn next(&mut self, theta: f64, step: f64, piece: usize) -> Complex64 {
         let polar = |a: f64| Complex64::from_polar(1.0, -a);
         if self.since == 0 || piece != self.piece || self.since >= Self::RESYNC {
@@ -445,28 +446,27 @@ pub fn resample(
     let m = band.z.len();
     let dt = 1.0 / band.rate_hz;
     // Heterodyne the line to 0 Hz with the ridge's phase (and the band's shift).
+    // The heterodyne's phase, with room for the phase map's last point.
     let mut coarse = Vec::with_capacity(m + 1);
+    coarse.resize(m, 0.0);
+    let mut shifted = vec![Complex64::new(0.0, 0.0); m];
     let mut track = TrackCursor::new(times, freqs);
     let (mut acc, mut f_prev) = (0.0, track.at(0.0).0);
     let mut rotor = Rotor::default();
     let shift_step = 2.0 * PI * band.shift_hz * dt;
-    let shifted: Vec<Complex64> = band
-        .z
-        .iter()
-        .enumerate()
-        .map(|(i, &z)| {
-            let t = i as f64 * dt;
-            let (f, piece) = track.at(t);
-            let advance = PI * (f + f_prev) * dt;
-            if i > 0 {
-                acc += advance;
-            }
-            f_prev = f;
-            coarse.push(acc);
-            let theta = acc - 2.0 * PI * band.shift_hz * t;
-            z * rotor.next(theta, advance - shift_step, piece)
-        })
-        .collect();
+    let outputs = shifted.iter_mut().zip(coarse.iter_mut());
+    for (i, ((s, c), &z)) in outputs.zip(&band.z).enumerate() {
+        let t = i as f64 * dt;
+        let (f, piece) = track.at(t);
+        let advance = PI * (f + f_prev) * dt;
+        if i > 0 {
+            acc += advance;
+        }
+        f_prev = f;
+        *c = acc;
+        let theta = acc - 2.0 * PI * band.shift_hz * t;
+        *s = z * rotor.next(theta, advance - shift_step, piece);
+    }
     // Three cascaded moving averages with nulls at multiples of the neighbour spacing remove
     // the strong sidebands. Odd, so that each is centred.
     let spacing_hz = target.neighbour_spacing * carrier_hz;
@@ -481,31 +481,40 @@ pub fn resample(
         return Err("record too short to demodulate the tracked line".into());
     }
     let valid = edge..m - edge;
-    // Residual phase, unwrapped, over the valid span; amplitude and steadiness on a grid of
-    // half a sideband period, for the confidence.
-    // Unwrapped by adding the angle from each sample to the next, which is small where the
-    // line is followed (an arctangent a sample showed in the profile).
-    let mut residual = vec![0.0; m];
-    residual[valid.start] = low[valid.start].arg();
-    for i in valid.start + 1..valid.end {
-        residual[i] = residual[i - 1] + angle(low[i] * low[i - 1].conj());
-    }
-    let (first, end) = (residual[valid.start], residual[valid.end - 1]);
-    residual[..valid.start].fill(first);
-    residual[valid.end..].fill(end);
+    // The line's phase on the decimated grid: the heterodyne's phase plus the residual,
+    // unwrapped over the valid span (held beyond it) by adding the angle from each sample to
+    // the next, which is small where the line is followed (an arctangent a sample showed in
+    // the profile). The residual and the amplitude are kept on a grid of half a sideband
+    // period, for the confidence.
     let step = (len / 2).max(1);
     let grid: Vec<usize> = valid.clone().step_by(step).collect();
-    let amps: Vec<f64> = grid.iter().map(|&i| low[i].norm()).collect();
+    let (mut grid_residual, mut amps) = (Vec::with_capacity(grid.len()), Vec::new());
+    let mut phase = coarse;
+    let mut residual = low[valid.start].arg();
+    phase[..valid.start].iter_mut().for_each(|p| *p += residual);
+    let mut to_grid = 0;
+    for i in valid.clone() {
+        if i > valid.start {
+            residual += angle(low[i] * low[i - 1].conj());
+        }
+        phase[i] += residual;
+        if to_grid == 0 {
+            grid_residual.push(residual);
+            amps.push(low[i].norm());
+            to_grid = step;
+        }
+        to_grid -= 1;
+    }
+    phase[valid.end..].iter_mut().for_each(|p| *p += residual);
     let typical = crate::method::spectrum::median(&amps);
-    let steady = grid
+    let steady = grid_residual
         .windows(2)
         .zip(amps.windows(2))
-        .filter(|(g, a)| (residual[g[1]] - residual[g[0]]).abs() < 0.5 && a[1] > 0.3 * typical)
+        .filter(|(r, a)| (r[1] - r[0]).abs() < 0.5 && a[1] > 0.3 * typical)
         .count();
     let confidence = steady as f64 / (grid.len() - 1).max(1) as f64;
 
-    // The line's phase on the decimated grid, one point past its end (record sample n).
-    let mut phase: Vec<f64> = coarse.iter().zip(&residual).map(|(c, r)| c + r).collect();
+    // One point past its end (record sample n).
     let next = 2.0 * phase[m - 1] - phase[m - 2];
     phase.push(next);
     if phase.windows(2).any(|w| w[1] <= w[0]) {
