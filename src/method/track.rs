@@ -653,8 +653,8 @@ fn fixed_sample(p: u64) -> (usize, usize) {
 }
 
 /// The interpolation kernel on AVX2, eight output samples at a time: for each, two 8-lane
-/// products of taps and weights, whose halves are added in [`dot`]'s order, then the lane sums
-/// of eight by three horizontal additions, which add as [`dot`] does. The same bits as [`dot`].
+/// products of taps and weights, added, then the lane sums of eight by horizontal additions
+/// in [`dot`]'s order. The same bits as [`dot`].
 ///
 /// # Safety
 /// The CPU must have AVX2, and every position's taps, samples `j − 7 ..= j + 8`, must lie in
@@ -683,27 +683,22 @@ unsafe fn interpolate_fixed_avx2(
             )
         }
     };
-    // Two outputs' four lane partials, `[x_a | x_b]`, each lane
-    // `((s[l]·w[l] + s[4+l]·w[4+l]) + s[8+l]·w[8+l]) + s[12+l]·w[12+l]`.
-    let pair = |a: (__m256, __m256), b: (__m256, __m256)| {
-        let low = |x, y| _mm256_permute2f128_ps::<0x20>(x, y);
-        let high = |x, y| _mm256_permute2f128_ps::<0x31>(x, y);
-        _mm256_add_ps(
-            _mm256_add_ps(_mm256_add_ps(low(a.0, b.0), high(a.0, b.0)), low(a.1, b.1)),
-            high(a.1, b.1),
-        )
+    // Each output's eight lane partials `v[l] = s[l]·w[l] + s[8+l]·w[8+l]`.
+    let partials = |p: u64| {
+        let (a, b) = products(p);
+        _mm256_add_ps(a, b)
     };
     let mut chunks = out.chunks_exact_mut(8);
     for (o, p) in (&mut chunks).zip(positions.chunks_exact(8)) {
-        let x04 = pair(products(p[0]), products(p[4]));
-        let x15 = pair(products(p[1]), products(p[5]));
-        let x26 = pair(products(p[2]), products(p[6]));
-        let x37 = pair(products(p[3]), products(p[7]));
-        // hadd adds neighbouring lanes: twice gives `(x0 + x1) + (x2 + x3)` of each output,
-        // in the order 0..8.
-        let sums = _mm256_hadd_ps(_mm256_hadd_ps(x04, x15), _mm256_hadd_ps(x26, x37));
+        let v: [__m256; 8] = std::array::from_fn(|i| partials(p[i]));
+        // hadd adds neighbouring lanes within each half: twice gives, for four outputs,
+        // `(v0 + v1) + (v2 + v3)` in the low half and `(v4 + v5) + (v6 + v7)` in the high.
+        let quad = |a, b, c, d| _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
+        let (first, second) = (quad(v[0], v[1], v[2], v[3]), quad(v[4], v[5], v[6], v[7]));
+        let low = _mm256_permute2f128_ps::<0x20>(first, second);
+        let high = _mm256_permute2f128_ps::<0x31>(first, second);
         // SAFETY: `o` holds eight floats.
-        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), sums) };
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), _mm256_add_ps(low, high)) };
     }
     let rest = positions.len() / 8 * 8;
     for (o, &p) in chunks.into_remainder().iter_mut().zip(&positions[rest..]) {
@@ -737,10 +732,10 @@ impl PhaseMap<'_> {
             let step = Step {
                 p0: phase[g],
                 samples_per_radian: self.decimation / (phase[g + 1] - phase[g]),
-                origin: g as f64 * self.decimation,
+                origin: g as i64 as f64 * self.decimation,
                 start,
                 step_phase,
-                last: (n - 1) as f64,
+                last: (n - 1) as i64 as f64,
             };
             let first = k;
             k = if g + 1 == m {
@@ -790,12 +785,13 @@ impl Step {
         }
         let slope = self.step_phase * self.samples_per_radian;
         let at = self.origin
-            + (self.start + first as f64 * self.step_phase - self.p0) * self.samples_per_radian;
-        let last = at + (end - 1 - first) as f64 * slope;
+            + (self.start + first as i64 as f64 * self.step_phase - self.p0)
+                * self.samples_per_radian;
+        let last = at + (end - 1 - first) as i64 as f64 * slope;
         // A sample's margin either side covers the bias and the increments' rounding.
         let inside = at >= self.origin
             && at >= TAPS as f64 / 2.0
-            && last + (TAPS / 2 + 2) as f64 <= n as f64
+            && last + (TAPS / 2 + 2) as f64 <= n as i64 as f64
             && (0.0..4.0).contains(&slope);
         if !inside {
             return None;
@@ -919,10 +915,9 @@ impl SincTable {
     }
 }
 
-/// The 16-tap dot product of the interpolator, four lanes at a time: per lane
-/// `((s[l]·w[l] + s[4+l]·w[4+l]) + s[8+l]·w[8+l]) + s[12+l]·w[12+l]`, then
-/// `(x0 + x1) + (x2 + x3)`. Every variant sums in this order, so SSE, AVX2 and plain code give
-/// the same bits.
+/// The 16-tap dot product of the interpolator, in eight lanes: per lane
+/// `v[l] = s[l]·w[l] + s[8+l]·w[8+l]`, then `((v0 + v1) + (v2 + v3)) + ((v4 + v5) + (v6 + v7))`.
+/// Every variant sums in this order, so SSE, AVX2 and plain code give the same bits.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
@@ -936,8 +931,7 @@ fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
                 _mm_loadu_ps(w.as_ptr().add(i)),
             )
         };
-        let x = _mm_add_ps(_mm_add_ps(_mm_add_ps(p(0), p(4)), p(8)), p(12));
-        horizontal_sum(x)
+        horizontal_sum(_mm_add_ps(p(0), p(8))) + horizontal_sum(_mm_add_ps(p(4), p(12)))
     }
 }
 
@@ -954,10 +948,8 @@ fn horizontal_sum(x: std::arch::x86_64::__m128) -> f32 {
 #[cfg(not(target_arch = "x86_64"))]
 #[inline(always)]
 fn dot(s: &[f32; TAPS], w: &[f32; TAPS]) -> f32 {
-    let x: [f32; 4] = std::array::from_fn(|l| {
-        ((s[l] * w[l] + s[4 + l] * w[4 + l]) + s[8 + l] * w[8 + l]) + s[12 + l] * w[12 + l]
-    });
-    (x[0] + x[1]) + (x[2] + x[3])
+    let v: [f32; 8] = std::array::from_fn(|l| s[l] * w[l] + s[8 + l] * w[8 + l]);
+    ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]))
 }
 
 /// Moving average of a track over `width` frames, to judge its range without frame noise.
