@@ -151,8 +151,10 @@ pub fn line_band<B: Bin>(
     }
     let hi = (hi_hz / df).ceil() as usize;
     let width = hi - lo + 1;
-    // A quarter more than the band, so that the complex band never wraps onto itself.
-    let m = (width + width / 4).next_power_of_two().max(256);
+    // A quarter more than the band, so that the complex band never wraps onto itself, at a
+    // length of small factors: the next power of two could add 60 % more decimated samples
+    // for every later pass to work through.
+    let m = smooth_length((width + width / 4).max(256));
     let mut z = vec![Complex64::new(0.0, 0.0); m];
     for (v, b) in z.iter_mut().zip(&transform[lo..=hi]) {
         *v = b.c64();
@@ -171,6 +173,26 @@ pub fn line_band<B: Bin>(
         sample_rate_hz,
         width_hz: width as f64 * df,
     })
+}
+
+/// The smallest length ≥ `min` whose only prime factors are 2, 3 and 5 (fast to transform).
+fn smooth_length(min: usize) -> usize {
+    let mut best = min.next_power_of_two();
+    let mut fives = 1;
+    while fives < best {
+        let mut threes = fives;
+        while threes < best {
+            // The smallest power-of-two multiple of threes reaching min.
+            let mut length = threes;
+            while length < min {
+                length *= 2;
+            }
+            best = best.min(length);
+            threes *= 3;
+        }
+        fives *= 5;
+    }
+    best
 }
 
 /// `line_band`'s divisors `max(hann_m(j), 1e-4)·n`, kept for the last (m, n): every record of
@@ -1220,6 +1242,27 @@ mod tests {
         }
         assert!(worst < 1e-15, "{worst}");
         assert_eq!(angle(Complex64::new(-1.0, 0.0)), PI);
+    }
+
+    #[test]
+    fn smooth_lengths_are_the_smallest_of_small_factors() {
+        let smooth = |mut x: usize| {
+            for p in [2, 3, 5] {
+                while x.is_multiple_of(p) {
+                    x /= p;
+                }
+            }
+            x == 1
+        };
+        for min in [1usize, 2, 7, 100, 256, 257, 1000, 51_065, 65_537, 100_001] {
+            let m = smooth_length(min);
+            assert!(m >= min && smooth(m), "{min} → {m}");
+            assert!(
+                (min..m).all(|x| !smooth(x)),
+                "{min} → {m}: a smaller one exists"
+            );
+        }
+        assert_eq!(smooth_length(51_065), 51_200);
     }
 
     /// The rotor against the sine and cosine it replaces: a phase quadratic in pieces (a
