@@ -798,7 +798,7 @@ impl Step {
     /// first, and the increment from one to the next, with 32 fractional bits and biased by
     /// half a table row, so that the bits above 32 are the left neighbour and the next 12 the
     /// nearest row. None where a tap would fall outside the record (the edges are held there)
-    /// or a clamp of [`Step::position`] acts, and for NaN.
+    /// or a clamp of [`Step::position`] acts, beyond 2^31 samples, and for NaN.
     #[inline(always)]
     fn fixed_run(&self, first: usize, end: usize, n: usize) -> Option<(u64, u64)> {
         const ONE: f64 = (1u64 << 32) as f64;
@@ -814,7 +814,9 @@ impl Step {
         let inside = at >= self.origin
             && at >= TAPS as f64 / 2.0
             && last + (TAPS / 2 + 2) as f64 <= n as i64 as f64
-            && (0.0..4.0).contains(&slope);
+            && (0.0..4.0).contains(&slope)
+            // Positions fit 31 integer bits, so that neither conversion nor sum overflows.
+            && last < (1u64 << 31) as f64;
         if !inside {
             return None;
         }
