@@ -896,6 +896,18 @@ mod tests {
             ("fft_pass", records::FFT_PASS_WGSL, "Params", fft.clone()),
             ("fft_post", records::FFT_POST_WGSL, "Params", fft.clone()),
             (
+                "fft_split3",
+                envelope::FFT_SPLIT3_WGSL,
+                "Params",
+                fft.clone(),
+            ),
+            (
+                "fft_radix3",
+                envelope::FFT_RADIX3_WGSL,
+                "Params",
+                fft.clone(),
+            ),
+            (
                 "fft_sub",
                 records::FFT_SUB_WGSL,
                 "Params",
@@ -1051,6 +1063,8 @@ mod tests {
             ("fft_load", records::FFT_LOAD_WGSL),
             ("fft_pass", records::FFT_PASS_WGSL),
             ("fft_post", records::FFT_POST_WGSL),
+            ("fft_split3", envelope::FFT_SPLIT3_WGSL),
+            ("fft_radix3", envelope::FFT_RADIX3_WGSL),
             ("fft_sub", records::FFT_SUB_WGSL),
             ("spectrum_magnitude", records::SPECTRUM_MAGNITUDE_WGSL),
             ("floor_select", records::FLOOR_SELECT_WGSL),

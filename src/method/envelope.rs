@@ -126,9 +126,18 @@ impl EnvelopeBand {
 
 /// The envelope transform's length for a band of `band_bins` bins: |a| reaches about the
 /// band's width W and the orders read stop at W/2, so m ≥ 1.5·W keeps whatever folds back
-/// about m/2 above them.
+/// about m/2 above them. The smallest 2^k or 3·2^k that holds it, lengths both backends
+/// transform fast: a power of two alone took up to twice the points (the paper box's bands
+/// of 50-55 k bins, 131 072 points against 98 304).
 pub fn envelope_length(band_bins: usize) -> usize {
-    (band_bins + band_bins / 2 + 16).next_power_of_two().max(64)
+    let min = (band_bins + band_bins / 2 + 16).max(64);
+    let two = min.next_power_of_two();
+    let three = two / 4 * 3;
+    if three >= min {
+        three
+    } else {
+        two
+    }
 }
 
 /// One modulation order of one hypothesis.

@@ -22,6 +22,14 @@ use crate::method::spectrum::{periodic_hann, HANN_ENBW};
 pub const ENVELOPE_GATHER_WGSL: &str = include_str!("../../../shaders/envelope_gather.wgsl");
 pub const ENVELOPE_CENTER_WGSL: &str = include_str!("../../../shaders/envelope_center.wgsl");
 pub const ENVELOPE_LINES_WGSL: &str = include_str!("../../../shaders/envelope_lines.wgsl");
+pub const FFT_SPLIT3_WGSL: &str = concat!(
+    include_str!("../../../shaders/fft_common.wgsl"),
+    include_str!("../../../shaders/fft_split3.wgsl")
+);
+pub const FFT_RADIX3_WGSL: &str = concat!(
+    include_str!("../../../shaders/fft_common.wgsl"),
+    include_str!("../../../shaders/fft_radix3.wgsl")
+);
 
 /// Bytes one work buffer of a batch of bands may take.
 const BATCH_BYTES: u64 = 128 << 20;
@@ -73,6 +81,8 @@ pub(super) struct EnvelopePipelines {
     gather: wgpu::ComputePipeline,
     center: wgpu::ComputePipeline,
     lines: wgpu::ComputePipeline,
+    split3: wgpu::ComputePipeline,
+    radix3: wgpu::ComputePipeline,
     tables: Mutex<Vec<Arc<EnvelopeTables>>>,
 }
 
@@ -82,18 +92,34 @@ impl EnvelopePipelines {
             gather: pipeline("envelope_gather", ENVELOPE_GATHER_WGSL),
             center: pipeline("envelope_center", ENVELOPE_CENTER_WGSL),
             lines: pipeline("envelope_lines", ENVELOPE_LINES_WGSL),
+            split3: pipeline("fft_split3", FFT_SPLIT3_WGSL),
+            radix3: pipeline("fft_radix3", FFT_RADIX3_WGSL),
             tables: Mutex::new(Vec::new()),
         }
     }
 }
 
-/// Tables of one envelope length m: the twiddles of the complex m-point pass (those of a
-/// 2m-point real FFT), of the real m-point FFT, and the periodic Hann window of length m.
+/// Twiddles of a batched complex FFT of `half` points: those of a 2·`half`-point real FFT,
+/// and for `half` = 3·2^k those of its 2^k-point sub-transforms too.
+pub(super) struct FftTwiddles {
+    full: wgpu::Buffer,
+    sub: Option<wgpu::Buffer>,
+}
+
+/// Tables of one envelope length m (2^k or 3·2^k): the twiddles of the complex m-point
+/// transform, of the real m-point FFT's m/2-point one, and the periodic Hann window of
+/// length m.
 struct EnvelopeTables {
     m: usize,
-    complex: wgpu::Buffer,
-    real: wgpu::Buffer,
+    complex: FftTwiddles,
+    real: FftTwiddles,
     window: wgpu::Buffer,
+}
+
+/// The power-of-two length of the sub-transforms of a `half`-point FFT of 3·2^k points
+/// (k ≥ 1); None for a power of two.
+pub(super) fn three_split(half: usize) -> Option<usize> {
+    (half.is_multiple_of(3) && (half / 3).is_power_of_two() && half >= 6).then_some(half / 3)
 }
 
 /// What the host decided for one band of one record, as the CPU's `measure` does.
@@ -217,11 +243,65 @@ impl EnvelopeRun {
 }
 
 impl GpuBackend {
-    /// Encodes a batched complex FFT of `half` points per row (twiddles of a 2·`half`-point
-    /// real FFT) from `work.0`: in workgroup memory (`fft_sub`) up to 2^22 points, else
-    /// radix-2 Stockham passes (`fft_pass`) ping-ponging; true when the result ends in
-    /// `work.1`.
+    /// Twiddles for [`Self::stockham`] of `half` points.
+    fn fft_twiddles(&self, half: usize) -> FftTwiddles {
+        FftTwiddles {
+            full: self.storage(
+                "envelope twiddles",
+                bytemuck::cast_slice(&twiddles(2 * half)),
+            ),
+            sub: three_split(half).map(|sub| {
+                self.storage(
+                    "envelope twiddles",
+                    bytemuck::cast_slice(&twiddles(2 * sub)),
+                )
+            }),
+        }
+    }
+
+    /// Encodes a batched complex FFT of `half` points per row from `work.0`; true when the
+    /// result ends in `work.1`. For `half` = 3·2^k: the rows' thirds split apart
+    /// (`fft_split3`), their 2^k-point transforms, and the radix-3 combination
+    /// (`fft_radix3`).
     fn stockham<'a>(
+        &'a self,
+        rows: usize,
+        half: usize,
+        twiddles: &FftTwiddles,
+        work: (&wgpu::Buffer, &wgpu::Buffer),
+        groups: &mut Vec<wgpu::BindGroup>,
+        steps: &mut Vec<(&'a wgpu::ComputePipeline, (u32, u32))>,
+    ) -> bool {
+        let (Some(sub), Some(sub_twiddles)) = (three_split(half), &twiddles.sub) else {
+            return self.stockham_pow2(rows, half, &twiddles.full, work, groups, steps);
+        };
+        let pipes = &self.record.envelope;
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        let (gx, gy, stride) = grid_of((rows * half) as u32, 256, max_dim);
+        let p = self.uniform(&FftParams {
+            n_records: rows as u32,
+            half: half as u32,
+            stage: 0,
+            row_stride: stride,
+        });
+        groups.push(self.bind(&pipes.split3, &[&p, work.0, work.1]));
+        steps.push((&pipes.split3, (gx, gy)));
+        let in_first =
+            self.stockham_pow2(3 * rows, sub, sub_twiddles, (work.1, work.0), groups, steps);
+        let (y, x) = if in_first {
+            (work.0, work.1)
+        } else {
+            (work.1, work.0)
+        };
+        groups.push(self.bind(&pipes.radix3, &[&p, &twiddles.full, y, x]));
+        steps.push((&pipes.radix3, (gx, gy)));
+        std::ptr::eq(x, work.1)
+    }
+
+    /// [`Self::stockham`] of a power of two (twiddles of a 2·`half`-point real FFT): in
+    /// workgroup memory (`fft_sub`) up to 2^22 points, else radix-2 Stockham passes
+    /// (`fft_pass`) ping-ponging.
+    fn stockham_pow2<'a>(
         &'a self,
         rows: usize,
         half: usize,
@@ -271,8 +351,8 @@ impl GpuBackend {
         }
         let t = Arc::new(EnvelopeTables {
             m,
-            complex: self.storage("envelope twiddles", bytemuck::cast_slice(&twiddles(2 * m))),
-            real: self.storage("envelope twiddles", bytemuck::cast_slice(&twiddles(m))),
+            complex: self.fft_twiddles(m),
+            real: self.fft_twiddles(m / 2),
             window: self.storage("envelope window", bytemuck::cast_slice(&periodic_hann(m))),
         });
         cached.push(t.clone());
@@ -408,7 +488,10 @@ impl GpuBackend {
                     stage: 0,
                     row_stride: p_stride,
                 });
-                groups.push(self.bind(&record.post, &[&p, &tables.real, half_out, spectrum_bins]));
+                groups.push(self.bind(
+                    &record.post,
+                    &[&p, &tables.real.full, half_out, spectrum_bins],
+                ));
                 steps.push((&record.post, (px, py)));
                 let (mx, my, m_stride) = grid_of((items * row) as u32, 256, max_dim);
                 let p = self.uniform(&MagnitudeParams {
@@ -466,5 +549,83 @@ impl GpuBackend {
             self.submit_passes(&passes, wait, |_| {})?;
         }
         Ok(run)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rustfft::num_complex::Complex32;
+
+    impl GpuBackend {
+        /// The forward transform of each row (all of one length) by [`GpuBackend::stockham`].
+        fn complex_fft_on(&self, rows: &[Vec<Complex32>]) -> Vec<Vec<Complex32>> {
+            let half = rows[0].len();
+            let flat: Vec<[f32; 2]> = rows.iter().flatten().map(|c| [c.re, c.im]).collect();
+            let a = self.storage("test rows", bytemuck::cast_slice(&flat));
+            let b = self.output("test work", (flat.len() * 8) as u64);
+            let twiddles = self.fft_twiddles(half);
+            let (mut groups, mut steps) = (Vec::new(), Vec::new());
+            let in_b = self.stockham(
+                rows.len(),
+                half,
+                &twiddles,
+                (&a, &b),
+                &mut groups,
+                &mut steps,
+            );
+            let passes: Vec<_> = steps
+                .iter()
+                .zip(&groups)
+                .map(|(&(pipeline, dims), group)| (pipeline, group, dims))
+                .collect();
+            self.submit_passes(&passes, true, |_| {}).unwrap();
+            let out = if in_b { &b } else { &a };
+            let bytes = self
+                .read_copies(&[(out, 0, (flat.len() * 8) as u64)])
+                .unwrap();
+            pods::<[f32; 2]>(&bytes)
+                .chunks(half)
+                .map(|row| row.iter().map(|v| Complex32::new(v[0], v[1])).collect())
+                .collect()
+        }
+    }
+
+    /// The envelope's transforms of 3·2^k points (split in thirds, power-of-two passes in
+    /// workgroup memory of one and two steps, the radix-3 combination) and of powers of two
+    /// give rustfft's within 1e-5 of the largest bin.
+    #[test]
+    fn three_times_power_of_two_ffts_match_rustfft() {
+        let Some(gpu) = super::super::records::tests::test_gpu() else {
+            return;
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut planner = rustfft::FftPlanner::<f32>::new();
+        for half in [6, 48, 3 << 10, 3 << 12, 3 << 15, 1 << 12] {
+            assert_eq!(three_split(half).is_some(), !half.is_power_of_two());
+            let rows: Vec<Vec<Complex32>> = (0..3)
+                .map(|_| {
+                    (0..half)
+                        .map(|_| Complex32::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)))
+                        .collect()
+                })
+                .collect();
+            let fft = planner.plan_fft_forward(half);
+            for (row, dev) in rows.iter().zip(gpu.complex_fft_on(&rows)) {
+                let mut want = row.clone();
+                fft.process(&mut want);
+                let peak = want.iter().map(|c| c.norm()).fold(0.0, f32::max);
+                let worst = want
+                    .iter()
+                    .zip(&dev)
+                    .map(|(a, b)| (a - b).norm())
+                    .fold(0.0, f32::max);
+                assert!(
+                    worst <= 1e-5 * peak,
+                    "{half} points: {worst} of peak {peak}"
+                );
+            }
+        }
     }
 }

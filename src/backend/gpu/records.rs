@@ -1475,14 +1475,14 @@ pub fn upload_bandwidth(backend: &GpuBackend, bytes: usize) -> Result<f64> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::backend::gpu::{AdapterChoice, GpuContext};
     use crate::method::spectrum;
     use rand::{Rng, SeedableRng};
 
     /// The backend on any adapter (lavapipe in CI), or none, said so.
-    fn test_gpu() -> Option<GpuBackend> {
+    pub(in crate::backend::gpu) fn test_gpu() -> Option<GpuBackend> {
         let Ok(Some(ctx)) = GpuContext::new(AdapterChoice::Any) else {
             crate::fleet::archive::tests::require::missing(
                 "gpu",

@@ -295,3 +295,26 @@ fn envelope_spectrum_reads_modulation_depth() {
     assert_eq!(short.len(), 100);
     assert_eq!(short[..], spectrum[..100]);
 }
+
+/// The envelope's length is the smallest 2^k or 3·2^k of at least 1.5 times the band (plus
+/// the margin): never shorter, and no such length between.
+#[test]
+fn envelope_lengths_are_the_smallest_of_two_and_three_times_powers_of_two() {
+    let fast = |m: usize| m.is_power_of_two() || (m.is_multiple_of(3) && (m / 3).is_power_of_two());
+    for band in (1..200_000)
+        .step_by(97)
+        .chain([50_005, 52_399, 54_792, 65_536])
+    {
+        let m = envelope_length(band);
+        let min = (band + band / 2 + 16).max(64);
+        assert!(m >= min && fast(m), "band {band}: m {m}");
+        assert!(
+            !(min..m).any(fast),
+            "band {band}: m {m} is not the smallest"
+        );
+        // The real FFT's half and the GPU's thirds are whole.
+        assert!(m.is_multiple_of(2) && (m.is_power_of_two() || (m / 6).is_power_of_two()));
+    }
+    assert_eq!(envelope_length(54_792), 98_304);
+    assert_eq!(envelope_length(40_000), 65_536);
+}
