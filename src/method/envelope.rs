@@ -546,7 +546,7 @@ fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
         Some(
             work.spectrum[..bins.min(m / 2)]
                 .iter()
-                .map(|c| ((c.re * c.re + c.im * c.im) as f64).sqrt() * scale)
+                .map(|c| (c.re * c.re + c.im * c.im).sqrt() as f64 * scale)
                 .collect(),
         )
     })

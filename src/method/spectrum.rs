@@ -28,10 +28,7 @@ impl Spectrum {
     pub fn from_bins<B: Bin>(bins: &[B], max_bin: usize, scale: f64, df: f64) -> Spectrum {
         let top = max_bin.min(bins.len() - 1);
         Spectrum {
-            magnitude: bins[..=top]
-                .iter()
-                .map(|b| b.power().sqrt() * scale)
-                .collect(),
+            magnitude: bins[..=top].iter().map(|b| b.magnitude() * scale).collect(),
             df,
         }
     }
@@ -41,7 +38,8 @@ impl Spectrum {
         if bin < 0.0 {
             return 0.0;
         }
-        let i = bin.floor() as usize;
+        // bin ≥ 0 (NaN gives 0 either way): the cast is the floor, without a call to libm.
+        let i = bin as usize;
         if i + 1 >= self.magnitude.len() {
             return 0.0;
         }
@@ -83,6 +81,9 @@ pub trait Bin: Copy + Send + Sync {
     fn c64(self) -> Complex64;
     /// |bin|², without `norm()`'s overflow-safe hypot (it costs more than the butterflies).
     fn power(self) -> f64;
+    /// |bin|, in the bin's own precision (an f32 square root vectorises four or eight to an
+    /// instruction; the f64 one of an f32 power took a tenth of a record's preparation).
+    fn magnitude(self) -> f64;
 }
 
 impl Bin for Complex32 {
@@ -94,6 +95,10 @@ impl Bin for Complex32 {
     fn power(self) -> f64 {
         (self.re * self.re + self.im * self.im) as f64
     }
+    #[inline]
+    fn magnitude(self) -> f64 {
+        (self.re * self.re + self.im * self.im).sqrt() as f64
+    }
 }
 
 impl Bin for Complex64 {
@@ -104,6 +109,10 @@ impl Bin for Complex64 {
     #[inline]
     fn power(self) -> f64 {
         self.re * self.re + self.im * self.im
+    }
+    #[inline]
+    fn magnitude(self) -> f64 {
+        self.power().sqrt()
     }
 }
 
@@ -434,9 +443,7 @@ impl SpeedSearch {
     pub fn best_step(&self, spectrum: &Spectrum, floor: f64) -> i64 {
         let floor = score_floor(floor);
         let n = self.n_steps;
-        let lead: Vec<f64> = (-n..=n)
-            .map(|i| self.lead_fit(spectrum, self.scale(i), floor))
-            .collect();
+        let lead = self.lead_fits(spectrum, floor);
         let Some(top) = (0..lead.len()).max_by(|&a, &b| lead[a].total_cmp(&lead[b])) else {
             return 0;
         };
@@ -457,8 +464,11 @@ impl SpeedSearch {
                         let lo = self.bin_of(o, self.scale(step_of(first)));
                         let hi = self.bin_of(o, self.scale(step_of(last)));
                         // |V| interpolated between bins k and k + 1 is at most their larger.
-                        let from = (lo.min(hi).floor().max(0.0) as usize).min(last_bin);
-                        let to = (lo.max(hi).ceil().max(0.0) as usize + 1).min(last_bin);
+                        // Casts of non-negative bins are their floors (libm's calls showed).
+                        let from = (lo.min(hi).max(0.0) as usize).min(last_bin);
+                        let top = lo.max(hi).max(0.0);
+                        let ceil = top as usize + usize::from((top as usize as f64) < top);
+                        let to = (ceil + 1).min(last_bin);
                         let most = spectrum.magnitude[from..=to]
                             .iter()
                             .cloned()
@@ -508,6 +518,33 @@ impl SpeedSearch {
                 .iter()
                 .map(|&(o, _)| magnitude(o).ln())
                 .sum::<f64>()
+    }
+
+    /// [`Self::lead_fit`] at every step `-n_steps..=n_steps`, each by the same arithmetic
+    /// (the line's bin `(order·f)·s / df`, then the product from the strongest), with the
+    /// lines' `order·f` taken once.
+    fn lead_fits(&self, spectrum: &Spectrum, floor: f64) -> Vec<f64> {
+        let mut at = [0.0; SPEED_HEALTHY_LINES];
+        for (a, &(o, _)) in at.iter_mut().zip(&self.strongest[..self.healthy]) {
+            *a = o * self.nominal_carrier_hz;
+        }
+        let n = self.n_steps;
+        if self.healthy > SPEED_HEALTHY_LINES {
+            return (-n..=n)
+                .map(|i| self.lead_fit(spectrum, self.scale(i), floor))
+                .collect();
+        }
+        let at = &at[..self.healthy];
+        (-n..=n)
+            .map(|i| {
+                let s = self.scale(i);
+                let mut fit = 1.0;
+                for &a in at {
+                    fit *= spectrum.magnitude_at(a * s / self.df).max(floor);
+                }
+                fit
+            })
+            .collect()
     }
 
     /// The product of the reference lines' magnitudes at scale `s`, each at least `floor`
@@ -779,6 +816,13 @@ mod tests {
                 .unwrap()
                 .0;
             assert_eq!(search.best_step(&s, floor), exhaustive, "trial {trial}");
+            // The reference lines' fits at every step are those of one step at a time.
+            let f = score_floor(floor);
+            let fits = search.lead_fits(&s, f);
+            for (k, i) in (-search.n_steps..=search.n_steps).enumerate() {
+                let one = search.lead_fit(&s, search.scale(i), f);
+                assert_eq!(fits[k].to_bits(), one.to_bits(), "trial {trial}, step {i}");
+            }
         }
     }
 
