@@ -5,7 +5,10 @@
 //! length), taken to amplitudes (`spectrum_magnitude`), its floor selected (`floor_select`)
 //! and its lines measured (`envelope_lines`). Only the lines come back. The host decides,
 //! from the refined carrier alone, the bands' bins and which orders each band can carry,
-//! exactly as [`crate::method::envelope::EnvelopePlan::measure`] does.
+//! exactly as [`crate::method::envelope::EnvelopePlan::measure`] does. The lengths are the
+//! CPU's, 2^k or 3·2^k points: a 3·2^k-point transform splits each row in thirds
+//! (`fft_split3`), transforms them by the power-of-two passes and combines them
+//! (`fft_radix3`).
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
