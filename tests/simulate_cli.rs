@@ -183,15 +183,20 @@ fn simulated_sun_faults_stand_out_under_the_sun_hypothesis_at_10_db() {
         let o = epicycle(&args);
         assert!(o.status.success(), "{}", stderr(&o));
     };
-    sim(&["--fault", "none", "--records", "2"], "base.h5");
-    sim(
-        &["--fault", "sun", "--stiffness-loss", "0.35", "--seed", "7"],
-        "sun35.h5",
-    );
-    sim(
-        &["--fault", "sun", "--stiffness-loss", "0.65", "--seed", "7"],
-        "sun65.h5",
-    );
+    // Side by side: each faulty run integrates one record on one core.
+    std::thread::scope(|s| {
+        s.spawn(|| sim(&["--fault", "none", "--records", "2"], "base.h5"));
+        s.spawn(|| {
+            sim(
+                &["--fault", "sun", "--stiffness-loss", "0.35", "--seed", "7"],
+                "sun35.h5",
+            )
+        });
+        sim(
+            &["--fault", "sun", "--stiffness-loss", "0.65", "--seed", "7"],
+            "sun65.h5",
+        );
+    });
     let rows = diagnose_json(&[
         "--baseline",
         &path("base.h5"),

@@ -1,4 +1,5 @@
-//! Preconditions a test may lack (a GPU adapter, h5py, a font) and what happens then.
+//! Preconditions a test may lack (a GPU adapter, h5py, a font, HDF5 filter plugins, the Python
+//! package's tools) and what happens then.
 //!
 //! `EPICYCLE_REQUIRE` is a comma list of them (`gpu,h5py,fonts`); CI and `scripts/test` set it,
 //! so there a missing one fails the test that needed it. Elsewhere the test skips, and says so
@@ -11,7 +12,8 @@
 use std::io::Write;
 
 /// The preconditions `EPICYCLE_REQUIRE` may name.
-pub const PRECONDITIONS: [&str; 3] = ["gpu", "h5py", "fonts"];
+/// `python` is the Python package's (its tests read the same list: python/tests/conftest.py).
+pub const PRECONDITIONS: [&str; 5] = ["gpu", "h5py", "fonts", "hdf5-plugins", "python"];
 
 /// Whether the comma list `list` (the value of `EPICYCLE_REQUIRE`) names `need`; an entry
 /// that names no known precondition is a mistake that would silently skip, so it is an error.

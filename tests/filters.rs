@@ -1,0 +1,116 @@
+//! Archives compressed by an HDF5 filter plugin (Debian's hdf5-filter-plugin: lz4, bzip2).
+//!
+//! The binary links HDF5 statically (build.rs) and exports its symbols, so a plugin the library
+//! loads calls back into that copy. These tests hold it to reading such an archive exactly as
+//! its uncompressed twin, through the worker and in-process, and to a clear per-record error
+//! when the plugin cannot be found.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+
+/// HDF5's registered id of the lz4 filter.
+const LZ4: u32 = 32004;
+
+/// Writes `dst`, a copy of `src` whose `/records/signal` is lz4-compressed, with h5py; None
+/// (after saying why) where h5py or the lz4 plugin is missing.
+fn lz4_copy(src: &Path, dst: &Path) -> Option<()> {
+    let py = h5py()?;
+    let available = run_python(
+        py,
+        &format!("import h5py; print(h5py.h5z.filter_avail({LZ4}))"),
+    );
+    if available.trim() != "True" {
+        missing(
+            "hdf5-plugins",
+            "HDF5 has no lz4 filter plugin (install hdf5-filter-plugin)",
+        );
+        return None;
+    }
+    let filters = run_python(
+        py,
+        &format!(
+            r#"
+import h5py
+with h5py.File({src:?}, "r") as s, h5py.File({dst:?}, "w") as d:
+    s.copy("gearbox", d)
+    g = d.create_group("records")
+    for name in s["records"]:
+        if name != "signal":
+            s.copy("records/" + name, g)
+    x = s["records/signal"]
+    y = g.create_dataset("signal", data=x[...], chunks=x.chunks, compression={LZ4})
+    for k, v in x.attrs.items():
+        y.attrs[k] = v
+    print(list(y._filters))
+"#
+        ),
+    );
+    assert!(
+        filters.contains(&LZ4.to_string()),
+        "not compressed: {filters}"
+    );
+    Some(())
+}
+
+/// The report's rows without the file name, which is all that may differ between twins.
+fn rows_without_file(out: &std::process::Output) -> Vec<serde_json::Value> {
+    assert!(out.status.success(), "{}", stderr(out));
+    json_lines(&stdout(out))
+        .into_iter()
+        .map(|mut r| {
+            r.as_object_mut().unwrap().remove("file");
+            r
+        })
+        .collect()
+}
+
+#[test]
+fn plugin_compressed_archives_diagnose_as_their_uncompressed_twins() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fleet, baseline) = paper_box();
+    let compressed = dir.path().join("fleet-lz4.h5");
+    if lz4_copy(&fleet, &compressed).is_none() {
+        return;
+    }
+    let plain = rows_without_file(&diagnose_paths(&fleet, &baseline, &[]));
+    assert!(plain.len() >= 9, "{} rows", plain.len());
+    for reader in [&[][..], &["--in-process"][..]] {
+        let rows = rows_without_file(&diagnose_paths(&compressed, &baseline, reader));
+        assert_eq!(rows, plain, "reader {reader:?}");
+    }
+}
+
+#[test]
+fn a_missing_filter_plugin_fails_each_record_with_the_filters_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fleet, baseline) = paper_box();
+    let compressed = dir.path().join("fleet-lz4.h5");
+    if lz4_copy(&fleet, &compressed).is_none() {
+        return;
+    }
+    let no_plugins = dir.path().join("no-plugins");
+    std::fs::create_dir(&no_plugins).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(["diagnose", compressed.to_str().unwrap(), "--baseline"])
+        .arg(&baseline)
+        .args(["--format", "json", "--quiet"])
+        .env("HDF5_PLUGIN_PATH", &no_plugins)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let rows = json_lines(&stdout(&out));
+    assert!(rows.len() >= 9, "{} rows", rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        let error = row["error"]
+            .as_str()
+            .unwrap_or_else(|| panic!("row {i}: {row}"));
+        let record = format!("{}: record {i}: cannot read", compressed.display());
+        assert!(error.starts_with(&record), "{error}");
+        assert!(
+            error.contains("lz4 filter") && error.contains("not registered"),
+            "{error}"
+        );
+    }
+}
