@@ -3,8 +3,9 @@
 //!
 //! Debian's shared libhdf5 brings 36 more libraries (curl, TLS, Kerberos, LDAP) for a remote
 //! driver epicycle never uses. Loading them costs every process about 9 ms on the project's
-//! 2-core machines, and `diagnose` starts one worker process per archive besides itself. The
-//! archive pulls in only the objects epicycle calls, so none of those libraries is loaded.
+//! 2-core machines, and `diagnose` starts reading workers besides itself (one for the
+//! baseline, one kept from archive to archive), the baseline's on the run's critical path.
+//! The archive pulls in only the objects epicycle calls, so none of those libraries is loaded.
 //!
 //! The archive's own dependencies are read from the `libhdf5.settings` installed beside it;
 //! without that file the shared library is kept. So it is with the `shared-hdf5` feature, which

@@ -114,3 +114,33 @@ fn a_missing_filter_plugin_fails_each_record_with_the_filters_name() {
         );
     }
 }
+
+/// Where libhdf5-dev installs the static archive beside its settings (Debian's layout, as
+/// build.rs looks for it), the binary carries HDF5 and does not load the shared library and
+/// the 36 libraries behind it (about 9 ms at every process start).
+#[test]
+#[cfg(target_os = "linux")]
+fn the_binary_links_hdf5_statically_where_the_archive_is_installed() {
+    let dir = Path::new("/usr/lib/x86_64-linux-gnu/hdf5/serial");
+    let wanted = !cfg!(feature = "shared-hdf5")
+        && option_env!("EPICYCLE_HDF5_STATIC") != Some("0")
+        && option_env!("HDF5_DIR").is_none()
+        && dir.join("libhdf5.a").is_file()
+        && dir.join("libhdf5.settings").is_file();
+    if !wanted {
+        let _ = std::io::Write::write_all(
+            &mut std::io::stderr(),
+            b"SKIPPED: the_binary_links_hdf5_statically_where_the_archive_is_installed: \
+              no Debian libhdf5.a, or the shared library was asked for\n",
+        );
+        return;
+    }
+    let out = std::process::Command::new("ldd")
+        .arg(env!("CARGO_BIN_EXE_epicycle"))
+        .output()
+        .expect("run ldd");
+    let libraries = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{libraries}");
+    assert!(!libraries.contains("libhdf5"), "{libraries}");
+    assert!(!libraries.contains("libcurl"), "{libraries}");
+}
