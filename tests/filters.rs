@@ -8,14 +8,15 @@
 mod common;
 
 use common::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// HDF5's registered id of the lz4 filter.
 const LZ4: u32 = 32004;
 
-/// Writes `dst`, a copy of `src` whose `/records/signal` is lz4-compressed, with h5py; None
-/// (after saying why) where h5py or the lz4 plugin is missing.
-fn lz4_copy(src: &Path, dst: &Path) -> Option<()> {
+/// Writes `dir/fleet-lz4.h5`, a copy of the bundled fleet whose `/records/signal` is
+/// lz4-compressed, with h5py; None (after saying why) where h5py or the lz4 plugin is missing.
+fn lz4_fleet(dir: &Path) -> Option<PathBuf> {
+    let (src, dst) = (paper_box().0, dir.join("fleet-lz4.h5"));
     let py = h5py()?;
     let available = run_python(
         py,
@@ -51,7 +52,7 @@ with h5py.File({src:?}, "r") as s, h5py.File({dst:?}, "w") as d:
         filters.contains(&LZ4.to_string()),
         "not compressed: {filters}"
     );
-    Some(())
+    Some(dst)
 }
 
 /// The report's rows without the file name, which is all that may differ between twins.
@@ -70,10 +71,9 @@ fn rows_without_file(out: &std::process::Output) -> Vec<serde_json::Value> {
 fn plugin_compressed_archives_diagnose_as_their_uncompressed_twins() {
     let dir = tempfile::tempdir().unwrap();
     let (fleet, baseline) = paper_box();
-    let compressed = dir.path().join("fleet-lz4.h5");
-    if lz4_copy(&fleet, &compressed).is_none() {
+    let Some(compressed) = lz4_fleet(dir.path()) else {
         return;
-    }
+    };
     let plain = rows_without_file(&diagnose_paths(&fleet, &baseline, &[]));
     assert!(plain.len() >= 9, "{} rows", plain.len());
     for reader in [&[][..], &["--in-process"][..]] {
@@ -85,11 +85,10 @@ fn plugin_compressed_archives_diagnose_as_their_uncompressed_twins() {
 #[test]
 fn a_missing_filter_plugin_fails_each_record_with_the_filters_name() {
     let dir = tempfile::tempdir().unwrap();
-    let (fleet, baseline) = paper_box();
-    let compressed = dir.path().join("fleet-lz4.h5");
-    if lz4_copy(&fleet, &compressed).is_none() {
+    let baseline = paper_box().1;
+    let Some(compressed) = lz4_fleet(dir.path()) else {
         return;
-    }
+    };
     let no_plugins = dir.path().join("no-plugins");
     std::fs::create_dir(&no_plugins).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
