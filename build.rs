@@ -8,9 +8,9 @@
 //! The archive pulls in only the objects epicycle calls, so none of those libraries is loaded.
 //!
 //! The archive's own dependencies are read from the `libhdf5.settings` installed beside it;
-//! without that file the shared library is kept. So it is with the `shared-hdf5` feature, which
-//! the Python extension asks for (a shared library cannot hold Debian's archive, which is not
-//! position-independent), and with `EPICYCLE_HDF5_STATIC=0`.
+//! without that file the shared library is kept, as it is with `EPICYCLE_HDF5_STATIC=0`. The
+//! Python extension, a shared library, cannot hold Debian's archive (it is not
+//! position-independent): python/build.rs puts the shared libhdf5 first on its link line.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -19,9 +19,7 @@ fn main() {
     println!("cargo::rerun-if-changed=build.rs");
     println!("cargo::rerun-if-env-changed=EPICYCLE_HDF5_STATIC");
     println!("cargo::rerun-if-env-changed=HDF5_DIR");
-    if std::env::var_os("CARGO_FEATURE_SHARED_HDF5").is_some()
-        || std::env::var("EPICYCLE_HDF5_STATIC").is_ok_and(|v| v == "0")
-    {
+    if std::env::var("EPICYCLE_HDF5_STATIC").is_ok_and(|v| v == "0") {
         return;
     }
     if std::env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("linux") {

@@ -121,8 +121,7 @@ fn a_missing_filter_plugin_fails_each_record_with_the_filters_name() {
 #[cfg(target_os = "linux")]
 fn the_binary_links_hdf5_statically_where_the_archive_is_installed() {
     let dir = Path::new("/usr/lib/x86_64-linux-gnu/hdf5/serial");
-    let wanted = !cfg!(feature = "shared-hdf5")
-        && option_env!("EPICYCLE_HDF5_STATIC") != Some("0")
+    let wanted = option_env!("EPICYCLE_HDF5_STATIC") != Some("0")
         && option_env!("HDF5_DIR").is_none()
         && dir.join("libhdf5.a").is_file()
         && dir.join("libhdf5.settings").is_file();
