@@ -279,8 +279,9 @@ impl Drop for WorkerReader {
 /// Workers that finished a file, kept to open the next one instead of ending: a worker's
 /// start costs a few ms (about 15 where the binary links Debian's shared libhdf5 and its 37
 /// libraries, see build.rs), as much as reading a file of a few records. The files of one run
-/// share a pool ([`crate::fleet::source::SourceOptions::workers`]); the workers it keeps end with it. A
-/// worker that died or hung is never kept, so a crash still costs only the file it read.
+/// share a pool ([`crate::fleet::source::SourceOptions::workers`]); the workers it keeps end
+/// with it. A worker that died or hung is never kept, so a crash still costs only the file it
+/// read.
 #[derive(Default)]
 pub struct WorkerPool {
     idle: Mutex<Vec<(PathBuf, WorkerProc)>>,
