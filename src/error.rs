@@ -48,11 +48,12 @@ pub enum Error {
     #[error("{message}")]
     Journaled { message: String },
 
-    #[error("{}: {source}", path.display())]
+    /// A file or folder that cannot be read or written. The reason is in the message, not in
+    /// `source()` as well: `{:#}` would print it twice.
+    #[error("{}: {error}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 

@@ -47,6 +47,10 @@ const BAD: &[(&str, &str)] = &[
         "rpm_strings.h5",
         "`/records/input_rpm` holds strings, expected floats",
     ),
+    (
+        "nan_angle.h5",
+        "attribute `planet_angles_deg` of `/gearbox` holds NaN at index 1, expected finite",
+    ),
 ];
 
 /// The paper's gear set as `/gearbox` attributes (None: left out).
@@ -223,6 +227,19 @@ fn write_corpus(dir: &Path) {
             .create("input_rpm")?;
         of(two.clone())(g)
     });
+    // A planet angle of NaN: the reading worker once failed on it with "bad metadata".
+    new_file(dir, "nan_angle.h5", &full, of(two.clone()));
+    {
+        let f = File::open_rw(dir.join("nan_angle.h5")).unwrap();
+        let angles = [0.0, f64::NAN, 180.0, 270.0];
+        let g = f.group("gearbox").unwrap();
+        let a = g
+            .new_attr::<f64>()
+            .shape(4)
+            .create("planet_angles_deg")
+            .unwrap();
+        a.write(&angles).unwrap();
+    }
 }
 
 fn rows_of<'a>(rows: &'a [Value], name: &str) -> Vec<&'a Value> {

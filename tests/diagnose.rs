@@ -420,3 +420,66 @@ fn inspect_shows_the_layout_and_what_diagnose_would_read() {
         stdout(&out)
     );
 }
+
+/// A report that cannot be written is refused before any record is read, naming the report
+/// and why; an archive or baseline that is not there is said to be missing, once.
+#[test]
+fn missing_output_folders_and_missing_files_are_named_plainly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fleet, base) = paper_box();
+    let (fleet, base) = (fleet.to_str().unwrap(), base.to_str().unwrap());
+    let report = dir.path().join("no-such-folder").join("report.json");
+    let out = epicycle(&[
+        "diagnose",
+        fleet,
+        "--baseline",
+        base,
+        "--output",
+        report.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!("cannot write the report {}", report.display()))
+            && err.contains("no-such-folder does not exist"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("mesh harmonics chosen"),
+        "it read the baseline first: {err}"
+    );
+
+    let missing = dir.path().join("missing.h5");
+    let missing = missing.to_str().unwrap();
+    for extra in [&[][..], &["--in-process"][..]] {
+        let mut args = vec![
+            "diagnose",
+            "--quiet",
+            "--format",
+            "json",
+            "--baseline",
+            base,
+            missing,
+        ];
+        args.extend(extra);
+        let out = epicycle(&args);
+        assert_eq!(out.status.code(), Some(2));
+        let rows = json_lines(&stdout(&out));
+        assert_eq!(rows.len(), 1, "{rows:?}");
+        let e = rows[0]["error"].as_str().unwrap();
+        assert_eq!(
+            e,
+            format!("{missing}: No such file or directory (os error 2)"),
+            "{extra:?}"
+        );
+
+        let mut args = vec!["diagnose", "--quiet", fleet, "--baseline", missing];
+        args.extend(extra);
+        let err = stderr(&epicycle(&args));
+        let want = format!("baseline {missing}: {missing}: No such file or directory (os error 2)");
+        assert!(
+            err.contains(&want) && err.matches("No such file").count() == 1,
+            "{err}"
+        );
+    }
+}

@@ -253,11 +253,21 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         Some(p) => match Format::from_path(p) {
             Some(f) => Some(f),
             None => bail!(
-                "cannot tell the report format of {}: use .json, .csv or .h5",
+                "cannot tell the report format of {}: use .json, .csv, .h5 or .txt",
                 p.display()
             ),
         },
     };
+    // Said before any record is read, not after the run, when its journal cannot be written.
+    if let Some(dir) = args.output.as_deref().and_then(Path::parent) {
+        if !dir.as_os_str().is_empty() && !dir.is_dir() {
+            bail!(
+                "cannot write the report {}: the folder {} does not exist",
+                args.output.as_deref().unwrap_or(dir).display(),
+                dir.display()
+            );
+        }
+    }
     let backend = args.backend.open()?;
     let backend = backend.as_ref();
     let (mut inputs, unmatched) = epicycle::fleet::pipeline::expand_inputs(&args.inputs);
@@ -499,7 +509,7 @@ impl Sink for DiagnoseSink<'_> {
             let mut out = std::io::stdout().lock();
             writeln!(out, "{line}").map_err(|source| epicycle::error::Error::Io {
                 path: "<stdout>".into(),
-                source,
+                error: source,
             })?;
         }
         *self.rows += 1;

@@ -19,7 +19,7 @@ pub fn write_atomically_with(
 ) -> Result<()> {
     let io = |source| Error::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     };
     let dir = path
         .parent()

@@ -140,7 +140,7 @@ impl SavedBaseline {
         };
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         })?;
         let value: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| bad(format!("not a saved baseline (invalid JSON: {e})")))?;
@@ -345,7 +345,7 @@ impl BaselineMap {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         })?;
         let is_csv = path
             .extension()

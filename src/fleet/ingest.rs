@@ -481,6 +481,7 @@ fn read_timeout() -> std::time::Duration {
 fn reason_of(e: &Error) -> String {
     match e {
         Error::Archive { reason, .. } | Error::Record { reason, .. } => reason.clone(),
+        Error::Io { error, .. } => error.to_string(),
         other => other.to_string(),
     }
 }

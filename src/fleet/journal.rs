@@ -99,7 +99,7 @@ pub struct Journal {
 fn io(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     move |source| Error::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     }
 }
 
@@ -232,7 +232,7 @@ pub fn read_rows(path: &Path) -> Result<impl Iterator<Item = Result<RecordOutcom
             Err(source) => {
                 return Some(Err(Error::Io {
                     path: path.clone(),
-                    source,
+                    error: source,
                 }))
             }
         };

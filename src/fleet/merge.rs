@@ -27,7 +27,7 @@ pub fn merge_reports(shards: &[&Path], output: &Path, format: Format) -> Result<
 fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })
 }
 

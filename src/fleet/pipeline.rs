@@ -340,7 +340,7 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             if let Err(source) = walk(arg, &mut files) {
                 errors.push(Error::Io {
                     path: arg.clone(),
-                    source,
+                    error: source,
                 });
             } else if files.len() == before {
                 errors.push(Error::archive(

@@ -166,7 +166,7 @@ pub fn draw(dir: &Path, stem: &str, axes: &Axes, panels: &[Panel]) -> Result<Vec
     font()?;
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
         path: dir.to_path_buf(),
-        source,
+        error: source,
     })?;
     let height = 80 + 220 * panels.len() as u32;
     let size = (900, height);

@@ -551,7 +551,7 @@ pub fn load_simulation_file(
 ) -> Result<(Option<GearboxSpec>, Option<SimulationSection>)> {
     let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })?;
     let f: SimulationFile =
         toml::from_str(&text).map_err(|e| Error::archive(path, format!("invalid TOML: {e}")))?;

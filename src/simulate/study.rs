@@ -251,7 +251,7 @@ pub fn run_study(
     let t0 = std::time::Instant::now();
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
         path: dir.to_path_buf(),
-        source,
+        error: source,
     })?;
     // Check every case before simulating any.
     study.base.layout()?;

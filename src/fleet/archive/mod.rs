@@ -87,7 +87,21 @@ fn unlocked() -> hdf5::file::FileBuilder {
     b
 }
 
+/// Opens `path` for reading; a file that is missing or unreadable, or a folder, is said to be
+/// so rather than "not an HDF5 file".
 fn open_unlocked(path: &Path) -> Result<File> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => {
+            return Err(Error::archive(path, "is a directory, not an HDF5 file"));
+        }
+        Ok(_) => {}
+        Err(error) => {
+            return Err(Error::Io {
+                path: path.to_path_buf(),
+                error,
+            })
+        }
+    }
     unlocked().open(path).map_err(|e| {
         Error::archive(
             path,

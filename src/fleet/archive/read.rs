@@ -64,16 +64,6 @@ impl ArchiveReader {
     /// both counts). Metadata (rpm, ids, labels) are read eagerly; the signal is not read here.
     pub fn open(path: &Path, layout: &Layout) -> Result<Self> {
         let err = |reason: String| Error::archive(path, reason);
-        match std::fs::metadata(path) {
-            Ok(m) if m.is_dir() => return Err(err("is a directory, not an HDF5 file".into())),
-            Ok(_) => {}
-            Err(source) => {
-                return Err(Error::Io {
-                    path: path.to_path_buf(),
-                    source,
-                })
-            }
-        }
         let file = open_unlocked(path)?;
 
         let sig_path = layout.signal.as_str();
@@ -344,7 +334,8 @@ impl ArchiveReader {
     }
 
     /// The gearbox group's attributes; `Ok(None)` if the group is absent; [`Error::Archive`] naming
-    /// the attribute if one is missing, not an integer, not positive, or too large for u32.
+    /// the attribute if one is missing, not an integer, not positive, or too large for u32, or
+    /// if a planet angle is not finite.
     pub fn gearbox(&self) -> Result<Option<GearboxSpec>> {
         let err = |reason: String| Error::archive(&self.path, reason);
         let gpath = self.layout.gearbox.as_str();
@@ -364,7 +355,15 @@ impl ArchiveReader {
             None => None,
             Some(attr) => {
                 let what = format!("attribute `planet_angles_deg` of `{gpath}`");
-                Some(read_numeric_attr(&attr, &what).map_err(err)?)
+                let angles = read_numeric_attr(&attr, &what).map_err(err)?;
+                // Refused here, where the file is named: a NaN would otherwise surface later
+                // as a geometry error, or as a metadata frame the reading worker cannot send.
+                if let Some((i, a)) = angles.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+                    return Err(err(format!(
+                        "{what} holds {a} at index {i}, expected finite angles"
+                    )));
+                }
+                Some(angles)
             }
         };
         Ok(Some(GearboxSpec {

@@ -274,7 +274,7 @@ fn write_atomically(path: &Path, fill: impl FnOnce(&File) -> hdf5::Result<()>) -
             .map_err(|e| err(format!("cannot close {}: {e}", tmp.display())))?;
         std::fs::rename(&tmp, path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         })
     })();
     if result.is_err() {
