@@ -208,6 +208,22 @@ fn shards_merge_into_the_single_run_report() {
         ]);
         assert_eq!(o.status.code(), Some(2));
         assert!(stderr(&o).contains("overlap"), "{}", stderr(&o));
+        // Shards of another format than the output's are refused, by the format's name.
+        let (other, name) = if ext == "json" {
+            ("csv", "CSV")
+        } else {
+            ("json", "JSON")
+        };
+        let wrong = dir.path().join(format!("merged-wrong.{other}"));
+        let o = epicycle(&[
+            "merge",
+            shards[0].to_str().unwrap(),
+            "--output",
+            wrong.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        let want = format!("is not a {name} report like");
+        assert!(stderr(&o).contains(&want), "{}", stderr(&o));
     }
     // HDF5 shards merge too (compared with h5py: required in CI, see `common::missing`).
     let whole = dir.path().join("whole.h5");

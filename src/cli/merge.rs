@@ -29,8 +29,14 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
     for s in &args.shards {
         if Format::from_path(s) != Some(format) {
             bail!(
-                "{} is not a {format:?} report like {}: shards and output share one format",
+                "{} is not a {} report like {}: shards and output share one format",
                 s.display(),
+                match format {
+                    Format::Json => "JSON",
+                    Format::Csv => "CSV",
+                    Format::Hdf5 => "HDF5",
+                    Format::Table => "table",
+                },
                 args.output.display()
             );
         }

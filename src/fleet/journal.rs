@@ -142,6 +142,14 @@ impl Journal {
             n += 1;
             let value: Value = match serde_json::from_str(&line) {
                 Ok(v) => v,
+                // The header is synced before any row: a whole first line that is not JSON
+                // is not a torn one, and cutting it off would leave rows with no header.
+                Err(e) if n == 1 => {
+                    return Err(bad(format!(
+                        "journal line 1 is not a journal header ({e}); delete the journal to \
+                         start over"
+                    )));
+                }
                 Err(e) => {
                     // Only the last line can be torn; look ahead.
                     let mut rest = String::new();
@@ -162,7 +170,9 @@ impl Journal {
             good_len += got as u64;
         }
         if n == 0 {
-            return Err(bad("the journal has no header line".into()));
+            return Err(bad(
+                "the journal has no header line; delete it to start over".into(),
+            ));
         }
         let mut file = OpenOptions::new()
             .write(true)
@@ -304,5 +314,24 @@ mod tests {
             rows[1].result.as_ref().unwrap_err().to_string(),
             first.result.unwrap_err().to_string()
         );
+    }
+
+    /// A journal whose first line is whole but not a header is refused, and left as it was:
+    /// taken for a torn line, it was cut off, and the report then lost its first row.
+    #[test]
+    fn resume_refuses_a_journal_without_a_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(".r.json.journal");
+        let job = serde_json::json!({"inputs": ["a.h5"]});
+        for text in ["garbage\n", "", "{\"epicycle_jour"] {
+            std::fs::write(&path, text).unwrap();
+            let e = Journal::resume(&path, &job).err().unwrap().to_string();
+            assert!(e.contains("delete"), "{text:?}: {e}");
+            assert_eq!(
+                std::fs::read_to_string(&path).unwrap(),
+                text,
+                "left as it was"
+            );
+        }
     }
 }
