@@ -76,6 +76,11 @@ pub struct Gearbox {
     warnings: Vec<String>,
 }
 
+/// The most teeth a gear may have ([`Gearbox::new`]).
+pub const MAX_TEETH: u32 = 10_000;
+/// The most planets a gear set may have.
+pub const MAX_PLANETS: u32 = 100;
+
 impl Gearbox {
     /// Validates the geometry. Impossible sets are errors; a non-standard ring
     /// (`Na ≠ Ns + 2·Np`, which profile shift allows) is only a warning.
@@ -91,6 +96,20 @@ impl Gearbox {
             if n == 0 {
                 return Err(Error::geometry(format!("{name} count must be positive")));
             }
+        }
+        // Far above any real gear set, and low enough that the model's products of tooth
+        // counts and harmonics stay within their integers.
+        for (name, n) in [("ring", na), ("sun", ns), ("planet", np)] {
+            if n > MAX_TEETH {
+                return Err(Error::geometry(format!(
+                    "a {name} of {n} teeth: at most {MAX_TEETH} are supported"
+                )));
+            }
+        }
+        if p > MAX_PLANETS {
+            return Err(Error::geometry(format!(
+                "{p} planets: at most {MAX_PLANETS} are supported"
+            )));
         }
         if na <= ns + np {
             return Err(Error::geometry(format!(
@@ -338,6 +357,30 @@ mod tests {
         let mut wrong_len = GearboxSpec::paper_simulation();
         wrong_len.planet_angles_deg = Some(vec![0.0, 90.0]);
         assert!(Gearbox::new(wrong_len).is_err());
+    }
+
+    /// Counts that would overflow the checks' sums (a panic in a debug build, a wrong message
+    /// in a release one) are refused by name.
+    #[test]
+    fn huge_counts_are_errors_not_overflows() {
+        for (spec, want) in [
+            (
+                GearboxSpec::new(u32::MAX, 28, 36, 4),
+                "a ring of 4294967295 teeth",
+            ),
+            (
+                GearboxSpec::new(100, u32::MAX, u32::MAX, 4),
+                "a sun of 4294967295 teeth",
+            ),
+            (
+                GearboxSpec::new(100, 28, 36, u32::MAX),
+                "4294967295 planets",
+            ),
+        ] {
+            let err = Gearbox::new(spec).unwrap_err().to_string();
+            assert!(err.contains(want) && err.contains("at most"), "{err}");
+        }
+        assert!(Gearbox::new(GearboxSpec::new(MAX_TEETH, 28, 36, 4)).is_ok());
     }
 
     #[test]

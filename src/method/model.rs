@@ -199,6 +199,10 @@ impl Default for ModelConfig {
     }
 }
 
+/// The highest mesh harmonic a model or a harmonic choice may use: with
+/// [`crate::method::geometry::MAX_TEETH`], its products with tooth counts fit in u32.
+pub const MAX_HARMONIC: u32 = 1000;
+
 impl ModelConfig {
     pub fn validate(&self) -> Result<()> {
         self.window.validate()?;
@@ -206,6 +210,12 @@ impl ModelConfig {
             return Err(Error::parameter(
                 "mesh_harmonics",
                 "need at least one harmonic, each ≥ 1",
+            ));
+        }
+        if let Some(j) = self.mesh_harmonics.iter().find(|&&j| j > MAX_HARMONIC) {
+            return Err(Error::parameter(
+                "mesh_harmonics",
+                format!("harmonic {j}: at most {MAX_HARMONIC} is supported"),
             ));
         }
         if self.fault_harmonics == 0 || self.fault_harmonics > 64 {
@@ -719,6 +729,27 @@ mod tests {
                 (rest % den == 0).then_some((rest / den, l))
             })
             .collect()
+    }
+
+    /// The largest gear set and harmonic allowed build their templates (the model's integer
+    /// products of tooth counts and harmonics do not overflow); one harmonic more is refused.
+    #[test]
+    fn the_largest_allowed_set_and_harmonic_build() {
+        use crate::method::geometry::MAX_TEETH;
+        let g = Gearbox::new(GearboxSpec::new(MAX_TEETH, 2_000, 3_999, 4)).unwrap();
+        let config = ModelConfig {
+            mesh_harmonics: vec![1, MAX_HARMONIC],
+            ..ModelConfig::default()
+        };
+        let t = Templates::new(&g, &config).unwrap();
+        let top = t.healthy.lines.iter().map(|l| l.order).fold(0.0, f64::max);
+        assert!(top >= (MAX_HARMONIC * MAX_TEETH) as f64, "{top}");
+        let over = ModelConfig {
+            mesh_harmonics: vec![MAX_HARMONIC + 1],
+            ..ModelConfig::default()
+        };
+        let e = over.validate().unwrap_err().to_string();
+        assert!(e.contains("harmonic 1001: at most 1000"), "{e}");
     }
 
     #[test]

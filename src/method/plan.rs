@@ -460,6 +460,12 @@ impl DiagnosisConfig {
                 "min_prominence_db must be finite and max_count ≥ 1",
             ));
         }
+        if self.harmonics.max_harmonic > crate::method::model::MAX_HARMONIC {
+            return Err(Error::parameter(
+                "harmonics.max_harmonic",
+                format!("at most {}", crate::method::model::MAX_HARMONIC),
+            ));
+        }
         if !(self.speed.min_bins_per_order >= 2.0) {
             return Err(Error::parameter("speed.min_bins_per_order", "must be ≥ 2"));
         }
