@@ -308,7 +308,66 @@ pub struct Fleet {
 }
 
 impl FleetConfig {
+    /// Refuses settings that describe no real recording: a speed that is not positive or can
+    /// reach zero within a record, scatters and depths that are negative or not finite.
+    pub fn validate(&self) -> crate::error::Result<()> {
+        use crate::error::Error;
+        let finite_at_least_0 = |name: &'static str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(Error::parameter(
+                    name,
+                    format!("{v} is not a finite number ≥ 0"),
+                ))
+            }
+        };
+        if !(self.nominal_rpm.is_finite() && self.nominal_rpm > 0.0) {
+            return Err(Error::parameter(
+                "nominal_rpm",
+                format!("{} is not a positive speed", self.nominal_rpm),
+            ));
+        }
+        for (name, v) in [
+            ("rpm_spread", self.rpm_spread),
+            ("rpm_uncertainty", self.rpm_uncertainty),
+        ] {
+            finite_at_least_0(name, v)?;
+            if v >= 0.5 {
+                return Err(Error::parameter(name, format!("{v} is not below 0.5")));
+            }
+        }
+        finite_at_least_0("planet_scatter", self.planet_scatter)?;
+        finite_at_least_0("record_scatter", self.record_scatter)?;
+        for &(_, depth) in &self.cases {
+            finite_at_least_0("depths", depth)?;
+        }
+        if !self.sensor.snr_db.is_finite() {
+            return Err(Error::parameter("snr_db", "must be finite"));
+        }
+        // The relative speed stays above 0 over the whole record.
+        let reach = match self.speed {
+            SpeedProfile::Constant => 0.0,
+            SpeedProfile::Sine { depth, cycles, .. } => {
+                if !cycles.is_finite() {
+                    return Err(Error::parameter("speed", "the cycles must be finite"));
+                }
+                depth
+            }
+            SpeedProfile::RunUp { fraction } => fraction.abs() / 2.0,
+            SpeedProfile::Drift { depth, .. } => depth,
+        };
+        if !(reach.is_finite() && (0.0..1.0).contains(&reach)) {
+            return Err(Error::parameter(
+                "speed",
+                format!("a variation of ±{reach} would stop or reverse the gearbox (need < 1)"),
+            ));
+        }
+        Ok(())
+    }
+
     pub fn generate(&self) -> crate::error::Result<Fleet> {
+        self.validate()?;
         let gearbox = Gearbox::new(self.gearbox.clone())?;
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         let nj = self.sensor.harmonics.len();
@@ -607,6 +666,64 @@ mod tests {
     /// above Nyquist. Sampled straight, it folds to 9.28 kHz, onto the 5th harmonic's planet
     /// lines; through the front end it is gone, and the 4th (7.1 kHz, in the passband) reads
     /// as before.
+    /// Settings no recording could have are refused by name before anything is drawn.
+    #[test]
+    fn impossible_settings_are_refused() {
+        let ok = FleetConfig::default();
+        assert!(ok.validate().is_ok());
+        let cases: [(FleetConfig, &str); 6] = [
+            (
+                FleetConfig {
+                    nominal_rpm: 0.0,
+                    ..ok.clone()
+                },
+                "nominal_rpm",
+            ),
+            (
+                FleetConfig {
+                    rpm_spread: f64::NAN,
+                    ..ok.clone()
+                },
+                "rpm_spread",
+            ),
+            (
+                FleetConfig {
+                    cases: vec![(Fault::Sun, -1.0)],
+                    ..ok.clone()
+                },
+                "depths",
+            ),
+            (
+                FleetConfig {
+                    speed: SpeedProfile::Drift {
+                        depth: 2.0,
+                        phase: 0.0,
+                    },
+                    ..ok.clone()
+                },
+                "would stop or reverse",
+            ),
+            (
+                FleetConfig {
+                    speed: SpeedProfile::RunUp { fraction: 2.0 },
+                    ..ok.clone()
+                },
+                "would stop or reverse",
+            ),
+            (
+                FleetConfig {
+                    record_scatter: f64::INFINITY,
+                    ..ok.clone()
+                },
+                "record_scatter",
+            ),
+        ];
+        for (config, want) in cases {
+            let e = config.generate().err().unwrap().to_string();
+            assert!(e.contains(want), "{e}");
+        }
+    }
+
     #[test]
     fn what_lies_above_nyquist_is_filtered_not_folded() {
         let gearbox = Gearbox::new(GearboxSpec::new(76, 32, 22, 6)).unwrap();
