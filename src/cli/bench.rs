@@ -35,7 +35,8 @@ use epicycle::simulate::synth::{
 #[derive(Args, Debug)]
 pub struct BenchArgs {
     /// Records to process.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     pub records: usize,
     /// Samples per record.
     #[arg(long, default_value_t = 1 << 20)]
