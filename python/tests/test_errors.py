@@ -92,6 +92,11 @@ def test_bad_gearbox(epicycle):
         epicycle.Gearbox(ring=100, sun=30, planet=36, planets=4)
     with pytest.raises(ValueError):
         epicycle.model(epicycle.Gearbox(100, 28, 36, 4), -1.0)
+    # Counts near u32's limit once overflowed the geometry's sums (a panic in a debug build).
+    with pytest.raises(epicycle.InputError, match="at most 10000"):
+        epicycle.Gearbox(ring=2**32 - 1, sun=28, planet=36, planets=4)
+    with pytest.raises(epicycle.InputError, match="at most 1000"):
+        epicycle.model(epicycle.Gearbox(100, 28, 36, 4), 913.0, harmonics=[10**6])
 
 
 def test_bad_baselines(epicycle, tmp_path, healthy):
