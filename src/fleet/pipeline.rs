@@ -317,14 +317,23 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             Some("h5" | "hdf5" | "he5" | "mat")
         )
     }
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    // Links are followed (a fleet's folders may link to other disks), each folder once: a
+    // link back up the tree, or a second link to one folder, is not walked again.
+    fn walk(
+        dir: &Path,
+        visited: &mut std::collections::HashSet<PathBuf>,
+        out: &mut Vec<PathBuf>,
+    ) -> std::io::Result<()> {
+        if !visited.insert(std::fs::canonicalize(dir)?) {
+            return Ok(());
+        }
         let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .collect();
         entries.sort();
         for p in entries {
             if p.is_dir() {
-                walk(&p, out)?;
+                walk(&p, visited, out)?;
             } else if is_archive(&p) {
                 out.push(p);
             }
@@ -337,7 +346,9 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
         let text = arg.to_string_lossy();
         if arg.is_dir() {
             let before = files.len();
-            if let Err(source) = walk(arg, &mut files) {
+            // Per argument: `fleet fleet/t7` lists t7's archives twice, and once below.
+            let mut visited = std::collections::HashSet::new();
+            if let Err(source) = walk(arg, &mut visited, &mut files) {
                 errors.push(Error::Io {
                     path: arg.clone(),
                     error: source,
@@ -364,8 +375,10 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             files.push(arg.clone());
         }
     }
+    // One archive given twice (`a.h5 ./a.h5`, overlapping globs, a link beside its target) is
+    // diagnosed once, under the first of its names.
     let mut seen = std::collections::HashSet::new();
-    files.retain(|p| seen.insert(p.clone()));
+    files.retain(|p| seen.insert(std::fs::canonicalize(p).unwrap_or_else(|_| p.clone())));
     (files, errors)
 }
 
@@ -395,5 +408,33 @@ mod tests {
         assert_eq!(files.len(), 2, "{files:?}");
         let (_, errors) = expand_inputs(&[dir.path().join("none-*.h5")]);
         assert_eq!(errors.len(), 1);
+    }
+
+    /// A link back up the tree is walked once, not until the path is too long; an archive
+    /// reached by two names, or given twice in two spellings, is listed once.
+    #[cfg(unix)]
+    #[test]
+    fn links_and_second_names_list_each_archive_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        std::fs::create_dir(root.join("sub")).unwrap();
+        std::fs::write(root.join("a.h5"), b"x").unwrap();
+        std::fs::write(root.join("sub/b.h5"), b"x").unwrap();
+        std::os::unix::fs::symlink(root, root.join("sub/up")).unwrap();
+        std::os::unix::fs::symlink(root.join("a.h5"), root.join("sub/link-to-a.h5")).unwrap();
+        let (files, errors) = expand_inputs(&[root.to_path_buf()]);
+        assert!(errors.is_empty(), "{errors:?}");
+        let names: Vec<String> = files
+            .iter()
+            .map(|p| p.strip_prefix(root).unwrap().display().to_string())
+            .collect();
+        assert_eq!(names, ["a.h5", "sub/b.h5"]);
+        let dotted = root.join("sub/../a.h5");
+        let (files, _) = expand_inputs(&[root.join("a.h5"), dotted]);
+        assert_eq!(files, [root.join("a.h5")]);
+        // A folder and one inside it: each archive once, and no "holds no file" error.
+        let (files, errors) = expand_inputs(&[root.to_path_buf(), root.join("sub")]);
+        assert!(errors.is_empty(), "{errors:?}");
+        assert_eq!(files.len(), 2, "{files:?}");
     }
 }
