@@ -341,6 +341,40 @@ struct MapFileEntry {
     baseline: PathBuf,
 }
 
+/// The fields of one CSV line, trimmed: a field may be quoted (`"a,b"`, with `""` for a
+/// quote inside), as spreadsheets write them.
+fn csv_fields(line: &str) -> std::result::Result<Vec<String>, String> {
+    let mut fields = Vec::new();
+    let mut chars = line.chars().peekable();
+    loop {
+        while chars.next_if(|c| *c == ' ' || *c == '\t').is_some() {}
+        let mut field = String::new();
+        if chars.next_if_eq(&'"').is_some() {
+            loop {
+                match chars.next() {
+                    Some('"') if chars.next_if_eq(&'"').is_some() => field.push('"'),
+                    Some('"') => break,
+                    Some(c) => field.push(c),
+                    None => return Err("a quoted field is not closed".into()),
+                }
+            }
+            while chars.next_if(|c| *c == ' ' || *c == '\t').is_some() {}
+            if !matches!(chars.peek(), None | Some(',')) {
+                return Err("text after a quoted field".into());
+            }
+        } else {
+            while let Some(c) = chars.next_if(|c| *c != ',') {
+                field.push(c);
+            }
+            field.truncate(field.trim_end().len());
+        }
+        fields.push(field);
+        if chars.next().is_none() {
+            return Ok(fields);
+        }
+    }
+}
+
 impl BaselineMap {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
@@ -364,14 +398,19 @@ impl BaselineMap {
                 if line.is_empty() || line.starts_with('#') {
                     continue;
                 }
-                let Some((pattern, baseline)) = line.split_once(',') else {
-                    return Err(format!("line {}: expected `pattern,baseline`", i + 1));
+                let fields = csv_fields(line).map_err(|e| format!("line {}: {e}", i + 1))?;
+                let [pattern, baseline] = fields.as_slice() else {
+                    return Err(format!(
+                        "line {}: expected two fields `pattern,baseline`, found {}",
+                        i + 1,
+                        fields.len()
+                    ));
                 };
-                let (pattern, baseline) = (pattern.trim(), baseline.trim());
-                if i == 0 && pattern == "inputs" && baseline == "baseline" {
-                    continue; // header
+                let header = matches!(pattern.as_str(), "pattern" | "inputs");
+                if rows.is_empty() && header && baseline == "baseline" {
+                    continue;
                 }
-                rows.push((pattern.to_string(), PathBuf::from(baseline)));
+                rows.push((pattern.clone(), PathBuf::from(baseline)));
             }
             rows
         } else {
@@ -671,6 +710,29 @@ mod tests {
         assert!(BaselineMap::parse("no comma here\n", true, dir).is_err());
         let err = BaselineMap::parse("[*,x.h5\n", true, dir).unwrap_err();
         assert!(err.contains("bad pattern"), "{err}");
+        // The header the help names is a header, not an entry matching files named `pattern`.
+        let err = BaselineMap::parse("pattern,baseline\n", true, dir).unwrap_err();
+        assert!(err.contains("no entry"), "{err}");
+        let err = BaselineMap::parse("a.h5,b.h5,c.h5\n", true, dir).unwrap_err();
+        assert!(
+            err.contains("line 1: expected two fields") && err.contains("found 3"),
+            "{err}"
+        );
+        let err = BaselineMap::parse("\"a.h5,b.h5\n", true, dir).unwrap_err();
+        assert!(err.contains("not closed"), "{err}");
+    }
+
+    /// Quoted fields, as spreadsheets write them, with a comma or a quote inside.
+    #[test]
+    fn csv_maps_take_quoted_fields() {
+        let csv = "pattern,baseline\n\"site-a/*.h5\" , \"base, \"\"a\"\".h5\"\n";
+        let map = BaselineMap::parse(csv, true, Path::new("/maps")).unwrap();
+        assert_eq!(
+            map.lookup(Path::new("site-a/x.h5")),
+            Some(Path::new("/maps/base, \"a\".h5"))
+        );
+        assert_eq!(csv_fields(" a ,b,  ").unwrap(), ["a", "b", ""]);
+        assert!(csv_fields("\"a\" x,b").is_err());
     }
 
     #[test]
