@@ -116,6 +116,14 @@ fn mat_files_are_read_by_variable_name() {
             && err.contains(&format!("vib ({}×65536)", truth.len())),
         "{err}"
     );
+    // A sample-rate variable that is not there is named, not "no sample rate".
+    let mut extra = vec!["--mat-variable", "vib", "--mat-rpm-variable", "rpm"];
+    extra.extend(["--mat-fs-variable", "Fs"]);
+    extra.extend(gear);
+    let out = diagnose_paths(&mat, &base, &extra);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("`/Fs`, named to hold the sample rate, is missing"), "{err}");
 }
 
 #[test]

@@ -304,8 +304,14 @@ impl ArchiveReader {
             Some(attr) => read_numeric_attr(&attr, &what).map_err(err)?,
             None => {
                 let name = self.layout.sample_rate.as_str();
-                let Some(ds) = open_dataset(&self.file, name).map_err(err)? else {
+                if name.is_empty() {
                     return Ok(None);
+                }
+                // Named (--mat-fs-variable) but absent: said so, not "no sample rate".
+                let Some(ds) = open_dataset(&self.file, name).map_err(err)? else {
+                    return Err(err(format!(
+                        "`{name}`, named to hold the sample rate, is missing"
+                    )));
                 };
                 let what = format!("`{name}`");
                 let desc = descriptor(ds.dtype(), name).map_err(err)?;
