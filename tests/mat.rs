@@ -123,7 +123,10 @@ fn mat_files_are_read_by_variable_name() {
     let out = diagnose_paths(&mat, &base, &extra);
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
-    assert!(err.contains("`/Fs`, named to hold the sample rate, is missing"), "{err}");
+    assert!(
+        err.contains("`/Fs`, named to hold the sample rate, is missing"),
+        "{err}"
+    );
 }
 
 #[test]

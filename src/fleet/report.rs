@@ -349,13 +349,29 @@ pub fn table_header() -> String {
     )
 }
 
+/// An id or label as one table cell: control characters (a newline in an id) escaped, so
+/// that a row stays one line.
+fn table_cell(text: Option<&str>) -> String {
+    match text {
+        None => "-".into(),
+        Some(t) if t.chars().any(char::is_control) => t
+            .chars()
+            .map(|c| match c.is_control() {
+                true => c.escape_default().to_string(),
+                false => c.to_string(),
+            })
+            .collect(),
+        Some(t) => t.into(),
+    }
+}
+
 /// One aligned table line.
 pub fn table_row(o: &RecordOutcome) -> String {
     let mut s = format!(
         "{:>6}  {:<12} {:<16} {:>9}",
         o.record.map_or("-".into(), |r| r.to_string()),
-        o.id.as_deref().unwrap_or("-"),
-        o.label.as_deref().unwrap_or("-"),
+        table_cell(o.id.as_deref()),
+        table_cell(o.label.as_deref()),
         o.input_rpm.map_or("-".into(), |r| format!("{r:.2}")),
     );
     match &o.result {
@@ -710,6 +726,23 @@ mod tests {
             input_rpm: Some(900.0),
             result,
         }
+    }
+
+    /// A newline or tab in an id or label is escaped in the table, which keeps one line a row;
+    /// plain text is left as it is.
+    #[test]
+    fn table_rows_stay_one_line() {
+        let mut o = outcome(Err(Error::record("a.h5", 3, "bad")));
+        o.id = Some("new\nline".into());
+        o.label = Some("tab\there ü".into());
+        let row = table_row(&o);
+        assert!(!row.contains('\n') && !row.contains('\t'), "{row}");
+        assert!(
+            row.contains("new\\nline") && row.contains("tab\\there ü"),
+            "{row}"
+        );
+        o.label = Some("ring: ü, \"quoted\"".into());
+        assert!(table_row(&o).contains("ring: ü, \"quoted\""));
     }
 
     fn untracked() -> TrackInfo {
