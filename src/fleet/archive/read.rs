@@ -570,8 +570,9 @@ impl ArchiveReader {
         Ok(())
     }
 
-    /// One `H5Dread` of rows `start..end` of the signal into `out`, as native `T` (the library
-    /// converts if the stored type differs).
+    /// Rows `start..end` of the signal into `out` (row after row), as native `T` (the library
+    /// converts if the stored type differs): one `H5Dread`, or one per [`read_pieces`] piece
+    /// where the rows cross more chunks than [`MAX_CHUNKS_PER_READ`].
     fn read_native_into<T: hdf5::H5Type>(
         &self,
         start: usize,
@@ -579,26 +580,37 @@ impl ArchiveReader {
         out: &mut [T],
     ) -> hdf5::Result<()> {
         use hdf5_sys::{h5d::H5Dread, h5p::H5P_DEFAULT};
-        let selection: hdf5::Selection = s![start..end, ..].try_into()?;
-        let file_space = self.signal.space()?.select(selection)?;
-        let memory_space = hdf5::Dataspace::try_new([end - start, self.n_samples])?;
-        if file_space.selection_size() != out.len() {
+        let rows = end.saturating_sub(start);
+        if rows * self.n_samples != out.len() {
             return Err("selection and buffer differ in size".into());
         }
         let memory_type = hdf5::Datatype::from_type::<T>()?;
-        // SAFETY: `out` holds exactly the selection's values as native T, which is the
-        // memory type and space given; every id lives until the call returns.
-        let status = hdf5::sync::sync(|| unsafe {
-            H5Dread(
-                self.signal.id(),
-                memory_type.id(),
-                memory_space.id(),
-                file_space.id(),
-                H5P_DEFAULT,
-                out.as_mut_ptr().cast(),
-            )
-        });
-        hdf5::h5check(status).map(|_| ())
+        let chunk = self.signal.chunk().filter(|c| c.len() == 2);
+        let chunk = chunk.map_or([rows.max(1), self.n_samples.max(1)], |c| [c[0], c[1]]);
+        for (r, c) in read_pieces(start..end, self.n_samples, chunk) {
+            let in_file: hdf5::Selection = s![r.clone(), c.clone()].try_into()?;
+            let in_memory: hdf5::Selection = s![r.start - start..r.end - start, c].try_into()?;
+            let file_space = self.signal.space()?.select(in_file)?;
+            let memory_space =
+                hdf5::Dataspace::try_new([rows, self.n_samples])?.select(in_memory)?;
+            if file_space.selection_size() != memory_space.selection_size() {
+                return Err("selection and buffer differ in size".into());
+            }
+            // SAFETY: `out` holds rows × n_samples native T, which is the memory type and
+            // the memory space's extent; every id lives until the call returns.
+            let status = hdf5::sync::sync(|| unsafe {
+                H5Dread(
+                    self.signal.id(),
+                    memory_type.id(),
+                    memory_space.id(),
+                    file_space.id(),
+                    H5P_DEFAULT,
+                    out.as_mut_ptr().cast(),
+                )
+            });
+            hdf5::h5check(status)?;
+        }
+        Ok(())
     }
 
     /// Rows `start..end` read as `T` and converted to f32.
@@ -615,27 +627,24 @@ impl ArchiveReader {
         // chunks shared by several records are read once for all of them (a compressed chunk
         // would otherwise be decompressed once per record).
         let own_chunks = self.signal.chunk().is_none_or(|c| c.first() == Some(&1));
+        let n = self.n_samples;
         if own_chunks {
             return (start..end)
                 .map(|r| {
-                    let row: ndarray::Array1<T> = self.signal.read_slice_1d(s![r, ..])?;
-                    Ok(T::into_f32s(row.into_raw_vec_and_offset().0))
+                    let mut row = vec![T::default(); n];
+                    self.read_native_into(r, r + 1, &mut row)?;
+                    Ok(T::into_f32s(row))
                 })
                 .collect();
         }
-        let block: Array2<T> = self.signal.read_slice_2d(s![start..end, ..])?;
-        Ok(block
-            .outer_iter()
-            .map(|row| match row.as_slice() {
-                Some(row) => T::to_f32s(row),
-                None => row.iter().map(|v| v.to_f32()).collect(),
-            })
-            .collect())
+        let mut block = vec![T::default(); (end - start) * n];
+        self.read_native_into(start, end, &mut block)?;
+        Ok(block.chunks_exact(n.max(1)).map(T::to_f32s).collect())
     }
 }
 
 /// A stored sample type, read as stored and converted to f32 here.
-trait Sample: hdf5::H5Type + Copy {
+trait Sample: hdf5::H5Type + Copy + Default {
     fn to_f32(self) -> f32;
 
     fn to_f32s(values: &[Self]) -> Vec<f32> {
@@ -717,6 +726,40 @@ fn stored_part(signal: &Dataset, shape: &[usize]) -> std::result::Result<Option<
         }
         _ => Ok(None),
     }
+}
+
+/// The most chunks one `H5Dread` of records may cross. The library holds a selection of a
+/// few kB per chunk crossed until the read returns: 66 records of 65 536 samples stored in
+/// chunks of 64 samples, read at once, took 300 MB.
+pub(super) const MAX_CHUNKS_PER_READ: usize = 4096;
+
+/// Rows `rows` of `n_samples` columns in chunks of `chunk` (rows, columns), as pieces of whole
+/// chunks crossing at most [`MAX_CHUNKS_PER_READ`] chunks each: bands of rows, each band in
+/// column ranges where one band alone crosses more. One piece when the rows cross few.
+pub(super) fn read_pieces(
+    rows: std::ops::Range<usize>,
+    n_samples: usize,
+    chunk: [usize; 2],
+) -> Vec<(std::ops::Range<usize>, std::ops::Range<usize>)> {
+    let [chunk_rows, chunk_cols] = chunk.map(|c| c.max(1));
+    let per_band = n_samples.div_ceil(chunk_cols).max(1);
+    let bands_per_piece = (MAX_CHUNKS_PER_READ / per_band).max(1);
+    let cols_per_piece = chunk_cols * MAX_CHUNKS_PER_READ.min(per_band);
+    let mut pieces = Vec::new();
+    // Band edges fall on the chunk grid (multiples of chunk_rows), the first at `rows.start`.
+    let mut r = rows.start;
+    while r < rows.end {
+        let next_edge = (r / chunk_rows + bands_per_piece) * chunk_rows;
+        let r_end = next_edge.min(rows.end);
+        let mut c = 0;
+        while c < n_samples {
+            let c_end = (c + cols_per_piece).min(n_samples);
+            pieces.push((r..r_end, c..c_end));
+            c = c_end;
+        }
+        r = r_end;
+    }
+    pieces
 }
 
 /// A byte count in decimal units, as disks are sold.

@@ -840,3 +840,81 @@ fn records_stored_as_plain_bytes_are_read_as_the_library_reads_them() {
         values.row(2).to_vec()
     );
 }
+
+/// Pieces cover the rows × columns once, lie on the chunk grid, and cross at most
+/// `MAX_CHUNKS_PER_READ` chunks each; few chunks make one piece.
+#[test]
+fn read_pieces_tile_the_rows_within_the_chunk_bound() {
+    use super::read::{read_pieces as pieces, MAX_CHUNKS_PER_READ as MAX};
+    for (rows, n, chunk) in [
+        (0..8, 1 << 16, [1, 64]),
+        (3..11, 5000, [1, 1]),
+        (1..10, 300, [4, 2]),
+        (0..5, 1000, [5, 1000]),
+        (2..3, 10, [1, 1]),
+    ] {
+        let got = pieces(rows.clone(), n, chunk);
+        let mut covered = vec![0u8; rows.len() * n];
+        for (r, c) in &got {
+            let crossed = (r.end.div_ceil(chunk[0]) - r.start / chunk[0])
+                * (c.end.div_ceil(chunk[1]) - c.start / chunk[1]);
+            assert!(crossed <= MAX, "{r:?} {c:?} crosses {crossed}");
+            assert!(c.start % chunk[1] == 0, "{c:?}");
+            for i in r.clone() {
+                for j in c.clone() {
+                    covered[(i - rows.start) * n + j] += 1;
+                }
+            }
+        }
+        assert!(covered.iter().all(|&k| k == 1), "{rows:?} {n} {chunk:?}");
+        let total = rows.len().div_ceil(chunk[0]) * n.div_ceil(chunk[1]);
+        if total <= MAX / 2 {
+            assert_eq!(got.len(), 1, "{rows:?} {n} {chunk:?}");
+        }
+    }
+}
+
+/// Records stored in chunks of a few samples read as the same values as a contiguous copy,
+/// through every path (f32 straight in, f64 converted, chunks shared by records), when the
+/// reads are split into pieces.
+#[test]
+fn tiny_chunks_read_as_a_contiguous_copy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (n_rec, n) = (5, 5000);
+    let values = Array2::from_shape_fn((n_rec, n), |(r, k)| {
+        ((r * 7919 + k * 104_729) % 1000) as f32
+    });
+    let write = |name: &str, chunk: Option<(usize, usize)>, f64s: bool| {
+        h5_file(dir.path(), name, |f| {
+            let g = f.create_group("records")?;
+            let b = g.new_dataset_builder();
+            let b = match chunk {
+                Some(c) => b.chunk(c),
+                None => b,
+            };
+            if f64s {
+                b.with_data(&values.mapv(f64::from)).create("signal")?;
+            } else {
+                b.with_data(&values).create("signal")?;
+            }
+            Ok(())
+        })
+    };
+    let want = ArchiveReader::open(&write("plain.h5", None, false), &Layout::default())
+        .unwrap()
+        .read_records(0, n_rec)
+        .unwrap();
+    for (name, chunk, f64s) in [
+        ("ones.h5", (1, 1), false),
+        ("ones64.h5", (1, 1), true),
+        ("shared.h5", (3, 2), true),
+        ("shared32.h5", (2, 3), false),
+    ] {
+        let r = ArchiveReader::open(&write(name, Some(chunk), f64s), &Layout::default()).unwrap();
+        assert_eq!(r.read_records(0, n_rec).unwrap(), want, "{name}");
+        assert_eq!(r.read_records(1, 3).unwrap(), want[1..4], "{name}");
+        let mut out = vec![0.0f32; 3 * n];
+        r.read_into(2, 3, &mut out).unwrap();
+        assert_eq!(out, want[2..5].concat(), "{name}");
+    }
+}
