@@ -730,7 +730,7 @@ fn stored_part(signal: &Dataset, shape: &[usize]) -> std::result::Result<Option<
 
 /// The most chunks one `H5Dread` of records may cross. The library holds a selection of a
 /// few kB per chunk crossed until the read returns: 66 records of 65 536 samples stored in
-/// chunks of 64 samples, read at once, took 300 MB.
+/// chunks of 64 samples, read at once, took 309 MB.
 pub(super) const MAX_CHUNKS_PER_READ: usize = 4096;
 
 /// Rows `rows` of `n_samples` columns in chunks of `chunk` (rows, columns), as pieces of whole
