@@ -448,6 +448,27 @@ fn missing_output_folders_and_missing_files_are_named_plainly() {
         !err.contains("mesh harmonics chosen"),
         "it read the baseline first: {err}"
     );
+    // The same for the other commands that write a file.
+    let nowhere = dir.path().join("no-such-folder");
+    let at = |name: &str| nowhere.join(name).to_str().unwrap().to_string();
+    for (args, what) in [
+        (
+            vec!["baseline", "build", base, "--output", &at("b.json")],
+            "the baseline",
+        ),
+        (
+            vec!["simulate", "--duration", "0.2", "--output", &at("s.h5")],
+            "the archive",
+        ),
+    ] {
+        let out = epicycle(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = stderr(&out);
+        assert!(
+            err.contains(&format!("cannot write {what}")) && err.contains("does not exist"),
+            "{args:?}: {err}"
+        );
+    }
 
     let missing = dir.path().join("missing.h5");
     let missing = missing.to_str().unwrap();
@@ -482,4 +503,35 @@ fn missing_output_folders_and_missing_files_are_named_plainly() {
             "{err}"
         );
     }
+}
+
+/// A negative number is a value, not a flag: it reaches the option's own check, and where it
+/// is valid (an SNR in dB) it is used.
+#[test]
+fn negative_numbers_are_values() {
+    let (fleet, base) = paper_box();
+    let (fleet, base) = (fleet.to_str().unwrap(), base.to_str().unwrap());
+    let out = epicycle(&[
+        "diagnose",
+        fleet,
+        "--baseline",
+        base,
+        "--alarm",
+        "-1",
+        "--quiet",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("need 0 ≤ alarm"), "{}", stderr(&out));
+    let dir = tempfile::tempdir().unwrap();
+    let out = epicycle(&[
+        "synth",
+        "--snr-db",
+        "-5",
+        "--samples",
+        "16384",
+        "--output-dir",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(dir.path().join("fleet.h5").exists());
 }

@@ -53,6 +53,7 @@ fn build(args: BuildArgs) -> Result<Outcome> {
         "the saved baseline is JSON: name the output *.json, not {}",
         args.output.display()
     );
+    super::check_output_folder(&args.output, "the baseline")?;
     let (gearbox, config) = args.gearbox.resolve()?;
     let backend = args.backend.open()?;
     let options = args.source.options(gearbox);

@@ -37,6 +37,9 @@ pub struct CalibrateArgs {
 }
 
 pub fn run(args: CalibrateArgs) -> Result<Outcome> {
+    if let Some(out) = &args.output {
+        super::check_output_folder(out, "the thresholds")?;
+    }
     let base = args.sim.config()?;
     let locations: Vec<Fault> = args
         .locations

@@ -259,14 +259,8 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         },
     };
     // Said before any record is read, not after the run, when its journal cannot be written.
-    if let Some(dir) = args.output.as_deref().and_then(Path::parent) {
-        if !dir.as_os_str().is_empty() && !dir.is_dir() {
-            bail!(
-                "cannot write the report {}: the folder {} does not exist",
-                args.output.as_deref().unwrap_or(dir).display(),
-                dir.display()
-            );
-        }
+    if let Some(out) = &args.output {
+        super::check_output_folder(out, "the report")?;
     }
     let backend = args.backend.open()?;
     let backend = backend.as_ref();

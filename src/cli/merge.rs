@@ -26,6 +26,7 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
             args.output.display()
         );
     };
+    super::check_output_folder(&args.output, "the merged report")?;
     for s in &args.shards {
         if Format::from_path(s) != Some(format) {
             bail!(

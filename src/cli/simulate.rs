@@ -125,6 +125,7 @@ pub fn fault_of(arg: FaultArg) -> Option<Fault> {
 }
 
 pub fn run(args: SimulateArgs) -> Result<Outcome> {
+    super::check_output_folder(&args.output, "the archive")?;
     let mut config = args.sim.config()?;
     config.fault = fault_of(args.fault).map(|location| LocalFault {
         location,
