@@ -7,7 +7,7 @@ use hdf5::types::{
     FixedAscii, FixedUnicode, FloatSize, IntSize, TypeDescriptor, VarLenAscii, VarLenUnicode,
 };
 use hdf5::{Attribute, Dataset, File, Group, Location};
-use ndarray::{s, Array2};
+use ndarray::s;
 
 use crate::error::{Error, Result};
 use crate::method::geometry::GearboxSpec;
@@ -571,33 +571,47 @@ impl ArchiveReader {
     }
 
     /// Rows `start..end` of the signal into `out` (row after row), as native `T` (the library
-    /// converts if the stored type differs): one `H5Dread`, or one per [`read_pieces`] piece
-    /// where the rows cross more chunks than [`MAX_CHUNKS_PER_READ`].
+    /// converts if the stored type differs).
     fn read_native_into<T: hdf5::H5Type>(
         &self,
         start: usize,
         end: usize,
         out: &mut [T],
     ) -> hdf5::Result<()> {
+        self.read_window(start..end, 0..self.n_samples, out)
+    }
+
+    /// The stored window `rows × cols` of the signal's dataset into `out` (row-major), as
+    /// native `T`: one `H5Dread`, or one per [`read_pieces`] piece where the window crosses
+    /// more chunks than [`MAX_CHUNKS_PER_READ`].
+    fn read_window<T: hdf5::H5Type>(
+        &self,
+        rows: std::ops::Range<usize>,
+        cols: std::ops::Range<usize>,
+        out: &mut [T],
+    ) -> hdf5::Result<()> {
         use hdf5_sys::{h5d::H5Dread, h5p::H5P_DEFAULT};
-        let rows = end.saturating_sub(start);
-        if rows * self.n_samples != out.len() {
+        let shape = [rows.len(), cols.len()];
+        if shape[0] * shape[1] != out.len() {
             return Err("selection and buffer differ in size".into());
         }
         let memory_type = hdf5::Datatype::from_type::<T>()?;
         let chunk = self.signal.chunk().filter(|c| c.len() == 2);
-        let chunk = chunk.map_or([rows.max(1), self.n_samples.max(1)], |c| [c[0], c[1]]);
-        for (r, c) in read_pieces(start..end, self.n_samples, chunk) {
-            let in_file: hdf5::Selection = s![r.clone(), c.clone()].try_into()?;
-            let in_memory: hdf5::Selection = s![r.start - start..r.end - start, c].try_into()?;
+        let chunk = chunk.map_or([usize::MAX, usize::MAX], |c| [c[0], c[1]]);
+        for (r, c) in read_pieces(rows.clone(), cols.clone(), chunk) {
+            let in_memory = s![
+                r.start - rows.start..r.end - rows.start,
+                c.start - cols.start..c.end - cols.start
+            ];
+            let in_file: hdf5::Selection = s![r, c].try_into()?;
+            let in_memory: hdf5::Selection = in_memory.try_into()?;
             let file_space = self.signal.space()?.select(in_file)?;
-            let memory_space =
-                hdf5::Dataspace::try_new([rows, self.n_samples])?.select(in_memory)?;
+            let memory_space = hdf5::Dataspace::try_new(shape)?.select(in_memory)?;
             if file_space.selection_size() != memory_space.selection_size() {
                 return Err("selection and buffer differ in size".into());
             }
-            // SAFETY: `out` holds rows × n_samples native T, which is the memory type and
-            // the memory space's extent; every id lives until the call returns.
+            // SAFETY: `out` holds rows × cols native T, which is the memory type and the
+            // memory space's extent; every id lives until the call returns.
             let status = hdf5::sync::sync(|| unsafe {
                 H5Dread(
                     self.signal.id(),
@@ -616,11 +630,19 @@ impl ArchiveReader {
     /// Rows `start..end` read as `T` and converted to f32.
     fn read_as<T: Sample>(&self, start: usize, end: usize) -> hdf5::Result<Vec<Vec<f32>>> {
         if self.layout.transposed {
-            let block: Array2<T> = self.signal.read_slice_2d(s![.., start..end])?;
-            return Ok(block
-                .columns()
-                .into_iter()
-                .map(|c| c.iter().map(|v| v.to_f32()).collect())
+            // Stored [n_samples, n_records]: the records are columns of the window.
+            let count = end - start;
+            let mut block = vec![T::default(); self.n_samples * count];
+            self.read_window(0..self.n_samples, start..end, &mut block)?;
+            return Ok((0..count)
+                .map(|j| {
+                    block
+                        .iter()
+                        .skip(j)
+                        .step_by(count)
+                        .map(|v| v.to_f32())
+                        .collect()
+                })
                 .collect());
         }
         // A record whose chunks hold no other record is read alone, into its own buffer;
@@ -733,27 +755,29 @@ fn stored_part(signal: &Dataset, shape: &[usize]) -> std::result::Result<Option<
 /// chunks of 64 samples, read at once, took 309 MB.
 pub(super) const MAX_CHUNKS_PER_READ: usize = 4096;
 
-/// Rows `rows` of `n_samples` columns in chunks of `chunk` (rows, columns), as pieces of whole
-/// chunks crossing at most [`MAX_CHUNKS_PER_READ`] chunks each: bands of rows, each band in
-/// column ranges where one band alone crosses more. One piece when the rows cross few.
+/// The window `rows × cols` of a dataset in chunks of `chunk` (rows, columns), as pieces that
+/// follow the chunk grid and cross at most [`MAX_CHUNKS_PER_READ`] chunks each: bands of
+/// rows, each band in column ranges where one band alone crosses more. One piece when the
+/// window crosses few.
 pub(super) fn read_pieces(
     rows: std::ops::Range<usize>,
-    n_samples: usize,
+    cols: std::ops::Range<usize>,
     chunk: [usize; 2],
 ) -> Vec<(std::ops::Range<usize>, std::ops::Range<usize>)> {
     let [chunk_rows, chunk_cols] = chunk.map(|c| c.max(1));
-    let per_band = n_samples.div_ceil(chunk_cols).max(1);
+    // Chunks a range crosses, and the next edge of the grid after `at`, `k` chunks on.
+    let crossed = |r: &std::ops::Range<usize>, c: usize| r.end.div_ceil(c) - r.start / c;
+    let edge = |at: usize, k: usize, c: usize| (at / c).saturating_add(k).saturating_mul(c);
+    let per_band = crossed(&cols, chunk_cols).max(1);
     let bands_per_piece = (MAX_CHUNKS_PER_READ / per_band).max(1);
-    let cols_per_piece = chunk_cols * MAX_CHUNKS_PER_READ.min(per_band);
+    let chunks_per_piece = MAX_CHUNKS_PER_READ.min(per_band);
     let mut pieces = Vec::new();
-    // Band edges fall on the chunk grid (multiples of chunk_rows), the first at `rows.start`.
     let mut r = rows.start;
     while r < rows.end {
-        let next_edge = (r / chunk_rows + bands_per_piece) * chunk_rows;
-        let r_end = next_edge.min(rows.end);
-        let mut c = 0;
-        while c < n_samples {
-            let c_end = (c + cols_per_piece).min(n_samples);
+        let r_end = edge(r, bands_per_piece, chunk_rows).min(rows.end);
+        let mut c = cols.start;
+        while c < cols.end {
+            let c_end = edge(c, chunks_per_piece, chunk_cols).min(cols.end);
             pieces.push((r..r_end, c..c_end));
             c = c_end;
         }

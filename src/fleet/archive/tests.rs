@@ -846,30 +846,36 @@ fn records_stored_as_plain_bytes_are_read_as_the_library_reads_them() {
 #[test]
 fn read_pieces_tile_the_rows_within_the_chunk_bound() {
     use super::read::{read_pieces as pieces, MAX_CHUNKS_PER_READ as MAX};
-    for (rows, n, chunk) in [
-        (0..8, 1 << 16, [1, 64]),
-        (3..11, 5000, [1, 1]),
-        (1..10, 300, [4, 2]),
-        (0..5, 1000, [5, 1000]),
-        (2..3, 10, [1, 1]),
+    for (rows, cols, chunk) in [
+        (0..8, 0..1 << 16, [1, 64]),
+        (3..11, 0..5000, [1, 1]),
+        (1..10, 0..300, [4, 2]),
+        (0..5, 0..1000, [5, 1000]),
+        (2..3, 0..10, [1, 1]),
+        // A transposed read: every sample row, a few record columns.
+        (0..9000, 3..7, [1, 2]),
+        (0..100, 0..100, [usize::MAX, usize::MAX]),
     ] {
-        let got = pieces(rows.clone(), n, chunk);
-        let mut covered = vec![0u8; rows.len() * n];
+        let got = pieces(rows.clone(), cols.clone(), chunk);
+        let mut covered = vec![0u8; rows.len() * cols.len()];
         for (r, c) in &got {
             let crossed = (r.end.div_ceil(chunk[0]) - r.start / chunk[0])
                 * (c.end.div_ceil(chunk[1]) - c.start / chunk[1]);
             assert!(crossed <= MAX, "{r:?} {c:?} crosses {crossed}");
-            assert!(c.start % chunk[1] == 0, "{c:?}");
+            assert!(c.start == cols.start || c.start % chunk[1] == 0, "{c:?}");
             for i in r.clone() {
                 for j in c.clone() {
-                    covered[(i - rows.start) * n + j] += 1;
+                    covered[(i - rows.start) * cols.len() + j - cols.start] += 1;
                 }
             }
         }
-        assert!(covered.iter().all(|&k| k == 1), "{rows:?} {n} {chunk:?}");
-        let total = rows.len().div_ceil(chunk[0]) * n.div_ceil(chunk[1]);
+        assert!(
+            covered.iter().all(|&k| k == 1),
+            "{rows:?} {cols:?} {chunk:?}"
+        );
+        let total = rows.len().div_ceil(chunk[0]) * cols.len().div_ceil(chunk[1]);
         if total <= MAX / 2 {
-            assert_eq!(got.len(), 1, "{rows:?} {n} {chunk:?}");
+            assert_eq!(got.len(), 1, "{rows:?} {cols:?} {chunk:?}");
         }
     }
 }
@@ -916,5 +922,19 @@ fn tiny_chunks_read_as_a_contiguous_copy() {
         let mut out = vec![0.0f32; 3 * n];
         r.read_into(2, 3, &mut out).unwrap();
         assert_eq!(out, want[2..5].concat(), "{name}");
+    }
+    // Stored transposed, as MATLAB writes an n_records × n_samples matrix.
+    for (name, chunk) in [("t-ones.h5", (1, 1)), ("t-shared.h5", (7, 2))] {
+        let path = h5_file(dir.path(), name, |f| {
+            f.new_dataset_builder()
+                .chunk(chunk)
+                .with_data(&values.t().as_standard_layout())
+                .create("vib")?;
+            Ok(())
+        });
+        let r = ArchiveReader::open(&path, &Layout::mat("vib", None, None)).unwrap();
+        assert_eq!((r.n_records(), r.n_samples()), (n_rec, n), "{name}");
+        assert_eq!(r.read_records(0, n_rec).unwrap(), want, "{name}");
+        assert_eq!(r.read_records(3, 2).unwrap(), want[3..5], "{name}");
     }
 }
