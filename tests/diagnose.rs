@@ -521,7 +521,8 @@ fn negative_numbers_are_values() {
         "--quiet",
     ]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("need 0 ≤ alarm"), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(err.contains("need 0 ≤ alarm") && !err.contains("baseline"), "{err}");
     let dir = tempfile::tempdir().unwrap();
     let out = epicycle(&[
         "synth",

@@ -248,6 +248,8 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     if let Some(h) = &args.harmonics {
         h.apply(&mut config);
     }
+    // A bad option is the option's error, before any file is opened (not the baseline's).
+    config.validate()?;
     let out_format = match &args.output {
         None => None,
         Some(p) => match Format::from_path(p) {
