@@ -522,7 +522,10 @@ fn negative_numbers_are_values() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
-    assert!(err.contains("need 0 ≤ alarm") && !err.contains("baseline"), "{err}");
+    assert!(
+        err.contains("need 0 ≤ alarm") && !err.contains("baseline"),
+        "{err}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let out = epicycle(&[
         "synth",
