@@ -39,37 +39,26 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Print the kinematics and the predicted line templates of a gear set.
-    #[command(allow_negative_numbers = true)]
     Model(model::ModelArgs),
     /// Diagnose every record of HDF5 archives against a healthy baseline archive.
-    #[command(allow_negative_numbers = true)]
     Diagnose(diagnose::DiagnoseArgs),
     /// Save a healthy archive's line magnitudes as a baseline (`baseline build`).
-    #[command(allow_negative_numbers = true)]
     Baseline(baseline::BaselineArgs),
     /// Merge shard reports (`diagnose --shard K/N`) into the report of a single run.
-    #[command(allow_negative_numbers = true)]
     Merge(merge::MergeArgs),
     /// Generate a labelled synthetic fleet, diagnose it, and print truth against diagnosis.
-    #[command(allow_negative_numbers = true)]
     Demo(demo::DemoArgs),
     /// Write synthetic archives from the analytical model (the bundled datasets come from here).
-    #[command(allow_negative_numbers = true)]
     Synth(synth::SynthArgs),
     /// Show what an archive holds and what `diagnose` would read from it.
-    #[command(allow_negative_numbers = true)]
     Inspect(inspect::InspectArgs),
     /// Measure records/s and the time of each stage on synthetic records.
-    #[command(allow_negative_numbers = true)]
     Bench(bench::BenchArgs),
     /// Write records from the lumped-parameter dynamic model (paper section 4.1).
-    #[command(allow_negative_numbers = true)]
     Simulate(simulate::SimulateArgs),
     /// Reproduce a study of the paper (section 4: `paper`) and draw its figures.
-    #[command(allow_negative_numbers = true)]
     Study(study::StudyArgs),
     /// Simulate 10 % and 40 % stiffness loss at each location and write severity thresholds.
-    #[command(allow_negative_numbers = true)]
     Calibrate(calibrate::CalibrateArgs),
     /// Internal: read one archive for a parent `diagnose` (see `epicycle::fleet::ingest`).
     #[command(name = "__read-worker", hide = true)]
@@ -83,6 +72,18 @@ pub struct ReadWorkerArgs {
     /// A scratch file (in shared memory) the records are written to instead of the pipe.
     #[arg(long)]
     pub scratch: Option<PathBuf>,
+}
+
+/// The command line, parsed with negative numbers as values on every (sub)command
+/// (`--snr-db -5`, and `--alarm -1` reaching the option's own check): clap does not pass
+/// the setting down to subcommands itself.
+pub fn parse() -> Cli {
+    use clap::{CommandFactory, FromArgMatches};
+    fn negatives(c: clap::Command) -> clap::Command {
+        c.allow_negative_numbers(true).mut_subcommands(negatives)
+    }
+    let matches = negatives(Cli::command()).get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
 
 pub enum Outcome {
