@@ -148,6 +148,13 @@ pub trait Backend: Send + Sync {
         let m = self.measure(&plan.config.comb, batch)?;
         self.alr(plan, &m, baseline)
     }
+
+    /// How many chunks a run may have this backend measure at once. Two let the next chunk
+    /// fill the cores while the last records of one finish; a backend that one call already
+    /// keeps busy, or that has not been measured concurrently, keeps 1.
+    fn chunks_in_flight(&self) -> usize {
+        1
+    }
 }
 
 /// What `--backend` asks for.
@@ -279,5 +286,9 @@ impl<B: Backend> Backend for WithCpuFallback<B> {
             |p| p.measure_and_alr(plan, batch, baseline),
             |c| c.measure_and_alr(plan, batch, baseline),
         )
+    }
+
+    fn chunks_in_flight(&self) -> usize {
+        self.primary.chunks_in_flight()
     }
 }

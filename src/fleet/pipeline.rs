@@ -4,7 +4,9 @@
 //! Every per-record failure becomes an [`Error::Record`] in the output stream; the rest of the
 //! batch goes on.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::Receiver;
 use std::sync::Arc;
 
 use crate::backend::Backend;
@@ -120,6 +122,33 @@ fn file_failed(file: PathBuf, e: Error) -> RecordOutcome {
     }
 }
 
+/// Chunks being measured and diagnosed as tasks on the pool, oldest first: each task hands
+/// back its chunk's rows.
+#[derive(Default)]
+struct InFlight(VecDeque<Receiver<Result<Vec<RecordOutcome>>>>);
+
+impl InFlight {
+    /// Waits for the oldest chunks until at most `keep` are left, handing each one's rows to
+    /// `deliver` in order. False once `deliver` is (the writer is gone); a chunk's backend
+    /// failure is the `Err`.
+    fn drain_to(
+        &mut self,
+        keep: usize,
+        deliver: &mut impl FnMut(Vec<RecordOutcome>) -> bool,
+    ) -> Result<bool> {
+        while self.0.len() > keep {
+            let Some(rx) = self.0.pop_front() else { break };
+            // A task that panicked sends nothing; the scope raises its panic again.
+            if let Ok(rows) = rx.recv() {
+                if !deliver(rows?) {
+                    return Ok(false);
+                }
+            }
+        }
+        Ok(true)
+    }
+}
+
 /// Opens the inputs one at a time and reads their chunks (the records not skipped), so at
 /// most a few archives are open at once and memory is bounded by the chunk size.
 fn read_inputs(job: &Job, tx: std::sync::mpsc::SyncSender<Read>) {
@@ -194,8 +223,8 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
     let mut used: Vec<Arc<Reference>> = Vec::new();
     let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
     std::thread::scope(|scope| -> Result<()> {
-        // A rendezvous: the reader reads the next chunk while this one computes, no more, so
-        // two chunks are in memory at most.
+        // A rendezvous: the reader reads the next chunk while the backend's chunks in flight
+        // compute, no more, so `chunks_in_flight` + 1 chunks are in memory at most.
         let (read_tx, read_rx) = sync_channel::<Read>(0);
         let (row_tx, row_rx) = sync_channel::<ToSink>(4);
         // The reader starts first, so that the first chunk is read while the default
@@ -221,52 +250,81 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
         });
         // The archive being diagnosed: its reference, or None when it has none.
         let mut current: Option<Arc<Reference>> = None;
+        let depth = backend.chunks_in_flight().max(1);
         let mut compute = || -> Result<()> {
-            for msg in read_rx.iter() {
-                let rows = match msg {
-                    Read::Failed(path, e) => vec![file_failed(path, e)],
-                    Read::Opened(source) => match references.for_source(&source) {
-                        Ok(reference) => {
-                            if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
-                                used.push(reference.clone());
-                            }
-                            current = Some(reference);
-                            let opened = ToSink::Opened(
-                                source.path().to_path_buf(),
-                                source.reader.n_records(),
-                            );
-                            if row_tx.send(opened).is_err() {
-                                break;
-                            }
-                            continue;
+            // Chunks are measured and diagnosed as tasks on the pool, up to `depth` at once,
+            // so the next chunk's records fill the threads while the last of one finish; the
+            // rows still reach the writer in order, each chunk's when it is the oldest.
+            rayon::in_place_scope(|scope| -> Result<()> {
+                let mut in_flight = InFlight::default();
+                // Hands rows to the writer; false once the writer is gone, whose error is
+                // returned below.
+                let mut deliver = |rows: Vec<RecordOutcome>| -> bool {
+                    for o in &rows {
+                        match (&o.result, o.record) {
+                            (Ok(_), _) => records_ok += 1,
+                            (Err(_), Some(_)) => records_failed += 1,
+                            (Err(_), None) => files_failed += 1,
                         }
-                        Err(e) => {
-                            current = None;
-                            vec![file_failed(source.path().to_path_buf(), e)]
-                        }
-                    },
-                    Read::Chunk { source, records } => {
-                        let Some(pb) = &current else {
-                            continue;
-                        };
-                        let baseline = Some(pb.baseline.lines.as_slice());
-                        let measured =
-                            source.measure_chunk(&pb.plan, backend, baseline, records)?;
-                        diagnose_measured(&pb.plan, &pb.baseline, &source, measured)
                     }
+                    row_tx.send(ToSink::Rows(rows)).is_ok()
                 };
-                for o in &rows {
-                    match (&o.result, o.record) {
-                        (Ok(_), _) => records_ok += 1,
-                        (Err(_), Some(_)) => records_failed += 1,
-                        (Err(_), None) => files_failed += 1,
+                for msg in read_rx.iter() {
+                    let rows = match msg {
+                        Read::Failed(path, e) => vec![file_failed(path, e)],
+                        Read::Opened(source) => {
+                            // Planned while the last archive's chunks finish; announced after
+                            // their rows.
+                            let reference = references.for_source(&source);
+                            if !in_flight.drain_to(0, &mut deliver)? {
+                                return Ok(());
+                            }
+                            match reference {
+                                Ok(reference) => {
+                                    if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
+                                        used.push(reference.clone());
+                                    }
+                                    current = Some(reference);
+                                    let opened = ToSink::Opened(
+                                        source.path().to_path_buf(),
+                                        source.reader.n_records(),
+                                    );
+                                    if row_tx.send(opened).is_err() {
+                                        return Ok(());
+                                    }
+                                    continue;
+                                }
+                                Err(e) => {
+                                    current = None;
+                                    vec![file_failed(source.path().to_path_buf(), e)]
+                                }
+                            }
+                        }
+                        Read::Chunk { source, records } => {
+                            let Some(pb) = current.clone() else {
+                                continue;
+                            };
+                            let (tx, rx) = std::sync::mpsc::sync_channel(1);
+                            scope.spawn(move |_| {
+                                let baseline = Some(pb.baseline.lines.as_slice());
+                                let rows = source
+                                    .measure_chunk(&pb.plan, backend, baseline, records)
+                                    .map(|m| diagnose_measured(&pb.plan, &pb.baseline, &source, m));
+                                let _ = tx.send(rows);
+                            });
+                            in_flight.0.push_back(rx);
+                            if !in_flight.drain_to(depth - 1, &mut deliver)? {
+                                return Ok(());
+                            }
+                            continue;
+                        }
+                    };
+                    if !in_flight.drain_to(0, &mut deliver)? || !deliver(rows) {
+                        return Ok(());
                     }
                 }
-                if row_tx.send(ToSink::Rows(rows)).is_err() {
-                    break; // the writer failed; its error is returned below
-                }
-            }
-            Ok(())
+                in_flight.drain_to(0, &mut deliver).map(drop)
+            })
         };
         let computed = compute();
         drop(row_tx);
@@ -385,6 +443,180 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend::cpu::CpuBackend;
+    use crate::backend::{Measured, RawRecord, RecordBands};
+    use crate::method::comb::{CombConfig, LineMeasure};
+    use crate::method::indicator::Alr;
+    use crate::method::plan::Plan;
+    use std::sync::Mutex;
+
+    /// The CPU backend with `depth` chunks in flight, failing any batch that holds a record
+    /// of speed `fail_at_rpm`.
+    struct Depth {
+        depth: usize,
+        fail_at_rpm: Option<f64>,
+    }
+
+    impl Backend for Depth {
+        fn name(&self) -> String {
+            format!("cpu, {} chunks in flight", self.depth)
+        }
+        fn measure_records(
+            &self,
+            plan: &Plan,
+            sample_rate_hz: f64,
+            records: &[RawRecord],
+            baseline: Option<&[LineMeasure]>,
+        ) -> Result<Vec<Measured>> {
+            if records
+                .iter()
+                .any(|r| Some(r.input_rpm) == self.fail_at_rpm)
+            {
+                return Err(Error::Backend {
+                    backend: self.name(),
+                    reason: "device lost".into(),
+                });
+            }
+            CpuBackend.measure_records(plan, sample_rate_hz, records, baseline)
+        }
+        fn measure(
+            &self,
+            config: &CombConfig,
+            batch: &[RecordBands],
+        ) -> Result<Vec<Vec<LineMeasure>>> {
+            CpuBackend.measure(config, batch)
+        }
+        fn alr(
+            &self,
+            plan: &Plan,
+            measures: &[Vec<LineMeasure>],
+            baseline: &[LineMeasure],
+        ) -> Result<Vec<[Alr; 3]>> {
+            CpuBackend.alr(plan, measures, baseline)
+        }
+        fn chunks_in_flight(&self) -> usize {
+            self.depth
+        }
+    }
+
+    /// What a sink was told, in order.
+    #[derive(Clone, Default)]
+    struct Log(Arc<Mutex<Vec<String>>>);
+
+    impl Log {
+        fn push(&self, event: String) {
+            self.0.lock().unwrap().push(event);
+        }
+        fn events(&self) -> Vec<String> {
+            self.0.lock().unwrap().clone()
+        }
+    }
+
+    impl Sink for Log {
+        fn row(&mut self, o: RecordOutcome) -> Result<()> {
+            let name = o.file.file_name().unwrap().to_string_lossy().into_owned();
+            self.push(format!("row {name} {:?} {:?}", o.record, o.result));
+            Ok(())
+        }
+        fn chunk_done(&mut self) -> Result<()> {
+            self.push("chunk done".into());
+            Ok(())
+        }
+        fn file_opened(&mut self, path: &Path, records: usize) -> Result<()> {
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            self.push(format!("opened {name} ({records} records)"));
+            Ok(())
+        }
+    }
+
+    fn bundled(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("datasets/paper-box")
+            .join(name)
+    }
+
+    fn run(inputs: &[PathBuf], backend: &Depth, log: &Log) -> Result<JobSummary> {
+        let baseline = bundled("baseline.h5");
+        let job = Job {
+            baseline: Some(&baseline),
+            baseline_map: None,
+            inputs,
+            options: SourceOptions {
+                chunk_records: 3,
+                ..SourceOptions::default()
+            },
+            config: crate::method::plan::DiagnosisConfig::default(),
+            skip: None,
+        };
+        run_job(&job, backend, log.clone())
+    }
+
+    /// Chunks measured two or three at a time reach the sink as one at a time do: the same
+    /// rows, in input and record order, each chunk's rows followed by its `chunk_done`, and
+    /// a file that cannot be opened in its place between two that can.
+    #[test]
+    fn chunks_in_flight_deliver_the_rows_of_one_at_a_time_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let copy = dir.path().join("copy.h5");
+        std::fs::copy(bundled("fleet.h5"), &copy).unwrap();
+        let inputs = [bundled("fleet.h5"), dir.path().join("missing.h5"), copy];
+        let logs: Vec<Vec<String>> = [1, 2, 3]
+            .map(|depth| {
+                let log = Log::default();
+                let backend = Depth {
+                    depth,
+                    fail_at_rpm: None,
+                };
+                let summary = run(&inputs, &backend, &log).unwrap();
+                assert_eq!(
+                    (summary.records_ok, summary.files_failed),
+                    (22, 1),
+                    "{depth}"
+                );
+                log.events()
+            })
+            .into();
+        let one = &logs[0];
+        // 2 × (opened, 11 rows, 4 chunks) and the missing file's row.
+        assert_eq!(one.len(), 2 * (1 + 11 + 4) + 2, "{one:#?}");
+        assert!(one[0].starts_with("opened fleet.h5 (11 records)"));
+        assert!(one[1].starts_with("row fleet.h5 Some(0) Ok("), "{}", one[1]);
+        assert!(
+            one[16].starts_with("row missing.h5 None Err("),
+            "{}",
+            one[16]
+        );
+        assert!(one[18].starts_with("opened copy.h5"), "{}", one[18]);
+        for (depth, log) in [2, 3].iter().zip(&logs[1..]) {
+            assert_eq!(log, one, "{depth} chunks in flight");
+        }
+    }
+
+    /// A chunk whose backend fails ends the run with that error once the chunks before it
+    /// are delivered; the chunk in flight behind it is not, and nothing hangs.
+    #[test]
+    fn a_backend_failure_with_chunks_in_flight_ends_the_run_after_the_earlier_rows() {
+        let fleet = bundled("fleet.h5");
+        let source = Source::open(&fleet, &SourceOptions::default()).unwrap();
+        let backend = Depth {
+            depth: 2,
+            // The first record of the second chunk.
+            fail_at_rpm: Some(source.input_rpm[3]),
+        };
+        let log = Log::default();
+        let err = run(std::slice::from_ref(&fleet), &backend, &log)
+            .err()
+            .expect("the backend failed");
+        assert!(err.to_string().contains("device lost"), "{err}");
+        let events = log.events();
+        assert_eq!(events.len(), 1 + 3 + 1, "{events:#?}");
+        assert!(
+            events[3].starts_with("row fleet.h5 Some(2) Ok("),
+            "{}",
+            events[3]
+        );
+        assert_eq!(events[4], "chunk done");
+    }
 
     #[test]
     fn inputs_expand_from_directories_and_globs() {

@@ -3,6 +3,7 @@
 //! (template lines, comb bands, harmonic regions, reference lines for the speed). Backends
 //! execute it on any number of records.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
@@ -177,30 +178,38 @@ pub fn choose_harmonics(
     let m = crate::method::spectrum::median;
     // Per harmonic looked at: per spectrum, the mesh peak's (bin, amplitude) and the floor.
     type PeakAndFloor = Option<(f64, f64, f64)>;
-    let mut looked: Vec<(u32, Vec<PeakAndFloor>)> = Vec::new();
-    for j in 1..=hc.max_harmonic {
-        let centre = j as f64 * na;
-        let hi = centre + span + 2.0 + tol * (centre + span);
-        if hi * carrier_hz * (1.0 + tol) >= nyquist {
-            break;
-        }
-        let lo = (centre - span - 2.0 - tol * centre).max(0.5);
-        let per_spectrum = spectra
-            .iter()
-            .map(|s| {
-                let bin = |o: f64| ((o * carrier_hz / s.df) as usize).min(s.magnitude.len() - 1);
-                let (b0, b1) = (bin(lo), bin(hi) + 1);
-                if b1 <= b0 + 4 {
-                    return None;
-                }
-                let floor = config.comb.floor_amplitude(&s.magnitude[b0..b1]);
-                let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
-                let (at, peak) = s.peak_near(centre * carrier_hz / s.df, reach)?;
-                Some((at, peak, floor))
-            })
-            .collect();
-        looked.push((j, per_spectrum));
-    }
+    // Each harmonic's floors are a quantile over a mesh order of bins per spectrum: on the
+    // pool, since the plan, and so the whole run, waits for them.
+    let harmonics_below_nyquist: Vec<(u32, f64, f64)> = (1..=hc.max_harmonic)
+        .map(|j| {
+            let centre = j as f64 * na;
+            let hi = centre + span + 2.0 + tol * (centre + span);
+            (j, centre, hi)
+        })
+        .take_while(|&(_, _, hi)| hi * carrier_hz * (1.0 + tol) < nyquist)
+        .collect();
+    let looked: Vec<(u32, Vec<PeakAndFloor>)> = harmonics_below_nyquist
+        .par_iter()
+        .map(|&(j, centre, hi)| {
+            let lo = (centre - span - 2.0 - tol * centre).max(0.5);
+            let per_spectrum = spectra
+                .par_iter()
+                .map(|s| {
+                    let bin =
+                        |o: f64| ((o * carrier_hz / s.df) as usize).min(s.magnitude.len() - 1);
+                    let (b0, b1) = (bin(lo), bin(hi) + 1);
+                    if b1 <= b0 + 4 {
+                        return None;
+                    }
+                    let floor = config.comb.floor_amplitude(&s.magnitude[b0..b1]);
+                    let reach = (tol * centre * carrier_hz / s.df).ceil() as usize + 2;
+                    let (at, peak) = s.peak_near(centre * carrier_hz / s.df, reach)?;
+                    Some((at, peak, floor))
+                })
+                .collect();
+            (j, per_spectrum)
+        })
+        .collect();
     let db = |a: f64, floor: f64| 20.0 * (a / floor.max(1e-300)).log10();
     let mut seen: Vec<(u32, f64, f64)> = looked
         .iter()

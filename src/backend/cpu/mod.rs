@@ -37,6 +37,12 @@ impl Backend for CpuBackend {
         format!("cpu (rayon, {} threads)", rayon::current_num_threads())
     }
 
+    /// Two: a chunk's records split over the threads, and the last one's thread waits for
+    /// the others unless the next chunk is there to take (4-10 % of a run on 2 cores).
+    fn chunks_in_flight(&self) -> usize {
+        2
+    }
+
     fn measure_records(
         &self,
         plan: &Plan,
