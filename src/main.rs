@@ -11,6 +11,16 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // A record's large buffers (its transform and magnitudes, 4 MB each at 2^20 samples) are
+    // freed and allocated again for every record. glibc's defaults hand the heap's top back
+    // to the kernel each time and fault it in again: 16 000 faults and about 3 % of a
+    // 64-record run (BENCHMARKS, seventeenth pass). Kept in the heap, the peak is the same.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
     // Probing for GPU adapters loads Vulkan drivers whose window-system code prints "error:
     // XDG_RUNTIME_DIR is invalid" when it is unset (cron, CI, containers); give it a harmless one.
     #[cfg(unix)]
