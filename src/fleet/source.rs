@@ -46,9 +46,9 @@ pub struct SourceOptions {
     pub workers: Option<std::sync::Arc<WorkerPool>>,
 }
 
-/// Bytes of samples read at a time by default, so memory follows the record length: a chunk
-/// being computed, the next being read and what the allocator keeps of the last come to about
-/// three chunks (64 records of 2^20 samples peak near 290 MB; 64 MiB chunks gave 380 MB).
+/// Bytes of samples read at a time by default, so memory follows the record length: the
+/// backend's chunks in flight (two on the CPU) and the next being read (64 records of 2^20
+/// samples peak near 155 MB).
 pub const CHUNK_BYTES: usize = 32 << 20;
 
 /// An opened archive with its gearbox, sample rate and per-record speeds resolved.
