@@ -150,8 +150,10 @@ pub trait Backend: Send + Sync {
     }
 
     /// How many chunks a run may have this backend measure at once. Two let the next chunk
-    /// fill the cores while the last records of one finish; a backend that one call already
-    /// keeps busy, or that has not been measured concurrently, keeps 1.
+    /// fill the cores while the last records of one finish. More than one also means that
+    /// calls may come side by side (a chunk beside a chunk, or beside the next archive's
+    /// baseline). A backend that one call already keeps busy, or that has not been measured
+    /// concurrently, keeps 1.
     fn chunks_in_flight(&self) -> usize {
         1
     }

@@ -129,8 +129,9 @@ struct InFlight(VecDeque<Receiver<Result<Vec<RecordOutcome>>>>);
 
 impl InFlight {
     /// Waits for the oldest chunks until at most `keep` are left, handing each one's rows to
-    /// `deliver` in order. False once `deliver` is (the writer is gone); a chunk's backend
-    /// failure is the `Err`.
+    /// `deliver` in order. False when the run must stop: `deliver` said the writer is gone,
+    /// or a task panicked (it sends nothing; the scope raises its panic again once the
+    /// others end). A chunk's backend failure is the `Err`.
     fn drain_to(
         &mut self,
         keep: usize,
@@ -138,11 +139,11 @@ impl InFlight {
     ) -> Result<bool> {
         while self.0.len() > keep {
             let Some(rx) = self.0.pop_front() else { break };
-            // A task that panicked sends nothing; the scope raises its panic again.
-            if let Ok(rows) = rx.recv() {
-                if !deliver(rows?) {
-                    return Ok(false);
-                }
+            let Ok(rows) = rx.recv() else {
+                return Ok(false);
+            };
+            if !deliver(rows?) {
+                return Ok(false);
             }
         }
         Ok(true)
@@ -273,13 +274,14 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                     let rows = match msg {
                         Read::Failed(path, e) => vec![file_failed(path, e)],
                         Read::Opened(source) => {
-                            // Planned while the last archive's chunks finish; announced after
-                            // their rows.
-                            let reference = references.for_source(&source);
+                            // A backend that takes chunks side by side takes a baseline's
+                            // records beside them too: the archive is planned while the last
+                            // one's chunks finish. Either way it is announced after their rows.
+                            let early = (depth > 1).then(|| references.for_source(&source));
                             if !in_flight.drain_to(0, &mut deliver)? {
                                 return Ok(());
                             }
-                            match reference {
+                            match early.unwrap_or_else(|| references.for_source(&source)) {
                                 Ok(reference) => {
                                     if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
                                         used.push(reference.clone());
@@ -451,10 +453,11 @@ mod tests {
     use std::sync::Mutex;
 
     /// The CPU backend with `depth` chunks in flight, failing any batch that holds a record
-    /// of speed `fail_at_rpm`.
+    /// of speed `fail_at_rpm` (panicking instead with `panic`: a bug, not a device lost).
     struct Depth {
         depth: usize,
         fail_at_rpm: Option<f64>,
+        panic: bool,
     }
 
     impl Backend for Depth {
@@ -472,6 +475,7 @@ mod tests {
                 .iter()
                 .any(|r| Some(r.input_rpm) == self.fail_at_rpm)
             {
+                assert!(!self.panic, "a bug in the backend");
                 return Err(Error::Backend {
                     backend: self.name(),
                     reason: "device lost".into(),
@@ -566,6 +570,7 @@ mod tests {
                 let backend = Depth {
                     depth,
                     fail_at_rpm: None,
+                    panic: false,
                 };
                 let summary = run(&inputs, &backend, &log).unwrap();
                 assert_eq!(
@@ -602,6 +607,7 @@ mod tests {
             depth: 2,
             // The first record of the second chunk.
             fail_at_rpm: Some(source.input_rpm[3]),
+            panic: false,
         };
         let log = Log::default();
         let err = run(std::slice::from_ref(&fleet), &backend, &log)
@@ -616,6 +622,27 @@ mod tests {
             events[3]
         );
         assert_eq!(events[4], "chunk done");
+    }
+
+    /// A task that panics (a bug) panics the run, after the rows before it, rather than
+    /// hanging or finishing without its chunk.
+    #[test]
+    fn a_panic_in_a_chunk_in_flight_panics_the_run() {
+        let fleet = bundled("fleet.h5");
+        let source = Source::open(&fleet, &SourceOptions::default()).unwrap();
+        let backend = Depth {
+            depth: 2,
+            fail_at_rpm: Some(source.input_rpm[3]),
+            panic: true,
+        };
+        let log = Log::default();
+        let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run(std::slice::from_ref(&fleet), &backend, &log)
+        }));
+        assert!(run.is_err(), "the panic reaches the caller");
+        let events = log.events();
+        assert!(events.len() <= 1 + 3 + 1, "{events:#?}");
+        assert!(events.iter().all(|e| !e.contains("Some(3)")), "{events:#?}");
     }
 
     #[test]
