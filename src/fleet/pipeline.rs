@@ -597,18 +597,24 @@ mod tests {
         }
     }
 
-    /// A chunk whose backend fails ends the run with that error once the chunks before it
-    /// are delivered; the chunk in flight behind it is not, and nothing hangs.
-    #[test]
-    fn a_backend_failure_with_chunks_in_flight_ends_the_run_after_the_earlier_rows() {
+    /// The bundled fleet, and two chunks in flight that fail (or panic) on the first record of
+    /// the second chunk of 3.
+    fn failing_in_the_second_chunk(panic: bool) -> (PathBuf, Depth) {
         let fleet = bundled("fleet.h5");
         let source = Source::open(&fleet, &SourceOptions::default()).unwrap();
         let backend = Depth {
             depth: 2,
-            // The first record of the second chunk.
             fail_at_rpm: Some(source.input_rpm[3]),
-            panic: false,
+            panic,
         };
+        (fleet, backend)
+    }
+
+    /// A chunk whose backend fails ends the run with that error once the chunks before it
+    /// are delivered; the chunk in flight behind it is not, and nothing hangs.
+    #[test]
+    fn a_backend_failure_with_chunks_in_flight_ends_the_run_after_the_earlier_rows() {
+        let (fleet, backend) = failing_in_the_second_chunk(false);
         let log = Log::default();
         let err = run(std::slice::from_ref(&fleet), &backend, &log)
             .err()
@@ -628,13 +634,7 @@ mod tests {
     /// hanging or finishing without its chunk.
     #[test]
     fn a_panic_in_a_chunk_in_flight_panics_the_run() {
-        let fleet = bundled("fleet.h5");
-        let source = Source::open(&fleet, &SourceOptions::default()).unwrap();
-        let backend = Depth {
-            depth: 2,
-            fail_at_rpm: Some(source.input_rpm[3]),
-            panic: true,
-        };
+        let (fleet, backend) = failing_in_the_second_chunk(true);
         let log = Log::default();
         let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             run(std::slice::from_ref(&fleet), &backend, &log)
