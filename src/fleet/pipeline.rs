@@ -251,7 +251,14 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
         });
         // The archive being diagnosed: its reference, or None when it has none.
         let mut current: Option<Arc<Reference>> = None;
-        let depth = backend.chunks_in_flight().max(1);
+        // Called from a pool thread (a caller's own parallel loop), a task spawned here could
+        // wait in that thread's queue while it waits for the task: each chunk runs in place.
+        let on_pool = rayon::current_thread_index().is_some();
+        let depth = if on_pool {
+            1
+        } else {
+            backend.chunks_in_flight().max(1)
+        };
         let mut compute = || -> Result<()> {
             // Chunks are measured and diagnosed as tasks on the pool, up to `depth` at once,
             // so the next chunk's records fill the threads while the last of one finish; the
@@ -306,14 +313,20 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                             let Some(pb) = current.clone() else {
                                 continue;
                             };
-                            let (tx, rx) = std::sync::mpsc::sync_channel(1);
-                            scope.spawn(move |_| {
+                            let measure = move || {
                                 let baseline = Some(pb.baseline.lines.as_slice());
-                                let rows = source
+                                source
                                     .measure_chunk(&pb.plan, backend, baseline, records)
-                                    .map(|m| diagnose_measured(&pb.plan, &pb.baseline, &source, m));
-                                let _ = tx.send(rows);
-                            });
+                                    .map(|m| diagnose_measured(&pb.plan, &pb.baseline, &source, m))
+                            };
+                            let (tx, rx) = std::sync::mpsc::sync_channel(1);
+                            if on_pool {
+                                let _ = tx.send(measure());
+                            } else {
+                                scope.spawn(move |_| {
+                                    let _ = tx.send(measure());
+                                });
+                            }
                             in_flight.0.push_back(rx);
                             if !in_flight.drain_to(depth - 1, &mut deliver)? {
                                 return Ok(());
@@ -608,6 +621,31 @@ mod tests {
             panic,
         };
         (fleet, backend)
+    }
+
+    /// `run_job` inside a caller's own rayon loop (here a pool of one thread, which nothing
+    /// else could steal a task from) runs its chunks in place rather than waiting on itself.
+    #[test]
+    fn a_run_on_a_pool_thread_does_not_wait_on_itself() {
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap();
+            let backend = Depth {
+                depth: 2,
+                fail_at_rpm: None,
+                panic: false,
+            };
+            let log = Log::default();
+            let summary = pool.install(|| run(&[bundled("fleet.h5")], &backend, &log));
+            let _ = done_tx.send(summary.map(|s| s.records_ok));
+        });
+        let ok = done_rx
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .expect("the run finished");
+        assert_eq!(ok.unwrap(), 11);
     }
 
     /// A chunk whose backend fails ends the run with that error once the chunks before it
