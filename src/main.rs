@@ -13,8 +13,9 @@ fn main() -> ExitCode {
     }
     // A record's large buffers (its transform and magnitudes, 4 MB each at 2^20 samples) are
     // freed and allocated again for every record. glibc's defaults hand the heap's top back
-    // to the kernel each time and fault it in again: 16 000 faults and about 3 % of a
-    // 64-record run (BENCHMARKS, seventeenth pass). Kept in the heap, the peak is the same.
+    // to the kernel each time and fault it in again: 2 800 of a 64-record run's 16 900
+    // faults, and about 3 % of its time (BENCHMARKS, seventeenth pass). Kept in the heap,
+    // the peak is the same.
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
     unsafe {

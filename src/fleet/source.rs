@@ -953,8 +953,8 @@ fn plan_from(
                         .into(),
                 });
             }
-            // The choice runs on one core; the other plans the envelope's transforms, which
-            // the baseline's first record would otherwise wait for.
+            // Beside the choice (its floors on the pool), the envelope's transforms are
+            // planned, which the baseline's first record would otherwise wait for.
             let (c, ()) = rayon::join(
                 || {
                     crate::method::plan::choose_harmonics(

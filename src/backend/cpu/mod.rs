@@ -38,7 +38,8 @@ impl Backend for CpuBackend {
     }
 
     /// Two: a chunk's records split over the threads, and the last one's thread waits for
-    /// the others unless the next chunk is there to take (4-10 % of a run on 2 cores).
+    /// the others unless the next chunk is there to take (about 3 % of a 64-record run on 2
+    /// cores, more with a baseline per archive).
     fn chunks_in_flight(&self) -> usize {
         2
     }
