@@ -335,3 +335,160 @@ fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_f
     // The worker hands over exactly what an in-process read gives.
     assert_eq!(reports[0], reports[1]);
 }
+
+/// Replaces `/records/NAME` of `path` with variable-length ASCII strings storing exactly
+/// `values`, as h5py writes `string_dtype('ascii')` whatever the bytes: through the C library,
+/// the crate's string types holding only valid text.
+fn rewrite_strings(path: &Path, name: &str, values: &[Vec<u8>]) {
+    use hdf5::types::TypeDescriptor;
+    let f = File::open_rw(path).unwrap();
+    let rec = f.group("records").unwrap();
+    rec.unlink(name).unwrap();
+    let kind = TypeDescriptor::VarLenAscii;
+    let ds = rec
+        .new_dataset_builder()
+        .empty_as(&kind)
+        .shape(values.len())
+        .create(name)
+        .unwrap();
+    let memory = hdf5::Datatype::from_descriptor(&kind).unwrap();
+    let c: Vec<std::ffi::CString> = values
+        .iter()
+        .map(|v| std::ffi::CString::new(v.clone()).unwrap())
+        .collect();
+    let pointers: Vec<*const std::ffi::c_char> = c.iter().map(|s| s.as_ptr()).collect();
+    use hdf5_sys::{h5d::H5Dwrite, h5p::H5P_DEFAULT, h5s::H5S_ALL};
+    // SAFETY: one pointer to a NUL-terminated string per element, alive until the call returns.
+    let status = hdf5::sync::sync(|| unsafe {
+        H5Dwrite(
+            ds.id(),
+            memory.id(),
+            H5S_ALL,
+            H5S_ALL,
+            H5P_DEFAULT,
+            pointers.as_ptr().cast(),
+        )
+    });
+    hdf5::h5check(status).unwrap();
+}
+
+/// Ids and labels that are not UTF-8 cost nothing: every record is diagnosed, by the worker as
+/// in-process, its id and label read with U+FFFD for the bad bytes, and the report is valid
+/// JSON. The worker once sent such text as metadata its parent could not read, and an
+/// in-process read printed heap garbage or crashed.
+#[test]
+fn ids_and_labels_that_are_not_utf8_are_kept_with_replacement_characters() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fleet, base) = paper_box();
+    let path = dir.path().join("bad_text.h5");
+    std::fs::copy(&fleet, &path).unwrap();
+    let n = File::open(&path)
+        .unwrap()
+        .dataset("records/signal")
+        .unwrap()
+        .shape()[0];
+    // "é" in Latin-1: a byte that is not UTF-8.
+    let ids: Vec<Vec<u8>> = (0..n)
+        .map(|i| [format!("r{i}").as_bytes(), b"\xe9"].concat())
+        .collect();
+    rewrite_strings(&path, "id", &ids);
+    rewrite_strings(&path, "label", &vec![b"\xff\xfeok".to_vec(); n]);
+    let mut reports = Vec::new();
+    for extra in [&[][..], &["--in-process"][..]] {
+        let out = diagnose_paths(&path, &base, extra);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(0), "{extra:?}\n{err}");
+        let rows = json_lines(&stdout(&out));
+        assert_eq!(rows.len(), n, "{extra:?}");
+        for (i, r) in rows.iter().enumerate() {
+            assert!(r["error"].is_null(), "{r}");
+            assert_eq!(r["id"], format!("r{i}\u{fffd}"), "{extra:?}");
+            assert_eq!(r["label"], "\u{fffd}\u{fffd}ok", "{extra:?}");
+        }
+        reports.push(rows);
+    }
+    assert_eq!(reports[0], reports[1]);
+}
+
+/// `epicycle ARGS` stopped after `secs`: a run that hangs fails the test instead.
+fn epicycle_within(args: &[&str], secs: u64) -> std::process::Output {
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .args(args)
+        .env("EPICYCLE_READ_TIMEOUT_S", "60")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed().as_secs() >= secs {
+            child.kill().unwrap();
+            let out = child.wait_with_output().unwrap();
+            panic!("{args:?} hung:\n{}", stderr(&out));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// A FIFO in a folder of archives is skipped and named; one named on the command line gets its
+/// error row. Neither is opened: opening a FIFO waits for a writer, for good.
+#[cfg(unix)]
+#[test]
+fn fifos_are_refused_without_being_opened() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fleet, base) = paper_box();
+    let inputs = dir.path().join("inputs");
+    std::fs::create_dir(&inputs).unwrap();
+    std::fs::copy(&fleet, inputs.join("good.h5")).unwrap();
+    let fifo = inputs.join("fifo.h5");
+    let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: `name` is a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);
+    let (dir_arg, fifo_arg, base_arg) = (
+        inputs.to_str().unwrap(),
+        fifo.to_str().unwrap(),
+        base.to_str().unwrap(),
+    );
+    for extra in [&[][..], &["--in-process"][..]] {
+        let mut args = vec![
+            "diagnose",
+            dir_arg,
+            "--baseline",
+            base_arg,
+            "--format",
+            "json",
+        ];
+        args.extend_from_slice(extra);
+        let out = epicycle_within(&args, 120);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}\n{err}");
+        let rows = json_lines(&stdout(&out));
+        assert!(!rows.is_empty() && rows.iter().all(|r| r["error"].is_null()));
+        assert!(rows_of_file(&rows, "fifo.h5").is_empty());
+        assert!(
+            err.contains(&format!("{fifo_arg}: is not a regular file (a FIFO)")),
+            "{err}"
+        );
+
+        let mut args = vec![
+            "diagnose",
+            fifo_arg,
+            "--baseline",
+            base_arg,
+            "--format",
+            "json",
+        ];
+        args.extend_from_slice(extra);
+        let out = epicycle_within(&args, 120);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}\n{err}");
+        let rows = json_lines(&stdout(&out));
+        assert_eq!(rows.len(), 1, "{rows:?}");
+        let e = rows[0]["error"].as_str().unwrap();
+        assert!(
+            e.contains(fifo_arg) && e.contains("is not a regular file (a FIFO)"),
+            "{e}"
+        );
+    }
+}

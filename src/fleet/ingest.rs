@@ -83,6 +83,11 @@ impl Reader {
         to_read: bool,
         pool: Option<&Arc<WorkerPool>>,
     ) -> Result<Self> {
+        // Before a worker starts: one opening a FIFO would wait out its read timeout. A file
+        // that cannot be looked at is left to the reader, which says why.
+        if let Err(e @ Error::Archive { .. }) = crate::fleet::archive::check_regular_file(path) {
+            return Err(e);
+        }
         match worker_exe {
             None => ArchiveReader::open(path, layout).map(Reader::Local),
             Some(exe) => {

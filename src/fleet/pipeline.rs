@@ -392,10 +392,13 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
     }
     // Links are followed (a fleet's folders may link to other disks), each folder once: a
     // link back up the tree, or a second link to one folder, is not walked again.
+    // FIFOs, sockets and devices are skipped, each with an error: opening a FIFO waits for a
+    // writer, for good.
     fn walk(
         dir: &Path,
         visited: &mut std::collections::HashSet<PathBuf>,
         out: &mut Vec<PathBuf>,
+        skipped: &mut Vec<Error>,
     ) -> std::io::Result<()> {
         if !visited.insert(std::fs::canonicalize(dir)?) {
             return Ok(());
@@ -405,10 +408,19 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             .collect();
         entries.sort();
         for p in entries {
-            if p.is_dir() {
-                walk(&p, visited, out)?;
+            // A broken link is listed, for its reader to say so.
+            let meta = std::fs::metadata(&p).ok();
+            if meta.as_ref().is_some_and(|m| m.is_dir()) {
+                walk(&p, visited, out, skipped)?;
             } else if is_archive(&p) {
-                out.push(p);
+                match meta.filter(|m| !m.is_file()) {
+                    Some(m) => {
+                        let kind = crate::fleet::archive::special_kind(&m.file_type());
+                        let reason = format!("is not a regular file ({kind}): skipped");
+                        skipped.push(Error::archive(&p, reason));
+                    }
+                    None => out.push(p),
+                }
             }
         }
         Ok(())
@@ -421,12 +433,13 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             let before = files.len();
             // Per argument: `fleet fleet/t7` lists t7's archives twice, and once below.
             let mut visited = std::collections::HashSet::new();
-            if let Err(source) = walk(arg, &mut visited, &mut files) {
+            let skipped_before = errors.len();
+            if let Err(source) = walk(arg, &mut visited, &mut files, &mut errors) {
                 errors.push(Error::Io {
                     path: arg.clone(),
                     error: source,
                 });
-            } else if files.len() == before {
+            } else if files.len() == before && errors.len() == skipped_before {
                 errors.push(Error::archive(
                     arg,
                     "directory holds no .h5/.hdf5/.mat file",
@@ -705,6 +718,31 @@ mod tests {
         assert_eq!(files.len(), 2, "{files:?}");
         let (_, errors) = expand_inputs(&[dir.path().join("none-*.h5")]);
         assert_eq!(errors.len(), 1);
+    }
+
+    /// A FIFO found in a folder is skipped, and said to be (opening it would wait for a
+    /// writer); one named, or matched by a pattern, is listed, for its reader to refuse.
+    #[cfg(unix)]
+    #[test]
+    fn fifos_in_folders_are_skipped_and_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        std::fs::write(root.join("a.h5"), b"x").unwrap();
+        let fifo = root.join("fifo.h5");
+        let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: `name` is a NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);
+        let (files, errors) = expand_inputs(&[root.to_path_buf()]);
+        assert_eq!(files, [root.join("a.h5")]);
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        let e = errors[0].to_string();
+        assert!(
+            e.starts_with(fifo.to_str().unwrap()) && e.contains("not a regular file (a FIFO)"),
+            "{e}"
+        );
+        let (files, errors) = expand_inputs(&[fifo.clone(), root.join("fifo*")]);
+        assert!(errors.is_empty(), "{errors:?}");
+        assert_eq!(files, [fifo]);
     }
 
     /// A link back up the tree is walked once, not until the path is too long; an archive

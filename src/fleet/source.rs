@@ -78,8 +78,10 @@ impl Source {
     }
 
     fn open_with(path: &Path, options: &SourceOptions, to_read: bool) -> Result<Self> {
+        // MATLAB files are told by their header: one without it is read as an archive.
+        let not_mat = options.mat_layout.is_some() && !crate::fleet::archive::is_mat_file(path);
         let layout = match &options.mat_layout {
-            Some(mat) if crate::fleet::archive::is_mat_file(path) => mat,
+            Some(mat) if !not_mat => mat,
             _ => &options.layout,
         };
         let reader = Reader::open_with(
@@ -88,7 +90,22 @@ impl Source {
             options.isolation.as_deref(),
             to_read,
             options.workers.as_ref(),
-        )?;
+        )
+        .map_err(|e| match e {
+            // Said, or "the signal is missing" would hide that the MATLAB layout was not used.
+            Error::Archive { file, reason }
+                if not_mat && reason.starts_with(&format!("`{}` is missing", layout.signal)) =>
+            {
+                Error::Archive {
+                    file,
+                    reason: format!(
+                        "{reason}: the MATLAB v7.3 layout was not recognised (the file lacks \
+                         MATLAB's 512-byte header), so the file was read as an epicycle archive"
+                    ),
+                }
+            }
+            e => e,
+        })?;
         if reader.n_records() == 0 {
             return Err(Error::archive(
                 path,
@@ -346,6 +363,30 @@ pub fn check_same_gearbox(baseline: &GearboxSpec, test: &GearboxSpec, file: &Pat
                 test.planets
             ),
         });
+    }
+    // The plan's sidebands come from the baseline's planet angles: records whose planets stand
+    // elsewhere, or whose own angles do not fit their planets, are not that gearbox.
+    let angles =
+        |spec: &GearboxSpec| Gearbox::new(spec.clone()).map(|g| g.planet_angles().to_vec());
+    let base = angles(baseline);
+    let own = angles(test).map_err(|e| Error::Baseline {
+        file: file.to_path_buf(),
+        reason: format!("the records' gearbox is not valid: {e}"),
+    })?;
+    if let Ok(base) = base {
+        let degrees = |a: &[f64]| -> Vec<String> {
+            a.iter().map(|r| format!("{:.3}", r.to_degrees())).collect()
+        };
+        if base.len() != own.len() || base.iter().zip(&own).any(|(a, b)| (a - b).abs() > 1e-6) {
+            return Err(Error::Baseline {
+                file: file.to_path_buf(),
+                reason: format!(
+                    "baseline planet angles [{}]° differ from the records' [{}]°",
+                    degrees(&base).join(", "),
+                    degrees(&own).join(", ")
+                ),
+            });
+        }
     }
     Ok(())
 }
@@ -1026,6 +1067,31 @@ fn choice_spectra<'s>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn records_whose_planets_stand_elsewhere_are_not_the_baselines_gearbox() {
+        let file = Path::new("fleet.h5");
+        let base = GearboxSpec::paper_simulation();
+        let with = |angles: Option<Vec<f64>>| GearboxSpec {
+            planet_angles_deg: angles,
+            ..GearboxSpec::paper_simulation()
+        };
+        check_same_gearbox(&base, &with(None), file).unwrap();
+        // Equal spacing written out is the same gearbox.
+        check_same_gearbox(&base, &with(Some(vec![0.0, 90.0, 180.0, 270.0])), file).unwrap();
+        let e = check_same_gearbox(&base, &with(Some(vec![0.0, 85.0, 180.0, 265.0])), file)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("planet angles") && e.contains("85.000"), "{e}");
+        // Angles that do not fit the planets are refused, not replaced by the baseline's.
+        let e = check_same_gearbox(&base, &with(Some(vec![0.0, 90.0])), file)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("not valid") && e.contains("2 planet angles"),
+            "{e}"
+        );
+    }
     use crate::backend::cpu::CpuBackend;
     use crate::method::plan::DiagnosisConfig;
 

@@ -87,27 +87,61 @@ fn unlocked() -> hdf5::file::FileBuilder {
     b
 }
 
-/// Opens `path` for reading; a file that is missing or unreadable, or a folder, is said to be
-/// so rather than "not an HDF5 file".
+/// Opens `path` for reading; a file that is missing or unreadable, a folder, or no regular
+/// file, is said to be so rather than "not an HDF5 file".
 fn open_unlocked(path: &Path) -> Result<File> {
-    match std::fs::metadata(path) {
-        Ok(m) if m.is_dir() => {
-            return Err(Error::archive(path, "is a directory, not an HDF5 file"));
-        }
-        Ok(_) => {}
-        Err(error) => {
-            return Err(Error::Io {
-                path: path.to_path_buf(),
-                error,
-            })
-        }
-    }
+    check_regular_file(path)?;
     unlocked().open(path).map_err(|e| {
         Error::archive(
             path,
             format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"),
         )
     })
+}
+
+/// An error unless `path` (links followed) is a regular file: checked before anything opens
+/// it, as opening a FIFO waits for a writer, for good, and a device is no archive.
+pub(crate) fn check_regular_file(path: &Path) -> Result<()> {
+    let kind = match std::fs::metadata(path) {
+        Ok(m) if m.is_file() => return Ok(()),
+        Ok(m) if m.is_dir() => {
+            return Err(Error::archive(path, "is a directory, not an HDF5 file"));
+        }
+        Ok(m) => special_kind(&m.file_type()),
+        Err(error) => {
+            return Err(Error::Io {
+                path: path.to_path_buf(),
+                error,
+            })
+        }
+    };
+    Err(Error::archive(
+        path,
+        format!("is not a regular file ({kind}), so not an HDF5 archive"),
+    ))
+}
+
+/// What a file that is neither a regular file nor a folder is, in words.
+pub(crate) fn special_kind(t: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+        if t.is_block_device() {
+            return "a block device";
+        }
+        if t.is_char_device() {
+            return "a character device";
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = t;
+    "a special file"
 }
 
 #[cfg(test)]

@@ -74,14 +74,7 @@ impl ArchiveReader {
                 return Err(err(format!("`{sig_path}` is missing{hint}")));
             }
         };
-        if let Some(class) = matlab_class(&signal) {
-            if !MATLAB_NUMERIC.contains(&class.as_str()) {
-                return Err(err(format!(
-                    "MATLAB variable `{}` is of class {class}, expected a numeric matrix",
-                    sig_path.trim_start_matches('/')
-                )));
-            }
-        }
+        numeric_matlab_class(&signal, sig_path, "matrix").map_err(err)?;
         let shape = signal.shape();
         let (rows, cols) = if layout.transposed {
             ("n_samples", "n_records")
@@ -152,6 +145,7 @@ impl ArchiveReader {
             None => None,
             Some(ds) => {
                 let name = layout.input_rpm.as_str();
+                numeric_matlab_class(&ds, name, "vector").map_err(err)?;
                 let desc = descriptor(ds.dtype(), name).map_err(err)?;
                 if !is_numeric(&desc) {
                     return Err(err(format!(
@@ -301,7 +295,7 @@ impl ArchiveReader {
         let err = |reason: String| Error::archive(&self.path, reason);
         let what = format!("attribute `sample_rate_hz` of `{}`", self.layout.signal);
         let v = match open_attr(&self.signal, "sample_rate_hz").map_err(err)? {
-            Some(attr) => read_numeric_attr(&attr, &what).map_err(err)?,
+            Some(attr) => read_numeric_attr(&attr, &what, "one number").map_err(err)?,
             None => {
                 let name = self.layout.sample_rate.as_str();
                 if name.is_empty() {
@@ -314,6 +308,8 @@ impl ArchiveReader {
                     )));
                 };
                 let what = format!("`{name}`");
+                // char is stored as UTF-16 codes: "1" would read as 49 Hz.
+                numeric_matlab_class(&ds, name, "scalar").map_err(err)?;
                 let desc = descriptor(ds.dtype(), name).map_err(err)?;
                 if !is_numeric(&desc) {
                     return Err(err(format!(
@@ -321,22 +317,22 @@ impl ArchiveReader {
                         describe(&desc)
                     )));
                 }
-                if ds.size() != 1 {
+                let expected = "one number";
+                let size = value_count(&ds, &what, expected).map_err(err)?;
+                if size != 1 {
                     return Err(err(format!(
-                        "{what} has {} values, expected one",
-                        ds.size()
+                        "{what} has {size} values, expected {expected}"
                     )));
                 }
                 let v: Vec<f64> = ds
                     .read_raw()
                     .map_err(|e| err(format!("cannot read {what}: {e}")))?;
-                return check_rate(v[0], &what).map(Some).map_err(err);
+                let rate = one(&v, &what, expected).map_err(err)?;
+                return check_rate(rate, &what).map(Some).map_err(err);
             }
         };
-        if v.len() != 1 {
-            return Err(err(format!("{what} has {} values, expected one", v.len())));
-        }
-        check_rate(v[0], &what).map(Some).map_err(err)
+        let rate = one(&v, &what, "one number").map_err(err)?;
+        check_rate(rate, &what).map(Some).map_err(err)
     }
 
     /// The gearbox group's attributes; `Ok(None)` if the group is absent; [`Error::Archive`] naming
@@ -361,7 +357,8 @@ impl ArchiveReader {
             None => None,
             Some(attr) => {
                 let what = format!("attribute `planet_angles_deg` of `{gpath}`");
-                let angles = read_numeric_attr(&attr, &what).map_err(err)?;
+                let angles =
+                    read_numeric_attr(&attr, &what, "one angle per planet").map_err(err)?;
                 // Refused here, where the file is named: a NaN would otherwise surface later
                 // as a geometry error, or as a metadata frame the reading worker cannot send.
                 if let Some((i, a)) = angles.iter().enumerate().find(|(_, a)| !a.is_finite()) {
@@ -826,37 +823,62 @@ const MATLAB_NUMERIC: [&str; 10] = [
     "double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
 ];
 
+/// Refuses a MATLAB variable whose class is not numeric (char, logical, cell, struct...): its
+/// stored numbers are no measurement. `shape` says what was expected ("matrix", "scalar").
+fn numeric_matlab_class(ds: &Dataset, path: &str, shape: &str) -> std::result::Result<(), String> {
+    match matlab_class(ds) {
+        Some(class) if !MATLAB_NUMERIC.contains(&class.as_str()) => Err(format!(
+            "MATLAB variable `{}` is of class {class}, expected a numeric {shape}",
+            path.trim_start_matches('/')
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// The `MATLAB_class` attribute of a MATLAB v7.3 variable, if any.
 fn matlab_class(ds: &Dataset) -> Option<String> {
     let attr = open_attr(ds, "MATLAB_class").ok()??;
     read_string_attr(&attr)
 }
 
-/// A scalar string attribute of any HDF5 string type (None for other types).
+/// A scalar string attribute of any HDF5 string type (None for other types, and for an
+/// attribute that holds no value).
 fn read_string_attr(attr: &Attribute) -> Option<String> {
+    // A null dataspace has rank 0 too: reading it as a scalar would leave the value unset.
+    if !attr.space().ok()?.is_scalar() {
+        return None;
+    }
     match attr.dtype().ok()?.to_descriptor().ok()? {
         TypeDescriptor::VarLenUnicode => attr
             .read_scalar::<VarLenUnicode>()
             .ok()
-            .map(|s| s.to_string()),
+            .map(|s| text(s.as_bytes())),
         TypeDescriptor::VarLenAscii => attr
             .read_scalar::<VarLenAscii>()
             .ok()
-            .map(|s| s.to_string()),
+            .map(|s| text(s.as_bytes())),
         TypeDescriptor::FixedAscii(n) if n <= 64 => attr
             .read_scalar::<FixedAscii<64>>()
             .ok()
-            .map(|s| s.as_str().to_owned()),
+            .map(|s| text(s.as_bytes())),
         _ => None,
     }
 }
 
-/// True if the file starts with MATLAB's v7.3 text header (in HDF5's user block).
+/// Stored string bytes as text. The crate's `as_str` assumes valid UTF-8 unchecked, and files
+/// hold whatever bytes their writer was given: bad bytes become U+FFFD.
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// True if the file starts with MATLAB's v7.3 text header (in HDF5's user block). False for
+/// anything but a regular file, which is not opened.
 pub fn is_mat_file(path: &Path) -> bool {
     let mut head = [0u8; 19];
-    std::fs::File::open(path)
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
-        .is_ok()
+    std::fs::metadata(path).is_ok_and(|m| m.is_file())
+        && std::fs::File::open(path)
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
+            .is_ok()
         && &head == b"MATLAB 7.3 MAT-file"
 }
 
@@ -1073,8 +1095,13 @@ fn describe(desc: &TypeDescriptor) -> &'static str {
     }
 }
 
-/// Any numeric attribute (scalar or array) as f64 values.
-fn read_numeric_attr(attr: &Attribute, what: &str) -> std::result::Result<Vec<f64>, String> {
+/// Any numeric attribute (scalar or array) as f64 values, at least one; `expected` says what
+/// it should hold, for the error when it holds nothing.
+fn read_numeric_attr(
+    attr: &Attribute,
+    what: &str,
+    expected: &str,
+) -> std::result::Result<Vec<f64>, String> {
     let desc = descriptor(attr.dtype(), what)?;
     if !is_numeric(&desc) {
         return Err(format!(
@@ -1082,8 +1109,42 @@ fn read_numeric_attr(attr: &Attribute, what: &str) -> std::result::Result<Vec<f6
             describe(&desc)
         ));
     }
-    attr.read_raw::<f64>()
-        .map_err(|e| format!("cannot read {what}: {e}"))
+    value_count(attr, what, expected)?;
+    let v = attr
+        .read_raw::<f64>()
+        .map_err(|e| format!("cannot read {what}: {e}"))?;
+    match v.is_empty() {
+        true => Err(format!("{what} is empty, expected {expected}")),
+        false => Ok(v),
+    }
+}
+
+/// How many values the attribute or dataset holds, refusing none. The crate counts a null
+/// dataspace (h5py's `Empty`) as one value, of rank 0 like a scalar; the library reads none.
+fn value_count(
+    c: &hdf5::Container,
+    what: &str,
+    expected: &str,
+) -> std::result::Result<usize, String> {
+    let space = c
+        .space()
+        .map_err(|e| format!("cannot read the shape of {what}: {e}"))?;
+    match space.size() {
+        0 => Err(format!("{what} is empty, expected {expected}")),
+        n => Ok(n),
+    }
+}
+
+/// The only value of `values`, as read: none is said to be empty.
+fn one<T: Copy>(values: &[T], what: &str, expected: &str) -> std::result::Result<T, String> {
+    match values {
+        [v] => Ok(*v),
+        [] => Err(format!("{what} is empty, expected {expected}")),
+        _ => Err(format!(
+            "{what} has {} values, expected {expected}",
+            values.len()
+        )),
+    }
 }
 
 /// A positive integer attribute that fits in u32, of any integer type.
@@ -1097,19 +1158,20 @@ fn read_count(group: &Group, gpath: &str, name: &str) -> std::result::Result<u32
             describe(&desc)
         ));
     }
-    let size = attr.size();
+    let expected = "one integer";
+    let size = value_count(&attr, &what, expected)?;
     if size != 1 {
-        return Err(format!("{what} has {size} values, expected one integer"));
+        return Err(format!("{what} has {size} values, expected {expected}"));
     }
-    let value: i128 = if matches!(desc, TypeDescriptor::Unsigned(_)) {
-        attr.read_raw::<u64>()
-            .map_err(|e| format!("cannot read {what}: {e}"))?[0]
-            .into()
+    let read = |e| format!("cannot read {what}: {e}");
+    let values: Vec<i128> = if matches!(desc, TypeDescriptor::Unsigned(_)) {
+        let v = attr.read_raw::<u64>().map_err(read)?;
+        v.into_iter().map(i128::from).collect()
     } else {
-        attr.read_raw::<i64>()
-            .map_err(|e| format!("cannot read {what}: {e}"))?[0]
-            .into()
+        let v = attr.read_raw::<i64>().map_err(read)?;
+        v.into_iter().map(i128::from).collect()
     };
+    let value = one(&values, &what, expected)?;
     if value <= 0 {
         return Err(format!("{what} is {value}, expected a positive integer"));
     }
@@ -1128,7 +1190,7 @@ fn read_strings(ds: &Dataset, name: &str) -> std::result::Result<Vec<String>, St
                         .read_raw::<$ty<$cap>>()
                         .map_err(rd)?
                         .iter()
-                        .map(|s| s.as_str().to_owned())
+                        .map(|s| text(s.as_bytes()))
                         .collect());
                 }
             )+
@@ -1143,13 +1205,13 @@ fn read_strings(ds: &Dataset, name: &str) -> std::result::Result<Vec<String>, St
             .read_raw::<VarLenUnicode>()
             .map_err(rd)?
             .iter()
-            .map(|s| s.as_str().to_owned())
+            .map(|s| text(s.as_bytes()))
             .collect()),
         TypeDescriptor::VarLenAscii => Ok(ds
             .read_raw::<VarLenAscii>()
             .map_err(rd)?
             .iter()
-            .map(|s| s.as_str().to_owned())
+            .map(|s| text(s.as_bytes()))
             .collect()),
         TypeDescriptor::FixedAscii(n) => fixed!(FixedAscii, n, 16, 64, 256, 4096),
         TypeDescriptor::FixedUnicode(n) => fixed!(FixedUnicode, n, 16, 64, 256, 4096),

@@ -1,7 +1,7 @@
 use super::*;
 use crate::method::geometry::GearboxSpec;
-use hdf5::types::VarLenUnicode;
-use hdf5::{Group, H5Type};
+use hdf5::types::{TypeDescriptor, VarLenUnicode};
+use hdf5::{Group, H5Type, Location};
 use ndarray::Array2;
 use std::path::PathBuf;
 use std::process::Command;
@@ -56,7 +56,7 @@ fn h5_file(dir: &Path, name: &str, build: impl FnOnce(&File) -> hdf5::Result<()>
     path
 }
 
-fn scalar_attr<T: H5Type>(loc: &Group, name: &str, value: T) -> hdf5::Result<()> {
+fn scalar_attr<T: H5Type>(loc: &Location, name: &str, value: T) -> hdf5::Result<()> {
     loc.new_attr::<T>()
         .shape(())
         .create(name)?
@@ -936,5 +936,325 @@ fn tiny_chunks_read_as_a_contiguous_copy() {
         assert_eq!((r.n_records(), r.n_samples()), (n_rec, n), "{name}");
         assert_eq!(r.read_records(0, n_rec).unwrap(), want, "{name}");
         assert_eq!(r.read_records(3, 2).unwrap(), want[3..5], "{name}");
+    }
+}
+
+/// A 1-D string dataset of type `kind` storing exactly `values`, valid UTF-8 or not: written
+/// through the C library, as the crate's string types hold only valid text.
+fn raw_strings(loc: &Group, name: &str, kind: &TypeDescriptor, values: &[&[u8]]) {
+    let ds = loc
+        .new_dataset_builder()
+        .empty_as(kind)
+        .shape(values.len())
+        .create(name)
+        .unwrap();
+    let memory = hdf5::Datatype::from_descriptor(kind).unwrap();
+    let c: Vec<std::ffi::CString> = values
+        .iter()
+        .map(|v| std::ffi::CString::new(*v).unwrap())
+        .collect();
+    let pointers: Vec<*const std::ffi::c_char> = c.iter().map(|s| s.as_ptr()).collect();
+    let mut fixed = Vec::new();
+    let buffer: *const std::ffi::c_void = match kind {
+        TypeDescriptor::FixedAscii(n) | TypeDescriptor::FixedUnicode(n) => {
+            for v in values {
+                fixed.extend_from_slice(v);
+                fixed.resize(fixed.len() + n - v.len(), 0);
+            }
+            fixed.as_ptr().cast()
+        }
+        _ => pointers.as_ptr().cast(),
+    };
+    use hdf5_sys::{h5d::H5Dwrite, h5p::H5P_DEFAULT, h5s::H5S_ALL};
+    // SAFETY: `buffer` holds one element of `memory` per value (pointers to NUL-terminated
+    // strings, or `n` bytes each) and lives until the call returns.
+    let status = hdf5::sync::sync(|| unsafe {
+        H5Dwrite(ds.id(), memory.id(), H5S_ALL, H5S_ALL, H5P_DEFAULT, buffer)
+    });
+    hdf5::h5check(status).unwrap();
+}
+
+/// A scalar string attribute `name` of type `kind` storing exactly `value` (see
+/// [`raw_strings`]).
+fn raw_string_attr(loc: &Location, name: &str, kind: &TypeDescriptor, value: &[u8]) {
+    let attr = loc
+        .new_attr_builder()
+        .empty_as(kind)
+        .shape(())
+        .create(name)
+        .unwrap();
+    let memory = hdf5::Datatype::from_descriptor(kind).unwrap();
+    let c = std::ffi::CString::new(value).unwrap();
+    let pointer = c.as_ptr();
+    let mut fixed = value.to_vec();
+    let buffer: *const std::ffi::c_void = match kind {
+        TypeDescriptor::FixedAscii(n) | TypeDescriptor::FixedUnicode(n) => {
+            fixed.resize(*n, 0);
+            fixed.as_ptr().cast()
+        }
+        _ => (&pointer as *const *const std::ffi::c_char).cast(),
+    };
+    // SAFETY: as in `raw_strings`, for one element.
+    let status =
+        hdf5::sync::sync(|| unsafe { hdf5_sys::h5a::H5Awrite(attr.id(), memory.id(), buffer) });
+    hdf5::h5check(status).unwrap();
+}
+
+/// Ids and labels that are not valid UTF-8 (h5py writes whatever bytes it is given) are read
+/// with U+FFFD in place of the bad bytes: the records are kept, and the text is valid.
+#[test]
+fn strings_that_are_not_utf8_are_read_with_replacement_characters() {
+    let dir = tempfile::tempdir().unwrap();
+    let kinds = [
+        TypeDescriptor::VarLenAscii,
+        TypeDescriptor::VarLenUnicode,
+        TypeDescriptor::FixedAscii(8),
+        TypeDescriptor::FixedUnicode(8),
+    ];
+    for (i, kind) in kinds.iter().enumerate() {
+        let path = h5_file(dir.path(), &format!("s{i}.h5"), |f| {
+            let rec = f.create_group("records")?;
+            rec.new_dataset_builder()
+                .with_data(&Array2::<f64>::zeros((4, 4)))
+                .create("signal")?;
+            raw_strings(&rec, "id", kind, &[b"a", b"b\xe9", b"c", b"d"]);
+            raw_strings(&rec, "label", kind, &[b"\xff\xfex", b"ok", b"", b"\xc3"]);
+            Ok(())
+        });
+        let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+        assert_eq!(r.ids().unwrap(), ["a", "b\u{fffd}", "c", "d"], "{kind:?}");
+        assert_eq!(
+            r.labels().unwrap(),
+            ["\u{fffd}\u{fffd}x", "ok", "", "\u{fffd}"],
+            "{kind:?}"
+        );
+        assert_eq!(r.meta(1).id.as_deref(), Some("b\u{fffd}"));
+    }
+    // A MATLAB class that is not UTF-8 is read the same way, and is no numeric class.
+    for (i, kind) in [TypeDescriptor::VarLenAscii, TypeDescriptor::FixedAscii(16)]
+        .iter()
+        .enumerate()
+    {
+        let path = h5_file(dir.path(), &format!("c{i}.h5"), |f| {
+            let vib = f
+                .new_dataset_builder()
+                .with_data(&Array2::<f64>::zeros((4, 2)))
+                .create("vib")?;
+            raw_string_attr(&vib, "MATLAB_class", kind, b"doub\xe9le");
+            Ok(())
+        });
+        let e = open_err_with(&path, &Layout::mat("vib", None, None), true);
+        assert!(
+            e.contains("MATLAB variable `vib` is of class doub\u{fffd}le, expected a numeric"),
+            "{e}"
+        );
+    }
+}
+
+/// Attributes and datasets of a null dataspace (h5py's `Empty`) hold no value: each is said to
+/// be empty, naming it, where one value or more was expected.
+#[test]
+fn empty_attributes_and_datasets_are_refused_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let null_attr = |loc: &Location, name: &str| -> hdf5::Result<()> {
+        loc.new_attr::<i32>()
+            .shape(hdf5::Extents::Null)
+            .create(name)
+            .map(drop)
+    };
+    let teeth = [
+        ("ring_teeth", 100),
+        ("sun_teeth", 28),
+        ("planet_teeth", 36),
+        ("planets", 4),
+    ];
+    for (empty, _) in teeth {
+        let path = h5_file(dir.path(), &format!("{empty}.h5"), |f| {
+            f.create_group("records")?
+                .new_dataset_builder()
+                .with_data(&Array2::<f64>::zeros((2, 4)))
+                .create("signal")?;
+            let g = f.create_group("gearbox")?;
+            for (name, v) in teeth {
+                match name == empty {
+                    true => null_attr(&g, name)?,
+                    false => scalar_attr(&g, name, v as i64)?,
+                }
+            }
+            Ok(())
+        });
+        let e = ArchiveReader::open(&path, &Layout::default())
+            .unwrap()
+            .gearbox()
+            .unwrap_err()
+            .to_string();
+        let want = format!("attribute `{empty}` of `/gearbox` is empty, expected one integer");
+        assert!(
+            e.contains(&want) && e.starts_with(path.to_str().unwrap()),
+            "{e}"
+        );
+    }
+    // Planet angles, the sample rate (an attribute, or a dataset named for it) and a MATLAB
+    // class, each empty.
+    let path = h5_file(dir.path(), "others.h5", |f| {
+        let s = f
+            .create_group("records")?
+            .new_dataset_builder()
+            .with_data(&Array2::<f64>::zeros((2, 4)))
+            .create("signal")?;
+        null_attr(&s, "sample_rate_hz")?;
+        null_attr(&s, "MATLAB_class")?;
+        let g = f.create_group("gearbox")?;
+        for (name, v) in teeth {
+            scalar_attr(&g, name, v as i64)?;
+        }
+        null_attr(&g, "planet_angles_deg")
+    });
+    let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+    let e = r.gearbox().unwrap_err().to_string();
+    assert!(
+        e.contains("attribute `planet_angles_deg` of `/gearbox` is empty, expected"),
+        "{e}"
+    );
+    let e = r.sample_rate_hz().unwrap_err().to_string();
+    assert!(
+        e.contains("attribute `sample_rate_hz` of `/records/signal` is empty, expected one"),
+        "{e}"
+    );
+    let layout = Layout {
+        sample_rate: "/fs".into(),
+        ..Layout::default()
+    };
+    let path = h5_file(dir.path(), "fs.h5", |f| {
+        f.create_group("records")?
+            .new_dataset_builder()
+            .with_data(&Array2::<f64>::zeros((2, 4)))
+            .create("signal")?;
+        f.new_dataset::<f64>()
+            .shape(hdf5::Extents::Null)
+            .create("fs")
+            .map(drop)
+    });
+    let r = ArchiveReader::open(&path, &layout).unwrap();
+    let e = r.sample_rate_hz().unwrap_err().to_string();
+    assert!(e.contains("`/fs` is empty, expected one number"), "{e}");
+}
+
+/// A FIFO (or any file that is not a regular file) is refused before it is opened: opening
+/// one waits for a writer that never comes.
+#[cfg(unix)]
+#[test]
+fn a_fifo_is_refused_without_being_opened() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("fifo.h5");
+    let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: `name` is a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);
+    let e = open_err(&fifo);
+    assert!(
+        e.starts_with(fifo.to_str().unwrap()) && e.contains("is not a regular file (a FIFO)"),
+        "{e}"
+    );
+    assert!(!is_mat_file(&fifo));
+    let e = contents(&fifo, 10).unwrap_err().to_string();
+    assert!(e.contains("is not a regular file"), "{e}");
+    let e = mat_variables(&fifo).unwrap_err().to_string();
+    assert!(e.contains("is not a regular file"), "{e}");
+    let e = crate::fleet::ingest::Reader::open(&fifo, &Layout::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("is not a regular file"), "{e}");
+}
+
+/// Writes `vib` (2 records of 4 samples, as MATLAB stores them) and the MATLAB variables
+/// `vars` (name, class, data) at the root of `path`, with MATLAB's header when `header`.
+fn mat_like(path: &Path, header: bool, vars: &[(&str, &str, Array2<f64>)]) {
+    {
+        let mut b = File::with_options();
+        if header {
+            b.with_fcpl(|p| p.userblock(512));
+        }
+        let f = b.create(path).unwrap();
+        let all = [("vib", "double", Array2::<f64>::zeros((4, 2)))];
+        for (name, class, data) in all.iter().chain(vars) {
+            let d = f
+                .new_dataset_builder()
+                .with_data(data)
+                .create(*name)
+                .unwrap();
+            let class = hdf5::types::FixedAscii::<16>::from_ascii(class).unwrap();
+            scalar_attr(&d, "MATLAB_class", class).unwrap();
+        }
+    }
+    if header {
+        let mut bytes = std::fs::read(path).unwrap();
+        bytes[..19].copy_from_slice(b"MATLAB 7.3 MAT-file");
+        std::fs::write(path, bytes).unwrap();
+    }
+}
+
+/// A `.mat` file without MATLAB's header is not read with the MATLAB layout: the error says so
+/// rather than only that the archive's signal is missing.
+#[test]
+fn a_mat_file_without_its_header_is_said_to_lack_it() {
+    use crate::fleet::source::{Source, SourceOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let options = SourceOptions {
+        mat_layout: Some(Layout::mat("vib", None, None)),
+        ..SourceOptions::default()
+    };
+    let bare = dir.path().join("bare.mat");
+    mat_like(&bare, false, &[]);
+    let e = Source::open(&bare, &options).err().unwrap().to_string();
+    assert!(
+        e.starts_with(bare.to_str().unwrap())
+            && e.contains("`/records/signal` is missing")
+            && e.contains("the MATLAB v7.3 layout was not recognised")
+            && e.contains("512-byte header"),
+        "{e}"
+    );
+    // With its header, the MATLAB layout is used (and fails later, for want of a gearbox).
+    let mat = dir.path().join("with_header.mat");
+    mat_like(&mat, true, &[]);
+    assert!(is_mat_file(&mat));
+    let e = Source::open(&mat, &options).err().unwrap().to_string();
+    assert!(e.contains("no gearbox"), "{e}");
+}
+
+/// A sample-rate or speed variable of a non-numeric MATLAB class (char: text, read as its
+/// character codes) is refused, as the records' variable is.
+#[test]
+fn non_numeric_matlab_classes_are_refused_for_the_rate_and_speeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.mat");
+    // '1' is 49: the rate once read as 49 Hz.
+    let fs = Array2::from_elem((1, 1), 49.0);
+    let rpm = Array2::from_elem((2, 1), 900.0);
+    mat_like(
+        &path,
+        true,
+        &[
+            ("fs", "char", fs.clone()),
+            ("fs_ok", "double", fs),
+            ("rpm", "char", rpm.clone()),
+            ("rpm_ok", "double", rpm.clone()),
+            ("rpm_cell", "cell", rpm),
+        ],
+    );
+    let r = ArchiveReader::open(&path, &Layout::mat("vib", Some("rpm_ok"), Some("fs"))).unwrap();
+    let e = r.sample_rate_hz().unwrap_err().to_string();
+    assert!(
+        e.contains("MATLAB variable `fs` is of class char, expected a numeric scalar"),
+        "{e}"
+    );
+    let r = ArchiveReader::open(&path, &Layout::mat("vib", Some("rpm_ok"), Some("fs_ok")));
+    assert_eq!(r.unwrap().sample_rate_hz().unwrap(), Some(49.0));
+    for var in ["rpm", "rpm_cell"] {
+        let e = open_err_with(&path, &Layout::mat("vib", Some(var), None), true);
+        assert!(
+            e.contains(&format!("MATLAB variable `{var}` is of class"))
+                && e.contains("expected a numeric vector"),
+            "{e}"
+        );
     }
 }
