@@ -146,6 +146,67 @@ fn kill_and_resume_loses_and_repeats_nothing() {
     );
 }
 
+/// A journal row for a file the job does not read, or for a record its file does not hold, is
+/// refused on `--resume`, naming the line; the journal is left as it was, and no report made.
+#[test]
+fn resume_refuses_journal_rows_that_are_not_the_jobs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base) = fleet(dir.path(), "3");
+    let out = dir.path().join("r.json");
+    let journal = journal_of(&out);
+    let mut child = diagnose_cmd(&inputs, &base, &out, &["--quiet", "--chunk-records", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while rows_in(&journal) < 3 && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let original = std::fs::read_to_string(&journal).expect("killed mid-run");
+    // A record's row of a readable archive (the unreadable one's row names no record).
+    let lines: Vec<String> = original.lines().map(String::from).collect();
+    let at = (1..lines.len())
+        .find(|&i| lines[i].contains("turbine") && !lines[i].contains("\"record\":null"))
+        .expect("a record's row");
+    let with_row = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let mut lines = lines.clone();
+        let mut row: serde_json::Value = serde_json::from_str(&lines[at]).unwrap();
+        edit(&mut row);
+        lines[at] = row.to_string();
+        lines.join("\n") + "\n"
+    };
+    let line = format!("journal line {}", at + 1);
+    let stray = inputs.join("zzz.h5").display().to_string();
+    for (edited, says) in [
+        (
+            with_row(&|r| r["file"] = stray.clone().into()),
+            "is not one of this run's inputs",
+        ),
+        (
+            with_row(&|r| r["record"] = 99_999.into()),
+            "has no record 99999",
+        ),
+    ] {
+        std::fs::write(&journal, &edited).unwrap();
+        let o = run(diagnose_cmd(&inputs, &base, &out, &["--quiet", "--resume"]));
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains(says) && stderr(&o).contains(&line),
+            "{}",
+            stderr(&o)
+        );
+        assert!(!out.exists(), "no report from a refused journal");
+        let kept = std::fs::read_to_string(&journal).unwrap();
+        assert!(
+            kept.starts_with(&edited[..edited.len() - 1]),
+            "the journal's rows are kept"
+        );
+    }
+}
+
 #[test]
 fn shards_merge_into_the_single_run_report() {
     let dir = tempfile::tempdir().unwrap();

@@ -271,16 +271,42 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         eprintln!("epicycle: error: {e}");
     }
     epicycle::fleet::pipeline::canonical_order(&mut inputs);
+    let summary_file = args
+        .summary
+        .clone()
+        .or_else(|| args.output.as_deref().map(summary_path));
+    let baseline_map = match &args.baseline_map {
+        Some(p) => Some(epicycle::fleet::baseline::BaselineMap::load(p)?),
+        None => None,
+    };
+    {
+        // Every file the run reads: the archives, the map and the baselines it may name.
+        let read = || {
+            inputs
+                .iter()
+                .chain(&args.baseline)
+                .chain(&args.baseline_map)
+                .chain(
+                    baseline_map
+                        .iter()
+                        .flat_map(|m| m.entries.iter().map(|e| &e.baseline)),
+                )
+                .map(PathBuf::as_path)
+        };
+        if let Some(out) = &args.output {
+            super::check_not_an_input(out, "the report", read())?;
+        }
+        if let Some(s) = &summary_file {
+            super::check_output_folder(s, "the summary")?;
+            super::check_not_an_input(s, "the summary", read())?;
+        }
+    }
     if let Some((k, n)) = args.shard {
         let all = inputs.len();
         inputs = epicycle::fleet::pipeline::shard(&inputs, k, n);
         eprintln!("epicycle: shard {k}/{n}: {} of {all} inputs", inputs.len());
     }
     let options = args.source.options(gearbox.clone());
-    let baseline_map = match &args.baseline_map {
-        Some(p) => Some(epicycle::fleet::baseline::BaselineMap::load(p)?),
-        None => None,
-    };
 
     // With --output, rows go to a journal first; the report is made from it at the end.
     let journal_file = args.output.as_deref().map(journal_path);
@@ -298,6 +324,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
                 );
             }
             let (j, d) = Journal::resume(jp, &desc)?;
+            d.check_inputs(&inputs)?;
             eprintln!("epicycle: resuming: {} rows already done", d.len());
             journal = Some(j);
             done = d;
@@ -426,10 +453,6 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         eprintln!("epicycle: wrote {n} rows to {}", path.display());
     }
     let summary = summary.finish();
-    let summary_file = args
-        .summary
-        .clone()
-        .or_else(|| args.output.as_deref().map(summary_path));
     if !args.quiet {
         for line in summary.lines() {
             eprintln!("epicycle: {line}");
@@ -518,6 +541,8 @@ impl Sink for DiagnoseSink<'_> {
     }
 
     fn file_opened(&mut self, path: &Path, records: usize) -> epicycle::error::Result<()> {
+        // Only now is the file's record count known: a journal row past it is not this job's.
+        self.done.check_records(path, records)?;
         let already = (0..records)
             .filter(|&r| self.done.contains(path, Some(r)))
             .count();

@@ -27,6 +27,21 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
         );
     };
     super::check_output_folder(&args.output, "the merged report")?;
+    super::check_not_an_input(
+        &args.output,
+        "the merged report",
+        args.shards.iter().map(PathBuf::as_path),
+    )?;
+    // The merged summary replaces its path too: not one of the shards' own.
+    let shard_summaries: Vec<PathBuf> = args.shards.iter().map(|s| summary_path(s)).collect();
+    super::check_not_an_input(
+        &summary_path(&args.output),
+        "the merged summary",
+        args.shards
+            .iter()
+            .chain(&shard_summaries)
+            .map(PathBuf::as_path),
+    )?;
     for s in &args.shards {
         if Format::from_path(s) != Some(format) {
             bail!(
@@ -49,10 +64,9 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
         shards.len(),
         args.output.display()
     );
-    let summaries: Vec<PathBuf> = shards.iter().map(|s| summary_path(s)).collect();
-    if summaries.iter().all(|p| p.exists()) {
+    if shard_summaries.iter().all(|p| p.exists()) {
         let mut files = Vec::new();
-        for p in &summaries {
+        for p in &shard_summaries {
             files.extend(Summary::read(p)?.files);
         }
         let merged = Summary::of(files);

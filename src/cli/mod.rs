@@ -94,6 +94,14 @@ pub enum Outcome {
 /// Refuses an output whose folder does not exist, before any work: a run of minutes should
 /// not end on it. `what` names the output ("the report", "the baseline").
 pub fn check_output_folder(path: &std::path::Path, what: &str) -> Result<()> {
+    // `x.json/` reads as `x.json` to Path, and would fail only when written, after the run.
+    let names_folder = path.as_os_str().as_encoded_bytes().ends_with(b"/") || path.is_dir();
+    if names_folder {
+        anyhow::bail!(
+            "cannot write {what} {}: that names a folder, not a file",
+            path.display()
+        );
+    }
     match path.parent() {
         Some(dir) if !dir.as_os_str().is_empty() && !dir.is_dir() => anyhow::bail!(
             "cannot write {what} {}: the folder {} does not exist",
@@ -102,6 +110,29 @@ pub fn check_output_folder(path: &std::path::Path, what: &str) -> Result<()> {
         ),
         _ => Ok(()),
     }
+}
+
+/// Refuses an output that is one of the files the run reads: it is replaced when the run ends,
+/// so `--output fleet.h5` would put the report where the archive was.
+pub fn check_not_an_input<'a>(
+    path: &std::path::Path,
+    what: &str,
+    inputs: impl IntoIterator<Item = &'a std::path::Path>,
+) -> Result<()> {
+    // A path that does not exist yet is no input; one that does is compared as the file it is.
+    let Ok(out) = std::fs::canonicalize(path) else {
+        return Ok(());
+    };
+    for input in inputs {
+        if std::fs::canonicalize(input).is_ok_and(|i| i == out) {
+            anyhow::bail!(
+                "cannot write {what} to {}: it is {}, which this run reads",
+                path.display(),
+                input.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 pub fn run(cli: Cli) -> Result<Outcome> {
@@ -248,4 +279,42 @@ pub enum OutputFormat {
     Table,
     Json,
     Csv,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_output_that_names_a_folder_is_refused_before_the_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let slash = dir.path().join("x.json/");
+        let e = check_output_folder(&slash, "the report").unwrap_err();
+        assert!(e.to_string().contains("names a folder"), "{e}");
+        let e = check_output_folder(dir.path(), "the report").unwrap_err();
+        assert!(e.to_string().contains("names a folder"), "{e}");
+        check_output_folder(&dir.path().join("x.json"), "the report").unwrap();
+        let e = check_output_folder(&dir.path().join("no/x.json"), "the report").unwrap_err();
+        assert!(e.to_string().contains("does not exist"), "{e}");
+    }
+
+    #[test]
+    fn an_output_that_is_an_input_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("fleet.h5");
+        std::fs::write(&input, b"archive").unwrap();
+        // The same file by another spelling, and through a link.
+        let other = dir.path().join(".").join("fleet.h5");
+        let link = dir.path().join("link.h5");
+        std::os::unix::fs::symlink(&input, &link).unwrap();
+        for out in [&input, &other, &link] {
+            let e = check_not_an_input(out, "the report", [input.as_path()]).unwrap_err();
+            assert!(e.to_string().contains("which this run reads"), "{e}");
+        }
+        let fresh = dir.path().join("report.h5");
+        check_not_an_input(&fresh, "the report", [input.as_path()]).unwrap();
+        std::fs::write(&fresh, b"old report").unwrap();
+        check_not_an_input(&fresh, "the report", [input.as_path()]).unwrap();
+        assert_eq!(std::fs::read(&input).unwrap(), b"archive");
+    }
 }

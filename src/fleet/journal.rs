@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
@@ -72,21 +72,100 @@ impl Row {
     }
 }
 
-/// The (file, record) pairs a journal already holds; `None` stands for a whole file.
+/// The (file, record) pairs a journal already holds; `None` stands for a whole file. Each
+/// with the journal line it is on, to name in an error.
 #[derive(Default, Debug)]
-pub struct Done(HashSet<(String, Option<usize>)>);
+pub struct Done {
+    journal: PathBuf,
+    files: HashMap<String, DoneFile>,
+    len: usize,
+}
+
+#[derive(Default, Debug)]
+struct DoneFile {
+    /// The line of the file's whole-file row.
+    whole: Option<usize>,
+    /// Record index to line.
+    records: HashMap<usize, usize>,
+    /// The highest record index and its line: the one a record count can rule out.
+    highest: Option<(usize, usize)>,
+    first_line: usize,
+}
 
 impl Done {
+    fn insert(&mut self, file: String, record: Option<usize>, line: usize) {
+        let f = self.files.entry(file).or_insert_with(|| DoneFile {
+            first_line: line,
+            ..DoneFile::default()
+        });
+        let new = match record {
+            None => f.whole.get_or_insert(line) == &line,
+            Some(r) => {
+                if f.highest.is_none_or(|(h, _)| r > h) {
+                    f.highest = Some((r, line));
+                }
+                *f.records.entry(r).or_insert(line) == line
+            }
+        };
+        self.len += usize::from(new);
+    }
+
     pub fn contains(&self, file: &Path, record: Option<usize>) -> bool {
-        self.0.contains(&(file.display().to_string(), record))
+        self.files
+            .get(&file.display().to_string())
+            .is_some_and(|f| match record {
+                None => f.whole.is_some(),
+                Some(r) => f.records.contains_key(&r),
+            })
     }
 
     pub fn len(&self) -> usize {
-        self.0.len()
+        self.len
     }
 
     pub fn is_empty(&self) -> bool {
-        self.0.is_empty()
+        self.len == 0
+    }
+
+    fn damaged(&self, line: usize, reason: String) -> Error {
+        Error::archive(
+            &self.journal,
+            format!(
+                "journal line {line}: {reason}: the journal does not belong to this run (it was \
+                 edited or damaged); it is left as it is: delete that line, or delete the \
+                 journal to start over"
+            ),
+        )
+    }
+
+    /// Err if a row is for a file that is not among the run's `inputs` (the journal's header
+    /// matched, so the rows were edited).
+    pub fn check_inputs(&self, inputs: &[PathBuf]) -> Result<()> {
+        let known: HashSet<String> = inputs.iter().map(|p| p.display().to_string()).collect();
+        let stray = self
+            .files
+            .iter()
+            .filter(|(file, _)| !known.contains(*file))
+            .min_by_key(|(_, f)| f.first_line);
+        match stray {
+            Some((file, f)) => Err(self.damaged(
+                f.first_line,
+                format!("{file} is not one of this run's inputs"),
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// Err if a row is for a record of `file` past its `records` (known once it is opened).
+    pub fn check_records(&self, file: &Path, records: usize) -> Result<()> {
+        let name = file.display().to_string();
+        match self.files.get(&name).and_then(|f| f.highest) {
+            Some((r, line)) if r >= records => Err(self.damaged(
+                line,
+                format!("{name} has no record {r} (it holds {records})"),
+            )),
+            _ => Ok(()),
+        }
     }
 }
 
@@ -128,7 +207,10 @@ impl Journal {
             file: path.to_path_buf(),
             reason,
         };
-        let mut done = Done::default();
+        let mut done = Done {
+            journal: path.to_path_buf(),
+            ..Done::default()
+        };
         let mut good_len = 0u64;
         let mut reader = BufReader::new(File::open(path).map_err(io(path))?);
         let mut line = String::new();
@@ -165,7 +247,11 @@ impl Journal {
             } else {
                 let row: Row = serde_json::from_value(value)
                     .map_err(|e| bad(format!("journal line {n} is not a row: {e}")))?;
-                done.0.insert((row.file, row.record));
+                let (file, record) = (row.file.clone(), row.record);
+                // Refused now, not when the report is written after the whole run.
+                row.into_outcome()
+                    .map_err(|e| bad(format!("journal line {n} is not a row: {e}")))?;
+                done.insert(file, record, n);
             }
             good_len += got as u64;
         }
@@ -333,5 +419,73 @@ mod tests {
                 "left as it was"
             );
         }
+    }
+
+    /// Rows for a file that is not an input, or a record the file does not hold, are refused
+    /// with the journal's line: they were resumed and reported as if they were the run's.
+    #[test]
+    fn resume_refuses_rows_that_are_not_the_jobs() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(".r.json.journal");
+        let job = serde_json::json!({"inputs": {"count": 2}});
+        let mut j = Journal::create(&path, &job).unwrap();
+        for r in [0, 1, 2] {
+            j.append(&outcome("a.h5", r)).unwrap();
+        }
+        let mut whole = outcome("b.h5", 0);
+        whole.record = None;
+        j.append(&whole).unwrap();
+        j.sync().unwrap();
+        drop(j);
+        let before = std::fs::read(&path).unwrap();
+        let (_, done) = Journal::resume(&path, &job).unwrap();
+        assert_eq!(done.len(), 4);
+        assert!(done.contains(Path::new("b.h5"), None));
+        assert!(!done.contains(Path::new("b.h5"), Some(0)));
+        let inputs = [PathBuf::from("a.h5"), PathBuf::from("b.h5")];
+        done.check_inputs(&inputs).unwrap();
+        let e = done.check_inputs(&inputs[..1]).unwrap_err().to_string();
+        assert!(
+            e.contains(".r.json.journal: journal line 5: b.h5 is not one of this run's inputs")
+                && e.contains("delete"),
+            "{e}"
+        );
+        done.check_records(Path::new("a.h5"), 3).unwrap();
+        done.check_records(Path::new("b.h5"), 0).unwrap();
+        done.check_records(Path::new("c.h5"), 0).unwrap();
+        let e = done
+            .check_records(Path::new("a.h5"), 2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("journal line 4: a.h5 has no record 2 (it holds 2)"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&path).unwrap(), before, "left as it was");
+    }
+
+    /// A row with neither a diagnosis nor an error is refused at resume, not after the run.
+    #[test]
+    fn resume_refuses_a_row_without_content() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(".r.json.journal");
+        let job = serde_json::json!({"inputs": ["a.h5"]});
+        let mut j = Journal::create(&path, &job).unwrap();
+        j.append(&outcome("a.h5", 0)).unwrap();
+        j.sync().unwrap();
+        drop(j);
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(
+            b"{\"file\":\"a.h5\",\"record\":1,\"input_rpm\":null}\n{\"file\":\"a.h5\",\"rec",
+        )
+        .unwrap();
+        drop(f);
+        let before = std::fs::read(&path).unwrap();
+        let e = Journal::resume(&path, &job).err().unwrap().to_string();
+        assert!(
+            e.contains("journal line 3 is not a row: a row needs exactly one"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&path).unwrap(), before, "left as it was");
     }
 }

@@ -59,25 +59,26 @@ fn merge_text(shards: &[&Path], output: &Path, format: Format) -> Result<usize> 
                 .enumerate()
                 .filter(|(_, l)| !l.trim().is_empty())
             {
-                let v: serde_json::Value =
-                    serde_json::from_str(line).map_err(|e| bad(n + 1, e.to_string()))?;
-                let file = v["file"]
-                    .as_str()
-                    .ok_or_else(|| bad(n + 1, "no `file`".into()))?;
-                let record = v["record"].as_u64().map(|r| r as usize);
-                rows.push(((file.to_string(), record), shard, line.to_string()));
+                let key = json_key(line).map_err(|r| bad(n + 1, r))?;
+                rows.push((key, shard, line.to_string()));
             }
         } else {
+            // The writer ends every row with a newline: without one the last row may be cut
+            // inside its last field and still look whole.
+            if !text.is_empty() && !text.ends_with('\n') {
+                return Err(bad(
+                    text.lines().count(),
+                    "ends without a newline: the shard is cut off (torn)".into(),
+                ));
+            }
             let mut records = csv_records(&text);
             match records.next() {
                 Some(h) if h.1 == CSV_HEADER => {}
                 _ => return Err(bad(1, "not an epicycle CSV report (header differs)".into())),
             }
-            for (_, raw) in records {
-                let fields = csv_fields(&raw);
-                let file = fields.first().cloned().unwrap_or_default();
-                let record = fields.get(1).and_then(|r| r.parse().ok());
-                rows.push(((file, record), shard, raw));
+            for (n, raw) in records.filter(|(_, r)| !r.is_empty()) {
+                let key = csv_key(&raw).map_err(|r| bad(n, r))?;
+                rows.push((key, shard, raw));
             }
         }
     }
@@ -96,6 +97,93 @@ fn merge_text(shards: &[&Path], output: &Path, format: Format) -> Result<usize> 
     Ok(rows.len())
 }
 
+/// What every diagnosed JSON row holds (report::json_row); a failed one holds `error`.
+const DIAGNOSIS_KEYS: [&str; 4] = ["refined_rpm", "alr", "location", "severity"];
+
+/// The key of one JSON row, once it has the shape the report writer gives rows.
+fn json_key(line: &str) -> std::result::Result<Key, String> {
+    use serde_json::Value;
+    let v: Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    let Some(m) = v.as_object() else {
+        return Err("not a JSON object".into());
+    };
+    let file = match m.get("file") {
+        Some(Value::String(f)) if !f.is_empty() => f.clone(),
+        _ => return Err("no `file` (a non-empty string)".into()),
+    };
+    let record = match m.get("record") {
+        None | Some(Value::Null) => None,
+        Some(r) => Some(
+            r.as_u64()
+                .and_then(|r| usize::try_from(r).ok())
+                .ok_or_else(|| format!("`record` is {r}, not a record index"))?,
+        ),
+    };
+    let error = match m.get("error") {
+        None | Some(Value::Null) => false,
+        Some(Value::String(e)) if !e.is_empty() => true,
+        Some(e) => return Err(format!("`error` is {e}, not a message")),
+    };
+    let has = |k: &&str| m.get(*k).is_some_and(|x| !x.is_null());
+    let missing = DIAGNOSIS_KEYS.iter().find(|k| !has(k));
+    let any = DIAGNOSIS_KEYS.iter().any(has);
+    row_content(record, any.then_some(missing.copied()), error)?;
+    Ok((file, record))
+}
+
+/// A row is a diagnosis of a record or an error: `diagnosis` is None when the row has no
+/// diagnosis field, Some(the field missing) when it has some.
+fn row_content(
+    record: Option<usize>,
+    diagnosis: Option<Option<&str>>,
+    error: bool,
+) -> std::result::Result<(), String> {
+    match (diagnosis, error) {
+        (None, false) => Err("neither a diagnosis nor an `error`".into()),
+        (Some(_), true) => Err("both a diagnosis and an `error`".into()),
+        (Some(Some(k)), false) => Err(format!("a diagnosis without `{k}`")),
+        (Some(None), false) if record.is_none() => {
+            Err("a diagnosis with no record (only a whole-file error has none)".into())
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The key of one CSV record, once it has the header's fields and a diagnosis or an error.
+fn csv_key(raw: &str) -> std::result::Result<Key, String> {
+    let fields = csv_fields(raw)?;
+    let header: Vec<&str> = CSV_HEADER.split(',').collect();
+    if fields.len() != header.len() {
+        return Err(format!(
+            "{} fields, the header has {}",
+            fields.len(),
+            header.len()
+        ));
+    }
+    let field = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .map_or("", |i| fields[i].as_str())
+    };
+    let file = field("file");
+    if file.is_empty() {
+        return Err("no file".into());
+    }
+    let record = match field("record") {
+        "" => None,
+        r => Some(
+            r.parse::<usize>()
+                .ok()
+                .filter(|_| r.bytes().all(|b| b.is_ascii_digit()))
+                .ok_or_else(|| format!("record `{r}` is not a record index"))?,
+        ),
+    };
+    let diagnosis = (!field("location").is_empty()).then_some(None);
+    row_content(record, diagnosis, !field("error").is_empty())?;
+    Ok((file.to_string(), record))
+}
+
 /// CSV records (a quoted field may hold newlines), with the line each starts on.
 fn csv_records(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
     let mut lines = text.lines().enumerate();
@@ -111,23 +199,48 @@ fn csv_records(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
     })
 }
 
-/// The fields of one CSV record, unquoted.
-fn csv_fields(rec: &str) -> Vec<String> {
-    let mut fields = vec![String::new()];
-    let mut quoted = false;
+/// The fields of one CSV record, unquoted; quoting as the report writer quotes (a field that
+/// starts with a quote, quotes in it doubled) or an error.
+fn csv_fields(rec: &str) -> std::result::Result<Vec<String>, String> {
+    let mut fields = Vec::new();
     let mut chars = rec.chars().peekable();
-    while let Some(c) = chars.next() {
-        match c {
-            '"' if quoted && chars.peek() == Some(&'"') => {
-                chars.next();
-                fields.last_mut().unwrap().push('"');
+    loop {
+        let mut field = String::new();
+        let mut quoted = chars.peek() == Some(&'"');
+        if quoted {
+            chars.next();
+        }
+        let end = loop {
+            match chars.next() {
+                None if quoted => return Err("a quoted field is not closed".into()),
+                Some('"') if quoted && chars.peek() == Some(&'"') => {
+                    chars.next();
+                    field.push('"');
+                }
+                Some('"') if quoted => {
+                    quoted = false;
+                    match chars.peek() {
+                        None | Some(',') => {}
+                        Some(c) => return Err(format!("`{c}` after a quoted field")),
+                    }
+                }
+                Some('"') => return Err("a quote inside an unquoted field".into()),
+                Some(',') if !quoted => break false,
+                None => break true,
+                Some(c) => field.push(c),
             }
-            '"' => quoted = !quoted,
-            ',' if !quoted => fields.push(String::new()),
-            c => fields.last_mut().unwrap().push(c),
+        };
+        fields.push(field);
+        if end {
+            return Ok(fields);
         }
     }
-    fields
+}
+
+/// The text of an HDF5 string, checked: the crate's `as_str` and `Display` assume UTF-8
+/// without looking, and a file from elsewhere may hold any bytes.
+fn utf8(s: &VarLenUnicode) -> std::result::Result<&str, std::str::Utf8Error> {
+    std::str::from_utf8(s.as_bytes())
 }
 
 fn h5err(path: &Path) -> impl Fn(hdf5::Error) -> Error + '_ {
@@ -145,9 +258,15 @@ fn read_attrs(group: &hdf5::Group, path: &Path) -> Result<Vec<(String, AttrValue
             .map_err(h5err(path))?;
         let value = match desc {
             T::VarLenUnicode | T::VarLenAscii | T::FixedUnicode(_) | T::FixedAscii(_) => {
+                let s = a.read_scalar::<VarLenUnicode>().map_err(h5err(path))?;
                 AttrValue::Str(
-                    a.read_scalar::<VarLenUnicode>()
-                        .map_err(h5err(path))?
+                    utf8(&s)
+                        .map_err(|e| {
+                            Error::archive(
+                                path,
+                                format!("attribute `{name}` of /report is not UTF-8 text ({e})"),
+                            )
+                        })?
                         .to_string(),
                 )
             }
@@ -200,6 +319,7 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
                 }
             }
         }
+        let start = owners.len();
         let mut n = None;
         for ((name, col), (_, kind)) in cols.iter_mut().zip(&schema) {
             let ds = group.dataset(name).map_err(h5err(shard))?;
@@ -216,7 +336,18 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
                 }
                 (Column::Str(v), _) => {
                     let d = ds.read_raw::<VarLenUnicode>().map_err(h5err(shard))?;
-                    v.extend(d.iter().map(|s| s.as_str().to_string()));
+                    for (row, s) in d.iter().enumerate() {
+                        let s = utf8(s).map_err(|e| {
+                            Error::archive(
+                                shard,
+                                format!(
+                                    "column `{name}`, row {row}: not UTF-8 text ({e}); not a \
+                                     report epicycle wrote"
+                                ),
+                            )
+                        })?;
+                        v.push(s.to_string());
+                    }
                     d.len()
                 }
                 _ => unreachable!("cols is a copy of the schema"),
@@ -230,6 +361,9 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
             n = Some(len);
         }
         owners.extend(std::iter::repeat_n(shard, n.unwrap_or(0)));
+        if let (Column::Str(files), Column::I64(records)) = (&cols[0].1, &cols[1].1) {
+            check_h5_keys(&files[start..], &records[start..], shard)?;
+        }
     }
     let (Column::Str(files), Column::I64(records)) = (&cols[0].1, &cols[1].1) else {
         unreachable!("the report starts with file and record");
@@ -260,15 +394,239 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
     Ok(order.len())
 }
 
+/// Each row names a file, and a record index or -1 (the whole file), as the writer does.
+fn check_h5_keys(files: &[String], records: &[i64], shard: &Path) -> Result<()> {
+    for (row, (file, &record)) in files.iter().zip(records).enumerate() {
+        let reason = if file.is_empty() {
+            "no file".to_string()
+        } else if record < -1 {
+            format!("record {record} is not a record index (nor -1, a whole file)")
+        } else {
+            continue;
+        };
+        return Err(Error::archive(shard, format!("row {row}: {reason}")));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::fleet::record::RecordOutcome;
+    use crate::fleet::report::{csv_row, json_row};
+
+    fn failed(file: &str, record: usize) -> RecordOutcome {
+        RecordOutcome {
+            file: file.into(),
+            record: Some(record),
+            id: Some(format!("id{record}")),
+            label: None,
+            input_rpm: Some(900.0),
+            // A message the CSV writer must quote: a comma, quotes, a newline.
+            result: Err(Error::record(file, record, "bad, \"very\"\nbad")),
+        }
+    }
+
+    fn csv(rows: &[RecordOutcome]) -> String {
+        let mut s = format!("{CSV_HEADER}\n");
+        rows.iter().for_each(|r| s += &format!("{}\n", csv_row(r)));
+        s
+    }
+
+    /// Merges `a` (the shard under test) with a good shard; the error, if any.
+    fn merge_with(
+        dir: &Path,
+        ext: &str,
+        a: &str,
+        good: &str,
+    ) -> std::result::Result<usize, String> {
+        let (pa, pb) = (dir.join(format!("a.{ext}")), dir.join(format!("b.{ext}")));
+        let out = dir.join(format!("m.{ext}"));
+        std::fs::write(&pa, a).unwrap();
+        std::fs::write(&pb, good).unwrap();
+        let format = Format::from_path(&out).unwrap();
+        let r = merge_reports(&[&pa, &pb], &out, format).map_err(|e| e.to_string());
+        match r {
+            Ok(_) => std::fs::remove_file(&out).unwrap(),
+            Err(_) => assert!(!out.exists(), "no output on an error"),
+        }
+        r
+    }
+
+    #[test]
+    fn csv_shards_torn_or_malformed_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = csv(&[failed("b.h5", 0), failed("b.h5", 1)]);
+        let a = csv(&[failed("a.h5", 0), failed("a.h5", 1)]);
+        assert_eq!(merge_with(dir.path(), "csv", &a, &good), Ok(4));
+        let cases = [
+            // Cut inside the last row, and inside a quoted field.
+            (
+                a[..a.len() - 20].to_string(),
+                "line 5: ends without a newline",
+            ),
+            (
+                a[..a.rfind("\nbad").unwrap()].to_string() + "\n",
+                "line 4: a quoted field is not closed",
+            ),
+            // Cut at a comma, the rest lost: fewer fields, newline and all.
+            (
+                format!("{CSV_HEADER}\na.h5,0,id0,,900\n"),
+                "line 2: 5 fields, the header has 58",
+            ),
+            (a.replacen("\n", "\na,b,c\n", 1), "line 2: 3 fields"),
+            (
+                a.replacen("a.h5,0,", "a.h5,x,", 1),
+                "line 2: record `x` is not",
+            ),
+            (
+                a.replacen("a.h5,0,", "a.h5,-5,", 1),
+                "line 2: record `-5` is not",
+            ),
+            (
+                a.replacen("a.h5,0,", "a.h5,+0,", 1),
+                "line 2: record `+0` is not",
+            ),
+            (a.replacen("a.h5,0,", ",0,", 1), "line 2: no file"),
+            (
+                a.replacen("a.h5,0,id0", "a.h5,0,i\"d0", 1),
+                "line 2: a quote inside",
+            ),
+            (
+                a.replacen("bad\",", "bad\"x,", 1),
+                "line 2: `x` after a quoted field",
+            ),
+            (
+                a.replacen("\"a.h5: record 0: bad, \"\"very\"\"\nbad\"", "", 1),
+                "line 2: neither a diagnosis nor an `error`",
+            ),
+        ];
+        for (text, want) in cases {
+            let e = merge_with(dir.path(), "csv", &text, &good).unwrap_err();
+            assert!(e.contains("a.csv: ") && e.contains(want), "{want}: {e}");
+        }
+    }
+
+    #[test]
+    fn json_rows_without_content_or_record_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = format!("{}\n", json_row(&failed("b.h5", 0)));
+        let row = json_row(&failed("a.h5", 0)).to_string();
+        let diagnosed = r#"{"file":"a.h5","record":1,"refined_rpm":900.1,"alr":{},"location":"healthy","severity":"none"}"#;
+        let whole = r#"{"file":"a.h5","record":null,"error":"a.h5: not HDF5"}"#;
+        let ok = format!("{row}\n{diagnosed}\n{whole}\n");
+        assert_eq!(merge_with(dir.path(), "json", &ok, &good), Ok(4));
+        let cases = [
+            (
+                r#"{"file":"x","record":0}"#.to_string(),
+                "neither a diagnosis nor an `error`",
+            ),
+            (
+                row.replace(r#""record":0"#, r#""record":-5"#),
+                "`record` is -5, not a record index",
+            ),
+            (
+                row.replace(r#""record":0"#, r#""record":1.5"#),
+                "`record` is 1.5",
+            ),
+            (
+                row.replace(r#""record":0"#, r#""record":"0""#),
+                "`record` is \"0\"",
+            ),
+            (row.replace(r#""file":"a.h5""#, r#""file":"""#), "no `file`"),
+            (
+                row.replace(r#""error":"#, r#""error":7,"x":"#),
+                "`error` is 7",
+            ),
+            (
+                diagnosed.replace(r#""record":1"#, r#""record":null"#),
+                "a diagnosis with no record",
+            ),
+            (
+                diagnosed.replace(r#","severity":"none""#, ""),
+                "a diagnosis without `severity`",
+            ),
+            (
+                diagnosed.replacen("{", r#"{"error":"e","#, 1),
+                "both a diagnosis and an `error`",
+            ),
+            ("[1]".to_string(), "not a JSON object"),
+        ];
+        for (line, want) in cases {
+            let e = merge_with(dir.path(), "json", &format!("{row}\n{line}\n"), &good).unwrap_err();
+            assert!(
+                e.contains("a.json: line 2: ") && e.contains(want),
+                "{want}: {e}"
+            );
+        }
+    }
+
+    /// A string that is not UTF-8 in an .h5 shard is refused, naming the column and row; it
+    /// was read unchecked, and the merge panicked.
+    #[test]
+    fn h5_strings_not_utf8_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let (bad, good) = (dir.path().join("a.h5"), dir.path().join("b.h5"));
+        let mut row = failed("a.h5", 0);
+        row.id = Some("QZmarkerQZ".into());
+        let params = [("mode".to_string(), AttrValue::Str("QZattrQZ".into()))];
+        write_table(&bad, "/report", &columns(&[row]), &params).unwrap();
+        write_table(&good, "/report", &columns(&[failed("b.h5", 0)]), &params).unwrap();
+        let out = dir.path().join("m.h5");
+        assert_eq!(
+            merge_reports(&[&bad, &good], &out, Format::Hdf5).unwrap(),
+            2
+        );
+        std::fs::remove_file(&out).unwrap();
+        // The strings' bytes are stored as they are: patch two of them.
+        let patch = |path: &Path, what: &[u8]| {
+            let mut bytes = std::fs::read(path).unwrap();
+            let at = bytes.windows(what.len()).position(|w| w == what).unwrap();
+            bytes[at..at + 2].copy_from_slice(b"\xff\xfe");
+            std::fs::write(path, bytes).unwrap();
+        };
+        patch(&bad, b"QZmarkerQZ");
+        let e = merge_reports(&[&good, &bad], &out, Format::Hdf5)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("a.h5: column `id`, row 0: not UTF-8"), "{e}");
+        assert!(!out.exists());
+        patch(&good, b"QZattrQZ");
+        let e = merge_reports(&[&good, &bad], &out, Format::Hdf5)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("b.h5: attribute `mode` of /report is not UTF-8"),
+            "{e}"
+        );
+        assert!(!out.exists());
+    }
+
+    #[test]
+    fn h5_records_below_minus_one_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let (bad, good) = (dir.path().join("a.h5"), dir.path().join("b.h5"));
+        let mut cols = columns(&[failed("a.h5", 0), failed("a.h5", 1)]);
+        cols[1].1 = Column::I64(vec![0, -5]);
+        write_table(&bad, "/report", &cols, &[]).unwrap();
+        write_table(&good, "/report", &columns(&[failed("b.h5", 0)]), &[]).unwrap();
+        let out = dir.path().join("m.h5");
+        let e = merge_reports(&[&good, &bad], &out, Format::Hdf5)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("a.h5: row 1: record -5 is not a record index"),
+            "{e}"
+        );
+        assert!(!out.exists());
+    }
 
     #[test]
     fn csv_fields_unquote() {
         let recs: Vec<(usize, String)> = csv_records("h\n\"a,b\",1,\"x\"\"y\nz\"\nc,2\n").collect();
         assert_eq!(recs.len(), 3);
-        assert_eq!(csv_fields(&recs[1].1), ["a,b", "1", "x\"y\nz"]);
-        assert_eq!(csv_fields(&recs[2].1), ["c", "2"]);
+        assert_eq!(csv_fields(&recs[1].1).unwrap(), ["a,b", "1", "x\"y\nz"]);
+        assert_eq!(csv_fields(&recs[2].1).unwrap(), ["c", "2"]);
     }
 }
