@@ -324,3 +324,155 @@ fn simulate_that_cannot_converge_says_so_and_writes_nothing() {
     );
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier run");
 }
+
+/// Sizes past what one record may hold are refused by name before anything is allocated
+/// (these once aborted on a failed allocation or panicked on a capacity overflow).
+#[test]
+fn oversized_records_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let (s, st, sx) = (path("s.h5"), path("st"), path("sx"));
+    let runs: [(Vec<&str>, &str); 6] = [
+        (
+            vec![
+                "simulate",
+                "--output",
+                &s,
+                "--duration",
+                "0.3",
+                "--sample-rate",
+                "1e300",
+            ],
+            "`sample_rate`",
+        ),
+        (
+            vec![
+                "simulate",
+                "--output",
+                &s,
+                "--duration",
+                "0.3",
+                "--sample-rate",
+                "1e12",
+            ],
+            "`sample_rate`",
+        ),
+        (
+            vec!["calibrate", "--sample-rate", "1e19", "--duration", "0.3"],
+            "`sample_rate`",
+        ),
+        (
+            vec![
+                "study",
+                "paper",
+                "--output",
+                &st,
+                "--sample-rate",
+                "1e300",
+                "--duration",
+                "0.3",
+            ],
+            "`sample_rate`",
+        ),
+        (
+            vec!["synth", "--output-dir", &sx, "--samples", "4294967296"],
+            "`samples`",
+        ),
+        (
+            vec!["bench", "--records", "1", "--samples", "4294967296"],
+            "`samples`",
+        ),
+    ];
+    for (args, want) in runs {
+        let o = epicycle(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    assert!(!dir.path().join("s.h5").exists() && !dir.path().join("sx").exists());
+}
+
+/// Fleets that would be unusable (infinite or NaN samples, no record) are refused with the
+/// option named, by `synth` and by `demo --analytical`, and nothing is written.
+#[test]
+fn synth_and_demo_refuse_unusable_fleets() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sx");
+    let out = out.to_str().unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        (&["--depths", "1e300"], "`depths`"),
+        (&["--harmonic-gains", "1:1e300"], "`harmonic_gains`"),
+        (&["--sample-rate", "1e-300"], "`sample_rate`"),
+        (
+            &["--healthy-records", "0", "--records-per-case", "0"],
+            "no record",
+        ),
+    ];
+    for (extra, want) in cases {
+        let mut args = vec!["synth", "--output-dir", out];
+        args.extend_from_slice(extra);
+        let o = epicycle(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(want), "{extra:?}: {err}");
+        let mut args = vec!["demo", "--analytical", "--backend", "cpu"];
+        args.extend_from_slice(extra);
+        let o = epicycle(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(want), "demo {extra:?}: {err}");
+    }
+    assert!(!dir.path().join("sx").exists());
+    // `--keep` on a file: the error names it.
+    let file = dir.path().join("existing");
+    std::fs::write(&file, "").unwrap();
+    let o = epicycle(&["demo", "--keep", file.to_str().unwrap()]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains(file.to_str().unwrap()), "{err}");
+}
+
+/// Gearbox files whose settings would panic or run without end are refused, and a value of
+/// the wrong type names its key and line.
+#[test]
+fn diagnose_names_bad_settings_in_the_gearbox_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/datasets/paper-box");
+    let (fleet, baseline) = (format!("{data}/fleet.h5"), format!("{data}/baseline.h5"));
+    let gearbox = "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n";
+    let cases = [
+        (
+            "[comb]\nmin_half_width_bins = 20000\n",
+            "comb.min_half_width_bins",
+        ),
+        (
+            "[comb]\nmin_half_width_bins = 4294967295\n",
+            "comb.min_half_width_bins",
+        ),
+        ("[envelope]\nmax_k = 4294967295\n", "envelope.max_k"),
+        (
+            "[alarms]\nmin_records = -1\n",
+            "`alarms.min_records` (line 7)",
+        ),
+        ("[model.window]\nfloor = 1.0\n", "`model.window` (line 6)"),
+        ("[thresholds]\nring = 5\n", "`thresholds.ring` (line 7)"),
+    ];
+    for (i, (section, want)) in cases.iter().enumerate() {
+        let toml = dir.path().join(format!("m{i}.toml"));
+        std::fs::write(&toml, format!("{gearbox}{section}")).unwrap();
+        let o = epicycle(&[
+            "diagnose",
+            &fleet,
+            "--baseline",
+            &baseline,
+            "--gearbox",
+            toml.to_str().unwrap(),
+            "--backend",
+            "cpu",
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{section}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(err.contains(want), "{section}: {err}");
+    }
+}

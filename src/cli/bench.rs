@@ -137,6 +137,18 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         n_samples: args.samples,
         ..SensorConfig::default()
     };
+    sensor.validate().context("--samples / --sample-rate")?;
+    // A chunk's records are all held at once (records are generated chunk by chunk).
+    let held = args.chunk.max(2).min(args.records).max(1);
+    if held.saturating_mul(args.samples) > epicycle::simulate::MAX_TOTAL_SAMPLES {
+        anyhow::bail!(
+            "--chunk {} of --samples {} holds {held} records at once, more than {} samples; \
+             use a smaller --chunk",
+            args.chunk,
+            args.samples,
+            epicycle::simulate::MAX_TOTAL_SAMPLES
+        );
+    }
     // Two clean signals (healthy, sun fault); each record adds its own noise.
     let phi = constant_speed_angles(rpm / 60.0, args.sample_rate, args.samples);
     let clean: Vec<Vec<f64>> = [

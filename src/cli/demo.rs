@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use super::synth::FleetArgs;
 use super::{BackendArgs, Outcome};
-use epicycle::fleet::pipeline::{run_job, Job};
+use epicycle::fleet::pipeline::{run_job, Job, JobSummary};
 use epicycle::fleet::source::SourceOptions;
 use epicycle::method::indicator::Location;
 use epicycle::simulate::synth::{depth_class, write_records};
@@ -50,10 +50,7 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
     ];
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = match &args.keep {
-        Some(d) => {
-            std::fs::create_dir_all(d)?;
-            d.clone()
-        }
+        Some(d) => keep_dir(d)?,
         None => tmp.path().to_path_buf(),
     };
     let t0 = Instant::now();
@@ -98,6 +95,7 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
     let mut rows = Vec::new();
     let summary = run_job(&job, backend, |o| rows.push(o))?;
     let t_diag = t1.elapsed();
+    report_failures(&[], &summary);
     println!(
         "epicycle demo (simulated): the paper's box at 913 rpm, {} records of {} s at {} Hz, {} dB SNR, baseline of 2 healthy records",
         inputs.len(), base.duration_s, base.sample_rate_hz, base.snr_db
@@ -153,6 +151,25 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
     })
 }
 
+/// The `--keep` directory, created if need be; the error names it.
+fn keep_dir(dir: &std::path::Path) -> Result<std::path::PathBuf> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("--keep {}: cannot create the directory", dir.display()))?;
+    Ok(dir.to_path_buf())
+}
+
+/// Prints what failed outside the rows of the table: whole files and baseline records.
+fn report_failures(rows: &[epicycle::fleet::record::RecordOutcome], summary: &JobSummary) {
+    for o in rows.iter().filter(|o| o.record.is_none()) {
+        if let Err(e) = &o.result {
+            eprintln!("epicycle: error: {e}");
+        }
+    }
+    for e in &summary.baseline_failures {
+        eprintln!("epicycle: baseline: {e}");
+    }
+}
+
 pub fn run(args: DemoArgs) -> Result<Outcome> {
     if !args.analytical {
         return run_simulated(&args);
@@ -163,10 +180,7 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     let t_synth = t0.elapsed();
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = match &args.keep {
-        Some(d) => {
-            std::fs::create_dir_all(d)?;
-            d.clone()
-        }
+        Some(d) => keep_dir(d)?,
         None => tmp.path().to_path_buf(),
     };
     let (base, test) = (dir.join("baseline.h5"), dir.join("fleet.h5"));
@@ -191,6 +205,8 @@ pub fn run(args: DemoArgs) -> Result<Outcome> {
     let mut rows = Vec::new();
     let summary = run_job(&job, backend, |o| rows.push(o))?;
     let t_diag = t1.elapsed();
+    report_failures(&rows, &summary);
+    rows.retain(|o| o.record.is_some());
 
     for w in summary.warnings() {
         eprintln!("epicycle: warning: {w}");

@@ -102,10 +102,24 @@ impl FleetArgs {
             ));
         }
         sensor.window.floor = self.window_floor;
+        // Both archives are written and `diagnose` refuses an empty one.
+        if self.baseline_records == 0 {
+            return Err(anyhow!(
+                "--baseline-records 0: the baseline archive would hold no record"
+            ));
+        }
+        if self.healthy_records == 0 && (self.records_per_case == 0 || self.depths.is_empty()) {
+            return Err(anyhow!(
+                "--healthy-records 0 with no fault case (--records-per-case {}, {} depth(s)): \
+                 the test archive would hold no record",
+                self.records_per_case,
+                self.depths.len()
+            ));
+        }
         if !self.harmonic_gains.is_empty() {
             sensor.harmonics = self.harmonic_gains.clone();
         }
-        Ok(FleetConfig {
+        let config = FleetConfig {
             gearbox,
             sensor,
             nominal_rpm: self.rpm,
@@ -130,7 +144,9 @@ impl FleetArgs {
                 },
             },
             ..FleetConfig::default()
-        })
+        };
+        config.validate()?;
+        Ok(config)
     }
 }
 

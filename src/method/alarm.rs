@@ -112,10 +112,11 @@ impl AlarmConfig {
                 ),
             ));
         }
-        if self.silent_lines_factor == 0 {
+        // It multiplies a count of lines: beyond 1000 no hypothesis could ever alarm.
+        if !(1..=1000).contains(&self.silent_lines_factor) {
             return Err(Error::parameter(
                 "alarms.silent_lines_factor",
-                "must be ≥ 1",
+                format!("{} is not in 1..=1000", self.silent_lines_factor),
             ));
         }
         Ok(())
@@ -280,7 +281,7 @@ fn learn(
             }
             None => {
                 levels[i] = floor;
-                lines[i] *= config.silent_lines_factor.max(1);
+                lines[i] = lines[i].saturating_mul(config.silent_lines_factor.max(1));
             }
         }
     }
@@ -542,8 +543,21 @@ mod tests {
                 relative_scale: -1.0,
                 ..ok
             },
+            AlarmConfig {
+                silent_lines_factor: 1001,
+                ..ok
+            },
         ] {
             assert!(bad.validate().is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn a_huge_line_minimum_saturates() {
+        // A hypothesis the healthy records never assessed multiplies its minimum of lines.
+        let s = spread([&[None; 3], &[None; 3], &[None; 3]], [&[None; 3]; 3]);
+        let fixed = Alarms::fixed(0.2, usize::MAX, 0.5, usize::MAX);
+        let (a, _) = alarms(Some(&s), 3, &AlarmConfig::default(), fixed);
+        assert_eq!(a.alr_lines, [usize::MAX; 3]);
     }
 }

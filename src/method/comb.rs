@@ -49,25 +49,47 @@ impl Default for CombConfig {
     }
 }
 
+/// Largest `min_half_width_bins`: a band wider than ±1000 bins is no longer a line's, and the
+/// minimum overrides the neighbour limit, so it would swallow the lines around it.
+pub const MAX_MIN_HALF_WIDTH_BINS: u32 = 1000;
+
 impl CombConfig {
     pub fn validate(&self) -> Result<()> {
-        if self.min_half_width_bins == 0 {
-            return Err(Error::parameter("min_half_width_bins", "must be ≥ 1"));
+        if !(1..=MAX_MIN_HALF_WIDTH_BINS).contains(&self.min_half_width_bins) {
+            return Err(Error::parameter(
+                "comb.min_half_width_bins",
+                format!(
+                    "{} is not in 1..={MAX_MIN_HALF_WIDTH_BINS}",
+                    self.min_half_width_bins
+                ),
+            ));
         }
-        if !(self.max_half_width_orders > 0.0) {
-            return Err(Error::parameter("max_half_width_orders", "must be > 0"));
+        if !(self.max_half_width_orders > 0.0 && self.max_half_width_orders.is_finite()) {
+            return Err(Error::parameter(
+                "comb.max_half_width_orders",
+                "must be finite and > 0",
+            ));
         }
-        if !(self.floor_gate > 1.0) {
-            return Err(Error::parameter("floor_gate", "must be > 1"));
+        if !(self.floor_gate > 1.0 && self.floor_gate.is_finite()) {
+            return Err(Error::parameter(
+                "comb.floor_gate",
+                "must be finite and > 1",
+            ));
         }
-        if !(self.resolution_bins >= 0.0) {
-            return Err(Error::parameter("resolution_bins", "must be ≥ 0"));
+        if !(self.resolution_bins >= 0.0 && self.resolution_bins.is_finite()) {
+            return Err(Error::parameter(
+                "comb.resolution_bins",
+                "must be finite and ≥ 0",
+            ));
         }
-        if !(self.kurtosis_rise >= 0.0) {
-            return Err(Error::parameter("kurtosis_rise", "must be ≥ 0"));
+        if !(self.kurtosis_rise >= 0.0 && self.kurtosis_rise.is_finite()) {
+            return Err(Error::parameter(
+                "comb.kurtosis_rise",
+                "must be finite and ≥ 0",
+            ));
         }
         if !(self.floor_quantile > 0.0 && self.floor_quantile < 1.0) {
-            return Err(Error::parameter("floor_quantile", "must be in (0, 1)"));
+            return Err(Error::parameter("comb.floor_quantile", "must be in (0, 1)"));
         }
         Ok(())
     }
@@ -278,8 +300,16 @@ fn kurtosis(n: f64, s1: f64, s2: f64, s3: f64, s4: f64) -> f64 {
 /// h from the minimum, stop at the first h where the kurtosis of |V| in `[c−h, c+h]` turns up
 /// (or at the maximum), then keep the band's power if it clears the gate.
 pub fn measure_line(magnitude: &[f64], band: Band, config: &CombConfig) -> LineMeasure {
-    let c = band.centre;
-    let hmax = band.max_half_width.min(c).min(magnitude.len() - 1 - c);
+    // A centre past the spectrum (a band planned for a longer record) reads its last bin.
+    let Some(last) = magnitude.len().checked_sub(1) else {
+        return LineMeasure {
+            magnitude: 0.0,
+            limit: 0.0,
+            half_width: 0,
+        };
+    };
+    let c = band.centre.min(last);
+    let hmax = band.max_half_width.min(c).min(last - c);
     let hmin = band.min_half_width.min(hmax);
     let shift = magnitude[c];
     let (mut s1, mut s2, mut s3, mut s4) = (0.0, 0.0, 0.0, 0.0);
@@ -456,5 +486,80 @@ mod tests {
         for comb in &fine {
             assert!(comb.lines.iter().all(|l| l.max_half_width_orders > 0.0));
         }
+    }
+
+    #[test]
+    fn validate_bounds_every_field() {
+        CombConfig::default().validate().unwrap();
+        let max = CombConfig {
+            min_half_width_bins: MAX_MIN_HALF_WIDTH_BINS,
+            ..CombConfig::default()
+        };
+        max.validate().unwrap();
+        let bad = [
+            CombConfig {
+                min_half_width_bins: 0,
+                ..CombConfig::default()
+            },
+            CombConfig {
+                min_half_width_bins: 20_000,
+                ..CombConfig::default()
+            },
+            CombConfig {
+                min_half_width_bins: u32::MAX,
+                ..CombConfig::default()
+            },
+            CombConfig {
+                max_half_width_orders: f64::INFINITY,
+                ..CombConfig::default()
+            },
+            CombConfig {
+                floor_gate: f64::INFINITY,
+                ..CombConfig::default()
+            },
+            CombConfig {
+                resolution_bins: f64::INFINITY,
+                ..CombConfig::default()
+            },
+            CombConfig {
+                kurtosis_rise: f64::NAN,
+                ..CombConfig::default()
+            },
+        ];
+        for c in bad {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("comb."), "{e}");
+        }
+        let e = CombConfig {
+            min_half_width_bins: 20_000,
+            ..CombConfig::default()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("comb.min_half_width_bins"), "{e}");
+    }
+
+    #[test]
+    fn a_band_beyond_the_spectrum_does_not_panic() {
+        let mag = vec![1.0; 100];
+        let config = CombConfig::default();
+        for (centre, min, max) in [(40_000, 40_000, 40_000), (99, 500, 10), (0, 2, 2)] {
+            let band = Band {
+                centre,
+                min_half_width: min,
+                max_half_width: max,
+                floor_power: 1.0,
+            };
+            let m = measure_line(&mag, band, &config);
+            assert!(m.limit.is_finite(), "{m:?}");
+        }
+        let band = Band {
+            centre: 3,
+            min_half_width: 2,
+            max_half_width: 2,
+            floor_power: 1.0,
+        };
+        assert_eq!(measure_line(&[], band, &config).magnitude, 0.0);
     }
 }

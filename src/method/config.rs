@@ -49,8 +49,14 @@ impl ConfigFile {
     }
 
     pub fn parse(text: &str) -> std::result::Result<Self, String> {
-        let mut file: ConfigFile =
-            toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
+        // Each part straight from the text, not through `flatten`, which buffers the values
+        // and loses their spans: errors then point at line 1 without naming the key.
+        let gearbox: GearboxOnly = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        let diagnosis: DiagnosisConfig = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        let mut file = ConfigFile {
+            gearbox: gearbox.gearbox,
+            diagnosis,
+        };
         file.diagnosis.validate().map_err(|e| e.to_string())?;
         // A misspelt key would otherwise be ignored without a word and its default used.
         let given: toml::Table = text.parse().map_err(|e| format!("invalid TOML: {e}"))?;
@@ -77,6 +83,57 @@ impl ConfigFile {
         }
         Ok(file)
     }
+}
+
+/// The `[gearbox]` section alone (every other key is left to `DiagnosisConfig`).
+#[derive(Deserialize)]
+struct GearboxOnly {
+    gearbox: Option<GearboxSpec>,
+}
+
+/// A TOML error naming the key it is about and its line: the span's line, under the last
+/// table header before it.
+fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let reason = e.message().trim_end();
+    let Some(span) = e.span() else {
+        return format!("invalid TOML: {reason}");
+    };
+    let start = span.start.min(text.len());
+    let line_no = text[..start].matches('\n').count() + 1;
+    let mut table = String::new();
+    let mut key = None;
+    for (i, line) in text.lines().enumerate().take(line_no) {
+        let line = line.trim();
+        let header = line
+            .strip_prefix("[[")
+            .and_then(|l| l.split_once("]]"))
+            .or_else(|| line.strip_prefix('[').and_then(|l| l.split_once(']')));
+        if let Some((name, _)) = header {
+            table = key_path(name);
+            key = (i + 1 == line_no).then(|| table.clone());
+        } else if i + 1 == line_no {
+            key = line.split_once('=').map(|(k, _)| {
+                let k = key_path(k);
+                if table.is_empty() {
+                    k
+                } else {
+                    format!("{table}.{k}")
+                }
+            });
+        }
+    }
+    match key.filter(|k| !k.is_empty()) {
+        Some(key) => format!("invalid TOML: `{key}` (line {line_no}): {reason}"),
+        None => format!("invalid TOML at line {line_no}: {reason}"),
+    }
+}
+
+/// A dotted key as written, without spaces or quotes around its parts.
+fn key_path(raw: &str) -> String {
+    raw.split('.')
+        .map(|p| p.trim().trim_matches(|c| c == '"' || c == '\''))
+        .collect::<Vec<_>>()
+        .join(".")
 }
 
 /// Sections read by other parts of the program from the same file.
@@ -182,6 +239,44 @@ mod tests {
         ))
         .unwrap();
         ConfigFile::parse(&shipped).unwrap();
+    }
+
+    #[test]
+    fn type_errors_name_the_key_and_line() {
+        let gearbox =
+            "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n";
+        for (section, key, line) in [
+            ("[alarms]\nmin_records = -1\n", "`alarms.min_records`", 7),
+            ("[model.window]\nfloor = 1.0\n", "`model.window`", 6),
+            ("[thresholds]\nring = 5\n", "`thresholds.ring`", 7),
+        ] {
+            let e = ConfigFile::parse(&format!("{gearbox}{section}")).unwrap_err();
+            assert!(e.contains(key), "{e}");
+            assert!(e.contains(&format!("line {line}")), "{e}");
+        }
+        let e = ConfigFile::parse("[gearbox]\nring_teeth = \"many\"\n").unwrap_err();
+        assert!(e.contains("`gearbox.ring_teeth` (line 2)"), "{e}");
+    }
+
+    #[test]
+    fn unbounded_counts_are_refused() {
+        for (text, key) in [
+            ("[envelope]\nmax_k = 10000000\n", "envelope.max_k"),
+            ("[envelope]\nmax_k = 4294967295\n", "envelope.max_k"),
+            (
+                "[comb]\nmin_half_width_bins = 20000\n",
+                "comb.min_half_width_bins",
+            ),
+            (
+                "[alarms]\nsilent_lines_factor = 100000\n",
+                "alarms.silent_lines_factor",
+            ),
+        ] {
+            let e = ConfigFile::parse(text).unwrap_err();
+            assert!(e.contains(key), "{e}");
+        }
+        ConfigFile::parse("[envelope]\nmax_k = 1000\n").unwrap();
+        ConfigFile::parse("[comb]\nmin_half_width_bins = 1000\n").unwrap();
     }
 
     #[test]

@@ -77,11 +77,22 @@ impl Default for EnvelopeConfig {
 
 impl EnvelopeConfig {
     pub fn validate(&self) -> Result<()> {
-        if self.max_k == 0 {
-            return Err(Error::parameter("envelope.max_k", "must be ≥ 1"));
+        // The orders read, k times a modulation order of at least 1, stop at the band's reach,
+        // under half a mesh order (tens to a few hundred orders on real gear sets): a larger k
+        // measures nothing and only lengthens the plan's loops over k.
+        const MAX_K: u32 = 1000;
+        if !(1..=MAX_K).contains(&self.max_k) {
+            return Err(Error::parameter(
+                "envelope.max_k",
+                format!("{} is not in 1..={MAX_K}", self.max_k),
+            ));
         }
         let t = &self.thresholds;
-        if !(t.alarm > 0.0 && t.alarm <= t.moderate && t.moderate < t.severe) {
+        if !(t.alarm > 0.0
+            && t.alarm <= t.moderate
+            && t.moderate < t.severe
+            && t.severe.is_finite())
+        {
             return Err(Error::parameter(
                 "envelope.thresholds",
                 format!(

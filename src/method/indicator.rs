@@ -428,7 +428,12 @@ impl Thresholds {
             ));
         }
         let check = |name: &'static str, g: Grades| {
-            if self.alarm >= 0.0 && self.alarm <= g.moderate && g.moderate < g.severe {
+            // A saved baseline writes an infinite level as null and cannot be read back.
+            if self.alarm >= 0.0
+                && self.alarm <= g.moderate
+                && g.moderate < g.severe
+                && g.severe.is_finite()
+            {
                 Ok(())
             } else {
                 Err(Error::parameter(
@@ -1524,6 +1529,25 @@ mod tests {
         );
         let e = bad.validate().unwrap_err().to_string();
         assert!(e.contains("thresholds.sun"), "{e}");
+    }
+
+    #[test]
+    fn infinite_grades_are_refused() {
+        let t = Thresholds {
+            severe: f64::INFINITY,
+            ..Thresholds::default()
+        };
+        assert!(t.validate().is_err());
+        let mut t = Thresholds::default();
+        t.set_grades(
+            Fault::Ring,
+            Some(Grades {
+                moderate: 0.5,
+                severe: f64::INFINITY,
+            }),
+        );
+        let e = t.validate().unwrap_err().to_string();
+        assert!(e.contains("thresholds.ring"), "{e}");
     }
 
     #[test]

@@ -234,6 +234,15 @@ impl ModelConfig {
                 return Err(Error::parameter(name, "must be finite"));
             }
         }
+        // Lines go as products of these; far larger ratios overflow in the line powers.
+        for (name, v) in [
+            ("fault_amplitude", self.fault_amplitude),
+            ("sun_mesh_gain", self.sun_mesh_gain),
+        ] {
+            if v.abs() > 1e6 {
+                return Err(Error::parameter(name, format!("{v:?} is beyond ±1e6")));
+            }
+        }
         Ok(())
     }
 }
@@ -750,6 +759,12 @@ mod tests {
         };
         let e = over.validate().unwrap_err().to_string();
         assert!(e.contains("harmonic 1001: at most 1000"), "{e}");
+        let huge = ModelConfig {
+            fault_amplitude: 1e300,
+            ..ModelConfig::default()
+        };
+        let e = huge.validate().unwrap_err().to_string();
+        assert!(e.contains("fault_amplitude"), "{e}");
     }
 
     #[test]

@@ -159,6 +159,16 @@ pub fn choose_harmonics(
     sample_rate_hz: f64,
 ) -> Result<HarmonicChoice> {
     let hc = &config.harmonics;
+    // Said as it is: with no vibration every harmonic reads −∞ dB, which explains nothing.
+    if spectra
+        .iter()
+        .all(|s| s.magnitude.iter().all(|&m| m == 0.0))
+    {
+        return Err(Error::parameter(
+            "harmonics",
+            "every baseline record the harmonics are chosen from is constant (no vibration)",
+        ));
+    }
     let na = gearbox.ring_teeth() as f64;
     let tol = config.speed.tolerance;
     // Span of the lines around one harmonic, from the template of the fundamental.
@@ -475,8 +485,11 @@ impl DiagnosisConfig {
                 format!("at most {}", crate::method::model::MAX_HARMONIC),
             ));
         }
-        if !(self.speed.min_bins_per_order >= 2.0) {
-            return Err(Error::parameter("speed.min_bins_per_order", "must be ≥ 2"));
+        if !(self.speed.min_bins_per_order >= 2.0 && self.speed.min_bins_per_order.is_finite()) {
+            return Err(Error::parameter(
+                "speed.min_bins_per_order",
+                "must be finite and ≥ 2",
+            ));
         }
         Ok(())
     }
@@ -1035,6 +1048,15 @@ mod tests {
     }
 
     #[test]
+    fn an_infinite_bins_per_order_is_refused() {
+        let mut config = DiagnosisConfig::default();
+        config.validate().unwrap();
+        config.speed.min_bins_per_order = f64::INFINITY;
+        let e = config.validate().unwrap_err().to_string();
+        assert!(e.contains("speed.min_bins_per_order"), "{e}");
+    }
+
+    #[test]
     fn harmonics_and_window_floor_come_from_the_spectra() {
         let spec = GearboxSpec::new(84, 21, 31, 3);
         let g = Gearbox::new(spec.clone()).unwrap();
@@ -1066,6 +1088,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("harmonic 5"), "{err}");
+        // Constant records: said so, not as a harmonic at −∞ dB.
+        let silent: Vec<_> = spectra
+            .iter()
+            .map(|s| crate::method::spectrum::Spectrum {
+                magnitude: vec![0.0; s.magnitude.len()],
+                df: s.df,
+            })
+            .collect();
+        let err = choose_harmonics(&g, &config, &silent, 15.0, 20_000.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("constant (no vibration)"), "{err}");
         // A fully windowed path keeps the model's window.
         let full = healthy_spectra(spec, 0.0, gains, 20_000.0);
         let c = choose_harmonics(&g, &config, &full, 15.0, 20_000.0).unwrap();

@@ -73,6 +73,16 @@ pub mod signal;
 pub mod study;
 pub mod synth;
 
+/// Most samples in one record, as `diagnose` reads them (2^27: 1 GiB of f64).
+pub const MAX_RECORD_SAMPLES: usize = 1 << 27;
+
+/// Most samples the dynamic model is integrated at before decimation: a record at the cap at
+/// the default 4× oversampling.
+pub const MAX_SIMULATED_SAMPLES: usize = 4 * MAX_RECORD_SAMPLES;
+
+/// Most samples a generator holds at once over all its records (8 GiB of f64).
+pub const MAX_TOTAL_SAMPLES: usize = 1 << 30;
+
 pub use parameters::*;
 pub use signal::*;
 

@@ -8,6 +8,7 @@ use std::path::Path;
 use crate::error::{Error, Result};
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 use crate::method::model::Window;
+use crate::simulate::{MAX_RECORD_SAMPLES, MAX_SIMULATED_SAMPLES};
 
 /// Mass and rotational inertia (as I/r², kg) of one body.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -455,6 +456,7 @@ impl SimConfig {
                 ),
             ));
         }
+        self.check_sample_counts()?;
         Ok(StageLayout {
             planet_angles: psi,
             ring_teeth: gearbox.ring_teeth(),
@@ -503,6 +505,38 @@ impl SimConfig {
             crate::method::plan::Plan::new(gearbox, diagnosis.clone(), self.input_rpm, resolution)?;
         plan.check_sample_rate(self.sample_rate_hz, fc)
             .map_err(|reason| Error::parameter("sample_rate", reason))
+    }
+
+    /// Refuses records longer than `diagnose` reads, or too long to integrate at the
+    /// oversampled rate, before anything is allocated for them.
+    fn check_sample_counts(&self) -> Result<()> {
+        let n = self.duration_s * self.sample_rate_hz;
+        if !(n.round() >= 1.0 && n.round() <= MAX_RECORD_SAMPLES as f64) {
+            return Err(Error::parameter(
+                "sample_rate",
+                format!(
+                    "{:?} Hz over {:?} s is {:?} samples per record, not in \
+                     1..={MAX_RECORD_SAMPLES}",
+                    self.sample_rate_hz,
+                    self.duration_s,
+                    n.round()
+                ),
+            ));
+        }
+        let oversampled = n * self.oversample as f64;
+        if !(oversampled <= MAX_SIMULATED_SAMPLES as f64) {
+            return Err(Error::parameter(
+                "oversample",
+                format!(
+                    "{}× {:?} samples is {:?} simulated samples, more than the \
+                     {MAX_SIMULATED_SAMPLES} supported",
+                    self.oversample,
+                    n.round(),
+                    oversampled.round()
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Samples per record.

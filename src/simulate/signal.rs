@@ -357,6 +357,17 @@ pub struct SimRecord {
 pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<Vec<SimRecord>> {
     use rayon::prelude::*;
     let band_hz = config.snr_band_hz(&config.layout()?);
+    // Every record is held until all are written.
+    if count.saturating_mul(config.n_samples()) > super::MAX_TOTAL_SAMPLES {
+        return Err(Error::parameter(
+            "records",
+            format!(
+                "{count} records of {} samples are more than the {} samples held at once",
+                config.n_samples(),
+                super::MAX_TOTAL_SAMPLES
+            ),
+        ));
+    }
     config.check_diagnosable(&crate::method::plan::DiagnosisConfig::default())?;
     let fc = config.input_rpm / 60.0;
     (0..count)

@@ -72,6 +72,76 @@ impl SensorConfig {
     }
 }
 
+/// Largest fault modulation depth a fleet may ask for.
+pub const MAX_DEPTH: f64 = 10.0;
+/// Largest harmonic gain: the mesh amplitudes are relative (default 1, 0.7, 0.5), and squares
+/// of far larger ones overflow in the noise's power.
+pub const MAX_HARMONIC_GAIN: f64 = 1e6;
+/// Sample rates a sensor may have, Hz.
+pub const SAMPLE_RATE_RANGE: std::ops::RangeInclusive<f64> = 1.0..=1e9;
+/// Largest mean speed, rpm.
+pub const MAX_RPM: f64 = 1e6;
+
+impl SensorConfig {
+    /// Refuses a sensor that would give records `diagnose` cannot read, or non-finite samples.
+    pub fn validate(&self) -> crate::error::Result<()> {
+        use crate::error::Error;
+        if !SAMPLE_RATE_RANGE.contains(&self.sample_rate_hz) {
+            return Err(Error::parameter(
+                "sample_rate",
+                format!(
+                    "{:?} Hz is not in [{:?}, {:?}] Hz",
+                    self.sample_rate_hz,
+                    SAMPLE_RATE_RANGE.start(),
+                    SAMPLE_RATE_RANGE.end()
+                ),
+            ));
+        }
+        let max = crate::simulate::MAX_RECORD_SAMPLES;
+        if !(1..=max).contains(&self.n_samples) {
+            return Err(Error::parameter(
+                "samples",
+                format!("{} samples per record is not in 1..={max}", self.n_samples),
+            ));
+        }
+        if !self.snr_db.is_finite() {
+            return Err(Error::parameter("snr_db", "must be finite"));
+        }
+        if self.harmonics.is_empty() {
+            return Err(Error::parameter(
+                "harmonic_gains",
+                "need at least one harmonic",
+            ));
+        }
+        for &(j, gain) in &self.harmonics {
+            let top = crate::method::model::MAX_HARMONIC;
+            if !(1..=top).contains(&j) {
+                return Err(Error::parameter(
+                    "harmonic_gains",
+                    format!("harmonic {j} is not in 1..={top}"),
+                ));
+            }
+            if !(gain.is_finite() && (0.0..=MAX_HARMONIC_GAIN).contains(&gain)) {
+                return Err(Error::parameter(
+                    "harmonic_gains",
+                    format!(
+                        "the gain {gain:?} of harmonic {j} is not in [0, {MAX_HARMONIC_GAIN:?}]"
+                    ),
+                ));
+            }
+        }
+        for &(f, a) in self.interference.iter().chain(&self.interference_orders) {
+            if !(f.is_finite() && a.is_finite() && a.abs() <= MAX_HARMONIC_GAIN) {
+                return Err(Error::parameter(
+                    "interference",
+                    format!("a line at {f:?} of amplitude {a:?} is not finite and within ±{MAX_HARMONIC_GAIN:?}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Eqs 1-4 at carrier angles `phi[k]` (radians, cumulative), without noise.
 pub fn planetary_signal(
     gearbox: &Gearbox,
@@ -337,13 +407,52 @@ impl FleetConfig {
                 return Err(Error::parameter(name, format!("{v} is not below 0.5")));
             }
         }
+        if self.nominal_rpm > MAX_RPM {
+            return Err(Error::parameter(
+                "nominal_rpm",
+                format!(
+                    "{:?} rpm is above the {MAX_RPM:?} supported",
+                    self.nominal_rpm
+                ),
+            ));
+        }
         finite_at_least_0("planet_scatter", self.planet_scatter)?;
         finite_at_least_0("record_scatter", self.record_scatter)?;
         for &(_, depth) in &self.cases {
             finite_at_least_0("depths", depth)?;
+            if depth > MAX_DEPTH {
+                return Err(Error::parameter(
+                    "depths",
+                    format!(
+                        "{depth:?} is above {MAX_DEPTH:?}: each fault harmonic would modulate \
+                         the mesh by more than {MAX_DEPTH:?} times its amplitude"
+                    ),
+                ));
+            }
         }
-        if !self.sensor.snr_db.is_finite() {
-            return Err(Error::parameter("snr_db", "must be finite"));
+        self.sensor.validate()?;
+        let test = self
+            .cases
+            .len()
+            .saturating_mul(self.records_per_case)
+            .saturating_add(self.healthy_records);
+        let records = test.saturating_add(self.baseline_records);
+        if records == 0 {
+            return Err(Error::parameter(
+                "records",
+                "the fleet would hold no record",
+            ));
+        }
+        // Every record is held until it is written.
+        if records.saturating_mul(self.sensor.n_samples) > crate::simulate::MAX_TOTAL_SAMPLES {
+            return Err(Error::parameter(
+                "records",
+                format!(
+                    "{records} records of {} samples are more than the {} samples held at once",
+                    self.sensor.n_samples,
+                    crate::simulate::MAX_TOTAL_SAMPLES
+                ),
+            ));
         }
         // The relative speed stays above 0 over the whole record.
         let reach = match self.speed {
@@ -448,7 +557,7 @@ impl FleetConfig {
             }
         };
 
-        let baseline = (0..self.baseline_records)
+        let baseline: Vec<SynthRecord> = (0..self.baseline_records)
             .map(|i| make(&mut rng, i, None))
             .collect();
         let mut test = Vec::new();
@@ -460,6 +569,20 @@ impl FleetConfig {
             for _ in 0..self.records_per_case {
                 test.push(make(&mut rng, test.len(), Some((f, d))));
             }
+        }
+        // What the checks above cannot foresee (a speed and gain that overflow together) is
+        // refused here rather than written.
+        if let Some(r) = baseline
+            .iter()
+            .chain(&test)
+            .find(|r| r.signal.iter().any(|v| !v.is_finite()))
+        {
+            return Err(crate::error::Error::Simulation {
+                reason: format!(
+                    "record {} ({}) has non-finite samples; nothing was written",
+                    r.id, r.label
+                ),
+            });
         }
         Ok(Fleet {
             gearbox,
@@ -716,6 +839,80 @@ mod tests {
                     ..ok.clone()
                 },
                 "record_scatter",
+            ),
+        ];
+        for (config, want) in cases {
+            let e = config.generate().err().unwrap().to_string();
+            assert!(e.contains(want), "{e}");
+        }
+    }
+
+    /// Settings that would write infinite, NaN, empty or oversized records are refused.
+    #[test]
+    fn unusable_fleets_are_refused() {
+        let ok = FleetConfig::default();
+        let sensor = |s: SensorConfig| FleetConfig {
+            sensor: s,
+            ..ok.clone()
+        };
+        let cases: Vec<(FleetConfig, &str)> = vec![
+            (
+                FleetConfig {
+                    cases: vec![(Fault::Sun, 1e300)],
+                    ..ok.clone()
+                },
+                "`depths`",
+            ),
+            (
+                sensor(SensorConfig {
+                    harmonics: vec![(1, 1e300)],
+                    ..SensorConfig::default()
+                }),
+                "`harmonic_gains`",
+            ),
+            (
+                sensor(SensorConfig {
+                    sample_rate_hz: 1e-300,
+                    ..SensorConfig::default()
+                }),
+                "`sample_rate`",
+            ),
+            (
+                sensor(SensorConfig {
+                    n_samples: 1 << 32,
+                    ..SensorConfig::default()
+                }),
+                "`samples`",
+            ),
+            (
+                sensor(SensorConfig {
+                    n_samples: 0,
+                    ..SensorConfig::default()
+                }),
+                "`samples`",
+            ),
+            (
+                FleetConfig {
+                    baseline_records: 0,
+                    healthy_records: 0,
+                    records_per_case: 0,
+                    ..ok.clone()
+                },
+                "no record",
+            ),
+            (
+                FleetConfig {
+                    records_per_case: usize::MAX,
+                    ..ok.clone()
+                },
+                "`records`",
+            ),
+            (
+                FleetConfig {
+                    nominal_rpm: 1e300,
+                    ..ok.clone()
+                },
+                "`nominal_rpm`",
             ),
         ];
         for (config, want) in cases {

@@ -205,6 +205,44 @@ fn bad_input_is_refused_before_integrating() {
 }
 
 #[test]
+fn record_lengths_past_the_cap_are_refused_before_allocating() {
+    for rate in [1e12, 1e19, 1e300] {
+        let c = SimConfig {
+            sample_rate_hz: rate,
+            ..short(None, 0.3)
+        };
+        let e = c.layout().unwrap_err().to_string();
+        assert!(
+            e.contains("`sample_rate`") && e.contains("samples per record"),
+            "{e}"
+        );
+        let e = simulate_records(&c, 1, 1).unwrap_err().to_string();
+        assert!(e.contains("`sample_rate`"), "{e}");
+    }
+    // Under the record cap, but not at 16× oversampling.
+    let c = SimConfig {
+        sample_rate_hz: 4e8,
+        oversample: 16,
+        ..short(None, 0.3)
+    };
+    let e = c.layout().unwrap_err().to_string();
+    assert!(e.contains("`oversample`"), "{e}");
+    let c = SimConfig {
+        duration_s: 1e-6,
+        ..short(None, 0.3)
+    };
+    assert!(c
+        .layout()
+        .unwrap_err()
+        .to_string()
+        .contains("`sample_rate`"));
+    let e = simulate_records(&short(None, 0.3), usize::MAX, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`records`"), "{e}");
+}
+
+#[test]
 fn an_integration_that_cannot_converge_says_so() {
     // A step budget far too small for the stiffness makes the solver give up.
     let c = SimConfig {

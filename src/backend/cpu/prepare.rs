@@ -259,9 +259,11 @@ fn finish<B: Bin>(
 /// with its region's noise floor (flat line order).
 pub fn line_bands(plan: &Plan, fc: f64, df: f64, last: usize, floors: &[f64]) -> Vec<Band> {
     let hmin = plan.config.comb.min_half_width_bins as usize;
+    // A record too short for the minimum width still gets centres inside its spectrum.
+    let edge = hmin.min(last / 2);
     plan.lines()
         .map(|l| {
-            let centre = ((l.order * fc / df).round() as usize).clamp(hmin, last - hmin);
+            let centre = ((l.order * fc / df).round() as usize).clamp(edge, last - edge);
             let max_half_width = ((l.max_half_width_orders * fc / df).floor() as usize).max(hmin);
             Band {
                 centre,
@@ -323,5 +325,22 @@ mod tests {
         assert!(got.iter().all(|a| Arc::ptr_eq(a, &got[0])));
         assert_eq!(got[0].n_samples(), 3 << 14);
         assert!(Arc::ptr_eq(&analyzer(3 << 14, 12_345.0), &got[0]));
+    }
+
+    /// A minimum width wider than half a short record's spectrum keeps every band inside it
+    /// (the clamp's bounds crossed, a panic).
+    #[test]
+    fn bands_of_a_record_shorter_than_the_minimum_width_stay_in_its_spectrum() {
+        use crate::method::geometry::{Gearbox, GearboxSpec};
+        use crate::method::plan::DiagnosisConfig;
+        let mut config = DiagnosisConfig::default();
+        config.comb.min_half_width_bins = 600;
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let plan = Plan::new(gearbox, config, 913.0, 1.0).unwrap();
+        let (fc, df, last) = (913.0 / 60.0, 1.0, 1000);
+        let floors = vec![1.0; plan.regions.len()];
+        let bands = line_bands(&plan, fc, df, last, &floors);
+        assert!(!bands.is_empty());
+        assert!(bands.iter().all(|b| b.centre <= last), "{bands:?}");
     }
 }
