@@ -70,6 +70,26 @@ fn rows_in(journal: &Path) -> usize {
         .unwrap_or(0)
 }
 
+/// Runs a diagnosis one record a chunk and kills it (SIGKILL: no chance to clean up) once its
+/// journal holds `rows` rows, or when it ends first.
+fn kill_after_rows(inputs: &Path, base: &Path, out: &Path, rows: usize) {
+    let journal = journal_of(out);
+    let mut child = diagnose_cmd(inputs, base, out, &["--quiet", "--chunk-records", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while rows_in(&journal) < rows
+        && child.try_wait().unwrap().is_none()
+        && t0.elapsed() < Duration::from_secs(60)
+    {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
 #[test]
 fn kill_and_resume_loses_and_repeats_nothing() {
     let dir = tempfile::tempdir().unwrap();
@@ -96,21 +116,7 @@ fn kill_and_resume_loses_and_repeats_nothing() {
     {
         let out = dir.path().join(format!("r{i}.json"));
         let journal = journal_of(&out);
-        let mut child = diagnose_cmd(&inputs, &base, &out, &["--quiet", "--chunk-records", "1"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let t0 = Instant::now();
-        while rows_in(&journal) < kill_at
-            && child.try_wait().unwrap().is_none()
-            && t0.elapsed() < Duration::from_secs(60)
-        {
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        // SIGKILL: no chance to clean up.
-        child.kill().unwrap();
-        child.wait().unwrap();
+        kill_after_rows(&inputs, &base, &out, kill_at);
         let have = rows_in(&journal);
         if journal.exists() && have < total {
             killed_mid_run += 1;
@@ -154,17 +160,7 @@ fn resume_refuses_journal_rows_that_are_not_the_jobs() {
     let (inputs, base) = fleet(dir.path(), "3");
     let out = dir.path().join("r.json");
     let journal = journal_of(&out);
-    let mut child = diagnose_cmd(&inputs, &base, &out, &["--quiet", "--chunk-records", "1"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = Instant::now();
-    while rows_in(&journal) < 3 && t0.elapsed() < Duration::from_secs(60) {
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
+    kill_after_rows(&inputs, &base, &out, 3);
     let original = std::fs::read_to_string(&journal).expect("killed mid-run");
     // A record's row of a readable archive (the unreadable one's row names no record).
     let lines: Vec<String> = original.lines().map(String::from).collect();
