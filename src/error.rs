@@ -1,7 +1,7 @@
 //! The library's error type. Every variant names what failed (file, record, parameter) and why,
 //! so the binary can report it and carry on with the rest of the batch.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Result alias used across the library.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -84,5 +84,73 @@ impl Error {
             record,
             reason: reason.into(),
         }
+    }
+}
+
+/// Reads a text file the user named (settings, a saved baseline, a map, a report) whole.
+/// Anything but a regular file is refused before it is opened: reading a FIFO waits for a
+/// writer, for good.
+pub fn read_text_file(path: &Path) -> Result<String> {
+    let io = |error| Error::Io {
+        path: path.to_path_buf(),
+        error,
+    };
+    let meta = std::fs::metadata(path).map_err(io)?;
+    if !meta.is_file() {
+        let kind = if meta.is_dir() {
+            "a directory"
+        } else {
+            special_kind(&meta.file_type())
+        };
+        return Err(Error::archive(
+            path,
+            format!("is {kind}, not a regular file"),
+        ));
+    }
+    std::fs::read_to_string(path).map_err(io)
+}
+
+/// What a file that is neither a regular file nor a folder is, in words.
+pub fn special_kind(t: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+        if t.is_block_device() {
+            return "a block device";
+        }
+        if t.is_char_device() {
+            return "a character device";
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = t;
+    "a special file"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fifo_is_refused_without_being_opened() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("settings.toml");
+        let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: `name` is a NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);
+        // Opening it would wait for a writer: the test would hang, not fail.
+        let e = read_text_file(&fifo).unwrap_err().to_string();
+        assert!(e.contains("is a FIFO, not a regular file"), "{e}");
+        let e = read_text_file(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("is a directory"), "{e}");
+        let text = dir.path().join("a.toml");
+        std::fs::write(&text, "x = 1\n").unwrap();
+        assert_eq!(read_text_file(&text).unwrap(), "x = 1\n");
     }
 }

@@ -118,8 +118,7 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
 /// settings they were calibrated with, so `diagnose --gearbox` on the written file must use
 /// them too. First, so that no copied key falls into one of our tables.
 fn with_settings_of(path: &std::path::Path, toml: String) -> Result<String> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = epicycle::error::read_text_file(path)?;
     let mut table: toml::Table = text
         .parse()
         .with_context(|| format!("reading {}", path.display()))?;

@@ -299,6 +299,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         if let Some(s) = &summary_file {
             super::check_output_folder(s, "the summary")?;
             super::check_not_an_input(s, "the summary", read())?;
+            if let Some(out) = &args.output {
+                super::check_distinct_outputs((out, "the report"), (s, "the summary"))?;
+            }
         }
     }
     if let Some((k, n)) = args.shard {

@@ -27,21 +27,17 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
         );
     };
     super::check_output_folder(&args.output, "the merged report")?;
-    super::check_not_an_input(
-        &args.output,
-        "the merged report",
-        args.shards.iter().map(PathBuf::as_path),
-    )?;
-    // The merged summary replaces its path too: not one of the shards' own.
+    // The merge reads the shards and their summaries; its report and summary replace their
+    // paths when written.
     let shard_summaries: Vec<PathBuf> = args.shards.iter().map(|s| summary_path(s)).collect();
-    super::check_not_an_input(
-        &summary_path(&args.output),
-        "the merged summary",
+    let read = || {
         args.shards
             .iter()
             .chain(&shard_summaries)
-            .map(PathBuf::as_path),
-    )?;
+            .map(PathBuf::as_path)
+    };
+    super::check_not_an_input(&args.output, "the merged report", read())?;
+    super::check_not_an_input(&summary_path(&args.output), "the merged summary", read())?;
     for s in &args.shards {
         if Format::from_path(s) != Some(format) {
             bail!(

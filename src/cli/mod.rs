@@ -119,12 +119,11 @@ pub fn check_not_an_input<'a>(
     what: &str,
     inputs: impl IntoIterator<Item = &'a std::path::Path>,
 ) -> Result<()> {
-    // A path that does not exist yet is no input; one that does is compared as the file it is.
-    let Ok(out) = std::fs::canonicalize(path) else {
+    let Some(out) = resolved(path) else {
         return Ok(());
     };
     for input in inputs {
-        if std::fs::canonicalize(input).is_ok_and(|i| i == out) {
+        if resolved(input).is_some_and(|i| i == out) {
             anyhow::bail!(
                 "cannot write {what} to {}: it is {}, which this run reads",
                 path.display(),
@@ -133,6 +132,35 @@ pub fn check_not_an_input<'a>(
         }
     }
     Ok(())
+}
+
+/// Refuses two outputs of one run that name the same file: the second would replace the first.
+pub fn check_distinct_outputs(
+    (a, what_a): (&std::path::Path, &str),
+    (b, what_b): (&std::path::Path, &str),
+) -> Result<()> {
+    if resolved(a).is_some_and(|x| Some(x) == resolved(b)) {
+        anyhow::bail!(
+            "{what_a} {} and {what_b} {} are the same file: the second would replace the first",
+            a.display(),
+            b.display()
+        );
+    }
+    Ok(())
+}
+
+/// The file a path names, links and `.`/`..` resolved, for a file that may not exist yet (its
+/// folder does: see [`check_output_folder`]).
+fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return Some(p);
+    }
+    let name = path.file_name()?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    Some(std::fs::canonicalize(dir).ok()?.join(name))
 }
 
 pub fn run(cli: Cli) -> Result<Outcome> {
@@ -316,5 +344,22 @@ mod tests {
         std::fs::write(&fresh, b"old report").unwrap();
         check_not_an_input(&fresh, "the report", [input.as_path()]).unwrap();
         assert_eq!(std::fs::read(&input).unwrap(), b"archive");
+    }
+
+    #[test]
+    fn two_outputs_naming_one_file_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let report = dir.path().join("r.json");
+        let same = dir.path().join(".").join("r.json");
+        // Neither exists yet.
+        let e = check_distinct_outputs((&report, "the report"), (&same, "the summary"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("are the same file"), "{e}");
+        let summary = dir.path().join("r.summary.json");
+        check_distinct_outputs((&report, "the report"), (&summary, "the summary")).unwrap();
+        // An output not written yet that will be an input's file.
+        let e = check_not_an_input(&same, "the report", [report.as_path()]).unwrap_err();
+        assert!(e.to_string().contains("which this run reads"), "{e}");
     }
 }

@@ -138,10 +138,7 @@ impl SavedBaseline {
             file: path.to_path_buf(),
             reason,
         };
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            error: source,
-        })?;
+        let text = crate::error::read_text_file(path)?;
         let value: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| bad(format!("not a saved baseline (invalid JSON: {e})")))?;
         if value.get("format").and_then(|f| f.as_str()) != Some(SAVED_FORMAT) {
@@ -377,10 +374,7 @@ fn csv_fields(line: &str) -> std::result::Result<Vec<String>, String> {
 
 impl BaselineMap {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            error: source,
-        })?;
+        let text = crate::error::read_text_file(path)?;
         let is_csv = path
             .extension()
             .and_then(|e| e.to_str())

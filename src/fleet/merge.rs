@@ -24,13 +24,6 @@ pub fn merge_reports(shards: &[&Path], output: &Path, format: Format) -> Result<
     }
 }
 
-fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        error: source,
-    })
-}
-
 fn check_unique(rows: &[(Key, &Path)]) -> Result<()> {
     for w in rows.windows(2) {
         if w[0].0 == w[1].0 {
@@ -51,7 +44,7 @@ fn check_unique(rows: &[(Key, &Path)]) -> Result<()> {
 fn merge_text(shards: &[&Path], output: &Path, format: Format) -> Result<usize> {
     let mut rows: Vec<(Key, &Path, String)> = Vec::new();
     for &shard in shards {
-        let text = read_text(shard)?;
+        let text = crate::error::read_text_file(shard)?;
         let bad = |n: usize, reason: String| Error::archive(shard, format!("line {n}: {reason}"));
         if format == Format::Json {
             for (n, line) in text
@@ -301,6 +294,7 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
     let mut attrs: Option<(Vec<(String, AttrValue)>, &Path)> = None;
     let mut owners: Vec<&Path> = Vec::new();
     for &shard in shards {
+        crate::fleet::archive::check_regular_file(shard)?;
         let file = hdf5::File::open(shard).map_err(h5err(shard))?;
         let group = file.group("/report").map_err(h5err(shard))?;
         let these = read_attrs(&group, shard)?;

@@ -989,8 +989,8 @@ fn plan_from(
             if spectra.is_empty() {
                 return Err(Error::Baseline {
                     file: baseline.name.to_path_buf(),
-                    reason: "no record with finite samples to choose the mesh harmonics from \
-                             (or give them with --harmonics 1,2,3)"
+                    reason: "no record with finite samples that vibrate (not constant) to \
+                             choose the mesh harmonics from (or give them with --harmonics 1,2,3)"
                         .into(),
                 });
             }
@@ -1054,13 +1054,16 @@ fn choice_spectra<'s>(
     let records: Vec<(SampleSlice, f64)> = records
         .filter(|(s, _)| s.len() == n && s.sum().is_finite())
         .collect();
-    // On the pool: the plan waits for these spectra, and nothing else runs meanwhile.
+    // On the pool: the plan waits for these spectra, and nothing else runs meanwhile. A
+    // constant record (no vibration) has no harmonic to show; it is skipped, as the
+    // diagnosis skips it.
     records
         .par_iter()
         .filter_map(|&(s, rpm)| match s {
             SampleSlice::F32(s) => spectrum_of(&analyzer, s, rpm, tracking),
             SampleSlice::I16(s) => spectrum_of(&analyzer, s, rpm, tracking),
         })
+        .filter(|s| s.magnitude.iter().any(|&m| m != 0.0))
         .collect()
 }
 
@@ -1110,6 +1113,31 @@ mod tests {
             .into_iter()
             .map(|(_, s)| s.unwrap().to_f32().into_owned())
             .collect()
+    }
+
+    /// Constant records give the harmonic choice nothing; the others choose (a baseline of one
+    /// real record and three constant ones read "harmonic 3 stands -inf dB above its floor").
+    #[test]
+    fn constant_records_are_left_out_of_the_harmonic_choice() {
+        let source = open("baseline.h5");
+        let samples = records(&source);
+        let silent = vec![0.0f32; samples[0].len()];
+        let healthy = HealthyRecords {
+            name: Path::new("baseline.h5"),
+            gearbox: &source.gearbox,
+            sample_rate_hz: source.reader.sample_rate_hz().unwrap().unwrap(),
+            n_samples: samples[0].len(),
+            input_rpm: &[913.0; 3],
+        };
+        let rpm = source.reader.input_rpm().map_or(913.0, |r| r[0]);
+        let input = [
+            (SampleSlice::F32(&samples[0]), rpm),
+            (SampleSlice::F32(&silent), rpm),
+            (SampleSlice::F32(&silent), rpm),
+        ];
+        let spectra = choice_spectra(&healthy, input.into_iter(), None);
+        assert_eq!(spectra.len(), 1);
+        assert!(spectra[0].magnitude.iter().any(|&m| m > 0.0));
     }
 
     fn raw<'a>(samples: &'a [Vec<f32>], rpm: &[f64]) -> Vec<RawRecord<'a>> {

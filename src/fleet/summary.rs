@@ -166,10 +166,7 @@ impl Summary {
     }
 
     pub fn read(path: &Path) -> Result<Summary> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            error: source,
-        })?;
+        let text = crate::error::read_text_file(path)?;
         serde_json::from_str(&text).map_err(|e| Error::archive(path, format!("not a summary: {e}")))
     }
 }

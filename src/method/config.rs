@@ -41,10 +41,7 @@ pub struct ConfigFile {
 
 impl ConfigFile {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            error: source,
-        })?;
+        let text = crate::error::read_text_file(path)?;
         Self::parse(&text).map_err(|reason| Error::archive(path, reason))
     }
 

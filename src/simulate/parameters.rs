@@ -583,10 +583,7 @@ struct SimulationFile {
 pub fn load_simulation_file(
     path: &Path,
 ) -> Result<(Option<GearboxSpec>, Option<SimulationSection>)> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        error: source,
-    })?;
+    let text = crate::error::read_text_file(path)?;
     let f: SimulationFile =
         toml::from_str(&text).map_err(|e| Error::archive(path, format!("invalid TOML: {e}")))?;
     Ok((f.gearbox, f.simulation))

@@ -121,28 +121,7 @@ pub(crate) fn check_regular_file(path: &Path) -> Result<()> {
     ))
 }
 
-/// What a file that is neither a regular file nor a folder is, in words.
-pub(crate) fn special_kind(t: &std::fs::FileType) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        if t.is_fifo() {
-            return "a FIFO";
-        }
-        if t.is_socket() {
-            return "a socket";
-        }
-        if t.is_block_device() {
-            return "a block device";
-        }
-        if t.is_char_device() {
-            return "a character device";
-        }
-    }
-    #[cfg(not(unix))]
-    let _ = t;
-    "a special file"
-}
+pub(crate) use crate::error::special_kind;
 
 #[cfg(test)]
 pub(crate) mod tests;
