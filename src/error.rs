@@ -95,19 +95,29 @@ pub fn read_text_file(path: &Path) -> Result<String> {
         path: path.to_path_buf(),
         error,
     };
-    let meta = std::fs::metadata(path).map_err(io)?;
-    if !meta.is_file() {
-        let kind = if meta.is_dir() {
-            "a directory"
-        } else {
-            special_kind(&meta.file_type())
-        };
+    if let Some(kind) = not_a_regular_file(path).map_err(io)? {
         return Err(Error::archive(
             path,
             format!("is {kind}, not a regular file"),
         ));
     }
     std::fs::read_to_string(path).map_err(io)
+}
+
+/// What [`not_a_regular_file`] calls a folder.
+pub const A_DIRECTORY: &str = "a directory";
+
+/// What `path` (links followed) is when it is not a regular file ("a directory", "a FIFO"...),
+/// None when it is one; found without opening it.
+pub fn not_a_regular_file(path: &Path) -> std::io::Result<Option<&'static str>> {
+    let meta = std::fs::metadata(path)?;
+    Ok(if meta.is_file() {
+        None
+    } else if meta.is_dir() {
+        Some(A_DIRECTORY)
+    } else {
+        Some(special_kind(&meta.file_type()))
+    })
 }
 
 /// What a file that is neither a regular file nor a folder is, in words.

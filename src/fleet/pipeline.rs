@@ -415,7 +415,7 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             } else if is_archive(&p) {
                 match meta.filter(|m| !m.is_file()) {
                     Some(m) => {
-                        let kind = crate::fleet::archive::special_kind(&m.file_type());
+                        let kind = crate::error::special_kind(&m.file_type());
                         let reason = format!("is not a regular file ({kind}): skipped");
                         skipped.push(Error::archive(&p, reason));
                     }

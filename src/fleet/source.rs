@@ -112,9 +112,6 @@ impl Source {
                 format!("`{}` holds no records", layout.signal),
             ));
         }
-        // A record is held in memory whole (as f64, with its spectrum): refuse sizes that
-        // cannot be real rather than abort on allocation.
-        const MAX_SAMPLES: usize = 1 << 27;
         if reader.n_samples() > MAX_SAMPLES {
             return Err(Error::archive(
                 path,
@@ -336,6 +333,11 @@ pub(crate) type ReadRecord = (usize, std::result::Result<Samples, String>);
 pub struct FirstChunk(Vec<ReadRecord>);
 
 const FEWER: &str = "the archive returned fewer records than asked";
+
+/// Most samples in one record (2^27). A record is held in memory whole (as f64, with its
+/// spectrum): sizes beyond are refused rather than aborted on allocation, by `diagnose` and by
+/// the generators alike.
+pub const MAX_SAMPLES: usize = 1 << 27;
 
 /// Why a record read from a mapping whose file shrank or failed to read is not diagnosed.
 pub const CHANGED_WHILE_READ: &str =

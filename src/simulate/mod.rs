@@ -74,7 +74,7 @@ pub mod study;
 pub mod synth;
 
 /// Most samples in one record, as `diagnose` reads them (2^27: 1 GiB of f64).
-pub const MAX_RECORD_SAMPLES: usize = 1 << 27;
+pub const MAX_RECORD_SAMPLES: usize = crate::fleet::source::MAX_SAMPLES;
 
 /// Most samples the dynamic model is integrated at before decimation: a record at the cap at
 /// the default 4× oversampling.

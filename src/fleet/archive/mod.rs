@@ -102,26 +102,21 @@ fn open_unlocked(path: &Path) -> Result<File> {
 /// An error unless `path` (links followed) is a regular file: checked before anything opens
 /// it, as opening a FIFO waits for a writer, for good, and a device is no archive.
 pub(crate) fn check_regular_file(path: &Path) -> Result<()> {
-    let kind = match std::fs::metadata(path) {
-        Ok(m) if m.is_file() => return Ok(()),
-        Ok(m) if m.is_dir() => {
-            return Err(Error::archive(path, "is a directory, not an HDF5 file"));
+    match crate::error::not_a_regular_file(path) {
+        Ok(None) => Ok(()),
+        Ok(Some(crate::error::A_DIRECTORY)) => {
+            Err(Error::archive(path, "is a directory, not an HDF5 file"))
         }
-        Ok(m) => special_kind(&m.file_type()),
-        Err(error) => {
-            return Err(Error::Io {
-                path: path.to_path_buf(),
-                error,
-            })
-        }
-    };
-    Err(Error::archive(
-        path,
-        format!("is not a regular file ({kind}), so not an HDF5 archive"),
-    ))
+        Ok(Some(kind)) => Err(Error::archive(
+            path,
+            format!("is not a regular file ({kind}), so not an HDF5 archive"),
+        )),
+        Err(error) => Err(Error::Io {
+            path: path.to_path_buf(),
+            error,
+        }),
+    }
 }
-
-pub(crate) use crate::error::special_kind;
 
 #[cfg(test)]
 pub(crate) mod tests;
