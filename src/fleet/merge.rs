@@ -121,7 +121,48 @@ fn json_key(line: &str) -> std::result::Result<Key, String> {
     let missing = DIAGNOSIS_KEYS.iter().find(|k| !has(k));
     let any = DIAGNOSIS_KEYS.iter().any(has);
     row_content(record, any.then_some(missing.copied()), error)?;
+    if any {
+        let text = |k: &str| m.get(k).and_then(Value::as_str);
+        check_verdict(
+            text("location").ok_or("`location` is not a string")?,
+            text("severity").ok_or("`severity` is not a string")?,
+        )?;
+        check_speed(m.get("refined_rpm").and_then(Value::as_f64))?;
+        let alr_ok = m.get("alr").and_then(Value::as_object).is_some_and(|a| {
+            a.values()
+                .all(|v| v.is_null() || v.as_f64().is_some_and(|x| x >= 0.0))
+        });
+        if !alr_ok {
+            return Err("`alr` is not an object of ALRs (numbers ≥ 0)".into());
+        }
+    }
     Ok((file, record))
+}
+
+/// A diagnosis's location and severity are among those the decision gives.
+fn check_verdict(location: &str, severity: &str) -> std::result::Result<(), String> {
+    use crate::method::indicator::{Location, Severity};
+    use serde_json::Value;
+    let named = |s: &str| Value::String(s.to_string());
+    if serde_json::from_value::<Location>(named(location)).is_err() {
+        return Err(format!(
+            "location `{location}` is not one the diagnosis gives"
+        ));
+    }
+    if serde_json::from_value::<Severity>(named(severity)).is_err() {
+        return Err(format!(
+            "severity `{severity}` is not one the diagnosis gives"
+        ));
+    }
+    Ok(())
+}
+
+/// A diagnosis's refined speed is a speed.
+fn check_speed(rpm: Option<f64>) -> std::result::Result<(), String> {
+    match rpm {
+        Some(r) if r.is_finite() && r > 0.0 => Ok(()),
+        _ => Err("`refined_rpm` is not a positive number".into()),
+    }
 }
 
 /// A row is a diagnosis of a record or an error: `diagnosis` is None when the row has no
@@ -174,6 +215,10 @@ fn csv_key(raw: &str) -> std::result::Result<Key, String> {
     };
     let diagnosis = (!field("location").is_empty()).then_some(None);
     row_content(record, diagnosis, !field("error").is_empty())?;
+    if diagnosis.is_some() {
+        check_verdict(field("location"), field("severity"))?;
+        check_speed(field("refined_rpm").parse::<f64>().ok())?;
+    }
     Ok((file.to_string(), record))
 }
 
@@ -317,6 +362,7 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
         let mut n = None;
         for ((name, col), (_, kind)) in cols.iter_mut().zip(&schema) {
             let ds = group.dataset(name).map_err(h5err(shard))?;
+            check_column(&ds, name, kind, shard)?;
             let len = match (col, kind) {
                 (Column::F64(v), Column::F64(_)) => {
                     let d = ds.read_raw::<f64>().map_err(h5err(shard))?;
@@ -386,6 +432,42 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
     let attrs = attrs.map(|a| a.0).unwrap_or_default();
     write_table(output, "/report", &sorted, &attrs)?;
     Ok(order.len())
+}
+
+/// A column has the shape and type the report writer gives it: one dimension, and floats,
+/// integers or variable-length strings. Anything else was read by conversion (a record of
+/// 3.5 as 3, a matrix by rows) or failed without naming the column.
+fn check_column(ds: &hdf5::Dataset, name: &str, kind: &Column, shard: &Path) -> Result<()> {
+    use hdf5::types::TypeDescriptor as T;
+    let bad = |reason: String| {
+        Error::archive(
+            shard,
+            format!("column `{name}` {reason}; not a report epicycle wrote"),
+        )
+    };
+    if ds.ndim() != 1 {
+        return Err(bad(format!("has {} dimensions, not 1", ds.ndim())));
+    }
+    let desc = ds
+        .dtype()
+        .and_then(|t| t.to_descriptor())
+        .map_err(|e| bad(format!("has a type that cannot be read ({e})")))?;
+    let what = match desc {
+        T::Float(_) => "floats",
+        T::Integer(_) | T::Unsigned(_) => "integers",
+        T::VarLenUnicode | T::VarLenAscii => "variable-length strings",
+        T::FixedAscii(_) | T::FixedUnicode(_) => "fixed-length strings",
+        _ => "values of another type",
+    };
+    let want = match kind {
+        Column::F64(_) => "floats",
+        Column::I64(_) => "integers",
+        Column::Str(_) => "variable-length strings",
+    };
+    if what == want {
+        return Ok(());
+    }
+    Err(bad(format!("holds {what}, not {want}")))
 }
 
 /// Each row names a file, and a record index or -1 (the whole file), as the writer does.
@@ -614,6 +696,141 @@ mod tests {
             "{e}"
         );
         assert!(!out.exists());
+    }
+
+    /// A column of another shape or type than the writer's is refused, naming it: a record
+    /// of 3.5 was read as 3, a matrix by rows, and fixed-length strings failed without the
+    /// column's name.
+    #[test]
+    fn h5_columns_of_another_shape_or_type_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("b.h5");
+        write_table(&good, "/report", &columns(&[failed("b.h5", 0)]), &[]).unwrap();
+        let out = dir.path().join("m.h5");
+        type Replace = fn(&hdf5::Group, &str);
+        let cases: [(&str, Replace, &str); 3] = [
+            (
+                "record",
+                |g, name| {
+                    g.new_dataset_builder()
+                        .with_data(&[3.5f64])
+                        .create(name)
+                        .unwrap();
+                },
+                "column `record` holds floats, not integers",
+            ),
+            (
+                "input_rpm",
+                |g, name| {
+                    g.new_dataset_builder()
+                        .with_data(&ndarray::arr2(&[[900.0f64]]))
+                        .create(name)
+                        .unwrap();
+                },
+                "column `input_rpm` has 2 dimensions, not 1",
+            ),
+            (
+                "id",
+                |g, name| {
+                    let s = hdf5::types::FixedAscii::<8>::from_ascii("id0").unwrap();
+                    g.new_dataset_builder()
+                        .with_data(&[s])
+                        .create(name)
+                        .unwrap();
+                },
+                "column `id` holds fixed-length strings, not variable-length strings",
+            ),
+        ];
+        for (name, replace, want) in cases {
+            let bad = dir.path().join("a.h5");
+            write_table(&bad, "/report", &columns(&[failed("a.h5", 0)]), &[]).unwrap();
+            {
+                let file = hdf5::File::open_rw(&bad).unwrap();
+                let group = file.group("/report").unwrap();
+                group.unlink(name).unwrap();
+                replace(&group, name);
+            }
+            let e = merge_reports(&[&good, &bad], &out, Format::Hdf5)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("a.h5: ") && e.contains(want), "{want}: {e}");
+            assert!(!out.exists());
+        }
+    }
+
+    /// A diagnosis's location and severity are the decision's own, and its speed and ALRs
+    /// numbers: `"location": "moon"` merged.
+    #[test]
+    fn verdicts_the_diagnosis_never_gives_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = format!("{}\n", json_row(&failed("b.h5", 0)));
+        let diagnosed = r#"{"file":"a.h5","record":1,"refined_rpm":900.1,"alr":{"ring":0.5,"sun":null},"location":"ring or sun","severity":"moderate"}"#;
+        assert_eq!(
+            merge_with(dir.path(), "json", &format!("{diagnosed}\n"), &good),
+            Ok(2)
+        );
+        let cases = [
+            (
+                diagnosed.replace("ring or sun", "moon"),
+                "location `moon` is not one",
+            ),
+            (
+                diagnosed.replace("moderate", "dire"),
+                "severity `dire` is not one",
+            ),
+            (
+                diagnosed.replace(r#""severity":"moderate""#, r#""severity":3"#),
+                "`severity` is not a string",
+            ),
+            (
+                diagnosed.replace("900.1", "-900"),
+                "`refined_rpm` is not a positive number",
+            ),
+            (
+                diagnosed.replace("900.1", r#""fast""#),
+                "`refined_rpm` is not a positive number",
+            ),
+            (
+                diagnosed.replace("0.5", r#""big""#),
+                "`alr` is not an object of ALRs",
+            ),
+            (
+                diagnosed.replace(r#"{"ring":0.5,"sun":null}"#, "[]"),
+                "`alr` is not an object of ALRs",
+            ),
+        ];
+        for (line, want) in cases {
+            let e = merge_with(dir.path(), "json", &format!("{line}\n"), &good).unwrap_err();
+            assert!(
+                e.contains("a.json: line 1: ") && e.contains(want),
+                "{want}: {e}"
+            );
+        }
+        // The CSV's verdict columns, from a real row.
+        let bgood = csv(&[failed("b.h5", 0)]);
+        let header: Vec<&str> = CSV_HEADER.split(',').collect();
+        let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let row = |location: &str, severity: &str, rpm: &str| {
+            let mut f = vec![String::new(); header.len()];
+            f[at("file")] = "a.h5".into();
+            f[at("record")] = "0".into();
+            f[at("location")] = location.into();
+            f[at("severity")] = severity.into();
+            f[at("refined_rpm")] = rpm.into();
+            format!("{CSV_HEADER}\n{}\n", f.join(","))
+        };
+        assert_eq!(
+            merge_with(dir.path(), "csv", &row("planet", "severe", "913.2"), &bgood),
+            Ok(2)
+        );
+        for (text, want) in [
+            (row("moon", "severe", "913.2"), "line 2: location `moon`"),
+            (row("planet", "dire", "913.2"), "line 2: severity `dire`"),
+            (row("planet", "severe", "x"), "line 2: `refined_rpm` is not"),
+        ] {
+            let e = merge_with(dir.path(), "csv", &text, &bgood).unwrap_err();
+            assert!(e.contains("a.csv: ") && e.contains(want), "{want}: {e}");
+        }
     }
 
     #[test]
