@@ -439,7 +439,13 @@ impl SimConfig {
         };
         let top = (self.max_mesh_harmonic.max(1) as f64 * k.mesh_hz)
             .max(fixed.as_ref().map_or(0.0, |f| f.mesh_hz));
-        if !(self.sample_rate_hz > 2.0 * top) || !self.sample_rate_hz.is_finite() {
+        if !self.sample_rate_hz.is_finite() {
+            return Err(Error::parameter(
+                "sample_rate",
+                format!("{} Hz is not a sample rate", self.sample_rate_hz),
+            ));
+        }
+        if !(self.sample_rate_hz > 2.0 * top) {
             return Err(Error::parameter(
                 "sample_rate",
                 format!(

@@ -195,6 +195,15 @@ fn bad_input_is_refused_before_integrating() {
         },
         "below twice the highest mesh harmonic",
     );
+    for rate in [f64::INFINITY, f64::NAN] {
+        expect(
+            SimConfig {
+                sample_rate_hz: rate,
+                ..short(None, 0.1)
+            },
+            "Hz is not a sample rate",
+        );
+    }
     expect(
         SimConfig {
             gearbox: GearboxSpec::new(100, 28, 36, 8),
