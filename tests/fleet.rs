@@ -53,6 +53,10 @@ fn diagnose_cmd(inputs: &Path, base: &Path, out: &Path, extra: &[&str]) -> Comma
     c
 }
 
+fn stem(p: &Path) -> String {
+    p.file_stem().unwrap().to_string_lossy().into_owned()
+}
+
 fn run(mut c: Command) -> std::process::Output {
     c.output().expect("run epicycle")
 }
@@ -254,6 +258,38 @@ fn shards_merge_into_the_single_run_report() {
         assert_eq!(
             read(dir.path().join("merged.summary.json")),
             read(dir.path().join("whole.summary.json"))
+        );
+        // As docs/fleet.md's `merge out/shard-*` gives them: each shard's summary beside it
+        // is left out with a note (it failed as a torn shard); a summary alone is refused.
+        let summary = |s: &PathBuf| dir.path().join(format!("{}.summary.json", stem(s)));
+        let mut globbed: Vec<String> = Vec::new();
+        for s in &shards {
+            globbed.push(s.display().to_string());
+            globbed.push(summary(s).display().to_string());
+        }
+        let mut args: Vec<&str> = vec!["merge"];
+        args.extend(globbed.iter().map(|s| s.as_str()));
+        args.extend(["--output", merged.to_str().unwrap()]);
+        let o = epicycle(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stderr(&o).contains("leaving out"), "{}", stderr(&o));
+        assert_eq!(std::fs::read_to_string(&merged).unwrap(), whole_text);
+        assert_eq!(
+            read(dir.path().join("merged.summary.json")),
+            read(dir.path().join("whole.summary.json"))
+        );
+        let o = epicycle(&[
+            "merge",
+            shards[0].to_str().unwrap(),
+            summary(&shards[1]).to_str().unwrap(),
+            "--output",
+            merged.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(
+            stderr(&o).contains("is a run's summary, not a shard report"),
+            "{}",
+            stderr(&o)
         );
         // A shard given twice overlaps.
         let o = epicycle(&[

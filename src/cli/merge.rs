@@ -19,7 +19,8 @@ pub struct MergeArgs {
     pub output: PathBuf,
 }
 
-pub fn run(args: MergeArgs) -> Result<Outcome> {
+pub fn run(mut args: MergeArgs) -> Result<Outcome> {
+    args.shards = without_summaries(&args.shards)?;
     let Some(format) = Format::from_path(&args.output).filter(|f| *f != Format::Table) else {
         bail!(
             "cannot tell the report format of {}: use .json, .csv or .h5",
@@ -72,4 +73,43 @@ pub fn run(args: MergeArgs) -> Result<Outcome> {
     }
     // The merge itself succeeded; failed records are in the report.
     Ok(Outcome::Clean)
+}
+
+/// The shards less the summaries among them: `merge out/shard-*.json` (the recipe of
+/// docs/fleet.md) also matches the `shard-K.summary.json` beside each shard. A summary of a
+/// shard that is given is left out with a note (it is merged beside the report); any other
+/// is refused, as it is not a report.
+fn without_summaries(shards: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let is_summary = |p: &Path| {
+        p.file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.ends_with(".summary.json"))
+    };
+    let mut kept = Vec::new();
+    for p in shards {
+        if !is_summary(p) {
+            kept.push(p.clone());
+            continue;
+        }
+        match shards
+            .iter()
+            .find(|s| !is_summary(s) && summary_path(s) == *p)
+        {
+            Some(shard) => eprintln!(
+                "epicycle: note: leaving out {}: the summary of shard {}, merged beside the \
+                 report",
+                p.display(),
+                shard.display()
+            ),
+            None => bail!(
+                "{} is a run's summary, not a shard report: give the shard reports, and their \
+                 summaries are merged beside them",
+                p.display()
+            ),
+        }
+    }
+    if kept.is_empty() {
+        bail!("no shard reports given, only summaries");
+    }
+    Ok(kept)
 }
