@@ -1,6 +1,7 @@
 """Type stubs of the epicycle package (the extension module's classes and the wrappers)."""
 
 import os
+import pathlib
 from typing import Any, Literal, Optional, Sequence, Union
 
 import numpy as np
@@ -95,7 +96,7 @@ class Baseline:
     @property
     def skipped(self) -> list[str]: ...
     @property
-    def path(self) -> str: ...
+    def path(self) -> pathlib.Path: ...
 
 def model(
     gearbox: Gearbox, input_rpm: float, harmonics: Optional[Sequence[int]] = None

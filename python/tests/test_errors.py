@@ -145,3 +145,15 @@ def test_what_the_cli_warns_of_is_a_warning(epicycle, tmp_path, healthy, h5py):
     with pytest.warns(epicycle.DiagnosisWarning, match="baseline record skipped.*record 2"):
         rows = epicycle.diagnose_files(DATASET / "fleet.h5", baseline=path, backend="cpu")
     assert len(rows) == 11 and all("error" not in r for r in rows)
+
+
+def test_an_archive_h5py_holds_open_is_said_to_be_open(epicycle, h5py, saved_baseline):
+    """In-process reading of an archive h5py has open (locking on, its default) is refused
+    by HDF5; the row says the file is open, not that it is corrupt."""
+    path = str(DATASET / "fleet.h5")
+    with h5py.File(path, "r"):
+        rows = epicycle.diagnose_files(path, baseline=str(saved_baseline), in_process=True)
+    errors = [r["error"] for r in rows if r.get("error")]
+    assert errors, rows
+    assert "already open in this process" in errors[0], errors[0]
+    assert "corrupt" not in errors[0].split("(")[0], errors[0]

@@ -92,10 +92,19 @@ fn unlocked() -> hdf5::file::FileBuilder {
 fn open_unlocked(path: &Path) -> Result<File> {
     check_regular_file(path)?;
     unlocked().open(path).map_err(|e| {
-        Error::archive(
-            path,
-            format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}"),
-        )
+        let e = e.to_string();
+        // HDF5 refuses a second open of a file this process holds with other locking flags
+        // (h5py's default is on): the file is fine.
+        let reason = if e.contains("file locking flag values don't match") {
+            format!(
+                "is already open in this process with HDF5 file locking on (h5py's default): \
+                 close it there, open it with h5py.File(path, 'r', locking=False), or read \
+                 through the worker (not in-process) ({e})"
+            )
+        } else {
+            format!("cannot be opened as HDF5 (not an HDF5 file, or truncated or corrupt): {e}")
+        };
+        Error::archive(path, reason)
     })
 }
 
