@@ -25,7 +25,7 @@ use crate::fleet::source::{
 use crate::method::alarm::{Alarms, HealthySpread};
 use crate::method::comb::LineMeasure;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
-use crate::method::plan::{DiagnosisConfig, Plan};
+use crate::method::plan::{DiagnosisConfig, HarmonicChoice, HarmonicsMode, Plan};
 
 /// What `format` says in every saved baseline.
 pub const SAVED_FORMAT: &str = "epicycle-baseline";
@@ -64,7 +64,7 @@ pub struct SavedBaseline {
     pub nominal_rpm: f64,
     /// The coarsest bin spacing (Hz) the plan serves; records must resolve at least this.
     pub resolution_hz: f64,
-    /// Sample rate and length of the baseline records (for the user; not checked).
+    /// Sample rate and length of the baseline records: the resolution notes compare them.
     pub sample_rate_hz: f64,
     pub n_samples: usize,
     /// Model, comb, speed and tracking settings the lines were measured with (the mesh
@@ -164,6 +164,8 @@ impl SavedBaseline {
             file: path.to_path_buf(),
             reason,
         };
+        self.check_fields().map_err(bad)?;
+        self.check_asked_harmonics(config).map_err(bad)?;
         let mut saved_config = self.config.clone();
         saved_config.thresholds = config.thresholds;
         saved_config.alarms = config.alarms;
@@ -172,49 +174,19 @@ impl SavedBaseline {
         let mut plan = Plan::new(gearbox, saved_config, self.nominal_rpm, self.resolution_hz)
             .map_err(|e| bad(e.to_string()))?;
         if let Some(c) = &self.harmonic_choice {
+            self.check_harmonic_choice(c).map_err(bad)?;
             plan.set_harmonic_choice(c.clone());
         }
-        let predicted: Vec<(Fault, f64)> = plan_lines(&plan).collect();
-        let same = predicted.len() == self.lines.len()
-            && predicted
-                .iter()
-                .zip(&self.lines)
-                .all(|(&(f, o), s)| f == s.hypothesis && (o - s.order).abs() <= 1e-9 * o.max(1.0));
-        if !same {
-            return Err(bad(format!(
-                "its {} lines do not match the {} lines this epicycle plans for the same \
-                 settings (written by {}); rebuild it with `epicycle baseline build`",
-                self.lines.len(),
-                predicted.len(),
-                self.written_by
-            )));
+        self.check_lines(&plan).map_err(bad)?;
+        self.check_envelope(&plan).map_err(bad)?;
+        if let Some(spread) = &self.spread {
+            self.check_spread(spread).map_err(bad)?;
         }
-        for (i, s) in self.lines.iter().enumerate() {
-            let m = s.measure;
-            if !(m.magnitude.is_finite()
-                && m.magnitude >= 0.0
-                && m.limit.is_finite()
-                && m.limit >= 0.0)
-            {
-                return Err(bad(format!(
-                    "line {i} has a non-finite or negative magnitude"
-                )));
-            }
-        }
-        if self.records == 0 {
-            return Err(bad("combines no records".into()));
-        }
-        // A layout the plan does not rebuild is dropped: the witness then stays silent.
-        let envelope = if self.envelope.len() == plan.envelope.n_lines() {
-            self.envelope.clone()
-        } else {
-            Vec::new()
-        };
         Ok(Reference {
             plan,
             baseline: Baseline {
                 lines: self.lines.iter().map(|s| s.measure).collect(),
-                envelope,
+                envelope: self.envelope.clone(),
                 records: self.records,
                 gearbox: self.gearbox.clone(),
                 source: path.to_path_buf(),
@@ -222,6 +194,189 @@ impl SavedBaseline {
             },
         })
     }
+
+    /// The fields that describe the baseline's records.
+    fn check_fields(&self) -> std::result::Result<(), String> {
+        if !(self.sample_rate_hz > 0.0 && self.sample_rate_hz.is_finite()) {
+            return Err(format!(
+                "`sample_rate_hz` is {}, not a positive sample rate (Hz); {REBUILD}",
+                self.sample_rate_hz
+            ));
+        }
+        if self.n_samples == 0 {
+            return Err(format!(
+                "`n_samples` is 0: its records hold no samples; {REBUILD}"
+            ));
+        }
+        if self.records == 0 {
+            return Err("combines no records".into());
+        }
+        Ok(())
+    }
+
+    /// A saved baseline's lines were measured at its own harmonics: a run that asks for
+    /// others must measure the archive again, not read them silently at the saved ones.
+    fn check_asked_harmonics(&self, config: &DiagnosisConfig) -> std::result::Result<(), String> {
+        if config.harmonics.choose != HarmonicsMode::Fixed {
+            return Ok(());
+        }
+        let (asked, saved) = (
+            harmonic_set(&config.model.mesh_harmonics),
+            harmonic_set(&self.config.model.mesh_harmonics),
+        );
+        if asked == saved {
+            return Ok(());
+        }
+        Err(format!(
+            "mesh harmonics {} were asked for, but its lines were measured at harmonics {} \
+             and a saved baseline holds no records to measure them again: rebuild it from \
+             its archive {} with those harmonics (`epicycle baseline build` with a \
+             --gearbox file holding `[harmonics] choose = \"fixed\"` and \
+             `[model] mesh_harmonics = [{}]`), or give that archive as --baseline",
+            list(&asked),
+            list(&saved),
+            self.source.display(),
+            list(&asked)
+        ))
+    }
+
+    /// The harmonic choice must name the harmonics the lines were measured at.
+    fn check_harmonic_choice(&self, c: &HarmonicChoice) -> std::result::Result<(), String> {
+        if c.harmonics.is_empty() || c.harmonics.contains(&0) {
+            return Err(format!(
+                "`harmonic_choice.harmonics` is [{}]: mesh harmonics are a list of numbers \
+                 ≥ 1; {REBUILD}",
+                list(&c.harmonics)
+            ));
+        }
+        let measured = &self.config.model.mesh_harmonics;
+        if harmonic_set(&c.harmonics) != harmonic_set(measured) {
+            return Err(format!(
+                "`harmonic_choice.harmonics` [{}] are not the mesh harmonics its lines were \
+                 measured at (`config.model.mesh_harmonics` [{}]); {REBUILD}",
+                list(&c.harmonics),
+                list(measured)
+            ));
+        }
+        Ok(())
+    }
+
+    /// The saved lines against the plan's, then their measures.
+    fn check_lines(&self, plan: &Plan) -> std::result::Result<(), String> {
+        let predicted: Vec<(Fault, f64)> = plan_lines(plan).collect();
+        let settings = format!(
+            "this epicycle plans for its settings (`nominal_rpm` {:.4}, `resolution_hz` {:.5}, \
+             `gearbox`, `config`; written by {})",
+            self.nominal_rpm, self.resolution_hz, self.written_by
+        );
+        if predicted.len() != self.lines.len() {
+            return Err(format!(
+                "its {} lines do not match the {} lines {settings}; {REBUILD}",
+                self.lines.len(),
+                predicted.len(),
+            ));
+        }
+        let differs = predicted
+            .iter()
+            .zip(&self.lines)
+            .position(|(&(f, o), s)| f != s.hypothesis || (o - s.order).abs() > 1e-9 * o.max(1.0));
+        if let Some(i) = differs {
+            let (s, (f, o)) = (&self.lines[i], predicted[i]);
+            return Err(format!(
+                "its lines do not match the lines {settings}: `lines[{i}]` is the {} line at \
+                 order {}, where the plan has the {f} line at order {o}; {REBUILD}",
+                s.hypothesis, s.order
+            ));
+        }
+        for (i, s) in self.lines.iter().enumerate() {
+            check_measure(&format!("lines[{i}]"), &s.measure)?;
+        }
+        Ok(())
+    }
+
+    /// The envelope lines: none (files written before the witness) or the plan's layout.
+    fn check_envelope(&self, plan: &Plan) -> std::result::Result<(), String> {
+        let expected = plan.envelope.n_lines();
+        if !self.envelope.is_empty() && self.envelope.len() != expected {
+            return Err(format!(
+                "its {} `envelope` lines do not match the {expected} envelope lines this \
+                 epicycle plans for its settings (written by {}); {REBUILD}",
+                self.envelope.len(),
+                self.written_by
+            ));
+        }
+        for (i, m) in self.envelope.iter().enumerate() {
+            check_measure(&format!("envelope[{i}]"), m)?;
+        }
+        Ok(())
+    }
+
+    /// The healthy spread: one score per healthy record and hypothesis, each an ALR (≥ 0).
+    fn check_spread(&self, spread: &HealthySpread) -> std::result::Result<(), String> {
+        let n = self.records;
+        let lists = [("alr", &spread.alr), ("envelope", &spread.envelope)];
+        for (name, scores) in lists {
+            for (h, list) in scores.iter().enumerate() {
+                let field = format!("spread.{name}[{h}]");
+                if list.len() != n {
+                    return Err(format!(
+                        "`{field}` ({}) holds {} scores for its {n} healthy records \
+                         (`records`); {REBUILD}",
+                        Fault::ALL[h],
+                        list.len()
+                    ));
+                }
+                if let Some((r, v)) = list
+                    .iter()
+                    .enumerate()
+                    .find_map(|(r, v)| v.filter(|v| !(v.is_finite() && *v >= 0.0)).map(|v| (r, v)))
+                {
+                    return Err(format!(
+                        "`{field}[{r}]` is {v}, not a finite score ≥ 0; {REBUILD}"
+                    ));
+                }
+            }
+        }
+        // Empty in files saved before the line counts were kept.
+        if spread.alr_lines.iter().any(|l| !l.is_empty()) {
+            if let Some(h) = spread.alr_lines.iter().position(|l| l.len() != n) {
+                return Err(format!(
+                    "`spread.alr_lines[{h}]` ({}) holds {} line counts for its {n} healthy \
+                     records (`records`); {REBUILD}",
+                    Fault::ALL[h],
+                    spread.alr_lines[h].len()
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What every refusal of a damaged or foreign saved baseline ends with.
+const REBUILD: &str = "rebuild it with `epicycle baseline build`";
+
+/// A line's measures, named by its field (`lines[3]`): finite and not negative.
+fn check_measure(field: &str, m: &LineMeasure) -> std::result::Result<(), String> {
+    for (name, v) in [("magnitude", m.magnitude), ("limit", m.limit)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(format!(
+                "`{field}.{name}` is {v}, not a finite number ≥ 0; {REBUILD}"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Harmonics as a set: the order a list is given in does not move lines.
+fn harmonic_set(h: &[u32]) -> Vec<u32> {
+    let mut h = h.to_vec();
+    h.sort_unstable();
+    h.dedup();
+    h
+}
+
+fn list(h: &[u32]) -> String {
+    h.iter().map(u32::to_string).collect::<Vec<_>>().join(", ")
 }
 
 /// Every comb line of a plan as (hypothesis, order), in the flat order of line arrays:
@@ -249,6 +404,28 @@ fn reason_of(e: Error) -> String {
         Error::Baseline { reason, .. } => reason,
         other => other.to_string(),
     }
+}
+
+/// Why `reference`'s alarms are the fixed levels, when learning was wanted. A saved baseline
+/// with records enough but no `spread` is told so: counting its records would not explain it.
+fn alarm_note(path: &Path, reference: &Reference) -> Option<String> {
+    let (fixed, why) = alarms_for(&reference.plan, &reference.baseline);
+    let why = why?;
+    let records = reference.baseline.records;
+    let why = if reference.baseline.spread.is_none()
+        && records >= reference.plan.config.alarms.min_records
+    {
+        format!(
+            "it holds no `spread` (each healthy record's scores against the others), so no \
+             alarm levels are learnt from its {records} healthy records: the fixed levels \
+             serve (alarm {}, envelope {}); rebuild it with `epicycle baseline build` to \
+             learn them",
+            fixed.alr[0], fixed.envelope[0]
+        )
+    } else {
+        why
+    };
+    Some(format!("baseline {}: {why}", path.display()))
 }
 
 /// Checks that a baseline's plan serves records resolving `df` Hz (those of `input`): a
@@ -561,8 +738,7 @@ impl<'a> References<'a> {
     /// Says once per baseline why its alarms are the fixed levels, when they could not be
     /// learnt.
     fn note_alarms(&mut self, path: &Path, reference: &Reference) {
-        if let (_, Some(why)) = alarms_for(&reference.plan, &reference.baseline) {
-            let note = format!("baseline {}: {why}", path.display());
+        if let Some(note) = alarm_note(path, reference) {
             if !self.notes.contains(&note) {
                 self.notes.push(note);
             }
@@ -771,6 +947,8 @@ mod tests {
         shifted.lines[0].order += 0.5;
         let err = shifted.reference(path, &config).unwrap_err().to_string();
         assert!(err.contains("do not match"), "{err}");
+        // Equal counts: the message names the line that differs, not two equal counts.
+        assert!(err.contains("`lines[0]` is the"), "{err}");
         let mut fewer = saved.clone();
         fewer.lines.pop();
         assert!(fewer.reference(path, &config).is_err());
@@ -796,5 +974,234 @@ mod tests {
             let err = SavedBaseline::load(&p).unwrap_err().to_string();
             assert!(err.contains(expect), "{text}: {err}");
         }
+    }
+
+    /// A saved baseline as `baseline build` writes one, with envelope lines, a harmonic
+    /// choice and a healthy spread of 4 records.
+    fn full_saved() -> SavedBaseline {
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let mut plan = Plan::new(gearbox, DiagnosisConfig::default(), 913.0, 0.2).unwrap();
+        assert_eq!(plan.harmonics(), [1, 2, 3]);
+        plan.set_harmonic_choice(HarmonicChoice {
+            harmonics: vec![1, 2, 3],
+            seen: vec![(1, 1.0, 50.0), (2, 0.5, 45.0), (3, 0.2, 30.0)],
+            window_floor: None,
+        });
+        let measure = |i: usize| LineMeasure {
+            magnitude: 0.1 + i as f64 / 7.0,
+            limit: 0.05,
+            half_width: 2,
+        };
+        let n_envelope = plan.envelope.n_lines();
+        assert!(n_envelope > 0);
+        let reference = Reference {
+            baseline: Baseline {
+                lines: (0..plan.n_lines()).map(measure).collect(),
+                envelope: (0..n_envelope).map(measure).collect(),
+                records: 4,
+                gearbox: GearboxSpec::paper_simulation(),
+                source: "baseline.h5".into(),
+                spread: Some(HealthySpread {
+                    alr: [vec![Some(0.05); 4], vec![None; 4], vec![Some(0.1); 4]],
+                    envelope: [vec![Some(0.1); 4], vec![None; 4], vec![Some(0.2); 4]],
+                    alr_lines: [vec![3; 4], vec![0; 4], vec![5; 4]],
+                }),
+            },
+            plan,
+        };
+        SavedBaseline::new(&reference, 12_000.0, 1 << 16)
+    }
+
+    /// One damage done to a saved baseline or its spread.
+    type Edit<T> = fn(&mut T);
+
+    fn refusal(saved: &SavedBaseline) -> String {
+        let config = DiagnosisConfig::default();
+        match saved.reference(Path::new("b.json"), &config) {
+            Ok(_) => panic!("accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    /// A wrong number of envelope lines would switch the envelope witness off unseen.
+    #[test]
+    fn saved_envelope_lines_must_match_the_plan() {
+        let saved = full_saved();
+        let config = DiagnosisConfig::default();
+        let kept = saved.reference(Path::new("b.json"), &config).unwrap();
+        assert_eq!(kept.baseline.envelope, saved.envelope);
+        let mut short = saved.clone();
+        let n = short.envelope.len();
+        short.envelope.pop();
+        let err = refusal(&short);
+        assert!(
+            err.contains(&format!(
+                "its {} `envelope` lines do not match the {n} envelope lines",
+                n - 1
+            )),
+            "{err}"
+        );
+        assert!(err.starts_with("baseline b.json: "), "{err}");
+        let mut negative = saved.clone();
+        negative.envelope[2].limit = -1.0;
+        let err = refusal(&negative);
+        assert!(err.contains("`envelope[2].limit` is -1"), "{err}");
+        // Files written before the envelope witness hold none: they diagnose on the ALR alone.
+        let mut old = saved.clone();
+        old.envelope.clear();
+        let r = old.reference(Path::new("b.json"), &config).unwrap();
+        assert!(r.baseline.envelope.is_empty());
+    }
+
+    /// Spread scores are ALRs (never negative), one per healthy record and hypothesis.
+    #[test]
+    fn saved_spread_is_checked_by_field() {
+        let saved = full_saved();
+        let cases: [(Edit<HealthySpread>, &str); 6] = [
+            (
+                |s| s.alr[0][0] = Some(-5.0),
+                "`spread.alr[0][0]` is -5, not a finite",
+            ),
+            (
+                |s| s.envelope[2][3] = Some(f64::INFINITY),
+                "`spread.envelope[2][3]` is inf",
+            ),
+            (
+                |s| s.alr[2][1] = Some(f64::NAN),
+                "`spread.alr[2][1]` is NaN",
+            ),
+            (
+                |s| {
+                    s.alr[1].pop();
+                },
+                "`spread.alr[1]` (sun) holds 3 scores for its 4 healthy records",
+            ),
+            (
+                |s| s.envelope[0].push(Some(0.1)),
+                "`spread.envelope[0]` (ring) holds 5 scores",
+            ),
+            (
+                |s| {
+                    s.alr_lines[2].pop();
+                },
+                "`spread.alr_lines[2]` (planet) holds 3 line counts",
+            ),
+        ];
+        for (edit, expect) in cases {
+            let mut bad = saved.clone();
+            edit(bad.spread.as_mut().unwrap());
+            let err = refusal(&bad);
+            assert!(err.contains(expect), "{expect}: {err}");
+        }
+        // Files saved before the line counts were kept hold none.
+        let mut old = saved.clone();
+        old.spread.as_mut().unwrap().alr_lines = Default::default();
+        let config = DiagnosisConfig::default();
+        assert!(old.reference(Path::new("b.json"), &config).is_ok());
+    }
+
+    /// Without a spread the note says it is missing, not that 4 records are fewer than 3.
+    #[test]
+    fn a_missing_spread_is_named_as_missing() {
+        let config = DiagnosisConfig::default();
+        let path = Path::new("b.json");
+        let saved = full_saved();
+        let learnt = saved.reference(path, &config).unwrap();
+        assert_eq!(alarm_note(path, &learnt), None);
+        let mut missing = saved.clone();
+        missing.spread = None;
+        let r = missing.reference(path, &config).unwrap();
+        let note = alarm_note(path, &r).unwrap();
+        assert!(
+            note.starts_with("baseline b.json: it holds no `spread`")
+                && note.contains("its 4 healthy records: the fixed levels serve"),
+            "{note}"
+        );
+        assert!(!note.contains("fewer than"), "{note}");
+        // Too few records is still said as such.
+        let mut two = missing.clone();
+        two.records = 2;
+        let r = two.reference(path, &config).unwrap();
+        let note = alarm_note(path, &r).unwrap();
+        assert!(
+            note.contains("2 healthy records, fewer than the 3"),
+            "{note}"
+        );
+    }
+
+    #[test]
+    fn saved_record_fields_and_harmonics_are_checked_by_name() {
+        let saved = full_saved();
+        let cases: [(Edit<SavedBaseline>, &str); 8] = [
+            (
+                |s| s.sample_rate_hz = -12_000.0,
+                "`sample_rate_hz` is -12000, not a positive sample rate",
+            ),
+            (|s| s.sample_rate_hz = f64::NAN, "`sample_rate_hz` is NaN"),
+            (|s| s.n_samples = 0, "`n_samples` is 0"),
+            (
+                |s| s.lines[0].measure.limit = -1.0,
+                "`lines[0].limit` is -1",
+            ),
+            (
+                |s| s.lines[4].measure.magnitude = f64::INFINITY,
+                "`lines[4].magnitude` is inf",
+            ),
+            (
+                |s| s.harmonic_choice.as_mut().unwrap().harmonics = vec![1, 2, 99],
+                "`harmonic_choice.harmonics` [1, 2, 99] are not the mesh harmonics its lines \
+                 were measured at (`config.model.mesh_harmonics` [1, 2, 3])",
+            ),
+            (
+                |s| s.harmonic_choice.as_mut().unwrap().harmonics = vec![0, 1, 2],
+                "`harmonic_choice.harmonics` is [0, 1, 2]",
+            ),
+            (
+                |s| s.harmonic_choice.as_mut().unwrap().harmonics = vec![],
+                "`harmonic_choice.harmonics` is []",
+            ),
+        ];
+        for (edit, expect) in cases {
+            let mut bad = saved.clone();
+            edit(&mut bad);
+            let err = refusal(&bad);
+            assert!(err.contains(expect), "{expect}: {err}");
+        }
+        // The same count of lines with one moved names the line, not two equal counts.
+        let mut moved = saved.clone();
+        moved.nominal_rpm *= 2.0;
+        let err = refusal(&moved);
+        assert!(
+            err.contains("its lines do not match") && err.contains("`lines["),
+            "{err}"
+        );
+    }
+
+    /// A saved baseline cannot measure its lines again at other harmonics: asking for them
+    /// is an error that says what to do, `auto` keeps the saved ones.
+    #[test]
+    fn explicit_harmonics_must_be_the_saved_ones() {
+        let saved = full_saved();
+        let path = Path::new("b.json");
+        let mut config = DiagnosisConfig::default();
+        config.harmonics.choose = HarmonicsMode::Fixed;
+        config.model.mesh_harmonics = vec![1, 2];
+        let err = saved.reference(path, &config).unwrap_err().to_string();
+        assert!(
+            err.contains("mesh harmonics 1, 2 were asked for, but its lines were measured at harmonics 1, 2, 3")
+                && err.contains("rebuild it from its archive baseline.h5")
+                && err.contains("`[model] mesh_harmonics = [1, 2]`")
+                && err.contains("or give that archive as --baseline"),
+            "{err}"
+        );
+        // The saved harmonics, in any order, serve.
+        config.model.mesh_harmonics = vec![3, 1, 2];
+        let r = saved.reference(path, &config).unwrap();
+        assert_eq!(r.plan.harmonics(), [1, 2, 3]);
+        // `auto` takes the saved harmonics whatever the list says.
+        config.harmonics.choose = HarmonicsMode::Auto;
+        config.model.mesh_harmonics = vec![7];
+        let r = saved.reference(path, &config).unwrap();
+        assert_eq!(r.plan.harmonics(), [1, 2, 3]);
     }
 }
