@@ -55,6 +55,9 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         ..StudyConfig::calibration(base.clone())
     };
     study.cases.retain(|(f, _)| locations.contains(f));
+    if let Some(keep) = &args.keep {
+        check_keep_folder(keep, &study)?;
+    }
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = args
         .keep
@@ -111,6 +114,26 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         outcome = Outcome::SomeFailed;
     }
     Ok(outcome)
+}
+
+/// Refuses a `--keep` folder that holds a file the run would write: the archives are written
+/// over whatever has their name, and the user's own `baseline.h5` would be lost.
+fn check_keep_folder(keep: &std::path::Path, study: &StudyConfig) -> Result<()> {
+    if keep.exists() && !keep.is_dir() {
+        anyhow::bail!(
+            "cannot keep the simulated archives in {}: it is a file, not a folder",
+            keep.display()
+        );
+    }
+    let taken = epicycle::simulate::study::archives_present(study, keep);
+    anyhow::ensure!(
+        taken.is_empty(),
+        "cannot keep the simulated archives in {}: it already holds {}, which calibrate would \
+         overwrite; choose an empty or new folder for --keep",
+        keep.display(),
+        taken.join(", ")
+    );
+    Ok(())
 }
 
 /// `toml` with the other sections of the user's gearbox file (`[comb]`, `[model]`,

@@ -47,6 +47,7 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
     };
     let diagnosis = args.sim.diagnosis()?;
     let backend = args.backend.open()?;
+    check_output_folder(&args.output, &study)?;
     let mut result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;
     let calibration = result.calibrate(&Fault::ALL)?;
     let thresholds = calibration.thresholds();
@@ -81,4 +82,40 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
         Err(e) => eprintln!("epicycle: warning: figures not drawn: {e}"),
     }
     Ok(Outcome::Clean)
+}
+
+/// A folder a study wrote before (its study.md) is written again; any other that holds a file
+/// of one of the archives' names is the user's, and that file would be lost.
+fn check_output_folder(out: &std::path::Path, study: &StudyConfig) -> Result<()> {
+    let present = epicycle::simulate::study::archives_present(study, out);
+    anyhow::ensure!(
+        present.is_empty() || out.join("study.md").is_file(),
+        "{} already holds {}, which the study would write over, and no study.md of an earlier \
+         study; choose an empty or new folder for --output",
+        out.display(),
+        present.join(", ")
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_earlier_studys_folder_is_written_again_and_a_users_is_not() {
+        let study = StudyConfig::paper(epicycle::simulate::SimConfig::paper());
+        let dir = tempfile::tempdir().unwrap();
+        assert!(check_output_folder(dir.path(), &study).is_ok());
+        std::fs::write(dir.path().join("baseline.h5"), "mine").unwrap();
+        let e = check_output_folder(dir.path(), &study)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("already holds baseline.h5, which the study"),
+            "{e}"
+        );
+        std::fs::write(dir.path().join("study.md"), "# epicycle study paper").unwrap();
+        assert!(check_output_folder(dir.path(), &study).is_ok());
+    }
 }

@@ -240,8 +240,33 @@ fn case_name(fault: Option<Fault>, loss: f64) -> String {
     }
 }
 
-/// Simulates every case into `dir`, diagnoses them against the simulated baseline on
-/// `backend`, and returns one row per case.
+/// The archives [`run_study`] writes into its folder: the baseline, the healthy case (when
+/// there is one) and one per fault case.
+pub fn archive_names(study: &StudyConfig) -> Vec<String> {
+    let mut names = vec!["baseline.h5".to_string()];
+    if study.healthy_records > 0 {
+        names.push(format!("{}.h5", case_name(None, 0.0)));
+    }
+    names.extend(
+        study
+            .cases
+            .iter()
+            .map(|&(f, loss)| format!("{}.h5", case_name(Some(f), loss))),
+    );
+    names
+}
+
+/// Those of [`archive_names`] that `dir` already holds (any kind of file, links too).
+pub fn archives_present(study: &StudyConfig, dir: &Path) -> Vec<String> {
+    archive_names(study)
+        .into_iter()
+        .filter(|n| std::fs::symlink_metadata(dir.join(n)).is_ok())
+        .collect()
+}
+
+/// Simulates every case into `dir` (over any archive of the same name: callers check
+/// [`archives_present`]), diagnoses them against the simulated baseline on `backend`, and
+/// returns one row per case.
 pub fn run_study(
     study: &StudyConfig,
     dir: &Path,
@@ -537,6 +562,23 @@ pub fn thresholds_toml(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The archives a study writes are those a folder is checked for, links and all.
+    #[test]
+    fn archives_present_are_the_studys_own_names() {
+        let study = StudyConfig::calibration(SimConfig::paper());
+        let names = archive_names(&study);
+        assert_eq!(names.len(), 2 + 6, "{names:?}");
+        assert!(names.contains(&"baseline.h5".into()) && names.contains(&"sun-40.h5".into()));
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("sun-40.h5"), "mine").unwrap();
+        std::fs::write(dir.path().join("notes.txt"), "mine").unwrap();
+        std::os::unix::fs::symlink("/nowhere", dir.path().join("healthy.h5")).unwrap();
+        assert_eq!(
+            archives_present(&study, dir.path()),
+            ["healthy.h5", "sun-40.h5"]
+        );
+    }
 
     fn result(cases: &[(Fault, f64, f64)], healthy: f64) -> StudyResult {
         let row = |fault, loss, alr| StudyRow {
