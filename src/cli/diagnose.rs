@@ -64,7 +64,8 @@ pub struct DiagnoseArgs {
     pub harmonics: Option<HarmonicsArg>,
     /// Draw the paper's figures (predicted spectra; raw and comb-filtered spectra of every
     /// input record against the baseline's first) as SVG and PNG into this folder, named
-    /// `STEM-rINDEX-…` by input file stem and record index.
+    /// `STEM-rINDEX-…` by input file stem and record index (`FOLDER-STEM-rINDEX-…` where
+    /// inputs share a stem).
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
     /// Continue an interrupted run of the same job from the journal beside --output
@@ -89,7 +90,7 @@ pub struct DiagnoseArgs {
     pub progress_interval: f64,
     /// With --plot: draw at most this many records of each input file (the first ones); 0
     /// for all. Each record costs a few figure files and ~0.3 s.
-    #[arg(long, value_name = "N", default_value_t = 16)]
+    #[arg(long, value_name = "N", default_value_t = 16, requires = "plot")]
     pub plot_records: usize,
 }
 
@@ -438,7 +439,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         match drawn {
             Ok(files) => eprintln!(
                 "epicycle: wrote {} figure files to {}",
-                files.len(),
+                distinct_files(&files),
                 dir.display()
             ),
             Err(e) => eprintln!("epicycle: warning: figures not drawn: {e:#}"),
@@ -616,13 +617,8 @@ fn plot(
     use epicycle::simulate::figures::{predicted_spectra, record_figures, Trace};
     let plan = &reference.plan;
     let baseline_path = &reference.baseline.source;
-    anyhow::ensure!(
-        !epicycle::fleet::baseline::is_saved(baseline_path),
-        "Figs 9 and 10 need the baseline's records, and {} is a saved baseline: pass the \
-         healthy archive as --baseline to draw them",
-        baseline_path.display()
-    );
     let options = args.source.options(gearbox);
+    // Fig 2 needs only the plan, which a saved baseline has too.
     let mut files = predicted_spectra(
         &plan.templates,
         plan.gearbox.ring_teeth(),
@@ -631,6 +627,14 @@ fn plot(
         30.0,
         dir,
     )?;
+    if epicycle::fleet::baseline::is_saved(baseline_path) {
+        eprintln!(
+            "epicycle: warning: Figs 9 and 10 not drawn: they need the baseline's records, and \
+             {} is a saved baseline; pass the healthy archive as --baseline to draw them",
+            baseline_path.display()
+        );
+        return Ok(files);
+    }
     let base = Source::open(baseline_path, &options)?;
     let nominal = plan.nominal.carrier_hz * 60.0;
     let rpm = |s: &Source, i: usize| s.input_rpm.get(i).copied().unwrap_or(nominal);
@@ -644,14 +648,11 @@ fn plot(
         input_rpm: rpm(&base, 0),
         sample_rate_hz: base.sample_rate_hz,
     };
-    for input in inputs {
+    for (input, stem) in inputs.iter().zip(figure_stems(inputs)) {
         // Files and records that failed are already reported; they get no figure.
         let Ok(src) = Source::open(input, &options) else {
             continue;
         };
-        let stem = input
-            .file_stem()
-            .map_or("input".into(), |s| s.to_string_lossy().into_owned());
         let n = src.reader.n_records();
         let n = if args.plot_records == 0 {
             n
@@ -688,6 +689,45 @@ fn plot(
         }
     }
     Ok(files)
+}
+
+/// The name each input's figures start with: its file stem, or where inputs share a stem
+/// (`t07/2026-01.h5`, `t08/2026-01.h5`) `FOLDER-STEM`, then `-2`, `-3`, ... until unique, so
+/// that no input's figures are drawn over another's.
+fn figure_stems(inputs: &[PathBuf]) -> Vec<String> {
+    let stem_of = |p: &PathBuf| {
+        p.file_stem()
+            .map_or("input".into(), |s| s.to_string_lossy().into_owned())
+    };
+    let stems: Vec<String> = inputs.iter().map(stem_of).collect();
+    let shared = |s: &String| stems.iter().filter(|t| *t == s).count() > 1;
+    let mut used: std::collections::HashSet<String> =
+        stems.iter().filter(|s| !shared(s)).cloned().collect();
+    inputs
+        .iter()
+        .zip(&stems)
+        .map(|(input, stem)| {
+            if !shared(stem) {
+                return stem.clone();
+            }
+            let folder = std::path::absolute(input)
+                .ok()
+                .and_then(|p| Some(p.parent()?.file_name()?.to_string_lossy().into_owned()));
+            let first = folder.map_or_else(|| stem.clone(), |f| format!("{f}-{stem}"));
+            let name = std::iter::once(first.clone())
+                .chain((2..).map(|k| format!("{first}-{k}")))
+                .find(|n| !used.contains(n))
+                .expect("an unused name");
+            used.insert(name.clone());
+            name
+        })
+        .collect()
+}
+
+/// How many distinct files `files` names that exist: what `--plot` says it wrote.
+fn distinct_files(files: &[PathBuf]) -> usize {
+    let set: std::collections::HashSet<&PathBuf> = files.iter().collect();
+    set.into_iter().filter(|f| f.is_file()).count()
 }
 
 /// The parameters a report carries, so that it can be reproduced.
@@ -848,4 +888,32 @@ fn parameters(
         ));
     }
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Figure names stay the file stem where it is unique; inputs that share one get their
+    /// folder's name, then a counter, and never another input's name.
+    #[test]
+    fn figure_stems_are_unique_and_plain_where_they_can_be() {
+        let paths = |ps: &[&str]| ps.iter().map(PathBuf::from).collect::<Vec<_>>();
+        assert_eq!(
+            figure_stems(&paths(&["a/fleet.h5", "b/other.h5"])),
+            ["fleet", "other"]
+        );
+        assert_eq!(
+            figure_stems(&paths(&[
+                "t07/2026-01.h5",
+                "t08/2026-01.mat",
+                "x/t07-2026-01.h5"
+            ])),
+            ["t07-2026-01-2", "t08-2026-01", "t07-2026-01"]
+        );
+        assert_eq!(
+            figure_stems(&paths(&["x/t/a.h5", "y/t/a.h5"])),
+            ["t-a", "t-a-2"]
+        );
+    }
 }
