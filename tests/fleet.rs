@@ -291,6 +291,20 @@ fn shards_merge_into_the_single_run_report() {
             "{}",
             stderr(&o)
         );
+        // A shard left out is named (the summaries carry K/N); the merge still succeeds.
+        let o = epicycle(&[
+            "merge",
+            shards[0].to_str().unwrap(),
+            shards[2].to_str().unwrap(),
+            "--output",
+            merged.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("warning: shard 2/3 of the run not given"),
+            "{}",
+            stderr(&o)
+        );
         // A shard given twice overlaps.
         let o = epicycle(&[
             "merge",

@@ -456,7 +456,8 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         std::fs::remove_file(jp).with_context(|| format!("removing {}", jp.display()))?;
         eprintln!("epicycle: wrote {n} rows to {}", path.display());
     }
-    let summary = summary.finish();
+    let mut summary = summary.finish();
+    summary.shard = args.shard.map(|(k, n)| format!("{k}/{n}"));
     if !args.quiet {
         for line in summary.lines() {
             eprintln!("epicycle: {line}");

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::Outcome;
 use epicycle::fleet::report::Format;
-use epicycle::fleet::summary::{summary_path, Summary};
+use epicycle::fleet::summary::{missing_shards, summary_path, Summary};
 
 #[derive(Args, Debug)]
 pub struct MergeArgs {
@@ -62,11 +62,20 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
         args.output.display()
     );
     if shard_summaries.iter().all(|p| p.exists()) {
-        let mut files = Vec::new();
-        for p in &shard_summaries {
-            files.extend(Summary::read(p)?.files);
+        let summaries = shard_summaries
+            .iter()
+            .map(|p| Summary::read(p))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let missing = missing_shards(&summaries);
+        if !missing.is_empty() {
+            eprintln!(
+                "epicycle: warning: shard{} {} of the run not given: the merged report lacks \
+                 their inputs",
+                if missing.len() == 1 { "" } else { "s" },
+                missing.join(", ")
+            );
         }
-        let merged = Summary::of(files);
+        let merged = Summary::of(summaries.into_iter().flat_map(|s| s.files).collect());
         let path = summary_path(&args.output);
         merged.write(&path)?;
         eprintln!("epicycle: wrote {}", path.display());

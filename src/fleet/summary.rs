@@ -50,6 +50,9 @@ pub struct Totals {
 /// The whole summary, as written to `REPORT.summary.json`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
+    /// The shard `K/N` of a `diagnose --shard` run, so that `merge` can tell a shard missing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<String>,
     pub files: Vec<FileSummary>,
     pub totals: Totals,
 }
@@ -117,7 +120,11 @@ impl Summary {
                 *t.severities.entry(k.clone()).or_default() += v;
             }
         }
-        Summary { files, totals: t }
+        Summary {
+            shard: None,
+            files,
+            totals: t,
+        }
     }
 
     pub fn any_failed(&self) -> bool {
@@ -177,4 +184,52 @@ pub fn summary_path(report: &Path) -> std::path::PathBuf {
         .file_stem()
         .map_or("report".into(), |s| s.to_string_lossy().into_owned());
     report.with_file_name(format!("{stem}.summary.json"))
+}
+
+/// The shards of a run that `summaries` (of `diagnose --shard K/N` runs) leave out, as `K/N`;
+/// none when any summary lacks its shard or they count different N.
+pub fn missing_shards(summaries: &[Summary]) -> Vec<String> {
+    let parse = |s: &Summary| -> Option<(usize, usize)> {
+        let (k, n) = s.shard.as_deref()?.split_once('/')?;
+        Some((k.parse().ok()?, n.parse().ok()?))
+    };
+    let Some(shards) = summaries.iter().map(parse).collect::<Option<Vec<_>>>() else {
+        return Vec::new();
+    };
+    let Some(&(_, n)) = shards.first() else {
+        return Vec::new();
+    };
+    if shards.iter().any(|&(_, m)| m != n) {
+        return Vec::new();
+    }
+    (1..=n)
+        .filter(|k| !shards.iter().any(|&(j, _)| j == *k))
+        .map(|k| format!("{k}/{n}"))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_shards_are_those_of_n_not_given() {
+        let of = |shards: &[Option<&str>]| -> Vec<String> {
+            let s: Vec<Summary> = shards
+                .iter()
+                .map(|k| Summary {
+                    shard: k.map(str::to_string),
+                    ..Summary::default()
+                })
+                .collect();
+            missing_shards(&s)
+        };
+        assert_eq!(of(&[Some("1/3"), Some("3/3")]), ["2/3"]);
+        assert_eq!(of(&[Some("2/4")]), ["1/4", "3/4", "4/4"]);
+        assert!(of(&[Some("1/2"), Some("2/2")]).is_empty());
+        // Not shards of one run: nothing can be said.
+        assert!(of(&[Some("1/2"), None]).is_empty());
+        assert!(of(&[Some("1/2"), Some("1/3")]).is_empty());
+        assert!(of(&[]).is_empty());
+    }
 }
