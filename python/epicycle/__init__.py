@@ -108,13 +108,14 @@ def diagnose_files(paths, *, baseline=None, baseline_map=None, in_process=False,
     cannot be used raises :class:`InputError`. What the CLI warns of (healthy records the
     baseline skipped, plan warnings) is issued as :class:`DiagnosisWarning`.
     """
-    if isinstance(paths, (str, os.PathLike)):
+    # One path of any kind (bytes too: iterated, they were a list of ints).
+    if isinstance(paths, (str, bytes, os.PathLike)):
         paths = [paths]
     isolation = None if in_process else _reader_executable()
     rows, notes = _epicycle.diagnose_files(
-        [os.fspath(p) for p in paths],
-        baseline=None if baseline is None else os.fspath(baseline),
-        baseline_map=None if baseline_map is None else os.fspath(baseline_map),
+        [os.fsdecode(p) for p in paths],
+        baseline=None if baseline is None else os.fsdecode(baseline),
+        baseline_map=None if baseline_map is None else os.fsdecode(baseline_map),
         isolation=isolation,
         **settings,
     )

@@ -2,6 +2,7 @@
 either way."""
 
 import json
+import os
 import shutil
 
 import numpy as np
@@ -29,6 +30,11 @@ def test_diagnose_files_gives_the_cli_rows(epicycle, cli):
     ours = epicycle.diagnose_files(str(FLEET), baseline=HEALTHY, backend="cpu")
     assert_same_rows(ours, theirs)
     assert {r["location"] for r in ours} == {"healthy", "ring", "sun", "planet"}
+    # A path as bytes is one path (iterated, it was a list of ints).
+    as_bytes = epicycle.diagnose_files(
+        os.fsencode(FLEET), baseline=os.fsencode(HEALTHY), backend="cpu"
+    )
+    assert_same_rows(as_bytes, theirs)
 
 
 def test_a_bad_file_is_an_error_row_as_in_the_cli(epicycle, cli, tmp_path):

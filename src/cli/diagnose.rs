@@ -37,7 +37,8 @@ pub struct DiagnoseArgs {
     /// input's path names its baseline (relative paths are relative to the map).
     #[arg(long, value_name = "MAP.toml|.csv")]
     pub baseline_map: Option<PathBuf>,
-    /// What to print on standard output.
+    /// What to print on standard output, without --output (with it, the output's extension
+    /// decides the report's format and nothing is printed there).
     #[arg(long, value_enum, default_value = "table")]
     pub format: OutputFormat,
     /// Write the report to a file instead, by extension: .json (JSON lines), .csv or .h5.
