@@ -327,6 +327,32 @@ fn simulate_that_cannot_converge_says_so_and_writes_nothing() {
 
 /// Sizes past what one record may hold are refused by name before anything is allocated
 /// (these once aborted on a failed allocation or panicked on a capacity overflow).
+/// `--faulty-planet` names the planet of a planet fault; given with another fault it was
+/// ignored without a word.
+#[test]
+fn a_faulty_planet_without_a_planet_fault_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sun.h5");
+    let o = epicycle(&[
+        "simulate",
+        "--fault",
+        "sun",
+        "--faulty-planet",
+        "1",
+        "--duration",
+        "0.3",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--faulty-planet 1 is for --fault planet"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+}
+
 #[test]
 fn oversized_records_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();

@@ -126,6 +126,16 @@ pub fn fault_of(arg: FaultArg) -> Option<Fault> {
 
 pub fn run(args: SimulateArgs) -> Result<Outcome> {
     super::check_output_folder(&args.output, "the archive")?;
+    if args.faulty_planet != 0 && args.fault != FaultArg::Planet {
+        bail!(
+            "--faulty-planet {} is for --fault planet: {} has no planet of its own",
+            args.faulty_planet,
+            fault_of(args.fault).map_or("a healthy record".into(), |f| format!(
+                "a {} fault",
+                f.name()
+            ))
+        );
+    }
     let mut config = args.sim.config()?;
     config.fault = fault_of(args.fault).map(|location| LocalFault {
         location,
