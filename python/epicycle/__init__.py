@@ -101,8 +101,10 @@ def diagnose_files(paths, *, baseline=None, baseline_map=None, in_process=False,
 
     Settings (keywords, as the CLI's flags): ``backend``, ``gearbox`` (a :class:`Gearbox`),
     ``sample_rate``, ``input_rpm``, ``chunk_records``, ``signal_dataset``, ``rpm_dataset``,
-    ``alarm``, ``moderate``, ``severe``, ``order_tracking``, ``harmonics`` ("auto" or a list),
-    ``config`` (a gearbox TOML file).
+    ``mat_variable``, ``mat_rpm_variable``, ``mat_fs_variable`` (MATLAB v7.3 .mat inputs: the
+    variables of the records, their speeds and the sample rate), ``alarm``, ``moderate``,
+    ``severe``, ``order_tracking``, ``harmonics`` ("auto" or a list), ``config`` (a gearbox
+    TOML file).
 
     A record or file that cannot be diagnosed gets a row with ``error``; a baseline that
     cannot be used raises :class:`InputError`. What the CLI warns of (healthy records the

@@ -12,6 +12,7 @@ use pyo3::types::{PyDict, PyList};
 use serde_json::Value;
 
 use epicycle::backend::{select, Backend, BackendChoice, RawRecord, SampleSlice};
+use epicycle::fleet::archive::Layout;
 use epicycle::fleet::baseline::{check_resolution, BaselineMap, Reference, SavedBaseline};
 use epicycle::fleet::record::RecordOutcome;
 use epicycle::fleet::report::{json_row, model_json};
@@ -370,7 +371,7 @@ fn diagnose<'py>(
 /// per file (`isolation`, the reader executable) unless it is None; and what the CLI warns of
 /// on stderr (baseline records skipped, plan warnings, notes on the pairing of baselines).
 #[pyfunction]
-#[pyo3(signature = (paths, *, baseline=None, baseline_map=None, backend="auto", isolation=None, gearbox=None, sample_rate=None, input_rpm=None, chunk_records=0, signal_dataset=None, rpm_dataset=None, alarm=None, moderate=None, severe=None, order_tracking="auto", harmonics=None, config=None))]
+#[pyo3(signature = (paths, *, baseline=None, baseline_map=None, backend="auto", isolation=None, gearbox=None, sample_rate=None, input_rpm=None, chunk_records=0, signal_dataset=None, rpm_dataset=None, mat_variable=None, mat_rpm_variable=None, mat_fs_variable=None, alarm=None, moderate=None, severe=None, order_tracking="auto", harmonics=None, config=None))]
 #[allow(clippy::too_many_arguments)]
 fn diagnose_files<'py>(
     py: Python<'py>,
@@ -385,6 +386,9 @@ fn diagnose_files<'py>(
     chunk_records: usize,
     signal_dataset: Option<String>,
     rpm_dataset: Option<String>,
+    mat_variable: Option<String>,
+    mat_rpm_variable: Option<String>,
+    mat_fs_variable: Option<String>,
     alarm: Option<f64>,
     moderate: Option<f64>,
     severe: Option<f64>,
@@ -394,6 +398,13 @@ fn diagnose_files<'py>(
 ) -> PyResult<(Bound<'py, PyList>, Vec<String>)> {
     if baseline.is_none() && baseline_map.is_none() {
         return Err(input_error("give baseline= or baseline_map="));
+    }
+    // As the CLI's --mat-rpm-variable and --mat-fs-variable, which require --mat-variable.
+    if mat_variable.is_none() && (mat_rpm_variable.is_some() || mat_fs_variable.is_some()) {
+        return Err(input_error(
+            "mat_rpm_variable and mat_fs_variable name variables of a .mat whose records \
+             mat_variable names: give mat_variable= too",
+        ));
     }
     let (file_gearbox, mut config) = load_config(config.as_deref())?;
     apply_thresholds(&mut config, alarm, moderate, severe);
@@ -429,6 +440,9 @@ fn diagnose_files<'py>(
     if let Some(r) = rpm_dataset {
         options.layout.input_rpm = r;
     }
+    options.mat_layout = mat_variable
+        .as_deref()
+        .map(|v| Layout::mat(v, mat_rpm_variable.as_deref(), mat_fs_variable.as_deref()));
     let job = Job {
         baseline: baseline.as_deref(),
         baseline_map,

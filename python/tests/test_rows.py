@@ -183,3 +183,40 @@ def test_the_gpu_backend_decides_as_the_cpu(epicycle, cli):
     cpu = epicycle.diagnose_files(FLEET, baseline=HEALTHY, backend="cpu")
     for g, c in zip(ours, cpu):
         assert (g["location"], g["severity"]) == (c["location"], c["severity"])
+
+
+def _write_mat(h5py, archive, mat):
+    """`archive` as MATLAB v7.3 writes it: records × samples as HDF5 [samples, records],
+    MATLAB_class attributes, and MATLAB's text header in a 512-byte user block."""
+    with h5py.File(archive, "r") as f:
+        signal = f["records/signal"][...].astype(np.float64)
+        fs = float(f["records/signal"].attrs["sample_rate_hz"])
+        rpm = f["records/input_rpm"][...]
+    with h5py.File(mat, "w", userblock_size=512) as m:
+        for name, data in [("vib", signal.T), ("rpm", rpm[None, :]), ("fs", np.array([[fs]]))]:
+            d = m.create_dataset(name, data=data)
+            d.attrs.create("MATLAB_class", np.bytes_("double"))
+    header = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, HDF5 schema 1.00 ."
+    block = header.ljust(116, b" ") + bytes(8) + b"\x00\x02IM"
+    with open(mat, "r+b") as f:
+        f.write(block)
+
+
+def test_mat_files_are_read_by_variable_name(epicycle, cli, h5py, tmp_path):
+    """MATLAB .mat inputs from Python as from the CLI (`--mat-variable` and the rest); the
+    variables of a .mat without `mat_variable` are refused by name."""
+    mat = tmp_path / "fleet.mat"
+    _write_mat(h5py, FLEET, mat)
+    gearbox = epicycle.Gearbox(100, 28, 36, 4)
+    theirs = json_lines(
+        cli("diagnose", FLEET, "--baseline", HEALTHY, "--format", "json", "--backend", "cpu", "-q")
+    )
+    ours = epicycle.diagnose_files(
+        mat, baseline=HEALTHY, backend="cpu", gearbox=gearbox,
+        mat_variable="vib", mat_rpm_variable="rpm", mat_fs_variable="fs",
+    )
+    assert len(ours) == len(theirs)
+    for a, b in zip(ours, theirs):
+        assert a["alr"] == b["alr"] and a["location"] == b["location"], (a, b)
+    with pytest.raises(epicycle.InputError, match="give mat_variable= too"):
+        epicycle.diagnose_files(mat, baseline=HEALTHY, mat_rpm_variable="rpm")
