@@ -57,3 +57,115 @@ fn bench_refuses_an_empty_run() {
         stderr(&out)
     );
 }
+
+/// `--chunk 0` is refused as `diagnose --chunk-records 0` is, not taken as 2.
+#[test]
+fn bench_refuses_an_empty_chunk() {
+    let out = epicycle(&["bench", "--records", "1", "--chunk", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("'0' for '--chunk"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+fn bench_with_backend_env(value: &str, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        .arg("bench")
+        .args(args)
+        .env("WGPU_BACKEND", value)
+        .output()
+        .expect("run epicycle")
+}
+
+/// A `WGPU_BACKEND` that selects no backend is named, with the valid names, under `gpu`;
+/// under `auto` it is a warning and the run goes on on the CPU.
+#[test]
+fn a_wgpu_backend_that_selects_nothing_is_named() {
+    let small = ["--records", "1", "--samples", "65536", "--json"];
+    let out = bench_with_backend_env("vulcan", &[&small[..], &["--backend", "gpu"]].concat());
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("WGPU_BACKEND=\"vulcan\": `vulcan` is not a backend")
+            && err.contains("vulkan (vk)"),
+        "{err}"
+    );
+    // A backend this machine has no adapter on (no Metal off Apple systems).
+    if !cfg!(target_vendor = "apple") {
+        let out = bench_with_backend_env("metal", &[&small[..], &["--backend", "gpu"]].concat());
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("WGPU_BACKEND=\"metal\": wgpu found no adapter on that backend"),
+            "{err}"
+        );
+    }
+    let out = bench_with_backend_env("vulcan", &[&small[..], &["--backend", "auto"]].concat());
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning: GPU unavailable, using the CPU")
+            && err.contains("WGPU_BACKEND=\"vulcan\""),
+        "{err}"
+    );
+    let v: serde_json::Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert!(v["gpu"].is_null(), "{v}");
+    assert!(
+        v["backend"].as_str().is_some_and(|b| b.starts_with("cpu")),
+        "{v}"
+    );
+}
+
+/// Records of a length the device's FFT does not take all run on the CPU: the GPU section
+/// says so and gives no device figure (null), not the CPU's as the device's.
+#[test]
+fn bench_on_the_gpu_says_when_no_record_ran_on_the_device() {
+    let gpu_present = matches!(
+        epicycle::backend::gpu::GpuContext::new(epicycle::backend::gpu::AdapterChoice::Any),
+        Ok(Some(_))
+    );
+    if !gpu_present {
+        missing(
+            "gpu",
+            "no GPU adapter (install mesa-vulkan-drivers for lavapipe)",
+        );
+        return;
+    }
+    let run = |samples: &str| {
+        let out = epicycle(&[
+            "bench",
+            "--records",
+            "2",
+            "--samples",
+            samples,
+            "--backend",
+            "gpu",
+            "--json",
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let v: serde_json::Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+        v["gpu"].clone()
+    };
+    let g = run("49152");
+    assert_eq!(g["device_records"], 0, "{g}");
+    assert_eq!(g["cpu_records"], 2, "{g}");
+    for key in [
+        "fft_passes",
+        "pcie_fraction",
+        "device_s",
+        "bytes_up_per_record",
+    ] {
+        assert!(g[key].is_null(), "{key}: {g}");
+    }
+    let why = g["not_on_device"].as_str().unwrap_or_default();
+    assert!(why.contains("49152 is not a power of two"), "{g}");
+    // The records/s measured is still there, and a power of two runs on the device.
+    assert!(g["records_per_s"].as_f64().is_some_and(|r| r > 0.0), "{g}");
+    let g = run("65536");
+    assert_eq!(g["device_records"], 2, "{g}");
+    assert!(g["not_on_device"].is_null(), "{g}");
+    assert!(g["fft_passes"].as_u64().is_some_and(|p| p > 0), "{g}");
+    assert!(g["pcie_fraction"].as_f64().is_some_and(|f| f > 0.0), "{g}");
+}

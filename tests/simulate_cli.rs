@@ -502,3 +502,51 @@ fn diagnose_names_bad_settings_in_the_gearbox_file() {
         assert!(err.contains(want), "{section}: {err}");
     }
 }
+
+/// `model --gearbox FILE` names the file a bad `[gearbox]` or a misspelt `[simulation]` key
+/// is in, and takes `--harmonics` as `diagnose` does.
+#[test]
+fn model_names_the_settings_file_at_fault() {
+    let dir = tempfile::tempdir().unwrap();
+    let gear = "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n";
+    let angles = dir.path().join("angles3.toml");
+    std::fs::write(&angles, format!("{gear}planet_angles_deg = [0, 90, 180]\n")).unwrap();
+    let sim = dir.path().join("sim.toml");
+    std::fs::write(&sim, format!("{gear}[simulation]\nno_such_key = 1\n")).unwrap();
+    for (file, want) in [
+        (&angles, "[gearbox]: 3 planet angles given for 4 planets"),
+        (&sim, "no_such_key"),
+    ] {
+        let o = epicycle(&[
+            "model",
+            "--gearbox",
+            file.to_str().unwrap(),
+            "--input-rpm",
+            "913",
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains(&format!("{}: ", file.display())) && err.contains(want),
+            "{err}"
+        );
+    }
+    let ok = dir.path().join("ok.toml");
+    std::fs::write(&ok, gear).unwrap();
+    let harmonics = |list: &str| {
+        let o = epicycle(&[
+            "model",
+            "--gearbox",
+            ok.to_str().unwrap(),
+            "--input-rpm",
+            "913",
+            "--harmonics",
+            list,
+            "--format",
+            "csv",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        common::stdout(&o)
+    };
+    assert_eq!(harmonics("2,1,1"), harmonics("1,2"));
+}

@@ -131,22 +131,47 @@ pub struct GpuContext {
 
 impl GpuContext {
     /// The best acceptable adapter and a device on it with the adapter's own limits.
-    /// `Ok(None)` when no adapter is acceptable.
+    /// `Ok(None)` when no adapter is acceptable; an error naming `WGPU_BACKEND` when it is
+    /// set and names no backend, or none with an adapter (the user asked for those).
     pub fn new(choice: AdapterChoice) -> Result<Option<Arc<GpuContext>>> {
+        // Vulkan, Metal or DX12 (WGPU_BACKEND overrides); GL's compute is rarely worth it and
+        // its probing is noisy on headless machines. The instance starts only these: one
+        // with every backend would also load EGL and Mesa's GL drivers. A variable that
+        // names no backend is refused before anything is probed: wgpu would probe nothing
+        // and the error would blame the drivers.
+        let from_env = std::env::var_os(WGPU_BACKEND).map(|v| v.to_string_lossy().into_owned());
+        let backends = match &from_env {
+            Some(value) => backends_named(value).map_err(|reason| Error::Backend {
+                backend: "gpu".into(),
+                reason: format!("no GPU adapter found: {reason}"),
+            })?,
+            None => wgpu::Backends::PRIMARY,
+        };
         // Probing loads every installed driver (Mesa's lavapipe brings LLVM): about 0.1 s,
         // a quarter of a small run, spent for nothing where no GPU device exists.
         if choice == AdapterChoice::Hardware && !hardware_gpu_possible(Path::new("/dev")) {
             return Ok(None);
         }
-        // Vulkan, Metal or DX12 (WGPU_BACKEND overrides); GL's compute is rarely worth it and
-        // its probing is noisy on headless machines. The instance starts only these: one
-        // with every backend would also load EGL and Mesa's GL drivers.
-        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
             backends,
             ..wgpu::InstanceDescriptor::new_without_display_handle()
         });
         let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        if let (Some(value), true) = (&from_env, adapters.is_empty()) {
+            return Err(Error::Backend {
+                backend: "gpu".into(),
+                reason: format!(
+                    "no GPU adapter found: {WGPU_BACKEND}={value:?}: wgpu found no adapter on \
+                     {} (unset {WGPU_BACKEND} to probe Vulkan, Metal and DX12, or use \
+                     --backend cpu)",
+                    if backends.bits().count_ones() == 1 {
+                        "that backend"
+                    } else {
+                        "those backends"
+                    }
+                ),
+            });
+        }
         let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
             wgpu::DeviceType::DiscreteGpu => 0,
             wgpu::DeviceType::IntegratedGpu => 1,
@@ -208,6 +233,42 @@ impl GpuContext {
             .max_storage_buffer_binding_size
             .min(self.limits.max_buffer_size)
     }
+}
+
+/// The variable through which a user picks wgpu's backends.
+pub const WGPU_BACKEND: &str = "WGPU_BACKEND";
+
+/// The backends a `WGPU_BACKEND` value names, as wgpu reads it (a comma list, any case); the
+/// reason, naming the variable and the valid names, when a part names none (wgpu skips such
+/// parts and, with none left, probes nothing).
+pub fn backends_named(value: &str) -> std::result::Result<wgpu::Backends, String> {
+    const VALID: &str = "vulkan (vk), metal (mtl), dx12 (d3d12), gl (gles, opengl), webgpu, noop";
+    let mut backends = wgpu::Backends::empty();
+    for part in value.split(',') {
+        let name = part.trim();
+        let one = match name.to_lowercase().as_str() {
+            "vulkan" | "vk" => wgpu::Backends::VULKAN,
+            "dx12" | "d3d12" => wgpu::Backends::DX12,
+            "metal" | "mtl" => wgpu::Backends::METAL,
+            "opengl" | "gles" | "gl" => wgpu::Backends::GL,
+            "webgpu" => wgpu::Backends::BROWSER_WEBGPU,
+            "noop" => wgpu::Backends::NOOP,
+            "" => {
+                return Err(format!(
+                    "{WGPU_BACKEND}={value:?} names no backend; set it to one or more of \
+                     {VALID}, comma-separated, or unset it"
+                ))
+            }
+            _ => {
+                return Err(format!(
+                    "{WGPU_BACKEND}={value:?}: `{name}` is not a backend wgpu knows; valid \
+                     names: {VALID}"
+                ))
+            }
+        };
+        backends |= one;
+    }
+    Ok(backends)
 }
 
 fn backend_error(info: &wgpu::AdapterInfo, reason: String) -> Error {
@@ -802,6 +863,23 @@ mod tests {
         std::fs::write(p.join("dxg"), b"").unwrap();
         assert!(hardware_gpu_possible(p));
         assert!(hardware_gpu_possible(&p.join("missing")));
+    }
+
+    /// `WGPU_BACKEND` is read as wgpu reads it, except that a name it does not know is an
+    /// error naming the variable and the valid names, not a backend set with nothing in it.
+    #[test]
+    fn wgpu_backend_names_are_checked() {
+        assert_eq!(backends_named("vulkan"), Ok(wgpu::Backends::VULKAN));
+        assert_eq!(
+            backends_named(" GL, vk "),
+            Ok(wgpu::Backends::GL | wgpu::Backends::VULKAN)
+        );
+        for bad in ["vulcan", "vulkan,metl", ""] {
+            let e = backends_named(bad).unwrap_err();
+            assert!(e.starts_with("WGPU_BACKEND=\""), "{e}");
+            assert!(e.contains("vulkan (vk), metal (mtl)"), "{e}");
+        }
+        assert!(backends_named("vulcan").unwrap_err().contains("`vulcan`"));
     }
 
     /// A Rust struct's size and the offsets of its named (non-padding) fields.

@@ -45,7 +45,8 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 20_000.0)]
     pub sample_rate: f64,
     /// Records generated and processed at a time.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     pub chunk: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
@@ -474,12 +475,31 @@ fn open_gpu(kind: BackendKind) -> Result<Option<GpuBackend>> {
         BackendKind::Gpu => AdapterChoice::Any,
         BackendKind::Auto => AdapterChoice::Hardware,
     };
-    match GpuContext::new(choice)? {
-        Some(ctx) => Ok(Some(GpuBackend::new(ctx)?)),
-        None if kind == BackendKind::Gpu => {
+    match GpuContext::new(choice) {
+        Ok(Some(ctx)) => Ok(Some(GpuBackend::new(ctx)?)),
+        Ok(None) if kind == BackendKind::Gpu => {
             anyhow::bail!("no GPU adapter found (use --backend cpu)")
         }
-        None => Ok(None),
+        Ok(None) => Ok(None),
+        // `auto` runs on the CPU where the GPU cannot serve, as `diagnose` does, but says why
+        // (a `WGPU_BACKEND` that selects nothing, a device that does not open).
+        Err(e) if kind == BackendKind::Auto => {
+            eprintln!("epicycle: warning: GPU unavailable, using the CPU: {e}");
+            Ok(None)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Why the GPU backend ran none of the bench's records on the device.
+fn why_not_on_device(samples: usize) -> String {
+    if !samples.is_power_of_two() {
+        format!(
+            "the record length {samples} is not a power of two: the device's FFT takes \
+             powers of two only, so the GPU backend ran every record on the CPU"
+        )
+    } else {
+        "the GPU backend handed every record to the CPU".into()
     }
 }
 
@@ -558,18 +578,29 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
     let n = args.records as f64;
     let records_per_s = n / g.end_to_end;
     let bytes_per_record = (args.samples * args.dtype.size()) as f64;
+    // What the device did: nothing to report where it took no record (null, not zeros or
+    // the CPU's rate under the device's name).
+    let on_device = t.device_records > 0;
+    let device = |v: serde_json::Value| {
+        if on_device {
+            v
+        } else {
+            serde_json::Value::Null
+        }
+    };
     serde_json::json!({
         // Stages name where they ran only if the device took any record.
-        "device_stages": if t.device_records > 0 { &DEVICE_STAGES[..] } else { &[][..] },
+        "device_stages": if on_device { &DEVICE_STAGES[..] } else { &[][..] },
         "host_stages": HOST_STAGES,
-        "fft_passes": fft_passes(args.samples),
+        "not_on_device": (!on_device).then(|| why_not_on_device(args.samples)),
+        "fft_passes": device(fft_passes(args.samples).into()),
         "stage_timing": "a second, timed run: wall time of each stage's submit to its completion (no timestamp queries); end_to_end_s is the double-buffered run",
-        "device_s": {
+        "device_s": device(serde_json::json!({
             "upload": s(t.upload), "fft": s(t.fft), "spectrum": s(t.spectrum),
             "floors": s(t.floors), "smear_test+speed": s(t.speed),
             "band_search": s(t.band_search), "alr": s(t.alr),
             "envelope": s(t.envelope), "readback": s(t.readback),
-        },
+        })),
         "host_s": {
             "bands": s(t.host_bands),
             "cpu_records": s(t.cpu_records_time),
@@ -581,8 +612,8 @@ fn gpu_report(args: &BenchArgs, g: &GpuStages) -> serde_json::Value {
         "h2d_bytes_per_s": g.bandwidth, "bytes_per_record": bytes_per_record,
         "dtype": format!("{:?}", args.dtype).to_lowercase(),
         // Measured: what the timed run sent up per device record (samples, means, uniforms).
-        "bytes_up_per_record": t.bytes_up as f64 / t.device_records.max(1) as f64,
-        "pcie_fraction": records_per_s * bytes_per_record / g.bandwidth,
+        "bytes_up_per_record": device((t.bytes_up as f64 / t.device_records.max(1) as f64).into()),
+        "pcie_fraction": device((records_per_s * bytes_per_record / g.bandwidth).into()),
     })
 }
 
@@ -734,14 +765,28 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
         );
     }
     if let Some(g) = &gpu {
-        println!(
-            "  gpu measure_records (raw samples in, measures out): {:.1} records/s; \
-             host→device {:.2} GB/s measured, {:.1} % of that bound; stages (wall per submit): {}",
-            g["records_per_s"].as_f64().unwrap_or(0.0),
-            g["h2d_bytes_per_s"].as_f64().unwrap_or(0.0) / 1e9,
-            100.0 * g["pcie_fraction"].as_f64().unwrap_or(0.0),
-            g["device_s"]
+        let (on, off) = (
+            g["device_records"].as_u64().unwrap_or(0),
+            g["cpu_records"].as_u64().unwrap_or(0),
         );
+        match g["not_on_device"].as_str() {
+            None => println!(
+                "  gpu measure_records (raw samples in, measures out): {:.1} records/s, {on} \
+                 of {} records on the device; host→device {:.2} GB/s measured, {:.1} % of \
+                 that bound; stages (wall per submit): {}",
+                g["records_per_s"].as_f64().unwrap_or(0.0),
+                on + off,
+                g["h2d_bytes_per_s"].as_f64().unwrap_or(0.0) / 1e9,
+                100.0 * g["pcie_fraction"].as_f64().unwrap_or(0.0),
+                g["device_s"]
+            ),
+            Some(why) => println!(
+                "  gpu measure_records: 0 of {} records ran on the device ({why}); \
+                 {:.1} records/s, all on the CPU",
+                on + off,
+                g["records_per_s"].as_f64().unwrap_or(0.0),
+            ),
+        }
     }
     println!(
         "  order tracking, one thread, ±3 % drift: ridge {:.2} ms, full {:.2} ms per record \

@@ -23,10 +23,18 @@ pub struct ModelArgs {
 
 pub fn run(args: ModelArgs) -> Result<Outcome> {
     let (spec, mut config) = args.gearbox.resolve()?;
+    // The file's `[simulation]` section too: a misspelt key there is refused here as by
+    // `simulate`, not only when the file is first simulated from.
+    if let Some(path) = &args.gearbox.gearbox {
+        epicycle::simulate::parameters::load_simulation_file(path)?;
+    }
     let spec = spec.ok_or_else(|| {
         anyhow!("no gear set: give --ring, --sun, --planet and --planets, or --gearbox FILE.toml")
     })?;
-    if let Some(h) = args.harmonics {
+    if let Some(mut h) = args.harmonics {
+        // As `diagnose --harmonics` takes them: ascending, each once.
+        h.sort_unstable();
+        h.dedup();
         config.model.mesh_harmonics = h;
     }
     let gearbox = Gearbox::new(spec)?;

@@ -129,12 +129,8 @@ impl Progress {
             b.inc(1);
         }
         if let Some(l) = &mut self.log {
-            if self.count.done == 1 {
-                l.start = Instant::now();
-            }
-            if l.last.elapsed() >= l.every {
-                l.last = Instant::now();
-                eprintln!("{}", l.line(&self.count));
+            if let Some(line) = l.row(&self.count) {
+                eprintln!("{line}");
             }
         }
     }
@@ -155,20 +151,38 @@ impl Progress {
 }
 
 impl Log {
+    /// A row went out (`c.done` counts it): the line to print, when one is due. The clock
+    /// and the interval both start at the first row, so the time spent before it (device
+    /// start-up, the baseline) neither counts in the rate nor brings a line with a rate of
+    /// one row over no time.
+    fn row(&mut self, c: &Count) -> Option<String> {
+        if c.done == 1 {
+            self.start = Instant::now();
+            self.last = self.start;
+        }
+        if self.last.elapsed() < self.every {
+            return None;
+        }
+        self.last = Instant::now();
+        Some(self.line(c))
+    }
+
     fn line(&self, c: &Count) -> String {
-        let secs = self.start.elapsed().as_secs_f64().max(1e-9);
-        let rate = c.done as f64 / secs;
+        let secs = self.start.elapsed().as_secs_f64();
+        // Rows after the first, over the time since it: the first row ends the start-up.
+        let timed = c.done.saturating_sub(1);
+        let rate = (timed > 0 && secs > 0.0).then(|| timed as f64 / secs);
         let pos = c.before + c.done;
         let total = c.estimate();
         let left = total.saturating_sub(pos);
-        let eta = if rate > 0.0 {
-            format!("{:.0} s", left as f64 / rate)
-        } else {
-            "?".into()
+        let eta = match rate {
+            Some(r) => format!("{:.0} s", left as f64 / r),
+            None => "?".into(),
         };
+        let rate = rate.map_or("?".into(), |r| format!("{r:.1}"));
         format!(
             "epicycle: progress: {pos}/{}{total} records ({:.0} %), {}/{} files opened, \
-             {rate:.1} records/s, ETA {eta}",
+             {rate} records/s, ETA {eta}",
             if c.exact() { "" } else { "~" },
             100.0 * pos as f64 / total.max(1) as f64,
             c.files_seen,
@@ -248,6 +262,41 @@ fn thousands(n: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A first row after a slow start (device, baseline) brings no line, and no line rates
+    /// one row over the nanoseconds since it.
+    #[test]
+    fn the_rate_counts_from_the_first_row() {
+        let long_ago = Instant::now() - Duration::from_secs(5);
+        let mut log = Log {
+            every: Duration::from_millis(200),
+            start: long_ago,
+            last: long_ago,
+        };
+        let mut c = Count {
+            files: 1,
+            files_seen: 1,
+            records_seen: 11,
+            done: 1,
+            ..Count::default()
+        };
+        assert_eq!(log.row(&c), None, "a line at the first row");
+        // Due at once: the line has no rate yet.
+        log.every = Duration::ZERO;
+        let line = log.row(&c).unwrap();
+        assert!(line.contains("? records/s, ETA ?"), "{line}");
+        // Ten rows over about a second since the first.
+        log.start = Instant::now() - Duration::from_secs(1);
+        c.done = 11;
+        let line = log.row(&c).unwrap();
+        let rate: f64 = line
+            .split(", ")
+            .find_map(|p| p.strip_suffix(" records/s"))
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!((9.0..=10.5).contains(&rate), "{line}");
+    }
 
     #[test]
     fn counts_are_written_with_thousands_separators() {

@@ -49,7 +49,21 @@ impl ConfigFile {
         // Each part straight from the text, not through `flatten`, which buffers the values
         // and loses their spans: errors then point at line 1 without naming the key.
         let gearbox: GearboxOnly = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
-        let diagnosis: DiagnosisConfig = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        let mut diagnosis: DiagnosisConfig =
+            toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        // As `--harmonics` takes them: ascending, each once. A repeated harmonic would count
+        // its lines twice in every mean over the comb.
+        let harmonics = &mut diagnosis.model.mesh_harmonics;
+        harmonics.sort_unstable();
+        harmonics.dedup();
+        // The geometry is checked here, where the file is known: later the error would be
+        // reported against whatever file the plan is built for (a baseline, the records).
+        if let Some(spec) = &gearbox.gearbox {
+            crate::method::geometry::Gearbox::new(spec.clone()).map_err(|e| match e {
+                Error::Geometry { reason } => format!("[gearbox]: {reason}"),
+                e => format!("[gearbox]: {e}"),
+            })?;
+        }
         let mut file = ConfigFile {
             gearbox: gearbox.gearbox,
             diagnosis,
@@ -57,6 +71,19 @@ impl ConfigFile {
         file.diagnosis.validate().map_err(|e| e.to_string())?;
         // A misspelt key would otherwise be ignored without a word and its default used.
         let given: toml::Table = text.parse().map_err(|e| format!("invalid TOML: {e}"))?;
+        // Set by the program (an `alarm` key below, `--alarm`), not settings of their own.
+        for internal in INTERNAL_KEYS {
+            if let Some(toml::Value::Table(section)) = given.get(internal[0]) {
+                if section.contains_key(internal[1]) {
+                    return Err(format!(
+                        "unknown setting `{}.{}` (misspelt, or not for this version?); an \
+                         `alarm` key in `[thresholds]` or `[envelope.thresholds]` fixes that \
+                         alarm",
+                        internal[0], internal[1]
+                    ));
+                }
+            }
+        }
         // An alarm level written in the file is meant: it is not learnt from the baseline.
         let has = |path: &[&str]| {
             let mut t = &given;
@@ -132,6 +159,9 @@ fn key_path(raw: &str) -> String {
         .collect::<Vec<_>>()
         .join(".")
 }
+
+/// Fields of the configuration that the program sets and the file may not.
+const INTERNAL_KEYS: &[[&str; 2]] = &[["alarms", "fixed_alr"], ["alarms", "fixed_envelope"]];
 
 /// Sections read by other parts of the program from the same file.
 const OTHER_SECTIONS: &[&str] = &["simulation"];
@@ -244,7 +274,12 @@ mod tests {
             "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n";
         for (section, key, line) in [
             ("[alarms]\nmin_records = -1\n", "`alarms.min_records`", 7),
-            ("[model.window]\nfloor = 1.0\n", "`model.window`", 6),
+            // A window's fields default, so a bad name is the error here, not a missing key.
+            (
+                "[model.window]\nshape = \"hanning\"\n",
+                "`model.window.shape`",
+                7,
+            ),
             ("[thresholds]\nring = 5\n", "`thresholds.ring`", 7),
         ] {
             let e = ConfigFile::parse(&format!("{gearbox}{section}")).unwrap_err();
@@ -274,6 +309,171 @@ mod tests {
         }
         ConfigFile::parse("[envelope]\nmax_k = 1000\n").unwrap();
         ConfigFile::parse("[comb]\nmin_half_width_bins = 1000\n").unwrap();
+    }
+
+    /// As `--harmonics 1,1,2` and `2,1`: ascending, each once (a repeat counted its lines
+    /// twice and moved verdicts).
+    #[test]
+    fn mesh_harmonics_are_sorted_and_each_taken_once() {
+        let f = ConfigFile::parse(
+            "[harmonics]\nchoose = \"fixed\"\n[model]\nmesh_harmonics = [2, 1, 1, 2]\n",
+        )
+        .unwrap();
+        assert_eq!(f.diagnosis.model.mesh_harmonics, vec![1, 2]);
+        let f = ConfigFile::parse("[model]\nmesh_harmonics = [3, 1]\n").unwrap();
+        assert_eq!(f.diagnosis.model.mesh_harmonics, vec![1, 3]);
+    }
+
+    /// Values that used to be taken and changed the run (or did nothing) are refused with
+    /// the key and the rule.
+    #[test]
+    fn settings_without_a_meaning_are_refused_with_their_key() {
+        for (text, key, why) in [
+            (
+                "[thresholds]\nmin_lines = 0\n",
+                "thresholds.min_lines",
+                "1..=1000",
+            ),
+            (
+                "[thresholds]\nmin_lines = 100000\n",
+                "thresholds.min_lines",
+                "1..=1000",
+            ),
+            (
+                "[envelope.thresholds]\nmin_lines = 0\n",
+                "envelope.thresholds.min_lines",
+                "1..=1000",
+            ),
+            (
+                "[model]\nfault_amplitude = -1.0\n",
+                "fault_amplitude",
+                "negative",
+            ),
+            (
+                "[harmonics]\nrecords = 0\n",
+                "harmonics.records",
+                "no baseline record",
+            ),
+            (
+                "[harmonics]\nmax_harmonic = 0\n",
+                "harmonics.max_harmonic",
+                "no harmonic",
+            ),
+            (
+                "[comb]\nresolution_bins = 0\n",
+                "comb.resolution_bins",
+                "under 1",
+            ),
+            (
+                "[comb]\nresolution_bins = 0.5\n",
+                "comb.resolution_bins",
+                "under 1",
+            ),
+            (
+                "[alarms]\nfixed_alr = true\n",
+                "alarms.fixed_alr",
+                "unknown setting",
+            ),
+            (
+                "[alarms]\nfixed_envelope = false\n",
+                "alarms.fixed_envelope",
+                "unknown setting",
+            ),
+        ] {
+            let e = ConfigFile::parse(text).unwrap_err();
+            assert!(e.contains(key) && e.contains(why), "{text}: {e}");
+        }
+        // Their neighbours stay valid.
+        for text in [
+            "[thresholds]\nmin_lines = 1\n",
+            "[thresholds]\nmin_lines = 1000\n",
+            "[model]\nfault_amplitude = 0.0\nfault_phase = 0.5\n",
+            "[harmonics]\nrecords = 1\nmax_harmonic = 1\n",
+            "[comb]\nresolution_bins = 1\n",
+        ] {
+            ConfigFile::parse(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+        }
+    }
+
+    /// A bad `[gearbox]` is refused with the file's section, and [`ConfigFile::load`] names
+    /// the file: later the plan would blame the baseline it was built for.
+    #[test]
+    fn a_bad_gearbox_is_refused_naming_the_file() {
+        let text = "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n\
+                    planet_angles_deg = [0, 90, 180]\n";
+        let e = ConfigFile::parse(text).unwrap_err();
+        assert_eq!(e, "[gearbox]: 3 planet angles given for 4 planets");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("angles3.toml");
+        std::fs::write(&path, text).unwrap();
+        let e = ConfigFile::load(&path).unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!("{}: [gearbox]: 3 planet angles", path.display())),
+            "{e}"
+        );
+        let e = ConfigFile::parse(
+            "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 8\n",
+        )
+        .unwrap_err();
+        assert!(
+            e.starts_with("[gearbox]: planets of 36 teeth collide"),
+            "{e}"
+        );
+    }
+
+    /// `[model.window]` takes a shape by name, and every field defaults.
+    #[test]
+    fn window_shapes_are_names_and_fields_default() {
+        use crate::method::model::{Window, WindowShape, DEFAULT_TUKEY_TAPER};
+        let window = |text: &str| {
+            ConfigFile::parse(&format!("[model.window]\n{text}\n"))
+                .map(|f| f.diagnosis.model.window)
+        };
+        assert_eq!(window("shape = \"hann\"").unwrap(), Window::default());
+        assert_eq!(
+            window("shape = \"tukey\"").unwrap().shape,
+            WindowShape::Tukey {
+                taper: DEFAULT_TUKEY_TAPER
+            }
+        );
+        // The table form, as saved baselines write it, still reads.
+        assert_eq!(
+            window("shape = { shape = \"tukey\", taper = 0.2 }\nwidth_deg = 100.0").unwrap(),
+            Window {
+                shape: WindowShape::Tukey { taper: 0.2 },
+                width_deg: 100.0,
+                floor: 0.0
+            }
+        );
+        assert_eq!(
+            window("shape = { shape = \"hann\" }").unwrap(),
+            Window::default()
+        );
+        let w = window("width_deg = 120.0").unwrap();
+        assert_eq!((w.shape, w.width_deg), (WindowShape::Hann, 120.0));
+        // What a saved baseline holds reads back as it was.
+        let tukey = Window {
+            shape: WindowShape::Tukey { taper: 0.3 },
+            ..Window::default()
+        };
+        let json = serde_json::to_string(&tukey).unwrap();
+        assert_eq!(serde_json::from_str::<Window>(&json).unwrap(), tukey);
+        for (text, want) in [
+            ("shape = \"hanning\"", "`hann` or `tukey`"),
+            ("shape = { shape = \"cosine\" }", "`hann` or `tukey`"),
+            ("shape = { taper = 0.5 }", "missing field `shape`"),
+            (
+                "shape = { shape = \"hann\", taper = 0.5 }",
+                "takes no taper",
+            ),
+            ("shape = 3", "`hann` or `tukey`"),
+        ] {
+            let e = window(text).unwrap_err();
+            assert!(
+                e.contains("`model.window.shape`") && e.contains(want),
+                "{text}: {e}"
+            );
+        }
     }
 
     #[test]

@@ -78,6 +78,9 @@ pub struct Gearbox {
 
 /// The most teeth a gear may have ([`Gearbox::new`]).
 pub const MAX_TEETH: u32 = 10_000;
+/// Fewer teeth than this on the sun or a planet is warned about ([`Gearbox::new`]): no real
+/// gear has so few, so the count is likely a typing or unit error.
+pub const FEW_TEETH: u32 = 6;
 /// The most planets a gear set may have.
 pub const MAX_PLANETS: u32 = 100;
 
@@ -119,6 +122,24 @@ impl Gearbox {
             )));
         }
         let mut warnings = Vec::new();
+        let small: Vec<String> = [("sun", ns), ("planet", np)]
+            .iter()
+            .filter(|(_, n)| *n < FEW_TEETH)
+            .map(|(name, n)| {
+                format!(
+                    "a {name} of {n} {}",
+                    if *n == 1 { "tooth" } else { "teeth" }
+                )
+            })
+            .collect();
+        if !small.is_empty() {
+            warnings.push(format!(
+                "{}: a gear set with fewer than {FEW_TEETH} teeth on a gear is hardly made \
+                 (involute teeth undercut below about 17 without profile shift); check the \
+                 tooth counts for a typing error",
+                small.join(" and ")
+            ));
+        }
         if na != ns + 2 * np {
             warnings.push(format!(
                 "Na = {na} differs from Ns + 2·Np = {}: assuming profile-shifted gears",
@@ -297,6 +318,32 @@ impl Kinematics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A gear of a handful of teeth is no real gear: said, as a warning (the set is still
+    /// consistent), naming each such gear.
+    #[test]
+    fn a_gear_of_few_teeth_is_warned_about() {
+        let tiny = Gearbox::new(GearboxSpec::new(3, 1, 1, 1)).unwrap();
+        let w = tiny.warnings().join("\n");
+        assert!(
+            w.contains("a sun of 1 tooth and a planet of 1 tooth") && w.contains("typing error"),
+            "{w}"
+        );
+        let w = Gearbox::new(GearboxSpec::new(24, 4, 10, 2))
+            .unwrap()
+            .warnings()
+            .join("\n");
+        assert!(
+            w.contains("a sun of 4 teeth") && !w.contains("planet of"),
+            "{w}"
+        );
+        for spec in [
+            GearboxSpec::paper_simulation(),
+            GearboxSpec::new(30, 12, 9, 3),
+        ] {
+            assert!(Gearbox::new(spec).unwrap().warnings().is_empty());
+        }
+    }
 
     fn paper() -> Gearbox {
         Gearbox::new(GearboxSpec::paper_simulation()).unwrap()

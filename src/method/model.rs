@@ -22,19 +22,80 @@ use std::sync::Mutex;
 use crate::error::{Error, Result};
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
 
-/// Shape of the transfer-path window, a bump centred on the sensor.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// Shape of the transfer-path window, a bump centred on the sensor. Written as a name
+/// (`shape = "hann"`, `shape = "tukey"`) or as a table (`shape = { shape = "tukey", taper =
+/// 0.2 }`, the form saved baselines store).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "lowercase", tag = "shape")]
 pub enum WindowShape {
     Hann,
-    /// Flat top with cosine tapers; `taper` is the tapered fraction of the width (0..=1).
+    /// Flat top with cosine tapers; `taper` is the tapered fraction of the width (0..=1),
+    /// default [`DEFAULT_TUKEY_TAPER`].
     Tukey {
         taper: f64,
     },
 }
 
-/// The transfer-path window `w(φ)` over one carrier revolution.
+/// The taper of a `tukey` window given without one.
+pub const DEFAULT_TUKEY_TAPER: f64 = 0.5;
+
+/// The window shapes, as a message names them.
+const WINDOW_SHAPES: &str = "`hann` or `tukey` (shape = \"hann\", or shape = { shape = \"tukey\", \
+                             taper = 0.5 })";
+
+impl WindowShape {
+    fn named(name: &str, taper: Option<f64>) -> std::result::Result<Self, String> {
+        match (name, taper) {
+            ("hann", None) => Ok(WindowShape::Hann),
+            ("hann", Some(_)) => Err("a `hann` window takes no taper".into()),
+            ("tukey", taper) => Ok(WindowShape::Tukey {
+                taper: taper.unwrap_or(DEFAULT_TUKEY_TAPER),
+            }),
+            (other, _) => Err(format!(
+                "unknown window shape `{other}`: expected {WINDOW_SHAPES}"
+            )),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for WindowShape {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::{self, MapAccess, Visitor};
+        struct Shape;
+        impl<'de> Visitor<'de> for Shape {
+            type Value = WindowShape;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "a window shape, {WINDOW_SHAPES}")
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> std::result::Result<WindowShape, E> {
+                WindowShape::named(v, None).map_err(E::custom)
+            }
+            fn visit_map<A: MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<WindowShape, A::Error> {
+                let (mut name, mut taper): (Option<String>, Option<f64>) = (None, None);
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "shape" => name = Some(map.next_value()?),
+                        "taper" => taper = Some(map.next_value()?),
+                        other => return Err(de::Error::unknown_field(other, &["shape", "taper"])),
+                    }
+                }
+                let name = name.ok_or_else(|| {
+                    de::Error::custom(format!("missing field `shape`: expected {WINDOW_SHAPES}"))
+                })?;
+                WindowShape::named(&name, taper).map_err(de::Error::custom)
+            }
+        }
+        d.deserialize_any(Shape)
+    }
+}
+
+/// The transfer-path window `w(φ)` over one carrier revolution. A field left out takes the
+/// default's value (a 90° Hann bump, floor 0).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Window {
     pub shape: WindowShape,
     /// Full width of the bump in degrees of carrier angle (at most 360).
@@ -233,6 +294,17 @@ impl ModelConfig {
             if !v.is_finite() {
                 return Err(Error::parameter(name, "must be finite"));
             }
+        }
+        // A depth (eq 5's A_jl ≥ 0): a negative one flips the sign of every modulation
+        // harmonic, which is no shift of the fault in time, and changes the templates' pattern.
+        if self.fault_amplitude < 0.0 {
+            return Err(Error::parameter(
+                "fault_amplitude",
+                format!(
+                    "{:?} is negative: the amplitude modulation depth A of eq 5 is ≥ 0",
+                    self.fault_amplitude
+                ),
+            ));
         }
         // Lines go as products of these; far larger ratios overflow in the line powers.
         for (name, v) in [

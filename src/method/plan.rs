@@ -198,6 +198,22 @@ pub fn choose_harmonics(
         })
         .take_while(|&(_, _, hi)| hi * carrier_hz * (1.0 + tol) < nyquist)
         .collect();
+    // Said as it is: no list of harmonics would help, the sample rate is too low.
+    if harmonics_below_nyquist.is_empty() {
+        let hi = na + span + 2.0 + tol * (na + span);
+        let top_hz = hi * carrier_hz * (1.0 + tol);
+        return Err(Error::parameter(
+            "harmonics",
+            format!(
+                "sample rate {} Hz too low for the mesh fundamental: its sidebands reach {} \
+                 Hz, above the Nyquist frequency {} Hz (use at least {} Hz)",
+                compact(sample_rate_hz, None),
+                compact(top_hz, Some(1)),
+                compact(nyquist, Some(1)),
+                compact((2.0 * top_hz).floor() + 1.0, Some(0))
+            ),
+        ));
+    }
     let looked: Vec<(u32, Vec<PeakAndFloor>)> = harmonics_below_nyquist
         .par_iter()
         .map(|&(j, centre, hi)| {
@@ -310,14 +326,16 @@ pub fn choose_harmonics(
         .collect();
     harmonics.sort_unstable();
     if harmonics.is_empty() {
-        let best = seen.iter().max_by(|a, b| a.2.total_cmp(&b.2)).map_or(
-            "no harmonic fits below the Nyquist frequency".to_string(),
-            |s| {
-                format!(
-                    "the most prominent, harmonic {}, stands {:.1} dB above its floor",
-                    s.0, s.2
-                )
-            },
+        let Some(best) = seen.iter().max_by(|a, b| a.2.total_cmp(&b.2)) else {
+            return Err(Error::parameter(
+                "harmonics",
+                "no mesh harmonic could be measured in the baseline: its records resolve too \
+                 few bins around each",
+            ));
+        };
+        let best = format!(
+            "the most prominent, harmonic {}, stands {:.1} dB above its floor",
+            best.0, best.2
         );
         return Err(Error::parameter(
             "harmonics",
@@ -437,6 +455,11 @@ impl Default for TrackingConfig {
     }
 }
 
+/// The largest `[thresholds] min_lines` (and the envelope's): more lines than a comb holds
+/// at any ordinary setting (the paper box's planet comb, the largest, holds 330 at three
+/// harmonics).
+pub const MAX_MIN_LINES: usize = 1000;
+
 /// How far the given speed may be off, and how fine the records must resolve the carrier.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -485,6 +508,50 @@ impl DiagnosisConfig {
                 format!("at most {}", crate::method::model::MAX_HARMONIC),
             ));
         }
+        if self.harmonics.max_harmonic == 0 {
+            return Err(Error::parameter(
+                "harmonics.max_harmonic",
+                "0 looks at no harmonic: the choice needs at least the fundamental (1)",
+            ));
+        }
+        if self.harmonics.records == 0 {
+            return Err(Error::parameter(
+                "harmonics.records",
+                "0 looks at no baseline record: the harmonics are chosen from at least one",
+            ));
+        }
+        if !(1..=MAX_MIN_LINES).contains(&self.thresholds.min_lines) {
+            return Err(Error::parameter(
+                "thresholds.min_lines",
+                format!(
+                    "{} is not in 1..={MAX_MIN_LINES}: a hypothesis is located on at least one \
+                     comb line, and a minimum above its comb's size (a few hundred lines on \
+                     the paper's box) leaves its ALR never assessed",
+                    self.thresholds.min_lines
+                ),
+            ));
+        }
+        if !(1..=MAX_MIN_LINES).contains(&self.envelope.thresholds.min_lines) {
+            return Err(Error::parameter(
+                "envelope.thresholds.min_lines",
+                format!(
+                    "{} is not in 1..={MAX_MIN_LINES}: a score rests on at least one order",
+                    self.envelope.thresholds.min_lines
+                ),
+            ));
+        }
+        // `comb` allows 0; less than a bin apart, two lines fall in one band, and its power
+        // would count for both hypotheses.
+        if self.comb.resolution_bins < 1.0 {
+            return Err(Error::parameter(
+                "comb.resolution_bins",
+                format!(
+                    "{} is under 1: lines of different hypotheses less than a bin apart share \
+                     one band and cannot be told apart",
+                    self.comb.resolution_bins
+                ),
+            ));
+        }
         if !(self.speed.min_bins_per_order >= 2.0 && self.speed.min_bins_per_order.is_finite()) {
             return Err(Error::parameter(
                 "speed.min_bins_per_order",
@@ -492,6 +559,19 @@ impl DiagnosisConfig {
             ));
         }
         Ok(())
+    }
+}
+
+/// `v` as a message shows it: with `decimals` places (Display's shortest form for None),
+/// or in scientific notation where that would take hundreds of digits or show only zeros
+/// (|v| ≥ 1e9 or under 1e-4). A sample rate of 1e300 Hz reads `1e300`, not 301 digits.
+pub fn compact(v: f64, decimals: Option<usize>) -> String {
+    let extreme = v.is_finite() && v != 0.0 && !(1e-4..1e9).contains(&v.abs());
+    match (extreme, decimals) {
+        (true, None) => format!("{v:e}"),
+        (true, Some(_)) => format!("{v:.3e}"),
+        (false, None) => format!("{v}"),
+        (false, Some(d)) => format!("{v:.d$}"),
     }
 }
 
@@ -570,7 +650,10 @@ impl Plan {
         if !(resolution_hz > 0.0 && resolution_hz.is_finite()) {
             return Err(Error::parameter(
                 "resolution_hz",
-                format!("{resolution_hz} is not a positive bin spacing"),
+                format!(
+                    "{} is not a positive bin spacing",
+                    compact(resolution_hz, None)
+                ),
             ));
         }
         let needed = fc / config.speed.min_bins_per_order;
@@ -578,8 +661,11 @@ impl Plan {
             return Err(Error::parameter(
                 "record length",
                 format!(
-                    "records resolve {resolution_hz:.4} Hz, too coarse for carrier sidebands \
-                     (fc = {fc:.3} Hz needs ≤ {needed:.4} Hz, {} bins per carrier order)",
+                    "records resolve {} Hz, too coarse for carrier sidebands (fc = {} Hz \
+                     needs ≤ {} Hz, {} bins per carrier order)",
+                    compact(resolution_hz, Some(4)),
+                    compact(fc, Some(3)),
+                    compact(needed, Some(4)),
                     config.speed.min_bins_per_order
                 ),
             ));
@@ -871,8 +957,13 @@ impl Plan {
             let needed_n = (sample_rate_hz / needed_df).ceil();
             return Err(format!(
                 "record too short to resolve the carrier sidebands: {n_samples} samples at \
-                 {sample_rate_hz} Hz resolve {df:.4} Hz, the plan needs ≤ {needed_df:.4} Hz \
-                 (fc = {carrier_hz:.3} Hz), i.e. at least {needed_n} samples"
+                 {} Hz resolve {} Hz, the plan needs ≤ {} Hz (fc = {} Hz), i.e. at least {} \
+                 samples",
+                compact(sample_rate_hz, None),
+                compact(df, Some(4)),
+                compact(needed_df, Some(4)),
+                compact(carrier_hz, Some(3)),
+                compact(needed_n, None)
             ));
         }
         self.check_sample_rate(sample_rate_hz, carrier_hz)
@@ -897,11 +988,12 @@ impl Plan {
                 .copied()
                 .unwrap_or(1);
             return Err(format!(
-                "sample rate {sample_rate_hz} Hz too low for mesh harmonic {j}: its sidebands \
-                 reach {top_hz:.1} Hz, above the Nyquist frequency {:.1} Hz (use at least \
-                 {:.0} Hz)",
-                sample_rate_hz / 2.0,
-                (2.0 * top_hz).floor() + 1.0
+                "sample rate {} Hz too low for mesh harmonic {j}: its sidebands reach {} Hz, \
+                 above the Nyquist frequency {} Hz (use at least {} Hz)",
+                compact(sample_rate_hz, None),
+                compact(top_hz, Some(1)),
+                compact(sample_rate_hz / 2.0, Some(1)),
+                compact((2.0 * top_hz).floor() + 1.0, Some(0))
             ));
         }
         Ok(())
@@ -1088,6 +1180,17 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("harmonic 5"), "{err}");
+        // A sample rate too low for the fundamental: said so, with the rate needed, not as
+        // a prominence with a list of harmonics that would fail as well.
+        let err = choose_harmonics(&g, &config, &spectra, 15.0, 2_000.0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("sample rate 2000 Hz too low for the mesh fundamental")
+                && err.contains("use at least")
+                && !err.contains("--harmonics"),
+            "{err}"
+        );
         // Constant records: said so, not as a harmonic at −∞ dB.
         let silent: Vec<_> = spectra
             .iter()
@@ -1290,6 +1393,26 @@ mod tests {
         let fine = paper_plan(0.01).unwrap();
         let coarse = paper_plan(1.0).unwrap();
         assert!(coarse.comb(Fault::Sun).dropped > fine.comb(Fault::Sun).dropped);
+    }
+
+    /// Extreme values read in a few characters; ordinary ones as before.
+    #[test]
+    fn messages_write_extreme_numbers_compactly() {
+        assert_eq!(compact(12_000.0, None), "12000");
+        assert_eq!(compact(0.01831, Some(4)), "0.0183");
+        assert_eq!(compact(1e300, None), "1e300");
+        assert_eq!(compact(1e-300, Some(1)), "1.000e-300");
+        assert_eq!(compact(0.0, Some(1)), "0.0");
+        let plan = paper_plan(0.4).unwrap();
+        let fc = plan.nominal.carrier_hz;
+        for fs in [1e300, 1e-300] {
+            let e = plan.check_record(1 << 16, fs, fc).unwrap_err();
+            assert!(e.len() < 300, "{} characters: {e}", e.len());
+        }
+        let e = plan.check_record(1 << 16, 1e300, fc).unwrap_err();
+        assert!(e.contains("65536 samples at 1e300 Hz"), "{e}");
+        let e = plan.check_sample_rate(1e-300, fc).unwrap_err();
+        assert!(e.starts_with("sample rate 1e-300 Hz too low"), "{e}");
     }
 
     #[test]

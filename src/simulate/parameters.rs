@@ -12,6 +12,7 @@ use crate::simulate::{MAX_RECORD_SAMPLES, MAX_SIMULATED_SAMPLES};
 
 /// Mass and rotational inertia (as I/r², kg) of one body.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Inertia {
     pub mass: f64,
     pub inertia_over_r2: f64,
@@ -593,4 +594,35 @@ pub fn load_simulation_file(
     let f: SimulationFile =
         toml::from_str(&text).map_err(|e| Error::archive(path, format!("invalid TOML: {e}")))?;
     Ok((f.gearbox, f.simulation))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A misspelt key is refused at every depth of `[simulation]`, a body's inertia included.
+    #[test]
+    fn unknown_keys_are_refused_inside_a_body() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("box.toml");
+        std::fs::write(
+            &path,
+            "[simulation.parameters.sun]\nmass = 1.0\ninertia_over_r2 = 0.5\nmas = 2.0\n",
+        )
+        .unwrap();
+        let e = load_simulation_file(&path).unwrap_err().to_string();
+        assert!(e.contains("`mas`"), "{e}");
+        std::fs::write(
+            &path,
+            "[simulation.parameters.sun]\nmass = 1.0\ninertia_over_r2 = 0.5\n",
+        )
+        .unwrap();
+        let sun = load_simulation_file(&path)
+            .unwrap()
+            .1
+            .unwrap()
+            .parameters
+            .sun;
+        assert_eq!((sun.mass, sun.inertia_over_r2), (1.0, 0.5));
+    }
 }
