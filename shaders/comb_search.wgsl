@@ -4,7 +4,9 @@
 // `comb::measure_line` on the CPU.
 //
 // Moments are accumulated with the online (Welford/Pébay) update of the centred sums M2, M3,
-// M4, which stays accurate in f32 where raw power sums cancel.
+// M4, which stays accurate in f32 where raw power sums cancel. The values are divided by the
+// centre's first (the kurtosis does not depend on scale, and the power is scaled back), so that
+// |V|⁴ neither underflows nor overflows f32 for records in metres or in micro-units.
 
 struct Params {
     n_items: u32,
@@ -79,14 +81,17 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let hmax = band.max_half_width;
     let hmin = min(band.min_half_width, hmax);
 
+    // The unit of the band: its centre's value (1 for an empty centre).
+    let unit = select(1.0, values[c], values[c] > 0.0);
+    let inv = 1.0 / unit;
     var m = Moments(0.0, 0.0, 0.0, 0.0, 0.0);
     var power = 0.0;
-    let v0 = values[c];
+    let v0 = values[c] * inv;
     m = push(m, v0);
     power = v0 * v0;
     for (var h = 1u; h <= hmin; h = h + 1u) {
-        let a = values[c - h];
-        let b = values[c + h];
+        let a = values[c - h] * inv;
+        let b = values[c + h] * inv;
         m = push(push(m, a), b);
         power = power + a * a + b * b;
     }
@@ -99,8 +104,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             break;
         }
         h = h + 1u;
-        let a = values[c - h];
-        let b = values[c + h];
+        let a = values[c - h] * inv;
+        let b = values[c + h] * inv;
         m = push(push(m, a), b);
         power = power + a * a + b * b;
         let k = kurtosis(m);
@@ -113,12 +118,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
 
+    // In band units: the noise power over the band, (floor / unit)·bins.
     let bins = f32(2u * best_h + 1u);
-    let noise = bins * band.floor_power;
+    let noise = bins * (band.floor_power * inv) * inv;
     var out: Measure;
-    out.limit = sqrt((params.floor_gate - 1.0) * noise / params.enbw);
+    out.limit = sqrt((params.floor_gate - 1.0) * noise / params.enbw) * unit;
     if (best_power > params.floor_gate * noise) {
-        out.magnitude = sqrt((best_power - noise) / params.enbw);
+        out.magnitude = sqrt((best_power - noise) / params.enbw) * unit;
     } else {
         out.magnitude = 0.0;
     }

@@ -60,6 +60,17 @@ impl<'a> SampleSlice<'a> {
         }
     }
 
+    /// Why the samples are too large for an f32 spectrum, if they are
+    /// ([`crate::method::spectrum::too_large_for_f32`]); an error path only (a pass over them).
+    pub fn too_large_for_f32(&self) -> Option<String> {
+        use crate::method::spectrum::{peak, too_large_for_f32};
+        let peak = match self {
+            SampleSlice::F32(s) => peak(s),
+            SampleSlice::I16(s) => peak(s),
+        };
+        too_large_for_f32(peak, self.len())
+    }
+
     /// The sum of the samples, as [`crate::method::spectrum::sum`] takes it.
     pub fn sum(&self) -> f64 {
         match self {
@@ -103,6 +114,23 @@ pub struct RecordMeasures {
 
 /// A record measured, or why its data could not be (the batch goes on without it).
 pub type Measured = std::result::Result<RecordMeasures, String>;
+
+/// A record's measures, refused when a comb line or the speed came out infinite or not a
+/// number: its spectrum overflowed f32 (samples too large), and no later step can mend that.
+/// Both backends pass every record through it.
+pub fn refuse_unfinite(measured: Measured, samples: &SampleSlice) -> Measured {
+    let m = measured?;
+    let finite = m.carrier_hz.is_finite()
+        && m.lines
+            .iter()
+            .all(|l| l.magnitude.is_finite() && l.limit.is_finite());
+    if finite {
+        return Ok(m);
+    }
+    Err(samples
+        .too_large_for_f32()
+        .unwrap_or_else(|| "a comb line of the record measured as not a finite number".into()))
+}
 
 /// One record ready for the comb: its amplitude spectrum and one band per plan line, in the
 /// plan's flat line order (ring, sun, planet).

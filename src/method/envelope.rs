@@ -443,7 +443,7 @@ impl EnvelopePlan {
             }
             alr(&r, &b)
         };
-        let exclusive = Fault::ALL.map(|f| score(&|o| o.fault == f && !o.is_shared()));
+        let exclusive = Fault::ALL.map(|f| finite(score(&|o| o.fault == f && !o.is_shared())));
         Fault::ALL.map(|f| {
             let own = exclusive[f.index()];
             if own.lines > 0 {
@@ -461,11 +461,21 @@ impl EnvelopePlan {
                 .filter(|g| partners & (1 << g.index()) != 0)
                 .map(|g| exclusive[g.index()].value)
                 .fold(0.0, f64::max);
-            Alr {
+            finite(Alr {
                 value: (shared.value - against).max(0.0),
                 lines: shared.lines,
-            }
+            })
         })
+    }
+}
+
+/// A score that is not a number rests on no line: it must never count as evidence (a NaN
+/// compares above every alarm in `total_cmp`).
+fn finite(score: Alr) -> Alr {
+    if score.value.is_finite() {
+        score
+    } else {
+        Alr::default()
     }
 }
 
@@ -490,20 +500,37 @@ fn transforms(m: usize) -> (Arc<dyn Fft<f32>>, Arc<dyn RealToComplex<f32>>) {
     )
 }
 
+/// The largest f32 whose square is finite.
+const F32_SQRT_MAX: f64 = 1.8e19;
+
+/// Below this envelope mean (in the band's own units) the squares of |a| near its minima
+/// lose digits to f32's subnormals: such a band is taken again, scaled.
+const ENVELOPE_MEAN_IN_RANGE: f64 = 1e-12;
+
+/// The power of two that brings the band's largest component near 1; None when the band is
+/// all zero or not finite.
+fn power_of_two_near<B: Bin>(x: &[B]) -> Option<f32> {
+    let peak = x
+        .iter()
+        .map(|b| {
+            let c = b.c64();
+            c.re.abs().max(c.im.abs())
+        })
+        .fold(0.0f64, f64::max);
+    if !(peak > 0.0 && peak.is_finite()) {
+        return None;
+    }
+    // 2^-e with e = the exponent of the peak, kept inside f32's normal range.
+    let e = peak.log2().floor().clamp(-120.0, 120.0) as i32;
+    Some(2f32.powi(-e))
+}
+
 /// The Hann amplitude spectrum of the mean-free envelope of the band `x` (positive-frequency
 /// bins of a Hann-windowed FFT), relative to the envelope's mean, up to bin `bins` (fewer if
 /// the transform has fewer); bin k is k·df as in the record's own spectrum. None when the
 /// band holds no energy. The two short FFTs run in f32 like the record's own (the second a
 /// real FFT: the envelope is real); the envelope's mean is summed in f64.
 fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
-    struct Work {
-        band: Vec<Complex32>,
-        scratch: Vec<Complex32>,
-        envelope: Vec<f32>,
-        spectrum: Vec<Complex32>,
-        /// The periodic Hann window of the last length used.
-        hann: Vec<f32>,
-    }
     thread_local! {
         static WORK: RefCell<Work> = const {
             RefCell::new(Work {
@@ -522,45 +549,97 @@ fn envelope_spectrum<B: Bin>(x: &[B], bins: usize) -> Option<Vec<f64>> {
         if work.hann.len() != m {
             work.hann = periodic_hann(m);
         }
-        let band = &mut work.band;
-        band.clear();
-        band.extend(x.iter().map(|b| {
-            let c = b.c64();
-            Complex32::new(c.re as f32, c.im as f32)
-        }));
-        band.resize(m, Complex32::new(0.0, 0.0));
         let scratch_len = inverse
             .get_inplace_scratch_len()
             .max(forward.get_scratch_len());
         work.scratch.resize(scratch_len, Complex32::new(0.0, 0.0));
-        inverse.process_with_scratch(band, &mut work.scratch);
-        // band is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.
-        let envelope = &mut work.envelope;
-        envelope.clear();
-        envelope.extend(band.iter().map(|c| (c.re * c.re + c.im * c.im).sqrt()));
-        let sum: f64 = crate::method::spectrum::sum(envelope);
-        let mean = sum / (m as f64 / 2.0);
-        if !(mean > 0.0 && mean.is_finite()) {
-            return None;
+        // In f32 the squares of |a| and of the envelope's spectrum overflow or underflow for
+        // records of huge or tiny amplitude. Such a band is taken again scaled by a power of
+        // two, which f32 carries exactly: the envelope relative to its mean is then that of an
+        // unbounded f32, and a record in range costs nothing more.
+        let first = envelope_spectrum_scaled(work, x, bins, 1.0, &*inverse, &*forward);
+        match first {
+            Attempt::Done(spectrum) => spectrum,
+            Attempt::OutOfRange => {
+                let scale = power_of_two_near(x)?;
+                match envelope_spectrum_scaled(work, x, bins, scale, &*inverse, &*forward) {
+                    Attempt::Done(spectrum) => spectrum,
+                    Attempt::OutOfRange => None,
+                }
+            }
         }
-        // w·(|a| − M).
-        let mean32 = mean as f32;
-        for (e, &h) in envelope.iter_mut().zip(&work.hann) {
-            *e -= mean32 * h;
-        }
-        work.spectrum.resize(m / 2 + 1, Complex32::new(0.0, 0.0));
-        forward
-            .process_with_scratch(envelope, &mut work.spectrum, &mut work.scratch)
-            .ok()?;
-        // Hann amplitude scaling 2/Σw, relative to the mean.
-        let scale = 2.0 / (m as f64 / 2.0) / mean;
-        Some(
-            work.spectrum[..bins.min(m / 2)]
-                .iter()
-                .map(|c| (c.re * c.re + c.im * c.im).sqrt() as f64 * scale)
-                .collect(),
-        )
     })
+}
+
+/// One thread's buffers for [`envelope_spectrum`].
+struct Work {
+    band: Vec<Complex32>,
+    scratch: Vec<Complex32>,
+    envelope: Vec<f32>,
+    spectrum: Vec<Complex32>,
+    /// The periodic Hann window of the last length used.
+    hann: Vec<f32>,
+}
+
+enum Attempt {
+    /// The spectrum, or None when the band holds no energy.
+    Done(Option<Vec<f64>>),
+    /// The band's values left f32's range somewhere: take it again, scaled.
+    OutOfRange,
+}
+
+/// One try of [`envelope_spectrum`] with the band multiplied by `scale`.
+fn envelope_spectrum_scaled<B: Bin>(
+    work: &mut Work,
+    x: &[B],
+    bins: usize,
+    scale: f32,
+    inverse: &dyn Fft<f32>,
+    forward: &dyn RealToComplex<f32>,
+) -> Attempt {
+    let m = work.hann.len();
+    let band = &mut work.band;
+    band.clear();
+    band.extend(x.iter().map(|b| {
+        let c = b.c64();
+        Complex32::new(c.re as f32 * scale, c.im as f32 * scale)
+    }));
+    band.resize(m, Complex32::new(0.0, 0.0));
+    inverse.process_with_scratch(band, &mut work.scratch);
+    // band is w(t)·a(t) (shifted to baseband) at m instants; Σ w over them is m/2.
+    let envelope = &mut work.envelope;
+    envelope.clear();
+    envelope.extend(band.iter().map(|c| (c.re * c.re + c.im * c.im).sqrt()));
+    let sum: f64 = crate::method::spectrum::sum(envelope);
+    let mean = sum / (m as f64 / 2.0);
+    if mean == 0.0 {
+        return Attempt::Done(None);
+    }
+    // |a| past √f32::MAX made the sum infinite; the spectrum's bins reach at most
+    // Σ|w·(|a| − M)| ≤ m·M, so under √f32::MAX their squares cannot overflow either.
+    if !(mean.is_finite() && mean > ENVELOPE_MEAN_IN_RANGE && mean * (m as f64) < F32_SQRT_MAX) {
+        return Attempt::OutOfRange;
+    }
+    // w·(|a| − M).
+    let mean32 = mean as f32;
+    for (e, &h) in envelope.iter_mut().zip(&work.hann) {
+        *e -= mean32 * h;
+    }
+    work.spectrum.resize(m / 2 + 1, Complex32::new(0.0, 0.0));
+    if forward
+        .process_with_scratch(envelope, &mut work.spectrum, &mut work.scratch)
+        .is_err()
+    {
+        return Attempt::Done(None);
+    }
+    // Hann amplitude scaling 2/Σw, relative to the mean.
+    let scale = 2.0 / (m as f64 / 2.0) / mean;
+    Attempt::Done(Some(
+        work.spectrum[..bins.min(m / 2)]
+            .iter()
+            .map(|c| (c.re * c.re + c.im * c.im).sqrt() as f64 * scale)
+            .collect(),
+    ))
 }
 
 #[cfg(test)]

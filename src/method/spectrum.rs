@@ -172,6 +172,29 @@ pub fn sum<S: Sample>(signal: &[S]) -> f64 {
         .sum()
 }
 
+/// Why no speed was found in a record whose samples are too large for an f32 spectrum: a bin
+/// of the Hann transform reaches at most the samples' peak times n/2, and past √f32::MAX its
+/// power overflows (the lines read infinite, the speed search finds nothing). None when the
+/// samples fit; `peak` is their largest magnitude, `n` the record's length.
+pub fn too_large_for_f32(peak: f64, n: usize) -> Option<String> {
+    let limit = (f32::MAX as f64).sqrt() / (n as f64 / 2.0);
+    (peak >= limit).then(|| {
+        format!(
+            "its samples reach {peak:.3e}, too large for an f32 spectrum of {n} samples \
+             (at most about {limit:.1e}): divide the records and the baseline by the same \
+             factor (a change of unit)"
+        )
+    })
+}
+
+/// The largest magnitude of the samples, for [`too_large_for_f32`] (an error path only).
+pub fn peak<S: Sample>(signal: &[S]) -> f64 {
+    signal
+        .iter()
+        .map(|v| v.to_f32().abs() as f64)
+        .fold(0.0, f64::max)
+}
+
 /// What a record's preparation needs of a spectrum analyzer: the record's Hann-windowed
 /// transform. [`SpectrumAnalyzer`] runs it in f32; a test can run an f64 reference.
 pub trait Transform: Sync {

@@ -4,11 +4,15 @@
 
 mod prepare;
 
-pub use prepare::{analyzer, diagnosed_spectrum, line_bands, line_is_smeared, prepare, Prepared};
+pub use prepare::{
+    analyzer, diagnosed_spectrum, line_bands, line_is_smeared, prepare, speed_not_found, Prepared,
+};
 
 use rayon::prelude::*;
 
-use super::{Backend, Measured, RawRecord, RecordBands, RecordMeasures, SampleSlice};
+use super::{
+    refuse_unfinite, Backend, Measured, RawRecord, RecordBands, RecordMeasures, SampleSlice,
+};
 use crate::error::Result;
 use crate::method::comb::{measure_line, CombConfig, LineMeasure};
 use crate::method::indicator::{alr, Alr};
@@ -79,13 +83,14 @@ impl Backend for CpuBackend {
                     SampleSlice::I16(s) => prepare(plan, a.as_ref(), s, r.input_rpm),
                 }?;
                 let lines = lines_of(&p.bands, &plan.config.comb);
-                Ok(RecordMeasures {
+                let measures = Ok(RecordMeasures {
                     alr: baseline.map(|b| record_alr(plan, &lines, b)),
                     lines,
                     envelope: p.envelope,
                     carrier_hz: p.carrier_hz,
                     tracking: p.tracking,
-                })
+                });
+                refuse_unfinite(measures, &r.samples)
             })
             .collect())
     }

@@ -80,6 +80,7 @@ pub fn prepare<A: Transform, S: Sample>(
     let n = analyzer.n_samples();
     let sample_rate = df * n as f64;
     plan.check_record(signal.len(), sample_rate, input_rpm / 60.0)?;
+    let too_large = || spectrum::too_large_for_f32(spectrum::peak(signal), n);
     // Step 1: order tracking, when the speed moves within the record. The record's own
     // spectrum tells first: a steady record costs nothing more.
     let mode = plan.config.tracking.mode;
@@ -112,7 +113,7 @@ pub fn prepare<A: Transform, S: Sample>(
                 confidence: 0.0,
                 note: None,
             };
-            return finish(plan, x, first, fc_in, info, input_rpm);
+            return finish(plan, x, first, fc_in, info, input_rpm, &too_large);
         }
         let (tracked, _, info) = track(
             &S::to_f32s(signal),
@@ -131,13 +132,13 @@ pub fn prepare<A: Transform, S: Sample>(
                 let mean = spectrum::sum(&resampled) / n as f64;
                 analyzer.transform(&resampled, mean, |y| {
                     let spectrum = Spectrum::from_bins(y, max_bin_at(fc, tol), scale, df);
-                    finish(plan, y, spectrum, fc, info, input_rpm)
+                    finish(plan, y, spectrum, fc, info, input_rpm, &too_large)
                 })
             }
             None if mode == TrackingMode::On => {
                 Err(info.note.unwrap_or_else(|| "order tracking failed".into()))
             }
-            None => finish(plan, x, first, fc_in, info, input_rpm),
+            None => finish(plan, x, first, fc_in, info, input_rpm, &too_large),
         }
     })
 }
@@ -200,6 +201,7 @@ fn finish<B: Bin>(
     fc_given: f64,
     mut tracking: TrackInfo,
     input_rpm: f64,
+    too_large: &dyn Fn() -> Option<String>,
 ) -> std::result::Result<Prepared, String> {
     let df = spectrum.df;
     let tol = plan.config.speed.tolerance;
@@ -228,12 +230,8 @@ fn finish<B: Bin>(
         floor_amplitude,
         &plan.speed_fault_lines,
     )
-    .ok_or_else(|| {
-        format!(
-            "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
-            tol * 100.0
-        )
-    })?;
+    .filter(|s| s.carrier_hz.is_finite())
+    .ok_or_else(|| speed_not_found(plan, input_rpm, too_large()))?;
     let fc = speed.carrier_hz;
     if !tracking.applied {
         // Steady (or untracked) record: its range is the speed found in it.
@@ -252,6 +250,18 @@ fn finish<B: Bin>(
         carrier_hz: fc,
         tracking,
         envelope,
+    })
+}
+
+/// The reason a record's speed was not found: its samples too large for an f32 spectrum
+/// (`too_large`, from [`spectrum::too_large_for_f32`]), or no mesh line standing out where the
+/// given speed puts it. Both backends give it.
+pub fn speed_not_found(plan: &Plan, input_rpm: f64, too_large: Option<String>) -> String {
+    too_large.unwrap_or_else(|| {
+        format!(
+            "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
+            plan.config.speed.tolerance * 100.0
+        )
     })
 }
 

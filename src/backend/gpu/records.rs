@@ -19,8 +19,8 @@ use super::{
     backend_error, grid, grid_of, pods, to_gpu, AlrGpu, AlrParams, BandGpu, CombParams, GpuBackend,
     MeasureGpu, PendingRead,
 };
-use crate::backend::cpu::{analyzer, line_bands, CpuBackend};
-use crate::backend::{Backend, Measured, RawRecord, RecordMeasures, SampleSlice};
+use crate::backend::cpu::{analyzer, line_bands, speed_not_found, CpuBackend};
+use crate::backend::{refuse_unfinite, Backend, Measured, RawRecord, RecordMeasures, SampleSlice};
 use crate::error::Result;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::indicator::Alr;
@@ -499,7 +499,11 @@ impl GpuBackend {
         }
         let out = out
             .into_iter()
-            .map(|m| m.ok_or_else(|| self.fail("a record was left unmeasured")))
+            .zip(records)
+            .map(|(m, r)| {
+                m.map(|m| refuse_unfinite(m, &r.samples))
+                    .ok_or_else(|| self.fail("a record was left unmeasured"))
+            })
             .collect::<Result<Vec<_>>>()?;
         Ok((out, t))
     }
@@ -1025,7 +1029,17 @@ impl GpuBackend {
                     &words[row * speed_words..(row + 1) * speed_words],
                     &floors,
                 );
-                after_spectrum(plan, found, &floors, df, r.top, records[r.index].input_rpm)
+                let record = &records[r.index];
+                let too_large = || record.samples.too_large_for_f32();
+                after_spectrum(
+                    plan,
+                    found,
+                    &floors,
+                    df,
+                    r.top,
+                    record.input_rpm,
+                    &too_large,
+                )
             })
             .collect();
         t.host_bands += t0.elapsed();
@@ -1420,15 +1434,13 @@ fn after_spectrum(
     df: f64,
     top: usize,
     input_rpm: f64,
+    too_large: &dyn Fn() -> Option<String>,
 ) -> AfterSpectrum {
     if plan.config.tracking.mode == TrackingMode::Auto && found.smeared {
         return AfterSpectrum::ToCpu;
     }
-    let Some(speed) = found.speed else {
-        return AfterSpectrum::Done(Err(format!(
-            "no mesh line stands out within ±{:.1} % of the given speed {input_rpm} rpm",
-            tol(plan) * 100.0
-        )));
+    let Some(speed) = found.speed.filter(|s| s.carrier_hz.is_finite()) else {
+        return AfterSpectrum::Done(Err(speed_not_found(plan, input_rpm, too_large())));
     };
     let fc = speed.carrier_hz;
     let bands = line_bands(plan, fc, df, top, floors);

@@ -296,6 +296,96 @@ fn envelope_spectrum_reads_modulation_depth() {
     assert_eq!(short[..], spectrum[..100]);
 }
 
+/// The envelope relative to its mean does not depend on the band's unit: a band 2^60 or 2^-70
+/// times as large (whose |a|² and spectrum overflow or underflow f32) reads bit for bit as the
+/// band itself, and a band of ordinary size is not taken twice.
+#[test]
+fn envelope_spectrum_is_the_same_in_any_unit() {
+    let (n, fs) = (1 << 14, 8192.0);
+    let analyzer = SpectrumAnalyzer::new(n, fs);
+    let tau = 2.0 * std::f64::consts::PI;
+    let signal: Vec<f64> = (0..n)
+        .map(|k| {
+            let t = k as f64 / fs;
+            2.0 * (1.0 + 0.3 * (tau * 37.0 * t).cos()) * (tau * 1000.0 * t + 0.4).cos()
+        })
+        .collect();
+    let df = analyzer.df();
+    let band: Vec<Complex32> = analyzer.with_transform(&signal, |x| {
+        let (lo, hi) = ((800.0 / df) as usize, (1200.0 / df) as usize);
+        x[lo..=hi]
+            .iter()
+            .map(|c| {
+                let c = c.c64();
+                Complex32::new(c.re as f32, c.im as f32)
+            })
+            .collect()
+    });
+    let unit = envelope_spectrum(&band, usize::MAX).unwrap();
+    for e in [60, -70] {
+        let k = 2f32.powi(e);
+        let scaled: Vec<Complex32> = band.iter().map(|c| c * k).collect();
+        assert_eq!(
+            envelope_spectrum(&scaled, usize::MAX).as_deref(),
+            Some(&unit[..]),
+            "×2^{e}"
+        );
+    }
+    // 2^60 overflows f32 in |a|²: without the second try it is no spectrum at all.
+    let mut work = Work {
+        band: Vec::new(),
+        scratch: Vec::new(),
+        envelope: Vec::new(),
+        spectrum: Vec::new(),
+        hann: periodic_hann(envelope_length(band.len())),
+    };
+    let (inverse, forward) = transforms(work.hann.len());
+    work.scratch.resize(
+        inverse
+            .get_inplace_scratch_len()
+            .max(forward.get_scratch_len()),
+        Complex32::new(0.0, 0.0),
+    );
+    let huge: Vec<Complex32> = band.iter().map(|c| c * 2f32.powi(60)).collect();
+    let once = envelope_spectrum_scaled(&mut work, &huge, usize::MAX, 1.0, &*inverse, &*forward);
+    assert!(matches!(once, Attempt::OutOfRange));
+    let plain = envelope_spectrum_scaled(&mut work, &band, usize::MAX, 1.0, &*inverse, &*forward);
+    assert!(matches!(plain, Attempt::Done(Some(ref s)) if *s == unit));
+}
+
+/// A witness score that is not a finite number (a line measured as infinite: inf/inf gave NaN
+/// further on) rests on no line: NaN read as the strongest evidence.
+#[test]
+fn a_witness_score_that_is_not_a_number_counts_for_nothing() {
+    let g = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+    let plan = Plan::new(g, DiagnosisConfig::default(), 913.0, 0.1).unwrap();
+    let e = &plan.envelope;
+    let line = |m: f64| LineMeasure {
+        magnitude: m,
+        limit: 0.001,
+        half_width: 1,
+    };
+    let baseline = vec![line(0.01); e.n_lines()];
+    let mut record = vec![line(0.02); e.n_lines()];
+    let ring = e
+        .orders
+        .iter()
+        .position(|o| o.fault == Fault::Ring && !o.is_shared())
+        .unwrap();
+    let moved = e.witness(&record, &baseline);
+    assert!(moved[Fault::Ring.index()].lines > 0 && moved[0].value > 0.0);
+    record[ring].magnitude = f64::INFINITY;
+    let scores = e.witness(&record, &baseline);
+    assert!(scores.iter().all(|s| s.value.is_finite()), "{scores:?}");
+    // The ring's exclusive orders are dropped; what is left is its shared orders' net score.
+    let ring_now = scores[Fault::Ring.index()];
+    assert!(
+        ring_now.lines < moved[Fault::Ring.index()].lines,
+        "{ring_now:?}"
+    );
+    assert_eq!(ring_now.value, 0.0);
+}
+
 /// The envelope's length is the smallest 2^k or 3·2^k of at least 1.5 times the band (plus
 /// the margin): never shorter, and no such length between.
 #[test]
