@@ -340,3 +340,27 @@ fn a_file_is_diagnosed_the_same_whatever_else_is_in_the_run() {
         .collect();
     assert_eq!(together, alone);
 }
+
+/// A baseline record that cannot be used is skipped with a warning, and the run's exit code
+/// says something failed: the closing line says what, since the report has no failed row.
+#[test]
+fn a_skipped_baseline_record_is_counted_where_the_exit_code_is_explained() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 33);
+    let fleet = config.generate().unwrap();
+    let mut healthy = fleet.baseline.clone();
+    healthy[0].input_rpm = f64::NAN;
+    let (base, test) = (dir.path().join("baseline.h5"), dir.path().join("fleet.h5"));
+    epicycle::simulate::synth::write_records(&base, &config, &healthy).unwrap();
+    epicycle::simulate::synth::write_records(&test, &config, &fleet.test).unwrap();
+    let out = diagnose_paths(&test, &base, &[]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("warning: baseline record skipped"), "{err}");
+    let last = err.lines().last().unwrap_or("");
+    assert!(
+        last.contains("0 failed") && last.contains("1 baseline record skipped"),
+        "{last}"
+    );
+    assert!(rows(&out).iter().all(|(_, r)| r.get("error").is_none()));
+}

@@ -281,6 +281,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         Some(p) => Some(epicycle::fleet::baseline::BaselineMap::load(p)?),
         None => None,
     };
+    for w in baseline_map.iter().flat_map(|m| &m.warnings) {
+        eprintln!("epicycle: warning: {w}");
+    }
     {
         // Every file the run reads: the archives, the map and the baselines it may name.
         let read = || {
@@ -468,19 +471,27 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         summary.write(p)?;
     }
     let t = &summary.totals;
-    let baselines: Vec<String> = run
-        .references
-        .iter()
-        .map(|r| {
-            format!(
-                "{} ({} records)",
-                r.baseline.source.display(),
-                r.baseline.records
-            )
-        })
-        .collect();
+    // One entry per baseline, though it serves several record resolutions.
+    let mut baselines: Vec<String> = Vec::new();
+    for r in &run.references {
+        let b = format!(
+            "{} ({} records)",
+            r.baseline.source.display(),
+            r.baseline.records
+        );
+        if !baselines.contains(&b) {
+            baselines.push(b);
+        }
+    }
+    // The exit code counts them too: say so where the counts are.
+    let skipped = match run.baseline_failures.len() {
+        0 => String::new(),
+        1 => "; 1 baseline record skipped (see the warning above)".to_string(),
+        n => format!("; {n} baseline records skipped (see the warnings above)"),
+    };
     eprintln!(
-        "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline {}; backend {}",
+        "epicycle: {} records diagnosed, {} failed, {} files unreadable; baseline {}{skipped}; \
+         backend {}",
         t.records_ok,
         t.records_failed,
         t.files_failed,

@@ -128,9 +128,20 @@ impl SavedBaseline {
         text
     }
 
-    /// Writes the baseline atomically.
+    /// Writes the baseline atomically; refuses one that would not load again (a measure that is
+    /// not a number is written as JSON's null, which [`SavedBaseline::load`] cannot read).
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::fleet::atomic::write_atomically(path, self.to_json().as_bytes())
+        let text = self.to_json();
+        if let Err(e) = serde_json::from_str::<SavedBaseline>(&text) {
+            return Err(Error::Baseline {
+                file: self.source.clone(),
+                reason: format!(
+                    "cannot be saved to {}: a measure is not a number ({e})",
+                    path.display()
+                ),
+            });
+        }
+        crate::fleet::atomic::write_atomically(path, text.as_bytes())
     }
 
     pub fn load(path: &Path) -> Result<Self> {
@@ -489,10 +500,17 @@ pub fn measure(
 
 /// Which baseline each input file is diagnosed against: `[[baseline]]` entries of a TOML file,
 /// or `pattern,baseline` rows of a CSV file, tried in order; the first whose glob pattern
-/// matches the input's path wins. Relative baseline paths are relative to the map file.
+/// matches the input's path wins. A path is tried as given with `.` and doubled `/` dropped,
+/// then relative to the working directory and absolute, so that `./fleet/t07`, `fleet//t07`
+/// and `/srv/x/fleet/t07` all meet `fleet/t07/*`. Relative baseline paths are relative to the
+/// map file.
 #[derive(Clone, Debug, Default)]
 pub struct BaselineMap {
     pub entries: Vec<MapEntry>,
+    /// The map's file, for messages (None when parsed from text).
+    pub path: Option<PathBuf>,
+    /// Entries that can never match (an equal pattern, or a catch-all, earlier), each once.
+    pub warnings: Vec<String>,
 }
 
 #[derive(Clone, Debug)]
@@ -557,7 +575,13 @@ impl BaselineMap {
             .and_then(|e| e.to_str())
             .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
         let dir = path.parent().unwrap_or(Path::new(""));
-        Self::parse(&text, is_csv, dir).map_err(|reason| Error::archive(path, reason))
+        let mut map =
+            Self::parse(&text, is_csv, dir).map_err(|reason| Error::archive(path, reason))?;
+        for w in &mut map.warnings {
+            *w = format!("baseline map {}: {w}", path.display());
+        }
+        map.path = Some(path.to_path_buf());
+        Ok(map)
     }
 
     /// Parses a map; `dir` anchors relative baseline paths.
@@ -581,18 +605,58 @@ impl BaselineMap {
                 if rows.is_empty() && header && baseline == "baseline" {
                     continue;
                 }
+                if pattern.is_empty() || baseline.is_empty() {
+                    return Err(format!(
+                        "line {}: no {} (expected `pattern,baseline`)",
+                        i + 1,
+                        if pattern.is_empty() {
+                            "pattern"
+                        } else {
+                            "baseline path"
+                        }
+                    ));
+                }
                 rows.push((pattern.clone(), PathBuf::from(baseline)));
             }
             rows
         } else {
             let file: MapFile = toml::from_str(text).map_err(|e| format!("invalid TOML: {e}"))?;
-            file.baseline
+            let rows: Vec<(String, PathBuf)> = file
+                .baseline
                 .into_iter()
                 .map(|e| (e.inputs, e.baseline))
-                .collect()
+                .collect();
+            if let Some(k) = rows
+                .iter()
+                .position(|(p, b)| p.is_empty() || b.as_os_str().is_empty())
+            {
+                return Err(format!(
+                    "entry {} of [[baseline]]: an empty `inputs` or `baseline`",
+                    k + 1
+                ));
+            }
+            rows
         };
         if rows.is_empty() {
             return Err("the baseline map has no entry".into());
+        }
+        let mut warnings = Vec::new();
+        for (k, (pattern, _)) in rows.iter().enumerate() {
+            let before = &rows[..k];
+            let why = if before.iter().any(|(p, _)| p == pattern) {
+                Some("the same pattern comes earlier".to_string())
+            } else {
+                before
+                    .iter()
+                    .find(|(p, _)| p.chars().all(|c| c == '*' || c == '/'))
+                    .map(|(p, _)| format!("`{p}` earlier matches every file"))
+            };
+            if let Some(why) = why {
+                warnings.push(format!(
+                    "entry {} (`{pattern}`) can never match: {why}",
+                    k + 1
+                ));
+            }
         }
         let entries = rows
             .into_iter()
@@ -607,16 +671,51 @@ impl BaselineMap {
                 Ok(MapEntry { pattern, baseline })
             })
             .collect::<std::result::Result<_, String>>()?;
-        Ok(BaselineMap { entries })
+        Ok(BaselineMap {
+            entries,
+            path: None,
+            warnings,
+        })
     }
 
-    /// The baseline for `input`, if an entry matches its path.
+    /// The baseline for `input`, if an entry matches its path in one of its spellings
+    /// ([`BaselineMap`]); entries are tried in order.
     pub fn lookup(&self, input: &Path) -> Option<&Path> {
+        let spellings = path_spellings(input);
         self.entries
             .iter()
-            .find(|e| e.pattern.matches_path(input))
+            .find(|e| spellings.iter().any(|p| e.pattern.matches_path(p)))
             .map(|e| e.baseline.as_path())
     }
+}
+
+/// `path` as given, without `.` components and doubled separators; then relative to the
+/// working directory (when it lies below it) and absolute. Lexical only: links are not
+/// followed, so a pattern sees the names the user gave.
+fn path_spellings(path: &Path) -> Vec<PathBuf> {
+    use std::path::Component;
+    let clean: PathBuf = path
+        .components()
+        .filter(|c| !matches!(c, Component::CurDir))
+        .collect();
+    let mut out = vec![path.to_path_buf()];
+    let mut add = |p: PathBuf| {
+        // By text: `Path`'s equality would take `fleet//t07` for `fleet/t07`.
+        if !p.as_os_str().is_empty() && !out.iter().any(|q| q.as_os_str() == p.as_os_str()) {
+            out.push(p);
+        }
+    };
+    add(clean.clone());
+    if let Ok(cwd) = std::env::current_dir() {
+        if clean.is_absolute() {
+            if let Ok(rel) = clean.strip_prefix(&cwd) {
+                add(rel.to_path_buf());
+            }
+        } else {
+            add(cwd.join(&clean));
+        }
+    }
+    out
 }
 
 /// Builds, loads and caches the references of a run: one per baseline and bin spacing.
@@ -673,10 +772,18 @@ impl<'a> References<'a> {
             .or(self.default.as_deref())
             .map(Path::to_path_buf)
             .ok_or_else(|| {
+                let map = self
+                    .map
+                    .as_ref()
+                    .and_then(|m| m.path.as_ref())
+                    .map_or(String::new(), |p| format!(" {}", p.display()));
                 Error::archive(
                     input,
-                    "no baseline: no entry of the baseline map matches this file and no \
-                     --baseline was given",
+                    format!(
+                        "no baseline: no entry of the baseline map{map} matches this path \
+                         (tried as given, relative to the working directory and absolute) and \
+                         no --baseline was given"
+                    ),
                 )
             })
     }
@@ -872,6 +979,45 @@ mod tests {
         assert_eq!(map.lookup(Path::new("site-b/x.h5")), None);
     }
 
+    /// `./fleet/t07`, `fleet//t07` and the absolute path meet `fleet/t07/*` as `fleet/t07` does
+    /// (they were "no baseline" error rows); an empty field, and entries that can never match,
+    /// are told.
+    #[test]
+    fn map_patterns_meet_every_spelling_of_a_path() {
+        let dir = Path::new("/maps");
+        let map = BaselineMap::parse("fleet/t07/*,t07.json\n", true, dir).unwrap();
+        let cwd = std::env::current_dir().unwrap();
+        let want = Some(Path::new("/maps/t07.json"));
+        for p in [
+            PathBuf::from("fleet/t07/a.h5"),
+            PathBuf::from("./fleet/t07/a.h5"),
+            PathBuf::from("fleet//t07/./a.h5"),
+            cwd.join("fleet/t07/a.h5"),
+        ] {
+            assert_eq!(map.lookup(&p), want, "{}", p.display());
+        }
+        assert_eq!(map.lookup(Path::new("fleet/t08/a.h5")), None);
+        assert!(map.warnings.is_empty());
+        let err = BaselineMap::parse("fleet/t07/*,\n", true, dir).unwrap_err();
+        assert!(err.contains("line 1: no baseline path"), "{err}");
+        let err = BaselineMap::parse(
+            "[[baseline]]\ninputs = \"\"\nbaseline = \"b.h5\"\n",
+            false,
+            dir,
+        )
+        .unwrap_err();
+        assert!(err.contains("empty `inputs`"), "{err}");
+        let map = BaselineMap::parse(
+            "a/*,a.json\n*,any.json\nb/*,b.json\na/*,c.json\n",
+            true,
+            dir,
+        )
+        .unwrap();
+        assert_eq!(map.warnings.len(), 2, "{:?}", map.warnings);
+        assert!(map.warnings[0].contains("entry 3") && map.warnings[0].contains("`*` earlier"));
+        assert!(map.warnings[1].contains("entry 4") && map.warnings[1].contains("same pattern"));
+    }
+
     #[test]
     fn map_rejects_bad_files() {
         let dir = Path::new("");
@@ -903,6 +1049,41 @@ mod tests {
         );
         assert_eq!(csv_fields(" a ,b,  ").unwrap(), ["a", "b", ""]);
         assert!(csv_fields("\"a\" x,b").is_err());
+    }
+
+    /// A line measured as NaN was written as null, and the file then failed to load.
+    #[test]
+    fn a_baseline_that_would_not_load_again_is_not_saved() {
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let plan = Plan::new(gearbox, DiagnosisConfig::default(), 913.0, 0.2).unwrap();
+        let mut lines = vec![
+            LineMeasure {
+                magnitude: 0.5,
+                limit: 0.1,
+                half_width: 2,
+            };
+            plan.n_lines()
+        ];
+        lines[7].magnitude = f64::NAN;
+        let reference = Reference {
+            baseline: Baseline {
+                lines,
+                envelope: Vec::new(),
+                records: 4,
+                gearbox: GearboxSpec::paper_simulation(),
+                source: "baseline.h5".into(),
+                spread: None,
+            },
+            plan,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("saved.json");
+        let err = SavedBaseline::new(&reference, 12_000.0, 1 << 16)
+            .save(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("not a number"), "{err}");
+        assert!(!path.exists());
     }
 
     #[test]
