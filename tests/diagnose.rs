@@ -421,6 +421,52 @@ fn inspect_shows_the_layout_and_what_diagnose_would_read() {
     );
 }
 
+/// `inspect` says what `diagnose` would do with the same settings: with the harmonics chosen
+/// from the baseline (the default) a list in the settings that reaches past the Nyquist
+/// frequency is not used, so both accept the file; with `choose = "fixed"` both refuse it. A
+/// speed that is not a number is said, not left out of the range.
+#[test]
+fn inspect_judges_settings_and_speeds_as_diagnose_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.5], 1, 35);
+    let fleet = config.generate().unwrap();
+    let mut records = fleet.test.clone();
+    records[1].input_rpm = f64::NAN;
+    let (base, test) = (dir.path().join("baseline.h5"), dir.path().join("fleet.h5"));
+    epicycle::simulate::synth::write_records(&base, &config, &fleet.baseline).unwrap();
+    epicycle::simulate::synth::write_records(&test, &config, &records).unwrap();
+    for (choose, accepted) in [("auto", true), ("fixed", false)] {
+        let settings = dir.path().join(format!("{choose}.toml"));
+        std::fs::write(
+            &settings,
+            format!("[model]\nmesh_harmonics = [1, 2, 40]\n[harmonics]\nchoose = \"{choose}\"\n"),
+        )
+        .unwrap();
+        let settings = settings.to_str().unwrap();
+        let inspect = epicycle(&["inspect", test.to_str().unwrap(), "--gearbox", settings]);
+        let text = stdout(&inspect);
+        assert_eq!(
+            text.contains("records can be diagnosed"),
+            accepted,
+            "{choose}: {text}"
+        );
+        let out = diagnose_paths(&test, &base, &["--gearbox", settings]);
+        let diagnosed = json_lines(&stdout(&out))
+            .iter()
+            .filter(|r| r.get("location").is_some())
+            .count();
+        assert_eq!(diagnosed > 0, accepted, "{choose}: {}", stderr(&out));
+        if accepted {
+            assert!(
+                text.contains(
+                    "1 of the records' speeds are not a positive number (record 1: NaN rpm)"
+                ),
+                "{text}"
+            );
+        }
+    }
+}
+
 /// A report that cannot be written is refused before any record is read, naming the report
 /// and why; an archive or baseline that is not there is said to be missing, once.
 #[test]

@@ -9,7 +9,7 @@ use super::{GearboxArgs, Outcome};
 use epicycle::fleet::archive::contents;
 use epicycle::fleet::source::Source;
 use epicycle::method::geometry::Gearbox;
-use epicycle::method::plan::Plan;
+use epicycle::method::plan::{HarmonicsMode, Plan};
 
 #[derive(Args, Debug)]
 pub struct InspectArgs {
@@ -71,7 +71,7 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
     println!("diagnose would read:");
     println!(
         "  {n} records × {m} samples at {} Hz ({:.2} s, {:.4} Hz resolution)",
-        source.sample_rate_hz,
+        epicycle::method::plan::compact(source.sample_rate_hz, None),
         m as f64 / source.sample_rate_hz,
         source.resolution_hz()
     );
@@ -85,14 +85,31 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
             .as_ref()
             .map_or(String::new(), |a| format!(", planet angles {a:?}°"))
     );
-    let rpm = &source.input_rpm;
+    // Speeds `diagnose` takes; the others fail their records there.
+    let rpm: Vec<f64> = source
+        .input_rpm
+        .iter()
+        .copied()
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .collect();
     let (lo, hi) = rpm
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
             (a.min(r), b.max(r))
         });
-    if n > 0 {
+    if !rpm.is_empty() {
         println!("  input speed {lo:.2} to {hi:.2} rpm");
+    }
+    let bad_speeds: Vec<usize> = (0..source.input_rpm.len())
+        .filter(|&i| !(source.input_rpm[i].is_finite() && source.input_rpm[i] > 0.0))
+        .collect();
+    if let Some(&first) = bad_speeds.first() {
+        println!(
+            "  {} of the records' speeds are not a positive number (record {first}: {} rpm): \
+             diagnose fails those records",
+            bad_speeds.len(),
+            source.input_rpm[first]
+        );
     }
     println!(
         "  ids: {}, labels: {}",
@@ -107,14 +124,21 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
             "no"
         }
     );
-    // Would a plan at these settings accept the records?
+    // Would a plan at these settings accept the records? With the harmonics chosen from the
+    // baseline (the default), `diagnose` takes those below the Nyquist frequency: the
+    // fundamental must fit, and the settings' list is not used.
+    let auto = config.harmonics.choose == HarmonicsMode::Auto;
+    let mut config = config;
+    if auto {
+        config.model.mesh_harmonics = vec![1];
+    }
     let verdict = Gearbox::new(g.clone())
         .map_err(|e| e.to_string())
         .and_then(|gb| {
-            let rpm = if n > 0 {
-                epicycle::method::spectrum::median(rpm)
-            } else {
+            let rpm = if rpm.is_empty() {
                 0.0
+            } else {
+                epicycle::method::spectrum::median(&rpm)
             };
             Plan::new(gb, config, rpm, source.resolution_hz()).map_err(|e| e.to_string())
         })
@@ -123,11 +147,26 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
                 .map(|_| plan)
         });
     match verdict {
+        Ok(plan) if auto => {
+            println!(
+                "  records can be diagnosed: comb lines ring {} / sun {} / planet {} at the mesh \
+                 fundamental; `diagnose` chooses up to {} mesh harmonics from the baseline, \
+                 among those below the Nyquist frequency ([harmonics] choose = \"fixed\" takes \
+                 [model] mesh_harmonics instead)",
+                plan.combs[0].lines.len(),
+                plan.combs[1].lines.len(),
+                plan.combs[2].lines.len(),
+                plan.config.harmonics.max_count
+            );
+            for w in plan.warnings() {
+                println!("  warning: {w}");
+            }
+            Ok(Outcome::Clean)
+        }
         Ok(plan) => {
             println!(
                 "  records can be diagnosed: comb lines ring {} / sun {} / planet {} at mesh \
-                 harmonics {:?} (`diagnose` chooses its harmonics from the baseline unless \
-                 [harmonics] choose = \"fixed\")",
+                 harmonics {:?}",
                 plan.combs[0].lines.len(),
                 plan.combs[1].lines.len(),
                 plan.combs[2].lines.len(),

@@ -13,7 +13,7 @@ mod simulate;
 mod study;
 mod synth;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
@@ -218,7 +218,12 @@ impl GearboxArgs {
     /// The gear set from the flags (which win) or the file, and the file's configuration.
     pub fn resolve(&self) -> Result<(Option<GearboxSpec>, DiagnosisConfig)> {
         let file = match &self.gearbox {
-            Some(p) => ConfigFile::load(p).with_context(|| format!("reading {}", p.display()))?,
+            // Both name the file: unknown keys of `[simulation]` too, which `simulate` reads.
+            Some(p) => {
+                let file = ConfigFile::load(p)?;
+                epicycle::simulate::parameters::load_simulation_file(p)?;
+                file
+            }
             None => ConfigFile::default(),
         };
         let from_flags = match (self.ring, self.sun, self.planet, self.planets) {
@@ -231,6 +236,14 @@ impl GearboxArgs {
             }),
             _ => None,
         };
+        // A gear set of the flags that is not one is said here (the settings file's is, as
+        // it is read): later it would read as the fault of whichever archive or baseline met
+        // it first.
+        if let Some(g) = &from_flags {
+            if let Err(e) = epicycle::method::geometry::Gearbox::new(g.clone()) {
+                anyhow::bail!("--ring/--sun/--planet/--planets: {e}");
+            }
+        }
         Ok((from_flags.or(file.gearbox), file.diagnosis))
     }
 }
