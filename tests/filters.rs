@@ -83,7 +83,7 @@ fn plugin_compressed_archives_diagnose_as_their_uncompressed_twins() {
 }
 
 #[test]
-fn a_missing_filter_plugin_fails_each_record_with_the_filters_name() {
+fn a_missing_filter_plugin_fails_the_file_once_with_the_filters_name() {
     let dir = tempfile::tempdir().unwrap();
     let baseline = paper_box().1;
     let Some(compressed) = lz4_fleet(dir.path()) else {
@@ -99,18 +99,17 @@ fn a_missing_filter_plugin_fails_each_record_with_the_filters_name() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    // Refused at open, once for the file, not record by record with the library's words.
     let rows = json_lines(&stdout(&out));
-    assert!(rows.len() >= 9, "{} rows", rows.len());
-    for (i, row) in rows.iter().enumerate() {
-        let error = row["error"]
-            .as_str()
-            .unwrap_or_else(|| panic!("row {i}: {row}"));
-        let record = format!("{}: record {i}: cannot read", compressed.display());
-        assert!(error.starts_with(&record), "{error}");
-        assert!(
-            error.contains("lz4 filter") && error.contains("not registered"),
-            "{error}"
-        );
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    assert!(rows[0]["record"].is_null(), "{}", rows[0]);
+    let error = rows[0]["error"].as_str().unwrap_or_default();
+    for want in [
+        "is compressed with HDF5 filter",
+        "lz4",
+        &format!("HDF5_PLUGIN_PATH is {}", no_plugins.display()),
+    ] {
+        assert!(error.contains(want), "missing {want:?} in {error}");
     }
 }
 

@@ -102,3 +102,83 @@ fn int16_archives_diagnose_as_their_f32_counts_with_both_readers_and_backends() 
         }
     }
 }
+
+/// Finding 5 of sweep 21: int16 counts packed with CF `scale_factor`/`add_offset` (as
+/// netCDF-4 and ADC loggers write them) diagnose as the float32 values they stand for, against
+/// a float32 baseline, with both readers; read as bare counts they gave severe ring faults.
+#[test]
+fn int16_counts_with_cf_packing_attributes_diagnose_as_their_unpacked_values() {
+    let root = tempfile::tempdir().unwrap();
+    let config = fleet_config(&[0.3], 1, 22);
+    let (packed_dir, f32_dir) = (root.path().join("packed"), root.path().join("f32"));
+    std::fs::create_dir(&packed_dir).unwrap();
+    std::fs::create_dir(&f32_dir).unwrap();
+    let (base, test, _) = write_fleet(&packed_dir, &config);
+    let counts = counts_of(&test);
+    // Unpacked, the counts are the records' own values (to within a count), offset by a
+    // constant the mean removal takes away.
+    let peak = {
+        let f = File::open(&test).unwrap();
+        let signal: Array2<f32> = f.dataset("records/signal").unwrap().read_2d().unwrap();
+        signal.row(0).iter().fold(0.0f32, |m, v| m.max(v.abs()))
+    };
+    let (scale, offset) = (f64::from(peak) / 8000.0, 0.125);
+    store(&test, &counts, true);
+    let signal = File::open_rw(&test)
+        .unwrap()
+        .dataset("records/signal")
+        .unwrap();
+    for (name, v) in [("scale_factor", scale), ("add_offset", offset)] {
+        signal
+            .new_attr::<f64>()
+            .shape(())
+            .create(name)
+            .unwrap()
+            .write_scalar(&v)
+            .unwrap();
+    }
+    drop(signal);
+    // The twin holds the unpacked values as float32; both share the float32 baseline.
+    let twin = f32_dir.join("fleet.h5");
+    std::fs::copy(&test, &twin).unwrap();
+    {
+        let f = File::open_rw(&twin).unwrap();
+        let g = f.group("records").unwrap();
+        let rate: f64 = g
+            .dataset("signal")
+            .unwrap()
+            .attr("sample_rate_hz")
+            .unwrap()
+            .read_scalar()
+            .unwrap();
+        g.unlink("signal").unwrap();
+        let values = counts.mapv(|c| (f64::from(c) * scale + offset) as f32);
+        let s = g
+            .new_dataset_builder()
+            .with_data(&values)
+            .create("signal")
+            .unwrap();
+        s.new_attr::<f64>()
+            .shape(())
+            .create("sample_rate_hz")
+            .unwrap()
+            .write_scalar(&rate)
+            .unwrap();
+    }
+    std::fs::copy(&base, f32_dir.join("baseline.h5")).unwrap();
+    let reader = ArchiveReader::open(&test, &Layout::default()).unwrap();
+    assert_eq!(reader.sample_type(), SampleType::F32);
+    let rows = |dir: &Path, extra: &[&str]| {
+        let out = diagnose_paths(&dir.join("fleet.h5"), &dir.join("baseline.h5"), extra);
+        assert!(out.status.success(), "{extra:?}: {}", stderr(&out));
+        stdout(&out).replace(dir.to_str().unwrap(), "DIR")
+    };
+    for extra in [&[][..], &["--in-process"][..]] {
+        let (packed, plain) = (rows(&packed_dir, extra), rows(&f32_dir, extra));
+        let lines = json_lines(&packed);
+        assert!(lines.len() >= 4, "{packed}");
+        // The baseline's healthy records stay healthy: counts against floats did not.
+        assert!(lines.iter().any(|r| r["location"] == "healthy"), "{packed}");
+        assert_eq!(packed, plain, "{extra:?}");
+    }
+}

@@ -10,6 +10,7 @@
 pub(crate) mod mapped;
 mod raw;
 mod read;
+mod storage;
 mod write;
 
 pub use mapped::MAPPED_READS_ENV;
@@ -32,9 +33,9 @@ pub struct Layout {
     pub signal: String,
     /// Optional 1-D input (carrier) speed per record, rpm.
     pub input_rpm: String,
-    /// Optional 1-D string record ids.
+    /// Optional 1-D record ids: strings, or integers (read as their decimal text).
     pub id: String,
-    /// Optional 1-D string record labels.
+    /// Optional 1-D record labels: strings, integers, or enum values (read as their names).
     pub label: String,
     /// Optional group whose attributes hold the tooth counts.
     pub gearbox: String,

@@ -14,6 +14,7 @@ use crate::method::geometry::GearboxSpec;
 
 use super::mapped::mapped_block;
 use super::raw::{read_records_at, stored_chunk, RawPlacement};
+use super::storage;
 use super::{open_unlocked, Layout};
 use crate::fleet::samples::{Block, BlockPool, SampleType, Samples};
 
@@ -37,9 +38,20 @@ pub struct ArchiveReader {
     input_rpm: Option<Vec<f64>>,
     ids: Option<Vec<String>>,
     labels: Option<Vec<String>>,
-    /// The signal's chunk shape when only some of its chunks were written: records are then
-    /// looked up before they are read. None when the file stores all of the signal.
+    /// The signal's chunk shape when only some of its chunks were written, or (unfiltered)
+    /// some are stored at another size than a chunk's bytes: records are then looked up
+    /// before they are read. None when the file stores all of the signal, whole.
     partial: Option<Vec<usize>>,
+    /// Bytes of one chunk of an unfiltered chunked signal, which each stored chunk must hold.
+    chunk_bytes: Option<u64>,
+    /// Rows of a virtual signal whose source file is missing (first, last, why), in order.
+    missing_sources: Vec<(usize, usize, String)>,
+    /// CF packing of the signal (`scale_factor`, `add_offset`): samples are stored × scale +
+    /// offset, applied on read. None without either attribute.
+    packing: Option<(f64, f64)>,
+    /// The file as opened and its length then: the library reads what a file lost since as
+    /// zeros, so each read is followed by a look at its length.
+    watch: Option<(std::fs::File, u64)>,
     /// Buffers of chunks read before, reused for the next ones.
     blocks: std::sync::Arc<BlockPool>,
     /// Where the records lie as plain bytes, when they do, and the file to read them from
@@ -75,6 +87,9 @@ impl ArchiveReader {
             }
         };
         numeric_matlab_class(&signal, sig_path, "matrix").map_err(err)?;
+        // Refused once here, naming what is missing, rather than on every record's read.
+        storage::unavailable_filters(&signal, sig_path).map_err(err)?;
+        storage::missing_external_file(&signal, sig_path, path).map_err(err)?;
         let shape = signal.shape();
         let (rows, cols) = if layout.transposed {
             ("n_samples", "n_records")
@@ -87,7 +102,13 @@ impl ArchiveReader {
                 shape.len()
             )));
         }
-        let desc = descriptor(signal.dtype(), sig_path).map_err(err)?;
+        // float16 and long doubles have no descriptor, and the library converts them: read
+        // as f32 like any type not read as stored.
+        let odd_float = signal.dtype().ok().as_ref().and_then(odd_float_size);
+        let desc = match odd_float {
+            Some(_) => TypeDescriptor::Float(FloatSize::U4),
+            None => descriptor(signal.dtype(), sig_path).map_err(err)?,
+        };
         if !is_numeric(&desc) {
             return Err(err(format!(
                 "`{sig_path}` holds {}, expected floats",
@@ -125,6 +146,22 @@ impl ArchiveReader {
                 in_bytes(claimed)
             ))
         })?;
+        // Every chunk is looked up before it is read when some unfiltered chunk is stored at
+        // another size: the library would read memory the file never filled.
+        let chunk_bytes = storage::unfiltered_chunk_bytes(&signal);
+        let partial = match (partial, chunk_bytes) {
+            (None, Some(bytes)) if storage::chunk_sizes_disagree(&signal, bytes) => {
+                signal.chunk().filter(|c| c.len() == 2)
+            }
+            (partial, _) => partial,
+        };
+        let record_axis = usize::from(layout.transposed);
+        let mut missing_sources: Vec<(usize, usize, String)> =
+            storage::virtual_sources(&signal, path, record_axis)
+                .into_iter()
+                .filter_map(|v| Some((v.rows.0, v.rows.1, v.missing?)))
+                .collect();
+        missing_sources.sort_by_key(|m| m.0);
 
         let check_len = |name: &str, len: usize| -> Result<()> {
             if len != n_records {
@@ -172,10 +209,16 @@ impl ArchiveReader {
         };
         let ids = strings(&layout.id)?;
         let labels = strings(&layout.label)?;
+        let packing = packing(&signal, sig_path).map_err(err)?;
         let raw_allowed = std::env::var_os(RAW_READS_ENV).is_none_or(|v| v != "0");
-        let raw = if raw_allowed && partial.is_none() && !layout.transposed {
+        let raw = if raw_allowed
+            && partial.is_none()
+            && missing_sources.is_empty()
+            && packing.is_none()
+            && !layout.transposed
+        {
             std::fs::File::open(path).ok().and_then(|f| {
-                let dtype = stored_sample_type(&signal, layout);
+                let dtype = stored_sample_type(&signal, layout, packing);
                 RawPlacement::find(&signal, &f, file.userblock(), (n_records, n_samples), dtype)
                     .map(|p| (p, f))
             })
@@ -194,6 +237,13 @@ impl ArchiveReader {
             ids,
             labels,
             partial,
+            chunk_bytes,
+            missing_sources,
+            packing,
+            watch: std::fs::File::open(path)
+                .ok()
+                .and_then(|f| Some((f.metadata().ok()?.len(), f)))
+                .map(|(len, f)| (f, len)),
             blocks: Default::default(),
             raw,
         })
@@ -202,17 +252,50 @@ impl ArchiveReader {
     /// False when some of the signal's chunks were never written: [`Self::unwritten`] then
     /// tells which records.
     pub fn fully_stored(&self) -> bool {
-        self.partial.is_none()
+        self.partial.is_none() && self.missing_sources.is_empty()
     }
 
     /// The records of `start..start+count` the file does not store in full, with why. HDF5
-    /// reads a chunk never written as the fill value, which is no measurement, so these are not
-    /// read. One chunk lookup per chunk of the records, as a read of them would make.
+    /// reads a chunk never written, and the part of a virtual dataset whose source file is
+    /// missing, as the fill value, which is no measurement, so these are not read; nor is a
+    /// record in an unfiltered chunk stored short (see [`Self::read_block`]). One chunk lookup
+    /// per chunk of the records, as a read of them would make.
     pub fn unwritten(&self, start: usize, count: usize) -> Result<Vec<(usize, String)>> {
-        let Some(chunk) = &self.partial else {
-            return Ok(Vec::new());
-        };
+        Ok(self
+            .not_stored(start, count)?
+            .into_iter()
+            .map(|(r, why, _)| (r, why))
+            .collect())
+    }
+
+    /// As [`Self::unwritten`], each with whether reading it is unsafe (not merely fill).
+    fn not_stored(&self, start: usize, count: usize) -> Result<Vec<(usize, String, bool)>> {
         let end = start.saturating_add(count).min(self.n_records);
+        let mut out = Vec::new();
+        if let Some(chunk) = &self.partial {
+            self.chunks_not_stored(chunk, start, end, &mut out)?;
+        }
+        if !self.missing_sources.is_empty() {
+            let mut listed: std::collections::HashSet<usize> = out.iter().map(|o| o.0).collect();
+            for (first, last, why) in &self.missing_sources {
+                for record in (*first).max(start)..(last.saturating_add(1)).min(end) {
+                    if listed.insert(record) {
+                        out.push((record, why.clone(), false));
+                    }
+                }
+            }
+            out.sort_by_key(|o| o.0);
+        }
+        Ok(out)
+    }
+
+    fn chunks_not_stored(
+        &self,
+        chunk: &[usize],
+        start: usize,
+        end: usize,
+        out: &mut Vec<(usize, String, bool)>,
+    ) -> Result<()> {
         let (record_axis, sample_axis) = if self.layout.transposed {
             (1, 0)
         } else {
@@ -220,53 +303,109 @@ impl ArchiveReader {
         };
         let (per_record, along) = (chunk[record_axis].max(1), chunk[sample_axis].max(1));
         let spans = self.n_samples.div_ceil(along);
-        let mut out = Vec::new();
         // Records that share a chunk row share the answer.
-        let mut row: Option<(usize, usize)> = None;
+        let mut row: Option<(usize, Option<(String, bool)>)> = None;
         for record in start..end {
             let first = record / per_record * per_record;
-            let stored = match row {
-                Some((r, stored)) if r == first => stored,
+            let why = match &row {
+                Some((r, why)) if *r == first => why.clone(),
                 _ => {
                     let mut stored = 0;
+                    let mut short = None;
                     for k in 0..spans {
                         let mut offset = [0u64; 2];
                         offset[record_axis] = first as u64;
                         offset[sample_axis] = (k * along) as u64;
-                        stored += usize::from(self.chunk_stored(offset)?);
+                        let Some((_, size)) = self.chunk_at(offset)? else {
+                            continue;
+                        };
+                        stored += 1;
+                        match self.chunk_bytes {
+                            Some(bytes) if size != bytes && short.is_none() => {
+                                let sample = (spans > 1).then_some(k * along);
+                                short = Some(storage::short_chunk(first, sample, size, bytes));
+                            }
+                            _ => {}
+                        }
                     }
-                    row = Some((first, stored));
-                    stored
+                    let why = if let Some(short) = short {
+                        Some((short, true))
+                    } else if stored == 0 {
+                        Some((NEVER_WRITTEN.to_string(), false))
+                    } else if stored < spans {
+                        Some((
+                            format!(
+                                "partly never written (the file stores {stored} of the {spans} \
+                                 chunks that hold this record)"
+                            ),
+                            false,
+                        ))
+                    } else {
+                        None
+                    };
+                    row = Some((first, why.clone()));
+                    why
                 }
             };
-            if stored == 0 {
-                out.push((record, NEVER_WRITTEN.to_string()));
-            } else if stored < spans {
-                out.push((
-                    record,
-                    format!(
-                        "partly never written (the file stores {stored} of the {spans} chunks \
-                         that hold this record)"
-                    ),
-                ));
+            if let Some((why, unsafe_read)) = why {
+                out.push((record, why, unsafe_read));
             }
         }
-        Ok(out)
+        Ok(())
     }
 
-    /// Whether the file stores the signal's chunk at `offset`.
-    fn chunk_stored(&self, offset: [u64; 2]) -> Result<bool> {
-        stored_chunk(&self.signal, offset)
-            .map(|c| c.is_some())
-            .map_err(|()| {
-                Error::archive(
-                    &self.path,
-                    format!(
-                        "cannot look up the chunk of `{}` at {offset:?}",
-                        self.layout.signal
-                    ),
-                )
-            })
+    /// An error unless records `start..end` can be read without reading memory the file never
+    /// filled (an unfiltered chunk stored short) or a missing source as fill.
+    fn refuse_unreadable(&self, start: usize, end: usize) -> Result<()> {
+        if self.fully_stored() {
+            return Ok(());
+        }
+        let bad = self
+            .not_stored(start, end.saturating_sub(start))?
+            .into_iter()
+            .find(|(r, _, unsafe_read)| {
+                *unsafe_read || self.missing_sources.iter().any(|m| (m.0..=m.1).contains(r))
+            });
+        match bad {
+            Some((record, why, _)) => Err(Error::archive(
+                &self.path,
+                format!("record {record} of `{}`: {why}", self.layout.signal),
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// An error when the file is shorter now than when it was opened: what was just read of
+    /// records `start..end` may be zeros the library gave for bytes no longer there.
+    fn check_unchanged(&self, start: usize, end: usize) -> Result<()> {
+        let Some((file, len)) = &self.watch else {
+            return Ok(());
+        };
+        match file.metadata() {
+            Ok(now) if now.len() < *len => Err(Error::archive(
+                &self.path,
+                format!(
+                    "records {start}..{end} of `{}`: the file changed while it was read (it \
+                     shrank from {len} to {} bytes since it was opened)",
+                    self.layout.signal,
+                    now.len()
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Where the file stores the signal's chunk at `offset` (address, bytes), if it does.
+    fn chunk_at(&self, offset: [u64; 2]) -> Result<Option<(u64, u64)>> {
+        stored_chunk(&self.signal, offset).map_err(|()| {
+            Error::archive(
+                &self.path,
+                format!(
+                    "cannot look up the chunk of `{}` at {offset:?}",
+                    self.layout.signal
+                ),
+            )
+        })
     }
 
     /// The file this reader was opened on.
@@ -413,21 +552,23 @@ impl ArchiveReader {
         if start >= end {
             return Ok(Vec::new());
         }
+        self.refuse_unreadable(start, end)?;
+        let p = self.packing;
         let read = match self.signal.dtype().and_then(|t| t.to_descriptor()) {
-            Ok(TypeDescriptor::Float(FloatSize::U4)) => self.read_as::<f32>(start, end),
-            Ok(TypeDescriptor::Float(FloatSize::U8)) => self.read_as::<f64>(start, end),
-            Ok(TypeDescriptor::Integer(IntSize::U1)) => self.read_as::<i8>(start, end),
-            Ok(TypeDescriptor::Integer(IntSize::U2)) => self.read_as::<i16>(start, end),
-            Ok(TypeDescriptor::Integer(IntSize::U4)) => self.read_as::<i32>(start, end),
-            Ok(TypeDescriptor::Integer(IntSize::U8)) => self.read_as::<i64>(start, end),
-            Ok(TypeDescriptor::Unsigned(IntSize::U1)) => self.read_as::<u8>(start, end),
-            Ok(TypeDescriptor::Unsigned(IntSize::U2)) => self.read_as::<u16>(start, end),
-            Ok(TypeDescriptor::Unsigned(IntSize::U4)) => self.read_as::<u32>(start, end),
-            Ok(TypeDescriptor::Unsigned(IntSize::U8)) => self.read_as::<u64>(start, end),
+            Ok(TypeDescriptor::Float(FloatSize::U4)) => self.read_as::<f32>(start, end, p),
+            Ok(TypeDescriptor::Float(FloatSize::U8)) => self.read_as::<f64>(start, end, p),
+            Ok(TypeDescriptor::Integer(IntSize::U1)) => self.read_as::<i8>(start, end, p),
+            Ok(TypeDescriptor::Integer(IntSize::U2)) => self.read_as::<i16>(start, end, p),
+            Ok(TypeDescriptor::Integer(IntSize::U4)) => self.read_as::<i32>(start, end, p),
+            Ok(TypeDescriptor::Integer(IntSize::U8)) => self.read_as::<i64>(start, end, p),
+            Ok(TypeDescriptor::Unsigned(IntSize::U1)) => self.read_as::<u8>(start, end, p),
+            Ok(TypeDescriptor::Unsigned(IntSize::U2)) => self.read_as::<u16>(start, end, p),
+            Ok(TypeDescriptor::Unsigned(IntSize::U4)) => self.read_as::<u32>(start, end, p),
+            Ok(TypeDescriptor::Unsigned(IntSize::U8)) => self.read_as::<u64>(start, end, p),
             // Anything else numeric (half floats): the library converts.
-            _ => self.read_as::<f32>(start, end),
+            _ => self.read_as::<f32>(start, end, p),
         };
-        read.map_err(|e| {
+        let rows = read.map_err(|e| {
             Error::archive(
                 &self.path,
                 format!(
@@ -435,13 +576,15 @@ impl ArchiveReader {
                     self.layout.signal
                 ),
             )
-        })
+        })?;
+        self.check_unchanged(start, end)?;
+        Ok(rows)
     }
 
     /// The type [`Self::read_block`] gives records in: int16 counts for an int16 signal stored
     /// record-major (read as stored, one `H5Dread`), f32 for everything else.
     pub fn sample_type(&self) -> SampleType {
-        stored_sample_type(&self.signal, &self.layout)
+        stored_sample_type(&self.signal, &self.layout, self.packing)
     }
 
     /// The byte offset in the file of each record of `start..start+count` (clamped at the
@@ -473,6 +616,7 @@ impl ArchiveReader {
         if start >= end {
             return Ok(Vec::new());
         }
+        self.refuse_unreadable(start, end)?;
         if let (Some((_, file)), Some(offsets)) = (&self.raw, self.raw_offsets(start, end - start))
         {
             let block = (offsets.len() == end - start)
@@ -504,6 +648,7 @@ impl ArchiveReader {
         if count == 0 {
             return Ok(());
         }
+        self.refuse_unreadable(start, end)?;
         let stored_f32 = matches!(
             self.signal.dtype().and_then(|t| t.to_descriptor()),
             Ok(TypeDescriptor::Float(FloatSize::U4))
@@ -514,8 +659,12 @@ impl ArchiveReader {
         {
             return Ok(());
         }
-        if stored_f32 && !self.layout.transposed && self.read_native_into(start, end, out).is_ok() {
-            return Ok(());
+        if stored_f32
+            && self.packing.is_none()
+            && !self.layout.transposed
+            && self.read_native_into(start, end, out).is_ok()
+        {
+            return self.check_unchanged(start, end);
         }
         let rows = self.read_records(start, count)?;
         for (into, row) in out.chunks_exact_mut(self.n_samples).zip(&rows) {
@@ -538,7 +687,11 @@ impl ArchiveReader {
                 ),
             ));
         }
-        if count == 0 || self.read_raw_into(start, count, bytemuck::cast_slice_mut(out)) {
+        if count == 0 {
+            return Ok(());
+        }
+        self.refuse_unreadable(start, end)?;
+        if self.read_raw_into(start, count, bytemuck::cast_slice_mut(out)) {
             return Ok(());
         }
         self.read_native_into(start, end, out).map_err(|e| {
@@ -549,7 +702,8 @@ impl ArchiveReader {
                     self.layout.signal
                 ),
             )
-        })
+        })?;
+        self.check_unchanged(start, end)
     }
 
     /// An error unless `[start, start+count)` are records of the file and `room` holds them.
@@ -625,7 +779,40 @@ impl ArchiveReader {
     }
 
     /// Rows `start..end` read as `T` and converted to f32.
-    fn read_as<T: Sample>(&self, start: usize, end: usize) -> hdf5::Result<Vec<Vec<f32>>> {
+    fn read_as<T: Sample>(
+        &self,
+        start: usize,
+        end: usize,
+        packing: Option<(f64, f64)>,
+    ) -> hdf5::Result<Vec<Vec<f32>>> {
+        if let Some((scale, offset)) = packing {
+            let unpack = |v: T| (v.to_f64() * scale + offset) as f32;
+            return self.read_converted(start, end, unpack);
+        }
+        self.read_converted_with(start, end, T::to_f32, T::into_f32s)
+    }
+
+    /// Rows `start..end` read as `T`, each value converted by `convert`.
+    fn read_converted<T: Sample>(
+        &self,
+        start: usize,
+        end: usize,
+        convert: impl Fn(T) -> f32 + Copy,
+    ) -> hdf5::Result<Vec<Vec<f32>>> {
+        self.read_converted_with(start, end, convert, move |v: Vec<T>| {
+            v.into_iter().map(convert).collect()
+        })
+    }
+
+    /// Rows `start..end` read as `T`: `convert` for one value, `whole` for a record read
+    /// into its own buffer.
+    fn read_converted_with<T: Sample>(
+        &self,
+        start: usize,
+        end: usize,
+        convert: impl Fn(T) -> f32 + Copy,
+        whole: impl Fn(Vec<T>) -> Vec<f32>,
+    ) -> hdf5::Result<Vec<Vec<f32>>> {
         if self.layout.transposed {
             // Stored [n_samples, n_records]: the records are columns of the window.
             let count = end - start;
@@ -637,7 +824,7 @@ impl ArchiveReader {
                         .iter()
                         .skip(j)
                         .step_by(count)
-                        .map(|v| v.to_f32())
+                        .map(|&v| convert(v))
                         .collect()
                 })
                 .collect());
@@ -652,13 +839,16 @@ impl ArchiveReader {
                 .map(|r| {
                     let mut row = vec![T::default(); n];
                     self.read_native_into(r, r + 1, &mut row)?;
-                    Ok(T::into_f32s(row))
+                    Ok(whole(row))
                 })
                 .collect();
         }
         let mut block = vec![T::default(); (end - start) * n];
         self.read_native_into(start, end, &mut block)?;
-        Ok(block.chunks_exact(n.max(1)).map(T::to_f32s).collect())
+        Ok(block
+            .chunks_exact(n.max(1))
+            .map(|r| r.iter().map(|&v| convert(v)).collect())
+            .collect())
     }
 }
 
@@ -666,18 +856,21 @@ impl ArchiveReader {
 trait Sample: hdf5::H5Type + Copy + Default {
     fn to_f32(self) -> f32;
 
-    fn to_f32s(values: &[Self]) -> Vec<f32> {
-        values.iter().map(|v| v.to_f32()).collect()
-    }
+    /// For unpacking: exact for every integer up to 2^53.
+    fn to_f64(self) -> f64;
 
     fn into_f32s(values: Vec<Self>) -> Vec<f32> {
-        Self::to_f32s(&values)
+        values.iter().map(|v| v.to_f32()).collect()
     }
 }
 
 impl Sample for f32 {
     fn to_f32(self) -> f32 {
         self
+    }
+
+    fn to_f64(self) -> f64 {
+        f64::from(self)
     }
 
     fn into_f32s(values: Vec<f32>) -> Vec<f32> {
@@ -691,22 +884,61 @@ macro_rules! samples_as_f32 {
             fn to_f32(self) -> f32 {
                 self as f32
             }
+
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
         }
     )*};
 }
 samples_as_f32!(f64, i8, i16, i32, i64, u8, u16, u32, u64);
 
 /// See [`ArchiveReader::sample_type`].
-fn stored_sample_type(signal: &Dataset, layout: &Layout) -> SampleType {
+fn stored_sample_type(
+    signal: &Dataset,
+    layout: &Layout,
+    packing: Option<(f64, f64)>,
+) -> SampleType {
     let stored_i16 = matches!(
         signal.dtype().and_then(|t| t.to_descriptor()),
         Ok(TypeDescriptor::Integer(IntSize::U2))
     );
-    if stored_i16 && !layout.transposed {
+    if stored_i16 && !layout.transposed && packing.is_none() {
         SampleType::I16
     } else {
         SampleType::F32
     }
+}
+
+/// The CF packing attributes of the signal, `scale_factor` (default 1) and `add_offset`
+/// (default 0), as netCDF-4 and xarray apply them: None when it has neither; an error when
+/// one is not a single finite number (or the scale is 0).
+fn packing(signal: &Dataset, sig_path: &str) -> std::result::Result<Option<(f64, f64)>, String> {
+    let mut values = [None, None];
+    for (value, name) in values.iter_mut().zip(["scale_factor", "add_offset"]) {
+        let Some(attr) = open_attr(signal, name)? else {
+            continue;
+        };
+        let what = format!("attribute `{name}` of `{sig_path}`");
+        let v = read_numeric_attr(&attr, &what, "one number")?;
+        let v = one(&v, &what, "one number")?;
+        if !v.is_finite() || (name == "scale_factor" && v == 0.0) {
+            return Err(format!(
+                "{what} is {v}, expected a finite{} number (the samples are stored × \
+                 scale_factor + add_offset)",
+                if name == "scale_factor" {
+                    ", non-zero"
+                } else {
+                    ""
+                }
+            ));
+        }
+        *value = Some(v);
+    }
+    Ok(match values {
+        [None, None] => None,
+        [scale, offset] => Some((scale.unwrap_or(1.0), offset.unwrap_or(0.0))),
+    })
 }
 
 /// Records per archive beyond which the metadata (speeds, ids) could not be held.
@@ -958,12 +1190,18 @@ fn exists(file: &File, path: &str) -> bool {
 }
 
 fn open_dataset(file: &File, path: &str) -> std::result::Result<Option<Dataset>, String> {
+    let dangling = || {
+        storage::unresolved_link(file, path).map(|(link, what)| match link == path {
+            true => format!("`{path}` is {what}"),
+            false => format!("`{path}` cannot be reached: `{link}` is {what}"),
+        })
+    };
     if !exists(file, path) {
-        return Ok(None);
+        return dangling().map_or(Ok(None), Err);
     }
     file.dataset(path)
         .map(Some)
-        .map_err(|_| format!("`{path}` is not a dataset"))
+        .map_err(|_| dangling().unwrap_or_else(|| format!("`{path}` is not a dataset")))
 }
 
 /// A 1-D dataset; with `vector_ok`, also a 2-D one with a single row or column (a MATLAB
@@ -1003,9 +1241,33 @@ fn descriptor(
     dtype: hdf5::Result<hdf5::Datatype>,
     what: &str,
 ) -> std::result::Result<TypeDescriptor, String> {
+    // A dataset's path is quoted here; an attribute's description quotes its own names.
+    let what = match what.contains('`') {
+        true => what.to_string(),
+        false => format!("`{what}`"),
+    };
+    let dtype = dtype.map_err(|e| format!("{what} has an unsupported element type: {e}"))?;
     dtype
-        .and_then(|t| t.to_descriptor())
-        .map_err(|e| format!("`{what}` has an unsupported element type: {e}"))
+        .to_descriptor()
+        .map_err(|e| match odd_float_size(&dtype) {
+            Some(2) => format!(
+                "{what} holds float16 (2-byte floats), which is not supported here; store float32"
+            ),
+            Some(n) => format!(
+                "{what} holds {n}-byte floats, which are not supported here; store float32 or \
+             float64"
+            ),
+            None => format!("{what} has an unsupported element type: {e}"),
+        })
+}
+
+/// The size of a floating-point type the crate has no descriptor for (float16, long double),
+/// which the library still converts to f32 on read; None for any other type.
+fn odd_float_size(dtype: &hdf5::Datatype) -> Option<usize> {
+    // SAFETY: a live datatype id, under the library lock.
+    let class = hdf5::sync::sync(|| unsafe { hdf5_sys::h5t::H5Tget_class(dtype.id()) });
+    (class == hdf5_sys::h5t::H5T_class_t::H5T_FLOAT && dtype.to_descriptor().is_err())
+        .then(|| dtype.size())
 }
 
 fn is_numeric(desc: &TypeDescriptor) -> bool {
@@ -1038,7 +1300,7 @@ pub struct Entry {
 pub fn contents(path: &Path, limit: usize) -> Result<Vec<Entry>> {
     let file = open_unlocked(path)?;
     let mut out = Vec::new();
-    fn walk(group: &Group, prefix: &str, out: &mut Vec<Entry>, limit: usize) {
+    fn walk(group: &Group, prefix: &str, out: &mut Vec<Entry>, limit: usize, path: &Path) {
         let mut names = group.member_names().unwrap_or_default();
         names.sort();
         for name in names {
@@ -1053,18 +1315,26 @@ pub fn contents(path: &Path, limit: usize) -> Result<Vec<Entry>> {
                     shape: Vec::new(),
                     attributes: g.attr_names().unwrap_or_default(),
                 });
-                walk(&g, &full, out, limit);
+                walk(&g, &full, out, limit, path);
             } else if let Ok(d) = group.dataset(&name) {
                 let kind = d
                     .dtype()
                     .and_then(|t| t.to_descriptor())
                     .map(|t| describe(&t).to_string())
                     .unwrap_or_else(|_| "unknown type".into());
+                let kind = kind + &storage_notes(&d, path);
                 out.push(Entry {
                     path: full,
                     kind,
                     shape: d.shape(),
                     attributes: d.attr_names().unwrap_or_default(),
+                });
+            } else if let Some((_, what)) = storage::unresolved_link(group, &name) {
+                out.push(Entry {
+                    path: full,
+                    kind: what,
+                    shape: Vec::new(),
+                    attributes: Vec::new(),
                 });
             }
         }
@@ -1076,8 +1346,49 @@ pub fn contents(path: &Path, limit: usize) -> Result<Vec<Entry>> {
         shape: Vec::new(),
         attributes: root.attr_names().unwrap_or_default(),
     });
-    walk(root, "", &mut out, limit);
+    walk(root, "", &mut out, limit, path);
     Ok(out)
+}
+
+/// What `inspect` should say of how a dataset is stored, beside its type: a virtual dataset
+/// and its missing source files, unfiltered chunks stored at another size.
+fn storage_notes(d: &Dataset, path: &Path) -> String {
+    let mut notes = String::new();
+    let sources = storage::virtual_sources(d, path, 0);
+    if !sources.is_empty() {
+        let missing: Vec<String> = sources
+            .iter()
+            .filter(|v| v.missing.is_some())
+            .map(|v| {
+                let rows = match v.rows {
+                    (a, b) if a == b => format!("row {a}"),
+                    (a, b) => format!("rows {a}..={b}"),
+                };
+                format!("source file `{}` ({rows}) is missing", v.file)
+            })
+            .collect();
+        notes.push_str(&format!(
+            " (virtual, {} source mapping{}",
+            sources.len(),
+            if sources.len() == 1 { "" } else { "s" }
+        ));
+        if !missing.is_empty() {
+            notes.push_str(&format!(
+                "; {}: those rows would read as fill and are not diagnosed",
+                missing.join(", ")
+            ));
+        }
+        notes.push(')');
+    }
+    if let Some(bytes) = storage::unfiltered_chunk_bytes(d) {
+        if storage::chunk_sizes_disagree(d, bytes) {
+            notes.push_str(&format!(
+                " (damaged: some chunks are not stored at the {bytes} bytes of a chunk; the \
+                 records in them are not read)"
+            ));
+        }
+    }
+    notes
 }
 
 /// Plain words for an element type, for error messages.
@@ -1152,7 +1463,8 @@ fn read_count(group: &Group, gpath: &str, name: &str) -> std::result::Result<u32
     let what = format!("attribute `{name}` of `{gpath}`");
     let attr = open_attr(group, name)?.ok_or_else(|| format!("{what} is missing"))?;
     let desc = descriptor(attr.dtype(), &what)?;
-    if !is_integer(&desc) {
+    let float = matches!(desc, TypeDescriptor::Float(_));
+    if !is_integer(&desc) && !float {
         return Err(format!(
             "{what} holds {}, expected an integer",
             describe(&desc)
@@ -1164,7 +1476,15 @@ fn read_count(group: &Group, gpath: &str, name: &str) -> std::result::Result<u32
         return Err(format!("{what} has {size} values, expected {expected}"));
     }
     let read = |e| format!("cannot read {what}: {e}");
-    let values: Vec<i128> = if matches!(desc, TypeDescriptor::Unsigned(_)) {
+    // A whole number stored as a float (100.0, as MATLAB and numpy float arrays write it).
+    let values: Vec<i128> = if float {
+        let v = attr.read_raw::<f64>().map_err(read)?;
+        let v = one(&v, &what, expected)?;
+        if !(v.is_finite() && v.fract() == 0.0 && v.abs() < 1e15) {
+            return Err(format!("{what} is {v}, expected an integer"));
+        }
+        vec![v as i128]
+    } else if matches!(desc, TypeDescriptor::Unsigned(_)) {
         let v = attr.read_raw::<u64>().map_err(read)?;
         v.into_iter().map(i128::from).collect()
     } else {
@@ -1178,7 +1498,50 @@ fn read_count(group: &Group, gpath: &str, name: &str) -> std::result::Result<u32
     u32::try_from(value).map_err(|_| format!("{what} is {value}, too large (at most {})", u32::MAX))
 }
 
-/// A 1-D string dataset: variable-length (as h5py writes) or fixed-length, ASCII or UTF-8.
+/// An enum dataset's values as their members' names (a value no member has, in decimal).
+fn read_enum_names(
+    ds: &Dataset,
+    desc: &TypeDescriptor,
+    e: &hdf5::types::EnumType,
+) -> hdf5::Result<Vec<String>> {
+    use hdf5_sys::{h5d::H5Dread, h5p::H5P_DEFAULT, h5s::H5S_ALL};
+    let size = e.size as usize;
+    let memory_type = hdf5::Datatype::from_descriptor(desc)?;
+    let mut bytes = vec![0u8; ds.size() * size];
+    // SAFETY: `bytes` holds every element of the dataset at the memory type's size; the ids
+    // live until the call returns.
+    let status = hdf5::sync::sync(|| unsafe {
+        H5Dread(
+            ds.id(),
+            memory_type.id(),
+            H5S_ALL,
+            H5S_ALL,
+            H5P_DEFAULT,
+            bytes.as_mut_ptr().cast(),
+        )
+    });
+    hdf5::h5check(status)?;
+    Ok(bytes
+        .chunks_exact(size.max(1))
+        .map(|b| {
+            // Members' values are stored as this machine's integers of `size` bytes.
+            let mut v = [0u8; 8];
+            v[..size].copy_from_slice(b);
+            let raw = u64::from_ne_bytes(v);
+            match e.members.iter().find(|m| m.value == raw) {
+                Some(m) => m.name.clone(),
+                None if e.signed => {
+                    let shift = 64 - 8 * size as u32;
+                    (((raw << shift) as i64) >> shift).to_string()
+                }
+                None => raw.to_string(),
+            }
+        })
+        .collect())
+}
+
+/// A 1-D string dataset: variable-length (as h5py writes) or fixed-length, ASCII or UTF-8;
+/// integers are read as their decimal text, enum values as their names.
 fn read_strings(ds: &Dataset, name: &str) -> std::result::Result<Vec<String>, String> {
     let desc = descriptor(ds.dtype(), name)?;
     let rd = |e: hdf5::Error| format!("cannot read `{name}`: {e}");
@@ -1215,6 +1578,20 @@ fn read_strings(ds: &Dataset, name: &str) -> std::result::Result<Vec<String>, St
             .collect()),
         TypeDescriptor::FixedAscii(n) => fixed!(FixedAscii, n, 16, 64, 256, 4096),
         TypeDescriptor::FixedUnicode(n) => fixed!(FixedUnicode, n, 16, 64, 256, 4096),
+        // Integer ids and labels (as h5py writes `np.arange`) in decimal.
+        TypeDescriptor::Integer(_) => Ok(ds
+            .read_raw::<i64>()
+            .map_err(rd)?
+            .iter()
+            .map(i64::to_string)
+            .collect()),
+        TypeDescriptor::Unsigned(_) => Ok(ds
+            .read_raw::<u64>()
+            .map_err(rd)?
+            .iter()
+            .map(u64::to_string)
+            .collect()),
+        TypeDescriptor::Enum(ref e) => read_enum_names(ds, &desc, e).map_err(rd),
         other => Err(format!(
             "`{name}` holds {}, expected strings",
             describe(&other)

@@ -331,16 +331,22 @@ fn gearbox_errors() {
         ("planet_teeth", 36),
         ("planets", 4),
     ];
-    let cases: [(&str, Option<Attr>, &str); 5] = [
+    let cases: [(&str, Option<Attr>, &str); 6] = [
         (
             "sun_teeth",
             None,
             "attribute `sun_teeth` of `/gearbox` is missing",
         ),
+        // A whole number stored as a float is read as one (see below); a fraction is not.
         (
             "ring_teeth",
-            Some(F64(100.0)),
-            "attribute `ring_teeth` of `/gearbox` holds floats, expected an integer",
+            Some(F64(100.5)),
+            "attribute `ring_teeth` of `/gearbox` is 100.5, expected an integer",
+        ),
+        (
+            "planets",
+            Some(F64(f64::NAN)),
+            "attribute `planets` of `/gearbox` is NaN, expected an integer",
         ),
         (
             "sun_teeth",
@@ -388,6 +394,24 @@ fn gearbox_errors() {
         assert!(e.contains(want), "{e}");
         assert_eq!(r.sample_rate_hz().unwrap(), None);
     }
+    // Tooth counts stored as whole floats (100.0, as MATLAB and numpy write them) are read.
+    let path = h5_file(dir.path(), "floats.h5", |f| {
+        f.create_group("records")?
+            .new_dataset_builder()
+            .with_data(&Array2::<f64>::zeros((2, 4)))
+            .create("signal")?;
+        let g = f.create_group("gearbox")?;
+        for (name, teeth) in paper {
+            scalar_attr(&g, name, teeth as f64)?;
+        }
+        Ok(())
+    });
+    let r = ArchiveReader::open(&path, &Layout::default()).unwrap();
+    let g = r.gearbox().unwrap().unwrap();
+    assert_eq!(
+        (g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets),
+        (100, 28, 36, 4)
+    );
     // No gearbox group at all, integer samples, and a bad sample rate.
     let path = h5_file(dir.path(), "nogb.h5", |f| {
         let d = f
@@ -1256,5 +1280,532 @@ fn non_numeric_matlab_classes_are_refused_for_the_rate_and_speeds() {
                 && e.contains("expected a numeric vector"),
             "{e}"
         );
+    }
+}
+
+/// Writes `/signal` [n, m] f32 in chunks of `rows` records, every chunk whole except the one
+/// at row `short`, which is stored (unfiltered, as a foreign writer might) with half its bytes.
+fn short_chunk_file(path: &Path, (n, m): (usize, usize), rows: usize, short: usize) {
+    let file = File::create(path).unwrap();
+    let sig = file
+        .new_dataset::<f32>()
+        .chunk((rows, m))
+        .shape((n, m))
+        .create("signal")
+        .unwrap();
+    for first in (0..n).step_by(rows) {
+        let values: Vec<f32> = (0..rows * m).map(|i| (first * m + i) as f32).collect();
+        let bytes: &[u8] = bytemuck::cast_slice(&values);
+        let len = if first == short {
+            bytes.len() / 2
+        } else {
+            bytes.len()
+        };
+        let offset = [first as u64, 0];
+        // SAFETY: a live dataset id, a 2-D chunk origin and `len` bytes of `bytes`.
+        let rc = hdf5::sync::sync(|| unsafe {
+            hdf5_sys::h5d::H5Dwrite_chunk(
+                sig.id(),
+                hdf5_sys::h5p::H5P_DEFAULT,
+                0,
+                offset.as_ptr(),
+                len,
+                bytes.as_ptr().cast(),
+            )
+        });
+        assert!(rc >= 0);
+    }
+}
+
+#[test]
+fn a_record_in_an_unfiltered_chunk_stored_short_is_refused_before_any_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = 256;
+    for (rows, short, bad) in [(1, 1, vec![1]), (1, 2, vec![2]), (2, 2, vec![2, 3])] {
+        let path = dir.path().join(format!("short_{rows}_{short}.h5"));
+        short_chunk_file(&path, (4, m), rows, short);
+        let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+        assert!(!r.fully_stored(), "{rows} {short}");
+        let listed = r.unwritten(0, 4).unwrap();
+        let records: Vec<usize> = listed.iter().map(|u| u.0).collect();
+        assert_eq!(records, bad);
+        let want = format!(
+            "chunk at row {short} stores {} of {} bytes",
+            rows * m * 2,
+            rows * m * 4
+        );
+        assert!(listed.iter().all(|u| u.1.contains(&want)), "{listed:?}");
+        // Every read that would touch it is refused, naming the record, on every path.
+        let e = r.read_block(0, 4).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("record {}", bad[0])) && e.contains(&want),
+            "{e}"
+        );
+        assert!(r.read_records(bad[0], 1).is_err());
+        let mut room = vec![0f32; m];
+        assert!(r.read_into(bad[0], 1, &mut room).is_err());
+        // The records stored whole read as written.
+        let good = r.read_records(0, 1).unwrap();
+        assert_eq!(good[0], (0..m).map(|i| i as f32).collect::<Vec<_>>());
+    }
+    // A whole file is still read without lookups.
+    let path = dir.path().join("whole.h5");
+    short_chunk_file(&path, (4, m), 1, usize::MAX);
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert!(r.fully_stored());
+    assert_eq!(r.read_records(0, 4).unwrap().len(), 4);
+}
+
+/// `dir/vds.h5`: `/signal` [4, m], virtual: rows 0..2 from `a.h5:/data`, rows 2..4 from
+/// `b.h5:/data` (both relative to `dir`), each source written [2, m] with its row numbers.
+fn vds_file(dir: &Path, m: usize) -> PathBuf {
+    for (name, first) in [("a.h5", 0), ("b.h5", 2)] {
+        let data = Array2::from_shape_fn((2, m), |(r, i)| ((first + r) * m + i) as f32);
+        let f = File::create(dir.join(name)).unwrap();
+        f.new_dataset_builder()
+            .with_data(&data)
+            .create("data")
+            .unwrap();
+    }
+    let path = dir.join("vds.h5");
+    let f = File::create(&path).unwrap();
+    let mut b = f.new_dataset::<f32>().shape((4, m));
+    for (name, first) in [("a.h5", 0usize), ("b.h5", 2)] {
+        b = b.virtual_map(
+            name,
+            "data",
+            (2, m),
+            (.., ..),
+            (4, m),
+            (first..first + 2, ..),
+        );
+    }
+    b.create("signal").unwrap();
+    path
+}
+
+#[test]
+fn records_of_a_virtual_dataset_whose_source_file_is_missing_are_not_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = 64;
+    let path = vds_file(dir.path(), m);
+    // All sources present: read as the sources hold them, with no lookups.
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert!(r.fully_stored());
+    let rows = r.read_records(0, 4).unwrap();
+    assert_eq!(rows[3][5], (3 * m + 5) as f32);
+    drop(r);
+
+    std::fs::remove_file(dir.path().join("b.h5")).unwrap();
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert!(!r.fully_stored());
+    let listed = r.unwritten(0, 4).unwrap();
+    assert_eq!(listed.iter().map(|u| u.0).collect::<Vec<_>>(), [2, 3]);
+    assert!(
+        listed[0].1.contains("source file `b.h5`") && listed[0].1.contains("missing"),
+        "{listed:?}"
+    );
+    assert_eq!(r.unwritten(0, 2).unwrap(), []);
+    let e = r.read_block(1, 2).unwrap_err().to_string();
+    assert!(e.contains("record 2") && e.contains("`b.h5`"), "{e}");
+    assert_eq!(r.read_records(0, 2).unwrap()[1][0], m as f32);
+
+    // `inspect`'s listing says so.
+    let entries = contents(&path, 10).unwrap();
+    let signal = entries.iter().find(|e| e.path == "/signal").unwrap();
+    assert!(
+        signal.kind.contains("virtual") && signal.kind.contains("`b.h5` (rows 2..=3) is missing"),
+        "{signal:?}"
+    );
+}
+
+#[test]
+fn integer_signals_with_cf_packing_attributes_are_unpacked_on_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let counts = ndarray::arr2(&[[-32768i16, -1, 0, 32767], [5, 6, 7, 8]]);
+    let write = |name: &str, attrs: &[(&str, f64)], transposed: bool| {
+        h5_file(dir.path(), name, |f| {
+            let data = if transposed {
+                counts.t().as_standard_layout().to_owned()
+            } else {
+                counts.clone()
+            };
+            let ds = f.new_dataset_builder().with_data(&data).create("signal")?;
+            for (attr, v) in attrs {
+                scalar_attr(&ds, attr, *v)?;
+            }
+            Ok(())
+        })
+    };
+    let layout = |transposed| Layout {
+        transposed,
+        ..signal_only()
+    };
+    let unpacked =
+        |scale: f64, offset: f64| counts.mapv(|c| (f64::from(c) * scale + offset) as f32);
+    for transposed in [false, true] {
+        for (attrs, scale, offset) in [
+            (
+                &[("scale_factor", 2.2e-4), ("add_offset", 0.5)][..],
+                2.2e-4,
+                0.5,
+            ),
+            (&[("scale_factor", 0.25)][..], 0.25, 0.0),
+            (&[("add_offset", -3.0)][..], 1.0, -3.0),
+        ] {
+            let path = write("packed.h5", attrs, transposed);
+            let r = ArchiveReader::open(&path, &layout(transposed)).unwrap();
+            assert_eq!(r.sample_type(), SampleType::F32, "{attrs:?}");
+            let want = unpacked(scale, offset);
+            let rows = r.read_records(0, 2).unwrap();
+            for (row, want) in rows.iter().zip(want.rows()) {
+                assert_eq!(row, &want.to_vec(), "{attrs:?} {transposed}");
+            }
+            let block = r.read_block(0, 2).unwrap();
+            assert_eq!(block[1].to_f32().as_ref(), want.row(1).to_vec().as_slice());
+        }
+    }
+    // Without them, int16 stays counts, read as stored.
+    let path = write("plain.h5", &[], false);
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert_eq!(r.sample_type(), SampleType::I16);
+    assert_eq!(
+        r.read_records(0, 1).unwrap()[0],
+        [-32768.0, -1.0, 0.0, 32767.0]
+    );
+
+    // Packing that cannot be applied is refused, naming the attribute.
+    for (value, want) in [
+        (f64::NAN, "is NaN"),
+        (f64::INFINITY, "is inf"),
+        (0.0, "is 0"),
+    ] {
+        let path = write("bad.h5", &[("scale_factor", value)], false);
+        let e = open_err_with(&path, &signal_only(), false);
+        assert!(
+            e.contains("attribute `scale_factor` of `/signal`") && e.contains(want),
+            "{e}"
+        );
+    }
+    let path = h5_file(dir.path(), "text.h5", |f| {
+        let ds = f
+            .new_dataset_builder()
+            .with_data(&counts)
+            .create("signal")?;
+        let v: VarLenUnicode = "0.1".parse().unwrap();
+        scalar_attr(&ds, "add_offset", v)
+    });
+    let e = open_err_with(&path, &signal_only(), false);
+    assert!(
+        e.contains("attribute `add_offset` of `/signal` holds strings"),
+        "{e}"
+    );
+}
+
+#[derive(hdf5::H5Type, Clone, Copy, Debug)]
+#[repr(i8)]
+enum Condition {
+    Healthy = 0,
+    Ring = -3,
+}
+
+#[test]
+fn integer_ids_and_enum_labels_are_read_as_text() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = h5_file(dir.path(), "meta.h5", |f| {
+        f.new_dataset_builder()
+            .with_data(&Array2::<f32>::zeros((3, 8)))
+            .create("signal")?;
+        f.new_dataset_builder()
+            .with_data(&[1000i64, -1, 1002])
+            .create("ids")?;
+        f.new_dataset_builder()
+            .with_data(&[Condition::Healthy, Condition::Ring, Condition::Healthy])
+            .create("labels")?;
+        f.new_dataset_builder()
+            .with_data(&[7u16, 8, 9])
+            .create("unsigned")?;
+        Ok(())
+    });
+    let layout = |id: &str, label: &str| Layout {
+        id: id.into(),
+        label: label.into(),
+        ..signal_only()
+    };
+    let r = ArchiveReader::open(&path, &layout("/ids", "/labels")).unwrap();
+    assert_eq!(r.ids().unwrap(), ["1000", "-1", "1002"]);
+    assert_eq!(r.labels().unwrap(), ["Healthy", "Ring", "Healthy"]);
+    assert_eq!(r.meta(1).label.as_deref(), Some("Ring"));
+    let r = ArchiveReader::open(&path, &layout("/unsigned", "/ids")).unwrap();
+    assert_eq!(r.ids().unwrap(), ["7", "8", "9"]);
+    assert_eq!(r.labels().unwrap(), ["1000", "-1", "1002"]);
+}
+
+#[test]
+fn a_filter_that_is_not_available_is_named_once_at_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = 16;
+    // Filter 32752 is no plugin's: the library skips it on write (the crate adds filters as
+    // optional), and the file reads as stored.
+    let write = |name: &str, direct: bool| {
+        h5_file(dir.path(), name, |f| {
+            // Through the C library: the crate refuses a filter it cannot find.
+            hdf5::sync::sync(|| unsafe {
+                use hdf5_sys::{h5d, h5p, h5s, h5z};
+                let dcpl = h5p::H5Pcreate(*h5p::H5P_CLS_DATASET_CREATE);
+                let chunk = [1u64, m as u64];
+                h5p::H5Pset_chunk(dcpl, 2, chunk.as_ptr());
+                h5p::H5Pset_filter(dcpl, 32752, h5z::H5Z_FLAG_OPTIONAL, 0, std::ptr::null());
+                let dims = [2u64, m as u64];
+                let space = h5s::H5Screate_simple(2, dims.as_ptr(), std::ptr::null());
+                let name = std::ffi::CString::new("signal").unwrap();
+                let id = h5d::H5Dcreate2(
+                    f.id(),
+                    name.as_ptr(),
+                    *hdf5_sys::h5t::H5T_NATIVE_FLOAT,
+                    space,
+                    h5p::H5P_DEFAULT,
+                    dcpl,
+                    h5p::H5P_DEFAULT,
+                );
+                h5s::H5Sclose(space);
+                h5p::H5Pclose(dcpl);
+                assert!(id >= 0);
+                h5d::H5Dclose(id);
+            });
+            let ds = f.dataset("signal")?;
+            let values: Vec<f32> = (0..2 * m).map(|v| v as f32).collect();
+            if !direct {
+                return ds.write_raw(&values);
+            }
+            // As a writer that had the plugin stores it: chunks marked as filtered.
+            for r in 0..2u64 {
+                let bytes: &[u8] = bytemuck::cast_slice(&values[..m]);
+                let offset = [r, 0];
+                // SAFETY: a live dataset id, a 2-D chunk origin, `bytes` as the chunk.
+                let rc = hdf5::sync::sync(|| unsafe {
+                    hdf5_sys::h5d::H5Dwrite_chunk(
+                        ds.id(),
+                        hdf5_sys::h5p::H5P_DEFAULT,
+                        0,
+                        offset.as_ptr(),
+                        bytes.len(),
+                        bytes.as_ptr().cast(),
+                    )
+                });
+                assert!(rc >= 0);
+            }
+            Ok(())
+        })
+    };
+    let skipped = write("skipped.h5", false);
+    let r = ArchiveReader::open(&skipped, &signal_only()).unwrap();
+    assert_eq!(r.read_records(1, 1).unwrap()[0][0], m as f32);
+    let needed = write("needed.h5", true);
+    let e = open_err_with(&needed, &signal_only(), false);
+    assert!(
+        e.contains("`/signal` is compressed with HDF5 filter 32752")
+            && e.contains("not available")
+            && e.contains("HDF5_PLUGIN_PATH"),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_external_files_and_links_that_do_not_resolve_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = 16;
+    let raw = dir.path().join("signal.raw");
+    let path = h5_file(dir.path(), "external.h5", |f| {
+        f.new_dataset::<f32>()
+            .shape((2, m))
+            .external(raw.to_str().unwrap(), 0, 2 * m * 4)
+            .create("signal")?
+            .write_raw(&vec![1.5f32; 2 * m])
+    });
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert_eq!(r.read_records(1, 1).unwrap()[0][3], 1.5);
+    drop(r);
+    std::fs::remove_file(&raw).unwrap();
+    let e = open_err_with(&path, &signal_only(), false);
+    assert!(
+        e.contains("external raw-data file `") && e.contains("signal.raw`, which does not exist"),
+        "{e}"
+    );
+
+    let path = h5_file(dir.path(), "links.h5", |f| {
+        let g = f.create_group("records")?;
+        g.link_soft("/raw/signal", "soft")?;
+        g.link_soft("/records/loop_b", "loop_a")?;
+        g.link_soft("/records/loop_a", "loop_b")?;
+        g.link_external("archive-2025.h5", "/records/signal", "external")?;
+        f.link_external("gone.h5", "/records", "elsewhere")?;
+        Ok(())
+    });
+    let layout = |signal: &str| Layout {
+        signal: signal.into(),
+        ..Layout::default()
+    };
+    for (signal, want) in [
+        (
+            "/records/soft",
+            "`/records/soft` is a soft link to `/raw/signal`, which does not resolve",
+        ),
+        (
+            "/records/loop_a",
+            "`/records/loop_a` is a soft link to `/records/loop_b`, which does",
+        ),
+        (
+            "/records/external",
+            "`/records/external` is an external link to `archive-2025.h5:/records/signal`, \
+             which does not resolve",
+        ),
+        (
+            "/elsewhere/signal",
+            "`/elsewhere/signal` cannot be reached: `/elsewhere` is an external link to \
+             `gone.h5:/records`",
+        ),
+    ] {
+        let e = open_err_with(&path, &layout(signal), false);
+        assert!(e.contains(want), "{e}");
+    }
+    // `inspect`'s listing shows them.
+    let entries = contents(&path, 20).unwrap();
+    let soft = entries.iter().find(|e| e.path == "/records/soft").unwrap();
+    assert!(
+        soft.kind.starts_with("a soft link to `/raw/signal`"),
+        "{soft:?}"
+    );
+}
+
+/// An IEEE half-precision type (the library has no predefined one).
+fn float16() -> hdf5_sys::h5i::hid_t {
+    // SAFETY: plain type calls on a copy of a predefined type.
+    unsafe {
+        use hdf5_sys::h5t::*;
+        let t = H5Tcopy(*H5T_IEEE_F32LE);
+        H5Tset_fields(t, 15, 10, 5, 0, 10);
+        H5Tset_size(t, 2);
+        H5Tset_ebias(t, 15);
+        t
+    }
+}
+
+#[test]
+fn float16_signals_are_read_through_the_library_and_attribute_errors_quote_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let values: Vec<f32> = vec![0.5, -2.0, 1.0, 3.25, 0.0, -0.125, 8.0, 1.5];
+    let path = dir.path().join("half.h5");
+    let file = File::create(&path).unwrap();
+    hdf5::sync::sync(|| unsafe {
+        use hdf5_sys::{h5a, h5d, h5p, h5s, h5t};
+        let half = float16();
+        let dims = [2u64, 4];
+        let space = h5s::H5Screate_simple(2, dims.as_ptr(), std::ptr::null());
+        let name = std::ffi::CString::new("signal").unwrap();
+        let ds = h5d::H5Dcreate2(
+            file.id(),
+            name.as_ptr(),
+            half,
+            space,
+            h5p::H5P_DEFAULT,
+            h5p::H5P_DEFAULT,
+            h5p::H5P_DEFAULT,
+        );
+        assert!(ds >= 0);
+        let rc = h5d::H5Dwrite(
+            ds,
+            *h5t::H5T_NATIVE_FLOAT,
+            h5s::H5S_ALL,
+            h5s::H5S_ALL,
+            h5p::H5P_DEFAULT,
+            values.as_ptr().cast(),
+        );
+        assert!(rc >= 0);
+        // The sample rate as a float16 attribute: not read, and said so once quoted.
+        let scalar = h5s::H5Screate(h5s::H5S_class_t::H5S_SCALAR);
+        let attr_name = std::ffi::CString::new("sample_rate_hz").unwrap();
+        let a = h5a::H5Acreate2(
+            ds,
+            attr_name.as_ptr(),
+            half,
+            scalar,
+            h5p::H5P_DEFAULT,
+            h5p::H5P_DEFAULT,
+        );
+        let rate = 2048.0f32;
+        h5a::H5Awrite(a, *h5t::H5T_NATIVE_FLOAT, (&rate as *const f32).cast());
+        h5a::H5Aclose(a);
+        h5s::H5Sclose(scalar);
+        h5s::H5Sclose(space);
+        h5d::H5Dclose(ds);
+        h5t::H5Tclose(half);
+    });
+    drop(file);
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    assert_eq!(r.sample_type(), SampleType::F32);
+    let rows = r.read_records(0, 2).unwrap();
+    assert_eq!(rows.concat(), values);
+    let block = r.read_block(1, 1).unwrap();
+    assert_eq!(block[0].to_f32().as_ref(), &values[4..]);
+    let e = r.sample_rate_hz().unwrap_err().to_string();
+    assert!(
+        e.contains("attribute `sample_rate_hz` of `/signal` holds float16") && !e.contains("``"),
+        "{e}"
+    );
+}
+
+#[test]
+fn records_lost_to_a_file_that_shrinks_while_it_is_read_are_said_to_be() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = 4096;
+    let path = h5_file(dir.path(), "shrinks.h5", |f| {
+        let values = Array2::from_shape_fn((4, m), |(r, i)| (r * m + i) as f32 + 1.0);
+        f.new_dataset_builder()
+            .with_data(&values)
+            .create("signal")
+            .map(drop)
+    });
+    let len = std::fs::metadata(&path).unwrap().len();
+    for reads in ["raw", "library"] {
+        let copy = dir.path().join(format!("{reads}.h5"));
+        std::fs::copy(&path, &copy).unwrap();
+        let layout = signal_only();
+        let r = if reads == "raw" {
+            ArchiveReader::open(&copy, &layout).unwrap()
+        } else {
+            // Chunks of half a record: no plain-bytes placement, the library reads.
+            drop(std::fs::remove_file(&copy));
+            let values: Vec<f32> = (0..4 * m).map(|v| v as f32 + 1.0).collect();
+            h5_file(dir.path(), &format!("{reads}.h5"), |f| {
+                f.new_dataset_builder()
+                    .with_data(&Array2::from_shape_vec((4, m), values).unwrap())
+                    .chunk((1, m / 2))
+                    .create("signal")
+                    .map(drop)
+            });
+            ArchiveReader::open(&copy, &layout).unwrap()
+        };
+        assert_eq!(r.read_records(3, 1).unwrap()[0][0], (3 * m) as f32 + 1.0);
+        // Cut inside the records: what is gone would read as zeros.
+        let now = std::fs::metadata(&copy).unwrap().len();
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&copy)
+            .unwrap()
+            .set_len(now.min(len) - (m as u64 * 4 * 3 / 2))
+            .unwrap();
+        let mut room = vec![0f32; 2 * m];
+        for e in [
+            r.read_records(2, 2).map(drop).unwrap_err(),
+            r.read_block(2, 2).map(drop).unwrap_err(),
+            r.read_into(2, 2, &mut room).unwrap_err(),
+        ] {
+            let e = e.to_string();
+            assert!(
+                e.contains("the file changed while it was read"),
+                "{reads}: {e}"
+            );
+        }
     }
 }
