@@ -11,6 +11,14 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // A file size limit (`ulimit -f`, a batch system's) would end the run with SIGXFSZ and no
+    // word; ignored, the write that passes it fails with EFBIG, reported naming the file
+    // (the journal is kept for --resume). The reader workers inherit it.
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to ignored before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     // A record's large buffers (its transform and magnitudes, 4 MB each at 2^20 samples) are
     // freed and allocated again for every record. glibc's defaults hand the heap's top back
     // to the kernel each time and fault it in again: 2 800 of a 64-record run's 16 900

@@ -467,6 +467,46 @@ fn inspect_judges_settings_and_speeds_as_diagnose_does() {
     }
 }
 
+/// A gear set given on the command line or in a settings file that differs from an archive's
+/// own `/gearbox` is used, and said, for the records and the baseline archive alike: a
+/// settings file meant for one box silently planned another's (its sun faults read planet).
+#[test]
+fn a_gear_set_given_over_an_archives_own_is_said() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = fleet_config(&[0.5], 1, 37);
+    config.gearbox = GearboxSpec::new(96, 24, 36, 4);
+    let (base, test, _) = write_fleet(dir.path(), &config);
+    let out = diagnose_paths(&test, &base, &PAPER_GEAR);
+    let err = stderr(&out);
+    for file in [&test, &base] {
+        let want = format!(
+            "{}: its `/gearbox` is Na=96 Ns=24 Np=36 P=4, but the gear set given",
+            file.display()
+        );
+        assert!(err.contains(&want), "missing {want:?} in:\n{err}");
+    }
+    // The archive's own gear set given again is no override.
+    let own = [
+        "--ring",
+        "96",
+        "--sun",
+        "24",
+        "--planet",
+        "36",
+        "--planets",
+        "4",
+    ];
+    let err = stderr(&diagnose_paths(&test, &base, &own));
+    assert!(!err.contains("its `/gearbox` is"), "{err}");
+    let inspect = stdout(&epicycle(
+        &[&["inspect", test.to_str().unwrap()][..], &PAPER_GEAR].concat(),
+    ));
+    assert!(
+        inspect.contains("warning: ") && inspect.contains("its `/gearbox` is"),
+        "{inspect}"
+    );
+}
+
 /// A report that cannot be written is refused before any record is read, naming the report
 /// and why; an archive or baseline that is not there is said to be missing, once.
 #[test]

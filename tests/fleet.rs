@@ -498,3 +498,88 @@ fn a_files_rows_do_not_depend_on_the_other_inputs() {
     assert!(both.len() > 20 && both.iter().all(|r| r["error"].is_null()));
     assert_eq!(both, alone);
 }
+
+/// A shard whose run was interrupted (its journal beside it) is refused by `merge`, naming the
+/// journal: its report, if any, is an earlier run's. A shard's summary that does not describe
+/// its report (an earlier run's, left by a kill between the two writes) is refused too,
+/// naming both, before anything is written.
+#[test]
+fn merge_refuses_an_unfinished_shard_and_a_summary_of_another_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base) = fleet(dir.path(), "1");
+    let shards: Vec<PathBuf> = (1..=2)
+        .map(|k| {
+            let out = dir.path().join(format!("s{k}.json"));
+            run(diagnose_cmd(
+                &inputs,
+                &base,
+                &out,
+                &["--quiet", "--shard", &format!("{k}/2")],
+            ));
+            assert!(out.exists());
+            out
+        })
+        .collect();
+    let merged = dir.path().join("all.json");
+    let merge = || {
+        epicycle(&[
+            "merge",
+            shards[0].to_str().unwrap(),
+            shards[1].to_str().unwrap(),
+            "--output",
+            merged.to_str().unwrap(),
+        ])
+    };
+    let journal = journal_of(&shards[1]);
+    std::fs::write(&journal, b"").unwrap();
+    let o = merge();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("did not finish") && err.contains(journal.to_str().unwrap()),
+        "{err}"
+    );
+    assert!(!merged.exists());
+    std::fs::remove_file(&journal).unwrap();
+
+    // Shard 2's summary replaced by shard 1's: it lists other files.
+    let summary = |s: &Path| s.with_file_name(format!("{}.summary.json", stem(s)));
+    std::fs::copy(summary(&shards[0]), summary(&shards[1])).unwrap();
+    let o = merge();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(summary(&shards[1]).to_str().unwrap())
+            && err.contains("does not describe the shard report"),
+        "{err}"
+    );
+    assert!(!merged.exists() && !summary(&merged).exists());
+    // Without that summary, the reports merge (and no merged summary is written).
+    std::fs::remove_file(summary(&shards[1])).unwrap();
+    let o = merge();
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(merged.exists() && !summary(&merged).exists());
+}
+
+/// A journal with no header line (a run killed as it created it, or a full disk) holds no
+/// rows: `--resume` starts over, saying so, instead of refusing for good.
+#[test]
+fn resume_starts_over_from_a_journal_with_no_header_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base) = fleet(dir.path(), "1");
+    let whole = dir.path().join("whole.json");
+    run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
+    let out = dir.path().join("r.json");
+    for text in ["", "{\"epicycle_journal\":1,\"jo"] {
+        std::fs::write(journal_of(&out), text).unwrap();
+        let o = run(diagnose_cmd(&inputs, &base, &out, &["--quiet", "--resume"]));
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "junk.h5 fails: {err}");
+        assert!(err.contains("holds no header line"), "{err}");
+        assert_eq!(
+            std::fs::read_to_string(&out).unwrap(),
+            std::fs::read_to_string(&whole).unwrap()
+        );
+        assert!(!journal_of(&out).exists());
+    }
+}

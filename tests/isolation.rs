@@ -137,10 +137,12 @@ fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
         "{}",
         open[0]
     );
+    // The chunk holding record 3 hangs; its records are tried again one by one by fresh
+    // workers: record 2 is read, record 3 hangs a second time and the rest is given up.
     let mid = of("hang_mid.h5");
     assert_eq!(mid.len(), n);
     for (k, r) in mid.iter().enumerate() {
-        if k < 2 {
+        if k < 3 {
             assert_eq!(r["alr"], good[k]["alr"], "record {k}");
         } else {
             let e = r["error"].as_str().unwrap();
@@ -150,6 +152,178 @@ fn a_hung_worker_is_stopped_and_costs_only_its_file_or_its_remaining_records() {
             );
         }
     }
+}
+
+/// `diagnose` of `inputs` with `hook` set to `spec` and `--chunk-records chunk`, its rows
+/// compared with those of the same records read without the hook.
+fn rows_with_hook(
+    name: &str,
+    hook: &str,
+    spec: &str,
+    chunk: &str,
+) -> (
+    std::process::Output,
+    Vec<serde_json::Value>,
+    Vec<serde_json::Value>,
+) {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base, n) = copies_of_a_fleet(dir.path(), &[name]);
+    assert!(n > 4, "the fleet needs records after the kill");
+    let run = |with: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+        c.args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
+            .arg(&base)
+            .args(["--format", "json", "--chunk-records", chunk]);
+        if with {
+            c.env(hook, spec);
+        }
+        c.output().unwrap()
+    };
+    let clean = run(false);
+    assert!(clean.status.success(), "{}", stderr(&clean));
+    let out = run(true);
+    let rows = json_lines(&stdout(&out));
+    (out, rows, json_lines(&stdout(&clean)))
+}
+
+/// A worker killed from outside between two requests (the OOM killer, an admin): the next
+/// request finds its pipe broken. That is the worker's death, not the run's (no SIGPIPE), and
+/// the chunk is read again by a fresh worker.
+#[test]
+fn a_worker_killed_between_requests_costs_no_record_and_not_the_run() {
+    use std::os::unix::process::ExitStatusExt;
+    let (out, rows, clean) = rows_with_hook(
+        "killed.h5",
+        epicycle::fleet::ingest::DIE_HOOK_ENV,
+        "killed.h5@1",
+        "2",
+    );
+    assert_eq!(
+        out.status.signal(),
+        None,
+        "killed by a signal: {:?}",
+        out.status
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(rows, clean);
+}
+
+/// With one record a chunk, a worker killed from outside costs no record either: the record
+/// whose read found the worker dead is read once more by a fresh worker.
+#[test]
+fn one_record_a_chunk_a_killed_worker_costs_no_record() {
+    let (out, rows, clean) = rows_with_hook(
+        "killed1.h5",
+        epicycle::fleet::ingest::DIE_HOOK_ENV,
+        "killed1.h5@1",
+        "1",
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(rows, clean);
+}
+
+/// A record that crashes its worker every time is still blamed with one record a chunk: it is
+/// tried once more, crashes again, and the records after it are read.
+#[test]
+fn one_record_a_chunk_a_record_that_always_crashes_is_blamed() {
+    let (out, rows, clean) = rows_with_hook(
+        "crash1.h5",
+        epicycle::fleet::ingest::CRASH_HOOK_ENV,
+        "crash1.h5@2",
+        "1",
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_eq!(rows.len(), clean.len());
+    for (k, (r, c)) in rows.iter().zip(&clean).enumerate() {
+        if k == 2 {
+            let e = r["error"].as_str().unwrap();
+            assert!(e.contains("record 2") && e.contains("SIGSEGV"), "{e}");
+            assert!(!e.contains("given up"), "{e}");
+        } else {
+            assert_eq!(r, c, "record {k}");
+        }
+    }
+}
+
+/// The state letter of process `pid` (`T` when stopped), from /proc.
+fn process_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat[stat.rfind(')')? + 1..].trim_start().chars().next()
+}
+
+/// A run stopped (SIGSTOP, a suspended job) for longer than the read timeout while it waits on
+/// its worker: the time stopped is not the worker's, so no read times out.
+#[test]
+fn a_run_suspended_longer_than_the_read_timeout_loses_no_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base, _) = copies_of_a_fleet(dir.path(), &["stopped.h5"]);
+    let clean = diagnose_dir(&inputs, &base).output().unwrap();
+    assert!(clean.status.success(), "{}", stderr(&clean));
+    let child = diagnose_dir(&inputs, &base)
+        .env(epicycle::fleet::ingest::STOP_HOOK_ENV, "stopped.h5@2")
+        .env(epicycle::fleet::ingest::READ_TIMEOUT_ENV, "2")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let signal = |pid: u32, sig| {
+        // SAFETY: kill(2) on processes this test started.
+        unsafe { libc::kill(pid as libc::pid_t, sig) };
+    };
+    // The worker stops diagnose, then itself.
+    let t0 = std::time::Instant::now();
+    let stopped = loop {
+        let worker = worker_pids_of(pid);
+        if process_state(pid) == Some('T') && worker.iter().any(|&w| process_state(w) == Some('T'))
+        {
+            break worker;
+        }
+        if t0.elapsed() > std::time::Duration::from_secs(60) {
+            signal(pid, libc::SIGKILL);
+            panic!("diagnose was not stopped by its worker");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    // Longer than the timeout; then diagnose goes on first (its watchdog wakes to a deadline
+    // long past) and its worker a moment later.
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    signal(pid, libc::SIGCONT);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    for w in stopped {
+        signal(w, libc::SIGCONT);
+    }
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(child.wait_with_output()));
+    let out = match rx.recv_timeout(std::time::Duration::from_secs(30)) {
+        Ok(out) => out.unwrap(),
+        Err(_) => {
+            // Stopped again: the read timed out and a fresh worker met the hook once more.
+            for w in worker_pids_of(pid) {
+                signal(w, libc::SIGKILL);
+            }
+            signal(pid, libc::SIGKILL);
+            signal(pid, libc::SIGCONT);
+            panic!("the suspended read timed out (diagnose was stopped again by its retry)");
+        }
+    };
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(json_lines(&stdout(&out)), json_lines(&stdout(&clean)));
+}
+
+/// The child processes of `parent`.
+fn worker_pids_of(parent: u32) -> Vec<u32> {
+    let parent = parent.to_string();
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| {
+            let dir = e.ok()?.path();
+            let pid: u32 = dir.file_name()?.to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(dir.join("stat")).ok()?;
+            let rest = &stat[stat.rfind(')')? + 1..];
+            (rest.split_whitespace().nth(1) == Some(parent.as_str())).then_some(pid)
+        })
+        .collect()
 }
 
 /// A file whose every read crashes is given up after three crashes in a row: its records

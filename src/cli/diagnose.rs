@@ -323,7 +323,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let mut fresh = false;
     if let Some(jp) = &journal_file {
         let desc = job_description(&args, &inputs, &config);
-        if jp.exists() {
+        // A journal with no complete header line (a run killed as it started, a full disk)
+        // holds no row: it stands for none, and `create` replaces it.
+        if jp.exists() && (args.resume || !epicycle::fleet::journal::is_headerless(jp)) {
             if !args.resume {
                 bail!(
                     "{} holds the journal of an interrupted run of this report: pass --resume \
@@ -402,7 +404,10 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             return Err(e.into());
         }
     };
-    drop(journal);
+    // Kept, with its lock, until the report and the summary are written and it is removed.
+    if let Some(j) = journal.as_mut() {
+        j.sync()?;
+    }
     // Harmonics chosen from each baseline used (one line per distinct choice).
     let mut said: Vec<String> = Vec::new();
     for r in run.reference.iter().chain(&run.references) {
@@ -457,7 +462,6 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             &parameters(&run, backend, &args),
             |o| summary.add(o),
         )?;
-        std::fs::remove_file(jp).with_context(|| format!("removing {}", jp.display()))?;
         eprintln!("epicycle: wrote {n} rows to {}", path.display());
     }
     let mut summary = summary.finish();
@@ -470,6 +474,15 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     if let Some(p) = &summary_file {
         summary.write(p)?;
     }
+    // Report, then summary, then the journal goes: a run killed between them leaves its
+    // journal, so it is resumed (and `merge` refuses the shard) rather than leaving a new
+    // report beside an old summary.
+    if let Some(jp) = &journal_file {
+        if args.output.is_some() && out_format.is_some() {
+            std::fs::remove_file(jp).with_context(|| format!("removing {}", jp.display()))?;
+        }
+    }
+    drop(journal);
     let t = &summary.totals;
     // One entry per baseline, though it serves several record resolutions.
     let mut baselines: Vec<String> = Vec::new();

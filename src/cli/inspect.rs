@@ -86,6 +86,9 @@ pub fn run(args: InspectArgs) -> Result<Outcome> {
             .map_or(String::new(), |a| format!(", planet angles {a:?}°"))
     );
     // Speeds `diagnose` takes; the others fail their records there.
+    if let Some(note) = source.gearbox_note() {
+        println!("  warning: {note}");
+    }
     let rpm: Vec<f64> = source
         .input_rpm
         .iter()

@@ -5,6 +5,8 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 
 use super::Outcome;
+use epicycle::fleet::journal::journal_path;
+use epicycle::fleet::merge::ShardRows;
 use epicycle::fleet::report::Format;
 use epicycle::fleet::summary::{missing_shards, summary_path, Summary};
 
@@ -54,18 +56,60 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
             );
         }
     }
+    // A shard whose run was interrupted has its journal beside it; its report, if any, is an
+    // earlier run's, over other inputs perhaps.
+    for s in &args.shards {
+        let journal = journal_path(s);
+        if journal.exists() {
+            bail!(
+                "shard {} did not finish: {} is beside it, the journal of an interrupted run \
+                 of that report (the report there, if any, is an earlier run's): finish that \
+                 run (the same command with --resume), or delete the journal if it is \
+                 abandoned",
+                s.display(),
+                journal.display()
+            );
+        }
+    }
+    // Every summary there is read first, and checked against its shard's rows before the
+    // merge writes anything.
+    let mut summaries: Vec<Option<Summary>> = Vec::new();
+    for p in &shard_summaries {
+        summaries.push(if p.exists() {
+            Some(Summary::read(p)?)
+        } else {
+            None
+        });
+    }
     let shards: Vec<&Path> = args.shards.iter().map(|p| p.as_path()).collect();
-    let n = epicycle::fleet::merge::merge_reports(&shards, &args.output, format)?;
+    let check = |shard: &Path, rows: &ShardRows| -> epicycle::error::Result<()> {
+        let i = shards
+            .iter()
+            .position(|s| *s == shard)
+            .expect("a shard given");
+        let Some(summary) = &summaries[i] else {
+            return Ok(());
+        };
+        summary.check_describes(rows).map_err(|what| {
+            epicycle::error::Error::archive(
+                &shard_summaries[i],
+                format!(
+                    "does not describe the shard report {} beside it: {what}; the run was \
+                     stopped between writing the two, or one was replaced: rerun that shard, \
+                     or delete the summary to merge without summaries",
+                    shard.display()
+                ),
+            )
+        })
+    };
+    let n = epicycle::fleet::merge::merge_reports_checked(&shards, &args.output, format, &check)?;
     eprintln!(
         "epicycle: merged {n} rows from {} shards into {}",
         shards.len(),
         args.output.display()
     );
-    if shard_summaries.iter().all(|p| p.exists()) {
-        let summaries = shard_summaries
-            .iter()
-            .map(|p| Summary::read(p))
-            .collect::<std::result::Result<Vec<_>, _>>()?;
+    if summaries.iter().all(Option::is_some) {
+        let summaries: Vec<Summary> = summaries.into_iter().flatten().collect();
         let missing = missing_shards(&summaries);
         if !missing.is_empty() {
             eprintln!(

@@ -28,6 +28,7 @@ pub fn write_atomically_with(
     let name = path
         .file_name()
         .ok_or_else(|| Error::archive(path, "output path has no file name"))?;
+    remove_stale_temporaries(path);
     let tmp = dir.join(format!(
         ".{}.{}.tmp",
         name.to_string_lossy(),
@@ -44,4 +45,117 @@ pub fn write_atomically_with(
         let _ = std::fs::remove_file(&tmp);
     }
     result.map_err(io)
+}
+
+/// Removes the temporary files that runs killed while writing `path` left beside it
+/// (`.NAME.PID.tmp`, and `.NAME.PID.N.tmp` of the HDF5 writer), each as big as the file,
+/// when their process is gone: a PID that names no live process on this machine. A file of
+/// a live process (another run writing the same path) is left alone, as is anything that
+/// cannot be removed.
+pub fn remove_stale_temporaries(path: &Path) {
+    for stale in stale_temporaries(path) {
+        let _ = std::fs::remove_file(stale);
+    }
+}
+
+/// The temporary files beside `path` whose writer is no longer alive (see
+/// [`remove_stale_temporaries`]).
+fn stale_temporaries(path: &Path) -> Vec<std::path::PathBuf> {
+    let (Some(name), dir) = (
+        path.file_name().and_then(|n| n.to_str()),
+        path.parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new(".")),
+    ) else {
+        return Vec::new();
+    };
+    let prefix = format!(".{name}.");
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(|e| {
+            let e = e.ok()?;
+            let file = e.file_name();
+            let middle = file.to_str()?.strip_prefix(&prefix)?.strip_suffix(".tmp")?;
+            // PID, or PID.N: digits only.
+            let (pid, n) = middle.split_once('.').unwrap_or((middle, "0"));
+            let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+            if !(digits(pid) && digits(n)) {
+                return None;
+            }
+            let pid: u32 = pid.parse().ok()?;
+            let is_file = e.file_type().ok()?.is_file();
+            (is_file && pid != std::process::id() && !process_alive(pid)).then(|| e.path())
+        })
+        .collect()
+}
+
+/// Whether a process `pid` lives on this machine (kill(pid, 0): only ESRCH says it does not).
+pub fn process_alive(pid: u32) -> bool {
+    #[cfg(unix)]
+    {
+        let Ok(pid) = libc::pid_t::try_from(pid) else {
+            return false;
+        };
+        if pid <= 0 {
+            return true;
+        }
+        // SAFETY: signal 0 only checks that the process exists; nothing is sent.
+        let r = unsafe { libc::kill(pid, 0) };
+        r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = pid;
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A PID that no process holds: one above the kernel's largest.
+    fn dead_pid() -> u32 {
+        let max: u32 = std::fs::read_to_string("/proc/sys/kernel/pid_max")
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(4_194_304);
+        assert!(!process_alive(max + 1));
+        max + 1
+    }
+
+    /// The temporary files of killed runs writing the same file are removed when it is next
+    /// written; those of live processes, of other files, and anything else stay.
+    #[test]
+    fn stale_temporaries_of_dead_writers_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let dead = dead_pid();
+        let live = std::process::id();
+        let parent = std::os::unix::process::parent_id();
+        let keep = [
+            format!(".r.json.{parent}.tmp"),
+            format!(".other.json.{dead}.tmp"),
+            format!(".r.json.{dead}.x.tmp"),
+            "r.json.1.tmp".to_string(),
+            format!(".r.json.{live}.tmp.bak"),
+        ];
+        let gone = [
+            format!(".r.json.{dead}.tmp"),
+            format!(".r.json.{dead}.0.tmp"),
+        ];
+        for n in keep.iter().chain(&gone) {
+            std::fs::write(d.join(n), b"partial").unwrap();
+        }
+        write_atomically(&d.join("r.json"), b"whole\n").unwrap();
+        assert_eq!(std::fs::read(d.join("r.json")).unwrap(), b"whole\n");
+        for n in &gone {
+            assert!(!d.join(n).exists(), "{n} left");
+        }
+        for n in &keep {
+            assert!(d.join(n).exists(), "{n} removed");
+        }
+    }
 }

@@ -886,6 +886,11 @@ impl<'a> References<'a> {
             })
             .clone();
         let archive = archive.as_ref().as_ref().map_err(Clone::clone)?;
+        if let Some(note) = archive.gearbox_note() {
+            if !self.notes.contains(&note) {
+                self.notes.push(note);
+            }
+        }
         self.baseline_resolution
             .insert(path.to_path_buf(), archive.resolution_hz());
         // The plan depends on the baseline and this file's bin spacing alone; files too coarse

@@ -45,6 +45,17 @@ pub const CRASH_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_CRASH";
 /// crashing, as the HDF5 library can on a malformed file.
 pub const HANG_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_HANG";
 
+/// Test hook: `EPICYCLE_TEST_WORKER_DIE=NAME@K` makes the worker asked for a chunk that holds
+/// record K of the file NAME close its input, answer, and then die of SIGKILL: a worker killed
+/// from outside (the OOM killer, an admin) between two requests, whose pipe the parent's next
+/// request then finds broken.
+pub const DIE_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_DIE";
+
+/// Test hook: `EPICYCLE_TEST_WORKER_STOP=NAME@K` makes the worker asked for a chunk that holds
+/// record K of NAME wait 0.2 s (the parent is then waiting on it), stop its parent and itself
+/// (SIGSTOP, as a suspended job), and answer once continued (SIGCONT).
+pub const STOP_HOOK_ENV: &str = "EPICYCLE_TEST_WORKER_STOP";
+
 /// How long the parent waits for any answer from a worker before it stops it (seconds,
 /// default 600): a read that hangs costs that file (or its records not yet received), never
 /// the run.
@@ -187,6 +198,11 @@ impl Reader {
                 .dead
                 .is_some(),
         }
+    }
+
+    /// True when a worker process reads this file, whose death may not be the file's fault.
+    pub fn is_isolated(&self) -> bool {
+        matches!(self, Reader::Worker(_))
     }
 
     /// See [`ArchiveReader::fully_stored`].
@@ -346,7 +362,7 @@ impl Drop for WorkerPool {
     fn drop(&mut self) {
         let mut idle = std::mem::take(self.idle.get_mut().unwrap_or_else(|p| p.into_inner()));
         for (_, proc) in &mut idle {
-            proc.stdin = None;
+            close_input(&mut proc.stdin);
         }
         drop(idle);
     }
@@ -360,11 +376,16 @@ struct Live {
     /// Workers that died in a row on this file. A crash may be one damaged record, so a later
     /// read starts a fresh worker, up to [`MAX_CRASHES_IN_A_ROW`].
     crashes: u32,
+    /// Reads of this file that did not finish within the timeout.
+    hangs: u32,
 }
 
-/// Worker deaths in a row after which a file is given up (a hang gives it up at once: each
-/// retry would wait the whole timeout again).
+/// Worker deaths in a row after which a file is given up.
 const MAX_CRASHES_IN_A_ROW: u32 = 3;
+
+/// Reads that did not finish after which a file is given up: a hang is tried once more by a
+/// fresh worker, but each try waits the whole timeout.
+const MAX_HANGS: u32 = 2;
 
 #[derive(Debug)]
 struct WorkerProc {
@@ -402,6 +423,7 @@ impl Watchdog {
         let watched = shared.clone();
         std::thread::spawn(move || {
             let (lock, cv) = &*watched;
+            let tick = (timeout / 4).min(std::time::Duration::from_secs(1));
             let mut st = lock.lock().unwrap_or_else(|p| p.into_inner());
             while !st.done {
                 let now = std::time::Instant::now();
@@ -412,9 +434,22 @@ impl Watchdog {
                         st.deadline = None;
                         st
                     }
-                    Some(d) => cv
-                        .wait_timeout(st, d - now)
-                        .map_or_else(|p| p.into_inner().0, |r| r.0),
+                    Some(d) => {
+                        // Woken at least every tick: a wake much later than asked means this
+                        // process was stopped (SIGSTOP, a suspended job) or starved, and that
+                        // time is not the worker's: the deadline moves by it.
+                        let wait = (d - now).min(tick);
+                        let mut st = cv
+                            .wait_timeout(st, wait)
+                            .map_or_else(|p| p.into_inner().0, |r| r.0);
+                        let late = std::time::Instant::now().saturating_duration_since(now + wait);
+                        if late > WATCHDOG_SLACK {
+                            if let Some(d) = st.deadline.as_mut() {
+                                *d += late;
+                            }
+                        }
+                        st
+                    }
                     None => cv.wait(st).unwrap_or_else(|p| p.into_inner()),
                 };
             }
@@ -442,6 +477,10 @@ impl Watchdog {
         lock.lock().unwrap_or_else(|p| p.into_inner()).fired
     }
 }
+
+/// How much later than asked the watchdog may wake before the difference is taken for time
+/// this process spent stopped, not counted against the worker.
+const WATCHDOG_SLACK: std::time::Duration = std::time::Duration::from_millis(100);
 
 impl std::fmt::Debug for Watchdog {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -715,7 +754,15 @@ impl WorkerReader {
             live.proc = None;
             live.crashes += 1;
             if hung {
-                live.dead = Some(why);
+                // Once more by a fresh worker (the read may have been slow, not hung); a
+                // second hang gives the file up, as each try waits the whole timeout.
+                live.hangs += 1;
+                if live.hangs >= MAX_HANGS {
+                    live.dead = Some(format!(
+                        "{why}; the file was given up after {MAX_HANGS} reads that did not \
+                         finish"
+                    ));
+                }
             } else if live.crashes >= MAX_CRASHES_IN_A_ROW {
                 live.dead = Some(format!(
                     "{why}; the file was given up after {MAX_CRASHES_IN_A_ROW} reader crashes \
@@ -827,10 +874,59 @@ fn scratch_file() -> Option<tempfile::NamedTempFile> {
     } else {
         std::env::temp_dir()
     };
+    // Once a run: the names a run killed as it started a worker left (its name goes once
+    // the worker has opened it), when that run is gone.
+    static CLEANED: std::sync::Once = std::sync::Once::new();
+    CLEANED.call_once(|| remove_stale_scratch(&dir));
     tempfile::Builder::new()
-        .prefix(".epicycle-worker-")
+        .prefix(&format!("{SCRATCH_PREFIX}{}-", std::process::id()))
         .tempfile_in(dir)
         .ok()
+}
+
+/// Scratch files are `.epicycle-worker-PID-XXXXXX`, PID the run's that made it.
+const SCRATCH_PREFIX: &str = ".epicycle-worker-";
+
+/// Removes the scratch files in `dir` whose run (the PID in the name) no longer lives on
+/// this machine. Names without a PID (older versions) cannot be told apart and are left.
+fn remove_stale_scratch(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix(SCRATCH_PREFIX))
+            .and_then(|rest| rest.split_once('-'))
+            .filter(|(pid, _)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+            .and_then(|(pid, _)| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let mine = e
+            .metadata()
+            .is_ok_and(|m| m.is_file() && owned_by_this_user(&m));
+        if mine && pid != std::process::id() && !crate::fleet::atomic::process_alive(pid) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Whether this user owns the file (another user's scratch file is not ours to remove, and
+/// its PID may be of another PID namespace).
+fn owned_by_this_user(m: &std::fs::Metadata) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        // SAFETY: geteuid has no arguments and cannot fail.
+        m.uid() == unsafe { libc::geteuid() }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = m;
+        true
+    }
 }
 
 /// Regions of the scratch file start on this boundary (a multiple of any page size).
@@ -1002,7 +1098,9 @@ impl WorkerProc {
         if let Some(why) = &self.dead {
             return Err(why.clone());
         }
-        let sent = match self.stdin.as_mut() {
+        // A worker that died (killed from outside, between two requests) has closed its end:
+        // the write gets EPIPE, and the worker's death is then told as any other.
+        let sent = without_sigpipe(|| match self.stdin.as_mut() {
             Some(w) => w
                 .write_all(&[kind])
                 .and_then(|_| w.write_all(&start.to_le_bytes()))
@@ -1010,7 +1108,7 @@ impl WorkerProc {
                 .and_then(|_| w.write_all(extra))
                 .and_then(|_| w.flush()),
             None => Err(std::io::ErrorKind::BrokenPipe.into()),
-        };
+        });
         if sent.is_err() {
             return Err(self.died(None));
         }
@@ -1077,7 +1175,7 @@ impl WorkerProc {
 
     /// The worker stopped talking: wait for it and say how it ended.
     fn died(&mut self, io: Option<std::io::Error>) -> String {
-        self.stdin = None;
+        close_input(&mut self.stdin);
         let status = self.child.wait();
         // Let the stderr thread catch the last words.
         std::thread::sleep(std::time::Duration::from_millis(20));
@@ -1107,7 +1205,7 @@ impl WorkerProc {
     fn kill(&mut self, why: String) -> String {
         let _ = self.child.kill();
         let _ = self.child.wait();
-        self.stdin = None;
+        close_input(&mut self.stdin);
         self.dead = Some(why.clone());
         why
     }
@@ -1116,7 +1214,7 @@ impl WorkerProc {
 impl Drop for WorkerProc {
     fn drop(&mut self) {
         // Closing stdin ends a healthy worker; one that is stuck is killed.
-        self.stdin = None;
+        close_input(&mut self.stdin);
         if self.dead.is_none() {
             match self.child.try_wait() {
                 Ok(Some(_)) => {}
@@ -1140,12 +1238,65 @@ impl Drop for WorkerProc {
     }
 }
 
+/// Closes the parent's end of a worker's input without writing what is left in its buffer
+/// (a request cut short by a dead worker): nothing is written to a pipe that may be broken.
+fn close_input(stdin: &mut Option<BufWriter<ChildStdin>>) {
+    if let Some(w) = stdin.take() {
+        drop(w.into_parts());
+    }
+}
+
+/// Runs `write` (to a worker's pipe) with SIGPIPE blocked in this thread, so that writing to a
+/// worker that died gives EPIPE instead of the signal, whose default action (which `main`
+/// keeps, for `epicycle model | head`) would end this process with no word. A SIGPIPE the
+/// write raised is taken before the mask is restored; other threads are untouched.
+fn without_sigpipe<T>(write: impl FnOnce() -> T) -> T {
+    #[cfg(target_os = "linux")]
+    // SAFETY: sigset_t is plain data the sig* calls fill in; pthread_sigmask changes only this
+    // thread's mask, restored below; sigtimedwait with a zero timeout only takes a pending
+    // SIGPIPE of this thread (or the process) and never blocks.
+    unsafe {
+        let mut pipe: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut pipe);
+        libc::sigaddset(&mut pipe, libc::SIGPIPE);
+        let mut old: libc::sigset_t = std::mem::zeroed();
+        if libc::pthread_sigmask(libc::SIG_BLOCK, &pipe, &mut old) != 0 {
+            return write();
+        }
+        let result = write();
+        if libc::sigismember(&old, libc::SIGPIPE) == 0 {
+            let mut pending: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut pending);
+            if libc::sigpending(&mut pending) == 0
+                && libc::sigismember(&pending, libc::SIGPIPE) == 1
+            {
+                let zero = libc::timespec {
+                    tv_sec: 0,
+                    tv_nsec: 0,
+                };
+                libc::sigtimedwait(&pipe, std::ptr::null_mut(), &zero);
+            }
+            libc::pthread_sigmask(libc::SIG_SETMASK, &old, std::ptr::null_mut());
+        }
+        result
+    }
+    #[cfg(not(target_os = "linux"))]
+    write()
+}
+
 /// How a worker ended, in words.
 fn describe_exit(status: ExitStatus) -> String {
     #[cfg(unix)]
     {
         use std::os::unix::process::ExitStatusExt;
         if let Some(sig) = status.signal() {
+            // Not a crash of the library: the kernel's out-of-memory killer, a cgroup limit
+            // or an admin ended it.
+            if sig == libc::SIGKILL {
+                return "the reader process was killed (signal 9 SIGKILL: out of memory, or \
+                        stopped from outside)"
+                    .into();
+            }
             let name = match sig {
                 libc::SIGSEGV => " SIGSEGV",
                 libc::SIGABRT => " SIGABRT",
@@ -1238,6 +1389,37 @@ fn hang_forever() -> ! {
     }
 }
 
+/// [`DIE_HOOK_ENV`]: the end of a worker killed from outside.
+fn die_killed() -> ! {
+    #[cfg(unix)]
+    // SAFETY: raising SIGKILL ends this process.
+    unsafe {
+        libc::raise(libc::SIGKILL);
+    }
+    std::process::abort()
+}
+
+/// [`DIE_HOOK_ENV`]: closes this process's stdin, so that the parent's next request finds no
+/// reader (EPIPE) whatever the timing.
+fn close_own_input() {
+    #[cfg(unix)]
+    // SAFETY: closing fd 0, which this process reads no more (it dies after its answer).
+    unsafe {
+        libc::close(0);
+    }
+}
+
+/// [`STOP_HOOK_ENV`]: this process and its parent stopped, as a suspended job.
+fn stop_with_parent() {
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    #[cfg(unix)]
+    // SAFETY: kill(2) and raise(3) with signal numbers have no memory effects.
+    unsafe {
+        libc::kill(libc::getppid(), libc::SIGSTOP);
+        libc::raise(libc::SIGSTOP);
+    }
+}
+
 fn crash() -> ! {
     #[cfg(unix)]
     // SAFETY: restoring the default action and raising the signal ends this process, as a
@@ -1286,6 +1468,8 @@ fn serve_file(
 ) -> std::io::Result<Option<(PathBuf, String)>> {
     let hook = test_hook(CRASH_HOOK_ENV, path);
     let hang = test_hook(HANG_HOOK_ENV, path);
+    let die = test_hook(DIE_HOOK_ENV, path);
+    let stop = test_hook(STOP_HOOK_ENV, path);
     if hook.contains(&None) {
         crash();
     }
@@ -1333,7 +1517,11 @@ fn serve_file(
     let json = serde_json::to_vec(&meta).expect("metadata serializes");
     write_frame(output, b'M', &[&json])?;
     let mut regions = WorkerRegions::default();
+    let mut die_now = false;
     loop {
+        if die_now {
+            die_killed();
+        }
         let (kind, start, count, offset) = match next_request(input)? {
             Request::End => return Ok(None),
             Request::Open(next) => return Ok(Some(next)),
@@ -1364,6 +1552,13 @@ fn serve_file(
         }
         if asked(&hang) {
             hang_forever();
+        }
+        if asked(&die) {
+            close_own_input();
+            die_now = true;
+        }
+        if asked(&stop) {
+            stop_with_parent();
         }
         if kind == b'A' {
             let offsets = reader
@@ -1548,6 +1743,35 @@ mod tests {
         assert_eq!(f64s(&buf[25..]), [1.5, -2.0]);
     }
 
+    /// Scratch files of runs that are gone are removed; those of live runs, and names that
+    /// carry no PID, stay.
+    #[test]
+    fn stale_scratch_files_of_dead_runs_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let max: u32 = std::fs::read_to_string("/proc/sys/kernel/pid_max")
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(4_194_304);
+        let dead = max + 1;
+        let parent = std::os::unix::process::parent_id();
+        let gone = format!("{SCRATCH_PREFIX}{dead}-aB3xYz");
+        let keep = [
+            format!("{SCRATCH_PREFIX}{parent}-aB3xYz"),
+            format!("{SCRATCH_PREFIX}{}-q1w2e3", std::process::id()),
+            format!("{SCRATCH_PREFIX}Ab12Cd"),
+            format!("other-{dead}-x"),
+        ];
+        for n in keep.iter().chain([&gone]) {
+            std::fs::write(d.join(n), b"").unwrap();
+        }
+        remove_stale_scratch(d);
+        assert!(!d.join(&gone).exists());
+        for n in &keep {
+            assert!(d.join(n).exists(), "{n} removed");
+        }
+    }
+
     #[test]
     fn exit_statuses_are_described() {
         use std::os::unix::process::ExitStatusExt;
@@ -1555,6 +1779,11 @@ mod tests {
         assert_eq!(
             s,
             "the HDF5 library crashed reading this file (signal 11 SIGSEGV)"
+        );
+        let s = describe_exit(ExitStatus::from_raw(libc::SIGKILL));
+        assert!(
+            s.contains("killed (signal 9 SIGKILL") && !s.contains("crashed"),
+            "{s}"
         );
         let s = describe_exit(ExitStatus::from_raw(3 << 8));
         assert!(s.contains("exit status 3"), "{s}");

@@ -182,21 +182,124 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     }
 }
 
+/// True when the journal at `path` holds no complete first line: it was created by a run
+/// killed before its header was written (or on a full disk), and so holds no rows. Such a
+/// journal stands for none: [`Journal::create`] replaces it and [`Journal::resume`] starts
+/// over. False when there is no file, or it cannot be read (opening it says why).
+pub fn is_headerless(path: &Path) -> bool {
+    let Ok(file) = File::open(path) else {
+        return false;
+    };
+    let mut first = Vec::new();
+    match BufReader::new(file).read_until(b'\n', &mut first) {
+        Ok(_) => !first.ends_with(b"\n"),
+        Err(_) => false,
+    }
+}
+
+/// Takes an exclusive advisory lock on the open journal `file`, held as long as the file is
+/// open: a second run of the same report (a requeued task while the first still runs) is
+/// refused instead of writing the same journal.
+fn lock(path: &Path, file: &File) -> Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: flock on a descriptor this function borrows; no memory is passed.
+        let r = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+        if r != 0 {
+            let e = std::io::Error::last_os_error();
+            if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                let who = lock_holder(file).map_or("another epicycle".to_string(), |pid| {
+                    format!("another epicycle (pid {pid})")
+                });
+                return Err(Error::archive(
+                    path,
+                    format!(
+                        "{who} is writing this report: its journal is locked; wait for that \
+                         run to end (or stop it) before running this one again"
+                    ),
+                ));
+            }
+            // A filesystem without locks (some network mounts): run unlocked, as before.
+            if !matches!(
+                e.raw_os_error(),
+                Some(libc::ENOLCK) | Some(libc::EOPNOTSUPP)
+            ) {
+                return Err(io(path)(e));
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = (path, file);
+    Ok(())
+}
+
+/// The process holding a flock on `file`, from /proc/locks (Linux), when it can be told.
+fn lock_holder(file: &File) -> Option<u32> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::fs::MetadataExt;
+        let ino = file.metadata().ok()?.ino();
+        let locks = std::fs::read_to_string("/proc/locks").ok()?;
+        let suffix = format!(":{ino}");
+        locks.lines().find_map(|line| {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let at = f.iter().position(|w| *w == "FLOCK")?;
+            let (pid, dev) = (f.get(at + 3)?, f.get(at + 4)?);
+            dev.ends_with(&suffix).then(|| pid.parse().ok()).flatten()
+        })
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = file;
+        None
+    }
+}
+
 impl Journal {
-    /// Starts a journal for `job`; an existing one is an error (resume it or delete it).
+    /// Starts a journal for `job`; an existing one is an error (resume it or delete it),
+    /// unless it holds no complete header line ([`is_headerless`]): that one is replaced,
+    /// with a note on stderr. A journal whose header cannot be written is removed.
     pub fn create(path: &Path, job: &Value) -> Result<Journal> {
-        let file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .map_err(io(path))?;
+        let file = match OpenOptions::new().write(true).create_new(true).open(path) {
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && is_headerless(path) => {
+                eprintln!(
+                    "epicycle: note: {} holds no header line (a run killed as it started, or \
+                     a full disk): it holds no rows, and is replaced",
+                    path.display()
+                );
+                let file = OpenOptions::new()
+                    .write(true)
+                    .open(path)
+                    .map_err(io(path))?;
+                lock(path, &file)?;
+                file.set_len(0).map_err(io(path))?;
+                file
+            }
+            Err(e) => return Err(io(path)(e)),
+            Ok(file) => {
+                if let Err(e) = lock(path, &file) {
+                    drop(file);
+                    let _ = std::fs::remove_file(path);
+                    return Err(e);
+                }
+                file
+            }
+        };
         let mut j = Journal {
             path: path.to_path_buf(),
             out: BufWriter::new(file),
         };
         let header = serde_json::json!({ MAGIC: 1, "job": job });
-        writeln!(j.out, "{header}").map_err(io(path))?;
-        j.sync()?;
+        let written = writeln!(j.out, "{header}")
+            .map_err(io(path))
+            .and_then(|()| j.sync());
+        if let Err(e) = written {
+            // Nothing of the run is in it: left behind, it would stand in the way of the next.
+            drop(j);
+            let _ = std::fs::remove_file(path);
+            return Err(e);
+        }
         Ok(j)
     }
 
@@ -211,6 +314,28 @@ impl Journal {
             journal: path.to_path_buf(),
             ..Done::default()
         };
+        // Locked before anything is read or cut: another run may be appending to it.
+        let mut file = OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(io(path))?;
+        lock(path, &file)?;
+        if is_headerless(path) {
+            eprintln!(
+                "epicycle: note: {} holds no header line (a run killed as it started, or a \
+                 full disk): it holds no rows, so the run starts from the beginning",
+                path.display()
+            );
+            file.set_len(0).map_err(io(path))?;
+            let mut j = Journal {
+                path: path.to_path_buf(),
+                out: BufWriter::new(file),
+            };
+            let header = serde_json::json!({ MAGIC: 1, "job": job });
+            writeln!(j.out, "{header}").map_err(io(path))?;
+            j.sync()?;
+            return Ok((j, done));
+        }
         let mut good_len = 0u64;
         let mut reader = BufReader::new(File::open(path).map_err(io(path))?);
         let mut line = String::new();
@@ -260,10 +385,6 @@ impl Journal {
                 "the journal has no header line; delete it to start over".into(),
             ));
         }
-        let mut file = OpenOptions::new()
-            .write(true)
-            .open(path)
-            .map_err(io(path))?;
         file.set_len(good_len).map_err(io(path))?;
         file.seek(std::io::SeekFrom::End(0)).map_err(io(path))?;
         Ok((
@@ -302,17 +423,57 @@ fn check_header(value: &Value, job: &Value) -> std::result::Result<(), String> {
             .map(|m| m.keys().cloned().collect())
             .unwrap_or_default()
     };
-    let mut differ: Vec<String> = keys(old)
-        .into_iter()
-        .chain(keys(job))
-        .filter(|k| old.get(k) != job.get(k))
+    let mut differ: Vec<String> = Vec::new();
+    for k in keys(old).into_iter().chain(keys(job)) {
+        if old.get(&k) != job.get(&k) && !differ.contains(&k) {
+            differ.push(k);
+        }
+    }
+    let said: Vec<String> = differ
+        .iter()
+        .map(|k| describe_difference(k, old.get(k), job.get(k)))
         .collect();
-    differ.dedup();
     Err(format!(
         "the journal belongs to another job (differs in: {}); rerun with the same inputs and \
          options, or delete the journal to start over",
-        differ.join(", ")
+        said.join(", ")
     ))
+}
+
+/// `key`, with what differs in it where the job description says more than a value: a
+/// file's path spelt another way, or its size or time.
+fn describe_difference(key: &str, old: Option<&Value>, new: Option<&Value>) -> String {
+    let path = |v: Option<&Value>| v?.get("path")?.as_str().map(str::to_string);
+    if let (Some(was), Some(now)) = (path(old), path(new)) {
+        if was != now {
+            // `./x` and `x` name the same file.
+            let plain = |p: &str| -> PathBuf {
+                Path::new(p)
+                    .components()
+                    .filter(|c| !matches!(c, std::path::Component::CurDir))
+                    .collect()
+            };
+            if plain(&was) == plain(&now) {
+                return format!(
+                    "{key} (the same path spelt another way: {now}, was {was}; spell it as \
+                     before)"
+                );
+            }
+            return format!("{key} ({now}, was {was})");
+        }
+        return format!("{key} ({now} changed: its size or modification time differs)");
+    }
+    let count = |v: Option<&Value>| v?.get("count")?.as_u64();
+    if key == "inputs" {
+        return match (count(old), count(new)) {
+            (Some(was), Some(now)) if was != now => format!("{key} ({now} files, was {was})"),
+            _ => format!(
+                "{key} (as many files, but one or more changed: a size, a modification time \
+                 or a path's spelling differs)"
+            ),
+        };
+    }
+    key.to_string()
 }
 
 /// The rows of a journal in the order written (a torn last line is dropped).
@@ -409,7 +570,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(".r.json.journal");
         let job = serde_json::json!({"inputs": ["a.h5"]});
-        for text in ["garbage\n", "", "{\"epicycle_jour"] {
+        for text in ["garbage\n", "garbage\n{\"file\":\"a.h5\"}\n"] {
             std::fs::write(&path, text).unwrap();
             let e = Journal::resume(&path, &job).err().unwrap().to_string();
             assert!(e.contains("delete"), "{text:?}: {e}");
@@ -419,6 +580,82 @@ mod tests {
                 "left as it was"
             );
         }
+    }
+
+    /// A journal with no complete first line (a run killed as it created it, or a full disk)
+    /// holds no rows: resumed, it starts over; created again, it is replaced. It used to block
+    /// every later run, `--resume` included.
+    #[test]
+    fn a_journal_with_no_complete_header_line_stands_for_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(".r.json.journal");
+        let job = serde_json::json!({"inputs": ["a.h5"]});
+        for text in ["", "{\"epicycle_jour"] {
+            std::fs::write(&path, text).unwrap();
+            assert!(is_headerless(&path));
+            let (mut j, done) = Journal::resume(&path, &job).unwrap();
+            assert!(done.is_empty(), "{text:?}");
+            j.append(&outcome("a.h5", 0)).unwrap();
+            j.sync().unwrap();
+            drop(j);
+            assert!(!is_headerless(&path));
+            let (_, done) = Journal::resume(&path, &job).unwrap();
+            assert_eq!(done.len(), 1, "{text:?}: the new header and row are kept");
+            std::fs::write(&path, text).unwrap();
+            drop(Journal::create(&path, &job).unwrap());
+            let (_, done) = Journal::resume(&path, &job).unwrap();
+            assert!(done.is_empty(), "{text:?}");
+        }
+        assert!(!is_headerless(&dir.path().join("none")));
+    }
+
+    /// A second run of the same report while the first still writes its journal is refused,
+    /// naming the journal, instead of appending to it.
+    #[test]
+    fn a_journal_in_use_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(".r.json.journal");
+        let job = serde_json::json!({"inputs": ["a.h5"]});
+        let mut j = Journal::create(&path, &job).unwrap();
+        j.append(&outcome("a.h5", 0)).unwrap();
+        j.sync().unwrap();
+        let before = std::fs::read(&path).unwrap();
+        // flock locks belong to an open file: this second open is as another process's.
+        let e = Journal::resume(&path, &job)
+            .err()
+            .expect("locked")
+            .to_string();
+        assert!(
+            e.contains(".r.json.journal") && e.contains("is writing this report"),
+            "{e}"
+        );
+        assert!(e.contains(&format!("pid {}", std::process::id())), "{e}");
+        assert_eq!(std::fs::read(&path).unwrap(), before, "left as it was");
+        drop(j);
+        let (_, done) = Journal::resume(&path, &job).unwrap();
+        assert_eq!(done.len(), 1);
+    }
+
+    /// What differs between two jobs is named once each, with what changed in a file's stamp.
+    #[test]
+    fn a_job_that_differs_is_named_once_with_what_changed() {
+        let stamp = |p: &str, bytes: u64| serde_json::json!({"path": p, "bytes": bytes});
+        let job = |b: serde_json::Value, n: u64| serde_json::json!({"baseline": b, "inputs": {"count": n, "fnv1a": "1"}});
+        let header = |j: &Value| serde_json::json!({ MAGIC: 1, "job": j });
+        let old = job(stamp("w/base.json", 10), 3);
+        let e = check_header(&header(&old), &job(stamp("w/base.json", 11), 3)).unwrap_err();
+        assert!(
+            e.contains("differs in: baseline (w/base.json changed: its size"),
+            "{e}"
+        );
+        assert_eq!(e.matches("baseline").count(), 1, "{e}");
+        let e = check_header(&header(&old), &job(stamp("./w/base.json", 10), 4)).unwrap_err();
+        assert!(
+            e.contains("the same path spelt another way: ./w/base.json, was w/base.json"),
+            "{e}"
+        );
+        assert!(e.contains("inputs (4 files, was 3)"), "{e}");
+        assert_eq!(e.matches("inputs (").count(), 1, "{e}");
     }
 
     /// Rows for a file that is not an input, or a record the file does not hold, are refused

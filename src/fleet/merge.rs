@@ -12,11 +12,26 @@ use crate::fleet::report::{columns, Format, CSV_HEADER};
 
 type Key = (String, Option<usize>);
 
+/// The rows of one shard report per input file (its whole-file row included).
+pub type ShardRows = std::collections::BTreeMap<String, usize>;
+
 /// Merges `shards` (all of `format`) into `output`; returns the row count.
 pub fn merge_reports(shards: &[&Path], output: &Path, format: Format) -> Result<usize> {
+    merge_reports_checked(shards, output, format, &|_, _| Ok(()))
+}
+
+/// [`merge_reports`], with `check` called on every shard's rows per file once all are read
+/// and before anything is written (e.g. against the shard's summary): its error stops the
+/// merge.
+pub fn merge_reports_checked(
+    shards: &[&Path],
+    output: &Path,
+    format: Format,
+    check: &dyn Fn(&Path, &ShardRows) -> Result<()>,
+) -> Result<usize> {
     match format {
-        Format::Json | Format::Csv => merge_text(shards, output, format),
-        Format::Hdf5 => merge_h5(shards, output),
+        Format::Json | Format::Csv => merge_text(shards, output, format, check),
+        Format::Hdf5 => merge_h5(shards, output, check),
         Format::Table => Err(Error::archive(
             output,
             "a table report cannot be merged: use .json, .csv or .h5",
@@ -41,7 +56,31 @@ fn check_unique(rows: &[(Key, &Path)]) -> Result<()> {
     Ok(())
 }
 
-fn merge_text(shards: &[&Path], output: &Path, format: Format) -> Result<usize> {
+/// Calls `check` on each shard's rows per file, from the merged `keys`.
+fn check_shards(
+    shards: &[&Path],
+    keys: &[(Key, &Path)],
+    check: &dyn Fn(&Path, &ShardRows) -> Result<()>,
+) -> Result<()> {
+    let mut per: std::collections::BTreeMap<&Path, ShardRows> =
+        shards.iter().map(|&s| (s, ShardRows::new())).collect();
+    for ((file, _), owner) in keys {
+        if let Some(rows) = per.get_mut(owner) {
+            *rows.entry(file.clone()).or_default() += 1;
+        }
+    }
+    for &shard in shards {
+        check(shard, &per[shard])?;
+    }
+    Ok(())
+}
+
+fn merge_text(
+    shards: &[&Path],
+    output: &Path,
+    format: Format,
+    check: &dyn Fn(&Path, &ShardRows) -> Result<()>,
+) -> Result<usize> {
     let mut rows: Vec<(Key, &Path, String)> = Vec::new();
     for &shard in shards {
         let text = crate::error::read_text_file(shard)?;
@@ -78,6 +117,7 @@ fn merge_text(shards: &[&Path], output: &Path, format: Format) -> Result<usize> 
     rows.sort_by(|a, b| a.0.cmp(&b.0));
     let keys: Vec<(Key, &Path)> = rows.iter().map(|r| (r.0.clone(), r.1)).collect();
     check_unique(&keys)?;
+    check_shards(shards, &keys, check)?;
     write_atomically_with(output, |w| {
         if format == Format::Csv {
             writeln!(w, "{CSV_HEADER}")?;
@@ -332,7 +372,11 @@ fn same_attrs(a: &[(String, AttrValue)], b: &[(String, AttrValue)]) -> Option<St
         .cloned()
 }
 
-fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
+fn merge_h5(
+    shards: &[&Path],
+    output: &Path,
+    check: &dyn Fn(&Path, &ShardRows) -> Result<()>,
+) -> Result<usize> {
     // The schema (names and types, in order) is the report's own.
     let schema = columns(&[]);
     let mut cols: Vec<(String, Column)> = schema.clone();
@@ -418,6 +462,7 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
     order.sort_by_key(|&i| key(i));
     let keys: Vec<(Key, &Path)> = order.iter().map(|&i| (key(i), owners[i])).collect();
     check_unique(&keys)?;
+    check_shards(shards, &keys, check)?;
     let sorted: Vec<(String, Column)> = cols
         .into_iter()
         .map(|(name, c)| {
@@ -430,6 +475,7 @@ fn merge_h5(shards: &[&Path], output: &Path) -> Result<usize> {
         })
         .collect();
     let attrs = attrs.map(|a| a.0).unwrap_or_default();
+    crate::fleet::atomic::remove_stale_temporaries(output);
     write_table(output, "/report", &sorted, &attrs)?;
     Ok(order.len())
 }

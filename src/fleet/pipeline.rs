@@ -281,6 +281,11 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                     let rows = match msg {
                         Read::Failed(path, e) => vec![file_failed(path, e)],
                         Read::Opened(source) => {
+                            if let Some(note) = source.gearbox_note() {
+                                if !references.notes.contains(&note) {
+                                    references.notes.push(note);
+                                }
+                            }
                             // A backend that takes chunks side by side takes a baseline's
                             // records beside them too: the archive is planned while the last
                             // one's chunks finish. Either way it is announced after their rows.
@@ -411,7 +416,14 @@ pub fn expand_inputs(args: &[PathBuf]) -> (Vec<PathBuf>, Vec<Error>) {
             // A broken link is listed, for its reader to say so.
             let meta = std::fs::metadata(&p).ok();
             if meta.as_ref().is_some_and(|m| m.is_dir()) {
-                walk(&p, visited, out, skipped)?;
+                // A folder that cannot be listed is named itself, not its parent, and the
+                // rest of the tree is still walked.
+                if let Err(source) = walk(&p, visited, out, skipped) {
+                    skipped.push(Error::Io {
+                        path: p.clone(),
+                        error: source,
+                    });
+                }
             } else if is_archive(&p) {
                 match meta.filter(|m| !m.is_file()) {
                     Some(m) => {
@@ -743,6 +755,52 @@ mod tests {
         let (files, errors) = expand_inputs(&[fifo.clone(), root.join("fifo*")]);
         assert!(errors.is_empty(), "{errors:?}");
         assert_eq!(files, [fifo]);
+    }
+
+    /// A subfolder that cannot be listed is named in its error (not its readable parent), and
+    /// the archives beside and after it are still listed.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn an_unreadable_subfolder_is_named_and_the_rest_is_listed() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        for sub in ["locked", "z"] {
+            std::fs::create_dir(root.join(sub)).unwrap();
+        }
+        for p in ["a.h5", "locked/c.h5", "z/d.h5"] {
+            std::fs::write(root.join(p), b"x").unwrap();
+        }
+        let mode = |p: &Path, m| std::fs::set_permissions(p, std::fs::Permissions::from_mode(m));
+        mode(root, 0o755).unwrap();
+        mode(&root.join("z"), 0o755).unwrap();
+        mode(&root.join("locked"), 0o000).unwrap();
+        let root_buf = root.to_path_buf();
+        // SAFETY: geteuid has no arguments.
+        let (files, errors) = if unsafe { libc::geteuid() } == 0 {
+            // Root reads any folder: this thread checks files as `nobody` (setfsuid is per
+            // thread and drops the override capabilities while it is not 0).
+            std::thread::spawn(move || {
+                // SAFETY: setfsuid changes only this thread's file system identity.
+                unsafe { libc::setfsuid(65534) };
+                let got = expand_inputs(&[root_buf]);
+                // SAFETY: as above, back to root before the thread ends.
+                unsafe { libc::setfsuid(0) };
+                got
+            })
+            .join()
+            .unwrap()
+        } else {
+            expand_inputs(&[root_buf])
+        };
+        mode(&root.join("locked"), 0o755).unwrap();
+        assert_eq!(files, [root.join("a.h5"), root.join("z/d.h5")]);
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        let e = errors[0].to_string();
+        assert!(
+            e.starts_with(root.join("locked").to_str().unwrap()) && e.contains("ermission denied"),
+            "{e}"
+        );
     }
 
     /// A link back up the tree is walked once, not until the path is too long; an archive

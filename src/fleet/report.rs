@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::io::Write;
 use std::path::Path;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::fleet::archive::{write_table, AttrValue, Column};
 use crate::fleet::atomic::write_atomically_with;
 use crate::fleet::record::{Diagnosis, RecordOutcome};
@@ -427,7 +427,14 @@ pub fn write_report(
     parameters: &[(String, AttrValue)],
 ) -> Result<()> {
     if format == Format::Hdf5 {
-        return write_table(path, "/report", &columns(rows), parameters);
+        crate::fleet::atomic::remove_stale_temporaries(path);
+        return write_table(path, "/report", &columns(rows), parameters).map_err(|e| match e {
+            Error::Archive { file, reason } => Error::Archive {
+                reason: hdf5_write_failure(&reason).unwrap_or(reason),
+                file,
+            },
+            e => e,
+        });
     }
     write_atomically_with(path, |w| {
         write_header(w, format)?;
@@ -436,6 +443,34 @@ pub fn write_report(
         }
         Ok(())
     })
+}
+
+/// One line for a failed HDF5 write (a full disk, a quota), whose message from the library is
+/// a dump of the failing call (time, descriptor, buffer address, sizes): the step and the
+/// system's reason (`No space left on device`), or None when the message is not such a dump.
+fn hdf5_write_failure(reason: &str) -> Option<String> {
+    let at = reason.find("file write failed")?;
+    let step = reason[..at]
+        .split(": H5")
+        .next()
+        .unwrap_or_default()
+        .trim_end_matches(':');
+    let field = |name: &str| {
+        let from = reason.find(name)? + name.len();
+        let rest = reason[from..].strip_prefix('\'').unwrap_or(&reason[from..]);
+        let end = rest.find(['\'', ',']).unwrap_or(rest.len());
+        Some(rest[..end].trim().to_string())
+    };
+    let why = match (field("error message = "), field("errno = ")) {
+        (Some(m), Some(n)) if !m.is_empty() => format!("{m} (os error {n})"),
+        (Some(m), None) if !m.is_empty() => m,
+        _ => "the write failed (a full disk, a quota, or an I/O error)".to_string(),
+    };
+    Some(
+        format!("{step}: {why}")
+            .trim_start_matches(": ")
+            .to_string(),
+    )
 }
 
 /// The header line of a text report, if the format has one.
@@ -730,6 +765,32 @@ mod tests {
 
     /// A newline or tab in an id or label is escaped in the table, which keeps one line a row;
     /// plain text is left as it is.
+    /// A full disk under an `.h5` report is one line with the system's reason, not the HDF5
+    /// library's dump of the failing call.
+    #[test]
+    fn a_failed_hdf5_write_is_told_in_one_line() {
+        let dump = "cannot close w/.r.h5.7.0.tmp: H5F__close_cb(): can't close file: \
+            H5F__dest(): problems closing file: H5FD_sec2_write(): file write failed: time = \
+            Thu Dec 24 13:00:00 2026\n, filename = 'w/.r.h5.7.0.tmp', file descriptor = 5, \
+            errno = 28, error message = 'No space left on device', buf = 0x55d0, total write \
+            size = 2048, bytes this sub-write = 2048, bytes actually written = \
+            18446744073709551615, offset = 0";
+        let line = hdf5_write_failure(dump).unwrap();
+        assert_eq!(
+            line,
+            "cannot close w/.r.h5.7.0.tmp: No space left on device (os error 28)"
+        );
+        let bare = "cannot close x: H5F__close_cb(): file write failed: time = now, offset = 0";
+        assert_eq!(
+            hdf5_write_failure(bare).unwrap(),
+            "cannot close x: the write failed (a full disk, a quota, or an I/O error)"
+        );
+        assert_eq!(
+            hdf5_write_failure("cannot create x: Permission denied"),
+            None
+        );
+    }
+
     #[test]
     fn table_rows_stay_one_line() {
         let mut o = outcome(Err(Error::record("a.h5", 3, "bad")));

@@ -55,6 +55,9 @@ pub const CHUNK_BYTES: usize = 32 << 20;
 pub struct Source {
     pub reader: Reader,
     pub gearbox: GearboxSpec,
+    /// The archive's own `/gearbox` where the gear set given (`--gearbox`, the flags) differs
+    /// from it and is used instead: see [`Source::gearbox_note`].
+    pub overridden_gearbox: Option<GearboxSpec>,
     pub sample_rate_hz: f64,
     pub input_rpm: Vec<f64>,
     pub(crate) chunk_records: usize,
@@ -70,6 +73,36 @@ impl Source {
     /// when nothing is read after all.
     pub fn open_to_read(path: &Path, options: &SourceOptions) -> Result<Self> {
         Self::open_with(path, options, true)
+    }
+
+    /// What the user should know when the gear set given replaced the archive's own: a
+    /// settings file meant for one box (`calibrate`'s thresholds, with its `[gearbox]`) would
+    /// otherwise plan another box's records, and its faults be named at other places.
+    pub fn gearbox_note(&self) -> Option<String> {
+        let own = self.overridden_gearbox.as_ref()?;
+        let set = |g: &GearboxSpec| {
+            format!(
+                "Na={} Ns={} Np={} P={}",
+                g.ring_teeth, g.sun_teeth, g.planet_teeth, g.planets
+            )
+        };
+        let angles = if own.ring_teeth == self.gearbox.ring_teeth
+            && own.sun_teeth == self.gearbox.sun_teeth
+            && own.planet_teeth == self.gearbox.planet_teeth
+            && own.planets == self.gearbox.planets
+        {
+            " (its planet angles differ)"
+        } else {
+            ""
+        };
+        Some(format!(
+            "{}: its `/gearbox` is {}{angles}, but the gear set given (--gearbox or \
+             --ring/--sun/--planet/--planets), {}, is used for it; leave the gear set out of the \
+             settings to use each archive's own",
+            self.path().display(),
+            set(own),
+            set(&self.gearbox)
+        ))
     }
 
     /// Lets the archive's worker go, if one runs.
@@ -123,7 +156,12 @@ impl Source {
                 ),
             ));
         }
-        let gearbox = match (&options.gearbox, reader.gearbox()?) {
+        let own = reader.gearbox()?;
+        let overridden_gearbox = match (&options.gearbox, &own) {
+            (Some(given), Some(own)) if given != own => Some(own.clone()),
+            _ => None,
+        };
+        let gearbox = match (&options.gearbox, own) {
             (Some(g), _) => g.clone(),
             (None, Some(g)) => g,
             (None, None) => {
@@ -172,6 +210,7 @@ impl Source {
         };
         Ok(Source {
             gearbox,
+            overridden_gearbox,
             sample_rate_hz,
             input_rpm,
             chunk_records: match options.chunk_records {
@@ -193,8 +232,8 @@ impl Source {
 
     /// Reads the records `todo` of the chunk `start..start + count`, in order. Records the
     /// file never stored are not read. A chunk that fails as a whole (a damaged record, a
-    /// worker crash) is read again record by record, so only the records that cannot be read
-    /// fail.
+    /// worker crash) is read again record by record (a chunk of one record too, when a worker
+    /// reads it), so only the records that cannot be read fail.
     pub(crate) fn read_chunk(&self, start: usize, count: usize, todo: &[usize]) -> Vec<ReadRecord> {
         let cannot_read = |e: &Error| format!("cannot read: {e}");
         let mut slots: Vec<Option<std::result::Result<Samples, String>>> = vec![None; count];
@@ -226,7 +265,13 @@ impl Source {
                         }
                     }
                 }
-                Err(_) if stored.len() > 1 && !self.reader.given_up() => {
+                // A worker's death may not be the record's (it was killed from outside, or
+                // the run was suspended past the read timeout): one record is tried once
+                // more by a fresh worker too, and blamed if it fails again.
+                Err(_)
+                    if (stored.len() > 1 || self.reader.is_isolated())
+                        && !self.reader.given_up() =>
+                {
                     for &r in &stored {
                         slots[r - start] = Some(match self.reader.read_block(r, 1) {
                             Ok(mut rows) => rows.pop().ok_or_else(|| FEWER.to_string()),

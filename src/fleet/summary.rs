@@ -166,6 +166,48 @@ impl Summary {
             .collect()
     }
 
+    /// Ok when this summary describes the report whose rows per file are `rows` (the same
+    /// files, and each with as many rows: records diagnosed and failed, and its whole-file
+    /// row); else what differs, in words. A run stopped between writing its report and its
+    /// summary leaves one run's report beside another's summary.
+    pub fn check_describes(
+        &self,
+        rows: &BTreeMap<String, usize>,
+    ) -> std::result::Result<(), String> {
+        let counted: BTreeMap<&str, usize> = self
+            .files
+            .iter()
+            .map(|f| {
+                let n = f.records_ok + f.records_failed + usize::from(f.error.is_some());
+                (f.file.as_str(), n)
+            })
+            .collect();
+        let first = counted
+            .iter()
+            .find_map(|(file, &n)| match rows.get(*file) {
+                None => Some(format!("it lists {file}, of which the report has no row")),
+                Some(&m) if m != n => Some(format!(
+                    "it counts {n} rows of {file}, the report holds {m}"
+                )),
+                _ => None,
+            })
+            .or_else(|| {
+                rows.keys()
+                    .find(|f| !counted.contains_key(f.as_str()))
+                    .map(|f| format!("the report has rows of {f}, which it does not list"))
+            });
+        match first {
+            None => Ok(()),
+            Some(what) => Err(format!(
+                "{what} ({} rows of {} files, against the report's {} rows of {} files)",
+                counted.values().sum::<usize>(),
+                counted.len(),
+                rows.values().sum::<usize>(),
+                rows.len()
+            )),
+        }
+    }
+
     pub fn write(&self, path: &Path) -> Result<()> {
         let mut text = serde_json::to_string_pretty(self).expect("a summary serializes");
         text.push('\n');
@@ -211,6 +253,45 @@ pub fn missing_shards(summaries: &[Summary]) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A summary describes a report when it lists the same files with as many rows each; an
+    /// earlier run's summary beside a newer report is told by what differs.
+    #[test]
+    fn a_summary_is_checked_against_its_reports_rows() {
+        let file = |name: &str, ok: usize, failed: usize, error: bool| FileSummary {
+            file: name.into(),
+            records_ok: ok,
+            records_failed: failed,
+            error: error.then(|| "unreadable".to_string()),
+            ..FileSummary::default()
+        };
+        let s = Summary::of(vec![file("a.h5", 3, 1, false), file("b.h5", 0, 0, true)]);
+        let rows = |pairs: &[(&str, usize)]| -> BTreeMap<String, usize> {
+            pairs.iter().map(|(f, n)| (f.to_string(), *n)).collect()
+        };
+        s.check_describes(&rows(&[("a.h5", 4), ("b.h5", 1)]))
+            .unwrap();
+        let e = s
+            .check_describes(&rows(&[("a.h5", 100), ("b.h5", 1)]))
+            .unwrap_err();
+        assert!(
+            e.starts_with("it counts 4 rows of a.h5, the report holds 100"),
+            "{e}"
+        );
+        assert!(
+            e.contains("5 rows of 2 files, against the report's 101 rows of 2"),
+            "{e}"
+        );
+        let e = s.check_describes(&rows(&[("a.h5", 4)])).unwrap_err();
+        assert!(
+            e.contains("it lists b.h5, of which the report has no row"),
+            "{e}"
+        );
+        let e = s
+            .check_describes(&rows(&[("a.h5", 4), ("b.h5", 1), ("c.h5", 2)]))
+            .unwrap_err();
+        assert!(e.contains("rows of c.h5, which it does not list"), "{e}");
+    }
 
     #[test]
     fn missing_shards_are_those_of_n_not_given() {
