@@ -480,7 +480,10 @@ fn diagnose_names_bad_settings_in_the_gearbox_file() {
             "[alarms]\nmin_records = -1\n",
             "`alarms.min_records` (line 7)",
         ),
-        ("[model.window]\nfloor = 1.0\n", "`model.window` (line 6)"),
+        (
+            "[model.window]\nshape = \"round\"\n",
+            "`model.window.shape` (line 7)",
+        ),
         ("[thresholds]\nring = 5\n", "`thresholds.ring` (line 7)"),
     ];
     for (i, (section, want)) in cases.iter().enumerate() {
