@@ -10,9 +10,12 @@ use hdf5::File;
 use ndarray::{s, Array2};
 use std::path::Path;
 
-/// The two tests one at a time. Side by side, one run in about six of the VDS test read a
-/// healthy record through the worker otherwise than in-process (ring moderate, ALR 0.36), which
-/// 24 runs from the command line, under load, did not repeat; see the session note.
+/// The two tests one at a time. Side by side, a `diagnose` one of them starts inherits the
+/// file descriptors the other's thread holds open through HDF5 (the C library opens files
+/// without O_CLOEXEC), and with them their locks: in about one run in six a source file of
+/// the virtual dataset stayed locked, and the worker read its half of a record as fill values
+/// (now refused: a source that cannot be opened fails its records), or the fleet could not be
+/// opened for writing. 24 runs from the command line, under load, never showed it.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Opens `path` for writing once the reader workers of a `diagnose` just run have let it go:

@@ -1358,13 +1358,13 @@ fn storage_notes(d: &Dataset, path: &Path) -> String {
     if !sources.is_empty() {
         let missing: Vec<String> = sources
             .iter()
-            .filter(|v| v.missing.is_some())
-            .map(|v| {
+            .filter_map(|v| {
+                let why = v.why.as_ref()?;
                 let rows = match v.rows {
                     (a, b) if a == b => format!("row {a}"),
                     (a, b) => format!("rows {a}..={b}"),
                 };
-                format!("source file `{}` ({rows}) is missing", v.file)
+                Some(format!("source file `{}` ({rows}) {why}", v.file))
             })
             .collect();
         notes.push_str(&format!(

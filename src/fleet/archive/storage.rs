@@ -63,8 +63,10 @@ pub(crate) struct VirtualSource {
     pub(crate) dataset: String,
     /// The first and last (inclusive) index along `axis` of the virtual dataset it fills.
     pub(crate) rows: (usize, usize),
-    /// Why its data cannot be read (the source file is missing), or None.
+    /// Why its data cannot be read (the source file is missing or cannot be opened), or None.
     pub(crate) missing: Option<String>,
+    /// The same, short: "is missing", "cannot be opened (...)", for `inspect`'s listing.
+    pub(crate) why: Option<String>,
 }
 
 /// The mappings of a virtual `ds` (of the file at `path`), their extent along `axis`, each with
@@ -87,6 +89,9 @@ pub(crate) fn virtual_sources(ds: &Dataset, path: &Path, axis: usize) -> Vec<Vir
     let rank = ds.ndim();
     let folder = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let mut out = Vec::with_capacity(count);
+    // Each source file and dataset is tried once, however many mappings name it.
+    let mut opened: std::collections::HashMap<(String, String), Option<String>> =
+        std::collections::HashMap::new();
     for i in 0..count {
         let name = |get: unsafe extern "C" fn(i64, usize, *mut c_char, usize) -> isize| {
             hdf5::sync::sync(|| {
@@ -115,19 +120,28 @@ pub(crate) fn virtual_sources(ds: &Dataset, path: &Path, axis: usize) -> Vec<Vir
         let Some(rows) = virtual_rows(id, i, rank, axis) else {
             continue;
         };
-        let missing = (file != "." && !file.contains('%') && find_source(&file, &folder).is_none())
-            .then(|| {
-                format!(
-                    "its source file `{file}` (of virtual dataset `{}`) is missing, so the \
-                     library would read it as the fill value",
-                    ds.name()
-                )
-            });
+        let checkable = file != "." && !file.contains('%');
+        let why = if checkable {
+            opened
+                .entry((file.clone(), dataset.clone()))
+                .or_insert_with(|| source_unreadable(&file, &dataset, &folder))
+                .clone()
+        } else {
+            None
+        };
+        let missing = why.as_ref().map(|why| {
+            format!(
+                "its source file `{file}` (of virtual dataset `{}`) {why}, so the library would \
+                 read it as the fill value",
+                ds.name()
+            )
+        });
         out.push(VirtualSource {
             file,
             dataset,
             rows,
             missing,
+            why,
         });
     }
     out
@@ -152,6 +166,20 @@ fn virtual_rows(dcpl: i64, i: usize, rank: usize, axis: usize) -> Option<(usize,
             (rc >= 0).then(|| (lo[axis] as usize, hi[axis] as usize))
         }
     })
+}
+
+/// Why the library could not read source dataset `dataset` of file `name` (it would read the
+/// fill value without a word): missing, not openable (another process holding it locked, no
+/// permission, not HDF5), or without that dataset. None when it can be read.
+fn source_unreadable(name: &str, dataset: &str, folder: &Path) -> Option<String> {
+    let Some(found) = find_source(name, folder) else {
+        return Some("is missing".into());
+    };
+    match hdf5::File::open(&found) {
+        Err(e) => Some(format!("cannot be opened ({e})")),
+        Ok(f) if f.dataset(dataset).is_err() => Some(format!("holds no dataset `{dataset}`")),
+        Ok(_) => None,
+    }
 }
 
 /// Where the library would find a source file named `name`: under `HDF5_VDS_PREFIX`, relative

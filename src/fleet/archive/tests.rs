@@ -1417,6 +1417,14 @@ fn records_of_a_virtual_dataset_whose_source_file_is_missing_are_not_read() {
         signal.kind.contains("virtual") && signal.kind.contains("`b.h5` (rows 2..=3) is missing"),
         "{signal:?}"
     );
+
+    // A source that is there but cannot be read (not HDF5; or, as a test run showed, locked by
+    // another process) is read as fill values by the library all the same.
+    std::fs::write(dir.path().join("b.h5"), b"not an HDF5 file").unwrap();
+    let r = ArchiveReader::open(&path, &signal_only()).unwrap();
+    let listed = r.unwritten(0, 4).unwrap();
+    assert_eq!(listed.iter().map(|u| u.0).collect::<Vec<_>>(), [2, 3]);
+    assert!(listed[0].1.contains("cannot be opened"), "{listed:?}");
 }
 
 #[test]
