@@ -1,7 +1,7 @@
 //! Records in any unit: a fleet and its baseline multiplied by one factor (displacement in
 //! metres sits near 1e-8, micro-units near 1e6) diagnose as at unit scale, on both backends;
 //! the ALRs and envelope scores do not depend on the unit. A record far louder than its
-//! baseline keeps finite envelope scores, and a healthy archive in such a unit still makes a
+//! baseline is refused as another unit, and a healthy archive in such a unit still makes a
 //! saved baseline that loads.
 
 mod common;
@@ -133,19 +133,30 @@ fn verdicts_and_scores_do_not_depend_on_the_unit_on_either_backend() {
 }
 
 /// A record 1e12 times its baseline: the envelope's |a| squared overflowed f32, its scores
-/// were NaN (null in the report) and still counted as evidence.
+/// were NaN and still counted as evidence (the envelope's own tests keep that mended). Such a
+/// healthy record is in another unit than its baseline, and is refused saying so.
 #[test]
-fn a_record_far_louder_than_its_baseline_keeps_finite_envelope_scores() {
+fn a_record_far_louder_than_its_baseline_is_refused_as_another_unit() {
     let f = fixture();
     let (test, base) = f.write(1e12, 1.0);
-    for r in rows(&test, &base, "cpu") {
-        for h in ["ring", "sun", "planet"] {
+    let out = diagnose_paths(&test, &base, &[]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    // The healthy records moved every line alike; a fault's own lines move unevenly, and
+    // those records are still scored (finite scores).
+    let rows = json_lines(&stdout(&out));
+    assert!(rows.iter().any(|r| r["label"] == "healthy"));
+    for r in rows {
+        let error = r["error"].as_str().unwrap_or("");
+        if r["label"] == "healthy" {
             assert!(
-                r["envelope"][h].is_number(),
-                "record {}: envelope.{h} is {}",
-                r["id"],
-                r["envelope"][h]
+                error.contains("+240 dB") && error.contains("differ in unit or sensor gain"),
+                "record {}: {r}",
+                r["id"]
             );
+        } else if error.is_empty() {
+            for h in ["ring", "sun", "planet"] {
+                assert!(r["envelope"][h].is_number(), "record {}: {r}", r["id"]);
+            }
         }
     }
 }

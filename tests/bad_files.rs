@@ -276,12 +276,16 @@ fn a_directory_of_good_and_bad_files_gives_complete_rows_and_one_error_per_bad_f
         assert!(good.iter().all(|r| r["error"].is_null()), "{good:?}");
         let adc = rows_of(&rows, "adc_counts.h5");
         assert_eq!(adc.len(), n);
+        // Counts are a scaled copy, read whole, but in another unit than the baseline: its
+        // healthy records (every line moved alike) are refused saying so (`method::level`);
+        // a fault's own lines move unevenly and are still diagnosed.
         for (a, g) in adc.iter().zip(&good) {
-            assert!(a["error"].is_null(), "{a}");
-            // Counts are a scaled copy (the ALR sees the scale); the speed found is the same.
-            let (ra, rg) = (a["refined_rpm"].as_f64(), g["refined_rpm"].as_f64());
-            assert!((ra.unwrap() - rg.unwrap()).abs() < 0.01, "{a}\n{g}");
+            match a["error"].as_str() {
+                Some(e) => assert!(e.contains("differ in unit or sensor gain"), "{a}"),
+                None => assert!(g["location"] != "healthy", "{a}\n{g}"),
+            }
         }
+        assert!(adc.iter().any(|a| !a["error"].is_null()), "{adc:?}");
         let nan = rows_of(&rows, "nan_inside.h5");
         assert_eq!(nan.len(), n);
         for (k, (r, g)) in nan.iter().zip(&good).enumerate() {

@@ -77,6 +77,9 @@ fn writes_json_csv_and_hdf5_reports() {
         ]);
         assert!(out.status.success(), "{ext}: {}", stderr(&out));
         assert!(report.exists());
+        // The three share report.summary.json, which a run does not take from another
+        // report's: the next one would be refused.
+        std::fs::remove_file(dir.path().join("report.summary.json")).unwrap();
         let leftovers: Vec<_> = std::fs::read_dir(dir.path())
             .unwrap()
             .filter_map(|e| e.ok())

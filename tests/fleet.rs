@@ -211,7 +211,18 @@ fn resume_refuses_journal_rows_that_are_not_the_jobs() {
 fn shards_merge_into_the_single_run_report() {
     let dir = tempfile::tempdir().unwrap();
     let (inputs, base) = fleet(dir.path(), "1");
+    // Each format's reports share their summaries' names (`whole.summary.json`), which a
+    // run does not take from another report's: the last format's go first.
+    let remove_summaries = || {
+        for e in std::fs::read_dir(dir.path()).unwrap() {
+            let p = e.unwrap().path();
+            if p.to_string_lossy().ends_with(".summary.json") {
+                std::fs::remove_file(p).unwrap();
+            }
+        }
+    };
     for ext in ["json", "csv"] {
+        remove_summaries();
         let whole = dir.path().join(format!("whole.{ext}"));
         run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
         let mut shards = Vec::new();
@@ -251,9 +262,13 @@ fn shards_merge_into_the_single_run_report() {
             whole_text,
             "{ext}"
         );
-        // The summaries merge into the single run's.
+        // The summaries merge into the single run's (but for the report each names).
         let read = |p: PathBuf| -> serde_json::Value {
-            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+            let mut v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+            assert!(v["report"].is_string(), "{v}");
+            v.as_object_mut().unwrap().remove("report");
+            v
         };
         assert_eq!(
             read(dir.path().join("merged.summary.json")),
@@ -333,6 +348,7 @@ fn shards_merge_into_the_single_run_report() {
         assert!(stderr(&o).contains(&want), "{}", stderr(&o));
     }
     // HDF5 shards merge too (compared with h5py: required in CI, see `common::missing`).
+    remove_summaries();
     let whole = dir.path().join("whole.h5");
     run(diagnose_cmd(&inputs, &base, &whole, &["--quiet"]));
     let mut args = vec!["merge".to_string()];

@@ -257,10 +257,19 @@ fn report_carries_harmonics_lines_and_confidence_in_every_format() {
 
     // The HDF5 report, read with the hdf5 crate: full-precision columns, rounded in JSON.
     let h5 = dir.path().join("r.h5");
+    // r.csv's summary is r.summary.json, which another report's run does not replace.
+    let h5_summary = dir.path().join("r-h5.summary.json");
     let out = diagnose_paths(
         &dir.path().join("fleet.h5"),
         &dir.path().join("baseline.h5"),
-        &["--backend", "cpu", "--output", h5.to_str().unwrap()],
+        &[
+            "--backend",
+            "cpu",
+            "--output",
+            h5.to_str().unwrap(),
+            "--summary",
+            h5_summary.to_str().unwrap(),
+        ],
     );
     assert!(out.status.success(), "{}", stderr(&out));
     let file = hdf5::File::open(&h5).unwrap();

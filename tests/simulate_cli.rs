@@ -31,7 +31,15 @@ fn calibrate_writes_per_location_thresholds_that_diagnose_uses() {
     )
     .unwrap();
     let calibrate = |extra: &[&str], out: &str| {
-        let mut args = vec!["calibrate", "--backend", "cpu", "--gearbox"];
+        // One record per case keeps it short; the grades then sit on the runs' own ALRs.
+        let mut args = vec![
+            "calibrate",
+            "--backend",
+            "cpu",
+            "--records",
+            "1",
+            "--gearbox",
+        ];
         let gearbox = file("box.toml");
         let out = file(out);
         args.extend([gearbox.as_str(), "--output", out.as_str()]);
@@ -552,4 +560,185 @@ fn model_names_the_settings_file_at_fault() {
         common::stdout(&o)
     };
     assert_eq!(harmonics("2,1,1"), harmonics("1,2"));
+}
+
+/// The paper's planetary stage, as a gearbox file with `extra` appended.
+fn box_file(dir: &std::path::Path, name: &str, extra: &str) -> String {
+    let path = dir.join(name);
+    std::fs::write(
+        &path,
+        format!(
+            "[gearbox]\nring_teeth = 100\nsun_teeth = 28\nplanet_teeth = 36\nplanets = 4\n{extra}"
+        ),
+    )
+    .unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+/// Runs `args`, which must be refused (exit 2) with `want` in the message and no panic.
+fn refused(args: &[&str], want: &str) {
+    let o = epicycle(args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?}: {err}");
+    assert!(err.contains(want), "{args:?}: want {want:?} in {err}");
+}
+
+/// Sweep 22, findings 3-6 and 14: settings that wrote a record of an unheld model, all
+/// zeros, ±inf samples or no noise, or that overwrote the settings file, are refused by
+/// name before anything is written (0.2 s records: the refusals come first).
+#[test]
+fn simulate_refuses_settings_that_write_no_usable_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run.h5");
+    let out = out.to_str().unwrap();
+    fn sim<'a>(extra: &[&'a str]) -> Vec<&'a str> {
+        let mut a = vec!["simulate", "--duration", "0.2", "--sample-rate", "12000"];
+        a.extend_from_slice(extra);
+        a
+    }
+    let free = box_file(
+        dir.path(),
+        "free.toml",
+        "[simulation.parameters]\ncarrier_torsional = 0\n",
+    );
+    refused(
+        &sim(&["--gearbox", &free, "--output", out]),
+        "carrier_torsional = 0",
+    );
+    for (name, extra, want) in [
+        (
+            "w0.toml",
+            "[simulation]\nwindow_width_deg = 0\n",
+            "`simulation.window_width_deg`: 0 is not in (0, 360]",
+        ),
+        (
+            "w1000.toml",
+            "[simulation]\nwindow_width_deg = 1000\n",
+            "`simulation.window_width_deg`: 1000 is not in (0, 360]",
+        ),
+        (
+            "wnan.toml",
+            "[simulation]\nwindow_width_deg = nan\n",
+            "`simulation.window_width_deg`",
+        ),
+        (
+            "inert.toml",
+            "[simulation.parameters.sun]\nmass = 0.4\ninertia_over_r2 = inf\n",
+            "[simulation.parameters.sun] inertia_over_r2 = inf",
+        ),
+        (
+            "phase.toml",
+            "[simulation.parameters]\nsun_ring_phase_cycles = nan\n",
+            "`sun_ring_phase_cycles`",
+        ),
+        (
+            "torque.toml",
+            "[simulation.parameters]\noutput_torque_nm = 0\n",
+            "`output_torque_nm`",
+        ),
+    ] {
+        let file = box_file(dir.path(), name, extra);
+        refused(&sim(&["--gearbox", &file, "--output", out]), want);
+    }
+    for snr in ["-800", "-4000"] {
+        refused(
+            &sim(&["--snr-db", snr, "--output", out]),
+            "dB is not in [-100, 300] dB",
+        );
+    }
+    refused(
+        &sim(&["--fault", "planet", "--faulty-planet", "4", "--output", out]),
+        "--faulty-planet 4: the gearbox has 4 planets, numbered 0 to 3",
+    );
+    assert!(!std::path::Path::new(out).exists());
+    // The settings file named as the output is left as it was.
+    let own = box_file(dir.path(), "own.toml", "");
+    let before = std::fs::read(&own).unwrap();
+    refused(
+        &sim(&["--gearbox", &own, "--output", &own]),
+        "which this run reads",
+    );
+    assert_eq!(std::fs::read(&own).unwrap(), before);
+}
+
+/// Sweep 22, findings 4, 7 and 8: `study` and `calibrate` refuse empty archives, an output
+/// that is their own settings file, and a rate the gearbox file's own diagnosis settings
+/// refuse, all before simulating (these ran every case first, or never refused).
+#[test]
+fn study_and_calibrate_refuse_before_simulating() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = dir.path().join("st");
+    let st = st.to_str().unwrap();
+    let quick = ["--duration", "0.2", "--sample-rate", "12000"];
+    for (flag, want) in [
+        (
+            "--baseline-records",
+            "`--baseline-records`: must be at least 1",
+        ),
+        ("--records", "`--records`: must be at least 1"),
+    ] {
+        let mut a = vec!["study", "paper", "--output", st, flag, "0"];
+        a.extend_from_slice(&quick);
+        refused(&a, want);
+        assert!(!std::path::Path::new(st).exists(), "{flag}");
+    }
+    let mut a = vec!["calibrate", "--records", "0"];
+    a.extend_from_slice(&quick);
+    refused(&a, "--records must be at least 1");
+    let own = box_file(dir.path(), "own.toml", "");
+    let mut a = vec!["calibrate", "--gearbox", &own, "--output", &own];
+    a.extend_from_slice(&quick);
+    refused(&a, "which this run reads");
+    let h4 = box_file(
+        dir.path(),
+        "h4.toml",
+        "[harmonics]\nchoose = \"fixed\"\n[model]\nmesh_harmonics = [1, 2, 3, 4]\n",
+    );
+    let keep = dir.path().join("keep");
+    let keep = keep.to_str().unwrap();
+    let rate = [
+        "--gearbox",
+        h4.as_str(),
+        "--duration",
+        "0.2",
+        "--sample-rate",
+        "11000",
+    ];
+    for cmd in [
+        vec!["calibrate", "--keep", keep],
+        vec!["study", "paper", "--output", keep],
+        vec!["simulate", "--output", st],
+    ] {
+        let mut a = cmd.clone();
+        a.extend_from_slice(&rate);
+        refused(&a, "too low for mesh harmonic 4");
+        refused(&a, &format!("the settings of {h4}"));
+    }
+    assert!(!std::path::Path::new(keep).exists() && !std::path::Path::new(st).exists());
+}
+
+/// Sweep 22, findings 5, 10 and 12: `synth` refuses an SNR whose noise does not fit the
+/// archive and a rate under twice the mesh frequency; the simulated `demo` refuses the fleet
+/// options it would ignore (a missing `--gearbox` file included).
+#[test]
+fn synth_and_demo_refuse_what_they_would_not_honour() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sx");
+    let out = out.to_str().unwrap();
+    for (extra, want) in [
+        (vec!["--snr-db", "-800"], "`snr_db`"),
+        (vec!["--snr-db", "-4000"], "`snr_db`"),
+        (vec!["--sample-rate", "1000"], "twice the mesh frequency"),
+    ] {
+        let mut a = vec!["synth", "--output-dir", out, "--samples", "4096"];
+        a.extend_from_slice(&extra);
+        refused(&a, want);
+    }
+    assert!(!std::path::Path::new(out).exists());
+    refused(
+        &["demo", "--gearbox", "/nonexistent.toml", "--snr-db", "-5"],
+        "apply only with --analytical",
+    );
+    refused(&["demo", "--samples", "3"], "apply only with --analytical");
 }

@@ -86,13 +86,19 @@ fn tracking_can_be_forced_on_or_off() {
             "{row}"
         );
     }
+    // Untracked, a drifting record's lines smear: each is diagnosed untracked, or refused
+    // because the baseline's strongest lines are missing where the combs read.
     let dir = tempfile::tempdir().unwrap();
-    let (rows, _) = diagnose(
-        dir.path(),
-        &drifting(config, 0.03),
-        &["--order-tracking", "off"],
-    );
-    assert!(rows.iter().all(|r| r["tracking"]["applied"] == false));
+    let (base, test, truth) = write_fleet(dir.path(), &drifting(config, 0.03));
+    let out = diagnose_paths(&test, &base, &["--order-tracking", "off"]);
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), truth.len(), "{}", stderr(&out));
+    for r in &rows {
+        match r["error"].as_str() {
+            None => assert_eq!(r["tracking"]["applied"], false, "{r}"),
+            Some(e) => assert!(e.contains("strongest lines are missing"), "{r}"),
+        }
+    }
 }
 
 trait TapMkdir {

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use super::simulate::SimArgs;
 use super::{BackendArgs, Outcome};
 use epicycle::method::geometry::Fault;
+use epicycle::method::indicator::{Location, Severity};
 use epicycle::simulate::study::{
     calibration_lines, markdown_table, run_study, thresholds_toml, StudyConfig,
 };
@@ -32,14 +33,32 @@ pub struct CalibrateArgs {
         default_value = "ring,sun,planet"
     )]
     pub locations: Vec<super::simulate::FaultArg>,
+    /// Records per fault case (and at least 3 healthy test records). The grades are read
+    /// over them: moderate is the highest 10 % record, severe the lowest 40 % record, so one
+    /// noise draw does not set them. Each record costs one more simulation.
+    #[arg(long, default_value_t = DEFAULT_RECORDS)]
+    pub records: usize,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
 
+/// Records per case by default: 3 gives a spread to read the grades over, at about twice
+/// the time of 1 (23 records simulated instead of 11 for three locations).
+pub const DEFAULT_RECORDS: usize = 3;
+
+/// Rounds of calibrating and re-diagnosing: the alarm moves the shared lines' attribution,
+/// so a healthy record's score under the calibrated alarm can differ from its first one.
+const ROUNDS: usize = 3;
+
 pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     if let Some(out) = &args.output {
         super::check_output_folder(out, "the thresholds")?;
+        super::check_not_an_input(out, "the thresholds", args.sim.gearbox.as_deref())?;
     }
+    anyhow::ensure!(
+        args.records >= 1,
+        "--records must be at least 1: each fault case needs a record to calibrate from"
+    );
     let base = args.sim.config()?;
     let locations: Vec<Fault> = args
         .locations
@@ -50,28 +69,51 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         !locations.is_empty(),
         "--locations needs ring, sun or planet"
     );
+    let default = StudyConfig::calibration(base.clone());
     let mut study = StudyConfig {
         seed: args.sim.seed,
-        ..StudyConfig::calibration(base.clone())
+        records_per_case: args.records,
+        healthy_records: default.healthy_records.max(args.records),
+        ..default
     };
     study.cases.retain(|(f, _)| locations.contains(f));
     if let Some(keep) = &args.keep {
         check_keep_folder(keep, &study)?;
     }
+    let diagnosis = args.sim.diagnosis()?;
+    // The rate the gearbox file's own settings need, before anything is simulated.
+    base.check_diagnosable(&diagnosis).with_context(|| {
+        args.sim.gearbox.as_ref().map_or(
+            "checking the sample rate against the default diagnosis settings".to_string(),
+            |g| {
+                format!(
+                    "checking the sample rate against the settings of {}",
+                    g.display()
+                )
+            },
+        )
+    })?;
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = args
         .keep
         .clone()
         .unwrap_or_else(|| tmp.path().to_path_buf());
     let backend = args.backend.open()?;
-    let diagnosis = args.sim.diagnosis()?;
     let mut result = run_study(&study, &dir, &diagnosis, backend.as_ref())?;
-    let calibration = result.calibrate(&locations)?;
-    let thresholds = calibration.thresholds();
-    // The check of the thresholds: the same archives diagnosed with them (10 % runs read
-    // incipient or healthy, 40 % runs severe).
-    if let Ok(t) = &thresholds {
+    // Calibrate, then check: the same archives diagnosed with the thresholds (healthy records
+    // read healthy, 10 % runs incipient or healthy, 40 % runs severe). The alarm follows the
+    // healthy scores under both thresholds, so a round can raise it; stop when it holds.
+    let mut calibration = result.calibrate(&locations)?;
+    let mut thresholds = calibration.thresholds();
+    for round in 0..=ROUNDS {
+        let Ok(t) = &thresholds else { break };
         result.regrade(*t, &diagnosis, backend.as_ref())?;
+        let next = result.calibrate(&locations)?;
+        if round == ROUNDS || next.alarm <= calibration.alarm {
+            break;
+        }
+        calibration = next;
+        thresholds = calibration.thresholds();
     }
     eprint!(
         "{}\n{}",
@@ -79,18 +121,63 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         calibration_lines(&calibration)
     );
     let t = thresholds?;
+    let mut outcome = Outcome::Clean;
+    let flagged: usize = result
+        .rows
+        .iter()
+        .filter(|r| r.fault.is_none())
+        .flat_map(|r| &r.regraded)
+        .filter(|(l, _)| *l != Location::Healthy)
+        .count();
+    if flagged > 0 {
+        eprintln!(
+            "epicycle: error: {flagged} of the healthy test records read faulty with the \
+             calibrated thresholds (alarm {:.3}): the healthy records do not settle at these \
+             settings (try longer records, a higher SNR or more --records)",
+            t.alarm
+        );
+        outcome = Outcome::SomeFailed;
+    }
+    for r in result
+        .rows
+        .iter()
+        .filter(|r| r.fault.is_some() && (r.loss - 0.40).abs() < 1e-9)
+    {
+        let f = r.fault.map(Location::from);
+        let missed = r
+            .regraded
+            .iter()
+            .filter(|(l, s)| Some(*l) != f || *s != Severity::Severe)
+            .count();
+        if missed > 0 {
+            eprintln!(
+                "epicycle: warning: {missed} of the {} 40 % {} records read other than {} \
+                 severe with the calibrated thresholds",
+                r.regraded.len(),
+                r.fault.map_or("healthy", |f| f.name()),
+                r.fault.map_or("healthy", |f| f.name()),
+            );
+        }
+    }
     let header = format!(
-        "Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, {} s records \
-         at {} Hz, {} dB SNR, {} rpm.",
+        "Calibrated by epicycle calibrate: 10 % and 40 % local stiffness loss at {}, {} record(s) \
+         per case of {} s at {} Hz, {} dB SNR, {} rpm, {}.",
         locations
             .iter()
             .map(|f| f.to_string())
             .collect::<Vec<_>>()
             .join(", "),
+        study.records_per_case,
         base.duration_s,
         base.sample_rate_hz,
         base.snr_db,
-        base.input_rpm
+        base.input_rpm,
+        base.fixed_stage
+            .as_ref()
+            .map_or("no fixed-axis stage".to_string(), |f| format!(
+                "fixed-axis {}/{}",
+                f.wheel_teeth, f.pinion_teeth
+            ))
     );
     let mut toml = thresholds_toml(&header, &base.gearbox, &calibration, &t);
     if let Some(path) = &args.sim.gearbox {
@@ -108,7 +195,6 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
         }
         None => print!("{toml}"),
     }
-    let mut outcome = Outcome::Clean;
     for (f, why) in calibration.failures() {
         eprintln!("epicycle: error: {f} not calibrated (the common grades apply to it): {why}");
         outcome = Outcome::SomeFailed;

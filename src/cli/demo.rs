@@ -151,6 +151,30 @@ fn run_simulated(args: &DemoArgs) -> Result<Outcome> {
     })
 }
 
+/// The fleet options as clap gives them when none is on the command line.
+#[derive(clap::Parser)]
+struct DefaultFleet {
+    #[command(flatten)]
+    fleet: FleetArgs,
+}
+
+/// Refuses fleet options without `--analytical`: the simulated demo has its own box and
+/// settings, and ignored them without a word (even a `--gearbox` file that does not exist).
+fn check_no_fleet_options(fleet: &FleetArgs) -> Result<()> {
+    use clap::Parser;
+    let default = DefaultFleet::try_parse_from(["demo"])
+        .context("reading the fleet options' defaults")?
+        .fleet;
+    // Debug text compares every field, and FleetArgs has no PartialEq (GearboxArgs is not ours).
+    anyhow::ensure!(
+        format!("{fleet:?}") == format!("{default:?}"),
+        "the fleet options (--gearbox, --ring, --samples, --snr-db, --depths, ...) apply only \
+         with --analytical; the simulated demo always runs the paper's box (4 s records at \
+         12 kHz, 40 dB SNR): add --analytical, or drop those options"
+    );
+    Ok(())
+}
+
 /// The `--keep` directory, created if need be; the error names it.
 fn keep_dir(dir: &std::path::Path) -> Result<std::path::PathBuf> {
     std::fs::create_dir_all(dir)
@@ -172,6 +196,7 @@ fn report_failures(rows: &[epicycle::fleet::record::RecordOutcome], summary: &Jo
 
 pub fn run(args: DemoArgs) -> Result<Outcome> {
     if !args.analytical {
+        check_no_fleet_options(&args.fleet)?;
         return run_simulated(&args);
     }
     let config = args.fleet.config()?;

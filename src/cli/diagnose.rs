@@ -269,9 +269,21 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let backend = args.backend.open()?;
     let backend = backend.as_ref();
     let (mut inputs, unmatched) = epicycle::fleet::pipeline::expand_inputs(&args.inputs);
-    for e in &unmatched {
-        eprintln!("epicycle: error: {e}");
+    // Inputs skipped while expanding (a FIFO, a pattern matching nothing, a folder that
+    // cannot be listed) are whole-file error rows, in shard 1 only, so a merge counts each
+    // once.
+    let reports_skipped = args.shard.is_none_or(|(k, _)| k == 1);
+    let mut skipped: Vec<RecordOutcome> = Vec::new();
+    for e in unmatched {
+        if reports_skipped {
+            eprintln!("epicycle: error: {e}");
+            skipped.push(skipped_row(e));
+        } else {
+            eprintln!("epicycle: note: {e} (an error row of shard 1's report)");
+        }
     }
+    skipped.sort_by_key(report::row_key);
+    skipped.dedup_by(|a, b| report::row_key(a) == report::row_key(b));
     epicycle::fleet::pipeline::canonical_order(&mut inputs);
     let summary_file = args
         .summary
@@ -300,6 +312,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         };
         if let Some(out) = &args.output {
             super::check_not_an_input(out, "the report", read())?;
+            epicycle::fleet::summary::check_not_a_summary(out)?;
         }
         if let Some(s) = &summary_file {
             super::check_output_folder(s, "the summary")?;
@@ -307,6 +320,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             if let Some(out) = &args.output {
                 super::check_distinct_outputs((out, "the report"), (s, "the summary"))?;
             }
+            // Before the run, not after it: the summary replaces no other report's summary,
+            // nor a report (`r.h5` and `r.json` share `r.summary.json`).
+            epicycle::fleet::summary::check_replaceable(s, args.output.as_deref(), "--summary")?;
         }
     }
     if let Some((k, n)) = args.shard {
@@ -334,7 +350,13 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
                 );
             }
             let (j, d) = Journal::resume(jp, &desc)?;
-            d.check_inputs(&inputs)?;
+            // The skipped inputs' rows are this run's too.
+            let known: Vec<PathBuf> = inputs
+                .iter()
+                .cloned()
+                .chain(skipped.iter().map(|o| o.file.clone()))
+                .collect();
+            d.check_inputs(&known)?;
             eprintln!("epicycle: resuming: {} rows already done", d.len());
             journal = Some(j);
             done = d;
@@ -349,6 +371,9 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
             fresh = true;
         }
     }
+    // Rows an earlier run (--resume) journaled are not repeated.
+    skipped.retain(|o| !done.contains(&o.file, None));
+    let mut skipped: std::collections::VecDeque<RecordOutcome> = skipped.into();
     let skip = |p: &Path, r: Option<usize>| done.contains(p, r);
     let job = Job {
         baseline: args.baseline.as_deref(),
@@ -375,23 +400,37 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     }
     let mut summary = SummaryBuilder::default();
     let mut rows_written = 0usize;
-    let mut errors = ErrorLines::default();
+    let mut errors = FoldedErrors::default();
+    let mut out = Rows {
+        journal: journal.as_mut(),
+        streaming,
+        summary: &mut summary,
+        table_file: None,
+    };
     let result = run_job(
         &job,
         backend,
         DiagnoseSink {
-            journal: journal.as_mut(),
-            streaming,
-            summary: &mut summary,
+            out: &mut out,
             progress: &mut progress,
             errors: &mut errors,
             quiet: args.quiet,
             rows: &mut rows_written,
             done: &done,
             last_opened: None,
+            skipped: &mut skipped,
         },
     );
     errors.end_file(&progress);
+    // Skipped inputs after the last row, in order.
+    let result = result.and_then(|run| {
+        while let Some(o) = skipped.pop_front() {
+            out.put(&o)?;
+            rows_written += 1;
+        }
+        Ok(run)
+    });
+    drop(out);
     progress.finish();
     let run = match result {
         Ok(run) => run,
@@ -409,9 +448,19 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         j.sync()?;
     }
     // Harmonics chosen from each baseline used (one line per distinct choice).
-    let mut said: Vec<String> = Vec::new();
-    for r in run.reference.iter().chain(&run.references) {
-        if let Some(c) = &r.plan.harmonic_choice {
+    let mut said: std::collections::HashSet<String> = Default::default();
+    // Every baseline used, from its description: the run keeps only a few references whole.
+    let used = run
+        .reference
+        .iter()
+        .map(|r| (&r.baseline.source, &r.plan.harmonic_choice))
+        .chain(
+            run.baselines
+                .iter()
+                .map(|b| (&b.source, &b.harmonic_choice)),
+        );
+    for (source, choice) in used {
+        if let Some(c) = choice {
             let list: Vec<String> = c
                 .harmonics
                 .iter()
@@ -422,15 +471,14 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
                 .collect();
             let line = format!(
                 "epicycle: mesh harmonics chosen from the baseline {}: {}{}",
-                r.baseline.source.display(),
+                source.display(),
                 list.join(", "),
                 c.window_floor.map_or(String::new(), |f| format!(
                     "; transfer path windowed only in part (window floor {f:.2})"
                 ))
             );
-            if !said.contains(&line) {
+            if said.insert(line.clone()) {
                 eprintln!("{line}");
-                said.push(line);
             }
         }
     }
@@ -472,6 +520,12 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         }
     }
     if let Some(p) = &summary_file {
+        // Again: another run may have written there since.
+        epicycle::fleet::summary::check_replaceable(p, args.output.as_deref(), "--summary")?;
+        summary.report = args
+            .output
+            .as_deref()
+            .map(|o| epicycle::fleet::summary::report_reference(p, o));
         summary.write(p)?;
     }
     // Report, then summary, then the journal goes: a run killed between them leaves its
@@ -486,13 +540,10 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     let t = &summary.totals;
     // One entry per baseline, though it serves several record resolutions.
     let mut baselines: Vec<String> = Vec::new();
-    for r in &run.references {
-        let b = format!(
-            "{} ({} records)",
-            r.baseline.source.display(),
-            r.baseline.records
-        );
-        if !baselines.contains(&b) {
+    let mut listed: std::collections::HashSet<String> = Default::default();
+    for b in &run.baselines {
+        let b = format!("{} ({} records)", b.source.display(), b.records);
+        if listed.insert(b.clone()) {
             baselines.push(b);
         }
     }
@@ -516,7 +567,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
         backend.name()
     );
     Ok(
-        if summary.any_failed() || !run.baseline_failures.is_empty() || !unmatched.is_empty() {
+        if summary.any_failed() || !run.baseline_failures.is_empty() {
             Outcome::SomeFailed
         } else {
             Outcome::Clean
@@ -526,41 +577,95 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
 
 /// Where `diagnose`'s rows go: the journal (with --output) or stdout, and the summary and
 /// progress on the way.
-struct DiagnoseSink<'a> {
-    journal: Option<&'a mut Journal>,
-    streaming: Option<OutputFormat>,
-    summary: &'a mut SummaryBuilder,
+struct DiagnoseSink<'a, 'b> {
+    out: &'a mut Rows<'b>,
     progress: &'a mut Progress,
-    errors: &'a mut ErrorLines,
+    errors: &'a mut FoldedErrors,
     quiet: bool,
     rows: &'a mut usize,
     /// Rows an earlier run wrote (--resume), for the progress.
     done: &'a Done,
     /// The input last opened: a file-level error row for it is not another input.
     last_opened: Option<PathBuf>,
+    /// Rows of inputs skipped while expanding, in canonical order, put among the others'.
+    skipped: &'a mut std::collections::VecDeque<RecordOutcome>,
 }
 
-impl Sink for DiagnoseSink<'_> {
+/// The whole-file error row of an input skipped while expanding the arguments.
+fn skipped_row(e: epicycle::error::Error) -> RecordOutcome {
+    use epicycle::error::Error;
+    let file = match &e {
+        Error::Archive { file, .. } | Error::Record { file, .. } | Error::Baseline { file, .. } => {
+            file.clone()
+        }
+        Error::Io { path, .. } => path.clone(),
+        _ => PathBuf::from("<inputs>"),
+    };
+    RecordOutcome {
+        file,
+        record: None,
+        id: None,
+        label: None,
+        input_rpm: None,
+        result: Err(e),
+    }
+}
+
+/// Where rows go: the journal (with --output), or the summary and stdout, the table with a
+/// line naming each file before its rows.
+struct Rows<'a> {
+    journal: Option<&'a mut Journal>,
+    streaming: Option<OutputFormat>,
+    summary: &'a mut SummaryBuilder,
+    /// The file of the last table row on stdout.
+    table_file: Option<PathBuf>,
+}
+
+impl Rows<'_> {
+    fn put(&mut self, o: &RecordOutcome) -> epicycle::error::Result<()> {
+        if let Some(j) = self.journal.as_mut() {
+            return j.append(o);
+        }
+        self.summary.add(o);
+        let mut out = std::io::stdout().lock();
+        let io = |source| epicycle::error::Error::Io {
+            path: "<stdout>".into(),
+            error: source,
+        };
+        let line = match self.streaming {
+            Some(OutputFormat::Json) => report::json_row(o).to_string(),
+            Some(OutputFormat::Csv) => report::csv_row(o),
+            _ => {
+                if self.table_file.as_deref() != Some(o.file.as_path()) {
+                    writeln!(out, "{}", report::table_file_line(&o.file)).map_err(io)?;
+                    self.table_file = Some(o.file.clone());
+                }
+                report::table_row(o)
+            }
+        };
+        writeln!(out, "{line}").map_err(io)
+    }
+}
+
+impl Sink for DiagnoseSink<'_, '_> {
     fn row(&mut self, o: RecordOutcome) -> epicycle::error::Result<()> {
+        // Skipped inputs that sort before this row go first: the rows stay in canonical
+        // order (the report streams from the journal only when they are).
+        let key = report::row_key(&o);
+        while self
+            .skipped
+            .front()
+            .is_some_and(|s| report::row_key(s) < key)
+        {
+            let s = self.skipped.pop_front().expect("a front row");
+            self.out.put(&s)?;
+            *self.rows += 1;
+        }
         if !self.quiet {
             self.errors
                 .row(self.progress, &o.file, o.result.as_ref().err());
         }
-        if let Some(j) = self.journal.as_mut() {
-            j.append(&o)?;
-        } else {
-            self.summary.add(&o);
-            let line = match self.streaming {
-                Some(OutputFormat::Json) => report::json_row(&o).to_string(),
-                Some(OutputFormat::Csv) => report::csv_row(&o),
-                _ => report::table_row(&o),
-            };
-            let mut out = std::io::stdout().lock();
-            writeln!(out, "{line}").map_err(|source| epicycle::error::Error::Io {
-                path: "<stdout>".into(),
-                error: source,
-            })?;
-        }
+        self.out.put(&o)?;
         *self.rows += 1;
         if o.record.is_some() {
             self.progress.inc();
@@ -582,11 +687,99 @@ impl Sink for DiagnoseSink<'_> {
     }
 
     fn chunk_done(&mut self) -> epicycle::error::Result<()> {
-        match self.journal.as_mut() {
+        match self.out.journal.as_mut() {
             Some(j) => j.sync(),
             None => Ok(()),
         }
     }
+}
+
+/// [`ErrorLines`], folding a file's record errors by their reason with its numbers masked:
+/// `sample 17 is NaN` and `sample 912 is NaN` are one reason, shown
+/// [`ErrorLines::SHOWN`] times, then counted. The report still has every row.
+#[derive(Default)]
+struct FoldedErrors {
+    lines: ErrorLines,
+    file: Option<PathBuf>,
+    /// The current file's masked reasons, in order of first appearance: the first reason,
+    /// whether all were that one, and how many came.
+    reasons: Vec<(String, bool, usize)>,
+    index: std::collections::HashMap<String, usize>,
+}
+
+impl FoldedErrors {
+    fn row(&mut self, progress: &Progress, file: &Path, error: Option<&epicycle::error::Error>) {
+        if self.file.as_deref() != Some(file) {
+            self.end_file(progress);
+            self.file = Some(file.to_path_buf());
+        }
+        let Some(epicycle::error::Error::Record { reason, .. }) = error else {
+            return self.lines.row(progress, file, error);
+        };
+        let masked = masked_numbers(reason);
+        let i = *self.index.entry(masked).or_insert_with(|| {
+            self.reasons.push((reason.clone(), true, 0));
+            self.reasons.len() - 1
+        });
+        let (first, same, n) = &mut self.reasons[i];
+        *n += 1;
+        *same &= first == reason;
+        // Past the first few, only the file is told (the lines' own folding is by the text).
+        let shown = (*n <= ErrorLines::SHOWN).then_some(error).flatten();
+        self.lines.row(progress, file, shown);
+    }
+
+    fn end_file(&mut self, progress: &Progress) {
+        self.lines.end_file(progress);
+        let Some(file) = self.file.take() else { return };
+        self.index.clear();
+        for (reason, same, n) in self.reasons.drain(..) {
+            if n > ErrorLines::SHOWN {
+                let reason = if same {
+                    reason
+                } else {
+                    masked_numbers(&reason)
+                };
+                progress.println(&format!(
+                    "epicycle: error: {}: … and {} more records: {reason}",
+                    file.display(),
+                    thousands(n - ErrorLines::SHOWN)
+                ));
+            }
+        }
+    }
+}
+
+/// A reason with each run of digits as `#`: reasons that differ only by a sample index, a
+/// row or a count fold together.
+fn masked_numbers(reason: &str) -> String {
+    let mut out = String::with_capacity(reason.len());
+    let mut in_number = false;
+    for c in reason.chars() {
+        if c.is_ascii_digit() {
+            if !in_number {
+                out.push('#');
+            }
+            in_number = true;
+        } else {
+            in_number = false;
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// 9995 as "9,995".
+fn thousands(n: usize) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
 }
 
 /// What identifies a job for `--resume`: inputs (with sizes and times), baseline, settings,
@@ -919,6 +1112,25 @@ fn parameters(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Reasons that differ only by their numbers fold; others do not.
+    #[test]
+    fn reasons_fold_with_their_numbers_masked() {
+        assert_eq!(
+            masked_numbers("sample 17 is NaN (non-finite samples)"),
+            masked_numbers("sample 9120 is NaN (non-finite samples)")
+        );
+        assert_eq!(
+            masked_numbers("chunk at row 40 stores 100 of 2.5 bytes"),
+            "chunk at row # stores # of #.# bytes"
+        );
+        assert_ne!(
+            masked_numbers("the record is constant"),
+            masked_numbers("sample 1 is NaN")
+        );
+        assert_eq!(thousands(1995), "1,995");
+        assert_eq!(thousands(999), "999");
+    }
 
     /// Figure names stay the file stem where it is unique; inputs that share one get their
     /// folder's name, then a counter, and never another input's name.

@@ -8,7 +8,9 @@ use super::Outcome;
 use epicycle::fleet::journal::journal_path;
 use epicycle::fleet::merge::ShardRows;
 use epicycle::fleet::report::Format;
-use epicycle::fleet::summary::{missing_shards, summary_path, Summary};
+use epicycle::fleet::summary::{
+    missing_shards, names_report, report_reference, summary_path, Summary,
+};
 
 #[derive(Args, Debug)]
 pub struct MergeArgs {
@@ -19,6 +21,10 @@ pub struct MergeArgs {
     /// (SHARD.summary.json), the summaries are merged beside this one too.
     #[arg(long, value_name = "PATH")]
     pub output: PathBuf,
+    /// Where to write the merged summary [default: OUTPUT_STEM.summary.json beside the
+    /// merged report].
+    #[arg(long, value_name = "PATH")]
+    pub summary: Option<PathBuf>,
 }
 
 pub fn run(mut args: MergeArgs) -> Result<Outcome> {
@@ -30,6 +36,15 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
         );
     };
     super::check_output_folder(&args.output, "the merged report")?;
+    let summary_file = args
+        .summary
+        .clone()
+        .unwrap_or_else(|| summary_path(&args.output));
+    super::check_output_folder(&summary_file, "the merged summary")?;
+    super::check_distinct_outputs(
+        (&args.output, "the merged report"),
+        (&summary_file, "the merged summary"),
+    )?;
     // The merge reads the shards and their summaries; its report and summary replace their
     // paths when written.
     let shard_summaries: Vec<PathBuf> = args.shards.iter().map(|s| summary_path(s)).collect();
@@ -40,7 +55,9 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
             .map(PathBuf::as_path)
     };
     super::check_not_an_input(&args.output, "the merged report", read())?;
-    super::check_not_an_input(&summary_path(&args.output), "the merged summary", read())?;
+    super::check_not_an_input(&summary_file, "the merged summary", read())?;
+    // The merged report replaces no run's summary.
+    epicycle::fleet::summary::check_not_a_summary(&args.output)?;
     for s in &args.shards {
         if Format::from_path(s) != Some(format) {
             bail!(
@@ -81,6 +98,15 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
             None
         });
     }
+    // Said before the merge: the merged summary replaces no other report's summary nor a
+    // report (`all.csv` and `all.json` share `all.summary.json`).
+    if summaries.iter().all(Option::is_some) {
+        epicycle::fleet::summary::check_replaceable(
+            &summary_file,
+            Some(&args.output),
+            "--summary",
+        )?;
+    }
     let shards: Vec<&Path> = args.shards.iter().map(|p| p.as_path()).collect();
     let check = |shard: &Path, rows: &ShardRows| -> epicycle::error::Result<()> {
         let i = shards
@@ -90,7 +116,14 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
         let Some(summary) = &summaries[i] else {
             return Ok(());
         };
-        summary.check_describes(rows).map_err(|what| {
+        // A summary recording its report names this shard (older ones record none).
+        let describes = match &summary.report {
+            Some(r) if !names_report(&shard_summaries[i], r, shard) => {
+                Err(format!("it is the summary of {r}"))
+            }
+            _ => summary.check_describes(rows),
+        };
+        describes.map_err(|what| {
             epicycle::error::Error::archive(
                 &shard_summaries[i],
                 format!(
@@ -119,8 +152,9 @@ pub fn run(mut args: MergeArgs) -> Result<Outcome> {
                 missing.join(", ")
             );
         }
-        let merged = Summary::of(summaries.into_iter().flat_map(|s| s.files).collect());
-        let path = summary_path(&args.output);
+        let mut merged = Summary::of(summaries.into_iter().flat_map(|s| s.files).collect());
+        let path = summary_file;
+        merged.report = Some(report_reference(&path, &args.output));
         merged.write(&path)?;
         eprintln!("epicycle: wrote {}", path.display());
     }

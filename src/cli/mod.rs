@@ -102,7 +102,10 @@ pub fn check_output_folder(path: &std::path::Path, what: &str) -> Result<()> {
             path.display()
         );
     }
-    match path.parent() {
+    // A device, FIFO or socket is refused now; a link is written through, to its target.
+    let target = epicycle::fleet::atomic::output_target(path)
+        .map_err(|e| anyhow::anyhow!("cannot write {what} to {e}"))?;
+    match target.parent() {
         Some(dir) if !dir.as_os_str().is_empty() && !dir.is_dir() => anyhow::bail!(
             "cannot write {what} {}: the folder {} does not exist",
             path.display(),

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use super::Outcome;
 use epicycle::method::geometry::{Fault, GearboxSpec};
 use epicycle::simulate::{
-    load_simulation_file, simulate_records, write_simulated, FixedStage, LocalFault, SimConfig,
+    load_simulation_file, simulate_records_for, write_simulated, FixedStage, LocalFault, SimConfig,
 };
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -69,6 +69,15 @@ impl SimArgs {
                 bail!("{} has no [gearbox] section", path.display());
             };
             c.gearbox = g;
+            // The default box has a fixed-axis stage; a file without [simulation] has none,
+            // which is easy to miss when comparing with records of plain `simulate`.
+            if section.is_none() {
+                eprintln!(
+                    "epicycle: warning: {} has no [simulation] section: the planetary stage is \
+                     simulated alone (no fixed-axis stage) at the default parameters",
+                    path.display()
+                );
+            }
             let s = section.unwrap_or_default();
             c.fixed_stage = s.fixed_stage;
             c.parameters = s.parameters;
@@ -126,6 +135,7 @@ pub fn fault_of(arg: FaultArg) -> Option<Fault> {
 
 pub fn run(args: SimulateArgs) -> Result<Outcome> {
     super::check_output_folder(&args.output, "the archive")?;
+    super::check_not_an_input(&args.output, "the archive", args.sim.gearbox.as_deref())?;
     if args.faulty_planet != 0 && args.fault != FaultArg::Planet {
         bail!(
             "--faulty-planet {} is for --fault planet: {} has no planet of its own",
@@ -137,6 +147,14 @@ pub fn run(args: SimulateArgs) -> Result<Outcome> {
         );
     }
     let mut config = args.sim.config()?;
+    let planets = config.gearbox.planets as usize;
+    if args.fault == FaultArg::Planet && args.faulty_planet >= planets {
+        bail!(
+            "--faulty-planet {}: the gearbox has {planets} planets, numbered 0 to {}",
+            args.faulty_planet,
+            planets.saturating_sub(1)
+        );
+    }
     config.fault = fault_of(args.fault).map(|location| LocalFault {
         location,
         stiffness_loss: args.stiffness_loss,
@@ -146,8 +164,22 @@ pub fn run(args: SimulateArgs) -> Result<Outcome> {
     if args.records == 0 {
         bail!("--records must be at least 1");
     }
+    config.parameters.check_held()?;
+    // The rate `diagnose --gearbox` with the same file needs, not the defaults'.
+    let diagnosis = args.sim.diagnosis()?;
+    config.check_diagnosable(&diagnosis).with_context(|| {
+        args.sim.gearbox.as_ref().map_or(
+            "checking the sample rate against the default diagnosis settings".to_string(),
+            |g| {
+                format!(
+                    "checking the sample rate against the settings of {}",
+                    g.display()
+                )
+            },
+        )
+    })?;
     let t = std::time::Instant::now();
-    let records = simulate_records(&config, args.records, args.sim.seed)?;
+    let records = simulate_records_for(&config, args.records, args.sim.seed, &diagnosis)?;
     write_simulated(&args.output, &config, &records)?;
     warn_contact(&records);
     let g: &GearboxSpec = &config.gearbox;

@@ -45,7 +45,21 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
         seed: args.sim.seed,
         ..StudyConfig::paper(base)
     };
+    // Refused before anything is simulated: an empty archive would fail only after all of
+    // it, and its leftovers block the rerun.
+    study.check()?;
     let diagnosis = args.sim.diagnosis()?;
+    study.base.check_diagnosable(&diagnosis).with_context(|| {
+        args.sim.gearbox.as_ref().map_or(
+            "checking the sample rate against the default diagnosis settings".to_string(),
+            |g| {
+                format!(
+                    "checking the sample rate against the settings of {}",
+                    g.display()
+                )
+            },
+        )
+    })?;
     let backend = args.backend.open()?;
     check_output_folder(&args.output, &study)?;
     let mut result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;
@@ -91,7 +105,7 @@ fn check_output_folder(out: &std::path::Path, study: &StudyConfig) -> Result<()>
     anyhow::ensure!(
         present.is_empty() || out.join("study.md").is_file(),
         "{} already holds {}, which the study would write over, and no study.md of an earlier \
-         study; choose an empty or new folder for --output",
+         study; choose an empty or new folder for --output (or remove those files)",
         out.display(),
         present.join(", ")
     );

@@ -2,7 +2,7 @@
 //! over it, so that an interrupted run never leaves a half-written report or baseline.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 
@@ -21,6 +21,9 @@ pub fn write_atomically_with(
         path: path.to_path_buf(),
         error: source,
     };
+    // Through a link, its target is replaced and the link kept.
+    let target = output_target(path)?;
+    let path = target.as_path();
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -45,6 +48,61 @@ pub fn write_atomically_with(
         let _ = std::fs::remove_file(&tmp);
     }
     result.map_err(io)
+}
+
+/// The file that writing `path` replaces: `path` itself, or the end of the symlinks at it
+/// (the target is replaced and the links stay; a dangling link's target is created). An
+/// existing path that is not a regular file (a folder, a device such as `/dev/stdout`, a
+/// FIFO, a socket) is refused: the rename would replace it, and a FIFO may wait for good.
+pub fn output_target(path: &Path) -> Result<PathBuf> {
+    let refuse = |kind: &str| {
+        Error::archive(
+            path,
+            format!(
+                "is {kind}, not a regular file: outputs are written to a temporary file and \
+                 renamed over their path, which would replace it; give the path of a file \
+                 (a symlink to a file is followed)"
+            ),
+        )
+    };
+    match std::fs::metadata(path) {
+        // The kernel follows the links (also /proc's, which name no path).
+        Ok(m) if m.is_file() => {
+            let linked = std::fs::symlink_metadata(path).is_ok_and(|l| l.file_type().is_symlink());
+            if !linked {
+                return Ok(path.to_path_buf());
+            }
+            // `/dev/stdout` redirected to a file (`>> log`): replacing that file would lose
+            // what it held.
+            if follow_links(path)?.starts_with("/proc") {
+                return Err(refuse("a descriptor of this process (such as /dev/stdout)"));
+            }
+            std::fs::canonicalize(path).map_err(|error| Error::Io {
+                path: path.to_path_buf(),
+                error,
+            })
+        }
+        Ok(m) if m.is_dir() => Err(refuse("a folder")),
+        Ok(m) => Err(refuse(crate::error::special_kind(&m.file_type()))),
+        // Nothing there, or a dangling link: its target is created.
+        Err(_) => follow_links(path),
+    }
+}
+
+/// Where the symlinks at `path` lead, followed by hand (40 at most, as the kernel does).
+fn follow_links(path: &Path) -> Result<PathBuf> {
+    let mut p = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::read_link(&p) {
+            Ok(t) if t.is_absolute() => p = t,
+            Ok(t) => {
+                let dir = p.parent().map(Path::to_path_buf).unwrap_or_default();
+                p = dir.join(t);
+            }
+            Err(_) => return Ok(p),
+        }
+    }
+    Err(Error::archive(path, "too many levels of symbolic links"))
 }
 
 /// Removes the temporary files that runs killed while writing `path` left beside it
@@ -115,6 +173,55 @@ pub fn process_alive(pid: u32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Through a link (also a dangling one), the target is written and the link stays; a
+    /// FIFO and a folder are refused, and left as they are.
+    #[test]
+    fn outputs_through_links_write_the_target_and_special_files_are_refused() {
+        use std::os::unix::fs::{symlink, FileTypeExt};
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        std::fs::create_dir(d.join("runs")).unwrap();
+        std::fs::write(d.join("runs/target.json"), b"old\n").unwrap();
+        symlink("runs/target.json", d.join("latest.json")).unwrap();
+        symlink("latest.json", d.join("twice.json")).unwrap();
+        write_atomically(&d.join("twice.json"), b"new\n").unwrap();
+        assert_eq!(std::fs::read(d.join("runs/target.json")).unwrap(), b"new\n");
+        for link in ["latest.json", "twice.json"] {
+            let m = std::fs::symlink_metadata(d.join(link)).unwrap();
+            assert!(m.file_type().is_symlink(), "{link} replaced");
+        }
+        symlink("runs/fresh.json", d.join("dangling.json")).unwrap();
+        write_atomically(&d.join("dangling.json"), b"made\n").unwrap();
+        assert_eq!(std::fs::read(d.join("runs/fresh.json")).unwrap(), b"made\n");
+        assert!(std::fs::symlink_metadata(d.join("dangling.json"))
+            .unwrap()
+            .file_type()
+            .is_symlink());
+
+        let fifo = d.join("pipe.json");
+        let c = std::ffi::CString::new(fifo.as_os_str().as_encoded_bytes()).unwrap();
+        // SAFETY: a path string that outlives the call.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        symlink("pipe.json", d.join("to-pipe.json")).unwrap();
+        for p in [&fifo, &d.join("to-pipe.json")] {
+            let e = write_atomically(p, b"x").unwrap_err().to_string();
+            assert!(e.contains("is a FIFO, not a regular file"), "{e}");
+        }
+        assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+        let e = write_atomically(&d.join("runs"), b"x")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("is a folder, not a regular file"), "{e}");
+        // A link into /proc (as /dev/stdout is) names a descriptor, not a file to replace.
+        symlink("/proc/self/fd/0", d.join("stdin.json")).unwrap();
+        if std::fs::metadata(d.join("stdin.json")).is_ok_and(|m| m.is_file()) {
+            let e = output_target(&d.join("stdin.json"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("a descriptor of this process"), "{e}");
+        }
+    }
 
     /// A PID that no process holds: one above the kernel's largest.
     fn dead_pid() -> u32 {

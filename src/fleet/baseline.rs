@@ -11,7 +11,7 @@
 //! whole run does.
 
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -511,6 +511,58 @@ pub struct BaselineMap {
     pub path: Option<PathBuf>,
     /// Entries that can never match (an equal pattern, or a catch-all, earlier), each once.
     pub warnings: Vec<String>,
+    /// Which entries `lookup` tries for a path, so that it need not try all of them.
+    index: MapIndex,
+}
+
+/// The entries a path may match, found without trying every pattern: patterns without
+/// wildcards by their text, others by one plain component (`*/t07/*` by `t07`) that any path
+/// they match holds, the rest always tried. Rebuilt from `entries` when they are edited.
+#[derive(Clone, Debug, Default)]
+struct MapIndex {
+    /// How many entries it was built for (`entries` is public and may be edited).
+    built_for: usize,
+    /// Pattern text without wildcards → the first such entry.
+    exact: HashMap<String, usize>,
+    /// A plain component of the pattern → the entries of that component, in order.
+    by_component: HashMap<String, Vec<usize>>,
+    /// Entries with neither (`*`, `**/*.h5`, classes `[...]`), in order.
+    others: Vec<usize>,
+}
+
+impl MapIndex {
+    fn new(entries: &[MapEntry]) -> Self {
+        let mut index = MapIndex {
+            built_for: entries.len(),
+            ..MapIndex::default()
+        };
+        for (k, e) in entries.iter().enumerate() {
+            let text = e.pattern.as_str();
+            if !text.contains(['*', '?', '[']) {
+                // Only characters: it matches exactly the path spelt as its text.
+                index.exact.entry(text.to_string()).or_insert(k);
+            } else if let Some(c) = plain_component(text) {
+                index.by_component.entry(c.to_string()).or_default().push(k);
+            } else {
+                index.others.push(k);
+            }
+        }
+        index
+    }
+}
+
+/// The longest component of a glob pattern that any path it matches holds as a whole
+/// component. A component without `*` or `?` is one: the `/` around it are literal (only `**`
+/// takes the `/` after it, and `**/` ends at a component's start). Patterns with a class
+/// (`[...]`, which may hold a `/`) have none.
+fn plain_component(pattern: &str) -> Option<&str> {
+    if pattern.contains('[') {
+        return None;
+    }
+    pattern
+        .split('/')
+        .filter(|c| !c.is_empty() && !c.contains(['*', '?']))
+        .max_by_key(|c| c.len())
 }
 
 #[derive(Clone, Debug)]
@@ -640,22 +692,25 @@ impl BaselineMap {
         if rows.is_empty() {
             return Err("the baseline map has no entry".into());
         }
+        // One pass: the patterns seen, and the first catch-all (scanning the earlier entries
+        // for each was quadratic: seconds for 20 000 entries).
         let mut warnings = Vec::new();
+        let mut seen = std::collections::HashSet::new();
+        let mut catch_all: Option<&str> = None;
         for (k, (pattern, _)) in rows.iter().enumerate() {
-            let before = &rows[..k];
-            let why = if before.iter().any(|(p, _)| p == pattern) {
+            let why = if !seen.insert(pattern.as_str()) {
                 Some("the same pattern comes earlier".to_string())
             } else {
-                before
-                    .iter()
-                    .find(|(p, _)| p.chars().all(|c| c == '*' || c == '/'))
-                    .map(|(p, _)| format!("`{p}` earlier matches every file"))
+                catch_all.map(|p| format!("`{p}` earlier matches every file"))
             };
             if let Some(why) = why {
                 warnings.push(format!(
                     "entry {} (`{pattern}`) can never match: {why}",
                     k + 1
                 ));
+            }
+            if catch_all.is_none() && pattern.chars().all(|c| c == '*' || c == '/') {
+                catch_all = Some(pattern);
             }
         }
         let entries = rows
@@ -670,22 +725,56 @@ impl BaselineMap {
                 };
                 Ok(MapEntry { pattern, baseline })
             })
-            .collect::<std::result::Result<_, String>>()?;
+            .collect::<std::result::Result<Vec<MapEntry>, String>>()?;
+        let index = MapIndex::new(&entries);
         Ok(BaselineMap {
             entries,
             path: None,
             warnings,
+            index,
         })
     }
 
     /// The baseline for `input`, if an entry matches its path in one of its spellings
-    /// ([`BaselineMap`]); entries are tried in order.
+    /// ([`BaselineMap`]); the first entry in the map's order that matches wins.
     pub fn lookup(&self, input: &Path) -> Option<&Path> {
-        let spellings = path_spellings(input);
-        self.entries
+        // Glob patterns match text only: a name that is not UTF-8 matches none.
+        let spellings: Vec<String> = path_spellings(input)
+            .into_iter()
+            .filter_map(|p| p.into_os_string().into_string().ok())
+            .collect();
+        let matches = |k: &usize| {
+            let e = &self.entries[*k];
+            spellings.iter().any(|p| e.pattern.matches(p))
+        };
+        if self.index.built_for != self.entries.len() {
+            // Entries edited after parsing: the index no longer describes them.
+            return (0..self.entries.len())
+                .find(matches)
+                .map(|k| self.entries[k].baseline.as_path());
+        }
+        self.candidates(&spellings)
             .iter()
-            .find(|e| spellings.iter().any(|p| e.pattern.matches_path(p)))
-            .map(|e| e.baseline.as_path())
+            .find(|k| matches(k))
+            .map(|&k| self.entries[k].baseline.as_path())
+    }
+
+    /// The entries any of `spellings` may match, in the map's order: every entry that can
+    /// match is among them.
+    fn candidates(&self, spellings: &[String]) -> Vec<usize> {
+        let index = &self.index;
+        let mut candidates: Vec<usize> = index.others.clone();
+        for p in spellings {
+            candidates.extend(index.exact.get(p.as_str()));
+            for c in p.split('/') {
+                if let Some(ks) = index.by_component.get(c) {
+                    candidates.extend(ks);
+                }
+            }
+        }
+        candidates.sort_unstable();
+        candidates.dedup();
+        candidates
     }
 }
 
@@ -718,23 +807,54 @@ fn path_spellings(path: &Path) -> Vec<PathBuf> {
     out
 }
 
-/// Builds, loads and caches the references of a run: one per baseline and bin spacing.
+/// How many baselines [`References`] keeps loaded besides the default one. A run lists its
+/// inputs in path order, so one machine's files, and so its baseline, follow each other; a
+/// baseline needed again once dropped is loaded (or measured) again, to the same reference.
+/// Each one kept holds about 100-250 KB (its plans, lines and open archive).
+pub const KEPT_BASELINES: usize = 8;
+
+/// A baseline loaded or measured, kept while it is among the recently used.
+// At most KEPT_BASELINES + 1 exist at once: the variants' sizes do not add up to anything.
+#[allow(clippy::large_enum_variant)]
+enum Loaded {
+    Saved(Arc<Reference>),
+    Archive {
+        source: Source,
+        /// The plan at the archive's own resolution (its harmonics chosen once).
+        own_plan: Plan,
+        /// The first chunk the own plan read, until the baseline is measured.
+        first: Option<FirstChunk>,
+        /// The references measured, by bin spacing (its bits).
+        measured: Vec<(u64, Arc<Reference>)>,
+    },
+}
+
+/// Builds, loads and caches the references of a run: one per baseline and bin spacing. Only
+/// the default baseline and the [`KEPT_BASELINES`] last used stay loaded, so memory does not
+/// grow with the baselines a map names; what cannot be used is remembered (a reason, small),
+/// so it is tried once.
 pub struct References<'a> {
     options: SourceOptions,
     config: DiagnosisConfig,
     backend: &'a dyn Backend,
     map: Option<BaselineMap>,
     default: Option<PathBuf>,
-    archives: HashMap<PathBuf, Arc<std::result::Result<Source, String>>>,
-    saved: HashMap<PathBuf, std::result::Result<Arc<Reference>, String>>,
-    measured: HashMap<(PathBuf, u64), std::result::Result<Arc<Reference>, String>>,
-    own_plans: HashMap<PathBuf, std::result::Result<Plan, String>>,
-    /// The first chunk each own plan read, until the baseline is measured.
-    first_chunks: HashMap<PathBuf, FirstChunk>,
+    /// Baselines loaded, most recently used first.
+    loaded: VecDeque<(PathBuf, Loaded)>,
+    /// How many besides the default stay in `loaded`.
+    keep: usize,
+    /// Baselines that cannot be used at all (not loaded, opened or planned), with the reason.
+    failed: HashMap<PathBuf, String>,
+    /// Measurements that failed, by baseline and bin spacing.
+    failed_at: HashMap<(PathBuf, u64), String>,
+    /// Archive baselines whose skipped records are in `skipped` already.
+    reported: HashSet<PathBuf>,
     /// Baseline records that could not be used, reported once per baseline.
     pub skipped: Vec<Error>,
     /// What the user should know about the pairing of files and baselines, each once.
     pub notes: Vec<String>,
+    /// The notes said, to keep each once without searching `notes`.
+    noted: HashSet<String>,
     /// Bin spacing of each baseline's own records.
     baseline_resolution: HashMap<PathBuf, f64>,
 }
@@ -753,14 +873,29 @@ impl<'a> References<'a> {
             backend,
             map,
             default,
-            archives: HashMap::new(),
-            saved: HashMap::new(),
-            measured: HashMap::new(),
-            own_plans: HashMap::new(),
-            first_chunks: HashMap::new(),
+            loaded: VecDeque::new(),
+            keep: KEPT_BASELINES,
+            failed: HashMap::new(),
+            failed_at: HashMap::new(),
+            reported: HashSet::new(),
             skipped: Vec::new(),
             notes: Vec::new(),
+            noted: HashSet::new(),
             baseline_resolution: HashMap::new(),
+        }
+    }
+
+    /// Keeps `n` baselines loaded besides the default (at least 1) instead of
+    /// [`KEPT_BASELINES`].
+    pub fn keeping(mut self, n: usize) -> Self {
+        self.keep = n.max(1);
+        self
+    }
+
+    /// Adds a note unless it was said already.
+    pub fn note(&mut self, note: String) {
+        if self.noted.insert(note.clone()) {
+            self.notes.push(note);
         }
     }
 
@@ -826,17 +961,14 @@ impl<'a> References<'a> {
         check_resolution(&reference.plan, df, &path, source.path())?;
         if let Some(&own) = self.baseline_resolution.get(&path) {
             if (df - own).abs() > 0.01 * own {
-                let note = format!(
+                self.note(format!(
                     "{} resolves {df:.5} Hz and its baseline {} was measured on records \
                      resolving {own:.5} Hz: lines near the noise floor compare less well across \
                      resolutions, and healthy records may read higher ALRs; a baseline of \
                      records of the same length is better",
                     source.path().display(),
                     path.display()
-                );
-                if !self.notes.contains(&note) {
-                    self.notes.push(note);
-                }
+                ));
             }
         }
         Ok(reference)
@@ -846,29 +978,92 @@ impl<'a> References<'a> {
     /// learnt.
     fn note_alarms(&mut self, path: &Path, reference: &Reference) {
         if let Some(note) = alarm_note(path, reference) {
-            if !self.notes.contains(&note) {
-                self.notes.push(note);
+            self.note(note);
+        }
+    }
+
+    /// Takes a loaded baseline out of `loaded`, to be put back with [`References::put`].
+    fn take(&mut self, path: &Path) -> Option<Loaded> {
+        let i = self.loaded.iter().position(|(p, _)| p == path)?;
+        self.loaded.remove(i).map(|(_, l)| l)
+    }
+
+    /// Puts a baseline first in `loaded` and drops the least recently used beyond `keep`
+    /// (never the default: files the map does not name use it throughout the run).
+    fn put(&mut self, path: PathBuf, loaded: Loaded) {
+        self.loaded.push_front((path, loaded));
+        let default = self.default.as_deref();
+        let others = self
+            .loaded
+            .iter()
+            .filter(|(p, _)| Some(p.as_path()) != default)
+            .count();
+        if others > self.keep {
+            if let Some(i) = self
+                .loaded
+                .iter()
+                .rposition(|(p, _)| Some(p.as_path()) != default)
+            {
+                if let Some((_, Loaded::Archive { source, .. })) = self.loaded.remove(i) {
+                    source.release_worker();
+                }
             }
         }
     }
 
     fn saved_reference(&mut self, path: &Path) -> std::result::Result<Arc<Reference>, String> {
-        if let Some(r) = self.saved.get(path) {
-            return r.clone();
+        if let Some(reason) = self.failed.get(path) {
+            return Err(reason.clone());
         }
-        let result = SavedBaseline::load(path).and_then(|s| {
-            self.baseline_resolution.insert(
-                path.to_path_buf(),
-                s.sample_rate_hz / s.n_samples.max(1) as f64,
-            );
-            s.reference(path, &self.config)
-        });
-        let result = result.map(Arc::new).map_err(reason_of);
-        if let Ok(r) = &result {
-            self.note_alarms(path, r);
+        let reference = match self.take(path) {
+            Some(Loaded::Saved(r)) => r,
+            _ => {
+                let result = SavedBaseline::load(path).and_then(|s| {
+                    self.baseline_resolution.insert(
+                        path.to_path_buf(),
+                        s.sample_rate_hz / s.n_samples.max(1) as f64,
+                    );
+                    s.reference(path, &self.config)
+                });
+                match result {
+                    Ok(r) => {
+                        let r = Arc::new(r);
+                        self.note_alarms(path, &r);
+                        r
+                    }
+                    Err(e) => {
+                        let reason = reason_of(e);
+                        self.failed.insert(path.to_path_buf(), reason.clone());
+                        return Err(reason);
+                    }
+                }
+            }
+        };
+        self.put(path.to_path_buf(), Loaded::Saved(reference.clone()));
+        Ok(reference)
+    }
+
+    /// Opens an archive baseline and plans it at its own resolution.
+    fn open_archive(&mut self, path: &Path) -> std::result::Result<Loaded, String> {
+        // Its records are read next, for the plan and the baseline.
+        let source = Source::open_to_read(path, &self.options).map_err(|e| e.to_string())?;
+        if let Some(note) = source.gearbox_note() {
+            self.note(note);
         }
-        self.saved.insert(path.to_path_buf(), result.clone());
-        result
+        self.baseline_resolution
+            .insert(path.to_path_buf(), source.resolution_hz());
+        match plan_for_reading(self.config.clone(), &source, &[]) {
+            Ok((own_plan, first)) => Ok(Loaded::Archive {
+                source,
+                own_plan,
+                first,
+                measured: Vec::new(),
+            }),
+            Err(e) => {
+                source.release_worker();
+                Err(reason_of(e))
+            }
+        }
     }
 
     fn measured_for(
@@ -876,77 +1071,74 @@ impl<'a> References<'a> {
         path: &Path,
         test_resolution_hz: f64,
     ) -> std::result::Result<Arc<Reference>, String> {
-        let options = &self.options;
-        let archive = self
-            .archives
-            .entry(path.to_path_buf())
-            .or_insert_with(|| {
-                // Its records are read next, for the plan and the baseline.
-                Arc::new(Source::open_to_read(path, options).map_err(|e| e.to_string()))
-            })
-            .clone();
-        let archive = archive.as_ref().as_ref().map_err(Clone::clone)?;
-        if let Some(note) = archive.gearbox_note() {
-            if !self.notes.contains(&note) {
-                self.notes.push(note);
-            }
+        if let Some(reason) = self.failed.get(path) {
+            return Err(reason.clone());
         }
-        self.baseline_resolution
-            .insert(path.to_path_buf(), archive.resolution_hz());
+        let mut loaded = match self.take(path) {
+            Some(l @ Loaded::Archive { .. }) => l,
+            _ => match self.open_archive(path) {
+                Ok(l) => l,
+                Err(reason) => {
+                    self.failed.insert(path.to_path_buf(), reason.clone());
+                    return Err(reason);
+                }
+            },
+        };
+        let Loaded::Archive {
+            source,
+            own_plan,
+            first,
+            measured,
+        } = &mut loaded
+        else {
+            return Err("not an archive baseline".into());
+        };
         // The plan depends on the baseline and this file's bin spacing alone; files too coarse
         // for the carrier sidebands get the baseline's plan and fail record by record.
-        // The plan at the baseline's own resolution (its harmonics chosen once), then others.
-        let key_plan = match self.own_plans.get(path) {
-            Some(p) => p.clone(),
-            None => {
-                let p = match plan_for_reading(self.config.clone(), archive, &[]) {
-                    Ok((p, first)) => {
-                        if let Some(first) = first {
-                            self.first_chunks.insert(path.to_path_buf(), first);
-                        }
-                        Ok(p)
-                    }
-                    Err(e) => Err(reason_of(e)),
-                };
-                self.own_plans.insert(path.to_path_buf(), p.clone());
-                p
-            }
-        }
-        .inspect_err(|_| archive.release_worker())?;
-        let usable = key_plan.nominal.carrier_hz / key_plan.config.speed.min_bins_per_order;
+        let usable = own_plan.nominal.carrier_hz / own_plan.config.speed.min_bins_per_order;
         let resolution = if test_resolution_hz <= usable {
-            test_resolution_hz.max(key_plan.resolution_hz)
+            test_resolution_hz.max(own_plan.resolution_hz)
         } else {
-            key_plan.resolution_hz
+            own_plan.resolution_hz
         };
-        let key = (path.to_path_buf(), resolution.to_bits());
-        if let Some(r) = self.measured.get(&key) {
-            return r.clone();
-        }
-        let result = (|| {
-            let plan = replan(&key_plan, resolution).map_err(|e| Error::Baseline {
-                file: path.to_path_buf(),
-                reason: e.to_string(),
-            })?;
-            let first = self.first_chunks.remove(path);
-            let (baseline, failures) = build_baseline_from(&plan, self.backend, archive, first)?;
-            Ok::<_, Error>((Reference { plan, baseline }, failures))
-        })();
-        // Every record was read (or the baseline failed): no worker waits on this archive.
-        archive.release_worker();
-        let result = match result {
-            Ok((reference, failures)) => {
-                // Skipped records are the same under every plan: report them once.
-                if !self.measured.keys().any(|(p, _)| p == path) {
-                    self.skipped.extend(failures);
+        let bits = resolution.to_bits();
+        let key = (path.to_path_buf(), bits);
+        let result = if let Some((_, r)) = measured.iter().find(|(b, _)| *b == bits) {
+            Ok(r.clone())
+        } else if let Some(reason) = self.failed_at.get(&key) {
+            Err(reason.clone())
+        } else {
+            let result = replan(own_plan, resolution)
+                .map_err(|e| Error::Baseline {
+                    file: path.to_path_buf(),
+                    reason: e.to_string(),
+                })
+                .and_then(|plan| {
+                    let (baseline, failures) =
+                        build_baseline_from(&plan, self.backend, source, first.take())?;
+                    Ok((Reference { plan, baseline }, failures))
+                });
+            // Every record was read (or the baseline failed): no worker waits on this archive.
+            source.release_worker();
+            match result {
+                Ok((reference, failures)) => {
+                    // Skipped records are the same under every plan: report them once.
+                    if self.reported.insert(path.to_path_buf()) {
+                        self.skipped.extend(failures);
+                    }
+                    let reference = Arc::new(reference);
+                    self.note_alarms(path, &reference);
+                    measured.push((bits, reference.clone()));
+                    Ok(reference)
                 }
-                let reference = Arc::new(reference);
-                self.note_alarms(path, &reference);
-                Ok(reference)
+                Err(e) => {
+                    let reason = reason_of(e);
+                    self.failed_at.insert(key, reason.clone());
+                    Err(reason)
+                }
             }
-            Err(e) => Err(reason_of(e)),
         };
-        self.measured.insert(key, result.clone());
+        self.put(path.to_path_buf(), loaded);
         result
     }
 }
@@ -1021,6 +1213,197 @@ mod tests {
         assert_eq!(map.warnings.len(), 2, "{:?}", map.warnings);
         assert!(map.warnings[0].contains("entry 3") && map.warnings[0].contains("`*` earlier"));
         assert!(map.warnings[1].contains("entry 4") && map.warnings[1].contains("same pattern"));
+    }
+
+    /// `lookup` as it was: every entry tried in order.
+    fn lookup_by_scan<'m>(map: &'m BaselineMap, input: &Path) -> Option<&'m Path> {
+        let spellings = path_spellings(input);
+        map.entries
+            .iter()
+            .find(|e| spellings.iter().any(|p| e.pattern.matches_path(p)))
+            .map(|e| e.baseline.as_path())
+    }
+
+    /// The index finds what trying every entry found: the first entry in the map's order,
+    /// whether exact paths, patterns indexed by a component or others come first.
+    #[test]
+    fn lookup_keeps_the_first_match_whatever_the_kinds_of_entries() {
+        let cwd = std::env::current_dir().unwrap();
+        let abs = cwd.join("fleet/t07/a.h5");
+        let abs = abs.to_str().unwrap();
+        let entries = [
+            "fleet/t07/a.h5".to_string(),
+            "fleet/t07/*".into(),
+            "*/t07/*".into(),
+            "**/a.h5".into(),
+            "fleet/**/a.h5".into(),
+            "fleet/t0[0-9]/a.h5".into(),
+            "*".into(),
+            "fleet/t07/b.h5".into(),
+            "fleet/t0?/a.h5".into(),
+            "t07".into(),
+            abs.to_string(),
+            "fleet/*7/a.h5".into(),
+            "fleet/t07/a.h5/*".into(),
+        ];
+        let inputs = [
+            PathBuf::from("fleet/t07/a.h5"),
+            PathBuf::from("./fleet/t07/a.h5"),
+            PathBuf::from("fleet//t07/a.h5"),
+            PathBuf::from(abs),
+            PathBuf::from("fleet/t07/b.h5"),
+            PathBuf::from("fleet/t08/a.h5"),
+            PathBuf::from("other/t07/c.h5"),
+            PathBuf::from("fleet/x/y/a.h5"),
+            PathBuf::from("t07"),
+            PathBuf::from("a.h5"),
+        ];
+        let n = entries.len();
+        // Each entry first, then the others in order and in reverse; and each pair swapped.
+        let mut orders: Vec<Vec<usize>> = Vec::new();
+        for first in 0..n {
+            let rest = (0..n).filter(|&k| k != first);
+            orders.push(std::iter::once(first).chain(rest.clone()).collect());
+            orders.push(std::iter::once(first).chain(rest.rev()).collect());
+        }
+        for (a, b) in (0..n).flat_map(|a| (a + 1..n).map(move |b| (a, b))) {
+            orders.push(vec![a, b]);
+            orders.push(vec![b, a]);
+        }
+        for order in &orders {
+            let csv: String = order
+                .iter()
+                .map(|&k| format!("{},b{k}.json\n", entries[k]))
+                .collect();
+            let map = BaselineMap::parse(&csv, true, Path::new("/maps")).unwrap();
+            for input in &inputs {
+                assert_eq!(
+                    map.lookup(input),
+                    lookup_by_scan(&map, input),
+                    "{} in {order:?}",
+                    input.display()
+                );
+            }
+        }
+        // An exact path after a pattern that matches it loses, and wins before it.
+        let map = BaselineMap::parse("fleet/*,p.json\nfleet/a.h5,e.json\n", true, Path::new("/m"));
+        assert_eq!(
+            map.unwrap().lookup(Path::new("fleet/a.h5")),
+            Some(Path::new("/m/p.json"))
+        );
+        let map = BaselineMap::parse("fleet/a.h5,e.json\nfleet/*,p.json\n", true, Path::new("/m"));
+        let map = map.unwrap();
+        assert_eq!(
+            map.lookup(Path::new("./fleet/a.h5")),
+            Some(Path::new("/m/e.json"))
+        );
+        assert_eq!(
+            map.lookup(Path::new("fleet/b.h5")),
+            Some(Path::new("/m/p.json"))
+        );
+    }
+
+    /// A map of one entry per machine tries a few entries per file, not all of them (it
+    /// tried all 20 000: 23 ms a file); the warnings are found in one pass.
+    #[test]
+    fn a_large_map_tries_only_the_entries_a_path_may_match() {
+        let mut csv: String = (0..20_000)
+            .map(|i| format!("*/machine{i:05}/*,m{i}.json\nfleet/exact{i:05}.h5,e{i}.json\n"))
+            .collect();
+        csv.push_str("*/machine00042/*,again.json\n*,all.json\nlast/*,last.json\n");
+        let map = BaselineMap::parse(&csv, true, Path::new("/m")).unwrap();
+        let input = Path::new("fleet/machine00042/2026/a.h5");
+        assert_eq!(map.lookup(input), Some(Path::new("/m/m42.json")));
+        assert!(
+            map.candidates(&["fleet/machine00042/2026/a.h5".into()])
+                .len()
+                <= 3
+        );
+        assert_eq!(
+            map.lookup(Path::new("fleet/exact19999.h5")),
+            Some(Path::new("/m/e19999.json"))
+        );
+        assert_eq!(
+            map.lookup(Path::new("last/x.h5")),
+            Some(Path::new("/m/all.json"))
+        );
+        assert_eq!(map.warnings.len(), 2, "{:?}", map.warnings);
+        assert!(map.warnings[0].contains(
+            "entry 40001 (`*/machine00042/*`) can never match: the same pattern comes earlier"
+        ));
+        assert!(map.warnings[1]
+            .contains("entry 40003 (`last/*`) can never match: `*` earlier matches every file"));
+    }
+
+    /// A repeated catch-all is said to repeat itself; a later entry names the first one.
+    #[test]
+    fn shadowed_entries_name_the_first_catch_all() {
+        let map = BaselineMap::parse(
+            "*,a.json\n**,b.json\n*,c.json\nx/*,d.json\n",
+            true,
+            Path::new(""),
+        );
+        let w = map.unwrap().warnings;
+        assert_eq!(w.len(), 3, "{w:?}");
+        assert!(
+            w[0].starts_with("entry 2 (`**`) can never match: `*` earlier"),
+            "{w:?}"
+        );
+        assert!(
+            w[1].starts_with("entry 3 (`*`) can never match: the same pattern"),
+            "{w:?}"
+        );
+        assert!(
+            w[2].starts_with("entry 4 (`x/*`) can never match: `*` earlier"),
+            "{w:?}"
+        );
+    }
+
+    /// Only a few baselines stay loaded: one needed again after it was dropped is measured
+    /// again, to the same reference, its skipped records not reported twice; one that cannot
+    /// be used is tried once, and fails every file with the same reason.
+    #[test]
+    fn dropped_baselines_come_back_the_same() {
+        let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-box");
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        for sub in ["a", "b", "c"] {
+            std::fs::create_dir(root.join(sub)).unwrap();
+            std::fs::copy(data.join("fleet.h5"), root.join(sub).join("x.h5")).unwrap();
+        }
+        std::fs::copy(data.join("baseline.h5"), root.join("base-a.h5")).unwrap();
+        std::fs::copy(data.join("baseline.h5"), root.join("base-b.h5")).unwrap();
+        let csv = "*/a/*,base-a.h5\n*/b/*,base-b.h5\n*/c/*,missing.h5\n";
+        let map = BaselineMap::parse(csv, true, root).unwrap();
+        let options = SourceOptions::default();
+        let backend = crate::backend::cpu::CpuBackend;
+        let mut refs = References::new(
+            options.clone(),
+            DiagnosisConfig::default(),
+            &backend,
+            Some(map),
+            None,
+        )
+        .keeping(1);
+        let open =
+            |sub: &str| Source::open_to_read(&root.join(sub).join("x.h5"), &options).unwrap();
+        let first = refs.for_source(&open("a")).unwrap();
+        let b = refs.for_source(&open("b")).unwrap();
+        assert_eq!(refs.loaded.len(), 1);
+        let again = refs.for_source(&open("a")).unwrap();
+        assert!(!Arc::ptr_eq(&first, &again), "measured again");
+        assert_eq!(again.baseline.lines, first.baseline.lines);
+        assert_eq!(again.baseline.envelope, first.baseline.envelope);
+        assert_eq!(again.plan.harmonic_choice, first.plan.harmonic_choice);
+        assert_eq!(again.plan.combs, first.plan.combs);
+        assert_eq!(b.baseline.lines, first.baseline.lines);
+        assert!(refs.skipped.is_empty());
+        let e1 = refs.for_source(&open("c")).unwrap_err().to_string();
+        let e2 = refs.for_source(&open("c")).unwrap_err().to_string();
+        assert_eq!(e1, e2);
+        assert!(e1.contains("missing.h5"), "{e1}");
+        assert_eq!(refs.failed.len(), 1);
+        assert_eq!(refs.loaded.len(), 1);
     }
 
     #[test]

@@ -86,8 +86,10 @@ fn merge_text(
         let text = crate::error::read_text_file(shard)?;
         let bad = |n: usize, reason: String| Error::archive(shard, format!("line {n}: {reason}"));
         if format == Format::Json {
+            // Split at LF only: `lines()` also drops a CR before it, and rows are copied
+            // byte for byte.
             for (n, line) in text
-                .lines()
+                .split_terminator('\n')
                 .enumerate()
                 .filter(|(_, l)| !l.trim().is_empty())
             {
@@ -99,7 +101,7 @@ fn merge_text(
             // inside its last field and still look whole.
             if !text.is_empty() && !text.ends_with('\n') {
                 return Err(bad(
-                    text.lines().count(),
+                    text.split_terminator('\n').count(),
                     "ends without a newline: the shard is cut off (torn)".into(),
                 ));
             }
@@ -262,9 +264,10 @@ fn csv_key(raw: &str) -> std::result::Result<Key, String> {
     Ok((file.to_string(), record))
 }
 
-/// CSV records (a quoted field may hold newlines), with the line each starts on.
+/// CSV records (a quoted field may hold newlines), with the line each starts on. Split at LF
+/// only, so that a CR (before a LF in a quoted field) is kept: `lines()` dropped it.
 fn csv_records(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
-    let mut lines = text.lines().enumerate();
+    let mut lines = text.split_terminator('\n').enumerate();
     std::iter::from_fn(move || {
         let (n, first) = lines.next()?;
         let mut rec = first.to_string();
@@ -475,8 +478,10 @@ fn merge_h5(
         })
         .collect();
     let attrs = attrs.map(|a| a.0).unwrap_or_default();
-    crate::fleet::atomic::remove_stale_temporaries(output);
-    write_table(output, "/report", &sorted, &attrs)?;
+    // Through a link, its target is replaced and the link kept.
+    let target = crate::fleet::atomic::output_target(output)?;
+    crate::fleet::atomic::remove_stale_temporaries(&target);
+    write_table(&target, "/report", &sorted, &attrs)?;
     Ok(order.len())
 }
 
@@ -885,5 +890,9 @@ mod tests {
         assert_eq!(recs.len(), 3);
         assert_eq!(csv_fields(&recs[1].1).unwrap(), ["a,b", "1", "x\"y\nz"]);
         assert_eq!(csv_fields(&recs[2].1).unwrap(), ["c", "2"]);
+        // A CR before a LF, in a quoted field and in a file name, is the field's.
+        let recs: Vec<(usize, String)> = csv_records("h\n\"a\r\nb\",\"x\r\ny\"\n").collect();
+        assert_eq!(recs.len(), 2);
+        assert_eq!(csv_fields(&recs[1].1).unwrap(), ["a\r\nb", "x\r\ny"]);
     }
 }

@@ -37,8 +37,14 @@ pub struct JobSummary {
     /// The default baseline's plan at its own resolution, when there is a default baseline:
     /// the same in every shard of a run, so its parameters go into reports.
     pub reference: Option<Arc<Reference>>,
-    /// The plans and baselines used, in the order first used.
+    /// The first [`REFERENCES_KEPT`] plans and baselines used, in the order first used (one
+    /// per baseline and bin spacing). Not all: each holds 100-250 KB; `baselines` describes
+    /// every one.
     pub references: Vec<Arc<Reference>>,
+    /// Every baseline used, in the order first used, one per baseline and bin spacing.
+    pub baselines: Vec<UsedBaseline>,
+    /// The warnings of the plans used, each once, in the order first used.
+    pub plan_warnings: Vec<String>,
     /// Baseline records that could not be used.
     pub baseline_failures: Vec<Error>,
     /// What the user should know about how files and baselines were paired.
@@ -62,15 +68,63 @@ impl JobSummary {
 
     /// Warnings of every plan used (and of the default's), each once.
     pub fn warnings(&self) -> Vec<String> {
-        let mut all: Vec<String> = Vec::new();
-        for r in self.reference.iter().chain(&self.references) {
-            for w in r.plan.warnings() {
-                if !all.contains(&w) {
-                    all.push(w);
-                }
+        let default = self.reference.iter().flat_map(|r| r.plan.warnings());
+        let mut seen = std::collections::HashSet::new();
+        default
+            .chain(self.plan_warnings.iter().cloned())
+            .filter(|w| seen.insert(w.clone()))
+            .collect()
+    }
+}
+
+/// How many full references [`JobSummary::references`] keeps.
+pub const REFERENCES_KEPT: usize = 16;
+
+/// What the end of a run says of one baseline used, kept instead of its plan and lines.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UsedBaseline {
+    /// The baseline's file (an archive or a saved baseline).
+    pub source: PathBuf,
+    /// Healthy records it combines.
+    pub records: usize,
+    /// The coarsest bin spacing (Hz) its plan serves.
+    pub resolution_hz: f64,
+    /// How the mesh harmonics were chosen from it, when they were.
+    pub harmonic_choice: Option<crate::method::plan::HarmonicChoice>,
+}
+
+/// Keeps what the end of a run needs of each reference used: a description, its plan's
+/// warnings, and the first few references whole (memory would grow with the baselines).
+#[derive(Default)]
+struct Used {
+    seen: std::collections::HashSet<(PathBuf, u64)>,
+    warned: std::collections::HashSet<String>,
+    references: Vec<Arc<Reference>>,
+    baselines: Vec<UsedBaseline>,
+    warnings: Vec<String>,
+}
+
+impl Used {
+    fn add(&mut self, r: &Arc<Reference>) {
+        let key = (r.baseline.source.clone(), r.plan.resolution_hz.to_bits());
+        // A reference dropped and built again is the same one: listed once.
+        if !self.seen.insert(key) {
+            return;
+        }
+        if self.references.len() < REFERENCES_KEPT {
+            self.references.push(r.clone());
+        }
+        self.baselines.push(UsedBaseline {
+            source: r.baseline.source.clone(),
+            records: r.baseline.records,
+            resolution_hz: r.plan.resolution_hz,
+            harmonic_choice: r.plan.harmonic_choice.clone(),
+        });
+        for w in r.plan.warnings() {
+            if self.warned.insert(w.clone()) {
+                self.warnings.push(w);
             }
         }
-        all
     }
 }
 
@@ -221,7 +275,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
         job.baseline.map(Path::to_path_buf),
     );
     let mut default_reference = None;
-    let mut used: Vec<Arc<Reference>> = Vec::new();
+    let mut used = Used::default();
     let (mut records_ok, mut records_failed, mut files_failed) = (0, 0, 0);
     std::thread::scope(|scope| -> Result<()> {
         // A rendezvous: the reader reads the next chunk while the backend's chunks in flight
@@ -282,9 +336,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                         Read::Failed(path, e) => vec![file_failed(path, e)],
                         Read::Opened(source) => {
                             if let Some(note) = source.gearbox_note() {
-                                if !references.notes.contains(&note) {
-                                    references.notes.push(note);
-                                }
+                                references.note(note);
                             }
                             // A backend that takes chunks side by side takes a baseline's
                             // records beside them too: the archive is planned while the last
@@ -295,9 +347,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                             }
                             match early.unwrap_or_else(|| references.for_source(&source)) {
                                 Ok(reference) => {
-                                    if !used.iter().any(|r| Arc::ptr_eq(r, &reference)) {
-                                        used.push(reference.clone());
-                                    }
+                                    used.add(&reference);
                                     current = Some(reference);
                                     let opened = ToSink::Opened(
                                         source.path().to_path_buf(),
@@ -355,7 +405,9 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
     })?;
     Ok(JobSummary {
         reference: default_reference,
-        references: used,
+        references: used.references,
+        baselines: used.baselines,
+        plan_warnings: used.warnings,
         baseline_failures: std::mem::take(&mut references.skipped),
         notes: std::mem::take(&mut references.notes),
         records_ok,
@@ -706,6 +758,39 @@ mod tests {
         let events = log.events();
         assert!(events.len() <= 1 + 3 + 1, "{events:#?}");
         assert!(events.iter().all(|e| !e.contains("Some(3)")), "{events:#?}");
+    }
+
+    /// A run's summary keeps a description of every baseline used but only the first few
+    /// references whole (each kept one held 130-225 KB to the end of the run), and a
+    /// reference dropped and built again is not listed twice.
+    #[test]
+    fn the_summary_keeps_descriptions_not_every_reference() {
+        use crate::method::geometry::{Gearbox, GearboxSpec};
+        let gearbox = Gearbox::new(GearboxSpec::paper_simulation()).unwrap();
+        let plan = Plan::new(gearbox, Default::default(), 913.0, 0.2).unwrap();
+        let reference = |i: usize| {
+            Arc::new(Reference {
+                plan: plan.clone(),
+                baseline: crate::fleet::record::Baseline {
+                    lines: Vec::new(),
+                    envelope: Vec::new(),
+                    records: 4,
+                    gearbox: GearboxSpec::paper_simulation(),
+                    source: format!("b{i}.json").into(),
+                    spread: None,
+                },
+            })
+        };
+        let mut used = Used::default();
+        for i in 0..3 * REFERENCES_KEPT {
+            used.add(&reference(i));
+        }
+        used.add(&reference(0));
+        assert_eq!(used.references.len(), REFERENCES_KEPT);
+        assert_eq!(used.baselines.len(), 3 * REFERENCES_KEPT);
+        assert_eq!(used.baselines[5].source, Path::new("b5.json"));
+        assert_eq!(used.baselines[5].records, 4);
+        assert_eq!(used.warnings, plan.warnings());
     }
 
     #[test]

@@ -365,6 +365,27 @@ fn table_cell(text: Option<&str>) -> String {
     }
 }
 
+/// The line a file's rows open with in the table, which has no file column: rows of
+/// different files (synthetic ids restart at `rec-0000` in each) are told apart. The name is
+/// escaped as ids are, so that it stays one line.
+pub fn table_file_line(file: &Path) -> String {
+    format!("== {} ==", table_cell(Some(&file.display().to_string())))
+}
+
+/// The table's file line before `r` when `r` opens another file than `prev`'s (updated).
+fn file_line(
+    w: &mut dyn Write,
+    format: Format,
+    prev: &mut Option<std::path::PathBuf>,
+    r: &RecordOutcome,
+) -> std::io::Result<()> {
+    if format == Format::Table && prev.as_deref() != Some(r.file.as_path()) {
+        writeln!(w, "{}", table_file_line(&r.file))?;
+        *prev = Some(r.file.clone());
+    }
+    Ok(())
+}
+
 /// One aligned table line.
 pub fn table_row(o: &RecordOutcome) -> String {
     let mut s = format!(
@@ -427,8 +448,10 @@ pub fn write_report(
     parameters: &[(String, AttrValue)],
 ) -> Result<()> {
     if format == Format::Hdf5 {
-        crate::fleet::atomic::remove_stale_temporaries(path);
-        return write_table(path, "/report", &columns(rows), parameters).map_err(|e| match e {
+        // Through a link, its target is replaced and the link kept (as for the text formats).
+        let target = crate::fleet::atomic::output_target(path)?;
+        crate::fleet::atomic::remove_stale_temporaries(&target);
+        return write_table(&target, "/report", &columns(rows), parameters).map_err(|e| match e {
             Error::Archive { file, reason } => Error::Archive {
                 reason: hdf5_write_failure(&reason).unwrap_or(reason),
                 file,
@@ -438,7 +461,9 @@ pub fn write_report(
     }
     write_atomically_with(path, |w| {
         write_header(w, format)?;
+        let mut prev = None;
         for r in rows {
+            file_line(w, format, &mut prev, r)?;
             write_row(w, format, r)?;
         }
         Ok(())
@@ -533,10 +558,12 @@ where
     let mut failed = None;
     write_atomically_with(path, |w| {
         write_header(w, format)?;
+        let mut prev = None;
         for r in rows().map_err(std::io::Error::other)? {
             match r {
                 Ok(r) => {
                     each(&r);
+                    file_line(w, format, &mut prev, &r)?;
                     write_row(w, format, &r)?;
                     n += 1;
                 }

@@ -526,6 +526,7 @@ pub fn diagnose_records(
     records: &[RawRecord],
 ) -> Result<Vec<std::result::Result<Diagnosis, String>>> {
     let (alarms, _) = alarms_for(plan, baseline);
+    let distinct: Vec<usize> = plan.distinct_lines().into_iter().map(|d| d.0).collect();
     let mut out = Vec::with_capacity(records.len());
     measure_in_chunks(
         plan,
@@ -533,7 +534,7 @@ pub fn diagnose_records(
         sample_rate_hz,
         records,
         Some(&baseline.lines),
-        |_, r| out.push(r.map(|m| judged(plan, baseline, m, &alarms))),
+        |_, r| out.push(r.and_then(|m| checked(plan, baseline, m, &alarms, &distinct))),
     )?;
     Ok(out)
 }
@@ -839,6 +840,7 @@ pub(crate) fn diagnose_measured(
     chunk: Vec<(usize, std::result::Result<RecordMeasures, Error>)>,
 ) -> Vec<RecordOutcome> {
     let (alarms, _) = alarms_for(plan, baseline);
+    let distinct: Vec<usize> = plan.distinct_lines().into_iter().map(|d| d.0).collect();
     chunk
         .into_iter()
         .map(|(record, r)| {
@@ -849,7 +851,10 @@ pub(crate) fn diagnose_measured(
                 id: meta.id,
                 label: meta.label,
                 input_rpm: source.input_rpm.get(record).copied(),
-                result: r.map(|m| judged(plan, baseline, m, &alarms)),
+                result: r.and_then(|m| {
+                    checked(plan, baseline, m, &alarms, &distinct)
+                        .map_err(|reason| Error::record(source.path(), record, reason))
+                }),
             }
         })
         .collect()
@@ -860,6 +865,21 @@ pub(crate) fn diagnose_measured(
 /// the baseline's alarms.
 pub fn diagnosis(plan: &Plan, baseline: &Baseline, m: RecordMeasures) -> Diagnosis {
     judged(plan, baseline, m, &alarms_for(plan, baseline).0)
+}
+
+/// [`judged`], for a record whose levels allow comparing it with the baseline
+/// ([`crate::method::level`]); the reason otherwise.
+fn checked(
+    plan: &Plan,
+    baseline: &Baseline,
+    m: RecordMeasures,
+    alarms: &Alarms,
+    distinct: &[usize],
+) -> std::result::Result<Diagnosis, String> {
+    if let Some(l) = crate::method::level::level_change(distinct, &m.lines, &baseline.lines) {
+        crate::method::level::check(&l, m.carrier_hz * 60.0, &Default::default())?;
+    }
+    Ok(judged(plan, baseline, m, alarms))
 }
 
 /// [`diagnosis`] with the baseline's alarms already learnt (once per chunk, not per record).

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::fleet::record::RecordOutcome;
@@ -53,6 +53,12 @@ pub struct Summary {
     /// The shard `K/N` of a `diagnose --shard` run, so that `merge` can tell a shard missing.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shard: Option<String>,
+    /// The report this summary describes: its file name when beside it, else its absolute
+    /// path (see [`report_reference`]); none for a report on stdout, and in summaries
+    /// written before it was recorded. A run refuses to replace the summary of another
+    /// report.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<String>,
     pub files: Vec<FileSummary>,
     pub totals: Totals,
 }
@@ -122,6 +128,7 @@ impl Summary {
         }
         Summary {
             shard: None,
+            report: None,
             files,
             totals: t,
         }
@@ -131,18 +138,25 @@ impl Summary {
         self.totals.files_failed > 0 || self.totals.records_failed > 0
     }
 
-    /// One line per file, for stderr.
+    /// One line per file, for stderr (control characters of a name escaped: a newline in it
+    /// split the line).
     pub fn lines(&self) -> Vec<String> {
+        let one_line = |t: &str| -> String {
+            t.chars()
+                .map(|c| match c.is_control() {
+                    true => c.escape_default().to_string(),
+                    false => c.to_string(),
+                })
+                .collect()
+        };
         self.files
             .iter()
             .map(|f| {
+                let file = one_line(&f.file);
                 if let Some(e) = &f.error {
-                    return format!("{}: unreadable: {e}", f.file);
+                    return format!("{file}: unreadable: {}", one_line(e));
                 }
-                let mut s = format!(
-                    "{}: {} ok, {} failed",
-                    f.file, f.records_ok, f.records_failed
-                );
+                let mut s = format!("{file}: {} ok, {} failed", f.records_ok, f.records_failed);
                 let counts: Vec<String> = f
                     .locations
                     .iter()
@@ -220,6 +234,122 @@ impl Summary {
     }
 }
 
+/// The file a path names, links and `.`/`..` resolved, also for a file not written yet.
+fn resolved(path: &Path) -> Option<PathBuf> {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return Some(p);
+    }
+    let name = path.file_name()?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    Some(std::fs::canonicalize(dir).ok()?.join(name))
+}
+
+/// How a summary at `summary` records its report `report`: the report's file name when
+/// both are in one folder (so a folder of shards and summaries can be moved), else the
+/// report's absolute path.
+pub fn report_reference(summary: &Path, report: &Path) -> String {
+    let (s, r) = (resolved(summary), resolved(report));
+    match (&s, &r) {
+        (Some(s), Some(r)) if s.parent() == r.parent() => r
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        (_, Some(r)) => r.display().to_string(),
+        _ => std::path::absolute(report)
+            .unwrap_or_else(|_| report.to_path_buf())
+            .display()
+            .to_string(),
+    }
+}
+
+/// Whether `recorded`, the `report` of the summary at `summary`, names the file `report`.
+pub fn names_report(summary: &Path, recorded: &str, report: &Path) -> bool {
+    let recorded = Path::new(recorded);
+    let at = if recorded.is_absolute() {
+        recorded.to_path_buf()
+    } else {
+        summary.parent().unwrap_or(Path::new("")).join(recorded)
+    };
+    match (resolved(&at), resolved(report)) {
+        (Some(a), Some(b)) => a == b,
+        _ => false,
+    }
+}
+
+/// Ok when a summary of `report` (None: a report on stdout) may be written at `path`: nothing
+/// is there, an empty file, or a summary of the same report (or of one not recorded). A file
+/// that is not a summary (another run's report) or the summary of another report is
+/// refused, naming it, with what to do: the default `STEM.summary.json` of `STEM.h5` and
+/// `STEM.json` is the same file. `option` names the flag that chooses the path.
+pub fn check_replaceable(path: &Path, report: Option<&Path>, option: &str) -> Result<()> {
+    // Neither a device nor a FIFO is opened here (a FIFO waits for a writer).
+    crate::fleet::atomic::output_target(path)?;
+    let Ok(file) = std::fs::File::open(path) else {
+        return Ok(()); // nothing there, or the write says why it cannot be
+    };
+    if file.metadata().is_ok_and(|m| m.len() == 0) {
+        return Ok(());
+    }
+    let what = match report {
+        Some(r) => format!("the summary of {}", r.display()),
+        None => "this run's summary".to_string(),
+    };
+    let todo = format!("pass {option} PATH to write the summary elsewhere, or delete it");
+    // Only as far as the first value: a report in JSON lines fails at its first row.
+    let parsed: std::result::Result<Summary, _> =
+        serde_json::from_reader(std::io::BufReader::new(file));
+    let old = match parsed {
+        Ok(s) => s,
+        Err(e) if e.is_io() => {
+            return Err(Error::archive(path, format!("cannot be read: {e}")));
+        }
+        Err(_) => {
+            return Err(Error::archive(
+                path,
+                format!(
+                    "is not an epicycle summary (another run's report?), so {what} does not \
+                     replace it: {todo}"
+                ),
+            ));
+        }
+    };
+    match (&old.report, report) {
+        (Some(r), Some(mine)) if names_report(path, r, mine) => Ok(()),
+        (None, _) => Ok(()),
+        (Some(r), _) => Err(Error::archive(
+            path,
+            format!("is the summary of another report, {r}, so {what} does not replace it: {todo}"),
+        )),
+    }
+}
+
+/// Refuses a report output `report` that holds a run's summary (named `*.summary.json`, and
+/// read as one): the report would replace it.
+pub fn check_not_a_summary(report: &Path) -> Result<()> {
+    let named = report
+        .file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.ends_with(".summary.json"));
+    if !named || !std::fs::metadata(report).is_ok_and(|m| m.is_file()) {
+        return Ok(());
+    }
+    let Ok(file) = std::fs::File::open(report) else {
+        return Ok(());
+    };
+    let parsed: std::result::Result<Summary, _> =
+        serde_json::from_reader(std::io::BufReader::new(file));
+    match parsed {
+        Ok(_) => Err(Error::archive(
+            report,
+            "is a run's summary, which the report would replace: choose another report path, \
+             or delete it",
+        )),
+        Err(_) => Ok(()),
+    }
+}
+
 /// `DIR/STEM.summary.json` beside the report `DIR/STEM.EXT`.
 pub fn summary_path(report: &Path) -> std::path::PathBuf {
     let stem = report
@@ -291,6 +421,17 @@ mod tests {
             .check_describes(&rows(&[("a.h5", 4), ("b.h5", 1), ("c.h5", 2)]))
             .unwrap_err();
         assert!(e.contains("rows of c.h5, which it does not list"), "{e}");
+    }
+
+    /// A file name with a newline stays on its line.
+    #[test]
+    fn summary_lines_escape_control_characters() {
+        let s = Summary::of(vec![FileSummary {
+            file: "a\nb.h5".into(),
+            records_ok: 1,
+            ..FileSummary::default()
+        }]);
+        assert_eq!(s.lines(), ["a\\nb.h5: 1 ok, 0 failed"]);
     }
 
     #[test]

@@ -82,6 +82,10 @@ impl Default for AlarmConfig {
     }
 }
 
+/// Largest `k` and `relative_scale`: far past any useful alarm, and small enough that their
+/// product times a finite score stays finite.
+pub const MAX_FACTOR: f64 = 1e6;
+
 impl AlarmConfig {
     pub fn validate(&self) -> Result<()> {
         let positive = |name: &'static str, v: f64| {
@@ -102,6 +106,19 @@ impl AlarmConfig {
                 "alarms.relative_scale",
                 format!("{} is not a number ≥ 0", self.relative_scale),
             ));
+        }
+        // k × relative_scale × a score must stay finite: 1e300 × 1e300 made the learnt alarm
+        // inf, which read every fault as healthy and was saved as null.
+        for (name, v) in [
+            ("alarms.k", self.k),
+            ("alarms.relative_scale", self.relative_scale),
+        ] {
+            if v > MAX_FACTOR {
+                return Err(Error::parameter(
+                    name,
+                    format!("{v} is above {MAX_FACTOR:e}: the learnt alarm would overflow"),
+                ));
+            }
         }
         if self.min_records < 3 {
             return Err(Error::parameter(
@@ -523,6 +540,33 @@ mod tests {
         assert_eq!(a.envelope, [0.25; 3], "the envelope still learns");
         let off = AlarmConfig { learn: false, ..c };
         assert_eq!(alarms(Some(&s), 3, &off, FIXED), (FIXED, None));
+    }
+
+    /// Each factor finite but their product past f64: refused by key, and at the largest
+    /// allowed factors the learnt level stays finite.
+    #[test]
+    fn factors_whose_product_overflows_the_alarm_are_refused() {
+        let ok = AlarmConfig::default();
+        let huge = AlarmConfig {
+            k: 1e300,
+            relative_scale: 1e300,
+            ..ok
+        };
+        let e = huge.validate().unwrap_err().to_string();
+        assert!(e.contains("`alarms.k`") && e.contains("overflow"), "{e}");
+        let e = AlarmConfig { k: 3.0, ..huge }
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`alarms.relative_scale`"), "{e}");
+        let top = AlarmConfig {
+            k: MAX_FACTOR,
+            relative_scale: MAX_FACTOR,
+            ..ok
+        };
+        top.validate().unwrap();
+        let (a, _) = level(&[Some(1e3), Some(2e3), Some(3e3)], &top, 0.1).unwrap();
+        assert!(a.is_finite() && a > 1e12, "{a}");
     }
 
     #[test]

@@ -19,9 +19,9 @@
 //! severe = 0.62
 //! ```
 //!
-//! Sections `[model]`, `[comb]`, `[speed]`, `[harmonics]`, `[envelope]` and `[alarms]` take the
-//! fields of `ModelConfig`, `CombConfig`, `SpeedConfig`, `HarmonicsConfig`, `EnvelopeConfig` and
-//! `AlarmConfig`.
+//! Sections `[model]`, `[comb]`, `[speed]`, `[harmonics]`, `[envelope]`, `[alarms]` and
+//! `[screen]` take the fields of `ModelConfig`, `CombConfig`, `SpeedConfig`, `HarmonicsConfig`,
+//! `EnvelopeConfig`, `AlarmConfig` and `ScreenConfig`.
 //! `[harmonics] choose = "fixed"` makes the combs use `[model] mesh_harmonics` instead of the
 //! harmonics chosen from the baseline.
 
@@ -473,6 +473,51 @@ mod tests {
                 e.contains("`model.window.shape`") && e.contains(want),
                 "{text}: {e}"
             );
+        }
+    }
+
+    /// `[screen]`: its defaults, its keys, and values out of range or misspelt refused with
+    /// the key.
+    #[test]
+    fn the_screen_section_is_read_and_checked() {
+        use crate::method::screen::ScreenConfig;
+        let f = ConfigFile::parse("").unwrap();
+        assert_eq!(f.diagnosis.screen, ScreenConfig::default());
+        let s = ScreenConfig::default();
+        assert!(s.enabled);
+        assert_eq!(
+            (s.max_clipped, s.max_dropout, s.dropout_run),
+            (0.01, 0.01, 16)
+        );
+        let f = ConfigFile::parse(
+            "[screen]\nenabled = false\nmax_clipped = 0.05\nmax_dropout = 0.002\n\
+             dropout_run = 64\n",
+        )
+        .unwrap();
+        assert_eq!(
+            f.diagnosis.screen,
+            ScreenConfig {
+                enabled: false,
+                max_clipped: 0.05,
+                max_dropout: 0.002,
+                dropout_run: 64
+            }
+        );
+        for (text, key) in [
+            ("[screen]\nmax_clip = 0.1\n", "`screen.max_clip`"),
+            ("[screen]\nmax_clipped = 1.5\n", "`screen.max_clipped`"),
+            ("[screen]\nmax_clipped = -0.01\n", "`screen.max_clipped`"),
+            ("[screen]\nmax_dropout = nan\n", "`screen.max_dropout`"),
+            ("[screen]\ndropout_run = 2\n", "`screen.dropout_run`"),
+            (
+                "[screen]\ndropout_run = 100000000\n",
+                "`screen.dropout_run`",
+            ),
+            ("[screen]\ndropout_run = -4\n", "`screen.dropout_run`"),
+            ("[screen]\nenabled = \"yes\"\n", "`screen.enabled`"),
+        ] {
+            let e = ConfigFile::parse(text).unwrap_err();
+            assert!(e.contains(key), "{text}: {e}");
         }
     }
 

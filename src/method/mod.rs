@@ -8,7 +8,9 @@
 //! - [`comb`]: the comb filter, kurtosis-chosen band widths and the floor gate;
 //! - [`envelope`]: the envelope-order witness;
 //! - [`indicator`]: the ALR (eq 6), location, severity and their thresholds;
+//! - [`level`]: the record's level against the baseline's, which eq 6 takes as shared;
 //! - [`alarm`]: alarm levels learnt from the baseline's healthy spread;
+//! - [`screen`]: records refused for clipping or dropouts, before any transform;
 //! - [`plan`]: all of it prepared once per gearbox and record length;
 //! - [`config`]: the gearbox TOML file.
 
@@ -18,7 +20,9 @@ pub mod config;
 pub mod envelope;
 pub mod geometry;
 pub mod indicator;
+pub mod level;
 pub mod model;
 pub mod plan;
+pub mod screen;
 pub mod spectrum;
 pub mod track;

@@ -14,6 +14,7 @@ use crate::method::envelope::{EnvelopeConfig, EnvelopePlan};
 use crate::method::geometry::{Fault, Gearbox, Kinematics};
 use crate::method::indicator::Thresholds;
 use crate::method::model::{ModelConfig, Templates};
+use crate::method::screen::ScreenConfig;
 use crate::method::track::{TrackTarget, TrackingMode};
 
 /// Everything a user can tune, with the documented defaults of each part.
@@ -28,6 +29,8 @@ pub struct DiagnosisConfig {
     pub harmonics: HarmonicsConfig,
     pub envelope: EnvelopeConfig,
     pub alarms: AlarmConfig,
+    /// Records refused for clipping or dropouts before any transform (`[screen]`).
+    pub screen: ScreenConfig,
 }
 
 /// How the mesh harmonics of the plan are chosen (`[harmonics]` in the TOML file,
@@ -487,6 +490,7 @@ impl DiagnosisConfig {
         self.thresholds.validate()?;
         self.envelope.validate()?;
         self.alarms.validate()?;
+        self.screen.validate()?;
         if !(self.speed.tolerance > 0.0 && self.speed.tolerance < 0.2) {
             return Err(Error::parameter("speed.tolerance", "must be in (0, 0.2)"));
         }
@@ -966,7 +970,22 @@ impl Plan {
                 compact(needed_n, None)
             ));
         }
+        // A record's speed far from the baseline's is more often a wrong speed than a slow
+        // sampler: the message names both.
         self.check_sample_rate(sample_rate_hz, carrier_hz)
+            .map_err(|reason| {
+                let ratio = carrier_hz / self.nominal.carrier_hz;
+                if (0.8..=1.25).contains(&ratio) {
+                    return reason;
+                }
+                format!(
+                    "{reason}; or the record's speed is wrong: {} rpm given, {}× the \
+                     baseline's {} rpm",
+                    compact(carrier_hz * 60.0, Some(1)),
+                    compact(ratio, Some(2)),
+                    compact(self.nominal.carrier_hz * 60.0, Some(1))
+                )
+            })
     }
 
     /// The sample-rate rule, shared with `simulate` so that it writes no record that
@@ -1426,5 +1445,15 @@ mod tests {
         assert!(short.contains("too short"), "{short}");
         let slow = plan.check_record(1 << 14, 6_000.0, fc).unwrap_err();
         assert!(slow.contains("Nyquist"), "{slow}");
+        assert!(!slow.contains("speed is wrong"), "{slow}");
+        // At twice the baseline's speed the sidebands pass Nyquist too; the speed is named.
+        let fast = plan.check_record(1 << 15, 12_000.0, 2.0 * fc).unwrap_err();
+        assert!(fast.contains("Nyquist"), "{fast}");
+        assert!(
+            fast.contains(
+                "or the record's speed is wrong: 1826.0 rpm given, 2.00× the baseline's 913.0 rpm"
+            ),
+            "{fast}"
+        );
     }
 }

@@ -118,11 +118,16 @@ impl Parameters {
             ("carrier", self.carrier),
             ("planet", self.planet),
         ] {
-            if !(b.mass > 0.0 && b.inertia_over_r2 > 0.0 && b.mass.is_finite()) {
-                return Err(Error::parameter(
-                    "simulation mass",
-                    format!("{name}: mass and I/r² must be positive and finite"),
-                ));
+            for (key, v) in [("mass", b.mass), ("inertia_over_r2", b.inertia_over_r2)] {
+                if !(v > 0.0 && v.is_finite()) {
+                    return Err(Error::parameter(
+                        "simulation mass",
+                        format!(
+                            "[simulation.parameters.{name}] {key} = {v}: must be positive and \
+                             finite"
+                        ),
+                    ));
+                }
             }
         }
         positive("k_min", self.k_min)?;
@@ -150,11 +155,65 @@ impl Parameters {
         if !(self.pressure_angle_deg > 0.0 && self.pressure_angle_deg < 45.0) {
             return Err(Error::parameter("pressure_angle_deg", "must be in (0, 45)"));
         }
-        if !self.output_torque_nm.is_finite() || !self.sun_ring_phase_cycles.is_finite() {
-            return Err(Error::parameter("output_torque_nm", "must be finite"));
+        // Zero load: no mesh is preloaded, so every dynamic force separates the teeth and the
+        // contact margin (force over static force) has nothing to measure against.
+        if !(self.output_torque_nm.is_finite() && self.output_torque_nm != 0.0) {
+            return Err(Error::parameter(
+                "output_torque_nm",
+                format!(
+                    "{} N·m: must be finite and not 0 (with no load every mesh would separate, \
+                     which this linear model does not represent)",
+                    self.output_torque_nm
+                ),
+            ));
+        }
+        if !self.sun_ring_phase_cycles.is_finite() {
+            return Err(Error::parameter(
+                "sun_ring_phase_cycles",
+                format!("{} must be finite", self.sun_ring_phase_cycles),
+            ));
         }
         Ok(())
     }
+
+    /// Refuses a model nothing holds for the static load: the output torque flows to the
+    /// carrier's input shaft, so with `carrier_torsional = 0` the static deflection is that
+    /// of a free rigid-body mode (near-singular, not exactly: rounding lets LU solve it into
+    /// garbage). The mode analysis of a free carrier, Lin & Parker's, stays allowed.
+    pub fn check_held(&self) -> Result<()> {
+        if !(self.carrier_torsional > 0.0) {
+            return Err(Error::parameter(
+                "carrier_torsional",
+                format!(
+                    "[simulation.parameters] carrier_torsional = {}: the carrier must have a \
+                     torsional support (the input shaft) to carry the output torque; with none \
+                     the gear train turns freely and the static state is not defined",
+                    self.carrier_torsional
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Signal-to-noise ratios a generator accepts, dB. Far below, the noise overflows the
+/// archive's f32 samples (−800 dB wrote ±inf) or its variance overflows f64 (−4000 dB wrote a
+/// noise-free record); far above, the noise is under f32's resolution of the signal.
+pub const SNR_DB_RANGE: std::ops::RangeInclusive<f64> = -100.0..=300.0;
+
+/// Refuses an SNR outside [`SNR_DB_RANGE`] (NaN included).
+pub fn check_snr_db(snr_db: f64) -> Result<()> {
+    if !SNR_DB_RANGE.contains(&snr_db) {
+        return Err(Error::parameter(
+            "snr_db",
+            format!(
+                "{snr_db} dB is not in [{}, {}] dB",
+                SNR_DB_RANGE.start(),
+                SNR_DB_RANGE.end()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn positive(name: &'static str, v: f64) -> Result<()> {
@@ -350,8 +409,13 @@ impl SimConfig {
         if !(self.settle_s >= 0.0 && self.settle_s.is_finite()) {
             return Err(Error::parameter("settle", "must be ≥ 0"));
         }
-        if !self.snr_db.is_finite() {
-            return Err(Error::parameter("snr_db", "must be finite"));
+        check_snr_db(self.snr_db)?;
+        // The diagnosis window's rule: a width ≤ 0 weighs every planet 0 (an all-zero record).
+        if !(self.window.width_deg > 0.0 && self.window.width_deg <= 360.0) {
+            return Err(Error::parameter(
+                "simulation.window_width_deg",
+                format!("{} is not in (0, 360]", self.window.width_deg),
+            ));
         }
         if !(self.rtol > 0.0 && self.rtol < 1e-2) {
             return Err(Error::parameter("rtol", "must be in (0, 0.01)"));
@@ -374,8 +438,13 @@ impl SimConfig {
             }
             if f.planet >= gearbox.planets() {
                 return Err(Error::parameter(
-                    "planet",
-                    format!("planet {} of {}", f.planet, gearbox.planets()),
+                    "faulty_planet",
+                    format!(
+                        "planet {} does not exist: the {} planets are numbered 0 to {}",
+                        f.planet,
+                        gearbox.planets(),
+                        gearbox.planets() - 1
+                    ),
                 ));
             }
         }
@@ -599,6 +668,76 @@ pub fn load_simulation_file(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Settings that wrote all-zero, ±inf or noise-free records (sweep 22, findings 5, 6, 9,
+    /// 14) are refused by `layout`, naming the key.
+    #[test]
+    fn degenerate_settings_are_refused_by_key() {
+        let base = SimConfig::paper();
+        let err = |c: SimConfig| c.layout().unwrap_err().to_string();
+        for w in [0.0, -100.0, 1000.0, f64::NAN] {
+            let mut c = base.clone();
+            c.window.width_deg = w;
+            let e = err(c);
+            assert!(
+                e.contains("`simulation.window_width_deg`") && e.contains("(0, 360]"),
+                "{e}"
+            );
+        }
+        let mut c = base.clone();
+        c.parameters.sun.inertia_over_r2 = f64::INFINITY;
+        let e = err(c);
+        assert!(
+            e.contains("[simulation.parameters.sun] inertia_over_r2 = inf"),
+            "{e}"
+        );
+        let mut c = base.clone();
+        c.parameters.sun_ring_phase_cycles = f64::NAN;
+        assert!(err(c).contains("`sun_ring_phase_cycles`"));
+        let mut c = base.clone();
+        c.parameters.output_torque_nm = 0.0;
+        let e = err(c);
+        assert!(
+            e.contains("`output_torque_nm`") && e.contains("separate"),
+            "{e}"
+        );
+        for snr in [-800.0, -4000.0, 1e4, f64::NAN] {
+            let c = SimConfig {
+                snr_db: snr,
+                ..base.clone()
+            };
+            assert!(err(c).contains("`snr_db`"), "{snr}");
+        }
+        let mut c = base.clone();
+        c.fault = Some(LocalFault {
+            location: Fault::Planet,
+            stiffness_loss: 0.3,
+            planet: 4,
+        });
+        let e = err(c);
+        assert!(e.contains("the 4 planets are numbered 0 to 3"), "{e}");
+        assert!(base.layout().is_ok());
+    }
+
+    /// Finding 3: with no torsional support on the carrier the train turns freely; refused
+    /// naming the key (LU solved the near-singular static state into garbage).
+    #[test]
+    fn an_unheld_carrier_is_refused_by_key() {
+        let c = SimConfig {
+            fixed_stage: None,
+            duration_s: 0.05,
+            parameters: Parameters {
+                carrier_torsional: 0.0,
+                ..Parameters::default()
+            },
+            ..SimConfig::paper()
+        };
+        let e = crate::simulate::simulate_clean(&c, 0.0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("carrier_torsional = 0"), "{e}");
+        assert!(Parameters::default().check_held().is_ok());
+    }
 
     /// A misspelt key is refused at every depth of `[simulation]`, a body's inertia included.
     #[test]

@@ -81,6 +81,7 @@ pub struct Simulated {
 pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
     let layout = config.layout()?;
     let p = &config.parameters;
+    p.check_held()?;
     let model = Lumped::new(p, &layout);
     let n = model.n;
     let k_mean = p.mean_mesh_stiffness();
@@ -252,6 +253,16 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
             reason: "the sensor signal is non-finite; nothing was written".into(),
         });
     }
+    // Inf when no planetary mesh carries a static load; written, it would read as a margin.
+    if !contact_margin.is_finite() {
+        return Err(Error::Simulation {
+            reason: format!(
+                "the contact margin is {contact_margin}: output_torque_nm = {} preloads no \
+                 mesh measurably; nothing was written",
+                p.output_torque_nm
+            ),
+        });
+    }
     let clean = decimate(&raw, &taps, os, n_out);
     Ok(Simulated {
         clean,
@@ -328,14 +339,26 @@ pub fn band_power(signal: &[f64], fs: f64, top_hz: f64) -> f64 {
     sum / (n as f64 * n as f64)
 }
 
-/// Adds white Gaussian noise of the given variance.
-fn add_white_noise(z: &mut [f64], variance: f64, rng: &mut impl Rng) {
+/// Adds white Gaussian noise of the given variance; an error, not a noise-free record, when
+/// the variance is not a usable one.
+fn add_white_noise(z: &mut [f64], variance: f64, rng: &mut impl Rng) -> Result<()> {
     use rand_distr::{Distribution, Normal};
-    if let Ok(normal) = Normal::new(0.0, variance.sqrt()) {
-        if variance > 0.0 {
-            z.iter_mut().for_each(|v| *v += normal.sample(rng));
-        }
-    }
+    let normal = Normal::new(0.0, variance.sqrt())
+        .ok()
+        .filter(|_| variance.is_finite() && variance > 0.0)
+        .ok_or_else(|| {
+            Error::parameter(
+                "snr_db",
+                format!("the noise variance {variance:?} is not positive and finite"),
+            )
+        })?;
+    z.iter_mut().for_each(|v| *v += normal.sample(rng));
+    Ok(())
+}
+
+/// Whether every sample is finite once written as f32.
+pub(crate) fn fits_f32(signal: &[f64]) -> bool {
+    signal.iter().all(|v| (*v as f32).is_finite())
 }
 
 /// A simulated record with noise, and its truth.
@@ -355,6 +378,22 @@ pub struct SimRecord {
 /// noise. Deterministic in `seed`. Runs in parallel. Refuses a sample rate that `diagnose`
 /// with the default configuration would refuse.
 pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<Vec<SimRecord>> {
+    simulate_records_for(
+        config,
+        count,
+        seed,
+        &crate::method::plan::DiagnosisConfig::default(),
+    )
+}
+
+/// [`simulate_records`] for records to be diagnosed with `diagnosis` (a gearbox file's
+/// settings): the sample rate is checked against those.
+pub fn simulate_records_for(
+    config: &SimConfig,
+    count: usize,
+    seed: u64,
+    diagnosis: &crate::method::plan::DiagnosisConfig,
+) -> Result<Vec<SimRecord>> {
     use rayon::prelude::*;
     let band_hz = config.snr_band_hz(&config.layout()?);
     // Every record is held until all are written.
@@ -368,7 +407,7 @@ pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<V
             ),
         ));
     }
-    config.check_diagnosable(&crate::method::plan::DiagnosisConfig::default())?;
+    config.check_diagnosable(diagnosis)?;
     let fc = config.input_rpm / 60.0;
     (0..count)
         .into_par_iter()
@@ -379,11 +418,21 @@ pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<V
             let sim = simulate_clean(config, t0)?;
             let mut signal = sim.clean;
             let power = band_power(&signal, config.sample_rate_hz, band_hz);
+            // Zero band power gives an all-zero record, and no noise to label "10 dB".
+            if !(power > 0.0 && power.is_finite()) {
+                return Err(Error::Simulation {
+                    reason: format!(
+                        "the sensor signal has no usable power ({power:?}) up to {band_hz:.0} Hz: \
+                         check window_width_deg and the stiffnesses (k_min, k_max) in \
+                         [simulation]; nothing was written"
+                    ),
+                });
+            }
             add_white_noise(
                 &mut signal,
                 power / 10f64.powf(config.snr_db / 10.0),
                 &mut rng,
-            );
+            )?;
             Ok(SimRecord {
                 id: format!("sim-{i:04}"),
                 label: config.label(),
@@ -400,6 +449,18 @@ pub fn simulate_records(config: &SimConfig, count: usize, seed: u64) -> Result<V
 /// Writes simulated records as an archive in the default layout, with the simulation
 /// parameters as root attributes.
 pub fn write_simulated(path: &Path, config: &SimConfig, records: &[SimRecord]) -> Result<()> {
+    // The archive holds f32: a sample past its range would be written as ±inf.
+    if let Some(r) = records.iter().find(|r| !fits_f32(&r.signal)) {
+        return Err(Error::Simulation {
+            reason: format!(
+                "record {} has samples that are not finite in 32-bit floats (snr_db {}); \
+                 nothing was written to {}",
+                r.id,
+                config.snr_db,
+                path.display()
+            ),
+        });
+    }
     let signals: Vec<Vec<f64>> = records.iter().map(|r| r.signal.clone()).collect();
     let rpm = vec![config.input_rpm; records.len()];
     let ids: Vec<String> = records.iter().map(|r| r.id.clone()).collect();

@@ -5,7 +5,7 @@
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-use super::{simulate_records, write_simulated, LocalFault, SimConfig};
+use super::{simulate_records_for, write_simulated, LocalFault, SimConfig};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::fleet::pipeline::{run_job, Job};
@@ -62,6 +62,24 @@ impl StudyConfig {
             ..StudyConfig::paper(base)
         }
     }
+
+    /// Refuses record counts that would leave an archive empty (`diagnose` refuses those),
+    /// naming the option, before anything is simulated.
+    pub fn check(&self) -> Result<()> {
+        if self.baseline_records == 0 {
+            return Err(Error::parameter(
+                "--baseline-records",
+                "must be at least 1: the baseline archive would hold no record",
+            ));
+        }
+        if self.records_per_case == 0 && !self.cases.is_empty() {
+            return Err(Error::parameter(
+                "--records",
+                "must be at least 1: each fault case's archive would hold no record",
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// One case of the study: its mean ALR under each hypothesis and the diagnosis of its records.
@@ -75,8 +93,12 @@ pub struct StudyRow {
     pub alr: [f64; 3],
     /// Diagnoses of the records (location, severity).
     pub found: Vec<(Location, Severity)>,
+    /// Each record's score under each hypothesis (0 where not assessable), as in `found`.
+    pub scores: Vec<[f64; 3]>,
     /// The same records diagnosed with other thresholds ([`StudyResult::regrade`]), if done.
     pub regraded: Vec<(Location, Severity)>,
+    /// Their scores under those thresholds (the alarm moves the shared lines' attribution).
+    pub rescores: Vec<[f64; 3]>,
     pub file: PathBuf,
 }
 
@@ -98,21 +120,28 @@ impl StudyResult {
     }
 
     /// The paper's threshold procedure, per location: each location's moderate grade from
-    /// its 10 % run and severe grade from its 40 % run, under its own hypothesis. The alarm
-    /// level is 1.5× the largest ALR of the healthy test records. Per location because each
-    /// hypothesis's ALR averages its own lines: at the paper's box a 10 % ring fault reads
-    /// higher than a 40 % planet fault, so no one pair of grades serves all three.
+    /// its 10 % runs and severe grade from its 40 % runs, under its own hypothesis. The alarm
+    /// level is 1.5× the largest score of any one healthy test record, under any hypothesis
+    /// (after [`StudyResult::regrade`], under either thresholds: the alarm moves the shared
+    /// lines' attribution). Per location because each hypothesis's ALR averages its own
+    /// lines: at the paper's box a 10 % ring fault reads higher than a 40 % planet fault, so
+    /// no one pair of grades serves all three.
     ///
-    /// A location whose 40 % run does not rise above the alarm level, or whose 10 % run reads
-    /// no lower than its 40 % run, gets no grades (its entry says why). A 10 % run under the
-    /// alarm level (undetectable at these settings) puts the moderate grade at the alarm: any
-    /// detection there is then worse than 10 % loss.
+    /// With several records per case, moderate is the highest 10 % record and severe the
+    /// lowest 40 % record: every run of the calibration then reads as its case should (10 %
+    /// at most incipient, 40 % severe), not only the average one. A location whose lowest
+    /// 40 % record does not rise above the alarm level, or whose highest 10 % record reads no
+    /// lower than it, gets no grades (its entry says why). A 10 % run under the alarm level
+    /// (undetectable at these settings) puts the moderate grade at the alarm: any detection
+    /// there is then worse than 10 % loss.
     pub fn calibrate(&self, locations: &[Fault]) -> Result<Calibration> {
         let healthy = self
             .rows
             .iter()
             .filter(|r| r.fault.is_none())
-            .flat_map(|r| r.alr)
+            .flat_map(|r| r.scores.iter().chain(&r.rescores))
+            .flatten()
+            .copied()
             .reduce(f64::max)
             .ok_or_else(|| Error::parameter("calibration", "no healthy test record"))?;
         let alarm = 1.5 * healthy;
@@ -122,26 +151,48 @@ impl StudyResult {
             locations: Vec::new(),
         };
         for &f in locations {
+            // The [lowest, highest] own-hypothesis score of the case's records.
             let own = |loss: f64| {
-                self.row(f, loss).map(|r| r.alr[f.index()]).ok_or_else(|| {
-                    Error::parameter(
-                        "calibration",
-                        format!("no {f} run at {:.0} % loss", loss * 100.0),
-                    )
-                })
+                self.row(f, loss)
+                    .map(|r| {
+                        r.scores
+                            .iter()
+                            .map(|s| s[f.index()])
+                            .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+                                [lo.min(v), hi.max(v)]
+                            })
+                    })
+                    .filter(|r| r[0] <= r[1])
+                    .ok_or_else(|| {
+                        Error::parameter(
+                            "calibration",
+                            format!("no {f} run at {:.0} % loss", loss * 100.0),
+                        )
+                    })
             };
-            let (alr_10, alr_40) = (own(0.10)?, own(0.40)?);
+            let (range_10, range_40) = (own(0.10)?, own(0.40)?);
+            let (alr_10, alr_40) = (range_10[1], range_40[0]);
+            let runs = |loss: u32, which: &str, v: f64| match self.row(f, loss as f64 / 100.0) {
+                Some(r) if r.scores.len() > 1 => {
+                    format!(
+                        "the {which} of the {} {loss} % {f} runs reads ALR {v:.3}",
+                        r.scores.len()
+                    )
+                }
+                _ => format!("the {loss} % {f} fault reads ALR {v:.3}"),
+            };
             let grades = if !(alr_40 > alarm) {
                 Err(format!(
-                    "the 40 % {f} fault reads ALR {alr_40:.3}, not above the alarm level \
-                     {alarm:.3} (1.5 × the healthy test records' largest, {healthy:.3}): the \
-                     simulated {f} fault does not show at these settings (try longer records \
-                     or a higher SNR)"
+                    "{}, not above the alarm level {alarm:.3} (1.5 × the largest healthy test \
+                     record's, {healthy:.3}): the simulated {f} fault does not show at these \
+                     settings (try longer records or a higher SNR)",
+                    runs(40, "lowest", alr_40)
                 ))
             } else if !(alr_10 < alr_40) {
                 Err(format!(
-                    "the 10 % {f} fault reads ALR {alr_10:.3}, no lower than the 40 % one's \
-                     {alr_40:.3}: the runs do not separate the severities at these settings"
+                    "{}, no lower than the lowest 40 % score, {alr_40:.3}: the runs do not separate \
+                     the severities at these settings",
+                    runs(10, "highest", alr_10),
                 ))
             } else {
                 Ok(Grades {
@@ -153,6 +204,8 @@ impl StudyResult {
                 fault: f,
                 alr_10,
                 alr_40,
+                range_10,
+                range_40,
                 grades,
             });
         }
@@ -164,7 +217,7 @@ impl StudyResult {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Calibration {
     pub alarm: f64,
-    /// The largest ALR of the healthy test records, any hypothesis.
+    /// The largest score of any one healthy test record, any hypothesis.
     pub healthy: f64,
     pub locations: Vec<LocationCalibration>,
 }
@@ -173,8 +226,12 @@ pub struct Calibration {
 #[derive(Clone, Debug, PartialEq)]
 pub struct LocationCalibration {
     pub fault: Fault,
+    /// The highest own-hypothesis score of the 10 % records, and the lowest of the 40 % ones.
     pub alr_10: f64,
     pub alr_40: f64,
+    /// [lowest, highest] own-hypothesis score of the 10 % and of the 40 % records.
+    pub range_10: [f64; 2],
+    pub range_40: [f64; 2],
     pub grades: std::result::Result<Grades, String>,
 }
 
@@ -274,12 +331,11 @@ pub fn run_study(
     backend: &dyn Backend,
 ) -> Result<StudyResult> {
     let t0 = std::time::Instant::now();
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        path: dir.to_path_buf(),
-        error: source,
-    })?;
-    // Check every case before simulating any.
+    // Check every case before simulating any (or creating the folder): a study that failed
+    // after its simulations would leave archives that block its rerun.
+    study.check()?;
     study.base.layout()?;
+    study.base.check_diagnosable(diagnosis)?;
     for &(f, loss) in &study.cases {
         SimConfig {
             fault: Some(LocalFault {
@@ -291,6 +347,10 @@ pub fn run_study(
         }
         .layout()?;
     }
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        error: source,
+    })?;
     let baseline = dir.join("baseline.h5");
     let mut all_cases: Vec<(Option<Fault>, f64)> = Vec::new();
     if study.healthy_records > 0 {
@@ -319,7 +379,8 @@ pub fn run_study(
                 Some((None, _)) => study.healthy_records,
                 Some(_) => study.records_per_case,
             };
-            let recs = simulate_records(&config, count, study.seed + 1000 * k as u64)?;
+            let recs =
+                simulate_records_for(&config, count, study.seed + 1000 * k as u64, diagnosis)?;
             Ok((config, recs))
         })
         .collect();
@@ -338,12 +399,14 @@ pub fn run_study(
     let rows = inputs
         .into_iter()
         .zip(diagnosed)
-        .map(|((fault, loss, file), (alr, found))| StudyRow {
+        .map(|((fault, loss, file), (alr, found, scores))| StudyRow {
             fault,
             loss,
             alr,
             found,
+            scores,
             regraded: Vec::new(),
+            rescores: Vec::new(),
             file,
         })
         .collect();
@@ -359,8 +422,8 @@ pub fn run_study(
     })
 }
 
-/// Diagnoses every file against `baseline`: per file, the mean ALR under each hypothesis
-/// and the (location, severity) of each record.
+/// Diagnoses every file against `baseline`: per file, the mean ALR under each hypothesis,
+/// and the (location, severity) and scores of each record.
 fn diagnose_cases(
     baseline: &Path,
     paths: &[PathBuf],
@@ -385,22 +448,25 @@ fn diagnose_cases(
         .map(|path| {
             let mut sum = [0.0; 3];
             let mut found = Vec::new();
+            let mut scores = Vec::new();
             for o in outcomes.iter().filter(|o| &o.file == path) {
                 let d = o.result.as_ref().map_err(|e| Error::Simulation {
                     reason: format!("diagnosing the simulated records failed: {e}"),
                 })?;
-                for (s, e) in sum.iter_mut().zip(&d.evidence) {
-                    *s += e.score.unwrap_or(0.0);
+                let score = d.evidence.each_ref().map(|e| e.score.unwrap_or(0.0));
+                for (s, v) in sum.iter_mut().zip(score) {
+                    *s += v;
                 }
                 found.push((d.location, d.severity));
+                scores.push(score);
             }
             let n = found.len().max(1) as f64;
-            Ok((sum.map(|s| s / n), found))
+            Ok((sum.map(|s| s / n), found, scores))
         })
         .collect()
 }
 
-type CaseDiagnosis = ([f64; 3], Vec<(Location, Severity)>);
+type CaseDiagnosis = ([f64; 3], Vec<(Location, Severity)>, Vec<[f64; 3]>);
 
 impl StudyResult {
     /// Diagnoses the study's archives again with `thresholds` (calibrated ones, say) and
@@ -420,8 +486,9 @@ impl StudyResult {
         };
         let paths: Vec<PathBuf> = self.rows.iter().map(|r| r.file.clone()).collect();
         let diagnosed = diagnose_cases(&self.baseline, &paths, &config, backend)?;
-        for (row, (_, found)) in self.rows.iter_mut().zip(diagnosed) {
+        for (row, (_, found, scores)) in self.rows.iter_mut().zip(diagnosed) {
             row.regraded = found;
+            row.rescores = scores;
         }
         self.wall_s += t0.elapsed().as_secs_f64();
         Ok(())
@@ -481,8 +548,9 @@ pub fn markdown_table(result: &StudyResult) -> String {
 /// has none), the sun's beside the paper's.
 pub fn calibration_lines(c: &Calibration) -> String {
     let mut s = format!(
-        "Thresholds from the 10 % and 40 % runs, per location (alarm {:.3} = 1.5 × the healthy \
-         test records' largest ALR {:.3}):\n\n",
+        "Thresholds from the 10 % and 40 % runs, per location (alarm {:.3} = 1.5 × the largest \
+         score of any one healthy test record, {:.3}; moderate is the highest 10 % record, \
+         severe the lowest 40 % record):\n\n",
         c.alarm, c.healthy
     );
     for l in &c.locations {
@@ -497,6 +565,12 @@ pub fn calibration_lines(c: &Calibration) -> String {
                     "- {}: moderate {:.3}, severe {:.3}{paper}",
                     l.fault, g.moderate, g.severe
                 ));
+                if l.range_10[0] < l.range_10[1] || l.range_40[0] < l.range_40[1] {
+                    s.push_str(&format!(
+                        " (10 % records {:.3}-{:.3}, 40 % records {:.3}-{:.3})",
+                        l.range_10[0], l.range_10[1], l.range_40[0], l.range_40[1]
+                    ));
+                }
                 if l.undetected_at_10(c.alarm) {
                     s.push_str(&format!(
                         "; the 10 % run reads {:.3}, under the alarm, so moderate is the alarm \
@@ -537,7 +611,7 @@ pub fn thresholds_toml(
     for l in &c.locations {
         match &l.grades {
             Ok(g) => toml.push_str(&format!(
-                "\n# {}: ALR {:?} at 10 % loss{}, {:?} at 40 %.\n[thresholds.{}]\nmoderate = {:?}\nsevere = {:?}\n",
+                "\n# {}: ALR {:?} at 10 % loss (highest record){}, {:?} at 40 % (lowest).\n[thresholds.{}]\nmoderate = {:?}\nsevere = {:?}\n",
                 l.fault,
                 l.alr_10,
                 if l.undetected_at_10(c.alarm) {
@@ -586,7 +660,9 @@ mod tests {
             loss,
             alr,
             found: Vec::new(),
+            scores: vec![alr],
             regraded: Vec::new(),
+            rescores: Vec::new(),
             file: PathBuf::new(),
         };
         let mut rows = vec![row(None, 0.0, [healthy, 0.0, 0.0])];
@@ -653,6 +729,87 @@ mod tests {
         assert!(result(&[(Fault::Ring, 0.2, 0.55)], 0.06)
             .calibrate(&[Fault::Sun])
             .is_err());
+    }
+
+    /// Finding 1 of sweep 22: the alarm followed the healthy case's mean over its records, so
+    /// one healthy record (0.127 of a mean 0.042) sat over it and read faulty.
+    #[test]
+    fn the_alarm_follows_the_highest_healthy_record_not_their_mean() {
+        let mut r = result(&[(Fault::Ring, 0.2, 0.55)], 0.0);
+        r.rows[0].scores = vec![[0.0, 0.0, 0.075], [0.0; 3], [0.0, 0.0, 0.127]];
+        r.rows[0].alr = [0.0, 0.0, 0.202 / 3.0];
+        let c = r.calibrate(&[Fault::Ring]).unwrap();
+        assert_eq!(c.healthy, 0.127);
+        assert!((c.alarm - 1.5 * 0.127).abs() < 1e-12, "{c:?}");
+        for rec in &r.rows[0].scores {
+            assert!(
+                rec.iter().all(|&v| v < c.alarm),
+                "{rec:?} under {}",
+                c.alarm
+            );
+        }
+        // A higher score of the same records under the calibrated thresholds raises it.
+        r.rows[0].rescores = vec![[0.0, 0.0, 0.15]];
+        let c = r.calibrate(&[Fault::Ring]).unwrap();
+        assert!((c.alarm - 1.5 * 0.15).abs() < 1e-12, "{c:?}");
+        assert!(calibration_lines(&c).contains("largest score of any one healthy test record"));
+    }
+
+    /// Finding 2: with several records per case, moderate is the highest 10 % record and
+    /// severe the lowest 40 % one, so every record of the calibration reads as its case.
+    #[test]
+    fn grades_are_read_over_every_record_of_a_case() {
+        let mut r = result(&[(Fault::Sun, 0.2, 0.6)], 0.05);
+        let sun = |r: &mut StudyResult, loss: f64, v: &[f64]| {
+            let row = r
+                .rows
+                .iter_mut()
+                .find(|x| x.fault == Some(Fault::Sun) && (x.loss - loss).abs() < 1e-9)
+                .unwrap();
+            row.scores = v.iter().map(|&s| [0.01, s, 0.01]).collect();
+        };
+        sun(&mut r, 0.10, &[0.18, 0.25, 0.21]);
+        sun(&mut r, 0.40, &[0.7, 0.52, 0.9]);
+        let c = r.calibrate(&[Fault::Sun]).unwrap();
+        let l = &c.locations[0];
+        assert_eq!((l.range_10, l.range_40), ([0.18, 0.25], [0.52, 0.9]));
+        let g = l.grades.clone().unwrap();
+        assert_eq!((g.moderate, g.severe), (0.25, 0.52));
+        let lines = calibration_lines(&c);
+        assert!(lines.contains("10 % records 0.180-0.250"), "{lines}");
+        // Spreads that overlap do not separate the severities.
+        sun(&mut r, 0.10, &[0.18, 0.55]);
+        let c = r.calibrate(&[Fault::Sun]).unwrap();
+        let e = c.locations[0].grades.clone().unwrap_err();
+        assert!(
+            e.contains("the highest of the 2 10 % sun runs reads ALR 0.550"),
+            "{e}"
+        );
+        assert!(e.contains("do not separate"), "{e}");
+    }
+
+    /// Finding 7: an empty baseline or case is refused before anything is simulated or any
+    /// folder made.
+    #[test]
+    fn empty_archives_are_refused_before_simulating() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("st");
+        let diagnosis = DiagnosisConfig::default();
+        let backend = crate::backend::cpu::CpuBackend;
+        for (baseline_records, records_per_case, flag) in
+            [(0, 1, "`--baseline-records`"), (2, 0, "`--records`")]
+        {
+            let study = StudyConfig {
+                baseline_records,
+                records_per_case,
+                ..StudyConfig::paper(SimConfig::paper())
+            };
+            let e = run_study(&study, &out, &diagnosis, &backend)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(flag) && e.contains("at least 1"), "{e}");
+            assert!(!out.exists(), "{e}");
+        }
     }
 
     #[test]

@@ -104,9 +104,7 @@ impl SensorConfig {
                 format!("{} samples per record is not in 1..={max}", self.n_samples),
             ));
         }
-        if !self.snr_db.is_finite() {
-            return Err(Error::parameter("snr_db", "must be finite"));
-        }
+        crate::simulate::check_snr_db(self.snr_db)?;
         if self.harmonics.is_empty() {
             return Err(Error::parameter(
                 "harmonic_gains",
@@ -431,6 +429,23 @@ impl FleetConfig {
             }
         }
         self.sensor.validate()?;
+        // A mesh above Nyquist is removed by the front end: the records would hold no mesh
+        // line, only their labels (`simulate` refuses such a rate too).
+        let mesh_hz = Gearbox::new(self.gearbox.clone())?
+            .kinematics(self.nominal_rpm)?
+            .mesh_hz;
+        if !(self.sensor.sample_rate_hz > 2.0 * mesh_hz) {
+            return Err(Error::parameter(
+                "sample_rate",
+                format!(
+                    "{:?} Hz is below twice the mesh frequency ({mesh_hz:.1} Hz at {} rpm): the \
+                     anti-alias filter would remove every mesh line; use at least {:.0} Hz",
+                    self.sensor.sample_rate_hz,
+                    self.nominal_rpm,
+                    (2.0 * mesh_hz).ceil() + 1.0
+                ),
+            ));
+        }
         let test = self
             .cases
             .len()
@@ -714,6 +729,21 @@ pub fn write_records(
     records: &[SynthRecord],
 ) -> crate::error::Result<()> {
     use crate::fleet::archive::{write_archive, ArchiveContents, AttrValue};
+    // The archive holds f32: a sample past its range would be written as ±inf.
+    if let Some(r) = records
+        .iter()
+        .find(|r| !crate::simulate::signal::fits_f32(&r.signal))
+    {
+        return Err(crate::error::Error::Simulation {
+            reason: format!(
+                "record {} has samples that are not finite in 32-bit floats (snr_db {}); \
+                 nothing was written to {}",
+                r.id,
+                config.sensor.snr_db,
+                path.display()
+            ),
+        });
+    }
     let signals: Vec<Vec<f64>> = records.iter().map(|r| r.signal.clone()).collect();
     let rpm: Vec<f64> = records.iter().map(|r| r.input_rpm).collect();
     let ids: Vec<String> = records.iter().map(|r| r.id.clone()).collect();
@@ -845,6 +875,58 @@ mod tests {
             let e = config.generate().err().unwrap().to_string();
             assert!(e.contains(want), "{e}");
         }
+    }
+
+    /// Sweep 22, findings 5 and 10: an SNR whose noise overflows f32 (−800 dB) or f64
+    /// (−4000 dB, which wrote no noise at all), and a rate under twice the mesh frequency (the
+    /// front end removed every line and left labelled near-silence), are refused by name.
+    #[test]
+    fn extreme_snr_and_a_rate_under_the_mesh_are_refused() {
+        let ok = FleetConfig::default();
+        for snr_db in [-800.0, -4000.0, 1e4] {
+            let c = FleetConfig {
+                sensor: SensorConfig {
+                    snr_db,
+                    ..SensorConfig::default()
+                },
+                ..ok.clone()
+            };
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("`snr_db`") && e.contains("dB is not in"), "{e}");
+        }
+        let c = FleetConfig {
+            sensor: SensorConfig {
+                sample_rate_hz: 1000.0,
+                ..SensorConfig::default()
+            },
+            ..ok.clone()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("`sample_rate`") && e.contains("twice the mesh frequency (1521.7 Hz"),
+            "{e}"
+        );
+        ok.validate().unwrap();
+        // What reaches the archive must be finite as f32.
+        let small = FleetConfig {
+            sensor: SensorConfig {
+                n_samples: 4096,
+                ..SensorConfig::default()
+            },
+            baseline_records: 1,
+            healthy_records: 1,
+            cases: Vec::new(),
+            ..ok.clone()
+        };
+        let mut fleet = small.generate().unwrap();
+        fleet.baseline[0].signal[0] = 1e39;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("b.h5");
+        let e = write_records(&path, &small, &fleet.baseline)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not finite in 32-bit floats"), "{e}");
+        assert!(!path.exists());
     }
 
     /// Settings that would write infinite, NaN, empty or oversized records are refused.

@@ -7,6 +7,7 @@ use std::sync::{Arc, Mutex};
 use crate::backend::RecordBands;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::plan::Plan;
+use crate::method::screen;
 use crate::method::spectrum::{
     self, quantile, refine_carrier_hz, Bin, Sample, Spectrum, SpectrumAnalyzer, Transform,
 };
@@ -65,8 +66,9 @@ pub fn prepare<A: Transform, S: Sample>(
             "input speed {input_rpm} rpm is not a positive number"
         ));
     }
-    // One pass tells whether any sample is NaN or infinite; only then find which.
-    let total = spectrum::sum(signal);
+    // One pass tells whether any sample is NaN or infinite (only then find which), and
+    // whether the record is clipped or drops out (the screen).
+    let (total, screened) = screen::sum_and_screen(&plan.config.screen, signal);
     if !total.is_finite() {
         if let Some(k) = signal.iter().position(|v| !v.to_f32().is_finite()) {
             return Err(format!(
@@ -76,6 +78,7 @@ pub fn prepare<A: Transform, S: Sample>(
         }
         return Err("the samples' sum overflows (values near f32::MAX)".into());
     }
+    screened?;
     let df = analyzer.df();
     let n = analyzer.n_samples();
     let sample_rate = df * n as f64;
@@ -138,7 +141,16 @@ pub fn prepare<A: Transform, S: Sample>(
             None if mode == TrackingMode::On => {
                 Err(info.note.unwrap_or_else(|| "order tracking failed".into()))
             }
-            None => finish(plan, x, first, fc_in, info, input_rpm, &too_large),
+            // `auto` tracks only smeared records: their untracked spectrum would be
+            // diagnosed as a steady one (healthy records read as severe ring faults).
+            None => {
+                let note = info.note.unwrap_or_default();
+                let why = note.strip_prefix("no tracking: ").unwrap_or(&note);
+                Err(format!(
+                    "the speed varies too much within the record to diagnose it (its lines \
+                     are smeared, and order tracking failed: {why})"
+                ))
+            }
         }
     })
 }

@@ -6,8 +6,9 @@
 //!
 //! Records the device does not take go to the CPU oracle, whole: lengths that are not powers
 //! of two (no Bluestein path), records the plan wants order tracked (`tracking = on`, or a
-//! smeared line under `auto`), and records whose speed, samples or length `prepare` refuses
-//! (so that their reasons are the CPU's own).
+//! smeared line under `auto`), and records whose speed, samples or length `prepare` refuses,
+//! the screen's clipped and dropped-out records among them (so that their reasons are the
+//! CPU's own).
 
 use rayon::prelude::*;
 use rustfft::num_complex::Complex32;
@@ -25,6 +26,7 @@ use crate::error::Result;
 use crate::method::comb::{Band, LineMeasure};
 use crate::method::indicator::Alr;
 use crate::method::plan::Plan;
+use crate::method::screen::sum_and_screen;
 use crate::method::spectrum::{
     carrier_from_peaks, parabolic_peak, Spectrum, SpeedEstimate, SpeedSearch, Transform, HANN_ENBW,
     SCORE_FLOOR_MIN,
@@ -356,8 +358,13 @@ fn cpu_needed(plan: &Plan, sample_rate_hz: f64, r: &RawRecord) -> Option<f32> {
     {
         return None;
     }
-    let total = r.samples.sum();
+    // A record the screen refuses goes to the CPU, which gives the reason.
+    let (total, screened) = match r.samples {
+        SampleSlice::F32(s) => sum_and_screen(&plan.config.screen, s),
+        SampleSlice::I16(s) => sum_and_screen(&plan.config.screen, s),
+    };
     if !total.is_finite()
+        || screened.is_err()
         || plan
             .check_record(n, sample_rate_hz, r.input_rpm / 60.0)
             .is_err()

@@ -92,6 +92,10 @@ fn unlocked() -> hdf5::file::FileBuilder {
 /// file, is said to be so rather than "not an HDF5 file".
 fn open_unlocked(path: &Path) -> Result<File> {
     check_regular_file(path)?;
+    // The hdf5 crate opens by `&str`: such a file was refused as "not an HDF5 file".
+    if path.to_str().is_none() {
+        return Err(Error::archive(path, not_utf8_reason(path)));
+    }
     unlocked().open(path).map_err(|e| {
         let e = e.to_string();
         // HDF5 refuses a second open of a file this process holds with other locking flags
@@ -107,6 +111,42 @@ fn open_unlocked(path: &Path) -> Result<File> {
         };
         Error::archive(path, reason)
     })
+}
+
+/// Why an archive whose name is not UTF-8 is not read, naming it with [`path_text`] so that
+/// two such names stay apart.
+pub fn not_utf8_reason(path: &Path) -> String {
+    format!(
+        "its name ({}) is not valid UTF-8, and the HDF5 library opens files by UTF-8 names \
+         only: rename it",
+        path_text(path)
+    )
+}
+
+/// A path as text for messages and keys: as given when it is UTF-8; otherwise each byte that
+/// is not UTF-8 is written `\xNN`, so that two such names stay apart (`display()` makes both
+/// `x\xff.h5` and `x\xfe.h5` into `x\u{FFFD}.h5`).
+pub fn path_text(path: &Path) -> std::borrow::Cow<'_, str> {
+    if let Some(text) = path.to_str() {
+        return std::borrow::Cow::Borrowed(text);
+    }
+    #[cfg(unix)]
+    {
+        use std::fmt::Write;
+        use std::os::unix::ffi::OsStrExt;
+        let mut out = String::new();
+        for chunk in path.as_os_str().as_bytes().utf8_chunks() {
+            out.push_str(chunk.valid());
+            for b in chunk.invalid() {
+                let _ = write!(out, "\\x{b:02X}");
+            }
+        }
+        std::borrow::Cow::Owned(out)
+    }
+    #[cfg(not(unix))]
+    {
+        path.to_string_lossy()
+    }
 }
 
 /// An error unless `path` (links followed) is a regular file: checked before anything opens
