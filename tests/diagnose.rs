@@ -386,7 +386,18 @@ fn diagnoses_every_archive_of_a_directory() {
         "{}",
         stderr(&out)
     );
-    assert_eq!(json_lines(&stdout(&out)).len(), truth.len());
+    // Every record, and the pattern's own error row.
+    let rows = json_lines(&stdout(&out));
+    assert_eq!(rows.len(), truth.len() + 1);
+    assert_eq!(
+        rows.iter()
+            .filter(|r| r["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("pattern matches no file")))
+            .count(),
+        1,
+        "{rows:?}"
+    );
 }
 
 #[test]

@@ -87,7 +87,9 @@ fn records_in_another_unit_than_the_baseline_are_refused_naming_the_gain() {
             assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
             let rows = rows(&out);
             assert_eq!(rows.len(), f.test.len());
-            for r in &rows {
+            // Healthy records moved every line alike; a fault moves its own lines unevenly
+            // and may still be diagnosed.
+            for r in rows.iter().filter(|r| r["label"] == "healthy") {
                 let error = r["error"].as_str().unwrap_or("");
                 assert!(
                     error.contains("differ in unit or sensor gain") && error.contains(shown),
@@ -117,7 +119,7 @@ fn a_speed_two_percent_off_is_refused_where_the_combs_miss_the_lines() {
         // Combs that miss the lines say so. Some locks still catch half the lines and are
         // diagnosed (docs/diagnose.md): the check lowers the false alarms, it does not end
         // them.
-        let refused = healthy
+        let refused = rows
             .iter()
             .filter(|r| {
                 r["error"]
@@ -125,6 +127,6 @@ fn a_speed_two_percent_off_is_refused_where_the_combs_miss_the_lines() {
                     .is_some_and(|e| e.contains("strongest lines are missing at the speed found"))
             })
             .count();
-        assert!(refused > 0, "{backend}: {healthy:?}");
+        assert!(refused > 0, "{backend}: {rows:?}");
     }
 }

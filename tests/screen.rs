@@ -241,3 +241,57 @@ fn both_backends_refuse_the_same_records_alike() {
         }
     }
 }
+
+// TEMPORARY timing (removed after measuring).
+#[test]
+#[ignore]
+fn zz_cost() {
+    use epicycle::method::screen::{screen, survey, ScreenConfig};
+    use epicycle::method::spectrum::sum;
+    use std::time::Instant;
+    let n = 1 << 20;
+    let mut s: u64 = 1;
+    let x: Vec<f32> = (0..n)
+        .map(|k| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (k as f32 * 0.79).sin() + ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
+        })
+        .collect();
+    let xi: Vec<i16> = x.iter().map(|&v| (v * 3000.0) as i16).collect();
+    let reps = 200;
+    let time = |name: &str, f: &dyn Fn() -> f64| {
+        let mut best = f64::INFINITY;
+        let mut acc = 0.0;
+        for _ in 0..5 {
+            let t = Instant::now();
+            for _ in 0..reps {
+                acc += f();
+            }
+            best = best.min(t.elapsed().as_secs_f64() / reps as f64);
+        }
+        eprintln!("{name}: {:.3} ms per 2^20 record ({acc:e})", best * 1e3);
+    };
+    let c = ScreenConfig::default();
+    time("spectrum::sum f32", &|| sum(std::hint::black_box(&x)));
+    time("survey f32", &|| survey(std::hint::black_box(&x)).sum);
+    time("survey+screen f32", &|| {
+        let v = std::hint::black_box(&x);
+        let s = survey(v);
+        screen(&c, v, &s).is_ok() as u8 as f64 + s.sum
+    });
+    time("spectrum::sum i16", &|| sum(std::hint::black_box(&xi)));
+    time("survey i16", &|| survey(std::hint::black_box(&xi)).sum);
+    let mut clipped = x.clone();
+    for v in clipped.iter_mut() {
+        *v = v.clamp(-0.8, 0.8);
+    }
+    time("survey+screen f32 clipped (slow pass)", &|| {
+        let v = std::hint::black_box(&clipped);
+        let s = survey(v);
+        screen(&c, v, &s).is_ok() as u8 as f64 + s.sum
+    });
+    let s = survey(&x);
+    eprintln!("{s:?} {:?}", screen(&c, &x, &s));
+}

@@ -358,7 +358,11 @@ fn add_white_noise(z: &mut [f64], variance: f64, rng: &mut impl Rng) -> Result<(
 
 /// Whether every sample is finite once written as f32.
 pub(crate) fn fits_f32(signal: &[f64]) -> bool {
-    signal.iter().all(|v| (*v as f32).is_finite())
+    // NaN or ±inf given on purpose (tests of bad records) are written as given; only the
+    // cast's overflow of a finite sample is refused.
+    signal
+        .iter()
+        .all(|v| !v.is_finite() || (*v as f32).is_finite())
 }
 
 /// A simulated record with noise, and its truth.
