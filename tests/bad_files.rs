@@ -416,7 +416,7 @@ fn ids_and_labels_that_are_not_utf8_are_kept_with_replacement_characters() {
 
 /// `epicycle ARGS` stopped after `secs`: a run that hangs fails the test instead.
 fn epicycle_within(args: &[&str], secs: u64) -> std::process::Output {
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    let mut child = epicycle_command()
         .args(args)
         .env("EPICYCLE_READ_TIMEOUT_S", "60")
         .stdout(std::process::Stdio::piped())
@@ -435,8 +435,8 @@ fn epicycle_within(args: &[&str], secs: u64) -> std::process::Output {
     child.wait_with_output().unwrap()
 }
 
-/// A FIFO in a folder of archives is skipped and named; one named on the command line gets its
-/// error row. Neither is opened: opening a FIFO waits for a writer, for good.
+/// A FIFO in a folder of archives is skipped and named, with an error row; one named on the
+/// command line gets its error row too. Neither is opened: opening a FIFO waits for a writer, for good.
 #[cfg(unix)]
 #[test]
 fn fifos_are_refused_without_being_opened() {
@@ -468,8 +468,14 @@ fn fifos_are_refused_without_being_opened() {
         let err = stderr(&out);
         assert_eq!(out.status.code(), Some(2), "{extra:?}\n{err}");
         let rows = json_lines(&stdout(&out));
-        assert!(!rows.is_empty() && rows.iter().all(|r| r["error"].is_null()));
-        assert!(rows_of_file(&rows, "fifo.h5").is_empty());
+        let good = rows_of_file(&rows, "good.h5");
+        assert!(!good.is_empty() && good.iter().all(|r| r["error"].is_null()));
+        // The skipped FIFO is one error row of its own, so the report accounts for every input.
+        let fifo_rows = rows_of_file(&rows, "fifo.h5");
+        assert_eq!(fifo_rows.len(), 1, "{fifo_rows:?}");
+        let e = fifo_rows[0]["error"].as_str().unwrap();
+        assert!(e.contains("is not a regular file (a FIFO)"), "{e}");
+        assert_eq!(rows.len(), good.len() + 1);
         assert!(
             err.contains(&format!("{fifo_arg}: is not a regular file (a FIFO)")),
             "{err}"

@@ -71,7 +71,7 @@ fn bench_refuses_an_empty_chunk() {
 }
 
 fn bench_with_backend_env(value: &str, args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    epicycle_command()
         .arg("bench")
         .args(args)
         .env("WGPU_BACKEND", value)

@@ -91,7 +91,7 @@ fn a_missing_filter_plugin_fails_the_file_once_with_the_filters_name() {
     };
     let no_plugins = dir.path().join("no-plugins");
     std::fs::create_dir(&no_plugins).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    let out = epicycle_command()
         .args(["diagnose", compressed.to_str().unwrap(), "--baseline"])
         .arg(&baseline)
         .args(["--format", "json", "--quiet"])

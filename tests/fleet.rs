@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{epicycle, stderr};
+use common::{epicycle, epicycle_command, stderr};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -38,7 +38,7 @@ fn fleet(dir: &Path, records_per_case: &str) -> (PathBuf, PathBuf) {
 }
 
 fn diagnose_cmd(inputs: &Path, base: &Path, out: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+    let mut c = epicycle_command();
     c.args([
         "diagnose",
         inputs.to_str().unwrap(),

@@ -676,7 +676,7 @@ fn auto_uses_the_cpu_without_a_hardware_gpu_and_gpu_fails_clearly_without_any() 
         assert!(!err.contains("warning"), "auto must not complain: {err}");
     }
     // With no adapter at all (none of wgpu's backends enabled), --backend gpu is an error.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    let out = epicycle_command()
         .args([
             "diagnose",
             fleet.to_str().unwrap(),

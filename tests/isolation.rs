@@ -30,7 +30,7 @@ fn rows_of<'a>(rows: &'a [serde_json::Value], name: &str) -> Vec<&'a serde_json:
 
 /// `epicycle diagnose INPUTS --baseline BASE --format json --chunk-records 2`, to be run.
 fn diagnose_dir(inputs: &std::path::Path, base: &std::path::Path) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+    let mut c = epicycle_command();
     c.args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
         .arg(base)
         .args(["--format", "json", "--chunk-records", "2"]);
@@ -170,7 +170,7 @@ fn rows_with_hook(
     let (inputs, base, n) = copies_of_a_fleet(dir.path(), &[name]);
     assert!(n > 4, "the fleet needs records after the kill");
     let run = |with: bool| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+        let mut c = epicycle_command();
         c.args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
             .arg(&base)
             .args(["--format", "json", "--chunk-records", chunk]);
@@ -368,7 +368,7 @@ fn in_process_reading_gives_the_same_rows() {
     assert!(!rows.is_empty());
     assert_eq!(rows, json_lines(&stdout(&local)));
     // The worker's records come through a scratch file by default; through its pipe alike.
-    let piped = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    let piped = epicycle_command()
         .args(["diagnose", test.to_str().unwrap(), "--baseline"])
         .arg(&base)
         .args(["--format", "json", "--chunk-records", "3"])
@@ -385,7 +385,7 @@ fn in_process_reading_gives_the_same_rows() {
             epicycle::fleet::archive::MAPPED_READS_ENV,
             epicycle::fleet::archive::RAW_READS_ENV,
         ] {
-            let other = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+            let other = epicycle_command()
                 .args(["diagnose", test.to_str().unwrap(), "--baseline"])
                 .arg(&base)
                 .args(["--format", "json", "--chunk-records", "3"])

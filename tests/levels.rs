@@ -92,7 +92,9 @@ fn records_in_another_unit_than_the_baseline_are_refused_naming_the_gain() {
             for r in rows.iter().filter(|r| r["label"] == "healthy") {
                 let error = r["error"].as_str().unwrap_or("");
                 assert!(
-                    error.contains("differ in unit or sensor gain") && error.contains(shown),
+                    error.contains("differ in unit or sensor gain")
+                        && error.contains(shown)
+                        && error.contains("[screen] gain_change_db = 15.0 dB"),
                     "{backend} ×{k}: record {}: {r}",
                     r["id"]
                 );
@@ -129,4 +131,57 @@ fn a_speed_two_percent_off_is_refused_where_the_combs_miss_the_lines() {
             .count();
         assert!(refused > 0, "{backend}: {rows:?}");
     }
+}
+
+/// The limits are settings: `[screen] gain_change_db = inf` lets a fleet in another unit be
+/// diagnosed (as it was before the check), and a stricter `missing_lines_db` refuses more of
+/// the records at a wrong speed than the default.
+#[test]
+fn the_level_limits_are_settings() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let settings = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let (test, base) = f.write("gain-9.81", |r| {
+        r.signal.iter_mut().for_each(|v| *v *= 9.81)
+    });
+    let off = settings("off.toml", "[screen]\ngain_change_db = inf\n");
+    let out = diagnose_paths(&test, &base, &["--gearbox", &off]);
+    let diagnosed = rows(&out);
+    assert_eq!(diagnosed.len(), f.test.len());
+    assert!(
+        diagnosed.iter().all(|r| r["error"].is_null()),
+        "{}\n{diagnosed:?}",
+        stderr(&out)
+    );
+
+    let (slow, base) = f.write("slow", |r| r.input_rpm *= 0.98);
+    let missing = |out: &std::process::Output| {
+        rows(out)
+            .iter()
+            .filter(|r| {
+                r["error"]
+                    .as_str()
+                    .is_some_and(|e| e.contains("strongest lines are missing"))
+            })
+            .count()
+    };
+    let default = missing(&diagnose_paths(&slow, &base, &[]));
+    let strict = settings("strict.toml", "[screen]\nmissing_lines_db = 3\n");
+    let strict = missing(&diagnose_paths(&slow, &base, &["--gearbox", &strict]));
+    assert!(
+        strict > default,
+        "{strict} refused at 3 dB, {default} at 10"
+    );
+    let bad = settings("bad.toml", "[screen]\nmissing_lines_db = 1\n");
+    let out = diagnose_paths(&slow, &base, &["--gearbox", &bad]);
+    assert_ne!(out.status.code(), Some(0));
+    assert!(
+        stderr(&out).contains("screen.missing_lines_db"),
+        "{}",
+        stderr(&out)
+    );
 }

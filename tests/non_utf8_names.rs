@@ -8,7 +8,6 @@ use common::*;
 use std::ffi::OsStr;
 use std::os::unix::ffi::OsStrExt;
 use std::path::PathBuf;
-use std::process::Command;
 
 /// Two copies of the bundled fleet named `x\xFF.h5` and `x\xFE.h5`, and one named `ok.h5`.
 fn named_copies(dir: &std::path::Path) -> [PathBuf; 2] {
@@ -27,7 +26,7 @@ fn archives_named_in_other_encodings_are_refused_by_their_names() {
     named_copies(dir.path());
     let (_, baseline) = paper_box();
     for reader in [None, Some("--in-process")] {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+        let mut cmd = epicycle_command();
         cmd.arg("diagnose")
             .arg(dir.path())
             .arg("--baseline")
@@ -63,11 +62,7 @@ fn archives_named_in_other_encodings_are_refused_by_their_names() {
 fn inspect_names_the_encoding_of_the_name() {
     let dir = tempfile::tempdir().unwrap();
     let [ff, _] = named_copies(dir.path());
-    let o = Command::new(env!("CARGO_BIN_EXE_epicycle"))
-        .arg("inspect")
-        .arg(&ff)
-        .output()
-        .unwrap();
+    let o = epicycle_command().arg("inspect").arg(&ff).output().unwrap();
     let text = format!("{}{}", stdout(&o), stderr(&o));
     assert!(!o.status.success(), "{text}");
     assert!(

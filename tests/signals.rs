@@ -4,7 +4,6 @@ mod common;
 
 use common::*;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
-use std::process::Command;
 
 /// A run under a file size limit too small for its journal fails with an error naming the
 /// file (EFBIG), not silently of SIGXFSZ, and keeps its journal for `--resume`.
@@ -13,7 +12,7 @@ fn a_file_size_limit_is_an_error_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let (base, test, _) = write_fleet(dir.path(), &fleet_config(&[0.6], 1, 7));
     let out = dir.path().join("r.json");
-    let mut c = Command::new(env!("CARGO_BIN_EXE_epicycle"));
+    let mut c = epicycle_command();
     c.args(["diagnose", test.to_str().unwrap(), "--baseline"])
         .arg(&base)
         .args(["--quiet", "--chunk-records", "1", "--output"])
@@ -44,7 +43,7 @@ fn a_file_size_limit_is_an_error_naming_the_file() {
     );
     assert!(!out.exists());
     // The limit lifted, the run resumes to the end.
-    let o = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    let o = epicycle_command()
         .args(["diagnose", test.to_str().unwrap(), "--baseline"])
         .arg(&base)
         .args(["--quiet", "--resume", "--output"])

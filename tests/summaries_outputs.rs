@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{epicycle, stderr};
+use common::{epicycle, epicycle_command, stderr};
 use epicycle::fleet::archive::{write_archive, ArchiveContents};
 use epicycle::simulate::synth::{write_records, FleetConfig, SynthRecord};
 use std::path::{Path, PathBuf};
@@ -413,7 +413,7 @@ fn skipped_inputs_are_error_rows_once_with_resume_and_shards() {
     for (i, kill_at) in [1, 2, records.len() + 1].into_iter().enumerate() {
         let out = d.join(format!("k{i}.json"));
         let a = args(&out, &["--quiet", "--chunk-records", "1"]);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_epicycle"))
+        let mut child = epicycle_command()
             .args(&a)
             .stdout(Stdio::null())
             .stderr(Stdio::null())

@@ -127,10 +127,15 @@ def test_float64_and_strided_float32_read_as_float32(epicycle, fleet, reference)
     )
 
 
-def test_int16_counts_read_as_their_values(epicycle, fleet, reference):
-    baseline, _ = reference
-    x = fleet["signals"]
-    counts = np.round(x / np.abs(x).max() * 30000).astype(np.int16)
+def test_int16_counts_read_as_their_values(epicycle, fleet, healthy):
+    x, h = fleet["signals"], healthy["signals"]
+    # Records and baseline in the same unit (counts), or the level check refuses them.
+    scale = 30000 / max(np.abs(x).max(), np.abs(h).max())
+    counts = np.round(x * scale).astype(np.int16)
+    baseline = epicycle.Baseline.from_records(
+        np.round(h * scale).astype(np.float32), healthy["sample_rate"], healthy["rpm"],
+        epicycle.Gearbox(100, 28, 36, 4), backend="cpu",
+    )
     as_int = epicycle.diagnose(counts, fleet["sample_rate"], fleet["rpm"], baseline,
                                backend="cpu")
     as_float = epicycle.diagnose(counts.astype(np.float32), fleet["sample_rate"], fleet["rpm"],

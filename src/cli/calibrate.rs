@@ -80,19 +80,7 @@ pub fn run(args: CalibrateArgs) -> Result<Outcome> {
     if let Some(keep) = &args.keep {
         check_keep_folder(keep, &study)?;
     }
-    let diagnosis = args.sim.diagnosis()?;
-    // The rate the gearbox file's own settings need, before anything is simulated.
-    base.check_diagnosable(&diagnosis).with_context(|| {
-        args.sim.gearbox.as_ref().map_or(
-            "checking the sample rate against the default diagnosis settings".to_string(),
-            |g| {
-                format!(
-                    "checking the sample rate against the settings of {}",
-                    g.display()
-                )
-            },
-        )
-    })?;
+    let diagnosis = args.sim.checked_diagnosis(&base)?;
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let dir = args
         .keep

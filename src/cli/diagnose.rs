@@ -400,7 +400,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
     }
     let mut summary = SummaryBuilder::default();
     let mut rows_written = 0usize;
-    let mut errors = FoldedErrors::default();
+    let mut errors = ErrorLines::default();
     let mut out = Rows {
         journal: journal.as_mut(),
         streaming,
@@ -580,7 +580,7 @@ pub fn run(args: DiagnoseArgs) -> Result<Outcome> {
 struct DiagnoseSink<'a, 'b> {
     out: &'a mut Rows<'b>,
     progress: &'a mut Progress,
-    errors: &'a mut FoldedErrors,
+    errors: &'a mut ErrorLines,
     quiet: bool,
     rows: &'a mut usize,
     /// Rows an earlier run wrote (--resume), for the progress.
@@ -692,94 +692,6 @@ impl Sink for DiagnoseSink<'_, '_> {
             None => Ok(()),
         }
     }
-}
-
-/// [`ErrorLines`], folding a file's record errors by their reason with its numbers masked:
-/// `sample 17 is NaN` and `sample 912 is NaN` are one reason, shown
-/// [`ErrorLines::SHOWN`] times, then counted. The report still has every row.
-#[derive(Default)]
-struct FoldedErrors {
-    lines: ErrorLines,
-    file: Option<PathBuf>,
-    /// The current file's masked reasons, in order of first appearance: the first reason,
-    /// whether all were that one, and how many came.
-    reasons: Vec<(String, bool, usize)>,
-    index: std::collections::HashMap<String, usize>,
-}
-
-impl FoldedErrors {
-    fn row(&mut self, progress: &Progress, file: &Path, error: Option<&epicycle::error::Error>) {
-        if self.file.as_deref() != Some(file) {
-            self.end_file(progress);
-            self.file = Some(file.to_path_buf());
-        }
-        let Some(epicycle::error::Error::Record { reason, .. }) = error else {
-            return self.lines.row(progress, file, error);
-        };
-        let masked = masked_numbers(reason);
-        let i = *self.index.entry(masked).or_insert_with(|| {
-            self.reasons.push((reason.clone(), true, 0));
-            self.reasons.len() - 1
-        });
-        let (first, same, n) = &mut self.reasons[i];
-        *n += 1;
-        *same &= first == reason;
-        // Past the first few, only the file is told (the lines' own folding is by the text).
-        let shown = (*n <= ErrorLines::SHOWN).then_some(error).flatten();
-        self.lines.row(progress, file, shown);
-    }
-
-    fn end_file(&mut self, progress: &Progress) {
-        self.lines.end_file(progress);
-        let Some(file) = self.file.take() else { return };
-        self.index.clear();
-        for (reason, same, n) in self.reasons.drain(..) {
-            if n > ErrorLines::SHOWN {
-                let reason = if same {
-                    reason
-                } else {
-                    masked_numbers(&reason)
-                };
-                progress.println(&format!(
-                    "epicycle: error: {}: … and {} more records: {reason}",
-                    file.display(),
-                    thousands(n - ErrorLines::SHOWN)
-                ));
-            }
-        }
-    }
-}
-
-/// A reason with each run of digits as `#`: reasons that differ only by a sample index, a
-/// row or a count fold together.
-fn masked_numbers(reason: &str) -> String {
-    let mut out = String::with_capacity(reason.len());
-    let mut in_number = false;
-    for c in reason.chars() {
-        if c.is_ascii_digit() {
-            if !in_number {
-                out.push('#');
-            }
-            in_number = true;
-        } else {
-            in_number = false;
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// 9995 as "9,995".
-fn thousands(n: usize) -> String {
-    let digits = n.to_string();
-    let mut out = String::new();
-    for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
 }
 
 /// What identifies a job for `--resume`: inputs (with sizes and times), baseline, settings,
@@ -1112,25 +1024,6 @@ fn parameters(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Reasons that differ only by their numbers fold; others do not.
-    #[test]
-    fn reasons_fold_with_their_numbers_masked() {
-        assert_eq!(
-            masked_numbers("sample 17 is NaN (non-finite samples)"),
-            masked_numbers("sample 9120 is NaN (non-finite samples)")
-        );
-        assert_eq!(
-            masked_numbers("chunk at row 40 stores 100 of 2.5 bytes"),
-            "chunk at row # stores # of #.# bytes"
-        );
-        assert_ne!(
-            masked_numbers("the record is constant"),
-            masked_numbers("sample 1 is NaN")
-        );
-        assert_eq!(thousands(1995), "1,995");
-        assert_eq!(thousands(999), "999");
-    }
 
     /// Figure names stay the file stem where it is unique; inputs that share one get their
     /// folder's name, then a counter, and never another input's name.

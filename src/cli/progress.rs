@@ -191,15 +191,18 @@ impl Log {
     }
 }
 
-/// Error lines on stderr. A file's records that fail for the same reason are shown the first
+/// Error lines on stderr. A file's records that fail for the same reason, numbers aside
+/// (`sample 17 is NaN` and `sample 912 is NaN` are one reason), are shown the first
 /// [`ErrorLines::SHOWN`] times, then counted; the count is said once the file's rows end. The
 /// report still has every row.
 #[derive(Default)]
 pub struct ErrorLines {
     file: Option<PathBuf>,
-    /// The current file's record-error reasons in order of first appearance, and how often
-    /// each came.
-    reasons: Vec<(String, usize)>,
+    /// The current file's record-error reasons, folded by [`masked_numbers`], in order of
+    /// first appearance: the first reason, whether every one was that very text, and how many
+    /// came.
+    reasons: Vec<(String, bool, usize)>,
+    index: std::collections::HashMap<String, usize>,
 }
 
 impl ErrorLines {
@@ -216,26 +219,30 @@ impl ErrorLines {
             progress.println(&format!("epicycle: error: {error}"));
             return;
         };
-        let seen = match self.reasons.iter_mut().find(|(r, _)| r == reason) {
-            Some((_, n)) => {
-                *n += 1;
-                *n
-            }
-            None => {
-                self.reasons.push((reason.clone(), 1));
-                1
-            }
-        };
-        if seen <= Self::SHOWN {
+        let i = *self.index.entry(masked_numbers(reason)).or_insert_with(|| {
+            self.reasons.push((reason.clone(), true, 0));
+            self.reasons.len() - 1
+        });
+        let (first, same, n) = &mut self.reasons[i];
+        *n += 1;
+        *same &= first == reason;
+        if *n <= Self::SHOWN {
             progress.println(&format!("epicycle: error: {error}"));
         }
     }
 
-    /// Says how many lines of the current file were left out.
+    /// Says how many lines of the current file were left out, with the reason as it came
+    /// or, where the numbers differed, masked.
     pub fn end_file(&mut self, progress: &Progress) {
         let Some(file) = self.file.take() else { return };
-        for (reason, n) in self.reasons.drain(..) {
+        self.index.clear();
+        for (reason, same, n) in self.reasons.drain(..) {
             if n > Self::SHOWN {
+                let reason = if same {
+                    reason
+                } else {
+                    masked_numbers(&reason)
+                };
                 progress.println(&format!(
                     "epicycle: error: {}: … and {} more records: {reason}",
                     file.display(),
@@ -244,6 +251,25 @@ impl ErrorLines {
             }
         }
     }
+}
+
+/// A reason with each run of digits as `#`: reasons that differ only by a sample index, a
+/// row or a count fold together.
+fn masked_numbers(reason: &str) -> String {
+    let mut out = String::with_capacity(reason.len());
+    let mut in_number = false;
+    for c in reason.chars() {
+        if c.is_ascii_digit() {
+            if !in_number {
+                out.push('#');
+            }
+            in_number = true;
+        } else {
+            in_number = false;
+            out.push(c);
+        }
+    }
+    out
 }
 
 /// 9995 as "9,995".
@@ -296,6 +322,22 @@ mod tests {
             .parse()
             .unwrap();
         assert!((9.0..=10.5).contains(&rate), "{line}");
+    }
+
+    #[test]
+    fn reasons_fold_with_their_numbers_masked() {
+        assert_eq!(
+            masked_numbers("sample 17 is NaN (non-finite samples)"),
+            masked_numbers("sample 9120 is NaN (non-finite samples)")
+        );
+        assert_eq!(
+            masked_numbers("chunk at row 40 stores 100 of 2.5 bytes"),
+            "chunk at row # stores # of #.# bytes"
+        );
+        assert_ne!(
+            masked_numbers("the record is constant"),
+            masked_numbers("sample 1 is NaN")
+        );
     }
 
     #[test]

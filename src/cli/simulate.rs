@@ -60,6 +60,28 @@ impl SimArgs {
         })
     }
 
+    /// [`Self::diagnosis`], once `config`'s records are known to have the sample rate those
+    /// settings need (as `diagnose --gearbox` with the same file would check it, not the
+    /// defaults), before anything is simulated.
+    pub fn checked_diagnosis(
+        &self,
+        config: &SimConfig,
+    ) -> Result<epicycle::method::plan::DiagnosisConfig> {
+        let diagnosis = self.diagnosis()?;
+        config.check_diagnosable(&diagnosis).with_context(|| {
+            self.gearbox.as_ref().map_or(
+                "checking the sample rate against the default diagnosis settings".to_string(),
+                |g| {
+                    format!(
+                        "checking the sample rate against the settings of {}",
+                        g.display()
+                    )
+                },
+            )
+        })?;
+        Ok(diagnosis)
+    }
+
     pub fn config(&self) -> Result<SimConfig> {
         let mut c = SimConfig::paper();
         if let Some(path) = &self.gearbox {
@@ -165,19 +187,7 @@ pub fn run(args: SimulateArgs) -> Result<Outcome> {
         bail!("--records must be at least 1");
     }
     config.parameters.check_held()?;
-    // The rate `diagnose --gearbox` with the same file needs, not the defaults'.
-    let diagnosis = args.sim.diagnosis()?;
-    config.check_diagnosable(&diagnosis).with_context(|| {
-        args.sim.gearbox.as_ref().map_or(
-            "checking the sample rate against the default diagnosis settings".to_string(),
-            |g| {
-                format!(
-                    "checking the sample rate against the settings of {}",
-                    g.display()
-                )
-            },
-        )
-    })?;
+    let diagnosis = args.sim.checked_diagnosis(&config)?;
     let t = std::time::Instant::now();
     let records = simulate_records_for(&config, args.records, args.sim.seed, &diagnosis)?;
     write_simulated(&args.output, &config, &records)?;

@@ -48,18 +48,7 @@ pub fn run(args: StudyArgs) -> Result<Outcome> {
     // Refused before anything is simulated: an empty archive would fail only after all of
     // it, and its leftovers block the rerun.
     study.check()?;
-    let diagnosis = args.sim.diagnosis()?;
-    study.base.check_diagnosable(&diagnosis).with_context(|| {
-        args.sim.gearbox.as_ref().map_or(
-            "checking the sample rate against the default diagnosis settings".to_string(),
-            |g| {
-                format!(
-                    "checking the sample rate against the settings of {}",
-                    g.display()
-                )
-            },
-        )
-    })?;
+    let diagnosis = args.sim.checked_diagnosis(&study.base)?;
     let backend = args.backend.open()?;
     check_output_folder(&args.output, &study)?;
     let mut result = run_study(&study, &args.output, &diagnosis, backend.as_ref())?;

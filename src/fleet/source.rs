@@ -876,8 +876,10 @@ fn checked(
     alarms: &Alarms,
     distinct: &[usize],
 ) -> std::result::Result<Diagnosis, String> {
-    if let Some(l) = crate::method::level::level_change(distinct, &m.lines, &baseline.lines) {
-        crate::method::level::check(&l, m.carrier_hz * 60.0, &Default::default())?;
+    if let Some(limits) = plan.config.screen.level_limits() {
+        if let Some(l) = crate::method::level::level_change(distinct, &m.lines, &baseline.lines) {
+            crate::method::level::check(&l, m.carrier_hz * 60.0, &limits)?;
+        }
     }
     Ok(judged(plan, baseline, m, alarms))
 }

@@ -491,7 +491,7 @@ mod tests {
         );
         let f = ConfigFile::parse(
             "[screen]\nenabled = false\nmax_clipped = 0.05\nmax_dropout = 0.002\n\
-             dropout_run = 64\n",
+             dropout_run = 64\ngain_change_db = inf\nmissing_lines_db = 20\n",
         )
         .unwrap();
         assert_eq!(
@@ -500,9 +500,12 @@ mod tests {
                 enabled: false,
                 max_clipped: 0.05,
                 max_dropout: 0.002,
-                dropout_run: 64
+                dropout_run: 64,
+                gain_change_db: f64::INFINITY,
+                missing_lines_db: 20.0,
             }
         );
+        assert_eq!(f.diagnosis.screen.level_limits(), None);
         for (text, key) in [
             ("[screen]\nmax_clip = 0.1\n", "`screen.max_clip`"),
             ("[screen]\nmax_clipped = 1.5\n", "`screen.max_clipped`"),
@@ -515,6 +518,15 @@ mod tests {
             ),
             ("[screen]\ndropout_run = -4\n", "`screen.dropout_run`"),
             ("[screen]\nenabled = \"yes\"\n", "`screen.enabled`"),
+            ("[screen]\ngain_change_db = 2\n", "`screen.gain_change_db`"),
+            (
+                "[screen]\nmissing_lines_db = nan\n",
+                "`screen.missing_lines_db`",
+            ),
+            (
+                "[screen]\nmissing_lines_db = -10\n",
+                "`screen.missing_lines_db`",
+            ),
         ] {
             let e = ConfigFile::parse(text).unwrap_err();
             assert!(e.contains(key), "{text}: {e}");

@@ -74,7 +74,8 @@ pub fn level_change(
     })
 }
 
-/// Where a record's levels stop it being compared with the baseline (`[screen]` settings).
+/// Where a record's levels stop it being compared with the baseline (`[screen]`
+/// `missing_lines_db` and `gain_change_db`, [`crate::method::screen::ScreenConfig`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LevelLimits {
     /// The baseline's strongest lines count as missing when they stand this far under the
@@ -88,18 +89,6 @@ pub struct LevelLimits {
 /// Strong lines whose changes spread less than this (interquartile, dB), and stand this near
 /// the floor's, moved alike: a gain. A fault moves its own lines, not the others.
 pub const ALIKE_DB: f64 = 3.0;
-
-impl Default for LevelLimits {
-    fn default() -> Self {
-        // Faults seen so far raise strong lines unevenly (up to +10 dB in median, the paper
-        // box's large ring fault) and lower none by much; combs beside the lines (a speed 2 %
-        // off) lose them by 4-36 dB in median; a g/m·s⁻² mix-up shifts every line by 20 dB.
-        LevelLimits {
-            missing_db: 10.0,
-            gain_db: 15.0,
-        }
-    }
-}
 
 /// Why the record cannot be judged against the baseline, when its levels say so: every
 /// level shifted alike (another unit or gain), or the baseline's strongest lines missing
@@ -117,9 +106,10 @@ pub fn check(level: &LevelChange, rpm_found: f64, limits: &LevelLimits) -> Resul
             "its lines and noise floor stand {:+.0} dB against the baseline's (×{:.3} in \
              amplitude, medians over {strong_lines} lines): the records and the baseline \
              differ in unit or sensor gain, and the ALR would read every line as changed; \
-             scale one of them to the other's unit",
+             scale one of them to the other's unit ([screen] gain_change_db = {:?} dB)",
             strong_db.round() + 0.0,
-            10f64.powf(strong_db / 20.0)
+            10f64.powf(strong_db / 20.0),
+            limits.gain_db
         ));
     }
     if strong_db <= -limits.missing_db && strong_db - floor_db <= -limits.missing_db {
@@ -128,9 +118,10 @@ pub fn check(level: &LevelChange, rpm_found: f64, limits: &LevelLimits) -> Resul
              rpm): they stand {:.0} dB under the baseline's, the noise floor at {:+.0} dB \
              (medians over {strong_lines} lines): the given speed or sample rate is wrong, the \
              speed varies within the record more than tracking followed, or the record is of \
-             another gearbox",
+             another gearbox ([screen] missing_lines_db = {:?} dB)",
             -strong_db,
-            floor_db.round() + 0.0
+            floor_db.round() + 0.0,
+            limits.missing_db
         ));
     }
     Ok(())
@@ -216,7 +207,9 @@ mod tests {
 
     #[test]
     fn faults_pass_the_check_and_a_wrong_speed_or_unit_does_not() {
-        let limits = LevelLimits::default();
+        let limits = crate::method::screen::ScreenConfig::default()
+            .level_limits()
+            .unwrap();
         // The paper box's large ring fault, large sun fault and a healthy record.
         for ok in [
             level(9.5, 7.4),

@@ -49,6 +49,14 @@ pub struct ScreenConfig {
     pub max_dropout: f64,
     /// Shortest run of identical values that counts as a dropout; default 16.
     pub dropout_run: usize,
+    /// After measuring: a record whose lines and noise floor all moved alike by this much
+    /// or more against the baseline's is refused as another unit or sensor gain
+    /// ([`crate::method::level`]); default 15 dB, `inf` never refuses.
+    pub gain_change_db: f64,
+    /// After measuring: a record at whose speed the baseline's strongest lines stand this
+    /// far under the baseline's, and as far under the floor's change, is refused (its combs
+    /// sit beside the lines); default 10 dB, `inf` never refuses.
+    pub missing_lines_db: f64,
 }
 
 impl Default for ScreenConfig {
@@ -58,6 +66,12 @@ impl Default for ScreenConfig {
             max_clipped: 0.01,
             max_dropout: 0.01,
             dropout_run: 16,
+            // Faults seen so far raise strong lines unevenly (up to +10 dB in median, the
+            // paper box's large ring fault) and lower none by much; combs beside the lines (a
+            // speed 2 % off) lose them by 4-36 dB in median; a g/m·s⁻² mix-up shifts every
+            // line by 20 dB.
+            gain_change_db: 15.0,
+            missing_lines_db: 10.0,
         }
     }
 }
@@ -85,7 +99,30 @@ impl ScreenConfig {
                 ),
             ));
         }
+        for (name, v) in [
+            ("screen.gain_change_db", self.gain_change_db),
+            ("screen.missing_lines_db", self.missing_lines_db),
+        ] {
+            // Under ALIKE_DB a change could not be told from the spread it is judged by.
+            if !(v >= crate::method::level::ALIKE_DB) {
+                return Err(Error::parameter(
+                    name,
+                    format!(
+                        "{v} dB is not at least {} dB (inf turns the check off)",
+                        crate::method::level::ALIKE_DB
+                    ),
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The level checks' limits, or none with the screen off.
+    pub fn level_limits(&self) -> Option<crate::method::level::LevelLimits> {
+        self.enabled.then_some(crate::method::level::LevelLimits {
+            missing_db: self.missing_lines_db,
+            gain_db: self.gain_change_db,
+        })
     }
 }
 

@@ -23,8 +23,15 @@ pub const PAPER_GEAR: [&str; 8] = [
     "4",
 ];
 
+/// The binary, as a command that inherits none of this process's files: the tests run side by
+/// side, and a child started while another test has an archive open through HDF5 would keep
+/// its descriptor and lock ([`epicycle::fleet::ingest::isolated_command`]).
+pub fn epicycle_command() -> Command {
+    epicycle::fleet::ingest::isolated_command(env!("CARGO_BIN_EXE_epicycle"))
+}
+
 pub fn epicycle(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_epicycle"))
+    epicycle_command()
         .args(args)
         .output()
         .expect("run epicycle")
