@@ -173,6 +173,16 @@ fn a_saved_baseline_refuses_what_it_cannot_serve() {
         "{}",
         stderr(&out)
     );
+    // So is one that is no spacing at all.
+    for r in ["-1", "0", "nan", "inf"] {
+        let out = build(&base, &dir.path().join("neg.json"), &["--resolution", r]);
+        assert!(!out.status.success());
+        assert!(
+            stderr(&out).contains("is not a positive, finite bin spacing"),
+            "{r}: {}",
+            stderr(&out)
+        );
+    }
 
     // Damaged or foreign files are named.
     let bad = dir.path().join("bad.json");

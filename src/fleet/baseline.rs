@@ -480,6 +480,12 @@ pub fn measure(
     })?;
     let (mut plan, first) = plan_for_reading(config.clone(), &source, &[])?;
     if let Some(r) = resolution_hz {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(Error::Baseline {
+                file: path.to_path_buf(),
+                reason: format!("--resolution {r} Hz is not a positive, finite bin spacing"),
+            });
+        }
         if r < plan.resolution_hz {
             return Err(Error::Baseline {
                 file: path.to_path_buf(),

@@ -154,6 +154,8 @@ impl Summary {
             .map(|f| {
                 let file = one_line(&f.file);
                 if let Some(e) = &f.error {
+                    // The error names the file itself, mostly: said once.
+                    let e = e.strip_prefix(&format!("{}: ", f.file)).unwrap_or(e);
                     return format!("{file}: unreadable: {}", one_line(e));
                 }
                 let mut s = format!("{file}: {} ok, {} failed", f.records_ok, f.records_failed);
@@ -432,6 +434,27 @@ mod tests {
             ..FileSummary::default()
         }]);
         assert_eq!(s.lines(), ["a\\nb.h5: 1 ok, 0 failed"]);
+    }
+
+    /// An unreadable file is named once, though its error names it too.
+    #[test]
+    fn an_unreadable_file_is_named_once() {
+        let unreadable = |error: &str| {
+            Summary::of(vec![FileSummary {
+                file: "in/f.h5".into(),
+                error: Some(error.to_string()),
+                ..FileSummary::default()
+            }])
+            .lines()
+        };
+        assert_eq!(
+            unreadable("in/f.h5: is not a regular file (a FIFO): skipped"),
+            ["in/f.h5: unreadable: is not a regular file (a FIFO): skipped"]
+        );
+        assert_eq!(
+            unreadable("no such file"),
+            ["in/f.h5: unreadable: no such file"]
+        );
     }
 
     #[test]
