@@ -599,3 +599,27 @@ fn a_file_opened_to_read_keeps_its_metadata_worker_until_the_last_chunk() {
     assert_eq!(children(&path), 0, "a released worker goes");
     assert_eq!(idle.reader.read_records(4, 1).unwrap(), signals[4..]);
 }
+
+/// A descriptor opened without `O_CLOEXEC`, as the HDF5 library opens archives, reaches a
+/// plain child but not one the tests start (`common::isolated_command`).
+#[cfg(target_os = "linux")]
+#[test]
+fn children_the_tests_start_inherit_no_descriptor() {
+    let path = std::ffi::CString::new("/proc/self/exe").unwrap();
+    // SAFETY: a NUL-terminated path; the descriptor is closed below.
+    let fd = unsafe { libc::open(path.as_ptr(), libc::O_RDONLY) };
+    assert!(fd > 2);
+    let has_it = |mut c: Command| {
+        c.args(["-c", &format!("test -e /proc/self/fd/{fd}")])
+            .status()
+            .unwrap()
+            .success()
+    };
+    assert!(has_it(Command::new("sh")), "a plain child inherits it");
+    assert!(
+        !has_it(isolated_command("sh")),
+        "an isolated child does not"
+    );
+    // SAFETY: `fd` was opened above and is closed once.
+    unsafe { libc::close(fd) };
+}

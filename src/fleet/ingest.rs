@@ -807,7 +807,7 @@ fn start_worker(
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
     let scratch = scratch_file();
-    let mut command = isolated_command(exe);
+    let mut command = Command::new(exe);
     command.arg(WORKER_SUBCOMMAND).arg(path).arg(layout_json);
     if let Some(s) = &scratch {
         command.arg("--scratch").arg(s.path());
@@ -864,35 +864,6 @@ pub const PIPE_ONLY_ENV: &str = "EPICYCLE_WORKER_PIPE_ONLY";
 /// A scratch file for a worker's records, in shared memory where there is some: a chunk then
 /// crosses in one write and one read, not through a pipe a megabyte at a time (2-3× faster
 /// here). None: the records come through the pipe.
-/// A command whose child inherits no file descriptor past stdin, stdout and stderr. The HDF5
-/// library opens files without `O_CLOEXEC`, so a child started while another thread has an
-/// archive open would keep that descriptor, and the file's lock with it, for its whole life:
-/// the archive could not be opened for writing meanwhile, nor read by a reader that conflicts
-/// with the lock. The reader workers need none of this process's descriptors.
-pub fn isolated_command(program: impl AsRef<std::ffi::OsStr>) -> Command {
-    let mut command = Command::new(program);
-    #[cfg(target_os = "linux")]
-    {
-        use std::os::unix::process::CommandExt;
-        const CLOSE_RANGE_CLOEXEC: libc::c_uint = 1 << 2;
-        // SAFETY: between fork and exec the closure makes one system call, which is
-        // async-signal-safe, and touches no memory of the parent. Its failure (a kernel older
-        // than 5.11) leaves the descriptors as they were.
-        unsafe {
-            command.pre_exec(|| {
-                libc::syscall(
-                    libc::SYS_close_range,
-                    3 as libc::c_uint,
-                    libc::c_uint::MAX,
-                    CLOSE_RANGE_CLOEXEC,
-                );
-                Ok(())
-            });
-        }
-    }
-    command
-}
-
 fn scratch_file() -> Option<tempfile::NamedTempFile> {
     if std::env::var_os(PIPE_ONLY_ENV).is_some_and(|v| v == "1") {
         return None;
@@ -1757,30 +1728,6 @@ pub fn exercise(path: &Path, layout: &Layout, worker_exe: Option<&Path>) -> Resu
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A descriptor opened without `O_CLOEXEC`, as the HDF5 library opens archives, reaches a
-    /// plain child but not an isolated one.
-    #[cfg(target_os = "linux")]
-    #[test]
-    fn isolated_children_inherit_no_descriptor() {
-        let path = std::ffi::CString::new("/proc/self/exe").unwrap();
-        // SAFETY: a NUL-terminated path; the descriptor is closed below.
-        let fd = unsafe { libc::open(path.as_ptr(), libc::O_RDONLY) };
-        assert!(fd > 2);
-        let has_it = |mut c: Command| {
-            c.args(["-c", &format!("test -e /proc/self/fd/{fd}")])
-                .status()
-                .unwrap()
-                .success()
-        };
-        assert!(has_it(Command::new("sh")), "a plain child inherits it");
-        assert!(
-            !has_it(isolated_command("sh")),
-            "an isolated child does not"
-        );
-        // SAFETY: `fd` was opened above and is closed once.
-        unsafe { libc::close(fd) };
-    }
 
     #[test]
     fn frames_round_trip() {

@@ -23,11 +23,40 @@ pub const PAPER_GEAR: [&str; 8] = [
     "4",
 ];
 
-/// The binary, as a command that inherits none of this process's files: the tests run side by
-/// side, and a child started while another test has an archive open through HDF5 would keep
-/// its descriptor and lock ([`epicycle::fleet::ingest::isolated_command`]).
+/// The binary, as a command that inherits none of this process's files ([`isolated_command`]).
 pub fn epicycle_command() -> Command {
-    epicycle::fleet::ingest::isolated_command(env!("CARGO_BIN_EXE_epicycle"))
+    isolated_command(env!("CARGO_BIN_EXE_epicycle"))
+}
+
+/// A command whose child inherits no file descriptor past stdin, stdout and stderr. The tests
+/// run side by side, and the HDF5 library opens files without `O_CLOEXEC`: a child started
+/// while another test has an archive open would keep that descriptor, and the file's lock with
+/// it, for its whole life, and that test could then not open its archive for writing ("unable
+/// to lock file"). The binary's own reader workers are started without this: `pre_exec` makes
+/// the standard library fork instead of `posix_spawn`, and copying the page tables of a large
+/// process cost a worker's start twice its time.
+pub fn isolated_command(program: impl AsRef<std::ffi::OsStr>) -> Command {
+    let mut command = Command::new(program);
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        const CLOSE_RANGE_CLOEXEC: libc::c_uint = 1 << 2;
+        // SAFETY: between fork and exec the closure makes one system call, which is
+        // async-signal-safe, and touches no memory of the parent. Its failure (a kernel older
+        // than 5.11) leaves the descriptors as they were.
+        unsafe {
+            command.pre_exec(|| {
+                libc::syscall(
+                    libc::SYS_close_range,
+                    3 as libc::c_uint,
+                    libc::c_uint::MAX,
+                    CLOSE_RANGE_CLOEXEC,
+                );
+                Ok(())
+            });
+        }
+    }
+    command
 }
 
 pub fn epicycle(args: &[&str]) -> Output {
