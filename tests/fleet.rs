@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{epicycle, epicycle_command, stderr};
+use common::{epicycle, epicycle_command, journal_of, rows_in, stderr};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -59,19 +59,6 @@ fn stem(p: &Path) -> String {
 
 fn run(mut c: Command) -> std::process::Output {
     c.output().expect("run epicycle")
-}
-
-fn journal_of(out: &Path) -> PathBuf {
-    out.with_file_name(format!(
-        ".{}.journal",
-        out.file_name().unwrap().to_string_lossy()
-    ))
-}
-
-fn rows_in(journal: &Path) -> usize {
-    std::fs::read_to_string(journal)
-        .map(|t| t.matches('\n').count().saturating_sub(1))
-        .unwrap_or(0)
 }
 
 /// Runs a diagnosis one record a chunk and kills it (SIGKILL: no chance to clean up) once its

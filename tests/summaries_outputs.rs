@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{epicycle, epicycle_command, stderr};
+use common::{epicycle, epicycle_command, journal_of, rows_in, stderr};
 use epicycle::fleet::archive::{write_archive, ArchiveContents};
 use epicycle::simulate::synth::{write_records, FleetConfig, SynthRecord};
 use std::path::{Path, PathBuf};
@@ -325,19 +325,6 @@ fn outputs_through_a_link_write_its_target_and_a_fifo_is_refused() {
         );
     }
     assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
-}
-
-fn journal_of(out: &Path) -> PathBuf {
-    out.with_file_name(format!(
-        ".{}.journal",
-        out.file_name().unwrap().to_string_lossy()
-    ))
-}
-
-fn rows_in(journal: &Path) -> usize {
-    std::fs::read_to_string(journal)
-        .map(|t| t.matches('\n').count().saturating_sub(1))
-        .unwrap_or(0)
 }
 
 /// Inputs skipped while expanding (a FIFO named `.h5`, a pattern matching nothing) are

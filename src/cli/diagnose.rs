@@ -601,14 +601,7 @@ fn skipped_row(e: epicycle::error::Error) -> RecordOutcome {
         Error::Io { path, .. } => path.clone(),
         _ => PathBuf::from("<inputs>"),
     };
-    RecordOutcome {
-        file,
-        record: None,
-        id: None,
-        label: None,
-        input_rpm: None,
-        result: Err(e),
-    }
+    RecordOutcome::file_failed(file, e)
 }
 
 /// Where rows go: the journal (with --output), or the summary and stdout, the table with a

@@ -165,14 +165,17 @@ enum Read {
     },
 }
 
-fn file_failed(file: PathBuf, e: Error) -> RecordOutcome {
-    RecordOutcome {
-        file,
-        record: None,
-        id: None,
-        label: None,
-        input_rpm: None,
-        result: Err(e),
+impl RecordOutcome {
+    /// The row of a whole file that failed: no record, the file's error.
+    pub fn file_failed(file: PathBuf, e: Error) -> RecordOutcome {
+        RecordOutcome {
+            file,
+            record: None,
+            id: None,
+            label: None,
+            input_rpm: None,
+            result: Err(e),
+        }
     }
 }
 
@@ -333,7 +336,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                 };
                 for msg in read_rx.iter() {
                     let rows = match msg {
-                        Read::Failed(path, e) => vec![file_failed(path, e)],
+                        Read::Failed(path, e) => vec![RecordOutcome::file_failed(path, e)],
                         Read::Opened(source) => {
                             if let Some(note) = source.gearbox_note() {
                                 references.note(note);
@@ -360,7 +363,7 @@ pub fn run_job(job: &Job, backend: &dyn Backend, mut sink: impl Sink) -> Result<
                                 }
                                 Err(e) => {
                                     current = None;
-                                    vec![file_failed(source.path().to_path_buf(), e)]
+                                    vec![RecordOutcome::file_failed(source.path().to_path_buf(), e)]
                                 }
                             }
                         }

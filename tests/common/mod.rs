@@ -59,6 +59,21 @@ pub fn isolated_command(program: impl AsRef<std::ffi::OsStr>) -> Command {
     command
 }
 
+/// The journal `diagnose --output OUT` keeps beside its output while it runs.
+pub fn journal_of(out: &Path) -> PathBuf {
+    out.with_file_name(format!(
+        ".{}.journal",
+        out.file_name().unwrap().to_string_lossy()
+    ))
+}
+
+/// Rows a journal holds so far (its first line is the job's description); 0 without one.
+pub fn rows_in(journal: &Path) -> usize {
+    std::fs::read_to_string(journal)
+        .map(|t| t.matches('\n').count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
 pub fn epicycle(args: &[&str]) -> Output {
     epicycle_command()
         .args(args)
