@@ -2,7 +2,7 @@
 //! incipient faults found, no false alarm, the fixed levels where the baseline is too small
 //! or the user sets them, and saved baselines that carry the spread.
 
-mod common;
+use crate::common;
 
 use common::{diagnose_paths, epicycle, json_lines, stderr, stdout};
 use serde_json::Value;

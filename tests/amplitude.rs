@@ -4,7 +4,7 @@
 //! baseline is refused as another unit, and a healthy archive in such a unit still makes a
 //! saved baseline that loads.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::simulate::synth::{write_records, SynthRecord};

@@ -3,7 +3,7 @@
 //! in-process: an unfiltered chunk stored short, and a virtual dataset whose source file is
 //! missing. Only the records they hold fail, naming why; the others are diagnosed as before.
 
-mod common;
+use crate::common;
 
 use common::*;
 use hdf5::File;

@@ -2,7 +2,7 @@
 //! kind of bad one. Each bad file (or record) gets a clear error row and a line on stderr, the
 //! good records are all diagnosed, nothing crashes, and the exit code is 2.
 
-mod common;
+use crate::common;
 
 use common::*;
 use hdf5::types::VarLenUnicode;

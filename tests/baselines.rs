@@ -1,7 +1,7 @@
 //! Saved baselines (`epicycle baseline build`) and per-file baselines (`--baseline-map`),
 //! through the real binary.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::method::geometry::{Fault, GearboxSpec};

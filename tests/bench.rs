@@ -2,7 +2,7 @@
 //! each stage, reading in-process and through a worker, the plan's build, the pipeline and
 //! its ratio to the floor) is in its `--json`, measured and positive, on a small run.
 
-mod common;
+use crate::common;
 
 use common::*;
 

@@ -1,7 +1,7 @@
 //! `epicycle diagnose` end to end, through the real binary, on synthetic archives with known
 //! faults.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::method::geometry::GearboxSpec;

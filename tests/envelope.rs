@@ -1,7 +1,7 @@
 //! The envelope witness end to end (issue #7): archives of the hard geometry diagnosed through
 //! `run_job`, as `diagnose` does.
 
-mod common;
+use crate::common;
 
 use epicycle::backend::cpu::CpuBackend;
 use epicycle::fleet::pipeline::{run_job, Job};

@@ -5,7 +5,7 @@
 //! its uncompressed twin, through the worker and in-process, and to a clear per-record error
 //! when the plugin cannot be found.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! Fleet-scale runs through the real binary: kill -9 and --resume, shards and merge, the
 //! per-file summary, progress and --quiet.
 
-mod common;
+use crate::common;
 
 use common::{epicycle, epicycle_command, journal_of, rows_in, stderr};
 use std::path::{Path, PathBuf};

@@ -11,7 +11,7 @@
 //! The longer variant (`cargo test --test geometries -- --ignored`) runs 3 seeds with two
 //! records per case and prints the table the docs quote.
 
-mod common;
+use crate::common;
 
 use common::{diagnose_paths, epicycle, json_lines, stderr, stdout};
 use serde_json::{json, Value};

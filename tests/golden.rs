@@ -4,7 +4,7 @@
 //! against an outside reference (the paper's kinematics, the dataset's labels).
 //! `UPDATE_GOLDEN=1 cargo test --test golden` rewrites them after an intended change.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

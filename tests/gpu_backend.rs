@@ -2,7 +2,7 @@
 //! run wherever wgpu finds an adapter (in CI: Mesa's lavapipe, required there through
 //! `EPICYCLE_REQUIRE=gpu`); elsewhere they say they skipped.
 
-mod common;
+use crate::common;
 
 use common::*;
 use rand::{Rng, SeedableRng};

@@ -3,7 +3,7 @@
 //! with rows bit-identical to those of the same counts stored as float32 (what reading
 //! int16 gave before: each count converted to f32 on read).
 
-mod common;
+use crate::common;
 
 use common::*;
 use hdf5::File;

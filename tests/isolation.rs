@@ -1,7 +1,7 @@
 //! Crash isolation: the HDF5 library crashing inside a worker costs that file (or its records
 //! not yet read), never the run. The crash is provoked by the worker's test hook.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::process::Command;

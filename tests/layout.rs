@@ -115,3 +115,40 @@ fn every_part_has_its_folder() {
     flat.sort();
     assert_eq!(flat, ["error.rs", "lib.rs", "main.rs"]);
 }
+
+/// The files of `tests/` not declared as modules of `tests/suite.rs`, which would never run
+/// (`autotests = false`).
+fn undeclared_test_files(tests: &Path, suite: &str) -> Vec<String> {
+    let declared: Vec<&str> = suite
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("mod ")?.strip_suffix(';'))
+        .collect();
+    let mut missing = Vec::new();
+    for entry in std::fs::read_dir(tests).unwrap() {
+        let path = entry.unwrap().path();
+        let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else {
+            continue;
+        };
+        let is_module =
+            path.extension().is_some_and(|e| e == "rs") || path.join("mod.rs").is_file();
+        if is_module && stem != "suite" && !declared.contains(&stem) {
+            missing.push(stem.to_string());
+        }
+    }
+    missing.sort();
+    missing
+}
+
+#[test]
+fn every_test_file_is_a_module_of_the_suite() {
+    let tests = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests");
+    let suite = std::fs::read_to_string(tests.join("suite.rs")).unwrap();
+    let missing = undeclared_test_files(&tests, &suite);
+    assert!(
+        missing.is_empty(),
+        "tests/suite.rs lacks `mod` lines for {missing:?}"
+    );
+    // The check sees a file left out.
+    let without_layout = suite.replace("mod layout;", "");
+    assert_eq!(undeclared_test_files(&tests, &without_layout), ["layout"]);
+}

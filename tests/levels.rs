@@ -4,7 +4,7 @@
 //! on every record (healthy ones named ring, severe); such records are now refused, saying
 //! why, on both backends, and real faults are not.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::simulate::synth::{write_records, SynthRecord};

@@ -1,7 +1,7 @@
 //! MATLAB v7.3 `.mat` inputs: HDF5 with a 512-byte user block, variables at the root, a
 //! MATLAB n_records × n_samples matrix stored as HDF5 [n_samples, n_records].
 
-mod common;
+use crate::common;
 
 use common::*;
 use hdf5::types::FixedAscii;

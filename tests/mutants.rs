@@ -4,7 +4,7 @@
 //! row, and leaves the good file's rows intact. The same mutations, many more of them, also go
 //! through the in-process ingest that the fuzz target drives (`fuzz/`), which must not panic.
 
-mod common;
+use crate::common;
 
 use common::*;
 use rand::{Rng, SeedableRng};

@@ -2,7 +2,7 @@
 //! such a file is refused as what it is (its name), each one with its own message, rather
 //! than as "not an HDF5 file".
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::ffi::OsStr;

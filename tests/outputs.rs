@@ -1,7 +1,7 @@
 //! What `calibrate --keep`, `study --output` and `diagnose --plot` write: nothing of the
 //! user's is written over, and what they say they wrote is what is on disk.
 
-mod common;
+use crate::common;
 
 use common::{epicycle, stderr};
 use std::path::Path;

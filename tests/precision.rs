@@ -4,7 +4,7 @@
 //! drifting), with ALRs and envelope scores within [`SCORE_TOLERANCE`]. Only the record-length
 //! transform differs between the two; everything after it runs in f64 in both.
 
-mod common;
+use crate::common;
 
 use common::*;
 use realfft::{RealFftPlanner, RealToComplex};

@@ -4,7 +4,7 @@
 //! it) on the Na=84, Ns=21, Np=31, P=3 gear set, where Ns is divisible by P and many sun-fault
 //! lines coincide with ring-fault lines; then `epicycle diagnose` with its defaults.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

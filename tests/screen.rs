@@ -2,7 +2,7 @@
 //! swings past what order tracking follows, are error rows naming the reason, through the
 //! real binary, in the baseline as in the fleet, and alike on both backends.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::backend::gpu::{AdapterChoice, GpuBackend, GpuContext};

@@ -1,6 +1,6 @@
 //! Signals a run meets from its surroundings: a file size limit (`ulimit -f`).
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::os::unix::process::{CommandExt, ExitStatusExt};

@@ -1,6 +1,6 @@
 //! `simulate`, `calibrate` and `diagnose --plot` through the binary, as a user would.
 
-mod common;
+use crate::common;
 
 use common::{epicycle, stderr};
 

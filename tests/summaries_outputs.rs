@@ -2,7 +2,7 @@
 //! report's summary, CSV merges keep CR LF, outputs through links, skipped inputs as error rows
 //! (resume, shards and merge), and record errors folded by their reason.
 
-mod common;
+use crate::common;
 
 use common::{epicycle, epicycle_command, journal_of, rows_in, stderr};
 use epicycle::fleet::archive::{write_archive, ArchiveContents};

@@ -1,6 +1,6 @@
 //! Diagnosis through speed fluctuation (order tracking), end to end through the binary.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::simulate::synth::{FleetConfig, SpeedProfile};

@@ -4,7 +4,7 @@
 //! compressed and contiguous datasets (which legitimately store less, or keep no chunks) are
 //! diagnosed like any other. The worker reader answers as the in-process one does.
 
-mod common;
+use crate::common;
 
 use common::*;
 use epicycle::fleet::archive::{ArchiveReader, Layout};
