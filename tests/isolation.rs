@@ -623,3 +623,71 @@ fn children_the_tests_start_inherit_no_descriptor() {
     // SAFETY: `fd` was opened above and is closed once.
     unsafe { libc::close(fd) };
 }
+
+/// The files a process has open.
+#[cfg(target_os = "linux")]
+fn open_files(pid: u32) -> Vec<std::path::PathBuf> {
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .map(|d| {
+            d.filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A reader worker holds none of the descriptors its parent left open to children (as the
+/// HDF5 library leaves its archives, with their locks): `diagnose` is started holding a
+/// marker file open without close-on-exec, and its worker, seen while it has its own archive
+/// open, must not hold the marker.
+#[cfg(target_os = "linux")]
+#[test]
+fn reader_workers_close_what_their_parent_left_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let (inputs, base, _) = copies_of_a_fleet(dir.path(), &["hang_mid.h5"]);
+    let marker = dir.path().join("marker");
+    std::fs::write(&marker, b"held open").unwrap();
+    let marker = marker.canonicalize().unwrap();
+    let archive = inputs.join("hang_mid.h5").canonicalize().unwrap();
+    // The shell's redirection leaves descriptor 7 open across its exec of diagnose.
+    let mut child = isolated_command("sh")
+        .arg("-c")
+        .arg("exec 7<\"$0\"; exec \"$@\"")
+        .arg(&marker)
+        .arg(env!("CARGO_BIN_EXE_epicycle"))
+        .args(["diagnose", inputs.to_str().unwrap(), "--baseline"])
+        .arg(&base)
+        .args(["--format", "json", "--chunk-records", "2"])
+        .env(epicycle::fleet::ingest::HANG_HOOK_ENV, "hang_mid.h5@3")
+        .env(epicycle::fleet::ingest::READ_TIMEOUT_ENV, "60")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(50);
+    let worker = loop {
+        let serving = worker_pids_of(pid)
+            .into_iter()
+            .find(|&w| open_files(w).contains(&archive));
+        if let Some(w) = serving {
+            break Some(w);
+        }
+        if std::time::Instant::now() > deadline {
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let parent_files = open_files(pid);
+    let worker_files = worker.map(open_files);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let worker_files = worker_files.expect("no worker had the archive open within 50 s");
+    assert!(
+        parent_files.contains(&marker),
+        "diagnose itself holds the marker: {parent_files:?}"
+    );
+    assert!(
+        !worker_files.contains(&marker),
+        "the worker inherited the marker: {worker_files:?}"
+    );
+}

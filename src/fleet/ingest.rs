@@ -1383,6 +1383,35 @@ fn limit_memory() {
     }
 }
 
+/// Closes what this process inherited past stdio: every descriptor without close-on-exec,
+/// since this process opens all of its own with it (Rust's standard library, and Python's
+/// since PEP 446). The HDF5 library opens archives without it, so a worker would otherwise
+/// hold the parent's open archives, and their file locks, for as long as it lives. Done here,
+/// not between fork and exec: a `pre_exec` makes the standard library fork instead of
+/// `posix_spawn`, which tripled a worker's start (BENCHMARKS, twenty-first pass).
+fn close_inherited_descriptors() {
+    #[cfg(target_os = "linux")]
+    {
+        let Ok(dir) = std::fs::read_dir("/proc/self/fd") else {
+            return;
+        };
+        let fds: Vec<libc::c_int> = dir
+            .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+            .collect();
+        for fd in fds.into_iter().filter(|&fd| fd > 2) {
+            // SAFETY: F_GETFD only reads the descriptor's flags (the directory's own, closed
+            // by now, answers EBADF); a descriptor without close-on-exec was inherited, and
+            // nothing in this process reads or writes it.
+            unsafe {
+                let flags = libc::fcntl(fd, libc::F_GETFD);
+                if flags >= 0 && flags & libc::FD_CLOEXEC == 0 {
+                    libc::close(fd);
+                }
+            }
+        }
+    }
+}
+
 fn hang_forever() -> ! {
     loop {
         std::thread::sleep(std::time::Duration::from_secs(3600));
@@ -1441,6 +1470,7 @@ pub fn serve(
     input: &mut impl Read,
     output: &mut impl Write,
 ) -> std::io::Result<()> {
+    close_inherited_descriptors();
     limit_memory();
     crate::fleet::archive::mapped::forbid_in_this_process();
     // Opened before the first frame: the parent removes its name after that frame.
