@@ -14,9 +14,17 @@ use lumped::{Lumped, MeshKind};
 use super::*;
 
 /// Raised-cosine step from 0 to 1 over [−r/2, r/2].
-fn smooth_step(x: f64, r: f64) -> f64 {
-    let u = (x / r + 0.5).clamp(0.0, 1.0);
-    0.5 - 0.5 * (PI * u).cos()
+pub(crate) fn smooth_step(x: f64, r: f64) -> f64 {
+    let u = x / r + 0.5;
+    // Off the ramp (most of a cycle) the value is exactly what the cosine gives there, 0 or 1:
+    // the cosines were a third of a simulation's time.
+    if u <= 0.0 {
+        0.0
+    } else if u >= 1.0 {
+        1.0
+    } else {
+        0.5 - 0.5 * (PI * u).cos()
+    }
 }
 
 /// A smoothed indicator of [a, b) (b − a > r).
@@ -26,12 +34,13 @@ fn smooth_box(x: f64, a: f64, b: f64, r: f64) -> f64 {
 
 /// The smoothed square-wave factor in [0, 1] (1 in double contact) and the smoothed
 /// saw-tooth in [−1, 1] at mesh position `s` cycles.
-fn mesh_shape(s: f64, double: f64, r: f64) -> (f64, f64) {
+pub(crate) fn mesh_shape(s: f64, double: f64, r: f64) -> (f64, f64) {
     let n = s.floor();
     let x = s - n;
-    let square = smooth_box(x, 0.0, double, r) + smooth_step(x - 1.0, r);
+    let (start, end) = (smooth_step(x, r), smooth_step(x - 1.0, r));
+    let square = start - smooth_step(x - double, r) + end;
     // Saw-tooth with its reset at each cycle start spread over the same ramp.
-    let reset = smooth_step(x, r) + smooth_step(x - 1.0, r) - 1.0;
+    let reset = start + end - 1.0;
     let saw = 2.0 * (x - reset) - 1.0;
     (square, saw)
 }

@@ -1,7 +1,7 @@
 use super::integrate::Tolerance;
 use super::lumped::MeshKind;
 use super::modes::{mode_groups, ModeClass};
-use super::signal::fault_factor;
+use super::signal::{fault_factor, mesh_shape, smooth_step};
 use super::*;
 use crate::error::Error;
 use crate::method::geometry::{Fault, Gearbox, GearboxSpec};
@@ -445,4 +445,38 @@ fn a_misspelt_simulation_setting_is_an_error() {
         load_simulation_file(&path).unwrap().1.unwrap().input_rpm,
         Some(900.0)
     );
+}
+
+/// The stiffness shapes skip the cosine off the ramp, where it gives exactly 0 or 1: the
+/// simulation must stay the same to the bit.
+#[test]
+fn shapes_off_the_ramp_are_the_cosine_values_to_the_bit() {
+    let by_cosine = |x: f64, r: f64| 0.5 - 0.5 * (PI * (x / r + 0.5).clamp(0.0, 1.0)).cos();
+    let r = 0.04;
+    let (mut on, mut off) = (0, 0);
+    for i in -300..=1300 {
+        let x = i as f64 * 1e-3 + 1e-4;
+        let value = smooth_step(x, r);
+        assert_eq!(value.to_bits(), by_cosine(x, r).to_bits(), "x = {x}");
+        if value == 0.0 || value == 1.0 {
+            off += 1;
+        } else {
+            on += 1;
+        }
+    }
+    assert!(on > 10 && off > 1000, "on the ramp {on}, off it {off}");
+    // The mesh shape, written out from the boxes and steps it was built from.
+    let (double, r) = (0.6, 0.05);
+    for i in 0..2000 {
+        let s = i as f64 * 0.001_37;
+        let x = s - s.floor();
+        let square = by_cosine(x, r) - by_cosine(x - double, r) + by_cosine(x - 1.0, r);
+        let saw = 2.0 * (x - (by_cosine(x, r) + by_cosine(x - 1.0, r) - 1.0)) - 1.0;
+        let (sq, sw) = mesh_shape(s, double, r);
+        assert_eq!(
+            (sq.to_bits(), sw.to_bits()),
+            (square.to_bits(), saw.to_bits()),
+            "s = {s}"
+        );
+    }
 }
