@@ -144,17 +144,27 @@ pub fn simulate_clean(config: &SimConfig, t0: f64) -> Result<Simulated> {
         .map(|i| load[i] - (0..n).map(|j| kc[i * n + j] * q0[j]).sum::<f64>())
         .collect();
     let mesh_static: Vec<f64> = model.meshes.iter().map(|m| m.row.dot(&q0)).collect();
+    // The constant stiffness and damping row by row without their zeros, in the same order:
+    // each body is held by a few springs, and the dense rows' products were half of a
+    // simulation's time.
+    let springs: Vec<Vec<(usize, f64, f64)>> = (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| (j, kc[i * n + j], cc[i * n + j]))
+                .filter(|&(_, k, c)| k != 0.0 || c != 0.0)
+                .collect()
+        })
+        .collect();
     let rhs = |t: f64, y: &[f64], dy: &mut [f64]| {
         let (x, v) = y.split_at(n);
         let (dq, dv) = dy.split_at_mut(n);
         dq.copy_from_slice(v);
-        for i in 0..n {
-            let (kr, cr) = (&kc[i * n..(i + 1) * n], &cc[i * n..(i + 1) * n]);
-            let mut f = static_rest[i];
-            for j in 0..n {
-                f -= kr[j] * x[j] + cr[j] * v[j];
+        for ((d, row), rest) in dv.iter_mut().zip(&springs).zip(&static_rest) {
+            let mut f = *rest;
+            for &(j, k, c) in row {
+                f -= k * x[j] + c * v[j];
             }
-            dv[i] = f;
+            *d = f;
         }
         for (mi, m) in model.meshes.iter().enumerate() {
             let (k, e) = mesh_state(m, t);
