@@ -92,13 +92,18 @@ fn a_wgpu_backend_that_selects_nothing_is_named() {
             && err.contains("vulkan (vk)"),
         "{err}"
     );
-    // A backend this machine has no adapter on (no Metal off Apple systems).
-    if !cfg!(target_vendor = "apple") {
-        let out = bench_with_backend_env("metal", &[&small[..], &["--backend", "gpu"]].concat());
+    // A backend this build does not have (Metal off Apple systems, GL anywhere).
+    for missing in ["gl", "metal"] {
+        if missing == "metal" && cfg!(target_vendor = "apple") {
+            continue;
+        }
+        let out = bench_with_backend_env(missing, &[&small[..], &["--backend", "gpu"]].concat());
         let err = stderr(&out);
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert!(
-            err.contains("WGPU_BACKEND=\"metal\": wgpu found no adapter on that backend"),
+            err.contains(&format!(
+                "WGPU_BACKEND=\"{missing}\": this build of epicycle has no such backend"
+            )),
             "{err}"
         );
     }

@@ -147,6 +147,16 @@ impl GpuContext {
             })?,
             None => wgpu::Backends::PRIMARY,
         };
+        if let Some(value) = &from_env {
+            if let Some(reason) =
+                unbuilt_backends(value, backends, wgpu::Instance::enabled_backend_features())
+            {
+                return Err(Error::Backend {
+                    backend: "gpu".into(),
+                    reason: format!("no GPU adapter found: {reason}"),
+                });
+            }
+        }
         // Probing loads every installed driver (Mesa's lavapipe brings LLVM): about 0.1 s,
         // a quarter of a small run, spent for nothing where no GPU device exists.
         if choice == AdapterChoice::Hardware && !hardware_gpu_possible(Path::new("/dev")) {
@@ -269,6 +279,38 @@ pub fn backends_named(value: &str) -> std::result::Result<wgpu::Backends, String
         backends |= one;
     }
     Ok(backends)
+}
+
+/// Why a `WGPU_BACKEND` naming only backends this build lacks can find nothing (wgpu would
+/// probe nothing and report no adapter); None when it names one the build has.
+fn unbuilt_backends(
+    value: &str,
+    requested: wgpu::Backends,
+    built: wgpu::Backends,
+) -> Option<String> {
+    if requested.intersects(built) {
+        return None;
+    }
+    let names = |b: wgpu::Backends| -> String {
+        [
+            (wgpu::Backends::VULKAN, "vulkan"),
+            (wgpu::Backends::METAL, "metal"),
+            (wgpu::Backends::DX12, "dx12"),
+            (wgpu::Backends::GL, "gl"),
+            (wgpu::Backends::BROWSER_WEBGPU, "webgpu"),
+            (wgpu::Backends::NOOP, "noop"),
+        ]
+        .iter()
+        .filter(|(flag, _)| b.contains(*flag))
+        .map(|(_, name)| *name)
+        .collect::<Vec<_>>()
+        .join(", ")
+    };
+    Some(format!(
+        "{WGPU_BACKEND}={value:?}: this build of epicycle has no such backend (it has {}); \
+         set {WGPU_BACKEND} to one of those, unset it, or use --backend cpu",
+        names(built)
+    ))
 }
 
 fn backend_error(info: &wgpu::AdapterInfo, reason: String) -> Error {
@@ -880,6 +922,39 @@ mod tests {
             assert!(e.contains("vulkan (vk), metal (mtl)"), "{e}");
         }
         assert!(backends_named("vulcan").unwrap_err().contains("`vulcan`"));
+    }
+
+    /// A `WGPU_BACKEND` naming only backends left out of the build says so and names those
+    /// it has; one naming any built backend goes on to probe it.
+    #[test]
+    fn wgpu_backends_left_out_of_the_build_are_named() {
+        use wgpu::Backends;
+        let e = unbuilt_backends("gl", Backends::GL, Backends::VULKAN).unwrap();
+        assert!(
+            e.starts_with(
+                "WGPU_BACKEND=\"gl\": this build of epicycle has no such backend (it has vulkan)"
+            ),
+            "{e}"
+        );
+        let e = unbuilt_backends(
+            "metal,gl",
+            Backends::METAL | Backends::GL,
+            Backends::VULKAN | Backends::DX12,
+        )
+        .unwrap();
+        assert!(e.contains("(it has vulkan, dx12)"), "{e}");
+        assert_eq!(
+            unbuilt_backends("gl,vk", Backends::GL | Backends::VULKAN, Backends::VULKAN),
+            None
+        );
+        // This build: Vulkan off Apple systems, and never GL.
+        let built = wgpu::Instance::enabled_backend_features();
+        assert!(!built.contains(Backends::GL), "{built:?}");
+        assert_eq!(
+            built.contains(Backends::VULKAN),
+            !cfg!(target_vendor = "apple"),
+            "{built:?}"
+        );
     }
 
     /// A Rust struct's size and the offsets of its named (non-padding) fields.
