@@ -248,35 +248,50 @@ impl GpuContext {
 /// The variable through which a user picks wgpu's backends.
 pub const WGPU_BACKEND: &str = "WGPU_BACKEND";
 
+/// wgpu's backends with the names `WGPU_BACKEND` takes for each, as wgpu reads them: the
+/// first is the one messages use.
+const BACKEND_NAMES: [(wgpu::Backends, &[&str]); 6] = [
+    (wgpu::Backends::VULKAN, &["vulkan", "vk"]),
+    (wgpu::Backends::METAL, &["metal", "mtl"]),
+    (wgpu::Backends::DX12, &["dx12", "d3d12"]),
+    (wgpu::Backends::GL, &["gl", "gles", "opengl"]),
+    (wgpu::Backends::BROWSER_WEBGPU, &["webgpu"]),
+    (wgpu::Backends::NOOP, &["noop"]),
+];
+
 /// The backends a `WGPU_BACKEND` value names, as wgpu reads it (a comma list, any case); the
 /// reason, naming the variable and the valid names, when a part names none (wgpu skips such
 /// parts and, with none left, probes nothing).
 pub fn backends_named(value: &str) -> std::result::Result<wgpu::Backends, String> {
-    const VALID: &str = "vulkan (vk), metal (mtl), dx12 (d3d12), gl (gles, opengl), webgpu, noop";
+    // "vulkan (vk), metal (mtl), ..., webgpu, noop".
+    let valid = BACKEND_NAMES
+        .iter()
+        .map(|(_, names)| match &names[1..] {
+            [] => names[0].to_string(),
+            aliases => format!("{} ({})", names[0], aliases.join(", ")),
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
     let mut backends = wgpu::Backends::empty();
     for part in value.split(',') {
         let name = part.trim();
-        let one = match name.to_lowercase().as_str() {
-            "vulkan" | "vk" => wgpu::Backends::VULKAN,
-            "dx12" | "d3d12" => wgpu::Backends::DX12,
-            "metal" | "mtl" => wgpu::Backends::METAL,
-            "opengl" | "gles" | "gl" => wgpu::Backends::GL,
-            "webgpu" => wgpu::Backends::BROWSER_WEBGPU,
-            "noop" => wgpu::Backends::NOOP,
-            "" => {
-                return Err(format!(
-                    "{WGPU_BACKEND}={value:?} names no backend; set it to one or more of \
-                     {VALID}, comma-separated, or unset it"
-                ))
-            }
-            _ => {
-                return Err(format!(
-                    "{WGPU_BACKEND}={value:?}: `{name}` is not a backend wgpu knows; valid \
-                     names: {VALID}"
-                ))
-            }
+        if name.is_empty() {
+            return Err(format!(
+                "{WGPU_BACKEND}={value:?} names no backend; set it to one or more of \
+                 {valid}, comma-separated, or unset it"
+            ));
+        }
+        let lower = name.to_lowercase();
+        let Some((one, _)) = BACKEND_NAMES
+            .iter()
+            .find(|(_, names)| names.contains(&lower.as_str()))
+        else {
+            return Err(format!(
+                "{WGPU_BACKEND}={value:?}: `{name}` is not a backend wgpu knows; valid \
+                 names: {valid}"
+            ));
         };
-        backends |= one;
+        backends |= *one;
     }
     Ok(backends)
 }
@@ -291,25 +306,15 @@ fn unbuilt_backends(
     if requested.intersects(built) {
         return None;
     }
-    let names = |b: wgpu::Backends| -> String {
-        [
-            (wgpu::Backends::VULKAN, "vulkan"),
-            (wgpu::Backends::METAL, "metal"),
-            (wgpu::Backends::DX12, "dx12"),
-            (wgpu::Backends::GL, "gl"),
-            (wgpu::Backends::BROWSER_WEBGPU, "webgpu"),
-            (wgpu::Backends::NOOP, "noop"),
-        ]
+    let names = BACKEND_NAMES
         .iter()
-        .filter(|(flag, _)| b.contains(*flag))
-        .map(|(_, name)| *name)
+        .filter(|(flag, _)| built.contains(*flag))
+        .map(|(_, names)| names[0])
         .collect::<Vec<_>>()
-        .join(", ")
-    };
+        .join(", ");
     Some(format!(
-        "{WGPU_BACKEND}={value:?}: this build of epicycle has no such backend (it has {}); \
-         set {WGPU_BACKEND} to one of those, unset it, or use --backend cpu",
-        names(built)
+        "{WGPU_BACKEND}={value:?}: this build of epicycle has no such backend (it has \
+         {names}); set {WGPU_BACKEND} to one of those, unset it, or use --backend cpu"
     ))
 }
 
