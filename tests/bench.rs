@@ -23,6 +23,7 @@ fn bench_json_reports_every_stage_of_a_small_run() {
         "floor_records_per_s",
         "fft_only_s",
         "spectrum_s",
+        "screen_s",
         "spectrum_speed_s",
         "band_search_s",
         "pipeline_records_per_s",

@@ -25,6 +25,7 @@ use epicycle::method::geometry::{Fault, Gearbox, GearboxSpec};
 use epicycle::method::indicator::combine_baseline;
 use epicycle::method::model::{FaultModulation, Templates};
 use epicycle::method::plan::{DiagnosisConfig, Plan};
+use epicycle::method::screen;
 use epicycle::method::spectrum::SpectrumAnalyzer;
 use epicycle::method::track::{line_band, ridge, track, TrackingMode};
 use epicycle::simulate::synth::{
@@ -91,6 +92,9 @@ struct Stages {
     /// witness; `prepare` is all of it with the floors, the speed and the bands.
     spectrum: f64,
     envelope: f64,
+    /// The sample screen's one pass (the sum, the extremes, equal neighbours), which
+    /// `prepare` takes instead of the spectrum stage's plain sum.
+    screen: f64,
     /// A plan for these records: cold (templates evaluated) and with the templates cached.
     plan_cold: f64,
     plan_cached: f64,
@@ -353,6 +357,12 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         // The stages one after the other, each over all threads. `prepare` runs them (and
         // the floors, the speed and the bands) in one go per record.
         let t_floor = timed_sum(|| floor.run(&signals));
+        let t_screen = timed_sum(|| {
+            signals
+                .par_iter()
+                .map(|s| screen::sum_and_screen(&plan.config.screen, s).0)
+                .sum()
+        });
         let t_fft = timed_sum(|| {
             signals
                 .par_iter()
@@ -453,6 +463,7 @@ pub fn run(args: BenchArgs) -> Result<Outcome> {
         st.fft += t_fft;
         st.spectrum += t_spectrum;
         st.envelope += t_envelope;
+        st.screen += t_screen;
         st.prepare += t_prepare;
         st.band += band;
         st.alr += alr;
@@ -697,6 +708,7 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
                 "read_kept_worker_over_in_process": read_kept_per_record.map(|w| w / read_per_record),
                 "floor_f32_fft_s": st.floor, "floor_records_per_s": n / st.floor,
                 "fft_only_s": st.fft, "spectrum_s": st.spectrum, "envelope_s": st.envelope,
+                "screen_s": st.screen,
                 "floors_speed_bands_s": rest,
                 "spectrum_speed_s": st.prepare, "band_search_s": st.band, "alr_s": st.alr,
                 "transfer_s": st.transfer, "pipeline_records_per_s": n / pipeline,
@@ -752,6 +764,7 @@ fn report(args: &BenchArgs, plan: &Plan, name: &str, st: &Stages) {
     row("FFT only (f64 window + real FFT)", st.fft);
     row("  spectrum (mean, window, FFT, |V|)", st.spectrum);
     row("  envelope witness", st.envelope);
+    row("  sample screen (sum, extremes, runs)", st.screen);
     row("  floors + speed + bands (the rest)", rest);
     row("spectrum + floors + speed + bands", st.prepare);
     row("band search (kurtosis, gate)", st.band);

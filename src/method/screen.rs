@@ -25,6 +25,7 @@
 //! counts, corrupted records).
 
 use serde::{Deserialize, Serialize};
+use wide::{f32x8, i32x8, CmpEq};
 
 use crate::error::{Error, Result};
 use crate::method::spectrum::Sample;
@@ -143,98 +144,154 @@ pub struct Survey {
 }
 
 /// Samples per f32 run of the sum (as in `spectrum::sum`).
-const RUN: usize = 1024;
-
-/// An extreme and how many samples reach it, per lane: `better(v, e)` when `v` lies past `e`.
-#[derive(Clone, Copy)]
-struct Extreme<const N: usize> {
-    value: [f32; N],
-    count: [u32; N],
-}
-
-impl<const N: usize> Extreme<N> {
-    fn new(start: f32) -> Self {
-        Extreme {
-            value: [start; N],
-            count: [0; N],
-        }
-    }
-
-    /// Branch-free, so that the lanes vectorise.
-    #[inline(always)]
-    fn see(&mut self, k: usize, v: f32, past: bool) {
-        let same = (v == self.value[k]) as u32;
-        self.count[k] = if past { 1 } else { self.count[k] + same };
-        self.value[k] = if past { v } else { self.value[k] };
-    }
-
-    /// The lanes' extreme and its count into `(value, count)`.
-    fn merge(&self, into: &mut (f32, usize), past: impl Fn(f32, f32) -> bool) {
-        for k in 0..N {
-            if past(self.value[k], into.0) {
-                *into = (self.value[k], self.count[k] as usize);
-            } else if self.value[k] == into.0 {
-                into.1 += self.count[k] as usize;
-            }
-        }
-    }
-}
+const RUN: usize = crate::method::spectrum::SUM_RUN;
 
 /// The sum, extremes (with their counts) and equal-neighbour count of a record in one pass
-/// over it, eight lanes at a time, each run of 1024 samples read while it is in cache.
+/// over memory, in explicit 8-lane vectors (`wide`): written as plain lane arrays, the
+/// compares and selects compiled to shuffles and masks, and the survey cost 2.8 ms a 2^20
+/// record where the sum alone takes 0.3 (BENCHMARKS, twenty-fourth pass). The samples at each
+/// extreme are counted at the end, in the runs of 1024 whose own extreme it is: one or two
+/// runs in clean vibration.
 pub fn survey<S: Sample>(signal: &[S]) -> Survey {
-    let mut min = (f32::INFINITY, 0);
-    let mut max = (f32::NEG_INFINITY, 0);
-    let mut equal_neighbours = 0;
-    // The sum's arithmetic is `spectrum::sum`'s, in the same order: the mean must not move.
-    let sum = signal
-        .chunks(RUN)
-        .enumerate()
-        .map(|(j, run)| {
-            let mut lanes = [0.0f32; 8];
-            let mut lo = Extreme::<8>::new(f32::INFINITY);
-            let mut hi = Extreme::<8>::new(f32::NEG_INFINITY);
-            let mut blocks = run.chunks_exact(8);
-            for b in &mut blocks {
-                for k in 0..8 {
-                    let v = b[k].to_f32();
-                    lanes[k] += v;
-                    lo.see(k, v, v < lo.value[k]);
-                    hi.see(k, v, v > hi.value[k]);
-                }
+    let mut whole = Survey {
+        // As `Iterator::sum` of f64 starts: an empty record's sum is -0.
+        sum: -0.0,
+        min: f32::INFINITY,
+        max: f32::NEG_INFINITY,
+        at_min: 0,
+        at_max: 0,
+        equal_neighbours: 0,
+    };
+    // The runs holding the extreme so far.
+    let (mut min_runs, mut max_runs) = (Vec::new(), Vec::new());
+    let mut converted = [0.0f32; RUN];
+    let mut before: Option<f32> = None;
+    for (j, run) in signal.chunks(RUN).enumerate() {
+        let run = as_f32s(run, &mut converted);
+        let part = survey_run(run, before);
+        // The sum's arithmetic is `spectrum::sum`'s, in the same order: the mean must not move.
+        whole.sum += part.sum;
+        // Ties keep the earlier value (lane order, then run order).
+        if part.min < whole.min {
+            whole.min = part.min;
+            min_runs.clear();
+        }
+        if part.min == whole.min {
+            min_runs.push(j);
+        }
+        if part.max > whole.max {
+            whole.max = part.max;
+            max_runs.clear();
+        }
+        if part.max == whole.max {
+            max_runs.push(j);
+        }
+        whole.equal_neighbours += part.equal_neighbours;
+        before = run.last().copied();
+    }
+    let count_at = |runs: &[usize], v: f32, converted: &mut [f32; RUN]| -> usize {
+        runs.iter()
+            .map(|&j| {
+                let run = &signal[j * RUN..((j + 1) * RUN).min(signal.len())];
+                count_of(as_f32s(run, converted), v)
+            })
+            .sum()
+    };
+    whole.at_min = count_at(&min_runs, whole.min, &mut converted);
+    whole.at_max = count_at(&max_runs, whole.max, &mut converted);
+    whole
+}
+
+/// A run of samples as f32: themselves, or converted into `buffer`.
+fn as_f32s<'a, S: Sample>(run: &'a [S], buffer: &'a mut [f32; RUN]) -> &'a [f32] {
+    match S::as_f32s(run) {
+        Some(samples) => samples,
+        None => {
+            for (c, v) in buffer.iter_mut().zip(run) {
+                *c = v.to_f32();
             }
-            let rest = blocks.remainder();
-            let tail: f64 = rest.iter().map(|v| v.to_f32() as f64).sum();
-            let mut rest_lo = Extreme::<1>::new(f32::INFINITY);
-            let mut rest_hi = Extreme::<1>::new(f32::NEG_INFINITY);
-            for v in rest.iter().map(|v| v.to_f32()) {
-                rest_lo.see(0, v, v < rest_lo.value[0]);
-                rest_hi.see(0, v, v > rest_hi.value[0]);
-            }
-            let below = |a: f32, b: f32| a < b;
-            let above = |a: f32, b: f32| a > b;
-            lo.merge(&mut min, below);
-            rest_lo.merge(&mut min, below);
-            hi.merge(&mut max, above);
-            rest_hi.merge(&mut max, above);
-            // Each sample against the one before it.
-            let start = j * RUN;
-            equal_neighbours += if start == 0 {
-                count_equal(&run[1..], &run[..run.len() - 1])
-            } else {
-                count_equal(run, &signal[start - 1..start - 1 + run.len()])
-            };
-            lanes.iter().map(|&l| l as f64).sum::<f64>() + tail
-        })
-        .sum();
+            &buffer[..run.len()]
+        }
+    }
+}
+
+/// Eight samples as a vector.
+#[inline(always)]
+fn lanes(x: &[f32]) -> f32x8 {
+    f32x8::new(x.try_into().expect("eight samples"))
+}
+
+/// The total of an equal-lanes count (a compare's mask is all ones, -1 as an integer).
+fn lane_total(n: i32x8) -> usize {
+    n.to_array().iter().map(|&c| c as usize).sum()
+}
+
+/// [`survey`] of one run, whose samples follow `before` (the previous run's last sample),
+/// without the extremes' counts.
+fn survey_run(run: &[f32], before: Option<f32>) -> Survey {
+    let blocks = run.chunks_exact(8);
+    let rest = blocks.remainder();
+    // The sum's lanes (`spectrum::run_sum`'s, lane by lane), the extremes, and each sample
+    // against the one before it (past the first block; its loads hit the same lines).
+    // `v < e ? v : e` keeps the earlier value on ties and passes over NaN (the sum tells of
+    // those).
+    let mut total = f32x8::splat(0.0);
+    let (mut lo, mut hi) = (f32x8::splat(f32::INFINITY), f32x8::splat(f32::NEG_INFINITY));
+    let mut equal = i32x8::splat(0);
+    for (k, b) in blocks.enumerate() {
+        let v = lanes(b);
+        total += v;
+        lo = v.fast_min(lo);
+        hi = v.fast_max(hi);
+        if k > 0 {
+            let i = 8 * k;
+            let mask = v.cmp_eq(lanes(&run[i - 1..i + 7]));
+            equal -= bytemuck::cast::<f32x8, i32x8>(mask);
+        }
+    }
+    let sum = crate::method::spectrum::run_total(total.to_array(), rest);
+    let first_past = |a: f32, b: f32, past: fn(f32, f32) -> bool| if past(b, a) { b } else { a };
+    let min = lo
+        .to_array()
+        .into_iter()
+        .chain(rest.iter().copied())
+        .fold(f32::INFINITY, |a, b| first_past(a, b, |x, y| x < y));
+    let max = hi
+        .to_array()
+        .into_iter()
+        .chain(rest.iter().copied())
+        .fold(f32::NEG_INFINITY, |a, b| first_past(a, b, |x, y| x > y));
+    // The pairs the loop left: the seam with `before`, the first block's and the tail's.
+    let first = run.len().min(8);
+    let tail_from = (run.len() - rest.len()).max(first);
+    let equal_pairs =
+        |from: usize, to: usize| (from.max(1)..to).filter(|&i| run[i] == run[i - 1]).count();
+    let seam = match (before, run.first()) {
+        (Some(b), Some(&a)) => (a == b) as usize,
+        _ => 0,
+    };
+    let equal_neighbours =
+        lane_total(equal) + seam + equal_pairs(0, first) + equal_pairs(tail_from, run.len());
     Survey {
         sum,
-        min: min.0,
-        max: max.0,
-        at_min: min.1,
-        at_max: max.1,
+        min,
+        max,
+        at_min: 0,
+        at_max: 0,
         equal_neighbours,
     }
+}
+
+/// How many samples of `run` equal `v`, in eight lanes.
+fn count_of(run: &[f32], v: f32) -> usize {
+    let blocks = run.chunks_exact(8);
+    let tail = blocks.remainder().iter().filter(|&&x| x == v).count();
+    let at = f32x8::splat(v);
+    let mut n = i32x8::splat(0);
+    for b in blocks {
+        n -= bytemuck::cast::<f32x8, i32x8>(lanes(b).cmp_eq(at));
+    }
+    lane_total(n) + tail
 }
 
 /// A record's sum (as [`crate::method::spectrum::sum`] takes it) and the screen's verdict on
@@ -249,24 +306,6 @@ pub fn sum_and_screen<S: Sample>(
     }
     let s = survey(signal);
     (s.sum, screen(config, signal, &s))
-}
-
-/// How many `a[i] == b[i]`, in eight lanes.
-fn count_equal<S: Sample>(a: &[S], b: &[S]) -> usize {
-    let mut lanes = [0u32; 8];
-    let (mut xa, mut xb) = (a.chunks_exact(8), b.chunks_exact(8));
-    for (x, y) in (&mut xa).zip(&mut xb) {
-        for k in 0..8 {
-            lanes[k] += (x[k].to_f32() == y[k].to_f32()) as u32;
-        }
-    }
-    let tail = xa
-        .remainder()
-        .iter()
-        .zip(xb.remainder())
-        .filter(|(x, y)| x.to_f32() == y.to_f32())
-        .count();
-    lanes.iter().map(|&l| l as usize).sum::<usize>() + tail
 }
 
 /// The reason to refuse a record of finite samples, from its [`survey`]; `Ok` when it passes
@@ -486,7 +525,48 @@ mod tests {
             let s = survey(&counts);
             let sum = crate::method::spectrum::sum(&counts);
             assert_eq!(s.sum.to_bits(), sum.to_bits(), "n = {n}");
+            assert_eq!(s, survey_by_sample(&counts), "n = {n}");
+            let wide: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+            assert_eq!(survey(&wide), survey(&x), "n = {n}");
         }
+    }
+
+    /// The survey's counts, sample by sample.
+    fn survey_by_sample<S: Sample>(signal: &[S]) -> Survey {
+        let x: Vec<f32> = signal.iter().map(|v| v.to_f32()).collect();
+        let min = x.iter().cloned().fold(f32::INFINITY, f32::min);
+        let max = x.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        Survey {
+            sum: crate::method::spectrum::sum(signal),
+            min,
+            max,
+            at_min: x.iter().filter(|&&v| v == min).count(),
+            at_max: x.iter().filter(|&&v| v == max).count(),
+            equal_neighbours: x.windows(2).filter(|w| w[0] == w[1]).count(),
+        }
+    }
+
+    /// Extremes held in many runs, an extreme that a later run passes (its earlier runs no
+    /// longer count), and equal neighbours at every seam and lane: the counts are the
+    /// sample-by-sample ones, for f32 and int16 records.
+    #[test]
+    fn the_survey_counts_extremes_across_runs() {
+        let mut r = rng(2);
+        let n = 9 * 1024 + 13;
+        let mut x: Vec<f32> = (0..n).map(|_| r.gen_range(-2.0f32..2.0).round()).collect();
+        assert_eq!(survey(&x), survey_by_sample(&x));
+        x[5000] = -7.0;
+        x[3] = 9.0;
+        x[n - 1] = 9.0;
+        assert_eq!(survey(&x), survey_by_sample(&x));
+        for k in (1023..n).step_by(1024) {
+            x[k + 1] = x[k];
+        }
+        let s = survey(&x);
+        assert_eq!(s, survey_by_sample(&x));
+        assert_eq!((s.at_min, s.at_max), (1, 2));
+        let counts: Vec<i16> = x.iter().map(|&v| v as i16).collect();
+        assert_eq!(survey(&counts), survey_by_sample(&counts));
     }
 
     #[test]

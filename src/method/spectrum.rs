@@ -124,6 +124,11 @@ pub trait Sample: Copy + Send + Sync {
     fn to_f32s(signal: &[Self]) -> std::borrow::Cow<'_, [f32]> {
         signal.iter().map(|v| v.to_f32()).collect::<Vec<_>>().into()
     }
+
+    /// The samples themselves when they are f32.
+    fn as_f32s(_signal: &[Self]) -> Option<&[f32]> {
+        None
+    }
 }
 
 impl Sample for f32 {
@@ -134,6 +139,10 @@ impl Sample for f32 {
 
     fn to_f32s(signal: &[f32]) -> std::borrow::Cow<'_, [f32]> {
         signal.into()
+    }
+
+    fn as_f32s(signal: &[f32]) -> Option<&[f32]> {
+        Some(signal)
     }
 }
 
@@ -156,20 +165,31 @@ impl Sample for i16 {
 /// that it vectorises; a run of 1024 keeps the f32 part exact to ~1e-5 relative). NaN or
 /// infinity in the record makes it non-finite.
 pub fn sum<S: Sample>(signal: &[S]) -> f64 {
-    signal
-        .chunks(1024)
-        .map(|run| {
-            let mut lanes = [0.0f32; 8];
-            let mut blocks = run.chunks_exact(8);
-            for b in &mut blocks {
-                for (l, v) in lanes.iter_mut().zip(b) {
-                    *l += v.to_f32();
-                }
-            }
-            let tail: f64 = blocks.remainder().iter().map(|v| v.to_f32() as f64).sum();
-            lanes.iter().map(|&l| l as f64).sum::<f64>() + tail
-        })
-        .sum()
+    signal.chunks(SUM_RUN).map(run_sum).sum()
+}
+
+/// Samples per f32 run of [`sum`].
+pub const SUM_RUN: usize = 1024;
+
+/// One run's part of [`sum`]: eight f32 lanes, then their f64 total and the tail's.
+#[inline]
+pub fn run_sum<S: Sample>(run: &[S]) -> f64 {
+    let mut lanes = [0.0f32; 8];
+    let mut blocks = run.chunks_exact(8);
+    for b in &mut blocks {
+        for (l, v) in lanes.iter_mut().zip(b) {
+            *l += v.to_f32();
+        }
+    }
+    run_total(lanes, blocks.remainder())
+}
+
+/// The end of [`run_sum`]: the lanes' f64 total, then the tail's (past the last whole block of
+/// eight). Callers that sum the lanes themselves finish here, to keep the same bits.
+#[inline]
+pub fn run_total<S: Sample>(lanes: [f32; 8], tail: &[S]) -> f64 {
+    let tail: f64 = tail.iter().map(|v| v.to_f32() as f64).sum();
+    lanes.iter().map(|&l| l as f64).sum::<f64>() + tail
 }
 
 /// Why no speed was found in a record whose samples are too large for an f32 spectrum: a bin
