@@ -250,17 +250,16 @@ fn survey_run(run: &[f32], before: Option<f32>) -> Survey {
         }
     }
     let sum = crate::method::spectrum::run_total(total.to_array(), rest);
-    let first_past = |a: f32, b: f32, past: fn(f32, f32) -> bool| if past(b, a) { b } else { a };
     let min = lo
         .to_array()
         .into_iter()
         .chain(rest.iter().copied())
-        .fold(f32::INFINITY, |a, b| first_past(a, b, |x, y| x < y));
+        .fold(f32::INFINITY, |e, v| if v < e { v } else { e });
     let max = hi
         .to_array()
         .into_iter()
         .chain(rest.iter().copied())
-        .fold(f32::NEG_INFINITY, |a, b| first_past(a, b, |x, y| x > y));
+        .fold(f32::NEG_INFINITY, |e, v| if v > e { v } else { e });
     // The pairs the loop left: the seam with `before`, the first block's and the tail's.
     let first = run.len().min(8);
     let tail_from = (run.len() - rest.len()).max(first);
