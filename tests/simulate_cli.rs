@@ -562,6 +562,18 @@ fn model_names_the_settings_file_at_fault() {
     assert_eq!(harmonics("2,1,1"), harmonics("1,2"));
 }
 
+/// A speed so slow that four decimals of Hz read zero still shows its frequencies.
+#[test]
+fn model_shows_tiny_frequencies_in_scientific_notation() {
+    let dir = tempfile::tempdir().unwrap();
+    let gearbox = box_file(dir.path(), "box.toml", "");
+    let o = epicycle(&["model", "--gearbox", &gearbox, "--input-rpm", "1e-300"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = common::stdout(&o);
+    assert!(out.contains("carrier fc            1.667e-302 Hz"), "{out}");
+    assert!(!out.contains(" 0.000"), "{out}");
+}
+
 /// The paper's planetary stage, as a gearbox file with `extra` appended.
 fn box_file(dir: &std::path::Path, name: &str, extra: &str) -> String {
     let path = dir.join(name);

@@ -55,6 +55,17 @@ pub fn run(args: ModelArgs) -> Result<Outcome> {
     Ok(Outcome::Clean)
 }
 
+/// A frequency in `width` characters with `decimals` decimals, or in scientific notation
+/// where those decimals would show a non-zero frequency as zero (a speed of 1e-300 rpm read
+/// 0.0000 Hz everywhere).
+fn hz(value: f64, width: usize, decimals: usize) -> String {
+    if value != 0.0 && value.abs() < 0.5 * 10f64.powi(-(decimals as i32)) {
+        format!("{value:>width$.3e}")
+    } else {
+        format!("{value:>width$.decimals$}")
+    }
+}
+
 fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat) {
     if format == OutputFormat::Csv {
         println!("hypothesis,hz,order,weight,harmonic,comb");
@@ -62,8 +73,8 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
             let peak = tpl.max_magnitude();
             for l in &tpl.lines {
                 println!(
-                    "{name},{:.4},{:.6},{:.5},{},{}",
-                    l.order * k.carrier_hz,
+                    "{name},{},{:.6},{:.5},{},{}",
+                    hz(l.order * k.carrier_hz, 0, 4),
                     l.order,
                     l.magnitude() / peak,
                     l.harmonic,
@@ -90,21 +101,22 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
             "planet angles given"
         }
     );
-    println!("carrier fc            {:>10.4} Hz", k.carrier_hz);
-    println!("mesh fm = Na·fc       {:>10.4} Hz", k.mesh_hz);
+    println!("carrier fc            {} Hz", hz(k.carrier_hz, 10, 4));
+    println!("mesh fm = Na·fc       {} Hz", hz(k.mesh_hz, 10, 4));
     println!(
-        "sun fs (absolute)     {:>10.4} Hz   ratio fs/fc = {:.4}",
-        k.sun_hz, k.ratio
+        "sun fs (absolute)     {} Hz   ratio fs/fc = {:.4}",
+        hz(k.sun_hz, 10, 4),
+        k.ratio
     );
     println!(
-        "sun rel. carrier fsc  {:>10.4} Hz   (sun fault)",
-        k.sun_rel_hz
+        "sun rel. carrier fsc  {} Hz   (sun fault)",
+        hz(k.sun_rel_hz, 10, 4)
     );
     println!(
-        "planet rel. fpc       {:>10.4} Hz   (planet fault)",
-        k.planet_rel_hz
+        "planet rel. fpc       {} Hz   (planet fault)",
+        hz(k.planet_rel_hz, 10, 4)
     );
-    println!("planet fp (absolute)  {:>10.4} Hz", k.planet_hz);
+    println!("planet fp (absolute)  {} Hz", hz(k.planet_hz, 10, 4));
     println!();
     println!(
         "template lines (weight = predicted magnitude / largest; * = comb line, differs from healthy):"
@@ -123,8 +135,8 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
                 " "
             };
             println!(
-                "    {mark} {:>10.3} Hz  order {:>9.4}  weight {:.3}",
-                l.order * k.carrier_hz,
+                "    {mark} {} Hz  order {:>9.4}  weight {:.3}",
+                hz(l.order * k.carrier_hz, 10, 3),
                 l.order,
                 l.magnitude() / peak
             );
@@ -134,5 +146,20 @@ fn print_table(g: &Gearbox, k: &Kinematics, t: &Templates, format: OutputFormat)
     show("healthy", &t.healthy, &[]);
     for f in Fault::ALL {
         show(f.name(), t.fault(f), t.candidates(f));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::hz;
+
+    #[test]
+    fn frequencies_too_small_for_their_decimals_read_in_scientific_notation() {
+        assert_eq!(hz(15.216_666, 10, 4), "   15.2167");
+        assert_eq!(hz(0.0, 10, 4), "    0.0000");
+        assert_eq!(hz(0.000_06, 10, 4), "    0.0001");
+        assert_eq!(hz(1.521_666_7e-301, 10, 4), "1.522e-301");
+        assert_eq!(hz(1.5e-5, 12, 4), "    1.500e-5");
+        assert_eq!(hz(-4e-7, 0, 4), "-4.000e-7");
     }
 }
