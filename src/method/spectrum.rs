@@ -122,7 +122,10 @@ pub trait Sample: Copy + Send + Sync {
 
     /// A record as f32 (order tracking resamples f32): converted, or borrowed if it is.
     fn to_f32s(signal: &[Self]) -> std::borrow::Cow<'_, [f32]> {
-        signal.iter().map(|v| v.to_f32()).collect::<Vec<_>>().into()
+        match Self::as_f32s(signal) {
+            Some(samples) => samples.into(),
+            None => signal.iter().map(|v| v.to_f32()).collect::<Vec<_>>().into(),
+        }
     }
 
     /// The samples themselves when they are f32.
@@ -135,10 +138,6 @@ impl Sample for f32 {
     #[inline]
     fn to_f32(self) -> f32 {
         self
-    }
-
-    fn to_f32s(signal: &[f32]) -> std::borrow::Cow<'_, [f32]> {
-        signal.into()
     }
 
     fn as_f32s(signal: &[f32]) -> Option<&[f32]> {
